@@ -1,0 +1,1 @@
+"""Pure numpy control core: no I/O, no clocks, no globals."""

@@ -1,0 +1,1 @@
+"""MAVLink at the edge: connection strings, masks, frames, and the link backends."""

@@ -1,0 +1,1 @@
+"""Flight records in MCAP: writing, reading, replay, import and report."""
