@@ -1,0 +1,64 @@
+"""The `swarm-mav` command line: argument parsing and error reporting only.
+
+Each subcommand lives in `swarm_mav.commands.<module>` with two functions,
+`add_arguments(parser)` and `main(args) -> int`. They are imported lazily so that
+`swarm-mav check` does not pay for matplotlib or pymavlink.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from swarm_mav import __version__
+from swarm_mav.errors import SwarmMavError
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "check": ("swarm_mav.commands.check", "validate a mission and print its stability certificate"),
+    "simulate": ("swarm_mav.commands.simulate", "fly a mission in the continuous closed loop, no MAVLink"),
+    "run": ("swarm_mav.commands.run", "fly a mission over MAVLink (built-in mock vehicles by default)"),
+    "replay": ("swarm_mav.commands.replay", "replay a run.mcap through the controller offline"),
+    "report": ("swarm_mav.commands.report", "figures, metrics and an HTML page from a run.mcap"),
+    "import": ("swarm_mav.commands.import_log", "convert a tlog / ULog / dataflash BIN into run.mcap"),
+}
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    parser = argparse.ArgumentParser(prog="swarm-mav", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"swarm-mav {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    modules: dict[str, object] = {}
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue  # a subcommand not built yet
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(sub_parser)  # type: ignore[attr-defined]
+        modules[name] = module
+    return parser, modules
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser, modules = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(modules[args.command].main(args))  # type: ignore[attr-defined]
+    except SwarmMavError as exc:
+        print(f"swarm-mav {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"swarm-mav {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
