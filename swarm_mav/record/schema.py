@@ -1,0 +1,273 @@
+"""Topic names and JSON schemas of a swarm-mav flight record (`run.mcap`).
+
+Every channel is JSON encoded (`message_encoding = "json"`) with a `jsonschema` schema, so
+Foxglove and the mcap tools can decode every message without swarm-mav.
+
+Topics (sysid is the vehicle's MAVLink system id, 1..255):
+
+| topic                                | schema                         | written                   |
+|--------------------------------------|--------------------------------|---------------------------|
+| /mission                             | swarm_mav.Mission              | once, first message       |
+| /vehicle/<sysid>/telemetry           | swarm_mav.Telemetry            | each position sample      |
+| /vehicle/<sysid>/estimate            | swarm_mav.Estimate             | each control tick         |
+| /vehicle/<sysid>/controller          | swarm_mav.Controller           | each control tick         |
+| /vehicle/<sysid>/setpoint            | swarm_mav.Setpoint             | each setpoint sent        |
+| /vehicle/<sysid>/autopilot_estimate  | swarm_mav.AutopilotEstimate    | import: the log's own v   |
+| /mavlink/raw                         | swarm_mav.RawFrame             | each frame in / out       |
+| /events                              | swarm_mav.Event                | mode changes, acks, ...   |
+| /swarm/poses                         | foxglove.PosesInFrame          | each tick, all vehicles   |
+
+Times: every message carries `t_ns`, the record's log time. It is the mission clock in
+nanoseconds, derived from the vehicles' telemetry timestamps (never wall time). MCAP log time and
+publish time are both set to it.
+
+Vectors are JSON arrays of 2 or 3 numbers in the frame the field names (NED, metres, m/s, m/s²).
+JSON cannot carry NaN or Inf: a non-finite number is written as null.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+__all__ = [
+    "MISSION_TOPIC",
+    "RAW_TOPIC",
+    "EVENTS_TOPIC",
+    "POSES_TOPIC",
+    "POSES_FRAME_ID",
+    "VEHICLE_KINDS",
+    "SCHEMAS",
+    "SCHEMA_NAME_BY_KIND",
+    "vehicle_topic",
+    "parse_vehicle_topic",
+    "schema_bytes",
+    "EVENT_KINDS",
+]
+
+MISSION_TOPIC = "/mission"
+RAW_TOPIC = "/mavlink/raw"
+EVENTS_TOPIC = "/events"
+POSES_TOPIC = "/swarm/poses"
+# Foxglove's 3D panel is z-up: the poses topic carries the mission frame as ENU (x east, y north,
+# z up), converted from the NED used everywhere else in the record.
+POSES_FRAME_ID = "mission_enu"
+
+VEHICLE_KINDS = ("telemetry", "estimate", "controller", "setpoint", "autopilot_estimate")
+
+# Kinds used by swarm-mav itself; /events accepts any short string so new kinds need no schema change.
+EVENT_KINDS = (
+    "mode", "ack", "failsafe", "link_lost", "link_restored", "warning", "phase", "recorder",
+    "import",
+)
+
+
+def vehicle_topic(sysid: int, kind: str) -> str:
+    """`/vehicle/<sysid>/<kind>` for kind in VEHICLE_KINDS."""
+    return f"/vehicle/{int(sysid)}/{kind}"
+
+
+def parse_vehicle_topic(topic: str) -> tuple[int, str] | None:
+    """(sysid, kind) of a vehicle topic, or None for any other topic."""
+    parts = topic.split("/")
+    if len(parts) != 4 or parts[0] != "" or parts[1] != "vehicle" or not parts[2].isdigit():
+        return None
+    return int(parts[2]), parts[3]
+
+
+_NUM = {"type": ["number", "null"]}
+_VEC = {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 3}
+_VEC_OR_NULL = {"type": ["array", "null"], "items": _NUM, "minItems": 2, "maxItems": 3}
+_T_NS = {"type": "integer", "minimum": 0, "description": "log time: mission clock, ns"}
+_SYSID = {"type": "integer", "minimum": 0, "maximum": 255}
+_TICK = {"type": ["integer", "null"], "minimum": 0,
+         "description": "index of the control tick that consumed / produced this record"}
+
+
+def _obj(title: str, description: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+    }
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "swarm_mav.Mission": _obj(
+        "swarm_mav.Mission",
+        "The mission file verbatim and the software versions, written once at the start.",
+        {
+            "t_ns": _T_NS,
+            "mission_yaml": {"type": "string"},
+            "source": {"type": "string", "description": "simulate | run | replay | import"},
+            "versions": {"type": "object", "additionalProperties": {"type": "string"}},
+            "extra": {"type": "object"},
+        },
+        ["t_ns", "mission_yaml", "source", "versions"],
+    ),
+    "swarm_mav.Telemetry": _obj(
+        "swarm_mav.Telemetry",
+        "One decoded position sample, in arrival order.",
+        {
+            "t_ns": _T_NS,
+            "sysid": _SYSID,
+            "time_boot_ms": {"type": "integer", "minimum": 0,
+                             "description": "the vehicle's own boot clock (LOCAL_POSITION_NED.time_boot_ms)"},
+            "position_vehicle": _VEC,
+            "position_mission": _VEC,
+            "receive_ns": {"type": ["integer", "null"],
+                           "description": "ground-station receive time (monotonic ns), for latency only"},
+            "tick": _TICK,
+            "seq": {"type": "integer", "minimum": 0, "description": "arrival order over all vehicles"},
+        },
+        ["t_ns", "sysid", "time_boot_ms", "position_vehicle", "position_mission", "seq"],
+    ),
+    "swarm_mav.Estimate": _obj(
+        "swarm_mav.Estimate",
+        "Observer state after the tick: p_hat, v_hat (mission frame) and covariance (or null).",
+        {
+            "t_ns": _T_NS,
+            "sysid": _SYSID,
+            "tick": _TICK,
+            "p_hat": _VEC,
+            "v_hat": _VEC,
+            "covariance": {"type": ["array", "null"], "items": _NUM,
+                           "description": "row-major flattened P of the state [p; v], or null"},
+        },
+        ["t_ns", "sysid", "p_hat", "v_hat", "covariance"],
+    ),
+    "swarm_mav.Controller": _obj(
+        "swarm_mav.Controller",
+        "Hierarchical controller state (SPEC section 3/5): phi, theta (virtual velocity), "
+        "theta_dot, u and the reference estimate vd_hat.",
+        {
+            "t_ns": _T_NS,
+            "sysid": _SYSID,
+            "tick": _TICK,
+            "phi": _VEC,
+            "theta": _VEC,
+            "theta_dot": _VEC,
+            "u": _VEC,
+            "vd_hat": _VEC_OR_NULL,
+        },
+        ["t_ns", "sysid", "phi", "theta", "theta_dot", "u"],
+    ),
+    "swarm_mav.Setpoint": _obj(
+        "swarm_mav.Setpoint",
+        "Exactly what was sent in SET_POSITION_TARGET_LOCAL_NED (vehicle frame).",
+        {
+            "t_ns": _T_NS,
+            "sysid": _SYSID,
+            "tick": _TICK,
+            "time_boot_ms": {"type": "integer", "minimum": 0},
+            "type_mask": {"type": "integer", "minimum": 0, "maximum": 65535},
+            "coordinate_frame": {"type": "integer", "minimum": 0, "maximum": 255},
+            "position": {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3},
+            "velocity": {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3},
+            "acceleration": {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3},
+            "yaw": _NUM,
+            "yaw_rate": _NUM,
+        },
+        ["t_ns", "sysid", "time_boot_ms", "type_mask", "coordinate_frame", "position",
+         "velocity", "acceleration", "yaw"],
+    ),
+    "swarm_mav.AutopilotEstimate": _obj(
+        "swarm_mav.AutopilotEstimate",
+        "The autopilot's own velocity estimate from the log, for comparison only: swarm-mav's "
+        "controller never uses telemetry velocity.",
+        {
+            "t_ns": _T_NS,
+            "sysid": _SYSID,
+            "time_boot_ms": {"type": "integer", "minimum": 0},
+            "source": {"type": "string", "description": "message it came from, e.g. LOCAL_POSITION_NED"},
+            "velocity_ned": {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 3},
+        },
+        ["t_ns", "sysid", "source", "velocity_ned"],
+    ),
+    "swarm_mav.RawFrame": _obj(
+        "swarm_mav.RawFrame",
+        "One MAVLink frame as bytes (base64), in or out.",
+        {
+            "t_ns": _T_NS,
+            "direction": {"enum": ["in", "out"]},
+            "sysid": _SYSID,
+            "data": {"type": "string", "contentEncoding": "base64"},
+        },
+        ["t_ns", "direction", "sysid", "data"],
+    ),
+    "swarm_mav.Event": _obj(
+        "swarm_mav.Event",
+        "Something that happened: mode change, ack, failsafe, link loss, warning, recorder drops.",
+        {
+            "t_ns": _T_NS,
+            "kind": {"type": "string"},
+            "sysid": {"type": ["integer", "null"], "minimum": 0, "maximum": 255},
+            "text": {"type": "string"},
+        },
+        ["t_ns", "kind", "sysid", "text"],
+    ),
+    # Foxglove's well-known schema (foxglove-sdk schemas/jsonschema/PosesInFrame.json), the
+    # required subset. Foxglove recognises it by the schema name.
+    "foxglove.PosesInFrame": {
+        "title": "foxglove.PosesInFrame",
+        "description": "An array of timestamped poses for an object or reference frame in 3D space",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "object",
+                "title": "time",
+                "properties": {
+                    "sec": {"type": "integer", "minimum": 0},
+                    "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+                },
+                "description": "Timestamp of pose",
+            },
+            "frame_id": {"type": "string"},
+            "poses": {
+                "type": "array",
+                "items": {
+                    "title": "foxglove.Pose",
+                    "type": "object",
+                    "properties": {
+                        "position": {
+                            "title": "foxglove.Vector3",
+                            "type": "object",
+                            "properties": {"x": {"type": "number"}, "y": {"type": "number"},
+                                           "z": {"type": "number"}},
+                            "required": ["x", "y", "z"],
+                        },
+                        "orientation": {
+                            "title": "foxglove.Quaternion",
+                            "type": "object",
+                            "properties": {"x": {"type": "number"}, "y": {"type": "number"},
+                                           "z": {"type": "number"}, "w": {"type": "number"}},
+                            "required": ["x", "y", "z", "w"],
+                        },
+                    },
+                    "required": ["position", "orientation"],
+                },
+            },
+        },
+        "required": ["timestamp", "frame_id", "poses"],
+    },
+}
+
+SCHEMA_NAME_BY_KIND: dict[str, str] = {
+    "telemetry": "swarm_mav.Telemetry",
+    "estimate": "swarm_mav.Estimate",
+    "controller": "swarm_mav.Controller",
+    "setpoint": "swarm_mav.Setpoint",
+    "autopilot_estimate": "swarm_mav.AutopilotEstimate",
+    "mission": "swarm_mav.Mission",
+    "raw": "swarm_mav.RawFrame",
+    "event": "swarm_mav.Event",
+    "poses": "foxglove.PosesInFrame",
+}
+
+
+def schema_bytes(name: str) -> bytes:
+    """The schema as the bytes stored in the MCAP Schema record."""
+    return json.dumps(SCHEMAS[name], separators=(",", ":")).encode()
