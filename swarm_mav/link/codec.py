@@ -1,0 +1,523 @@
+"""A numpy-batched MAVLink 2 codec for the two hot messages, with signing.
+
+- ``encode_setpoints``: SET_POSITION_TARGET_LOCAL_NED (#84, CRC_EXTRA 143, 53-byte payload) for N
+  vehicles in one call: numpy packs the payloads, truncates trailing zero bytes per row (MAVLink 2,
+  at least one byte kept, as pymavlink's ``_pack``), builds headers, and computes the X.25 CRC.
+- ``decode_local_position_ned``: LOCAL_POSITION_NED (#32, CRC_EXTRA 185, 28 bytes) frames into
+  arrays, zero-extending truncated payloads, checking CRC and signatures; bad frames are counted,
+  never raised.
+
+The X.25 (CRC-16/MCRF4XX) CRC has two implementations giving identical results: ``x25_crc``
+per frame (``fastcrc``'s C routine when installed, as pymavlink itself uses; else a table loop)
+and ``x25_crc_rows``, vectorised over frames of one length with a 65,536-entry table that takes
+two bytes per step. ``crc="auto"`` takes the vectorised one from ``VECTOR_CRC_MIN_ROWS`` frames
+(the crossover measured by benchmarks/bench_link.py).
+
+Signing (MAVLink 2 spec, "Message signing"): incompat flag 0x01, then link_id (1 byte), a 48-bit
+timestamp in 10 us units since 2015-01-01 00:00 UTC, and the first 6 bytes of
+SHA-256(secret_key + header + payload + crc + link_id + timestamp).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm_mav.errors import LinkError
+from swarm_mav.link.events import PositionBatch, SetpointBatch
+from swarm_mav.link.masks import field_used
+
+try:  # the same C routine pymavlink's mavcrc uses when present
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except Exception:  # pragma: no cover - fastcrc is an optional speed-up
+    _mcrf4xx = None
+
+__all__ = [
+    "STX_V1", "STX_V2", "IFLAG_SIGNED", "SIGNATURE_LEN", "HEADER_LEN_V2",
+    "MSG_ID_SET_POSITION_TARGET_LOCAL_NED", "MSG_ID_LOCAL_POSITION_NED",
+    "CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED", "CRC_EXTRA_LOCAL_POSITION_NED",
+    "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
+    "verify_signature", "check_setpoints", "encode_setpoints", "EncodedFrames",
+    "decode_local_position_ned", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
+    "VECTOR_CRC_MIN_ROWS",
+]
+
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+IFLAG_SIGNED = 0x01
+SIGNATURE_LEN = 13
+HEADER_LEN_V2 = 10
+MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
+CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143
+MSG_ID_LOCAL_POSITION_NED = 32
+CRC_EXTRA_LOCAL_POSITION_NED = 185
+VECTOR_CRC_MIN_ROWS = 48
+
+# 2015-01-01T00:00:00Z, the signing epoch.
+_SIGNING_EPOCH_S = 1420070400
+
+
+# ---------------------------------------------------------------- CRC -----------------------
+def _make_tables() -> tuple[np.ndarray, np.ndarray]:
+    t8 = np.zeros(256, dtype=np.uint16)
+    for b in range(256):
+        tmp = b
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        t8[b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    # Two bytes per step: crc' = T16[crc ^ (b0 | b1 << 8)] (the CRC is 16 bits wide, so a 16-bit
+    # chunk replaces the whole register).
+    w = np.arange(65536, dtype=np.uint32)
+    c = (w >> 8) ^ t8[w & 0xFF].astype(np.uint32)
+    c = (c >> 8) ^ t8[c & 0xFF].astype(np.uint32)
+    return t8, c.astype(np.uint16)
+
+
+_T8, _T16 = _make_tables()
+_T8_LIST = [int(v) for v in _T8]
+
+
+def x25_crc(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX of one buffer (MAVLink's X.25 checksum)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(bytes(data) if isinstance(data, memoryview) else data, crc)
+    t = _T8_LIST
+    for b in bytes(data):
+        crc = (crc >> 8) ^ t[(crc ^ b) & 0xFF]
+    return crc
+
+
+def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
+    """Vectorised CRC of each row of a (M, L) uint8 array (all rows the same length L)."""
+    rows = np.ascontiguousarray(rows, dtype=np.uint8)
+    m, n = rows.shape
+    crc = np.full(m, 0xFFFF, dtype=np.uint16)
+    even = n - (n & 1)
+    if even:
+        words = rows[:, :even].view("<u2")  # little-endian pairs: b0 | b1 << 8
+        for j in range(even // 2):
+            crc = _T16[crc ^ words[:, j]]
+    if n & 1:
+        crc = (crc >> 8) ^ _T8[(crc ^ rows[:, -1]) & 0xFF]
+    return crc
+
+
+# ------------------------------------------------------------ signing ----------------------
+def signing_timestamp_now() -> int:
+    """Now, in 10 us units since 2015-01-01 (the MAVLink 2 signing clock)."""
+    return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+
+
+def key_from_text(text: str) -> bytes:
+    """64 hex digits -> those 32 bytes; anything else is a passphrase -> SHA-256(passphrase),
+    as MAVProxy's ``signing setup PASSPHRASE`` derives its key."""
+    t = text.strip()
+    if not t:
+        raise LinkError("signing key is empty")
+    if len(t) == 64:
+        try:
+            return bytes.fromhex(t)
+        except ValueError:
+            pass
+    return hashlib.sha256(t.encode("utf-8")).digest()
+
+
+def load_signing_key(path: str) -> bytes:
+    """Read a signing key file: exactly 32 bytes that are not all printable ASCII -> a raw key;
+    otherwise text, see ``key_from_text`` (64 hex digits, or a passphrase hashed with SHA-256)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(4097)
+    except OSError as e:
+        raise LinkError(f"cannot read signing key file {path!r}: {e.strerror}") from None
+    if len(data) == 32 and not all(32 <= b < 127 for b in data):
+        return data
+    try:
+        return key_from_text(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise LinkError(f"signing key file {path!r} is neither 32 raw bytes nor text "
+                        f"({len(data)} bytes)") from None
+    except LinkError as e:
+        raise LinkError(f"signing key file {path!r}: {e}") from None
+
+
+@dataclass
+class Signer:
+    """Outgoing signing state: key, link_id and a strictly increasing 48-bit timestamp."""
+    key: bytes
+    link_id: int = 0
+    timestamp: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.key) != 32:
+            raise LinkError(f"signing key must be 32 bytes, got {len(self.key)}")
+        if not 0 <= self.link_id <= 255:
+            raise LinkError(f"signing link_id must be 0..255, got {self.link_id}")
+
+    def take(self, n: int) -> int:
+        """Reserve n consecutive timestamps, never behind the clock nor behind the last one."""
+        ts = max(self.timestamp, signing_timestamp_now())
+        self.timestamp = ts + n
+        return ts
+
+    def sign(self, unsigned_frame: bytes | bytearray, ts: int) -> bytes:
+        """Append link_id, timestamp and signature to a frame whose header has IFLAG_SIGNED set."""
+        tail = bytes((self.link_id,)) + ts.to_bytes(6, "little")
+        body = bytes(unsigned_frame) + tail
+        return body + hashlib.sha256(self.key + body).digest()[:6]
+
+
+@dataclass
+class SignatureChecker:
+    """Incoming check, as pymavlink's ``check_signature``: per (link_id, sysid, compid) stream a
+    timestamp must increase; a new stream may be at most one minute behind our clock."""
+    key: bytes
+    stream_ts: dict[tuple[int, int, int], int] = field(default_factory=dict)
+
+    def check(self, frame: bytes) -> bool:
+        if len(frame) < HEADER_LEN_V2 + 2 + SIGNATURE_LEN:
+            return False
+        link_id = frame[-13]
+        ts = int.from_bytes(frame[-12:-6], "little")
+        k = (link_id, frame[5], frame[6])
+        last = self.stream_ts.get(k)
+        if last is not None and ts <= last:
+            return False
+        if last is None and ts + 6_000_000 < signing_timestamp_now():
+            return False
+        if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
+            return False
+        self.stream_ts[k] = ts
+        return True
+
+
+def verify_signature(key: bytes, frame: bytes) -> bool:
+    """Signature bytes only (no replay window): SHA-256(key + frame[:-6])[:6] == frame[-6:]."""
+    return (len(frame) > SIGNATURE_LEN and bool(frame[2] & IFLAG_SIGNED)
+            and hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:])
+
+
+# --------------------------------------------------------- setpoints ------------------------
+_SP_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("f", "<f4", (11,)), ("type_mask", "<u2"),
+                      ("target_system", "u1"), ("target_component", "u1"), ("coordinate_frame", "u1")])
+assert _SP_DTYPE.itemsize == 53
+_SP_LEN = 53
+_FIELD_NAMES = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _floats(b: SetpointBatch) -> np.ndarray:
+    n = len(b)
+    f = np.empty((n, 11), dtype=np.float64)
+    f[:, 0:3] = b.position
+    f[:, 3:6] = b.velocity
+    f[:, 6:9] = b.acceleration
+    f[:, 9] = b.yaw
+    f[:, 10] = b.yaw_rate
+    return f
+
+
+def check_setpoints(batch: SetpointBatch) -> np.ndarray:
+    """Refuse (LinkError) any used field that is NaN/Inf or overflows float32, or a bad id/mask.
+
+    Returns the (N, 11) float64 field matrix (x y z vx vy vz afx afy afz yaw yaw_rate), with
+    ignored non-finite fields replaced by 0."""
+    n = len(batch)
+    f = _floats(batch)
+    used = field_used(batch.type_mask)
+    unsendable = ~(np.isfinite(f) & (np.abs(f) <= _F32_MAX))
+    bad = used & unsendable
+    if unsendable.any() and not bad.any():
+        f[unsendable] = 0.0  # ignored by the mask: send zeros rather than NaN/Inf on the wire
+    if bad.any():
+        rows, cols = np.nonzero(bad)
+        shown = ", ".join(f"sysid {int(batch.sysid[r])} {_FIELD_NAMES[c]}={f[r, c]!r}"
+                          for r, c in list(zip(rows, cols))[:4])
+        raise LinkError(f"refusing to send non-finite setpoint field(s) that type_mask uses: {shown}"
+                        + (f" (+{len(rows) - 4} more)" if len(rows) > 4 else ""))
+    for name, arr, lo, hi in (("sysid", batch.sysid, 1, 255), ("type_mask", batch.type_mask, 0, 0xFFFF),
+                              ("coordinate_frame", batch.coordinate_frame, 0, 255),
+                              ("time_boot_ms", batch.time_boot_ms, 0, 0xFFFFFFFF)):
+        a = np.asarray(arr)
+        if a.shape != (n,) or (n and (a.min() < lo or a.max() > hi)):
+            raise LinkError(f"setpoint {name} must be shape ({n},) within {lo}..{hi}")
+    return f
+
+
+@dataclass(frozen=True)
+class EncodedFrames:
+    """N frames in one buffer: frame i is ``data[offsets[i]:offsets[i + 1]]``."""
+    data: bytes
+    offsets: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def frame(self, i: int) -> bytes:
+        return self.data[self.offsets[i]:self.offsets[i + 1]]
+
+    def frames(self) -> list[bytes]:
+        d, o = self.data, self.offsets.tolist()
+        return [d[o[i]:o[i + 1]] for i in range(len(o) - 1)]
+
+
+def encode_setpoints(batch: SetpointBatch, *, seq0: int, src_system: int, src_component: int,
+                     signer: Signer | None = None, target_component: int = 1,
+                     crc: str = "auto", checked: np.ndarray | None = None) -> EncodedFrames:
+    """Encode SET_POSITION_TARGET_LOCAL_NED frames; sequence numbers seq0, seq0+1, ... (mod 256).
+
+    Refuses non-finite used fields (see ``check_setpoints``). Byte-identical to pymavlink's
+    encoder given the same seq / src / signing state.
+    """
+    f = check_setpoints(batch) if checked is None else checked
+    n = len(batch)
+    if n == 0:
+        return EncodedFrames(b"", np.zeros(1, dtype=np.int64))
+    rec = np.zeros(n, dtype=_SP_DTYPE)
+    rec["time_boot_ms"] = batch.time_boot_ms
+    rec["f"] = f  # float64 -> float32 rounding, as struct.pack("<f") does
+    rec["type_mask"] = batch.type_mask
+    rec["target_system"] = batch.sysid
+    rec["target_component"] = target_component
+    rec["coordinate_frame"] = batch.coordinate_frame
+    pay = rec.view(np.uint8).reshape(n, _SP_LEN)
+    # MAVLink 2 truncation: drop trailing zero bytes, keep at least one.
+    nz = pay != 0
+    plen = np.where(nz.any(axis=1), _SP_LEN - np.argmax(nz[:, ::-1], axis=1), 1).astype(np.int64)
+    signed = signer is not None
+    # Row layout: header(10) | payload(53) | crc_extra(1) -- crc input is row[1 : 10 + plen] + extra.
+    rows = np.zeros((n, HEADER_LEN_V2 + _SP_LEN + 2), dtype=np.uint8)
+    rows[:, 0] = STX_V2
+    rows[:, 1] = plen
+    rows[:, 2] = IFLAG_SIGNED if signed else 0
+    rows[:, 4] = (seq0 + np.arange(n)) & 0xFF
+    rows[:, 5] = src_system
+    rows[:, 6] = src_component
+    rows[:, 7] = MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+    rows[:, HEADER_LEN_V2:HEADER_LEN_V2 + _SP_LEN] = pay
+    ar = np.arange(n)
+    crcs = np.empty(n, dtype=np.uint16)
+    use_vec = crc == "vector" or (crc == "auto" and (n >= VECTOR_CRC_MIN_ROWS or _mcrf4xx is None))
+    if use_vec:
+        rows[ar, HEADER_LEN_V2 + plen] = CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED
+        for L in np.unique(plen):
+            sel = np.nonzero(plen == L)[0]
+            crcs[sel] = x25_crc_rows(rows[sel, 1:HEADER_LEN_V2 + L + 1])
+        rows[ar, HEADER_LEN_V2 + plen] = 0
+    else:
+        flat = rows.tobytes()
+        w = rows.shape[1]
+        extra = bytes((CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED,))
+        for i, L in enumerate(plen.tolist()):
+            crcs[i] = x25_crc(extra, x25_crc(flat[i * w + 1:i * w + HEADER_LEN_V2 + L]))
+    rows[ar, HEADER_LEN_V2 + plen] = crcs & 0xFF
+    rows[ar, HEADER_LEN_V2 + 1 + plen] = crcs >> 8
+    flen = HEADER_LEN_V2 + plen + 2
+    w = rows.shape[1]
+    flat = rows.tobytes()
+    if not signed:
+        data = b"".join([flat[i * w:i * w + L] for i, L in enumerate(flen.tolist())])
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(flen, out=offsets[1:])
+        return EncodedFrames(data, offsets)
+    ts0 = signer.take(n)
+    key, lid = signer.key, bytes((signer.link_id,))
+    sha = hashlib.sha256
+    parts = []
+    for i, L in enumerate(flen.tolist()):
+        body = flat[i * w:i * w + L] + lid + (ts0 + i).to_bytes(6, "little")
+        parts.append(body + sha(key + body).digest()[:6])
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(flen + SIGNATURE_LEN, out=offsets[1:])
+    return EncodedFrames(b"".join(parts), offsets)
+
+
+# -------------------------------------------------------- LOCAL_POSITION_NED --------------------
+_LP_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                      ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4")])
+_LP_LEN = 28
+_ZEROS = bytes(64)
+
+
+@dataclass
+class DecodeStats:
+    crc_errors: int = 0
+    length_errors: int = 0
+    signature_failures: int = 0
+    unsigned: int = 0
+
+
+def decode_local_position_ned(frames: list[bytes], t_recv_s: list[float] | np.ndarray | None = None, *,
+                              checker: SignatureChecker | None = None, accept_unsigned: bool = True,
+                              stats: DecodeStats | None = None, crc: str = "auto") -> PositionBatch:
+    """Decode MAVLink 2 LOCAL_POSITION_NED frames (msgid already known to be 32) into a batch.
+
+    Frames with a bad length, CRC or signature are dropped and counted in ``stats``.
+    Velocity fields are decoded by nobody: the batch carries positions only."""
+    st = stats if stats is not None else DecodeStats()
+    keep_idx: list[int] = []
+    pays: list[bytes] = []
+    crcin: list[bytes] = []
+    crc_wire: list[int] = []
+    for i, fr in enumerate(frames):
+        if len(fr) < 12 or fr[0] != STX_V2:
+            st.length_errors += 1
+            continue
+        L = fr[1]
+        sig = SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0
+        if len(fr) != 12 + L + sig or not 1 <= L <= _LP_LEN:
+            st.length_errors += 1
+            continue
+        keep_idx.append(i)
+        pays.append(fr[10:10 + L] + _ZEROS[:_LP_LEN - L])
+        crcin.append(fr[1:10 + L])
+        crc_wire.append(fr[10 + L] | fr[11 + L] << 8)
+    m = len(keep_idx)
+    if m == 0:
+        return PositionBatch.empty()
+    wire = np.array(crc_wire, dtype=np.uint16)
+    use_vec = crc == "vector" or (crc == "auto" and (m >= VECTOR_CRC_MIN_ROWS or _mcrf4xx is None))
+    if use_vec:
+        calc = np.empty(m, dtype=np.uint16)
+        lens = np.fromiter((len(c) for c in crcin), dtype=np.int64, count=m)
+        for L in np.unique(lens):
+            sel = np.nonzero(lens == L)[0]
+            buf = np.frombuffer(b"".join([crcin[k] + b"\xb9" for k in sel.tolist()]), dtype=np.uint8)
+            calc[sel] = x25_crc_rows(buf.reshape(len(sel), L + 1))
+    else:
+        extra = bytes((CRC_EXTRA_LOCAL_POSITION_NED,))
+        calc = np.fromiter((x25_crc(extra, x25_crc(c)) for c in crcin), dtype=np.uint16, count=m)
+    ok = calc == wire
+    st.crc_errors += int(m - ok.sum())
+    for k in range(m):  # signatures: per frame (SHA-256), only when asked for
+        if not ok[k]:
+            continue
+        fr = frames[keep_idx[k]]
+        if fr[2] & IFLAG_SIGNED:
+            if checker is not None and not checker.check(fr):
+                st.signature_failures += 1
+                ok[k] = False
+        elif checker is not None:
+            st.unsigned += 1
+            if not accept_unsigned:
+                ok[k] = False
+    rec = np.frombuffer(b"".join(pays), dtype=_LP_DTYPE)[ok]
+    idx = np.asarray(keep_idx, dtype=np.int64)[ok]
+    sysid = np.fromiter((frames[k][5] for k in idx.tolist()), dtype=np.int64, count=len(idx))
+    xyz = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
+    if t_recv_s is None:
+        tr = np.zeros(len(idx))
+    else:
+        tr = np.asarray(t_recv_s, dtype=np.float64)[idx]
+    out = PositionBatch(sysid, rec["time_boot_ms"].astype(np.int64), xyz, tr)
+    for a in (out.sysid, out.time_boot_ms, out.xyz, out.t_recv_s):
+        a.setflags(write=False)
+    return out
+
+
+# ------------------------------------------------------------ framing ------------------------
+def frame_msgid(frame: bytes) -> int:
+    if frame[0] == STX_V2:
+        return frame[7] | frame[8] << 8 | frame[9] << 16
+    return frame[5]
+
+
+def frame_sysid(frame: bytes) -> int:
+    return frame[5] if frame[0] == STX_V2 else frame[3]
+
+
+def _frame_len(data: bytes, i: int) -> int:
+    """Total length of the frame starting at data[i], or 0 if the header is incomplete."""
+    stx = data[i]
+    if stx == STX_V2:
+        if len(data) - i < 3:
+            return 0
+        return 12 + data[i + 1] + (SIGNATURE_LEN if data[i + 2] & IFLAG_SIGNED else 0)
+    if len(data) - i < 2:
+        return 0
+    return 8 + data[i + 1]
+
+
+def split_datagram(data: bytes) -> tuple[list[bytes], int]:
+    """Split one datagram into candidate frames by structure (CRC is checked by the decoders).
+
+    Returns (frames, garbage_bytes): bytes before a start marker, or a frame cut short, are garbage."""
+    n = len(data)
+    if n >= 12 and data[0] == STX_V2:  # the common case: exactly one MAVLink 2 frame
+        L = 12 + data[1] + (SIGNATURE_LEN if data[2] & IFLAG_SIGNED else 0)
+        if L == n:
+            return [data], 0
+    frames: list[bytes] = []
+    garbage = 0
+    i = 0
+    while i < n:
+        b = data[i]
+        if b != STX_V2 and b != STX_V1:
+            j1, j2 = data.find(b"\xfd", i), data.find(b"\xfe", i)
+            j = min(x for x in (j1, j2, n) if x >= 0)
+            garbage += j - i
+            i = j
+            continue
+        L = _frame_len(data, i)
+        if L == 0 or i + L > n:
+            garbage += n - i
+            break
+        frames.append(data[i:i + L])
+        i += L
+    return frames, garbage
+
+
+class StreamSplitter:
+    """Frames from a byte stream (TCP, serial). A candidate frame whose CRC fails is skipped one
+    byte at a time so a corrupted length byte cannot desynchronise the stream.
+
+    crc_extra : msgid -> CRC_EXTRA (pymavlink's ``mavlink_map``); unknown ids count as garbage."""
+
+    def __init__(self, crc_extra: dict[int, int], max_buffer: int = 1 << 20) -> None:
+        self._buf = bytearray()
+        self._crc_extra = crc_extra
+        self._max = max_buffer
+        self.garbage_bytes = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        buf = self._buf
+        buf += data
+        out: list[bytes] = []
+        i = 0
+        n = len(buf)
+        while i < n:
+            b = buf[i]
+            if b != STX_V2 and b != STX_V1:
+                i += 1
+                self.garbage_bytes += 1
+                continue
+            L = _frame_len(buf, i)
+            if L == 0 or i + L > n:
+                break
+            fr = bytes(buf[i:i + L])
+            if self._crc_ok(fr):
+                out.append(fr)
+                i += L
+            else:
+                i += 1
+                self.garbage_bytes += 1
+        del buf[:i]
+        if len(buf) > self._max:
+            self.garbage_bytes += len(buf)
+            buf.clear()
+        return out
+
+    def _crc_ok(self, fr: bytes) -> bool:
+        if fr[0] == STX_V2:
+            mid, hl = frame_msgid(fr), HEADER_LEN_V2
+            plen = fr[1]
+        else:
+            mid, hl, plen = fr[5], 6, fr[1]
+        extra = self._crc_extra.get(mid)
+        if extra is None:  # cannot be verified, and could not be decoded anyway
+            return False
+        c = x25_crc(bytes((extra,)), x25_crc(fr[1:hl + plen]))
+        return c == (fr[hl + plen] | fr[hl + plen + 1] << 8)
