@@ -15,7 +15,13 @@ Topics (sysid is the vehicle's MAVLink system id, 1..255):
 | /vehicle/<sysid>/autopilot_estimate  | swarm_mav.AutopilotEstimate    | import: the log's own v   |
 | /mavlink/raw                         | swarm_mav.RawFrame             | each frame in / out       |
 | /events                              | swarm_mav.Event                | mode changes, acks, ...   |
-| /swarm/poses                         | foxglove.PosesInFrame          | each tick, all vehicles   |
+| /swarm/poses                         | foxglove.PosesInFrame          | <= poses_rate_hz          |
+| /swarm/<kind> (large swarms)         | swarm_mav.Swarm<Kind>          | each tick, column form    |
+
+Large swarms (more vehicles than `FlightRecorder(per_vehicle_max=...)`) write the per-tick kinds
+(telemetry, estimate, controller, setpoint) as one column-form message per tick on
+`/swarm/<kind>` instead of N per-vehicle messages: the reader's `rows(kind)` yields the same
+per-vehicle dicts for both layouts.
 
 Times: every message carries `t_ns`, the record's log time. It is the mission clock in
 nanoseconds, derived from the vehicles' telemetry timestamps (never wall time). MCAP log time and
@@ -40,6 +46,8 @@ __all__ = [
     "SCHEMAS",
     "SCHEMA_NAME_BY_KIND",
     "vehicle_topic",
+    "swarm_topic",
+    "SWARM_KINDS",
     "parse_vehicle_topic",
     "schema_bytes",
     "EVENT_KINDS",
@@ -187,16 +195,26 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         },
         ["t_ns", "sysid", "source", "velocity_ned"],
     ),
-    "swarm_mav.RawFrame": _obj(
-        "swarm_mav.RawFrame",
-        "One MAVLink frame as bytes (base64), in or out.",
+    "swarm_mav.RawFrames": _obj(
+        "swarm_mav.RawFrames",
+        "MAVLink frames as bytes (base64), all in or all out; one frame or a tick's worth.",
         {
             "t_ns": _T_NS,
             "direction": {"enum": ["in", "out"]},
-            "sysid": _SYSID,
-            "data": {"type": "string", "contentEncoding": "base64"},
+            "frames": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "sysid": _SYSID,
+                        "t_ns": _T_NS,
+                        "data": {"type": "string", "contentEncoding": "base64"},
+                    },
+                    "required": ["sysid", "t_ns", "data"],
+                },
+            },
         },
-        ["t_ns", "direction", "sysid", "data"],
+        ["t_ns", "direction", "frames"],
     ),
     "swarm_mav.Event": _obj(
         "swarm_mav.Event",
@@ -255,14 +273,46 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     },
 }
 
+SWARM_KINDS = ("telemetry", "estimate", "controller", "setpoint")
+
+
+def swarm_topic(kind: str) -> str:
+    """`/swarm/<kind>`: one message per tick holding the rows of all vehicles (large swarms)."""
+    return f"/swarm/{kind}"
+
+
+def _swarm_schema(kind: str) -> dict[str, Any]:
+    """Column form of a per-vehicle schema: every per-vehicle field becomes an array over the
+    vehicles (row i belongs to sysid[i]). Telemetry rows keep their own times in `sample_t_ns`."""
+    base = SCHEMAS[f"swarm_mav.{kind.capitalize()}"]
+    props: dict[str, Any] = {"t_ns": _T_NS, "tick": _TICK}
+    required = ["t_ns", "sysid"]
+    for name, sub in base["properties"].items():
+        if name in ("t_ns", "tick"):
+            continue
+        props[name] = {"type": "array", "items": sub}
+        if name in base["required"] and name not in required:
+            required.append(name)
+    if kind == "telemetry":
+        props["sample_t_ns"] = {"type": "array", "items": _T_NS}
+        required.append("sample_t_ns")
+    return _obj(f"swarm_mav.Swarm{kind.capitalize()}",
+                f"{base['description']} Column form: one message per tick for all vehicles.",
+                props, required)
+
+
+for _k in SWARM_KINDS:
+    SCHEMAS[f"swarm_mav.Swarm{_k.capitalize()}"] = _swarm_schema(_k)
+
 SCHEMA_NAME_BY_KIND: dict[str, str] = {
+    **{f"swarm_{k}": f"swarm_mav.Swarm{k.capitalize()}" for k in SWARM_KINDS},
     "telemetry": "swarm_mav.Telemetry",
     "estimate": "swarm_mav.Estimate",
     "controller": "swarm_mav.Controller",
     "setpoint": "swarm_mav.Setpoint",
     "autopilot_estimate": "swarm_mav.AutopilotEstimate",
     "mission": "swarm_mav.Mission",
-    "raw": "swarm_mav.RawFrame",
+    "raw": "swarm_mav.RawFrames",
     "event": "swarm_mav.Event",
     "poses": "foxglove.PosesInFrame",
 }

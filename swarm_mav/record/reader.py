@@ -1,0 +1,362 @@
+"""Read a swarm-mav flight record, including one whose writer was killed mid-flight.
+
+    with open_record("run.mcap") as rec:
+        rec.mission_text, rec.versions, rec.source, rec.warnings, rec.complete
+        for r in rec.messages(["/vehicle/1/telemetry"]):   # log-time order
+            r.topic, r.log_time_ns, r.data                 # data: the decoded JSON dict
+        for r in rec.messages(order="file"):               # write order = arrival order
+
+A complete file is read through its summary (chunk index). A file without summary/footer (killed
+with SIGKILL, or cut short) is scanned chunk by chunk: every complete chunk whose CRC checks is
+read, and `warnings` says what was missing. Wrong input raises RecordError with one line.
+"""
+
+from __future__ import annotations
+
+import io
+import orjson
+import os
+import struct
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap._message_queue import make_message_queue
+
+from swarm_mav.errors import RecordError
+from swarm_mav.record import schema as S
+
+__all__ = ["open_record", "FlightRecordReader", "Record"]
+
+MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
+
+
+def _stack(v: list[Any]) -> Any:
+    import numpy as np
+
+    if isinstance(v[0], str):
+        return list(v)
+    return np.array([[np.nan if x is None else x for x in row] if row is not None else [] for row in v],
+                    dtype=float)
+
+
+class Record(NamedTuple):
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: dict[str, Any]
+
+
+def open_record(path: str | os.PathLike[str], *, require_swarm_mav: bool = True) -> FlightRecordReader:
+    """Open a flight record. Raises RecordError for a missing, non-MCAP, empty or foreign file."""
+    return FlightRecordReader(path, require_swarm_mav=require_swarm_mav)
+
+
+class FlightRecordReader:
+    """Decoded records of one MCAP file; see the module docstring."""
+
+    def __init__(self, path: str | os.PathLike[str], *, require_swarm_mav: bool = True) -> None:
+        self.path = Path(path)
+        self.warnings: list[str] = []
+        self.complete = False
+        self._sysids: list[int] | None = None
+        try:
+            self._f = open(self.path, "rb")
+        except OSError as exc:
+            raise RecordError(f"cannot open the record {self.path}: {exc.strerror}") from exc
+        try:
+            self._load()
+            self.library = self._header_library()
+            self._read_mission(require_swarm_mav)
+        except BaseException:
+            self._f.close()
+            raise
+
+    # ------------------------------------------------------------------ index
+    def _load(self) -> None:
+        size = os.fstat(self._f.fileno()).st_size
+        head = self._f.read(len(MAGIC))
+        if head != MAGIC:
+            what = "it is empty" if size == 0 else f"it starts with {head[:8]!r}, not the MCAP magic"
+            raise RecordError(f"{self.path} is not an MCAP file: {what}")
+        self._size = size
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._chunks: list[ChunkIndex] = []
+        self._counts: Counter[str] = Counter()
+        if self._try_summary():
+            self.complete = True
+            return
+        self._scan()
+
+    def _try_summary(self) -> bool:
+        tail = 8 + 1 + 8 + 20  # magic + footer record
+        if self._size < 2 * len(MAGIC) + tail - 8:
+            return False
+        self._f.seek(-len(MAGIC), io.SEEK_END)
+        if self._f.read(len(MAGIC)) != MAGIC:
+            return False
+        try:
+            self._f.seek(0)
+            summary = SeekingReader(self._f).get_summary()
+        except (McapError, struct.error, ValueError, EOFError) as exc:
+            self.warnings.append(f"the summary section is unreadable ({exc}); scanning the chunks instead")
+            return False
+        if summary is None or not summary.chunk_indexes and summary.statistics and summary.statistics.message_count:
+            return False
+        self._schemas = dict(summary.schemas)
+        self._channels = dict(summary.channels)
+        self._chunks = list(summary.chunk_indexes)
+        if summary.statistics is not None:
+            for cid, n in summary.statistics.channel_message_counts.items():
+                if cid in self._channels:
+                    self._counts[self._channels[cid].topic] += n
+        return True
+
+    def _scan(self) -> None:
+        """Walk the data section record by record; keep each complete, CRC-valid chunk."""
+        f = self._f
+        f.seek(len(MAGIC))
+        pos = len(MAGIC)
+        bad_chunks = 0
+        reason = "the file ends without a summary and footer"
+        while True:
+            hdr = f.read(9)
+            if len(hdr) == 0:
+                break
+            if len(hdr) < 9:
+                reason = f"the file ends inside a record header at byte {pos}"
+                break
+            opcode, length = struct.unpack("<BQ", hdr)
+            if pos + 9 + length > self._size:
+                reason = (f"the last record (opcode 0x{opcode:02x}, {length} bytes at byte {pos}) is cut "
+                          f"short: {self._size - pos - 9} of its bytes are present")
+                break
+            body = f.read(length)
+            start = pos
+            pos += 9 + length
+            if opcode == Opcode.DATA_END:
+                reason = "the file ends after the data section without its summary and footer"
+                break
+            if opcode == Opcode.SCHEMA:
+                s = Schema.read(ReadDataStream(io.BytesIO(body)))
+                self._schemas[s.id] = s
+            elif opcode == Opcode.CHANNEL:
+                c = Channel.read(ReadDataStream(io.BytesIO(body)))
+                self._channels[c.id] = c
+            elif opcode == Opcode.CHUNK:
+                try:
+                    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                    records = breakup_chunk(chunk, validate_crc=True)
+                except Exception as exc:  # a damaged chunk: skip it, say so
+                    bad_chunks += 1
+                    self.warnings.append(f"chunk at byte {start} is damaged and was skipped ({exc})")
+                    continue
+                for r in records:
+                    if isinstance(r, Schema):
+                        self._schemas[r.id] = r
+                    elif isinstance(r, Channel):
+                        self._channels[r.id] = r
+                    elif isinstance(r, Message) and r.channel_id in self._channels:
+                        self._counts[self._channels[r.channel_id].topic] += 1
+                self._chunks.append(ChunkIndex(
+                    message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+                    chunk_start_offset=start, chunk_length=9 + length, message_index_offsets={},
+                    message_index_length=0, compression=chunk.compression,
+                    compressed_size=len(chunk.data), uncompressed_size=chunk.uncompressed_size))
+        if not self._chunks:
+            raise RecordError(f"{self.path} is a truncated MCAP file with no complete chunk: {reason}")
+        end_s = max(c.message_end_time for c in self._chunks) / 1e9
+        self.warnings.append(
+            f"{self.path.name} is incomplete (the recorder did not finish: killed or cut short): {reason}; "
+            f"read {len(self._chunks)} complete chunks up to log time {end_s:.3f} s"
+            + (f", {bad_chunks} damaged chunks skipped" if bad_chunks else ""))
+
+    def _header_library(self) -> str:
+        try:
+            self._f.seek(len(MAGIC))
+            opcode, length = struct.unpack("<BQ", self._f.read(9))
+            if opcode != Opcode.HEADER:
+                return ""
+            from mcap.records import Header
+            return Header.read(ReadDataStream(io.BytesIO(self._f.read(length)))).library
+        except Exception:
+            return ""
+
+    def _read_mission(self, require: bool) -> None:
+        self.mission: dict[str, Any] = {}
+        topics = set(self.topics)
+        if S.MISSION_TOPIC in topics:
+            for r in self.messages([S.MISSION_TOPIC]):
+                self.mission = r.data
+                break
+        if require and not self.mission:
+            shown = ", ".join(sorted(topics)[:5]) or "none"
+            raise RecordError(
+                f"{self.path} is an MCAP file but not a swarm-mav flight record: no /mission message "
+                f"(written by {self.library or 'an unknown library'}; topics: {shown})")
+        for cid, ch in self._channels.items():
+            if ch.topic.startswith("/vehicle/") or ch.topic in (S.MISSION_TOPIC, S.EVENTS_TOPIC, S.RAW_TOPIC):
+                if ch.message_encoding != "json":
+                    raise RecordError(f"{self.path}: channel {ch.topic} is encoded as "
+                                      f"{ch.message_encoding!r}, expected json")
+
+    # ------------------------------------------------------------------ public
+    @property
+    def topics(self) -> dict[str, int]:
+        """topic -> message count (from the statistics, or counted while scanning)."""
+        out = {ch.topic: 0 for ch in self._channels.values()}
+        out.update(self._counts)
+        return out
+
+    @property
+    def mission_text(self) -> str:
+        return str(self.mission.get("mission_yaml", ""))
+
+    @property
+    def source(self) -> str:
+        return str(self.mission.get("source", ""))
+
+    @property
+    def versions(self) -> dict[str, str]:
+        return dict(self.mission.get("versions", {}))
+
+    @property
+    def sysids(self) -> list[int]:
+        """System ids of every vehicle in the record (vehicle topics and column-form /swarm topics)."""
+        if self._sysids is None:
+            ids = {p[0] for t in self.topics if (p := S.parse_vehicle_topic(t))}
+            for kind in S.SWARM_KINDS:
+                if S.swarm_topic(kind) in self.topics:
+                    for r in self.messages([S.swarm_topic(kind)], order="file"):
+                        ids.update(int(x) for x in r.data["sysid"])
+                    break
+            self._sysids = sorted(ids)
+        return self._sysids
+
+    def messages(self, topics: Iterable[str] | str | None = None, *, order: str = "log_time") -> Iterator[Record]:
+        """Decoded records. order="log_time" (ties in write order) or "file" (write order)."""
+        if isinstance(topics, str):
+            topics = [topics]
+        wanted = None if topics is None else set(topics)
+        ids = {cid for cid, ch in self._channels.items() if wanted is None or ch.topic in wanted}
+        if not ids:
+            return
+        if order == "file":
+            for ci in sorted(self._chunks, key=lambda c: c.chunk_start_offset):
+                for m in self._chunk_messages(ci, ids):
+                    yield self._decode(m)
+            return
+        if order != "log_time":
+            raise RecordError(f"order must be 'log_time' or 'file', got {order!r}")
+        mq = make_message_queue(log_time_order=True)
+        for ci in self._chunks:
+            mq.push(ci)
+        while mq:
+            item = mq.pop()
+            if isinstance(item, ChunkIndex):
+                for idx, m in enumerate(self._chunk_messages(item, ids)):
+                    ch = self._channels[m.channel_id]
+                    mq.push(((None, ch, m), item.chunk_start_offset, idx))
+            else:
+                yield self._decode(item[0][2])
+
+    def _chunk_messages(self, ci: ChunkIndex, ids: set[int]) -> Iterator[Message]:
+        self._f.seek(ci.chunk_start_offset + 9)
+        try:
+            chunk = Chunk.read(ReadDataStream(self._f))
+            records = breakup_chunk(chunk, validate_crc=True)
+        except Exception as exc:
+            raise RecordError(f"{self.path}: chunk at byte {ci.chunk_start_offset} is damaged ({exc})") from exc
+        for r in records:
+            if isinstance(r, Message) and r.channel_id in ids:
+                yield r
+
+    def _decode(self, m: Message) -> Record:
+        ch = self._channels[m.channel_id]
+        try:
+            data = orjson.loads(m.data)
+        except orjson.JSONDecodeError as exc:
+            raise RecordError(f"{self.path}: a message on {ch.topic} at log time {m.log_time} ns is not "
+                              f"valid JSON ({exc})") from exc
+        return Record(ch.topic, m.log_time, m.publish_time, data)
+
+    def rows(self, kind: str, *, order: str = "log_time") -> Iterator[dict[str, Any]]:
+        """Per-vehicle dicts of one kind (telemetry, estimate, controller, setpoint,
+        autopilot_estimate), from /vehicle/<sysid>/<kind> and from column-form /swarm/<kind>
+        alike. Each dict has the per-vehicle schema's fields (t_ns, sysid, tick, ...)."""
+        swarm = S.swarm_topic(kind)
+        topics = [t for t in self.topics if t == swarm or (S.parse_vehicle_topic(t) or (0, ""))[1] == kind]
+        for r in self.messages(topics, order=order):
+            if r.topic != swarm:
+                yield r.data
+                continue
+            d = r.data
+            cols = {k: v for k, v in d.items() if isinstance(v, list)}
+            t_col = cols.pop("sample_t_ns", None)
+            names = list(cols)
+            for i in range(len(d["sysid"])):
+                row = {"t_ns": t_col[i] if t_col is not None else d["t_ns"], "tick": d.get("tick")}
+                for k in names:
+                    row[k] = cols[k][i]
+                yield row
+
+    def telemetry_in_arrival_order(self) -> list[dict[str, Any]]:
+        """Every telemetry sample in the order it arrived (by `seq`), for replay."""
+        return sorted(self.rows("telemetry", order="file"), key=lambda row: row["seq"])
+
+    def series(self, kind: str) -> dict[int, dict[str, Any]]:
+        """sysid -> {field: numpy array over that vehicle's rows (log-time order)}."""
+        import numpy as np
+
+        acc: dict[int, dict[str, list[Any]]] = {}
+        for row in self.rows(kind):
+            d = acc.setdefault(int(row["sysid"]), {})
+            for k, v in row.items():
+                d.setdefault(k, []).append(v)
+        out: dict[int, dict[str, Any]] = {}
+        for sysid, d in acc.items():
+            out[sysid] = {}
+            for k, v in d.items():
+                try:
+                    out[sysid][k] = np.array([np.nan if x is None else x for x in v], dtype=float) \
+                        if not any(isinstance(x, (list, str)) for x in v[:1]) else _stack(v)
+                except (ValueError, TypeError):
+                    out[sysid][k] = v
+        return dict(sorted(out.items()))
+
+    def raw_frames(self) -> Iterator[tuple[str, int, int, bytes]]:
+        """(direction, sysid, t_ns, frame bytes) of every recorded MAVLink frame, in log-time order."""
+        import base64
+
+        for r in self.messages([S.RAW_TOPIC]):
+            for fr in r.data["frames"]:
+                yield r.data["direction"], int(fr["sysid"]), int(fr["t_ns"]), base64.b64decode(fr["data"])
+
+    def topic(self, name: str) -> list[dict[str, Any]]:
+        """All decoded messages of one topic, in log-time order."""
+        return [r.data for r in self.messages([name])]
+
+    def schema_of(self, topic: str) -> tuple[str, str, bytes] | None:
+        """(schema name, encoding, data) of a topic's channel, or None without a schema."""
+        for ch in self._channels.values():
+            if ch.topic == topic:
+                s = self._schemas.get(ch.schema_id)
+                return None if s is None else (s.name, s.encoding, s.data)
+        return None
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> FlightRecordReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,526 @@
+"""FlightRecorder: write a swarm-mav flight record (MCAP, JSON channels) without blocking the loop.
+
+The control loop only copies its arrays and puts one item on a bounded queue; a writer thread
+turns items into JSON messages and MCAP chunks. When the queue is full the item is dropped, and
+the records it would have produced are counted (per kind). The count is returned by `close()`
+and written to `/events` at the end, so a slow disk never loses data silently.
+
+Chunks are zstd-compressed (lz4 or none on request), indexed, and also flushed every
+`flush_interval_s` of wall time, so a process killed with SIGKILL leaves every chunk written up to
+then readable (see `reader.open_record`).
+
+Typical use by the coordinator::
+
+    with FlightRecorder(out_dir / "run.mcap", mission_text, source="run") as rec:
+        rec.event("phase", "fly", t_ns=t0)
+        for each received position sample, in arrival order:
+            rec.telemetry(sysid, t_ns, time_boot_ms=..., position_vehicle=..., position_mission=..., tick=k)
+        each tick k:
+            rec.tick(t_ns, k, sysids, p_hat=..., v_hat=..., phi=..., theta=..., theta_dot=..., u=...,
+                     vd_hat=..., setpoint=SetpointBatch(...), position=p_measured)
+    stats = rec.stats
+"""
+
+from __future__ import annotations
+
+import base64
+import orjson
+import os
+import platform
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, IndexType, Writer
+
+from swarm_mav import __version__
+from swarm_mav.errors import RecordError
+from swarm_mav.record import schema as S
+
+__all__ = ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
+
+PROFILE = ""  # plain JSON channels: no ROS profile
+LIBRARY = f"swarm-mav/{__version__}"
+
+
+def software_versions() -> dict[str, str]:
+    """Versions stored in /mission: swarm-mav, pymavlink, numpy, mcap, python."""
+    out = {"swarm_mav": __version__, "numpy": np.__version__, "python": platform.python_version()}
+    for dist in ("pymavlink", "mcap", "pyulog", "filterpy"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "absent"
+    return out
+
+
+@dataclass(frozen=True)
+class SetpointBatch:
+    """The SET_POSITION_TARGET_LOCAL_NED fields sent to N vehicles in one tick (vehicle frame).
+
+    time_boot_ms : (N,) int or int      type_mask : (N,) int or int
+    coordinate_frame : (N,) int or int   position, velocity, acceleration : (N, 3) float
+    yaw : (N,) float or float            yaw_rate : (N,) float or float
+    Rows are in the order of the `sysids` given to `FlightRecorder.tick`.
+    """
+
+    time_boot_ms: Any
+    type_mask: Any
+    coordinate_frame: Any
+    position: Any
+    velocity: Any
+    acceleration: Any
+    yaw: Any = 0.0
+    yaw_rate: Any = 0.0
+
+
+@dataclass
+class RecordStats:
+    """What a recorder wrote and what it had to drop."""
+
+    path: str
+    messages: int = 0
+    dropped: int = 0
+    dropped_by_kind: dict[str, int] = field(default_factory=dict)
+    by_kind: dict[str, int] = field(default_factory=dict)
+    bytes: int = 0
+    log_start_ns: int | None = None
+    log_end_ns: int | None = None
+
+    def summary(self) -> str:
+        span = ""
+        if self.log_start_ns is not None and self.log_end_ns is not None:
+            span = f", {(self.log_end_ns - self.log_start_ns) / 1e9:.1f} s of log time"
+        drop = f", {self.dropped} records DROPPED ({dict(self.dropped_by_kind)})" if self.dropped else ", 0 dropped"
+        return f"{self.path}: {self.messages} messages, {self.bytes} bytes{span}{drop}"
+
+
+_STOP = object()
+_FLUSH = object()
+
+
+def _t(t_ns: Any) -> int:
+    t = int(t_ns)
+    if t < 0:
+        raise RecordError(f"record log time must be >= 0 ns, got {t}")
+    return t
+
+
+def _dumps(obj: Any) -> bytes:
+    """JSON bytes. orjson writes float64 as the shortest text that reads back to the same bits
+    (so replay can compare setpoints exactly), serialises numpy arrays natively, and writes NaN
+    and Inf as null (JSON has no NaN)."""
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
+    """Broadcast a scalar or (N,) value to an (N,) array copy."""
+    return np.array(np.broadcast_to(np.asarray(x, dtype=dtype), (n,)), copy=True)
+
+
+class FlightRecorder:
+    """Write a flight record. A context manager; `close()` returns `RecordStats`.
+
+    Parameters
+    ----------
+    path : output file (parent directories are created).
+    mission_text : the mission YAML verbatim; stored in /mission.
+    queue_size : bound of the item queue. One `tick()` or one single record is one item.
+    source : "simulate" | "run" | "replay" | "import": stored in /mission.
+    drop_when_full : True (live loops): a full queue drops and counts. False (offline import or
+        replay): the caller waits for the writer instead.
+    compression : "zstd" (default), "lz4" or "none".
+    chunk_size : uncompressed bytes per chunk before it is written.
+    flush_interval_s : a chunk is also closed and flushed at least this often (wall time), which
+        bounds what a SIGKILL can lose.
+    start_t_ns : log time of the /mission message.
+    extra : JSON-able dict stored with the mission (e.g. import damage, vehicle origins).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        mission_text: str,
+        *,
+        queue_size: int = 8192,
+        source: str = "run",
+        drop_when_full: bool = True,
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+        flush_interval_s: float = 1.0,
+        start_t_ns: int = 0,
+        extra: dict[str, Any] | None = None,
+        per_vehicle_max: int = 32,
+        poses_rate_hz: float = 10.0,
+    ) -> None:
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in comp:
+            raise RecordError(f"compression must be zstd, lz4 or none, got {compression!r}")
+        if queue_size < 1:
+            raise RecordError(f"queue_size must be >= 1, got {queue_size}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordError(f"cannot write the record {self.path}: {exc.strerror}") from exc
+        self._writer = Writer(
+            self._file,
+            chunk_size=chunk_size,
+            compression=comp[compression],
+            index_types=IndexType.ALL,
+            enable_data_crcs=True,
+        )
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schema_ids = {
+            name: self._writer.register_schema(name, SchemaEncoding.JSONSchema, S.schema_bytes(name))
+            for name in S.SCHEMAS
+        }
+        self._channels: dict[str, int] = {}
+        self._drop_when_full = drop_when_full
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        self._flush_interval_s = float(flush_interval_s)
+        self._drop_lock = threading.Lock()
+        self._dropped: Counter[str] = Counter()
+        self._written: Counter[str] = Counter()
+        self._telemetry_seq = 0
+        self._last_t_ns = _t(start_t_ns)
+        self._log_start: int | None = None
+        self._log_end: int | None = None
+        self._error: BaseException | None = None
+        self._per_vehicle_max = int(per_vehicle_max)
+        self._pose_period_ns = int(1e9 / poses_rate_hz) if poses_rate_hz > 0 else 0
+        self._next_pose_ns: int | None = None
+        self._closed = False
+        self.stats: RecordStats | None = None
+
+        mission = {
+            "t_ns": self._last_t_ns,
+            "mission_yaml": mission_text,
+            "source": source,
+            "versions": software_versions(),
+            "extra": extra or {},
+        }
+        self._write(S.MISSION_TOPIC, "mission", self._last_t_ns, _dumps(mission))
+        self._writer.flush()  # the mission survives even if we are killed before the first chunk
+        self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ producer side (cheap)
+    def _put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
+        if self._closed:
+            raise RecordError(f"the record {self.path} is closed")
+        if not self._drop_when_full:
+            self._queue.put(item)
+            return
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            with self._drop_lock:
+                self._dropped[kind] += n
+
+    def telemetry(self, sysid: int, t_ns: int, *, time_boot_ms: int, position_vehicle: Any,
+                  position_mission: Any, receive_ns: int | None = None, tick: int | None = None) -> None:
+        """One decoded position sample, called in arrival order (the order replay must feed)."""
+        self._put(("one", "telemetry", int(sysid), _t(t_ns),
+                   {"tick": None if tick is None else int(tick), "time_boot_ms": int(time_boot_ms),
+                    "position_vehicle": np.array(position_vehicle, dtype=float),
+                    "position_mission": np.array(position_mission, dtype=float),
+                    "receive_ns": None if receive_ns is None else int(receive_ns)}), "telemetry", 1)
+
+    def telemetry_batch(self, t_ns: Any, sysids: Any, *, time_boot_ms: Any, position_vehicle: Any,
+                        position_mission: Any, receive_ns: Any = None, tick: int | None = None) -> None:
+        """Several samples at once, rows in arrival order. t_ns: scalar or (M,) per sample."""
+        sys_a = np.array(sysids, dtype=np.int64).ravel()
+        m = sys_a.size
+        t_a = _col(t_ns, m, np.int64)
+        if m and t_a.min() < 0:
+            raise RecordError("record log time must be >= 0 ns")
+        rx = None if receive_ns is None else _col(receive_ns, m, np.int64)
+        self._put(("telemetry_batch", t_a, sys_a, _col(time_boot_ms, m, np.int64),
+                   np.array(position_vehicle, dtype=float).reshape(m, -1),
+                   np.array(position_mission, dtype=float).reshape(m, -1), rx, None if tick is None else int(tick)),
+                  "telemetry", m)
+
+    def estimate(self, sysid: int, t_ns: int, *, p_hat: Any, v_hat: Any, covariance: Any = None,
+                 tick: int | None = None) -> None:
+        self._put(("one", "estimate", int(sysid), _t(t_ns),
+                   {"tick": None if tick is None else int(tick), "p_hat": np.array(p_hat, dtype=float),
+                    "v_hat": np.array(v_hat, dtype=float),
+                    "covariance": None if covariance is None else np.array(covariance, dtype=float)}),
+                  "estimate", 1)
+
+    def controller(self, sysid: int, t_ns: int, *, phi: Any, theta: Any, theta_dot: Any, u: Any,
+                   vd_hat: Any = None, tick: int | None = None) -> None:
+        self._put(("one", "controller", int(sysid), _t(t_ns),
+                   {"tick": None if tick is None else int(tick), "phi": np.array(phi, dtype=float), "theta": np.array(theta, dtype=float),
+                    "theta_dot": np.array(theta_dot, dtype=float), "u": np.array(u, dtype=float),
+                    "vd_hat": None if vd_hat is None else np.array(vd_hat, dtype=float)}),
+                  "controller", 1)
+
+    def setpoint(self, sysid: int, t_ns: int, *, time_boot_ms: int, type_mask: int,
+                 coordinate_frame: int, position: Any, velocity: Any, acceleration: Any,
+                 yaw: float = 0.0, yaw_rate: float = 0.0, tick: int | None = None) -> None:
+        self._put(("one", "setpoint", int(sysid), _t(t_ns),
+                   {"tick": None if tick is None else int(tick), "time_boot_ms": int(time_boot_ms), "type_mask": int(type_mask),
+                    "coordinate_frame": int(coordinate_frame),
+                    "position": np.array(position, dtype=float), "velocity": np.array(velocity, dtype=float),
+                    "acceleration": np.array(acceleration, dtype=float), "yaw": float(yaw),
+                    "yaw_rate": float(yaw_rate)}),
+                  "setpoint", 1)
+
+    def autopilot_estimate(self, sysid: int, t_ns: int, *, source: str, velocity_ned: Any,
+                           time_boot_ms: int | None = None) -> None:
+        """The autopilot's own velocity (import only; for comparison, never for control)."""
+        fields: dict[str, Any] = {"source": source, "velocity_ned": np.array(velocity_ned, dtype=float)}
+        if time_boot_ms is not None:
+            fields["time_boot_ms"] = int(time_boot_ms)
+        self._put(("one", "autopilot_estimate", int(sysid), _t(t_ns), fields), "autopilot_estimate", 1)
+
+    def raw(self, direction: str, sysid: int, t_ns: int, data: bytes) -> None:
+        """One MAVLink frame; direction "in" (received) or "out" (sent)."""
+        if direction not in ("in", "out"):
+            raise RecordError(f"raw frame direction must be 'in' or 'out', got {direction!r}")
+        t = _t(t_ns)
+        self._put(("raw", direction, t, [(int(sysid), t, bytes(data))]), "raw", 1)
+
+    def raw_batch(self, direction: str, t_ns: int, sysids: Sequence[int], frames: Sequence[bytes],
+                  frame_t_ns: Sequence[int] | None = None) -> None:
+        """Many frames (a tick's worth) as one /mavlink/raw message; frames[i] is from/to sysids[i]."""
+        if direction not in ("in", "out"):
+            raise RecordError(f"raw frame direction must be 'in' or 'out', got {direction!r}")
+        t = _t(t_ns)
+        ts = [t] * len(frames) if frame_t_ns is None else [int(x) for x in frame_t_ns]
+        self._put(("raw", direction, t, [(int(s), ti, bytes(d)) for s, ti, d in zip(sysids, ts, frames)]),
+                  "raw", len(frames))
+
+    def event(self, kind: str, text: str, sysid: int | None = None, t_ns: int | None = None) -> None:
+        """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time."""
+        self._put(("event", str(kind), None if sysid is None else int(sysid),
+                   None if t_ns is None else _t(t_ns), str(text)), "event", 1)
+
+    def tick(self, t_ns: int, tick: int, sysids: Sequence[int] | np.ndarray, *,
+             p_hat: Any = None, v_hat: Any = None, covariance: Any = None,
+             phi: Any = None, theta: Any = None, theta_dot: Any = None, u: Any = None,
+             vd_hat: Any = None, setpoint: SetpointBatch | None = None, position: Any = None) -> None:
+        """Everything one control tick produced for N vehicles, as (N, dim) arrays.
+
+        Writes /vehicle/<sysid>/estimate when p_hat is given (covariance: (N, m, m), (N, m) or
+        None), /controller when phi is given (vd_hat optional), /setpoint when setpoint is given,
+        and /swarm/poses (at most poses_rate_hz) from `position` (measured, mission frame NED) or
+        else p_hat. One queue item: the control thread only copies the arrays. If it is dropped,
+        its N rows per kind are counted (the poses view is not).
+        """
+        sys_a = np.array(sysids, dtype=np.int64).ravel()
+        n = sys_a.size
+
+        def cp(a: Any) -> np.ndarray | None:
+            return None if a is None else np.array(a, dtype=float).reshape(n, -1)
+
+        sp = None
+        if n == 0:
+            return
+        if setpoint is not None:
+            sp = (_col(setpoint.time_boot_ms, n, np.int64), _col(setpoint.type_mask, n, np.int64),
+                  _col(setpoint.coordinate_frame, n, np.int64), cp(setpoint.position),
+                  cp(setpoint.velocity), cp(setpoint.acceleration), _col(setpoint.yaw, n, float),
+                  _col(setpoint.yaw_rate, n, float))
+        item = ("tick", _t(t_ns), int(tick), sys_a, cp(p_hat), cp(v_hat),
+                None if covariance is None else np.array(covariance, dtype=float).reshape(n, -1),
+                cp(phi), cp(theta), cp(theta_dot), cp(u), cp(vd_hat), sp, cp(position))
+        count = n * ((p_hat is not None) + (phi is not None) + (setpoint is not None))
+        self._put(item, "tick", count)
+
+    def flush(self) -> None:
+        """Ask the writer thread to close the current chunk soon (non-blocking)."""
+        self._put((_FLUSH,), "flush", 0)
+
+    @property
+    def dropped(self) -> int:
+        with self._drop_lock:
+            return sum(self._dropped.values())
+
+    # ------------------------------------------------------------------ writer thread
+    def _channel(self, topic: str, kind: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            schema_id = self._schema_ids[S.SCHEMA_NAME_BY_KIND[kind]]
+            cid = self._writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+            self._channels[topic] = cid
+        return cid
+
+    def _write(self, topic: str, kind: str, t_ns: int, data: bytes) -> None:
+        cid = self._channel(topic, kind)
+        self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns,
+                                 sequence=self._written[kind] & 0xFFFFFFFF)
+        self._written[kind] += 1
+        if self._log_start is None or t_ns < self._log_start:
+            self._log_start = t_ns
+        if self._log_end is None or t_ns > self._log_end:
+            self._log_end = t_ns
+        if t_ns > self._last_t_ns:
+            self._last_t_ns = t_ns
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self._flush_interval_s
+        while True:
+            timeout = max(0.0, next_flush - time.monotonic())
+            try:
+                item = self._queue.get(timeout=timeout)
+            except queue.Empty:
+                item = (_FLUSH,)
+            if item is _STOP:
+                return
+            try:
+                if self._error is None:
+                    if item[0] is _FLUSH:
+                        self._writer.flush()
+                    else:
+                        self._handle(item)
+                    if time.monotonic() >= next_flush:
+                        self._writer.flush()
+                        next_flush = time.monotonic() + self._flush_interval_s
+            except BaseException as exc:  # keep draining so the producer never blocks; report at close
+                self._error = exc
+
+    def _rows(self, kind: str, t_ns: int, tick: int | None, sysids: np.ndarray,
+              cols: dict[str, Any], sample_t_ns: np.ndarray | None = None) -> None:
+        """Write N rows of one kind: per-vehicle messages, or one column-form /swarm message."""
+        n = sysids.size
+        if n > self._per_vehicle_max:
+            msg: dict[str, Any] = {"t_ns": t_ns, "tick": tick, "sysid": sysids}
+            if sample_t_ns is not None:
+                msg["sample_t_ns"] = sample_t_ns
+            msg.update(cols)
+            self._write(S.swarm_topic(kind), f"swarm_{kind}", t_ns, _dumps(msg))
+            return
+        sys_l = sysids.tolist()
+        t_l = sample_t_ns.tolist() if sample_t_ns is not None else [t_ns] * n
+        lists = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cols.items()}
+        for i in range(n):
+            row: dict[str, Any] = {"t_ns": t_l[i], "sysid": sys_l[i], "tick": tick}
+            for k, v in lists.items():
+                row[k] = v[i]
+            self._write(S.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        op = item[0]
+        if op == "tick":
+            self._write_tick(*item[1:])
+        elif op == "telemetry_batch":
+            _, t_a, sys_a, tb_a, pv, pm, rx, tick = item
+            m = sys_a.size
+            seq = np.arange(self._telemetry_seq, self._telemetry_seq + m, dtype=np.int64)
+            self._telemetry_seq += m
+            cols = {"time_boot_ms": tb_a, "position_vehicle": pv, "position_mission": pm,
+                    "receive_ns": rx if rx is not None else [None] * m, "seq": seq}
+            t_msg = int(t_a.max()) if m else self._last_t_ns
+            self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
+        elif op == "one":
+            _, kind, sysid, t_ns, fields = item
+            msg: dict[str, Any] = {"t_ns": t_ns, "sysid": sysid}
+            msg.update(fields)
+            if kind == "telemetry":
+                msg["seq"] = self._telemetry_seq
+                self._telemetry_seq += 1
+            self._write(S.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
+        elif op == "raw":
+            _, direction, t_ns, frames = item
+            self._write(S.RAW_TOPIC, "raw", t_ns, _dumps({
+                "t_ns": t_ns, "direction": direction,
+                "frames": [{"sysid": s, "t_ns": t, "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
+        elif op == "event":
+            _, kind, sysid, t_ns, text = item
+            t = self._last_t_ns if t_ns is None else t_ns
+            self._write(S.EVENTS_TOPIC, "event", t,
+                        _dumps({"t_ns": t, "kind": kind, "sysid": sysid, "text": text}))
+
+    def _write_tick(self, t_ns: int, tick: int, sys_a: np.ndarray, p_hat: Any, v_hat: Any, cov: Any,
+                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any) -> None:
+        n = sys_a.size
+        nulls = [None] * n
+        if p_hat is not None:
+            self._rows("estimate", t_ns, tick, sys_a, {
+                "p_hat": p_hat, "v_hat": v_hat if v_hat is not None else nulls,
+                "covariance": cov if cov is not None else nulls})
+        if phi is not None:
+            self._rows("controller", t_ns, tick, sys_a, {
+                "phi": phi, "theta": theta, "theta_dot": theta_dot, "u": u,
+                "vd_hat": vd_hat if vd_hat is not None else nulls})
+        if sp is not None:
+            tb, tm, cf, pos, vel, acc, yaw, yr = sp
+            self._rows("setpoint", t_ns, tick, sys_a, {
+                "time_boot_ms": tb, "type_mask": tm, "coordinate_frame": cf, "position": pos,
+                "velocity": vel, "acceleration": acc, "yaw": yaw, "yaw_rate": yr})
+        pts = position if position is not None else p_hat
+        if pts is not None and (self._next_pose_ns is None or t_ns >= self._next_pose_ns):
+            self._write(S.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
+            self._next_pose_ns = t_ns + self._pose_period_ns
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> RecordStats:
+        """Drain the queue, write the drop count to /events, finish the summary and footer."""
+        if self.stats is not None:
+            return self.stats
+        self._closed = True
+        self._queue.put(_STOP)  # blocking: close is not on the control path
+        self._thread.join()
+        try:
+            dropped = dict(self._dropped)
+            total = sum(dropped.values())
+            if self._error is None:
+                text = (f"recorder dropped {total} records (queue full): {dropped}" if total
+                        else "recorder dropped 0 records")
+                self._write(S.EVENTS_TOPIC, "event", self._last_t_ns,
+                            _dumps({"t_ns": self._last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
+            self._writer.finish()
+        except BaseException as exc:
+            self._error = self._error or exc
+        finally:
+            self._file.close()
+        if self._error is not None:
+            raise RecordError(f"writing the record {self.path} failed: {self._error}") from self._error
+        self.stats = RecordStats(
+            path=str(self.path),
+            messages=sum(self._written.values()),
+            dropped=total,
+            dropped_by_kind=dropped,
+            by_kind=dict(self._written),
+            bytes=self.path.stat().st_size,
+            log_start_ns=self._log_start,
+            log_end_ns=self._log_end,
+        )
+        return self.stats
+
+    def __enter__(self) -> FlightRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def poses_json(t_ns: int, positions_ned: Any) -> bytes:
+    """foxglove.PosesInFrame JSON for N positions in the mission frame (NED), shown as ENU."""
+    p = np.asarray(positions_ned, dtype=float)
+    p = p.reshape(p.shape[0], -1) if p.ndim > 1 else p.reshape(1, -1)
+    n, dim = p.shape
+    enu = np.zeros((n, 3))
+    enu[:, 0] = p[:, 1]  # east
+    enu[:, 1] = p[:, 0]  # north
+    if dim >= 3:
+        enu[:, 2] = -p[:, 2]  # up
+    enu = np.where(np.isfinite(enu), enu, 0.0)  # the schema's numbers may not be null
+    ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return _dumps({
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "frame_id": S.POSES_FRAME_ID,
+        "poses": [{"position": {"x": x, "y": y, "z": z}, "orientation": ident} for x, y, z in enu.tolist()],
+    })
