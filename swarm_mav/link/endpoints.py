@@ -67,17 +67,21 @@ class Endpoint:
         """TCP and serial carry a byte stream that must be split into frames."""
         return self.kind in ("tcp", "tcpin", "serial")
 
+    @property
+    def _host(self) -> str:
+        return f"[{self.host}]" if ":" in self.host else self.host
+
     def to_mavutil(self) -> str:
         if self.kind == "serial":
             return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
+        return f"{self.kind}:{self._host}:{self.port}"
 
     def to_mavsdk(self) -> str:
         """The MAVSDK 4.x connection URL (``tcpout://`` is its TCP client form)."""
         if self.kind == "serial":
             return f"serial://{self.device}:{self.baud}"
         scheme = {"udpin": "udpin", "udpout": "udpout", "tcp": "tcpout", "tcpin": "tcpin"}[self.kind]
-        return f"{scheme}://{self.host}:{self.port}"
+        return f"{scheme}://{self._host}:{self.port}"
 
 
 def _bad(s: str, why: str) -> LinkError:
