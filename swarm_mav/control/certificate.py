@@ -1,0 +1,266 @@
+"""Stability certificate (SPEC §6): A_xi / A_eta / A_sigma, Hurwitz, decay rate, settling.
+
+Error coordinates ``sigma = [phi; q; v~; x~; vbar_d]`` (vehicle-major, axis-minor ordering, so
+``M ⊗ I_n`` is ``np.kron(M, I_n)``)::
+
+    A_sigma = [ -K⊗I   c(L Q'⊗I)   0      0     0
+                 0     -c(L_r⊗I)   Q⊗I    0     Q⊗I
+                 0      0         -Γ⊗I    E     0
+                 0      0          0      A_o   0
+                 0      0          0      0    -mu(F⊗I) ]
+
+The x~ block is present when velocity is estimated (laws 19, 28; A_eta), the vbar_d block under
+partial information (law 28; A_sigma); neither gives A_xi (law 8). The matrix is block upper
+triangular, so its spectrum is the union of the diagonal blocks' spectra; `certify` uses that
+(cheap for N = 1000) and `build_a_sigma` builds the full matrix (tests check the two agree).
+
+Predicted settling: the error is dominated by the slowest mode, ``e(t) ~ e0 exp(alpha t)`` with
+alpha the decay rate and e0 the initial formation error max_ij ||p_ij - delta_ij(0)||, so the
+estimate is ``t_tol = ln(e0 / tol) / |alpha|``. It is an estimate, not a bound: transient growth
+(non-normal modes, repeated eigenvalues) and forcing by delta(t) or v_d(t) can lengthen it.
+For the paper's §6.1 run it predicts 6.54 s / 8.84 s against 6.81 s / 8.94 s simulated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm_mav.control.graph import Graph
+from swarm_mav.errors import GraphError, StabilityError
+
+__all__ = ["q_matrix", "build_a_sigma", "Mode", "Certificate", "certify"]
+
+HURWITZ_MARGIN = 1e-9  # real parts above -margin count as not Hurwitz
+
+
+def q_matrix(n_vehicles: int) -> np.ndarray:
+    """Q : (N-1, N), first column -1/sqrt(N), others I - theta 11', theta = (N - sqrt N)/(N(N-1)).
+
+    Q 1 = 0, Q Q' = I, Q'Q = I - 11'/N.
+    """
+    N = int(n_vehicles)
+    if N < 2:
+        raise GraphError(f"the certificate needs at least 2 vehicles, got {N}")
+    theta = (N - math.sqrt(N)) / (N * (N - 1))
+    Q = np.empty((N - 1, N))
+    Q[:, 0] = -1.0 / math.sqrt(N)
+    Q[:, 1:] = np.eye(N - 1) - theta
+    return Q
+
+
+def _observer_block(xi1: float, xi2: float, n: int) -> np.ndarray:
+    I = np.eye(n)
+    return np.block([[-xi1 * I, I], [-xi2 * I, np.zeros((n, n))]])  # A - Xi C
+
+
+def build_a_sigma(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *, dimension: int = 2,
+                  xi1: np.ndarray | None = None, xi2: np.ndarray | None = None,
+                  pins: np.ndarray | None = None, mu: float | None = None) -> np.ndarray:
+    """The full closed-loop matrix. Without xi it is A_xi (or A_xi plus the vbar_d block); without
+    pins it omits the vbar_d block (A_eta). Size (N + (N-1) + N + [2N] + [N]) n."""
+    N, n = graph.n_vehicles, int(dimension)
+    I = np.eye(n)
+    kron = lambda M: np.kron(M, I)  # noqa: E731
+    L = graph.laplacian
+    Q = q_matrix(N)
+    K = np.diag(np.broadcast_to(k, (N,)).astype(float))
+    G = np.diag(np.broadcast_to(gamma, (N,)).astype(float))
+    observer = xi1 is not None
+    partial = pins is not None
+    sizes = [N * n, (N - 1) * n, N * n] + ([2 * N * n] if observer else []) + ([N * n] if partial else [])
+    offs = np.concatenate([[0], np.cumsum(sizes)])
+    A = np.zeros((offs[-1], offs[-1]))
+
+    def put(r: int, col: int, M: np.ndarray) -> None:
+        A[offs[r]:offs[r + 1], offs[col]:offs[col + 1]] = M
+
+    put(0, 0, -kron(K))
+    put(0, 1, c * kron(L @ Q.T))
+    put(1, 1, -c * kron(Q @ L @ Q.T))
+    put(1, 2, kron(Q))
+    put(2, 2, -kron(G))
+    if observer:
+        x1 = np.broadcast_to(xi1, (N,))
+        x2 = np.broadcast_to(xi2, (N,))  # type: ignore[arg-type]
+        E = np.zeros((N * n, 2 * N * n))
+        Ao = np.zeros((2 * N * n, 2 * N * n))
+        for i in range(N):  # building a matrix, not the hot path
+            E[i * n:(i + 1) * n, 2 * i * n + n:2 * (i + 1) * n] = G[i, i] * I  # E_i = [0, gamma_i I]
+            Ao[2 * i * n:2 * (i + 1) * n, 2 * i * n:2 * (i + 1) * n] = _observer_block(x1[i], x2[i], n)
+        put(2, 3, E)
+        put(3, 3, Ao)
+    if partial:
+        r = 4 if observer else 3
+        F = L + np.diag(np.asarray(pins, dtype=float))
+        put(1, r, kron(Q))
+        put(r, r, -float(mu) * kron(F))  # type: ignore[arg-type]
+    return A
+
+
+@dataclass(frozen=True)
+class Mode:
+    eigenvalue: complex
+    block: str  # which diagonal block it comes from
+
+    def __str__(self) -> str:
+        z = self.eigenvalue
+        if abs(z.imag) < 1e-12:
+            return f"{z.real:.4g} ({self.block})"
+        return f"{z.real:.4g} ± {abs(z.imag):.4g}i ({self.block})"
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """The outcome of `certify`. decay_rate is the largest real part (s^-1; < 0 when Hurwitz)."""
+
+    law: str  # "8", "19" or "28"
+    matrix: str  # "A_xi", "A_eta" or "A_sigma"
+    n_vehicles: int
+    connected: bool
+    strongly_connected: bool
+    connectivity_ok: bool
+    hurwitz: bool
+    decay_rate: float
+    slowest_modes: tuple[Mode, ...]
+    initial_error_m: float | None
+    settling_time_s: dict[str, float | None]  # tolerance (str, metres) -> predicted time (s)
+    duration_s: float | None
+    problems: tuple[str, ...] = field(default=())
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def ok(self) -> bool:
+        return self.connectivity_ok and self.hurwitz
+
+    def raise_for_problems(self) -> None:
+        """GraphError if the graph fails the proposition's requirement, StabilityError if not Hurwitz."""
+        if not self.connectivity_ok:
+            raise GraphError("; ".join(p for p in self.problems if p.startswith("graph")))
+        if not self.hurwitz:
+            raise StabilityError("; ".join(p for p in self.problems if not p.startswith("graph")))
+
+    def lines(self) -> list[str]:
+        yes = lambda b: "yes" if b else "NO"  # noqa: E731
+        out = [
+            f"law ({self.law}), certificate {self.matrix}, N = {self.n_vehicles}",
+            f"graph connected (simple zero eigenvalue of L): {yes(self.connected)}; "
+            f"strongly connected: {yes(self.strongly_connected)}",
+            f"Hurwitz: {yes(self.hurwitz)}; decay rate (largest real part): {self.decay_rate:.4g} 1/s",
+            "slowest modes: " + ", ".join(str(m) for m in self.slowest_modes),
+        ]
+        if self.initial_error_m is not None:
+            parts = [f"{tol} m: " + (f"{t:.2f} s" if t is not None else "never")
+                     for tol, t in self.settling_time_s.items()]
+            dur = f" (duration {self.duration_s:g} s)" if self.duration_s is not None else ""
+            out.append(f"predicted settling from {self.initial_error_m:.3g} m: " + ", ".join(parts) + dur)
+        out += [f"problem: {p}" for p in self.problems]
+        out += [f"warning: {w}" for w in self.warnings]
+        return out
+
+
+def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray | None,
+              xi2: np.ndarray | None, pins: np.ndarray | None, mu: float | None
+              ) -> list[tuple[np.ndarray, str]]:
+    """Eigenvalues of each diagonal block of A_sigma (each once; the n copies are identical)."""
+    N = graph.n_vehicles
+    Q = q_matrix(N)
+    blocks = [(-np.asarray(k, float).astype(complex), "phi: -k_i"),
+              (np.linalg.eigvals(-c * (Q @ graph.laplacian @ Q.T)).astype(complex), "graph: -c L_r"),
+              (-np.asarray(gamma, float).astype(complex), "velocity loop: -gamma_i")]
+    if xi1 is not None and xi2 is not None:
+        x1, x2 = np.asarray(xi1, float), np.asarray(xi2, float)
+        disc = np.sqrt((x1 * x1 / 4.0 - x2).astype(complex))
+        blocks.append((np.concatenate([-x1 / 2 + disc, -x1 / 2 - disc]), "observer: A - Xi C"))
+    if pins is not None and mu is not None:
+        F = graph.laplacian + np.diag(np.asarray(pins, dtype=float))
+        blocks.append((np.linalg.eigvals(-mu * F).astype(complex), "reference observer: -mu (L + D)"))
+    return blocks
+
+
+def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
+            xi1: np.ndarray | None = None, xi2: np.ndarray | None = None,
+            pins: np.ndarray | None = None, mu: float | None = None,
+            initial_error_m: float | None = None, duration_s: float | None = None,
+            tolerances_m: tuple[float, ...] = (0.01, 0.001), n_modes: int = 4) -> Certificate:
+    """Certify a graph + gains (+ observer gains xi, + pins and mu for partial information).
+
+    Never raises for an unstable or badly connected configuration: it reports it (``ok``,
+    ``problems``); call `Certificate.raise_for_problems` to turn that into GraphError/StabilityError.
+    """
+    N = graph.n_vehicles
+    k = np.broadcast_to(np.asarray(k, float), (N,))
+    gamma = np.broadcast_to(np.asarray(gamma, float), (N,))
+    if xi1 is not None:
+        xi1 = np.broadcast_to(np.asarray(xi1, float), (N,))
+        xi2 = np.broadcast_to(np.asarray(xi2, float), (N,))
+    partial = pins is not None
+    law = "28" if partial else ("19" if xi1 is not None else "8")
+    matrix = "A_sigma" if partial else ("A_eta" if xi1 is not None else "A_xi")
+    problems: list[str] = []
+    warnings: list[str] = []
+    connected, strong = graph.is_connected, graph.is_strongly_connected
+    if partial:
+        pins = np.asarray(pins, dtype=bool)
+        connectivity_ok = strong and bool(pins.any())
+        if not strong:
+            problems.append("graph: partial information (law 28) needs a strongly connected graph "
+                            "(every vehicle's information must reach every other)")
+        if not pins.any():
+            problems.append("graph: partial information needs at least one pinned vehicle")
+    else:
+        connectivity_ok = connected
+        if not connected:
+            problems.append("graph: not connected: L has a repeated zero eigenvalue (no vehicle's "
+                            "information reaches all others)")
+    for name, g in (("k", k), ("gamma", gamma)):
+        if np.any(g <= 0):
+            problems.append(f"gain {name} must be > 0 for every vehicle, got {g.tolist()}")
+    if not c > 0:
+        problems.append(f"coupling c must be > 0, got {c}")
+    if partial and not (mu is not None and mu > 0):
+        problems.append(f"mu must be > 0, got {mu}")
+
+    blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    modes = [Mode(complex(z), name) for zs, name in blocks for z in zs]
+    modes.sort(key=lambda m: (-m.eigenvalue.real, -abs(m.eigenvalue.imag)))
+    decay = max(m.eigenvalue.real for m in modes)
+    hurwitz = decay < -HURWITZ_MARGIN
+    for zs, name in blocks:
+        if np.max(zs.real) >= -HURWITZ_MARGIN:
+            if name.startswith("observer"):
+                problems.append("observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0)")
+            elif name.startswith("graph"):
+                if connectivity_ok:  # already reported as a graph problem otherwise
+                    problems.append("graph block -c L_r is not Hurwitz")
+            elif not name.startswith(("phi", "velocity")):
+                problems.append(f"{name} is not Hurwitz (largest real part {np.max(zs.real):.3g})")
+    # distinct slowest modes, conjugate pairs shown once
+    slowest: list[Mode] = []
+    for m in modes:
+        if m.eigenvalue.imag < -1e-12:
+            continue
+        if any(abs(m.eigenvalue - s.eigenvalue) < 1e-9 and m.block == s.block for s in slowest):
+            continue
+        slowest.append(m)
+        if len(slowest) == n_modes:
+            break
+    settling: dict[str, float | None] = {}
+    if initial_error_m is not None:
+        for tol in tolerances_m:
+            if not hurwitz:
+                settling[f"{tol:g}"] = None
+            elif initial_error_m <= tol:
+                settling[f"{tol:g}"] = 0.0
+            else:
+                settling[f"{tol:g}"] = math.log(initial_error_m / tol) / -decay
+        if duration_s is not None:
+            for tol, t in settling.items():
+                if t is not None and t > duration_s:
+                    warnings.append(f"predicted settling to {tol} m ({t:.1f} s) exceeds the mission "
+                                    f"duration ({duration_s:g} s)")
+    return Certificate(law, matrix, N, connected, strong, connectivity_ok, hurwitz, float(decay),
+                       tuple(slowest), initial_error_m, settling, duration_s, tuple(problems),
+                       tuple(warnings))

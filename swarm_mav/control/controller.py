@@ -1,0 +1,223 @@
+"""The hierarchical controller (SPEC §3, §4, §5), vectorised over vehicles.
+
+One function serves all three laws:
+- (8)  full state: pass the true velocity as ``v_hat``;
+- (19) estimated velocity: pass the observer's v_hat;
+- (28) partial information: a `ControlLaw` with ``pins`` set uses the distributed reference
+  observer (24) in place of v_d.
+
+Per vehicle i, with neighbours j (a_ij = 1)::
+
+    phi_dot_i   = -k_i phi_i + c sum_j a_ij (p_ij - delta_ij - phi_ij)          (8b)
+    theta_i     = vd_i + delta_dot_i - k_i phi_i                               (8a)
+    theta_dot_i = vd_dot_i + delta_ddot_i - k_i phi_dot_i
+    u_i         = theta_dot_i - gamma_i (v_hat_i - theta_i)                    (8c)/(19c)
+
+where vd_i, vd_dot_i are v_d(t), v_d_dot(t) (full information) or vd_hat_i and the right-hand side
+of (24) (partial information). The coupling sums are ``L @ (p - delta - phi)`` and
+``L @ vd_hat``: relative positions and neighbours' phi_j, vd_hat_j only, never a neighbour's velocity.
+
+Discrete tick (the coordinator and replay at the control rate)::
+
+    out   = control_outputs(state, t, p, v_hat, law)     # pure, (N, n) arrays
+    state = advance(state, out, dt, law)                 # pure
+
+`advance` integrates phi and vd_hat over dt with **exponential Euler on the diagonal split**: each
+vehicle's own decay (rate k_i + c deg_i for phi, mu (deg_i + d_i) for vd_hat) is integrated exactly
+and the neighbour / measurement terms are held over the step, i.e.
+``x+ = x + (1 - exp(-alpha dt)) / alpha * x_dot``. It is first-order accurate like the zero-order
+hold of u itself, needs no dense matrix exponential (O(edges) per tick, distributable), and unlike
+forward Euler its self-term is stable for any gain and rate.
+Everything is elementwise numpy plus one CSR product, so the tick is bit-for-bit reproducible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from swarm_mav.control.formation import Formation
+from swarm_mav.control.graph import Graph
+from swarm_mav.control.reference import Reference
+from swarm_mav.errors import GraphError, StabilityError
+
+__all__ = ["ControlLaw", "ControllerState", "Outputs", "control_outputs", "advance"]
+
+
+@dataclass(frozen=True, eq=False)
+class ControlLaw:
+    """Everything the controller needs that does not change during flight.
+
+    graph : communication graph (N vehicles); k, gamma : (N,) gains > 0; c > 0 scalar;
+    formation : delta(t) provider (N, n); reference : v_d(t) provider (n,);
+    pins : (N,) bool of vehicles that know v_d, or None for full information (law 19);
+    mu : gain of the distributed reference observer (24), required with pins.
+    """
+
+    graph: Graph
+    k: np.ndarray
+    gamma: np.ndarray
+    c: float
+    formation: Formation
+    reference: Reference
+    pins: np.ndarray | None = None
+    mu: float | None = None
+
+    def __post_init__(self) -> None:
+        N = self.graph.n_vehicles
+        k = np.broadcast_to(np.asarray(self.k, dtype=float), (N,)).copy()
+        gamma = np.broadcast_to(np.asarray(self.gamma, dtype=float), (N,)).copy()
+        if np.any(k <= 0) or not np.all(np.isfinite(k)):
+            raise StabilityError(f"controller gains k must be > 0, got {k.tolist()}")
+        if np.any(gamma <= 0) or not np.all(np.isfinite(gamma)):
+            raise StabilityError(f"controller gains gamma must be > 0, got {gamma.tolist()}")
+        if not (np.isfinite(self.c) and self.c > 0):
+            raise StabilityError(f"coupling c must be > 0, got {self.c}")
+        if self.formation.n_vehicles != N:
+            raise GraphError(f"formation has {self.formation.n_vehicles} vehicles, graph has {N}")
+        if self.formation.dimension != self.reference.dimension:
+            raise ValueError(f"formation is {self.formation.dimension}D, reference {self.reference.dimension}D")
+        if self.pins is not None:
+            pins = np.asarray(self.pins, dtype=bool)
+            if pins.shape != (N,):
+                raise GraphError(f"pins must be ({N},), got shape {pins.shape}")
+            if not pins.any():
+                raise GraphError("partial information needs at least one pinned vehicle (d_i = 1)")
+            if self.mu is None or not self.mu > 0:
+                raise StabilityError(f"partial information needs mu > 0, got {self.mu}")
+            pins.setflags(write=False)
+            object.__setattr__(self, "pins", pins)
+        k.setflags(write=False)
+        gamma.setflags(write=False)
+        object.__setattr__(self, "k", k)
+        object.__setattr__(self, "gamma", gamma)
+
+    @property
+    def n_vehicles(self) -> int:
+        return self.graph.n_vehicles
+
+    @property
+    def dimension(self) -> int:
+        return self.formation.dimension
+
+    @property
+    def full_information(self) -> bool:
+        return self.pins is None
+
+    @cached_property
+    def _lap(self):  # CSR Laplacian
+        return self.graph.laplacian_csr
+
+    @cached_property
+    def phi_decay(self) -> np.ndarray:
+        """(N,) self-decay rate of phi_i: k_i + c deg_i."""
+        return self.k + self.c * self.graph.in_degree
+
+    @cached_property
+    def vd_hat_decay(self) -> np.ndarray:
+        """(N,) self-decay rate of vd_hat_i: mu (deg_i + d_i) (zero under full information)."""
+        if self.pins is None:
+            return np.zeros(self.n_vehicles)
+        return float(self.mu) * (self.graph.in_degree + self.pins)  # type: ignore[arg-type]
+
+    def without(self, vehicles: list[int] | np.ndarray) -> ControlLaw:
+        """The law for the remaining vehicles (0-based indices to drop). Re-certify it before use."""
+        graph = self.graph.without(vehicles)
+        drop = set(int(v) for v in vehicles)
+        keep = np.array([i for i in range(self.n_vehicles) if i not in drop], dtype=int)
+        pins = None if self.pins is None else self.pins[keep]
+        if pins is not None and not pins.any():
+            raise GraphError("no pinned vehicle (knowing v_d) remains")
+        return ControlLaw(graph, self.k[keep], self.gamma[keep], self.c, self.formation.select(keep),
+                          self.reference, pins, self.mu)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerState:
+    """phi : (N, n) auxiliary states (8b); vd_hat : (N, n) reference estimates (24), unused
+    (left at zero) under full information."""
+
+    phi: np.ndarray
+    vd_hat: np.ndarray
+
+    @classmethod
+    def zeros(cls, n_vehicles: int, dimension: int) -> ControllerState:
+        """phi(0) = 0 and vd_hat(0) = 0, as in the paper."""
+        return cls(np.zeros((n_vehicles, dimension)), np.zeros((n_vehicles, dimension)))
+
+    def select(self, keep: np.ndarray) -> ControllerState:
+        k = np.asarray(keep)
+        return ControllerState(self.phi[k], self.vd_hat[k])
+
+
+@dataclass(frozen=True, eq=False)
+class Outputs:
+    """One evaluation of the law, all (N, n).
+
+    u : commanded acceleration (8c)/(19c); theta : virtual velocity (8a); theta_dot : its
+    derivative (the acceleration feed-forward in velocity mode); phi_dot : (8b);
+    vd_hat_dot : (24) (zeros under full information); vd : the v_d each vehicle used.
+    """
+
+    u: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    phi_dot: np.ndarray
+    vd_hat_dot: np.ndarray
+    vd: np.ndarray
+
+    @property
+    def virtual_velocity(self) -> np.ndarray:
+        return self.theta
+
+
+def control_outputs(state: ControllerState, t: float, p: np.ndarray, v_hat: np.ndarray,
+                    law: ControlLaw) -> Outputs:
+    """Evaluate the hierarchical law at time t (s).
+
+    p : (N, n) positions (mission frame); v_hat : (N, n) own velocity estimate (or the true
+    velocity for law (8)). `law` may also be any object with a ``.law`` attribute (a Scenario).
+    """
+    law = getattr(law, "law", law)
+    L = law._lap
+    k = law.k[:, None]
+    N, n = p.shape
+    v_d = law.reference.v_d(t)
+    if law.pins is None:
+        vd = np.broadcast_to(v_d, (N, n))
+        vd_dot = np.broadcast_to(law.reference.v_d_dot(t), (N, n))
+        vd_hat_dot = np.zeros((N, n))
+    else:
+        vd = state.vd_hat
+        d = law.pins[:, None]
+        # (24): neighbours' vd_hat_j via L, v_d only where pinned
+        vd_hat_dot = -float(law.mu) * (L @ vd + np.where(d, vd - v_d, 0.0))  # type: ignore[arg-type]
+        vd_dot = vd_hat_dot
+    phi = state.phi
+    phi_dot = -k * phi + law.c * (L @ (p - law.formation.delta(t) - phi))  # (8b)
+    theta = vd + law.formation.delta_dot(t) - k * phi  # (8a)
+    theta_dot = vd_dot + law.formation.delta_ddot(t) - k * phi_dot
+    u = theta_dot - law.gamma[:, None] * (v_hat - theta)  # (8c) / (19c)
+    return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd))
+
+
+def _phi1_weight(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
+    """(1 - exp(-rate dt)) / rate, -> dt as rate -> 0."""
+    x = rate * dt
+    safe = np.where(x > 1e-12, x, 1.0)
+    return np.where(x > 1e-12, -np.expm1(-safe) / safe, 1.0) * dt
+
+
+def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray,
+            law: ControlLaw) -> ControllerState:
+    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by exponential Euler (module docstring)."""
+    law = getattr(law, "law", law)
+    dt_a = np.asarray(dt, dtype=float)
+    w_phi = _phi1_weight(law.phi_decay, dt_a)[:, None]
+    phi = state.phi + w_phi * outputs.phi_dot
+    if law.pins is None:
+        return ControllerState(phi, state.vd_hat)
+    w_vd = _phi1_weight(law.vd_hat_decay, dt_a)[:, None]
+    return ControllerState(phi, state.vd_hat + w_vd * outputs.vd_hat_dot)

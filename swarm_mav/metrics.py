@@ -1,0 +1,99 @@
+"""metrics.json from recorded arrays, shared by `simulate`, `run` and `report`.
+
+All inputs are arrays sampled at times t : (T,) (s, increasing; `simulate` uses 0.1 s):
+p, v, v_hat, delta, delta_dot, vd_hat : (T, N, n); v_d : (T, n). Pure numpy; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.spatial.distance import pdist
+
+__all__ = ["formation_error", "settling_time", "fitted_decay_rate", "compute_metrics"]
+
+
+def formation_error(p: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """(T,) max_ij ||p_ij - delta_ij||: the diameter of the points p_i - delta_i at each sample."""
+    e = p - delta
+    if e.shape[1] < 2:
+        return np.zeros(e.shape[0])
+    return np.array([pdist(e_t).max() for e_t in e])
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
+    """First time after which err stays below tol, interpolated log-linearly between the samples
+    around the last crossing. None if err is above tol at the last sample; t[0] if never above."""
+    above = np.flatnonzero(err >= tol)
+    if above.size == 0:
+        return float(t[0])
+    k = int(above[-1])
+    if k == err.size - 1:
+        return None
+    e0, e1 = float(err[k]), float(err[k + 1])
+    if e0 > 0 and e1 > 0 and e0 != e1:
+        frac = math.log(e0 / tol) / math.log(e0 / e1)
+    else:
+        frac = 1.0
+    return float(t[k] + min(max(frac, 0.0), 1.0) * (t[k + 1] - t[k]))
+
+
+def fitted_decay_rate(t: np.ndarray, err: np.ndarray, floor: float = 1e-9) -> float | None:
+    """Least-squares slope of -ln(err) over the tail: from where err first falls below 1% of its
+    initial value until it reaches the numerical floor. Positive means decaying (e^{-rate t})."""
+    if err.size < 3 or not err[0] > 0:
+        return None
+    start = np.flatnonzero(err < 0.01 * err[0])
+    if start.size == 0:
+        return None
+    sel = np.arange(int(start[0]), err.size)
+    sel = sel[err[sel] > floor]
+    if sel.size < 3 or t[sel[-1]] - t[sel[0]] <= 0:
+        return None
+    slope = np.polyfit(t[sel], np.log(err[sel]), 1)[0]
+    return float(-slope)
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(x, axis=-1)
+
+
+def compute_metrics(t: np.ndarray, p: np.ndarray, v: np.ndarray, v_hat: np.ndarray,
+                    delta: np.ndarray, delta_dot: np.ndarray, v_d: np.ndarray,
+                    vd_hat: np.ndarray | None = None, *, u: np.ndarray | None = None,
+                    certificate_decay_rate: float | None = None,
+                    tolerances_m: tuple[float, ...] = (0.01, 0.001),
+                    extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The metrics.json dictionary (plain JSON types). Keys:
+
+    t; formation_error (max_ij ||p_ij - delta_ij||); velocity_estimate_error (max_i ||v_hat_i - v_i||);
+    velocity_estimate_error_axes ((T, n) per-axis norms over vehicles, the paper's Fig. 3);
+    velocity_tracking_error (max_i ||v_i - (v_d + delta_dot_i)||); reference_estimate_error
+    (max_i ||vd_hat_i - v_d||, or None); settling_time_s {"0.01": s, "0.001": s}; decay_rate (fitted,
+    1/s, positive = decaying); certificate_decay_rate; final_positions; final_centroid;
+    peak_acceleration_mps2 (max_i ||u_i||, when u is given).
+    """
+    t = np.asarray(t, dtype=float)
+    ferr = formation_error(p, delta)
+    ve = v_hat - v
+    out: dict[str, Any] = {
+        "t": np.round(t, 9).tolist(),
+        "formation_error": ferr.tolist(),
+        "velocity_estimate_error": _norms(ve).max(axis=1).tolist(),
+        "velocity_estimate_error_axes": np.linalg.norm(ve, axis=1).tolist(),
+        "velocity_tracking_error": _norms(v - (v_d[:, None, :] + delta_dot)).max(axis=1).tolist(),
+        "reference_estimate_error": (None if vd_hat is None else
+                                     _norms(vd_hat - v_d[:, None, :]).max(axis=1).tolist()),
+        "settling_time_s": {f"{tol:g}": settling_time(t, ferr, tol) for tol in tolerances_m},
+        "decay_rate": fitted_decay_rate(t, ferr),
+        "certificate_decay_rate": certificate_decay_rate,
+        "final_positions": p[-1].tolist(),
+        "final_centroid": p[-1].mean(axis=0).tolist(),
+    }
+    if u is not None:
+        out["peak_acceleration_mps2"] = float(_norms(u).max())
+    if extra:
+        out.update(extra)
+    return out
