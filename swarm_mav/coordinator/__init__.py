@@ -1,0 +1,1 @@
+"""The coordinator: connect, take off, fly the mission, watch, and end safely."""

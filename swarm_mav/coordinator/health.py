@@ -1,0 +1,48 @@
+"""Per-vehicle link health, judged on telemetry time so that lockstep runs stay deterministic.
+
+A vehicle is lost when the fleet's telemetry clock has moved on by more than the timeout since
+that vehicle's newest sample. A wall-clock check on top catches the case where every vehicle
+(or the link itself) goes silent, when there is no telemetry clock left to read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["LinkHealth"]
+
+
+@dataclass
+class LinkHealth:
+    n_vehicles: int
+    timeout_s: float
+    last_sample_t_s: np.ndarray = field(init=False)  # (N,) mission time of each newest sample
+    last_wall_s: float = field(init=False, default=-np.inf)
+    lost: np.ndarray = field(init=False)  # (N,) bool, sticky: a lost vehicle stays out of the formation
+
+    def __post_init__(self) -> None:
+        self.last_sample_t_s = np.full(self.n_vehicles, np.nan)
+        self.lost = np.zeros(self.n_vehicles, dtype=bool)
+
+    def saw(self, mask: np.ndarray, t_s: np.ndarray, wall_s: float) -> None:
+        """Vehicles in `mask` delivered samples stamped `t_s` (mission time, per vehicle)."""
+        if mask.any():
+            self.last_sample_t_s[mask] = np.fmax(self.last_sample_t_s[mask], t_s[mask])
+            self.last_wall_s = wall_s
+
+    def check(self, wall_s: float) -> np.ndarray:
+        """Update and return the vehicles newly lost (N,) bool."""
+        fleet_t = np.nanmax(self.last_sample_t_s) if np.isfinite(self.last_sample_t_s).any() else np.nan
+        stale = (fleet_t - self.last_sample_t_s) > self.timeout_s
+        stale |= np.isnan(self.last_sample_t_s) & np.isfinite(fleet_t) & (fleet_t > self.timeout_s)
+        if wall_s - self.last_wall_s > self.timeout_s and np.isfinite(self.last_wall_s):
+            stale[:] = True  # nothing from anyone: the link is down
+        newly = stale & ~self.lost
+        self.lost |= stale
+        return newly
+
+    @property
+    def active(self) -> np.ndarray:
+        return ~self.lost

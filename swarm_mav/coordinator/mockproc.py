@@ -1,0 +1,100 @@
+"""Start the built-in mock autopilot as its own process, the way a real SITL is started.
+
+The coordinator never imports sitl_mock's internals: it launches `python -m sitl_mock` and reads
+the connection strings that the mock prints, so it flies the mock exactly as it flies a real
+SITL or hardware.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swarm_mav.errors import LinkError, LinkTimeout
+
+__all__ = ["MockProcess", "MockEndpoint"]
+
+_VEHICLE_LINE = re.compile(r"^vehicle\s+(\d+)\s+sysid\s+(\d+)\s+connect\s+(\S+)")
+
+
+@dataclass(frozen=True)
+class MockEndpoint:
+    index: int  # 1-based vehicle number
+    sysid: int
+    connection: str  # what a ground station should connect with
+
+
+@dataclass
+class MockProcess:
+    """`with MockProcess(args) as mock:` starts `sitl-mock ARGS`, waits for READY, stops it on exit."""
+
+    args: Sequence[str]
+    ready_timeout_s: float = 30.0
+    endpoints: list[MockEndpoint] = field(default_factory=list)
+    output: list[str] = field(default_factory=list)
+    _proc: subprocess.Popen[str] | None = None
+    _reader: threading.Thread | None = None
+
+    def __enter__(self) -> MockProcess:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        cmd = [sys.executable, "-m", "sitl_mock", *self.args]
+        self._proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            text=True, env=env, cwd=Path.cwd(), start_new_session=True,
+        )
+        ready = threading.Event()
+        self._reader = threading.Thread(target=self._read, args=(ready,), daemon=True)
+        self._reader.start()
+        deadline = time.monotonic() + self.ready_timeout_s
+        while not ready.wait(0.05):
+            if self._proc.poll() is not None or time.monotonic() > deadline:
+                tail = "\n".join(self.output[-10:])
+                self.stop()
+                if time.monotonic() > deadline:
+                    raise LinkTimeout(f"the mock autopilot did not report READY within {self.ready_timeout_s:.0f} s:\n{tail}")
+                raise LinkError(f"the mock autopilot exited with code {self._proc.returncode}:\n{tail}")
+        return self
+
+    def _read(self, ready: threading.Event) -> None:
+        assert self._proc is not None and self._proc.stdout is not None
+        for line in self._proc.stdout:
+            line = line.rstrip("\n")
+            self.output.append(line)
+            if len(self.output) > 2000:
+                del self.output[:1000]
+            m = _VEHICLE_LINE.match(line)
+            if m and not ready.is_set():
+                self.endpoints.append(MockEndpoint(int(m[1]), int(m[2]), m[3]))
+            elif line.strip() == "READY":
+                ready.set()
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def stop(self, timeout_s: float = 5.0) -> int | None:
+        """SIGTERM (the mock exits cleanly on it), then SIGKILL if it lingers."""
+        proc = self._proc
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if self._reader is not None:
+            self._reader.join(1.0)
+        return proc.returncode
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

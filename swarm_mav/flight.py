@@ -1,0 +1,196 @@
+"""The coordinator's pure core: one control tick from position samples to saturated setpoints.
+
+`run` feeds it live telemetry, `replay` feeds it recorded telemetry; both get the same numbers
+because nothing here reads a clock, a socket or a file. One tick::
+
+    samples (newest LOCAL_POSITION_NED per vehicle, mission frame, vehicle timestamps)
+      -> observer (Kalman bank or sampled Luenberger, all three axes, per-vehicle dt)
+      -> controller (19) / (28) on the formation axes, one vectorised call
+      -> altitude hold on z when the mission is planar
+      -> saturation to the mission limits (never NaN or Inf)
+
+Only positions enter: telemetry velocity fields never reach this module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_mav.control.certificate import certify
+from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
+from swarm_mav.control.observers import (
+    KalmanState,
+    kalman_init,
+    kalman_step,
+    luenberger_discrete_gains,
+    luenberger_step,
+)
+from swarm_mav.safety import saturate_norm
+from swarm_mav.scenario import Scenario
+
+__all__ = ["Samples", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD"]
+
+# Altitude hold for planar missions: a_z = -kp (z - z_ref) - kd v_z, poles at -1 and -2 s^-1.
+ALTITUDE_KP = 2.0
+ALTITUDE_KD = 3.0
+
+
+@dataclass(frozen=True, eq=False)
+class Samples:
+    """One tick's input. mask : (N,) bool, vehicles with a new sample since the last tick;
+    t_s : (N,) each sample's time (s, the vehicle's own clock, mission-aligned); p : (N, 3)
+    each vehicle's newest mission-frame NED position (new where mask is True, else the previous)."""
+
+    mask: np.ndarray
+    t_s: np.ndarray
+    p: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Command:
+    """One tick's output, all in the mission frame (NED). Shapes (N, n) for controller quantities,
+    (N, 3) for estimates and setpoints; rows of inactive vehicles are zero.
+
+    acceleration : what acceleration mode sends (u, saturated); velocity : what velocity mode sends
+    (theta, saturated) with acceleration as its feed-forward (theta_dot, saturated).
+    """
+
+    t_s: float
+    active: np.ndarray
+    u: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    phi: np.ndarray
+    vd_hat: np.ndarray
+    p_hat: np.ndarray
+    v_hat: np.ndarray
+    acceleration: np.ndarray
+    velocity: np.ndarray
+    saturated: np.ndarray
+
+
+class FlightCore:
+    """The deterministic heart of `run` and `replay`.
+
+    scenario : the mission's core objects; mode : 'acceleration' | 'velocity';
+    z_ref_m : (N,) or scalar, mission-frame NED altitude to hold when the mission is planar.
+    """
+
+    def __init__(self, scenario: Scenario, *, z_ref_m: float | np.ndarray) -> None:
+        m = scenario.mission
+        self.scenario = scenario
+        self.mode = m.setpoint.mode
+        self.max_accel = m.setpoint.max_accel_mps2
+        self.max_speed = m.setpoint.max_speed_mps
+        self.N, self.n = scenario.n_vehicles, scenario.dimension
+        self.z_ref = np.broadcast_to(np.asarray(z_ref_m, dtype=float), (self.N,)).copy()
+        self.observer = scenario.observer if scenario.observer != "none" else "kalman"
+        self.law: ControlLaw = scenario.law
+        self.keep = np.arange(self.N)  # vehicles in the formation (indices into the full fleet)
+        self.state: ControllerState = scenario.initial_controller_state()
+        self.estimate: KalmanState | None = None  # p, v (N, 3) at each vehicle's last sample
+        self.u_applied = np.zeros((self.N, 3))  # the acceleration held since each last sample
+        self.t_prev: float | None = None
+        self._outputs = None
+
+    # ------------------------------------------------------------------ vehicles lost
+
+    def drop(self, lost: np.ndarray) -> None:
+        """Take the vehicles in the (N,) bool `lost` out of the formation.
+
+        Raises GraphError / StabilityError when the rest no longer meet the certificate: the
+        caller then holds every vehicle.
+        """
+        lost_now = np.flatnonzero(lost[self.keep])
+        if lost_now.size == 0:
+            return
+        law = self.law.without(lost_now)
+        observing = self.scenario.observer != "none"
+        keep_local = np.setdiff1d(np.arange(len(self.keep)), lost_now)
+        xi1, xi2 = self.scenario.xi1[self.keep][keep_local], self.scenario.xi2[self.keep][keep_local]
+        certify(law.graph, law.k, law.gamma, law.c, xi1=xi1 if observing else None,
+                xi2=xi2 if observing else None, pins=law.pins, mu=law.mu).raise_for_problems()
+        self.law = law
+        self.state = self.state.select(keep_local)
+        self.keep = self.keep[keep_local]
+        self._outputs = None
+
+    # ------------------------------------------------------------------ the tick
+
+    def _init_estimate(self, samples: Samples) -> KalmanState:
+        o = self.scenario.mission.observer
+        p0 = np.where(samples.mask[:, None], samples.p, 0.0)
+        if o.initial == "zero" and self.scenario.observer != "none":
+            p0 = p0.copy()
+            p0[:, : self.n] = 0.0  # the paper: p_hat(0) = v_hat(0) = 0 on the formation axes
+        return kalman_init(p0, np.zeros((self.N, 3)), o.initial_position_std_m,
+                           o.initial_velocity_std_mps, samples.t_s)
+
+    def _observe(self, samples: Samples) -> KalmanState:
+        est = self.estimate
+        if est is None:
+            return self._init_estimate(samples)
+        mask = samples.mask
+        if self.observer == "kalman":
+            o = self.scenario.mission.observer
+            return kalman_step(est, samples.p, samples.t_s, mask, self.u_applied,
+                               o.accel_noise_std_mps2**2, o.position_noise_std_m**2)
+        idx = np.flatnonzero(mask)
+        if idx.size == 0:
+            return est
+        dt = samples.t_s[idx] - est.t_s[idx]
+        xi1 = np.resize(self.scenario.xi1, self.N)[idx]  # planar z uses vehicle i's gains too
+        xi2 = np.resize(self.scenario.xi2, self.N)[idx]
+        g1, g2 = luenberger_discrete_gains(xi1, xi2, np.where(dt > 0, dt, 1.0))
+        g1, g2 = np.where(dt > 0, g1, 0.0), np.where(dt > 0, g2, 0.0)
+        p_new, v_new = luenberger_step(est.p[idx], est.v[idx], samples.p[idx], self.u_applied[idx], dt, g1, g2)
+        p, v, t = est.p.copy(), est.v.copy(), est.t_s.copy()
+        p[idx], v[idx], t[idx] = p_new, v_new, samples.t_s[idx]
+        return KalmanState(p, v, est.P, t)
+
+    def tick(self, t_s: float, samples: Samples) -> Command:
+        """Advance to mission time `t_s` with this tick's samples and return the setpoints."""
+        self.estimate = self._observe(samples)
+        est = self.estimate
+        keep, n = self.keep, self.n
+        if self.t_prev is not None and self._outputs is not None and t_s > self.t_prev:
+            self.state = advance(self.state, self._outputs, t_s - self.t_prev, self.law)
+        p = samples.p[keep, :n]
+        v_hat = est.v[keep, :n]
+        out = control_outputs(self.state, t_s, p, v_hat, self.law)
+        self._outputs, self.t_prev = out, t_s
+
+        N = self.N
+        acc = np.zeros((N, 3))
+        vel = np.zeros((N, 3))
+        acc[keep, :n] = out.u
+        vel[keep, :n] = out.theta
+        if n == 2:  # hold the formation altitude
+            z_err = samples.p[keep, 2] - self.z_ref[keep]
+            acc[keep, 2] = -ALTITUDE_KP * z_err - ALTITUDE_KD * est.v[keep, 2]
+            vel[keep, 2] = -(ALTITUDE_KP / ALTITUDE_KD) * z_err
+        acc, saturated = saturate_norm(acc, self.max_accel)
+        # The observer's known input until the next sample: the acceleration law (19c), which in
+        # velocity mode is what the autopilot's own velocity loop approximately produces.
+        self.u_applied = acc.copy()
+        if self.mode == "velocity":
+            ff = np.zeros((N, 3))
+            ff[keep, :n] = out.theta_dot
+            vel, sat_v = saturate_norm(vel, self.max_speed)
+            acc, sat_a = saturate_norm(ff, self.max_accel)
+            saturated = sat_v | sat_a
+        active = np.zeros(N, dtype=bool)
+        active[keep] = True
+        acc[~active] = 0.0
+        vel[~active] = 0.0
+
+        def full(a: np.ndarray) -> np.ndarray:
+            f = np.zeros((N, n))
+            f[keep] = a
+            return f
+
+        return Command(t_s, active, full(out.u), full(out.theta), full(out.theta_dot),
+                       full(self.state.phi), full(self.state.vd_hat), est.p.copy(), est.v.copy(),
+                       acc, vel, saturated & active)
