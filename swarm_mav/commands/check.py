@@ -1,0 +1,49 @@
+"""`swarm-mav check MISSION`: validate a mission and print its stability certificate.
+
+Exit status 0 when the mission is valid, its graph meets the proposition's connectivity
+requirement and the closed loop is Hurwitz; 1 (one clear error line) otherwise. A predicted
+settling time longer than the mission is a warning, not a failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from swarm_mav.errors import MissionError
+
+__all__ = ["add_arguments", "main", "load_scenario"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission YAML file")
+
+
+def load_scenario(path: str, *, check: bool):
+    """Load a mission and build its scenario; every failure is a SwarmMavError naming the file."""
+    from swarm_mav.errors import SwarmMavError
+    from swarm_mav.mission import load_mission
+    from swarm_mav.scenario import build_scenario
+
+    mission = load_mission(path)
+    try:
+        return build_scenario(mission, check=check)
+    except SwarmMavError:
+        raise
+    except (ValueError, ArithmeticError) as exc:  # a core precondition the schema did not catch
+        raise MissionError(str(exc), path=path) from None
+
+
+def main(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.mission, check=False)
+    m = scenario.mission
+    cert = scenario.certificate
+    print(f"mission {m.name!r}: {m.n_vehicles} vehicles, {m.dimension}D, {m.duration_s:g} s, "
+          f"graph {m.graph.topology}, observer {scenario.observer}")
+    if scenario.observer == "kalman":
+        print(f"Kalman steady-state gain at {scenario.dt_s:g} s ~ Luenberger xi1 = {scenario.xi1[0]:.4g}, "
+              f"xi2 = {scenario.xi2[0]:.4g}")
+    for line in cert.lines():
+        print("  " + line)
+    cert.raise_for_problems()
+    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
+    return 0

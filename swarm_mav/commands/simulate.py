@@ -1,0 +1,102 @@
+"""`swarm-mav simulate MISSION --out DIR [--dt S]`: the closed loop without MAVLink.
+
+Writes DIR/metrics.json and PNG figures. ``--dt`` is the sampling interval of the outputs
+(default 0.1 s); the integrator's own step is adaptive (see swarm_mav.simulate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from swarm_mav.errors import MissionError
+
+__all__ = ["add_arguments", "main"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission YAML file")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--dt", type=float, default=0.1, metavar="S",
+                        help="sampling interval of metrics and figures in seconds (default 0.1)")
+    parser.add_argument("--loop", choices=("auto", "continuous", "sampled"), default="auto",
+                        help="continuous: solve_ivp on the continuous loop; sampled: the discrete "
+                             "tick at control_rate_hz; auto (default): continuous unless the observer is kalman")
+    parser.add_argument("--noise-seed", type=int, default=None, metavar="N",
+                        help="add position noise (observer.position_noise_std_m) with this seed (sampled loop)")
+    parser.add_argument("--no-figures", action="store_true", help="write metrics.json only")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def _progress(quiet: bool):
+    if quiet or not sys.stderr.isatty():
+        state = {"last": -1}
+
+        def report(frac: float) -> None:  # a few plain lines when not on a terminal
+            step = int(frac * 4)
+            if not quiet and step != state["last"]:
+                state["last"] = step
+                print(f"simulating: {int(frac * 100):3d}%", file=sys.stderr)
+        return report
+
+    def bar(frac: float) -> None:
+        print(f"\rsimulating: {int(frac * 100):3d}%", end="" if frac < 1 else "\n", file=sys.stderr, flush=True)
+    return bar
+
+
+def main(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from swarm_mav.commands.check import load_scenario
+    from swarm_mav.simulate import simulate
+
+    if not args.dt > 0:
+        raise MissionError(f"--dt must be > 0, got {args.dt}")
+    scenario = load_scenario(args.mission, check=True)
+    if scenario.observer == "kalman" and args.loop == "continuous":
+        raise MissionError("the Kalman observer is a discrete filter: use --loop sampled (or auto)",
+                           path=args.mission, field="observer.type")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MissionError(f"cannot create output directory: {exc}", path=str(out)) from None
+    cert = scenario.certificate
+    for w in cert.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    result = simulate(scenario, sample_dt=args.dt, loop=args.loop, progress=_progress(args.quiet),
+                      noise_seed=args.noise_seed)
+    metrics = result.metrics(cert.decay_rate)
+    (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
+    written = ["metrics.json"]
+    if not args.no_figures:
+        from swarm_mav.figures import make_figures
+
+        paths = make_figures(out, result.t, result.p, result.v, result.v_hat, result.delta, result.v_d,
+                             None if result.full_information else result.vd_hat,
+                             edges=scenario.graph.edges(), title=scenario.mission.name)
+        written += [p.name for p in paths]
+
+    fe = np.asarray(metrics["formation_error"])
+    st = metrics["settling_time_s"]
+    fmt = lambda x: "never" if x is None else f"{x:.2f} s"  # noqa: E731
+    print(f"{scenario.mission.name}: {scenario.n_vehicles} vehicles, {scenario.duration_s:g} s, "
+          f"{result.loop} loop ({metrics.get('integrator', f'{1 / scenario.dt_s:g} Hz tick')})")
+    print(f"  formation error: {fe[0]:.3g} m at start, {fe[-1]:.3g} m at end; "
+          f"settled below 0.01 m from {fmt(st['0.01'])}, below 0.001 m from {fmt(st['0.001'])}")
+    dr = metrics["decay_rate"]
+    print(f"  decay rate: fitted {dr:.3f} 1/s, certified {-cert.decay_rate:.3f} 1/s" if dr is not None
+          else f"  decay rate: certified {-cert.decay_rate:.3f} 1/s")
+    if metrics["reference_estimate_error"] is not None:
+        print(f"  reference estimate error at end: {metrics['reference_estimate_error'][-1]:.3g} m/s")
+    c = metrics["final_centroid"]
+    print("  final centroid: (" + ", ".join(f"{x:.2f}" for x in c) + ")")
+    peak = metrics["peak_acceleration_mps2"]
+    limit = scenario.mission.setpoint.max_accel_mps2
+    if peak > limit:
+        print(f"warning: peak commanded acceleration {peak:.1f} m/s^2 exceeds setpoint.max_accel_mps2 "
+              f"({limit:g}); a real flight would saturate", file=sys.stderr)
+    print(f"  wrote {', '.join(written)} to {out}")
+    return 0
