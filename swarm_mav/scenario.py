@@ -12,12 +12,13 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial.distance import pdist
 
-from swarm_mav.control.certificate import Certificate, certify
+from swarm_mav.control.certificate import Certificate, certify, with_sampled_check
 from swarm_mav.control.controller import ControllerState, ControlLaw
 from swarm_mav.control.formation import (ConstantFormation, Formation, PiecewiseFormation,
                                          TanhFormation, shape_offsets)
 from swarm_mav.control.graph import Graph
-from swarm_mav.control.observers import KalmanBank, equivalent_xi, kalman_steady_state
+from swarm_mav.control.observers import (KalmanBank, equivalent_xi, kalman_steady_state,
+                                         luenberger_discrete_gains)
 from swarm_mav.control.reference import (ConstantReference, PiecewiseReference, Reference,
                                          TanhPulseReference, ZeroReference)
 from swarm_mav.errors import GraphError, MissionError
@@ -74,11 +75,25 @@ class Scenario:
     @cached_property
     def certificate(self) -> Certificate:
         observing = self.observer != "none"
-        return certify(self.graph, self.law.k, self.law.gamma, self.law.c,
+        cert = certify(self.graph, self.law.k, self.law.gamma, self.law.c,
                        xi1=self.xi1 if observing else None, xi2=self.xi2 if observing else None,
                        pins=self.law.pins, mu=self.law.mu,
                        initial_error_m=self.initial_formation_error_m,
                        duration_s=self.mission.duration_s)
+        if not cert.ok:
+            return cert
+        return with_sampled_check(cert, self.law, self.dt_s, *self.discrete_observer_gains())
+
+    def discrete_observer_gains(self) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """(g1, g2) : (N,) of the sampled observer at dt_s: the pole-matched Luenberger gains, or the
+        steady-state Kalman gain (the bank converges to it); (None, None) without an observer."""
+        if self.observer == "none":
+            return None, None
+        if self.observer == "kalman":
+            o = self.mission.observer
+            K, _ = kalman_steady_state(self.dt_s, o.accel_noise_std_mps2, o.position_noise_std_m)
+            return np.full(self.n_vehicles, K[0]), np.full(self.n_vehicles, K[1])
+        return luenberger_discrete_gains(self.xi1, self.xi2, self.dt_s)
 
     def kalman_bank(self, backend: str = "batched", t0_s: float = 0.0) -> KalmanBank:
         o = self.mission.observer

@@ -24,14 +24,15 @@ For the paper's §6.1 run it predicts 6.54 s / 8.84 s against 6.81 s / 8.94 s si
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from swarm_mav.control.graph import Graph
 from swarm_mav.errors import GraphError, StabilityError
 
-__all__ = ["q_matrix", "build_a_sigma", "Mode", "Certificate", "certify"]
+__all__ = ["q_matrix", "build_a_sigma", "Mode", "Certificate", "certify", "sampled_loop_matrix",
+           "with_sampled_check"]
 
 HURWITZ_MARGIN = 1e-9  # real parts above -margin count as not Hurwitz
 
@@ -130,16 +131,23 @@ class Certificate:
     duration_s: float | None
     problems: tuple[str, ...] = field(default=())
     warnings: tuple[str, ...] = field(default=())
+    sampled_rate_hz: float | None = None  # the discrete tick checked by `with_sampled_check`
+    sampled_spectral_radius: float | None = None
+
+    @property
+    def sampled_stable(self) -> bool:
+        """The discrete tick's spectral radius is < 1 (True when it was not checked)."""
+        return self.sampled_spectral_radius is None or self.sampled_spectral_radius < 1.0 - 1e-12
 
     @property
     def ok(self) -> bool:
-        return self.connectivity_ok and self.hurwitz
+        return self.connectivity_ok and self.hurwitz and self.sampled_stable
 
     def raise_for_problems(self) -> None:
         """GraphError if the graph fails the proposition's requirement, StabilityError if not Hurwitz."""
         if not self.connectivity_ok:
             raise GraphError("; ".join(p for p in self.problems if p.startswith("graph")))
-        if not self.hurwitz:
+        if not (self.hurwitz and self.sampled_stable):
             raise StabilityError("; ".join(p for p in self.problems if not p.startswith("graph")))
 
     def lines(self) -> list[str]:
@@ -156,6 +164,9 @@ class Certificate:
                      for tol, t in self.settling_time_s.items()]
             dur = f" (duration {self.duration_s:g} s)" if self.duration_s is not None else ""
             out.append(f"predicted settling from {self.initial_error_m:.3g} m: " + ", ".join(parts) + dur)
+        if self.sampled_spectral_radius is not None:
+            out.append(f"sampled loop at {self.sampled_rate_hz:g} Hz: spectral radius "
+                       f"{self.sampled_spectral_radius:.6f} ({'stable' if self.sampled_spectral_radius < 1 else 'UNSTABLE'})")
         out += [f"problem: {p}" for p in self.problems]
         out += [f"warning: {w}" for w in self.warnings]
         return out
@@ -264,3 +275,69 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
     return Certificate(law, matrix, N, connected, strong, connectivity_ok, hurwitz, float(decay),
                        tuple(slowest), initial_error_m, settling, duration_s, tuple(problems),
                        tuple(warnings))
+
+
+def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> np.ndarray:
+    """The linear map of one discrete tick (as `swarm_mav.simulate.simulate_sampled` runs it), per axis.
+
+    State ``[p, v, p_hat, v_hat, phi, vd_hat]`` (6N,) with zero formation and reference (the map's
+    linear part): u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u;
+    phi, vd_hat by `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
+    The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
+    on (N, 6N) arrays gives the whole (6N, 6N) matrix.
+    """
+    from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
+    from swarm_mav.control.formation import ConstantFormation
+    from swarm_mav.control.observers import luenberger_step
+    from swarm_mav.control.reference import ZeroReference
+
+    assert isinstance(law, ControlLaw)
+    N = law.n_vehicles
+    m = 6 * N
+    lin = ControlLaw(law.graph, law.k, law.gamma, law.c, ConstantFormation(np.zeros((N, m))),
+                     ZeroReference(m), law.pins, law.mu)
+    X = np.eye(m).reshape(6, N, m)  # X[b, i, col]: block b, vehicle i, basis column
+    p, v, p_hat, v_hat, phi, vd_hat = X
+    if g1 is None:
+        v_hat = v
+    state = ControllerState(phi, vd_hat)
+    out = control_outputs(state, 0.0, p, v_hat, lin)
+    p1 = p + dt * v + 0.5 * dt * dt * out.u
+    v1 = v + dt * out.u
+    st1 = advance(state, out, dt, lin)
+    if g1 is None:
+        ph1, vh1 = p1, v1
+    else:
+        ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1, g2)  # type: ignore[arg-type]
+    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat], axis=0)
+
+
+MAX_SAMPLED_CHECK_N = 300  # the (6N, 6N) eigenproblem costs O(N^3)
+
+
+def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray | None,
+                       g2: np.ndarray | None) -> Certificate:
+    """Add the discrete tick's spectral radius at period dt; radius >= 1 is a problem (StabilityError).
+
+    The continuous certificate cannot see this: large gains at a low control rate destabilise the
+    sampled loop although A_sigma is Hurwitz. Skipped (fields None) above MAX_SAMPLED_CHECK_N vehicles.
+    """
+    n_vehicles = getattr(law, "n_vehicles", 0)
+    if n_vehicles > MAX_SAMPLED_CHECK_N:
+        return cert
+    M = sampled_loop_matrix(law, dt, g1, g2)
+    if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
+        M = M[:5 * n_vehicles, :5 * n_vehicles]
+    z = np.linalg.eigvals(M)
+    # A common shift of p and p_hat changes nothing the law sees: that one eigenvalue is exactly 1
+    # (the mode Q removes in the continuous certificate). Drop it, if present.
+    keep = np.ones(z.size, dtype=bool)
+    j = int(np.argmin(np.abs(z - 1.0)))
+    if abs(z[j] - 1.0) < 1e-7:
+        keep[j] = False
+    rho = float(np.max(np.abs(z[keep])))
+    problems = list(cert.problems)
+    if rho >= 1.0 - 1e-12:
+        problems.append(f"the sampled loop at {1 / dt:g} Hz is unstable (spectral radius {rho:.4f} >= 1): "
+                        f"lower the gains or raise control_rate_hz")
+    return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=rho, problems=tuple(problems))
