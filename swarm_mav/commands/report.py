@@ -1,0 +1,50 @@
+"""`swarm-mav report RUN.mcap --out DIR`: figures, metrics.json and one self-contained report.html.
+
+Works on records from simulate, run, replay and import. On an imported flight it runs swarm-mav's
+position-only Kalman observer over the recorded positions and compares it with the autopilot's
+own velocity estimate (RMSE per axis). See swarm_mav.record.report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["add_arguments", "main"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from swarm_mav.record.report import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
+
+    parser.add_argument("record", metavar="RUN.mcap", help="flight record")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--accel-noise", type=float, default=DEFAULT_ACCEL_NOISE_STD_MPS2, metavar="MPS2",
+                        help="imported flights: Kalman acceleration-noise std "
+                             f"(default {DEFAULT_ACCEL_NOISE_STD_MPS2})")
+    parser.add_argument("--position-noise", type=float, default=DEFAULT_POSITION_NOISE_STD_M, metavar="M",
+                        help=f"imported flights: Kalman position-noise std (default {DEFAULT_POSITION_NOISE_STD_M})")
+
+
+def main(args: argparse.Namespace) -> int:
+    from swarm_mav.errors import RecordError
+    from swarm_mav.record.report import make_report
+
+    if not (args.accel_noise > 0 and args.position_noise > 0):
+        raise RecordError("--accel-noise and --position-noise must be > 0")
+    metrics = make_report(args.record, args.out, accel_noise_std_mps2=args.accel_noise,
+                          position_noise_std_m=args.position_noise)
+    for w in metrics["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"{args.record}: {metrics['source'] or 'unknown'} record, vehicles {metrics['vehicles']}")
+    sw = metrics.get("swarm")
+    if sw:
+        fe = sw["formation_error_m"]
+        print(f"  {sw['ticks']} ticks over {sw['duration_s']:.1f} s; formation error {fe['start']:.3g} m at start, "
+              f"{fe['end']:.3g} m at end")
+    for c in metrics.get("kalman_vs_autopilot", []):
+        r = c["rmse_mps"]
+        print(f"  vehicle {c['sysid']}: Kalman vs autopilot ({c['autopilot_source']}) velocity RMSE "
+              f"north {r['north']:.3f}, east {r['east']:.3f}, down {r['down']:.3f} m/s "
+              f"over {c['samples_in_rmse']} samples")
+    print(f"  wrote {args.out}/report.html, metrics.json and figures")
+    return 0

@@ -1,0 +1,328 @@
+"""`report`: figures, metrics.json and one self-contained HTML page from a flight record.
+
+Two kinds of record:
+- swarm-mav's own (simulate, run, replay): estimates and controller states are on the record. The
+  figures are the paper's Figs. 3-10 style (`swarm_mav.figures`), on the tick grid; positions are
+  the latest telemetry sample at each tick; the velocity-estimate error is measured against the
+  finite-difference velocity of the telemetry (a record holds no true velocity); delta(t) and
+  v_d(t) come from the recorded mission (its t_ns is mission time 0).
+- imported logs: only positions and the autopilot's own velocity. `kalman_vs_autopilot` runs
+  swarm-mav's position-only Kalman observer (`control.observers.KalmanBank`, batched path) over
+  the recorded positions, with the log's timestamps and u = 0 (the input is unknown), and compares
+  it with the autopilot's estimate: RMSE per axis and a figure.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_mav.errors import RecordError, SwarmMavError
+from swarm_mav.record import schema as S
+from swarm_mav.record.reader import FlightRecordReader, open_record
+
+__all__ = ["make_report", "kalman_vs_autopilot", "KalmanComparison", "DEFAULT_ACCEL_NOISE_STD_MPS2",
+           "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
+
+# Observer settings for imported flights (no mission): a manned-pilot copter manoeuvres harder
+# than a formation; LOCAL_POSITION_NED is an EKF output, so its noise is small.
+DEFAULT_ACCEL_NOISE_STD_MPS2 = 2.0
+DEFAULT_POSITION_NOISE_STD_M = 0.1
+# samples after the start and after each gap that the RMSE skips: the filter has no velocity yet
+SETTLE_SAMPLES = 5
+GAP_S = 2.0
+
+
+@dataclass
+class KalmanComparison:
+    """Kalman v_hat against the autopilot's velocity, at the autopilot's samples (one vehicle)."""
+
+    sysid: int
+    source: str
+    t_s: np.ndarray  # (T,) log time, s
+    v_kalman: np.ndarray  # (T, 3)
+    v_autopilot: np.ndarray  # (T, 3)
+    used: np.ndarray  # (T,) bool: in the RMSE (not settling after start or a gap)
+    rmse_mps: tuple[float, ...]  # per axis (north, east, down)
+    accel_noise_std_mps2: float
+    position_noise_std_m: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "sysid": self.sysid, "autopilot_source": self.source,
+            "rmse_mps": dict(zip(("north", "east", "down"), self.rmse_mps)),
+            "rmse_horizontal_mps": math.hypot(self.rmse_mps[0], self.rmse_mps[1]),
+            "samples": int(self.t_s.size), "samples_in_rmse": int(self.used.sum()),
+            "settle_samples_skipped_after_start_and_gaps": SETTLE_SAMPLES, "gap_s": GAP_S,
+            "observer": "KalmanBank (batched), u = 0", "accel_noise_std_mps2": self.accel_noise_std_mps2,
+            "position_noise_std_m": self.position_noise_std_m,
+        }
+
+
+def kalman_vs_autopilot(rec: FlightRecordReader, *, accel_noise_std_mps2: float = DEFAULT_ACCEL_NOISE_STD_MPS2,
+                        position_noise_std_m: float = DEFAULT_POSITION_NOISE_STD_M) -> list[KalmanComparison]:
+    """Run the position-only Kalman observer over each vehicle's telemetry and compare it with the
+    autopilot's own velocity from the same message (LOCAL_POSITION_NED / XKF1 / vehicle_local_position)."""
+    from swarm_mav.control.observers import KalmanBank
+
+    tel = rec.series("telemetry")
+    ap = rec.series("autopilot_estimate")
+    out: list[KalmanComparison] = []
+    for sysid, ts in tel.items():
+        if sysid not in ap or ts["t_ns"].size < 2:
+            continue
+        pos = ts["position_vehicle"]
+        t_s = ts["t_ns"] / 1e9
+        sources = ap[sysid]["source"]
+        # prefer the estimate that comes with the position samples themselves
+        pick = max(set(sources), key=lambda s: (s in ("LOCAL_POSITION_NED", "XKF1", "NKF1", "vehicle_local_position"),
+                                                 sources.count(s)))
+        sel = np.array([s == pick for s in sources])
+        ap_t = ap[sysid]["t_ns"][sel]
+        ap_v = ap[sysid]["velocity_ned"][sel]
+        n = pos.shape[1]
+        bank = KalmanBank(pos[:1], np.zeros((1, n)), accel_noise_std_mps2=accel_noise_std_mps2,
+                          position_noise_std_m=position_noise_std_m, initial_position_std_m=position_noise_std_m,
+                          initial_velocity_std_mps=5.0, t0_s=t_s[0])
+        v_hat = np.zeros_like(pos)
+        mask, u = np.ones(1, dtype=bool), np.zeros((1, n))
+        for k in range(pos.shape[0]):
+            if k:
+                bank.step(pos[k:k + 1], t_s[k:k + 1], mask, u)
+            v_hat[k] = bank.v_hat[0]
+        # the autopilot sample with the same log time as each position sample
+        j = np.searchsorted(ap_t, ts["t_ns"])
+        j = np.clip(j, 0, max(ap_t.size - 1, 0))
+        match = ap_t[j] == ts["t_ns"] if ap_t.size else np.zeros(pos.shape[0], dtype=bool)
+        if not match.any():
+            continue
+        used = np.ones(pos.shape[0], dtype=bool)
+        starts = np.concatenate([[0], np.nonzero(np.diff(t_s) > GAP_S)[0] + 1])
+        for s0 in starts:
+            used[s0:s0 + SETTLE_SAMPLES] = False
+        used &= match
+        va = np.full_like(pos, np.nan)
+        va[match] = ap_v[j[match], :n]
+        err = v_hat[used] - va[used]
+        rmse = tuple(float(np.sqrt(np.mean(err[:, a] ** 2))) for a in range(n))
+        out.append(KalmanComparison(sysid, pick, t_s, v_hat, va, used, rmse,
+                                    accel_noise_std_mps2, position_noise_std_m))
+    return out
+
+
+# ---------------------------------------------------------------------------- swarm-mav records
+def _mission_core(rec: FlightRecordReader) -> Any:
+    """The scenario of the recorded mission, or None (imported logs, or a mission this version
+    cannot read: the report then shows what needs no mission)."""
+    text = rec.mission_text
+    if not text.strip() or rec.source == "import":
+        return None
+    try:
+        import yaml
+
+        from swarm_mav.mission import parse_mission
+        from swarm_mav.scenario import build_scenario
+
+        return build_scenario(parse_mission(yaml.safe_load(text), text=text), check=False)
+    except (SwarmMavError, ValueError, TypeError, ImportError, AttributeError) as exc:
+        rec.warnings.append(f"the recorded mission could not be rebuilt ({exc}); figures without delta(t)")
+        return None
+
+
+def _grid(rec: FlightRecordReader) -> dict[str, Any] | None:
+    """Tick-grid arrays (t : (T,), p, v_fd, v_hat, vd_hat, u : (T, N, n)) of a swarm-mav record."""
+    est = rec.series("estimate")
+    if not est:
+        return None
+    tel = rec.series("telemetry")
+    ctl = rec.series("controller")
+    sysids = sorted(est)
+    t_ns = np.unique(np.concatenate([est[s]["t_ns"] for s in sysids]))
+    T, N = t_ns.size, len(sysids)
+    n = est[sysids[0]]["p_hat"].shape[1]
+
+    def on_grid(series: dict[int, dict[str, Any]], key: str) -> np.ndarray | None:
+        if not series or all(key not in series.get(s, {}) for s in sysids):
+            return None
+        a = np.full((T, N, n), np.nan)
+        for i, s in enumerate(sysids):
+            if s in series and key in series[s] and series[s][key].ndim == 2 and series[s][key].shape[1] >= n:
+                k = np.searchsorted(t_ns, series[s]["t_ns"])
+                a[k, i] = series[s][key][:, :n]
+        return a
+
+    p = np.full((T, N, n), np.nan)
+    v_fd = np.full((T, N, n), np.nan)
+    for i, s in enumerate(sysids):
+        if s not in tel:
+            continue
+        tt = tel[s]["t_ns"]
+        pm = tel[s]["position_mission"][:, :n]
+        k = np.searchsorted(tt, t_ns, side="right") - 1  # latest sample at or before each tick
+        ok = k >= 0
+        p[ok, i] = pm[k[ok]]
+        if tt.size >= 3:
+            vel = np.gradient(pm, tt / 1e9, axis=0)
+            for a in range(n):
+                v_fd[:, i, a] = np.interp(t_ns, tt, vel[:, a], left=np.nan, right=np.nan)
+    return {"t_ns": t_ns, "sysids": sysids, "p": p, "v_fd": v_fd, "v_hat": on_grid(est, "v_hat"),
+            "vd_hat": on_grid(ctl, "vd_hat"), "u": on_grid(ctl, "u")}
+
+
+def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -> list[Path]:
+    from swarm_mav.figures import make_figures
+
+    g = _grid(rec)
+    if g is None:
+        return []
+    scen = _mission_core(rec)
+    t0 = int(rec.mission.get("t_ns", 0))
+    t = (g["t_ns"] - t0) / 1e9
+    T, N, n = g["p"].shape
+    delta = np.zeros((T, N, n))
+    v_d = np.zeros((T, n))
+    edges: list[tuple[int, int]] = []
+    if scen is not None and scen.n_vehicles == N and scen.dimension == n:
+        delta = np.stack([scen.law.formation.delta(float(x)) for x in t])
+        v_d = np.stack([scen.law.reference.v_d(float(x)) for x in t])
+        edges = list(scen.graph.edges())
+    # hold the first position back to the start so the figures have no NaN at a vehicle's first tick
+    p = _ffill(g["p"])
+    v_hat = _ffill(g["v_hat"])
+    v_fd = np.nan_to_num(_ffill(g["v_fd"]))
+    vd_hat = g["vd_hat"]
+    if vd_hat is not None and np.isnan(vd_hat).all():
+        vd_hat = None
+    paths = make_figures(out, t, p, v_fd, v_hat, delta, v_d, None if vd_hat is None else _ffill(vd_hat),
+                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name)
+    e = p - delta
+    ferr = np.array([np.max(np.linalg.norm(x[:, None] - x[None], axis=-1)) for x in e])
+    metrics["swarm"] = {
+        "vehicles": N, "dimension": n, "ticks": T, "duration_s": float(t[-1] - t[0]) if T else 0.0,
+        "mission_rebuilt": scen is not None,
+        "formation_error_m": {"start": float(ferr[0]), "end": float(ferr[-1]), "max": float(ferr.max())},
+        "velocity_estimate_error_vs_telemetry_fd_mps": {
+            "max": float(np.nanmax(np.linalg.norm(v_hat - v_fd, axis=-1))),
+            "end": float(np.nanmax(np.linalg.norm(v_hat[-1] - v_fd[-1], axis=-1))),
+        },
+        "final_positions": p[-1].tolist(),
+        "peak_acceleration_mps2": (None if g["u"] is None or np.isnan(g["u"]).all()
+                                   else float(np.nanmax(np.linalg.norm(g["u"], axis=-1)))),
+    }
+    return paths
+
+
+def _ffill(a: np.ndarray | None) -> np.ndarray:
+    """Fill NaN along time with the previous value (the first valid value backwards)."""
+    if a is None:
+        return np.zeros((0,))
+    out = a.copy()
+    for k in range(1, out.shape[0]):
+        m = np.isnan(out[k])
+        out[k][m] = out[k - 1][m]
+    for k in range(out.shape[0] - 2, -1, -1):
+        m = np.isnan(out[k])
+        out[k][m] = out[k + 1][m]
+    return out
+
+
+# ---------------------------------------------------------------------------- imported logs
+def _import_figures(rec: FlightRecordReader, comps: list[KalmanComparison], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths: list[Path] = []
+    tel = rec.series("telemetry")
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    for sysid, ts in tel.items():
+        p = ts["position_vehicle"]
+        line, = ax.plot(p[:, 1], p[:, 0], lw=0.8, label=f"vehicle {sysid}")
+        ax.plot(p[0, 1], p[0, 0], "o", color=line.get_color(), ms=6)
+        ax.plot(p[-1, 1], p[-1, 0], "s", color=line.get_color(), ms=6)
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title("Trajectory (o start, ■ end), autopilot local NED")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    paths.append(_save(fig, out / "trajectories.png"))
+    for c in comps:
+        fig, axs = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+        for a, name in enumerate(("north", "east", "down")[: c.v_kalman.shape[1]]):
+            axs[a].plot(c.t_s, c.v_autopilot[:, a], lw=0.8, label=f"autopilot ({c.source})")
+            axs[a].plot(c.t_s, c.v_kalman[:, a], lw=0.8, label="swarm-mav Kalman (positions only)")
+            axs[a].set_ylabel(f"v {name} [m/s]")
+            axs[a].set_title(f"{name}: RMSE {c.rmse_mps[a]:.3f} m/s", fontsize=9)
+            axs[a].grid(alpha=0.3)
+        axs[0].legend(loc="upper right", fontsize=8)
+        err = np.linalg.norm(c.v_kalman - c.v_autopilot, axis=1)
+        axs[3].plot(c.t_s, np.where(c.used, err, np.nan), lw=0.8, color="k")
+        axs[3].set_ylabel("|error| [m/s]")
+        axs[3].set_xlabel("log time [s]")
+        axs[3].grid(alpha=0.3)
+        fig.suptitle(f"Vehicle {c.sysid}: velocity estimate, Kalman vs the autopilot")
+        paths.append(_save(fig, out / f"kalman_vs_autopilot_{c.sysid}.png"))
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------- entry point
+def make_report(record_path: str | Path, out_dir: str | Path, *,
+                accel_noise_std_mps2: float = DEFAULT_ACCEL_NOISE_STD_MPS2,
+                position_noise_std_m: float = DEFAULT_POSITION_NOISE_STD_M) -> dict[str, Any]:
+    """Write figures, metrics.json and report.html into out_dir; return the metrics."""
+    from swarm_mav.record.html import write_html
+
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordError(f"cannot create the output directory {out}: {exc.strerror}") from exc
+    with open_record(record_path) as rec:
+        topics = rec.topics
+        metrics: dict[str, Any] = {
+            "record": str(rec.path), "source": rec.source, "complete": rec.complete,
+            "versions": rec.versions, "topics": topics, "vehicles": rec.sysids,
+            "events": sum(n for t, n in topics.items() if t == S.EVENTS_TOPIC),
+        }
+        if "import" in rec.mission.get("extra", {}):
+            metrics["import"] = rec.mission["extra"]["import"]
+        figures = _swarm_report(rec, out, metrics)
+        comps = []
+        if not figures and rec.series("telemetry"):
+            comps = kalman_vs_autopilot(rec, accel_noise_std_mps2=accel_noise_std_mps2,
+                                        position_noise_std_m=position_noise_std_m)
+            metrics["kalman_vs_autopilot"] = [c.to_dict() for c in comps]
+            figures = _import_figures(rec, comps, out)
+        if not figures:
+            rec.warnings.append("the record holds no telemetry or estimates: nothing to plot")
+        metrics["warnings"] = list(rec.warnings)
+        events = rec.topic(S.EVENTS_TOPIC)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1, allow_nan=False, default=_plain) + "\n",
+                                          encoding="utf-8")
+        write_html(out / "report.html", title=f"swarm-mav report: {rec.path.name}", mission_text=rec.mission_text,
+                   metrics=metrics, events=events, figures=figures, warnings=rec.warnings)
+    return metrics
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
