@@ -234,7 +234,7 @@ def check_setpoints(batch: SetpointBatch) -> np.ndarray:
         f[unsendable] = 0.0  # ignored by the mask: send zeros rather than NaN/Inf on the wire
     if bad.any():
         rows, cols = np.nonzero(bad)
-        shown = ", ".join(f"sysid {int(batch.sysid[r])} {_FIELD_NAMES[c]}={f[r, c]!r}"
+        shown = ", ".join(f"sysid {int(batch.sysid[r])} {_FIELD_NAMES[c]}={float(f[r, c])!r}"
                           for r, c in list(zip(rows, cols))[:4])
         raise LinkError(f"refusing to send non-finite setpoint field(s) that type_mask uses: {shown}"
                         + (f" (+{len(rows) - 4} more)" if len(rows) > 4 else ""))

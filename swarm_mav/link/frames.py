@@ -26,7 +26,7 @@ import numpy as np
 from swarm_mav.errors import LinkError
 
 __all__ = ["Geodetic", "WGS84_A", "WGS84_F", "geodetic_to_ned", "ned_to_geodetic", "geodetic_to_ecef",
-           "ecef_to_enu", "MissionFrame", "ORIGIN_SOURCES"]
+           "ecef_to_enu", "sphere_geodetic_to_ned", "sphere_ned_to_geodetic", "MissionFrame", "ORIGIN_SOURCES"]
 
 WGS84_A = 6378137.0
 WGS84_F = 1 / 298.257223563
@@ -107,24 +107,59 @@ def ecef_to_enu(ecef, origin: Geodetic) -> np.ndarray:
 ORIGIN_SOURCES = ("gps_global_origin", "home_position", "global_position")
 
 
+def sphere_geodetic_to_ned(lat_deg, lon_deg, alt_m, origin: Geodetic, radius_m: float) -> np.ndarray:
+    """Flat earth on a sphere: north = dlat R, east = dlon R cos(lat0). What simple simulators (and
+    the mock, sitl_mock/config.py, R = 6378137) use; exact inverse of ``sphere_ned_to_geodetic``."""
+    lat = np.asarray(lat_deg, dtype=np.float64)
+    lon = np.asarray(lon_deg, dtype=np.float64)
+    alt = np.asarray(alt_m, dtype=np.float64)
+    n = np.radians(lat - origin.lat_deg) * radius_m
+    e = np.radians(_wrap180(lon - origin.lon_deg)) * radius_m * math.cos(math.radians(origin.lat_deg))
+    return np.stack(np.broadcast_arrays(n, e, -(alt - origin.alt_m)), axis=-1)
+
+
+def sphere_ned_to_geodetic(ned, origin: Geodetic, radius_m: float):
+    p = np.asarray(ned, dtype=np.float64)
+    lat = origin.lat_deg + np.degrees(p[..., 0] / radius_m)
+    lon = origin.lon_deg + np.degrees(p[..., 1] / (radius_m * math.cos(math.radians(origin.lat_deg))))
+    return lat, _wrap180(lon), origin.alt_m - p[..., 2]
+
+
 class MissionFrame:
     """One NED frame for the whole mission, anchored at a geodetic ``origin``.
+
+    ``earth="wgs84"`` (default, real vehicles) or ``earth="sphere"`` with ``radius_m`` to match a
+    simulator that places homes with a spherical flat-earth formula: mixing the two costs ~0.3 % of
+    the distance between origins (1.6 cm for homes 5 m apart), which matters for mm-level fidelity.
 
     ``to_mission``/``to_vehicle`` map (N, 3) positions between each vehicle's own
     LOCAL_POSITION_NED frame and the mission frame: p_mission = p_vehicle + offset(vehicle origin).
     Vectorised over vehicles by a 256-entry sysid table."""
 
-    def __init__(self, origin: Geodetic) -> None:
+    def __init__(self, origin: Geodetic, *, earth: str = "wgs84", radius_m: float = 6378137.0) -> None:
+        if earth not in ("wgs84", "sphere"):
+            raise LinkError(f"earth model must be 'wgs84' or 'sphere', got {earth!r}")
         self.origin = origin
+        self.earth = earth
+        self.radius_m = float(radius_m)
         self._offset = np.full((256, 3), np.nan)
         self._source: dict[int, int] = {}
         self._vehicle_origin: dict[int, Geodetic] = {}
 
     def ned_of(self, lat_deg, lon_deg, alt_m) -> np.ndarray:
+        if self.earth == "sphere":
+            return sphere_geodetic_to_ned(lat_deg, lon_deg, alt_m, self.origin, self.radius_m)
         return geodetic_to_ned(lat_deg, lon_deg, alt_m, self.origin)
 
     def geodetic_of(self, ned) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.earth == "sphere":
+            return sphere_ned_to_geodetic(ned, self.origin, self.radius_m)
         return ned_to_geodetic(ned, self.origin)
+
+    def _about(self, ned, ref: Geodetic):
+        if self.earth == "sphere":
+            return sphere_ned_to_geodetic(ned, ref, self.radius_m)
+        return ned_to_geodetic(ned, ref)
 
     # ---- vehicle origins
     def set_vehicle_origin(self, sysid: int, origin: Geodetic, source: str = "gps_global_origin") -> bool:
@@ -145,13 +180,13 @@ class MissionFrame:
     def set_vehicle_origin_from_home(self, sysid: int, home: Geodetic, home_local_xyz) -> bool:
         """From HOME_POSITION: the origin is home moved back by home's local (x, y, z)."""
         xyz = np.asarray(home_local_xyz, dtype=np.float64)
-        lat, lon, alt = ned_to_geodetic(-xyz, home)
+        lat, lon, alt = self._about(-xyz, home)
         return self.set_vehicle_origin(sysid, Geodetic(float(lat), float(lon), float(alt)), "home_position")
 
     def set_vehicle_origin_from_fix(self, sysid: int, fix: Geodetic, local_xyz) -> bool:
         """From a GLOBAL_POSITION_INT and a LOCAL_POSITION_NED taken at about the same time."""
         xyz = np.asarray(local_xyz, dtype=np.float64)
-        lat, lon, alt = ned_to_geodetic(-xyz, fix)
+        lat, lon, alt = self._about(-xyz, fix)
         return self.set_vehicle_origin(sysid, Geodetic(float(lat), float(lon), float(alt)), "global_position")
 
     def vehicle_origin(self, sysid: int) -> Geodetic | None:

@@ -63,3 +63,19 @@ def test_origin_sources_priority_and_home_offset():
         mf.offsets([4, 9])
     with pytest.raises(LinkError, match="invalid geodetic"):
         Geodetic(91.0, 0.0, 0.0)
+
+
+def test_sphere_model_recovers_a_flat_earth_simulators_homes_exactly():
+    # homes placed like sitl_mock/config.py does: lat0 + deg(n / R), lon0 + deg(e / (R cos lat0))
+    R = 6378137.0
+    homes = np.array([[0.0, 0.0], [0.0, 5.0], [5.0, 5.0], [-40.0, 12.5]])
+    lat = CMAC.lat_deg + np.degrees(homes[:, 0] / R)
+    lon = CMAC.lon_deg + np.degrees(homes[:, 1] / (R * np.cos(np.radians(CMAC.lat_deg))))
+    sphere, exact = MissionFrame(CMAC, earth="sphere", radius_m=R), MissionFrame(CMAC)
+    for k in range(4):
+        sphere.set_vehicle_origin(k + 1, Geodetic(float(lat[k]), float(lon[k]), CMAC.alt_m))
+        exact.set_vehicle_origin(k + 1, Geodetic(float(lat[k]), float(lon[k]), CMAC.alt_m))
+    np.testing.assert_allclose(sphere.offsets([1, 2, 3, 4])[:, :2], homes, atol=1e-9)
+    # the WGS-84 reading of the same homes is off by ~0.3 %: that is why the option exists
+    err = np.abs(exact.offsets([1, 2, 3, 4])[:, :2] - homes).max()
+    assert 1e-3 < err < 0.2

@@ -1,0 +1,764 @@
+"""The default backend: raw MAVLink 2 over our own sockets, pymavlink's parser for the cold
+messages and the batched codec (``codec.py``) for the two hot ones.
+
+Why not ``mavutil`` connections: one per vehicle costs 27-33 us per vehicle-tick and uses
+``select``; one shared non-blocking socket with a batched codec costs a fraction of that
+(MAVLINK_NOTES.md, benchmarks/bench_link.py). Sockets are registered with ``selectors``
+(epoll on Linux), never ``select.select``.
+
+Routing: the link is given connection strings (one per vehicle, or one shared). It discovers
+vehicles by autopilot HEARTBEAT (component 1) and replies to each vehicle at the address that
+vehicle sends from (``udpin``, ``tcpin``) or at the configured one (``udpout``, ``tcp``, serial).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import errno
+import math
+import selectors
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from swarm_mav.errors import LinkError, LinkTimeout
+from swarm_mav.link import codec
+from swarm_mav.link.base import FrameTap, VehicleInfo
+from swarm_mav.link.endpoints import Endpoint, parse_endpoint
+from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
+                                   LinkCounters, Malformed, Origin, ParamValue, PollResult, PositionBatch,
+                                   SetpointBatch, StatusText, Timesync)
+from swarm_mav.link.masks import (MAV_CMD, MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_MISSIONPLANNER,
+                                  MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode,
+                                  flavour_of)
+
+__all__ = ["PymavlinkLink"]
+
+_MAV_AUTOPILOT_INVALID = 8
+_MAV_STATE_ACTIVE = 4
+_ARM_FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 to force (common.xml)
+_CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
+_HOT = codec.MSG_ID_LOCAL_POSITION_NED
+_MAX_DATAGRAMS_PER_POLL = 200_000
+_TCP_OUT_LIMIT = 1 << 20
+
+
+# ------------------------------------------------------------------ transports ---------------------
+class _Transport:
+    """One socket or serial port. ``peer`` identifies where a frame came from / goes to."""
+    endpoint: Endpoint
+    fileobj: Any
+
+    def drain(self, sink: Callable[[bytes, Any, float], None], budget: int) -> int:
+        raise NotImplementedError
+
+    def send(self, peer: Any, data: bytes) -> bool:
+        raise NotImplementedError
+
+    def default_peers(self) -> list[Any]:
+        """Peers to send to before any vehicle has been heard from (udpout, tcp, serial)."""
+        return []
+
+    def describe(self, peer: Any) -> str:
+        return self.endpoint.text
+
+    def local_address(self) -> str:
+        return self.endpoint.text
+
+    def close(self) -> None:
+        try:
+            self.fileobj.close()
+        except OSError:
+            pass
+
+
+class _Udp(_Transport):
+    def __init__(self, ep: Endpoint, rcvbuf: int) -> None:
+        self.endpoint = ep
+        fam = socket.AF_INET6 if ":" in ep.host else socket.AF_INET
+        s = socket.socket(fam, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, rcvbuf)
+            if ep.kind == "udpin":
+                s.bind((ep.host, ep.port))
+                self._out: tuple | None = None
+            else:
+                self._out = socket.getaddrinfo(ep.host, ep.port, fam, socket.SOCK_DGRAM)[0][4]
+                # Bind to loopback when talking to loopback, so nothing listens more widely.
+                loop = self._out[0] in ("127.0.0.1", "::1")
+                s.bind((("::1" if fam == socket.AF_INET6 else "127.0.0.1") if loop else "", 0))
+        except OSError as e:
+            s.close()
+            raise LinkError(f"cannot open {ep.text!r}: {e.strerror or e}") from None
+        s.setblocking(False)
+        self.fileobj = s
+        self._recvfrom = s.recvfrom
+        self._sendto = s.sendto
+
+    def drain(self, sink, budget):
+        recvfrom, mono = self._recvfrom, time.monotonic
+        n = 0
+        while n < budget:
+            try:
+                data, addr = recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ECONNREFUSED from an ICMP port-unreachable: not fatal
+                continue
+            n += 1
+            sink(data, addr, mono())
+        return n
+
+    def send(self, peer, data):
+        try:
+            self._sendto(data, peer)
+            return True
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError:
+            return False
+
+    def default_peers(self):
+        return [self._out] if self._out is not None else []
+
+    def describe(self, peer):
+        return f"{self.endpoint.text} <- {peer[0]}:{peer[1]}" if self.endpoint.kind == "udpin" else self.endpoint.text
+
+    def local_address(self):
+        h, p = self.fileobj.getsockname()[:2]
+        return f"{self.endpoint.kind}:{h}:{p}" if self.endpoint.kind == "udpin" else self.endpoint.text
+
+
+class _Stream(_Transport):
+    """A TCP connection or a serial port: a byte stream cut into frames by ``StreamSplitter``."""
+
+    def __init__(self, ep: Endpoint, fileobj: Any, reader: Callable[[], bytes], writer: Callable[[bytes], int],
+                 parent: "_TcpServer | None" = None) -> None:
+        self.endpoint = ep
+        self.fileobj = fileobj
+        self._read, self._write = reader, writer
+        self.splitter = codec.StreamSplitter(_CRC_EXTRA)
+        self._pending = bytearray()
+        self.closed = False
+        self.parent = parent
+
+    def drain(self, sink, budget):
+        n = 0
+        while n < budget:
+            try:
+                data = self._read()
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.closed = True
+                break
+            if not data:
+                if isinstance(self.fileobj, socket.socket):
+                    self.closed = True  # orderly TCP close
+                break
+            t = time.monotonic()
+            g0 = self.splitter.garbage_bytes
+            for fr in self.splitter.feed(data):
+                sink(fr, self, t)
+                n += 1
+            if self.splitter.garbage_bytes != g0:
+                sink(b"", (self, self.splitter.garbage_bytes - g0), t)  # counted as malformed
+        return n
+
+    def send(self, peer, data):
+        if self.closed:
+            return False
+        if self._pending:
+            self._pending += data
+            return self.flush()
+        try:
+            k = self._write(data)
+        except (BlockingIOError, InterruptedError):
+            k = 0
+        except OSError:
+            self.closed = True
+            return False
+        if k is None:
+            k = len(data)
+        if k < len(data):
+            self._pending += data[k:]
+            if len(self._pending) > _TCP_OUT_LIMIT:
+                self._pending.clear()
+                return False
+        return True
+
+    def flush(self) -> bool:
+        while self._pending:
+            try:
+                k = self._write(bytes(self._pending))
+            except (BlockingIOError, InterruptedError):
+                return True
+            except OSError:
+                self.closed = True
+                return False
+            if not k:
+                return True
+            del self._pending[:k]
+        return True
+
+    def default_peers(self):
+        return [self] if self.parent is None else []
+
+    def local_address(self):
+        return self.endpoint.text
+
+
+class _TcpServer(_Transport):
+    def __init__(self, ep: Endpoint) -> None:
+        self.endpoint = ep
+        fam = socket.AF_INET6 if ":" in ep.host else socket.AF_INET
+        s = socket.socket(fam, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((ep.host, ep.port))
+            s.listen(64)
+        except OSError as e:
+            s.close()
+            raise LinkError(f"cannot listen on {ep.text!r}: {e.strerror or e}") from None
+        s.setblocking(False)
+        self.fileobj = s
+
+    def accept(self) -> list[_Stream]:
+        out = []
+        while True:
+            try:
+                c, _ = self.fileobj.accept()
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                return out
+            c.setblocking(False)
+            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            out.append(_Stream(self.endpoint, c, lambda c=c: c.recv(65536), c.send, parent=self))
+
+    def local_address(self):
+        h, p = self.fileobj.getsockname()[:2]
+        return f"tcpin:{h}:{p}"
+
+
+def _open_tcp(ep: Endpoint, timeout_s: float) -> _Stream:
+    try:
+        c = socket.create_connection((ep.host, ep.port), timeout=timeout_s)
+    except TimeoutError:
+        raise LinkTimeout(f"no answer from {ep.text!r} within {timeout_s:g} s (TCP connect)") from None
+    except OSError as e:
+        raise LinkError(f"cannot connect to {ep.text!r}: {e.strerror or e}") from None
+    c.setblocking(False)
+    c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return _Stream(ep, c, lambda: c.recv(65536), c.send)
+
+
+def _open_serial(ep: Endpoint) -> _Stream:
+    try:
+        import serial  # pyserial, installed with pymavlink's tooling
+    except ImportError:  # pragma: no cover
+        raise LinkError(f"{ep.text!r}: serial ports need pyserial (pip install pyserial)") from None
+    try:
+        port = serial.Serial(ep.device, ep.baud, timeout=0, write_timeout=0)
+    except (serial.SerialException, OSError, ValueError) as e:
+        raise LinkError(f"cannot open serial port {ep.text!r}: {e}") from None
+
+    def read() -> bytes:
+        return port.read(port.in_waiting or 1)
+
+    def write(b: bytes) -> int:
+        try:
+            return port.write(b) or 0
+        except serial.SerialTimeoutException:
+            return 0
+
+    return _Stream(ep, port, read, write)
+
+
+# ------------------------------------------------------------------ per-vehicle state -------------
+@dataclass
+class _Vehicle:
+    sysid: int
+    transport: _Transport
+    peer: Any
+    autopilot: str = "generic"
+    vehicle_type: int = 0
+    mode: str = ""
+    armed: bool = False
+    last_heartbeat_s: float = 0.0
+    home_amsl_m: float = math.nan
+
+    def info(self) -> VehicleInfo:
+        return VehicleInfo(self.sysid, self.autopilot, self.vehicle_type, self.mode, self.armed,
+                           self.last_heartbeat_s, self.transport.describe(self.peer))
+
+
+@dataclass
+class _PollState:
+    events: list[Event] = field(default_factory=list)
+    hot: list[bytes] = field(default_factory=list)
+    hot_t: list[float] = field(default_factory=list)
+    extra_pos: list[tuple[int, int, float, float, float, float]] = field(default_factory=list)
+    malformed_events: int = 0
+
+
+class PymavlinkLink:
+    """MAVLink 2 link over UDP / TCP / serial with batched hot-path codec and optional signing.
+
+    connections : connection strings (``endpoints.parse_endpoint`` syntax) or Endpoints.
+    signing_key : 32-byte key (``codec.load_signing_key``); every outgoing frame is then signed.
+    accept_unsigned : with a key, still accept unsigned incoming frames (counted as unsigned_in).
+    on_frame : optional tap ``(direction, sysid, data, t_s)`` for every frame in and out.
+    """
+
+    def __init__(self, connections: Sequence[str | Endpoint] | str, *, signing_key: bytes | None = None,
+                 link_id: int = 0, accept_unsigned: bool = True, src_system: int = 255,
+                 src_component: int = MAV_COMP_ID_MISSIONPLANNER, on_frame: FrameTap | None = None,
+                 connect_timeout_s: float = 5.0, socket_buffer_bytes: int = 4 << 20,
+                 max_malformed_events: int = 16) -> None:
+        if isinstance(connections, (str, Endpoint)):
+            connections = [connections]
+        eps = [c if isinstance(c, Endpoint) else parse_endpoint(c) for c in connections]
+        if not eps:
+            raise LinkError("no connection strings given")
+        # The same string for several vehicles means one shared socket.
+        self._endpoints: list[Endpoint] = list(dict.fromkeys(eps))
+        self.counters = LinkCounters()
+        self.on_frame = on_frame
+        self._signer = codec.Signer(signing_key, link_id) if signing_key is not None else None
+        self._check_hot = codec.SignatureChecker(signing_key) if signing_key is not None else None
+        self._check_cold = codec.SignatureChecker(signing_key) if signing_key is not None else None
+        self._accept_unsigned = accept_unsigned
+        self._src_system, self._src_component = src_system, src_component
+        self._connect_timeout_s = connect_timeout_s
+        self._bufsize = socket_buffer_bytes
+        self._max_malformed_events = max_malformed_events
+        self._mav = mavlink2.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        self._mav.robust_parsing = False
+        self._rx = mavlink2.MAVLink(None)  # decoder only; signatures are checked by codec
+        self._seq = 0
+        self._transports: list[_Transport] = []
+        self._sel: selectors.BaseSelector | None = None
+        self._vehicles: dict[int, _Vehicle] = {}
+        self._route = [None] * 256  # sysid -> _Vehicle, for the vectorised setpoint path
+        self._t0 = time.monotonic()
+        self._poll: _PollState | None = None
+        self._current: _Transport | None = None
+        self._handlers: dict[str, Callable[[Any, int, int, float, Any, Any], Event | None]] = {
+            "HEARTBEAT": self._on_heartbeat, "GLOBAL_POSITION_INT": self._on_global,
+            "HOME_POSITION": self._on_home, "GPS_GLOBAL_ORIGIN": self._on_origin,
+            "COMMAND_ACK": self._on_ack, "STATUSTEXT": self._on_statustext,
+            "EXTENDED_SYS_STATE": self._on_ext_state, "TIMESYNC": self._on_timesync,
+            "PARAM_VALUE": self._on_param, "LOCAL_POSITION_NED": self._on_local_slow,
+        }
+
+    # -------------------------------------------------------------- lifecycle
+    def open(self) -> "PymavlinkLink":
+        if self._sel is not None:
+            return self
+        sel = selectors.DefaultSelector()
+        try:
+            for ep in self._endpoints:
+                if ep.kind in ("udpin", "udpout"):
+                    t: _Transport = _Udp(ep, self._bufsize)
+                elif ep.kind == "tcp":
+                    t = _open_tcp(ep, self._connect_timeout_s)
+                elif ep.kind == "tcpin":
+                    t = _TcpServer(ep)
+                else:
+                    t = _open_serial(ep)
+                self._transports.append(t)
+                sel.register(t.fileobj, selectors.EVENT_READ, t)
+        except BaseException:
+            for t in self._transports:
+                t.close()
+            self._transports.clear()
+            sel.close()
+            raise
+        self._sel = sel
+        # Vehicles that listen (udpout, tcp, serial) learn of us from our first heartbeat.
+        self.send_heartbeat()
+        return self
+
+    def close(self) -> None:
+        if self._sel is None:
+            return
+        for t in self._transports:
+            try:
+                self._sel.unregister(t.fileobj)
+            except (KeyError, ValueError):
+                pass
+            t.close()
+        self._transports.clear()
+        self._sel.close()
+        self._sel = None
+
+    def __enter__(self) -> "PymavlinkLink":
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def local_addresses(self) -> list[str]:
+        """The addresses actually bound (a listener given port 0 reports its real port)."""
+        return [t.local_address() for t in self._transports]
+
+    def vehicles(self) -> dict[int, VehicleInfo]:
+        return {s: v.info() for s, v in self._vehicles.items()}
+
+    def time_boot_ms(self) -> int:
+        """Milliseconds since this link was created (our own time_boot_ms for outgoing messages)."""
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    # -------------------------------------------------------------- receive
+    def poll(self, timeout_s: float = 0.0) -> PollResult:
+        if self._sel is None:
+            raise LinkError("link is not open")
+        st = _PollState()
+        self._poll = st
+        ready = self._sel.select(max(0.0, timeout_s))
+        budget = _MAX_DATAGRAMS_PER_POLL
+        for key, _ in ready:
+            t = key.data
+            if isinstance(t, _TcpServer):
+                for c in t.accept():
+                    self._transports.append(c)
+                    self._sel.register(c.fileobj, selectors.EVENT_READ, c)
+                continue
+            self._current = t  # the transport whose datagrams are being handled
+            budget -= t.drain(self._on_datagram, budget)
+            if isinstance(t, _Stream) and t.closed:
+                self._drop_stream(t)
+        positions = self._decode_hot(st)
+        self._poll = None
+        return PollResult(st.events, positions)
+
+    def _drop_stream(self, t: _Stream) -> None:
+        try:
+            self._sel.unregister(t.fileobj)  # type: ignore[union-attr]
+        except (KeyError, ValueError):
+            pass
+        t.close()
+        if t in self._transports:
+            self._transports.remove(t)
+        st = self._poll
+        if st is not None:
+            st.events.append(StatusText(0, 4, f"link: connection closed on {t.endpoint.text}", time.monotonic()))
+
+    def _malformed(self, reason: str, nbytes: int, t: float) -> None:
+        self.counters.malformed += 1
+        st = self._poll
+        if st is not None and st.malformed_events < self._max_malformed_events:
+            st.malformed_events += 1
+            st.events.append(Malformed(reason, nbytes, t))
+
+    def _on_datagram(self, data: bytes, peer: Any, t: float) -> None:
+        c = self.counters
+        n = len(data)
+        if n == 0:  # a stream reported skipped garbage bytes
+            self._malformed("garbage bytes in stream", peer[1], t)
+            return
+        c.bytes_in += n
+        st = self._poll
+        # fast path: one whole MAVLink 2 LOCAL_POSITION_NED frame
+        if (n >= 12 and data[0] == 0xFD and data[7] == _HOT and data[8] == 0 and data[9] == 0
+                and n == 12 + data[1] + (13 if data[2] & 1 else 0)):
+            c.frames_in += 1
+            if self.on_frame is not None:
+                self.on_frame("in", data[5], data, t)
+            st.hot.append(data)  # type: ignore[union-attr]
+            st.hot_t.append(t)  # type: ignore[union-attr]
+            return
+        if isinstance(peer, _Stream):
+            frames, garbage = [data], 0
+        else:
+            frames, garbage = codec.split_datagram(data)
+        if garbage:
+            self._malformed("bytes outside any MAVLink frame", garbage, t)
+        for fr in frames:
+            c.frames_in += 1
+            if self.on_frame is not None:
+                self.on_frame("in", codec.frame_sysid(fr), fr, t)
+            if fr[0] == 0xFD and codec.frame_msgid(fr) == _HOT:
+                st.hot.append(fr)  # type: ignore[union-attr]
+                st.hot_t.append(t)  # type: ignore[union-attr]
+            else:
+                self._cold(fr, peer, t)
+
+    def _cold(self, fr: bytes, peer: Any, t: float) -> None:
+        c = self.counters
+        if fr[0] == 0xFD and fr[2] & codec.IFLAG_SIGNED:
+            if self._check_cold is not None and not self._check_cold.check(fr):
+                c.signature_failures += 1
+                self._malformed("bad signature", len(fr), t)
+                return
+        elif self._check_cold is not None:
+            c.unsigned_in += 1
+            if not self._accept_unsigned:
+                self._malformed("unsigned frame rejected", len(fr), t)
+                return
+        try:
+            msg = self._rx.decode(bytearray(fr))
+        except Exception as e:  # pymavlink raises MAVError and, on odd input, struct/Unicode errors
+            self._malformed(f"undecodable: {str(e)[:80]}", len(fr), t)
+            return
+        name = msg.get_type()
+        if name in ("UNKNOWN", "BAD_DATA") or name.startswith("UNKNOWN_"):
+            self._malformed(f"unknown message id {codec.frame_msgid(fr)}", len(fr), t)
+            return
+        c.per_msg_in[name] = c.per_msg_in.get(name, 0) + 1
+        h = self._handlers.get(name)
+        if h is None:
+            return
+        ev = h(msg, msg.get_srcSystem(), msg.get_srcComponent(), t, peer, fr)
+        if ev is not None:
+            self._poll.events.append(ev)  # type: ignore[union-attr]
+
+    def _decode_hot(self, st: _PollState) -> PositionBatch:
+        if not st.hot and not st.extra_pos:
+            return PositionBatch.empty()
+        stats = codec.DecodeStats()
+        pb = codec.decode_local_position_ned(st.hot, st.hot_t, checker=self._check_hot,
+                                             accept_unsigned=self._accept_unsigned, stats=stats)
+        c = self.counters
+        c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
+        c.signature_failures += stats.signature_failures
+        c.unsigned_in += stats.unsigned
+        for _ in range(stats.crc_errors):
+            self._malformed("bad CRC (LOCAL_POSITION_NED)", 0, st.hot_t[0] if st.hot_t else 0.0)
+        for _ in range(stats.length_errors):
+            self._malformed("bad length (LOCAL_POSITION_NED)", 0, st.hot_t[0] if st.hot_t else 0.0)
+        for _ in range(stats.signature_failures):
+            self._malformed("bad signature (LOCAL_POSITION_NED)", 0, st.hot_t[0] if st.hot_t else 0.0)
+        if st.extra_pos:
+            a = np.array(st.extra_pos, dtype=np.float64)
+            extra = PositionBatch(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), a[:, 2:5].copy(),
+                                  a[:, 5].copy())
+            pb = PositionBatch.concat([pb, extra])
+        return pb
+
+    # -------------------------------------------------------------- cold handlers
+    def _on_heartbeat(self, m, sysid, compid, t, peer, fr) -> Event | None:
+        if m.autopilot == _MAV_AUTOPILOT_INVALID or m.type == MAV_TYPE_GCS:
+            return None  # another ground station or a router, not a vehicle
+        flavour = flavour_of(m.autopilot)
+        mode = decode_mode(flavour, m.base_mode, m.custom_mode)
+        armed = bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        if compid == MAV_COMP_ID_AUTOPILOT1:
+            v = self._vehicles.get(sysid)
+            tr = peer if isinstance(peer, _Stream) else self._current
+            pr = peer
+            if v is None:
+                v = _Vehicle(sysid, tr, pr)
+                self._vehicles[sysid] = v
+                self._route[sysid] = v
+            else:
+                v.transport, v.peer = tr, pr  # follow a vehicle that moved (reboot, new port)
+            v.autopilot, v.vehicle_type, v.mode, v.armed, v.last_heartbeat_s = (
+                flavour, m.type, mode, armed, t)
+        return Heartbeat(sysid, compid, flavour, m.type, m.base_mode, m.custom_mode, m.system_status,
+                         armed, mode, t)
+
+    def _on_global(self, m, sysid, compid, t, peer, fr):
+        v = self._vehicles.get(sysid)
+        if v is not None:
+            v.home_amsl_m = (m.alt - m.relative_alt) / 1000.0
+        return GlobalPosition(sysid, m.time_boot_ms, m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0,
+                              m.relative_alt / 1000.0, t)
+
+    def _on_home(self, m, sysid, compid, t, peer, fr):
+        v = self._vehicles.get(sysid)
+        if v is not None:
+            v.home_amsl_m = m.altitude / 1000.0
+        return HomePosition(sysid, m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0, m.x, m.y, m.z, t)
+
+    def _on_origin(self, m, sysid, compid, t, peer, fr):
+        return Origin(sysid, m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0, t)
+
+    def _on_ack(self, m, sysid, compid, t, peer, fr):
+        return CommandAck(sysid, m.command, m.result, t)
+
+    def _on_statustext(self, m, sysid, compid, t, peer, fr):
+        text = m.text.decode("utf-8", "replace") if isinstance(m.text, (bytes, bytearray)) else str(m.text)
+        return StatusText(sysid, m.severity, text.rstrip("\x00"), t)
+
+    def _on_ext_state(self, m, sysid, compid, t, peer, fr):
+        return ExtendedState(sysid, m.landed_state, t)
+
+    def _on_timesync(self, m, sysid, compid, t, peer, fr):
+        return Timesync(sysid, m.tc1, m.ts1, t)
+
+    def _on_param(self, m, sysid, compid, t, peer, fr):
+        pid = m.param_id.decode("utf-8", "replace") if isinstance(m.param_id, (bytes, bytearray)) else str(m.param_id)
+        return ParamValue(sysid, pid.rstrip("\x00"), float(m.param_value), m.param_type, m.param_index,
+                          m.param_count, t)
+
+    def _on_local_slow(self, m, sysid, compid, t, peer, fr):
+        # MAVLink 1 LOCAL_POSITION_NED: rare; joins the batch.
+        self._poll.extra_pos.append((sysid, m.time_boot_ms, m.x, m.y, m.z, t))  # type: ignore[union-attr]
+        return None
+
+    # -------------------------------------------------------------- send
+    def _emit(self, v: _Vehicle, frame: bytes, sysid: int) -> None:
+        ok = v.transport.send(v.peer, frame)
+        c = self.counters
+        if ok:
+            c.frames_out += 1
+            c.bytes_out += len(frame)
+        else:
+            c.send_errors += 1
+        if self.on_frame is not None:
+            self.on_frame("out", sysid, frame, time.monotonic())
+
+    def _pack(self, msg: Any) -> bytes:
+        mav = self._mav
+        mav.seq = self._seq
+        self._seq = (self._seq + 1) & 0xFF
+        if self._signer is not None:
+            mav.signing.secret_key = self._signer.key
+            mav.signing.link_id = self._signer.link_id
+            mav.signing.sign_outgoing = True
+            mav.signing.timestamp = self._signer.take(1)
+        return msg.pack(mav)
+
+    def _vehicle(self, sysid: int) -> _Vehicle:
+        v = self._vehicles.get(sysid)
+        if v is None:
+            raise LinkError(f"vehicle sysid {sysid} has not been discovered (no HEARTBEAT from it yet)")
+        return v
+
+    def send_message(self, sysid: int, msg: Any) -> None:
+        """Send any pymavlink message object to one vehicle (an escape hatch for tools, not the
+        coordinator)."""
+        if self._sel is None:
+            raise LinkError("link is not open")
+        self._emit(self._vehicle(sysid), self._pack(msg), sysid)
+
+    def send_command_long(self, sysid: int, command: int, params: Sequence[float] = (),
+                          confirmation: int = 0) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        if len(p) != 7:
+            raise LinkError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+        self.send_message(sysid, mavlink2.MAVLink_command_long_message(
+            sysid, MAV_COMP_ID_AUTOPILOT1, int(command), int(confirmation) & 0xFF, *p))
+
+    def set_mode(self, sysid: int, mode_name: str) -> None:
+        """DO_SET_MODE, encoded for the vehicle's flavour (from its heartbeat).
+
+        PX4: p1 = CUSTOM_MODE_ENABLED (| SAFETY_ARMED when armed, as MAVSDK sends 129), p2 main,
+        p3 sub. ArduPilot: p1 = CUSTOM_MODE_ENABLED, p2 = mode number. Confirm from the heartbeat."""
+        v = self._vehicle(sysid)
+        base, p2, p3 = encode_mode(v.autopilot, mode_name)
+        if v.armed:
+            base |= MAV_MODE_FLAG_SAFETY_ARMED
+        self.send_command_long(sysid, MAV_CMD["DO_SET_MODE"], (base, p2, p3))
+
+    def arm(self, sysid: int, force: bool = False) -> None:
+        self.send_command_long(sysid, MAV_CMD["COMPONENT_ARM_DISARM"], (1, _ARM_FORCE_MAGIC if force else 0))
+
+    def disarm(self, sysid: int, force: bool = False) -> None:
+        self.send_command_long(sysid, MAV_CMD["COMPONENT_ARM_DISARM"], (0, _ARM_FORCE_MAGIC if force else 0))
+
+    def takeoff(self, sysid: int, alt_m: float) -> None:
+        """NAV_TAKEOFF to ``alt_m`` above home. ArduPilot reads param7 as altitude above home;
+        PX4 reads it as AMSL, so home's AMSL altitude (HOME_POSITION / GLOBAL_POSITION_INT) is
+        added; before that is known PX4 gets NaN (its MIS_TAKEOFF_ALT)."""
+        if not (math.isfinite(alt_m) and alt_m > 0):
+            raise LinkError(f"takeoff altitude must be a finite number > 0, got {alt_m!r}")
+        v = self._vehicle(sysid)
+        nan = math.nan
+        if v.autopilot == "px4":
+            p7 = v.home_amsl_m + alt_m if math.isfinite(v.home_amsl_m) else nan
+            params = (nan, 0.0, 0.0, nan, nan, nan, p7)
+        else:
+            params = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(alt_m))
+        self.send_command_long(sysid, MAV_CMD["NAV_TAKEOFF"], params)
+
+    def land(self, sysid: int) -> None:
+        v = self._vehicle(sysid)
+        nan = math.nan
+        params = (0.0, 0.0, 0.0, nan, nan, nan, nan) if v.autopilot == "px4" else (0.0,) * 7
+        self.send_command_long(sysid, MAV_CMD["NAV_LAND"], params)
+
+    def set_message_interval(self, sysid: int, msg_id: int, rate_hz: float) -> None:
+        """SET_MESSAGE_INTERVAL: rate_hz > 0 sets 1e6 / rate_hz us; 0 or less disables (-1)."""
+        interval = 1e6 / rate_hz if rate_hz > 0 else -1.0
+        self.send_command_long(sysid, MAV_CMD["SET_MESSAGE_INTERVAL"], (msg_id, interval))
+
+    def request_message(self, sysid: int, msg_id: int) -> None:
+        self.send_command_long(sysid, MAV_CMD["REQUEST_MESSAGE"], (msg_id,))
+
+    def send_param_set(self, sysid: int, name: str, value: float, param_type: int = 9) -> None:
+        self.send_message(sysid, mavlink2.MAVLink_param_set_message(
+            sysid, MAV_COMP_ID_AUTOPILOT1, name.encode(), float(value), param_type))
+
+    def send_heartbeat(self) -> None:
+        """GCS HEARTBEAT (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID) to every vehicle and every
+        configured outgoing address, once per distinct destination."""
+        if self._sel is None:
+            raise LinkError("link is not open")
+        msg = mavlink2.MAVLink_heartbeat_message(MAV_TYPE_GCS, _MAV_AUTOPILOT_INVALID, 0, 0, _MAV_STATE_ACTIVE, 3)
+        frame = self._pack(msg)
+        done: set[tuple[int, Any]] = set()
+        for v in self._vehicles.values():
+            k = (id(v.transport), v.peer if not isinstance(v.peer, _Stream) else id(v.peer))
+            if k not in done:
+                done.add(k)
+                self._emit(v, frame, v.sysid)
+        for t in self._transports:
+            for p in t.default_peers():
+                k = (id(t), p if not isinstance(p, _Stream) else id(p))
+                if k not in done:
+                    done.add(k)
+                    self._emit(_Vehicle(0, t, p), frame, 0)
+
+    def send_timesync(self, sysid: int, ts1_ns: int | None = None) -> None:
+        """TIMESYNC request (tc1 = 0, ts1 = our monotonic ns unless given) to one vehicle.
+
+        Also the lockstep tick for sitl_mock (see its documentation)."""
+        ts1 = time.monotonic_ns() if ts1_ns is None else int(ts1_ns)
+        self.send_message(sysid, mavlink2.MAVLink_timesync_message(0, ts1, sysid, MAV_COMP_ID_AUTOPILOT1))
+
+    def send_setpoints(self, batch: SetpointBatch) -> int:
+        """SET_POSITION_TARGET_LOCAL_NED to every vehicle in the batch, encoded in one numpy pass.
+
+        Refuses (LinkError, nothing sent) a used non-finite field or an undiscovered sysid."""
+        if self._sel is None:
+            raise LinkError("link is not open")
+        n = len(batch)
+        if n == 0:
+            return 0
+        checked = codec.check_setpoints(batch)
+        route = self._route
+        sids = batch.sysid.tolist()
+        vs = [route[s] for s in sids]
+        if None in vs:
+            missing = sorted({s for s, v in zip(sids, vs) if v is None})
+            raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent")
+        enc = codec.encode_setpoints(batch, seq0=self._seq, src_system=self._src_system,
+                                     src_component=self._src_component, signer=self._signer, checked=checked)
+        self._seq = (self._seq + n) & 0xFF
+        data, off = enc.data, enc.offsets.tolist()
+        c = self.counters
+        tap = self.on_frame
+        sent = 0
+        t = time.monotonic()
+        for i, v in enumerate(vs):
+            fr = data[off[i]:off[i + 1]]
+            if v.transport.send(v.peer, fr):
+                sent += 1
+                c.bytes_out += len(fr)
+            else:
+                c.send_errors += 1
+            if tap is not None:
+                tap("out", sids[i], fr, t)
+        c.frames_out += sent
+        return sent
