@@ -1,0 +1,227 @@
+"""`sitl-mock`: mock PX4 / ArduPilot vehicles speaking MAVLink 2 on loopback.
+
+Contracts other code relies on
+==============================
+
+1. **Vehicles.** ``--mission M.yaml`` (read with ``swarm_mav.mission.load_mission``) gives the count,
+   the autopilot flavour, the sysids and, for vehicle i, its HOME = mission origin + its initial
+   (north, east) offset (flat earth). Without a mission: ``--vehicles N`` homes on a 5 m grid around
+   ``--home LAT,LON,ALT`` (default CMAC -35.363261,149.165230,584). Vehicle i boots disarmed on the
+   ground at home; LOCAL_POSITION_NED starts at (0, 0, 0) in its own frame (EKF origin = home), and
+   GLOBAL_POSITION_INT / HOME_POSITION / GPS_GLOBAL_ORIGIN give the geodetic truth.
+2. **Endpoints.** PX4 (``--autopilot px4``): vehicle i sends UDP to 127.0.0.1:(base + i − 1), base
+   ``--base-port`` (default 14540), from its own socket, and answers whatever address last sent it a
+   valid frame. ``--gcs-port P``: every vehicle sends to the one port P (as PX4 instances >= 10 all
+   send to 14549), still each from its own socket. ArduPilot (``--autopilot ardupilot``): vehicle i
+   is a TCP server on base + 10 (i − 1) (default base 5760); ``--out udp:127.0.0.1:P`` adds UDP output
+   to P + i − 1 (with ``--gcs-port P``: all to P). Then stdout gets one line per vehicle::
+
+       vehicle 1 sysid 1 connect udpin:127.0.0.1:14540 mavsdk udpin://127.0.0.1:14540
+       vehicle 1 sysid 1 connect tcp:127.0.0.1:5760 mavsdk tcpout://127.0.0.1:5760 [out udpin:127.0.0.1:14550]
+
+   (``connect`` is a pymavlink connection string, ``mavsdk`` a MAVSDK one), then ``READY`` once every
+   socket is bound, flushed. Free ports for tests: ``sitl_mock.ports.free_udp_ports(n)`` /
+   ``free_tcp_ports(n, stride=10)``. It runs until SIGINT / SIGTERM, then prints a one-line report
+   (signing rejections, garbage bytes, late steps) on stderr and exits 0.
+3. **In process.** ``with sitl_mock.MockFleet(MockConfig(...)) as fleet:`` runs the same server in a
+   background thread; ``fleet.endpoints``, ``fleet.true_positions("local" | "mission")``,
+   ``fleet.true_velocities()``, ``fleet.true_accelerations()``, ``fleet.sim_time_s()``.
+4. **Lockstep** (``--lockstep``). Physics step dt = 1 / ``--rate-hz`` (default 50 Hz). At step k the
+   mock sends every stream due at sim time t_k = k·dt (LOCAL_POSITION_NED every step by default,
+   HEARTBEAT every 1 s of sim time, ...). It then waits until, for every live (not killed) vehicle,
+   it has received from the ground station at least one SET_POSITION_TARGET_LOCAL_NED, or one TIMESYNC
+   request (tc1 = 0), since that vehicle's step-k telemetry -- that is "step done" -- or until
+   ``--lockstep-timeout-s`` (default 0.5 s wall) passes; then it advances one step. A ground station
+   therefore sends TIMESYNC as its tick whenever it sends no setpoint (e.g. during take-off).
+   Commands, parameters and mode changes are handled as they arrive (their ACKs go out at once,
+   stamped t_k). Sim time never depends on wall time, so two runs with the same inputs produce
+   byte-identical telemetry. ``--speedup K`` instead runs K× wall time (default 1: real time).
+5. **Sensing.** ``--no-velocity`` publishes NaN vx/vy/vz in LOCAL_POSITION_NED (position-only
+   sensing; swarm-mav's own runs pass it). ``--position-noise S`` adds N(0, S²) to its x, y, z, seeded
+   by ``--seed``.
+6. **Faults.** ``--loss P`` (each datagram, both directions), ``--latency-ms L`` (one way), ``--jitter-ms
+   J`` (+U(0, J)), ``--duplicate P``, ``--reorder P``, ``--kill VEHICLE@T`` (silent from sim time T;
+   repeatable), ``--reboot VEHICLE@T`` (silent 1 s, then boots again at home: time_boot_ms restarts,
+   disarmed). ``--prearm-s S`` (default 2, sim time) refuses arming after boot with the autopilot's
+   text (PX4 "Arming denied: Resolve system health failures first", result TEMPORARILY_REJECTED;
+   ArduPilot "Arm: Need Position Estimate", result FAILED); in the ArduPilot flavour a DO_SET_MODE to
+   GUIDED during that time is ACKed ACCEPTED and the heartbeat keeps the old mode.
+   ``--reject-offboard``: PX4 refuses OFFBOARD with TEMPORARILY_REJECTED (PX4's mode-denied result);
+   ArduPilot refuses GUIDED with FAILED.
+7. **Parameters** (PARAM_REQUEST_LIST / READ / SET, and ``--param NAME=VALUE``): PX4 COM_OBL_RC_ACT,
+   COM_OF_LOSS_T, NAV_RCL_ACT, MIS_TAKEOFF_ALT, COM_DISARM_LAND, COM_DISARM_PRFLT, MAV_SYS_ID (INT32
+   encoded bytewise, as PX4 does); ArduPilot GUID_TIMEOUT, MAV_SYSID (alias SYSID_THISMAV),
+   DISARM_DELAY, WPNAV_SPEED_UP, LAND_SPEED (C-cast floats).
+8. **Signing** (``--signing-key FILE``: 64 hex digits, or 32 raw bytes, or else a passphrase hashed
+   with SHA-256 as MAVProxy's ``signing setup`` does). Every frame but RADIO_STATUS must be MAVLink 2
+   signed with the key (and a fresh timestamp); the rest are rejected, counted, reported in a
+   STATUSTEXT (at most every 5 s) and on exit. The mock signs what it sends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import signal
+import sys
+from collections.abc import Sequence
+
+__all__ = ["main", "build_parser", "config_from_args"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl-mock", description="Mock PX4 / ArduPilot vehicles speaking MAVLink 2 "
+                                "on loopback (simulated double integrators).")
+    p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, or the mission's)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None, help="flavour (default px4)")
+    p.add_argument("--mission", default=None, help="mission YAML: vehicles, homes, sysids, autopilot")
+    p.add_argument("--home", default=None, help="LAT,LON,ALT of the grid centre (default CMAC)")
+    p.add_argument("--base-port", type=int, default=None, help="PX4 14540 (UDP) / ArduPilot 5760 (TCP)")
+    p.add_argument("--gcs-port", type=int, default=None, help="every vehicle sends UDP to this one port")
+    p.add_argument("--out", default=None, help="ArduPilot: also send UDP, udp:127.0.0.1:P (vehicle i to P+i-1)")
+    p.add_argument("--bind", default="127.0.0.1", help="address the mock binds (default 127.0.0.1)")
+    p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--speedup", type=float, default=1.0, help="run K x wall time (default 1)")
+    clock.add_argument("--lockstep", action="store_true", help="advance a step when the GCS has sent its tick")
+    p.add_argument("--lockstep-timeout-s", type=float, default=0.5)
+    p.add_argument("--no-velocity", action="store_true", help="NaN velocity in LOCAL_POSITION_NED")
+    p.add_argument("--position-noise", type=float, default=0.0, metavar="S", help="position noise std (m)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--loss", type=float, default=0.0, help="datagram loss probability, both directions")
+    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--jitter-ms", type=float, default=0.0)
+    p.add_argument("--duplicate", type=float, default=0.0, help="duplicate probability")
+    p.add_argument("--reorder", type=float, default=0.0, help="reorder probability")
+    p.add_argument("--kill", action="append", default=[], metavar="VEHICLE@T")
+    p.add_argument("--reboot", action="append", default=[], metavar="VEHICLE@T")
+    p.add_argument("--prearm-s", type=float, default=2.0, help="seconds after boot during which arming is refused")
+    p.add_argument("--reject-offboard", "--reject-guided", action="store_true", dest="reject_offboard",
+                   help="PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--signing-key", default=None, metavar="FILE")
+    p.add_argument("--epoch-unix-s", type=float, default=None, help="SYSTEM_TIME epoch (default now; 0 in lockstep)")
+    p.add_argument("--max-speed", type=float, default=None, help="m/s")
+    p.add_argument("--max-accel", type=float, default=None, help="m/s^2 horizontal")
+    p.add_argument("--max-tilt-deg", type=float, default=None)
+    p.add_argument("--accel-lag-s", type=float, default=None, help="first-order lag of the acceleration")
+    return p
+
+
+def read_signing_key(path: str) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as exc:
+        raise ValueError(f"--signing-key: cannot read {path}: {exc.strerror}") from None
+    text = raw.strip()
+    try:
+        if len(text) == 64:
+            return bytes.fromhex(text.decode())
+    except (ValueError, UnicodeDecodeError):
+        pass
+    if len(raw) == 32:
+        return raw
+    if not text:
+        raise ValueError(f"--signing-key: {path} is empty")
+    return hashlib.sha256(text).digest()
+
+
+def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
+    from dataclasses import replace
+
+    from sitl_mock.config import CMAC_HOME, MockConfig
+    from sitl_mock.dynamics import DynamicsParams
+    from sitl_mock.faults import parse_vehicle_at
+
+    kw: dict = {}
+    if args.mission:
+        from swarm_mav.mission import load_mission
+
+        mission = load_mission(args.mission)
+        veh = mission.vehicles
+        if args.vehicles is not None and args.vehicles != veh.count:
+            raise ValueError(f"--vehicles {args.vehicles} contradicts the mission's vehicles.count {veh.count}")
+        pos = [tuple(float(x) for x in row[:2]) + (0.0,) for row in veh.initial_positions]
+        kw.update(vehicles=veh.count, autopilot=args.autopilot or veh.autopilot, initial_positions=tuple(pos),
+                  home=(veh.origin.lat_deg, veh.origin.lon_deg, veh.origin.alt_m), sysids=tuple(veh.sysids))
+    else:
+        kw.update(vehicles=args.vehicles if args.vehicles is not None else 1, autopilot=args.autopilot or "px4")
+        if args.home:
+            try:
+                lat, lon, alt = (float(x) for x in args.home.split(","))
+            except ValueError:
+                raise ValueError(f"--home: expected LAT,LON,ALT, got {args.home!r}") from None
+            kw["home"] = (lat, lon, alt)
+        else:
+            kw["home"] = CMAC_HOME
+    if args.out:
+        parts = args.out.split(":")
+        if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
+            raise ValueError(f"--out: expected udp:HOST:PORT, got {args.out!r}")
+        if kw["autopilot"] != "ardupilot":
+            raise ValueError("--out is for the ArduPilot flavour; PX4 vehicles already send UDP (see --gcs-port)")
+        kw["udp_out_port"] = int(parts[2])
+        kw["gcs_host"] = parts[1]
+    params = []
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            params.append((name.strip(), float(value)))
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ValueError(f"--param: expected NAME=VALUE with a number, got {item!r}")
+    dyn = DynamicsParams()
+    for arg, field in (("max_speed", "max_speed_mps"), ("max_accel", "max_accel_mps2"),
+                       ("max_tilt_deg", "max_tilt_deg"), ("accel_lag_s", "accel_lag_s")):
+        value = getattr(args, arg)
+        if value is not None:
+            if not value >= 0:
+                raise ValueError(f"--{arg.replace('_', '-')} must be >= 0, got {value}")
+            dyn = replace(dyn, **{field: value})
+    cfg = MockConfig(
+        base_port=args.base_port, gcs_port=args.gcs_port, bind_host=args.bind, rate_hz=args.rate_hz,
+        speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout_s,
+        no_velocity=args.no_velocity, position_noise_m=args.position_noise, seed=args.seed, loss=args.loss,
+        latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate, reorder=args.reorder,
+        kill=tuple(parse_vehicle_at(k) for k in args.kill), reboot=tuple(parse_vehicle_at(k) for k in args.reboot),
+        prearm_s=args.prearm_s, reject_offboard=args.reject_offboard, params=tuple(params),
+        signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
+        epoch_unix_s=args.epoch_unix_s, dynamics=dyn, **kw)
+    cfg.validate()
+    return cfg
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        from swarm_mav.errors import SwarmMavError
+    except ImportError:  # pragma: no cover - sitl_mock ships with swarm_mav
+        SwarmMavError = ValueError  # type: ignore[misc,assignment]  # noqa: N806
+    try:
+        cfg = config_from_args(args)
+        from sitl_mock.server import MockServer
+
+        server = MockServer(cfg)
+    except (ValueError, OSError, SwarmMavError) as exc:
+        print(f"sitl-mock: error: {exc}", file=sys.stderr)
+        return 2
+
+    def on_signal(signum: int, frame: object) -> None:
+        server.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    def ready() -> None:
+        for e in server.endpoints:
+            print(e.line())
+        print("READY", flush=True)
+
+    try:
+        server.run(ready=ready)
+    finally:
+        print(server.report(), file=sys.stderr, flush=True)
+        server.close()
+    return 0

@@ -1,0 +1,123 @@
+"""MockConfig: everything one mock fleet needs, as frozen data (built by the CLI or by tests)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from sitl_mock.dynamics import DynamicsParams
+
+__all__ = ["MockConfig", "CMAC_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "grid_positions"]
+
+# ArduPilot SITL's default location, Canberra Model Aircraft Club (Tools/autotest/locations.txt)
+CMAC_HOME = (-35.363261, 149.165230, 584.0)
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; flat-earth offsets as in MAVLink's local frames
+
+
+def ned_to_geodetic(origin: tuple[float, float, float], ned: np.ndarray) -> np.ndarray:
+    """(N, 3) NED offsets from ``origin`` (lat°, lon°, alt m) to (lat°, lon°, alt m AMSL), flat earth."""
+    lat0, lon0, alt0 = origin
+    ned = np.atleast_2d(np.asarray(ned, dtype=float))
+    lat = lat0 + np.degrees(ned[:, 0] / EARTH_RADIUS_M)
+    lon = lon0 + np.degrees(ned[:, 1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    alt = alt0 - (ned[:, 2] if ned.shape[1] > 2 else 0.0)
+    return np.column_stack([lat, lon, alt])
+
+
+def grid_positions(n: int, spacing_m: float = 5.0) -> np.ndarray:
+    """(n, 3) homes on a square grid ``spacing_m`` apart, centred on the origin (NED, down 0)."""
+    cols = max(1, math.ceil(math.sqrt(n)))
+    idx = np.arange(n)
+    north = (idx // cols).astype(float)
+    east = (idx % cols).astype(float)
+    pos = np.column_stack([north - north.mean(), east - east.mean(), np.zeros(n)]) * spacing_m
+    return pos
+
+
+@dataclass(frozen=True)
+class MockConfig:
+    """A mock fleet.
+
+    Ports: PX4 style, vehicle i (1-based) sends UDP to ``gcs_host:(base_port + i - 1)``, or to
+    ``gcs_port`` for every vehicle if set. ArduPilot style, vehicle i is a TCP server on
+    ``base_port + 10 (i - 1)`` and, with ``udp_out_port`` (``--out udp:HOST:P``), also sends UDP to
+    P + i - 1 (or to ``gcs_port`` for all).
+    """
+
+    vehicles: int = 1
+    autopilot: Literal["px4", "ardupilot"] = "px4"
+    base_port: int | None = None  # default 14540 (px4) / 5760 (ardupilot)
+    gcs_port: int | None = None
+    udp_out_port: int | None = None
+    bind_host: str = "127.0.0.1"
+    gcs_host: str = "127.0.0.1"
+    home: tuple[float, float, float] = CMAC_HOME
+    # mission-frame NED positions of each vehicle's home (N, 3); None: a 5 m grid around ``home``
+    initial_positions: tuple[tuple[float, float, float], ...] | None = None
+    sysids: tuple[int, ...] | None = None
+    rate_hz: float = 50.0
+    speedup: float = 1.0
+    lockstep: bool = False
+    lockstep_timeout_s: float = 0.5
+    no_velocity: bool = False
+    position_noise_m: float = 0.0
+    seed: int = 0
+    loss: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    kill: tuple[tuple[int, float], ...] = ()  # (vehicle number, sim time s)
+    reboot: tuple[tuple[int, float], ...] = ()
+    prearm_s: float = 2.0
+    reject_offboard: bool = False  # PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED
+    params: tuple[tuple[str, float], ...] = ()
+    signing_key: bytes | None = None
+    epoch_unix_s: float | None = None  # SYSTEM_TIME epoch; None: wall clock at start (0 in lockstep)
+    dynamics: DynamicsParams = field(default_factory=DynamicsParams)
+
+    def resolved_base_port(self) -> int:
+        if self.base_port is not None:
+            return self.base_port
+        return 14540 if self.autopilot == "px4" else 5760
+
+    def home_offsets(self) -> np.ndarray:
+        if self.initial_positions is None:
+            return grid_positions(self.vehicles)
+        pos = np.array(self.initial_positions, dtype=float)
+        if pos.shape[1] == 2:
+            pos = np.column_stack([pos, np.zeros(len(pos))])
+        return pos
+
+    def resolved_sysids(self) -> tuple[int, ...]:
+        return self.sysids if self.sysids is not None else tuple(range(1, self.vehicles + 1))
+
+    def validate(self) -> None:
+        """Raise ValueError with a one-line message naming the bad field."""
+        if self.vehicles < 1:
+            raise ValueError(f"vehicles must be >= 1, got {self.vehicles}")
+        if self.autopilot not in ("px4", "ardupilot"):
+            raise ValueError(f"autopilot must be px4 or ardupilot, got {self.autopilot!r}")
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate-hz must be > 0, got {self.rate_hz}")
+        if not self.speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {self.speedup}")
+        for name in ("loss", "duplicate", "reorder"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
+        for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "lockstep_timeout_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        sysids = self.resolved_sysids()
+        if len(sysids) != self.vehicles or len(set(sysids)) != len(sysids) or not all(1 <= s <= 255 for s in sysids):
+            raise ValueError(f"sysids must be {self.vehicles} unique ids in 1..255, got {sysids}")
+        if self.initial_positions is not None and len(self.initial_positions) != self.vehicles:
+            raise ValueError(f"initial positions: expected {self.vehicles} rows, got {len(self.initial_positions)}")
+        for what, items in (("kill", self.kill), ("reboot", self.reboot)):
+            for vehicle, t in items:
+                if not 1 <= vehicle <= self.vehicles or t < 0:
+                    raise ValueError(f"--{what} {vehicle}@{t}: vehicle must be 1..{self.vehicles} and time >= 0")

@@ -1,0 +1,396 @@
+"""The fleet core: vectorised vehicle state, autopilot behaviours and telemetry streams (no sockets).
+
+One `FleetCore` holds N vehicles as numpy arrays. The flavour (`sitl_mock.px4` / `sitl_mock.ardupilot`)
+owns modes, commands, type_mask rules and failsafes; the core owns what every autopilot does the
+same way: the behaviours below, the plant, the clock ticks and the periodic streams.
+
+Behaviours (what the vehicle's own controller does, per vehicle):
+  IDLE     on the ground; motors off or idle; does not move
+  TAKEOFF  spool up, then climb with a ramped climb rate to the take-off altitude (flavour constants)
+  HOLD     hold ``hold_pos`` (PX4 Hold / ArduCopter LOITER, BRAKE, GUIDED without a target)
+  TRACK    follow the ground station's setpoint (PX4 OFFBOARD / ArduCopter GUIDED)
+  LAND     hold horizontal position, descend at the land speed, stop at the ground (z = 0)
+  RTL      fly to home (0, 0) at the current altitude, then LAND (simplified: no climb to RTL_RETURN_ALT)
+  FALL     disarmed in the air: free fall to the ground
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from sitl_mock.codec import BatchEncoder, mavlink
+from sitl_mock.config import EARTH_RADIUS_M, MockConfig, ned_to_geodetic
+from sitl_mock.dynamics import PlantState, attitude_from_acceleration, step, track_acceleration
+
+if TYPE_CHECKING:
+    from sitl_mock.flavour import Flavour
+
+__all__ = ["Behaviour", "FleetCore", "Stream", "LandedState", "NEVER_US"]
+
+NEVER_US = -(1 << 62)
+
+
+class Behaviour(IntEnum):
+    IDLE = 0
+    TAKEOFF = 1
+    HOLD = 2
+    TRACK = 3
+    LAND = 4
+    RTL = 5
+    FALL = 6
+
+
+class LandedState(IntEnum):  # MAV_LANDED_STATE
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A periodic message: its pymavlink class, default interval and a vectorised payload builder."""
+
+    msg_cls: type
+    default_interval_s: float
+    build: Callable[["FleetCore", np.ndarray, np.ndarray], None]  # (core, rows, payload records)
+
+
+class FleetCore:
+    """N vehicles' state; see the module docstring. Times are integer microseconds of sim time."""
+
+    def __init__(self, cfg: MockConfig, flavour: "Flavour") -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.flavour = flavour
+        n = self.n = cfg.vehicles
+        self.step_us = max(1, round(1e6 / cfg.rate_hz))
+        self.dt_s = self.step_us * 1e-6
+        self.k = 0
+        self.sysids = np.array(cfg.resolved_sysids(), dtype=np.uint8)
+        self.home_offset = cfg.home_offsets()  # mission frame NED of each home
+        self.home_offset[:, 2] = 0.0  # every vehicle boots on the ground at its home
+        self.home_geo = ned_to_geodetic(cfg.home, self.home_offset)
+        self.plant = PlantState.zeros(n)
+        self.yaw = np.zeros(n)
+        self.yaw_rate = np.zeros(n)
+        self.yaw_sp = np.full(n, np.nan)
+        self.yaw_rate_sp = np.full(n, np.nan)
+        self.armed = np.zeros(n, dtype=bool)
+        self.custom_mode = np.full(n, flavour.boot_mode, dtype=np.uint32)
+        self.behaviour = np.full(n, Behaviour.IDLE, dtype=np.int8)
+        self.failsafe = np.zeros(n, dtype=bool)
+        self.hold_pos = np.zeros((n, 3))
+        self.takeoff_alt = np.zeros(n)
+        self.takeoff_start_us = np.zeros(n, dtype=np.int64)
+        self.sp_pos = np.full((n, 3), np.nan)
+        self.sp_vel = np.full((n, 3), np.nan)
+        self.sp_acc = np.full((n, 3), np.nan)
+        self.sp_time_us = np.full(n, NEVER_US, dtype=np.int64)  # last setpoint that kept offboard alive
+        self.sp_target_us = np.full(n, NEVER_US, dtype=np.int64)  # last applied vel/acc target (GUID_TIMEOUT)
+        self.alive = np.ones(n, dtype=bool)
+        self.boot_us = np.zeros(n, dtype=np.int64)
+        self.armed_us = np.zeros(n, dtype=np.int64)
+        self.landed_us = np.zeros(n, dtype=np.int64)
+        self.seq = np.zeros(n, dtype=np.uint8)
+        self.rng_noise = np.random.default_rng([cfg.seed, 1])
+        self.noise = np.zeros((n, 3))
+        self.outbox: list[tuple[int, Any]] = []  # (vehicle index, pymavlink message) to send now
+        self.heartbeat_now = np.zeros(n, dtype=bool)  # extra heartbeat requested this step (mode change)
+        self.statustext_log: list[tuple[int, int, str]] = []  # (vehicle, t_us, text) for tests / exit report
+        # parameters: name -> (N,) float64 values, and MAV_PARAM_TYPE
+        self.param_types: dict[str, int] = {}
+        self.params: dict[str, np.ndarray] = {}
+        for name, (value, ptype) in flavour.param_defaults().items():
+            self.param_types[name] = ptype
+            self.params[name] = np.full(n, float(value))
+        for name, value in cfg.params:
+            self.set_param_all(name, value)
+        self.streams: dict[int, Stream] = flavour.streams(self)
+        self.interval_steps: dict[int, np.ndarray] = {}
+        for msgid, st in self.streams.items():
+            self.interval_steps[msgid] = np.full(n, self._steps(st.default_interval_s), dtype=np.int64)
+        self.encoders = {msgid: BatchEncoder(st.msg_cls) for msgid, st in self.streams.items()}
+        flavour.init(self)
+
+    # ---- helpers -------------------------------------------------------------------------------
+    @property
+    def t_us(self) -> int:
+        return self.k * self.step_us
+
+    def _steps(self, interval_s: float) -> int:
+        return max(1, round(interval_s * 1e6 / self.step_us))
+
+    def set_param_all(self, name: str, value: float) -> None:
+        name = self.flavour.param_alias(name)
+        if name not in self.params:
+            known = ", ".join(sorted(self.params))
+            raise ValueError(f"unknown parameter {name!r} for {self.flavour.name}; known: {known}")
+        self.params[name][:] = float(value)
+        self.flavour.on_param(self, None, name)
+
+    def time_boot_ms(self, rows: np.ndarray) -> np.ndarray:
+        return ((self.t_us - self.boot_us[rows]) // 1000).astype(np.uint32)
+
+    def statustext(self, i: int, severity: int, text: str) -> None:
+        self.statustext_log.append((i, self.t_us, text))
+        self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)))
+
+    def set_mode(self, i: int, custom_mode: int, behaviour: Behaviour | None) -> None:
+        """Switch vehicle i's mode; ``behaviour`` None keeps the current one."""
+        if self.custom_mode[i] != custom_mode:
+            self.heartbeat_now[i] = self.flavour.heartbeat_on_change
+        self.custom_mode[i] = custom_mode
+        if behaviour is not None:
+            self.set_behaviour(i, behaviour)
+
+    def set_behaviour(self, i: int, behaviour: Behaviour) -> None:
+        if behaviour in (Behaviour.HOLD, Behaviour.TRACK, Behaviour.RTL, Behaviour.LAND):
+            if self.behaviour[i] != behaviour or behaviour == Behaviour.HOLD:
+                self.hold_pos[i] = self.plant.p[i]
+        if behaviour == Behaviour.IDLE:
+            self.landed_us[i] = self.t_us
+        self.behaviour[i] = behaviour
+
+    def landed(self) -> np.ndarray:
+        return self.behaviour == Behaviour.IDLE
+
+    def landed_state(self) -> np.ndarray:
+        b = self.behaviour
+        out = np.full(self.n, LandedState.IN_AIR, dtype=np.uint8)
+        out[b == Behaviour.IDLE] = LandedState.ON_GROUND
+        out[b == Behaviour.TAKEOFF] = LandedState.TAKEOFF
+        out[b == Behaviour.LAND] = LandedState.LANDING
+        return out
+
+    def mission_positions(self) -> np.ndarray:
+        return self.home_offset + self.plant.p
+
+    def reset_vehicle(self, i: int) -> None:
+        """A reboot: back on the ground at home, disarmed, boot mode, streams and setpoints reset."""
+        self.plant.p[i] = 0.0
+        self.plant.v[i] = 0.0
+        self.plant.a[i] = 0.0
+        self.yaw[i] = 0.0
+        self.armed[i] = False
+        self.failsafe[i] = False
+        self.custom_mode[i] = self.flavour.boot_mode
+        self.behaviour[i] = Behaviour.IDLE
+        self.sp_pos[i] = self.sp_vel[i] = self.sp_acc[i] = np.nan
+        self.sp_time_us[i] = self.sp_target_us[i] = NEVER_US
+        self.boot_us[i] = self.t_us
+        for msgid, st in self.streams.items():
+            self.interval_steps[msgid][i] = self._steps(st.default_interval_s)
+        self.flavour.on_boot(self, i)
+
+    # ---- one physics step ------------------------------------------------------------------------
+    def advance(self) -> None:
+        """Integrate from t_k to t_{k+1}, then run the autopilots' checks at t_{k+1}."""
+        fl = self.flavour
+        n = self.n
+        t_us = self.t_us
+        b = self.behaviour
+        p, v = self.plant.p, self.plant.v
+        pos_sp = np.full((n, 3), np.nan)
+        vel_sp = np.full((n, 3), np.nan)
+        acc_sp = np.full((n, 3), np.nan)
+        track = b == Behaviour.TRACK
+        if track.any():
+            pos_sp[track] = self.sp_pos[track]
+            vel_sp[track] = self.sp_vel[track]
+            acc_sp[track] = self.sp_acc[track]
+            none = track[:, None] & np.isnan(self.sp_pos) & np.isnan(self.sp_vel) & np.isnan(self.sp_acc)
+            pos_sp[none] = self.hold_pos[none]  # an axis with no target holds (PX4 per-axis masks)
+        hold = b == Behaviour.HOLD
+        pos_sp[hold] = self.hold_pos[hold]
+        # take-off: spool-up, then a climb rate ramped over ramp_s up to climb_mps, slowing near the target
+        to = b == Behaviour.TAKEOFF
+        spooling = np.zeros(n, dtype=bool)
+        if to.any():
+            since_s = (t_us - self.takeoff_start_us) * 1e-6 - fl.takeoff_spool_s
+            spooling = to & (since_s < 0)
+            climbing = to & ~spooling
+            ramp = np.clip(since_s / max(fl.takeoff_ramp_s, 1e-6), 0.0, 1.0) * fl.takeoff_climb_mps
+            alt = -p[:, 2]
+            vz_up = np.minimum(ramp, np.maximum(0.0, self.cfg.dynamics.kp_pos * (self.takeoff_alt - alt)))
+            pos_sp[climbing, :2] = self.hold_pos[climbing, :2]
+            vel_sp[climbing, 2] = -vz_up[climbing]
+        land = b == Behaviour.LAND
+        pos_sp[land, :2] = self.hold_pos[land, :2]
+        vel_sp[land, 2] = fl.land_speed_mps
+        rtl = b == Behaviour.RTL
+        if rtl.any():
+            d = -p[rtl, :2]
+            dist = np.hypot(d[:, 0], d[:, 1])
+            speed = np.minimum(fl.rtl_speed_mps, self.cfg.dynamics.kp_pos * dist)
+            vel_sp[rtl, :2] = d * (speed / np.maximum(dist, 1e-9))[:, None]
+            pos_sp[rtl, 2] = self.hold_pos[rtl, 2]
+        a_cmd = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, self.cfg.dynamics)
+        fall = b == Behaviour.FALL
+        grounded = (b == Behaviour.IDLE) | spooling | ~self.alive
+        self.plant = step(self.plant, a_cmd, grounded, self.dt_s, self.cfg.dynamics, free_fall=fall)
+        # yaw: towards the yaw target at up to 90°/s, or at the commanded rate
+        dyaw = np.where(np.isnan(self.yaw_sp), 0.0, np.angle(np.exp(1j * (np.nan_to_num(self.yaw_sp) - self.yaw))))
+        rate = np.clip(dyaw / self.dt_s, -np.pi / 2, np.pi / 2)
+        rate = np.where(np.isnan(self.yaw_rate_sp) | ~np.isnan(self.yaw_sp), rate, np.nan_to_num(self.yaw_rate_sp))
+        rate[grounded] = 0.0
+        self.yaw_rate = rate
+        self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
+        self.k += 1
+        # events at t_{k+1}
+        p = self.plant.p
+        touched = ((b == Behaviour.LAND) | (b == Behaviour.FALL)) & (p[:, 2] >= 0.0)
+        for i in np.nonzero(touched)[0]:
+            self.set_behaviour(int(i), Behaviour.IDLE)
+            fl.on_landed(self, int(i))
+        if rtl.any():
+            home_reached = rtl & (np.hypot(p[:, 0], p[:, 1]) < 0.3)
+            for i in np.nonzero(home_reached)[0]:
+                self.set_behaviour(int(i), Behaviour.LAND)
+        if to.any():
+            done = to & (-p[:, 2] >= self.takeoff_alt - fl.takeoff_accept_m)
+            for i in np.nonzero(done)[0]:
+                fl.on_takeoff_complete(self, int(i))
+        if self.cfg.position_noise_m > 0:
+            self.noise = self.rng_noise.normal(0.0, self.cfg.position_noise_m, (n, 3))
+        fl.step_checks(self)
+
+    # ---- telemetry -----------------------------------------------------------------------------
+    def due_streams(self, rows_alive: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """[(msgid, vehicle rows)] due at the current step, in a fixed order; phases staggered by index."""
+        out = []
+        idx = np.arange(self.n)
+        for msgid, interval in self.interval_steps.items():
+            due = rows_alive & (interval > 0) & (((self.k + idx) % np.maximum(interval, 1)) == 0)
+            if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                due |= rows_alive & self.heartbeat_now
+            rows = np.nonzero(due)[0]
+            if len(rows):
+                out.append((msgid, rows))
+        self.heartbeat_now[:] = False
+        return out
+
+    def build_payloads(self, msgid: int, rows: np.ndarray) -> np.ndarray:
+        rec = self.encoders[msgid].empty(len(rows))
+        self.streams[msgid].build(self, rows, rec)
+        return rec
+
+
+# ---- stream builders (shared by both flavours) --------------------------------------------------
+
+def build_local_position_ned(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    p = core.plant.p[rows] + core.noise[rows]
+    rec["time_boot_ms"] = core.time_boot_ms(rows)
+    rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
+    if core.cfg.no_velocity:
+        rec["vx"] = rec["vy"] = rec["vz"] = np.nan
+    else:
+        v = core.plant.v[rows]
+        rec["vx"], rec["vy"], rec["vz"] = v[:, 0], v[:, 1], v[:, 2]
+
+
+def _lat_lon_alt(core: FleetCore, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    home = core.home_geo[rows]
+    p = core.plant.p[rows]
+    lat = home[:, 0] + np.degrees(p[:, 0] / EARTH_RADIUS_M)
+    lon = home[:, 1] + np.degrees(p[:, 1] / (EARTH_RADIUS_M * np.cos(np.radians(home[:, 0]))))
+    return lat, lon, home[:, 2] - p[:, 2]
+
+
+def build_global_position_int(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    lat, lon, alt = _lat_lon_alt(core, rows)
+    v = core.plant.v[rows]
+    rec["time_boot_ms"] = core.time_boot_ms(rows)
+    rec["lat"] = np.round(lat * 1e7).astype(np.int32)
+    rec["lon"] = np.round(lon * 1e7).astype(np.int32)
+    rec["alt"] = np.round(alt * 1000).astype(np.int32)
+    rec["relative_alt"] = np.round(-core.plant.p[rows, 2] * 1000).astype(np.int32)
+    rec["vx"] = np.clip(np.round(v[:, 0] * 100), -32767, 32767).astype(np.int16)
+    rec["vy"] = np.clip(np.round(v[:, 1] * 100), -32767, 32767).astype(np.int16)
+    rec["vz"] = np.clip(np.round(v[:, 2] * 100), -32767, 32767).astype(np.int16)
+    rec["hdg"] = (np.round(np.degrees(core.yaw[rows]) * 100) % 36000).astype(np.uint16)
+
+
+def build_attitude(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    roll, pitch = attitude_from_acceleration(core.plant.a[rows], core.yaw[rows])
+    rec["time_boot_ms"] = core.time_boot_ms(rows)
+    rec["roll"], rec["pitch"], rec["yaw"] = roll, pitch, core.yaw[rows]
+    rec["yawspeed"] = core.yaw_rate[rows]
+
+
+def build_sys_status(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    # gyro | accel | mag | abs pressure | GPS | angular rate | attitude | z/alt | xy position | motors
+    sensors = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x8000
+    rec["onboard_control_sensors_present"] = sensors
+    rec["onboard_control_sensors_enabled"] = sensors
+    rec["onboard_control_sensors_health"] = sensors
+    rec["load"] = 150
+    rec["voltage_battery"] = 12150
+    rec["current_battery"] = np.where(core.armed[rows], 1000, 0)
+    rec["battery_remaining"] = 100
+
+
+def build_extended_sys_state(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    rec["vtol_state"] = 0  # MAV_VTOL_STATE_UNDEFINED: not a VTOL
+    rec["landed_state"] = core.landed_state()[rows]
+
+
+def build_home_position(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    home = core.home_geo[rows]
+    rec["latitude"] = np.round(home[:, 0] * 1e7).astype(np.int32)
+    rec["longitude"] = np.round(home[:, 1] * 1e7).astype(np.int32)
+    rec["altitude"] = np.round(home[:, 2] * 1000).astype(np.int32)
+    rec["q"] = (1.0, 0.0, 0.0, 0.0)
+    rec["time_usec"] = core.t_us
+
+
+def build_gps_global_origin(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    home = core.home_geo[rows]  # EKF origin = home: LOCAL_POSITION_NED is relative to it
+    rec["latitude"] = np.round(home[:, 0] * 1e7).astype(np.int32)
+    rec["longitude"] = np.round(home[:, 1] * 1e7).astype(np.int32)
+    rec["altitude"] = np.round(home[:, 2] * 1000).astype(np.int32)
+    rec["time_usec"] = core.t_us
+
+
+def build_system_time(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    epoch = core.epoch_unix_us if hasattr(core, "epoch_unix_us") else 0
+    rec["time_unix_usec"] = epoch + core.t_us
+    rec["time_boot_ms"] = core.time_boot_ms(rows)
+
+
+def build_heartbeat(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+    fl = core.flavour
+    rec["type"] = mavlink.MAV_TYPE_QUADROTOR
+    rec["autopilot"] = fl.autopilot_id
+    rec["custom_mode"] = core.custom_mode[rows]
+    rec["base_mode"] = fl.base_mode(core.custom_mode[rows], core.armed[rows])
+    rec["system_status"] = fl.system_status(core, rows)
+    rec["mavlink_version"] = 3
+
+
+def common_streams(rate_interval_s: float) -> dict[int, Stream]:
+    m = mavlink
+    return {
+        m.MAVLINK_MSG_ID_HEARTBEAT: Stream(m.MAVLink_heartbeat_message, 1.0, build_heartbeat),
+        m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: Stream(m.MAVLink_local_position_ned_message, rate_interval_s,
+                                                    build_local_position_ned),
+        m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: Stream(m.MAVLink_global_position_int_message, 0.1,
+                                                     build_global_position_int),
+        m.MAVLINK_MSG_ID_ATTITUDE: Stream(m.MAVLink_attitude_message, 0.1, build_attitude),
+        m.MAVLINK_MSG_ID_SYS_STATUS: Stream(m.MAVLink_sys_status_message, 1.0, build_sys_status),
+        m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Stream(m.MAVLink_extended_sys_state_message, 1.0,
+                                                    build_extended_sys_state),
+        m.MAVLINK_MSG_ID_SYSTEM_TIME: Stream(m.MAVLink_system_time_message, 1.0, build_system_time),
+        m.MAVLINK_MSG_ID_HOME_POSITION: Stream(m.MAVLink_home_position_message, 5.0, build_home_position),
+        m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: Stream(m.MAVLink_gps_global_origin_message, 5.0,
+                                                   build_gps_global_origin),
+    }

@@ -1,0 +1,255 @@
+"""The PX4 flavour: modes, commands, offboard setpoints and the offboard-loss failsafe.
+
+Sources (PX4-Autopilot): ``src/modules/commander/px4_custom_mode.h`` (custom_mode = main << 16 |
+sub << 24), ``src/modules/mavlink/mavlink_receiver.cpp`` (SET_POSITION_TARGET_LOCAL_NED: frames
+LOCAL_NED and BODY_NED only, per-axis ignore bits, every accepted message refreshes the offboard
+signal), ``src/modules/commander/Commander.cpp`` (arming / mode results), the parameter docs for
+COM_OF_LOSS_T, COM_OBL_RC_ACT, NAV_RCL_ACT, MIS_TAKEOFF_ALT, COM_DISARM_LAND, COM_DISARM_PRFLT, and
+the measurements in ../shared/MAVLINK_NOTES.md (base_mode 0x1d / 0x9d / 0x91, failsafe timings,
+SIH take-off ~7 s to 2 m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl_mock.codec import mavlink as m
+from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
+from sitl_mock.flavour import MAV_RESULT, Flavour
+
+__all__ = ["PX4", "PX4_MODE"]
+
+
+def _mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+PX4_MODE = {  # px4_custom_mode.h: PX4_CUSTOM_MAIN_MODE_* and PX4_CUSTOM_SUB_MODE_AUTO_*
+    "MANUAL": _mode(1), "ALTCTL": _mode(2), "POSCTL": _mode(3), "ACRO": _mode(5), "OFFBOARD": _mode(6),
+    "STABILIZED": _mode(7), "AUTO_READY": _mode(4, 1), "AUTO_TAKEOFF": _mode(4, 2), "AUTO_LOITER": _mode(4, 3),
+    "AUTO_MISSION": _mode(4, 4), "AUTO_RTL": _mode(4, 5), "AUTO_LAND": _mode(4, 6),
+}
+_MANUAL_MODES = {PX4_MODE[k] for k in ("MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED")}
+_AUTO_MAIN = 4
+
+# Failsafe timing after the last setpoint, modelled on the measured SIH run: "Failsafe activated" at
+# COM_OF_LOSS_T + 0.08 s (measured 1.07-1.09 s), the new mode at COM_OF_LOSS_T + 0.18 s (1.15-1.28 s).
+FAILSAFE_TEXT_DELAY_S = 0.08
+FAILSAFE_ACTION_DELAY_S = 0.18
+OFFBOARD_SETPOINT_MAX_AGE_S = 0.5  # offboard needs setpoints above 2 Hz to be entered
+
+
+class PX4(Flavour):
+    name = "px4"
+    autopilot_id = m.MAV_AUTOPILOT_PX4
+    boot_mode = PX4_MODE["AUTO_LOITER"]  # disarmed SIH heartbeat: base_mode 0x1d, an AUTO mode
+    heartbeat_on_change = True  # the measured mode change shows in the heartbeat within ~0.1 s
+    # take-off calibrated to the measured SIH climb (~7 s from the command to 2 m, MIS_TAKEOFF_ALT 2.5 m)
+    takeoff_spool_s = 2.0
+    takeoff_ramp_s = 3.0  # MPC_TKO_RAMP_T
+    takeoff_climb_mps = 1.0
+    takeoff_accept_m = 0.8  # NAV_MC_ALT_RAD: Hold takes over and climbs the rest
+    land_speed_mps = 0.7  # MPC_LAND_SPEED
+    rtl_speed_mps = 5.0
+    param_bytewise = True
+    sysid_param = "MAV_SYS_ID"
+    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release
+    disarm_refused_text = "Disarming denied: not landed"
+    disarm_refused_result = MAV_RESULT.DENIED
+
+    def param_defaults(self) -> dict[str, tuple[float, int]]:
+        i32, f = m.MAV_PARAM_TYPE_INT32, m.MAV_PARAM_TYPE_REAL32
+        return {
+            "COM_OBL_RC_ACT": (0, i32),  # 0 Position (needs RC, so NAV_RCL_ACT), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
+            "COM_OF_LOSS_T": (1.0, f),  # s
+            "NAV_RCL_ACT": (2, i32),  # 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm (lockdown)
+            "MIS_TAKEOFF_ALT": (2.5, f),  # m above home
+            "COM_DISARM_LAND": (2.0, f),  # s
+            "COM_DISARM_PRFLT": (10.0, f),  # s
+            "MAV_SYS_ID": (1, i32),
+        }
+
+    def init(self, core: FleetCore) -> None:
+        core.user_mode = np.full(core.n, self.boot_mode, dtype=np.uint32)  # type: ignore[attr-defined]
+        core.fs_stage = np.zeros(core.n, dtype=np.int8)  # type: ignore[attr-defined]
+        core.params["MAV_SYS_ID"][:] = core.sysids
+        super().init(core)
+
+    def on_boot(self, core: FleetCore, i: int) -> None:
+        super().on_boot(core, i)
+        core.user_mode[i] = self.boot_mode  # type: ignore[attr-defined]
+        core.fs_stage[i] = 0  # type: ignore[attr-defined]
+
+    def base_mode(self, custom_mode: np.ndarray, armed: np.ndarray) -> np.ndarray:
+        main = (custom_mode >> 16) & 0xFF
+        f = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base = np.full(len(custom_mode), f, dtype=np.uint8)
+        auto = main == _AUTO_MAIN
+        base[auto] |= m.MAV_MODE_FLAG_AUTO_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED | m.MAV_MODE_FLAG_STABILIZE_ENABLED
+        base[main == 6] |= m.MAV_MODE_FLAG_STABILIZE_ENABLED  # OFFBOARD: 0x11 / 0x91 measured
+        manual = np.isin(main, (1, 2, 3, 5, 7))
+        base[manual] |= m.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | m.MAV_MODE_FLAG_STABILIZE_ENABLED
+        base[main == 3] |= m.MAV_MODE_FLAG_GUIDED_ENABLED
+        base[armed] |= m.MAV_MODE_FLAG_SAFETY_ARMED
+        return base
+
+    def auto_disarm_delays(self, core: FleetCore) -> tuple[np.ndarray, np.ndarray]:
+        return core.params["COM_DISARM_PRFLT"], core.params["COM_DISARM_LAND"]
+
+    def arm_refusal(self, core: FleetCore, i: int) -> tuple[int, str] | None:
+        if self.in_prearm(core, i):  # EKF not yet using GPS
+            return MAV_RESULT.TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first"
+        return None
+
+    def cmd_arm_disarm(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
+        was = bool(core.armed[i])
+        result = super().cmd_arm_disarm(core, i, p)
+        if not was and core.armed[i] and core.custom_mode[i] == PX4_MODE["AUTO_TAKEOFF"]:
+            self.start_takeoff(core, i, float(core.params["MIS_TAKEOFF_ALT"][i]))
+        return result
+
+    def custom_mode_from_command(self, p: tuple[float, ...]) -> int:
+        main = 0 if math.isnan(p[1]) else int(p[1])
+        sub = 0 if math.isnan(p[2]) else int(p[2])
+        return _mode(main, sub)
+
+    def disarm(self, core: FleetCore, i: int) -> None:
+        super().disarm(core, i)
+        if core.fs_stage[i]:  # type: ignore[attr-defined]
+            # measured: after a failsafe landing and disarm the heartbeat shows the user's mode again
+            core.custom_mode[i] = core.user_mode[i]  # type: ignore[attr-defined]
+            core.fs_stage[i] = 0  # type: ignore[attr-defined]
+
+    def handle_set_mode(self, core: FleetCore, i: int, base_mode: int, custom_mode: int) -> int:
+        if not base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return MAV_RESULT.DENIED
+        b = Behaviour(int(core.behaviour[i]))
+        airborne = b not in (Behaviour.IDLE, Behaviour.FALL)
+        if custom_mode == PX4_MODE["OFFBOARD"]:
+            age_s = (core.t_us - core.sp_time_us[i]) * 1e-6
+            if self.reject_guided or age_s > OFFBOARD_SETPOINT_MAX_AGE_S:
+                core.statustext(i, m.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not possible")
+                return MAV_RESULT.TEMPORARILY_REJECTED
+            new_b = Behaviour.TRACK if (airborne or core.armed[i]) else Behaviour.IDLE
+        elif custom_mode == PX4_MODE["AUTO_LOITER"] or custom_mode == PX4_MODE["AUTO_READY"]:
+            new_b = Behaviour.HOLD if airborne else Behaviour.IDLE
+        elif custom_mode == PX4_MODE["AUTO_TAKEOFF"]:
+            if core.armed[i] and b == Behaviour.IDLE:
+                self._set(core, i, custom_mode, None)
+                self.start_takeoff(core, i, float(core.params["MIS_TAKEOFF_ALT"][i]))
+                return MAV_RESULT.ACCEPTED
+            new_b = Behaviour.HOLD if airborne else Behaviour.IDLE
+        elif custom_mode == PX4_MODE["AUTO_LAND"]:
+            new_b = Behaviour.LAND if airborne else Behaviour.IDLE
+        elif custom_mode == PX4_MODE["AUTO_RTL"]:
+            new_b = Behaviour.RTL if airborne else Behaviour.IDLE
+        elif custom_mode in _MANUAL_MODES or custom_mode == PX4_MODE["AUTO_MISSION"]:
+            # no RC in SITL / no mission uploaded: the mode's requirements are not met
+            core.statustext(i, m.MAV_SEVERITY_CRITICAL, "Switching to mode is currently not possible")
+            return MAV_RESULT.TEMPORARILY_REJECTED
+        else:
+            return MAV_RESULT.DENIED
+        self._set(core, i, custom_mode, new_b if new_b != b or new_b == Behaviour.HOLD else None)
+        return MAV_RESULT.ACCEPTED
+
+    def _set(self, core: FleetCore, i: int, custom_mode: int, b: Behaviour | None) -> None:
+        core.user_mode[i] = custom_mode  # type: ignore[attr-defined]
+        core.fs_stage[i] = 0  # type: ignore[attr-defined]
+        core.failsafe[i] = False
+        core.set_mode(i, custom_mode, b)
+
+    def cmd_takeoff(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
+        alt_amsl = p[6]
+        rel = float(core.params["MIS_TAKEOFF_ALT"][i])
+        if not math.isnan(alt_amsl) and alt_amsl > core.home_geo[i, 2]:
+            rel = float(alt_amsl - core.home_geo[i, 2])  # PX4: param7 is AMSL; NaN means MIS_TAKEOFF_ALT
+        self._set(core, i, PX4_MODE["AUTO_TAKEOFF"], None)
+        if core.armed[i] and core.behaviour[i] == Behaviour.IDLE:
+            self.start_takeoff(core, i, rel)
+        elif core.behaviour[i] not in (Behaviour.IDLE, Behaviour.FALL):
+            core.set_behaviour(i, Behaviour.HOLD)
+        core.takeoff_alt[i] = rel
+        return MAV_RESULT.ACCEPTED
+
+    def on_takeoff_complete(self, core: FleetCore, i: int) -> None:
+        self._set(core, i, PX4_MODE["AUTO_LOITER"], Behaviour.HOLD)
+        core.hold_pos[i, 2] = -core.takeoff_alt[i]
+
+    def cmd_land(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
+        self._set(core, i, PX4_MODE["AUTO_LAND"], Behaviour.LAND if core.behaviour[i] != Behaviour.IDLE else None)
+        return MAV_RESULT.ACCEPTED
+
+    def cmd_rtl(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
+        self._set(core, i, PX4_MODE["AUTO_RTL"], Behaviour.RTL if core.behaviour[i] != Behaviour.IDLE else None)
+        return MAV_RESULT.ACCEPTED
+
+    # ---- offboard setpoints ------------------------------------------------------------------------
+    def handle_setpoints(self, core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
+        frame = rec["coordinate_frame"]
+        ok = (frame == m.MAV_FRAME_LOCAL_NED) | (frame == m.MAV_FRAME_BODY_NED)
+        rows, rec = rows[ok], rec[ok]
+        if not len(rows):
+            return
+        mask = rec["type_mask"].astype(np.int64)
+        bits = lambda b: (mask & b) == 0  # noqa: E731 - a clear bit means "use"
+        pos = np.column_stack([np.where(bits(1 << k), rec[f], np.nan) for k, f in enumerate(("x", "y", "z"))])
+        vel = np.column_stack([np.where(bits(8 << k), rec[f], np.nan) for k, f in enumerate(("vx", "vy", "vz"))])
+        acc = np.column_stack([np.where(bits(64 << k), rec[f], np.nan) for k, f in enumerate(("afx", "afy", "afz"))])
+        body = rec["coordinate_frame"] == m.MAV_FRAME_BODY_NED
+        if body.any():
+            yaw = core.yaw[rows[body]]
+            for arr in (vel, acc, pos):
+                arr[body] = _rotate_xy(arr[body], yaw)
+            pos[body] += core.plant.p[rows[body]]
+        core.sp_pos[rows] = pos
+        core.sp_vel[rows] = vel
+        core.sp_acc[rows] = acc
+        core.yaw_sp[rows] = np.where(bits(1024), rec["yaw"], np.nan)
+        core.yaw_rate_sp[rows] = np.where(bits(2048), rec["yaw_rate"], np.nan)
+        core.sp_time_us[rows] = core.t_us  # every accepted message keeps offboard alive
+        start = (core.custom_mode[rows] == PX4_MODE["OFFBOARD"]) & core.armed[rows] & (
+            core.behaviour[rows] != Behaviour.TRACK) & (core.behaviour[rows] != Behaviour.FALL)
+        for i in rows[start]:
+            core.set_behaviour(int(i), Behaviour.TRACK)
+
+    def step_checks(self, core: FleetCore) -> None:
+        super().step_checks(core)
+        offboard = (core.custom_mode == PX4_MODE["OFFBOARD"]) & core.armed & core.alive
+        if not offboard.any() and not core.fs_stage.any():  # type: ignore[attr-defined]
+            return
+        age_s = (core.t_us - core.sp_time_us) * 1e-6
+        age_s[core.sp_time_us == NEVER_US] = np.inf
+        loss_t = core.params["COM_OF_LOSS_T"]
+        stage = core.fs_stage  # type: ignore[attr-defined]
+        for i in np.nonzero(offboard & (stage == 0) & (age_s > loss_t + FAILSAFE_TEXT_DELAY_S - 1e-9))[0]:
+            stage[i] = 1
+            core.failsafe[i] = True
+            core.statustext(int(i), m.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+        for i in np.nonzero(offboard & (stage == 1) & (age_s > loss_t + FAILSAFE_ACTION_DELAY_S - 1e-9))[0]:
+            stage[i] = 2
+            self._failsafe_action(core, int(i))
+
+    def _failsafe_action(self, core: FleetCore, i: int) -> None:
+        action = int(core.params["COM_OBL_RC_ACT"][i])
+        if action in (0, 1, 2):  # position / altitude / manual need RC: there is none, so NAV_RCL_ACT
+            action = {1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(int(core.params["NAV_RCL_ACT"][i]), 5)
+        airborne = core.behaviour[i] not in (Behaviour.IDLE, Behaviour.FALL)
+        if action == 3:
+            core.set_mode(i, PX4_MODE["AUTO_RTL"], Behaviour.RTL if airborne else None)
+        elif action == 4:
+            core.set_mode(i, PX4_MODE["AUTO_LAND"], Behaviour.LAND if airborne else None)
+        elif action in (6, 7):
+            self.disarm(core, i)  # terminate / disarm: it falls
+        else:
+            core.set_mode(i, PX4_MODE["AUTO_LOITER"], Behaviour.HOLD if airborne else None)
+
+
+def _rotate_xy(v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Body (heading-aligned) x, y into NED north, east."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = v.copy()
+    out[:, 0] = c * v[:, 0] - s * v[:, 1]
+    out[:, 1] = s * v[:, 0] + c * v[:, 1]
+    return out

@@ -1,0 +1,540 @@
+"""The mock's event loop: one thread, one selector (epoll), the fleet core, clocks, faults, signing.
+
+Clock modes (sim time t_k = k · dt, dt = 1 / rate_hz, stamped into time_boot_ms / time_usec):
+  - real time: step k is taken at wall time t0 + k · dt / speedup (``speedup`` 1 is real time); if
+    the loop falls behind it catches up step by step (counted in ``late_steps``);
+  - lockstep: see `sitl_mock.cli` for the protocol. After step k's telemetry the loop waits until
+    every live vehicle has received a SET_POSITION_TARGET_LOCAL_NED or a TIMESYNC request (tc1 = 0)
+    since then, or until ``lockstep_timeout_s`` of wall time, then advances one step.
+Commands, parameters and setpoints are handled as they arrive; setpoints are applied in batches at
+the end of each pass of the loop (their effect starts at the next physics step either way).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import heapq
+import itertools
+import selectors
+import socket
+import struct
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from sitl_mock.ardupilot import ArduPilot
+from sitl_mock.codec import Frame, MessagePacker, Signer, mavlink, payload_dtype, split_frames, verify_signature
+from sitl_mock.config import MockConfig
+from sitl_mock.faults import FaultPlan
+from sitl_mock.fleet import FleetCore
+from sitl_mock.flavour import Flavour
+from sitl_mock.px4 import PX4
+from sitl_mock.transport import TcpClient, TcpServer, UdpLink
+
+__all__ = ["MockServer", "Endpoint"]
+
+m = mavlink
+_SP_DTYPE = payload_dtype(m.MAVLink_set_position_target_local_ned_message)
+_SP_SIZE = _SP_DTYPE.itemsize
+_TIMESYNC = struct.Struct("<qqBB")
+_UNSIGNED_OK = {m.MAVLINK_MSG_ID_RADIO_STATUS}  # GCS_Signing.cpp accept_unsigned_callback
+_REBOOT_SILENCE_S = 1.0
+
+
+class Endpoint:
+    """Connection strings for one vehicle (what a ground station should open)."""
+
+    def __init__(self, vehicle: int, sysid: int, connect: str, mavsdk: str, out: str | None = None) -> None:
+        self.vehicle, self.sysid, self.connect, self.mavsdk, self.out = vehicle, sysid, connect, mavsdk, out
+
+    def line(self) -> str:
+        s = f"vehicle {self.vehicle} sysid {self.sysid} connect {self.connect} mavsdk {self.mavsdk}"
+        return s + (f" out {self.out}" if self.out else "")
+
+    def __repr__(self) -> str:
+        return f"Endpoint({self.line()!r})"
+
+
+def make_flavour(cfg: MockConfig) -> Flavour:
+    cls = PX4 if cfg.autopilot == "px4" else ArduPilot
+    return cls(reject_guided=cfg.reject_offboard, prearm_s=cfg.prearm_s)
+
+
+class MockServer:
+    """Binds every socket in the constructor (so errors surface before READY); `run()` serves."""
+
+    def __init__(self, cfg: MockConfig) -> None:
+        self.cfg = cfg
+        self.core = FleetCore(cfg, make_flavour(cfg))
+        core = self.core
+        self.lock = threading.RLock()
+        self.sel = selectors.DefaultSelector()
+        self._stop = False
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self.sel.register(self._wake_r, selectors.EVENT_READ, ("wake", -1, None))
+        self.packer = MessagePacker()
+        self.faults = FaultPlan(cfg.loss, cfg.latency_ms, cfg.jitter_ms, cfg.duplicate, cfg.reorder, cfg.seed)
+        self._delayed: list[tuple[float, int, Callable[[], None]]] = []
+        self._counter = itertools.count()
+        self.signers: list[Signer | None] = [None] * core.n
+        self.stream_ts: list[dict[tuple[int, int, int], int]] = [{} for _ in range(core.n)]
+        if cfg.signing_key is not None:
+            now = time.time()
+            self.signers = [Signer(cfg.signing_key, 0, now) for _ in range(core.n)]
+        self.rejected_unsigned = np.zeros(core.n, dtype=np.int64)
+        self.rejected_bad_signature = np.zeros(core.n, dtype=np.int64)
+        self._last_reject_text_us = np.full(core.n, -(1 << 62), dtype=np.int64)
+        self.garbage_bytes = 0
+        self.late_steps = 0
+        self.steps_taken = 0
+        self.ticked = np.zeros(core.n, dtype=bool)
+        core.pending_once = []  # type: ignore[attr-defined]
+        core.epoch_unix_us = int((cfg.epoch_unix_s if cfg.epoch_unix_s is not None  # type: ignore[attr-defined]
+                                  else (0.0 if cfg.lockstep else time.time())) * 1e6)
+        self._sp_rows: list[int] = []
+        self._sp_payloads: list[bytes] = []
+        self._kills = sorted((round(t * 1e6), v - 1) for v, t in cfg.kill)
+        self._reboots = sorted((round(t * 1e6), v - 1) for v, t in cfg.reboot)
+        self._resume: dict[int, int] = {}
+        self.links: list[list[Any]] = [[] for _ in range(core.n)]  # everything vehicle i sends to
+        self.udp: list[UdpLink | None] = [None] * core.n
+        self.tcp: list[TcpServer | None] = [None] * core.n
+        self.endpoints: list[Endpoint] = []
+        self._handlers: dict[int, Callable[[int, Frame, Any], None]] = {
+            m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint,
+            m.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            m.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
+            m.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            m.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            m.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
+            m.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
+            m.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+        }
+        try:
+            self._bind_all()
+        except BaseException:
+            self.close()
+            raise
+        self._cmd_handlers = core.flavour.command_handlers()
+
+    # ---- sockets ---------------------------------------------------------------------------------
+    def _bind_all(self) -> None:
+        cfg, core = self.cfg, self.core
+        _raise_fd_limit(4 * core.n + 64)
+        base = cfg.resolved_base_port()
+        host = cfg.gcs_host
+        for i in range(core.n):
+            sysid = int(core.sysids[i])
+            out = None
+            if cfg.autopilot == "px4":
+                port = cfg.gcs_port if cfg.gcs_port is not None else base + i
+                link = UdpLink(i, cfg.bind_host, (host, port))
+                self._add_udp(i, link)
+                self.endpoints.append(Endpoint(i + 1, sysid, f"udpin:{host}:{port}", f"udpin://{host}:{port}"))
+                continue
+            server = TcpServer(i, cfg.bind_host, base + 10 * i)
+            self.tcp[i] = server
+            self.sel.register(server.sock, selectors.EVENT_READ, ("accept", i, server))
+            if cfg.udp_out_port is not None or cfg.gcs_port is not None:
+                port = cfg.gcs_port if cfg.gcs_port is not None else cfg.udp_out_port + i  # type: ignore[operator]
+                self._add_udp(i, UdpLink(i, cfg.bind_host, (host, port)))
+                out = f"udpin:{host}:{port}"
+            self.endpoints.append(Endpoint(i + 1, sysid, f"tcp:{cfg.bind_host}:{base + 10 * i}",
+                                           f"tcpout://{cfg.bind_host}:{base + 10 * i}", out))
+
+    def _add_udp(self, i: int, link: UdpLink) -> None:
+        self.udp[i] = link
+        self.links[i].append(link)
+        self.sel.register(link.sock, selectors.EVENT_READ, ("udp", i, link))
+
+    def close(self) -> None:
+        for link in self.udp:
+            if link is not None:
+                link.close()
+        for server in self.tcp:
+            if server is not None:
+                server.close()
+        self.sel.close()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def stop(self) -> None:
+        self._stop = True
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+
+    # ---- sending -------------------------------------------------------------------------------------
+    def _send(self, i: int, data: bytes) -> None:
+        if not self.faults.active:
+            for link in self.links[i]:
+                link.send(data)
+            return
+        now = time.monotonic()
+        for link in self.links[i]:
+            for d in self.faults.plan():
+                if d <= 0:
+                    link.send(data)
+                else:
+                    heapq.heappush(self._delayed, (now + d, next(self._counter), lambda lk=link: lk.send(data)))
+
+    def _send_message(self, i: int, msg: Any) -> None:
+        core = self.core
+        data = self.packer.pack(msg, int(core.sysids[i]), 1, int(core.seq[i]), self.signers[i])
+        core.seq[i] += 1
+        self._send(i, data)
+
+    def _flush_outbox(self) -> None:
+        core = self.core
+        if core.pending_once:  # type: ignore[attr-defined]
+            pending, core.pending_once = core.pending_once, []  # type: ignore[attr-defined]
+            for msgid, i in pending:
+                rows = np.array([i])
+                self._send_rows(msgid, rows)
+        if core.outbox:
+            outbox, core.outbox = core.outbox, []
+            for i, msg in outbox:
+                if core.alive[i]:
+                    self._send_message(i, msg)
+
+    def _encode_rows(self, msgid: int, rows: np.ndarray) -> list[bytes]:
+        core = self.core
+        rec = core.build_payloads(msgid, rows)
+        signers = [self.signers[r] for r in rows] if self.cfg.signing_key is not None else None
+        frames = core.encoders[msgid].encode(rec, core.sysids[rows], 1, core.seq[rows], signers)
+        core.seq[rows] += 1
+        return frames
+
+    def _send_rows(self, msgid: int, rows: np.ndarray) -> None:
+        for r, f in zip(rows, self._encode_rows(msgid, rows)):
+            self._send(int(r), f)
+
+    def send_telemetry(self) -> None:
+        """Every stream due at the current step, one datagram (or TCP write) per vehicle."""
+        core = self.core
+        due = core.due_streams(core.alive.copy())
+        if not due:
+            return
+        if len(due) == 1:
+            self._send_rows(*due[0])
+            return
+        per_vehicle: dict[int, list[bytes]] = {}
+        for msgid, rows in due:
+            for r, f in zip(rows.tolist(), self._encode_rows(msgid, rows)):
+                per_vehicle.setdefault(r, []).append(f)
+        for r, frames in per_vehicle.items():
+            self._send(r, b"".join(frames))
+
+    # ---- receiving --------------------------------------------------------------------------------
+    def _on_readable(self, kind: str, i: int, obj: Any) -> None:
+        if kind == "udp":
+            for _ in range(64):
+                try:
+                    data, addr = obj.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:  # e.g. ECONNREFUSED from an earlier send: nothing to read
+                    continue
+                self._incoming(i, data, obj, addr)
+        elif kind == "accept":
+            client = obj.accept()
+            if client is not None:
+                self.links[i].append(client)
+                self.sel.register(client.sock, selectors.EVENT_READ, ("tcp", i, client))
+        elif kind == "tcp":
+            try:
+                data = obj.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self._drop_client(i, obj)
+                return
+            self._incoming(i, data, obj, None)
+        elif kind == "wake":
+            try:
+                self._wake_r.recv(4096)
+            except OSError:
+                pass
+
+    def _drop_client(self, i: int, client: TcpClient) -> None:
+        try:
+            self.sel.unregister(client.sock)
+        except (KeyError, ValueError):
+            pass
+        client.close()
+        if client in self.links[i]:
+            self.links[i].remove(client)
+        server = self.tcp[i]
+        if server is not None and client in server.clients:
+            server.clients.remove(client)
+
+    def _incoming(self, i: int, data: bytes, link: Any, addr: tuple[str, int] | None) -> None:
+        if not self.faults.active:
+            self._process(i, data, link, addr)
+            return
+        for d in self.faults.plan():
+            if d <= 0:
+                self._process(i, data, link, addr)
+            else:
+                heapq.heappush(self._delayed, (time.monotonic() + d, next(self._counter),
+                                               lambda: self._process(i, data, link, addr)))
+
+    def _process(self, i: int, data: bytes, link: Any, addr: tuple[str, int] | None) -> None:
+        core = self.core
+        if not core.alive[i]:
+            return
+        if link.kind == "tcp":
+            link.inbuf += data
+            frames, consumed, bad = split_frames(link.inbuf)
+            del link.inbuf[:consumed]
+            if len(link.inbuf) > 1 << 16:  # no frame can be this long: garbage
+                self.garbage_bytes += len(link.inbuf)
+                link.inbuf.clear()
+        else:
+            frames, _, bad = split_frames(data)
+        self.garbage_bytes += bad
+        key = self.cfg.signing_key
+        sysid = int(core.sysids[i])
+        for frame in frames:
+            if key is not None and frame.msgid not in _UNSIGNED_OK:
+                if not verify_signature(frame, key, self.stream_ts[i]):
+                    self._reject(i, frame)
+                    continue
+            if addr is not None and link.remote != addr and frame.msgid != m.MAVLINK_MSG_ID_RADIO_STATUS:
+                link.remote = addr  # answer whoever talks to this vehicle (PX4 mavlink instance behaviour)
+            handler = self._handlers.get(frame.msgid)
+            if handler is not None:
+                try:
+                    handler(i, frame, sysid)
+                except (struct.error, ValueError, IndexError, TypeError, KeyError, OverflowError, m.MAVError):
+                    self.garbage_bytes += len(frame.raw)  # a well-framed but meaningless message
+
+    def _reject(self, i: int, frame: Frame) -> None:
+        if frame.signed:
+            self.rejected_bad_signature[i] += 1
+        else:
+            self.rejected_unsigned[i] += 1
+        core = self.core
+        if core.t_us - self._last_reject_text_us[i] >= 5_000_000:
+            self._last_reject_text_us[i] = core.t_us
+            total = int(self.rejected_unsigned[i] + self.rejected_bad_signature[i])
+            core.statustext(i, m.MAV_SEVERITY_WARNING, f"Signing: rejected {total} unsigned or bad frames")
+
+    # ---- handlers ---------------------------------------------------------------------------------
+    @staticmethod
+    def _for_me(target_system: int, target_component: int, sysid: int) -> bool:
+        return target_system in (0, sysid) and target_component in (0, 1)
+
+    def _on_setpoint(self, i: int, frame: Frame, sysid: int) -> None:
+        self.ticked[i] = True
+        self._sp_rows.append(i)
+        self._sp_payloads.append(frame.payload)
+
+    def _flush_setpoints(self) -> None:
+        if not self._sp_rows:
+            return
+        rows = np.array(self._sp_rows, dtype=np.int64)
+        blob = b"".join(p[:_SP_SIZE].ljust(_SP_SIZE, b"\0") for p in self._sp_payloads)
+        self._sp_rows, self._sp_payloads = [], []
+        rec = np.frombuffer(blob, dtype=_SP_DTYPE)
+        core = self.core
+        mine = (np.isin(rec["target_system"], (0,)) | (rec["target_system"] == core.sysids[rows])) & np.isin(
+            rec["target_component"], (0, 1))
+        finite = np.ones(len(rec), dtype=bool)  # Inf targets are refused (NaN means "not set")
+        for f in ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate"):
+            finite &= ~np.isinf(rec[f])
+        keep = mine & finite
+        if keep.any():
+            core.flavour.handle_setpoints(core, rows[keep], rec[keep])
+
+    def _on_timesync(self, i: int, frame: Frame, sysid: int) -> None:
+        tc1, ts1, tsys, tcomp = _TIMESYNC.unpack(frame.payload[:18].ljust(18, b"\0"))
+        if tc1 != 0 or tsys not in (0, sysid):
+            return  # a reply to someone's request, or not for us
+        self.ticked[i] = True
+        now_ns = self.core.t_us * 1000
+        self.core.outbox.append((i, m.MAVLink_timesync_message(now_ns, ts1, frame.sysid, frame.compid)))
+
+    def _ack(self, i: int, command: int, result: int, frame: Frame) -> None:
+        self.core.outbox.append((i, m.MAVLink_command_ack_message(command, result, 0, 0, frame.sysid, frame.compid)))
+
+    def _run_command(self, i: int, frame: Frame, command: int, params: tuple[float, ...]) -> None:
+        result = self.core.flavour.handle_command(self.core, i, command, params)
+        self._ack(i, command, result, frame)
+
+    def _on_command_long(self, i: int, frame: Frame, sysid: int) -> None:
+        msg = self.packer.decode(frame)
+        if not self._for_me(msg.target_system, msg.target_component, sysid):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._run_command(i, frame, msg.command, params)
+
+    def _on_command_int(self, i: int, frame: Frame, sysid: int) -> None:
+        msg = self.packer.decode(frame)
+        if not self._for_me(msg.target_system, msg.target_component, sysid):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._run_command(i, frame, msg.command, params)
+
+    def _on_set_mode(self, i: int, frame: Frame, sysid: int) -> None:
+        msg = self.packer.decode(frame)
+        if msg.target_system != sysid:
+            return
+        result = self.core.flavour.handle_set_mode(self.core, i, msg.base_mode, msg.custom_mode)
+        self._ack(i, m.MAV_CMD_DO_SET_MODE, result, frame)  # ArduPilot answers SET_MODE with a COMMAND_ACK
+
+    def _param_value(self, i: int, name: str) -> Any:
+        core = self.core
+        names = list(core.params)
+        ptype = core.param_types[name]
+        wire = core.flavour.encode_param(float(core.params[name][i]), ptype)
+        return m.MAVLink_param_value_message(name.encode(), wire, ptype, len(names), names.index(name))
+
+    def _on_param_request_list(self, i: int, frame: Frame, sysid: int) -> None:
+        msg = self.packer.decode(frame)
+        if not self._for_me(msg.target_system, msg.target_component, sysid):
+            return
+        for name in self.core.params:
+            self.core.outbox.append((i, self._param_value(i, name)))
+
+    def _param_name(self, raw: Any) -> str:
+        name = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
+        return self.core.flavour.param_alias(name.split("\0")[0])
+
+    def _on_param_request_read(self, i: int, frame: Frame, sysid: int) -> None:
+        msg = self.packer.decode(frame)
+        if not self._for_me(msg.target_system, msg.target_component, sysid):
+            return
+        names = list(self.core.params)
+        if msg.param_index >= 0:
+            if msg.param_index < len(names):
+                self.core.outbox.append((i, self._param_value(i, names[msg.param_index])))
+            return
+        name = self._param_name(msg.param_id)
+        if name in self.core.params:
+            self.core.outbox.append((i, self._param_value(i, name)))
+
+    def _on_param_set(self, i: int, frame: Frame, sysid: int) -> None:
+        msg = self.packer.decode(frame)
+        if not self._for_me(msg.target_system, msg.target_component, sysid):
+            return
+        name = self._param_name(msg.param_id)
+        core = self.core
+        if name not in core.params:
+            return  # unknown parameters are not answered (both autopilots)
+        ptype = core.param_types[name]
+        value = core.flavour.decode_param(float(msg.param_value), ptype)
+        if np.isfinite(value):
+            core.params[name][i] = value
+            core.flavour.on_param(core, i, name)
+        core.outbox.append((i, self._param_value(i, name)))
+
+    # ---- stepping -----------------------------------------------------------------------------------
+    def _vehicle_events(self) -> None:
+        core = self.core
+        t = core.t_us
+        while self._kills and self._kills[0][0] <= t:
+            _, i = self._kills.pop(0)
+            core.alive[i] = False
+        while self._reboots and self._reboots[0][0] <= t:
+            _, i = self._reboots.pop(0)
+            if core.alive[i]:
+                core.alive[i] = False
+                self._resume[i] = t + round(_REBOOT_SILENCE_S * 1e6)
+        for i, resume in list(self._resume.items()):
+            if resume <= t:
+                del self._resume[i]
+                core.reset_vehicle(i)
+                core.alive[i] = True
+
+    def do_step(self) -> None:
+        with self.lock:
+            self.core.advance()
+            self._vehicle_events()
+            self._flush_outbox()
+            self.send_telemetry()
+            self.ticked[:] = False
+            self.steps_taken += 1
+
+    def _step_done(self) -> bool:
+        core = self.core
+        return bool(np.all(self.ticked | ~core.alive))
+
+    def run(self, ready: Callable[[], None] | None = None) -> None:
+        cfg, core = self.cfg, self.core
+        dt_wall = core.dt_s / cfg.speedup
+        with self.lock:
+            self._vehicle_events()
+            self.send_telemetry()  # step 0
+        if ready is not None:
+            ready()
+        t0 = time.monotonic()
+        step_wall = t0
+        while not self._stop:
+            now = time.monotonic()
+            if cfg.lockstep:
+                deadline = step_wall + cfg.lockstep_timeout_s
+            else:
+                deadline = t0 + (self.steps_taken + 1) * dt_wall
+            timeout = deadline - now
+            if self._delayed:
+                timeout = min(timeout, self._delayed[0][0] - now)
+            events = self.sel.select(max(0.0, timeout))
+            with self.lock:
+                for key, _ in events:
+                    kind, i, obj = key.data
+                    self._on_readable(kind, i, obj)
+                self._flush_setpoints()
+                now = time.monotonic()
+                while self._delayed and self._delayed[0][0] <= now:
+                    heapq.heappop(self._delayed)[2]()
+                self._flush_setpoints()
+                self._flush_outbox()
+                for server in self.tcp:
+                    if server is not None:
+                        for c in server.clients:
+                            c.flush()
+            if self._stop:
+                break
+            now = time.monotonic()
+            if cfg.lockstep:
+                if self._step_done() or now >= deadline:
+                    self.do_step()
+                    step_wall = time.monotonic()
+            else:
+                behind = 0
+                while now >= t0 + (self.steps_taken + 1) * dt_wall and not self._stop:
+                    self.do_step()
+                    behind += 1
+                    if behind > 1:
+                        self.late_steps += 1
+                    if behind > 50:  # more than a second behind: re-anchor rather than burst
+                        t0 = now - self.steps_taken * dt_wall
+                        break
+
+    def report(self) -> str:
+        """One line for the exit report (signing rejections, garbage)."""
+        return (f"sitl-mock: {self.steps_taken} steps, {int(self.rejected_unsigned.sum())} unsigned and "
+                f"{int(self.rejected_bad_signature.sum())} wrongly signed frames rejected, "
+                f"{self.garbage_bytes} garbage bytes skipped, {self.late_steps} late steps")
+
+
+def _raise_fd_limit(want: int) -> None:
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        if soft < want:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (min(hard, max(want, soft)), hard))
+    except (ImportError, ValueError, OSError):  # pragma: no cover
+        print("sitl-mock: could not raise the open-file limit", file=sys.stderr)
