@@ -147,7 +147,8 @@ def _parse_ulog(path: Path, rep: ImportReport) -> list[_Sample]:
     from pyulog import ULog
 
     try:
-        ulog = ULog(str(path), message_name_filter_list=["vehicle_local_position"])
+        with open(path, "rb") as fh:  # our handle, so a bad file is closed too
+            ulog = ULog(fh, message_name_filter_list=["vehicle_local_position"])
     except Exception as exc:  # pyulog raises plain Exceptions on bad headers
         raise RecordError(f"{path}: pyulog cannot read it as a ULog ({exc})") from exc
     if ulog.file_corruption:
@@ -184,8 +185,10 @@ def _parse_bin(path: Path, rep: ImportReport) -> list[_Sample]:
     err = io.StringIO()
     out: list[_Sample] = []
     try:
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.ExitStack() as stack, contextlib.redirect_stderr(err), \
+                contextlib.redirect_stdout(io.StringIO()):
             log = DFReader.DFReader_binary(str(path), zero_time_base=False)
+            stack.callback(log.close)
             types = {"XKF1", "NKF1", "POS"}
             first_fix: tuple[float, float, float] | None = None
             while True:
