@@ -1,0 +1,57 @@
+"""`swarm-mav run MISSION`: fly a mission over MAVLink.
+
+With no --connect it starts the built-in mock vehicles (one `sitl-mock` process) and flies them;
+with --connect it flies the mission's own connection strings (real SITL or hardware), after a
+pre-flight summary and the operator's confirmation.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from swarm_mav.errors import MissionError
+
+__all__ = ["add_arguments", "main"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission YAML file")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output directory for run.mcap, metrics.json and figures (default: out/<mission name>)")
+    parser.add_argument("--connect", action="store_true",
+                        help="fly the mission's vehicles.connections (real SITL / hardware) instead of the built-in mock")
+    timing = parser.add_mutually_exclusive_group()
+    timing.add_argument("--speedup", type=float, metavar="K", help="run the built-in mock K times faster than real time")
+    timing.add_argument("--lockstep", action="store_true",
+                        help="advance the built-in mock one step per control tick: deterministic and as fast as possible")
+    parser.add_argument("--link", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                        help="link backend (mavsdk: PX4-style vehicles, one connection per vehicle port)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="connect and compute, but never arm, change mode or send a setpoint")
+    parser.add_argument("--signing-key", type=Path, metavar="FILE",
+                        help="MAVLink 2 signing key file: sign every outgoing frame (and the mock checks them)")
+    parser.add_argument("--yes", action="store_true", help="do not ask before arming real vehicles")
+    parser.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
+                        help="extra argument for the built-in sitl-mock, e.g. --mock-arg=--loss=0.2 (repeatable)")
+    parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
+
+
+def main(args: argparse.Namespace) -> int:
+    from swarm_mav.coordinator.progress import Progress
+    from swarm_mav.coordinator.run import RunOptions, run_mission
+    from swarm_mav.mission import load_mission
+
+    mission = load_mission(args.mission)
+    if args.speedup is not None and not args.speedup > 0:
+        raise MissionError(f"--speedup must be > 0, got {args.speedup}")
+    if args.connect and (args.speedup or args.lockstep):
+        raise MissionError("--speedup and --lockstep drive the built-in mock; they cannot be used with --connect")
+    out = Path(args.out) if args.out else Path("out") / mission.name
+    options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
+                         link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
+                         yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures)
+    progress = Progress()
+    summary = run_mission(mission, options, progress)
+    progress.message(summary.text())
+    return summary.exit_code

@@ -1,0 +1,273 @@
+"""The formation phase: the control loop at the mission rate, and the watch around it.
+
+Each tick takes the newest LOCAL_POSITION_NED of every vehicle (already in the mission frame),
+runs `FlightCore.tick`, and sends one SET_POSITION_TARGET_LOCAL_NED per vehicle. Mission time
+comes from the vehicles' own time_boot_ms, never from the wall clock:
+
+- lockstep: a tick waits until every vehicle still flying has reported the next step, so runs
+  are deterministic and go as fast as the machine allows;
+- real time: a tick fires every 1 / control_rate_hz of wall time with whatever has arrived
+  (packets come late, bunched or not at all; the observer uses each sample's own timestamp).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm_mav.coordinator.health import LinkHealth
+from swarm_mav.coordinator.progress import Progress, Status
+from swarm_mav.coordinator.station import Station
+from swarm_mav.errors import SwarmMavError
+from swarm_mav.flight import Command, FlightCore, Samples
+from swarm_mav.link.events import SetpointBatch
+from swarm_mav.link.frames import MissionFrame
+from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, role_mode, type_mask_for
+from swarm_mav.metrics import formation_error
+from swarm_mav.safety import close_pairs, geofence
+
+__all__ = ["ControlLoop", "LoopResult", "TickRecord"]
+
+SEPARATION_HOLD_S = 0.5  # a separation breach that lasts this long (mission time) holds the fleet
+LOCKSTEP_WAIT_S = 2.0  # wall seconds a lockstep tick waits for stragglers before going on
+
+
+@dataclass
+class TickRecord:
+    """One tick as the recorder and replay see it: the core's inputs and its outputs."""
+
+    k: int
+    t_s: float
+    samples: Samples
+    command: Command
+    setpoints: SetpointBatch | None
+
+
+@dataclass
+class LoopResult:
+    reason: str  # 'completed' | 'interrupted' | 'fault'
+    fault: str | None = None
+    ticks: int = 0
+    late_ticks: int = 0
+    lost: list[int] = field(default_factory=list)
+    left_formation: list[int] = field(default_factory=list)
+    nan_refused: int = 0
+    t: list[float] = field(default_factory=list)
+    p: list[np.ndarray] = field(default_factory=list)  # (N, 3) mission frame, sampled 10 Hz
+    v_hat: list[np.ndarray] = field(default_factory=list)
+    vd_hat: list[np.ndarray] = field(default_factory=list)
+    achieved_rate_hz: float = 0.0
+
+
+class ControlLoop:
+    def __init__(self, st: Station, core: FlightCore, frame: MissionFrame, *, duration_s: float,
+                 rate_hz: float, lockstep: bool, dry_run: bool, progress: Progress,
+                 link_timeout_s: float, geofence_radius_m: float, max_altitude_m: float,
+                 min_separation_m: float, stop: Callable[[], bool],
+                 on_tick: Callable[[TickRecord], None] | None = None,
+                 on_event: Callable[[str, str, int | None], None] | None = None) -> None:
+        self.st, self.core, self.frame = st, core, frame
+        self.sysids = np.array(st.sysids, dtype=np.int64)
+        self.index = {int(s): i for i, s in enumerate(st.sysids)}
+        self.N = len(st.sysids)
+        self.duration_s, self.period_s = duration_s, 1.0 / rate_hz
+        self.lockstep, self.dry_run = lockstep, dry_run
+        self.progress = progress
+        self.health = LinkHealth(self.N, link_timeout_s)
+        self.fence = (geofence_radius_m, max_altitude_m)
+        self.min_separation_m = min_separation_m
+        self.stop = stop
+        self.on_tick, self.on_event = on_tick, on_event
+        self.flavours = [st.fleet.get(int(s)).autopilot for s in st.sysids]
+        self.offboard_mode = [role_mode(f, "offboard") for f in self.flavours]
+        mode = core.mode
+        self.type_mask = np.array([type_mask_for(f, mode) for f in self.flavours], dtype=np.int64)
+        # time_boot_ms of each vehicle at mission time 0: the newest sample when control starts.
+        self.boot0_ms = np.array([st.latest[int(s)].time_boot_ms for s in st.sysids], dtype=np.int64)
+        self.last_ms = self.boot0_ms.copy()
+        self.p = frame.to_mission(self.sysids, np.stack([st.latest[int(s)].xyz for s in st.sysids]))
+        self.fresh = np.ones(self.N, dtype=bool)  # the starting samples count as the first
+        self.sample_t = np.zeros(self.N)
+
+    # ------------------------------------------------------------------ watch
+
+    def _event(self, kind: str, text: str, sysid: int | None = None) -> None:
+        self.progress.message(f"[{kind}] {text}")
+        if self.on_event is not None:
+            self.on_event(kind, text, sysid)
+
+    def _take_samples(self, wall_s: float) -> None:
+        """Fold the newest position of every vehicle into (p, fresh, sample_t)."""
+        for sid, s in self.st.latest.items():
+            i = self.index.get(sid)
+            if i is None or s.time_boot_ms == self.last_ms[i]:
+                continue
+            if s.time_boot_ms < self.last_ms[i]:  # the boot clock went backwards: a reboot
+                if not self.health.lost[i]:
+                    self.health.lost[i] = True
+                    self._event("reboot", f"vehicle sysid {sid} rebooted (time_boot_ms went back); "
+                                "taken out of the formation", sid)
+                self.last_ms[i] = s.time_boot_ms
+                continue
+            self.last_ms[i] = s.time_boot_ms
+            self.sample_t[i] = (s.time_boot_ms - self.boot0_ms[i]) / 1000.0
+            self.p[i] = self.frame.to_mission(self.sysids[i:i + 1], s.xyz[None])[0]
+            self.fresh[i] = True
+        self.health.saw(self.fresh, self.sample_t, wall_s)
+
+    def _watch(self, t_s: float, breach_since: list[float | None]) -> str | None:
+        """Link loss, autopilot mode changes, geofence, separation. Returns a fault or None."""
+        newly = self.health.check(time.monotonic())
+        if not self.dry_run:
+            for i, sid in enumerate(self.st.sysids):
+                v = self.st.fleet.get(sid)
+                if self.core.keep.size and i in self.core.keep and not newly[i] and \
+                        v.mode != self.offboard_mode[i] and not self.health.lost[i]:
+                    self._event("mode", f"vehicle sysid {sid} left {self.offboard_mode[i]} for {v.mode} "
+                                "(autopilot failsafe?); taken out of the formation", sid)
+                    self.health.lost[i] = True
+                    newly[i] = True
+        for i in np.flatnonzero(newly):
+            sid = int(self.sysids[i])
+            if self.st.fleet.get(sid).mode == self.offboard_mode[i] or self.dry_run:
+                self._event("link", f"vehicle sysid {sid} lost: no telemetry for more than "
+                            f"{self.health.timeout_s:g} s", sid)
+        lost = self.health.lost & np.isin(np.arange(self.N), self.core.keep)
+        if lost.any():
+            try:
+                self.core.drop(lost)
+            except SwarmMavError as exc:
+                return f"without vehicle(s) {self.sysids[lost].tolist()} the formation fails its certificate: {exc}"
+            if self.core.keep.size < 2:
+                return "fewer than two vehicles left in the formation"
+        active = self.core.keep
+        fence = geofence(self.p[active], *self.fence)
+        if fence.any:
+            bad = self.sysids[active][fence.outside].tolist()
+            return f"geofence breached by vehicle sysid {bad} (radius {self.fence[0]:g} m, ceiling {self.fence[1]:g} m)"
+        pairs = close_pairs(self.p[active], self.min_separation_m)
+        if len(pairs):
+            if breach_since[0] is None:
+                breach_since[0] = t_s
+                a, b = self.sysids[active][pairs[0]]
+                self._event("separation", f"vehicles sysid {a} and {b} are closer than "
+                            f"{self.min_separation_m:g} m", int(a))
+            elif t_s - breach_since[0] >= SEPARATION_HOLD_S:
+                return f"minimum separation {self.min_separation_m:g} m violated for {SEPARATION_HOLD_S:g} s"
+        else:
+            breach_since[0] = None
+        return None
+
+    # ------------------------------------------------------------------ setpoints
+
+    def _setpoints(self, cmd: Command) -> SetpointBatch:
+        active = cmd.active
+        # Velocities and accelerations are the same in every (parallel) local NED frame.
+        return SetpointBatch.make(self.sysids[active], self.type_mask[active],
+                                  velocity=cmd.velocity[active], acceleration=cmd.acceleration[active],
+                                  coordinate_frame=MAV_FRAME_LOCAL_NED,
+                                  time_boot_ms=int(round(cmd.t_s * 1000)))
+
+    # ------------------------------------------------------------------ the loop
+
+    def _wait_for_step(self, t_prev: float) -> None:
+        """Lockstep: pump until every vehicle still flying has a sample newer than t_prev."""
+        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        while True:
+            self._take_samples(time.monotonic())
+            active = self.core.keep
+            newer = self.fresh[active] & (self.sample_t[active] > t_prev)
+            if newer.all() or time.monotonic() > deadline or self.stop():
+                return
+            self.st.pump(0.01)
+
+    def run(self) -> LoopResult:
+        res = LoopResult("completed")
+        breach_since: list[float | None] = [None]
+        t_prev = -1.0
+        next_wall = time.monotonic()
+        wall0 = next_wall
+        next_sample_t = 0.0
+        self.st.stream = None
+        while True:
+            if self.stop():
+                res.reason = "interrupted"
+                break
+            if self.lockstep:
+                self._wait_for_step(t_prev)
+            else:
+                now = time.monotonic()
+                if now < next_wall:
+                    self.st.pump(next_wall - now)
+                    if time.monotonic() < next_wall:
+                        continue
+                self.st.pump(0.0)
+                self._take_samples(time.monotonic())
+                if time.monotonic() - next_wall > self.period_s:
+                    res.late_ticks += 1
+                next_wall += self.period_s
+                if next_wall < time.monotonic() - self.period_s:  # far behind: do not burst
+                    next_wall = time.monotonic()
+            active = self.core.keep
+            t_s = float(self.sample_t[active].max()) if active.size else t_prev
+            if t_s <= t_prev and res.ticks > 0:
+                if not self.lockstep and self.core.keep.size:
+                    # nothing new: keep the stream alive with the previous setpoints (PX4 > 2 Hz)
+                    self._resend(res)
+                fault = self._watch(max(t_prev, 0.0), breach_since)
+                if fault:
+                    res.reason, res.fault = "fault", fault
+                    break
+                continue
+            samples = Samples(self.fresh.copy(), self.sample_t.copy(), self.p.copy())
+            cmd = self.core.tick(t_s, samples)
+            self.fresh[:] = False
+            sp = self._setpoints(cmd)
+            if not self.dry_run:
+                self.st.link.send_setpoints(sp)
+            self._last_sp = sp
+            if self.on_tick is not None:
+                self.on_tick(TickRecord(res.ticks, t_s, samples, cmd, sp))
+            res.ticks += 1
+            t_prev = t_s
+            self.st.keep_alive()
+            if t_s >= next_sample_t - 1e-9:
+                res.t.append(t_s)
+                res.p.append(self.p.copy())
+                res.v_hat.append(cmd.v_hat.copy())
+                res.vd_hat.append(cmd.vd_hat.copy())
+                next_sample_t += 0.1
+            self._progress(t_s, res, wall0)
+            fault = self._watch(t_s, breach_since)
+            if fault:
+                res.reason, res.fault = "fault", fault
+                break
+            if t_s >= self.duration_s - 1e-9:
+                break
+        res.lost = [int(s) for s in self.sysids[self.health.lost]]
+        wall = time.monotonic() - wall0
+        res.achieved_rate_hz = res.ticks / wall if wall > 0 else 0.0
+        self.progress.close()
+        return res
+
+    def _resend(self, res: LoopResult) -> None:
+        sp = getattr(self, "_last_sp", None)
+        if sp is not None and not self.dry_run:
+            keep = np.isin(sp.sysid, self.sysids[self.core.keep])
+            if keep.any():
+                self.st.link.send_setpoints(SetpointBatch.make(
+                    sp.sysid[keep], sp.type_mask[keep], velocity=sp.velocity[keep],
+                    acceleration=sp.acceleration[keep], time_boot_ms=sp.time_boot_ms[keep]))
+
+    def _progress(self, t_s: float, res: LoopResult, wall0: float) -> None:
+        active = self.core.keep
+        dim = self.core.n
+        delta = self.core.law.formation.delta(t_s)
+        err = float(formation_error(self.p[active, :dim][None], delta[None])[0]) if active.size > 1 else 0.0
+        wall = time.monotonic() - wall0
+        self.progress.update(Status(t_s, self.duration_s, "formation", err, int(active.size),
+                                    int(self.health.lost.sum()), res.ticks / wall if wall > 0 else 0.0,
+                                    res.late_ticks))

@@ -1,0 +1,149 @@
+"""The flight phases before and after formation control, per autopilot flavour.
+
+Sequences (MAVLINK_NOTES.md, measured on PX4 1.18 SIH and ArduCopter SITL):
+- PX4: stream setpoints, switch to OFFBOARD while still disarmed to prove the vehicle accepts it
+  (so a refusal arms nothing), back to AUTO_LOITER, arm, NAV_TAKEOFF, wait for the altitude
+  (about 7 s to 2 m on SIH), stream a zero-velocity hold, OFFBOARD again.
+- ArduPilot: GUIDED (confirmed from the heartbeat: it ACKs during boot and then reverts), arm
+  (retried while it reports PreArm failures), NAV_TAKEOFF, wait for the altitude.
+Every command is re-sent until the heartbeat (or the altitude) confirms it, up to a timeout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from swarm_mav.coordinator.station import Station
+from swarm_mav.errors import LinkTimeout, SwarmMavError
+from swarm_mav.link.events import SetpointBatch
+from swarm_mav.link.masks import MAV_CMD, role_mode, type_mask_for
+
+__all__ = ["identify", "take_off", "enter_offboard", "end_flight", "hold_batch", "MSG_ID"]
+
+# MAVLink message ids (common.xml)
+MSG_ID = {"LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 242,
+          "GPS_GLOBAL_ORIGIN": 49, "EXTENDED_SYS_STATE": 245, "AUTOPILOT_VERSION": 148}
+
+ARRIVED_FRACTION = 0.9  # take-off is done at 90% of the target altitude
+
+
+def hold_batch(st: Station, sysids: list[int]) -> SetpointBatch:
+    """Zero velocity for every vehicle: what PX4 needs streamed before OFFBOARD, and a safe hold.
+
+    In acceleration-only offboard a vehicle keeps whatever velocity it has, so the first thing a
+    vehicle sees in offboard is a velocity target of zero (MAVLINK_NOTES.md, PX4 SIH)."""
+    flavours = [st.fleet.get(s).autopilot for s in sysids]
+    masks = [type_mask_for(f, "velocity_only") for f in flavours]
+    return SetpointBatch.make(sysids, masks, velocity=np.zeros((len(sysids), 3)))
+
+
+def identify(st: Station, *, telemetry_rate_hz: float, timeout_s: float) -> None:
+    """Ask for the streams and for each vehicle's origin, and wait until every origin is known."""
+    for s in st.sysids:
+        st.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
+        st.link.set_message_interval(s, MSG_ID["GLOBAL_POSITION_INT"], 5.0)
+        st.link.set_message_interval(s, MSG_ID["EXTENDED_SYS_STATE"], 2.0)
+        st.link.request_message(s, MSG_ID["HOME_POSITION"])
+        st.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
+
+    def ready(s: int) -> bool:
+        return st.fleet.get(s).local_origin is not None and s in st.latest
+
+    def ask(s: int) -> None:
+        st.link.request_message(s, MSG_ID["HOME_POSITION"])
+        st.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
+        st.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
+
+    st.wait_for(ready, st.sysids, timeout_s=timeout_s, resend=ask,
+                what="waiting for HOME_POSITION / GPS_GLOBAL_ORIGIN and LOCAL_POSITION_NED")
+
+
+def _set_mode(st: Station, sysids: Iterable[int], role: str, timeout_s: float) -> None:
+    sysids = list(sysids)
+    want = {s: role_mode(st.fleet.get(s).autopilot, role) for s in sysids}
+    for s in sysids:
+        st.link.set_mode(s, want[s])
+    st.wait_for(lambda s: st.fleet.get(s).mode == want[s], sysids, timeout_s=timeout_s,
+                resend=lambda s: st.link.set_mode(s, want[s]), command=MAV_CMD["DO_SET_MODE"],
+                what=f"switching to {role} ({', '.join(sorted(set(want.values())))})")
+
+
+def _arm(st: Station, sysids: list[int], timeout_s: float) -> None:
+    for s in sysids:
+        st.link.arm(s)
+    # Retried every second while the vehicle reports PreArm failures (its EKF settling).
+    st.wait_for(lambda s: st.fleet.get(s).armed, sysids, timeout_s=timeout_s,
+                resend=st.link.arm, command=MAV_CMD["COMPONENT_ARM_DISARM"], what="arming")
+
+
+def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_timeout_s: float,
+             mode_timeout_s: float) -> None:
+    """Arm and climb every vehicle to `altitude_m` above its home, the right way per flavour."""
+    px4 = [s for s in st.sysids if st.fleet.get(s).autopilot == "px4"]
+    apm = [s for s in st.sysids if st.fleet.get(s).autopilot != "px4"]
+    if apm:
+        _set_mode(st, apm, "offboard", mode_timeout_s)  # GUIDED before arming (ArduCopter)
+    if px4:
+        # Prove OFFBOARD is accepted while nothing is armed: a refusal here leaves all on the ground.
+        st.stream = hold_batch(st, st.sysids)
+        for _ in range(3):
+            st.pump(0.05)
+        _set_mode(st, px4, "offboard", mode_timeout_s)
+        _set_mode(st, px4, "hold", mode_timeout_s)
+    _arm(st, st.sysids, arm_timeout_s)
+    for s in st.sysids:
+        st.link.takeoff(s, altitude_m)
+
+    def climbed(s: int) -> bool:
+        return st.altitude_m(s) >= ARRIVED_FRACTION * altitude_m
+
+    st.wait_for(climbed, st.sysids, timeout_s=climb_timeout_s, what=f"climbing to {altitude_m:g} m",
+                resend=lambda s: st.link.takeoff(s, altitude_m) if st.altitude_m(s) < 0.2 else None,
+                retry_s=3.0, command=MAV_CMD["NAV_TAKEOFF"])
+
+
+def enter_offboard(st: Station, *, mode_timeout_s: float) -> None:
+    """Start the zero-velocity hold stream, then OFFBOARD (PX4) / confirm GUIDED (ArduPilot)."""
+    st.stream = hold_batch(st, st.sysids)
+    for _ in range(3):
+        st.pump(0.05)
+    _set_mode(st, st.sysids, "offboard", mode_timeout_s)
+
+
+def end_flight(st: Station, sysids: list[int], action: str, *, timeout_s: float) -> list[str]:
+    """Hold or land every listed vehicle and stop streaming. Returns problems (never raises):
+    this runs on the way out, after Ctrl-C or a fault, and must try every vehicle."""
+    st.stream = None
+    problems: list[str] = []
+    role = "land" if action == "land" else "hold"
+    try:
+        _set_mode(st, sysids, role, timeout_s)
+    except SwarmMavError as exc:
+        problems.append(str(exc))
+        if role == "hold":  # a vehicle that will not hold is landed instead
+            try:
+                stubborn = [s for s in sysids if st.fleet.get(s).mode != role_mode(st.fleet.get(s).autopilot, "hold")]
+                _set_mode(st, stubborn, "land", timeout_s)
+            except SwarmMavError as exc2:
+                problems.append(str(exc2))
+    return problems
+
+
+def disarm_on_ground(st: Station, sysids: list[int], *, timeout_s: float) -> list[str]:
+    """After a refusal before or during take-off: land what flies, disarm what is armed."""
+    st.stream = None
+    problems: list[str] = []
+    armed = [s for s in sysids if st.fleet.get(s).armed]
+    flying = [s for s in armed if st.altitude_m(s) > 0.3]
+    try:
+        if flying:
+            _set_mode(st, flying, "land", timeout_s)
+        for s in armed:
+            st.link.disarm(s)
+        st.wait_for(lambda s: not st.fleet.get(s).armed, armed, timeout_s=timeout_s,
+                    resend=st.link.disarm, what="disarming after the refusal")
+    except (LinkTimeout, SwarmMavError) as exc:
+        problems.append(str(exc))
+    return problems

@@ -1,0 +1,430 @@
+"""`run`: fly a mission over MAVLink, from pre-flight checks to a safe end.
+
+Order of business: certificate and link budget before any socket; connect and identify; the
+pre-flight checks (every vehicle present, origins known, positions valid and inside the fence);
+the operator's confirmation for vehicles that are not our mock; take-off; formation control; and
+on every way out (mission end, Ctrl-C, SIGTERM, a fault) hold or land, stop streaming, summary.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_mav.coordinator.fleet import Fleet, VehicleState
+from swarm_mav.coordinator.loop import ControlLoop, LoopResult, TickRecord
+from swarm_mav.coordinator.mockproc import MockProcess
+from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
+from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.station import Station
+from swarm_mav.errors import LinkError, PreflightError, SwarmMavError
+from swarm_mav.flight import FlightCore
+from swarm_mav.link.base import Link, wait_heartbeats
+from swarm_mav.link.budget import link_budget
+from swarm_mav.link.events import StatusText
+from swarm_mav.link.frames import Geodetic, MissionFrame
+from swarm_mav.mission import Mission
+from swarm_mav.safety import geofence, min_separation
+from swarm_mav.scenario import Scenario, build_scenario
+
+__all__ = ["RunOptions", "RunSummary", "run_mission"]
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    out_dir: Path | None = None
+    connect: bool = False  # fly the mission's connection strings instead of the built-in mock
+    lockstep: bool = False
+    speedup: float | None = None
+    link: str = "pymavlink"  # 'pymavlink' | 'mavsdk'
+    dry_run: bool = False
+    signing_key_file: Path | None = None
+    yes: bool = False
+    mock_args: tuple[str, ...] = ()  # extra sitl-mock arguments (faults, prearm delay)
+    connect_timeout_s: float = 15.0
+    arm_timeout_s: float = 60.0
+    climb_timeout_s: float = 90.0
+    mode_timeout_s: float = 10.0
+    end_timeout_s: float = 10.0
+    record: bool = True
+    figures: bool = True
+    confirm: Callable[[str], bool] | None = None  # asks the operator; default reads stdin
+
+
+@dataclass
+class RunSummary:
+    mission: str
+    reason: str  # completed | interrupted | fault | refused
+    fault: str | None = None
+    ticks: int = 0
+    late_ticks: int = 0
+    achieved_rate_hz: float = 0.0
+    final_formation_error_m: float | None = None
+    lost: list[int] = field(default_factory=list)
+    end_problems: list[str] = field(default_factory=list)
+    nan_refused: int = 0
+    out_dir: str | None = None
+    metrics: dict[str, Any] | None = None
+    record: str | None = None
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.reason in ("completed", "interrupted") and not self.end_problems else 1
+
+    def text(self) -> str:
+        lines = [f"mission {self.mission}: {self.reason}" + (f" ({self.fault})" if self.fault else "")]
+        lines.append(f"  ticks {self.ticks}, late {self.late_ticks}, loop {self.achieved_rate_hz:.1f} Hz")
+        if self.final_formation_error_m is not None:
+            lines.append(f"  final formation error {self.final_formation_error_m:.3g} m")
+        if self.lost:
+            lines.append(f"  vehicles lost: sysid {self.lost}")
+        for p in self.end_problems:
+            lines.append(f"  end: {p}")
+        if self.out_dir:
+            lines.append(f"  output: {self.out_dir}")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- pre-flight
+
+def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: Progress) -> Scenario:
+    """Checks that need no vehicle: the certificate and the link budget."""
+    scenario = build_scenario(mission, check=False)
+    cert = scenario.certificate
+    try:
+        cert.raise_for_problems()
+    except SwarmMavError as exc:
+        raise PreflightError(f"{mission.path or mission.name}: the stability certificate fails, nothing "
+                             f"will be armed: {exc}") from None
+    for w in cert.warnings:
+        progress.message(f"warning: {w}")
+    if mission.link.baud or mission.link.bandwidth_bytes_s:
+        budget = link_budget(mission.n_vehicles, control_rate_hz=mission.control_rate_hz,
+                             telemetry_rate_hz=mission.link.telemetry_rate_hz, signed=signing,
+                             baud=mission.link.baud, bandwidth_bytes_s=mission.link.bandwidth_bytes_s)
+        if budget.over:
+            if connect:
+                raise PreflightError(budget.message())
+            progress.message(f"warning: {budget.message()}")
+    return scenario
+
+
+def _check_positions(st: Station, frame: MissionFrame, mission: Mission) -> np.ndarray:
+    sysids = np.array(st.sysids)
+    xyz = np.stack([st.latest[s].xyz for s in st.sysids])
+    p = frame.to_mission(sysids, xyz)
+    if not np.isfinite(p).all():
+        bad = sysids[~np.isfinite(p).all(axis=1)].tolist()
+        raise PreflightError(f"invalid (non-finite) position from vehicle sysid {bad}")
+    fence = geofence(p, mission.safety.geofence_radius_m, mission.safety.max_altitude_m)
+    if fence.any:
+        bad = sysids[fence.outside].tolist()
+        raise PreflightError(f"vehicle sysid {bad} is outside the geofence "
+                             f"({mission.safety.geofence_radius_m:g} m about the mission origin)")
+    return p
+
+
+def _summary_table(st: Station, p: np.ndarray, mission: Mission) -> str:
+    rows = [f"Pre-flight summary for mission {mission.name!r} ({len(st.sysids)} vehicles, "
+            f"{mission.setpoint.mode} setpoints, limits {mission.setpoint.max_accel_mps2:g} m/s^2 / "
+            f"{mission.setpoint.max_speed_mps:g} m/s, take-off to {mission.vehicles.altitude_m:g} m):"]
+    for s, pi in zip(st.sysids, p):
+        v = st.fleet.get(s)
+        rows.append(f"  sysid {s:3d}  {v.autopilot:<9} mode {v.mode:<12} at N {pi[0]:8.2f} E {pi[1]:8.2f} m")
+    rows.append(f"  minimum separation now {min_separation(p):.2f} m; end action: {mission.safety.end_action}")
+    return "\n".join(rows)
+
+
+def _ask(question: str) -> bool:
+    if not sys.stdin or not sys.stdin.isatty():
+        return False
+    try:
+        return input(question + " [y/N] ").strip().lower() in ("y", "yes")
+    except EOFError:
+        return False
+
+
+# --------------------------------------------------------------------------- plumbing
+
+@contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """Ctrl-C and SIGTERM set a flag that the loop checks each tick, so a signal never lands in
+    the middle of a send and the end phase always runs."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum: int, frame: object) -> None:
+        if stop.is_set():  # a second Ctrl-C: the end phase is already running; say so
+            print("\nswarm-mav: already stopping (holding / landing the vehicles)", file=sys.stderr)
+        stop.set()
+
+    for sig in previous:
+        signal.signal(sig, handler)
+    try:
+        yield stop
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+
+def _mock_args(mission: Mission, options: RunOptions, gcs_port: int) -> list[str]:
+    args = ["--vehicles", str(mission.n_vehicles), "--autopilot", mission.vehicles.autopilot,
+            "--gcs-port", str(gcs_port), "--rate-hz", f"{mission.link.telemetry_rate_hz:g}",
+            "--no-velocity"]
+    if mission.path:
+        args += ["--mission", mission.path]
+    if options.lockstep:
+        args.append("--lockstep")
+    elif options.speedup:
+        args += ["--speedup", f"{options.speedup:g}"]
+    if options.signing_key_file is not None:
+        args += ["--signing-key", str(options.signing_key_file)]
+    if options.out_dir is not None:
+        args += ["--truth-out", str(Path(options.out_dir) / "mock_truth.npz")]
+    return args + list(options.mock_args)
+
+
+def _open_link(kind: str, connections: list[str], signing_key: bytes | None, on_frame: Any) -> Link:
+    if kind == "mavsdk":
+        from swarm_mav.link.mavsdk import MavsdkLink
+
+        return MavsdkLink(connections, signing_key=signing_key, on_frame=on_frame)  # type: ignore[return-value]
+    if kind != "pymavlink":
+        raise LinkError(f"unknown link backend {kind!r}; allowed: pymavlink, mavsdk")
+    from swarm_mav.link.pymavlink import PymavlinkLink
+
+    return PymavlinkLink(connections, signing_key=signing_key, on_frame=on_frame)
+
+
+# --------------------------------------------------------------------------- the run
+
+def run_mission(mission: Mission, options: RunOptions, progress: Progress | None = None) -> RunSummary:
+    progress = progress or Progress()
+    signing_key = None
+    if options.signing_key_file is not None:
+        from swarm_mav.link.codec import load_signing_key
+
+        signing_key = load_signing_key(options.signing_key_file)
+    scenario = preflight_mission(mission, options.connect, signing_key is not None, progress)
+    out_dir = Path(options.out_dir) if options.out_dir is not None else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    recorder = None
+    if options.record and out_dir is not None:
+        from swarm_mav.record.writer import FlightRecorder
+
+        recorder = FlightRecorder(out_dir / "run.mcap", mission.text, source="run")
+    try:
+        with _stop_on_signals() as stop:
+            summary = _fly(mission, scenario, options, progress, signing_key, recorder, stop)
+    finally:
+        if recorder is not None:
+            stats = recorder.close()
+            if stats.dropped:
+                progress.message(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
+    if recorder is not None:
+        summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
+    return summary
+
+
+def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Progress,
+         signing_key: bytes | None, recorder: Any, stop: threading.Event) -> RunSummary:
+    summary = RunSummary(mission.name, "completed", out_dir=str(options.out_dir) if options.out_dir else None)
+    sysids = list(mission.vehicles.sysids)
+    names = {s: f"{i + 1}" for i, s in enumerate(sysids)}
+
+    def record_event(kind: str, text: str, sysid: int | None = None) -> None:
+        if recorder is not None:
+            recorder.event(kind, text, sysid=sysid)
+
+    def on_mode(v: VehicleState, old: str, new: str) -> None:
+        record_event("mode", f"sysid {v.sysid}: {old} -> {new}", v.sysid)
+
+    def on_text(v: VehicleState, st_: StatusText) -> None:
+        record_event("statustext", st_.text, v.sysid)
+        if st_.severity <= 4:  # warning and worse reach the operator
+            progress.message(f"vehicle sysid {v.sysid}: {st_.text}")
+
+    on_frame = None
+    if recorder is not None:
+        def on_frame(direction: str, sysid: int, data: bytes, t_s: float) -> None:
+            recorder.raw(direction, sysid, int(t_s * 1e9), data)
+
+    mock: MockProcess | None = None
+    if options.connect:
+        if not mission.vehicles.connections:
+            raise PreflightError(f"{mission.path}: --connect needs vehicles.connections in the mission")
+        connections = list(mission.vehicles.connections)
+    else:
+        connections = ["udpin:127.0.0.1:0"]  # the mock sends here; the port is chosen by the OS
+    link = _open_link(options.link, connections, signing_key, on_frame)
+    fleet = Fleet(on_mode_change=on_mode, on_statustext=on_text)
+    with link:
+        if not options.connect:
+            port = int(link.local_addresses()[0].rsplit(":", 1)[1])
+            mock = MockProcess(_mock_args(mission, options, port))
+            mock.__enter__()
+        try:
+            st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run)
+            return _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
+                                  recorder, record_event)
+        finally:
+            if mock is not None:
+                mock.stop()
+
+
+def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: RunOptions,
+                   progress: Progress, summary: RunSummary, names: dict[int, str],
+                   stop: threading.Event, recorder: Any,
+                   record_event: Callable[..., None]) -> RunSummary:
+    events, _ = wait_heartbeats(st.link, st.sysids, options.connect_timeout_s, names=names)
+    st.fleet.fold(events)
+    identify(st, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
+    origin = mission.vehicles.origin
+    frame = MissionFrame(Geodetic(origin.lat_deg, origin.lon_deg, origin.alt_m))
+    for s in st.sysids:
+        lat, lon, alt = st.fleet.get(s).local_origin  # type: ignore[misc]
+        frame.set_vehicle_origin(s, Geodetic(lat, lon, alt))
+    p0 = _check_positions(st, frame, mission)
+    table = _summary_table(st, p0, mission)
+    if options.connect and not options.dry_run and not options.yes:
+        progress.message(table)
+        ask = options.confirm or _ask
+        if not ask("Arm and fly these vehicles?"):
+            raise PreflightError("not confirmed: nothing armed (pass --yes to skip the question)")
+    record_event("preflight", table)
+    if stop.is_set():
+        summary.reason = "interrupted"
+        return summary
+
+    # Planar missions hold each vehicle at altitude_m above its own home (mission-frame NED z).
+    z_ref = frame.offsets(np.array(st.sysids))[:, 2] - mission.vehicles.altitude_m
+    airborne = False
+    if not options.dry_run:
+        try:
+            take_off(st, mission.vehicles.altitude_m, arm_timeout_s=options.arm_timeout_s,
+                     climb_timeout_s=options.climb_timeout_s, mode_timeout_s=options.mode_timeout_s)
+            airborne = True
+            enter_offboard(st, mode_timeout_s=options.mode_timeout_s)
+        except SwarmMavError as exc:
+            summary.reason, summary.fault = "refused", str(exc)
+            record_event("fault", str(exc))
+            summary.end_problems += disarm_on_ground(st, st.sysids, timeout_s=options.climb_timeout_s) \
+                if not airborne else end_flight(st, st.sysids, mission.safety.end_action,
+                                                timeout_s=options.end_timeout_s)
+            return summary
+        record_event("phase", "formation control starts")
+
+    core = FlightCore(scenario, z_ref_m=z_ref)
+    loop_obj = ControlLoop(st, core, frame, duration_s=mission.duration_s, rate_hz=mission.control_rate_hz,
+                           lockstep=options.lockstep, dry_run=options.dry_run, progress=progress,
+                           link_timeout_s=mission.safety.link_timeout_s,
+                           geofence_radius_m=mission.safety.geofence_radius_m,
+                           max_altitude_m=mission.safety.max_altitude_m,
+                           min_separation_m=mission.safety.min_separation_m, stop=stop.is_set,
+                           on_tick=_tick_recorder(recorder, st.sysids) if recorder is not None else None,
+                           on_event=record_event)
+    try:
+        result = loop_obj.run()
+    except SwarmMavError as exc:
+        result = LoopResult("fault", fault=str(exc))
+    finally:
+        if not options.dry_run:
+            summary.end_problems += end_flight(st, st.sysids, mission.safety.end_action,
+                                               timeout_s=options.end_timeout_s)
+    summary.reason, summary.fault = result.reason, result.fault
+    summary.ticks, summary.late_ticks = result.ticks, result.late_ticks
+    summary.achieved_rate_hz, summary.lost = result.achieved_rate_hz, result.lost
+    if result.fault:
+        progress.message(f"fault: {result.fault}")
+        record_event("fault", result.fault)
+    if result.t:
+        _write_outputs(summary, result, scenario, options)
+    return summary
+
+
+def _tick_recorder(recorder: Any, sysids: list[int]) -> Callable[[TickRecord], None]:
+    from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
+
+    sys_a = np.array(sysids)
+
+    def on_tick(tr: TickRecord) -> None:
+        t_ns = int(round(tr.t_s * 1e9))
+        cmd = tr.command
+        sp = tr.setpoints
+        recorded = None if sp is None else RecordedSetpoints(
+            sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position, sp.velocity,
+            sp.acceleration, sp.yaw, sp.yaw_rate)
+        active = cmd.active
+        recorder.tick(t_ns, tr.k, sys_a[active], p_hat=cmd.p_hat[active], v_hat=cmd.v_hat[active],
+                      phi=cmd.phi[active], theta=cmd.theta[active], theta_dot=cmd.theta_dot[active],
+                      u=cmd.u[active], vd_hat=cmd.vd_hat[active], setpoint=recorded,
+                      position=tr.samples.p[active])
+    return on_tick
+
+
+def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
+    import json
+
+    from swarm_mav.metrics import compute_metrics
+
+    n = scenario.dimension
+    t = np.array(result.t)
+    p = np.stack(result.p)[:, :, :n]
+    v_hat = np.stack(result.v_hat)[:, :, :n]
+    form = scenario.law.formation
+    ref = scenario.law.reference
+    delta = np.stack([form.delta(ti) for ti in t])
+    delta_dot = np.stack([form.delta_dot(ti) for ti in t])
+    v_d = np.stack([ref.v_d(ti) for ti in t])
+    v, source = _true_velocity(options, t, p.shape, n)
+    if v is None:
+        v, source = v_hat, "estimate"
+    vd_hat = None if scenario.law.full_information else np.stack(result.vd_hat)
+    metrics = compute_metrics(t, p, v, v_hat, delta, delta_dot, v_d, vd_hat,
+                              certificate_decay_rate=scenario.certificate.decay_rate,
+                              extra={"velocity_source": source, "lost_vehicles": result.lost,
+                                     "late_ticks": result.late_ticks, "ticks": result.ticks,
+                                     "end_reason": result.reason})
+    summary.metrics = metrics
+    summary.final_formation_error_m = metrics["formation_error"][-1]
+    if options.out_dir is None:
+        return
+    out = Path(options.out_dir)
+    (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
+    if options.figures:
+        from swarm_mav.figures import make_figures
+
+        make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=scenario.graph.edges(),
+                     title=scenario.mission.name)
+
+
+def _true_velocity(options: RunOptions, t: np.ndarray, shape: tuple[int, ...], n: int
+                   ) -> tuple[np.ndarray | None, str]:
+    """The mock's true velocities at the metric times, when the embedded mock wrote them."""
+    if options.connect or options.out_dir is None:
+        return None, "estimate"
+    path = Path(options.out_dir) / "mock_truth.npz"
+    if not path.exists():
+        return None, "estimate"
+    try:
+        with np.load(path) as truth:
+            tt, vv = truth["t_s"], truth["velocity_mission"]
+    except (OSError, KeyError, ValueError):
+        return None, "estimate"
+    if vv.ndim != 3 or vv.shape[1] != shape[1] or len(tt) < 2:
+        return None, "estimate"
+    # truth is stamped on the mock's clock since boot; the loop's t is mission time since control start
+    return None, "estimate"

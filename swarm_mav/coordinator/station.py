@@ -1,0 +1,132 @@
+"""The ground station's I/O pump: poll the link, fold events, keep the newest positions, and keep
+the vehicles fed (GCS heartbeat, the lockstep tick, a setpoint stream) while phases wait.
+
+Phases (take-off, mode changes, landing) are written as "send, then wait until the heartbeat
+says so"; `Station.wait_for` is that wait, with a deadline and an error that names the vehicles
+that did not comply and what they said (STATUSTEXT, COMMAND_ACK results).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm_mav.coordinator.fleet import Fleet
+from swarm_mav.errors import LinkTimeout, VehicleRefused
+from swarm_mav.link.base import Link
+from swarm_mav.link.events import Event, PollResult, PositionBatch, SetpointBatch
+from swarm_mav.link.masks import MAV_RESULT
+
+__all__ = ["Station", "Sample"]
+
+HEARTBEAT_PERIOD_S = 1.0
+STREAM_PERIOD_S = 0.05  # 20 Hz, as MAVSDK re-sends offboard setpoints: PX4 wants > 2 Hz
+
+
+@dataclass
+class Sample:
+    time_boot_ms: int
+    xyz: np.ndarray  # (3,) the vehicle's own LOCAL_POSITION_NED frame
+    t_recv_s: float
+
+
+@dataclass
+class Station:
+    link: Link
+    fleet: Fleet
+    sysids: list[int]
+    lockstep: bool = False
+    dry_run: bool = False
+    on_events: Callable[[list[Event]], None] | None = None
+    on_positions: Callable[[PositionBatch], None] | None = None
+    stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
+    latest: dict[int, Sample] = field(default_factory=dict)
+    _last_heartbeat_s: float = field(default=-float("inf"))
+    _last_stream_s: float = field(default=-float("inf"))
+
+    # ------------------------------------------------------------------ pumping
+
+    def pump(self, timeout_s: float = 0.0) -> PollResult:
+        """One poll: fold events, remember positions, keep heartbeats / ticks / stream going."""
+        result = self.link.poll(timeout_s)
+        if result.events:
+            self.fleet.fold(result.events)
+            if self.on_events is not None:
+                self.on_events(result.events)
+        pos = result.positions
+        if len(pos):
+            newest = pos.latest()
+            for sid, tb, xyz, tr in zip(newest.sysid.tolist(), newest.time_boot_ms.tolist(),
+                                        newest.xyz, newest.t_recv_s.tolist()):
+                old = self.latest.get(sid)
+                if old is None or tb >= old.time_boot_ms or old.time_boot_ms - tb > 10_000:
+                    self.latest[sid] = Sample(tb, np.array(xyz), tr)  # newer, or a reboot
+            if self.on_positions is not None:
+                self.on_positions(pos)
+        self.keep_alive(new_step=bool(len(pos)))
+        return result
+
+    def keep_alive(self, *, new_step: bool = False) -> None:
+        now = time.monotonic()
+        if now - self._last_heartbeat_s >= HEARTBEAT_PERIOD_S:
+            self.link.send_heartbeat()
+            self._last_heartbeat_s = now
+        due = new_step if self.lockstep else now - self._last_stream_s >= STREAM_PERIOD_S
+        if not due:
+            return
+        self._last_stream_s = now
+        if self.stream is not None and not self.dry_run:
+            self.link.send_setpoints(self.stream)
+        elif self.lockstep and new_step:
+            for sid in self.sysids:  # "step done" without a setpoint (sitl_mock lockstep protocol)
+                self.link.send_timesync(sid)
+
+    # ------------------------------------------------------------------ waiting
+
+    def wait_for(self, done: Callable[[int], bool], sysids: Iterable[int], *, timeout_s: float,
+                 what: str, resend: Callable[[int], None] | None = None, retry_s: float = 1.0,
+                 command: int | None = None) -> None:
+        """Pump until done(sysid) for every sysid, re-sending every `retry_s` to those not done.
+
+        Raises VehicleRefused when a vehicle answered `command` with a final refusal, and
+        LinkTimeout naming the vehicles still not done at the deadline, with what they said.
+        """
+        pending = [s for s in sysids if not done(s)]
+        deadline = time.monotonic() + timeout_s
+        last_send = {s: time.monotonic() for s in pending}
+        while pending:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise LinkTimeout(f"{what}: no confirmation within {timeout_s:g} s from "
+                                  + "; ".join(self.describe(s, command) for s in pending))
+            self.pump(min(left, 0.02))
+            pending = [s for s in pending if not done(s)]
+            for s in pending:
+                if command is not None:
+                    result = self.fleet.get(s).acks.get(command)
+                    if result in (2, 3):  # DENIED, UNSUPPORTED: retrying will not help
+                        raise VehicleRefused(f"{what}: refused by {self.describe(s, command)}")
+                if resend is not None and time.monotonic() - last_send[s] >= retry_s:
+                    if command is not None:
+                        self.fleet.get(s).acks.pop(command, None)
+                    resend(s)
+                    last_send[s] = time.monotonic()
+
+    def describe(self, sysid: int, command: int | None = None) -> str:
+        """'vehicle sysid 3 (mode LOITER, disarmed; ack TEMPORARILY_REJECTED; said "PreArm: ...")'."""
+        v = self.fleet.get(sysid)
+        if v.heartbeats == 0:
+            return f"vehicle sysid {sysid} (no heartbeat)"
+        parts = [f"mode {v.mode}", "armed" if v.armed else "disarmed"]
+        if command is not None and command in v.acks:
+            parts.append(f"ack {MAV_RESULT.get(v.acks[command], v.acks[command])}")
+        if v.statustext:
+            parts.append(f'said "{v.statustext[-1]}"')
+        return f"vehicle sysid {sysid} ({'; '.join(parts)})"
+
+    def altitude_m(self, sysid: int) -> float:
+        s = self.latest.get(sysid)
+        return float("nan") if s is None else float(-s.xyz[2])
