@@ -11,7 +11,7 @@ import argparse
 
 from swarm_mav.errors import MissionError
 
-__all__ = ["add_arguments", "main", "load_scenario"]
+__all__ = ["add_arguments", "main", "load_scenario", "require_certified"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,11 +26,26 @@ def load_scenario(path: str, *, check: bool):
 
     mission = load_mission(path)
     try:
-        return build_scenario(mission, check=check)
-    except SwarmMavError:
-        raise
+        scenario = build_scenario(mission, check=False)
+    except SwarmMavError as exc:
+        raise type(exc)(f"{path}: {exc}") from None
     except (ValueError, ArithmeticError) as exc:  # a core precondition the schema did not catch
         raise MissionError(str(exc), path=path) from None
+    if check:
+        require_certified(scenario, path)
+    return scenario
+
+
+def require_certified(scenario, path: str) -> None:
+    """Raise GraphError / StabilityError, prefixed with the mission file, if the certificate fails."""
+    from swarm_mav.errors import GraphError, StabilityError
+
+    try:
+        scenario.certificate.raise_for_problems()
+    except GraphError as exc:
+        raise GraphError(f"{path}: {exc}") from None
+    except StabilityError as exc:
+        raise StabilityError(f"{path}: {exc}") from None
 
 
 def main(args: argparse.Namespace) -> int:
@@ -44,6 +59,6 @@ def main(args: argparse.Namespace) -> int:
               f"xi2 = {scenario.xi2[0]:.4g}")
     for line in cert.lines():
         print("  " + line)
-    cert.raise_for_problems()
+    require_certified(scenario, args.mission)
     print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
     return 0

@@ -1,0 +1,16 @@
+# expect: strongly connected
+version: 1
+name: bad
+duration_s: 10.0
+vehicles:
+  count: 4
+  initial_positions: [[0, 0], [1, 0], [0, 1], [1, 1]]
+graph:
+  topology: edges
+  edges: [[2, 1], [3, 2], [4, 3]]
+formation:
+  type: constant
+  shape: {kind: polygon, radius_m: 2.0}
+observer: {type: luenberger, xi1: 6.0, xi2: 5.0}
+reference: {type: constant, velocity: [0.5, 0], pins: [1]}
+controller: {k: 2.0, gamma: 3.0, c: 1.0, mu: 2.0}
