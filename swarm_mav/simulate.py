@@ -4,7 +4,7 @@ Two loops:
 - ``continuous`` (observer luenberger / none): the whole closed loop, state
   [p, v, p_hat, v_hat, phi, vd_hat], integrated by scipy ``solve_ivp`` (DOP853, rtol = 1e-10,
   atol = 1e-12). Tightening both tolerances 100x changes the paper run's formation error by less than
-  1e-9 m (tests/control/test_simulate_paper.py checks it), so the stated error is < 1e-9 m.
+  1e-9 m (tests/test_simulate_paper.py checks it), so the stated error is < 1e-9 m.
 - ``sampled``: the discrete tick the coordinator runs, at control_rate_hz: observer step
   (sampled Luenberger or Kalman bank), `control_outputs`, `advance`, with u held over the period.
   The plant (a double integrator under a held u) is integrated exactly, so the only errors are the

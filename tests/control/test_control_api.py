@@ -1,0 +1,48 @@
+"""The control core's public API is explicit (__all__) and pure (no I/O imports)."""
+
+import ast
+import importlib
+from pathlib import Path
+
+import pytest
+
+import swarm_mav.control as control
+
+API = {
+    "graph": {"Graph"},
+    "formation": {"Formation", "ConstantFormation", "TanhFormation", "PiecewiseFormation", "smoothstep5",
+                  "shape_offsets", "SHAPE_KINDS"},
+    "reference": {"Reference", "ZeroReference", "ConstantReference", "TanhPulseReference", "PiecewiseReference"},
+    "controller": {"ControlLaw", "ControllerState", "Outputs", "control_outputs", "advance"},
+    "observers": {"luenberger_rhs", "luenberger_discrete_gains", "luenberger_step", "predict", "update",
+                  "kalman_predict", "kalman_update", "KalmanState", "kalman_init", "kalman_step", "KalmanBank",
+                  "kalman_steady_state", "equivalent_xi", "reference_observer_rhs"},
+    "certificate": {"q_matrix", "build_a_sigma", "Mode", "Certificate", "certify", "sampled_loop_matrix",
+                    "with_sampled_check"},
+}
+ALLOWED_IMPORTS = {"numpy", "scipy", "filterpy", "swarm_mav", "__future__", "math", "dataclasses", "typing",
+                   "collections", "functools"}
+
+
+@pytest.mark.parametrize("name", sorted(API))
+def test_all_is_pinned(name):
+    module = importlib.import_module(f"swarm_mav.control.{name}")
+    assert set(module.__all__) == API[name]
+    for symbol in module.__all__:
+        assert hasattr(module, symbol)
+
+
+@pytest.mark.parametrize("path", sorted(Path(control.__file__).parent.glob("*.py")), ids=lambda p: p.name)
+def test_core_imports_no_io(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots = {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            roots = {(node.module or "").split(".")[0]}
+            if node.module and node.module.startswith("swarm_mav") and not (
+                    node.module.startswith("swarm_mav.control") or node.module == "swarm_mav.errors"):
+                pytest.fail(f"{path.name} imports {node.module}")
+        else:
+            continue
+        assert roots <= ALLOWED_IMPORTS, (path.name, roots)
