@@ -725,7 +725,7 @@ class PymavlinkLink:
 
         Also the lockstep tick for sitl_mock (see its documentation)."""
         ts1 = time.monotonic_ns() if ts1_ns is None else int(ts1_ns)
-        self.send_message(sysid, mavlink2.MAVLink_timesync_message(0, ts1, sysid, MAV_COMP_ID_AUTOPILOT1))
+        self.send_message(sysid, mavlink2.MAVLink_timesync_message(0, ts1))  # 2.4.50's TIMESYNC has no target fields
 
     def send_setpoints(self, batch: SetpointBatch) -> int:
         """SET_POSITION_TARGET_LOCAL_NED to every vehicle in the batch, encoded in one numpy pass.
