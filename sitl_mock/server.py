@@ -314,6 +314,8 @@ class MockServer:
                 link.remote = addr  # answer whoever talks to this vehicle (PX4 mavlink instance behaviour)
             handler = self._handlers.get(frame.msgid)
             if handler is not None:
+                if self._sp_rows and frame.msgid != m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+                    self._flush_setpoints()  # keep arrival order: a mode change sees the setpoints before it
                 try:
                     handler(i, frame, sysid)
                 except (struct.error, ValueError, IndexError, TypeError, KeyError, OverflowError, m.MAVError):
