@@ -55,7 +55,8 @@ MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
 CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143
 MSG_ID_LOCAL_POSITION_NED = 32
 CRC_EXTRA_LOCAL_POSITION_NED = 185
-VECTOR_CRC_MIN_ROWS = 48
+VECTOR_CRC_MIN_ROWS = 256  # measured crossover (bench_link.py): scalar wins below
+SMALL_BATCH_ROWS = 16  # below this, per-row struct packing beats numpy's fixed overhead
 
 # 2015-01-01T00:00:00Z, the signing epoch.
 _SIGNING_EPOCH_S = 1420070400
@@ -276,6 +277,8 @@ def encode_setpoints(batch: SetpointBatch, *, seq0: int, src_system: int, src_co
     n = len(batch)
     if n == 0:
         return EncodedFrames(b"", np.zeros(1, dtype=np.int64))
+    if crc == "rows" or (crc == "auto" and n < SMALL_BATCH_ROWS and _mcrf4xx is not None):
+        return _encode_rows(batch, f, seq0, src_system, src_component, signer, target_component)
     rec = np.zeros(n, dtype=_SP_DTYPE)
     rec["time_boot_ms"] = batch.time_boot_ms
     rec["f"] = f  # float64 -> float32 rounding, as struct.pack("<f") does
@@ -332,6 +335,38 @@ def encode_setpoints(batch: SetpointBatch, *, seq0: int, src_system: int, src_co
         parts.append(body + sha(key + body).digest()[:6])
     offsets = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(flen + SIGNATURE_LEN, out=offsets[1:])
+    return EncodedFrames(b"".join(parts), offsets)
+
+
+_SP_STRUCT = struct.Struct("<I11fHBBB")
+_HDR = struct.Struct("<BBBBBBBHB")
+_SP_EXTRA = bytes((CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED,))
+
+
+def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int, src_component: int,
+                 signer: Signer | None, target_component: int) -> EncodedFrames:
+    """The same frames, one struct.pack per row: cheaper than numpy for a handful of vehicles."""
+    n = len(batch)
+    flag = IFLAG_SIGNED if signer is not None else 0
+    ts0 = signer.take(n) if signer is not None else 0
+    rows = f.astype(np.float32).tolist()  # float32 rounding first, as numpy's path does
+    tb, tm, sid, fr = (batch.time_boot_ms.tolist(), batch.type_mask.tolist(), batch.sysid.tolist(),
+                       batch.coordinate_frame.tolist())
+    parts: list[bytes] = []
+    lens: list[int] = []
+    for i in range(n):
+        pay = _SP_STRUCT.pack(tb[i], *rows[i], tm[i], sid[i], target_component, fr[i])
+        L = len(pay.rstrip(b"\x00")) or 1
+        body = _HDR.pack(STX_V2, L, flag, 0, (seq0 + i) & 0xFF, src_system, src_component,
+                         MSG_ID_SET_POSITION_TARGET_LOCAL_NED, 0) + pay[:L]
+        c = _mcrf4xx(_SP_EXTRA, _mcrf4xx(body[1:]))
+        body += c.to_bytes(2, "little")
+        if signer is not None:
+            body = signer.sign(body, ts0 + i)
+        parts.append(body)
+        lens.append(len(body))
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(lens, out=offsets[1:])
     return EncodedFrames(b"".join(parts), offsets)
 
 

@@ -66,7 +66,7 @@ def test_x25_crc_vectorised_equals_scalar_and_reference():
     assert codec.x25_crc_rows(np.frombuffer(b"123456789", np.uint8)[None]).tolist() == [0x6F91]
 
 
-@pytest.mark.parametrize("crc", ["scalar", "vector"])
+@pytest.mark.parametrize("crc", ["scalar", "vector", "rows"])
 @pytest.mark.parametrize("zero_tail", [False, True])
 def test_encode_setpoints_byte_equal_to_pymavlink(crc, zero_tail):
     rng = np.random.default_rng(2)
@@ -85,7 +85,7 @@ def test_encode_setpoints_byte_equal_to_pymavlink(crc, zero_tail):
     assert len(ref[-1]) < 65
 
 
-@pytest.mark.parametrize("crc", ["scalar", "vector"])
+@pytest.mark.parametrize("crc", ["scalar", "vector", "rows"])
 def test_encode_setpoints_signed_equal_to_pymavlink_and_verifies(crc):
     rng = np.random.default_rng(3)
     b = _random_batch(rng, 64, zero_tail=True)
