@@ -14,6 +14,7 @@ The command line (`sitl-mock`, see `sitl_mock.cli`) runs the same server as a pr
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Literal
 
@@ -39,6 +40,10 @@ class MockFleet:
 
     def __enter__(self) -> "MockFleet":
         self.server = MockServer(self.config)
+        # an in-process client and the mock's thread hand the GIL over at every datagram; the default
+        # 5 ms switch interval would make each lockstep round trip cost ~15 ms (restored on exit)
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, 0.0002))
         ready = threading.Event()
 
         def target() -> None:
@@ -60,6 +65,7 @@ class MockFleet:
             self._thread.join(10.0)
         if self.server is not None:
             self.server.close()
+        sys.setswitchinterval(self._switch_interval)
         if self._error is not None and not exc[0]:
             raise self._error
 

@@ -189,7 +189,7 @@ class MockServer:
     def _send_message(self, i: int, msg: Any) -> None:
         core = self.core
         data = self.packer.pack(msg, int(core.sysids[i]), 1, int(core.seq[i]), self.signers[i])
-        core.seq[i] += 1
+        core.seq[i] = (int(core.seq[i]) + 1) & 0xFF
         self._send(i, data)
 
     def _flush_outbox(self) -> None:
@@ -365,7 +365,8 @@ class MockServer:
             return  # a reply to someone's request, or not for us
         self.ticked[i] = True
         now_ns = self.core.t_us * 1000
-        self.core.outbox.append((i, m.MAVLink_timesync_message(now_ns, ts1, frame.sysid, frame.compid)))
+        # pymavlink's dialect has no target_* extension fields yet: reply tc1 = our clock (ns), ts1 echoed
+        self.core.outbox.append((i, m.MAVLink_timesync_message(now_ns, ts1)))
 
     def _ack(self, i: int, command: int, result: int, frame: Frame) -> None:
         self.core.outbox.append((i, m.MAVLink_command_ack_message(command, result, 0, 0, frame.sysid, frame.compid)))
