@@ -27,6 +27,7 @@ MSG_ID = {"LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 
           "GPS_GLOBAL_ORIGIN": 49, "EXTENDED_SYS_STATE": 245, "AUTOPILOT_VERSION": 148}
 
 ARRIVED_FRACTION = 0.9  # take-off is done at 90% of the target altitude
+MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
 
 
 def hold_batch(st: Station, sysids: list[int]) -> SetpointBatch:
@@ -87,9 +88,7 @@ def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_time
         _set_mode(st, apm, "offboard", mode_timeout_s)  # GUIDED before arming (ArduCopter)
     if px4:
         # Prove OFFBOARD is accepted while nothing is armed: a refusal here leaves all on the ground.
-        st.stream = hold_batch(st, st.sysids)
-        for _ in range(3):
-            st.pump(0.05)
+        st.start_stream(hold_batch(st, st.sysids))
         _set_mode(st, px4, "offboard", mode_timeout_s)
         _set_mode(st, px4, "hold", mode_timeout_s)
     _arm(st, st.sysids, arm_timeout_s)
@@ -99,16 +98,19 @@ def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_time
     def climbed(s: int) -> bool:
         return st.altitude_m(s) >= ARRIVED_FRACTION * altitude_m
 
+    def resend(s: int) -> None:
+        # Only a take-off that was never accepted is sent again: a second NAV_TAKEOFF during the
+        # climb would restart (or on PX4, hold) it.
+        if st.fleet.get(s).acks.get(MAV_CMD["NAV_TAKEOFF"]) not in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS):
+            st.link.takeoff(s, altitude_m)
+
     st.wait_for(climbed, st.sysids, timeout_s=climb_timeout_s, what=f"climbing to {altitude_m:g} m",
-                resend=lambda s: st.link.takeoff(s, altitude_m) if st.altitude_m(s) < 0.2 else None,
-                retry_s=3.0, command=MAV_CMD["NAV_TAKEOFF"])
+                resend=resend, retry_s=2.0, command=MAV_CMD["NAV_TAKEOFF"])
 
 
 def enter_offboard(st: Station, *, mode_timeout_s: float) -> None:
     """Start the zero-velocity hold stream, then OFFBOARD (PX4) / confirm GUIDED (ArduPilot)."""
-    st.stream = hold_batch(st, st.sysids)
-    for _ in range(3):
-        st.pump(0.05)
+    st.start_stream(hold_batch(st, st.sysids))
     _set_mode(st, st.sysids, "offboard", mode_timeout_s)
 
 

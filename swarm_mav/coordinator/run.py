@@ -192,7 +192,7 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int) -> list[str
     if options.signing_key_file is not None:
         args += ["--signing-key", str(options.signing_key_file)]
     if options.out_dir is not None:
-        args += ["--truth-out", str(Path(options.out_dir) / "mock_truth.npz")]
+        pass  # TODO truth file
     return args + list(options.mock_args)
 
 

@@ -44,6 +44,7 @@ class Station:
     on_positions: Callable[[PositionBatch], None] | None = None
     stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
     latest: dict[int, Sample] = field(default_factory=dict)
+    stream_sends: int = 0
     _last_heartbeat_s: float = field(default=-float("inf"))
     _last_stream_s: float = field(default=-float("inf"))
 
@@ -80,9 +81,19 @@ class Station:
         self._last_stream_s = now
         if self.stream is not None and not self.dry_run:
             self.link.send_setpoints(self.stream)
+            self.stream_sends += 1
         elif self.lockstep and new_step:
             for sid in self.sysids:  # "step done" without a setpoint (sitl_mock lockstep protocol)
                 self.link.send_timesync(sid)
+
+    def start_stream(self, batch: SetpointBatch, *, min_sends: int = 10, timeout_s: float = 5.0) -> None:
+        """Stream `batch` and pump until it has gone out `min_sends` times (PX4 rejects OFFBOARD
+        until it has seen a recent setpoint: COM_OF_LOSS_T, 'above 2 Hz')."""
+        self.stream = batch
+        target = self.stream_sends + min_sends
+        deadline = time.monotonic() + timeout_s
+        while self.stream_sends < target and time.monotonic() < deadline and not self.dry_run:
+            self.pump(0.01)
 
     # ------------------------------------------------------------------ waiting
 
@@ -110,8 +121,6 @@ class Station:
                     if result in (2, 3):  # DENIED, UNSUPPORTED: retrying will not help
                         raise VehicleRefused(f"{what}: refused by {self.describe(s, command)}")
                 if resend is not None and time.monotonic() - last_send[s] >= retry_s:
-                    if command is not None:
-                        self.fleet.get(s).acks.pop(command, None)
                     resend(s)
                     last_send[s] = time.monotonic()
 
