@@ -105,7 +105,9 @@ class FleetCore:
         self.rng_noise = np.random.default_rng([cfg.seed, 1])
         self.noise = np.zeros((n, 3))
         self.outbox: list[tuple[int, Any]] = []  # (vehicle index, pymavlink message) to send now
-        self.heartbeat_now = np.zeros(n, dtype=bool)  # extra heartbeat requested this step (mode change)
+        # extra heartbeat requested this step (mode change); every vehicle announces itself at boot,
+        # so a lockstep ground station discovers the whole fleet at step 0 despite the staggered phases
+        self.heartbeat_now = np.ones(n, dtype=bool)
         self.statustext_log: list[tuple[int, int, str]] = []  # (vehicle, t_us, text) for tests / exit report
         # parameters: name -> (N,) float64 values, and MAV_PARAM_TYPE
         self.param_types: dict[str, int] = {}

@@ -71,7 +71,10 @@ class RawGCS:
 
     def _recv(self, timeout_s: float) -> None:
         self.sock.settimeout(timeout_s)
-        data, addr = self.sock.recvfrom(65535)
+        try:
+            data, addr = self.sock.recvfrom(65535)
+        except TimeoutError:
+            raise AssertionError("RawGCS: nothing received in time") from None
         self.addr = addr
         self.datagrams.append(data)
         for msg in self.mav.parse_buffer(data) or []:
@@ -121,3 +124,22 @@ class RawGCS:
     def velocity_setpoint(self, v: tuple[float, float, float], sysid: int = 1) -> Any:
         return self.mavlink.MAVLink_set_position_target_local_ned_message(
             0, sysid, 1, 1, 0x0DC7, 0, 0, 0, *v, 0, 0, 0, 0, 0)
+
+
+def adjacent_gcs(n: int) -> list[RawGCS]:
+    """``n`` RawGCS on consecutive free ports (vehicle i sends to base + i - 1)."""
+    from sitl_mock import free_udp_ports
+
+    for _ in range(50):
+        base = free_udp_ports(1)[0]
+        if base + n > 65535:
+            continue
+        made: list[RawGCS] = []
+        try:
+            for k in range(n):
+                made.append(RawGCS(base + k))
+            return made
+        except OSError:
+            for g in made:
+                g.close()
+    raise OSError("no run of free UDP ports")

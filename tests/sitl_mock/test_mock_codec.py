@@ -1,0 +1,99 @@
+"""The numpy-batched MAVLink 2 encoder is byte-for-byte pymavlink; the frame splitter survives anything."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_mock.codec import BatchEncoder, Signer, batch_crc, crc16, split_frames, verify_signature
+
+m = mavlink
+
+
+def _pymavlink_frames(cls, rec, sysids, seqs, key=None, ts=None):
+    out = []
+    for j in range(len(rec)):
+        mav = m.MAVLink(None, int(sysids[j]), 1)
+        mav.seq = int(seqs[j])
+        if key is not None:
+            mav.signing.secret_key = key
+            mav.signing.sign_outgoing = True
+            mav.signing.timestamp = ts
+            mav.signing.link_id = 0
+        values = []
+        for name in cls.fieldnames:
+            v = rec[name][j]
+            values.append(v.tolist() if isinstance(v, np.ndarray) else v.item())
+        out.append(cls(*values).pack(mav))
+    return out
+
+
+@pytest.mark.parametrize("cls", [m.MAVLink_local_position_ned_message, m.MAVLink_global_position_int_message,
+                                 m.MAVLink_heartbeat_message, m.MAVLink_attitude_message,
+                                 m.MAVLink_home_position_message, m.MAVLink_extended_sys_state_message])
+def test_batch_encoder_matches_pymavlink_byte_for_byte(cls):
+    rng = np.random.default_rng(3)
+    enc = BatchEncoder(cls)
+    n = 300
+    rec = enc.empty(n)
+    for name in rec.dtype.names:
+        field = rec[name]
+        if field.dtype.kind == "f":
+            field[...] = rng.normal(0, 50, field.shape)
+        else:
+            info = np.iinfo(field.dtype)
+            field[...] = rng.integers(info.min, min(info.max, 2**62), field.shape, endpoint=True, dtype=field.dtype)
+    rec[: n // 3] = np.zeros(1, dtype=rec.dtype)  # all-zero payloads: truncated to one byte
+    if "vz" in rec.dtype.names:
+        rec["vz"][n // 3: n // 2] = 0  # trailing zeros: MAVLink 2 truncation
+        if rec["vz"].dtype.kind == "f":
+            rec["vx"][n // 2: n // 2 + 10] = np.nan
+    sysids = rng.integers(1, 256, n).astype(np.uint8)
+    seqs = rng.integers(0, 256, n).astype(np.uint8)
+    assert enc.encode(rec, sysids, 1, seqs) == _pymavlink_frames(cls, rec, sysids, seqs)
+
+
+def test_batch_encoder_signs_like_pymavlink():
+    cls = m.MAVLink_local_position_ned_message
+    enc = BatchEncoder(cls)
+    rec = enc.empty(5)
+    rec["x"] = np.arange(5)
+    key = bytes(range(32))
+    signers = [Signer(key, 0, 1.8e9) for _ in range(5)]
+    ts = signers[0].timestamp
+    sysids = np.arange(1, 6, dtype=np.uint8)
+    seqs = np.zeros(5, dtype=np.uint8)
+    assert enc.encode(rec, sysids, 1, seqs, signers) == _pymavlink_frames(cls, rec, sysids, seqs, key, ts)
+    frames, _, bad = split_frames(b"".join(enc.encode(rec, sysids, 1, seqs, [Signer(key, 0, 1.8e9)] * 5)))
+    assert bad == 0 and len(frames) == 5
+    streams: dict = {}
+    assert all(verify_signature(f, key, streams) for f in frames)
+    assert not verify_signature(frames[0], key, streams)  # a replayed timestamp is refused
+    assert not verify_signature(frames[1], bytes(32), {})  # the wrong key is refused
+
+
+def test_vectorised_crc_equals_x25():
+    rng = np.random.default_rng(0)
+    body = rng.integers(0, 256, (64, 37), dtype=np.uint8)
+    expected = [m.x25crc(bytearray(row.tobytes()) + bytearray([185])).crc for row in body]
+    assert batch_crc(body, 185).tolist() == expected
+    assert [crc16(row.tobytes() + bytes([185])) for row in body] == expected
+
+
+def test_split_frames_never_raises_and_finds_frames_in_noise():
+    rng = np.random.default_rng(1)
+    mav = m.MAVLink(None, 1, 1)
+    good = [m.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav) for _ in range(50)]
+    for _ in range(2000):
+        noise = rng.integers(0, 256, rng.integers(0, 300), dtype=np.uint8).tobytes()
+        split_frames(noise)
+        split_frames(b"\xfd" + noise)
+    blob = b"".join(g + rng.integers(0, 256, 7, dtype=np.uint8).tobytes().replace(b"\xfd", b"\x00").replace(
+        b"\xfe", b"\x00") for g in good)
+    frames, consumed, bad = split_frames(blob)
+    assert len(frames) == 50 and bad >= 50 * 7 - 7
