@@ -93,7 +93,9 @@ class MockConfig:
         return pos
 
     def resolved_sysids(self) -> tuple[int, ...]:
-        return self.sysids if self.sysids is not None else tuple(range(1, self.vehicles + 1))
+        # MAVLink system ids are 1..255; beyond 255 vehicles they repeat and the ground station tells
+        # vehicles apart by their endpoint (each vehicle has its own socket)
+        return self.sysids if self.sysids is not None else tuple(k % 255 + 1 for k in range(self.vehicles))
 
     def validate(self) -> None:
         """Raise ValueError with a one-line message naming the bad field."""
@@ -113,7 +115,8 @@ class MockConfig:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         sysids = self.resolved_sysids()
-        if len(sysids) != self.vehicles or len(set(sysids)) != len(sysids) or not all(1 <= s <= 255 for s in sysids):
+        unique = len(set(sysids)) == len(sysids) or self.vehicles > 255
+        if len(sysids) != self.vehicles or not unique or not all(1 <= s <= 255 for s in sysids):
             raise ValueError(f"sysids must be {self.vehicles} unique ids in 1..255, got {sysids}")
         if self.initial_positions is not None and len(self.initial_positions) != self.vehicles:
             raise ValueError(f"initial positions: expected {self.vehicles} rows, got {len(self.initial_positions)}")
