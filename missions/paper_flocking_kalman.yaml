@@ -50,5 +50,5 @@ observer:
   initial_velocity_std_mps: 0.5
 
 control_rate_hz: 50.0
-setpoint: {mode: acceleration, max_accel_mps2: 50.0, max_speed_mps: 10.0}
+setpoint: {mode: acceleration, max_accel_mps2: 100.0, max_speed_mps: 10.0}
 safety: {geofence_radius_m: 60.0, max_altitude_m: 20.0, min_separation_m: 0.2, end_action: hold}

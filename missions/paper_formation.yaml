@@ -42,5 +42,5 @@ observer:
   xi2: 5.0
 
 control_rate_hz: 50.0
-setpoint: {mode: acceleration, max_accel_mps2: 50.0, max_speed_mps: 10.0}
+setpoint: {mode: acceleration, max_accel_mps2: 100.0, max_speed_mps: 10.0}
 safety: {geofence_radius_m: 30.0, max_altitude_m: 20.0, min_separation_m: 0.2, end_action: hold}

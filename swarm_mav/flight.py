@@ -30,11 +30,14 @@ from swarm_mav.control.observers import (
 from swarm_mav.safety import saturate_norm
 from swarm_mav.scenario import Scenario
 
-__all__ = ["Samples", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD"]
+__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
 
 # Altitude hold for planar missions: a_z = -kp (z - z_ref) - kd v_z, poles at -1 and -2 s^-1.
 ALTITUDE_KP = 2.0
 ALTITUDE_KD = 3.0
+# A vehicle whose boot clock jumps back by more than this rebooted; a smaller step back is a late
+# (reordered or duplicated) packet, which is ignored.
+REBOOT_JUMP_MS = 2000
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +49,65 @@ class Samples:
     mask: np.ndarray
     t_s: np.ndarray
     p: np.ndarray
+
+
+def mission_clock_origin(start_ms: np.ndarray, common_minus_boot_ms: np.ndarray) -> np.ndarray:
+    """(N,) time_boot_ms of each vehicle at one common instant: the newest of their samples.
+
+    start_ms : (N,) each vehicle's newest time_boot_ms; common_minus_boot_ms : (N,) the offset from
+    its boot clock to a clock all vehicles share (UTC from SYSTEM_TIME, or the ground station's
+    receive clock when a vehicle does not know UTC)."""
+    offset = np.asarray(common_minus_boot_ms, dtype=np.int64)
+    now = int((np.asarray(start_ms, dtype=np.int64) + offset).max())
+    return now - offset
+
+
+class SampleFolder:
+    """Position samples, in arrival order, folded into each tick's `Samples`. Pure: no clocks.
+
+    boot0_ms : (N,) each vehicle's time_boot_ms at mission time 0 (one common instant across the
+    fleet); start_ms : (N,) time_boot_ms of each vehicle's newest sample then, p0 : (N, 3) its
+    mission-frame position. Mission time of a sample is (time_boot_ms - boot0_ms) / 1000.
+    """
+
+    def __init__(self, boot0_ms: np.ndarray, start_ms: np.ndarray, p0: np.ndarray) -> None:
+        self.boot0_ms = np.asarray(boot0_ms, dtype=np.int64).copy()
+        self.last_ms = np.asarray(start_ms, dtype=np.int64).copy()
+        self.p = np.asarray(p0, dtype=float).copy()
+        self.t_s = (self.last_ms - self.boot0_ms) / 1000.0
+        self.fresh = np.ones(len(self.boot0_ms), dtype=bool)  # the starting samples are the first
+        self.rebooted = np.zeros(len(self.boot0_ms), dtype=bool)
+
+    def fold(self, index: np.ndarray, time_boot_ms: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Take rows (vehicle index (M,), time_boot_ms (M,), mission-frame p (M, 3)), in arrival
+        order. Returns (N,) bool: vehicles found to have rebooted by these rows."""
+        newly = np.zeros(len(self.boot0_ms), dtype=bool)
+        if len(index) == 0:
+            return newly
+        index = np.asarray(index, dtype=np.int64)
+        tb = np.asarray(time_boot_ms, dtype=np.int64)
+        back = tb < self.last_ms[index] - REBOOT_JUMP_MS
+        if back.any():
+            hit = np.unique(index[back])
+            newly[hit] = ~self.rebooted[hit]
+            self.rebooted[hit] = True
+        order = np.lexsort((np.arange(len(index)), tb, index))
+        last = np.r_[index[order][1:] != index[order][:-1], True]
+        rows = order[last]  # the newest sample of each vehicle (ties: the later arrival)
+        i = index[rows]
+        newer = (tb[rows] > self.last_ms[i]) & ~self.rebooted[i]
+        i, rows = i[newer], rows[newer]
+        self.last_ms[i] = tb[rows]
+        self.t_s[i] = (tb[rows] - self.boot0_ms[i]) / 1000.0
+        self.p[i] = np.asarray(p, dtype=float)[rows]
+        self.fresh[i] = True
+        return newly
+
+    def take(self) -> Samples:
+        """This tick's samples; the fresh marks are then cleared."""
+        out = Samples(self.fresh.copy(), self.t_s.copy(), self.p.copy())
+        self.fresh[:] = False
+        return out
 
 
 @dataclass(frozen=True, eq=False)

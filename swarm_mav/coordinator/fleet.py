@@ -20,6 +20,7 @@ from swarm_mav.link.events import (
     HomePosition,
     Origin,
     StatusText,
+    SystemTime,
 )
 
 __all__ = ["VehicleState", "Fleet"]
@@ -42,6 +43,7 @@ class VehicleState:
     home_local: tuple[float, float, float] | None = None  # HOME_POSITION x, y, z in the local frame
     origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN (the EKF origin)
     global_position: tuple[float, float, float, float] | None = None  # lat, lon, alt, relative alt
+    utc_minus_boot_ms: int | None = None  # SYSTEM_TIME: UTC (ms) at time_boot_ms 0
     acks: dict[int, int] = field(default_factory=dict)  # command -> newest MAV_RESULT
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
 
@@ -76,6 +78,7 @@ class Fleet:
             Origin: self._origin,  # type: ignore[dict-item]
             GlobalPosition: self._global,  # type: ignore[dict-item]
             ExtendedState: self._extended,  # type: ignore[dict-item]
+            SystemTime: self._system_time,  # type: ignore[dict-item]
         }
 
     def get(self, sysid: int) -> VehicleState:
@@ -120,3 +123,7 @@ class Fleet:
 
     def _extended(self, v: VehicleState, e: ExtendedState) -> None:
         v.landed_state = e.landed_state
+
+    def _system_time(self, v: VehicleState, t: SystemTime) -> None:
+        if t.time_unix_usec > 0:
+            v.utc_minus_boot_ms = t.time_unix_usec // 1000 - t.time_boot_ms

@@ -22,8 +22,8 @@ from swarm_mav.coordinator.health import LinkHealth
 from swarm_mav.coordinator.progress import Progress, Status
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
-from swarm_mav.flight import Command, FlightCore, Samples
-from swarm_mav.link.events import SetpointBatch
+from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, mission_clock_origin
+from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
 from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, role_mode, type_mask_for
 from swarm_mav.metrics import formation_error
@@ -85,12 +85,54 @@ class ControlLoop:
         self.offboard_mode = [role_mode(f, "offboard") for f in self.flavours]
         mode = core.mode
         self.type_mask = np.array([type_mask_for(f, mode) for f in self.flavours], dtype=np.int64)
-        # time_boot_ms of each vehicle at mission time 0: the newest sample when control starts.
-        self.boot0_ms = np.array([st.latest[int(s)].time_boot_ms for s in st.sysids], dtype=np.int64)
-        self.last_ms = self.boot0_ms.copy()
-        self.p = frame.to_mission(self.sysids, np.stack([st.latest[int(s)].xyz for s in st.sysids]))
-        self.fresh = np.ones(self.N, dtype=bool)  # the starting samples count as the first
-        self.sample_t = np.zeros(self.N)
+        self.folder: SampleFolder | None = None
+        self.clock_source = ""
+        self._pending: list[PositionBatch] = []
+        self._index_of = np.full(256, -1, dtype=np.int64)
+        self._index_of[self.sysids] = np.arange(self.N)
+        self.on_start: Callable[[ControlLoop], None] | None = None
+
+    @property
+    def p(self) -> np.ndarray:
+        assert self.folder is not None, "the control loop has not started"
+        return self.folder.p
+
+    def _start_clock(self) -> None:
+        """Fix mission time 0 and the starting samples.
+
+        In lockstep the mock must be waiting on the step whose telemetry becomes tick 0: the phases
+        answered every step (with a tick or the hold stream), so wait for one step we leave
+        unanswered, and tick 0's setpoint is what releases it.
+        """
+        st = self.st
+        if self.lockstep:
+            seen = {int(s): st.latest[int(s)].time_boot_ms for s in st.sysids}
+            deadline = time.monotonic() + LOCKSTEP_WAIT_S
+            while time.monotonic() < deadline and not self.stop():
+                st.pump(0.01)
+                if all(st.latest[s].time_boot_ms > seen[s] for s in seen):
+                    break
+        self._pending = []
+        # Mission time 0 is one instant on a clock the vehicles share: UTC from SYSTEM_TIME when
+        # every vehicle has it (GPS time on real vehicles, the sim clock on the mock: exact and
+        # deterministic), else the ground station's receive clock.
+        latest = [st.latest[int(s)] for s in st.sysids]
+        start_ms = np.array([s.time_boot_ms for s in latest], dtype=np.int64)
+        utc = [st.fleet.get(int(s)).utc_minus_boot_ms for s in st.sysids]
+        if all(u is not None for u in utc):
+            offset = np.array(utc, dtype=np.int64)
+            self.clock_source = "SYSTEM_TIME"
+        else:
+            offset = np.array([round(s.t_recv_s * 1000.0) - s.time_boot_ms for s in latest], dtype=np.int64)
+            self.clock_source = "receive time"
+        p0 = self.frame.to_mission(self.sysids, np.stack([s.xyz for s in latest]))
+        self.folder = SampleFolder(mission_clock_origin(start_ms, offset), start_ms, p0)
+        if self.on_start is not None:
+            self.on_start(self)
+
+    def collect(self, batch: PositionBatch) -> None:
+        """Station.on_positions: keep every sample, in arrival order, for the next tick."""
+        self._pending.append(batch)
 
     # ------------------------------------------------------------------ watch
 
@@ -100,23 +142,20 @@ class ControlLoop:
             self.on_event(kind, text, sysid)
 
     def _take_samples(self, wall_s: float) -> None:
-        """Fold the newest position of every vehicle into (p, fresh, sample_t)."""
-        for sid, s in self.st.latest.items():
-            i = self.index.get(sid)
-            if i is None or s.time_boot_ms == self.last_ms[i]:
-                continue
-            if s.time_boot_ms < self.last_ms[i]:  # the boot clock went backwards: a reboot
-                if not self.health.lost[i]:
-                    self.health.lost[i] = True
-                    self._event("reboot", f"vehicle sysid {sid} rebooted (time_boot_ms went back); "
-                                "taken out of the formation", sid)
-                self.last_ms[i] = s.time_boot_ms
-                continue
-            self.last_ms[i] = s.time_boot_ms
-            self.sample_t[i] = (s.time_boot_ms - self.boot0_ms[i]) / 1000.0
-            self.p[i] = self.frame.to_mission(self.sysids[i:i + 1], s.xyz[None])[0]
-            self.fresh[i] = True
-        self.health.saw(self.fresh, self.sample_t, wall_s)
+        """Fold what arrived since the last tick (newest sample per vehicle, reboots detected)."""
+        if self._pending:
+            batch = PositionBatch.concat(self._pending)
+            self._pending = []
+            idx = self._index_of[batch.sysid]
+            mine = idx >= 0
+            p = self.frame.to_mission(batch.sysid[mine], batch.xyz[mine])
+            rebooted = self.folder.fold(idx[mine], batch.time_boot_ms[mine], p)
+            for i in np.flatnonzero(rebooted):
+                sid = int(self.sysids[i])
+                self.health.lost[i] = True
+                self._event("reboot", f"vehicle sysid {sid} rebooted (time_boot_ms went back); "
+                            "taken out of the formation", sid)
+        self.health.saw(self.folder.fresh, self.folder.t_s, wall_s)
 
     def _watch(self, t_s: float, breach_since: list[float | None]) -> str | None:
         """Link loss, autopilot mode changes, geofence, separation. Returns a fault or None."""
@@ -179,7 +218,7 @@ class ControlLoop:
         while True:
             self._take_samples(time.monotonic())
             active = self.core.keep
-            newer = self.fresh[active] & (self.sample_t[active] > t_prev)
+            newer = self.folder.fresh[active] & (self.folder.t_s[active] > t_prev)
             if newer.all() or time.monotonic() > deadline or self.stop():
                 return
             self.st.pump(0.01)
@@ -187,11 +226,28 @@ class ControlLoop:
     def run(self) -> LoopResult:
         res = LoopResult("completed")
         breach_since: list[float | None] = [None]
+        self.st.stream = None
+        self.st.ticking = False  # from here on our setpoints mark each lockstep step done
+        chained = self.st.on_positions
+
+        def on_positions(batch: PositionBatch) -> None:
+            self.collect(batch)
+            if chained is not None:
+                chained(batch)
+
+        self.st.on_positions = on_positions
+        try:
+            self._start_clock()
+            return self._run(res, breach_since)
+        finally:
+            self.st.ticking = True
+            self.st.on_positions = chained
+
+    def _run(self, res: LoopResult, breach_since: list[float | None]) -> LoopResult:
         t_prev = -1.0
         next_wall = time.monotonic()
         wall0 = next_wall
         next_sample_t = 0.0
-        self.st.stream = None
         while True:
             if self.stop():
                 res.reason = "interrupted"
@@ -212,7 +268,7 @@ class ControlLoop:
                 if next_wall < time.monotonic() - self.period_s:  # far behind: do not burst
                     next_wall = time.monotonic()
             active = self.core.keep
-            t_s = float(self.sample_t[active].max()) if active.size else t_prev
+            t_s = float(self.folder.t_s[active].max()) if active.size else t_prev
             if t_s <= t_prev and res.ticks > 0:
                 if not self.lockstep and self.core.keep.size:
                     # nothing new: keep the stream alive with the previous setpoints (PX4 > 2 Hz)
@@ -222,9 +278,8 @@ class ControlLoop:
                     res.reason, res.fault = "fault", fault
                     break
                 continue
-            samples = Samples(self.fresh.copy(), self.sample_t.copy(), self.p.copy())
+            samples = self.folder.take()
             cmd = self.core.tick(t_s, samples)
-            self.fresh[:] = False
             sp = self._setpoints(cmd)
             if not self.dry_run:
                 self.st.link.send_setpoints(sp)

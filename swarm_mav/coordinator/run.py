@@ -8,6 +8,7 @@ on every way out (mission end, Ctrl-C, SIGTERM, a fault) hold or land, stop stre
 
 from __future__ import annotations
 
+import math
 import signal
 import sys
 import threading
@@ -21,7 +22,8 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet, VehicleState
-from swarm_mav.coordinator.loop import ControlLoop, LoopResult, TickRecord
+from swarm_mav.coordinator.loop import ControlLoop, LoopResult
+from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
 from swarm_mav.coordinator.progress import Progress
@@ -183,6 +185,13 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int) -> list[str
     args = ["--vehicles", str(mission.n_vehicles), "--autopilot", mission.vehicles.autopilot,
             "--gcs-port", str(gcs_port), "--rate-hz", f"{mission.link.telemetry_rate_hz:g}",
             "--no-velocity"]
+    # The built-in vehicles can do what the mission allows: the paper missions command far more
+    # than a real multirotor's 5 m/s^2 (and their tilt), and fidelity to `simulate` needs that.
+    sp = mission.setpoint
+    args += ["--max-accel", f"{sp.max_accel_mps2:g}", "--max-speed", f"{max(sp.max_speed_mps, 12.0):g}"]
+    tilt_deg = math.degrees(math.atan2(sp.max_accel_mps2, 9.80665)) + 1.0
+    if tilt_deg > 45.0:
+        args += ["--max-tilt-deg", f"{min(tilt_deg, 89.0):.1f}"]
     if mission.path:
         args += ["--mission", mission.path]
     if options.lockstep:
@@ -245,9 +254,11 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
     sysids = list(mission.vehicles.sysids)
     names = {s: f"{i + 1}" for i, s in enumerate(sysids)}
 
+    run_rec = RunRecorder(recorder, sysids) if recorder is not None else None
+
     def record_event(kind: str, text: str, sysid: int | None = None) -> None:
-        if recorder is not None:
-            recorder.event(kind, text, sysid=sysid)
+        if run_rec is not None:
+            run_rec.event(kind, text, sysid)
 
     def on_mode(v: VehicleState, old: str, new: str) -> None:
         record_event("mode", f"sysid {v.sysid}: {old} -> {new}", v.sysid)
@@ -257,10 +268,7 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
         if st_.severity <= 4:  # warning and worse reach the operator
             progress.message(f"vehicle sysid {v.sysid}: {st_.text}")
 
-    on_frame = None
-    if recorder is not None:
-        def on_frame(direction: str, sysid: int, data: bytes, t_s: float) -> None:
-            recorder.raw(direction, sysid, int(t_s * 1e9), data)
+    on_frame = run_rec.on_frame if run_rec is not None else None
 
     mock: MockProcess | None = None
     if options.connect:
@@ -278,8 +286,10 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             mock.__enter__()
         try:
             st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run)
+            if run_rec is not None:
+                st.on_positions, st.after_pump = run_rec.on_positions, run_rec.flush_raw
             return _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
-                                  recorder, record_event)
+                                  run_rec, record_event)
         finally:
             if mock is not None:
                 mock.stop()
@@ -287,7 +297,7 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
 
 def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: RunOptions,
                    progress: Progress, summary: RunSummary, names: dict[int, str],
-                   stop: threading.Event, recorder: Any,
+                   stop: threading.Event, run_rec: RunRecorder | None,
                    record_event: Callable[..., None]) -> RunSummary:
     events, _ = wait_heartbeats(st.link, st.sysids, options.connect_timeout_s, names=names)
     st.fleet.fold(events)
@@ -297,6 +307,8 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     for s in st.sysids:
         lat, lon, alt = st.fleet.get(s).local_origin  # type: ignore[misc]
         frame.set_vehicle_origin(s, Geodetic(lat, lon, alt))
+    if run_rec is not None:
+        run_rec.frame = frame
     p0 = _check_positions(st, frame, mission)
     table = _summary_table(st, p0, mission)
     if options.connect and not options.dry_run and not options.yes:
@@ -334,8 +346,16 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
                            geofence_radius_m=mission.safety.geofence_radius_m,
                            max_altitude_m=mission.safety.max_altitude_m,
                            min_separation_m=mission.safety.min_separation_m, stop=stop.is_set,
-                           on_tick=_tick_recorder(recorder, st.sysids) if recorder is not None else None,
+                           on_tick=run_rec.tick if run_rec is not None else None,
                            on_event=record_event)
+    if run_rec is not None:
+        def on_start(lp: ControlLoop) -> None:
+            folder = lp.folder
+            assert folder is not None
+            run_rec.control_start(boot0_ms=folder.boot0_ms, start_ms=folder.last_ms, p0=folder.p,
+                                  z_ref_m=z_ref, offsets=frame.offsets(np.array(st.sysids)),
+                                  clock_source=lp.clock_source)
+        loop_obj.on_start = on_start
     try:
         result = loop_obj.run()
     except SwarmMavError as exc:
@@ -353,26 +373,6 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     if result.t:
         _write_outputs(summary, result, scenario, options)
     return summary
-
-
-def _tick_recorder(recorder: Any, sysids: list[int]) -> Callable[[TickRecord], None]:
-    from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
-
-    sys_a = np.array(sysids)
-
-    def on_tick(tr: TickRecord) -> None:
-        t_ns = int(round(tr.t_s * 1e9))
-        cmd = tr.command
-        sp = tr.setpoints
-        recorded = None if sp is None else RecordedSetpoints(
-            sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position, sp.velocity,
-            sp.acceleration, sp.yaw, sp.yaw_rate)
-        active = cmd.active
-        recorder.tick(t_ns, tr.k, sys_a[active], p_hat=cmd.p_hat[active], v_hat=cmd.v_hat[active],
-                      phi=cmd.phi[active], theta=cmd.theta[active], theta_dot=cmd.theta_dot[active],
-                      u=cmd.u[active], vd_hat=cmd.vd_hat[active], setpoint=recorded,
-                      position=tr.samples.p[active])
-    return on_tick
 
 
 def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:

@@ -42,7 +42,9 @@ class Station:
     dry_run: bool = False
     on_events: Callable[[list[Event]], None] | None = None
     on_positions: Callable[[PositionBatch], None] | None = None
+    after_pump: Callable[[], None] | None = None
     stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
+    ticking: bool = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
     latest: dict[int, Sample] = field(default_factory=dict)
     stream_sends: int = 0
     _last_heartbeat_s: float = field(default=-float("inf"))
@@ -68,6 +70,8 @@ class Station:
             if self.on_positions is not None:
                 self.on_positions(pos)
         self.keep_alive(new_step=bool(len(pos)))
+        if self.after_pump is not None:
+            self.after_pump()
         return result
 
     def keep_alive(self, *, new_step: bool = False) -> None:
@@ -75,6 +79,8 @@ class Station:
         if now - self._last_heartbeat_s >= HEARTBEAT_PERIOD_S:
             self.link.send_heartbeat()
             self._last_heartbeat_s = now
+        if self.lockstep and not self.ticking:
+            return
         due = new_step if self.lockstep else now - self._last_stream_s >= STREAM_PERIOD_S
         if not due:
             return

@@ -17,7 +17,7 @@ from swarm_mav.errors import LinkError
 
 __all__ = [
     "Heartbeat", "LocalPosition", "GlobalPosition", "HomePosition", "Origin", "CommandAck",
-    "StatusText", "ExtendedState", "Timesync", "ParamValue", "Malformed", "Event",
+    "StatusText", "ExtendedState", "Timesync", "SystemTime", "ParamValue", "Malformed", "Event",
     "PositionBatch", "SetpointBatch", "PollResult", "LinkCounters",
 ]
 
@@ -115,6 +115,16 @@ class Timesync:
 
 
 @dataclass(frozen=True, slots=True)
+class SystemTime:
+    """SYSTEM_TIME: the vehicle's UTC clock (GPS on real vehicles) against its boot clock.
+    time_unix_usec 0 means the vehicle does not know UTC."""
+    sysid: int
+    time_unix_usec: int
+    time_boot_ms: int
+    t_recv_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
 class ParamValue:
     sysid: int
     name: str
@@ -134,7 +144,7 @@ class Malformed:
 
 
 Event = Union[Heartbeat, LocalPosition, GlobalPosition, HomePosition, Origin, CommandAck,
-              StatusText, ExtendedState, Timesync, ParamValue, Malformed]
+              StatusText, ExtendedState, Timesync, SystemTime, ParamValue, Malformed]
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

@@ -34,7 +34,7 @@ from swarm_mav.link.base import FrameTap, VehicleInfo
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
 from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
                                    LinkCounters, Malformed, Origin, ParamValue, PollResult, PositionBatch,
-                                   SetpointBatch, StatusText, Timesync)
+                                   SetpointBatch, StatusText, SystemTime, Timesync)
 from swarm_mav.link.masks import (MAV_CMD, MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_MISSIONPLANNER,
                                   MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode,
                                   flavour_of)
@@ -358,6 +358,7 @@ class PymavlinkLink:
             "COMMAND_ACK": self._on_ack, "STATUSTEXT": self._on_statustext,
             "EXTENDED_SYS_STATE": self._on_ext_state, "TIMESYNC": self._on_timesync,
             "PARAM_VALUE": self._on_param, "LOCAL_POSITION_NED": self._on_local_slow,
+            "SYSTEM_TIME": self._on_system_time,
         }
 
     # -------------------------------------------------------------- lifecycle
@@ -595,6 +596,9 @@ class PymavlinkLink:
 
     def _on_timesync(self, m, sysid, compid, t, peer, fr):
         return Timesync(sysid, m.tc1, m.ts1, t)
+
+    def _on_system_time(self, m, sysid, compid, t, peer, fr):
+        return SystemTime(sysid, int(m.time_unix_usec), int(m.time_boot_ms), t)
 
     def _on_param(self, m, sysid, compid, t, peer, fr):
         pid = m.param_id.decode("utf-8", "replace") if isinstance(m.param_id, (bytes, bytearray)) else str(m.param_id)

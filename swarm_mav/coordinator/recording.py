@@ -1,0 +1,93 @@
+"""What `run` writes into run.mcap, on the record's telemetry clock.
+
+The record's log time is the fleet's telemetry clock: nanoseconds of vehicle time_boot_ms since
+each vehicle's first sample (the fleet's furthest-ahead vehicle), so frames, events and ticks
+all sit on one timeline that comes from the vehicles, never from the wall clock. Mission time 0
+(formation control starts) is an event on that timeline ("control_start").
+
+Raw frames are tapped one by one inside `poll` and written as one batch per pump, because a
+queue item per frame would cost more than the frame's decode.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from swarm_mav.coordinator.loop import TickRecord
+from swarm_mav.link.events import PositionBatch
+from swarm_mav.record.writer import FlightRecorder
+from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
+
+__all__ = ["RunRecorder", "CONTROL_START_EVENT"]
+
+CONTROL_START_EVENT = "control_start"
+
+
+class RunRecorder:
+    def __init__(self, recorder: FlightRecorder, sysids: list[int]) -> None:
+        self.rec = recorder
+        self.sysids = np.array(sysids, dtype=np.int64)
+        self._first_ms: dict[int, int] = {}
+        self.clock_ns = 0
+        self.control_start_ns: int | None = None
+        self._raw: dict[str, tuple[list[int], list[bytes]]] = {"in": ([], []), "out": ([], [])}
+        self.next_tick = 0
+        self.frame: Any | None = None  # MissionFrame, once every vehicle's origin is known
+
+    # ------------------------------------------------------------------ taps (hot)
+
+    def on_frame(self, direction: str, sysid: int, data: bytes, t_s: float) -> None:
+        sysids, frames = self._raw[direction]
+        sysids.append(sysid)
+        frames.append(data)
+
+    def on_positions(self, batch: PositionBatch) -> None:
+        """Advance the clock from the samples and record them in arrival order (tick = the next
+        control tick, or -1 before control starts)."""
+        for sid, tb in zip(batch.sysid.tolist(), batch.time_boot_ms.tolist()):
+            first = self._first_ms.setdefault(sid, tb)
+            self.clock_ns = max(self.clock_ns, (tb - first) * 1_000_000)
+        mission = (np.full_like(batch.xyz, np.nan) if self.frame is None
+                   else self.frame.to_mission(batch.sysid, batch.xyz))
+        self.rec.telemetry_batch(self.clock_ns, batch.sysid, time_boot_ms=batch.time_boot_ms,
+                                 position_vehicle=batch.xyz, position_mission=mission,
+                                 receive_ns=(batch.t_recv_s * 1e9).astype(np.int64),
+                                 tick=self.next_tick if self.control_start_ns is not None else -1)
+
+    def flush_raw(self) -> None:
+        for direction, (sysids, frames) in self._raw.items():
+            if frames:
+                self.rec.raw_batch(direction, self.clock_ns, sysids, frames)
+                self._raw[direction] = ([], [])
+
+    # ------------------------------------------------------------------ events and ticks
+
+    def event(self, kind: str, text: str, sysid: int | None = None) -> None:
+        self.rec.event(kind, text, sysid=sysid, t_ns=self.clock_ns)
+
+    def control_start(self, *, boot0_ms: np.ndarray, start_ms: np.ndarray, p0: np.ndarray,
+                      z_ref_m: np.ndarray, offsets: np.ndarray, clock_source: str) -> None:
+        """Everything replay needs to rebuild the core: each vehicle's clock origin, its starting
+        sample, the altitude it holds and its frame offset."""
+        self.control_start_ns = self.clock_ns
+        self.event(CONTROL_START_EVENT, json.dumps({
+            "sysids": self.sysids.tolist(), "boot0_ms": np.asarray(boot0_ms).tolist(),
+            "start_ms": np.asarray(start_ms).tolist(), "clock_source": clock_source,
+            "p0": np.asarray(p0).tolist(), "z_ref_m": np.asarray(z_ref_m).tolist(),
+            "offsets": np.asarray(offsets).tolist(), "t_ns": self.clock_ns}))
+
+    def tick(self, tr: TickRecord) -> None:
+        cmd, sp = tr.command, tr.setpoints
+        t_ns = (self.control_start_ns or 0) + int(round(tr.t_s * 1e9))
+        recorded = None if sp is None else RecordedSetpoints(
+            sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position, sp.velocity,
+            sp.acceleration, sp.yaw, sp.yaw_rate)
+        active = cmd.active
+        self.rec.tick(t_ns, tr.k, self.sysids[active], p_hat=cmd.p_hat[active], v_hat=cmd.v_hat[active],
+                      phi=cmd.phi[active], theta=cmd.theta[active], theta_dot=cmd.theta_dot[active],
+                      u=cmd.u[active], vd_hat=cmd.vd_hat[active], setpoint=recorded,
+                      position=tr.samples.p[active])
+        self.next_tick = tr.k + 1
