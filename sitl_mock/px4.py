@@ -47,9 +47,9 @@ class PX4(Flavour):
     boot_mode = PX4_MODE["AUTO_LOITER"]  # disarmed SIH heartbeat: base_mode 0x1d, an AUTO mode
     heartbeat_on_change = True  # the measured mode change shows in the heartbeat within ~0.1 s
     # take-off calibrated to the measured SIH climb (~7 s from the command to 2 m, MIS_TAKEOFF_ALT 2.5 m)
-    takeoff_spool_s = 2.0
+    takeoff_spool_s = 2.5  # arming-to-lift-off, spool-up and take-off detection
     takeoff_ramp_s = 3.0  # MPC_TKO_RAMP_T
-    takeoff_climb_mps = 1.0
+    takeoff_climb_mps = 0.8
     takeoff_accept_m = 0.8  # NAV_MC_ALT_RAD: Hold takes over and climbs the rest
     land_speed_mps = 0.7  # MPC_LAND_SPEED
     rtl_speed_mps = 5.0

@@ -40,7 +40,7 @@ def test_mavproxy_forwards_telemetry_and_setpoints(tmp_path):
             [sys.executable, _mavproxy(), f"--master=tcp:127.0.0.1:{tcp}", f"--out=udpout:127.0.0.1:{out_port}",
              "--daemon", "--non-interactive", "--nowait", "--streamrate=-1", "--default-modules=link",
              f"--state-basedir={tmp_path}"],
-            cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         conn = connect(f"udpin:127.0.0.1:{out_port}")
         try:
             hb = conn.wait_heartbeat(timeout=30)

@@ -162,3 +162,19 @@ def test_cli_mission_endpoints_and_one_line_errors(tmp_path):
         run = subprocess.run([sys.executable, "-m", "sitl_mock", *bad], capture_output=True, text=True, timeout=30)
         assert run.returncode == 2
         assert expected in run.stderr and "Traceback" not in run.stderr and len(run.stderr.splitlines()) == 1
+
+
+def test_ardupilot_udp_out_like_sim_vehicle():
+    tcp = free_tcp_ports(1, stride=10)[0]
+    gcs = RawGCS(free_udp_ports(1)[0])
+    out = gcs.sock.getsockname()[1]
+    try:
+        with MockFleet(MockConfig(autopilot="ardupilot", base_port=tcp, udp_out_port=out, prearm_s=0)) as fleet:
+            assert fleet.endpoint_info[0].out == f"udpin:127.0.0.1:{out}"
+            hb = gcs.recv_until(lambda x: x.get_type() == "HEARTBEAT")
+            assert hb.autopilot == m.MAV_AUTOPILOT_ARDUPILOTMEGA
+            gcs.send(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0))
+            ack = gcs.recv_until(lambda x: x.get_type() == "COMMAND_ACK")
+            assert ack.result == m.MAV_RESULT_ACCEPTED and fleet.modes()[0] == 4
+    finally:
+        gcs.close()
