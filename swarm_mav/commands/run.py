@@ -47,6 +47,9 @@ def main(args: argparse.Namespace) -> int:
         raise MissionError(f"--speedup must be > 0, got {args.speedup}")
     if args.connect and (args.speedup or args.lockstep):
         raise MissionError("--speedup and --lockstep drive the built-in mock; they cannot be used with --connect")
+    if args.lockstep and args.link == "mavsdk":
+        raise MissionError("--lockstep needs --link pymavlink: MAVSDK paces its own heartbeats and "
+                           "setpoint re-sends by wall time, so it cannot drive the mock step by step")
     out = Path(args.out) if args.out else Path("out") / mission.name
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,

@@ -32,7 +32,8 @@ from swarm_mav.safety import close_pairs, geofence
 __all__ = ["ControlLoop", "LoopResult", "TickRecord"]
 
 SEPARATION_HOLD_S = 0.5  # a separation breach that lasts this long (mission time) holds the fleet
-LOCKSTEP_WAIT_S = 2.0  # wall seconds a lockstep tick waits for stragglers before going on
+LOCKSTEP_WAIT_S = 2.0  # wall seconds a lockstep tick waits for any telemetry before going on
+STRAGGLER_S = 0.05  # wall seconds a lockstep tick waits for the rest once a step's first sample is in
 
 
 @dataclass
@@ -213,15 +214,25 @@ class ControlLoop:
     # ------------------------------------------------------------------ the loop
 
     def _wait_for_step(self, t_prev: float) -> None:
-        """Lockstep: pump until every vehicle still flying has a sample newer than t_prev."""
+        """Lockstep: pump until every vehicle still flying has a sample newer than t_prev.
+
+        The mock sends a step's telemetry for all vehicles at once, so once the first of them is
+        in, the rest follow within a moment; a vehicle still missing after STRAGGLER_S is dead or
+        its packet was lost, and the tick goes on without it (link health takes it from there)."""
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        first_seen: float | None = None
         while True:
             self._take_samples(time.monotonic())
             active = self.core.keep
+            assert self.folder is not None
             newer = self.folder.fresh[active] & (self.folder.t_s[active] > t_prev)
-            if newer.all() or time.monotonic() > deadline or self.stop():
+            now = time.monotonic()
+            if newer.any() and first_seen is None:
+                first_seen = now
+            if newer.all() or now > deadline or self.stop() or \
+                    (first_seen is not None and now - first_seen > STRAGGLER_S):
                 return
-            self.st.pump(0.01)
+            self.st.pump(0.002 if first_seen is not None else 0.01)
 
     def run(self) -> LoopResult:
         res = LoopResult("completed")

@@ -22,6 +22,17 @@ from swarm_mav.errors import LinkError, LinkTimeout
 
 __all__ = ["MockProcess", "MockEndpoint"]
 
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Linux: the mock gets SIGTERM when the coordinator dies, even by SIGKILL, so no simulated
+    fleet is ever left running without its ground station."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
 _VEHICLE_LINE = re.compile(r"^vehicle\s+(\d+)\s+sysid\s+(\d+)\s+connect\s+(\S+)")
 
 
@@ -49,6 +60,7 @@ class MockProcess:
         self._proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             text=True, env=env, cwd=Path.cwd(), start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
         )
         ready = threading.Event()
         self._reader = threading.Thread(target=self._read, args=(ready,), daemon=True)

@@ -30,7 +30,8 @@ from swarm_mav.coordinator.progress import Progress
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import LinkError, PreflightError, SwarmMavError
 from swarm_mav.flight import FlightCore
-from swarm_mav.link.base import Link, wait_heartbeats
+from swarm_mav.link import open_link
+from swarm_mav.link.base import wait_heartbeats
 from swarm_mav.link.budget import link_budget
 from swarm_mav.link.events import StatusText
 from swarm_mav.link.frames import Geodetic, MissionFrame
@@ -181,10 +182,11 @@ def _stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(sig, h)
 
 
-def _mock_args(mission: Mission, options: RunOptions, gcs_port: int) -> list[str]:
+def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None) -> list[str]:
     args = ["--vehicles", str(mission.n_vehicles), "--autopilot", mission.vehicles.autopilot,
-            "--gcs-port", str(gcs_port), "--rate-hz", f"{mission.link.telemetry_rate_hz:g}",
-            "--no-velocity"]
+            "--rate-hz", f"{mission.link.telemetry_rate_hz:g}", "--no-velocity"]
+    if gcs_port is not None:
+        args += ["--gcs-port", str(gcs_port)]
     # The built-in vehicles can do what the mission allows: the paper missions command far more
     # than a real multirotor's 5 m/s^2 (and their tilt), and fidelity to `simulate` needs that.
     sp = mission.setpoint
@@ -200,21 +202,29 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int) -> list[str
         args += ["--speedup", f"{options.speedup:g}"]
     if options.signing_key_file is not None:
         args += ["--signing-key", str(options.signing_key_file)]
-    if options.out_dir is not None:
-        pass  # TODO truth file
     return args + list(options.mock_args)
 
 
-def _open_link(kind: str, connections: list[str], signing_key: bytes | None, on_frame: Any) -> Link:
-    if kind == "mavsdk":
-        from swarm_mav.link.mavsdk import MavsdkLink
+def _free_udp_base(n: int, tries: int = 50) -> int:
+    """A base port with n consecutive free loopback UDP ports (PX4-style per-vehicle ports)."""
+    import random
+    import socket
 
-        return MavsdkLink(connections, signing_key=signing_key, on_frame=on_frame)  # type: ignore[return-value]
-    if kind != "pymavlink":
-        raise LinkError(f"unknown link backend {kind!r}; allowed: pymavlink, mavsdk")
-    from swarm_mav.link.pymavlink import PymavlinkLink
-
-    return PymavlinkLink(connections, signing_key=signing_key, on_frame=on_frame)
+    for _ in range(tries):
+        base = random.randint(20000, 60000 - n)
+        socks: list[socket.socket] = []
+        try:
+            for i in range(n):
+                sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(sk)
+                sk.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sk in socks:
+                sk.close()
+    raise LinkError(f"no {n} consecutive free UDP ports on 127.0.0.1")
 
 
 # --------------------------------------------------------------------------- the run
@@ -271,18 +281,27 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
     on_frame = run_rec.on_frame if run_rec is not None else None
 
     mock: MockProcess | None = None
+    mock_ports: list[str] = []
     if options.connect:
         if not mission.vehicles.connections:
             raise PreflightError(f"{mission.path}: --connect needs vehicles.connections in the mission")
         connections = list(mission.vehicles.connections)
+    elif options.link == "mavsdk":
+        # MAVSDK fans out every message to every remote on a port: one port per vehicle, PX4 style.
+        base = _free_udp_base(mission.n_vehicles)
+        connections = [f"udpin:127.0.0.1:{base + i}" for i in range(mission.n_vehicles)]
+        mock_ports = ["--base-port", str(base)]
     else:
-        connections = ["udpin:127.0.0.1:0"]  # the mock sends here; the port is chosen by the OS
-    link = _open_link(options.link, connections, signing_key, on_frame)
+        connections = ["udpin:127.0.0.1:0"]  # every mock vehicle sends here; the OS picks the port
+    link = open_link(options.link, connections, signing_key=signing_key, on_frame=on_frame)
     fleet = Fleet(on_mode_change=on_mode, on_statustext=on_text)
     with link:
         if not options.connect:
-            port = int(link.local_addresses()[0].rsplit(":", 1)[1])
-            mock = MockProcess(_mock_args(mission, options, port))
+            if mock_ports:
+                args = _mock_args(mission, options, None) + mock_ports
+            else:
+                args = _mock_args(mission, options, int(link.local_addresses()[0].rsplit(":", 1)[1]))
+            mock = MockProcess(args)
             mock.__enter__()
         try:
             st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run)
