@@ -190,6 +190,7 @@ class FleetCore:
         self.sp_pos[i] = self.sp_vel[i] = self.sp_acc[i] = np.nan
         self.sp_time_us[i] = self.sp_target_us[i] = NEVER_US
         self.boot_us[i] = self.t_us
+        self.heartbeat_now[i] = True
         for msgid, st in self.streams.items():
             self.interval_steps[msgid][i] = self._steps(st.default_interval_s)
         self.flavour.on_boot(self, i)

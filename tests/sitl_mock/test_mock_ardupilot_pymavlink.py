@@ -50,10 +50,11 @@ def test_guided_masks_move_the_vehicle_as_arducopter_does():
                 v, _ = _velocity(conn)
             assert np.allclose(v, [1.0, -0.5, 0.0], atol=0.05)
             # acceleration only (0x0C3F): velocity changes at the commanded rate
-            v0, p0 = _velocity(conn)
-            for _ in range(25):
+            for k in range(35):  # measure between two samples taken well inside the acceleration phase
                 send_setpoint(conn, 0x0C3F, acc=(0.0, 1.0, 0.0))
                 v1, p1 = _velocity(conn)
+                if k == 5:
+                    v0, p0 = v1, p1
             dt = (p1.time_boot_ms - p0.time_boot_ms) / 1000
             accel = (v1 - v0) / dt
             assert dt > 0.3
