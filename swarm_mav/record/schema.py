@@ -88,8 +88,9 @@ _VEC = {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 3}
 _VEC_OR_NULL = {"type": ["array", "null"], "items": _NUM, "minItems": 2, "maxItems": 3}
 _T_NS = {"type": "integer", "minimum": 0, "description": "log time: mission clock, ns"}
 _SYSID = {"type": "integer", "minimum": 0, "maximum": 255}
-_TICK = {"type": ["integer", "null"], "minimum": 0,
-         "description": "index of the control tick that consumed / produced this record"}
+_TICK = {"type": ["integer", "null"], "minimum": -1,
+         "description": "index of the control tick that consumed / produced this record "
+                        "(telemetry: -1 before control starts)"}
 
 
 def _obj(title: str, description: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
