@@ -5,10 +5,11 @@ Two loops:
   [p, v, p_hat, v_hat, phi, vd_hat], integrated by scipy ``solve_ivp`` (DOP853, rtol = 1e-10,
   atol = 1e-12). Tightening both tolerances 100x changes the paper run's formation error by less than
   1e-9 m (tests/test_simulate_paper.py checks it), so the stated error is < 1e-9 m.
-- ``sampled``: the discrete tick the coordinator runs, at control_rate_hz: observer step
-  (sampled Luenberger or Kalman bank), `control_outputs`, `advance`, with u held over the period.
-  The plant (a double integrator under a held u) is integrated exactly, so the only errors are the
-  loop's own discretisation. The Kalman observer always uses this loop (it is a discrete filter).
+- ``sampled``: the coordinator's own tick, `swarm_mav.flight.FlightCore` fed through a
+  `SampleFolder` at control_rate_hz (observer step, law, altitude hold, saturation), with the held
+  acceleration integrated exactly by a double-integrator plant, so the only errors are the loop's
+  own discretisation. The Kalman observer always uses this loop (it is a discrete filter). Its
+  record (`swarm-mav simulate --out`) replays bit for bit.
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from swarm_mav.control.controller import ControllerState, Outputs, advance, control_outputs
-from swarm_mav.control.observers import (luenberger_discrete_gains, luenberger_rhs, luenberger_step)
+from swarm_mav.control.controller import ControllerState, control_outputs
+from swarm_mav.control.observers import luenberger_rhs
+from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples
 from swarm_mav.metrics import compute_metrics
 from swarm_mav.scenario import Scenario
 
-__all__ = ["SimulationResult", "simulate", "simulate_continuous", "simulate_sampled", "RTOL", "ATOL"]
+__all__ = ["SimulationResult", "SimTick", "simulate", "simulate_continuous", "simulate_sampled", "RTOL", "ATOL"]
 
 RTOL = 1e-10
 ATOL = 1e-12
@@ -122,54 +124,97 @@ def simulate_continuous(scenario: Scenario, sample_dt: float = 0.1, progress: Pr
         {"integrator": f"solve_ivp DOP853 rtol={rtol:g} atol={atol:g}", "nfev": int(sol.nfev)})
 
 
-def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progress | None = None,
-                     noise_seed: int | None = None, kalman_backend: str = "batched") -> SimulationResult:
-    """The discrete tick at control_rate_hz against an exactly integrated plant.
+@dataclass(frozen=True, eq=False)
+class SimTick:
+    """One tick of the sampled loop, for a recorder. time_boot_ms : (N,) the samples folded into
+    this tick (the starting samples at k = 0); z : (N, 3) their measured mission-frame positions;
+    samples / command: the core's input and output. At k = 0 also the clock origin the record's
+    control_start needs: boot0_ms, start_ms, p0, z_ref_m."""
 
-    Per tick k (t_k = k dt): measure z = p(t_k) (plus N(0, position_noise_std_m^2) if noise_seed is
-    given), update the observer with the u held since t_{k-1}, evaluate the law, hold u for dt.
+    k: int
+    t_s: float
+    time_boot_ms: np.ndarray
+    z: np.ndarray
+    samples: Samples
+    command: Command
+    boot0_ms: np.ndarray | None = None
+    start_ms: np.ndarray | None = None
+    p0: np.ndarray | None = None
+    z_ref_m: np.ndarray | None = None
+
+
+def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progress | None = None,
+                     noise_seed: int | None = None, kalman_backend: str = "batched",
+                     on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
+    """The coordinator's own tick (`FlightCore` fed through a `SampleFolder`, as `run` flies it)
+    at control_rate_hz against an exact zero-order-hold double-integrator plant.
+
+    Per tick k: every vehicle reports z = p(t_k) (plus N(0, position_noise_std_m^2) if noise_seed
+    is given) stamped time_boot_ms = round(1000 k / rate); the folder folds it; the core ticks at
+    t_s = max(sample times of the vehicles in the formation) and returns saturated setpoints; the
+    plant then integrates, exactly, the acceleration the core assumes was applied (`u_applied`:
+    the saturated acceleration law (19c), plus altitude hold on z for planar missions) until the
+    next sample. The plant steps are the millisecond-stamped sample intervals, so the observer's
+    dt and the plant's dt are the same numbers. `on_tick` (e.g. a flight recorder) sees every
+    tick; the record it writes replays bit for bit (`swarm-mav replay`).
+
+    Unlike the continuous loop, the core never sees the true velocity: with observer "none" the
+    velocity comes from the Kalman filter, as in `run`. kalman_backend is accepted for backward
+    compatibility; only the core's batched filter is used.
     """
+    if kalman_backend != "batched":
+        raise ValueError(f"the sampled loop uses FlightCore's batched Kalman filter, not {kalman_backend!r}")
+    m = scenario.mission
     law = scenario.law
     N, n = scenario.n_vehicles, scenario.dimension
-    dt = scenario.dt_s
-    T = scenario.duration_s
-    n_ticks = int(round(T / dt))
-    every = max(1, int(round(sample_dt / dt)))
+    rate = m.control_rate_hz
+    n_ticks = int(round(scenario.duration_s * rate))
+    tick_ms = np.round(np.arange(n_ticks + 1) * 1000.0 / rate).astype(np.int64)
+    every = max(1, int(round(sample_dt * rate)))
     rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
-    sigma = scenario.mission.observer.position_noise_std_m
-    p, v = scenario.p0.copy(), scenario.v0.copy()
-    p_hat, v_hat = scenario.p_hat0.copy(), scenario.v_hat0.copy()
-    state = scenario.initial_controller_state()
-    u = np.zeros((N, n))
-    bank = scenario.kalman_bank(kalman_backend) if scenario.observer == "kalman" else None
-    g1, g2 = luenberger_discrete_gains(scenario.xi1, scenario.xi2, dt)
+    sigma = m.observer.position_noise_std_m
+    z_ref = np.full(N, -m.vehicles.altitude_m)  # planar: hold altitude_m above the (common) origin
+    p = np.zeros((N, 3))
+    v = np.zeros((N, 3))
+    p[:, :n], v[:, :n] = scenario.p0, scenario.v0
+    if n == 2:
+        p[:, 2] = z_ref
+
+    def measure() -> np.ndarray:
+        return p.copy() if rng is None else p + rng.normal(0.0, sigma, size=p.shape)
+
+    core = FlightCore(scenario, z_ref_m=z_ref)
+    z = measure()
+    boot0 = np.zeros(N, dtype=np.int64)
+    folder = SampleFolder(boot0, np.full(N, tick_ms[0]), z)
+    everyone = np.arange(N)
     rec: dict[str, list[np.ndarray]] = {k: [] for k in
                                         ("t", "p", "v", "p_hat", "v_hat", "phi", "vd_hat", "u", "theta")}
-    mask = np.ones(N, dtype=bool)
     for k in range(n_ticks + 1):
-        t = k * dt
-        z = p if rng is None else p + rng.normal(0.0, sigma, size=p.shape)
-        if scenario.observer == "none":
-            p_hat, v_hat = p, v
-        elif bank is not None:
-            bank.step(z, np.full(N, t), mask, u)
-            p_hat, v_hat = bank.p_hat, bank.v_hat
-        elif k > 0:
-            p_hat, v_hat = luenberger_step(p_hat, v_hat, z, u, dt, g1, g2)
-        out: Outputs = control_outputs(state, t, z, v_hat, law)
-        u = out.u
+        tb = np.full(N, tick_ms[k])
+        if k > 0:
+            z = measure()
+            folder.fold(everyone, tb, z)
+        t_s = float(folder.t_s[core.keep].max())
+        samples = folder.take()
+        cmd = core.tick(t_s, samples)
+        if on_tick is not None:
+            on_tick(SimTick(k, t_s, tb, z, samples, cmd,
+                            *((boot0, tb, z, z_ref) if k == 0 else (None, None, None, None))))
         if k % every == 0 or k == n_ticks:
-            for key, val in (("t", np.array(t)), ("p", p), ("v", v), ("p_hat", p_hat), ("v_hat", v_hat),
-                             ("phi", state.phi), ("vd_hat", state.vd_hat), ("u", u), ("theta", out.theta)):
+            for key, val in (("t", np.array(t_s)), ("p", p[:, :n]), ("v", v[:, :n]), ("p_hat", cmd.p_hat[:, :n]),
+                             ("v_hat", cmd.v_hat[:, :n]), ("phi", cmd.phi), ("vd_hat", cmd.vd_hat),
+                             ("u", cmd.u), ("theta", cmd.theta)):
                 rec[key].append(np.array(val, copy=True))
             if progress is not None:
                 progress(k / n_ticks)
         if k == n_ticks:
             break
-        # exact double integrator under the held u
-        p = p + dt * v + (0.5 * dt * dt) * u
-        v = v + dt * u
-        state = advance(state, out, dt, law)
+        # exact double integrator under the held acceleration, over the stamped interval
+        dt = (tick_ms[k + 1] - tick_ms[k]) / 1000.0
+        a = core.u_applied
+        p = p + dt * v + (0.5 * dt * dt) * a
+        v = v + dt * a
     ts = np.array(rec["t"])
     arr = {key: np.array(val) for key, val in rec.items() if key != "t"}
     return SimulationResult(
@@ -178,17 +223,19 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
         np.array([law.formation.delta(tk) for tk in ts]),
         np.array([law.formation.delta_dot(tk) for tk in ts]),
         np.array([law.reference.v_d(tk) for tk in ts]), law.full_information,
-        {"control_rate_hz": 1.0 / dt, "observer_step": scenario.observer,
-         "measurement_noise_seed": noise_seed})
+        {"control_rate_hz": rate, "observer_step": core.observer, "core": "FlightCore",
+         "plant": "exact zero-order-hold double integrator", "measurement_noise_seed": noise_seed})
 
 
 def simulate(scenario: Scenario, sample_dt: float = 0.1, loop: str = "auto",
-             progress: Progress | None = None, noise_seed: int | None = None) -> SimulationResult:
-    """`loop`: 'continuous', 'sampled' or 'auto' (continuous unless the observer is Kalman or noise is asked for)."""
+             progress: Progress | None = None, noise_seed: int | None = None,
+             on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
+    """`loop`: 'continuous', 'sampled' or 'auto' (continuous unless the observer is Kalman or noise is
+    asked for). on_tick: the sampled loop's per-tick hook (ignored by the continuous loop)."""
     if loop == "auto":
         loop = "sampled" if scenario.observer == "kalman" or noise_seed is not None else "continuous"
     if loop == "continuous":
         return simulate_continuous(scenario, sample_dt, progress)
     if loop == "sampled":
-        return simulate_sampled(scenario, sample_dt, progress, noise_seed)
+        return simulate_sampled(scenario, sample_dt, progress, noise_seed, on_tick=on_tick)
     raise ValueError(f"loop must be 'continuous', 'sampled' or 'auto', got {loop!r}")

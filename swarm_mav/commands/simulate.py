@@ -1,7 +1,9 @@
 """`swarm-mav simulate MISSION --out DIR [--dt S]`: the closed loop without MAVLink.
 
-Writes DIR/metrics.json and PNG figures. ``--dt`` is the sampling interval of the outputs
-(default 0.1 s); the integrator's own step is adaptive (see swarm_mav.simulate).
+Writes DIR/metrics.json, PNG figures and the flight record DIR/run.mcap. ``--dt`` is the
+sampling interval of the outputs (default 0.1 s); the integrator's own step is adaptive (see
+swarm_mav.simulate). The sampled loop's record has every tick and replays bit for bit
+(`swarm-mav replay`); the continuous loop's has the output samples and is reportable only.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "tick at control_rate_hz; auto (default): continuous unless the observer is kalman")
     parser.add_argument("--noise-seed", type=int, default=None, metavar="N",
                         help="add position noise (observer.position_noise_std_m) with this seed (sampled loop)")
-    parser.add_argument("--no-figures", action="store_true", help="write metrics.json only")
+    parser.add_argument("--no-figures", action="store_true", help="no PNG figures")
+    parser.add_argument("--no-record", action="store_true", help="do not write DIR/run.mcap")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -66,11 +69,34 @@ def main(args: argparse.Namespace) -> int:
     cert = scenario.certificate
     for w in cert.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    result = simulate(scenario, sample_dt=args.dt, loop=args.loop, progress=_progress(args.quiet),
-                      noise_seed=args.noise_seed)
+    loop = args.loop
+    if loop == "auto":
+        loop = "sampled" if scenario.observer == "kalman" or args.noise_seed is not None else "continuous"
+    recorder = on_tick = None
+    if not args.no_record and loop == "sampled":
+        from swarm_mav.record.sim import SampledRecorder
+        from swarm_mav.record.writer import FlightRecorder
+
+        recorder = FlightRecorder(out / "run.mcap", scenario.mission.text, source="simulate", drop_when_full=False,
+                                  extra={"loop": "sampled", "noise_seed": args.noise_seed,
+                                         "plant": "exact zero-order-hold double integrator"})
+        on_tick = SampledRecorder(recorder, scenario.mission)
+    try:
+        result = simulate(scenario, sample_dt=args.dt, loop=loop, progress=_progress(args.quiet),
+                          noise_seed=args.noise_seed, on_tick=on_tick)
+    finally:
+        if recorder is not None:
+            recorder.close()
     metrics = result.metrics(cert.decay_rate)
     (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
     written = ["metrics.json"]
+    if not args.no_record:
+        if recorder is None:
+            from swarm_mav.record.sim import record_simulation
+
+            record_simulation(out / "run.mcap", scenario.mission.text, result,
+                              sysids=scenario.mission.vehicles.sysids)
+        written.append("run.mcap")
     if not args.no_figures:
         from swarm_mav.figures import make_figures
 

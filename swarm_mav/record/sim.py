@@ -1,6 +1,9 @@
 """Write a `swarm_mav.simulate.SimulationResult` as a flight record (`simulate --out DIR` -> run.mcap).
 
-The integrated plant has no MAVLink: telemetry is the true position at each output sample
+`record_simulation` writes a finished result (the continuous loop: reportable, not
+replayable); `SampledRecorder` records the sampled loop tick by tick, replayable bit for bit.
+
+In `record_simulation` the plant has no MAVLink: telemetry is the true position at each output sample
 (time_boot_ms = mission time), there are no setpoints and no raw frames, and theta_dot is not
 sampled by the simulator (written as null).
 """
@@ -14,7 +17,7 @@ import numpy as np
 
 from swarm_mav.record.writer import FlightRecorder, RecordStats
 
-__all__ = ["record_simulation"]
+__all__ = ["record_simulation", "SampledRecorder"]
 
 
 def record_simulation(path: str | Path, mission_text: str, result: Any, *,
@@ -36,3 +39,47 @@ def record_simulation(path: str | Path, mission_text: str, result: Any, *,
                      vd_hat=None if getattr(result, "full_information", True) else result.vd_hat[k],
                      position=p)
     return rec.close()
+
+
+class SampledRecorder:
+    """`simulate_sampled(on_tick=...)` -> run.mcap laid out as `run` writes it, so it replays.
+
+    Per tick k, in order: the samples folded into it on /vehicle/<sysid>/telemetry (the starting
+    samples, before control starts, tagged tick -1), then at k = 0 the control_start event, then
+    the tick's estimate, controller state and the setpoints the coordinator would send (type_mask
+    of the mission's autopilot). Log time = mission time = time_boot_ms (the plant's vehicles boot
+    at mission time 0, in the mission frame: every origin offset is zero).
+    """
+
+    def __init__(self, recorder: FlightRecorder, mission: Any) -> None:
+        from swarm_mav.link.masks import type_mask_for
+
+        self.rec = recorder
+        self.sysids = np.asarray(mission.vehicles.sysids, dtype=np.int64)
+        self.flavour = mission.vehicles.autopilot
+        self.type_mask = np.full(self.sysids.size, type_mask_for(self.flavour, mission.setpoint.mode), dtype=np.int64)
+
+    def __call__(self, tk: Any) -> None:
+        from swarm_mav.record.replay import CONTROL_START_EVENT, ControlStart, setpoints_of
+        from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
+
+        rec, sysids = self.rec, self.sysids
+        t_ns = int(round(tk.t_s * 1e9))
+        if tk.k == 0:
+            rec.telemetry_batch(tk.time_boot_ms * 1_000_000, sysids, time_boot_ms=tk.time_boot_ms,
+                                position_vehicle=tk.z, position_mission=tk.z, tick=-1)
+            rec.event("phase", "formation control starts (simulate, sampled loop)", t_ns=t_ns)
+            cs = ControlStart(sysids, tk.boot0_ms, tk.start_ms, tk.p0, tk.z_ref_m, np.zeros((sysids.size, 3)),
+                              "simulation", t_ns, (self.flavour,) * sysids.size)
+            rec.event(CONTROL_START_EVENT, cs.to_json(), t_ns=t_ns)
+        else:
+            rec.telemetry_batch(tk.time_boot_ms * 1_000_000, sysids, time_boot_ms=tk.time_boot_ms,
+                                position_vehicle=tk.z, position_mission=tk.z, tick=tk.k)
+        cmd = tk.command
+        sp = setpoints_of(cmd, sysids, self.type_mask)
+        a = cmd.active
+        rec.tick(t_ns, tk.k, sysids[a], p_hat=cmd.p_hat[a], v_hat=cmd.v_hat[a], phi=cmd.phi[a],
+                 theta=cmd.theta[a], theta_dot=cmd.theta_dot[a], u=cmd.u[a], vd_hat=cmd.vd_hat[a],
+                 setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
+                                            sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
+                 position=tk.samples.p[a])
