@@ -218,19 +218,16 @@ class Paced:
             self.next = time.monotonic()
 
 
-def coordinator_window(n: int, ports: list[int], sizes: list[int], warm_s: float, seconds: float,
-                       rcvbuf: int) -> dict[str, float]:
+def coordinator_window(n: int, links: list, sizes: list[int], warm_s: float, seconds: float) -> dict[str, float]:
     from swarm_mav.flight import SampleFolder
     from swarm_mav.link import SetpointBatch, wait_heartbeats
     from swarm_mav.link.events import PositionBatch
     from swarm_mav.link.frames import Geodetic, MissionFrame
     from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
-    from swarm_mav.link.pymavlink import PymavlinkLink
     from swarm_mav.metrics import formation_error
     from swarm_mav.safety import close_pairs, geofence
 
     mission, sc, core = make_core(n)
-    links = [PymavlinkLink([f"udpin:127.0.0.1:{p}"], socket_buffer_bytes=rcvbuf).open() for p in ports]
     origin = Geodetic(mission.vehicles.origin.lat_deg, mission.vehicles.origin.lon_deg, mission.vehicles.origin.alt_m)
     frames, sysids, index_of, first = [], [], [], []
     off = 0
@@ -390,24 +387,29 @@ def raw_window(n: int, ports: list[int], sizes: list[int], warm_s: float, second
 
 def run_size(n: int, source: str, warm_s: float, seconds: float,
              profile: Path | None = None) -> tuple[dict, dict, str]:
-    from sitl_mock.ports import free_udp_ports
+    from swarm_mav.link.pymavlink import PymavlinkLink
 
     sizes = _groups(n)
-    ports = free_udp_ports(len(sizes))
     rcvbuf = 8 << 20
+    # Bind first (port 0), then start the source: a source's own sockets can never take our ports.
+    links = [PymavlinkLink(["udpin:127.0.0.1:0"], socket_buffer_bytes=rcvbuf).open() for _ in sizes]
+    ports = [int(lk.local_addresses()[0].rsplit(":", 1)[1]) for lk in links]
     total_s = 2 * (warm_s + seconds) + 25.0  # both windows, discovery and start-up
-    procs = _start_source(source, ports, sizes, total_s)
+    procs = []
     try:
+        procs = _start_source(source, ports, sizes, total_s)
         if profile is not None:
             import cProfile
 
             prof = cProfile.Profile()
-            coord = prof.runcall(coordinator_window, n, ports, sizes, warm_s, seconds, rcvbuf)
+            coord = prof.runcall(coordinator_window, n, links, sizes, warm_s, seconds)
             prof.dump_stats(str(profile.with_name(f"{profile.stem}_N{n}{profile.suffix}")))
         else:
-            coord = coordinator_window(n, ports, sizes, warm_s, seconds, rcvbuf)
-        raw = raw_window(n, ports, sizes, warm_s, seconds, rcvbuf)
+            coord = coordinator_window(n, links, sizes, warm_s, seconds)
+        raw = raw_window(n, ports, sizes, warm_s, seconds, rcvbuf)  # rebinds the ports just closed
     finally:
+        for lk in links:
+            lk.close()
         if source == "gen":
             for pr in procs:
                 pr.terminate()
