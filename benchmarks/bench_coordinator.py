@@ -46,7 +46,6 @@ import argparse
 import math
 import signal
 import socket
-import statistics
 import subprocess
 import sys
 import time
