@@ -105,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-accel", type=float, default=None, help="m/s^2 horizontal")
     p.add_argument("--max-tilt-deg", type=float, default=None)
     p.add_argument("--accel-lag-s", type=float, default=None, help="first-order lag of the acceleration")
+    p.add_argument("--truth-out", metavar="FILE.npz", default=None,
+                   help="at exit, write the true state of every step: t_ms, time_boot_ms (T, N), "
+                        "position_mission and velocity (T, N, 3), for scoring a ground station")
     return p
 
 
@@ -188,7 +191,7 @@ def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
         kill=tuple(parse_vehicle_at(k) for k in args.kill), reboot=tuple(parse_vehicle_at(k) for k in args.reboot),
         prearm_s=args.prearm_s, reject_offboard=args.reject_offboard, params=tuple(params),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
-        epoch_unix_s=args.epoch_unix_s, dynamics=dyn, **kw)
+        epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out, **kw)
     cfg.validate()
     return cfg
 
@@ -223,5 +226,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.run(ready=ready)
     finally:
         print(server.report(), file=sys.stderr, flush=True)
+        server.write_truth()
         server.close()
     return 0

@@ -78,6 +78,7 @@ class MockConfig:
     signing_key: bytes | None = None
     epoch_unix_s: float | None = None  # SYSTEM_TIME epoch; None: wall clock at start (0 in lockstep)
     dynamics: DynamicsParams = field(default_factory=DynamicsParams)
+    truth_path: str | None = None  # write the true state (every step) to this .npz at exit
 
     def resolved_base_port(self) -> int:
         if self.base_port is not None:

@@ -165,12 +165,16 @@ class PX4(Flavour):
         rel = float(core.params["MIS_TAKEOFF_ALT"][i])
         if not math.isnan(alt_amsl) and alt_amsl > core.home_geo[i, 2]:
             rel = float(alt_amsl - core.home_geo[i, 2])  # PX4: param7 is AMSL; NaN means MIS_TAKEOFF_ALT
+        b = core.behaviour[i]
+        if b == Behaviour.TAKEOFF:  # a repeated command (its ACK was lost): keep climbing, new target
+            core.takeoff_alt[i] = rel
+            return MAV_RESULT.ACCEPTED
         self._set(core, i, PX4_MODE["AUTO_TAKEOFF"], None)
-        if core.armed[i] and core.behaviour[i] == Behaviour.IDLE:
-            self.start_takeoff(core, i, rel)
-        elif core.behaviour[i] not in (Behaviour.IDLE, Behaviour.FALL):
-            core.set_behaviour(i, Behaviour.HOLD)
         core.takeoff_alt[i] = rel
+        if core.armed[i] and b == Behaviour.IDLE:
+            self.start_takeoff(core, i, rel)
+        elif b not in (Behaviour.IDLE, Behaviour.FALL):
+            self.on_takeoff_complete(core, i)  # already flying: go to the take-off altitude and Hold
         return MAV_RESULT.ACCEPTED
 
     def on_takeoff_complete(self, core: FleetCore, i: int) -> None:

@@ -71,6 +71,7 @@ class MockServer:
 
     def __init__(self, cfg: MockConfig) -> None:
         self.cfg = cfg
+        self._truth: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         self.core = FleetCore(cfg, make_flavour(cfg))
         core = self.core
         self.lock = threading.RLock()
@@ -460,8 +461,25 @@ class MockServer:
                 core.reset_vehicle(i)
                 core.alive[i] = True
 
+    def _log_truth(self) -> None:
+        core = self.core
+        rows = np.arange(core.n)
+        self._truth.append((core.t_us // 1000, core.time_boot_ms(rows).astype(np.int64),
+                            core.home_offset + core.plant.p, core.plant.v.copy()))
+
+    def write_truth(self) -> None:
+        """The true state of every step, for scoring a ground station (--truth-out)."""
+        path = self.cfg.truth_path
+        if not path or not self._truth:
+            return
+        t, boot, p, v = zip(*self._truth)
+        np.savez_compressed(path, t_ms=np.array(t), time_boot_ms=np.stack(boot),
+                            position_mission=np.stack(p), velocity=np.stack(v))
+
     def do_step(self) -> None:
         with self.lock:
+            if self.cfg.truth_path:
+                self._log_truth()
             self.core.advance()
             self._vehicle_events()
             self._flush_outbox()

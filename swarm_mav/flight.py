@@ -84,8 +84,10 @@ class SampleFolder:
         newly = np.zeros(len(self.boot0_ms), dtype=bool)
         if len(index) == 0:
             return newly
-        index = np.asarray(index, dtype=np.int64)
-        tb = np.asarray(time_boot_ms, dtype=np.int64)
+        finite = np.isfinite(np.asarray(p, dtype=float)).all(axis=1)  # a corrupt sample is no sample
+        index = np.asarray(index, dtype=np.int64)[finite]
+        tb = np.asarray(time_boot_ms, dtype=np.int64)[finite]
+        p = np.asarray(p, dtype=float)[finite]
         back = tb < self.last_ms[index] - REBOOT_JUMP_MS
         if back.any():
             hit = np.unique(index[back])
@@ -213,7 +215,15 @@ class FlightCore:
         return KalmanState(p, v, est.P, t)
 
     def tick(self, t_s: float, samples: Samples) -> Command:
-        """Advance to mission time `t_s` with this tick's samples and return the setpoints."""
+        """Advance to mission time `t_s` with this tick's samples and return the setpoints.
+
+        A non-finite sample is no sample: the observer skips it and the controller uses the
+        vehicle's estimate instead, so one corrupt packet never reaches phi or a neighbour."""
+        bad = ~np.isfinite(samples.p).all(axis=1)
+        if bad.any():
+            fallback = self.estimate.p if self.estimate is not None else np.zeros_like(samples.p)
+            samples = Samples(samples.mask & ~bad, samples.t_s,
+                              np.where(bad[:, None], fallback, samples.p))
         self.estimate = self._observe(samples)
         est = self.estimate
         keep, n = self.keep, self.n
@@ -234,13 +244,13 @@ class FlightCore:
             acc[keep, 2] = -ALTITUDE_KP * z_err - ALTITUDE_KD * est.v[keep, 2]
             vel[keep, 2] = -(ALTITUDE_KP / ALTITUDE_KD) * z_err
         acc, saturated = saturate_norm(acc, self.max_accel)
+        vel, sat_v = saturate_norm(vel, self.max_speed)
         # The observer's known input until the next sample: the acceleration law (19c), which in
         # velocity mode is what the autopilot's own velocity loop approximately produces.
         self.u_applied = acc.copy()
         if self.mode == "velocity":
             ff = np.zeros((N, 3))
             ff[keep, :n] = out.theta_dot
-            vel, sat_v = saturate_norm(vel, self.max_speed)
             acc, sat_a = saturate_norm(ff, self.max_accel)
             saturated = sat_v | sat_a
         active = np.zeros(N, dtype=bool)

@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--yes", action="store_true", help="do not ask before arming real vehicles")
     parser.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
                         help="extra argument for the built-in sitl-mock, e.g. --mock-arg=--loss=0.2 (repeatable)")
+    parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+                        help="seconds to wait for every vehicle's HEARTBEAT and origin (default 15)")
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
 
 
@@ -53,7 +55,8 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / mission.name
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
-                         yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures)
+                         yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
+                         connect_timeout_s=args.connect_timeout)
     progress = Progress()
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())

@@ -61,6 +61,7 @@ class LoopResult:
     v_hat: list[np.ndarray] = field(default_factory=list)
     vd_hat: list[np.ndarray] = field(default_factory=list)
     achieved_rate_hz: float = 0.0
+    boot0_ms: np.ndarray | None = None  # (N,) each vehicle's time_boot_ms at mission time 0
 
 
 class ControlLoop:
@@ -249,6 +250,8 @@ class ControlLoop:
         self.st.on_positions = on_positions
         try:
             self._start_clock()
+            assert self.folder is not None
+            res.boot0_ms = self.folder.boot0_ms.copy()
             return self._run(res, breach_since)
         finally:
             self.st.ticking = True

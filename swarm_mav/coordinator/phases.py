@@ -28,6 +28,7 @@ MSG_ID = {"LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 
 
 ARRIVED_FRACTION = 0.9  # take-off is done at 90% of the target altitude
 MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
+LANDED_IN_AIR, LANDED_TAKEOFF = 2, 3  # MAV_LANDED_STATE
 
 
 def hold_batch(st: Station, sysids: list[int]) -> SetpointBatch:
@@ -99,9 +100,13 @@ def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_time
         return st.altitude_m(s) >= ARRIVED_FRACTION * altitude_m
 
     def resend(s: int) -> None:
-        # Only a take-off that was never accepted is sent again: a second NAV_TAKEOFF during the
-        # climb would restart (or on PX4, hold) it.
-        if st.fleet.get(s).acks.get(MAV_CMD["NAV_TAKEOFF"]) not in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS):
+        # Only a take-off that shows no sign of having started is sent again (its ACK may simply
+        # have been lost): a second NAV_TAKEOFF during the climb can restart or stop it.
+        v = st.fleet.get(s)
+        started = (v.acks.get(MAV_CMD["NAV_TAKEOFF"]) in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
+                   or v.mode == "AUTO_TAKEOFF" or v.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF)
+                   or st.altitude_m(s) > 0.2)
+        if not started:
             st.link.takeoff(s, altitude_m)
 
     st.wait_for(climbed, st.sysids, timeout_s=climb_timeout_s, what=f"climbing to {altitude_m:g} m",

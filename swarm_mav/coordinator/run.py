@@ -41,6 +41,8 @@ from swarm_mav.scenario import Scenario, build_scenario
 
 __all__ = ["RunOptions", "RunSummary", "run_mission"]
 
+MOCK_TRUTH = "mock_truth.npz"  # the embedded mock's true state, for scoring the run
+
 
 @dataclass(frozen=True)
 class RunOptions:
@@ -78,6 +80,7 @@ class RunSummary:
     out_dir: str | None = None
     metrics: dict[str, Any] | None = None
     record: str | None = None
+    result: LoopResult | None = field(default=None, repr=False)
 
     @property
     def exit_code(self) -> int:
@@ -196,6 +199,8 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None) -> l
         args += ["--max-tilt-deg", f"{min(tilt_deg, 89.0):.1f}"]
     if mission.path:
         args += ["--mission", mission.path]
+    if options.out_dir is not None:
+        args += ["--truth-out", str(Path(options.out_dir) / MOCK_TRUTH)]
     if options.lockstep:
         args.append("--lockstep")
     elif options.speedup:
@@ -307,11 +312,14 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run)
             if run_rec is not None:
                 st.on_positions, st.after_pump = run_rec.on_positions, run_rec.flush_raw
-            return _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
-                                  run_rec, record_event)
+            _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
+                           run_rec, record_event)
         finally:
             if mock is not None:
-                mock.stop()
+                mock.stop()  # it writes its truth file as it exits
+    if summary.result is not None and summary.result.t:
+        _write_outputs(summary, summary.result, scenario, options)
+    return summary
 
 
 def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: RunOptions,
@@ -389,34 +397,36 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     if result.fault:
         progress.message(f"fault: {result.fault}")
         record_event("fault", result.fault)
-    if result.t:
-        _write_outputs(summary, result, scenario, options)
+    summary.result = result
     return summary
 
 
 def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
+    """metrics.json and figures over the vehicles still in the formation at the end."""
     import json
 
     from swarm_mav.metrics import compute_metrics
 
     n = scenario.dimension
+    sysids = list(scenario.mission.vehicles.sysids)
+    keep = np.array([s not in result.lost for s in sysids])
     t = np.array(result.t)
-    p = np.stack(result.p)[:, :, :n]
-    v_hat = np.stack(result.v_hat)[:, :, :n]
-    form = scenario.law.formation
+    p = np.stack(result.p)[:, keep, :n]
+    v_hat = np.stack(result.v_hat)[:, keep, :n]
+    form = scenario.law.formation.select(np.flatnonzero(keep))
     ref = scenario.law.reference
     delta = np.stack([form.delta(ti) for ti in t])
     delta_dot = np.stack([form.delta_dot(ti) for ti in t])
     v_d = np.stack([ref.v_d(ti) for ti in t])
-    v, source = _true_velocity(options, t, p.shape, n)
-    if v is None:
-        v, source = v_hat, "estimate"
-    vd_hat = None if scenario.law.full_information else np.stack(result.vd_hat)
+    v = _true_velocity(options, result, t)
+    source = "estimate" if v is None else "mock truth"
+    v = v_hat if v is None else v[:, keep, :n]
+    vd_hat = None if scenario.law.full_information else np.stack(result.vd_hat)[:, keep]
     metrics = compute_metrics(t, p, v, v_hat, delta, delta_dot, v_d, vd_hat,
                               certificate_decay_rate=scenario.certificate.decay_rate,
-                              extra={"velocity_source": source, "lost_vehicles": result.lost,
-                                     "late_ticks": result.late_ticks, "ticks": result.ticks,
-                                     "end_reason": result.reason})
+                              extra={"velocity_source": source, "vehicles": [s for s, k in zip(sysids, keep) if k],
+                                     "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
+                                     "ticks": result.ticks, "end_reason": result.reason})
     summary.metrics = metrics
     summary.final_formation_error_m = metrics["formation_error"][-1]
     if options.out_dir is None:
@@ -426,24 +436,35 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
     if options.figures:
         from swarm_mav.figures import make_figures
 
-        make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=scenario.graph.edges(),
+        make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
                      title=scenario.mission.name)
 
 
-def _true_velocity(options: RunOptions, t: np.ndarray, shape: tuple[int, ...], n: int
-                   ) -> tuple[np.ndarray | None, str]:
-    """The mock's true velocities at the metric times, when the embedded mock wrote them."""
-    if options.connect or options.out_dir is None:
-        return None, "estimate"
-    path = Path(options.out_dir) / "mock_truth.npz"
-    if not path.exists():
-        return None, "estimate"
+def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:
+    """The graph's edges among the kept vehicles, renumbered."""
+    new = np.cumsum(keep) - 1
+    return [(int(new[i]), int(new[j])) for i, j in scenario.graph.edges() if keep[i] and keep[j]]
+
+
+def _true_velocity(options: RunOptions, result: LoopResult, t: np.ndarray) -> np.ndarray | None:
+    """(T, N, 3) true velocities at the metric times, from the embedded mock's --truth-out file.
+
+    The file is stamped with each vehicle's time_boot_ms; the loop's boot0_ms maps mission time
+    onto it. None when there is no mock truth (a real fleet, --connect)."""
+    if options.connect or options.out_dir is None or result.boot0_ms is None:
+        return None
+    path = Path(options.out_dir) / MOCK_TRUTH
     try:
         with np.load(path) as truth:
-            tt, vv = truth["t_s"], truth["velocity_mission"]
+            boot, vel = truth["time_boot_ms"], truth["velocity"]
     except (OSError, KeyError, ValueError):
-        return None, "estimate"
-    if vv.ndim != 3 or vv.shape[1] != shape[1] or len(tt) < 2:
-        return None, "estimate"
-    # truth is stamped on the mock's clock since boot; the loop's t is mission time since control start
-    return None, "estimate"
+        return None
+    N = boot.shape[1]
+    if N != len(result.boot0_ms):
+        return None
+    out = np.empty((len(t), N, 3))
+    for i in range(N):
+        want = result.boot0_ms[i] + t * 1000.0
+        for a in range(3):
+            out[:, i, a] = np.interp(want, boot[:, i], vel[:, i, a])
+    return out
