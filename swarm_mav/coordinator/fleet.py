@@ -68,6 +68,7 @@ class Fleet:
     def __init__(self, on_mode_change: Callable[[VehicleState, str, str], None] | None = None,
                  on_statustext: Callable[[VehicleState, StatusText], None] | None = None) -> None:
         self.vehicles: dict[int, VehicleState] = {}
+        self.mode_changed: set[int] = set()  # sysids whose mode changed; the control loop drains it
         self.on_mode_change = on_mode_change
         self.on_statustext = on_statustext
         self._handlers: dict[type, Callable[[VehicleState, object], None]] = {
@@ -100,8 +101,10 @@ class Fleet:
         v.autopilot, v.mode, v.armed = hb.autopilot, hb.mode, hb.armed
         v.system_status, v.last_heartbeat_s = hb.system_status, hb.t_recv_s
         v.heartbeats += 1
-        if old != hb.mode and v.heartbeats > 1 and self.on_mode_change is not None:
-            self.on_mode_change(v, old, hb.mode)
+        if old != hb.mode and v.heartbeats > 1:
+            self.mode_changed.add(v.sysid)
+            if self.on_mode_change is not None:
+                self.on_mode_change(v, old, hb.mode)
 
     def _ack(self, v: VehicleState, ack: CommandAck) -> None:
         v.acks[ack.command] = ack.result

@@ -88,6 +88,7 @@ class ControlLoop:
         mode = core.mode
         self.type_mask = np.array([type_mask_for(f, mode) for f in self.flavours], dtype=np.int64)
         self.folder: SampleFolder | None = None
+        self._newest_ms = np.full(self.N, np.iinfo(np.int64).min)  # newest time_boot_ms collected
         self.clock_source = ""
         self._pending: list[PositionBatch] = []
         self._index_of = np.full(256, -1, dtype=np.int64)
@@ -135,6 +136,9 @@ class ControlLoop:
     def collect(self, batch: PositionBatch) -> None:
         """Station.on_positions: keep every sample, in arrival order, for the next tick."""
         self._pending.append(batch)
+        idx = self._index_of[batch.sysid]
+        mine = idx >= 0
+        np.maximum.at(self._newest_ms, idx[mine], batch.time_boot_ms[mine])
 
     # ------------------------------------------------------------------ watch
 
@@ -162,21 +166,23 @@ class ControlLoop:
     def _watch(self, t_s: float, breach_since: list[float | None]) -> str | None:
         """Link loss, autopilot mode changes, geofence, separation. Returns a fault or None."""
         newly = self.health.check(time.monotonic())
+        changed, self.st.fleet.mode_changed = self.st.fleet.mode_changed, set()
         if not self.dry_run:
-            for i, sid in enumerate(self.st.sysids):
+            for sid in changed:  # only vehicles whose heartbeat showed a new mode
+                i = self.index.get(sid)
                 v = self.st.fleet.get(sid)
-                if self.core.keep.size and i in self.core.keep and not newly[i] and \
-                        v.mode != self.offboard_mode[i] and not self.health.lost[i]:
-                    self._event("mode", f"vehicle sysid {sid} left {self.offboard_mode[i]} for {v.mode} "
-                                "(autopilot failsafe?); taken out of the formation", sid)
-                    self.health.lost[i] = True
-                    newly[i] = True
+                if i is None or self.health.lost[i] or v.mode == self.offboard_mode[i]:
+                    continue
+                self._event("mode", f"vehicle sysid {sid} left {self.offboard_mode[i]} for {v.mode} "
+                            "(autopilot failsafe?); taken out of the formation", sid)
+                self.health.lost[i] = True
         for i in np.flatnonzero(newly):
             sid = int(self.sysids[i])
-            if self.st.fleet.get(sid).mode == self.offboard_mode[i] or self.dry_run:
-                self._event("link", f"vehicle sysid {sid} lost: no telemetry for more than "
-                            f"{self.health.timeout_s:g} s", sid)
-        lost = self.health.lost & np.isin(np.arange(self.N), self.core.keep)
+            self._event("link", f"vehicle sysid {sid} lost: no telemetry for more than "
+                        f"{self.health.timeout_s:g} s", sid)
+        in_formation = np.zeros(self.N, dtype=bool)
+        in_formation[self.core.keep] = True
+        lost = self.health.lost & in_formation
         if lost.any():
             try:
                 self.core.drop(lost)
@@ -222,16 +228,18 @@ class ControlLoop:
         its packet was lost, and the tick goes on without it (link health takes it from there)."""
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
         first_seen: float | None = None
+        assert self.folder is not None
         while True:
-            self._take_samples(time.monotonic())
             active = self.core.keep
-            assert self.folder is not None
-            newer = self.folder.fresh[active] & (self.folder.t_s[active] > t_prev)
+            # what has been collected but not yet folded tells whether the step is complete
+            newer = (self._newest_ms[active] > self.folder.last_ms[active]) | \
+                (self.folder.fresh[active] & (self.folder.t_s[active] > t_prev))
             now = time.monotonic()
             if newer.any() and first_seen is None:
                 first_seen = now
             if newer.all() or now > deadline or self.stop() or \
                     (first_seen is not None and now - first_seen > STRAGGLER_S):
+                self._take_samples(now)
                 return
             self.st.pump(0.002 if first_seen is not None else 0.01)
 
@@ -332,11 +340,15 @@ class ControlLoop:
                     acceleration=sp.acceleration[keep], time_boot_ms=sp.time_boot_ms[keep]))
 
     def _progress(self, t_s: float, res: LoopResult, wall0: float) -> None:
+        if not self.progress.due():  # the formation error costs more than drawing: only when shown
+            return
         active = self.core.keep
         dim = self.core.n
         delta = self.core.law.formation.delta(t_s)
         err = float(formation_error(self.p[active, :dim][None], delta[None])[0]) if active.size > 1 else 0.0
-        wall = time.monotonic() - wall0
+        now = time.monotonic()
+        ticks0, wall_prev = getattr(self, "_rate_mark", (0, wall0))
+        rate = (res.ticks - ticks0) / (now - wall_prev) if now > wall_prev and res.ticks > ticks0 else 0.0
+        self._rate_mark = (res.ticks, now)
         self.progress.update(Status(t_s, self.duration_s, "formation", err, int(active.size),
-                                    int(self.health.lost.sum()), res.ticks / wall if wall > 0 else 0.0,
-                                    res.late_ticks))
+                                    int(self.health.lost.sum()), rate, res.late_ticks))

@@ -39,6 +39,10 @@ class Progress:
         self._last = -float("inf")
         self._drawn = False
 
+    def due(self) -> bool:
+        """Whether the next `update` would draw (so callers can skip computing the status)."""
+        return time.monotonic() - self._last >= self.every_s
+
     def update(self, status: Status, *, force: bool = False) -> None:
         now = time.monotonic()
         if not force and now - self._last < self.every_s:
