@@ -31,6 +31,7 @@ from swarm_mav.safety import close_pairs, geofence
 
 __all__ = ["ControlLoop", "LoopResult", "TickRecord"]
 
+FENCE_WARN_FRACTION = 0.9  # warn at 90% of the geofence radius or ceiling, hold beyond it
 SEPARATION_HOLD_S = 0.5  # a separation breach that lasts this long (mission time) holds the fleet
 LOCKSTEP_WAIT_S = 2.0  # wall seconds a lockstep tick waits for any telemetry before going on
 STRAGGLER_S = 0.05  # wall seconds a lockstep tick waits for the rest once a step's first sample is in
@@ -94,6 +95,7 @@ class ControlLoop:
         self._index_of = np.full(256, -1, dtype=np.int64)
         self._index_of[self.sysids] = np.arange(self.N)
         self.on_start: Callable[[ControlLoop], None] | None = None
+        self._fence_warned: set[int] = set()
 
     @property
     def p(self) -> np.ndarray:
@@ -195,6 +197,13 @@ class ControlLoop:
         if fence.any:
             bad = self.sysids[active][fence.outside].tolist()
             return f"geofence breached by vehicle sysid {bad} (radius {self.fence[0]:g} m, ceiling {self.fence[1]:g} m)"
+        near = (fence.distance_m > FENCE_WARN_FRACTION * self.fence[0]) | \
+            (fence.altitude_m > FENCE_WARN_FRACTION * self.fence[1])
+        for sid in self.sysids[active][near].tolist():
+            if sid not in self._fence_warned:
+                self._fence_warned.add(sid)
+                self._event("geofence", f"vehicle sysid {sid} is within {100 * (1 - FENCE_WARN_FRACTION):.0f}% "
+                            "of the geofence; it holds the fleet if it crosses", sid)
         pairs = close_pairs(self.p[active], self.min_separation_m)
         if len(pairs):
             if breach_since[0] is None:
@@ -305,6 +314,9 @@ class ControlLoop:
             sp = self._setpoints(cmd)
             if not self.dry_run:
                 self.st.link.send_setpoints(sp)
+            elif self.lockstep:  # nothing may be sent but the lockstep tick: TIMESYNC marks the step
+                for sid in self.sysids[cmd.active].tolist():
+                    self.st.link.send_timesync(sid)
             self._last_sp = sp
             if self.on_tick is not None:
                 self.on_tick(TickRecord(res.ticks, t_s, samples, cmd, sp))

@@ -117,7 +117,7 @@ def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: 
         budget = link_budget(mission.n_vehicles, control_rate_hz=mission.control_rate_hz,
                              telemetry_rate_hz=mission.link.telemetry_rate_hz, signed=signing,
                              baud=mission.link.baud, bandwidth_bytes_s=mission.link.bandwidth_bytes_s)
-        if budget.over:
+        if budget.warning:
             if connect:
                 raise PreflightError(budget.message())
             progress.message(f"warning: {budget.message()}")
@@ -328,7 +328,14 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
                    record_event: Callable[..., None]) -> RunSummary:
     events, _ = wait_heartbeats(st.link, st.sysids, options.connect_timeout_s, names=names)
     st.fleet.fold(events)
+    flavours = sorted({st.fleet.get(s).autopilot for s in st.sysids})
+    progress.message(f"connected: {len(st.sysids)} vehicles ({', '.join(flavours)}); identifying")
     identify(st, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
+    dup = st.duplicated_sysids()
+    if dup:
+        sid, where = next(iter(sorted(dup.items())))
+        raise PreflightError(f"system id {sid} is used by more than one vehicle ({', '.join(sorted(where))}); "
+                             "give every vehicle its own MAV_SYS_ID / SYSID_THISMAV")
     origin = mission.vehicles.origin
     frame = MissionFrame(Geodetic(origin.lat_deg, origin.lon_deg, origin.alt_m))
     for s in st.sysids:
@@ -353,10 +360,12 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     airborne = False
     if not options.dry_run:
         try:
+            progress.message(f"arming and taking off to {mission.vehicles.altitude_m:g} m")
             take_off(st, mission.vehicles.altitude_m, arm_timeout_s=options.arm_timeout_s,
                      climb_timeout_s=options.climb_timeout_s, mode_timeout_s=options.mode_timeout_s)
             airborne = True
             enter_offboard(st, mode_timeout_s=options.mode_timeout_s)
+            progress.message("all vehicles in offboard control: formation control starts")
         except SwarmMavError as exc:
             summary.reason, summary.fault = "refused", str(exc)
             record_event("fault", str(exc))
@@ -389,8 +398,11 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
         result = LoopResult("fault", fault=str(exc))
     finally:
         if not options.dry_run:
+            progress.message(f"ending: every vehicle to {mission.safety.end_action}")
             summary.end_problems += end_flight(st, st.sysids, mission.safety.end_action,
                                                timeout_s=options.end_timeout_s)
+    if options.dry_run:
+        progress.message(f"dry run: {result.ticks} ticks of setpoints computed and recorded, none sent")
     summary.reason, summary.fault = result.reason, result.fault
     summary.ticks, summary.late_ticks = result.ticks, result.late_ticks
     summary.achieved_rate_hz, summary.lost = result.achieved_rate_hz, result.lost

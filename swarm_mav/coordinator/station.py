@@ -17,7 +17,7 @@ import numpy as np
 from swarm_mav.coordinator.fleet import Fleet
 from swarm_mav.errors import LinkTimeout, VehicleRefused
 from swarm_mav.link.base import Link
-from swarm_mav.link.events import Event, PollResult, PositionBatch, SetpointBatch
+from swarm_mav.link.events import Event, Heartbeat, PollResult, PositionBatch, SetpointBatch
 from swarm_mav.link.masks import MAV_RESULT
 
 __all__ = ["Station", "Sample"]
@@ -46,6 +46,7 @@ class Station:
     stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
     ticking: bool = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
     latest: dict[int, Sample] = field(default_factory=dict)
+    addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
     stream_sends: int = 0
     _last_heartbeat_s: float = field(default=-float("inf"))
     _last_stream_s: float = field(default=-float("inf"))
@@ -57,6 +58,10 @@ class Station:
         result = self.link.poll(timeout_s)
         if result.events:
             self.fleet.fold(result.events)
+            known = self.link.vehicles()
+            for ev in result.events:
+                if isinstance(ev, Heartbeat) and ev.compid == 1 and ev.sysid in known:
+                    self.addresses.setdefault(ev.sysid, set()).add(known[ev.sysid].address)
             if self.on_events is not None:
                 self.on_events(result.events)
         pos = result.positions
@@ -141,6 +146,10 @@ class Station:
         if v.statustext:
             parts.append(f'said "{v.statustext[-1]}"')
         return f"vehicle sysid {sysid} ({'; '.join(parts)})"
+
+    def duplicated_sysids(self) -> dict[int, set[str]]:
+        """System ids whose heartbeats came from more than one address: two vehicles share it."""
+        return {s: a for s, a in self.addresses.items() if len(a) > 1}
 
     def altitude_m(self, sysid: int) -> float:
         s = self.latest.get(sysid)
