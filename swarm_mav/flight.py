@@ -158,6 +158,8 @@ class FlightCore:
         self.u_applied = np.zeros((self.N, 3))  # the acceleration held since each last sample
         self.t_prev: float | None = None
         self._outputs = None
+        self._gain_key: tuple[bytes, bytes] | None = None
+        self._gains: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -205,14 +207,22 @@ class FlightCore:
         if idx.size == 0:
             return est
         dt = samples.t_s[idx] - est.t_s[idx]
-        xi1 = np.resize(self.scenario.xi1, self.N)[idx]  # planar z uses vehicle i's gains too
-        xi2 = np.resize(self.scenario.xi2, self.N)[idx]
-        g1, g2 = luenberger_discrete_gains(xi1, xi2, np.where(dt > 0, dt, 1.0))
-        g1, g2 = np.where(dt > 0, g1, 0.0), np.where(dt > 0, g2, 0.0)
+        g1, g2 = self._luenberger_gains(idx, dt)
         p_new, v_new = luenberger_step(est.p[idx], est.v[idx], samples.p[idx], self.u_applied[idx], dt, g1, g2)
         p, v, t = est.p.copy(), est.v.copy(), est.t_s.copy()
         p[idx], v[idx], t[idx] = p_new, v_new, samples.t_s[idx]
         return KalmanState(p, v, est.P, t)
+
+    def _luenberger_gains(self, idx: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pole-matched gains for each sample's own dt (zero for a repeated timestamp), cached for
+        the common case of every vehicle one control period on."""
+        key = (idx.tobytes(), dt.tobytes())
+        if key == self._gain_key:
+            return self._gains
+        xi1, xi2 = self.scenario.xi1[idx], self.scenario.xi2[idx]
+        g1, g2 = luenberger_discrete_gains(xi1, xi2, np.where(dt > 0, dt, 1.0))
+        self._gain_key, self._gains = key, (np.where(dt > 0, g1, 0.0), np.where(dt > 0, g2, 0.0))
+        return self._gains
 
     def tick(self, t_s: float, samples: Samples) -> Command:
         """Advance to mission time `t_s` with this tick's samples and return the setpoints.

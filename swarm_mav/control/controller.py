@@ -46,6 +46,9 @@ from swarm_mav.errors import GraphError, StabilityError
 __all__ = ["ControlLaw", "ControllerState", "Outputs", "control_outputs", "advance"]
 
 
+DENSE_MAX_VEHICLES = 64  # below this a dense L @ x is cheaper than a sparse one
+
+
 @dataclass(frozen=True, eq=False)
 class ControlLaw:
     """Everything the controller needs that does not change during flight.
@@ -107,7 +110,9 @@ class ControlLaw:
         return self.pins is None
 
     @cached_property
-    def _lap(self):  # CSR Laplacian
+    def _lap(self):  # the Laplacian: dense for small fleets (a CSR product costs ~15 us of overhead)
+        if self.graph.n_vehicles <= DENSE_MAX_VEHICLES:
+            return np.ascontiguousarray(self.graph.laplacian, dtype=float)
         return self.graph.laplacian_csr
 
     @cached_property
@@ -210,14 +215,33 @@ def _phi1_weight(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
     return np.where(x > 1e-12, -np.expm1(-safe) / safe, 1.0) * dt
 
 
+class _WeightCache:
+    """The loop runs at one fixed dt almost always: remember the last weights per (rate, dt)."""
+
+    def __init__(self) -> None:
+        self._key: tuple[bytes, float] | None = None
+        self._value: np.ndarray | None = None
+
+    def __call__(self, rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        if dt.ndim == 0:
+            key = (rate.tobytes(), float(dt))
+            if key != self._key:
+                self._key, self._value = key, _phi1_weight(rate, dt)[:, None]
+            return self._value  # type: ignore[return-value]
+        return _phi1_weight(rate, dt)[:, None]
+
+
+_phi_weights, _vd_weights = _WeightCache(), _WeightCache()
+
+
 def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray,
             law: ControlLaw) -> ControllerState:
     """Integrate phi and vd_hat over dt (s, scalar or (N,)) by exponential Euler (module docstring)."""
     law = getattr(law, "law", law)
     dt_a = np.asarray(dt, dtype=float)
-    w_phi = _phi1_weight(law.phi_decay, dt_a)[:, None]
+    w_phi = _phi_weights(law.phi_decay, dt_a)
     phi = state.phi + w_phi * outputs.phi_dot
     if law.pins is None:
         return ControllerState(phi, state.vd_hat)
-    w_vd = _phi1_weight(law.vd_hat_decay, dt_a)[:, None]
+    w_vd = _vd_weights(law.vd_hat_decay, dt_a)
     return ControllerState(phi, state.vd_hat + w_vd * outputs.vd_hat_dot)
