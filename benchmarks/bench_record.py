@@ -10,6 +10,11 @@ For N = 100 and 1,000 vehicles (2-D, 50 Hz ticks, flat out, not paced):
   i.e. whether the recorder keeps up with real time on this machine: realtime_x = recorded flight
   seconds per wall second (>= 1 keeps up; below 1 a live run would drop and count).
 Then the reader: records per second for rows("setpoint") and for telemetry_in_arrival_order().
+
+Replay (`swarm-mav replay`): a sampled-simulate record of a shipped mission (6 and 24 vehicles) is
+replayed; records per second (telemetry + setpoint + estimate + controller rows consumed) for
+load (read + decode + group), check (fresh FlightCore + bit-for-bit compare) and the replay's
+own record, against the baseline of a plain pass over every MCAP message of the same file.
 """
 
 from __future__ import annotations
@@ -69,6 +74,8 @@ def _loop(n: int, ticks: int, rec: FlightRecorder | None) -> tuple[float, float]
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=500)
+    ap.add_argument("--no-replay", action="store_true", help="skip the replay benchmark")
+    ap.add_argument("--replay-duration", type=float, default=20.0, metavar="S", help="flight seconds replayed")
     args = ap.parse_args()
     T = args.ticks
     print(f"{T} ticks at {RATE_HZ:g} Hz = {T / RATE_HZ:g} s of flight per run, 2-D")
@@ -98,7 +105,51 @@ def main() -> int:
                 r3 = time.perf_counter()
             print(f"{'':>5} reader: rows(setpoint) {n_sp / (r1 - r0):,.0f} rows/s; telemetry in arrival order "
                   f"{n_tel / (r2 - r1):,.0f} rows/s; all MCAP messages {n_msg / (r3 - r2):,.0f} msg/s")
+    if not args.no_replay:
+        bench_replay(args.replay_duration)
     return 0
+
+
+def bench_replay(duration_s: float) -> None:
+    import yaml
+
+    from swarm_mav.mission import parse_mission
+    from swarm_mav.record.replay import check_record, load_replay, write_replay_record
+    from swarm_mav.record.sim import SampledRecorder
+    from swarm_mav.scenario import build_scenario
+    from swarm_mav.simulate import simulate_sampled
+
+    print(f"\nreplay of a sampled-simulate record, {duration_s:g} s of flight at 50 Hz")
+    print(f"{'mission':>18} {'N':>3} {'records':>8} {'read msg/s':>11} {'load rec/s':>11} {'check rec/s':>11} "
+          f"{'write rec/s':>11} {'total rec/s':>11} {'vs read':>8} {'realtime_x':>10} {'verdict':>9}")
+    root = Path(__file__).resolve().parents[1] / "missions"
+    with tempfile.TemporaryDirectory() as d:
+        for name in ("paper_formation", "swarm24_circulant"):
+            data = yaml.safe_load((root / f"{name}.yaml").read_text())
+            data["duration_s"] = duration_s
+            text = yaml.safe_dump(data)
+            mission = parse_mission(data, text=text)
+            scen = build_scenario(mission)
+            path = Path(d) / f"{name}.mcap"
+            with FlightRecorder(path, text, source="simulate", drop_when_full=False, extra={"loop": "sampled"}) as rec:
+                simulate_sampled(scen, on_tick=SampledRecorder(rec, mission))
+            with open_record(path) as r:
+                r0 = time.perf_counter()
+                n_msg = sum(1 for _ in r.messages())
+                read_s = time.perf_counter() - r0
+            t0 = time.perf_counter()
+            inp = load_replay(path)
+            t1 = time.perf_counter()
+            chk = check_record(inp, scen)
+            t2 = time.perf_counter()
+            write_replay_record(Path(d) / f"{name}-replay.mcap", inp, chk.replayed)
+            t3 = time.perf_counter()
+            n = len(inp.telemetry) + 3 * inp.n_setpoints  # telemetry, setpoint, estimate, controller rows
+            total = t3 - t0
+            print(f"{name:>18} {scen.n_vehicles:>3} {n:>8} {n_msg / read_s:>11,.0f} {n / (t1 - t0):>11,.0f} "
+                  f"{n / (t2 - t1):>11,.0f} {n / (t3 - t2):>11,.0f} {n / total:>11,.0f} "
+                  f"{(n / total) / (n_msg / read_s):>8.2f} {duration_s / total:>10.1f} "
+                  f"{'identical' if chk.identical else 'MISMATCH':>9}")
 
 
 if __name__ == "__main__":

@@ -292,11 +292,25 @@ class FlightRecordReader:
         """Per-vehicle dicts of one kind (telemetry, estimate, controller, setpoint,
         autopilot_estimate), from /vehicle/<sysid>/<kind> and from column-form /swarm/<kind>
         alike. Each dict has the per-vehicle schema's fields (t_ns, sysid, tick, ...)."""
-        swarm = S.swarm_topic(kind)
-        topics = [t for t in self.topics if t == swarm or (S.parse_vehicle_topic(t) or (0, ""))[1] == kind]
-        for r in self.messages(topics, order=order):
-            if r.topic != swarm:
-                yield r.data
+        for _, row in self.rows_of((kind,), order=order):
+            yield row
+
+    def rows_of(self, kinds: Iterable[str], *, order: str = "file") -> Iterator[tuple[str, dict[str, Any]]]:
+        """(kind, row) for several kinds in one pass over the chunks (as `rows`, which reads the
+        file once per call): replay reads telemetry, setpoints, estimates and controller at once."""
+        kinds = set(kinds)
+        topic_kind: dict[str, tuple[str, bool]] = {}
+        for t in self.topics:
+            pk = S.parse_vehicle_topic(t)
+            if pk is not None and pk[1] in kinds:
+                topic_kind[t] = (pk[1], False)
+        for k in kinds:
+            if S.swarm_topic(k) in self.topics:
+                topic_kind[S.swarm_topic(k)] = (k, True)
+        for r in self.messages(list(topic_kind), order=order):
+            kind, columns = topic_kind[r.topic]
+            if not columns:
+                yield kind, r.data
                 continue
             d = r.data
             cols = {k: v for k, v in d.items() if isinstance(v, list)}
@@ -306,7 +320,7 @@ class FlightRecordReader:
                 row = {"t_ns": t_col[i] if t_col is not None else d["t_ns"], "tick": d.get("tick")}
                 for k in names:
                     row[k] = cols[k][i]
-                yield row
+                yield kind, row
 
     def telemetry_in_arrival_order(self) -> list[dict[str, Any]]:
         """Every telemetry sample in the order it arrived (by `seq`), for replay."""

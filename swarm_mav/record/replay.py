@@ -268,18 +268,18 @@ def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: boo
                             "that were written completely; the recorder's drop count is unknown")
 
         index_of = {int(s): i for i, s in enumerate(start.sysids)}
-        telemetry = rec.telemetry_in_arrival_order()
+        telemetry: list[dict[str, Any]] = []
         sp_rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        for r in rec.rows("setpoint", order="file"):
-            if r.get("tick") is not None:
-                sp_rows[int(r["tick"])].append(r)
         est_rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
         ctl_rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        if estimates:
-            for kind, acc in (("estimate", est_rows), ("controller", ctl_rows)):
-                for r in rec.rows(kind, order="file"):
-                    if r.get("tick") is not None:
-                        acc[int(r["tick"])].append(r)
+        by_kind = {"setpoint": sp_rows, "estimate": est_rows, "controller": ctl_rows}
+        kinds = ("telemetry", "setpoint") + (("estimate", "controller") if estimates else ())
+        for kind, r in rec.rows_of(kinds, order="file"):  # one pass over the chunks
+            if kind == "telemetry":
+                telemetry.append(r)
+            elif r.get("tick") is not None:
+                by_kind[kind][int(r["tick"])].append(r)
+        telemetry.sort(key=lambda row: row["seq"])  # arrival order (as telemetry_in_arrival_order)
         text = rec.mission_text
         try:
             mission = parse_mission(yaml.safe_load(text), text=text)
