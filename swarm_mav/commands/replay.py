@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     serve.add_argument("--serve", action="store_true", help="serve the record instead of checking it")
     serve.add_argument("--speedup", type=float, default=1.0, metavar="K", help="K x real time (default 1)")
     serve.add_argument("--base-port", type=int, default=14540, metavar="P",
-                       help="vehicle i sends to 127.0.0.1:P+i-1, PX4 style (default 14540)")
+                       help="vehicle i sends to 127.0.0.1:P+i-1, PX4 style (default 14540; 0: none)")
     serve.add_argument("--gcs-port", type=int, default=14550, metavar="P",
                        help="every vehicle also sends to 127.0.0.1:P, a ground station's port "
                             "(default 14550; 0: none)")
@@ -139,7 +139,9 @@ def _serve(args: argparse.Namespace) -> int:
             raise RecordError(f"--{name.replace('_', '-')} must be a UDP port, got {v}")
     if args.mission or args.out:
         raise RecordError("--serve re-emits the record as it is: --mission and --out do not apply")
-    stats = serve_record(args.record, speedup=args.speedup, base_port=args.base_port,
+    if not (args.base_port or args.gcs_port):
+        raise RecordError("--base-port 0 and --gcs-port 0: nowhere to send")
+    stats = serve_record(args.record, speedup=args.speedup, base_port=args.base_port or None,
                          gcs_port=args.gcs_port or None, log=lambda s: print(s, file=sys.stderr, flush=True))
     print(stats.text())
     return 0

@@ -157,7 +157,7 @@ def load_serve_plan(path: str | Path) -> ServePlan:
                 elif msg.get_type() == "HOME_POSITION" and sid not in home:
                     home[sid] = (Geodetic(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0),
                                  (float(msg.x), float(msg.y), float(msg.z)))
-    origin_source = "recorded GPS_GLOBAL_ORIGIN"
+    sources = {"recorded GPS_GLOBAL_ORIGIN"} if origin else set()
     for s in vehicles:
         if s in origin:
             continue
@@ -165,15 +165,16 @@ def load_serve_plan(path: str | Path) -> ServePlan:
             g, (x, y, z) = home[s]
             lat, lon, alt = ned_to_geodetic(np.array([-x, -y, -z]), g)
             origin[s] = Geodetic(float(lat), float(lon), float(alt))
-            origin_source = "recorded HOME_POSITION"
+            sources.add("recorded HOME_POSITION")
         elif mission_origin is not None and start is not None and s in start.get("sysids", []):
             off = np.asarray(start["offsets"][start["sysids"].index(s)], dtype=float)
             lat, lon, alt = ned_to_geodetic(off, mission_origin)
             origin[s] = Geodetic(float(lat), float(lon), float(alt))
-            origin_source = "mission origin + control_start offsets"
+            sources.add("mission origin + control_start offsets")
         elif mission_origin is not None:
             origin[s] = mission_origin
-            origin_source = "mission origin"
+            sources.add("mission origin")
+    origin_source = ", ".join(sorted(sources)) or "none"
     missing = [s for s in vehicles if s not in origin]
     if missing:
         warnings.append(f"no origin known for vehicle sysid {missing}: no GLOBAL_POSITION_INT / HOME_POSITION for them")
@@ -361,8 +362,8 @@ def serve_plan(plan: ServePlan, *, speedup: float = 1.0, base_port: int | None =
             for w in plan.warnings:
                 log(f"warning: {w}")
             log(f"serving {plan.path.name}: {len(plan.vehicles)} vehicles, {plan.t_ns.size} positions over "
-                f"{(plan.t_ns[-1] - plan.t_ns[0]) / 1e9:.1f} s of record at x{speedup:g}; origins from the "
-                f"{plan.origin_source}, modes from the {plan.mode_source}")
+                f"{(plan.t_ns[-1] - plan.t_ns[0]) / 1e9:.1f} s of record at x{speedup:g}; origins: "
+                f"{plan.origin_source}; modes: {plan.mode_source}")
             for line in stats.targets:
                 log(f"  {line}")
         with _stop_on_signals(stop):
