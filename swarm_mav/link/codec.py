@@ -41,8 +41,8 @@ __all__ = [
     "MSG_ID_SET_POSITION_TARGET_LOCAL_NED", "MSG_ID_LOCAL_POSITION_NED",
     "CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED", "CRC_EXTRA_LOCAL_POSITION_NED",
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
-    "verify_signature", "check_setpoints", "encode_setpoints", "EncodedFrames",
-    "decode_local_position_ned", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
+    "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "EncodedFrames",
+    "decode_local_position_ned", "decode_lpn_joined", "join_frames", "lpn_v2_mask", "is_lpn_v2", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
     "VECTOR_CRC_MIN_ROWS",
 ]
 
@@ -273,10 +273,23 @@ def encode_setpoints(batch: SetpointBatch, *, seq0: int, src_system: int, src_co
     Refuses non-finite used fields (see ``check_setpoints``). Byte-identical to pymavlink's
     encoder given the same seq / src / signing state.
     """
+    frames = encode_setpoint_frames(batch, seq0=seq0, src_system=src_system, src_component=src_component,
+                                    signer=signer, target_component=target_component, crc=crc, checked=checked)
+    offsets = np.zeros(len(frames) + 1, dtype=np.int64)
+    if frames:
+        np.cumsum(np.fromiter(map(len, frames), dtype=np.int64, count=len(frames)), out=offsets[1:])
+    return EncodedFrames(b"".join(frames), offsets)
+
+
+def encode_setpoint_frames(batch: SetpointBatch, *, seq0: int, src_system: int, src_component: int,
+                           signer: Signer | None = None, target_component: int = 1,
+                           crc: str = "auto", checked: np.ndarray | None = None) -> list[bytes]:
+    """``encode_setpoints`` as a list of frames (one bytes per vehicle, in batch order): what a
+    sender hands to ``sendto`` without joining and slicing again."""
     f = check_setpoints(batch) if checked is None else checked
     n = len(batch)
     if n == 0:
-        return EncodedFrames(b"", np.zeros(1, dtype=np.int64))
+        return []
     if crc == "rows" or (crc == "auto" and n < SMALL_BATCH_ROWS and _mcrf4xx is not None):
         return _encode_rows(batch, f, seq0, src_system, src_component, signer, target_component)
     rec = np.zeros(n, dtype=_SP_DTYPE)
@@ -302,40 +315,34 @@ def encode_setpoints(batch: SetpointBatch, *, seq0: int, src_system: int, src_co
     rows[:, 7] = MSG_ID_SET_POSITION_TARGET_LOCAL_NED
     rows[:, HEADER_LEN_V2:HEADER_LEN_V2 + _SP_LEN] = pay
     ar = np.arange(n)
-    crcs = np.empty(n, dtype=np.uint16)
+    # CRC_EXTRA sits right after each row's payload, so one CRC call covers header + payload + extra.
+    rows[ar, HEADER_LEN_V2 + plen] = CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED
+    w = rows.shape[1]
     use_vec = crc == "vector" or (crc == "auto" and (n >= VECTOR_CRC_MIN_ROWS or _mcrf4xx is None))
+    plen_l = plen.tolist()
     if use_vec:
-        rows[ar, HEADER_LEN_V2 + plen] = CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED
+        crcs = np.empty(n, dtype=np.uint16)
         for L in np.unique(plen):
             sel = np.nonzero(plen == L)[0]
             crcs[sel] = x25_crc_rows(rows[sel, 1:HEADER_LEN_V2 + L + 1])
-        rows[ar, HEADER_LEN_V2 + plen] = 0
     else:
         flat = rows.tobytes()
-        w = rows.shape[1]
-        extra = bytes((CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED,))
-        for i, L in enumerate(plen.tolist()):
-            crcs[i] = x25_crc(extra, x25_crc(flat[i * w + 1:i * w + HEADER_LEN_V2 + L]))
+        one = _mcrf4xx if _mcrf4xx is not None else x25_crc
+        crcs = np.array([one(flat[i * w + 1:i * w + HEADER_LEN_V2 + 1 + L]) for i, L in enumerate(plen_l)],
+                        dtype=np.uint16)
     rows[ar, HEADER_LEN_V2 + plen] = crcs & 0xFF
     rows[ar, HEADER_LEN_V2 + 1 + plen] = crcs >> 8
-    flen = HEADER_LEN_V2 + plen + 2
-    w = rows.shape[1]
     flat = rows.tobytes()
     if not signed:
-        data = b"".join([flat[i * w:i * w + L] for i, L in enumerate(flen.tolist())])
-        offsets = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(flen, out=offsets[1:])
-        return EncodedFrames(data, offsets)
+        return [flat[i * w:i * w + HEADER_LEN_V2 + 2 + L] for i, L in enumerate(plen_l)]
     ts0 = signer.take(n)
     key, lid = signer.key, bytes((signer.link_id,))
     sha = hashlib.sha256
     parts = []
-    for i, L in enumerate(flen.tolist()):
-        body = flat[i * w:i * w + L] + lid + (ts0 + i).to_bytes(6, "little")
+    for i, L in enumerate(plen_l):
+        body = flat[i * w:i * w + HEADER_LEN_V2 + 2 + L] + lid + (ts0 + i).to_bytes(6, "little")
         parts.append(body + sha(key + body).digest()[:6])
-    offsets = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(flen + SIGNATURE_LEN, out=offsets[1:])
-    return EncodedFrames(b"".join(parts), offsets)
+    return parts
 
 
 _SP_STRUCT = struct.Struct("<I11fHBBB")
@@ -344,7 +351,7 @@ _SP_EXTRA = bytes((CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED,))
 
 
 def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int, src_component: int,
-                 signer: Signer | None, target_component: int) -> EncodedFrames:
+                 signer: Signer | None, target_component: int) -> list[bytes]:
     """The same frames, one struct.pack per row: cheaper than numpy for a handful of vehicles."""
     n = len(batch)
     flag = IFLAG_SIGNED if signer is not None else 0
@@ -353,28 +360,25 @@ def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int
     tb, tm, sid, fr = (batch.time_boot_ms.tolist(), batch.type_mask.tolist(), batch.sysid.tolist(),
                        batch.coordinate_frame.tolist())
     parts: list[bytes] = []
-    lens: list[int] = []
     for i in range(n):
         pay = _SP_STRUCT.pack(tb[i], *rows[i], tm[i], sid[i], target_component, fr[i])
         L = len(pay.rstrip(b"\x00")) or 1
         body = _HDR.pack(STX_V2, L, flag, 0, (seq0 + i) & 0xFF, src_system, src_component,
                          MSG_ID_SET_POSITION_TARGET_LOCAL_NED, 0) + pay[:L]
-        c = _mcrf4xx(_SP_EXTRA, _mcrf4xx(body[1:]))
-        body += c.to_bytes(2, "little")
+        body += _mcrf4xx(body[1:] + _SP_EXTRA).to_bytes(2, "little")
         if signer is not None:
             body = signer.sign(body, ts0 + i)
         parts.append(body)
-        lens.append(len(body))
-    offsets = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(lens, out=offsets[1:])
-    return EncodedFrames(b"".join(parts), offsets)
+    return parts
 
 
 # -------------------------------------------------------- LOCAL_POSITION_NED --------------------
-_LP_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                      ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4")])
 _LP_LEN = 28
+_LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z: the fields a PositionBatch carries
+_LP_HEAD_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+_LP_EXTRA = bytes((CRC_EXTRA_LOCAL_POSITION_NED,))
 _ZEROS = bytes(64)
+SMALL_DECODE_ROWS = 24  # below this, per-frame struct decoding beats numpy's fixed overhead
 
 
 @dataclass
@@ -390,67 +394,150 @@ def decode_local_position_ned(frames: list[bytes], t_recv_s: list[float] | np.nd
                               stats: DecodeStats | None = None, crc: str = "auto") -> PositionBatch:
     """Decode MAVLink 2 LOCAL_POSITION_NED frames (msgid already known to be 32) into a batch.
 
-    Frames with a bad length, CRC or signature are dropped and counted in ``stats``.
-    Velocity fields are decoded by nobody: the batch carries positions only."""
+    Frames with a bad length, CRC or signature are dropped and counted in ``stats``; the rest keep
+    their arrival order. Velocity fields are decoded by nobody: the batch carries positions only.
+
+    A handful of frames goes through ``struct`` one by one (numpy's fixed cost per call would
+    dominate); more go through numpy on all frames at once, with one CRC call per frame (or the
+    vectorised CRC from ``VECTOR_CRC_MIN_ROWS`` frames)."""
     st = stats if stats is not None else DecodeStats()
-    keep_idx: list[int] = []
-    pays: list[bytes] = []
-    crcin: list[bytes] = []
-    crc_wire: list[int] = []
-    for i, fr in enumerate(frames):
-        if len(fr) < 12 or fr[0] != STX_V2:
-            st.length_errors += 1
-            continue
-        L = fr[1]
-        sig = SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0
-        if len(fr) != 12 + L + sig or not 1 <= L <= _LP_LEN:
-            st.length_errors += 1
-            continue
-        keep_idx.append(i)
-        pays.append(fr[10:10 + L] + _ZEROS[:_LP_LEN - L])
-        crcin.append(fr[1:10 + L])
-        crc_wire.append(fr[10 + L] | fr[11 + L] << 8)
-    m = len(keep_idx)
+    m0 = len(frames)
+    if m0 == 0:
+        return PositionBatch.empty()
+    if crc != "vector" and m0 < SMALL_DECODE_ROWS:
+        return _decode_lpn_small(frames, t_recv_s, checker, accept_unsigned, st)
+    buf, lens, start = join_frames(frames)
+    return decode_lpn_joined(frames, buf, lens, start, t_recv_s, checker=checker, accept_unsigned=accept_unsigned,
+                             stats=st, crc=crc)
+
+
+def join_frames(frames: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(buf, lens, start): every frame in one uint8 buffer, frame i at buf[start[i]:start[i] + lens[i]].
+
+    The buffer is padded with zeros so that reading a LOCAL_POSITION_NED header, CRC and first 16
+    payload bytes at any start stays inside it."""
+    m = len(frames)
+    lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
+    buf = np.frombuffer(b"".join(frames) + _ZEROS[:HEADER_LEN_V2 + _LP_LEN + 2], dtype=np.uint8)
+    start = np.zeros(m, dtype=np.int64)
+    if m:
+        np.cumsum(lens[:-1], out=start[1:])
+    return buf, lens, start
+
+
+def lpn_v2_mask(buf: np.ndarray, lens: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(M,) bool: datagram i is exactly one MAVLink 2 LOCAL_POSITION_NED frame by its structure
+    (marker, message id, length); CRC and signature are checked by the decoder."""
+    m = buf[start + 1].astype(np.int64) + 12 + SIGNATURE_LEN * (buf[start + 2] & IFLAG_SIGNED)
+    return ((lens >= 12) & (lens == m) & (buf[start] == STX_V2) & (buf[start + 7] == MSG_ID_LOCAL_POSITION_NED)
+            & (buf[start + 8] == 0) & (buf[start + 9] == 0))
+
+
+def is_lpn_v2(d: bytes) -> bool:
+    """``lpn_v2_mask`` for one datagram."""
+    n = len(d)
+    return (n >= 12 and d[0] == STX_V2 and d[7] == MSG_ID_LOCAL_POSITION_NED and d[8] == 0 and d[9] == 0
+            and n == 12 + d[1] + (SIGNATURE_LEN if d[2] & IFLAG_SIGNED else 0))
+
+
+def decode_lpn_joined(frames: list[bytes], buf: np.ndarray, lens: np.ndarray, start: np.ndarray,
+                      t_recv_s: list[float] | np.ndarray | None = None, *, checker: SignatureChecker | None = None,
+                      accept_unsigned: bool = True, stats: DecodeStats | None = None,
+                      crc: str = "auto") -> PositionBatch:
+    """``decode_local_position_ned`` on frames already joined by ``join_frames``: frames[i] is
+    buf[start[i]:start[i] + lens[i]] (start and lens may select a subset of the buffer)."""
+    st = stats if stats is not None else DecodeStats()
+    m0 = len(frames)
+    if m0 == 0:
+        return PositionBatch.empty()
+    plen = buf[start + 1].astype(np.int64)
+    signed = (buf[start + 2] & IFLAG_SIGNED) != 0
+    good = ((lens >= 12) & (buf[start] == STX_V2) & (lens == 12 + plen + SIGNATURE_LEN * signed)
+            & (plen >= 1) & (plen <= _LP_LEN))
+    keep = np.nonzero(good)[0]
+    st.length_errors += m0 - len(keep)
+    m = len(keep)
     if m == 0:
         return PositionBatch.empty()
-    wire = np.array(crc_wire, dtype=np.uint16)
+    s0, pl = start[keep], plen[keep]
+    wire = buf[s0 + HEADER_LEN_V2 + pl].astype(np.uint16) | (buf[s0 + HEADER_LEN_V2 + 1 + pl].astype(np.uint16) << 8)
     use_vec = crc == "vector" or (crc == "auto" and (m >= VECTOR_CRC_MIN_ROWS or _mcrf4xx is None))
     if use_vec:
         calc = np.empty(m, dtype=np.uint16)
-        lens = np.fromiter((len(c) for c in crcin), dtype=np.int64, count=m)
-        for L in np.unique(lens):
-            sel = np.nonzero(lens == L)[0]
-            buf = np.frombuffer(b"".join([crcin[k] + b"\xb9" for k in sel.tolist()]), dtype=np.uint8)
-            calc[sel] = x25_crc_rows(buf.reshape(len(sel), L + 1))
+        for L in np.unique(pl).tolist():
+            sel = np.nonzero(pl == L)[0]
+            c = x25_crc_rows(buf[s0[sel, None] + np.arange(1, HEADER_LEN_V2 + L)])
+            calc[sel] = (c >> 8) ^ _T8[(c ^ CRC_EXTRA_LOCAL_POSITION_NED) & 0xFF]  # the CRC_EXTRA byte
     else:
-        extra = bytes((CRC_EXTRA_LOCAL_POSITION_NED,))
-        calc = np.fromiter((x25_crc(extra, x25_crc(c)) for c in crcin), dtype=np.uint16, count=m)
+        one = _mcrf4xx if _mcrf4xx is not None else x25_crc
+        fl = [frames[k] for k in keep.tolist()]
+        calc = np.fromiter((one(f[1:HEADER_LEN_V2 + f[1]] + _LP_EXTRA) for f in fl), dtype=np.uint16, count=m)
     ok = calc == wire
-    st.crc_errors += int(m - ok.sum())
-    for k in range(m):  # signatures: per frame (SHA-256), only when asked for
-        if not ok[k]:
+    st.crc_errors += int(m - np.count_nonzero(ok))
+    if checker is not None:  # signatures: per frame (SHA-256), in arrival order (replay window)
+        for k, i in enumerate(keep.tolist()):
+            if not ok[k]:
+                continue
+            fr = frames[i]
+            if fr[2] & IFLAG_SIGNED:
+                if not checker.check(fr):
+                    st.signature_failures += 1
+                    ok[k] = False
+            else:
+                st.unsigned += 1
+                if not accept_unsigned:
+                    ok[k] = False
+    s0, pl, idx = s0[ok], pl[ok], keep[ok]
+    # Only time_boot_ms, x, y, z (the first 16 payload bytes) are used; bytes past a truncated
+    # payload belong to the CRC or the next frame and are zeroed (MAVLink 2 zero-extension).
+    pay = buf[s0[:, None] + np.arange(HEADER_LEN_V2, HEADER_LEN_V2 + 16)]
+    pay[np.arange(16) >= pl[:, None]] = 0
+    rec = pay.view(_LP_HEAD_DTYPE)[:, 0]
+    xyz = np.empty((len(idx), 3))
+    xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec["x"], rec["y"], rec["z"]
+    tr = np.zeros(len(idx)) if t_recv_s is None else np.asarray(t_recv_s, dtype=np.float64)[idx]
+    return PositionBatch(_ro(buf[s0 + 5].astype(np.int64)), _ro(rec["time_boot_ms"].astype(np.int64)), _ro(xyz),
+                         _ro(tr))
+
+
+def _decode_lpn_small(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, accept_unsigned: bool,
+                      st: DecodeStats) -> PositionBatch:
+    one = _mcrf4xx if _mcrf4xx is not None else x25_crc
+    unpack = _LP_HEAD.unpack_from
+    out: list[tuple] = []
+    for i, fr in enumerate(frames):
+        n = len(fr)
+        if n < 12 or fr[0] != STX_V2:
+            st.length_errors += 1
             continue
-        fr = frames[keep_idx[k]]
-        if fr[2] & IFLAG_SIGNED:
-            if checker is not None and not checker.check(fr):
-                st.signature_failures += 1
-                ok[k] = False
-        elif checker is not None:
-            st.unsigned += 1
-            if not accept_unsigned:
-                ok[k] = False
-    rec = np.frombuffer(b"".join(pays), dtype=_LP_DTYPE)[ok]
-    idx = np.asarray(keep_idx, dtype=np.int64)[ok]
-    sysid = np.fromiter((frames[k][5] for k in idx.tolist()), dtype=np.int64, count=len(idx))
-    xyz = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
-    if t_recv_s is None:
-        tr = np.zeros(len(idx))
-    else:
-        tr = np.asarray(t_recv_s, dtype=np.float64)[idx]
-    out = PositionBatch(sysid, rec["time_boot_ms"].astype(np.int64), xyz, tr)
-    for a in (out.sysid, out.time_boot_ms, out.xyz, out.t_recv_s):
-        a.setflags(write=False)
-    return out
+        L = fr[1]
+        signed = fr[2] & IFLAG_SIGNED
+        if n != 12 + L + (SIGNATURE_LEN if signed else 0) or not 1 <= L <= _LP_LEN:
+            st.length_errors += 1
+            continue
+        if one(fr[1:HEADER_LEN_V2 + L] + _LP_EXTRA) != fr[HEADER_LEN_V2 + L] | fr[HEADER_LEN_V2 + 1 + L] << 8:
+            st.crc_errors += 1
+            continue
+        if checker is not None:
+            if signed:
+                if not checker.check(fr):
+                    st.signature_failures += 1
+                    continue
+            else:
+                st.unsigned += 1
+                if not accept_unsigned:
+                    continue
+        tb, x, y, z = unpack(fr, HEADER_LEN_V2) if L >= 16 else unpack(fr[HEADER_LEN_V2:HEADER_LEN_V2 + L] + _ZEROS[:16 - L])
+        out.append((fr[5], tb, x, y, z, 0.0 if t_recv_s is None else t_recv_s[i]))
+    if not out:
+        return PositionBatch.empty()
+    a = np.array(out, dtype=np.float64)  # ids, times < 2**32 and float32 values are exact in float64
+    return PositionBatch(_ro(a[:, 0].astype(np.int64)), _ro(a[:, 1].astype(np.int64)), _ro(a[:, 2:5]), _ro(a[:, 5]))
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 # ------------------------------------------------------------ framing ------------------------

@@ -17,6 +17,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import collections
 import errno
 import math
 import selectors
@@ -45,8 +46,41 @@ _MAV_AUTOPILOT_INVALID = 8
 _MAV_STATE_ACTIVE = 4
 _ARM_FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 to force (common.xml)
 _CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
+# msgid -> (name, CRC_EXTRA as one byte): what a cold frame is checked and counted by, undecoded.
+_MSG_SPEC = {mid: (cls.msgname, bytes((cls.crc_extra,))) for mid, cls in mavlink2.mavlink_map.items()}
+_crc16 = codec._mcrf4xx if codec._mcrf4xx is not None else codec.x25_crc
 _HOT = codec.MSG_ID_LOCAL_POSITION_NED
 _MAX_DATAGRAMS_PER_POLL = 200_000
+_SMALL_POLL = codec.SMALL_DECODE_ROWS  # fewer datagrams than this: classify them one by one
+
+
+def _lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
+    """A payload decoder for message ``mid`` equal to pymavlink's for the fields a handler reads,
+    without building a pymavlink message: zero-extend a truncated payload, unpack, strip NULs from
+    char arrays. None for messages with numeric arrays (their tuple does not map 1:1 to fields)."""
+    cls = mavlink2.mavlink_map[mid]
+    unpacker = cls.unpacker
+    names = list(cls.ordered_fieldnames)
+    if len(unpacker.unpack(bytes(unpacker.size))) != len(names):
+        return None
+    make = collections.namedtuple(f"{cls.msgname.lower()}_fields", names)._make
+    size = unpacker.size
+    zeros = bytes(size)
+    has_str = "s" in unpacker.format
+    unpack = unpacker.unpack
+
+    def decode(fr: bytes, hl: int, plen: int) -> Any:
+        pay = fr[hl:hl + plen]
+        if plen < size:
+            pay += zeros[:size - plen]
+        elif plen > size:
+            pay = pay[:size]
+        t = unpack(pay)
+        if has_str:
+            t = [x.rstrip(b"\x00") if isinstance(x, bytes) else x for x in t]
+        return make(t)
+
+    return decode
 _TCP_OUT_LIMIT = 1 << 20
 
 
@@ -56,11 +90,18 @@ class _Transport:
     endpoint: Endpoint
     fileobj: Any
 
-    def drain(self, sink: Callable[[bytes, Any, float], None], budget: int) -> int:
+    def collect(self, datas: list[bytes], peers: list[Any], times: list[float], budget: int) -> int:
+        """Append what is readable now (at most ``budget`` items): datagrams or frames, where each
+        came from, its monotonic receive time. Returns how many were appended."""
         raise NotImplementedError
 
     def send(self, peer: Any, data: bytes) -> bool:
         raise NotImplementedError
+
+    def sendto(self, data: bytes, peer: Any) -> None:
+        """``send`` in the socket's calling convention: raises OSError when nothing went out."""
+        if not self.send(peer, data):
+            raise OSError(errno.EIO, f"cannot send on {self.endpoint.text}")
 
     def default_peers(self) -> list[Any]:
         """Peers to send to before any vehicle has been heard from (udpout, tcp, serial)."""
@@ -102,9 +143,11 @@ class _Udp(_Transport):
         self.fileobj = s
         self._recvfrom = s.recvfrom
         self._sendto = s.sendto
+        self.sendto = s.sendto  # raises OSError (BlockingIOError, ECONNREFUSED ...) itself
 
-    def drain(self, sink, budget):
+    def collect(self, datas, peers, times, budget):
         recvfrom, mono = self._recvfrom, time.monotonic
+        put_d, put_p, put_t = datas.append, peers.append, times.append
         n = 0
         while n < budget:
             try:
@@ -114,7 +157,9 @@ class _Udp(_Transport):
             except OSError:  # e.g. ECONNREFUSED from an ICMP port-unreachable: not fatal
                 continue
             n += 1
-            sink(data, addr, mono())
+            put_d(data)
+            put_p(addr)
+            put_t(mono())
         return n
 
     def send(self, peer, data):
@@ -150,7 +195,7 @@ class _Stream(_Transport):
         self.closed = False
         self.parent = parent
 
-    def drain(self, sink, budget):
+    def collect(self, datas, peers, times, budget):
         n = 0
         while n < budget:
             try:
@@ -167,10 +212,14 @@ class _Stream(_Transport):
             t = time.monotonic()
             g0 = self.splitter.garbage_bytes
             for fr in self.splitter.feed(data):
-                sink(fr, self, t)
+                datas.append(fr)
+                peers.append(self)
+                times.append(t)
                 n += 1
-            if self.splitter.garbage_bytes != g0:
-                sink(b"", (self, self.splitter.garbage_bytes - g0), t)  # counted as malformed
+            if self.splitter.garbage_bytes != g0:  # counted as malformed
+                datas.append(b"")
+                peers.append((self, self.splitter.garbage_bytes - g0))
+                times.append(t)
         return n
 
     def send(self, peer, data):
@@ -296,6 +345,10 @@ class _Vehicle:
     last_heartbeat_s: float = 0.0
     home_amsl_m: float = math.nan
 
+    def target(self) -> tuple[Callable[[bytes, Any], Any], Any]:
+        """(sendto, peer): how a frame reaches this vehicle, bound once per route change."""
+        return self.transport.sendto, self.peer
+
     def info(self) -> VehicleInfo:
         return VehicleInfo(self.sysid, self.autopilot, self.vehicle_type, self.mode, self.armed,
                            self.last_heartbeat_s, self.transport.describe(self.peer))
@@ -304,10 +357,11 @@ class _Vehicle:
 @dataclass
 class _PollState:
     events: list[Event] = field(default_factory=list)
-    hot: list[bytes] = field(default_factory=list)
-    hot_t: list[float] = field(default_factory=list)
+    # LOCAL_POSITION_NED frames found inside multi-frame datagrams: datagram index -> frames
+    split_hot: dict[int, list[bytes]] = field(default_factory=dict)
     extra_pos: list[tuple[int, int, float, float, float, float]] = field(default_factory=list)
     malformed_events: int = 0
+    index: int = 0  # the datagram being handled
 
 
 class PymavlinkLink:
@@ -348,11 +402,11 @@ class PymavlinkLink:
         self._transports: list[_Transport] = []
         self._sel: selectors.BaseSelector | None = None
         self._vehicles: dict[int, _Vehicle] = {}
-        self._route = [None] * 256  # sysid -> _Vehicle, for the vectorised setpoint path
+        self._targets: dict[int, tuple[Callable[[bytes, Any], Any], Any]] = {}  # sysid -> (sendto, peer)
         self._t0 = time.monotonic()
         self._poll: _PollState | None = None
         self._current: _Transport | None = None
-        self._handlers: dict[str, Callable[[Any, int, int, float, Any, Any], Event | None]] = {
+        handlers: dict[str, Callable[[Any, int, int, float, Any, Any], Event | None]] = {
             "HEARTBEAT": self._on_heartbeat, "GLOBAL_POSITION_INT": self._on_global,
             "HOME_POSITION": self._on_home, "GPS_GLOBAL_ORIGIN": self._on_origin,
             "COMMAND_ACK": self._on_ack, "STATUSTEXT": self._on_statustext,
@@ -360,6 +414,12 @@ class PymavlinkLink:
             "PARAM_VALUE": self._on_param, "LOCAL_POSITION_NED": self._on_local_slow,
             "SYSTEM_TIME": self._on_system_time,
         }
+        # msgid -> (handler, payload decoder; None: pymavlink's). Looked up from the header, so
+        # messages nobody handles (ATTITUDE, SYS_STATUS ...) are CRC-checked and counted, never decoded.
+        self._handlers: dict[int, tuple[Callable[..., Event | None], Callable[[bytes, int, int], Any] | None]] = {}
+        for name, h in handlers.items():
+            mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+            self._handlers[mid] = (h, _lite_decoder(mid))
 
     # -------------------------------------------------------------- lifecycle
     def open(self) -> "PymavlinkLink":
@@ -427,6 +487,10 @@ class PymavlinkLink:
         self._poll = st
         ready = self._sel.select(max(0.0, timeout_s))
         budget = _MAX_DATAGRAMS_PER_POLL
+        datas: list[bytes] = []
+        peers: list[Any] = []
+        times: list[float] = []
+        segments: list[tuple[_Transport, int, int]] = []  # (transport, first, end) into datas
         for key, _ in ready:
             t = key.data
             if isinstance(t, _TcpServer):
@@ -434,13 +498,97 @@ class PymavlinkLink:
                     self._transports.append(c)
                     self._sel.register(c.fileobj, selectors.EVENT_READ, c)
                 continue
-            self._current = t  # the transport whose datagrams are being handled
-            budget -= t.drain(self._on_datagram, budget)
-            if isinstance(t, _Stream) and t.closed:
-                self._drop_stream(t)
-        positions = self._decode_hot(st)
-        self._poll = None
+            i0 = len(datas)
+            budget -= t.collect(datas, peers, times, budget)
+            segments.append((t, i0, len(datas)))
+        try:
+            positions = self._handle(datas, peers, times, segments, st) if datas else PositionBatch.empty()
+            for t, _, _ in segments:
+                if isinstance(t, _Stream) and t.closed:
+                    self._drop_stream(t)
+        finally:
+            self._poll = None
         return PollResult(st.events, positions)
+
+    def _handle(self, datas: list[bytes], peers: list[Any], times: list[float],
+                segments: list[tuple[_Transport, int, int]], st: _PollState) -> PositionBatch:
+        """Classify the poll's datagrams (a whole MAVLink 2 LOCAL_POSITION_NED frame, or anything
+        else), hand the others to the cold path in arrival order, tap every frame in arrival order,
+        decode the hot ones in one batch."""
+        c = self.counters
+        m = len(datas)
+        c.bytes_in += sum(map(len, datas))
+        joined = None
+        hot_a = None
+        if m < _SMALL_POLL:
+            is_hot = codec.is_lpn_v2
+            hot: list[bool] | None = [is_hot(d) for d in datas]
+            n_hot = hot.count(True)  # type: ignore[union-attr]
+        else:
+            joined = codec.join_frames(datas)
+            hot_a = codec.lpn_v2_mask(*joined)
+            n_hot = int(np.count_nonzero(hot_a))
+            hot = hot_a.tolist() if n_hot < m else None  # None: every datagram is hot
+        c.frames_in += n_hot
+        tap = self.on_frame
+        if tap is not None or n_hot < m:
+            on_cold = self._on_datagram
+            for tr, i0, i1 in segments:
+                self._current = tr  # the transport whose datagrams are being handled
+                for i in range(i0, i1):
+                    if hot is None or hot[i]:
+                        if tap is not None:
+                            d = datas[i]
+                            tap("in", d[5], d, times[i])
+                    else:
+                        st.index = i
+                        on_cold(datas[i], peers[i], times[i])
+        if n_hot == 0 and not st.split_hot and not st.extra_pos:
+            return PositionBatch.empty()
+        stats = codec.DecodeStats()
+        kw: dict[str, Any] = dict(checker=self._check_hot, accept_unsigned=self._accept_unsigned, stats=stats)
+        if st.split_hot:  # rare: keep arrival order across whole and split frames
+            fl, tl = [], []
+            for i in range(m):
+                if hot is None or hot[i]:
+                    fl.append(datas[i])
+                    tl.append(times[i])
+                for fr in st.split_hot.get(i, ()):
+                    fl.append(fr)
+                    tl.append(times[i])
+            pb = codec.decode_local_position_ned(fl, tl, **kw)
+        elif n_hot == 0:
+            pb = PositionBatch.empty()
+        elif joined is None:
+            if n_hot == m:
+                pb = codec.decode_local_position_ned(datas, times, **kw)
+            else:
+                pb = codec.decode_local_position_ned([d for d, h in zip(datas, hot) if h],  # type: ignore[arg-type]
+                                                     [t for t, h in zip(times, hot) if h], **kw)  # type: ignore[arg-type]
+        else:
+            buf, lens, start = joined
+            if n_hot == m:
+                pb = codec.decode_lpn_joined(datas, buf, lens, start, times, **kw)
+            else:
+                sel = np.nonzero(hot_a)[0]
+                pb = codec.decode_lpn_joined([datas[i] for i in sel.tolist()], buf, lens[sel], start[sel],
+                                             np.asarray(times)[sel], **kw)
+        c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
+        c.signature_failures += stats.signature_failures
+        c.unsigned_in += stats.unsigned
+        t0 = times[0]
+        for _ in range(stats.crc_errors):
+            self._malformed("bad CRC (LOCAL_POSITION_NED)", 0, t0)
+        for _ in range(stats.length_errors):
+            self._malformed("bad length (LOCAL_POSITION_NED)", 0, t0)
+        for _ in range(stats.signature_failures):
+            self._malformed("bad signature (LOCAL_POSITION_NED)", 0, t0)
+        if st.extra_pos:
+            a = np.array(st.extra_pos, dtype=np.float64)
+            extra = PositionBatch(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), a[:, 2:5].copy(),
+                                  a[:, 5].copy())
+            pb = PositionBatch.concat([pb, extra])
+        return pb
 
     def _drop_stream(self, t: _Stream) -> None:
         try:
@@ -462,21 +610,10 @@ class PymavlinkLink:
             st.events.append(Malformed(reason, nbytes, t))
 
     def _on_datagram(self, data: bytes, peer: Any, t: float) -> None:
+        """Anything but a whole MAVLink 2 LOCAL_POSITION_NED datagram (those are batched)."""
         c = self.counters
-        n = len(data)
-        if n == 0:  # a stream reported skipped garbage bytes
+        if not data:  # a stream reported skipped garbage bytes
             self._malformed("garbage bytes in stream", peer[1], t)
-            return
-        c.bytes_in += n
-        st = self._poll
-        # fast path: one whole MAVLink 2 LOCAL_POSITION_NED frame
-        if (n >= 12 and data[0] == 0xFD and data[7] == _HOT and data[8] == 0 and data[9] == 0
-                and n == 12 + data[1] + (13 if data[2] & 1 else 0)):
-            c.frames_in += 1
-            if self.on_frame is not None:
-                self.on_frame("in", data[5], data, t)
-            st.hot.append(data)  # type: ignore[union-attr]
-            st.hot_t.append(t)  # type: ignore[union-attr]
             return
         if isinstance(peer, _Stream):
             frames, garbage = [data], 0
@@ -489,14 +626,15 @@ class PymavlinkLink:
             if self.on_frame is not None:
                 self.on_frame("in", codec.frame_sysid(fr), fr, t)
             if fr[0] == 0xFD and codec.frame_msgid(fr) == _HOT:
-                st.hot.append(fr)  # type: ignore[union-attr]
-                st.hot_t.append(t)  # type: ignore[union-attr]
+                st = self._poll
+                st.split_hot.setdefault(st.index, []).append(fr)  # type: ignore[union-attr]
             else:
                 self._cold(fr, peer, t)
 
     def _cold(self, fr: bytes, peer: Any, t: float) -> None:
         c = self.counters
-        if fr[0] == 0xFD and fr[2] & codec.IFLAG_SIGNED:
+        v2 = fr[0] == 0xFD
+        if v2 and fr[2] & codec.IFLAG_SIGNED:
             if self._check_cold is not None and not self._check_cold.check(fr):
                 c.signature_failures += 1
                 self._malformed("bad signature", len(fr), t)
@@ -506,45 +644,41 @@ class PymavlinkLink:
             if not self._accept_unsigned:
                 self._malformed("unsigned frame rejected", len(fr), t)
                 return
-        try:
-            msg = self._rx.decode(bytearray(fr))
-        except Exception as e:  # pymavlink raises MAVError and, on odd input, struct/Unicode errors
-            self._malformed(f"undecodable: {str(e)[:80]}", len(fr), t)
+        # pymavlink's decode checks (length, known id, CRC with CRC_EXTRA), made from the header.
+        n = len(fr)
+        if v2:
+            hl, sig = 10, (codec.SIGNATURE_LEN if fr[2] & codec.IFLAG_SIGNED else 0)
+        else:
+            hl, sig = 6, 0
+        plen = n - hl - 2 - sig
+        if n < hl + 2 or fr[1] != plen:
+            self._malformed(f"undecodable: invalid MAVLink message length {plen} (header says {fr[1]})", n, t)
             return
-        name = msg.get_type()
-        if name in ("UNKNOWN", "BAD_DATA") or name.startswith("UNKNOWN_"):
-            self._malformed(f"unknown message id {codec.frame_msgid(fr)}", len(fr), t)
+        if v2:
+            mid, sysid, compid = fr[7] | fr[8] << 8 | fr[9] << 16, fr[5], fr[6]
+        else:
+            mid, sysid, compid = fr[5], fr[3], fr[4]
+        spec = _MSG_SPEC.get(mid)
+        if spec is None:
+            self._malformed(f"unknown message id {mid}", n, t)
+            return
+        name, extra = spec
+        if _crc16(fr[1:hl + plen] + extra) != fr[hl + plen] | fr[hl + plen + 1] << 8:
+            self._malformed(f"undecodable: invalid MAVLink CRC in msgID {mid}", n, t)
             return
         c.per_msg_in[name] = c.per_msg_in.get(name, 0) + 1
-        h = self._handlers.get(name)
-        if h is None:
+        hd = self._handlers.get(mid)
+        if hd is None:
+            return  # checked and counted; nobody reads it, so it is never decoded
+        h, lite = hd
+        try:
+            msg = lite(fr, hl, plen) if lite is not None else self._rx.decode(bytearray(fr))
+        except Exception as e:  # pymavlink raises MAVError and, on odd input, struct/Unicode errors
+            self._malformed(f"undecodable: {str(e)[:80]}", n, t)
             return
-        ev = h(msg, msg.get_srcSystem(), msg.get_srcComponent(), t, peer, fr)
+        ev = h(msg, sysid, compid, t, peer, fr)
         if ev is not None:
             self._poll.events.append(ev)  # type: ignore[union-attr]
-
-    def _decode_hot(self, st: _PollState) -> PositionBatch:
-        if not st.hot and not st.extra_pos:
-            return PositionBatch.empty()
-        stats = codec.DecodeStats()
-        pb = codec.decode_local_position_ned(st.hot, st.hot_t, checker=self._check_hot,
-                                             accept_unsigned=self._accept_unsigned, stats=stats)
-        c = self.counters
-        c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
-        c.signature_failures += stats.signature_failures
-        c.unsigned_in += stats.unsigned
-        for _ in range(stats.crc_errors):
-            self._malformed("bad CRC (LOCAL_POSITION_NED)", 0, st.hot_t[0] if st.hot_t else 0.0)
-        for _ in range(stats.length_errors):
-            self._malformed("bad length (LOCAL_POSITION_NED)", 0, st.hot_t[0] if st.hot_t else 0.0)
-        for _ in range(stats.signature_failures):
-            self._malformed("bad signature (LOCAL_POSITION_NED)", 0, st.hot_t[0] if st.hot_t else 0.0)
-        if st.extra_pos:
-            a = np.array(st.extra_pos, dtype=np.float64)
-            extra = PositionBatch(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), a[:, 2:5].copy(),
-                                  a[:, 5].copy())
-            pb = PositionBatch.concat([pb, extra])
-        return pb
 
     # -------------------------------------------------------------- cold handlers
     def _on_heartbeat(self, m, sysid, compid, t, peer, fr) -> Event | None:
@@ -560,9 +694,10 @@ class PymavlinkLink:
             if v is None:
                 v = _Vehicle(sysid, tr, pr)
                 self._vehicles[sysid] = v
-                self._route[sysid] = v
-            else:
+                self._targets[sysid] = v.target()
+            elif v.transport is not tr or v.peer != pr:
                 v.transport, v.peer = tr, pr  # follow a vehicle that moved (reboot, new port)
+                self._targets[sysid] = v.target()
             v.autopilot, v.vehicle_type, v.mode, v.armed, v.last_heartbeat_s = (
                 flavour, m.type, mode, armed, t)
         return Heartbeat(sysid, compid, flavour, m.type, m.base_mode, m.custom_mode, m.system_status,
@@ -741,28 +876,32 @@ class PymavlinkLink:
         if n == 0:
             return 0
         checked = codec.check_setpoints(batch)
-        route = self._route
         sids = batch.sysid.tolist()
-        vs = [route[s] for s in sids]
-        if None in vs:
-            missing = sorted({s for s, v in zip(sids, vs) if v is None})
-            raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent")
-        enc = codec.encode_setpoints(batch, seq0=self._seq, src_system=self._src_system,
-                                     src_component=self._src_component, signer=self._signer, checked=checked)
+        tg = self._targets
+        try:
+            targets = [tg[s] for s in sids]
+        except KeyError:
+            missing = sorted({s for s in sids if s not in tg})
+            raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent") from None
+        frames = codec.encode_setpoint_frames(batch, seq0=self._seq, src_system=self._src_system,
+                                              src_component=self._src_component, signer=self._signer,
+                                              checked=checked)
         self._seq = (self._seq + n) & 0xFF
-        data, off = enc.data, enc.offsets.tolist()
+        failed = failed_bytes = 0
+        for fr, (sendto, peer) in zip(frames, targets):
+            try:
+                sendto(fr, peer)
+            except OSError:  # full buffer, ICMP unreachable, closed stream: counted, never raised
+                failed += 1
+                failed_bytes += len(fr)
         c = self.counters
+        sent = n - failed
+        c.bytes_out += sum(map(len, frames)) - failed_bytes
+        c.send_errors += failed
         tap = self.on_frame
-        sent = 0
-        t = time.monotonic()
-        for i, v in enumerate(vs):
-            fr = data[off[i]:off[i + 1]]
-            if v.transport.send(v.peer, fr):
-                sent += 1
-                c.bytes_out += len(fr)
-            else:
-                c.send_errors += 1
-            if tap is not None:
-                tap("out", sids[i], fr, t)
+        if tap is not None:
+            t = time.monotonic()
+            for s, fr in zip(sids, frames):
+                tap("out", s, fr, t)
         c.frames_out += sent
         return sent
