@@ -40,9 +40,15 @@ ACK_ID = m.MAVLINK_MSG_ID_COMMAND_ACK  # 77
 
 
 def _cpu_s(pid: int) -> float:
+    return sum(_cpu_split_s(pid))
+
+
+def _cpu_split_s(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of a process."""
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tck = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tck, int(fields[12]) / tck
 
 
 def _msgids(data: bytes) -> list[tuple[int, int]]:
@@ -129,12 +135,14 @@ def run_mock(n: int, steps: int, profile: str | None) -> dict[str, float]:
         for _ in range(20):
             gcs.wait_step()
             gcs.send_all(setpoint)
-        t0, c0 = time.perf_counter(), _cpu_s(proc.pid)
+        t0, (u0, s0) = time.perf_counter(), _cpu_split_s(proc.pid)
         for _ in range(steps):
             gcs.wait_step()
             gcs.send_all(setpoint)
-        wall, cpu = time.perf_counter() - t0, _cpu_s(proc.pid) - c0
-        return {"n": n, "cpu_us": cpu / steps * 1e6, "wall_us": wall / steps * 1e6}
+        wall = time.perf_counter() - t0
+        u1, s1 = _cpu_split_s(proc.pid)
+        return {"n": n, "cpu_us": (u1 - u0 + s1 - s0) / steps * 1e6, "sys_us": (s1 - s0) / steps * 1e6,
+                "wall_us": wall / steps * 1e6}
     finally:
         proc.terminate()
         try:
@@ -219,12 +227,12 @@ def main() -> None:
     ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile the mock of the first size into FILE")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; {args.steps} measured steps")
-    print(f"{'N':>5} {'mock CPU us/step':>17} {'wall us/step':>13} {'x real time':>12} {'echo CPU us':>12} "
+    print(f"{'N':>5} {'mock CPU us/step':>17} {'of it sys':>10} {'wall us/step':>13} {'x real time':>12} {'echo CPU us':>12} "
           f"{'echo wall us':>13} {'mock/echo CPU':>14}")
     for k, n in enumerate(int(x) for x in args.sizes.split(",")):
         base = pingpong(n, args.steps)
         r = run_mock(n, args.steps, args.profile if k == 0 else None)
-        print(f"{n:>5} {r['cpu_us']:>17.0f} {r['wall_us']:>13.0f} {20_000 / r['wall_us']:>11.1f}x "
+        print(f"{n:>5} {r['cpu_us']:>17.0f} {r['sys_us']:>10.0f} {r['wall_us']:>13.0f} {20_000 / r['wall_us']:>11.1f}x "
               f"{base['cpu_us']:>12.0f} {base['wall_us']:>13.0f} {r['cpu_us'] / base['cpu_us']:>13.1f}x")
 
 

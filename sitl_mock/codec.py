@@ -31,11 +31,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 try:  # pymavlink itself prefers fastcrc; fall back to its pure Python x25crc
     import fastcrc
 
+    _mcrf4xx = fastcrc.crc16.mcrf4xx
+
     def crc16(data: bytes) -> int:
-        return int(fastcrc.crc16.mcrf4xx(bytes(data)))
+        return int(_mcrf4xx(bytes(data)))
 except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's deps here
     def crc16(data: bytes) -> int:
         return int(mavlink.x25crc(bytearray(data)).crc)
+
+    _mcrf4xx = crc16
 
 __all__ = [
     "mavlink",
@@ -213,12 +217,17 @@ def batch_crc(body: np.ndarray, crc_extra: int) -> np.ndarray:
     return np.bitwise_xor.reduce(contrib, axis=1) ^ np.uint16(c0)
 
 
+# Up to this many rows a per-frame loop (struct + the C CRC) beats the numpy batch, whose fixed cost is
+# ~35 us a call (measured: 1.8 vs 40 us for 1 row, 51 vs 61 us for 64; the crossover is ~80 rows).
+SMALL_BATCH_MAX_ROWS = 64
+
+
 class BatchEncoder:
     """Encode one MAVLink message type for many senders at once.
 
     ``encode(payloads, sysids, compid, seqs)`` returns one ``bytes`` frame per row; ``seqs`` (uint8
     array, one per row) is read as the frames' sequence numbers. Signing (a list of `Signer` or None
-    per row) is applied per frame with hashlib.
+    per row) is applied per frame with hashlib. Small batches are framed row by row (the same bytes).
     """
 
     def __init__(self, msg_cls: type) -> None:
@@ -227,6 +236,7 @@ class BatchEncoder:
         self.crc_extra = int(msg_cls.crc_extra)
         self.dtype = payload_dtype(msg_cls)
         self.size = self.dtype.itemsize
+        self._extra = bytes((self.crc_extra,))
 
     def empty(self, m: int) -> np.ndarray:
         return np.zeros(m, dtype=self.dtype)
@@ -236,6 +246,8 @@ class BatchEncoder:
         m = len(payloads)
         if m == 0:
             return []
+        if m <= SMALL_BATCH_MAX_ROWS:
+            return self._encode_small(payloads, sysids, compid, seqs, signers)
         raw = payloads.view(np.uint8).reshape(m, self.size)
         # MAVLink 2 payload truncation: strip trailing zeros, keep at least one byte
         nz = raw != 0
@@ -274,6 +286,27 @@ class BatchEncoder:
                     b = bytes(ba)
                 out[r] = b
         return out  # type: ignore[return-value]
+
+    def _encode_small(self, payloads: np.ndarray, sysids: np.ndarray, compid: int, seqs: np.ndarray,
+                      signers: list[Signer | None] | None) -> list[bytes]:
+        size = self.size
+        blob = np.ascontiguousarray(payloads).tobytes()
+        lo16, hi8 = self.msgid & 0xFFFF, self.msgid >> 16
+        extra = self._extra
+        pack = _HEADER_V2.pack
+        out = []
+        for r, (sysid, seq) in enumerate(zip(sysids.tolist(), seqs.tolist())):
+            payload = blob[r * size:(r + 1) * size].rstrip(b"\0") or b"\0"  # MAVLink 2 truncation
+            signer = signers[r] if signers is not None else None
+            head = pack(MAGIC_V2, len(payload), SIGNED if signer is not None else 0, 0, seq, sysid, compid, lo16,
+                        hi8) + payload
+            frame = head + _mcrf4xx(head[1:] + extra).to_bytes(2, "little")
+            if signer is not None:
+                ba = bytearray(frame)
+                signer.sign(ba)
+                frame = bytes(ba)
+            out.append(frame)
+        return out
 
 
 class MessagePacker:

@@ -32,6 +32,11 @@ PX4_MODE = {  # px4_custom_mode.h: PX4_CUSTOM_MAIN_MODE_* and PX4_CUSTOM_SUB_MOD
     "AUTO_MISSION": _mode(4, 4), "AUTO_RTL": _mode(4, 5), "AUTO_LAND": _mode(4, 6),
 }
 _MANUAL_MODES = {PX4_MODE[k] for k in ("MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED")}
+_OFFBOARD = PX4_MODE["OFFBOARD"]
+_TRACK, _FALL = int(Behaviour.TRACK), int(Behaviour.FALL)
+# SET_POSITION_TARGET_LOCAL_NED type_mask ignore bit of x y z vx vy vz afx afy afz yaw yaw_rate
+_IGNORE_BITS = np.array([1 << k for k in range(9)] + [1024, 2048], dtype=np.uint16)
+_F0 = 4  # payload offset of x (after time_boot_ms); the float32 fields x .. yaw_rate follow contiguously
 _AUTO_MAIN = 4
 
 # Failsafe timing after the last setpoint, modelled on the measured SIH run: "Failsafe activated" at
@@ -193,15 +198,17 @@ class PX4(Flavour):
     def handle_setpoints(self, core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
         frame = rec["coordinate_frame"]
         ok = (frame == m.MAV_FRAME_LOCAL_NED) | (frame == m.MAV_FRAME_BODY_NED)
-        rows, rec = rows[ok], rec[ok]
-        if not len(rows):
-            return
-        mask = rec["type_mask"].astype(np.int64)
-        bits = lambda b: (mask & b) == 0  # noqa: E731 - a clear bit means "use"
-        pos = np.column_stack([np.where(bits(1 << k), rec[f], np.nan) for k, f in enumerate(("x", "y", "z"))])
-        vel = np.column_stack([np.where(bits(8 << k), rec[f], np.nan) for k, f in enumerate(("vx", "vy", "vz"))])
-        acc = np.column_stack([np.where(bits(64 << k), rec[f], np.nan) for k, f in enumerate(("afx", "afy", "afz"))])
-        body = rec["coordinate_frame"] == m.MAV_FRAME_BODY_NED
+        if not ok.all():
+            rows, rec, frame = rows[ok], rec[ok], frame[ok]
+            if not len(rows):
+                return
+        # bits 0-8 ignore x y z vx vy vz afx afy afz, 10 yaw, 11 yaw rate: a clear bit means "use";
+        # the float32 fields x .. yaw_rate are contiguous in the payload (one (k, 11) view)
+        use = (rec["type_mask"][:, None] & _IGNORE_BITS) == 0
+        f = np.ascontiguousarray(rec).view(np.uint8).reshape(len(rec), -1)[:, _F0:_F0 + 44].view("<f4")
+        target = np.where(use, f, np.nan)  # float32, as the fields
+        pos, vel, acc = target[:, 0:3], target[:, 3:6], target[:, 6:9]
+        body = frame == m.MAV_FRAME_BODY_NED
         if body.any():
             yaw = core.yaw[rows[body]]
             for arr in (vel, acc, pos):
@@ -210,13 +217,14 @@ class PX4(Flavour):
         core.sp_pos[rows] = pos
         core.sp_vel[rows] = vel
         core.sp_acc[rows] = acc
-        core.yaw_sp[rows] = np.where(bits(1024), rec["yaw"], np.nan)
-        core.yaw_rate_sp[rows] = np.where(bits(2048), rec["yaw_rate"], np.nan)
+        core.yaw_sp[rows] = target[:, 9]
+        core.yaw_rate_sp[rows] = target[:, 10]
         core.sp_time_us[rows] = core.t_us  # every accepted message keeps offboard alive
-        start = (core.custom_mode[rows] == PX4_MODE["OFFBOARD"]) & core.armed[rows] & (
-            core.behaviour[rows] != Behaviour.TRACK) & (core.behaviour[rows] != Behaviour.FALL)
-        for i in rows[start]:
-            core.set_behaviour(int(i), Behaviour.TRACK)
+        b = core.behaviour[rows]
+        start = (core.custom_mode[rows] == _OFFBOARD) & core.armed[rows] & (b != _TRACK) & (b != _FALL)
+        if start.any():
+            for i in rows[start]:
+                core.set_behaviour(int(i), Behaviour.TRACK)
 
     def step_checks(self, core: FleetCore) -> None:
         super().step_checks(core)

@@ -6,8 +6,10 @@ Clock modes (sim time t_k = k · dt, dt = 1 / rate_hz, stamped into time_boot_ms
   - lockstep: see `sitl_mock.cli` for the protocol. After step k's telemetry the loop waits until
     every live vehicle has received a SET_POSITION_TARGET_LOCAL_NED or a TIMESYNC request (tc1 = 0)
     since then, or until ``lockstep_timeout_s`` of wall time, then advances one step.
-Commands, parameters and setpoints are handled as they arrive; setpoints are applied in batches at
-the end of each pass of the loop (their effect starts at the next physics step either way).
+Commands, parameters and setpoints are handled as they arrive; setpoints are applied in one batch just
+before each physics step (their effect starts at that step either way, and they are stamped with the
+same sim time), or earlier when a command arrives after them (a mode change sees the setpoints sent
+before it).
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ __all__ = ["MockServer", "Endpoint"]
 m = mavlink
 _SP_DTYPE = payload_dtype(m.MAVLink_set_position_target_local_ned_message)
 _SP_SIZE = _SP_DTYPE.itemsize
+_SP_FLOATS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
+_SP_FLOAT_OFFSET = _SP_DTYPE.fields["x"][1]
+assert [_SP_DTYPE.fields[f][1] for f in _SP_FLOATS] == [_SP_FLOAT_OFFSET + 4 * k for k in range(len(_SP_FLOATS))]
 _TIMESYNC = struct.Struct("<qqBB")
 _UNSIGNED_OK = {m.MAVLINK_MSG_ID_RADIO_STATUS}  # GCS_Signing.cpp accept_unsigned_callback
 _REBOOT_SILENCE_S = 1.0
@@ -349,15 +354,18 @@ class MockServer:
         rows = np.array(self._sp_rows, dtype=np.int64)
         blob = b"".join(p[:_SP_SIZE].ljust(_SP_SIZE, b"\0") for p in self._sp_payloads)
         self._sp_rows, self._sp_payloads = [], []
+        k = len(rows)
         rec = np.frombuffer(blob, dtype=_SP_DTYPE)
         core = self.core
-        mine = (np.isin(rec["target_system"], (0,)) | (rec["target_system"] == core.sysids[rows])) & np.isin(
-            rec["target_component"], (0, 1))
-        finite = np.ones(len(rec), dtype=bool)  # Inf targets are refused (NaN means "not set")
-        for f in ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate"):
-            finite &= ~np.isinf(rec[f])
-        keep = mine & finite
-        if keep.any():
+        ts = rec["target_system"]
+        keep = ((ts == 0) | (ts == core.sysids[rows])) & (rec["target_component"] <= 1)
+        # Inf targets are refused (NaN means "not set"): the 11 float32 fields x .. yaw_rate are contiguous
+        floats = np.ndarray((k, len(_SP_FLOATS)), dtype="<f4", buffer=blob, offset=_SP_FLOAT_OFFSET,
+                            strides=(_SP_SIZE, 4))
+        keep &= ~np.isinf(floats).any(axis=1)
+        if keep.all():
+            core.flavour.handle_setpoints(core, rows, rec)
+        elif keep.any():
             core.flavour.handle_setpoints(core, rows[keep], rec[keep])
 
     def _on_timesync(self, i: int, frame: Frame, sysid: int) -> None:
@@ -478,6 +486,7 @@ class MockServer:
 
     def do_step(self) -> None:
         with self.lock:
+            self._flush_setpoints()
             if self.cfg.truth_path:
                 self._log_truth()
             self.core.advance()
@@ -515,12 +524,11 @@ class MockServer:
                 for key, _ in events:
                     kind, i, obj = key.data
                     self._on_readable(kind, i, obj)
-                self._flush_setpoints()
-                now = time.monotonic()
-                while self._delayed and self._delayed[0][0] <= now:
-                    heapq.heappop(self._delayed)[2]()
-                self._flush_setpoints()
-                self._flush_outbox()
+                if self._delayed:
+                    now = time.monotonic()
+                    while self._delayed and self._delayed[0][0] <= now:
+                        heapq.heappop(self._delayed)[2]()
+                self._flush_outbox()  # setpoints wait for the step (do_step applies them first)
                 for server in self.tcp:
                     if server is not None:
                         for c in server.clients:

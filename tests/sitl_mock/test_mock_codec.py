@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl_mock.codec import BatchEncoder, Signer, batch_crc, crc16, split_frames, verify_signature
+from sitl_mock.codec import SMALL_BATCH_MAX_ROWS, BatchEncoder, Signer, batch_crc, crc16, split_frames, verify_signature
 
 m = mavlink
 
@@ -36,10 +36,10 @@ def _pymavlink_frames(cls, rec, sysids, seqs, key=None, ts=None):
 @pytest.mark.parametrize("cls", [m.MAVLink_local_position_ned_message, m.MAVLink_global_position_int_message,
                                  m.MAVLink_heartbeat_message, m.MAVLink_attitude_message,
                                  m.MAVLink_home_position_message, m.MAVLink_extended_sys_state_message])
-def test_batch_encoder_matches_pymavlink_byte_for_byte(cls):
+@pytest.mark.parametrize("n", [300, SMALL_BATCH_MAX_ROWS + 1, SMALL_BATCH_MAX_ROWS, 7, 1])  # batched and per-row
+def test_batch_encoder_matches_pymavlink_byte_for_byte(cls, n):
     rng = np.random.default_rng(3)
     enc = BatchEncoder(cls)
-    n = 300
     rec = enc.empty(n)
     for name in rec.dtype.names:
         field = rec[name]
@@ -58,17 +58,20 @@ def test_batch_encoder_matches_pymavlink_byte_for_byte(cls):
     assert enc.encode(rec, sysids, 1, seqs) == _pymavlink_frames(cls, rec, sysids, seqs)
 
 
-def test_batch_encoder_signs_like_pymavlink():
+@pytest.mark.parametrize("n", [5, SMALL_BATCH_MAX_ROWS + 15])  # per-row and batched framing
+def test_batch_encoder_signs_like_pymavlink(n):
     cls = m.MAVLink_local_position_ned_message
     enc = BatchEncoder(cls)
-    rec = enc.empty(5)
-    rec["x"] = np.arange(5)
+    rec = enc.empty(n)
+    rec["x"] = np.arange(n)
     key = bytes(range(32))
-    signers = [Signer(key, 0, 1.8e9) for _ in range(5)]
+    signers = [Signer(key, 0, 1.8e9) for _ in range(n)]
     ts = signers[0].timestamp
-    sysids = np.arange(1, 6, dtype=np.uint8)
-    seqs = np.zeros(5, dtype=np.uint8)
+    sysids = (np.arange(n) % 255 + 1).astype(np.uint8)
+    seqs = np.zeros(n, dtype=np.uint8)
     assert enc.encode(rec, sysids, 1, seqs, signers) == _pymavlink_frames(cls, rec, sysids, seqs, key, ts)
+    rec = rec[:5]
+    sysids, seqs = sysids[:5], seqs[:5]
     frames, _, bad = split_frames(b"".join(enc.encode(rec, sysids, 1, seqs, [Signer(key, 0, 1.8e9)] * 5)))
     assert bad == 0 and len(frames) == 5
     streams: dict = {}
