@@ -42,7 +42,7 @@ __all__ = [
     "CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED", "CRC_EXTRA_LOCAL_POSITION_NED",
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
     "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "EncodedFrames",
-    "decode_local_position_ned", "decode_lpn_joined", "join_frames", "lpn_v2_mask", "is_lpn_v2", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
+    "decode_local_position_ned", "decode_lpn_datagrams", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
     "VECTOR_CRC_MIN_ROWS",
 ]
 
@@ -378,7 +378,6 @@ _LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z: the fields a Positio
 _LP_HEAD_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
 _LP_EXTRA = bytes((CRC_EXTRA_LOCAL_POSITION_NED,))
 _ZEROS = bytes(64)
-SMALL_DECODE_ROWS = 24  # below this, per-frame struct decoding beats numpy's fixed overhead
 
 
 @dataclass
@@ -397,21 +396,22 @@ def decode_local_position_ned(frames: list[bytes], t_recv_s: list[float] | np.nd
     Frames with a bad length, CRC or signature are dropped and counted in ``stats``; the rest keep
     their arrival order. Velocity fields are decoded by nobody: the batch carries positions only.
 
-    A handful of frames goes through ``struct`` one by one (numpy's fixed cost per call would
-    dominate); more go through numpy on all frames at once, with one CRC call per frame (or the
-    vectorised CRC from ``VECTOR_CRC_MIN_ROWS`` frames)."""
+    With fastcrc (crc "auto" or "scalar"): one pass in Python with one CRC call per frame, then a
+    few numpy calls for the batch (numpy per field would cost more than it saves up to ~250 frames,
+    measured by benchmarks/bench_link.py). crc "vector", or no fastcrc: numpy over all frames with
+    the table CRC."""
     st = stats if stats is not None else DecodeStats()
     m0 = len(frames)
     if m0 == 0:
         return PositionBatch.empty()
-    if crc != "vector" and m0 < SMALL_DECODE_ROWS:
-        return _decode_lpn_small(frames, t_recv_s, checker, accept_unsigned, st)
-    buf, lens, start = join_frames(frames)
-    return decode_lpn_joined(frames, buf, lens, start, t_recv_s, checker=checker, accept_unsigned=accept_unsigned,
-                             stats=st, crc=crc)
+    if crc == "scalar" or (crc == "auto" and _mcrf4xx is not None):
+        return _lpn_scan(frames, t_recv_s, checker, accept_unsigned, st, False)[0]
+    buf, lens, start = _join_frames(frames)
+    return _decode_lpn_joined(frames, buf, lens, start, t_recv_s, checker=checker, accept_unsigned=accept_unsigned,
+                              stats=st)
 
 
-def join_frames(frames: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _join_frames(frames: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(buf, lens, start): every frame in one uint8 buffer, frame i at buf[start[i]:start[i] + lens[i]].
 
     The buffer is padded with zeros so that reading a LOCAL_POSITION_NED header, CRC and first 16
@@ -425,27 +425,11 @@ def join_frames(frames: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return buf, lens, start
 
 
-def lpn_v2_mask(buf: np.ndarray, lens: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """(M,) bool: datagram i is exactly one MAVLink 2 LOCAL_POSITION_NED frame by its structure
-    (marker, message id, length); CRC and signature are checked by the decoder."""
-    m = buf[start + 1].astype(np.int64) + 12 + SIGNATURE_LEN * (buf[start + 2] & IFLAG_SIGNED)
-    return ((lens >= 12) & (lens == m) & (buf[start] == STX_V2) & (buf[start + 7] == MSG_ID_LOCAL_POSITION_NED)
-            & (buf[start + 8] == 0) & (buf[start + 9] == 0))
-
-
-def is_lpn_v2(d: bytes) -> bool:
-    """``lpn_v2_mask`` for one datagram."""
-    n = len(d)
-    return (n >= 12 and d[0] == STX_V2 and d[7] == MSG_ID_LOCAL_POSITION_NED and d[8] == 0 and d[9] == 0
-            and n == 12 + d[1] + (SIGNATURE_LEN if d[2] & IFLAG_SIGNED else 0))
-
-
-def decode_lpn_joined(frames: list[bytes], buf: np.ndarray, lens: np.ndarray, start: np.ndarray,
-                      t_recv_s: list[float] | np.ndarray | None = None, *, checker: SignatureChecker | None = None,
-                      accept_unsigned: bool = True, stats: DecodeStats | None = None,
-                      crc: str = "auto") -> PositionBatch:
-    """``decode_local_position_ned`` on frames already joined by ``join_frames``: frames[i] is
-    buf[start[i]:start[i] + lens[i]] (start and lens may select a subset of the buffer)."""
+def _decode_lpn_joined(frames: list[bytes], buf: np.ndarray, lens: np.ndarray, start: np.ndarray,
+                       t_recv_s: list[float] | np.ndarray | None = None, *, checker: SignatureChecker | None = None,
+                       accept_unsigned: bool = True, stats: DecodeStats | None = None) -> PositionBatch:
+    """The vectorised-CRC decode, on frames joined by ``_join_frames`` (frames[i] is
+    buf[start[i]:start[i] + lens[i]])."""
     st = stats if stats is not None else DecodeStats()
     m0 = len(frames)
     if m0 == 0:
@@ -461,17 +445,11 @@ def decode_lpn_joined(frames: list[bytes], buf: np.ndarray, lens: np.ndarray, st
         return PositionBatch.empty()
     s0, pl = start[keep], plen[keep]
     wire = buf[s0 + HEADER_LEN_V2 + pl].astype(np.uint16) | (buf[s0 + HEADER_LEN_V2 + 1 + pl].astype(np.uint16) << 8)
-    use_vec = crc == "vector" or (crc == "auto" and (m >= VECTOR_CRC_MIN_ROWS or _mcrf4xx is None))
-    if use_vec:
-        calc = np.empty(m, dtype=np.uint16)
-        for L in np.unique(pl).tolist():
-            sel = np.nonzero(pl == L)[0]
-            c = x25_crc_rows(buf[s0[sel, None] + np.arange(1, HEADER_LEN_V2 + L)])
-            calc[sel] = (c >> 8) ^ _T8[(c ^ CRC_EXTRA_LOCAL_POSITION_NED) & 0xFF]  # the CRC_EXTRA byte
-    else:
-        one = _mcrf4xx if _mcrf4xx is not None else x25_crc
-        fl = [frames[k] for k in keep.tolist()]
-        calc = np.fromiter((one(f[1:HEADER_LEN_V2 + f[1]] + _LP_EXTRA) for f in fl), dtype=np.uint16, count=m)
+    calc = np.empty(m, dtype=np.uint16)
+    for L in np.unique(pl).tolist():
+        sel = np.nonzero(pl == L)[0]
+        c = x25_crc_rows(buf[s0[sel, None] + np.arange(1, HEADER_LEN_V2 + L)])
+        calc[sel] = (c >> 8) ^ _T8[(c ^ CRC_EXTRA_LOCAL_POSITION_NED) & 0xFF]  # the CRC_EXTRA byte
     ok = calc == wire
     st.crc_errors += int(m - np.count_nonzero(ok))
     if checker is not None:  # signatures: per frame (SHA-256), in arrival order (replay window)
@@ -500,26 +478,47 @@ def decode_lpn_joined(frames: list[bytes], buf: np.ndarray, lens: np.ndarray, st
                          _ro(tr))
 
 
-def _decode_lpn_small(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, accept_unsigned: bool,
-                      st: DecodeStats) -> PositionBatch:
+def decode_lpn_datagrams(datagrams: list[bytes], t_recv_s: list[float] | None = None, *,
+                         checker: SignatureChecker | None = None, accept_unsigned: bool = True,
+                         stats: DecodeStats | None = None) -> tuple[PositionBatch, list[int]]:
+    """Decode every datagram that is exactly one MAVLink 2 LOCAL_POSITION_NED frame (by marker,
+    message id and length) and return (positions, indices of all other datagrams).
+
+    One pass in Python with one CRC call per frame, then a few numpy calls for the whole batch:
+    what a poll does with a tick's datagrams before the cold ones go to the general parser."""
+    st = stats if stats is not None else DecodeStats()
+    return _lpn_scan(datagrams, t_recv_s, checker, accept_unsigned, st, True)
+
+
+def _lpn_scan(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, accept_unsigned: bool,
+              st: DecodeStats, split: bool) -> tuple[PositionBatch, list[int]]:
+    """split: leave datagrams that are not LOCAL_POSITION_NED frames to the caller (their indices);
+    otherwise every frame is taken to be one and counted as a length error when it is not whole."""
     one = _mcrf4xx if _mcrf4xx is not None else x25_crc
-    unpack = _LP_HEAD.unpack_from
-    out: list[tuple] = []
+    extra, zeros = _LP_EXTRA, _ZEROS
+    pays: list[bytes] = []
+    sids: list[int] = []
+    keep: list[int] = []
+    other: list[int] = []
+    length_errors = crc_errors = 0
     for i, fr in enumerate(frames):
         n = len(fr)
+        if split and not (n >= 12 and fr[0] == STX_V2 and fr[7] == MSG_ID_LOCAL_POSITION_NED and fr[8] == 0
+                          and fr[9] == 0 and n == 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0)):
+            other.append(i)
+            continue
         if n < 12 or fr[0] != STX_V2:
-            st.length_errors += 1
+            length_errors += 1
             continue
         L = fr[1]
-        signed = fr[2] & IFLAG_SIGNED
-        if n != 12 + L + (SIGNATURE_LEN if signed else 0) or not 1 <= L <= _LP_LEN:
-            st.length_errors += 1
+        if not 1 <= L <= _LP_LEN or n != 12 + L + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0):
+            length_errors += 1
             continue
-        if one(fr[1:HEADER_LEN_V2 + L] + _LP_EXTRA) != fr[HEADER_LEN_V2 + L] | fr[HEADER_LEN_V2 + 1 + L] << 8:
-            st.crc_errors += 1
+        if one(fr[1:HEADER_LEN_V2 + L] + extra) != fr[HEADER_LEN_V2 + L] | fr[HEADER_LEN_V2 + 1 + L] << 8:
+            crc_errors += 1
             continue
-        if checker is not None:
-            if signed:
+        if checker is not None:  # signatures: per frame (SHA-256), in arrival order (replay window)
+            if fr[2] & IFLAG_SIGNED:
                 if not checker.check(fr):
                     st.signature_failures += 1
                     continue
@@ -527,12 +526,26 @@ def _decode_lpn_small(frames: list[bytes], t_recv_s, checker: SignatureChecker |
                 st.unsigned += 1
                 if not accept_unsigned:
                     continue
-        tb, x, y, z = unpack(fr, HEADER_LEN_V2) if L >= 16 else unpack(fr[HEADER_LEN_V2:HEADER_LEN_V2 + L] + _ZEROS[:16 - L])
-        out.append((fr[5], tb, x, y, z, 0.0 if t_recv_s is None else t_recv_s[i]))
-    if not out:
-        return PositionBatch.empty()
-    a = np.array(out, dtype=np.float64)  # ids, times < 2**32 and float32 values are exact in float64
-    return PositionBatch(_ro(a[:, 0].astype(np.int64)), _ro(a[:, 1].astype(np.int64)), _ro(a[:, 2:5]), _ro(a[:, 5]))
+        # time_boot_ms, x, y, z: the first 16 payload bytes, zero-extended when truncated
+        pays.append(fr[10:26] if L >= 16 else fr[10:10 + L] + zeros[:16 - L])
+        sids.append(fr[5])
+        keep.append(i)
+    st.length_errors += length_errors
+    st.crc_errors += crc_errors
+    k = len(keep)
+    if k == 0:
+        return PositionBatch.empty(), other
+    rec = np.frombuffer(b"".join(pays), dtype=_LP_HEAD_DTYPE)
+    xyz = np.empty((k, 3))
+    xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec["x"], rec["y"], rec["z"]
+    if t_recv_s is None:
+        tr = np.zeros(k)
+    elif k == len(frames):
+        tr = np.array(t_recv_s, dtype=np.float64)
+    else:
+        tr = np.array([t_recv_s[i] for i in keep], dtype=np.float64)
+    return PositionBatch(_ro(np.array(sids, dtype=np.int64)), _ro(rec["time_boot_ms"].astype(np.int64)), _ro(xyz),
+                         _ro(tr)), other
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

@@ -51,7 +51,6 @@ _MSG_SPEC = {mid: (cls.msgname, bytes((cls.crc_extra,))) for mid, cls in mavlink
 _crc16 = codec._mcrf4xx if codec._mcrf4xx is not None else codec.x25_crc
 _HOT = codec.MSG_ID_LOCAL_POSITION_NED
 _MAX_DATAGRAMS_PER_POLL = 200_000
-_SMALL_POLL = codec.SMALL_DECODE_ROWS  # fewer datagrams than this: classify them one by one
 
 
 def _lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
@@ -512,77 +511,67 @@ class PymavlinkLink:
 
     def _handle(self, datas: list[bytes], peers: list[Any], times: list[float],
                 segments: list[tuple[_Transport, int, int]], st: _PollState) -> PositionBatch:
-        """Classify the poll's datagrams (a whole MAVLink 2 LOCAL_POSITION_NED frame, or anything
-        else), hand the others to the cold path in arrival order, tap every frame in arrival order,
-        decode the hot ones in one batch."""
+        """Decode the poll's whole MAVLink 2 LOCAL_POSITION_NED datagrams in one batch, hand every
+        other datagram to the cold path in arrival order, tap every frame in arrival order."""
         c = self.counters
         m = len(datas)
         c.bytes_in += sum(map(len, datas))
-        joined = None
-        hot_a = None
-        if m < _SMALL_POLL:
-            is_hot = codec.is_lpn_v2
-            hot: list[bool] | None = [is_hot(d) for d in datas]
-            n_hot = hot.count(True)  # type: ignore[union-attr]
-        else:
-            joined = codec.join_frames(datas)
-            hot_a = codec.lpn_v2_mask(*joined)
-            n_hot = int(np.count_nonzero(hot_a))
-            hot = hot_a.tolist() if n_hot < m else None  # None: every datagram is hot
-        c.frames_in += n_hot
+        chk = self._check_hot
+        saved = dict(chk.stream_ts) if chk is not None else None  # to redo the rare split case in order
+        stats = codec.DecodeStats()
+        pb, cold = codec.decode_lpn_datagrams(datas, times, checker=chk, accept_unsigned=self._accept_unsigned,
+                                              stats=stats)
+        c.frames_in += m - len(cold)
         tap = self.on_frame
-        if tap is not None or n_hot < m:
-            on_cold = self._on_datagram
+        if tap is not None:
+            is_cold = [False] * m
+            for i in cold:
+                is_cold[i] = True
             for tr, i0, i1 in segments:
                 self._current = tr  # the transport whose datagrams are being handled
                 for i in range(i0, i1):
-                    if hot is None or hot[i]:
-                        if tap is not None:
-                            d = datas[i]
-                            tap("in", d[5], d, times[i])
-                    else:
+                    if is_cold[i]:
                         st.index = i
-                        on_cold(datas[i], peers[i], times[i])
-        if n_hot == 0 and not st.split_hot and not st.extra_pos:
-            return PositionBatch.empty()
-        stats = codec.DecodeStats()
-        kw: dict[str, Any] = dict(checker=self._check_hot, accept_unsigned=self._accept_unsigned, stats=stats)
-        if st.split_hot:  # rare: keep arrival order across whole and split frames
+                        self._on_datagram(datas[i], peers[i], times[i])
+                    else:
+                        d = datas[i]
+                        tap("in", d[5], d, times[i])
+        elif cold:
+            k = 0
+            for tr, i0, i1 in segments:
+                self._current = tr
+                while k < len(cold) and cold[k] < i1:
+                    i = cold[k]
+                    st.index = i
+                    self._on_datagram(datas[i], peers[i], times[i])
+                    k += 1
+        if st.split_hot:  # rare: frames inside multi-frame datagrams; decode again, all in arrival order
+            if chk is not None:
+                chk.stream_ts = saved  # type: ignore[assignment]
+            cold_set = set(cold)
             fl, tl = [], []
             for i in range(m):
-                if hot is None or hot[i]:
+                if i not in cold_set:
                     fl.append(datas[i])
                     tl.append(times[i])
                 for fr in st.split_hot.get(i, ()):
                     fl.append(fr)
                     tl.append(times[i])
-            pb = codec.decode_local_position_ned(fl, tl, **kw)
-        elif n_hot == 0:
-            pb = PositionBatch.empty()
-        elif joined is None:
-            if n_hot == m:
-                pb = codec.decode_local_position_ned(datas, times, **kw)
-            else:
-                pb = codec.decode_local_position_ned([d for d, h in zip(datas, hot) if h],  # type: ignore[arg-type]
-                                                     [t for t, h in zip(times, hot) if h], **kw)  # type: ignore[arg-type]
-        else:
-            buf, lens, start = joined
-            if n_hot == m:
-                pb = codec.decode_lpn_joined(datas, buf, lens, start, times, **kw)
-            else:
-                sel = np.nonzero(hot_a)[0]
-                pb = codec.decode_lpn_joined([datas[i] for i in sel.tolist()], buf, lens[sel], start[sel],
-                                             np.asarray(times)[sel], **kw)
-        c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
-        c.signature_failures += stats.signature_failures
-        c.unsigned_in += stats.unsigned
-        t0 = times[0]
-        for _ in range(stats.crc_errors):
-            self._malformed("bad CRC (LOCAL_POSITION_NED)", 0, t0)
-        for _ in range(stats.length_errors):
-            self._malformed("bad length (LOCAL_POSITION_NED)", 0, t0)
-        for _ in range(stats.signature_failures):
-            self._malformed("bad signature (LOCAL_POSITION_NED)", 0, t0)
+            stats = codec.DecodeStats()
+            pb = codec.decode_local_position_ned(fl, tl, checker=chk, accept_unsigned=self._accept_unsigned,
+                                                 stats=stats)
+        if len(pb):
+            c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
+        if stats.signature_failures or stats.unsigned or stats.crc_errors or stats.length_errors:
+            c.signature_failures += stats.signature_failures
+            c.unsigned_in += stats.unsigned
+            t0 = times[0]
+            for _ in range(stats.crc_errors):
+                self._malformed("bad CRC (LOCAL_POSITION_NED)", 0, t0)
+            for _ in range(stats.length_errors):
+                self._malformed("bad length (LOCAL_POSITION_NED)", 0, t0)
+            for _ in range(stats.signature_failures):
+                self._malformed("bad signature (LOCAL_POSITION_NED)", 0, t0)
         if st.extra_pos:
             a = np.array(st.extra_pos, dtype=np.float64)
             extra = PositionBatch(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), a[:, 2:5].copy(),
