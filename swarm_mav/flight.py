@@ -27,10 +27,12 @@ from swarm_mav.control.observers import (
     luenberger_discrete_gains,
     luenberger_step,
 )
+from swarm_mav.link.events import SetpointBatch
+from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
 from swarm_mav.safety import saturate_norm
 from swarm_mav.scenario import Scenario
 
-__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
+__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
 
 # Altitude hold for planar missions: a_z = -kp (z - z_ref) - kd v_z, poles at -1 and -2 s^-1.
 ALTITUDE_KP = 2.0
@@ -276,3 +278,13 @@ class FlightCore:
         return Command(t_s, active, full(out.u), full(out.theta), full(out.theta_dot),
                        full(self.state.phi), full(self.state.vd_hat), est.p.copy(), est.v.copy(),
                        acc, vel, saturated & active)
+
+
+def setpoint_batch(cmd: Command, sysids: np.ndarray, type_mask: np.ndarray) -> SetpointBatch:
+    """The SET_POSITION_TARGET_LOCAL_NED batch for a command: the vehicles still in the formation,
+    velocity and acceleration (the same in every parallel local NED frame, so no frame offset),
+    LOCAL_NED, time_boot_ms = mission time in ms. `run` sends it; `replay` compares with it."""
+    active = cmd.active
+    return SetpointBatch.make(np.asarray(sysids)[active], np.asarray(type_mask)[active],
+                              velocity=cmd.velocity[active], acceleration=cmd.acceleration[active],
+                              coordinate_frame=MAV_FRAME_LOCAL_NED, time_boot_ms=int(round(cmd.t_s * 1000)))

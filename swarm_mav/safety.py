@@ -35,7 +35,8 @@ def saturate_norm(vectors: np.ndarray, limit: float) -> tuple[np.ndarray, np.nda
     out[bad] = 0.0
     norms = np.linalg.norm(out, axis=1)
     over = norms > limit
-    out[over] *= (limit / norms[over])[:, None]
+    # a hair under the limit, so that rounding never leaves a norm above it
+    out[over] *= (limit * (1.0 - 4 * np.finfo(float).eps) / norms[over])[:, None]
     return out, over | bad
 
 

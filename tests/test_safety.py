@@ -18,7 +18,7 @@ finite = st.floats(-1e3, 1e3, allow_nan=False)
 def test_saturation_is_bounded_finite_and_keeps_direction(v: np.ndarray, limit: float) -> None:
     out, flagged = saturate_norm(v, limit)
     assert np.isfinite(out).all()
-    assert (np.linalg.norm(out, axis=1) <= limit * (1 + 1e-12)).all()
+    assert (np.linalg.norm(out, axis=1) <= limit).all()
     ok = np.isfinite(v).all(axis=1) & (np.linalg.norm(np.where(np.isfinite(v), v, 0.0), axis=1) > 0)
     for i in np.flatnonzero(ok):
         cos = out[i] @ v[i] / (np.linalg.norm(out[i]) * np.linalg.norm(v[i]))

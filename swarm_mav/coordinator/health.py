@@ -32,11 +32,15 @@ class LinkHealth:
             self.last_sample_t_s[mask] = np.fmax(self.last_sample_t_s[mask], t_s[mask])
             self.last_wall_s = wall_s
 
-    def check(self, wall_s: float) -> np.ndarray:
-        """Update and return the vehicles newly lost (N,) bool."""
+    def silent(self) -> np.ndarray:
+        """(N,) bool: vehicles whose newest sample is older than the timeout on the fleet's clock."""
         fleet_t = np.nanmax(self.last_sample_t_s) if np.isfinite(self.last_sample_t_s).any() else np.nan
         stale = (fleet_t - self.last_sample_t_s) > self.timeout_s
-        stale |= np.isnan(self.last_sample_t_s) & np.isfinite(fleet_t) & (fleet_t > self.timeout_s)
+        return stale | (np.isnan(self.last_sample_t_s) & np.isfinite(fleet_t) & (fleet_t > self.timeout_s))
+
+    def check(self, wall_s: float) -> np.ndarray:
+        """Update and return the vehicles newly lost (N,) bool."""
+        stale = self.silent()
         if wall_s - self.last_wall_s > self.timeout_s and np.isfinite(self.last_wall_s):
             stale[:] = True  # nothing from anyone: the link is down
         newly = stale & ~self.lost

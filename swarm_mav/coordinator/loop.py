@@ -22,7 +22,7 @@ from swarm_mav.coordinator.health import LinkHealth
 from swarm_mav.coordinator.progress import Progress, Status
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
-from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, mission_clock_origin
+from swarm_mav.flight import Command, FlightCore, SampleFolder, mission_clock_origin, setpoint_batch
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
 from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, role_mode, type_mask_for
@@ -34,6 +34,7 @@ __all__ = ["ControlLoop", "LoopResult", "TickRecord"]
 FENCE_WARN_FRACTION = 0.9  # warn at 90% of the geofence radius or ceiling, hold beyond it
 SEPARATION_HOLD_S = 0.5  # a separation breach that lasts this long (mission time) holds the fleet
 LOCKSTEP_WAIT_S = 2.0  # wall seconds a lockstep tick waits for any telemetry before going on
+HEARD_TICKS = 50  # a vehicle silent for this many ticks gets no lockstep TIMESYNC any more
 STRAGGLER_S = 0.05  # wall seconds a lockstep tick waits for the rest once a step's first sample is in
 
 
@@ -90,6 +91,8 @@ class ControlLoop:
         self.type_mask = np.array([type_mask_for(f, mode) for f in self.flavours], dtype=np.int64)
         self.folder: SampleFolder | None = None
         self._newest_ms = np.full(self.N, np.iinfo(np.int64).min)  # newest time_boot_ms collected
+        self._heard_at = np.zeros(self.N, dtype=np.int64)  # tick count when each was last heard
+        self._ticks = 0
         self.clock_source = ""
         self._pending: list[PositionBatch] = []
         self._index_of = np.full(256, -1, dtype=np.int64)
@@ -141,6 +144,7 @@ class ControlLoop:
         idx = self._index_of[batch.sysid]
         mine = idx >= 0
         np.maximum.at(self._newest_ms, idx[mine], batch.time_boot_ms[mine])
+        self._heard_at[idx[mine]] = self._ticks
 
     # ------------------------------------------------------------------ watch
 
@@ -220,14 +224,14 @@ class ControlLoop:
     # ------------------------------------------------------------------ setpoints
 
     def _setpoints(self, cmd: Command) -> SetpointBatch:
-        active = cmd.active
-        # Velocities and accelerations are the same in every (parallel) local NED frame.
-        return SetpointBatch.make(self.sysids[active], self.type_mask[active],
-                                  velocity=cmd.velocity[active], acceleration=cmd.acceleration[active],
-                                  coordinate_frame=MAV_FRAME_LOCAL_NED,
-                                  time_boot_ms=int(round(cmd.t_s * 1000)))
+        return setpoint_batch(cmd, self.sysids, self.type_mask)
 
     # ------------------------------------------------------------------ the loop
+
+    def _dead(self) -> np.ndarray:
+        """(N,) vehicles that have sent nothing for HEARD_TICKS ticks (as opposed to ones out of
+        the formation but alive, such as a rebooted vehicle, whose samples the folder ignores)."""
+        return self._ticks - self._heard_at > HEARD_TICKS
 
     def _wait_for_step(self, t_prev: float) -> None:
         """Lockstep: pump until every vehicle still flying has a sample newer than t_prev.
@@ -292,13 +296,17 @@ class ControlLoop:
                     if time.monotonic() < next_wall:
                         continue
                 self.st.pump(0.0)
-                self._take_samples(time.monotonic())
                 if time.monotonic() - next_wall > self.period_s:
                     res.late_ticks += 1
                 next_wall += self.period_s
                 if next_wall < time.monotonic() - self.period_s:  # far behind: do not burst
                     next_wall = time.monotonic()
             active = self.core.keep
+            if not self.lockstep:
+                # fold exactly once per tick (replay folds each tick's rows in one call), and only
+                # when something newer than the last tick has arrived
+                if res.ticks == 0 or (self._newest_ms[active] > self.folder.last_ms[active]).any():
+                    self._take_samples(time.monotonic())
             t_s = float(self.folder.t_s[active].max()) if active.size else t_prev
             if t_s <= t_prev and res.ticks > 0:
                 if not self.lockstep and self.core.keep.size:
@@ -314,13 +322,17 @@ class ControlLoop:
             sp = self._setpoints(cmd)
             if not self.dry_run:
                 self.st.link.send_setpoints(sp)
-            elif self.lockstep:  # nothing may be sent but the lockstep tick: TIMESYNC marks the step
-                for sid in self.sysids[cmd.active].tolist():
+            if self.lockstep:
+                # TIMESYNC marks the step done where no setpoint does: every vehicle in a dry run,
+                # and vehicles out of the formation that still report (rebooted, failsafe).
+                ticked = np.zeros(self.N, dtype=bool) if self.dry_run else cmd.active
+                for sid in self.sysids[~ticked & ~self._dead()].tolist():
                     self.st.link.send_timesync(sid)
             self._last_sp = sp
             if self.on_tick is not None:
                 self.on_tick(TickRecord(res.ticks, t_s, samples, cmd, sp))
             res.ticks += 1
+            self._ticks = res.ticks
             t_prev = t_s
             self.st.keep_alive()
             if t_s >= next_sample_t - 1e-9:

@@ -69,13 +69,14 @@ class RunRecorder:
         self.rec.event(kind, text, sysid=sysid, t_ns=self.clock_ns)
 
     def control_start(self, *, boot0_ms: np.ndarray, start_ms: np.ndarray, p0: np.ndarray,
-                      z_ref_m: np.ndarray, offsets: np.ndarray, clock_source: str) -> None:
+                      z_ref_m: np.ndarray, offsets: np.ndarray, clock_source: str,
+                      flavours: list[str]) -> None:
         """Everything replay needs to rebuild the core: each vehicle's clock origin, its starting
         sample, the altitude it holds and its frame offset."""
         self.control_start_ns = self.clock_ns
         self.event(CONTROL_START_EVENT, json.dumps({
             "sysids": self.sysids.tolist(), "boot0_ms": np.asarray(boot0_ms).tolist(),
-            "start_ms": np.asarray(start_ms).tolist(), "clock_source": clock_source,
+            "start_ms": np.asarray(start_ms).tolist(), "clock_source": clock_source, "flavours": flavours,
             "p0": np.asarray(p0).tolist(), "z_ref_m": np.asarray(z_ref_m).tolist(),
             "offsets": np.asarray(offsets).tolist(), "t_ns": self.clock_ns}))
 

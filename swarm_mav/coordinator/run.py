@@ -390,7 +390,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
             assert folder is not None
             run_rec.control_start(boot0_ms=folder.boot0_ms, start_ms=folder.last_ms, p0=folder.p,
                                   z_ref_m=z_ref, offsets=frame.offsets(np.array(st.sysids)),
-                                  clock_source=lp.clock_source)
+                                  clock_source=lp.clock_source, flavours=lp.flavours)
         loop_obj.on_start = on_start
     try:
         result = loop_obj.run()

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import RecordError, SwarmMavError
-from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples
+from swarm_mav.flight import setpoint_batch, Command, FlightCore, SampleFolder, Samples
 from swarm_mav.link.events import SetpointBatch
 from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, TYPE_MASK, flavour_of, type_mask_for
 from swarm_mav.record import schema as S
@@ -334,14 +334,7 @@ def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: boo
 
 # ---------------------------------------------------------------------------- the replay (pure)
 
-def setpoints_of(cmd: Command, sysids: np.ndarray, type_mask: np.ndarray) -> SetpointBatch:
-    """The SET_POSITION_TARGET_LOCAL_NED batch the coordinator sends for a command: the active
-    vehicles, velocity and acceleration (the same in every parallel local NED frame), LOCAL_NED,
-    time_boot_ms = mission time in ms. (Mirrors ControlLoop._setpoints.)"""
-    active = cmd.active
-    return SetpointBatch.make(np.asarray(sysids)[active], np.asarray(type_mask)[active],
-                              velocity=cmd.velocity[active], acceleration=cmd.acceleration[active],
-                              coordinate_frame=MAV_FRAME_LOCAL_NED, time_boot_ms=int(round(cmd.t_s * 1000)))
+setpoints_of = setpoint_batch  # one definition, shared with the live loop
 
 
 @dataclass(eq=False)
