@@ -56,7 +56,7 @@ CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143
 MSG_ID_LOCAL_POSITION_NED = 32
 CRC_EXTRA_LOCAL_POSITION_NED = 185
 VECTOR_CRC_MIN_ROWS = 256  # measured crossover (bench_link.py): scalar wins below
-SMALL_BATCH_ROWS = 16  # below this, per-row struct packing beats numpy's fixed overhead
+SMALL_BATCH_ROWS = 40  # below this, per-row struct packing beats numpy's fixed overhead (bench_link.py)
 
 # 2015-01-01T00:00:00Z, the signing epoch.
 _SIGNING_EPOCH_S = 1420070400
@@ -221,31 +221,42 @@ def _floats(b: SetpointBatch) -> np.ndarray:
     return f
 
 
+def _out_of_range(a: np.ndarray, lo: int, hi: int) -> bool:
+    if a.ndim == 1 and a.strides == (0,):  # a broadcast scalar: one value to check
+        v = int(a[0])
+        return not lo <= v <= hi
+    if a.shape[0] < 64:  # Python's min/max beat two numpy reductions on a few values
+        vals = a.tolist()
+        return min(vals) < lo or max(vals) > hi
+    return bool(a.min() < lo or a.max() > hi)
+
+
 def check_setpoints(batch: SetpointBatch) -> np.ndarray:
     """Refuse (LinkError) any used field that is NaN/Inf or overflows float32, or a bad id/mask.
 
     Returns the (N, 11) float64 field matrix (x y z vx vy vz afx afy afz yaw yaw_rate), with
     ignored non-finite fields replaced by 0."""
     n = len(batch)
-    f = _floats(batch)
-    used = field_used(batch.type_mask)
-    unsendable = ~(np.isfinite(f) & (np.abs(f) <= _F32_MAX))
-    bad = used & unsendable
-    if unsendable.any() and not bad.any():
-        f[unsendable] = 0.0  # ignored by the mask: send zeros rather than NaN/Inf on the wire
-    if bad.any():
-        rows, cols = np.nonzero(bad)
-        shown = ", ".join(f"sysid {int(batch.sysid[r])} {_FIELD_NAMES[c]}={float(f[r, c])!r}"
-                          for r, c in list(zip(rows, cols))[:4])
-        raise LinkError(f"refusing to send non-finite setpoint field(s) that type_mask uses: {shown}"
-                        + (f" (+{len(rows) - 4} more)" if len(rows) > 4 else ""))
     for name, arr, lo, hi in (("sysid", batch.sysid, 1, 255), ("type_mask", batch.type_mask, 0, 0xFFFF),
                               ("coordinate_frame", batch.coordinate_frame, 0, 255),
                               ("time_boot_ms", batch.time_boot_ms, 0, 0xFFFFFFFF)):
         a = np.asarray(arr)
-        if a.shape != (n,) or (n and (a.min() < lo or a.max() > hi)):
+        if a.shape != (n,) or (n and _out_of_range(a, lo, hi)):
             raise LinkError(f"setpoint {name} must be shape ({n},) within {lo}..{hi}")
-    return f
+    f = _floats(batch)
+    # |NaN| <= max and |Inf| <= max are both False: one comparison finds every unsendable value.
+    unsendable = ~(np.abs(f) <= _F32_MAX)
+    if not unsendable.any():
+        return f
+    bad = field_used(batch.type_mask) & unsendable
+    if not bad.any():
+        f[unsendable] = 0.0  # ignored by the mask: send zeros rather than NaN/Inf on the wire
+        return f
+    rows, cols = np.nonzero(bad)
+    shown = ", ".join(f"sysid {int(batch.sysid[r])} {_FIELD_NAMES[c]}={float(f[r, c])!r}"
+                      for r, c in list(zip(rows, cols))[:4])
+    raise LinkError(f"refusing to send non-finite setpoint field(s) that type_mask uses: {shown}"
+                    + (f" (+{len(rows) - 4} more)" if len(rows) > 4 else ""))
 
 
 @dataclass(frozen=True)

@@ -227,16 +227,29 @@ class SetpointBatch:
         sid = np.atleast_1d(np.asarray(sysid, dtype=np.int64))
         n = sid.shape[0]
 
+        # Arrays of the right shape and dtype are taken as they are (no broadcast view: that costs
+        # more than the rest of the batch at small N); scalars broadcast.
         def vec3(v):
-            a = np.zeros((n, 3)) if v is None else np.asarray(v, dtype=np.float64)
-            a = np.broadcast_to(a, (n, 3)) if a.ndim <= 2 else a
-            if a.shape != (n, 3):
-                raise LinkError(f"setpoint field has shape {a.shape}, expected ({n}, 3)")
-            return a
+            if v is None:
+                return np.zeros((n, 3))
+            a = np.asarray(v, dtype=np.float64)
+            if a.shape == (n, 3):
+                return a
+            try:
+                return np.broadcast_to(a, (n, 3))
+            except ValueError:
+                raise LinkError(f"setpoint field has shape {a.shape}, expected ({n}, 3)") from None
 
         def vec1(v, dtype):
-            a = np.broadcast_to(np.asarray(0 if v is None else v, dtype=dtype), (n,))
-            return a
+            a = np.asarray(0 if v is None else v, dtype=dtype)
+            if a.shape == (n,):
+                return a
+            if a.ndim == 0:
+                return np.full(n, a, dtype=dtype)
+            try:
+                return np.broadcast_to(a, (n,))
+            except ValueError:
+                raise LinkError(f"setpoint field has shape {a.shape}, expected ({n},)") from None
 
         return SetpointBatch(sid, vec1(time_boot_ms, np.int64), vec1(coordinate_frame, np.int64),
                              vec1(type_mask, np.int64), vec3(position), vec3(velocity),
