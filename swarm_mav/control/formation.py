@@ -14,6 +14,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from swarm_mav.control.blend import blend, check_keys, smoothstep5
+
 __all__ = [
     "Formation",
     "ConstantFormation",
@@ -114,22 +116,6 @@ class TanhFormation:
         return TanhFormation(self.delta0[k], self.delta1[k], self.a, self.b)
 
 
-def smoothstep5(tau: float) -> tuple[float, float, float]:
-    """The quintic C2 blend s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1], clamped outside.
-
-    Returns (s, ds/dtau, d2s/dtau2); the first and second derivatives vanish at both ends.
-    """
-    if tau <= 0.0:
-        return 0.0, 0.0, 0.0
-    if tau >= 1.0:
-        return 1.0, 0.0, 0.0
-    t2 = tau * tau
-    s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
-    ds = 30.0 * t2 * (1.0 - tau) ** 2
-    dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
-    return s, ds, dds
-
-
 @dataclass(frozen=True, eq=False)
 class PiecewiseFormation:
     """Hold each shape, blending into shape m over [at_s[m], at_s[m] + blend_s] with `smoothstep5`.
@@ -143,16 +129,9 @@ class PiecewiseFormation:
     blend_s: float
 
     def __post_init__(self) -> None:
-        shapes = np.array(self.shapes, dtype=float)
-        at = np.array(self.at_s, dtype=float)
-        if shapes.ndim != 3 or shapes.shape[0] != at.shape[0] or shapes.shape[0] < 1:
-            raise ValueError(f"shapes must be (M, N, n) with M = len(at_s), got {shapes.shape}, {at.shape}")
-        if np.any(np.diff(at) <= 0):
-            raise ValueError("at_s must increase")
-        if not self.blend_s > 0:
-            raise ValueError(f"blend_s must be > 0, got {self.blend_s}")
-        shapes.setflags(write=False)
-        at.setflags(write=False)
+        shapes, at = check_keys(self.shapes, self.at_s, self.blend_s, "shapes")
+        if shapes.ndim != 3:
+            raise ValueError(f"shapes must be (M, N, n), got {shapes.shape}")
         object.__setattr__(self, "shapes", shapes)
         object.__setattr__(self, "at_s", at)
 
@@ -165,13 +144,7 @@ class PiecewiseFormation:
         return int(self.shapes.shape[2])
 
     def _derivative(self, t: float, order: int) -> np.ndarray:
-        out = self.shapes[0].copy() if order == 0 else np.zeros(self.shapes.shape[1:])
-        scale = (1.0, 1.0 / self.blend_s, 1.0 / self.blend_s**2)[order]
-        for m in range(1, self.shapes.shape[0]):  # loop over keys (few), never over vehicles
-            w = smoothstep5((t - self.at_s[m]) / self.blend_s)[order] * scale
-            if w != 0.0:
-                out += w * (self.shapes[m] - self.shapes[m - 1])
-        return out
+        return blend(self.shapes, self.at_s, self.blend_s, t, order)
 
     def delta(self, t: float) -> np.ndarray:
         return self._derivative(t, 0)

@@ -12,7 +12,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from swarm_mav.control.formation import smoothstep5
+from swarm_mav.control.blend import blend, blend_integral, check_keys
 
 __all__ = [
     "Reference",
@@ -137,16 +137,9 @@ class PiecewiseReference:
     blend_s: float
 
     def __post_init__(self) -> None:
-        vel = np.array(self.velocities, dtype=float)
-        at = np.array(self.at_s, dtype=float)
-        if vel.ndim != 2 or vel.shape[0] != at.shape[0] or vel.shape[0] < 1:
-            raise ValueError(f"velocities must be (M, n) with M = len(at_s), got {vel.shape}, {at.shape}")
-        if np.any(np.diff(at) <= 0):
-            raise ValueError("at_s must increase")
-        if not self.blend_s > 0:
-            raise ValueError(f"blend_s must be > 0, got {self.blend_s}")
-        vel.setflags(write=False)
-        at.setflags(write=False)
+        vel, at = check_keys(self.velocities, self.at_s, self.blend_s, "velocities")
+        if vel.ndim != 2:
+            raise ValueError(f"velocities must be (M, n), got {vel.shape}")
         object.__setattr__(self, "velocities", vel)
         object.__setattr__(self, "at_s", at)
 
@@ -155,30 +148,10 @@ class PiecewiseReference:
         return int(self.velocities.shape[1])
 
     def v_d(self, t: float) -> np.ndarray:
-        out = self.velocities[0].copy()
-        for m in range(1, self.velocities.shape[0]):
-            out += smoothstep5((t - self.at_s[m]) / self.blend_s)[0] * (self.velocities[m] - self.velocities[m - 1])
-        return out
+        return blend(self.velocities, self.at_s, self.blend_s, t, 0)
 
     def v_d_dot(self, t: float) -> np.ndarray:
-        out = np.zeros(self.dimension)
-        for m in range(1, self.velocities.shape[0]):
-            w = smoothstep5((t - self.at_s[m]) / self.blend_s)[1] / self.blend_s
-            out += w * (self.velocities[m] - self.velocities[m - 1])
-        return out
+        return blend(self.velocities, self.at_s, self.blend_s, t, 1)
 
     def displacement(self, t: float) -> np.ndarray:
-        out = self.velocities[0] * t
-        for m in range(1, self.velocities.shape[0]):
-            out = out + _smoothstep5_integral(t - self.at_s[m], self.blend_s) * (self.velocities[m] - self.velocities[m - 1])
-        return out
-
-
-def _smoothstep5_integral(t: float, blend_s: float) -> float:
-    """Integral of s(u / blend_s) du from -inf to t (zero before the blend, linear after)."""
-    if t <= 0.0:
-        return 0.0
-    if t >= blend_s:
-        return blend_s / 2.0 + (t - blend_s)  # integral of s over [0, 1] is 1/2
-    tau = t / blend_s
-    return blend_s * tau**4 * (2.5 - 3.0 * tau + tau * tau)
+        return blend_integral(self.velocities, self.at_s, self.blend_s, t)
