@@ -25,6 +25,7 @@ stops a descent.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -63,7 +64,10 @@ class PlantState:
 
 def _clip_norm_xy(x: np.ndarray, limit: float) -> np.ndarray:
     norm = np.hypot(x[:, 0], x[:, 1])
-    scale = np.where(norm > limit, limit / np.maximum(norm, 1e-12), 1.0)
+    over = norm > limit
+    if not over.any():  # nothing to scale (a scale of exactly 1.0 would leave every value as it is)
+        return x.copy()
+    scale = np.where(over, limit / np.maximum(norm, 1e-12), 1.0)
     out = x.copy()
     out[:, 0] *= scale
     out[:, 1] *= scale
@@ -73,14 +77,24 @@ def _clip_norm_xy(x: np.ndarray, limit: float) -> np.ndarray:
 def track_acceleration(state: PlantState, pos_sp: np.ndarray, vel_sp: np.ndarray, acc_sp: np.ndarray,
                        params: DynamicsParams) -> np.ndarray:
     """The commanded acceleration (N, 3) from NaN-masked targets (see module docstring)."""
+    # targets are NaN or finite (Inf setpoints are refused), so "NaN -> 0" is all nan_to_num would do;
+    # a NaN position target gives a NaN candidate below, which the np.where discards
     p, v = state.p, state.v
-    has_pos = ~np.isnan(pos_sp)
-    v_cmd = np.where(has_pos, params.kp_pos * (np.nan_to_num(pos_sp) - p) + np.nan_to_num(vel_sp), vel_sp)
+    v_cmd = np.where(np.isnan(pos_sp), vel_sp, params.kp_pos * (pos_sp - p) + _nan_to_zero(vel_sp))
     defined = ~np.isnan(v_cmd)
-    vc = _clip_norm_xy(np.nan_to_num(v_cmd), params.max_speed_mps)
-    vc[:, 2] = np.clip(vc[:, 2], -params.max_climb_mps, params.max_descent_mps)
-    acc_ff = np.nan_to_num(acc_sp)
+    vc = _clip_norm_xy(np.where(defined, v_cmd, 0.0), params.max_speed_mps)
+    vc[:, 2] = np.minimum(np.maximum(vc[:, 2], -params.max_climb_mps), params.max_descent_mps)  # np.clip
+    acc_ff = _nan_to_zero(acc_sp)
     return np.where(defined, params.kv_vel * (vc - v) + acc_ff, acc_ff)
+
+
+@lru_cache(maxsize=16)
+def _tilt_accel_limit(max_tilt_deg: float) -> float:
+    return float(GRAVITY_MPS2 * np.tan(np.radians(max_tilt_deg)))  # numpy's tan: math.tan differs in the last bit
+
+
+def _nan_to_zero(x: np.ndarray) -> np.ndarray:
+    return np.where(np.isnan(x), 0.0, x)
 
 
 def step(state: PlantState, a_cmd: np.ndarray, grounded: np.ndarray, dt_s: float, params: DynamicsParams,
@@ -94,9 +108,9 @@ def step(state: PlantState, a_cmd: np.ndarray, grounded: np.ndarray, dt_s: float
     if params.accel_lag_s > 0.0:
         alpha = 1.0 - np.exp(-dt_s / params.accel_lag_s)
         a = state.a + alpha * (a - state.a)
-    tilt_limit = GRAVITY_MPS2 * np.tan(np.radians(params.max_tilt_deg))
+    tilt_limit = _tilt_accel_limit(params.max_tilt_deg)
     a = _clip_norm_xy(a, min(params.max_accel_mps2, tilt_limit))
-    a[:, 2] = np.clip(a[:, 2], -params.max_accel_z_mps2, params.max_accel_z_mps2)
+    a[:, 2] = np.minimum(np.maximum(a[:, 2], -params.max_accel_z_mps2), params.max_accel_z_mps2)  # np.clip
     if free_fall is not None and free_fall.any():
         a[free_fall] = (0.0, 0.0, GRAVITY_MPS2)
     a[grounded] = 0.0

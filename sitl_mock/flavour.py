@@ -148,7 +148,7 @@ class Flavour:
             steps = 0
         else:  # rates above the physics rate are capped at one message per step
             steps = core._steps(interval_us * 1e-6)
-        core.interval_steps[msgid][i] = steps
+        core.set_interval(msgid, i, steps)
         return MAV_RESULT.ACCEPTED
 
     def cmd_request_message(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:

@@ -48,6 +48,11 @@ class Behaviour(IntEnum):
     FALL = 6
 
 
+# plain ints for the hot loops (an IntEnum member costs an attribute lookup and a conversion per use)
+_IDLE, _TAKEOFF, _HOLD, _TRACK, _LAND, _RTL, _FALL = (int(b) for b in Behaviour)
+_N_BEHAVIOURS = len(Behaviour)
+
+
 class LandedState(IntEnum):  # MAV_LANDED_STATE
     UNDEFINED = 0
     ON_GROUND = 1
@@ -106,7 +111,8 @@ class FleetCore:
         self.noise = np.zeros((n, 3))
         self.outbox: list[tuple[int, Any]] = []  # (vehicle index, pymavlink message) to send now
         # extra heartbeat requested this step (mode change); every vehicle announces itself at boot,
-        # so a lockstep ground station discovers the whole fleet at step 0 despite the staggered phases
+        # so a lockstep ground station discovers the whole fleet at step 0 (in real time the stream
+        # phases are staggered by vehicle index, see due_streams)
         self.heartbeat_now = np.ones(n, dtype=bool)
         self.statustext_log: list[tuple[int, int, str]] = []  # (vehicle, t_us, text) for tests / exit report
         # parameters: name -> (N,) float64 values, and MAV_PARAM_TYPE
@@ -118,9 +124,13 @@ class FleetCore:
         for name, value in cfg.params:
             self.set_param_all(name, value)
         self.streams: dict[int, Stream] = flavour.streams(self)
+        # steps between two messages of each stream, per vehicle (0: disabled); change it with set_interval
         self.interval_steps: dict[int, np.ndarray] = {}
         for msgid, st in self.streams.items():
             self.interval_steps[msgid] = np.full(n, self._steps(st.default_interval_s), dtype=np.int64)
+        self._rows = np.arange(n)
+        self._uniform: dict[int, int | None] = {}  # msgid -> the interval all vehicles share, None if they differ
+        self._staggered = not cfg.lockstep
         self.encoders = {msgid: BatchEncoder(st.msg_cls) for msgid, st in self.streams.items()}
         flavour.init(self)
 
@@ -139,6 +149,11 @@ class FleetCore:
             raise ValueError(f"unknown parameter {name!r} for {self.flavour.name}; known: {known}")
         self.params[name][:] = float(value)
         self.flavour.on_param(self, None, name)
+
+    def set_interval(self, msgid: int, i: int, steps: int) -> None:
+        """Vehicle i sends stream ``msgid`` every ``steps`` steps (0: not at all)."""
+        self.interval_steps[msgid][i] = steps
+        self._uniform.pop(msgid, None)
 
     def time_boot_ms(self, rows: np.ndarray) -> np.ndarray:
         return ((self.t_us - self.boot_us[rows]) // 1000).astype(np.uint32)
@@ -192,7 +207,7 @@ class FleetCore:
         self.boot_us[i] = self.t_us
         self.heartbeat_now[i] = True
         for msgid, st in self.streams.items():
-            self.interval_steps[msgid][i] = self._steps(st.default_interval_s)
+            self.set_interval(msgid, i, self._steps(st.default_interval_s))
         self.flavour.on_boot(self, i)
 
     # ---- one physics step ------------------------------------------------------------------------
@@ -203,22 +218,30 @@ class FleetCore:
         t_us = self.t_us
         b = self.behaviour
         p, v = self.plant.p, self.plant.v
-        pos_sp = np.full((n, 3), np.nan)
-        vel_sp = np.full((n, 3), np.nan)
-        acc_sp = np.full((n, 3), np.nan)
-        track = b == Behaviour.TRACK
-        if track.any():
-            pos_sp[track] = self.sp_pos[track]
-            vel_sp[track] = self.sp_vel[track]
-            acc_sp[track] = self.sp_acc[track]
-            none = track[:, None] & np.isnan(self.sp_pos) & np.isnan(self.sp_vel) & np.isnan(self.sp_acc)
+        count = np.bincount(b, minlength=_N_BEHAVIOURS).tolist()  # vehicles per behaviour: skip empty branches
+        if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
+            pos_sp, vel_sp, acc_sp = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
+            none = np.isnan(self.sp_pos) & np.isnan(self.sp_vel) & np.isnan(self.sp_acc)
+        else:
+            pos_sp = np.full((n, 3), np.nan)
+            vel_sp = np.full((n, 3), np.nan)
+            acc_sp = np.full((n, 3), np.nan)
+            none = None
+            if count[_TRACK]:
+                track = b == _TRACK
+                pos_sp[track] = self.sp_pos[track]
+                vel_sp[track] = self.sp_vel[track]
+                acc_sp[track] = self.sp_acc[track]
+                none = track[:, None] & np.isnan(self.sp_pos) & np.isnan(self.sp_vel) & np.isnan(self.sp_acc)
+        if none is not None and none.any():
             pos_sp[none] = self.hold_pos[none]  # an axis with no target holds (PX4 per-axis masks)
-        hold = b == Behaviour.HOLD
-        pos_sp[hold] = self.hold_pos[hold]
+        if count[_HOLD]:
+            hold = b == _HOLD
+            pos_sp[hold] = self.hold_pos[hold]
         # take-off: spool-up, then a climb rate ramped over ramp_s up to climb_mps, slowing near the target
-        to = b == Behaviour.TAKEOFF
-        spooling = np.zeros(n, dtype=bool)
-        if to.any():
+        spooling = None
+        if count[_TAKEOFF]:
+            to = b == _TAKEOFF
             since_s = (t_us - self.takeoff_start_us) * 1e-6 - fl.takeoff_spool_s
             spooling = to & (since_s < 0)
             climbing = to & ~spooling
@@ -227,39 +250,53 @@ class FleetCore:
             vz_up = np.minimum(ramp, np.maximum(0.0, self.cfg.dynamics.kp_pos * (self.takeoff_alt - alt)))
             pos_sp[climbing, :2] = self.hold_pos[climbing, :2]
             vel_sp[climbing, 2] = -vz_up[climbing]
-        land = b == Behaviour.LAND
-        pos_sp[land, :2] = self.hold_pos[land, :2]
-        vel_sp[land, 2] = fl.land_speed_mps
-        rtl = b == Behaviour.RTL
-        if rtl.any():
+        if count[_LAND]:
+            land = b == _LAND
+            pos_sp[land, :2] = self.hold_pos[land, :2]
+            vel_sp[land, 2] = fl.land_speed_mps
+        if count[_RTL]:
+            rtl = b == _RTL
             d = -p[rtl, :2]
             dist = np.hypot(d[:, 0], d[:, 1])
             speed = np.minimum(fl.rtl_speed_mps, self.cfg.dynamics.kp_pos * dist)
             vel_sp[rtl, :2] = d * (speed / np.maximum(dist, 1e-9))[:, None]
             pos_sp[rtl, 2] = self.hold_pos[rtl, 2]
         a_cmd = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, self.cfg.dynamics)
-        fall = b == Behaviour.FALL
-        grounded = (b == Behaviour.IDLE) | spooling | ~self.alive
+        fall = (b == _FALL) if count[_FALL] else None
+        grounded = (b == _IDLE) | ~self.alive
+        if spooling is not None:
+            grounded |= spooling
         self.plant = step(self.plant, a_cmd, grounded, self.dt_s, self.cfg.dynamics, free_fall=fall)
         # yaw: towards the yaw target at up to 90°/s, or at the commanded rate
-        dyaw = np.where(np.isnan(self.yaw_sp), 0.0, np.angle(np.exp(1j * (np.nan_to_num(self.yaw_sp) - self.yaw))))
-        rate = np.clip(dyaw / self.dt_s, -np.pi / 2, np.pi / 2)
-        rate = np.where(np.isnan(self.yaw_rate_sp) | ~np.isnan(self.yaw_sp), rate, np.nan_to_num(self.yaw_rate_sp))
-        rate[grounded] = 0.0
-        self.yaw_rate = rate
-        self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
+        no_yaw_sp = np.isnan(self.yaw_sp)
+        no_rate_sp = np.isnan(self.yaw_rate_sp)
+        if no_yaw_sp.all() and no_rate_sp.all():  # no yaw commanded (the swarm's masks ignore yaw): rate 0
+            self.yaw_rate = np.zeros(n)
+            if self.yaw.any():
+                self.yaw = np.angle(np.exp(1j * (self.yaw + self.yaw_rate * self.dt_s)))
+            else:
+                self.yaw = np.zeros(n)  # what the wrap of 0 + 0 gives
+        else:
+            yaw_sp = np.where(no_yaw_sp, 0.0, self.yaw_sp)  # (NaN or finite: Inf targets are refused)
+            dyaw = np.where(no_yaw_sp, 0.0, np.angle(np.exp(1j * (yaw_sp - self.yaw))))
+            rate = np.clip(dyaw / self.dt_s, -np.pi / 2, np.pi / 2)
+            rate = np.where(no_rate_sp | ~no_yaw_sp, rate, np.where(no_rate_sp, 0.0, self.yaw_rate_sp))
+            rate[grounded] = 0.0
+            self.yaw_rate = rate
+            self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
         self.k += 1
         # events at t_{k+1}
         p = self.plant.p
-        touched = ((b == Behaviour.LAND) | (b == Behaviour.FALL)) & (p[:, 2] >= 0.0)
-        for i in np.nonzero(touched)[0]:
-            self.set_behaviour(int(i), Behaviour.IDLE)
-            fl.on_landed(self, int(i))
-        if rtl.any():
+        if count[_LAND] or count[_FALL]:
+            touched = ((b == _LAND) | (b == _FALL)) & (p[:, 2] >= 0.0)
+            for i in np.nonzero(touched)[0]:
+                self.set_behaviour(int(i), Behaviour.IDLE)
+                fl.on_landed(self, int(i))
+        if count[_RTL]:
             home_reached = rtl & (np.hypot(p[:, 0], p[:, 1]) < 0.3)
             for i in np.nonzero(home_reached)[0]:
                 self.set_behaviour(int(i), Behaviour.LAND)
-        if to.any():
+        if count[_TAKEOFF]:
             done = to & (-p[:, 2] >= self.takeoff_alt - fl.takeoff_accept_m)
             for i in np.nonzero(done)[0]:
                 fl.on_takeoff_complete(self, int(i))
@@ -269,14 +306,43 @@ class FleetCore:
 
     # ---- telemetry -----------------------------------------------------------------------------
     def due_streams(self, rows_alive: np.ndarray) -> list[tuple[int, np.ndarray]]:
-        """[(msgid, vehicle rows)] due at the current step, in a fixed order; phases staggered by index."""
+        """[(msgid, vehicle rows)] due at the current step, in a fixed order, rows ascending.
+
+        A stream of interval I steps is due at steps k with (k + i) % I == 0 for vehicle index i in
+        real time: the phases are staggered by index, which spreads a large fleet's work evenly over
+        the steps. In lockstep they are aligned, (k % I == 0 for every vehicle): there is no wall-clock
+        budget to spread, and each due message type is then built and encoded once for the whole fleet
+        (at N = 6 staggered phases meant ~3 message types with one row each every step).
+        """
         out = []
-        idx = np.arange(self.n)
+        k = self.k
+        all_alive = None
         for msgid, interval in self.interval_steps.items():
-            due = rows_alive & (interval > 0) & (((self.k + idx) % np.maximum(interval, 1)) == 0)
-            if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-                due |= rows_alive & self.heartbeat_now
-            rows = np.nonzero(due)[0]
+            if msgid in self._uniform:
+                iv = self._uniform[msgid]
+            else:
+                iv = self._uniform[msgid] = int(interval[0]) if (interval == interval[0]).all() else None
+            if iv is None:  # vehicles differ (SET_MESSAGE_INTERVAL per vehicle): the general rule
+                phase = (k + self._rows) if self._staggered else k
+                due = rows_alive & (interval > 0) & ((phase % np.maximum(interval, 1)) == 0)
+                rows = np.nonzero(due)[0]
+            elif iv <= 0:
+                rows = self._rows[:0]
+            elif self._staggered:
+                rows = self._rows[(-k) % iv::iv]
+                if len(rows):
+                    if all_alive is None:
+                        all_alive = bool(rows_alive.all())
+                    if not all_alive:
+                        rows = rows[rows_alive[rows]]
+            elif k % iv == 0:
+                rows = np.nonzero(rows_alive)[0]
+            else:
+                rows = self._rows[:0]
+            if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self.heartbeat_now.any():
+                due = rows_alive & self.heartbeat_now
+                due[rows] = True
+                rows = np.nonzero(due)[0]
             if len(rows):
                 out.append((msgid, rows))
         self.heartbeat_now[:] = False
