@@ -22,10 +22,10 @@ from swarm_mav.coordinator.health import LinkHealth
 from swarm_mav.coordinator.progress import Progress, Status
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
-from swarm_mav.flight import Command, FlightCore, SampleFolder, mission_clock_origin, setpoint_batch
+from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, mission_clock_origin, setpoint_batch
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
-from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, role_mode, type_mask_for
+from swarm_mav.link.masks import role_mode, type_mask_for
 from swarm_mav.metrics import formation_error
 from swarm_mav.safety import close_pairs, geofence
 
@@ -57,7 +57,6 @@ class LoopResult:
     late_ticks: int = 0
     lost: list[int] = field(default_factory=list)
     left_formation: list[int] = field(default_factory=list)
-    nan_refused: int = 0
     t: list[float] = field(default_factory=list)
     p: list[np.ndarray] = field(default_factory=list)  # (N, 3) mission frame, sampled 10 Hz
     v_hat: list[np.ndarray] = field(default_factory=list)

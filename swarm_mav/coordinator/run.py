@@ -12,7 +12,6 @@ import math
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -76,7 +75,6 @@ class RunSummary:
     final_formation_error_m: float | None = None
     lost: list[int] = field(default_factory=list)
     end_problems: list[str] = field(default_factory=list)
-    nan_refused: int = 0
     out_dir: str | None = None
     metrics: dict[str, Any] | None = None
     record: str | None = None

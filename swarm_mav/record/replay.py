@@ -35,7 +35,7 @@ import numpy as np
 from swarm_mav.errors import RecordError, SwarmMavError
 from swarm_mav.flight import setpoint_batch, Command, FlightCore, SampleFolder, Samples
 from swarm_mav.link.events import SetpointBatch
-from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, TYPE_MASK, flavour_of, type_mask_for
+from swarm_mav.link.masks import TYPE_MASK, flavour_of, type_mask_for
 from swarm_mav.record import schema as S
 from swarm_mav.record.reader import open_record
 
