@@ -17,14 +17,20 @@ AUTO_LOITER, AUTO_RTL, AUTO_LAND, OFFBOARD = 0x03040000, 0x05040000, 0x06040000,
 
 
 def _fly_offboard(gcs: RawGCS) -> None:
-    gcs.step()
+    # Commands go out while the mock waits on a step, before that step's tick (the lockstep protocol in
+    # sitl_mock.cli): one sent after the tick races the next step, and its ACK lands before or after
+    # that step's telemetry depending on scheduling.
+    gcs.recv_until(lambda msg: msg.get_type() == "LOCAL_POSITION_NED")
     assert gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
     assert gcs.command(m.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 7) == m.MAV_RESULT_ACCEPTED
+    gcs.tick()
     while gcs.step().z > -2.0:
         pass
     for _ in range(5):
         gcs.step(gcs.velocity_setpoint((0.0, 0.0, 0.0)))
+    gcs.recv_until(lambda msg: msg.get_type() == "LOCAL_POSITION_NED")
     assert gcs.command(m.MAV_CMD_DO_SET_MODE, 129, 6, 0) == m.MAV_RESULT_ACCEPTED
+    gcs.send(gcs.velocity_setpoint((0.0, 0.0, 0.0)))
     # the mode shows in the next step's heartbeat; keep ticking meanwhile
     gcs.recv_until(lambda h: (h.get_type() == "HEARTBEAT" and h.custom_mode == OFFBOARD)
                    or (gcs.send(gcs.velocity_setpoint((0.0, 0.0, 0.0))) if h.get_type() == "LOCAL_POSITION_NED" else False))
