@@ -514,17 +514,23 @@ def _lpn_scan(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, a
     length_errors = crc_errors = 0
     for i, fr in enumerate(frames):
         n = len(fr)
-        if split and not (n >= 12 and fr[0] == STX_V2 and fr[7] == MSG_ID_LOCAL_POSITION_NED and fr[8] == 0
-                          and fr[9] == 0 and n == 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0)):
-            other.append(i)
-            continue
-        if n < 12 or fr[0] != STX_V2:
-            length_errors += 1
-            continue
-        L = fr[1]
-        if not 1 <= L <= _LP_LEN or n != 12 + L + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0):
-            length_errors += 1
-            continue
+        if split:  # structure as the poll's classifier sees it: whole, marker, message id
+            if not (n >= 12 and fr[7] == MSG_ID_LOCAL_POSITION_NED and fr[0] == STX_V2 and fr[8] == 0
+                    and fr[9] == 0 and n == 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0)):
+                other.append(i)
+                continue
+            L = fr[1]
+            if not 1 <= L <= _LP_LEN:
+                length_errors += 1
+                continue
+        else:
+            if n < 12 or fr[0] != STX_V2:
+                length_errors += 1
+                continue
+            L = fr[1]
+            if not 1 <= L <= _LP_LEN or n != 12 + L + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0):
+                length_errors += 1
+                continue
         if one(fr[1:HEADER_LEN_V2 + L] + extra) != fr[HEADER_LEN_V2 + L] | fr[HEADER_LEN_V2 + 1 + L] << 8:
             crc_errors += 1
             continue
