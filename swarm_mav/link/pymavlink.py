@@ -54,9 +54,10 @@ _MAX_DATAGRAMS_PER_POLL = 200_000
 
 
 def _lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
-    """A payload decoder for message ``mid`` equal to pymavlink's for the fields a handler reads,
-    without building a pymavlink message: zero-extend a truncated payload, unpack, strip NULs from
-    char arrays. None for messages with numeric arrays (their tuple does not map 1:1 to fields)."""
+    """A payload decoder for message ``mid`` that gives the same field values as pymavlink's
+    decode, without building a pymavlink message: zero-extend a truncated payload, unpack, turn
+    char arrays into text as pymavlink does (up to the first NUL, ASCII, errors replaced).
+    None for messages with numeric arrays (their tuple does not map 1:1 to fields)."""
     cls = mavlink2.mavlink_map[mid]
     unpacker = cls.unpacker
     names = list(cls.ordered_fieldnames)
@@ -65,7 +66,7 @@ def _lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
     make = collections.namedtuple(f"{cls.msgname.lower()}_fields", names)._make
     size = unpacker.size
     zeros = bytes(size)
-    has_str = "s" in unpacker.format
+    text = [i for i, nm in enumerate(names) if cls.fieldtypes[cls.fieldnames.index(nm)] == "char"]
     unpack = unpacker.unpack
 
     def decode(fr: bytes, hl: int, plen: int) -> Any:
@@ -75,8 +76,10 @@ def _lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
         elif plen > size:
             pay = pay[:size]
         t = unpack(pay)
-        if has_str:
-            t = [x.rstrip(b"\x00") if isinstance(x, bytes) else x for x in t]
+        if text:
+            t = list(t)
+            for i in text:
+                t[i] = t[i].split(b"\x00", 1)[0].decode("ascii", errors="replace")
         return make(t)
 
     return decode

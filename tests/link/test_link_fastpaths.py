@@ -1,0 +1,236 @@
+"""The link's fast paths against pymavlink: header-level cold checks, struct payload decoding,
+the per-poll LOCAL_POSITION_NED scan, bound send targets (each checked by an independent decode)."""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import hashlib
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from swarm_mav.link import Malformed, SetpointBatch, StatusText, wait_heartbeats
+from swarm_mav.link import codec
+from swarm_mav.link.pymavlink import PymavlinkLink, _lite_decoder
+
+KEY = hashlib.sha256(b"fast path test key").digest()
+
+
+def until(cond, step, timeout_s=5.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        step()
+
+
+def _mav(sysid=1, key=None):
+    m = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    if key is not None:
+        m.signing.secret_key, m.signing.sign_outgoing = key, True
+        m.signing.timestamp = codec.signing_timestamp_now()
+    return m
+
+
+def _lpn(mav, t_ms, x=1.0, y=2.0, z=-3.0, v=(0.5, 0.25, -0.125)):
+    return mavlink2.MAVLink_local_position_ned_message(t_ms, x, y, z, *v).pack(mav)
+
+
+@pytest.fixture
+def vehicle_link():
+    """A link on a udpin port and a raw socket 'vehicle' (sysid 1) already discovered."""
+    link = PymavlinkLink(["udpin:127.0.0.1:0"]).open()
+    port = int(link.local_addresses()[0].rsplit(":", 1)[1])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    dest = ("127.0.0.1", port)
+    s.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(_mav()), dest)
+    wait_heartbeats(link, [1], 5.0)
+    yield link, s, dest
+    link.close()
+    s.close()
+
+
+def _poll_until(link, what, cond, step_timeout=0.05):
+    got = {"events": [], "pos": []}
+
+    def step():
+        r = link.poll(step_timeout)
+        got["events"].extend(r.events)
+        got["pos"].extend(r.positions.to_events())
+    until(lambda: cond(got), step, what=what)
+    return got
+
+
+# ------------------------------------------------------------ payload decoder vs pymavlink
+HANDLED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN", "COMMAND_ACK", "STATUSTEXT",
+           "EXTENDED_SYS_STATE", "TIMESYNC", "PARAM_VALUE", "SYSTEM_TIME")
+
+
+@pytest.mark.parametrize("name", HANDLED)
+def test_struct_payload_decoder_equals_pymavlink_on_random_and_truncated_payloads(name):
+    mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+    cls = mavlink2.mavlink_map[mid]
+    dec = _lite_decoder(mid)
+    assert dec is not None
+    rng = np.random.default_rng(mid)
+    rx = mavlink2.MAVLink(None)
+    for k in range(40):
+        pay = bytearray(rng.integers(0, 256, cls.unpacker.size, dtype=np.uint8).tobytes())
+        if k % 3 == 0:  # trailing zeros, truncated on the wire as MAVLink 2 does
+            cut = int(rng.integers(1, len(pay)))
+            pay[cut:] = bytes(len(pay) - cut)
+        plen = max(1, len(pay.rstrip(b"\x00")))
+        hdr = bytes([0xFD, plen, 0, 0, k & 0xFF, 9, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16])
+        body = hdr + bytes(pay[:plen])
+        crc = codec.x25_crc(bytes([cls.crc_extra]), codec.x25_crc(body[1:]))
+        fr = body + crc.to_bytes(2, "little")
+        ref = rx.decode(bytearray(fr))
+        got = dec(fr, 10, plen)
+        for f in cls.fieldnames:
+            a, b = getattr(ref, f), getattr(got, f)
+            if isinstance(a, float) and a != a:
+                assert b != b, f
+            else:
+                assert a == b, (name, f, a, b)
+
+
+def test_numeric_array_messages_fall_back_to_pymavlink():
+    assert _lite_decoder(mavlink2.MAVLINK_MSG_ID_HOME_POSITION) is None  # q is float[4]
+
+
+# ------------------------------------------------------------ cold path from the header
+def test_unhandled_messages_are_counted_not_decoded_and_bad_crc_is_malformed(vehicle_link, monkeypatch):
+    link, s, dest = vehicle_link
+    decoded = []
+    real = link._rx.decode
+    monkeypatch.setattr(link._rx, "decode", lambda b: decoded.append(b) or real(b))
+    mav = _mav()
+    att = mavlink2.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)
+    sys_status = mavlink2.MAVLink_sys_status_message(0, 0, 0, 500, 12000, 100, 80, 0, 0, 0, 0, 0, 0).pack(mav)
+    bad = bytearray(att); bad[12] ^= 0x01  # payload bit flip: the CRC no longer matches
+    unknown = bytes([0xFD, 1, 0, 0, 0, 1, 1, 0x39, 0x30, 0x00, 7]) + b"\x00\x00"  # msgid 12345
+    for d in (att, att, sys_status, bytes(bad), unknown):
+        s.sendto(d, dest)
+    s.sendto(_lpn(mav, 77), dest)  # sent last: once it is in, everything before it is too
+    got = _poll_until(link, "the position after the cold frames", lambda g: any(p.time_boot_ms == 77 for p in g["pos"]))
+    assert link.counters.per_msg_in.get("ATTITUDE") == 2
+    assert link.counters.per_msg_in.get("SYS_STATUS") == 1
+    reasons = [e.reason for e in got["events"] if isinstance(e, Malformed)]
+    assert any("CRC" in r and "msgID 30" in r for r in reasons), reasons
+    assert any("unknown message id 12345" in r for r in reasons), reasons
+    assert decoded == []  # nothing went through pymavlink's decoder
+
+
+def test_handled_cold_messages_v1_frames_and_a_wrong_length_byte(vehicle_link):
+    link, s, dest = vehicle_link
+    mav = _mav()
+    txt = mavlink2.MAVLink_statustext_message(4, b"hello", 0, 0).pack(mav)
+    wrong_len = bytearray(txt); wrong_len[1] -= 1  # header length disagrees with the frame
+    v1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    v1_txt = mavlink2.MAVLink_statustext_message(5, b"from v1", 0, 0).pack(v1, force_mavlink1=True)
+    assert v1_txt[0] == 0xFE
+    for d in (bytes(wrong_len), v1_txt, txt):
+        s.sendto(d, dest)
+    got = _poll_until(link, "two STATUSTEXT", lambda g: sum(isinstance(e, StatusText) for e in g["events"]) >= 2)
+    texts = [(e.severity, e.text) for e in got["events"] if isinstance(e, StatusText)]
+    assert texts == [(5, "from v1"), (4, "hello")]  # the corrupted copy never became an event
+    assert any(isinstance(e, Malformed) for e in got["events"])
+
+
+# ------------------------------------------------------------ the per-poll position scan
+def test_scan_splits_positions_from_the_rest_and_matches_the_plain_decoder():
+    rng = np.random.default_rng(3)
+    mavs = [_mav(s) for s in range(1, 9)]
+    datas, want = [], []
+    for k in range(60):
+        m = mavs[k % 8]
+        r = k % 5
+        if r == 0:
+            datas.append(mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3).pack(m))
+        elif r == 1:
+            d = bytearray(_lpn(m, k)); d[14] ^= 0x10; datas.append(bytes(d))  # bad CRC, still "hot"
+        else:
+            v = (0.0, 0.0, 0.0) if r == 2 else tuple(rng.normal(0, 1, 3))  # r == 2: truncated payload
+            datas.append(_lpn(m, k, *rng.normal(0, 10, 3), v=v))
+            want.append(k)
+    st = codec.DecodeStats()
+    pb, other = codec.decode_lpn_datagrams(datas, [float(i) for i in range(60)], stats=st)
+    assert other == list(range(0, 60, 5))
+    assert st.crc_errors == 12 and st.length_errors == 0
+    assert pb.time_boot_ms.tolist() == want and pb.t_recv_s.tolist() == [float(k) for k in want]
+    ref = codec.decode_local_position_ned([d for i, d in enumerate(datas) if i % 5 >= 2], crc="vector")
+    np.testing.assert_array_equal(pb.xyz, ref.xyz)
+    rx = mavlink2.MAVLink(None)
+    msgs = [rx.decode(bytearray(datas[k])) for k in want]
+    np.testing.assert_array_equal(pb.xyz, [[m.x, m.y, m.z] for m in msgs])
+    assert pb.sysid.tolist() == [m.get_srcSystem() for m in msgs]
+
+
+def test_positions_in_multi_frame_datagrams_keep_arrival_order_with_signing():
+    link = PymavlinkLink(["udpin:127.0.0.1:0"], signing_key=KEY, accept_unsigned=False).open()
+    port = int(link.local_addresses()[0].rsplit(":", 1)[1])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    dest = ("127.0.0.1", port)
+    try:
+        mav = _mav(1, KEY)
+        s.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 0, 4, 3).pack(mav), dest)
+        wait_heartbeats(link, [1], 5.0)
+        # one stream, increasing signing timestamps: t=1 alone, t=2 + t=3 bundled, t=4 alone
+        f = [_lpn(mav, t) for t in (1, 2, 3, 4)]
+        s.sendto(f[0], dest)
+        s.sendto(f[1] + f[2], dest)
+        s.sendto(f[3], dest)
+        got = _poll_until(link, "4 positions", lambda g: len(g["pos"]) >= 4, step_timeout=0.2)
+        assert [p.time_boot_ms for p in got["pos"]] == [1, 2, 3, 4]
+        assert link.counters.signature_failures == 0
+    finally:
+        link.close()
+        s.close()
+
+
+# ------------------------------------------------------------ send through bound targets
+def test_send_errors_are_counted_never_raised_and_the_tap_still_sees_every_frame(vehicle_link):
+    link, s, dest = vehicle_link
+    seen = []
+    link.on_frame = lambda d, sid, data, t: seen.append((d, sid, data))
+    sendto, peer = link._targets[1]
+
+    def refuse(data, p):
+        raise BlockingIOError("send buffer full")
+    link._targets[1] = (refuse, peer)
+    before = link.counters.snapshot()
+    assert link.send_setpoints(SetpointBatch.make([1], 0x0C3F, acceleration=[[0, 0, 1]])) == 0
+    after = link.counters.snapshot()
+    assert after["send_errors"] == before["send_errors"] + 1
+    assert (after["frames_out"], after["bytes_out"]) == (before["frames_out"], before["bytes_out"])
+    link._targets[1] = (sendto, peer)
+    assert link.send_setpoints(SetpointBatch.make([1], 0x0C3F, acceleration=[[0, 0, 2]])) == 1
+    outs = [data for d, _, data in seen if d == "out"]
+    assert len(outs) == 2
+    assert [mavlink2.MAVLink(None).decode(bytearray(o)).afz for o in outs] == [1.0, 2.0]
+    s.settimeout(2.0)
+    data, _ = s.recvfrom(65535)
+    assert data == outs[1]  # only the second one reached the vehicle, byte for byte what was tapped
+    assert link.counters.bytes_out == before["bytes_out"] + len(outs[1])
+
+
+def test_a_vehicle_that_moves_gets_its_setpoints_at_the_new_address(vehicle_link):
+    link, s, dest = vehicle_link
+    s2 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s2.bind(("127.0.0.1", 0))
+    s2.settimeout(2.0)
+    try:
+        s2.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(_mav()), dest)
+        until(lambda: link.vehicles()[1].address.endswith(f":{s2.getsockname()[1]}"), lambda: link.poll(0.05),
+              what="the route to follow the new port")
+        link.send_setpoints(SetpointBatch.make([1], 0x0C3F, acceleration=[[0, 0, 3]]))
+        data, _ = s2.recvfrom(65535)
+        assert mavlink2.MAVLink(None).decode(bytearray(data)).afz == 3.0
+    finally:
+        s2.close()
