@@ -43,7 +43,7 @@ __all__ = [
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
     "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "EncodedFrames",
     "decode_local_position_ned", "decode_lpn_datagrams", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
-    "VECTOR_CRC_MIN_ROWS",
+    "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
 ]
 
 STX_V1 = 0xFE
@@ -56,6 +56,7 @@ CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143
 MSG_ID_LOCAL_POSITION_NED = 32
 CRC_EXTRA_LOCAL_POSITION_NED = 185
 VECTOR_CRC_MIN_ROWS = 256  # measured crossover (bench_link.py): scalar wins below
+VECTOR_DECODE_MIN_ROWS = 320  # decode: the one-pass scan wins below (bench_link.py)
 SMALL_BATCH_ROWS = 40  # below this, per-row struct packing beats numpy's fixed overhead (bench_link.py)
 
 # 2015-01-01T00:00:00Z, the signing epoch.
@@ -407,15 +408,15 @@ def decode_local_position_ned(frames: list[bytes], t_recv_s: list[float] | np.nd
     Frames with a bad length, CRC or signature are dropped and counted in ``stats``; the rest keep
     their arrival order. Velocity fields are decoded by nobody: the batch carries positions only.
 
-    With fastcrc (crc "auto" or "scalar"): one pass in Python with one CRC call per frame, then a
-    few numpy calls for the batch (numpy per field would cost more than it saves up to ~250 frames,
-    measured by benchmarks/bench_link.py). crc "vector", or no fastcrc: numpy over all frames with
-    the table CRC."""
+    Below ``VECTOR_DECODE_MIN_ROWS`` frames (crc "auto", fastcrc installed) or with crc "scalar":
+    one pass in Python with one CRC call per frame, then a few numpy calls for the batch. From
+    there, crc "vector", or without fastcrc: numpy over all frames with the table CRC (the
+    crossover measured by benchmarks/bench_link.py)."""
     st = stats if stats is not None else DecodeStats()
     m0 = len(frames)
     if m0 == 0:
         return PositionBatch.empty()
-    if crc == "scalar" or (crc == "auto" and _mcrf4xx is not None):
+    if crc == "scalar" or (crc == "auto" and _mcrf4xx is not None and m0 < VECTOR_DECODE_MIN_ROWS):
         return _lpn_scan(frames, t_recv_s, checker, accept_unsigned, st, False)[0]
     buf, lens, start = _join_frames(frames)
     return _decode_lpn_joined(frames, buf, lens, start, t_recv_s, checker=checker, accept_unsigned=accept_unsigned,
@@ -495,10 +496,24 @@ def decode_lpn_datagrams(datagrams: list[bytes], t_recv_s: list[float] | None = 
     """Decode every datagram that is exactly one MAVLink 2 LOCAL_POSITION_NED frame (by marker,
     message id and length) and return (positions, indices of all other datagrams).
 
-    One pass in Python with one CRC call per frame, then a few numpy calls for the whole batch:
-    what a poll does with a tick's datagrams before the cold ones go to the general parser."""
+    What a poll does with its datagrams before the others go to the general parser: below
+    ``VECTOR_DECODE_MIN_ROWS`` one pass in Python with one CRC call per frame, from there numpy
+    over all of them with the table CRC."""
     st = stats if stats is not None else DecodeStats()
-    return _lpn_scan(datagrams, t_recv_s, checker, accept_unsigned, st, True)
+    m = len(datagrams)
+    if m < VECTOR_DECODE_MIN_ROWS and _mcrf4xx is not None:
+        return _lpn_scan(datagrams, t_recv_s, checker, accept_unsigned, st, True)
+    buf, lens, start = _join_frames(datagrams)
+    plen = buf[start + 1].astype(np.int64)
+    whole = lens == 12 + plen + SIGNATURE_LEN * ((buf[start + 2] & IFLAG_SIGNED) != 0)
+    hot = ((lens >= 12) & whole & (buf[start] == STX_V2) & (buf[start + 7] == MSG_ID_LOCAL_POSITION_NED)
+           & (buf[start + 8] == 0) & (buf[start + 9] == 0))
+    sel = np.nonzero(hot)[0]
+    other = np.nonzero(~hot)[0].tolist()
+    tr = None if t_recv_s is None else np.asarray(t_recv_s, dtype=np.float64)[sel]
+    hot_frames = datagrams if not other else [datagrams[i] for i in sel.tolist()]
+    return _decode_lpn_joined(hot_frames, buf, lens[sel], start[sel], tr, checker=checker,
+                              accept_unsigned=accept_unsigned, stats=st), other
 
 
 def _lpn_scan(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, accept_unsigned: bool,

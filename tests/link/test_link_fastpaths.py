@@ -234,3 +234,25 @@ def test_a_vehicle_that_moves_gets_its_setpoints_at_the_new_address(vehicle_link
         assert mavlink2.MAVLink(None).decode(bytearray(data)).afz == 3.0
     finally:
         s2.close()
+
+
+def test_scan_and_vectorised_poll_decoders_agree_above_the_crossover():
+    rng = np.random.default_rng(11)
+    n = codec.VECTOR_DECODE_MIN_ROWS + 40
+    datas = []
+    for k in range(n):
+        m = _mav(k % 255 + 1)
+        if k % 7 == 0:
+            datas.append(mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(m))
+        elif k % 11 == 0:
+            d = bytearray(_lpn(m, k)); d[20] ^= 0x04; datas.append(bytes(d))
+        else:
+            datas.append(_lpn(m, k, *rng.normal(0, 10, 3), v=(0.0, 0.0, 0.0) if k % 3 else (1.0, 2.0, 3.0)))
+    t = [0.5 * k for k in range(n)]
+    st_v, st_s = codec.DecodeStats(), codec.DecodeStats()
+    pv, ov = codec.decode_lpn_datagrams(datas, t, stats=st_v)
+    ps, os_ = codec._lpn_scan(datas, t, None, True, st_s, True)
+    assert ov == os_ == [k for k in range(n) if k % 7 == 0]
+    assert st_v == st_s and st_v.crc_errors == sum(1 for k in range(n) if k % 7 and k % 11 == 0)
+    for f in ("sysid", "time_boot_ms", "xyz", "t_recv_s"):
+        np.testing.assert_array_equal(getattr(pv, f), getattr(ps, f))
