@@ -13,7 +13,8 @@ after warm-up:
   numpy-batched encoder, and the fleet size a per-message encode + sendto loop could serve at 50 Hz
   on one core.
 
-Usage: ``python benchmarks/bench_mock_realtime.py [--sizes 250,500,1000] [--seconds 6] [--no-setpoints]``
+Usage: ``python benchmarks/bench_mock_realtime.py [--sizes 250,500,1000] [--seconds 6] [--no-setpoints]
+[--profile FILE]`` (``--profile``: the mock of the last size runs under cProfile; its CPU is then inflated)
 """
 
 from __future__ import annotations
@@ -43,15 +44,17 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def run_fleet(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
+def run_fleet(n: int, seconds: float, setpoints: bool, profile: str | None = None) -> dict[str, float]:
     port = free_udp_ports(1)[0]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.5)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port),
-                             "--prearm-s", "0", "--no-velocity"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    cmd = [sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port), "--prearm-s", "0",
+           "--no-velocity"]
+    if profile:
+        cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         for line in proc.stdout:
             if line.strip() == "READY":
@@ -136,6 +139,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="250,500,1000")
     ap.add_argument("--seconds", type=float, default=6.0)
     ap.add_argument("--no-setpoints", action="store_true")
+    ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile the mock of the last size into FILE")
     args = ap.parse_args()
     base = encode_baseline()
     ratio = base["pymavlink_us"] / base["batched_us"]
@@ -145,8 +149,9 @@ def main() -> None:
           f"~{per_msg_fleet:.0f} vehicles x 50 Hz, before any receive")
     print(f"{'N':>6} {'sim/wall':>9} {'LPN rate':>9} {'mock CPU':>9}  setpoints={'off' if args.no_setpoints else 'on'}")
     best = 0
-    for n in (int(x) for x in args.sizes.split(",")):
-        r = run_fleet(n, args.seconds, not args.no_setpoints)
+    sizes = [int(x) for x in args.sizes.split(",")]
+    for k, n in enumerate(sizes):
+        r = run_fleet(n, args.seconds, not args.no_setpoints, args.profile if k == len(sizes) - 1 else None)
         ok = r["sim_per_wall"] >= 0.98 and r["lpn_ratio"] >= 0.95
         best = max(best, n) if ok else best
         print(f"{n:>6} {r['sim_per_wall']:>9.3f} {r['lpn_ratio']:>9.3f} {r['cpu']:>9.2f}  {'real time' if ok else 'BEHIND'}")

@@ -21,9 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import hashlib
 import re
 import struct
-from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -59,9 +58,9 @@ _HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys co
 _SIGN_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One complete, CRC-checked MAVLink frame cut from a datagram or a TCP stream."""
+class Frame(NamedTuple):
+    """One complete, CRC-checked MAVLink frame cut from a datagram or a TCP stream (immutable; a tuple
+    because it is made once per received frame and a tuple is the cheapest object to build)."""
 
     msgid: int
     sysid: int
@@ -78,6 +77,9 @@ def _crc_extra(msgid: int) -> int | None:
     return None if entry is None else int(entry.crc_extra)
 
 
+_EXTRA_BYTE = {msgid: bytes((int(entry.crc_extra),)) for msgid, entry in mavlink.mavlink_map.items()}
+
+
 def split_frames(buf: bytes | bytearray) -> tuple[list[Frame], int, int]:
     """Cut every valid frame out of ``buf``.
 
@@ -85,8 +87,17 @@ def split_frames(buf: bytes | bytearray) -> tuple[list[Frame], int, int]:
     (an incomplete frame at the end is left), ``bad`` counts bytes or frames skipped as garbage
     (wrong CRC, unknown message id, truncated junk). Never raises on any input.
     """
-    frames: list[Frame] = []
     n = len(buf)
+    # the usual datagram: exactly one valid MAVLink 2 frame (anything else takes the general path)
+    if n >= 12 and buf[0] == MAGIC_V2 and not buf[2] & ~SIGNED:
+        plen = buf[1]
+        if n == 12 + plen + (13 if buf[2] & SIGNED else 0):
+            msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+            extra = _EXTRA_BYTE.get(msgid)
+            if extra is not None and _mcrf4xx(buf[1:10 + plen] + extra) == buf[10 + plen] | (buf[11 + plen] << 8):
+                raw = bytes(buf)
+                return [Frame(msgid, buf[5], buf[6], buf[4], raw[10:10 + plen], bool(buf[2] & SIGNED), raw)], n, 0
+    frames: list[Frame] = []
     i = 0
     bad = 0
     while i < n:

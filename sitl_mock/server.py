@@ -112,6 +112,7 @@ class MockServer:
         self.links: list[list[Any]] = [[] for _ in range(core.n)]  # everything vehicle i sends to
         self.udp: list[UdpLink | None] = [None] * core.n
         self.tcp: list[TcpServer | None] = [None] * core.n
+        self._tcp_servers: list[TcpServer] = []  # the non-None entries of tcp
         self.endpoints: list[Endpoint] = []
         self._handlers: dict[int, Callable[[int, Frame, Any], None]] = {
             m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint,
@@ -147,6 +148,7 @@ class MockServer:
                 continue
             server = TcpServer(i, cfg.bind_host, base + 10 * i)
             self.tcp[i] = server
+            self._tcp_servers.append(server)
             self.sel.register(server.sock, selectors.EVENT_READ, ("accept", i, server))
             if cfg.udp_out_port is not None or cfg.gcs_port is not None:
                 port = cfg.gcs_port if cfg.gcs_port is not None else cfg.udp_out_port + i  # type: ignore[operator]
@@ -232,24 +234,27 @@ class MockServer:
         if len(due) == 1:
             self._send_rows(*due[0])
             return
-        per_vehicle: dict[int, list[bytes]] = {}
-        for msgid, rows in due:
-            for r, f in zip(rows.tolist(), self._encode_rows(msgid, rows)):
-                per_vehicle.setdefault(r, []).append(f)
-        for r, frames in per_vehicle.items():
-            self._send(r, b"".join(frames))
+        encoded = [(rows.tolist(), self._encode_rows(msgid, rows)) for msgid, rows in due]
+        # vehicles in order of first appearance, each with its frames in stream order
+        per_vehicle = dict.fromkeys(itertools.chain.from_iterable(rows for rows, _ in encoded), b"")
+        for rows, frames in encoded:
+            for r, f in zip(rows, frames):
+                per_vehicle[r] += f
+        send = self._send
+        for r, data in per_vehicle.items():
+            send(r, data)
 
     # ---- receiving --------------------------------------------------------------------------------
     def _on_readable(self, kind: str, i: int, obj: Any) -> None:
         if kind == "udp":
-            for _ in range(64):
-                try:
-                    data, addr = obj.sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    return
-                except OSError:  # e.g. ECONNREFUSED from an earlier send: nothing to read
-                    continue
-                self._incoming(i, data, obj, addr)
+            # one datagram per readiness: the selector is level-triggered, so a socket with more queued
+            # is reported again at the next pass (round robin across vehicles, and no second recvfrom
+            # raising BlockingIOError for the usual single datagram)
+            try:
+                data, addr = obj.sock.recvfrom(65535)
+            except OSError:  # BlockingIOError, or e.g. ECONNREFUSED from an earlier send: nothing to read
+                return
+            self._incoming(i, data, obj, addr)
         elif kind == "accept":
             client = obj.accept()
             if client is not None:
@@ -529,10 +534,9 @@ class MockServer:
                     while self._delayed and self._delayed[0][0] <= now:
                         heapq.heappop(self._delayed)[2]()
                 self._flush_outbox()  # setpoints wait for the step (do_step applies them first)
-                for server in self.tcp:
-                    if server is not None:
-                        for c in server.clients:
-                            c.flush()
+                for server in self._tcp_servers:
+                    for c in server.clients:
+                        c.flush()
             if self._stop:
                 break
             now = time.monotonic()

@@ -100,3 +100,22 @@ def test_split_frames_never_raises_and_finds_frames_in_noise():
         b"\xfe", b"\x00") for g in good)
     frames, consumed, bad = split_frames(blob)
     assert len(frames) == 50 and bad >= 50 * 7 - 7
+
+
+def test_one_frame_datagram_shortcut_matches_the_general_splitter():
+    mav = m.MAVLink(None, 3, 1)
+    key = bytes(range(32))
+    msgs = [m.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0x0DC7, 0, 0, 0, 1, 2, 3, 0, 0, 0, 0, 0),
+            m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), m.MAVLink_timesync_message(0, 0),
+            m.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)]
+    datagrams = [msg.pack(mav) for msg in msgs]
+    mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = key, True, 10**9
+    datagrams += [msg.pack(mav) for msg in msgs]
+    for d in datagrams:
+        one, consumed, bad = split_frames(d)  # a datagram holding exactly one frame
+        general, consumed2, bad2 = split_frames(d + b"\x00")  # the trailing byte forces the byte-wise path
+        assert (consumed, bad, consumed2, bad2) == (len(d), 0, len(d) + 1, 1)
+        assert one == general and one[0].raw == d and one[0].signed == (d[2] == 1)
+        broken = d[:-1] + bytes([d[-1] ^ 0xFF]) if d[2] == 0 else d[:-14] + bytes([d[-14] ^ 0xFF]) + d[-13:]
+        frames, _, bad = split_frames(broken)
+        assert frames == [] and bad > 0  # a wrong CRC is refused on the shortcut too
