@@ -247,14 +247,16 @@ class MockServer:
     # ---- receiving --------------------------------------------------------------------------------
     def _on_readable(self, kind: str, i: int, obj: Any) -> None:
         if kind == "udp":
-            # one datagram per readiness: the selector is level-triggered, so a socket with more queued
-            # is reported again at the next pass (round robin across vehicles, and no second recvfrom
-            # raising BlockingIOError for the usual single datagram)
-            try:
-                data, addr = obj.sock.recvfrom(65535)
-            except OSError:  # BlockingIOError, or e.g. ECONNREFUSED from an earlier send: nothing to read
-                return
-            self._incoming(i, data, obj, addr)
+            # drain what is queued (up to 64): in lockstep everything a ground station sent before the
+            # step-done check must count for this step, not leak into the next one
+            for _ in range(64):
+                try:
+                    data, addr = obj.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:  # e.g. ECONNREFUSED from an earlier send: nothing to read
+                    continue
+                self._incoming(i, data, obj, addr)
         elif kind == "accept":
             client = obj.accept()
             if client is not None:
