@@ -41,7 +41,8 @@ __all__ = [
     "MSG_ID_SET_POSITION_TARGET_LOCAL_NED", "MSG_ID_LOCAL_POSITION_NED",
     "CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED", "CRC_EXTRA_LOCAL_POSITION_NED",
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
-    "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "EncodedFrames",
+    "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "encode_setpoint_buffer",
+    "EncodedFrames", "FrameBuffer",
     "decode_local_position_ned", "decode_lpn_datagrams", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
     "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
 ]
@@ -298,6 +299,49 @@ def encode_setpoint_frames(batch: SetpointBatch, *, seq0: int, src_system: int, 
                            crc: str = "auto", checked: np.ndarray | None = None) -> list[bytes]:
     """``encode_setpoints`` as a list of frames (one bytes per vehicle, in batch order): what a
     sender hands to ``sendto`` without joining and slicing again."""
+    out = _encode(batch, seq0, src_system, src_component, signer, target_component, crc, checked)
+    if isinstance(out, list):
+        return out
+    rows, flen = out
+    flat, w = rows.tobytes(), rows.shape[1]
+    return [flat[i * w:i * w + L] for i, L in enumerate(flen.tolist())]
+
+
+@dataclass(frozen=True)
+class FrameBuffer:
+    """N frames in one contiguous uint8 buffer: frame i is buf[start[i]:start[i] + lens[i]]
+    (rows of a padded matrix, or packed back to back). What a batched sender points iovecs at."""
+    buf: np.ndarray
+    start: np.ndarray
+    lens: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.lens.shape[0])
+
+    def frames(self) -> list[bytes]:
+        raw = self.buf.tobytes()
+        return [raw[s:s + L] for s, L in zip(self.start.tolist(), self.lens.tolist())]
+
+
+def encode_setpoint_buffer(batch: SetpointBatch, *, seq0: int, src_system: int, src_component: int,
+                           signer: Signer | None = None, target_component: int = 1,
+                           crc: str = "auto", checked: np.ndarray | None = None) -> FrameBuffer:
+    """``encode_setpoints`` into a ``FrameBuffer``, without a bytes object per frame."""
+    out = _encode(batch, seq0, src_system, src_component, signer, target_component, crc, checked)
+    if isinstance(out, list):
+        lens = np.fromiter(map(len, out), dtype=np.int64, count=len(out))
+        start = np.zeros(len(out), dtype=np.int64)
+        if len(out) > 1:
+            np.cumsum(lens[:-1], out=start[1:])
+        return FrameBuffer(np.frombuffer(b"".join(out), dtype=np.uint8), start, lens)
+    rows, flen = out
+    return FrameBuffer(rows.reshape(-1), np.arange(rows.shape[0], dtype=np.int64) * rows.shape[1], flen)
+
+
+def _encode(batch: SetpointBatch, seq0: int, src_system: int, src_component: int, signer: Signer | None,
+            target_component: int, crc: str, checked: np.ndarray | None) -> list[bytes] | tuple[np.ndarray, np.ndarray]:
+    """Frames as a list of bytes, or, unsigned from the numpy encoder, as (rows, lengths): frame i
+    is rows[i, :lengths[i]]."""
     f = check_setpoints(batch) if checked is None else checked
     n = len(batch)
     if n == 0:
@@ -344,9 +388,9 @@ def encode_setpoint_frames(batch: SetpointBatch, *, seq0: int, src_system: int, 
                         dtype=np.uint16)
     rows[ar, HEADER_LEN_V2 + plen] = crcs & 0xFF
     rows[ar, HEADER_LEN_V2 + 1 + plen] = crcs >> 8
-    flat = rows.tobytes()
     if not signed:
-        return [flat[i * w:i * w + HEADER_LEN_V2 + 2 + L] for i, L in enumerate(plen_l)]
+        return rows, plen + (HEADER_LEN_V2 + 2)
+    flat = rows.tobytes()
     ts0 = signer.take(n)
     key, lid = signer.key, bytes((signer.link_id,))
     sha = hashlib.sha256

@@ -30,7 +30,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.errors import LinkError, LinkTimeout
-from swarm_mav.link import codec
+from swarm_mav.link import codec, mmsg
 from swarm_mav.link.base import FrameTap, VehicleInfo
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
 from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
@@ -51,6 +51,7 @@ _MSG_SPEC = {mid: (cls.msgname, bytes((cls.crc_extra,))) for mid, cls in mavlink
 _crc16 = codec._mcrf4xx if codec._mcrf4xx is not None else codec.x25_crc
 _HOT = codec.MSG_ID_LOCAL_POSITION_NED
 _MAX_DATAGRAMS_PER_POLL = 200_000
+_BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each (measured crossover)
 
 
 def _lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
@@ -146,6 +147,8 @@ class _Udp(_Transport):
         self._recvfrom = s.recvfrom
         self._sendto = s.sendto
         self.sendto = s.sendto  # raises OSError (BlockingIOError, ECONNREFUSED ...) itself
+        self.batch = mmsg.BatchSender.create(s)
+        self.batch_index = -1
 
     def collect(self, datas, peers, times, budget):
         recvfrom, mono = self._recvfrom, time.monotonic
@@ -405,6 +408,10 @@ class PymavlinkLink:
         self._sel: selectors.BaseSelector | None = None
         self._vehicles: dict[int, _Vehicle] = {}
         self._targets: dict[int, tuple[Callable[[bytes, Any], Any], Any]] = {}  # sysid -> (sendto, peer)
+        self._known = np.zeros(256, dtype=bool)  # sysid discovered
+        self._tix = np.full(256, -1, dtype=np.int64)  # sysid -> index in _batchers, -1: per-datagram send
+        self._sa = np.zeros((256, 16), dtype=np.uint8)  # sysid -> its peer as struct sockaddr_in
+        self._batchers: list[_Udp] = []
         self._t0 = time.monotonic()
         self._poll: _PollState | None = None
         self._current: _Transport | None = None
@@ -447,6 +454,11 @@ class PymavlinkLink:
             sel.close()
             raise
         self._sel = sel
+        # sockets that can take a tick's setpoints in one sendmmsg; routes bound before are stale
+        self._batchers = [t for t in self._transports if isinstance(t, _Udp) and t.batch is not None]
+        for i, t in enumerate(self._batchers):
+            t.batch_index = i
+        self._tix[:] = -1
         # Vehicles that listen (udpout, tcp, serial) learn of us from our first heartbeat.
         self.send_heartbeat()
         return self
@@ -686,10 +698,10 @@ class PymavlinkLink:
             if v is None:
                 v = _Vehicle(sysid, tr, pr)
                 self._vehicles[sysid] = v
-                self._targets[sysid] = v.target()
+                self._bind(v)
             elif v.transport is not tr or v.peer != pr:
                 v.transport, v.peer = tr, pr  # follow a vehicle that moved (reboot, new port)
-                self._targets[sysid] = v.target()
+                self._bind(v)
             v.autopilot, v.vehicle_type, v.mode, v.armed, v.last_heartbeat_s = (
                 flavour, m.type, mode, armed, t)
         return Heartbeat(sysid, compid, flavour, m.type, m.base_mode, m.custom_mode, m.system_status,
@@ -759,6 +771,18 @@ class PymavlinkLink:
             mav.signing.sign_outgoing = True
             mav.signing.timestamp = self._signer.take(1)
         return msg.pack(mav)
+
+    def _bind(self, v: _Vehicle) -> None:
+        """Route setpoints to v where it now is: its bound (sendto, peer) and, behind an IPv4 UDP
+        socket that can batch, its sockaddr for sendmmsg."""
+        self._targets[v.sysid] = v.target()
+        self._known[v.sysid] = True
+        tr = v.transport
+        if isinstance(tr, _Udp) and tr.batch is not None and tr.batch_index >= 0 and isinstance(v.peer, tuple):
+            self._sa[v.sysid] = np.frombuffer(mmsg.sockaddr_in(v.peer), dtype=np.uint8)
+            self._tix[v.sysid] = tr.batch_index
+        else:
+            self._tix[v.sysid] = -1
 
     def _vehicle(self, sysid: int) -> _Vehicle:
         v = self._vehicles.get(sysid)
@@ -861,39 +885,51 @@ class PymavlinkLink:
     def send_setpoints(self, batch: SetpointBatch) -> int:
         """SET_POSITION_TARGET_LOCAL_NED to every vehicle in the batch, encoded in one numpy pass.
 
-        Refuses (LinkError, nothing sent) a used non-finite field or an undiscovered sysid."""
+        Refuses (LinkError, nothing sent) a used non-finite field or an undiscovered sysid.
+        Vehicles that all sit behind one IPv4 UDP socket get the batch in one ``sendmmsg``
+        (``mmsg.BatchSender``); otherwise one send per vehicle through its bound target."""
         if self._sel is None:
             raise LinkError("link is not open")
         n = len(batch)
         if n == 0:
             return 0
-        checked = codec.check_setpoints(batch)
-        sids = batch.sysid.tolist()
-        tg = self._targets
-        try:
-            targets = [tg[s] for s in sids]
-        except KeyError:
-            missing = sorted({s for s in sids if s not in tg})
-            raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent") from None
-        frames = codec.encode_setpoint_frames(batch, seq0=self._seq, src_system=self._src_system,
-                                              src_component=self._src_component, signer=self._signer,
-                                              checked=checked)
+        checked = codec.check_setpoints(batch)  # also: every sysid is within 1..255
+        sid_a = np.asarray(batch.sysid)
+        if not self._known[sid_a].all():
+            missing = sorted({int(s) for s in sid_a[~self._known[sid_a]]})
+            raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent")
+        enc = dict(seq0=self._seq, src_system=self._src_system, src_component=self._src_component,
+                   signer=self._signer, checked=checked)
         self._seq = (self._seq + n) & 0xFF
-        failed = failed_bytes = 0
-        for fr, (sendto, peer) in zip(frames, targets):
-            try:
-                sendto(fr, peer)
-            except OSError:  # full buffer, ICMP unreachable, closed stream: counted, never raised
-                failed += 1
-                failed_bytes += len(fr)
+        tix = self._tix[sid_a]
+        frames: list[bytes] | None = None
+        if n >= _BATCH_MIN and tix[0] >= 0 and (tix == tix[0]).all():
+            fb = codec.encode_setpoint_buffer(batch, **enc)
+            failed, failed_bytes = self._batchers[int(tix[0])].batch.send(fb.buf, fb.start, fb.lens,  # type: ignore[union-attr]
+                                                                          self._sa[sid_a])
+            total = int(fb.lens.sum())
+            if self.on_frame is not None:
+                frames = fb.frames()
+        else:
+            frames = codec.encode_setpoint_frames(batch, **enc)
+            tg = self._targets
+            failed = failed_bytes = 0
+            for fr, s in zip(frames, sid_a.tolist()):
+                sendto, peer = tg[s]
+                try:
+                    sendto(fr, peer)
+                except OSError:  # full buffer, ICMP unreachable, closed stream: counted, never raised
+                    failed += 1
+                    failed_bytes += len(fr)
+            total = sum(map(len, frames))
         c = self.counters
         sent = n - failed
-        c.bytes_out += sum(map(len, frames)) - failed_bytes
+        c.bytes_out += total - failed_bytes
         c.send_errors += failed
+        c.frames_out += sent
         tap = self.on_frame
         if tap is not None:
             t = time.monotonic()
-            for s, fr in zip(sids, frames):
+            for s, fr in zip(sid_a.tolist(), frames):  # type: ignore[arg-type]
                 tap("out", s, fr, t)
-        c.frames_out += sent
         return sent

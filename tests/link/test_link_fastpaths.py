@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.link import Malformed, SetpointBatch, StatusText, wait_heartbeats
-from swarm_mav.link import codec
+from swarm_mav.link import codec, mmsg
 from swarm_mav.link.pymavlink import PymavlinkLink, _lite_decoder
 
 KEY = hashlib.sha256(b"fast path test key").digest()
@@ -256,3 +256,127 @@ def test_scan_and_vectorised_poll_decoders_agree_above_the_crossover():
     assert st_v == st_s and st_v.crc_errors == sum(1 for k in range(n) if k % 7 and k % 11 == 0)
     for f in ("sysid", "time_boot_ms", "xyz", "t_recv_s"):
         np.testing.assert_array_equal(getattr(pv, f), getattr(ps, f))
+
+
+@pytest.fixture(params=[12, 48], ids=["rows-encoder", "numpy-encoder"])
+def fleet_link(request, monkeypatch):
+    """A link on one udpin socket and n raw-socket vehicles (sysids 1..n), each on its own port;
+    the batched send is used from 1 vehicle (n = 12 exercises the row encoder's buffer)."""
+    import swarm_mav.link.pymavlink as pm
+
+    monkeypatch.setattr(pm, "_BATCH_MIN", 1)
+    n = request.param
+    link = PymavlinkLink(["udpin:127.0.0.1:0"]).open()
+    port = int(link.local_addresses()[0].rsplit(":", 1)[1])
+    socks = []
+    for sid in range(1, n + 1):
+        v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        v.bind(("127.0.0.1", 0))
+        v.settimeout(2.0)
+        v.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(_mav(sid)), ("127.0.0.1", port))
+        socks.append(v)
+    wait_heartbeats(link, list(range(1, n + 1)), 5.0)
+    yield link, socks
+    link.close()
+    for v in socks:
+        v.close()
+
+
+def _batch(n, k):
+    sids = np.r_[5, 1, n, np.setdiff1d(np.arange(1, n + 1), [1, 5, n])]
+    acc = np.column_stack([np.arange(n) * 0.1 + k, -np.arange(n, dtype=float), np.full(n, 0.5)])
+    return sids, acc, SetpointBatch.make(sids, 0x0C3F, acceleration=acc, time_boot_ms=100 + k)
+
+
+@pytest.mark.skipif(not mmsg.available(), reason="sendmmsg needs 64-bit Linux")
+def test_batched_send_delivers_each_vehicle_exactly_the_per_datagram_frames(fleet_link):
+    link, socks = fleet_link
+    n = len(socks)
+    assert link._tix[1:n + 1].tolist() == [0] * n  # all behind the one batching socket
+    seen = []
+    link.on_frame = lambda d, sid, data, t: seen.append((sid, data)) if d == "out" else None
+    sids, acc, b = _batch(n, 0)
+    seq0 = link._seq
+    want = codec.encode_setpoint_frames(b, seq0=seq0, src_system=255, src_component=190)
+    before = link.counters.snapshot()
+    assert link.send_setpoints(b) == n
+    assert seen == list(zip(sids.tolist(), want))  # the tap: every frame, batch order
+    for row, sid in enumerate(sids.tolist()):
+        data, _ = socks[sid - 1].recvfrom(65535)
+        assert data == want[row]
+        m = mavlink2.MAVLink(None).decode(bytearray(data))
+        assert m.target_system == sid and (m.afx, m.afy, m.afz) == pytest.approx(tuple(acc[row]))
+    after = link.counters.snapshot()
+    assert after["frames_out"] - before["frames_out"] == n
+    assert after["bytes_out"] - before["bytes_out"] == sum(map(len, want))
+
+
+@pytest.mark.skipif(not mmsg.available(), reason="sendmmsg needs 64-bit Linux")
+def test_batched_send_counts_a_failed_datagram_and_still_sends_the_rest(fleet_link, monkeypatch):
+    import ctypes
+    import errno
+
+    link, socks = fleet_link
+    n = len(socks)
+    real = mmsg._sendmmsg
+    size = ctypes.sizeof(mmsg._mmsghdr)
+    calls = []
+
+    def flaky(fd, addr, count, flags):  # at most 4 per call, and the 7th datagram of the batch fails
+        first = (addr - ctypes.addressof(link._batchers[0].batch._msgs)) // size
+        calls.append(first)
+        if first == 6:
+            ctypes.set_errno(errno.EAGAIN)
+            return -1
+        return real(fd, addr, min(count, 4, 6 - first if first < 6 else count), flags)
+    monkeypatch.setattr(mmsg, "_sendmmsg", flaky)
+    sids, acc, b = _batch(n, 1)
+    want = codec.encode_setpoint_frames(b, seq0=link._seq, src_system=255, src_component=190)
+    before = link.counters.snapshot()
+    assert link.send_setpoints(b) == n - 1
+    after = link.counters.snapshot()
+    assert after["send_errors"] - before["send_errors"] == 1
+    assert after["bytes_out"] - before["bytes_out"] == sum(map(len, want)) - len(want[6])
+    assert calls == [0, 4, 6] + list(range(7, n, 4))
+    for row, sid in enumerate(sids.tolist()):
+        if row == 6:
+            continue
+        data, _ = socks[sid - 1].recvfrom(65535)
+        assert data == want[row]
+    socks[sids[6] - 1].settimeout(0.05)
+    with pytest.raises(TimeoutError):
+        socks[sids[6] - 1].recvfrom(65535)
+
+
+@pytest.mark.skipif(not mmsg.available(), reason="sendmmsg needs 64-bit Linux")
+def test_batched_send_signs_every_frame(monkeypatch):
+    import swarm_mav.link.pymavlink as pm
+
+    monkeypatch.setattr(pm, "_BATCH_MIN", 1)
+    link = PymavlinkLink(["udpin:127.0.0.1:0"], signing_key=KEY).open()
+    port = int(link.local_addresses()[0].rsplit(":", 1)[1])
+    socks = []
+    try:
+        for sid in (1, 2, 3):
+            v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            v.bind(("127.0.0.1", 0))
+            v.settimeout(2.0)
+            v.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 0, 4, 3).pack(_mav(sid, KEY)), ("127.0.0.1", port))
+            socks.append(v)
+        wait_heartbeats(link, [1, 2, 3], 5.0)
+        assert link._tix[1:4].tolist() == [0, 0, 0]
+        assert link.send_setpoints(SetpointBatch.make([3, 1, 2], 0x0C3F, acceleration=[[0, 0, 3], [0, 0, 1], [0, 0, 2]])) == 3
+        stamps = []
+        for sid, v in zip((1, 2, 3), socks):
+            data, _ = v.recvfrom(65535)
+            assert codec.verify_signature(KEY, data)
+            rx = mavlink2.MAVLink(None)  # fresh per frame: they were signed in batch order 3, 1, 2
+            rx.signing.secret_key = KEY  # pymavlink checks the signature (and raises on a bad one)
+            m = rx.decode(bytearray(data))
+            assert (m.target_system, m.afz) == (sid, float(sid))
+            stamps.append(int.from_bytes(data[-12:-6], "little"))
+        assert len(set(stamps)) == 3  # one signing timestamp per frame
+    finally:
+        link.close()
+        for v in socks:
+            v.close()
