@@ -1,4 +1,5 @@
-"""Batched UDP send with Linux ``sendmmsg(2)``: one system call for a tick's setpoints on a socket.
+"""Batched UDP with Linux ``sendmmsg(2)`` / ``recvmmsg(2)``: one system call for a tick's
+setpoints on a socket, one for up to 32 datagrams received.
 
 Why: at 250 vehicles on one socket, a ``sendto`` per datagram costs about 1.7 us (the call, the
 address parsed from a tuple, a bytes object sliced out per frame); ``sendmmsg`` over iovecs that
@@ -6,10 +7,14 @@ point straight into the encoder's row matrix costs about 1.1 us per datagram, al
 (benchmarks/bench_link.py). The message headers are a ctypes array viewed as a numpy structured
 array, so filling them for N datagrams is a few vectorised assignments.
 
-Only IPv4 UDP on 64-bit Linux with glibc's ``sendmmsg``; ``BatchSender.create`` returns None
-anywhere else and the caller keeps its per-datagram path. Semantics are those of a loop of
-``sendto``: a datagram that fails (full buffer, ICMP unreachable) is counted and skipped, the rest
-still go out, nothing raises.
+Receiving, ``recvfrom`` costs about 1.2 us per datagram against 0.3 us inside one ``recvmmsg``
+(plus a bytes copy per datagram, which the rest of the link wants anyway); all datagrams of one
+call get the same receive time, as they were read at the same moment.
+
+Only IPv4 UDP on 64-bit Linux with glibc's ``sendmmsg`` / ``recvmmsg``; ``BatchSender.create``
+and ``BatchReceiver.create`` return None anywhere else and the caller keeps its per-datagram
+path. Semantics are those of a loop of ``sendto`` / ``recvfrom``: a datagram that fails to go out
+(full buffer, ICMP unreachable) is counted and skipped, the rest still go out, nothing raises.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["BatchSender", "sockaddr_in", "available"]
+__all__ = ["BatchSender", "BatchReceiver", "sockaddr_in", "available"]
 
 
 class _iovec(ctypes.Structure):
@@ -56,24 +61,28 @@ def _numpy_layout(struct_type: type, fields: dict[str, tuple[str, int]]) -> np.d
 
 def _load():
     if not sys.platform.startswith("linux") or ctypes.sizeof(ctypes.c_void_p) != 8:
-        return None
+        return None, None
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        fn = libc.sendmmsg
+        snd, rcv = libc.sendmmsg, libc.recvmmsg
     except (OSError, AttributeError):
-        return None
-    fn.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int]
-    fn.restype = ctypes.c_int
-    return fn
+        return None, None
+    snd.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int]
+    snd.restype = ctypes.c_int
+    rcv.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p]
+    rcv.restype = ctypes.c_int
+    return snd, rcv
 
 
-_sendmmsg = _load()
+_sendmmsg, _recvmmsg = _load()
 _MSG_DONTWAIT = 0x40
 _MMSG_DTYPE = _numpy_layout(_mmsghdr, {
     "name": ("<u8", _mmsghdr.msg_hdr.offset + _msghdr.msg_name.offset),
     "namelen": ("<u4", _mmsghdr.msg_hdr.offset + _msghdr.msg_namelen.offset),
     "iov": ("<u8", _mmsghdr.msg_hdr.offset + _msghdr.msg_iov.offset),
     "iovlen": ("<u8", _mmsghdr.msg_hdr.offset + _msghdr.msg_iovlen.offset),
+    "flags": ("<i4", _mmsghdr.msg_hdr.offset + _msghdr.msg_flags.offset),
+    "len": ("<u4", _mmsghdr.msg_len.offset),
 })
 _IOV_DTYPE = _numpy_layout(_iovec, {"base": ("<u8", _iovec.iov_base.offset), "len": ("<u8", _iovec.iov_len.offset)})
 
@@ -145,3 +154,70 @@ class BatchSender:
             failed_bytes += int(lens[done])
             done += 1
         return failed, failed_bytes
+
+
+class BatchReceiver:
+    """recvmmsg into one buffer of ``slots`` x 64 KiB (a UDP datagram over IPv4 is at most
+    65,507 bytes, so nothing is ever cut). One receiver can serve every socket of a link, one
+    socket at a time (it is not thread-safe)."""
+
+    SLOT = 65536
+
+    def __init__(self, slots: int = 32) -> None:
+        self.slots = slots
+        self._buf = (ctypes.c_char * (self.SLOT * slots))()
+        self._mv = memoryview(self._buf).cast("B")
+        self._msgs = (_mmsghdr * slots)()
+        self._iovs = (_iovec * slots)()
+        self._names = (ctypes.c_char * (_SOCKADDR_IN_LEN * slots))()
+        self._m = np.frombuffer(self._msgs, dtype=_MMSG_DTYPE)
+        v = np.frombuffer(self._iovs, dtype=_IOV_DTYPE)
+        v["base"] = ctypes.addressof(self._buf) + np.arange(slots, dtype=np.uint64) * self.SLOT
+        v["len"] = self.SLOT
+        self._m["iov"] = ctypes.addressof(self._iovs) + np.arange(slots, dtype=np.uint64) * ctypes.sizeof(_iovec)
+        self._m["iovlen"] = 1
+        self._m["name"] = ctypes.addressof(self._names) + np.arange(slots, dtype=np.uint64) * _SOCKADDR_IN_LEN
+        self._nm = np.frombuffer(self._names, dtype=np.uint8).reshape(slots, _SOCKADDR_IN_LEN)
+        self._peers: dict[bytes, tuple[str, int]] = {}  # sin_port + sin_addr -> (host, port)
+
+    @staticmethod
+    def create() -> "BatchReceiver | None":
+        return BatchReceiver() if _recvmmsg is not None else None
+
+    def usable(self, sock: socket.socket) -> bool:
+        return sock.family == socket.AF_INET and sock.type == socket.SOCK_DGRAM
+
+    def recv(self, fd: int, datas: list[bytes], peers: list, times: list[float], budget: int) -> int:
+        """Append every datagram readable now (at most ``budget``), its sender (host, port) and
+        the time it was read. Returns how many."""
+        import time
+
+        got = errors = 0
+        m, mv, slot, slots = self._m, self._mv, self.SLOT, self.slots
+        base = ctypes.addressof(self._msgs)
+        cache = self._peers
+        while got < budget:
+            want = min(slots, budget - got)
+            m["namelen"][:want] = _SOCKADDR_IN_LEN  # the kernel writes back the length it used
+            r = _recvmmsg(fd, base, want, _MSG_DONTWAIT, None)  # type: ignore[misc]
+            if r <= 0:
+                e = ctypes.get_errno() if r < 0 else errno.EAGAIN
+                if e in (errno.EAGAIN, errno.EWOULDBLOCK) or errors >= 8:
+                    break
+                errors += 1  # EINTR, or ECONNREFUSED from an ICMP port-unreachable: not fatal
+                continue
+            t = time.monotonic()
+            lens = m["len"][:r].tolist()
+            datas.extend([mv[i * slot:i * slot + L].tobytes() for i, L in enumerate(lens)])
+            raw = self._nm[:r, 2:8].tobytes()  # sin_port (big-endian) + sin_addr per datagram
+            for i in range(0, 6 * r, 6):
+                k = raw[i:i + 6]
+                p = cache.get(k)
+                if p is None:
+                    p = cache[k] = (socket.inet_ntoa(k[2:]), int.from_bytes(k[:2], "big"))
+                peers.append(p)
+            times.extend([t] * r)
+            got += r
+            if r < want:
+                break
+        return got

@@ -149,8 +149,12 @@ class _Udp(_Transport):
         self.sendto = s.sendto  # raises OSError (BlockingIOError, ECONNREFUSED ...) itself
         self.batch = mmsg.BatchSender.create(s)
         self.batch_index = -1
+        self.receiver: mmsg.BatchReceiver | None = None  # set by the link (one buffer per link)
+        self._fd = s.fileno()
 
     def collect(self, datas, peers, times, budget):
+        if self.receiver is not None:  # recvmmsg: one system call for up to 32 datagrams
+            return self.receiver.recv(self._fd, datas, peers, times, budget)
         recvfrom, mono = self._recvfrom, time.monotonic
         put_d, put_p, put_t = datas.append, peers.append, times.append
         n = 0
@@ -376,13 +380,15 @@ class PymavlinkLink:
     signing_key : 32-byte key (``codec.load_signing_key``); every outgoing frame is then signed.
     accept_unsigned : with a key, still accept unsigned incoming frames (counted as unsigned_in).
     on_frame : optional tap ``(direction, sysid, data, t_s)`` for every frame in and out.
+    batch_receive : read IPv4 UDP sockets with recvmmsg where available (``mmsg``); False keeps
+        one recvfrom per datagram (each with its own receive time).
     """
 
     def __init__(self, connections: Sequence[str | Endpoint] | str, *, signing_key: bytes | None = None,
                  link_id: int = 0, accept_unsigned: bool = True, src_system: int = 255,
                  src_component: int = MAV_COMP_ID_MISSIONPLANNER, on_frame: FrameTap | None = None,
                  connect_timeout_s: float = 5.0, socket_buffer_bytes: int = 4 << 20,
-                 max_malformed_events: int = 16) -> None:
+                 max_malformed_events: int = 16, batch_receive: bool = True) -> None:
         if isinstance(connections, (str, Endpoint)):
             connections = [connections]
         eps = [c if isinstance(c, Endpoint) else parse_endpoint(c) for c in connections]
@@ -412,6 +418,8 @@ class PymavlinkLink:
         self._tix = np.full(256, -1, dtype=np.int64)  # sysid -> index in _batchers, -1: per-datagram send
         self._sa = np.zeros((256, 16), dtype=np.uint8)  # sysid -> its peer as struct sockaddr_in
         self._batchers: list[_Udp] = []
+        self._receiver: mmsg.BatchReceiver | None = None
+        self._batch_receive = batch_receive
         self._t0 = time.monotonic()
         self._poll: _PollState | None = None
         self._current: _Transport | None = None
@@ -456,6 +464,12 @@ class PymavlinkLink:
         self._sel = sel
         # sockets that can take a tick's setpoints in one sendmmsg; routes bound before are stale
         self._batchers = [t for t in self._transports if isinstance(t, _Udp) and t.batch is not None]
+        udp4 = [t for t in self._transports if isinstance(t, _Udp) and t.fileobj.family == socket.AF_INET]
+        if udp4 and self._batch_receive:
+            if self._receiver is None:
+                self._receiver = mmsg.BatchReceiver.create()
+            for t in udp4:
+                t.receiver = self._receiver
         for i, t in enumerate(self._batchers):
             t.batch_index = i
         self._tix[:] = -1

@@ -380,3 +380,57 @@ def test_batched_send_signs_every_frame(monkeypatch):
         link.close()
         for v in socks:
             v.close()
+
+
+@pytest.mark.skipif(not mmsg.available(), reason="recvmmsg needs 64-bit Linux")
+def test_recvmmsg_and_recvfrom_polls_give_the_same_result():
+    rng = np.random.default_rng(8)
+    vehicles = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+    for v in vehicles:
+        v.bind(("127.0.0.1", 0))
+    script = []  # (vehicle index, datagram): more than one recvmmsg call's worth, all kinds mixed
+    for k in range(150):
+        i = k % 3
+        m = _mav(i + 1)
+        r = (k // 3) % 6  # every vehicle sends every kind
+        if r == 0:
+            script.append((i, mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(m)))
+        elif r == 1:
+            script.append((i, rng.integers(0, 256, int(rng.integers(1, 90)), dtype=np.uint8).tobytes()))
+        elif r == 2:
+            script.append((i, mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(m)))
+        else:
+            script.append((i, _lpn(m, k, *rng.normal(0, 5, 3))))
+    results = []
+    for batch_receive in (True, False):
+        link = PymavlinkLink(["udpin:127.0.0.1:0"], batch_receive=batch_receive).open()
+        assert (link._receiver is not None) == batch_receive
+        dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+        try:
+            for i, d in script:
+                vehicles[i].sendto(d, dest)
+            vehicles[0].sendto(_lpn(_mav(1), 10_000), dest)  # the marker: last datagram sent
+            events, pos = [], []
+
+            def step():
+                r = link.poll(0.05)
+                events.extend(r.events)
+                pos.extend(r.positions.to_events())
+            until(lambda: any(p.time_boot_ms == 10_000 for p in pos), step, what="the marker position")
+            strip = [type(e).__name__ + repr({f: getattr(e, f) for f in e.__slots__ if f != "t_recv_s"})
+                     for e in events]
+            results.append((strip, [(p.sysid, p.time_boot_ms, p.x, p.y, p.z) for p in pos],
+                            {s: v.address for s, v in link.vehicles().items()},
+                            {k: v for k, v in link.counters.snapshot().items() if k != "frames_out"}))
+        finally:
+            link.close()
+    for v in vehicles:
+        v.close()
+    (ev_a, pos_a, addr_a, cnt_a), (ev_b, pos_b, addr_b, cnt_b) = results
+    n_lpn = sum(d[7] == 32 for _, d in script if len(d) > 12 and d[0] == 0xFD)
+    assert pos_a == pos_b and len(pos_a) == n_lpn + 1
+    assert addr_a.keys() == addr_b.keys() == {1, 2, 3}
+    assert [a.split(" <- ")[1] for a in addr_a.values()] == [a.split(" <- ")[1] for a in addr_b.values()]
+    assert ev_a == ev_b
+    n_att = sum(d[7] == 30 for _, d in script if len(d) > 12 and d[0] == 0xFD)
+    assert cnt_a == cnt_b and cnt_a["per_msg_in"]["ATTITUDE"] == n_att > 0
