@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sitl_mock.codec import mavlink
+from sitl_mock.fleet import Behaviour
 
 if TYPE_CHECKING:
     from sitl_mock.fleet import FleetCore, Stream
@@ -36,6 +37,7 @@ class MAV_RESULT:  # noqa: N801 - the MAVLink enum's own name
 
 
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: force (both autopilots)
+_IDLE = int(Behaviour.IDLE)  # a plain int for the per-step checks
 
 
 class Flavour:
@@ -220,7 +222,7 @@ class Flavour:
     def _auto_disarm(self, core: "FleetCore") -> None:
         from sitl_mock.fleet import Behaviour
 
-        idle = core.armed & (core.behaviour == Behaviour.IDLE) & core.alive
+        idle = core.armed & (core.behaviour == _IDLE) & core.alive
         if not idle.any():
             return
         prflt, after_land = self.auto_disarm_delays(core)

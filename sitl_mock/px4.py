@@ -234,6 +234,8 @@ class PX4(Flavour):
         age_s = (core.t_us - core.sp_time_us) * 1e-6
         age_s[core.sp_time_us == NEVER_US] = np.inf
         loss_t = core.params["COM_OF_LOSS_T"]
+        if not (age_s > loss_t + FAILSAFE_TEXT_DELAY_S - 1e-9).any():
+            return  # no setpoint stream is late (the action, at a longer age, cannot be due either)
         stage = core.fs_stage  # type: ignore[attr-defined]
         for i in np.nonzero(offboard & (stage == 0) & (age_s > loss_t + FAILSAFE_TEXT_DELAY_S - 1e-9))[0]:
             stage[i] = 1

@@ -100,7 +100,8 @@ class MockServer:
         self.garbage_bytes = 0
         self.late_steps = 0
         self.steps_taken = 0
-        self.ticked = np.zeros(core.n, dtype=bool)
+        self.ticked: set[int] = set()  # vehicles that sent this step's "step done" (lockstep)
+        self._n_alive = core.n
         core.pending_once = []  # type: ignore[attr-defined]
         core.epoch_unix_us = int((cfg.epoch_unix_s if cfg.epoch_unix_s is not None  # type: ignore[attr-defined]
                                   else (0.0 if cfg.lockstep else time.time())) * 1e6)
@@ -351,7 +352,7 @@ class MockServer:
         return target_system in (0, sysid) and target_component in (0, 1)
 
     def _on_setpoint(self, i: int, frame: Frame, sysid: int) -> None:
-        self.ticked[i] = True
+        self.ticked.add(i)
         self._sp_rows.append(i)
         self._sp_payloads.append(frame.payload)
 
@@ -379,7 +380,7 @@ class MockServer:
         tc1, ts1, tsys, tcomp = _TIMESYNC.unpack(frame.payload[:18].ljust(18, b"\0"))
         if tc1 != 0 or tsys not in (0, sysid):
             return  # a reply to someone's request, or not for us
-        self.ticked[i] = True
+        self.ticked.add(i)
         now_ns = self.core.t_us * 1000
         # pymavlink's dialect has no target_* extension fields yet: reply tc1 = our clock (ns), ts1 echoed
         self.core.outbox.append((i, m.MAVLink_timesync_message(now_ns, ts1)))
@@ -475,6 +476,7 @@ class MockServer:
                 del self._resume[i]
                 core.reset_vehicle(i)
                 core.alive[i] = True
+        self._n_alive = int(core.alive.sum())
 
     def _log_truth(self) -> None:
         core = self.core
@@ -500,12 +502,13 @@ class MockServer:
             self._vehicle_events()
             self._flush_outbox()
             self.send_telemetry()
-            self.ticked[:] = False
+            self.ticked.clear()
             self.steps_taken += 1
 
     def _step_done(self) -> bool:
-        core = self.core
-        return bool(np.all(self.ticked | ~core.alive))
+        # only live vehicles are ticked (_process drops what reaches a dead one), and liveness changes
+        # only in _vehicle_events, which recounts
+        return len(self.ticked) >= self._n_alive
 
     def run(self, ready: Callable[[], None] | None = None) -> None:
         cfg, core = self.cfg, self.core
