@@ -48,6 +48,7 @@ class Station:
     latest: dict[int, Sample] = field(default_factory=dict)
     addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
     stream_sends: int = 0
+    _step_ms: int = -1
     _last_heartbeat_s: float = field(default=-float("inf"))
     _last_stream_s: float = field(default=-float("inf"))
 
@@ -74,7 +75,11 @@ class Station:
                     self.latest[sid] = Sample(tb, np.array(xyz), tr)  # newer, or a reboot
             if self.on_positions is not None:
                 self.on_positions(pos)
-        self.keep_alive(new_step=bool(len(pos)))
+        new_step = False
+        if len(pos):  # a lockstep step is new once the fleet's newest timestamp moves on
+            newest = int(pos.time_boot_ms.max())
+            new_step, self._step_ms = newest > self._step_ms, max(newest, self._step_ms)
+        self.keep_alive(new_step=new_step)
         if self.after_pump is not None:
             self.after_pump()
         return result
