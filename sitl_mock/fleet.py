@@ -88,8 +88,12 @@ class FleetCore:
         self.plant = PlantState.zeros(n)
         self.yaw = np.zeros(n)
         self.yaw_rate = np.zeros(n)
-        self.yaw_sp = np.full(n, np.nan)
-        self.yaw_rate_sp = np.full(n, np.nan)
+        # the ground station's targets, NaN = not commanded: x y z vx vy vz afx afy afz yaw yaw_rate (the
+        # SET_POSITION_TARGET_LOCAL_NED field order), one array so a batch of setpoints is one assignment;
+        # sp_pos / sp_vel / sp_acc / yaw_sp / yaw_rate_sp are views of it
+        self.setpoint = np.full((n, 11), np.nan)
+        self.sp_pos, self.sp_vel, self.sp_acc = self.setpoint[:, 0:3], self.setpoint[:, 3:6], self.setpoint[:, 6:9]
+        self.yaw_sp, self.yaw_rate_sp = self.setpoint[:, 9], self.setpoint[:, 10]
         self.armed = np.zeros(n, dtype=bool)
         self.custom_mode = np.full(n, flavour.boot_mode, dtype=np.uint32)
         self.behaviour = np.full(n, Behaviour.IDLE, dtype=np.int8)
@@ -97,9 +101,6 @@ class FleetCore:
         self.hold_pos = np.zeros((n, 3))
         self.takeoff_alt = np.zeros(n)
         self.takeoff_start_us = np.zeros(n, dtype=np.int64)
-        self.sp_pos = np.full((n, 3), np.nan)
-        self.sp_vel = np.full((n, 3), np.nan)
-        self.sp_acc = np.full((n, 3), np.nan)
         self.sp_time_us = np.full(n, NEVER_US, dtype=np.int64)  # last setpoint that kept offboard alive
         self.sp_target_us = np.full(n, NEVER_US, dtype=np.int64)  # last applied vel/acc target (GUID_TIMEOUT)
         self.alive = np.ones(n, dtype=bool)
@@ -220,8 +221,9 @@ class FleetCore:
         p, v = self.plant.p, self.plant.v
         count = np.bincount(b, minlength=_N_BEHAVIOURS).tolist()  # vehicles per behaviour: skip empty branches
         if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
-            pos_sp, vel_sp, acc_sp = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
-            none = np.isnan(self.sp_pos) & np.isnan(self.sp_vel) & np.isnan(self.sp_acc)
+            sp = self.setpoint[:, :9].copy()
+            pos_sp, vel_sp, acc_sp = sp[:, 0:3], sp[:, 3:6], sp[:, 6:9]
+            none = np.isnan(sp).reshape(n, 3, 3).all(axis=1)  # per axis: no position, velocity or acceleration
         else:
             pos_sp = np.full((n, 3), np.nan)
             vel_sp = np.full((n, 3), np.nan)

@@ -214,15 +214,12 @@ class PX4(Flavour):
             for arr in (vel, acc, pos):
                 arr[body] = _rotate_xy(arr[body], yaw)
             pos[body] += core.plant.p[rows[body]]
-        core.sp_pos[rows] = pos
-        core.sp_vel[rows] = vel
-        core.sp_acc[rows] = acc
-        core.yaw_sp[rows] = target[:, 9]
-        core.yaw_rate_sp[rows] = target[:, 10]
+        core.setpoint[rows] = target  # sp_pos, sp_vel, sp_acc, yaw_sp, yaw_rate_sp
         core.sp_time_us[rows] = core.t_us  # every accepted message keeps offboard alive
         b = core.behaviour[rows]
-        start = (core.custom_mode[rows] == _OFFBOARD) & core.armed[rows] & (b != _TRACK) & (b != _FALL)
-        if start.any():
+        waiting = b != _TRACK  # in the control phase every vehicle already tracks: nothing to start
+        if waiting.any():
+            start = waiting & (core.custom_mode[rows] == _OFFBOARD) & core.armed[rows] & (b != _FALL)
             for i in rows[start]:
                 core.set_behaviour(int(i), Behaviour.TRACK)
 
