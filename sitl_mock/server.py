@@ -31,7 +31,8 @@ from typing import Any, Callable
 import numpy as np
 
 from sitl_mock.ardupilot import ArduPilot
-from sitl_mock.codec import Frame, MessagePacker, Signer, mavlink, payload_dtype, split_frames, verify_signature
+from sitl_mock.codec import (Frame, MessagePacker, Signer, crc16, mavlink, payload_dtype, split_frames,
+                             verify_signature)
 from sitl_mock.config import MockConfig
 from sitl_mock.faults import FaultPlan
 from sitl_mock.fleet import FleetCore
@@ -44,6 +45,12 @@ __all__ = ["MockServer", "Endpoint"]
 m = mavlink
 _SP_DTYPE = payload_dtype(m.MAVLink_set_position_target_local_ned_message)
 _SP_SIZE = _SP_DTYPE.itemsize
+# an unsigned SET_POSITION_TARGET_LOCAL_NED frame with its whole 53-byte payload (coordinate_frame, the last
+# byte, is never 0 in an accepted setpoint, so the payload is not truncated): header prefix and msgid bytes
+_SP_FRAME_LEN = 12 + _SP_SIZE
+_SP_PREFIX = bytes((0xFD, _SP_SIZE, 0))
+_SP_MSGID = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
+_SP_CRC_EXTRA = bytes((m.MAVLink_set_position_target_local_ned_message.crc_extra,))
 _SP_FLOATS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
 _SP_FLOAT_OFFSET = _SP_DTYPE.fields["x"][1]
 assert [_SP_DTYPE.fields[f][1] for f in _SP_FLOATS] == [_SP_FLOAT_OFFSET + 4 * k for k in range(len(_SP_FLOATS))]
@@ -131,6 +138,10 @@ class MockServer:
             self.close()
             raise
         self._cmd_handlers = core.flavour.command_handlers()
+        # no faults, no signing: a whole unsigned setpoint datagram can skip the general frame path, and
+        # PX4 vehicles (one UDP link each) can send without the per-link loop
+        self._plain = not self.faults.active and cfg.signing_key is None
+        self._plain_udp = not self.faults.active and cfg.autopilot == "px4"
 
     # ---- sockets ---------------------------------------------------------------------------------
     def _bind_all(self) -> None:
@@ -223,8 +234,22 @@ class MockServer:
         return frames
 
     def _send_rows(self, msgid: int, rows: np.ndarray) -> None:
-        for r, f in zip(rows, self._encode_rows(msgid, rows)):
-            self._send(int(r), f)
+        self._send_each(zip(rows.tolist(), self._encode_rows(msgid, rows)))
+
+    def _send_each(self, items: Any) -> None:
+        """Send (vehicle, bytes) pairs."""
+        if self._plain_udp:  # the same as _send: one UDP link per vehicle, no faults
+            udp = self.udp
+            for r, data in items:
+                link = udp[r]
+                try:
+                    link.sock.sendto(data, link.remote)
+                except OSError:
+                    link.send_errors += 1
+            return
+        send = self._send
+        for r, data in items:
+            send(r, data)
 
     def send_telemetry(self) -> None:
         """Every stream due at the current step, one datagram (or TCP write) per vehicle."""
@@ -241,15 +266,14 @@ class MockServer:
         for rows, frames in encoded:
             for r, f in zip(rows, frames):
                 per_vehicle[r] += f
-        send = self._send
-        for r, data in per_vehicle.items():
-            send(r, data)
+        self._send_each(per_vehicle.items())
 
     # ---- receiving --------------------------------------------------------------------------------
     def _on_readable(self, kind: str, i: int, obj: Any) -> None:
         if kind == "udp":
             # drain what is queued (up to 64): in lockstep everything a ground station sent before the
             # step-done check must count for this step, not leak into the next one
+            datagram = self._datagram
             for _ in range(64):
                 try:
                     data, addr = obj.sock.recvfrom(65535)
@@ -257,7 +281,7 @@ class MockServer:
                     return
                 except OSError:  # e.g. ECONNREFUSED from an earlier send: nothing to read
                     continue
-                self._incoming(i, data, obj, addr)
+                datagram(i, data, obj, addr)
         elif kind == "accept":
             client = obj.accept()
             if client is not None:
@@ -279,6 +303,18 @@ class MockServer:
                 self._wake_r.recv(4096)
             except OSError:
                 pass
+
+    def _datagram(self, i: int, data: bytes, link: UdpLink, addr: tuple[str, int]) -> None:
+        """One UDP datagram for vehicle i."""
+        if (self._plain and len(data) == _SP_FRAME_LEN and data[:3] == _SP_PREFIX and data[7:10] == _SP_MSGID
+                and crc16(data[1:-2] + _SP_CRC_EXTRA) == data[-2] | (data[-1] << 8) and self.core.alive[i]):
+            # the usual datagram, one whole unsigned setpoint: what _process does with it, minus the
+            # general path (frame splitting, a Frame, the handler lookup)
+            if link.remote != addr:
+                link.remote = addr
+            self._on_setpoint(i, data[10:-2])
+            return
+        self._incoming(i, data, link, addr)
 
     def _drop_client(self, i: int, client: TcpClient) -> None:
         try:
@@ -351,10 +387,10 @@ class MockServer:
     def _for_me(target_system: int, target_component: int, sysid: int) -> bool:
         return target_system in (0, sysid) and target_component in (0, 1)
 
-    def _on_setpoint(self, i: int, frame: Frame, sysid: int) -> None:
+    def _on_setpoint(self, i: int, frame: Frame | bytes, sysid: int = 0) -> None:
         self.ticked.add(i)
         self._sp_rows.append(i)
-        self._sp_payloads.append(frame.payload)
+        self._sp_payloads.append(frame if isinstance(frame, bytes) else frame.payload)
 
     def _flush_setpoints(self) -> None:
         if not self._sp_rows:
