@@ -28,14 +28,19 @@ Contracts other code relies on
    ``fleet.true_velocities()``, ``fleet.true_accelerations()``, ``fleet.sim_time_s()``.
 4. **Lockstep** (``--lockstep``). Physics step dt = 1 / ``--rate-hz`` (default 50 Hz). At step k the
    mock sends every stream due at sim time t_k = k·dt (LOCAL_POSITION_NED every step by default,
-   HEARTBEAT every 1 s of sim time, ...). It then waits until, for every live (not killed) vehicle,
-   it has received from the ground station at least one SET_POSITION_TARGET_LOCAL_NED, or one TIMESYNC
-   request (tc1 = 0), since that vehicle's step-k telemetry -- that is "step done" -- or until
-   ``--lockstep-timeout-s`` (default 0.5 s wall) passes; then it advances one step. A ground station
-   therefore sends TIMESYNC as its tick whenever it sends no setpoint (e.g. during take-off).
-   Commands, parameters and mode changes are handled as they arrive (their ACKs go out at once,
-   stamped t_k). Sim time never depends on wall time, so two runs with the same inputs produce
-   byte-identical telemetry. ``--speedup K`` instead runs K× wall time (default 1: real time).
+   HEARTBEAT every 1 s of sim time, ...; every vehicle also heartbeats at step 0). A stream of
+   interval I steps is due when k % I == 0, for every vehicle at once (in real time the phases are
+   staggered by vehicle index instead, to spread a large fleet's work). It then waits until, for
+   every live (not killed) vehicle, it has received from the ground station at least one
+   SET_POSITION_TARGET_LOCAL_NED, or one TIMESYNC request (tc1 = 0), since that vehicle's step-k
+   telemetry -- that is "step done" -- or until ``--lockstep-timeout-s`` (default 0.5 s wall)
+   passes; then it applies the setpoints and advances one step. A ground station therefore sends
+   TIMESYNC as its tick whenever it sends no setpoint (e.g. during take-off), and sends one tick per
+   vehicle per step: a second one can arrive after the step it answered and then counts for the
+   next. Commands, parameters and mode changes are handled as they arrive (their ACKs go out at once,
+   stamped t_k); send them before the step's tick, or they race the next step. Sim time never
+   depends on wall time, so two runs with the same inputs produce byte-identical telemetry.
+   ``--speedup K`` instead runs K× wall time (default 1: real time).
 5. **Sensing.** ``--no-velocity`` publishes NaN vx/vy/vz in LOCAL_POSITION_NED (position-only
    sensing; swarm-mav's own runs pass it). ``--position-noise S`` adds N(0, S²) to its x, y, z, seeded
    by ``--seed``.

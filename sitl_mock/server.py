@@ -5,7 +5,11 @@ Clock modes (sim time t_k = k · dt, dt = 1 / rate_hz, stamped into time_boot_ms
     the loop falls behind it catches up step by step (counted in ``late_steps``);
   - lockstep: see `sitl_mock.cli` for the protocol. After step k's telemetry the loop waits until
     every live vehicle has received a SET_POSITION_TARGET_LOCAL_NED or a TIMESYNC request (tc1 = 0)
-    since then, or until ``lockstep_timeout_s`` of wall time, then advances one step.
+    since then, or until ``lockstep_timeout_s`` of wall time, then advances one step. Each pass
+    drains every readable socket before that check.
+Per step the work is fixed numpy overhead at small N (benchmarks/bench_mock_lockstep.py) and
+per-datagram Python at large N (benchmarks/bench_mock_realtime.py); the hot paths (one-setpoint
+datagrams, per-row framing of small batches, one setpoint batch per step) are written for both.
 Commands, parameters and setpoints are handled as they arrive; setpoints are applied in one batch just
 before each physics step (their effect starts at that step either way, and they are stamped with the
 same sim time), or earlier when a command arrives after them (a mode change sees the setpoints sent
@@ -45,8 +49,8 @@ __all__ = ["MockServer", "Endpoint"]
 m = mavlink
 _SP_DTYPE = payload_dtype(m.MAVLink_set_position_target_local_ned_message)
 _SP_SIZE = _SP_DTYPE.itemsize
-# an unsigned SET_POSITION_TARGET_LOCAL_NED frame with its whole 53-byte payload (coordinate_frame, the last
-# byte, is never 0 in an accepted setpoint, so the payload is not truncated): header prefix and msgid bytes
+# an unsigned SET_POSITION_TARGET_LOCAL_NED frame with its whole 53-byte payload: header prefix and msgid bytes
+# (a payload ending in zeros, e.g. coordinate_frame 0, arrives truncated and takes the general path)
 _SP_FRAME_LEN = 12 + _SP_SIZE
 _SP_PREFIX = bytes((0xFD, _SP_SIZE, 0))
 _SP_MSGID = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
