@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.coordinator.loop import TickRecord
+from swarm_mav.flight import REBOOT_JUMP_MS
 from swarm_mav.link.events import PositionBatch
 from swarm_mav.record.writer import FlightRecorder
 from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
@@ -47,12 +48,15 @@ class RunRecorder:
     def on_positions(self, batch: PositionBatch) -> None:
         """Advance the clock from the samples and record them in arrival order (tick = the next
         control tick, or -1 before control starts)."""
-        for sid, tb in zip(batch.sysid.tolist(), batch.time_boot_ms.tolist()):
-            first = self._first_ms.setdefault(sid, tb)
-            self.clock_ns = max(self.clock_ns, (tb - first) * 1_000_000)
+        first = np.array([self._first_ms.setdefault(sid, tb) for sid, tb in
+                          zip(batch.sysid.tolist(), batch.time_boot_ms.tolist())], dtype=np.int64)
+        # each sample at its own time on the record clock (after a reboot: no earlier than the clock)
+        t_ns = (batch.time_boot_ms - first) * 1_000_000
+        t_ns = np.where(t_ns < self.clock_ns - REBOOT_JUMP_MS * 1_000_000, self.clock_ns, t_ns)
+        self.clock_ns = max(self.clock_ns, int(t_ns.max()))
         mission = (np.full_like(batch.xyz, np.nan) if self.frame is None
                    else self.frame.to_mission(batch.sysid, batch.xyz))
-        self.rec.telemetry_batch(self.clock_ns, batch.sysid, time_boot_ms=batch.time_boot_ms,
+        self.rec.telemetry_batch(t_ns, batch.sysid, time_boot_ms=batch.time_boot_ms,
                                  position_vehicle=batch.xyz, position_mission=mission,
                                  receive_ns=(batch.t_recv_s * 1e9).astype(np.int64),
                                  tick=self.next_tick if self.control_start_ns is not None else -1)

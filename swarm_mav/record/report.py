@@ -134,8 +134,9 @@ def _mission_core(rec: FlightRecordReader) -> Any:
         return None
 
 
-def _grid(rec: FlightRecordReader) -> dict[str, Any] | None:
-    """Tick-grid arrays (t : (T,), p, v_fd, v_hat, vd_hat, u : (T, N, n)) of a swarm-mav record."""
+def _grid(rec: FlightRecordReader, dimension: int | None = None) -> dict[str, Any] | None:
+    """Tick-grid arrays (t : (T,), p, v_fd, v_hat, vd_hat, u : (T, N, n)) of a swarm-mav record.
+    n is the mission's dimension when given (a planar run also records the held z axis)."""
     est = rec.series("estimate")
     if not est:
         return None
@@ -144,7 +145,7 @@ def _grid(rec: FlightRecordReader) -> dict[str, Any] | None:
     sysids = sorted(est)
     t_ns = np.unique(np.concatenate([est[s]["t_ns"] for s in sysids]))
     T, N = t_ns.size, len(sysids)
-    n = est[sysids[0]]["p_hat"].shape[1]
+    n = dimension or est[sysids[0]]["p_hat"].shape[1]
 
     def on_grid(series: dict[int, dict[str, Any]], key: str) -> np.ndarray | None:
         if not series or all(key not in series.get(s, {}) for s in sysids):
@@ -177,11 +178,13 @@ def _grid(rec: FlightRecordReader) -> dict[str, Any] | None:
 def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -> list[Path]:
     from swarm_mav.figures import make_figures
 
-    g = _grid(rec)
+    scen = _mission_core(rec)
+    g = _grid(rec, scen.dimension if scen is not None else None)
     if g is None:
         return []
-    scen = _mission_core(rec)
-    t0 = int(rec.mission.get("t_ns", 0))
+    t0 = _mission_time_zero(rec)
+    keep = g["t_ns"] >= t0  # a run's take-off is on the record's clock too: mission time starts later
+    g = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v) for k, v in g.items()}
     t = (g["t_ns"] - t0) / 1e9
     T, N, n = g["p"].shape
     delta = np.zeros((T, N, n))
@@ -215,6 +218,17 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
                                    else float(np.nanmax(np.linalg.norm(g["u"], axis=-1)))),
     }
     return paths
+
+
+def _mission_time_zero(rec: FlightRecordReader) -> int:
+    """Log time (ns) of mission time 0: the control_start event of a run or sampled simulate,
+    else the /mission message."""
+    from swarm_mav.record.replay import CONTROL_START_EVENT, ControlStart
+
+    for e in rec.topic("/events"):
+        if e.get("kind") == CONTROL_START_EVENT:
+            return ControlStart.parse(e["text"], str(rec.path)).t_ns
+    return int(rec.mission.get("t_ns", 0))
 
 
 def _ffill(a: np.ndarray | None) -> np.ndarray:

@@ -79,3 +79,17 @@ def test_metrics_use_the_mocks_true_velocity(fly, mission_file) -> None:
     # the Luenberger estimate starts at v_hat = 0 against a true velocity that grows at up to 66 m/s^2
     err = np.array(m["velocity_estimate_error"])
     assert err.max() > 1.0 and err[-1] < 0.1 * err.max()  # observer pole at -1: e^-4 of the peak
+
+
+def test_report_of_a_run_uses_mission_time(fly, mission_file, tmp_path: Path) -> None:
+    """A run's record also holds the take-off; the report's formation error starts at control
+    start (SPEC 7: 6.895 m) on the mission's own axes, not at boot."""
+    import json
+
+    from swarm_mav.record.report import make_report
+
+    summary, _, out = fly(mission_file("paper_formation", {"duration_s": 10.0}), lockstep=True)
+    make_report(out / "run.mcap", tmp_path / "report")
+    fe = json.loads((tmp_path / "report" / "metrics.json").read_text())["swarm"]["formation_error_m"]
+    assert fe["start"] == pytest.approx(6.895, abs=0.02)
+    assert fe["end"] == pytest.approx(summary.metrics["formation_error"][-1], abs=1e-6)
