@@ -24,6 +24,7 @@ import ctypes.util
 import errno
 import socket
 import sys
+import time
 
 import numpy as np
 
@@ -177,7 +178,9 @@ class BatchReceiver:
         self._m["iov"] = ctypes.addressof(self._iovs) + np.arange(slots, dtype=np.uint64) * ctypes.sizeof(_iovec)
         self._m["iovlen"] = 1
         self._m["name"] = ctypes.addressof(self._names) + np.arange(slots, dtype=np.uint64) * _SOCKADDR_IN_LEN
-        self._nm = np.frombuffer(self._names, dtype=np.uint8).reshape(slots, _SOCKADDR_IN_LEN)
+        self._namelen = self._m["namelen"]  # field views made once: each costs a numpy call
+        self._len = self._m["len"]
+        self._used = slots  # slots whose namelen the kernel may have rewritten
         self._peers: dict[bytes, tuple[str, int]] = {}  # sin_port + sin_addr -> (host, port)
 
     @staticmethod
@@ -190,15 +193,15 @@ class BatchReceiver:
     def recv(self, fd: int, datas: list[bytes], peers: list, times: list[float], budget: int) -> int:
         """Append every datagram readable now (at most ``budget``), its sender (host, port) and
         the time it was read. Returns how many."""
-        import time
 
         got = errors = 0
-        m, mv, slot, slots = self._m, self._mv, self.SLOT, self.slots
+        mv, slot, slots = self._mv, self.SLOT, self.slots
         base = ctypes.addressof(self._msgs)
         cache = self._peers
         while got < budget:
             want = min(slots, budget - got)
-            m["namelen"][:want] = _SOCKADDR_IN_LEN  # the kernel writes back the length it used
+            self._namelen[:min(self._used, want)] = _SOCKADDR_IN_LEN  # the kernel writes back what it used
+            self._used = 0
             r = _recvmmsg(fd, base, want, _MSG_DONTWAIT, None)  # type: ignore[misc]
             if r <= 0:
                 e = ctypes.get_errno() if r < 0 else errno.EAGAIN
@@ -206,12 +209,13 @@ class BatchReceiver:
                     break
                 errors += 1  # EINTR, or ECONNREFUSED from an ICMP port-unreachable: not fatal
                 continue
+            self._used = r
             t = time.monotonic()
-            lens = m["len"][:r].tolist()
+            lens = self._len[:r].tolist()
             datas.extend([mv[i * slot:i * slot + L].tobytes() for i, L in enumerate(lens)])
-            raw = self._nm[:r, 2:8].tobytes()  # sin_port (big-endian) + sin_addr per datagram
-            for i in range(0, 6 * r, 6):
-                k = raw[i:i + 6]
+            raw = self._names.raw  # sockaddr_in per slot: sin_port (big-endian) at 2, sin_addr at 4
+            for i in range(0, _SOCKADDR_IN_LEN * r, _SOCKADDR_IN_LEN):
+                k = raw[i + 2:i + 8]
                 p = cache.get(k)
                 if p is None:
                     p = cache[k] = (socket.inet_ntoa(k[2:]), int.from_bytes(k[:2], "big"))

@@ -51,6 +51,7 @@ _MSG_SPEC = {mid: (cls.msgname, bytes((cls.crc_extra,))) for mid, cls in mavlink
 _crc16 = codec._mcrf4xx if codec._mcrf4xx is not None else codec.x25_crc
 _HOT = codec.MSG_ID_LOCAL_POSITION_NED
 _MAX_DATAGRAMS_PER_POLL = 200_000
+_BULK_MIN = 8  # datagrams per drain from which recvmmsg beats recvfrom (measured)
 _BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each (measured crossover)
 
 
@@ -150,11 +151,17 @@ class _Udp(_Transport):
         self.batch = mmsg.BatchSender.create(s)
         self.batch_index = -1
         self.receiver: mmsg.BatchReceiver | None = None  # set by the link (one buffer per link)
+        self._bulk = False  # read with the receiver (recvmmsg) next time
         self._fd = s.fileno()
 
     def collect(self, datas, peers, times, budget):
-        if self.receiver is not None:  # recvmmsg: one system call for up to 32 datagrams
-            return self.receiver.recv(self._fd, datas, peers, times, budget)
+        # recvmmsg (one system call for up to 32 datagrams) pays off from about 8 datagrams per
+        # drain; below, its fixed cost loses to recvfrom. The last drain's count picks the next.
+        if self._bulk:
+            n = self.receiver.recv(self._fd, datas, peers, times, budget)  # type: ignore[union-attr]
+            if n < _BULK_MIN // 2:
+                self._bulk = False
+            return n
         recvfrom, mono = self._recvfrom, time.monotonic
         put_d, put_p, put_t = datas.append, peers.append, times.append
         n = 0
@@ -169,6 +176,8 @@ class _Udp(_Transport):
             put_d(data)
             put_p(addr)
             put_t(mono())
+        if n >= _BULK_MIN and self.receiver is not None:
+            self._bulk = True
         return n
 
     def send(self, peer, data):

@@ -406,6 +406,12 @@ def test_recvmmsg_and_recvfrom_polls_give_the_same_result():
         link = PymavlinkLink(["udpin:127.0.0.1:0"], batch_receive=batch_receive).open()
         assert (link._receiver is not None) == batch_receive
         dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+        calls = []
+        if batch_receive:
+            tr = link._transports[0]
+            tr._bulk = True  # as after a drain of 8 or more: read with recvmmsg from the start
+            real_recv = link._receiver.recv
+            link._receiver.recv = lambda *a: calls.append(real_recv(*a)) or calls[-1]
         try:
             for i, d in script:
                 vehicles[i].sendto(d, dest)
@@ -419,6 +425,8 @@ def test_recvmmsg_and_recvfrom_polls_give_the_same_result():
             until(lambda: any(p.time_boot_ms == 10_000 for p in pos), step, what="the marker position")
             strip = [type(e).__name__ + repr({f: getattr(e, f) for f in e.__slots__ if f != "t_recv_s"})
                      for e in events]
+            if batch_receive:
+                assert sum(calls) >= len(script) and max(calls) > 1  # recvmmsg read them, several per call
             results.append((strip, [(p.sysid, p.time_boot_ms, p.x, p.y, p.z) for p in pos],
                             {s: v.address for s, v in link.vehicles().items()},
                             {k: v for k, v in link.counters.snapshot().items() if k != "frames_out"}))
@@ -434,3 +442,40 @@ def test_recvmmsg_and_recvfrom_polls_give_the_same_result():
     assert ev_a == ev_b
     n_att = sum(d[7] == 30 for _, d in script if len(d) > 12 and d[0] == 0xFD)
     assert cnt_a == cnt_b and cnt_a["per_msg_in"]["ATTITUDE"] == n_att > 0
+
+
+@pytest.mark.skipif(not mmsg.available(), reason="recvmmsg needs 64-bit Linux")
+def test_udp_drain_switches_to_recvmmsg_on_bursts_and_back_when_traffic_is_thin():
+    from swarm_mav.link.endpoints import parse_endpoint
+    from swarm_mav.link.pymavlink import _BULK_MIN, _Udp
+
+    u = _Udp(parse_endpoint("udpin:127.0.0.1:0"), 1 << 20)
+    u.receiver = mmsg.BatchReceiver()
+    used = []
+    real = u.receiver.recv
+    u.receiver.recv = lambda *a: used.append(real(*a)) or used[-1]
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.bind(("127.0.0.1", 0))
+    dest = u.fileobj.getsockname()
+    try:
+        def burst(k):
+            for i in range(k):
+                tx.sendto(bytes([i]) * (i + 1), dest)
+            d, p, t = [], [], []
+            deadline = time.monotonic() + 2.0
+            while len(d) < k and time.monotonic() < deadline:
+                u.collect(d, p, t, 10_000)
+            assert d == [bytes([i]) * (i + 1) for i in range(k)] and set(p) == {tx.getsockname()}
+            return d
+        burst(_BULK_MIN)  # read by recvfrom; big enough to switch
+        assert used == [] and u._bulk
+        burst(3 * _BULK_MIN)
+        assert sum(used) == 3 * _BULK_MIN  # read by recvmmsg
+        burst(1)  # thin: back to recvfrom for the next drain
+        assert not u._bulk
+        n = len(used)
+        burst(2)
+        assert len(used) == n
+    finally:
+        tx.close()
+        u.close()
