@@ -146,6 +146,7 @@ class MockServer:
         # PX4 vehicles (one UDP link each) can send without the per-link loop
         self._plain = not self.faults.active and cfg.signing_key is None
         self._plain_udp = not self.faults.active and cfg.autopilot == "px4"
+        self._reads_per_wake = 64 if cfg.lockstep else 1
 
     # ---- sockets ---------------------------------------------------------------------------------
     def _bind_all(self) -> None:
@@ -275,10 +276,12 @@ class MockServer:
     # ---- receiving --------------------------------------------------------------------------------
     def _on_readable(self, kind: str, i: int, obj: Any) -> None:
         if kind == "udp":
-            # drain what is queued (up to 64): in lockstep everything a ground station sent before the
-            # step-done check must count for this step, not leak into the next one
+            # lockstep: drain what is queued (up to 64), everything a ground station sent before the
+            # step-done check must count for this step, not leak into the next one. Real time: one
+            # datagram per readiness (the selector is level-triggered, so a socket with more queued is
+            # reported again at the next pass), which spares the usual second, raising recvfrom
             datagram = self._datagram
-            for _ in range(64):
+            for _ in range(self._reads_per_wake):
                 try:
                     data, addr = obj.sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):
