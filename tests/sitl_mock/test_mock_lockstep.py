@@ -90,3 +90,64 @@ def test_px4_offboard_loss_failsafe_timing(params, expected_mode):
             assert hb.system_status == m.MAV_STATE_CRITICAL
     finally:
         gcs.close()
+
+
+def test_lockstep_streams_are_phase_aligned_and_interval_minus_one_disables():
+    """Every vehicle heartbeats at step 0; a stream of interval I steps comes from every vehicle at the
+    steps k % I == 0 (sitl_mock.cli, lockstep); SET_MESSAGE_INTERVAL -1 stops it, 0 restores it."""
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(10.0)
+    port = sock.getsockname()[1]
+    mav = m.MAVLink(None, 255, 190)
+    mav.robust_parsing = True
+    addr: dict[int, tuple[str, int]] = {}
+    seen: list[tuple[int, int, str]] = []  # (step, sysid, message type)
+
+    def step(k: int, before_tick=()) -> None:
+        lpn = set()
+        while len(lpn) < 3:
+            data, a = sock.recvfrom(65535)
+            for msg in mav.parse_buffer(data) or []:
+                s = msg.get_srcSystem()
+                addr[s] = a
+                seen.append((k, s, msg.get_type()))
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    assert msg.time_boot_ms == 20 * k
+                    lpn.add(s)
+        for s, msg in before_tick:  # commands go out before the step's tick
+            sock.sendto(msg.pack(mav), addr[s])
+        for s in (1, 2, 3):
+            sock.sendto(m.MAVLink_timesync_message(0, k).pack(mav), addr[s])
+
+    cfg = MockConfig(vehicles=3, gcs_port=port, prearm_s=0, lockstep=True, lockstep_timeout_s=5.0)
+    try:
+        with MockFleet(cfg):
+            for k in range(12):
+                step(k)
+            interval = m.MAV_CMD_SET_MESSAGE_INTERVAL
+            step(12, [(2, m.MAVLink_command_long_message(2, 1, interval, 0, m.MAVLINK_MSG_ID_ATTITUDE, -1,
+                                                         0, 0, 0, 0, 0))])
+            for k in range(13, 30):
+                step(k)
+            step(30, [(2, m.MAVLink_command_long_message(2, 1, interval, 0, m.MAVLINK_MSG_ID_ATTITUDE, 0,
+                                                         0, 0, 0, 0, 0))])
+            for k in range(31, 41):
+                step(k)
+    finally:
+        sock.close()
+    assert {s for k, s, t in seen if t == "HEARTBEAT" and k == 0} == {1, 2, 3}
+    # sent before step 12's / 30's tick, answered while the mock waited on that step: each ACK is the
+    # first thing received after that tick, ahead of the next step's telemetry
+    acks = [(j, k, s) for j, (k, s, t) in enumerate(seen) if t == "COMMAND_ACK"]
+    assert [(k, s) for _, k, s in acks] == [(13, 2), (31, 2)]
+    assert all(seen[j - 1][0] == k - 1 for j, k, _ in acks)
+    att = {}
+    for k, s, t in seen:
+        if t == "ATTITUDE":
+            att.setdefault(s, []).append(k)
+    default_steps = [k for k in range(41) if k % 5 == 0]  # ATTITUDE at 10 Hz: every 5th 50 Hz step
+    assert att[1] == att[3] == default_steps
+    assert att[2] == [k for k in default_steps if k <= 12 or k > 30]  # -1 disabled it, 0 restored it
