@@ -34,6 +34,7 @@ __all__ = ["ControlLoop", "LoopResult", "TickRecord"]
 FENCE_WARN_FRACTION = 0.9  # warn at 90% of the geofence radius or ceiling, hold beyond it
 SEPARATION_HOLD_S = 0.5  # a separation breach that lasts this long (mission time) holds the fleet
 LOCKSTEP_WAIT_S = 2.0  # wall seconds a lockstep tick waits for any telemetry before going on
+UTC_TRUST_MS = 500  # SYSTEM_TIME clocks must agree with arrival times to this to align mission time
 HEARD_TICKS = 50  # a vehicle silent for this many ticks gets no lockstep TIMESYNC any more
 STRAGGLER_S = 0.05  # wall seconds a lockstep tick waits for the rest once a step's first sample is in
 
@@ -126,12 +127,15 @@ class ControlLoop:
         latest = [st.latest[int(s)] for s in st.sysids]
         start_ms = np.array([s.time_boot_ms for s in latest], dtype=np.int64)
         utc = [st.fleet.get(int(s)).utc_minus_boot_ms for s in st.sysids]
+        received = np.array([round(s.t_recv_s * 1000.0) - s.time_boot_ms for s in latest], dtype=np.int64)
+        offset, self.clock_source = received, "receive time"
         if all(u is not None for u in utc):
-            offset = np.array(utc, dtype=np.int64)
-            self.clock_source = "SYSTEM_TIME"
-        else:
-            offset = np.array([round(s.t_recv_s * 1000.0) - s.time_boot_ms for s in latest], dtype=np.int64)
-            self.clock_source = "receive time"
+            by_utc = np.array(utc, dtype=np.int64)
+            # a vehicle without a GPS fix may report a UTC clock that is seconds off: trust UTC only
+            # when it agrees with when the samples actually arrived
+            spread = (by_utc - received) - np.median(by_utc - received)
+            if np.abs(spread).max() <= UTC_TRUST_MS:
+                offset, self.clock_source = by_utc, "SYSTEM_TIME"
         p0 = self.frame.to_mission(self.sysids, np.stack([s.xyz for s in latest]))
         self.folder = SampleFolder(mission_clock_origin(start_ms, offset), start_ms, p0)
         if self.on_start is not None:
