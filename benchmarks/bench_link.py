@@ -27,8 +27,7 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from swarm_mav.link import SetpointBatch, wait_heartbeats
-from swarm_mav.link import codec
+from swarm_mav.link import SetpointBatch, codec, wait_heartbeats
 from swarm_mav.link.pymavlink import PymavlinkLink
 
 

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-__all__ = ["BatchSender", "BatchReceiver", "sockaddr_in", "available"]
+__all__ = ["BatchReceiver", "BatchSender", "available", "sockaddr_in"]
 
 
 class _iovec(ctypes.Structure):
@@ -109,7 +109,7 @@ class BatchSender:
         self._grow(64)
 
     @staticmethod
-    def create(sock: socket.socket) -> "BatchSender | None":
+    def create(sock: socket.socket) -> BatchSender | None:
         if _sendmmsg is None or sock.family != socket.AF_INET or sock.type != socket.SOCK_DGRAM:
             return None
         return BatchSender(sock.fileno())
@@ -184,11 +184,8 @@ class BatchReceiver:
         self._peers: dict[bytes, tuple[str, int]] = {}  # sin_port + sin_addr -> (host, port)
 
     @staticmethod
-    def create() -> "BatchReceiver | None":
+    def create() -> BatchReceiver | None:
         return BatchReceiver() if _recvmmsg is not None else None
-
-    def usable(self, sock: socket.socket) -> bool:
-        return sock.family == socket.AF_INET and sock.type == socket.SOCK_DGRAM
 
     def recv(self, fd: int, datas: list[bytes], peers: list, times: list[float], budget: int) -> int:
         """Append every datagram readable now (at most ``budget``), its sender (host, port) and

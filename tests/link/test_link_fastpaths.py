@@ -6,6 +6,7 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import hashlib
+import math
 import socket
 import time
 
@@ -13,8 +14,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from swarm_mav.link import Malformed, SetpointBatch, StatusText, wait_heartbeats
-from swarm_mav.link import codec, mmsg
+from swarm_mav.link import Malformed, SetpointBatch, StatusText, codec, mmsg, wait_heartbeats
 from swarm_mav.link.pymavlink import PymavlinkLink, _lite_decoder
 
 KEY = hashlib.sha256(b"fast path test key").digest()
@@ -93,8 +93,8 @@ def test_struct_payload_decoder_equals_pymavlink_on_random_and_truncated_payload
         got = dec(fr, 10, plen)
         for f in cls.fieldnames:
             a, b = getattr(ref, f), getattr(got, f)
-            if isinstance(a, float) and a != a:
-                assert b != b, f
+            if isinstance(a, float) and math.isnan(a):
+                assert math.isnan(b), f
             else:
                 assert a == b, (name, f, a, b)
 
@@ -196,7 +196,7 @@ def test_positions_in_multi_frame_datagrams_keep_arrival_order_with_signing():
 
 # ------------------------------------------------------------ send through bound targets
 def test_send_errors_are_counted_never_raised_and_the_tap_still_sees_every_frame(vehicle_link):
-    link, s, dest = vehicle_link
+    link, s, _dest = vehicle_link
     seen = []
     link.on_frame = lambda d, sid, data, t: seen.append((d, sid, data))
     sendto, peer = link._targets[1]
@@ -221,7 +221,7 @@ def test_send_errors_are_counted_never_raised_and_the_tap_still_sees_every_frame
 
 
 def test_a_vehicle_that_moves_gets_its_setpoints_at_the_new_address(vehicle_link):
-    link, s, dest = vehicle_link
+    link, _s, dest = vehicle_link
     s2 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s2.bind(("127.0.0.1", 0))
     s2.settimeout(2.0)
@@ -330,7 +330,7 @@ def test_batched_send_counts_a_failed_datagram_and_still_sends_the_rest(fleet_li
             return -1
         return real(fd, addr, min(count, 4, 6 - first if first < 6 else count), flags)
     monkeypatch.setattr(mmsg, "_sendmmsg", flaky)
-    sids, acc, b = _batch(n, 1)
+    sids, _acc, b = _batch(n, 1)
     want = codec.encode_setpoint_frames(b, seq0=link._seq, src_system=255, src_component=190)
     before = link.counters.snapshot()
     assert link.send_setpoints(b) == n - 1
