@@ -39,7 +39,7 @@ def ardupilot_fleet(mission_file) -> Iterator[tuple[Path, MockProcess]]:
         "graph": {"topology": "ring"}, "reference": {"type": "zero"},
         "observer": {"type": "kalman"}, "setpoint.max_accel_mps2": 4.0,
     })
-    with MockProcess(["--mission", str(path), "--base-port", str(base), "--prearm-s", "6",
+    with MockProcess(["--mission", str(path), "--base-port", str(base), "--prearm-s", "15",
                       "--no-velocity"]) as mock:
         yield path, mock
 
