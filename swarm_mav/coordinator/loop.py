@@ -12,6 +12,7 @@ comes from the vehicles' own time_boot_ms, never from the wall clock:
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -272,6 +273,8 @@ class ControlLoop:
                 chained(batch)
 
         self.st.on_positions = on_positions
+        gc.collect()
+        gc.freeze()  # everything allocated so far lives for the flight: keep it out of collections
         try:
             self._start_clock()
             assert self.folder is not None
@@ -280,6 +283,7 @@ class ControlLoop:
         finally:
             self.st.ticking = True
             self.st.on_positions = chained
+            gc.unfreeze()
 
     def _run(self, res: LoopResult, breach_since: list[float | None]) -> LoopResult:
         t_prev = -1.0

@@ -86,7 +86,9 @@ def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_time
     px4 = [s for s in st.sysids if st.fleet.get(s).autopilot == "px4"]
     apm = [s for s in st.sysids if st.fleet.get(s).autopilot != "px4"]
     if apm:
-        _set_mode(st, apm, "offboard", mode_timeout_s)  # GUIDED before arming (ArduCopter)
+        # GUIDED before arming (ArduCopter). During boot it is ACKed and reverted until the EKF
+        # settles (20-45 s on real SITL), so this waits as long as arming may.
+        _set_mode(st, apm, "offboard", max(mode_timeout_s, arm_timeout_s))
     if px4:
         # Prove OFFBOARD is accepted while nothing is armed: a refusal here leaves all on the ground.
         st.start_stream(hold_batch(st, st.sysids))

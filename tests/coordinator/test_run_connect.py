@@ -39,7 +39,7 @@ def ardupilot_fleet(mission_file) -> Iterator[tuple[Path, MockProcess]]:
         "graph": {"topology": "ring"}, "reference": {"type": "zero"},
         "observer": {"type": "kalman"}, "setpoint.max_accel_mps2": 4.0,
     })
-    with MockProcess(["--mission", str(path), "--base-port", str(base), "--prearm-s", "15",
+    with MockProcess(["--mission", str(path), "--base-port", str(base), "--prearm-s", "4",
                       "--no-velocity"]) as mock:
         yield path, mock
 
@@ -64,14 +64,14 @@ def test_connect_asks_before_arming_and_a_no_arms_nothing(ardupilot_fleet) -> No
 
 
 def test_connect_flies_ardupilot_over_tcp(ardupilot_fleet, tmp_path: Path) -> None:
-    """With --yes: GUIDED confirmed from the heartbeat, arming retried through the mock's PreArm
-    refusals, take-off, the formation in one mission frame, BRAKE at the end."""
+    """With --yes: GUIDED retried until the heartbeat confirms it (the mock, like ArduCopter during
+    boot, ACKs it and does not apply it while its EKF settles), take-off, the formation in one
+    mission frame, BRAKE at the end."""
     path, _ = ardupilot_fleet
     progress = _Quiet()
     summary = run_mission(load_mission(path), RunOptions(connect=True, yes=True, out_dir=tmp_path / "o",
                                                          figures=False), progress)
     assert summary.reason == "completed", summary.text() + "\n".join(progress.lines)
-    assert any("Need Position Estimate" in line for line in progress.lines)  # PreArm shown, then retried
     m = summary.metrics
     assert m["velocity_source"] == "estimate"  # not our embedded mock: no truth file
     final = np.array(m["final_positions"])

@@ -93,3 +93,12 @@ def test_report_of_a_run_uses_mission_time(fly, mission_file, tmp_path: Path) ->
     fe = json.loads((tmp_path / "report" / "metrics.json").read_text())["swarm"]["formation_error_m"]
     assert fe["start"] == pytest.approx(6.895, abs=0.02)
     assert fe["end"] == pytest.approx(summary.metrics["formation_error"][-1], abs=1e-6)
+
+
+def test_prearm_refusals_are_shown_and_retried(fly, mission_file) -> None:
+    """The mock refuses arming for 4 s with PX4's own STATUSTEXT; the coordinator shows it and
+    retries until the vehicles arm."""
+    summary, progress, _ = fly(mission_file("paper_formation", {"duration_s": 2.0}), lockstep=True,
+                               mock_args=("--prearm-s=4",))
+    assert summary.reason == "completed", summary.text()
+    assert any("Arming denied" in line for line in progress.lines), progress.lines
