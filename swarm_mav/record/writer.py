@@ -5,6 +5,13 @@ turns items into JSON messages and MCAP chunks. When the queue is full the item 
 the records it would have produced are counted (per kind). The count is returned by `close()`
 and written to `/events` at the end, so a slow disk never loses data silently.
 
+`mode="process"` runs the writer in a forked child process instead, so its JSON and MCAP work
+does not take the GIL from the control loop (on 2 cores in lockstep it runs on the idle core).
+The producer pickles each item and sends it on a non-blocking AF_UNIX SOCK_SEQPACKET socket;
+when the socket would block the item is dropped and counted as above, and `close()` sends the
+drop count to the child, which writes it to `/events` and finishes the file. The child dies
+with its parent (PR_SET_PDEATHSIG), flushing its current chunk first.
+
 Chunks are zstd-compressed (lz4 or none on request), indexed, and also flushed every
 `flush_interval_s` of wall time, so a process killed with SIGKILL leaves every chunk written up to
 then readable (see `reader.open_record`).
@@ -24,10 +31,15 @@ Typical use by the coordinator::
 from __future__ import annotations
 
 import base64
+import ctypes
 import orjson
 import os
+import pickle
 import platform
 import queue
+import select
+import signal
+import socket
 import threading
 import time
 from collections import Counter
@@ -104,6 +116,34 @@ class RecordStats:
 
 _STOP = object()
 _FLUSH = object()
+# process mode: control messages (pickled, so tags rather than sentinel objects)
+_P_FLUSH = "__flush__"
+_P_STOP = "__stop__"
+_FRAG = 1 << 16  # bytes per SEQPACKET message; a longer item is sent as several fragments
+_MORE, _LAST = b"\x01", b"\x00"  # first byte of each fragment
+_CLOSE_TIMEOUT_S = 120.0  # close() waits this long for the child to drain and finish
+_ND = "\x00nd"  # marks an array packed as (_ND, dtype, shape, bytes): 10x cheaper to pickle than ndarray
+
+
+def _pack(obj: Any) -> Any:
+    """Items with numpy arrays -> plain tuples of bytes (pickling an ndarray costs ~11 us each)."""
+    if isinstance(obj, np.ndarray):
+        return (_ND, obj.dtype.str, obj.shape, obj.tobytes())
+    if isinstance(obj, tuple):
+        return tuple([_pack(x) for x in obj])
+    if isinstance(obj, dict):
+        return {k: _pack(v) for k, v in obj.items()}
+    return obj
+
+
+def _unpack(obj: Any) -> Any:
+    if isinstance(obj, tuple):
+        if len(obj) == 4 and obj[0] == _ND:
+            return np.frombuffer(obj[3], dtype=obj[1]).reshape(obj[2])
+        return tuple([_unpack(x) for x in obj])
+    if isinstance(obj, dict):
+        return {k: _unpack(v) for k, v in obj.items()}
+    return obj
 
 
 def _t(t_ns: Any) -> int:
@@ -142,6 +182,10 @@ class FlightRecorder:
         bounds what a SIGKILL can lose.
     start_t_ns : log time of the /mission message.
     extra : JSON-able dict stored with the mission (e.g. import damage, vehicle origins).
+    mode : "thread" (default): the writer is a thread of this process. "process": a forked child
+        process (Linux), which keeps the writer's work off this process's GIL. In process mode the
+        bound is `buffer_bytes` of socket buffer rather than `queue_size` items.
+    buffer_bytes : process mode: SO_SNDBUF of the item socket.
     """
 
     def __init__(
@@ -159,7 +203,11 @@ class FlightRecorder:
         extra: dict[str, Any] | None = None,
         per_vehicle_max: int = 32,
         poses_rate_hz: float = 10.0,
+        mode: str = "thread",
+        buffer_bytes: int = 4 << 20,
     ) -> None:
+        if mode not in ("thread", "process"):
+            raise RecordError(f"recorder mode must be thread or process, got {mode!r}")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in comp:
             raise RecordError(f"compression must be zstd, lz4 or none, got {compression!r}")
@@ -210,13 +258,24 @@ class FlightRecorder:
         }
         self._write(S.MISSION_TOPIC, "mission", self._last_t_ns, _dumps(mission))
         self._writer.flush()  # the mission survives even if we are killed before the first chunk
-        self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
-        self._thread.start()
+        self._mode = mode
+        if mode == "thread":
+            self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
+            self._thread.start()
+        else:
+            self._start_child(int(buffer_bytes))
 
     # ------------------------------------------------------------------ producer side (cheap)
     def _put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
         if self._closed:
             raise RecordError(f"the record {self.path} is closed")
+        if self._mode == "process":
+            if item[0] is _FLUSH:
+                item = (_P_FLUSH,)
+            if not self._send(pickle.dumps(_pack(item), protocol=5)):
+                with self._drop_lock:
+                    self._dropped[kind] += n
+            return
         if not self._drop_when_full:
             self._queue.put(item)
             return
@@ -347,6 +406,160 @@ class FlightRecorder:
         with self._drop_lock:
             return sum(self._dropped.values())
 
+    # ------------------------------------------------------------------ process mode
+    def _start_child(self, buffer_bytes: int) -> None:
+        self._file.flush()  # nothing buffered here may be written twice (by us and by the child)
+        parent_end, child_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        parent_end.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, max(buffer_bytes, 2 * _FRAG))
+        parent_ppid = os.getpid()
+        pid = os.fork()
+        if pid == 0:  # child: never returns
+            code = 1
+            try:
+                parent_end.close()
+                self._child_main(child_end, parent_ppid)
+                code = 0
+            finally:
+                os._exit(code)
+        child_end.close()
+        self._file.close()  # the child owns the file and the MCAP writer state from here
+        self._writer = None  # type: ignore[assignment]
+        self._sock = parent_end
+        self._sock.setblocking(not self._drop_when_full)
+        self._pid = pid
+        self._pending: list[bytes] = []  # fragments of a partly sent item (sent before any new item)
+        self._send_error: BaseException | None = None
+
+    def _send(self, data: bytes) -> bool:
+        """Send one pickled item; False if it was dropped (socket full). Never blocks when dropping.
+
+        An item longer than one fragment whose first fragment went out is owed in full: its other
+        fragments wait in `_pending` and go out before any new item (new items drop meanwhile).
+        """
+        if self._send_error is not None:
+            return False
+        try:
+            try:
+                self._drain_pending()
+                if len(data) <= _FRAG:
+                    self._sock.sendmsg([_LAST, data])
+                    return True
+                view = memoryview(data)
+                frags = [(_LAST if i + _FRAG >= len(data) else _MORE) + view[i:i + _FRAG]
+                         for i in range(0, len(data), _FRAG)]
+                self._sock.send(frags[0])
+            except BlockingIOError:
+                return False
+            self._pending = frags[1:]
+            try:
+                self._drain_pending()
+            except BlockingIOError:
+                pass
+            return True
+        except OSError as exc:  # the child died: count what is lost, report at close
+            self._send_error = exc
+            self._pending = []
+            return False
+
+    def _drain_pending(self) -> None:
+        while self._pending:
+            self._sock.send(self._pending[0])
+            self._pending.pop(0)
+
+    def _child_main(self, sock: socket.socket, parent_pid: int) -> None:
+        """The writer process: receive items, write them, finish the file on the stop message."""
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG: die with the coordinator
+        stopping = [False]
+
+        def on_term(signum: int, frame: Any) -> None:
+            stopping[0] = True
+            raise InterruptedError
+
+        signal.signal(signal.SIGTERM, on_term)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the coordinator, which closes us
+        keep = {sock.fileno(), self._file.fileno(), 0, 1, 2}
+        for fd in os.listdir("/proc/self/fd"):  # drop inherited sockets and pipes (e.g. to the mock)
+            if int(fd) not in keep:
+                try:
+                    os.close(int(fd))
+                except OSError:
+                    pass
+        if os.getppid() != parent_pid:
+            stopping[0] = True
+        next_flush = time.monotonic() + self._flush_interval_s
+        parts: list[bytes] = []
+        try:
+            while not stopping[0]:
+                timeout = max(0.0, next_flush - time.monotonic())
+                ready, _, _ = select.select([sock], [], [], timeout)
+                if ready:
+                    frag = sock.recv(_FRAG + 1)
+                    if not frag:  # the parent exited without close(): keep what is written
+                        break
+                    parts.append(frag[1:])
+                    if frag[:1] == _MORE:
+                        continue
+                    item = _unpack(pickle.loads(b"".join(parts)))
+                    parts = []
+                    if item[0] == _P_STOP:
+                        result = self._finish(item[1])
+                        sock.setblocking(True)
+                        sock.sendall(pickle.dumps(result, protocol=5))
+                        return
+                else:
+                    item = (_P_FLUSH,)
+                try:
+                    if self._error is None:
+                        if item[0] == _P_FLUSH:
+                            self._writer.flush()
+                        else:
+                            self._handle(item)
+                        if time.monotonic() >= next_flush:
+                            self._writer.flush()
+                            next_flush = time.monotonic() + self._flush_interval_s
+                except InterruptedError:
+                    raise
+                except BaseException as exc:  # keep draining so the producer never blocks
+                    self._error = exc
+        except InterruptedError:
+            pass
+        # killed parent (SIGTERM from PDEATHSIG) or parent gone: close the current chunk, no footer
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        try:
+            self._writer.flush()
+            self._file.flush()
+        except BaseException:
+            pass
+
+    def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:
+        dropped = dict(self._dropped)
+        sock = self._sock
+        try:
+            sock.setblocking(True)
+            sock.settimeout(_CLOSE_TIMEOUT_S)
+            if self._send_error is None:
+                for frag in self._pending:
+                    sock.send(frag)
+                self._pending = []
+                sock.sendmsg([_LAST, pickle.dumps((_P_STOP, dropped), protocol=5)])
+            reply = sock.recv(1 << 20)
+            if not reply:
+                raise RecordError("the writer process exited before finishing the file")
+            written, log_start, log_end, err = pickle.loads(reply)
+        except (OSError, RecordError) as exc:
+            try:
+                os.kill(self._pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            written, log_start, log_end, err = {}, None, None, f"writer process failed: {exc}"
+        finally:
+            sock.close()
+            os.waitpid(self._pid, 0)
+        self._written = Counter(written)
+        self._log_start, self._log_end = log_start, log_end
+        return dropped, log_start, log_end, err
+
     # ------------------------------------------------------------------ writer thread
     def _channel(self, topic: str, kind: str) -> int:
         cid = self._channels.get(topic)
@@ -470,23 +683,19 @@ class FlightRecorder:
         if self.stats is not None:
             return self.stats
         self._closed = True
-        self._queue.put(_STOP)  # blocking: close is not on the control path
-        self._thread.join()
-        try:
+        if self._mode == "process":
+            dropped, _, _, err = self._close_process()
+            total = sum(dropped.values())
+            if err is not None:
+                raise RecordError(f"writing the record {self.path} failed: {err}")
+        else:
+            self._queue.put(_STOP)  # blocking: close is not on the control path
+            self._thread.join()
             dropped = dict(self._dropped)
             total = sum(dropped.values())
-            if self._error is None:
-                text = (f"recorder dropped {total} records (queue full): {dropped}" if total
-                        else "recorder dropped 0 records")
-                self._write(S.EVENTS_TOPIC, "event", self._last_t_ns,
-                            _dumps({"t_ns": self._last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
-            self._writer.finish()
-        except BaseException as exc:
-            self._error = self._error or exc
-        finally:
-            self._file.close()
-        if self._error is not None:
-            raise RecordError(f"writing the record {self.path} failed: {self._error}") from self._error
+            self._finish(dropped)
+            if self._error is not None:
+                raise RecordError(f"writing the record {self.path} failed: {self._error}") from self._error
         self.stats = RecordStats(
             path=str(self.path),
             messages=sum(self._written.values()),
@@ -498,6 +707,23 @@ class FlightRecorder:
             log_end_ns=self._log_end,
         )
         return self.stats
+
+    def _finish(self, dropped: dict[str, int]) -> tuple[dict[str, int], int | None, int | None, str | None]:
+        """Consumer side of close: write the drop count to /events, the summary and footer."""
+        total = sum(dropped.values())
+        try:
+            if self._error is None:
+                text = (f"recorder dropped {total} records (queue full): {dropped}" if total
+                        else "recorder dropped 0 records")
+                self._write(S.EVENTS_TOPIC, "event", self._last_t_ns,
+                            _dumps({"t_ns": self._last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
+            self._writer.finish()
+        except BaseException as exc:
+            self._error = self._error or exc
+        finally:
+            self._file.close()
+        err = None if self._error is None else f"{type(self._error).__name__}: {self._error}"
+        return dict(self._written), self._log_start, self._log_end, err
 
     def __enter__(self) -> FlightRecorder:
         return self

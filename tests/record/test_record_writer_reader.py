@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import json
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -26,6 +28,7 @@ from swarm_mav.record.writer import FlightRecorder, SetpointBatch
 
 MISSION = "version: 1\nname: test  # comment kept verbatim\nduration_s: 1.0\n"
 REPO = Path(__file__).resolve().parents[2]
+MODES = pytest.mark.parametrize("mode", ["thread", "process"])
 
 
 def _fly(rec: FlightRecorder, n: int, ticks: int, rng: np.random.Generator, dim: int = 2) -> dict[str, np.ndarray]:
@@ -51,11 +54,12 @@ def _fly(rec: FlightRecorder, n: int, ticks: int, rng: np.random.Generator, dim:
     return {k: np.stack(v) for k, v in out.items()} | {"sysids": sysids}
 
 
+@MODES
 @pytest.mark.parametrize("per_vehicle_max", [1000, 0], ids=["per-vehicle-topics", "swarm-columns"])
-def test_round_trip_is_exact(tmp_path: Path, per_vehicle_max: int) -> None:
+def test_round_trip_is_exact(tmp_path: Path, per_vehicle_max: int, mode: str) -> None:
     rng = np.random.default_rng(1)
     path = tmp_path / "run.mcap"
-    with FlightRecorder(path, MISSION, source="simulate", per_vehicle_max=per_vehicle_max) as rec:
+    with FlightRecorder(path, MISSION, source="simulate", per_vehicle_max=per_vehicle_max, mode=mode) as rec:
         ref = _fly(rec, n=4, ticks=30, rng=rng)
     stats = rec.stats
     assert stats is not None and stats.dropped == 0
@@ -91,9 +95,10 @@ def test_round_trip_is_exact(tmp_path: Path, per_vehicle_max: int) -> None:
     assert stats.messages == sum(r.topics.values())
 
 
-def test_every_message_validates_against_its_channel_schema(tmp_path: Path) -> None:
+@MODES
+def test_every_message_validates_against_its_channel_schema(tmp_path: Path, mode: str) -> None:
     path = tmp_path / "run.mcap"
-    with FlightRecorder(path, MISSION, per_vehicle_max=2) as rec:  # both layouts in one file
+    with FlightRecorder(path, MISSION, per_vehicle_max=2, mode=mode) as rec:  # both layouts in one file
         _fly(rec, n=2, ticks=5, rng=np.random.default_rng(2), dim=3)
         _fly(rec, n=3, ticks=5, rng=np.random.default_rng(3), dim=3)
         rec.setpoint(9, 5, time_boot_ms=1, type_mask=0x0DC7, coordinate_frame=1, position=[0, 0, 0],
@@ -131,9 +136,10 @@ def test_every_message_validates_against_its_channel_schema(tmp_path: Path) -> N
     assert n == rec.stats.messages  # type: ignore[union-attr]
 
 
-def test_poses_are_enu_and_rate_limited(tmp_path: Path) -> None:
+@MODES
+def test_poses_are_enu_and_rate_limited(tmp_path: Path, mode: str) -> None:
     path = tmp_path / "run.mcap"
-    with FlightRecorder(path, MISSION, poses_rate_hz=10.0) as rec:
+    with FlightRecorder(path, MISSION, poses_rate_hz=10.0, mode=mode) as rec:
         for k in range(50):  # 1 s at 50 Hz
             rec.tick(k * 20_000_000, k, [1, 2], p_hat=[[1.0, 2.0, -3.0], [4.0, 5.0, -6.0]], v_hat=np.zeros((2, 3)))
     with open_record(path) as r:
@@ -197,10 +203,82 @@ def test_producer_calls_never_wait_for_a_stuck_writer(tmp_path: Path) -> None:
     rec.close()
 
 
+_FORK = multiprocessing.get_context("fork")
+
+
+class _GatedProcessRecorder(FlightRecorder):
+    """Process mode: the writer child blocks on its first item until released (events shared over fork)."""
+
+    def __init__(self, *a: object, **k: object) -> None:
+        self.entered = _FORK.Event()
+        self.release = _FORK.Event()
+        super().__init__(*a, mode="process", **k)  # type: ignore[arg-type, misc]
+
+    def _handle(self, item: tuple[object, ...]) -> None:
+        if not self.entered.is_set():
+            self.entered.set()
+            self.release.wait(timeout=30)
+        super()._handle(item)
+
+
+def test_process_mode_drops_when_the_socket_is_full_and_reports_the_count(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000)
+    rec.event("phase", "first", t_ns=0)
+    assert rec.entered.wait(timeout=10)
+    n, sysids, ticks = 3, [1, 2, 3], 3000
+    done = threading.Event()
+
+    def produce() -> None:
+        for k in range(ticks):
+            rec.tick(k * 1_000_000, k, sysids, p_hat=np.full((n, 2), float(k)), v_hat=np.zeros((n, 2)))
+        done.set()
+
+    threading.Thread(target=produce, daemon=True).start()
+    assert done.wait(timeout=30), "tick() blocked while the writer process was stuck"
+    dropped = rec.dropped
+    assert 0 < dropped < ticks * n and dropped % n == 0
+    rec.release.set()
+    stats = rec.close()
+    assert stats.dropped == dropped and stats.dropped_by_kind == {"tick": dropped}
+    with open_record(path) as r:
+        est_ticks = sorted({row["tick"] for row in r.rows("estimate")})
+        last = r.topic(S.EVENTS_TOPIC)[-1]
+    # what was kept is a prefix (the socket filled while the writer was stuck) and nothing is uncounted
+    assert est_ticks == list(range(len(est_ticks)))
+    assert len(est_ticks) * n + dropped == ticks * n
+    assert stats.by_kind["estimate"] == len(est_ticks) * n
+    assert last["kind"] == "recorder" and f"dropped {dropped} records" in last["text"]
+
+
+class _FailingProcessRecorder(FlightRecorder):
+    def _handle(self, item: tuple[object, ...]) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_process_mode_writer_error_is_a_record_error_at_close(tmp_path: Path) -> None:
+    rec = _FailingProcessRecorder(tmp_path / "run.mcap", MISSION, mode="process")
+    for k in range(10):
+        rec.tick(k, k, [1], p_hat=np.zeros((1, 2)), v_hat=np.zeros((1, 2)))
+    with pytest.raises(RecordError, match="No space left"):
+        rec.close()
+
+
+def test_process_mode_dead_writer_is_a_record_error_not_a_hang(tmp_path: Path) -> None:
+    rec = FlightRecorder(tmp_path / "run.mcap", MISSION, mode="process")
+    rec.event("phase", "one")
+    os.kill(rec._pid, signal.SIGKILL)
+    for k in range(2000):  # the producer never raises or blocks; sends after the death are counted
+        rec.tick(k, k, [1], p_hat=np.zeros((1, 2)), v_hat=np.zeros((1, 2)))
+    with pytest.raises(RecordError, match="writer process"):
+        rec.close()
+
+
 _CHILD = """
 import sys, time, numpy as np
 from swarm_mav.record.writer import FlightRecorder, SetpointBatch
-rec = FlightRecorder(sys.argv[1], "name: killed\\n", flush_interval_s=0.02, chunk_size=1 << 30)
+rec = FlightRecorder(sys.argv[1], "name: killed\\n", flush_interval_s=0.02, chunk_size=1 << 30, mode=sys.argv[2])
+print(getattr(rec, "_pid", 0), flush=True)
 k = 0
 while True:  # until SIGKILL
     t = k * 20_000_000
@@ -214,10 +292,23 @@ while True:  # until SIGKILL
 """
 
 
-def test_sigkill_mid_write_leaves_every_complete_chunk_readable(tmp_path: Path) -> None:
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+@MODES
+def test_sigkill_mid_write_leaves_every_complete_chunk_readable(tmp_path: Path, mode: str) -> None:
     path = tmp_path / "run.mcap"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)], env=env, cwd=REPO)
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), mode], env=env, cwd=REPO,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    writer_pid = int(proc.stdout.readline())
+    assert (writer_pid > 0) == (mode == "process")
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:  # wait until several chunks are on disk
@@ -230,6 +321,11 @@ def test_sigkill_mid_write_leaves_every_complete_chunk_readable(tmp_path: Path) 
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
+    if writer_pid:  # the writer process dies with its coordinator (PR_SET_PDEATHSIG)
+        deadline = time.monotonic() + 10
+        while not _gone(writer_pid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert _gone(writer_pid), "the writer process outlived its killed parent"
     with open_record(path) as r:
         assert not r.complete
         assert any("incomplete" in w and "killed" in w for w in r.warnings)
@@ -244,15 +340,16 @@ def test_sigkill_mid_write_leaves_every_complete_chunk_readable(tmp_path: Path) 
     assert np.array_equal(sp[2]["acceleration"][:, 0], ticks)
 
 
-def _complete_file(tmp_path: Path) -> bytes:
+def _complete_file(tmp_path: Path, mode: str = "thread") -> bytes:
     path = tmp_path / "full.mcap"
-    with FlightRecorder(path, MISSION, chunk_size=4000) as rec:
+    with FlightRecorder(path, MISSION, chunk_size=4000, mode=mode) as rec:
         _fly(rec, n=3, ticks=60, rng=np.random.default_rng(4))
     return path.read_bytes()
 
 
-def test_truncated_file_reads_its_complete_chunks_with_a_warning(tmp_path: Path) -> None:
-    data = _complete_file(tmp_path)
+@MODES
+def test_truncated_file_reads_its_complete_chunks_with_a_warning(tmp_path: Path, mode: str) -> None:
+    data = _complete_file(tmp_path, mode)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
     with open_record(cut) as r:
@@ -301,10 +398,13 @@ def test_mcap_from_another_tool_is_rejected_clearly(tmp_path: Path) -> None:
         assert [m.data for m in r.messages()] == [{"celsius": 21.5}]
 
 
-def test_bad_arguments_are_record_errors(tmp_path: Path) -> None:
+@MODES
+def test_bad_arguments_are_record_errors(tmp_path: Path, mode: str) -> None:
     with pytest.raises(RecordError, match="compression"):
-        FlightRecorder(tmp_path / "a.mcap", MISSION, compression="gzip")
-    with FlightRecorder(tmp_path / "b.mcap", MISSION, compression="lz4") as rec:
+        FlightRecorder(tmp_path / "a.mcap", MISSION, compression="gzip", mode=mode)
+    with pytest.raises(RecordError, match="mode must be thread or process"):
+        FlightRecorder(tmp_path / "a.mcap", MISSION, mode="fiber")
+    with FlightRecorder(tmp_path / "b.mcap", MISSION, compression="lz4", mode=mode) as rec:
         with pytest.raises(RecordError, match=">= 0 ns"):
             rec.telemetry(1, -5, time_boot_ms=0, position_vehicle=[0, 0, 0], position_mission=[0, 0])
         with pytest.raises(RecordError, match="direction"):
