@@ -106,6 +106,8 @@ class MockProcess:
                 proc.wait()
         if self._reader is not None:
             self._reader.join(1.0)
+        if proc.stdout is not None and not (self._reader is not None and self._reader.is_alive()):
+            proc.stdout.close()
         return proc.returncode
 
     def __exit__(self, *exc: object) -> None:
