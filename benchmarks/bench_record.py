@@ -6,6 +6,10 @@ For N = 100 and 1,000 vehicles (2-D, 50 Hz ticks, flat out, not paced):
 - baseline: a control-loop stand-in per tick (batched Kalman step + the law's array arithmetic);
 - producer: the same loop plus the recorder calls (telemetry_batch + tick with every array), the
   cost the control thread pays; `close()` is excluded (the writer drains at its own pace);
+- each in both recorder modes: "thread" (writer thread in this process) and "process" (writer in a
+  forked child fed over a socket; its JSON/MCAP work runs on another core, off this GIL). A
+  blocking process-mode producer waits for the child, so its producer cost is measured in a
+  separate run with drop_when_full=True (prod drops = what that run dropped: flat out, unpaced);
 - end to end: the same, including the writer thread draining everything (drop_when_full=False),
   i.e. whether the recorder keeps up with real time on this machine: realtime_x = recorded flight
   seconds per wall second (>= 1 keeps up; below 1 a live run would drop and count).
@@ -79,21 +83,30 @@ def main() -> int:
     args = ap.parse_args()
     T = args.ticks
     print(f"{T} ticks at {RATE_HZ:g} Hz = {T / RATE_HZ:g} s of flight per run, 2-D")
-    print(f"{'N':>5} {'layout':>11} {'base us/vt':>10} {'prod us/vt':>10} {'prod ratio':>10} "
-          f"{'e2e us/vt':>9} {'e2e ratio':>9} {'realtime_x':>10} {'dropped':>7} {'MB':>6}")
+    print(f"{'N':>5} {'layout':>11} {'mode':>7} {'base us/vt':>10} {'prod us/vt':>10} {'prod ratio':>10} "
+          f"{'prod drops':>10} {'e2e us/vt':>9} {'e2e ratio':>9} {'realtime_x':>10} {'dropped':>7} {'MB':>6}")
     with tempfile.TemporaryDirectory() as d:
-        for n, layout in ((100, "swarm"), (100, "per-vehicle"), (1000, "swarm")):
+        for n, layout, mode in ((6, "per-vehicle", "thread"), (6, "per-vehicle", "process"),
+                                (100, "swarm", "thread"), (100, "swarm", "process"),
+                                (100, "per-vehicle", "thread"), (100, "per-vehicle", "process"),
+                                (1000, "swarm", "thread"), (1000, "swarm", "process")):
             base, _ = _loop(n, T, None)
             per_vehicle_max = 10_000 if layout == "per-vehicle" else 32
-            path = Path(d) / f"r{n}{layout}.mcap"
-            rec = FlightRecorder(path, "name: bench\n", drop_when_full=False, per_vehicle_max=per_vehicle_max)
+            path = Path(d) / f"r{n}{layout}{mode}.mcap"
+            rec = FlightRecorder(path, "name: bench\n", drop_when_full=False, per_vehicle_max=per_vehicle_max,
+                                 mode=mode)
             w0 = time.perf_counter()
             total, in_rec = _loop(n, T, rec)
             stats = rec.close()
             e2e = time.perf_counter() - w0
+            prod_drops = 0
+            if mode == "process":
+                prec = FlightRecorder(Path(d) / "prod.mcap", "name: bench\n", per_vehicle_max=per_vehicle_max, mode=mode)
+                _, in_rec = _loop(n, T, prec)
+                prod_drops = prec.close().dropped
             vt = n * T
-            print(f"{n:>5} {layout:>11} {base / vt * 1e6:>10.2f} {(base + in_rec) / vt * 1e6:>10.2f} "
-                  f"{(base + in_rec) / base:>10.2f} {e2e / vt * 1e6:>9.2f} {e2e / base:>9.2f} "
+            print(f"{n:>5} {layout:>11} {mode:>7} {base / vt * 1e6:>10.2f} {(base + in_rec) / vt * 1e6:>10.2f} "
+                  f"{(base + in_rec) / base:>10.2f} {prod_drops:>10} {e2e / vt * 1e6:>9.2f} {e2e / base:>9.2f} "
                   f"{(T / RATE_HZ) / e2e:>10.1f} {stats.dropped:>7} {stats.bytes / 1e6:>6.1f}")
             with open_record(path) as r:
                 r0 = time.perf_counter()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import base64
 import ctypes
+import io
 import orjson
 import os
 import pickle
@@ -122,28 +123,28 @@ _P_STOP = "__stop__"
 _FRAG = 1 << 16  # bytes per SEQPACKET message; a longer item is sent as several fragments
 _MORE, _LAST = b"\x01", b"\x00"  # first byte of each fragment
 _CLOSE_TIMEOUT_S = 120.0  # close() waits this long for the child to drain and finish
-_ND = "\x00nd"  # marks an array packed as (_ND, dtype, shape, bytes): 10x cheaper to pickle than ndarray
+# process mode sends items in batches: one syscall and one wake-up of the child per batch
+_BATCH_ITEMS = 64
+_BATCH_S = 0.02  # wall time an item may wait in the producer's batch (while calls keep coming)
 
 
-def _pack(obj: Any) -> Any:
-    """Items with numpy arrays -> plain tuples of bytes (pickling an ndarray costs ~11 us each)."""
-    if isinstance(obj, np.ndarray):
-        return (_ND, obj.dtype.str, obj.shape, obj.tobytes())
-    if isinstance(obj, tuple):
-        return tuple([_pack(x) for x in obj])
-    if isinstance(obj, dict):
-        return {k: _pack(v) for k, v in obj.items()}
-    return obj
+def _nd(data: bytes, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
 
 
-def _unpack(obj: Any) -> Any:
-    if isinstance(obj, tuple):
-        if len(obj) == 4 and obj[0] == _ND:
-            return np.frombuffer(obj[3], dtype=obj[1]).reshape(obj[2])
-        return tuple([_unpack(x) for x in obj])
-    if isinstance(obj, dict):
-        return {k: _unpack(v) for k, v in obj.items()}
-    return obj
+class _ItemPickler(pickle.Pickler):
+    """Pickles ndarrays as (bytes, dtype, shape): ndarray's own reduce costs ~11 us per small array."""
+
+    def reducer_override(self, obj: Any) -> Any:
+        if type(obj) is np.ndarray:
+            return _nd, (obj.tobytes(), obj.dtype.str, obj.shape)
+        return NotImplemented
+
+
+def _pickle_items(items: list[Any]) -> bytes:
+    buf = io.BytesIO()
+    _ItemPickler(buf, protocol=5).dump(items)
+    return buf.getvalue()
 
 
 def _t(t_ns: Any) -> int:
@@ -272,9 +273,12 @@ class FlightRecorder:
         if self._mode == "process":
             if item[0] is _FLUSH:
                 item = (_P_FLUSH,)
-            if not self._send(pickle.dumps(_pack(item), protocol=5)):
-                with self._drop_lock:
-                    self._dropped[kind] += n
+            if not self._batch:
+                self._batch_deadline = time.monotonic() + _BATCH_S
+            self._batch.append(item)
+            self._batch_counts.append((kind, n))
+            if len(self._batch) >= _BATCH_ITEMS or item[0] == _P_FLUSH or time.monotonic() >= self._batch_deadline:
+                self._send_batch()
             return
         if not self._drop_when_full:
             self._queue.put(item)
@@ -428,7 +432,19 @@ class FlightRecorder:
         self._sock.setblocking(not self._drop_when_full)
         self._pid = pid
         self._pending: list[bytes] = []  # fragments of a partly sent item (sent before any new item)
+        self._batch: list[Any] = []
+        self._batch_counts: list[tuple[str, int]] = []
+        self._batch_deadline = 0.0
         self._send_error: BaseException | None = None
+
+    def _send_batch(self) -> None:
+        """Send the batched items as one message; if it would block, drop and count them all."""
+        if self._batch and not self._send(_pickle_items(self._batch)):
+            with self._drop_lock:
+                for kind, n in self._batch_counts:
+                    self._dropped[kind] += n
+        self._batch = []
+        self._batch_counts = []
 
     def _send(self, data: bytes) -> bool:
         """Send one pickled item; False if it was dropped (socket full). Never blocks when dropping.
@@ -500,21 +516,22 @@ class FlightRecorder:
                     parts.append(frag[1:])
                     if frag[:1] == _MORE:
                         continue
-                    item = _unpack(pickle.loads(b"".join(parts)))
+                    batch = pickle.loads(b"".join(parts))
                     parts = []
-                    if item[0] == _P_STOP:
-                        result = self._finish(item[1])
+                    if batch[0][0] == _P_STOP:
+                        result = self._finish(batch[0][1])
                         sock.setblocking(True)
                         sock.sendall(pickle.dumps(result, protocol=5))
                         return
                 else:
-                    item = (_P_FLUSH,)
+                    batch = [(_P_FLUSH,)]
                 try:
                     if self._error is None:
-                        if item[0] == _P_FLUSH:
-                            self._writer.flush()
-                        else:
-                            self._handle(item)
+                        for item in batch:
+                            if item[0] == _P_FLUSH:
+                                self._writer.flush()
+                            else:
+                                self._handle(item)
                         if time.monotonic() >= next_flush:
                             self._writer.flush()
                             next_flush = time.monotonic() + self._flush_interval_s
@@ -533,16 +550,18 @@ class FlightRecorder:
             pass
 
     def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:
-        dropped = dict(self._dropped)
         sock = self._sock
+        sock.setblocking(True)
+        sock.settimeout(_CLOSE_TIMEOUT_S)
         try:
-            sock.setblocking(True)
-            sock.settimeout(_CLOSE_TIMEOUT_S)
-            if self._send_error is None:
-                for frag in self._pending:
-                    sock.send(frag)
-                self._pending = []
-                sock.sendmsg([_LAST, pickle.dumps((_P_STOP, dropped), protocol=5)])
+            self._send_batch()  # blocking now: close is not on the control path
+        except OSError:
+            pass  # _send recorded it
+        dropped = dict(self._dropped)
+        try:
+            if self._send_error is not None:
+                raise self._send_error
+            sock.sendmsg([_LAST, pickle.dumps([(_P_STOP, dropped)], protocol=5)])
             reply = sock.recv(1 << 20)
             if not reply:
                 raise RecordError("the writer process exited before finishing the file")

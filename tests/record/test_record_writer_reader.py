@@ -225,6 +225,7 @@ def test_process_mode_drops_when_the_socket_is_full_and_reports_the_count(tmp_pa
     path = tmp_path / "run.mcap"
     rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000)
     rec.event("phase", "first", t_ns=0)
+    rec.flush()  # process mode batches items; flush() sends the batch now
     assert rec.entered.wait(timeout=10)
     n, sysids, ticks = 3, [1, 2, 3], 3000
     done = threading.Event()
@@ -242,10 +243,13 @@ def test_process_mode_drops_when_the_socket_is_full_and_reports_the_count(tmp_pa
     stats = rec.close()
     assert stats.dropped == dropped and stats.dropped_by_kind == {"tick": dropped}
     with open_record(path) as r:
-        est_ticks = sorted({row["tick"] for row in r.rows("estimate")})
+        rows = list(r.rows("estimate"))
         last = r.topic(S.EVENTS_TOPIC)[-1]
-    # what was kept is a prefix (the socket filled while the writer was stuck) and nothing is uncounted
-    assert est_ticks == list(range(len(est_ticks)))
+    est_ticks = sorted({row["tick"] for row in rows})
+    assert all(row["p_hat"] == [float(row["tick"])] * 2 for row in rows)
+    # kept: a prefix (until the socket filled while the writer was stuck) and the last partial batch,
+    # sent by close(); nothing is uncounted
+    assert est_ticks[0] == 0 and np.count_nonzero(np.diff(est_ticks) > 1) <= 1
     assert len(est_ticks) * n + dropped == ticks * n
     assert stats.by_kind["estimate"] == len(est_ticks) * n
     assert last["kind"] == "recorder" and f"dropped {dropped} records" in last["text"]
