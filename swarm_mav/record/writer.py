@@ -31,6 +31,7 @@ Typical use by the coordinator::
 from __future__ import annotations
 
 import base64
+import contextlib
 import ctypes
 import io
 import orjson
@@ -489,7 +490,9 @@ class FlightRecorder:
         stopping = [False]
 
         def on_term(signum: int, frame: Any) -> None:
-            stopping[0] = True
+            if os.getppid() == parent_pid:  # a group-wide SIGTERM: the coordinator will close() us
+                return
+            stopping[0] = True  # PR_SET_PDEATHSIG: the coordinator is gone
             raise InterruptedError
 
         signal.signal(signal.SIGTERM, on_term)
@@ -543,11 +546,9 @@ class FlightRecorder:
             pass
         # killed parent (SIGTERM from PDEATHSIG) or parent gone: close the current chunk, no footer
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        try:
+        with contextlib.suppress(OSError, ValueError):  # a full disk: keep what is already written
             self._writer.flush()
             self._file.flush()
-        except BaseException:
-            pass
 
     def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:
         sock = self._sock
