@@ -12,6 +12,7 @@ __all__ = [
     "VehicleRefused",
     "PreflightError",
     "RecordError",
+    "Interrupted",
 ]
 
 
@@ -55,3 +56,7 @@ class PreflightError(SwarmMavError, RuntimeError):
 
 class RecordError(SwarmMavError, ValueError):
     """A flight record or log is unreadable, truncated or of the wrong kind."""
+
+
+class Interrupted(SwarmMavError):
+    """The operator stopped a run (Ctrl-C, SIGTERM) while a phase was waiting on the vehicles."""

@@ -27,7 +27,7 @@ from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
 from swarm_mav.coordinator.progress import Progress
 from swarm_mav.coordinator.station import Station
-from swarm_mav.errors import LinkError, PreflightError, SwarmMavError
+from swarm_mav.errors import Interrupted, LinkError, PreflightError, SwarmMavError
 from swarm_mav.flight import FlightCore
 from swarm_mav.link import open_link
 from swarm_mav.link.base import wait_heartbeats
@@ -307,7 +307,8 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             mock = MockProcess(args)
             mock.__enter__()
         try:
-            st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run)
+            st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run,
+                         stop=stop.is_set)
             if run_rec is not None:
                 st.on_positions, st.after_pump = run_rec.on_positions, run_rec.flush_raw
             _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
@@ -365,8 +366,10 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
             enter_offboard(st, mode_timeout_s=options.mode_timeout_s)
             progress.message("all vehicles in offboard control: formation control starts")
         except SwarmMavError as exc:
-            summary.reason, summary.fault = "refused", str(exc)
+            interrupted = isinstance(exc, Interrupted)
+            summary.reason, summary.fault = ("interrupted", None) if interrupted else ("refused", str(exc))
             record_event("fault", str(exc))
+            st.stop = lambda: False  # the way down must run to the end, whatever the operator presses
             summary.end_problems += disarm_on_ground(st, st.sysids, timeout_s=options.climb_timeout_s) \
                 if not airborne else end_flight(st, st.sysids, mission.safety.end_action,
                                                 timeout_s=options.end_timeout_s)
@@ -395,6 +398,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     except SwarmMavError as exc:
         result = LoopResult("fault", fault=str(exc))
     finally:
+        st.stop = lambda: False  # the way down must run to the end, whatever the operator presses
         if not options.dry_run:
             progress.message(f"ending: every vehicle to {mission.safety.end_action}")
             summary.end_problems += end_flight(st, st.sysids, mission.safety.end_action,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet
-from swarm_mav.errors import LinkTimeout, VehicleRefused
+from swarm_mav.errors import Interrupted, LinkTimeout, VehicleRefused
 from swarm_mav.link.base import Link
 from swarm_mav.link.events import Event, Heartbeat, PollResult, PositionBatch, SetpointBatch
 from swarm_mav.link.masks import MAV_RESULT
@@ -44,7 +44,8 @@ class Station:
     on_positions: Callable[[PositionBatch], None] | None = None
     after_pump: Callable[[], None] | None = None
     stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
-    ticking: bool = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
+    ticking: bool = True
+    stop: Callable[[], bool] = lambda: False  # the operator's Ctrl-C / SIGTERM  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
     latest: dict[int, Sample] = field(default_factory=dict)
     addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
     stream_sends: int = 0
@@ -125,6 +126,8 @@ class Station:
         deadline = time.monotonic() + timeout_s
         last_send = {s: time.monotonic() for s in pending}
         while pending:
+            if self.stop():
+                raise Interrupted(f"{what}: interrupted by the operator")
             left = deadline - time.monotonic()
             if left <= 0:
                 raise LinkTimeout(f"{what}: no confirmation within {timeout_s:g} s from "

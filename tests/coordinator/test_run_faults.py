@@ -164,3 +164,30 @@ def test_failing_certificate_never_arms(mission_file, tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
     assert "certificate fails, nothing will be armed" in proc.stderr
     assert not (tmp_path / "o" / "run.mcap").exists()  # refused before any link or mock was opened
+
+
+def test_ctrl_c_during_take_off_lands_and_disarms(tmp_path: Path) -> None:
+    """Ctrl-C while the vehicles climb: the take-off wait stops, what flies lands, all disarm."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "swarm_mav.cli", "run", str(MISSIONS / "paper_formation.yaml"),
+           "--lockstep", "--out", str(out), "--no-figures", "--mock-arg=--prearm-s=0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if "taking off" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+    rest, _ = proc.communicate(timeout=120)
+    text = "".join(lines) + rest
+    assert proc.returncode == 0, text
+    assert "paper_formation: interrupted" in text and "formation control starts" not in text
+    with open_record(out / "run.mcap") as rec:
+        msgs = [m for d, m in _decode(rec.raw_frames()) if d == "in" and m is not None
+                and m.get_msgId() == HEARTBEAT and m.get_srcComponent() == 1]
+    last = {}
+    for m in msgs:
+        last[m.get_srcSystem()] = m
+    assert sorted(last) == [1, 2, 3, 4, 5, 6]
+    assert all(not m.base_mode & 128 for m in last.values())  # every vehicle disarmed at the end
