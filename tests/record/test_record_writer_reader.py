@@ -324,6 +324,7 @@ def test_sigkill_mid_write_leaves_every_complete_chunk_readable(tmp_path: Path, 
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
+        proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
     if writer_pid:  # the writer process dies with its coordinator (PR_SET_PDEATHSIG)
         deadline = time.monotonic() + 10
