@@ -531,13 +531,7 @@ class FlightRecorder:
                 try:
                     if self._error is None:
                         for item in batch:
-                            if item[0] == _P_FLUSH:
-                                self._writer.flush()
-                            else:
-                                self._handle(item)
-                        if time.monotonic() >= next_flush:
-                            self._writer.flush()
-                            next_flush = time.monotonic() + self._flush_interval_s
+                            next_flush = self._consume(item, next_flush)
                 except InterruptedError:
                     raise
                 except BaseException as exc:  # keep draining so the producer never blocks
@@ -613,13 +607,7 @@ class FlightRecorder:
                 return
             try:
                 if self._error is None:
-                    if item[0] is _FLUSH:
-                        self._writer.flush()
-                    else:
-                        self._handle(item)
-                    if time.monotonic() >= next_flush:
-                        self._writer.flush()
-                        next_flush = time.monotonic() + self._flush_interval_s
+                    next_flush = self._consume(item, next_flush)
             except BaseException as exc:  # keep draining so the producer never blocks; report at close
                 self._error = exc
 
@@ -642,6 +630,18 @@ class FlightRecorder:
             for k, v in lists.items():
                 row[k] = v[i]
             self._write(S.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
+
+    def _consume(self, item: tuple[Any, ...], next_flush: float) -> float:
+        """Write one item (or honour a flush request) and close the chunk when it is due; the
+        thread and the child process share this. Returns the next flush time."""
+        if item[0] is _FLUSH or item[0] == _P_FLUSH:
+            self._writer.flush()
+        else:
+            self._handle(item)
+        if time.monotonic() >= next_flush:
+            self._writer.flush()
+            next_flush = time.monotonic() + self._flush_interval_s
+        return next_flush
 
     def _handle(self, item: tuple[Any, ...]) -> None:
         op = item[0]
