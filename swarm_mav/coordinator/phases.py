@@ -91,7 +91,8 @@ def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_time
         _set_mode(st, apm, "offboard", max(mode_timeout_s, arm_timeout_s))
     if px4:
         # Prove OFFBOARD is accepted while nothing is armed: a refusal here leaves all on the ground.
-        st.start_stream(hold_batch(st, st.sysids))
+        # (PX4 vehicles only: a GUIDED ArduCopter would take the zero velocity over its take-off)
+        st.start_stream(hold_batch(st, px4))
         _set_mode(st, px4, "offboard", mode_timeout_s)
         _set_mode(st, px4, "hold", mode_timeout_s)
     _arm(st, st.sysids, arm_timeout_s)
