@@ -31,7 +31,7 @@ class RunRecorder:
     def __init__(self, recorder: FlightRecorder, sysids: list[int]) -> None:
         self.rec = recorder
         self.sysids = np.array(sysids, dtype=np.int64)
-        self._first_ms: dict[int, int] = {}
+        self._first_ms = np.full(256, -1, dtype=np.int64)  # by sysid: time_boot_ms of the first sample
         self.clock_ns = 0
         self.control_start_ns: int | None = None
         self._raw: dict[str, tuple[list[int], list[bytes]]] = {"in": ([], []), "out": ([], [])}
@@ -48,8 +48,12 @@ class RunRecorder:
     def on_positions(self, batch: PositionBatch) -> None:
         """Advance the clock from the samples and record them in arrival order (tick = the next
         control tick, or -1 before control starts)."""
-        first = np.array([self._first_ms.setdefault(sid, tb) for sid, tb in
-                          zip(batch.sysid.tolist(), batch.time_boot_ms.tolist())], dtype=np.int64)
+        sid = batch.sysid
+        unseen = self._first_ms[sid] < 0
+        if unseen.any():  # each vehicle's first sample, in arrival order, starts its clock
+            new, at = np.unique(sid[unseen], return_index=True)
+            self._first_ms[new] = batch.time_boot_ms[unseen][at]
+        first = self._first_ms[sid]
         # each sample at its own time on the record clock (after a reboot: no earlier than the clock)
         t_ns = (batch.time_boot_ms - first) * 1_000_000
         t_ns = np.where(t_ns < self.clock_ns - REBOOT_JUMP_MS * 1_000_000, self.clock_ns, t_ns)

@@ -331,6 +331,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     progress.message(f"connected: {len(st.sysids)} vehicles ({', '.join(flavours)}); identifying")
     identify(st, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
     dup = st.duplicated_sysids()
+    st.track_addresses = False  # checked; the control loop need not build vehicle tables per poll
     if dup:
         sid, where = next(iter(sorted(dup.items())))
         raise PreflightError(f"system id {sid} is used by more than one vehicle ({', '.join(sorted(where))}); "

@@ -48,6 +48,7 @@ class Station:
     stop: Callable[[], bool] = lambda: False  # the operator's Ctrl-C / SIGTERM  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
     latest: dict[int, Sample] = field(default_factory=dict)
     addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
+    track_addresses: bool = True  # for the pre-flight duplicate check; off once it has run
     stream_sends: int = 0
     _step_ms: int = -1
     _last_heartbeat_s: float = field(default=-float("inf"))
@@ -60,10 +61,12 @@ class Station:
         result = self.link.poll(timeout_s)
         if result.events:
             self.fleet.fold(result.events)
-            known = self.link.vehicles()
-            for ev in result.events:
-                if isinstance(ev, Heartbeat) and ev.compid == 1 and ev.sysid in known:
-                    self.addresses.setdefault(ev.sysid, set()).add(known[ev.sysid].address)
+            if self.track_addresses:
+                beats = [ev for ev in result.events if isinstance(ev, Heartbeat) and ev.compid == 1]
+                known = self.link.vehicles() if beats else {}
+                for ev in beats:
+                    if ev.sysid in known:
+                        self.addresses.setdefault(ev.sysid, set()).add(known[ev.sysid].address)
             if self.on_events is not None:
                 self.on_events(result.events)
         pos = result.positions
