@@ -43,7 +43,11 @@ Contracts other code relies on
    ``--speedup K`` instead runs K× wall time (default 1: real time).
 5. **Sensing.** ``--no-velocity`` publishes NaN vx/vy/vz in LOCAL_POSITION_NED (position-only
    sensing; swarm-mav's own runs pass it). ``--position-noise S`` adds N(0, S²) to its x, y, z, seeded
-   by ``--seed``.
+   by ``--seed``. ``--vehicle-model px4|arducopter|FILE`` (or the mission's ``vehicles.model``)
+   replaces the ideal double integrator by a calibrated autopilot (`sitl_mock.vehicle_model`): its
+   velocity loop, acceleration path, limits, its own velocity-estimate error (the true vehicle
+   drifts) and the reported position's error (``--truth-out`` keeps the truth); its telemetry
+   latency and jitter apply in real time when no ``--latency-ms`` / ``--jitter-ms`` is given.
 6. **Faults.** ``--loss P`` (each datagram, both directions), ``--latency-ms L`` (one way), ``--jitter-ms
    J`` (+U(0, J)), ``--duplicate P``, ``--reorder P``, ``--kill VEHICLE@T`` (silent from sim time T;
    repeatable), ``--reboot VEHICLE@T`` (silent 1 s, then boots again at home: time_boot_ms restarts,
@@ -70,6 +74,11 @@ import hashlib
 import signal
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sitl_mock.config import MockConfig
+    from sitl_mock.vehicle_model import VehicleModel
 
 __all__ = ["main", "build_parser", "config_from_args"]
 
@@ -110,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-accel", type=float, default=None, help="m/s^2 horizontal")
     p.add_argument("--max-tilt-deg", type=float, default=None)
     p.add_argument("--accel-lag-s", type=float, default=None, help="first-order lag of the acceleration")
+    p.add_argument("--vehicle-model", default=None, metavar="ideal|px4|arducopter|FILE",
+                   help="the autopilot's setpoint response and estimate errors (default ideal: double "
+                        "integrators; or the mission's vehicles.model); FILE is a model YAML")
     p.add_argument("--truth-out", metavar="FILE.npz", default=None,
                    help="at exit, write the true state of every step: t_ms, time_boot_ms (T, N), "
                         "position_mission and velocity (T, N, 3), for scoring a ground station")
@@ -135,7 +147,7 @@ def read_signing_key(path: str) -> bytes:
     return hashlib.sha256(text).digest()
 
 
-def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
+def config_from_args(args: argparse.Namespace) -> MockConfig:
     from dataclasses import replace
 
     from sitl_mock.config import CMAC_HOME, MockConfig
@@ -151,6 +163,7 @@ def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
         if args.vehicles is not None and args.vehicles != veh.count:
             raise ValueError(f"--vehicles {args.vehicles} contradicts the mission's vehicles.count {veh.count}")
         pos = [tuple(float(x) for x in row[:2]) + (0.0,) for row in veh.initial_positions]
+        kw["model"] = getattr(veh, "model", None)
         kw.update(vehicles=veh.count, autopilot=args.autopilot or veh.autopilot, initial_positions=tuple(pos),
                   home=(veh.origin.lat_deg, veh.origin.lon_deg, veh.origin.alt_m), sysids=tuple(veh.sysids))
     else:
@@ -188,8 +201,11 @@ def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
             if not value >= 0:
                 raise ValueError(f"--{arg.replace('_', '-')} must be >= 0, got {value}")
             dyn = replace(dyn, **{field: value})
+    model = _vehicle_model(args, kw.pop("model", None))
+    if not args.lockstep and args.latency_ms == 0 and args.jitter_ms == 0:
+        args.latency_ms, args.jitter_ms = model.telemetry_latency_ms, model.telemetry_jitter_ms
     cfg = MockConfig(
-        base_port=args.base_port, gcs_port=args.gcs_port, bind_host=args.bind, rate_hz=args.rate_hz,
+        vehicle_model=model, base_port=args.base_port, gcs_port=args.gcs_port, bind_host=args.bind, rate_hz=args.rate_hz,
         speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout_s,
         no_velocity=args.no_velocity, position_noise_m=args.position_noise, seed=args.seed, loss=args.loss,
         latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate, reorder=args.reorder,
@@ -199,6 +215,13 @@ def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
         epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out, **kw)
     cfg.validate()
     return cfg
+
+
+def _vehicle_model(args: argparse.Namespace, mission_model: str | None) -> VehicleModel:
+    """--vehicle-model, else the mission's vehicles.model, else ideal."""
+    from sitl_mock.vehicle_model import load_model
+
+    return load_model(args.vehicle_model or mission_model or "ideal")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,6 +9,7 @@ from typing import Literal
 import numpy as np
 
 from sitl_mock.dynamics import DynamicsParams
+from sitl_mock.vehicle_model import VehicleModel
 
 __all__ = ["MockConfig", "CMAC_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "grid_positions"]
 
@@ -79,6 +80,8 @@ class MockConfig:
     epoch_unix_s: float | None = None  # SYSTEM_TIME epoch; None: wall clock at start (0 in lockstep)
     dynamics: DynamicsParams = field(default_factory=DynamicsParams)
     truth_path: str | None = None  # write the true state (every step) to this .npz at exit
+    # the autopilot's setpoint response and estimate errors (sitl_mock.vehicle_model); ideal: dynamics
+    vehicle_model: VehicleModel = field(default_factory=VehicleModel)
 
     def resolved_base_port(self) -> int:
         if self.base_port is not None:
@@ -115,6 +118,7 @@ class MockConfig:
         for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "lockstep_timeout_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        self.vehicle_model.validate()
         sysids = self.resolved_sysids()
         unique = len(set(sysids)) == len(sysids) or self.vehicles > 255
         if len(sysids) != self.vehicles or not unique or not all(1 <= s <= 255 for s in sysids):

@@ -29,6 +29,7 @@ import numpy as np
 from sitl_mock.codec import BatchEncoder, mavlink
 from sitl_mock.config import EARTH_RADIUS_M, MockConfig, ned_to_geodetic
 from sitl_mock.dynamics import PlantState, attitude_from_acceleration, step, track_acceleration
+from sitl_mock.vehicle_model import ModelState, advance_errors, init_errors, model_acceleration
 
 if TYPE_CHECKING:
     from sitl_mock.flavour import Flavour
@@ -110,6 +111,12 @@ class FleetCore:
         self.seq = np.zeros(n, dtype=np.uint8)
         self.rng_noise = np.random.default_rng([cfg.seed, 1])
         self.noise = np.zeros((n, 3))
+        # a calibrated autopilot model (None: the ideal double integrator, bit for bit as before)
+        self.model = None if cfg.vehicle_model.ideal else cfg.vehicle_model
+        self.model_state = None if self.model is None else ModelState.zeros(n, self.model, self.dt_s)
+        self.rng_model = np.random.default_rng([cfg.seed, 2])
+        if self.model_state is not None:
+            init_errors(self.model_state, self.model, self.rng_model)  # type: ignore[arg-type]
         self.outbox: list[tuple[int, Any]] = []  # (vehicle index, pymavlink message) to send now
         # extra heartbeat requested this step (mode change); every vehicle announces itself at boot,
         # so a lockstep ground station discovers the whole fleet at step 0 (in real time the stream
@@ -206,6 +213,11 @@ class FleetCore:
         self.sp_pos[i] = self.sp_vel[i] = self.sp_acc[i] = np.nan
         self.sp_time_us[i] = self.sp_target_us[i] = NEVER_US
         self.boot_us[i] = self.t_us
+        if self.model_state is not None:
+            ms = self.model_state
+            for x in (ms.integral, ms.v_ref, ms.a_shaped, ms.a_ach):
+                x[i] = 0.0
+            ms.delay_line[:, i] = 0.0
         self.heartbeat_now[i] = True
         for msgid, st in self.streams.items():
             self.set_interval(msgid, i, self._steps(st.default_interval_s))
@@ -263,11 +275,14 @@ class FleetCore:
             speed = np.minimum(fl.rtl_speed_mps, self.cfg.dynamics.kp_pos * dist)
             vel_sp[rtl, :2] = d * (speed / np.maximum(dist, 1e-9))[:, None]
             pos_sp[rtl, 2] = self.hold_pos[rtl, 2]
-        a_cmd = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, self.cfg.dynamics)
         fall = (b == _FALL) if count[_FALL] else None
         grounded = (b == _IDLE) | ~self.alive
         if spooling is not None:
             grounded |= spooling
+        if self.model_state is None:
+            a_cmd = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, self.cfg.dynamics)
+        else:
+            a_cmd = self._model_acceleration(pos_sp, vel_sp, acc_sp, grounded)
         self.plant = step(self.plant, a_cmd, grounded, self.dt_s, self.cfg.dynamics, free_fall=fall)
         # yaw: towards the yaw target at up to 90°/s, or at the commanded rate
         no_yaw_sp = np.isnan(self.yaw_sp)
@@ -304,7 +319,19 @@ class FleetCore:
                 fl.on_takeoff_complete(self, int(i))
         if self.cfg.position_noise_m > 0:
             self.noise = self.rng_noise.normal(0.0, self.cfg.position_noise_m, (n, 3))
+        if self.model_state is not None:  # the reported position's own error (the truth stays plant.p)
+            advance_errors(self.model_state, self.model, self.dt_s, self.rng_model)  # type: ignore[arg-type]
+            white = self.noise if self.cfg.position_noise_m > 0 else 0.0
+            self.noise = white + self.model_state.e_p
         fl.step_checks(self)
+
+    def _model_acceleration(self, pos_sp: np.ndarray, vel_sp: np.ndarray, acc_sp: np.ndarray,
+                            grounded: np.ndarray) -> np.ndarray:
+        dyn = self.cfg.dynamics
+        # the vehicle model's own position loop replaces the dynamics' kp (the autopilot's MPC_XY_P)
+        return model_acceleration(self.model_state, self.model, self.plant.p, self.plant.v,  # type: ignore[arg-type]
+                                  pos_sp, vel_sp, acc_sp, self.dt_s, dyn.max_speed_mps, dyn.max_climb_mps,
+                                  dyn.max_descent_mps, grounded)
 
     # ---- telemetry -----------------------------------------------------------------------------
     def due_streams(self, rows_alive: np.ndarray) -> list[tuple[int, np.ndarray]]:
@@ -364,8 +391,8 @@ def build_local_position_ned(core: FleetCore, rows: np.ndarray, rec: np.ndarray)
     rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
     if core.cfg.no_velocity:
         rec["vx"] = rec["vy"] = rec["vz"] = np.nan
-    else:
-        v = core.plant.v[rows]
+    else:  # the autopilot's own velocity estimate (with a vehicle model, truth + its error)
+        v = core.plant.v[rows] if core.model_state is None else core.plant.v[rows] + core.model_state.e_v[rows]
         rec["vx"], rec["vy"], rec["vz"] = v[:, 0], v[:, 1], v[:, 2]
 
 
