@@ -73,3 +73,50 @@ def test_bad_missions_give_one_clean_line(path, command, tmp_path):
 def test_missing_file():
     r = cli("check", "no/such/mission.yaml")
     assert r.returncode == 1 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+def _ring100_mission(graph: str, controller: str) -> str:
+    import numpy as np
+
+    n, radius = 100, 40.0
+    th = 2 * np.pi * np.arange(n) / n
+    pos = np.stack([radius * np.cos(th), radius * np.sin(th)], 1)
+    pos += np.random.default_rng(1).uniform(-2.0, 2.0, size=pos.shape)
+    return f"""version: 1
+name: ring100
+duration_s: 30.0
+vehicles: {{count: {n}, initial_positions: {np.round(pos, 3).tolist()}}}
+graph: {graph}
+formation: {{type: constant, shape: {{kind: polygon, radius_m: {radius}}}}}
+controller: {controller}
+observer: {{type: luenberger, xi1: 6.0, xi2: 5.0}}
+"""
+
+
+def test_suggested_graph_for_the_papers_ring_of_100_settles_in_simulate(tmp_path):
+    """The paper's directed ring and gains at N = 100 (slowest mode -0.0039 1/s): `check --settle-s 20`
+    suggests a graph and gains; their prediction is within 20 s and `simulate` confirms it."""
+    import json
+
+    import yaml
+
+    slow = tmp_path / "ring100.yaml"
+    slow.write_text(_ring100_mission("{topology: directed-ring}", "{k: 5.0, gamma: 5.0, c: 2.0}"))
+    r = cli("check", str(slow), "--settle-s", "20")
+    assert r.returncode == 0, r.stderr
+    assert "suggestion for settling to 0.01 m within 20 s" in r.stdout
+    lines = {ln.strip().split(":", 1)[0]: ln.strip().split(":", 1)[1] for ln in r.stdout.splitlines()
+             if ln.startswith("  ") and ln.strip().startswith(("graph:", "controller:", "predicted:"))}
+    graph = yaml.safe_load(lines["graph"].split("#")[0])
+    controller = yaml.safe_load(lines["controller"])
+    assert graph["topology"] == "circulant" and len(graph["offsets"]) == 2  # the ring's 1 neighbour + 1
+    predicted = float(re.search(r"settling to 0.01 m in ([\d.]+) s", lines["predicted"]).group(1))
+    assert predicted <= 20.0
+    fast = tmp_path / "suggested.yaml"
+    fast.write_text(_ring100_mission(json.dumps(graph), json.dumps(controller)))
+    r = cli("simulate", str(fast), "--out", str(tmp_path / "out"), "--no-figures", "--no-record", "--quiet")
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    settled = metrics["settling_time_s"]["0.01"]
+    assert settled is not None and settled <= 20.0
+    assert metrics["formation_error"][0] > 1.0  # it had somewhere to go

@@ -16,6 +16,11 @@ __all__ = ["add_arguments", "main", "load_scenario", "require_certified"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", help="mission YAML file")
+    parser.add_argument("--settle-s", type=float, default=None, metavar="S",
+                        help="suggest a graph and gains predicted to settle within S seconds (by "
+                             "default a suggestion appears when settling exceeds the mission)")
+    parser.add_argument("--settle-tol-m", type=float, default=0.01, metavar="M",
+                        help="formation error tolerance of --settle-s (default 0.01 m)")
 
 
 def load_scenario(path: str, *, check: bool):
@@ -60,5 +65,37 @@ def main(args: argparse.Namespace) -> int:
     for line in cert.lines():
         print("  " + line)
     require_certified(scenario, args.mission)
+    for line in _suggestion_lines(scenario, args.settle_s, args.settle_tol_m):
+        print(line)
     print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
     return 0
+
+
+def _suggestion_lines(scenario, settle_s: float | None, tol_m: float) -> list[str]:
+    """A graph and gains meeting settle_s (or the mission duration, when settling exceeds it)."""
+    import numpy as np
+
+    from swarm_mav.control.suggest import Gains, suggest
+
+    if settle_s is not None and not (settle_s > 0 and np.isfinite(settle_s)):
+        raise MissionError(f"--settle-s must be a positive number of seconds, got {settle_s}")
+    if not tol_m > 0:
+        raise MissionError(f"--settle-tol-m must be > 0, got {tol_m}")
+    cert = scenario.certificate
+    predicted = cert.settling_time_s.get(f"{tol_m:g}")
+    if predicted is None and cert.initial_error_m is not None and cert.hurwitz:
+        predicted = float(np.log(max(cert.initial_error_m, tol_m) / tol_m) / -cert.decay_rate)
+    target = settle_s if settle_s is not None else scenario.duration_s
+    if predicted is not None and predicted <= target:
+        return [f"settling to {tol_m:g} m predicted in {predicted:.2f} s, within {target:g} s"]
+    law = scenario.law
+    luenberger = scenario.observer == "luenberger"
+    gains = Gains(float(law.k.min()), float(law.gamma.min()), float(law.c), law.mu,
+                  float(scenario.xi1.min()) if luenberger else None,
+                  float(scenario.xi2.min()) if luenberger else None)
+    g1, g2 = scenario.discrete_observer_gains()
+    kalman = (float(g1[0]), float(g2[0])) if scenario.observer == "kalman" and g1 is not None else None
+    s = suggest(law.graph, gains, initial_error_m=scenario.initial_formation_error_m, settle_s=target,
+                dt=scenario.dt_s, tolerance_m=tol_m, pins=law.pins, observer=scenario.observer,
+                kalman_gains=kalman, max_speed_mps=scenario.mission.setpoint.max_speed_mps)
+    return s.lines()

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from swarm_mav.control.graph import Graph
+from swarm_mav.control.spectrum import laplacian_spectrum, pinned_spectrum, reduced
 from swarm_mav.errors import GraphError, StabilityError
 
 __all__ = ["q_matrix", "build_a_sigma", "Mode", "Certificate", "certify", "sampled_loop_matrix",
@@ -176,18 +177,16 @@ def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.
               xi2: np.ndarray | None, pins: np.ndarray | None, mu: float | None
               ) -> list[tuple[np.ndarray, str]]:
     """Eigenvalues of each diagonal block of A_sigma (each once; the n copies are identical)."""
-    N = graph.n_vehicles
-    Q = q_matrix(N)
+    lam_r = reduced(laplacian_spectrum(graph).values)  # spec(L_r) = spec(L) minus one zero
     blocks = [(-np.asarray(k, float).astype(complex), "phi: -k_i"),
-              (np.linalg.eigvals(-c * (Q @ graph.laplacian @ Q.T)).astype(complex), "graph: -c L_r"),
+              (-c * lam_r, "graph: -c L_r"),
               (-np.asarray(gamma, float).astype(complex), "velocity loop: -gamma_i")]
     if xi1 is not None and xi2 is not None:
         x1, x2 = np.asarray(xi1, float), np.asarray(xi2, float)
         disc = np.sqrt((x1 * x1 / 4.0 - x2).astype(complex))
         blocks.append((np.concatenate([-x1 / 2 + disc, -x1 / 2 - disc]), "observer: A - Xi C"))
     if pins is not None and mu is not None:
-        F = graph.laplacian + np.diag(np.asarray(pins, dtype=float))
-        blocks.append((np.linalg.eigvals(-mu * F).astype(complex), "reference observer: -mu (L + D)"))
+        blocks.append((-mu * pinned_spectrum(graph, pins), "reference observer: -mu (L + D)"))
     return blocks
 
 
@@ -236,7 +235,7 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
 
     blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
     modes = [Mode(complex(z), name) for zs, name in blocks for z in zs]
-    modes.sort(key=lambda m: (-m.eigenvalue.real, -abs(m.eigenvalue.imag)))
+    modes.sort(key=lambda m: (-round(m.eigenvalue.real, 9), -abs(m.eigenvalue.imag)))  # ties: oscillatory first
     decay = max(m.eigenvalue.real for m in modes)
     hurwitz = decay < -HURWITZ_MARGIN
     for zs, name in blocks:
@@ -312,7 +311,7 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
     return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat], axis=0)
 
 
-MAX_SAMPLED_CHECK_N = 300  # the (6N, 6N) eigenproblem costs O(N^3)
+MAX_SAMPLED_CHECK_N = 300  # the whole (6N, 6N) eigenproblem costs O(N^3)
 
 
 def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray | None,
@@ -320,11 +319,26 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     """Add the discrete tick's spectral radius at period dt; radius >= 1 is a problem (StabilityError).
 
     The continuous certificate cannot see this: large gains at a low control rate destabilise the
-    sampled loop although A_sigma is Hurwitz. Skipped (fields None) above MAX_SAMPLED_CHECK_N vehicles.
+    sampled loop although A_sigma is Hurwitz. Computed per Laplacian eigenvalue
+    (`swarm_mav.control.modal`) where that is exact (uniform gains, regular graph), else from the
+    whole tick matrix up to MAX_SAMPLED_CHECK_N vehicles, else skipped (fields None).
     """
-    n_vehicles = getattr(law, "n_vehicles", 0)
-    if n_vehicles > MAX_SAMPLED_CHECK_N:
+    rho_or_none = _modal_radius(law, dt, g1, g2)
+    if rho_or_none is not None:
+        rho = rho_or_none
+    elif getattr(law, "n_vehicles", 0) <= MAX_SAMPLED_CHECK_N:
+        rho = _dense_radius(law, dt, g1, g2)
+    else:
         return cert
+    problems = list(cert.problems)
+    if rho >= 1.0 - 1e-12:
+        problems.append(f"the sampled loop at {1 / dt:g} Hz is unstable (spectral radius {rho:.4f} >= 1): "
+                        f"lower the gains or raise control_rate_hz")
+    return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=rho, problems=tuple(problems))
+
+
+def _dense_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> float:
+    n_vehicles = getattr(law, "n_vehicles", 0)
     M = sampled_loop_matrix(law, dt, g1, g2)
     if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
         M = M[:5 * n_vehicles, :5 * n_vehicles]
@@ -335,9 +349,34 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     j = int(np.argmin(np.abs(z - 1.0)))
     if abs(z[j] - 1.0) < 1e-7:
         keep[j] = False
-    rho = float(np.max(np.abs(z[keep])))
-    problems = list(cert.problems)
-    if rho >= 1.0 - 1e-12:
-        problems.append(f"the sampled loop at {1 / dt:g} Hz is unstable (spectral radius {rho:.4f} >= 1): "
-                        f"lower the gains or raise control_rate_hz")
-    return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=rho, problems=tuple(problems))
+    return float(np.max(np.abs(z[keep])))
+
+
+def _uniform(x: np.ndarray | None) -> bool:
+    return x is None or bool(np.all(np.asarray(x) == np.asarray(x).flat[0]))
+
+
+def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> float | None:
+    """The sampled radius one Laplacian eigenvalue at a time (`swarm_mav.control.modal`), or None
+    where that is not exact or affordable: gains differing between vehicles, an irregular graph,
+    an incomplete spectrum, or (partial information) a vd_hat block too large for LAPACK."""
+    from swarm_mav.control.controller import ControlLaw, _phi1_weight
+    from swarm_mav.control.modal import modal_spectral_radius
+    from swarm_mav.control.spectrum import DENSE_MAX_VEHICLES
+
+    assert isinstance(law, ControlLaw)
+    deg = law.graph.in_degree
+    spec = laplacian_spectrum(law.graph)
+    if not (spec.complete and all(_uniform(x) for x in (law.k, law.gamma, g1, g2, deg))):
+        return None
+    rho = modal_spectral_radius(spec.values, float(law.k[0]), float(law.gamma[0]), law.c, float(deg[0]), dt,
+                                None if g1 is None else float(g1[0]), None if g2 is None else float(g2[0]))
+    if law.pins is None:
+        return rho
+    if law.n_vehicles > DENSE_MAX_VEHICLES:
+        return None
+    # vd_hat+ = (I - mu W (L + D)) vd_hat, W the exponential-Euler weights (it drives, is not driven)
+    w = _phi1_weight(law.vd_hat_decay, dt)
+    F = np.asarray(law.graph.laplacian) + np.diag(law.pins.astype(float))
+    vd_map = np.eye(law.n_vehicles) - float(law.mu) * w[:, None] * F  # type: ignore[arg-type]
+    return max(rho, float(np.max(np.abs(np.linalg.eigvals(vd_map)))))

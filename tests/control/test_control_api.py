@@ -19,9 +19,13 @@ API = {
                   "kalman_steady_state", "equivalent_xi", "reference_observer_rhs"},
     "certificate": {"q_matrix", "build_a_sigma", "Mode", "Certificate", "certify", "sampled_loop_matrix",
                     "with_sampled_check"},
+    "spectrum": {"LaplacianSpectrum", "laplacian_spectrum", "circulant_offsets", "circulant_eigenvalues",
+                 "pinned_spectrum", "reduced", "slowest_rate", "best_circulant", "DENSE_MAX_VEHICLES"},
+    "modal": {"modal_tick_matrices", "modal_spectral_radius"},
 }
 ALLOWED_IMPORTS = {"numpy", "scipy", "filterpy", "swarm_mav", "__future__", "math", "dataclasses", "typing",
-                   "collections", "functools"}
+                   "collections", "functools",
+                   "weakref", "itertools"}  # weakref: a per-graph spectrum cache; neither does I/O
 
 
 @pytest.mark.parametrize("name", sorted(API))
