@@ -11,11 +11,15 @@ import argparse
 
 from swarm_mav.errors import MissionError
 
-__all__ = ["add_arguments", "main", "load_scenario", "require_certified"]
+__all__ = ["add_arguments", "load_scenario", "main", "require_certified"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", help="mission YAML file")
+    parser.add_argument("--distributed", action="store_true",
+                        help="also certify decentralised flight (one agent per vehicle) with neighbour data --delay-ms old")
+    parser.add_argument("--delay-ms", type=float, default=None, metavar="D",
+                        help="with --distributed: the age of neighbour data to certify (default: 100 ms)")
 
 
 def load_scenario(path: str, *, check: bool):
@@ -49,6 +53,8 @@ def require_certified(scenario, path: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.delay_ms is not None and not args.distributed:
+        raise MissionError("--delay-ms needs --distributed")
     scenario = load_scenario(args.mission, check=False)
     m = scenario.mission
     cert = scenario.certificate
@@ -60,5 +66,23 @@ def main(args: argparse.Namespace) -> int:
     for line in cert.lines():
         print("  " + line)
     require_certified(scenario, args.mission)
+    if args.distributed:
+        distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
     print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
     return 0
+
+
+def distributed_check(scenario, path: str, delay_ms: float) -> None:
+    """Print the delayed-data certificate; StabilityError (naming the file) when it fails."""
+    from swarm_mav.control.delay import delay_certificate
+    from swarm_mav.errors import StabilityError
+
+    g1, g2 = scenario.discrete_observer_gains()
+    try:
+        dc = delay_certificate(scenario.law, scenario.dt_s, g1, g2, delay_ms)
+    except ValueError as exc:
+        raise MissionError(f"--delay-ms: {exc}", path=path) from None
+    print("  distributed: " + dc.line())
+    if not dc.stable:
+        raise StabilityError(f"{path}: decentralised flight is unstable with neighbour data {delay_ms:g} ms old "
+                             f"(spectral radius {dc.spectral_radius:.4f} >= 1): lower c or k, or the delay")

@@ -1,0 +1,131 @@
+"""Row i of the law: what vehicle i's agent computes from its own samples and its in-neighbours'.
+
+The agent runs the central `FlightCore` itself, on full-fleet arrays, so that no line of the law
+(observer, controller, altitude hold, saturation, the lost-vehicle rule) is copied:
+
+- its own row carries its own sample, Kalman / Luenberger estimate, phi_i and vd_hat_i;
+- each in-neighbour's row carries what that neighbour last published: p_j, phi_j, vd_hat_j;
+- every other row is zero. Row i of ``L @ x`` sums a_ij x_j over the in-neighbours only (a_ik = 0
+  elsewhere, and 0 * finite = 0 adds nothing), and every other step is elementwise per row, so
+  row i comes out bit for bit what the central core computes when it is fed the same numbers.
+
+A tick is split in two because vehicle i must publish phi_i(t_k) before its neighbours can use it:
+``advance_to(t_k)`` integrates phi_i, vd_hat_i with the previous outputs (`controller.advance`),
+then, with the neighbours' tick-k state in hand, ``command(...)`` evaluates the law for tick k.
+
+Late neighbour data (age > 0) is extrapolated only where the mathematics knows the motion
+(`swarm_mav.control.delay.extrapolate_neighbour`: the formation's and the reference's own motion,
+exact once converged); phi_j and vd_hat_j are held. A zero age adds nothing, so lockstep runs
+stay bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from swarm_mav.control.controller import advance
+from swarm_mav.control.delay import extrapolate_neighbour
+from swarm_mav.flight import Command, FlightCore, Samples
+from swarm_mav.scenario import Scenario
+
+__all__ = ["NeighbourState", "RowCore"]
+
+
+@dataclass(frozen=True, eq=False)
+class NeighbourState:
+    """What one in-neighbour published: sample time t_s, mission-frame p (3,), phi, vd_hat (n,)."""
+
+    t_s: float
+    p: np.ndarray
+    phi: np.ndarray
+    vd_hat: np.ndarray
+
+
+class RowCore:
+    """Vehicle `index` (0-based) of the scenario's fleet. z_ref_m : the altitude it holds (planar)."""
+
+    def __init__(self, scenario: Scenario, index: int, *, z_ref_m: float) -> None:
+        N = scenario.n_vehicles
+        if not 0 <= index < N:
+            raise ValueError(f"vehicle index {index} outside 0..{N - 1}")
+        z = np.zeros(N)
+        z[index] = z_ref_m
+        self.core = FlightCore(scenario, z_ref_m=z)
+        self.index = index
+        self.N = N
+
+    @property
+    def active(self) -> bool:
+        """Still in the formation."""
+        return bool(np.isin(self.index, self.core.keep))
+
+    def in_neighbours(self) -> np.ndarray:
+        """0-based fleet indices this vehicle listens to, in the current (possibly reduced) graph."""
+        keep = self.core.keep
+        if not self.active:
+            return np.array([], dtype=int)
+        local = int(np.searchsorted(keep, self.index))
+        return keep[self.core.law.graph.neighbours(local)]
+
+    def _local(self, index: int) -> int:
+        return int(np.searchsorted(self.core.keep, index))
+
+    def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Integrate phi_i, vd_hat_i up to t_s; returns them (to publish). Idempotent for one t_s."""
+        core = self.core
+        out = core._outputs  # the previous tick's outputs (None before the first tick)
+        if core.t_prev is not None and out is not None and t_s > core.t_prev:
+            core.state = advance(core.state, out, t_s - core.t_prev, core.law)
+            core._outputs = None  # integrated: `FlightCore.tick` must not integrate again
+            core.t_prev = t_s
+        i = self._local(self.index)
+        return core.state.phi[i].copy(), core.state.vd_hat[i].copy()
+
+    def command(self, t_s: float, p: np.ndarray, fresh: bool,
+                neighbours: Mapping[int, NeighbourState]) -> Command:
+        """Tick k: own newest sample p (3,) at t_s (fresh: new since the last tick), and the
+        in-neighbours' states by fleet index. Returns the Command with only this vehicle active."""
+        core = self.core
+        self.advance_to(t_s)
+        law = core.law
+        phi = np.zeros_like(core.state.phi)
+        vd_hat = np.zeros_like(core.state.vd_hat)
+        me = self._local(self.index)
+        phi[me], vd_hat[me] = core.state.phi[me], core.state.vd_hat[me]
+        P = np.zeros((self.N, 3))
+        P[self.index] = p
+        for j in self.in_neighbours():
+            nb = neighbours.get(int(j))
+            if nb is None:
+                raise KeyError(f"no state from in-neighbour index {int(j)}")
+            local = self._local(int(j))
+            phi[local], vd_hat[local] = nb.phi, nb.vd_hat
+            P[j] = extrapolate_neighbour(law, local, nb.p, nb.vd_hat, nb.t_s, t_s)
+        core.state = replace(core.state, phi=phi, vd_hat=vd_hat)
+        mask = np.zeros(self.N, dtype=bool)
+        mask[self.index] = fresh
+        cmd = core.tick(t_s, Samples(mask, np.full(self.N, t_s), P))
+        return _only(cmd, self.index)
+
+    def drop(self, lost: np.ndarray) -> None:
+        """The central watch's rule, unchanged: take the (N,) bool `lost` out of the formation, or
+        raise GraphError / StabilityError when the rest fail the certificate (then every agent holds)."""
+        self.core.drop(lost)
+
+
+def _only(cmd: Command, index: int) -> Command:
+    """The command with every row but `index` inactive and zero."""
+    mine = np.zeros_like(cmd.active)
+    mine[index] = cmd.active[index]
+
+    def row(a: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(a)
+        out[mine] = a[mine]
+        return out
+
+    return Command(cmd.t_s, mine, row(cmd.u), row(cmd.theta), row(cmd.theta_dot), row(cmd.phi),
+                   row(cmd.vd_hat), row(cmd.p_hat), row(cmd.v_hat), row(cmd.acceleration),
+                   row(cmd.velocity), cmd.saturated & mine)
