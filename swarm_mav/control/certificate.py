@@ -285,7 +285,12 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
     The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
     on (N, 6N) arrays gives the whole (6N, 6N) matrix.
     """
-    from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
+    from swarm_mav.control.controller import (
+        ControlLaw,
+        ControllerState,
+        advance,
+        control_outputs,
+    )
     from swarm_mav.control.formation import ConstantFormation
     from swarm_mav.control.observers import luenberger_step
     from swarm_mav.control.reference import ZeroReference
