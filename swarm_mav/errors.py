@@ -13,6 +13,7 @@ __all__ = [
     "PreflightError",
     "RecordError",
     "Interrupted",
+    "LiveError",
 ]
 
 
@@ -60,3 +61,7 @@ class RecordError(SwarmMavError, ValueError):
 
 class Interrupted(SwarmMavError):
     """The operator stopped a run (Ctrl-C, SIGTERM) while a phase was waiting on the vehicles."""
+
+
+class LiveError(SwarmMavError, OSError):
+    """The live view (Foxglove WebSocket server) cannot start: a bad --live address or a taken port."""

@@ -1,0 +1,214 @@
+"""The writer-side painter: recorder items in, scene and plot messages out.
+
+It runs where the record is written (the recorder's writer thread or process), never in the
+control loop: the loop only hands the recorder the arrays it already has, and everything here
+(slots, trails, distances, protobuf encoding) costs the writer's time, not the tick's.
+
+State it keeps, all from what the record already carries: each vehicle's newest position and
+sample time (link health), its autopilot mode (from the "mode" events), and a ring of recent
+positions (the trails). Given the mission's formation and reference, it turns each tick into
+
+- /swarm/status   (JSON) every tick: formation error, closest approach, reference estimate
+  error, link health per vehicle (see `status`);
+- /swarm/scene    (foxglove.SceneUpdate, protobuf) at `scene_rate_hz` of log time;
+- /swarm/vehicles (JSON) with each scene: the vehicles table;
+- /log            (foxglove.Log, protobuf) one per /events message, for Foxglove's Log panel.
+
+The safety filter's active pairs enter through `on_tick(active_pairs=...)` ((K, 2) sysid pairs);
+each scene draws the pairs active at any tick since the previous scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import orjson
+from foxglove.messages import Log, LogLevel, Timestamp
+
+from swarm_mav.control.formation import Formation
+from swarm_mav.control.reference import Reference
+from swarm_mav.live.scene import SCENE_TOPIC, SceneState, scene_update
+from swarm_mav.live.status import (
+    STATUS_TOPIC,
+    VEHICLES_TOPIC,
+    swarm_status,
+    vehicles_table,
+)
+
+__all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log"]
+
+LOG_TOPIC = "/log"
+# event kinds that are the operator's business: the rest are information
+_WARNING_KINDS = {"failsafe", "link_lost", "geofence", "warning", "separation"}
+_ERROR_KINDS = {"fault", "error"}
+
+# (topic, kind, bytes): kind names the schema (record.schema.SCHEMA_NAME_BY_KIND)
+LiveMessage = tuple[str, str, bytes]
+
+
+@dataclass(frozen=True, eq=False)
+class PainterSetup:
+    """What the painter needs of the mission. sysids : (N,) the fleet in mission order;
+    formation, reference : the mission's delta(t) and v_d(t); partial : True when some vehicles
+    estimate v_d (the distributed observer), so the reference estimate error means something;
+    edges : (E, 2) fleet indices (i, j), i receives from j; fence : (radius_m, max_altitude_m);
+    z_hold_m : (N,) NED altitude of each slot for planar missions, or None (take the vehicle's)."""
+
+    sysids: np.ndarray
+    formation: Formation
+    reference: Reference
+    partial: bool
+    edges: np.ndarray
+    fence: tuple[float, float] | None = None
+
+    @classmethod
+    def from_scenario(cls, scenario: Any, sysids: Any = None) -> PainterSetup:
+        m = scenario.mission
+        ids = np.asarray(sysids if sysids is not None else m.vehicles.sysids, dtype=np.int64)
+        law = scenario.law
+        edges = np.asarray(law.graph.edges(), dtype=np.int64).reshape(-1, 2)
+        return cls(ids, law.formation, law.reference, law.pins is not None, edges,
+                   (float(m.safety.geofence_radius_m), float(m.safety.max_altitude_m)))
+
+
+def event_log(t_ns: int, kind: str, sysid: int | None, text: str) -> bytes:
+    """One /events record as a foxglove.Log message (name: the event kind and vehicle)."""
+    level = (LogLevel.Error if kind in _ERROR_KINDS else
+             LogLevel.Warning if kind in _WARNING_KINDS else LogLevel.Info)
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    name = kind if sysid is None else f"{kind} sysid {int(sysid)}"
+    return Log(timestamp=Timestamp(sec, nsec), level=level, message=text, name=name, file="", line=0).encode()
+
+
+def _json(obj: Any) -> bytes:
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+class LivePainter:
+    """Stateful; feed it in record order. Call `on_telemetry`, `on_event` and `on_tick` with
+    what the recorder writes, and write what `on_tick` returns."""
+
+    def __init__(self, setup: PainterSetup, *, scene_rate_hz: float = 10.0, trail_s: float = 5.0,
+                 trail_hz: float = 4.0) -> None:
+        self.setup = setup
+        self._pairs: list[np.ndarray] = []  # active safety pairs (sysids) since the last scene
+        N = len(setup.sysids)
+        self._index = np.full(256, -1, dtype=np.int64)
+        self._index[setup.sysids] = np.arange(N)
+        self.p = np.full((N, 3), np.nan)
+        self.v = np.zeros((N, 3))
+        self.last_sample_ns = np.full(N, -1, dtype=np.int64)
+        self._fresh = np.zeros(N, dtype=bool)
+        self.modes: dict[int, str] = {}
+        self._scene_period_ns = int(1e9 / scene_rate_hz) if scene_rate_hz > 0 else 0
+        self._next_scene_ns: int | None = None
+        self._trail_len = max(2, round(trail_s * trail_hz))
+        self._trail_period_ns = int(1e9 / trail_hz)
+        self._trail = np.full((self._trail_len, N, 3), np.nan)  # ring, oldest at self._trail_head
+        self._trail_head = 0
+        self._trail_count = 0
+        self._next_trail_ns: int | None = None
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_telemetry(self, t_ns: Any, sysids: Any) -> None:
+        """Samples arrived (record log times (M,), sysids (M,)): link health."""
+        i = self._index[np.asarray(sysids, dtype=np.int64)]
+        t = np.broadcast_to(np.asarray(t_ns, dtype=np.int64), i.shape)
+        ok = i >= 0
+        np.maximum.at(self.last_sample_ns, i[ok], t[ok])
+        self._fresh[i[ok]] = True
+
+    def on_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> list[LiveMessage]:
+        """An /events record: its /log line. Mode events ("sysid 3: POSCTL -> OFFBOARD") also
+        keep the table's mode column."""
+        if kind == "mode" and sysid is not None and "->" in text:
+            self.modes[int(sysid)] = text.rsplit("->", 1)[1].strip()
+        return [(LOG_TOPIC, "log", event_log(t_ns, kind, sysid, text))]
+
+    def on_tick(self, t_ns: int, t_s: float, tick: int, sysids: Any, position: Any, v_hat: Any = None,
+                vd_hat: Any = None, active_pairs: Any = None) -> list[LiveMessage]:
+        """One control tick: the vehicles in the formation (sysids (M,)), their measured
+        positions (M, 3) mission-frame NED, velocity estimates (M, 3) and reference estimates
+        (M, n); mission time t_s; active_pairs (K, 2) sysids or None. Returns the messages."""
+        ids = np.asarray(sysids, dtype=np.int64)
+        rows = self._index[ids]
+        ok = rows >= 0
+        rows = rows[ok]
+        active = np.zeros(len(self.setup.sysids), dtype=bool)
+        active[rows] = True
+        self.p[rows] = np.asarray(position, dtype=float).reshape(-1, 3)[ok]
+        if v_hat is not None:
+            self.v[rows] = np.asarray(v_hat, dtype=float).reshape(len(ids), -1)[ok, :3]
+        self._sample_trail(t_ns)
+        if active_pairs is not None:  # a pair active for one tick between two scenes still shows
+            self._pairs.append(np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2))
+        out = [(STATUS_TOPIC, "status", _json(self._status(t_ns, t_s, tick, rows, active, vd_hat, ok)))]
+        if self._next_scene_ns is None or t_ns >= self._next_scene_ns:
+            self._next_scene_ns = t_ns + self._scene_period_ns
+            pairs = np.unique(np.concatenate(self._pairs), axis=0) if self._pairs else None
+            self._pairs = []
+            out.append((SCENE_TOPIC, "scene", self.scene(t_ns, t_s, active, pairs).encode()))
+            out.append((VEHICLES_TOPIC, "vehicles", _json(vehicles_table(
+                t_ns, self.setup.sysids, self.modes, self.p, self.v, active, self._age_s(t_ns)))))
+        self._fresh[:] = False
+        return out
+
+    # ------------------------------------------------------------------ pieces
+
+    def slots(self, t_s: float, active: np.ndarray) -> np.ndarray:
+        """(N, 3) NED: the formation's position (the mean of p_i - delta_i over the formation)
+        plus each delta_i(t) on the formation axes; off them, the vehicle's own coordinate."""
+        delta = np.asarray(self.setup.formation.delta(t_s), dtype=float)
+        n = delta.shape[1]
+        slot = self.p.copy()
+        live = active & np.isfinite(self.p).all(axis=1)
+        if live.any():
+            centre = (self.p[live, :n] - delta[live]).mean(axis=0)
+            slot[:, :n] = centre + delta
+        return slot
+
+    def _age_s(self, t_ns: int) -> np.ndarray:
+        seen = self.last_sample_ns >= 0
+        return np.where(seen, (t_ns - self.last_sample_ns) / 1e9, np.nan)
+
+    def _status(self, t_ns: int, t_s: float, tick: int, rows: np.ndarray, active: np.ndarray,
+                vd_hat: Any, ok: np.ndarray) -> dict[str, Any]:
+        delta = np.asarray(self.setup.formation.delta(t_s), dtype=float)
+        vd_full = v_d = None
+        if self.setup.partial and vd_hat is not None:
+            vd = np.asarray(vd_hat, dtype=float).reshape(len(ok), -1)[ok]
+            vd_full = np.zeros((len(self.setup.sysids), vd.shape[1]))
+            vd_full[rows] = vd
+            v_d = np.asarray(self.setup.reference.v_d(t_s), dtype=float)
+        return swarm_status(t_ns, tick, self.setup.sysids, self.p, delta, active, self._age_s(t_ns),
+                            self._fresh, vd_full, v_d)
+
+    def _sample_trail(self, t_ns: int) -> None:
+        if self._next_trail_ns is not None and t_ns < self._next_trail_ns:
+            return
+        self._next_trail_ns = t_ns + self._trail_period_ns
+        slot = (self._trail_head + self._trail_count) % self._trail_len
+        self._trail[slot] = self.p
+        if self._trail_count < self._trail_len:
+            self._trail_count += 1
+        else:
+            self._trail_head = (self._trail_head + 1) % self._trail_len
+
+    def trails(self) -> list[np.ndarray]:
+        """Each vehicle's recent positions, oldest first (unknown ones left out)."""
+        order = (self._trail_head + np.arange(self._trail_count)) % self._trail_len
+        ring = self._trail[order]  # (L, N, 3)
+        return [ring[np.isfinite(ring[:, i]).all(axis=1), i] for i in range(ring.shape[1])]
+
+    def scene(self, t_ns: int, t_s: float, active: np.ndarray, active_pairs: Any = None) -> Any:
+        pairs = None
+        if active_pairs is not None:
+            pr = self._index[np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2)]
+            pairs = pr[(pr >= 0).all(axis=1)]
+        return scene_update(SceneState(
+            t_ns=t_ns, sysids=self.setup.sysids, p=self.p, v=self.v, slot=self.slots(t_s, active),
+            active=active, trails=self.trails(), edges=self.setup.edges, fence=self.setup.fence,
+            active_pairs=pairs))

@@ -1,0 +1,176 @@
+"""The live view's server: foxglove-sdk's WebSocket server, fed with the record's own messages.
+
+`LiveServer.publish` takes a message exactly as the recorder writes it into run.mcap (topic,
+schema, encoding, bytes, log time) and logs it on a foxglove-sdk channel of the same topic and
+schema, so a Foxglove client sees the record's channels while they are written. The SDK owns
+the protocol (Foxglove WebSocket, subprotocol `foxglove.sdk.v1` in foxglove-sdk 0.30) and the
+sockets; nothing here speaks WebSocket.
+
+Never blocking the flight: `publish` is called on the recorder's writer side, never in the
+control loop, and the SDK gives each client a bounded queue that drops the oldest message when
+the client does not keep up (a stalled client costs memory up to `backlog` messages, not time).
+A message the server could not take (the server stopped, a bad channel) is counted in
+`dropped`, never raised into the writer.
+
+Pacing (`rate`): offline sources (replay) publish faster than real time; with `rate` set, each
+message waits until its log time, scaled by 1 / rate, has passed on the wall clock since the
+first one (the live side is the one place wall time is used). `run` publishes as it flies
+(rate None).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Self
+
+import foxglove
+from foxglove.websocket import Capability, ServerListener
+
+from swarm_mav.errors import LiveError
+
+__all__ = ["DEFAULT_LIVE_ADDRESS", "LiveAddress", "LiveServer", "parse_live_address"]
+
+DEFAULT_LIVE_ADDRESS = "127.0.0.1:8765"
+DEFAULT_BACKLOG = 1024  # messages a slow client may have queued before the oldest are dropped
+
+
+@dataclass(frozen=True)
+class LiveAddress:
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.host}:{self.port}"
+
+
+def parse_live_address(text: str | None) -> LiveAddress:
+    """'HOST:PORT', ':PORT', 'PORT' or None (the default 127.0.0.1:8765). Port 0: the OS picks."""
+    raw = DEFAULT_LIVE_ADDRESS if text in (None, "") else str(text)
+    host, sep, port_s = raw.rpartition(":")
+    if not sep:
+        host, port_s = "", raw
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise LiveError(f"--live expects HOST:PORT (e.g. {DEFAULT_LIVE_ADDRESS}), got {raw!r}") from None
+    if not 0 <= port <= 65535:
+        raise LiveError(f"--live port must be 0..65535, got {port} in {raw!r}")
+    return LiveAddress(host, port)
+
+
+class _Listener(ServerListener):
+    """Counts subscriptions so that a caller can wait for its first viewer."""
+
+    def __init__(self) -> None:
+        self.subscribed = threading.Event()
+        self.subscriptions: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def on_subscribe(self, client: object, channel: object) -> None:
+        with self._lock:
+            self.subscriptions[getattr(channel, "topic", "?")] += 1
+        self.subscribed.set()
+
+    def on_unsubscribe(self, client: object, channel: object) -> None:
+        with self._lock:
+            self.subscriptions[getattr(channel, "topic", "?")] -= 1
+
+
+class LiveServer:
+    """A Foxglove WebSocket server on `address` for one flight (its own foxglove Context, so
+    several servers in one process never share channels).
+
+    rate : None (publish as messages come) or a speed factor for offline sources (1.0 = the
+    recorded speed). backlog : per-client queue length of the SDK.
+    """
+
+    def __init__(self, address: LiveAddress | str | None = None, *, name: str = "swarm-mav",
+                 rate: float | None = None, backlog: int = DEFAULT_BACKLOG) -> None:
+        addr = address if isinstance(address, LiveAddress) else parse_live_address(address)
+        if rate is not None and not rate > 0:
+            raise LiveError(f"--rate must be > 0, got {rate}")
+        self._context = foxglove.Context()
+        self._listener = _Listener()
+        try:
+            self._server = foxglove.start_server(
+                name=name, host=addr.host, port=addr.port, context=self._context,
+                server_listener=self._listener, capabilities=[Capability.Time],
+                message_backlog_size=int(backlog))
+        except (RuntimeError, OSError, ValueError) as exc:  # FoxgloveError arrives as RuntimeError
+            raise LiveError(f"cannot serve the live view on {addr}: {exc}") from exc
+        self.address = LiveAddress(addr.host, int(self._server.port))
+        self.rate = rate
+        self._channels: dict[str, foxglove.Channel] = {}
+        self._t0: tuple[int, float] | None = None  # (first log time, its wall time) when pacing
+        self._clock, self._sleep = time.monotonic, time.sleep  # the one wall clock (tests swap it)
+        self.published = 0
+        self.dropped = 0
+        self._closed = False
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.address}"
+
+    def channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
+                message_encoding: str) -> foxglove.Channel:
+        """The SDK channel of a topic, advertised to clients from its creation on."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            schema = foxglove.Schema(name=schema_name, encoding=schema_encoding, data=schema_data)
+            ch = foxglove.Channel(topic, schema=schema, message_encoding=message_encoding,
+                                  context=self._context)
+            self._channels[topic] = ch
+        return ch
+
+    def publish(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
+                message_encoding: str, data: bytes, log_time_ns: int) -> None:
+        """Log one record message to every subscribed client (paced when `rate` is set)."""
+        if self._closed:
+            self.dropped += 1
+            return
+        if self.rate is not None:
+            self._pace(int(log_time_ns))
+        try:
+            self.channel(topic, schema_name, schema_encoding, schema_data, message_encoding).log(
+                data, log_time=int(log_time_ns))
+        except (RuntimeError, ValueError, TypeError):  # never into the writer: count it
+            self.dropped += 1
+            return
+        self.published += 1
+
+    def _pace(self, t_ns: int) -> None:
+        now = self._clock()
+        if self._t0 is None:
+            self._t0 = (t_ns, now)
+            return
+        due = self._t0[1] + (t_ns - self._t0[0]) / 1e9 / float(self.rate or 1.0)
+        if due > now:
+            self._sleep(due - now)  # the recorded pace; only an offline source waits on it
+
+    def broadcast_time(self, t_ns: int) -> None:
+        """Tell clients the flight's current log time (Foxglove's playback clock)."""
+        if not self._closed:
+            self._server.broadcast_time(int(t_ns))
+
+    def wait_for_subscriber(self, timeout_s: float) -> bool:
+        """Block until some client subscribes to a channel (True), or timeout (False)."""
+        return self._listener.subscribed.wait(timeout_s)
+
+    @property
+    def subscriptions(self) -> dict[str, int]:
+        return {k: v for k, v in self._listener.subscriptions.items() if v > 0}
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._server.stop()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

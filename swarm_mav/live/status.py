@@ -1,0 +1,104 @@
+"""Plot-ready numbers of one tick, and the vehicles table. Pure numpy: no I/O, no clocks.
+
+`/swarm/status` (swarm_mav.SwarmStatus), one message per tick, is what Foxglove's Plot panel
+draws: `/swarm/status.formation_error_m`, `.closest_approach_m`, `.reference_estimate_error_mps`,
+and per vehicle `/swarm/status.link[:]{sysid==3}.age_s`. The definitions are those of
+metrics.json (swarm_mav.metrics), so the live plot and the report agree:
+
+- formation error: max_ij ||(p_i - delta_i) - (p_j - delta_j)|| on the formation axes, over the
+  vehicles in the formation;
+- closest approach: the smallest 3D distance between two vehicles in the formation, and which;
+- reference estimate error: max_i ||vd_hat_i - v_d(t)|| (null when the mission has no
+  distributed reference observer, i.e. every vehicle is told v_d);
+- link health: per vehicle, the age of its newest position sample at the tick (s) and whether
+  the tick had a new one.
+
+`/swarm/vehicles` (swarm_mav.SwarmVehicles), at the scene's rate, is the Table panel's list of
+vehicles: sysid, autopilot mode, in formation, link age, position and speed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import pdist
+
+__all__ = [
+    "STATUS_TOPIC",
+    "VEHICLES_TOPIC",
+    "closest_approach",
+    "formation_error_now",
+    "swarm_status",
+    "vehicles_table",
+]
+
+STATUS_TOPIC = "/swarm/status"
+VEHICLES_TOPIC = "/swarm/vehicles"
+
+
+def formation_error_now(p: np.ndarray, delta: np.ndarray) -> float:
+    """max_ij ||(p_i - delta_i) - (p_j - delta_j)|| for (N, n) rows (0 for fewer than two)."""
+    e = np.asarray(p, dtype=float) - np.asarray(delta, dtype=float)
+    return float(pdist(e).max()) if len(e) >= 2 else 0.0
+
+
+def closest_approach(p: np.ndarray) -> tuple[float, int, int] | None:
+    """(distance, i, j) of the closest two of the (N, 3) positions, i < j; None for fewer than two.
+    A k-d tree keeps it O(N log N) for large swarms."""
+    p = np.asarray(p, dtype=float)
+    if len(p) < 2:
+        return None
+    d, idx = cKDTree(p).query(p, k=2)
+    i = int(np.argmin(d[:, 1]))
+    j = int(idx[i, 1])
+    return float(d[i, 1]), min(i, j), max(i, j)
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta: np.ndarray,
+                 active: np.ndarray, sample_age_s: np.ndarray, fresh: np.ndarray,
+                 vd_hat: np.ndarray | None = None, v_d: np.ndarray | None = None) -> dict[str, Any]:
+    """The /swarm/status message. p : (N, 3) mission-frame NED; delta : (N, n) slots on the
+    formation axes (the first n of p's); active : (N,) bool; sample_age_s, fresh : (N,)."""
+    sysids = np.asarray(sysids, dtype=np.int64)
+    act = np.asarray(active, dtype=bool)
+    n = np.asarray(delta).shape[1]
+    pa = np.asarray(p, dtype=float)[act]
+    ferr = formation_error_now(pa[:, :n], np.asarray(delta, dtype=float)[act])
+    close = closest_approach(pa)
+    ref_err = None
+    if vd_hat is not None and v_d is not None and act.any():
+        ref_err = float(np.linalg.norm(np.asarray(vd_hat, dtype=float)[act] - np.asarray(v_d), axis=1).max())
+    ids = sysids[act]
+    age = np.asarray(sample_age_s, dtype=float)
+    return {
+        "t_ns": int(t_ns),
+        "tick": int(tick),
+        "formation_error_m": _finite(ferr),
+        "closest_approach_m": None if close is None else _finite(close[0]),
+        "closest_pair": None if close is None else [int(ids[close[1]]), int(ids[close[2]])],
+        "reference_estimate_error_mps": _finite(ref_err),
+        "vehicles_in_formation": int(act.sum()),
+        "link": [{"sysid": int(s), "age_s": _finite(a), "fresh": bool(f)}
+                 for s, a, f in zip(sysids.tolist(), age.tolist(), np.asarray(fresh, dtype=bool).tolist(),
+                                    strict=True)],
+    }
+
+
+def vehicles_table(t_ns: int, sysids: np.ndarray, modes: dict[int, str], p: np.ndarray, v: np.ndarray,
+                   active: np.ndarray, sample_age_s: np.ndarray) -> dict[str, Any]:
+    """The /swarm/vehicles message: one row per vehicle, in sysid order of the mission."""
+    speed = np.linalg.norm(np.asarray(v, dtype=float), axis=1)
+    rows = []
+    for i, sid in enumerate(np.asarray(sysids, dtype=np.int64).tolist()):
+        x, y, z = (float(c) for c in np.asarray(p[i], dtype=float))
+        rows.append({"sysid": sid, "mode": modes.get(sid, "unknown"), "in_formation": bool(active[i]),
+                     "link_age_s": _finite(float(sample_age_s[i])),
+                     "north_m": _finite(x), "east_m": _finite(y), "down_m": _finite(z),
+                     "speed_mps": _finite(float(speed[i]))})
+    return {"t_ns": int(t_ns), "vehicles": rows}
