@@ -16,8 +16,6 @@ from swarm_mav.live.painter import LivePainter, PainterSetup
 from swarm_mav.live.scene import FENCE_SEGMENTS, SceneState, ned_to_enu, scene_update
 from swarm_mav.live.status import closest_approach, formation_error_now, swarm_status
 
-pytest.importorskip("google.protobuf", reason="protobuf (a dev dependency) reads the SDK's schemas")
-
 
 def _entities(update) -> dict[str, dict]:
     d = to_dict(decode_protobuf("foxglove.SceneUpdate", update.encode()))
