@@ -188,13 +188,14 @@ def px4_errors(data: Path, base: VehicleModel) -> tuple[VehicleModel, dict]:
 
 def arducopter(data: Path) -> tuple[VehicleModel, dict]:
     tv, _ = tracks_from_record(data / "arducopter_triangle_velocity.mcap")
-    fv = fit_response(list(tv.values()), AC_BASE, "velocity", window_s=3.0, stride_s=1.5,
-                      delays_s=(0.0, 0.04, 0.08))
+    delays = tuple(np.arange(0.0, 0.25, 0.04))
+    fv = fit_response(list(tv.values()), AC_BASE, "velocity", window_s=3.0, stride_s=1.5, delays_s=delays)
     ta, _ = tracks_from_record(data / "arducopter_triangle_acceleration.mcap")
-    fa = fit_response(list(ta.values()), fv.model, "direct", window_s=2.0, stride_s=0.25,
-                      delays_s=(0.0, 0.04, 0.08))
-    # one attitude path: keep the velocity fit's lag and delay; the acceleration path adds its gain
-    model = replace(fv.model, accel_mode="direct", accel_gain=fa.model.accel_gain,
+    fa = fit_response(list(ta.values()), fv.model, "direct", window_s=2.0, stride_s=0.25, delays_s=delays)
+    # one attitude path: keep the velocity fit's lag and delay; the acceleration path adds its gain.
+    # A parameter whose 95 % interval includes zero is not identified: it is set to zero.
+    ident = {n: (v if ci < v else 0.0) for n, v, ci in zip(fv.names, fv.values, fv.ci95)}
+    model = replace(fv.model, **ident, accel_mode="direct", accel_gain=fa.model.accel_gain,
                     vel_error_std_mps=fv.drift_mps, pos_error_std_m=fv.position_noise_m,
                     telemetry_latency_ms=0.0, telemetry_jitter_ms=0.0)
     info = {"velocity_position_rms_m": fv.rms_m, "accel_position_rms_m": fa.rms_m,

@@ -327,11 +327,15 @@ class FleetCore:
 
     def _model_acceleration(self, pos_sp: np.ndarray, vel_sp: np.ndarray, acc_sp: np.ndarray,
                             grounded: np.ndarray) -> np.ndarray:
+        """The model's horizontal response (what the flights identified); the vertical axis keeps the
+        ideal loop, so take-off, altitude hold and landing behave as with the ideal model."""
         dyn = self.cfg.dynamics
-        # the vehicle model's own position loop replaces the dynamics' kp (the autopilot's MPC_XY_P)
-        return model_acceleration(self.model_state, self.model, self.plant.p, self.plant.v,  # type: ignore[arg-type]
+        a = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, dyn)
+        a_xy = model_acceleration(self.model_state, self.model, self.plant.p, self.plant.v,  # type: ignore[arg-type]
                                   pos_sp, vel_sp, acc_sp, self.dt_s, dyn.max_speed_mps, dyn.max_climb_mps,
                                   dyn.max_descent_mps, grounded)
+        a[:, :2] = a_xy[:, :2]
+        return a
 
     # ---- telemetry -----------------------------------------------------------------------------
     def due_streams(self, rows_alive: np.ndarray) -> list[tuple[int, np.ndarray]]:

@@ -13,7 +13,8 @@ replaces its tracking loop by the autopilot's own, per vehicle and axis (NED, (N
     attitude / thrust path  a_del(t) = a_cmd(t - D),  a_ach' = (a_del - a_ach) / lag
     plant                   v' = a_ach - drag v,   p' = v
 
-The PI loop against the drag is what gives PX4's two-lag velocity step (a fast part with a time
+The mock applies the model to the horizontal axes (what the flights identify); its vertical axis
+keeps the ideal loop. The PI loop against the drag is what gives PX4's two-lag velocity step (a fast part with a time
 constant of about 1 / (P + drag) and a slow tail of about (P + drag) / I). The autopilot closes its
 loop on v_est, so with e_v != 0 the true vehicle drifts while the autopilot believes it holds: this
 is the wander of the PX4 hover flights. The reported LOCAL_POSITION_NED is p + e_p, the truth stays p.

@@ -3,7 +3,7 @@ name: arducopter
 description: ArduCopter 4.7 SITL quad +, stock copter.parm
 pos_p: 1.0
 vel_p: 1.386
-vel_i: 0.001845
+vel_i: 0.0
 accel_mode: direct
 accel_gain: 1.036
 drag_per_s: 5.492e-20

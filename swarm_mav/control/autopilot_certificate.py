@@ -1,0 +1,273 @@
+"""The certificate with the autopilot in the loop: lag states, the delay (Padé), the velocity loop.
+
+The paper's certificate (`swarm_mav.control.certificate`) assumes p̈ = u. A real autopilot puts its
+own loop between the setpoint and the motion (`sitl_mock.vehicle_model`, linearised, limits
+inactive as near the equilibrium)::
+
+    velocity mode      c = θ̇ + P (θ - v) + I ξ,   ξ' = θ - v
+    acceleration mode  c = g u                                (direct: PX4, ArduCopter GUIDED)
+                       c = u + P (v_r - v),      v_r' = u    (integrate)
+    delay              c_D = e^{-s D} c                       (Padé (m, m) state space)
+    lag                a_a' = (c_D - a_a) / τ
+    plant              p' = v,  v' = a_a - drag v
+
+with the controller (8)/(19) linearised about the formation (δ = v_d = 0) and the observer in its
+continuous form (p̂' = v̂ + ξ1 (p - p̂), v̂' = u + ξ2 (p - p̂): the ground station believes p̈ = u).
+D is the model's delay plus half the control period (the zero-order hold's average delay).
+
+Every term is I_N or a matrix of the graph, so with equal gains the loop splits exactly along the
+eigenvectors of L: one small system per Laplacian eigenvalue λ (`_mode_matrix` with L = [[λ]]).
+With per-vehicle gains the same builder runs on the whole fleet (N <= DENSE_MAX). The λ = 0 mode
+carries the formation's free translation, an exact zero eigenvalue, which is dropped.
+
+Outputs: the realistic decay rate (largest real part), the damping of the slowest oscillatory
+mode, and the delay margin: the largest extra delay for which the loop stays Hurwitz (bisection).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_mav.control.graph import Graph
+
+__all__ = ["LoopModel", "AutopilotCertificate", "certify_with_autopilot", "pade", "closed_loop_eigenvalues",
+           "OSCILLATORY_DAMPING", "MIN_DELAY_MARGIN_S"]
+
+PADE_ORDER = 3
+DENSE_MAX = 120
+OSCILLATORY_DAMPING = 0.4  # a mode less damped than this rings (overshoot above 25 %) ...
+RELATIVE_DAMPING = 0.7  # ... and is flagged when it is also well below the double integrators' damping
+MIN_DELAY_MARGIN_S = 0.1  # less extra delay than this tolerated: a link hiccup destabilises it
+MAX_MARGIN_S = 3.0
+
+
+@dataclass(frozen=True)
+class LoopModel:
+    """The linear part of a vehicle model that the certificate needs (see module docstring)."""
+
+    name: str
+    vel_p: float
+    vel_i: float
+    accel_mode: str  # direct | integrate
+    accel_gain: float
+    drag_per_s: float
+    lag_s: float
+    delay_s: float
+    max_jerk_mps3: float = 0.0
+    max_accel_mps2: float = math.inf
+
+    @classmethod
+    def from_vehicle_model(cls, m: object) -> LoopModel:
+        names = ("vel_p", "vel_i", "accel_gain", "drag_per_s", "lag_s", "delay_s", "max_jerk_mps3", "max_accel_mps2")
+        vals = {n: float(getattr(m, n)) for n in names}
+        return cls(str(getattr(m, "name")), accel_mode=str(getattr(m, "accel_mode")), **vals)
+
+    @classmethod
+    def ideal(cls, kv_vel: float = 4.0) -> LoopModel:
+        """The mock's double integrator: acceleration applied at once, velocity mode a P loop kv_vel."""
+        return cls("ideal", kv_vel, 0.0, "direct", 1.0, 0.0, 0.0, 0.0)
+
+
+def pade(delay_s: float, order: int = PADE_ORDER) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """State space (A, B, C, D) of the (order, order) Padé approximant of exp(-s delay)."""
+    if delay_s <= 0 or order == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1))
+    from scipy.signal import tf2ss
+
+    m = order
+    c = [math.factorial(2 * m - k) * math.factorial(m) / (math.factorial(2 * m) * math.factorial(k)
+                                                         * math.factorial(m - k)) for k in range(m + 1)]
+    num = [c[k] * (-delay_s) ** k for k in range(m + 1)][::-1]  # highest power first
+    den = [c[k] * delay_s ** k for k in range(m + 1)][::-1]
+    A, B, C, D = tf2ss(num, den)
+    return A, B, C, D
+
+
+def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray, xi2: np.ndarray,
+                 model: LoopModel, mode: str, delay_s: float) -> np.ndarray:
+    """The closed loop (module docstring) for M vehicles coupled by the (M, M) matrix L."""
+    M = L.shape[0]
+    I = np.eye(M)
+    K, G, X1, X2 = np.diag(k), np.diag(gamma), np.diag(xi1), np.diag(xi2)
+    Ad, Bd, Cd, Dd = pade(delay_s)
+    md = Ad.shape[0]
+    names = ["phi", "p", "v", "ph", "vh"]
+    if mode == "velocity" and model.vel_i > 0:
+        names.append("xi")
+    if mode == "acceleration" and model.accel_mode == "integrate":
+        names.append("vr")
+    names += [f"d{j}" for j in range(md)]
+    if model.lag_s > 0:
+        names.append("aa")
+    S = len(names)
+    at = {nm: j for j, nm in enumerate(names)}
+    Z = np.zeros((M, S * M), dtype=L.dtype)
+
+    def sig(**parts: np.ndarray) -> np.ndarray:
+        out = Z.copy()
+        for nm, blk in parts.items():
+            out[:, at[nm] * M:(at[nm] + 1) * M] = blk
+        return out
+
+    phi_dot = sig(phi=-K - c * L, p=c * L)
+    theta = sig(phi=-K)
+    theta_dot = -K @ phi_dot
+    u = theta_dot - G @ (sig(vh=I) - theta)
+    innov = sig(p=I, ph=-I)
+    v = sig(v=I)
+    if mode == "velocity":
+        cmd = theta_dot + model.vel_p * (theta - v) + (model.vel_i * sig(xi=I) if "xi" in at else 0.0)
+    elif model.accel_mode == "integrate":
+        cmd = u + model.vel_p * (sig(vr=I) - v)
+    else:
+        cmd = model.accel_gain * u
+    delayed = cmd * float(Dd[0, 0])
+    for j in range(md):
+        delayed = delayed + float(Cd[0, j]) * sig(**{f"d{j}": I})
+    a_ach = sig(aa=I) if model.lag_s > 0 else delayed
+    rows = {"phi": phi_dot, "p": v, "v": a_ach - model.drag_per_s * v, "ph": sig(vh=I) + X1 @ innov,
+            "vh": u + X2 @ innov}
+    if "xi" in at:
+        rows["xi"] = theta - v
+    if "vr" in at:
+        rows["vr"] = u
+    for j in range(md):
+        r = float(Bd[j, 0]) * cmd
+        for i in range(md):
+            r = r + float(Ad[j, i]) * sig(**{f"d{i}": I})
+        rows[f"d{j}"] = r
+    if "aa" in at:
+        rows["aa"] = (delayed - sig(aa=I)) / model.lag_s
+    return np.vstack([rows[nm] for nm in names])
+
+
+def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray,
+                            xi2: np.ndarray, model: LoopModel, mode: str, delay_s: float
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """(formation modes, common modes): eigenvalues of the loop, the λ = 0 modes apart (they move the
+    whole formation together: its velocity, the autopilot integrators' common part) and the
+    free translation removed. With per-vehicle gains every mode counts as a formation mode."""
+    N = graph.n_vehicles
+    k, gamma = np.broadcast_to(k, (N,)).astype(float), np.broadcast_to(gamma, (N,)).astype(float)
+    xi1, xi2 = np.broadcast_to(xi1, (N,)).astype(float), np.broadcast_to(xi2, (N,)).astype(float)
+    uniform = all(np.ptp(x) == 0 for x in (k, gamma, xi1, xi2))
+    L = np.asarray(graph.laplacian, dtype=float)
+    if uniform:
+        lams = np.linalg.eigvals(L)
+        j0 = int(np.argmin(np.abs(lams)))
+        one = lambda x: np.array([x[0]])  # noqa: E731
+        zs = [np.linalg.eigvals(_mode_matrix(np.array([[lam]]), one(k), one(gamma), c, one(xi1), one(xi2),
+                                             model, mode, delay_s)) for lam in lams]
+        formation = np.concatenate([z for i, z in enumerate(zs) if i != j0]) if N > 1 else np.zeros(0)
+        common = zs[j0]
+    elif N <= DENSE_MAX:
+        formation = np.linalg.eigvals(_mode_matrix(L, k, gamma, c, xi1, xi2, model, mode, delay_s))
+        common = np.zeros(0, dtype=complex)
+    else:
+        raise ValueError(f"the autopilot certificate needs equal gains above {DENSE_MAX} vehicles")
+    both = formation if common.size == 0 else common
+    j = int(np.argmin(np.abs(both)))  # the free translation (p of the λ = 0 mode)
+    if abs(both[j]) < 1e-7:
+        both = np.delete(both, j)
+    return (both, common) if common.size == 0 else (formation, both)
+
+
+@dataclass(frozen=True)
+class AutopilotCertificate:
+    model: str
+    mode: str
+    delay_s: float  # model delay + half the control period
+    ideal_decay_rate: float
+    decay_rate: float  # realistic: largest real part with the autopilot (< 0: stable)
+    damping: float  # of the slowest oscillatory mode (1.0 when none)
+    frequency_hz: float  # its frequency
+    delay_margin_s: float | None  # largest extra delay still stable (None: beyond MAX_MARGIN_S)
+    warnings: tuple[str, ...]
+
+    @property
+    def stable(self) -> bool:
+        return self.decay_rate < -1e-9
+
+    def lines(self) -> list[str]:
+        margin = (f"{self.delay_margin_s:.3f} s" if self.delay_margin_s is not None else f"> {MAX_MARGIN_S:g} s")
+        out = [f"with the {self.model} autopilot ({self.mode} setpoints, delay {self.delay_s:.3f} s incl. "
+               f"half the control period): decay rate {self.decay_rate:.4g} 1/s (ideal {self.ideal_decay_rate:.4g})"
+               + ("" if self.stable else " UNSTABLE"),
+               f"  slowest oscillatory mode: damping {self.damping:.3f} at {self.frequency_hz:.3f} Hz; "
+               f"delay margin (extra delay still stable): {margin}"]
+        return out + [f"warning: {w}" for w in self.warnings]
+
+
+def _damping(z: np.ndarray) -> tuple[float, float]:
+    """Damping ratio and frequency of the least damped oscillatory eigenvalue among the slow ones."""
+    osc = z[np.abs(z.imag) > 1e-6]
+    if osc.size == 0:
+        return 1.0, 0.0
+    zeta = -osc.real / np.abs(osc)
+    j = int(np.argmin(zeta))
+    return float(zeta[j]), float(abs(osc[j].imag) / (2 * math.pi))
+
+
+def _margin(stable_at) -> float | None:  # noqa: ANN001 - a predicate on the extra delay
+    if stable_at(MAX_MARGIN_S):
+        return None
+    if not stable_at(0.0):
+        return 0.0
+    lo, hi = 0.0, MAX_MARGIN_S
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable_at(mid) else (lo, mid)
+        if hi - lo < 1e-3:
+            break
+    return lo
+
+
+def certify_with_autopilot(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray,
+                           xi2: np.ndarray, model: LoopModel, mode: str, control_period_s: float,
+                           ideal_decay_rate: float, max_accel_mps2: float = 0.0) -> AutopilotCertificate:
+    """The realistic certificate; never raises for an unstable loop (it reports and warns).
+
+    Large signals: a jerk limit J turns a swing of the commands between ±max_accel into ramps
+    that lag by max_accel / J on average; in acceleration mode that lag sits in the ground
+    station's loop, so it is compared with the delay margin."""
+    swing = min(max_accel_mps2, model.max_accel_mps2)  # the autopilot clips the commands first
+    jerk_delay_s = swing / model.max_jerk_mps3 if model.max_jerk_mps3 > 0 else 0.0
+    ideal_z, _ = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, LoopModel.ideal(), mode,
+                                         0.5 * control_period_s)
+    ideal_damping = _damping(ideal_z)[0]
+    delay = model.delay_s + 0.5 * control_period_s
+    z, common = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, model, mode, delay)
+    decay = float(np.max(z.real))
+    if common.size and np.max(common.real) >= -1e-9:
+        decay = max(decay, float(np.max(common.real)))  # the whole formation diverges together
+    zeta, f_hz = _damping(z)
+
+    def stable_at(extra: float) -> bool:
+        zf, zc = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, model, mode, delay + extra)
+        return bool(np.max(np.concatenate([zf.real, zc.real, [-1.0]])) < -1e-9)
+
+    margin = _margin(stable_at)
+    gains = f"k = {np.asarray(k).ravel()[0]:g}, gamma = {np.asarray(gamma).ravel()[0]:g}, c = {c:g}"
+    remedy = " or use velocity setpoints" if mode == "acceleration" else ""
+    warnings: list[str] = []
+    if decay >= -1e-9:
+        warnings.append(f"stable for double integrators but UNSTABLE with the {model.name} autopilot in {mode} "
+                        f"mode (decay rate {decay:+.3g} 1/s): lower the gains ({gains}){remedy}")
+    elif zeta < min(OSCILLATORY_DAMPING, RELATIVE_DAMPING * ideal_damping):
+        overshoot = 100.0 * math.exp(-math.pi * zeta / math.sqrt(max(1e-12, 1.0 - zeta * zeta)))
+        warnings.append(f"oscillatory with the {model.name} autopilot in {mode} mode (damping {zeta:.2f} at "
+                        f"{f_hz:.2f} Hz, about {overshoot:.0f}% overshoot, against {ideal_damping:.2f} for double "
+                        f"integrators): lower the gains ({gains}){remedy}")
+    if margin is not None and margin < MIN_DELAY_MARGIN_S and decay < -1e-9:
+        warnings.append(f"delay margin {margin * 1000:.0f} ms with the {model.name} autopilot: a little more "
+                        f"link latency destabilises the loop ({gains})")
+    if mode == "acceleration" and jerk_delay_s > 0 and margin is not None and margin < jerk_delay_s:
+        warnings.append(f"saturated commands ({swing:g} m/s²) through the {model.name} autopilot's jerk "
+                        f"limit lag {jerk_delay_s:.2f} s, beyond the delay margin {margin:.2f} s: large "
+                        f"formation changes will overshoot (the ArduCopter triangle); use velocity setpoints "
+                        f"or lower the gains ({gains})")
+    return AutopilotCertificate(model.name, mode, delay, ideal_decay_rate, decay, zeta, f_hz, margin,
+                                tuple(warnings))
