@@ -1,0 +1,490 @@
+"""Collision-avoidance safety filter: control barrier functions, split per vehicle. Pure numpy.
+
+After Wang, Ames and Egerstedt, "Safety barrier certificates for collisions-free multirobot
+systems", IEEE T-RO 33(3), 2017. Each vehicle's command (acceleration, or velocity) is changed
+as little as possible (least squares) subject to linear barrier constraints ``a . x <= b``:
+
+Acceleration mode (double integrator, braking distance under the braking limit alpha).
+For a pair, dp = p_i - p_j, dv = v_i - v_j, d = |dp|, A = 2 alpha (both vehicles brake), and
+Ds = min_separation_m + margin_m::
+
+    h_ij = sqrt(2 A (d - Ds)) + dp . dv / d                   # >= 0: braking still avoids contact
+    -dp . (u_i - u_j) <= b_ij = gamma h^3 d + |dv|^2 - (dp . dv / d)^2 + A (dp . dv) / sqrt(2 A (d - Ds))
+
+Velocity mode (single integrator, h = d^2 - Ds^2, dh/dt >= -gamma h), with Ds widened by
+lag_s times the closing speed: the autopilot's velocity loop lags the setpoint, so for about lag_s
+the vehicles keep closing at their present speed.
+
+Split, not centralised: vehicle i takes half of each pairwise constraint (-dp . u_i <= b_ij / 2,
+the paper's alpha_i / (alpha_i + alpha_j) share with equal limits), so if every vehicle meets its
+own half the pair meets the whole. Each vehicle then has a 2- or 3-variable QP of its own: the
+fleet's N small QPs are solved together here, and `filter_vehicle` is the same QP for one vehicle
+with its neighbours' positions and velocities, which is what an onboard agent runs.
+
+The geofence (a cylinder of geofence_radius_m about the mission origin) and the ceiling
+(max_altitude_m) are one-vehicle barriers of the same kind (alpha, not 2 alpha; the radial one
+carries the centripetal term |v_t|^2 / r). Saturation stays a hard limit: the QP bounds each axis
+by the limit and, if the solution's norm is still over it, adds the linearised bound
+(x* / |x*|) . x <= limit and solves again.
+
+Solving: when a vehicle's nominal command breaks exactly one constraint, the answer is the
+closed-form projection onto that half-space (checked against every other constraint and the
+norm); otherwise its QP goes to DAQP (dual active set, exact on these small dense problems) or
+OSQP, selected by ``solver`` (see docs/theory.md, "Safety filter", for the measurements).
+If the QP is infeasible, the vehicle brakes at the limit (velocity mode: a zero velocity setpoint)
+and `FilterResult.braked` reports it: never an unsafe setpoint.
+
+The filter is inactive when safe: a vehicle whose nominal command meets every constraint gets it
+back unchanged, bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "FLAG_BRAKED",
+    "FLAG_DEADLOCK",
+    "KIND_CEILING",
+    "KIND_FENCE",
+    "KIND_PAIR",
+    "KIND_SPEED",
+    "Constraints",
+    "FilterParams",
+    "FilterResult",
+    "build_constraints",
+    "deadlock_update",
+    "filter_fleet",
+    "filter_vehicle",
+    "neighbour_radius",
+    "perturb_nominal",
+]
+
+KIND_PAIR, KIND_FENCE, KIND_CEILING, KIND_SPEED = 1, 2, 4, 32  # bits of FilterResult.kinds
+FLAG_BRAKED, FLAG_DEADLOCK = 8, 16
+SPEED_GAMMA = 2.0  # 1/s: class-K gain of the speed barrier v_max^2 - |v|^2
+GAP_FLOOR_M = 1e-4  # d - Ds is floored here: inside the barrier the constraint is very demanding, not NaN
+FEAS_TOL = 1e-7  # a solution may miss a constraint's b by this much (normalised rows: m/s^2 or m/s)
+SOLVERS = ("daqp", "osqp")
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """mode : 'acceleration' (x = acceleration, double-integrator barriers) | 'velocity'
+    (x = velocity setpoint, single-integrator barriers). limit : the norm limit of x
+    (max_accel_mps2 or max_speed_mps). alpha_mps2 : the braking acceleration the barriers assume
+    (<= max_accel_mps2). gamma : class-K gain (h^3 in acceleration mode, h in velocity mode).
+    margin_m : added to min_separation_m and taken off the fence and ceiling (latency, noise).
+    geofence_radius_m / max_altitude_m : None to leave out. lag_s : velocity mode's lag margin.
+    max_speed_mps : acceleration mode only, a speed barrier (|v| <= max_speed_mps), or None.
+    dt_s : the control period (a brake never reverses a velocity within one period)."""
+
+    mode: str
+    min_separation_m: float
+    limit: float
+    alpha_mps2: float
+    gamma: float = 1.0
+    margin_m: float = 0.1
+    geofence_radius_m: float | None = None
+    max_altitude_m: float | None = None
+    lag_s: float = 0.3
+    max_speed_mps: float | None = None
+    dt_s: float = 0.02
+    solver: str = "daqp"
+    deadlock_s: float = 1.0
+    deadlock_speed_mps: float = 0.3
+    deadlock_angle_deg: float = 90.0
+    brake_weight: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("acceleration", "velocity"):
+            raise ValueError(f"mode must be 'acceleration' or 'velocity', got {self.mode!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        for name in ("limit", "alpha_mps2", "gamma", "dt_s"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    @property
+    def separation_m(self) -> float:
+        return self.min_separation_m + self.margin_m
+
+
+@dataclass(frozen=True, eq=False)
+class Constraints:
+    """Rows a . x_owner <= b, each row's a of unit norm. owner, other : (M,) vehicle indices
+    (other = -1 for the fence and ceiling); kind : (M,) KIND_*."""
+
+    owner: np.ndarray
+    other: np.ndarray
+    kind: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.b)
+
+
+@dataclass(frozen=True, eq=False)
+class FilterResult:
+    """command : (N, k) filtered; active : (N,) the filter changed the command; braked : (N,)
+    infeasible, braking; n_active : (N,) binding constraints; kinds : (N,) uint8 bits of KIND_* /
+    FLAG_*; pairs : (M, 2) binding pairs (owner, other); min_separation_m over the fleet."""
+
+    command: np.ndarray
+    active: np.ndarray
+    braked: np.ndarray
+    n_active: np.ndarray
+    kinds: np.ndarray
+    pairs: np.ndarray
+    min_separation_m: float
+
+
+# ------------------------------------------------------------------ constraints
+
+
+def neighbour_radius(params: FilterParams, max_speed_mps: float) -> float:
+    """A distance beyond which no pair constraint can bind for any admissible command, when no
+    vehicle moves faster than max_speed_mps (so a pair closes at most at twice that)."""
+    Ds, w = params.separation_m, 2.0 * max_speed_mps
+    if params.mode == "velocity":
+        Ds += params.lag_s * w
+        g = params.gamma
+        return 2.0 * w / g + float(np.sqrt(4.0 * w * w / (g * g) + Ds * Ds))  # gamma h / 4d >= w / 2
+    A = 2.0 * params.alpha_mps2
+    # with sqrt(2A(d - Ds)) >= w + h_f: h >= h_f, the A-term >= -A, |dp . du| <= 2 limit d, so
+    # gamma h_f^3 >= 2 limit + A / Ds makes b_ij >= -dp . du for every command
+    h_f = ((2.0 * params.limit + A / max(Ds, GAP_FLOOR_M)) / params.gamma) ** (1.0 / 3.0)
+    return Ds + (w + h_f) ** 2 / (2.0 * A)
+
+
+def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
+               params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
+    dp = p[own] - p[oth]
+    dv = v[own] - v[oth]
+    d = np.maximum(np.linalg.norm(dp, axis=1), GAP_FLOOR_M)
+    a = -dp / d[:, None]
+    pv = np.einsum("ij,ij->i", dp, dv) / d  # range rate: < 0 when closing
+    if params.mode == "velocity":
+        Ds = params.separation_m + params.lag_s * np.maximum(-pv, 0.0)
+        h = d * d - Ds * Ds
+        return a, params.gamma * h / (4.0 * d)
+    A = 2.0 * params.alpha_mps2
+    root = np.sqrt(2.0 * A * np.maximum(d - params.separation_m, GAP_FLOOR_M))
+    h = root + pv
+    b = params.gamma * h**3 * d + np.einsum("ij,ij->i", dv, dv) - pv * pv + A * pv * d / root
+    return a, b / (2.0 * d)
+
+
+def _wall_rows(n_out: np.ndarray, gap: np.ndarray, w: np.ndarray, params: FilterParams,
+               curvature: np.ndarray | float = 0.0) -> np.ndarray:
+    """b of the rows n_out . x <= b keeping gap (distance to the wall) >= 0; w = n_out . v."""
+    if params.mode == "velocity":
+        return params.gamma * gap
+    al = params.alpha_mps2
+    root = np.sqrt(2.0 * al * np.maximum(gap, GAP_FLOOR_M))
+    h = root - w
+    return params.gamma * h**3 - al * w / root - curvature
+
+
+def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray,
+                params: FilterParams) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+    """(owners, a, b, kind) blocks for the geofence cylinder, the ceiling and the speed limit."""
+    out = []
+    k = p.shape[1]
+    R = params.geofence_radius_m
+    if R is not None and idx.size:
+        xy, vxy = p[idx, :2], v[idx, :2]
+        r = np.linalg.norm(xy, axis=1)
+        far = r > 1e-6  # at the centre there is no outward direction (and no fence nearby)
+        i, xy, vxy, r = idx[far], xy[far], vxy[far], r[far]
+        n = np.zeros((len(i), k))
+        n[:, :2] = xy / r[:, None]
+        w = np.einsum("ij,ij->i", n[:, :2], vxy)
+        vt2 = np.maximum(np.einsum("ij,ij->i", vxy, vxy) - w * w, 0.0)
+        out.append((i, n, _wall_rows(n, R - params.margin_m - r, w, params, vt2 / r), KIND_FENCE))
+    H = params.max_altitude_m
+    if H is not None and k == 3 and idx.size:
+        n = np.zeros((len(idx), 3))
+        n[:, 2] = -1.0  # altitude is -z (NED)
+        alt, w = -p[idx, 2], -v[idx, 2]
+        out.append((idx, n, _wall_rows(n, H - params.margin_m - alt, w, params), KIND_CEILING))
+    vmax = params.max_speed_mps
+    if vmax is not None and params.mode == "acceleration" and idx.size:
+        # h = vmax^2 - |v|^2, dh/dt = -2 v . u >= -SPEED_GAMMA h; only rows that could bind
+        speed = np.linalg.norm(v[idx], axis=1)
+        b = SPEED_GAMMA * (vmax * vmax - speed * speed) / (2.0 * np.maximum(speed, 1e-9))
+        near = b < params.limit
+        i = idx[near]
+        out.append((i, v[i] / speed[near, None], b[near], KIND_SPEED))
+    return out
+
+
+def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: np.ndarray,
+                      params: FilterParams) -> Constraints:
+    """Every vehicle's rows. p, v : (N, k) mission-frame positions and velocity estimates;
+    pairs : (P, 2) directed (owner, other) pairs to constrain; owners : vehicles to fence."""
+    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    a_pair, b_pair = _pair_rows(p, v, pairs[:, 0], pairs[:, 1], params)
+    blocks = [(pairs[:, 0], pairs[:, 1], np.full(len(pairs), KIND_PAIR), a_pair, b_pair)]
+    for i, a, b, bit in _fence_rows(p, v, np.asarray(owners, dtype=np.intp), params):
+        blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
+    own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
+    order = np.argsort(own, kind="stable")
+    return Constraints(own[order].astype(np.intp), oth[order].astype(np.intp),
+                       kinds[order].astype(np.uint8), a[order], b[order])
+
+
+# ------------------------------------------------------------------ solving
+
+Problem = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x_nominal (k,), A (m, k), b (m,))
+
+
+def _solve_daqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
+    import daqp
+
+    out: list[np.ndarray | None] = []
+    for xn, A, b in problems:
+        k = len(xn)
+        bu = np.concatenate([np.full(k, limit), b])
+        bl = np.concatenate([np.full(k, -limit), np.full(len(b), -1e30)])
+        x, _, flag, _ = daqp.solve(np.eye(k), -xn, np.ascontiguousarray(A), bu, bl,
+                                   np.zeros(k + len(b), dtype=np.int32))
+        out.append(np.asarray(x, dtype=float) if flag == 1 else None)
+    return out
+
+
+def _solve_osqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
+    """All the vehicles' QPs as one block-diagonal problem (separable: the same answers)."""
+    import osqp
+    from scipy import sparse
+
+    if not problems:
+        return []
+    k = len(problems[0][0])
+    blocks = [sparse.csc_matrix(A) for _, A, _ in problems]
+    n = k * len(problems)
+    A = sparse.vstack([sparse.block_diag(blocks, format="csc"), sparse.eye(n, format="csc")], format="csc")
+    b = np.concatenate([pb for _, _, pb in problems])
+    lower = np.concatenate([np.full(len(b), -np.inf), np.full(n, -limit)])
+    upper = np.concatenate([b - FEAS_TOL, np.full(n, limit)])  # tightened: OSQP meets rows to ~eps
+    solver = osqp.OSQP()
+    solver.setup(sparse.eye(n, format="csc"), -np.concatenate([xn for xn, _, _ in problems]), A,
+                 lower, upper, verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
+    res = solver.solve(raise_error=False)
+    if res.x is None or not np.all(np.isfinite(res.x)):
+        return [None] * len(problems)
+    xs = np.asarray(res.x, dtype=float).reshape(-1, k)
+    return [xs[i] if np.all(A_i @ xs[i] <= b_i + FEAS_TOL) else None
+            for i, (_, A_i, b_i) in enumerate(problems)]
+
+
+def _solve_qps(problems: list[Problem], params: FilterParams) -> list[np.ndarray | None]:
+    """The QPs of the vehicles that need one, with the norm limit: an axis box first, then at most
+    three rounds of the linearised norm bound (x*/|x*|) . x <= limit where the box was not enough."""
+    solve = _solve_daqp if params.solver == "daqp" else _solve_osqp
+    limit = params.limit
+    results: list[np.ndarray | None] = [None] * len(problems)
+    pending = list(range(len(problems)))
+    work = list(problems)
+    for _ in range(4):
+        xs = solve([work[i] for i in pending], limit)
+        again = []
+        for i, x in zip(pending, xs, strict=True):
+            results[i] = x
+            norm = float(np.linalg.norm(x)) if x is not None else 0.0
+            if x is not None and norm > limit:
+                xn, A, b = work[i]
+                work[i] = (xn, np.vstack([A, x / norm]), np.append(b, limit))
+                again.append(i)
+        pending = again
+        if not pending:
+            break
+    for i in pending:  # still over after the cuts: scale in, keep only if still feasible
+        x = results[i]
+        if x is not None:
+            x = x * (limit / float(np.linalg.norm(x)))
+            _, A, b = problems[i]
+            results[i] = x if np.all(A @ x <= b + FEAS_TOL) else None
+    return results
+
+
+def _velocity_brake(v: np.ndarray, params: FilterParams) -> np.ndarray:
+    """Full braking against the velocity, no harder than stops it within one control period
+    (velocity mode: a zero velocity setpoint)."""
+    if params.mode == "velocity":
+        return np.zeros_like(v)
+    speed = np.linalg.norm(v, axis=1, keepdims=True)
+    return -v * (np.minimum(params.limit, speed / params.dt_s) / np.where(speed > 0, speed, 1.0))
+
+
+def _evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.ndarray:
+    """The brake for vehicles whose QP is infeasible: within the limit, the command that breaks
+    their barrier rows least (least squares of the violations) and, among those, the one nearest
+    to braking against the vehicle's own velocity. A QP in (x, s), always feasible:
+    min |s|^2 + 1e-4 |x - x_brake|^2, a . x - s <= b, s >= 0, |x_k| <= limit; then scaled into
+    the norm limit. (If DAQP still fails: the velocity brake alone.)"""
+    import daqp
+
+    brake = _velocity_brake(v, params)
+    out = brake.copy()
+    for r, (_, A, b) in enumerate(problems):
+        k, m = A.shape[1], len(b)
+        H = np.diag(np.r_[np.full(k, params.brake_weight), np.ones(m)])
+        G = np.hstack([A, -np.eye(m)])
+        bu = np.r_[np.full(k, params.limit), np.full(m, 1e30), b]
+        bl = np.r_[np.full(k, -params.limit), np.zeros(m), np.full(m, -1e30)]
+        x, _, flag, _ = daqp.solve(H, np.r_[-params.brake_weight * brake[r], np.zeros(m)], np.ascontiguousarray(G),
+                                   bu, bl, np.zeros(k + 2 * m, dtype=np.int32))
+        if flag == 1:
+            out[r] = saturate_rows(np.asarray(x[:k], dtype=float)[None], params.limit)[0]
+    return out
+
+
+def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
+    """Each row scaled into the norm limit (direction kept)."""
+    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    return x * np.minimum(1.0, limit / np.where(norm > 0, norm, 1.0))
+
+
+def _one_violation(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
+                   limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closed form where a vehicle's nominal command breaks one row: its projection onto that
+    half-space. Returns (vehicles that break rows (N,) count, candidate x (N, k), ok (N,))."""
+    N = len(xn)
+    viol = slack > 0
+    n_viol = np.bincount(cons.owner[viol], minlength=N)
+    one = n_viol == 1
+    rows = np.flatnonzero(viol & one[cons.owner])
+    cand = xn.copy()
+    cand[cons.owner[rows]] -= slack[rows, None] * cons.a[rows]
+    miss = (np.einsum("ij,ij->i", cons.a, cand[cons.owner]) - cons.b > FEAS_TOL) & one[cons.owner]
+    bad = np.bincount(cons.owner[miss], minlength=N) > 0
+    ok = one & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
+    return n_viol, cand, ok
+
+
+def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
+           params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows."""
+    slack = np.einsum("ij,ij->i", cons.a, xn[cons.owner]) - cons.b
+    n_viol, cand, ok = _one_violation(xn, cons, slack, params.limit)
+    x = xn.copy()
+    x[ok] = cand[ok]
+    changed = n_viol > 0
+    need = np.flatnonzero(changed & ~ok)
+    braked = np.zeros(len(xn), dtype=bool)
+    if need.size:
+        start = np.searchsorted(cons.owner, need, side="left")
+        stop = np.searchsorted(cons.owner, need, side="right")
+        problems = [(xn[i], cons.a[s:e], cons.b[s:e]) for i, s, e in zip(need, start, stop, strict=True)]
+        failed = []
+        for r, (i, sol) in enumerate(zip(need, _solve_qps(problems, params), strict=True)):
+            if sol is None:
+                braked[i] = True
+                failed.append(r)
+            else:
+                x[i] = sol
+        if failed:
+            x[need[failed]] = _evade([problems[r] for r in failed], v[need[failed]], params)
+    return x, changed, braked
+
+
+def _binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
+             braked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n_active (N,), kinds (N,) uint8, pairs (M, 2)) of the rows that bind at x."""
+    N = len(x)
+    tight = np.einsum("ij,ij->i", cons.a, x[cons.owner]) - cons.b >= -1e-6
+    tight &= changed[cons.owner]
+    n_active = np.bincount(cons.owner[tight], minlength=N)
+    kinds = np.zeros(N, dtype=np.uint8)
+    np.bitwise_or.at(kinds, cons.owner[tight], cons.kind[tight])
+    kinds[braked] |= FLAG_BRAKED
+    pair_rows = tight & (cons.kind == KIND_PAIR)
+    return n_active, kinds, np.column_stack([cons.owner[pair_rows], cons.other[pair_rows]])
+
+
+# ------------------------------------------------------------------ entry points
+
+
+def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: FilterParams,
+                 mask: np.ndarray | None = None) -> FilterResult:
+    """Filter every vehicle's command. p, v : (N, k) mission-frame positions and velocity
+    estimates (k = 2 or 3; the ceiling needs k = 3); x_nominal : (N, k) the saturated nominal
+    command; mask : (N,) vehicles in the formation (the others are neither filtered nor obstacles).
+    Neighbours come from a k-d tree within `neighbour_radius`, never all N^2 pairs."""
+    p, v, xn = (np.asarray(a, dtype=float) for a in (p, v, x_nominal))
+    N = len(p)
+    idx = np.arange(N) if mask is None else np.flatnonzero(mask)
+    speed = float(np.linalg.norm(v[idx], axis=1).max(initial=0.0))
+    if params.mode == "velocity":
+        speed = max(speed, params.limit)
+    min_sep = float("inf")
+    pairs = np.empty((0, 2), dtype=np.intp)
+    if idx.size >= 2:
+        tree = cKDTree(p[idx])
+        dist, _ = tree.query(p[idx], k=2)
+        min_sep = float(dist[:, 1].min())
+        local = tree.query_pairs(r=neighbour_radius(params, speed), output_type="ndarray")
+        both = idx[np.asarray(local, dtype=np.intp).reshape(-1, 2)]
+        pairs = np.concatenate([both, both[:, ::-1]])
+    cons = build_constraints(p, v, pairs, idx, params)
+    x, changed, braked = _solve(xn, v, cons, params)
+    n_active, kinds, bind = _binding(x, cons, changed, braked)
+    return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)
+
+
+def filter_vehicle(p_own: np.ndarray, v_own: np.ndarray, x_nominal: np.ndarray,
+                   p_neighbours: np.ndarray, v_neighbours: np.ndarray,
+                   params: FilterParams) -> FilterResult:
+    """One vehicle's filter, as an onboard agent runs it: its own position, velocity estimate and
+    nominal command (k,), and its neighbours' positions and velocities (K, k) (the ones it hears;
+    give every vehicle within `neighbour_radius`). Returns a one-row FilterResult: command[0] is
+    the filtered command; pairs' "other" indexes the neighbour arrays."""
+    p = np.vstack([np.asarray(p_own, dtype=float)[None], np.asarray(p_neighbours, dtype=float)])
+    v = np.vstack([np.asarray(v_own, dtype=float)[None], np.asarray(v_neighbours, dtype=float)])
+    K = len(p) - 1
+    pairs = np.column_stack([np.zeros(K, dtype=np.intp), np.arange(1, K + 1)])
+    cons = build_constraints(p, v, pairs, np.array([0]), params)
+    xn = np.asarray(x_nominal, dtype=float)[None]
+    x, changed, braked = _solve(xn, v[:1], cons, params)
+    n_active, kinds, bind = _binding(x, cons, changed, braked)
+    bind[:, 1] -= 1
+    d = np.linalg.norm(p[1:] - p[0], axis=1)
+    return FilterResult(x, changed, braked, n_active, kinds, bind, float(d.min(initial=np.inf)))
+
+
+# ------------------------------------------------------------------ deadlock
+
+
+def deadlock_update(stuck_s: np.ndarray, active: np.ndarray, v: np.ndarray, dt_s: float,
+                    params: FilterParams) -> np.ndarray:
+    """(N,) each vehicle's deadlock clock. It counts up while the filter changes the vehicle's
+    command and the vehicle is (nearly) stopped (speed under deadlock_speed_mps), and down (to 0)
+    otherwise: a jam in which the filter lets a vehicle go for one tick now and then still counts.
+    Past deadlock_s the vehicle is deadlocked: the clock then runs up regardless for another
+    deadlock_s (the perturbation is held that long, whatever the filter does meanwhile) and
+    restarts from 0."""
+    slow = np.linalg.norm(v, axis=1) < params.deadlock_speed_mps
+    held = stuck_s >= params.deadlock_s
+    out = np.where(held | (active & slow), stuck_s + dt_s, np.maximum(stuck_s - dt_s, 0.0))
+    return np.where(out >= 2.0 * params.deadlock_s, 0.0, out)
+
+
+def perturb_nominal(x_nominal: np.ndarray, stuck_s: np.ndarray, params: FilterParams) -> np.ndarray:
+    """The deadlock rule: a vehicle held for deadlock_s or longer has its nominal command's
+    horizontal part turned by deadlock_angle_deg clockwise seen from above (to the right of where
+    it wants to go, NED). Every vehicle turns the same way, so a symmetric jam becomes a
+    roundabout; the result still goes through the filter."""
+    x = np.array(x_nominal, dtype=float, copy=True)
+    hit = stuck_s >= params.deadlock_s
+    if not hit.any():
+        return x
+    th = np.radians(params.deadlock_angle_deg)
+    n, e = x[hit, 0].copy(), x[hit, 1].copy()
+    x[hit, 0] = np.cos(th) * n - np.sin(th) * e
+    x[hit, 1] = np.sin(th) * n + np.cos(th) * e
+    return x

@@ -1,0 +1,259 @@
+"""The CBF safety filter: inactive when safe (bit for bit), closed form vs QP solvers, no
+separation / fence / ceiling violation in closed loop, braking when infeasible, deadlocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from swarm_mav.control.safety_filter import (
+    FLAG_BRAKED,
+    KIND_CEILING,
+    KIND_FENCE,
+    KIND_PAIR,
+    FilterParams,
+    _solve_qps,
+    build_constraints,
+    deadlock_update,
+    filter_fleet,
+    filter_vehicle,
+    neighbour_radius,
+    perturb_nominal,
+)
+from swarm_mav.safety import saturate_norm
+
+DT = 0.02
+
+
+def _params(mode="acceleration", **kw):
+    kw.setdefault("dt_s", DT)
+    limit = 4.0 if mode == "acceleration" else 5.0
+    return FilterParams(mode, kw.pop("min_separation_m", 1.0), kw.pop("limit", limit), kw.pop("alpha_mps2", 2.0), **kw)
+
+
+def _fly(p0, goal, params, seconds, deadlock=True):
+    """Closed loop: a PD (acceleration) or P (velocity) nominal law to the goals, the filter, and
+    an exact double-integrator (or kinematic) plant. Returns the per-tick history."""
+    p, v = np.array(p0, float), np.zeros_like(np.asarray(p0, float))
+    stuck = np.zeros(len(p))
+    out = {"min_sep": [], "norm": [], "braked": 0, "active": 0}
+    for _ in range(int(seconds / DT)):
+        if params.mode == "acceleration":
+            x_nom, _ = saturate_norm(1.0 * (goal - p) - 2.0 * v, params.limit)
+        else:
+            x_nom, _ = saturate_norm(1.0 * (goal - p), params.limit)
+        if deadlock:
+            x_nom = perturb_nominal(x_nom, stuck, params)
+        r = filter_fleet(p, v, x_nom, params)
+        stuck = deadlock_update(stuck, r.active, v, DT, params)
+        x = r.command
+        out["norm"].append(np.linalg.norm(x, axis=1).max())
+        out["braked"] += int(r.braked.sum())
+        out["active"] += int(r.active.sum())
+        if params.mode == "acceleration":
+            p, v = p + DT * v + 0.5 * DT * DT * x, v + DT * x
+        else:
+            p, v = p + DT * x, x.copy()
+        out["min_sep"].append(np.min(np.linalg.norm(p[:, None] - p[None], axis=2)
+                                     + np.eye(len(p)) * 1e9))
+    out["p"], out["v"] = p, v
+    return out
+
+
+def test_inactive_when_safe_returns_the_nominal_bit_for_bit():
+    rng = np.random.default_rng(0)
+    p = np.column_stack([np.arange(20) * 30.0, np.zeros(20), np.full(20, -5.0)])
+    v = rng.normal(size=(20, 3)) * 0.5
+    x_nom, _ = saturate_norm(rng.normal(size=(20, 3)) * 3, 4.0)
+    r = filter_fleet(p, v, x_nom, _params(geofence_radius_m=1000.0, max_altitude_m=50.0))
+    assert r.command.tobytes() == x_nom.tobytes()
+    assert not r.active.any() and not r.braked.any() and r.n_active.sum() == 0
+    assert np.isclose(r.min_separation_m, 30.0)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_one_active_constraint_solvers_match_the_closed_form(solver):
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        xn = rng.normal(size=3)
+        b = float(a @ xn) - 0.5  # violated by 0.5
+        closed = xn - 0.5 * a
+        if np.linalg.norm(closed) > 3.0:
+            continue
+        (x,) = _solve_qps([(xn, a[None], np.array([b]))], _params(limit=3.0, solver=solver))
+        assert x is not None
+        np.testing.assert_allclose(x, closed, atol=2e-6)
+
+
+def test_daqp_and_osqp_agree_on_many_constraints():
+    rng = np.random.default_rng(5)
+    problems = []
+    for _ in range(30):
+        m = int(rng.integers(2, 7))
+        A = rng.normal(size=(m, 3))
+        A /= np.linalg.norm(A, axis=1, keepdims=True)
+        problems.append((rng.normal(size=3) * 3, A, rng.uniform(-0.3, 1.0, size=m)))
+    got = {s: _solve_qps(problems, _params(limit=4.0, solver=s)) for s in ("daqp", "osqp")}
+    for xd, xo, (_, A, b) in zip(got["daqp"], got["osqp"], problems, strict=True):
+        assert (xd is None) == (xo is None)
+        if xd is not None:
+            np.testing.assert_allclose(xd, xo, atol=1e-5)
+            assert np.all(A @ xd <= b + 1e-7) and np.linalg.norm(xd) <= 4.0 + 1e-9
+
+
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_head_on_keeps_separation_and_arrives(mode):
+    p0 = np.array([[-10.0, 0.0], [10.0, 0.0]])
+    prm = _params(mode)
+    out = _fly(p0, p0[::-1].copy(), prm, 30.0)
+    assert min(out["min_sep"]) >= prm.min_separation_m
+    assert max(out["norm"]) <= prm.limit * (1 + 1e-12)
+    assert np.abs(out["p"] - p0[::-1]).max() < 1e-3
+    assert out["active"] > 0  # the filter did act: without it they would collide
+
+
+def test_without_the_filter_head_on_collides():
+    p0 = np.array([[-10.0, 0.0], [10.0, 0.0]])
+    p, v = p0.copy(), np.zeros_like(p0)
+    closest = np.inf
+    for _ in range(int(20 / DT)):
+        x, _ = saturate_norm(1.0 * (p0[::-1] - p) - 2.0 * v, 4.0)
+        p, v = p + DT * v + 0.5 * DT * DT * x, v + DT * x
+        closest = min(closest, np.linalg.norm(p[0] - p[1]))
+    assert closest < 0.1
+
+
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_antipodal_24_swap_is_safe_and_the_deadlock_rule_resolves_it(mode):
+    ang = 2 * np.pi * np.arange(24) / 24
+    p0 = 10.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    prm = _params(mode, max_speed_mps=3.0)
+    out = _fly(p0, -p0, prm, 60.0)
+    assert min(out["min_sep"]) >= prm.min_separation_m
+    assert max(out["norm"]) <= prm.limit * (1 + 1e-12)
+    assert np.abs(out["p"] + p0).max() < 1e-2
+    if mode == "velocity":
+        return
+    jam = _fly(p0, -p0, prm, 60.0, deadlock=False)  # exactly symmetric: without the rule, stuck
+    assert min(jam["min_sep"]) >= prm.min_separation_m
+    assert np.abs(jam["p"] + p0).max() > 1.0
+
+
+def test_geofence_and_ceiling_hold_a_vehicle_flying_out():
+    prm = _params(geofence_radius_m=20.0, max_altitude_m=10.0)
+    p, v = np.array([[0.0, 0.0, -5.0]]), np.array([[4.0, 3.0, -3.0]])
+    worst_r, worst_alt, kinds = 0.0, 0.0, 0
+    for _ in range(int(15 / DT)):
+        x_nom, _ = saturate_norm(np.array([[3.0, 2.0, -2.0]]), prm.limit)  # pushing out and up
+        r = filter_fleet(p, v, x_nom, prm)
+        kinds |= int(r.kinds[0])
+        x = r.command
+        assert np.linalg.norm(x) <= prm.limit * (1 + 1e-12) and not r.braked.any()
+        p, v = p + DT * v + 0.5 * DT * DT * x, v + DT * x
+        worst_r, worst_alt = max(worst_r, np.hypot(p[0, 0], p[0, 1])), max(worst_alt, -p[0, 2])
+    assert worst_r <= 20.0 and worst_alt <= 10.0
+    assert kinds & KIND_FENCE and kinds & KIND_CEILING
+
+
+def test_infeasible_squeeze_brakes_and_reports():
+    # a vehicle between two neighbours that close on it from both sides inside the barrier
+    p = np.array([[0.0, 0.0], [1.05, 0.3], [-1.05, 0.3]])
+    v = np.array([[0.5, 0.0], [-1.0, 0.0], [1.0, 0.0]])
+    prm = _params()
+    r = filter_fleet(p, v, np.zeros((3, 2)), prm)
+    assert r.braked[0] and r.kinds[0] & FLAG_BRAKED
+    assert np.all(np.linalg.norm(r.command, axis=1) <= prm.limit * (1 + 1e-12))
+    # the brake is the command within the limit that breaks vehicle 0's rows least
+    cons = build_constraints(p, v, np.array([[0, 1], [0, 2]]), np.empty(0, int), prm)
+
+    def breach(x):
+        return float((np.maximum(cons.a @ x - cons.b, 0.0) ** 2).sum())
+
+    g = np.linspace(-prm.limit, prm.limit, 81)
+    grid = [np.array([a, b]) for a in g for b in g if np.hypot(a, b) <= prm.limit]
+    assert breach(r.command[0]) <= min(breach(x) for x in grid) + 1e-6
+    assert r.command[0][1] < -3.0  # away from both: braking at the limit
+
+
+def test_filter_vehicle_is_the_fleet_row():
+    rng = np.random.default_rng(7)
+    p = rng.uniform(-4, 4, size=(12, 3))
+    v = rng.normal(size=(12, 3))
+    x_nom, _ = saturate_norm(rng.normal(size=(12, 3)) * 4, 4.0)
+    prm = _params(geofence_radius_m=6.0, max_altitude_m=3.0)
+    fleet = filter_fleet(p, v, x_nom, prm)
+    for i in range(12):
+        others = np.delete(np.arange(12), i)
+        one = filter_vehicle(p[i], v[i], x_nom[i], p[others], v[others], prm)
+        np.testing.assert_allclose(one.command[0], fleet.command[i], atol=1e-9)
+        assert one.braked[0] == fleet.braked[i] and one.kinds[0] == fleet.kinds[i]
+        assert set(map(tuple, others[one.pairs[:, 1]].reshape(-1, 1).tolist())) == \
+            {(j,) for o, j in fleet.pairs.tolist() if o == i}
+
+
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_pairs_beyond_the_neighbour_radius_never_bind(mode):
+    prm = _params(mode)
+    rng = np.random.default_rng(11)
+    speed = 3.0
+    radius = neighbour_radius(prm, speed)
+    for _ in range(200):
+        d = rng.uniform(radius, radius * 1.5)
+        u = rng.normal(size=2)
+        dp = d * u / np.linalg.norm(u)
+        vel = rng.normal(size=(2, 2))
+        vel *= speed / np.maximum(np.linalg.norm(vel, axis=1, keepdims=True), speed)
+        cons = build_constraints(np.array([dp, [0.0, 0.0]]), vel, np.array([[0, 1]]), np.empty(0, int), prm)
+        x = rng.normal(size=2)
+        x *= prm.limit / np.linalg.norm(x)  # the worst admissible command
+        assert cons.a[0] @ x <= cons.b[0]
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(2, 30), seed=st.integers(0, 2**31 - 1),
+       mode=st.sampled_from(["acceleration", "velocity"]))
+def test_random_starts_and_goals_never_violate(n, seed, mode):
+    rng = np.random.default_rng(seed)
+    prm = _params(mode, geofence_radius_m=40.0, max_speed_mps=3.0)
+
+    def spread(k):  # points at least 1.2 m apart in a 30 m disc
+        pts = []
+        while len(pts) < k:
+            c = rng.uniform(-20, 20, size=2)
+            if np.hypot(*c) < 30 and all(np.linalg.norm(c - q) >= 1.2 for q in pts):
+                pts.append(c)
+        return np.array(pts)
+
+    p0, goal = spread(n), spread(n)
+    out = _fly(p0, goal, prm, 5.0)
+    assert min(out["min_sep"]) >= prm.min_separation_m
+    assert max(out["norm"]) <= prm.limit * (1 + 1e-12)
+    assert np.hypot(out["p"][:, 0], out["p"][:, 1]).max() <= 40.0
+
+
+def test_deadlock_clock_and_perturbation_rule():
+    prm = _params()
+    stuck = np.zeros(3)
+    active = np.array([True, True, False])
+    v = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    for _ in range(int(prm.deadlock_s / DT) + 1):
+        stuck = deadlock_update(stuck, active, v, DT, prm)
+    assert stuck[0] >= prm.deadlock_s and stuck[1] == 0 and stuck[2] == 0
+    x = perturb_nominal(np.array([[2.0, 0.0], [2.0, 0.0], [2.0, 0.0]]), stuck, prm)
+    np.testing.assert_allclose(x[0], [0.0, 2.0], atol=1e-12)  # north turned to east: right, NED
+    np.testing.assert_array_equal(x[1:], [[2.0, 0.0], [2.0, 0.0]])
+    for _ in range(int(prm.deadlock_s / DT) + 1):  # held for deadlock_s whatever happens, then reset
+        stuck = deadlock_update(stuck, np.zeros(3, bool), v, DT, prm)
+    assert stuck[0] < prm.deadlock_s
+
+
+def test_kinds_name_the_binding_pair():
+    p = np.array([[0.0, 0.0], [3.0, 0.0]])
+    v = np.array([[3.0, 0.0], [-3.0, 0.0]])
+    r = filter_fleet(p, v, np.array([[4.0, 0.0], [-4.0, 0.0]]), _params())
+    assert r.active.all() and (r.kinds & KIND_PAIR).all()
+    assert sorted(map(tuple, r.pairs.tolist())) == [(0, 1), (1, 0)]
