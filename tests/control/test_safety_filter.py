@@ -175,8 +175,11 @@ def test_infeasible_squeeze_brakes_and_reports():
 
     g = np.linspace(-prm.limit, prm.limit, 81)
     grid = [np.array([a, b]) for a in g for b in g if np.hypot(a, b) <= prm.limit]
-    assert breach(r.command[0]) <= min(breach(x) for x in grid) + 1e-6
-    assert r.command[0][1] < -3.0  # away from both: braking at the limit
+    # near the least breach any admissible command can reach (the brake also leans against the
+    # vehicle's own velocity, weight brake_weight), and far better than doing nothing
+    best = min(breach(x) for x in grid)
+    assert breach(r.command[0]) <= 1.01 * best < 0.99 * breach(np.zeros(2))
+    assert np.linalg.norm(r.command[0]) > 0.99 * prm.limit and r.command[0][1] < 0  # away, at the limit
 
 
 def test_filter_vehicle_is_the_fleet_row():
