@@ -195,15 +195,50 @@ def arducopter(data: Path) -> tuple[VehicleModel, dict]:
     # one attitude path: keep the velocity fit's lag and delay; the acceleration path adds its gain.
     # A parameter whose 95 % interval includes zero is not identified: it is set to zero.
     ident = {n: (v if ci < v else 0.0) for n, v, ci in zip(fv.names, fv.values, fv.ci95)}
+    # the window residual is mostly model mismatch (the record's steady formation error is 5 mm, no
+    # visible wander): keep a small bounded wander of that size rather than the residual's drift
     model = replace(fv.model, **ident, accel_mode="direct", accel_gain=fa.model.accel_gain,
-                    vel_error_std_mps=fv.drift_mps, pos_error_std_m=fv.position_noise_m,
+                    vel_error_std_mps=0.002, wander_std_m=0.0025, pos_error_std_m=fv.position_noise_m,
                     telemetry_latency_ms=0.0, telemetry_jitter_ms=0.0)
-    info = {"velocity_position_rms_m": fv.rms_m, "accel_position_rms_m": fa.rms_m,
+    model, closed = arducopter_closed_loop(data, model)
+    info = {**closed, "velocity_position_rms_m": fv.rms_m, "accel_position_rms_m": fa.rms_m,
             **{f"{n}_ci95": c for n, c in zip(fv.names, fv.ci95)},
             **{f"accel_{n}": v for n, v in zip(fa.names, fa.values)},
             **{f"accel_{n}_ci95": c for n, c in zip(fa.names, fa.ci95)}}
     print("\n".join(fv.lines() + fa.lines()))
     return model, info
+
+
+def arducopter_closed_loop(data: Path, model: VehicleModel) -> tuple[VehicleModel, dict]:
+    """The velocity loop's gain from the whole flight: ArduCopter shapes velocity targets with its
+    position controller (acceleration WPNAV_ACCEL = 2.5 m/s², jerk PSC_JERK_XY), which the 3 s
+    windows see only in part. vel_p is chosen (grid) so that the mission, flown by the controller
+    on the model (`swarm_mav.identify.closed_loop`), matches the record's formation error over its
+    transient (1-6 s, log scale)."""
+    import yaml
+
+    from swarm_mav.identify.closed_loop import fly
+    from swarm_mav.identify.fidelity import record_behaviour
+    from swarm_mav.mission import parse_mission
+    from swarm_mav.record.reader import open_record
+    from swarm_mav.scenario import build_scenario
+
+    path = data / "arducopter_triangle_velocity.mcap"
+    rec = record_behaviour(path)
+    with open_record(path) as r:
+        text = r.mission_text
+    sc = build_scenario(parse_mission(yaml.safe_load(text), text=text), check=False)
+    ts = np.arange(1.0, 6.01, 0.25)
+    target = np.log(np.array([rec.error_at(x) for x in ts]))
+    base = replace(model, vel_accel_limit_mps2=2.5)
+    costs = {}
+    for vp in np.arange(1.4, 3.01, 0.1):
+        f = fly(sc, replace(base, vel_p=float(vp)), duration_s=7.0)
+        sim = np.log(np.maximum(np.interp(ts, f.t, f.formation_error), 1e-4))
+        costs[round(float(vp), 2)] = float(np.sqrt(np.mean((sim - target) ** 2)))
+    best = min(costs, key=costs.get)  # type: ignore[arg-type]
+    print("arducopter closed-loop vel_p grid (log RMS):", costs)
+    return replace(base, vel_p=best), {"closed_loop_vel_p": best, "closed_loop_log_rms": costs[best]}
 
 
 def _write(model: VehicleModel, info: dict, path: Path) -> None:

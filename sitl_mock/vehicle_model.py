@@ -5,7 +5,8 @@ replaces its tracking loop by the autopilot's own, per vehicle and axis (NED, (N
 
     autopilot's estimates   v_est = v + e_v,   p_est = p + e_p        (e_v, e_p: Ornstein-Uhlenbeck)
     velocity target         v_tgt = kp (p_sp - p_est) + v_sp           position target
-                                  = v_sp                               velocity target
+                                  = v_sp + kv (p_ref - p_est)          velocity target, p_ref' = v_sp
+                                                                       (kv = vel_pos_p; 0 on PX4)
                                   = v_ref,  v_ref' = a_sp              acceleration only, "integrate"
     acceleration command    a_cmd = a_ff + P (v_tgt - v_est) + I ∫ (v_tgt - v_est) dt
                                   = g a_sp                             acceleration only, "direct"
@@ -58,6 +59,8 @@ class VehicleModel:
     pos_p: float = 1.0  # 1/s, position loop (MPC_XY_P / PSC_POSXY_P)
     vel_p: float = 4.0  # 1/s, velocity loop proportional gain (MPC_XY_VEL_P_ACC / PSC_VELXY_P)
     vel_i: float = 0.0  # 1/s², velocity loop integral gain
+    vel_pos_p: float = 0.0  # 1/s, velocity setpoints integrated into a position target and held with this
+    #                         gain (ArduCopter GUIDED runs its position controller on them); 0 = none (PX4)
     accel_mode: str = "direct"  # acceleration-only setpoints: "direct" (PX4) or "integrate" (ArduCopter)
     accel_gain: float = 1.0  # "direct": fraction of the acceleration setpoint achieved
     drag_per_s: float = 0.0  # linear drag of the airframe, 1/s
@@ -65,6 +68,8 @@ class VehicleModel:
     delay_s: float = 0.0  # transport delay of the achieved acceleration
     max_accel_mps2: float = 5.0  # horizontal acceleration command limit (MPC_ACC_HOR / PSC_ACCXY_MAX)
     max_jerk_mps3: float = 0.0  # horizontal jerk limit of the command; 0 = none
+    vel_accel_limit_mps2: float = 0.0  # velocity setpoints: the acceleration limit of the loop
+    #                                    (ArduCopter WPNAV_ACCEL); 0 = max_accel_mps2
     vel_error_std_mps: float = 0.0  # the autopilot's velocity-estimate error (horizontal, per axis)
     vel_error_tau_s: float = 3.0  # its correlation time (when wander_std_m is 0)
     wander_std_m: float = 0.0  # > 0: the drift the error causes is bounded (the EKF's GPS fusion), std
@@ -160,12 +165,15 @@ class ModelState:
     e_p: np.ndarray  # reported-position error
     accel_only: np.ndarray  # (N, 3) bool: last step was acceleration-only (v_ref is live)
     wander: np.ndarray  # the drift the velocity error causes (second-order model)
+    p_ref: np.ndarray  # vel_pos_p: the position target the velocity setpoints build up
+    vel_only: np.ndarray  # (N, 3) bool: last step was velocity without position (p_ref is live)
 
     @classmethod
     def zeros(cls, n: int, model: VehicleModel, dt_s: float) -> ModelState:
         k = max(0, round(model.delay_s / dt_s))
         z = lambda: np.zeros((n, 3))
-        return cls(z(), z(), z(), z(), np.zeros((k, n, 3)), 0, z(), z(), np.zeros((n, 3), dtype=bool), z())
+        return cls(z(), z(), z(), z(), np.zeros((k, n, 3)), 0, z(), z(), np.zeros((n, 3), dtype=bool), z(), z(),
+                   np.zeros((n, 3), dtype=bool))
 
 
 def _ou_step(x: np.ndarray, std: float, tau: float, dt: float, rng: np.random.Generator) -> np.ndarray:
@@ -228,6 +236,12 @@ def _velocity_target(ms: ModelState, model: VehicleModel, p_est: np.ndarray, v_e
                      max_speed: float, max_climb: float, max_descent: float) -> tuple[np.ndarray, np.ndarray]:
     """(v_tgt with NaN where no velocity loop runs, accel-only mask), updating v_ref in place."""
     v_tgt = np.where(np.isnan(pos_sp), vel_sp, model.pos_p * (pos_sp - p_est) + _nan0(vel_sp))
+    if model.vel_pos_p > 0:
+        vel_only = np.isnan(pos_sp) & ~np.isnan(vel_sp)
+        ms.p_ref = np.where(vel_only & ~ms.vel_only, p_est, ms.p_ref)  # entering: from the estimate
+        v_tgt = np.where(vel_only, v_tgt + model.vel_pos_p * (ms.p_ref - p_est), v_tgt)
+        ms.p_ref = np.where(vel_only, ms.p_ref + _nan0(vel_sp) * dt, ms.p_ref)
+        ms.vel_only = vel_only
     accel_only = np.isnan(v_tgt) & ~np.isnan(acc_sp)
     if model.accel_mode == "integrate":
         start = accel_only & ~ms.accel_only  # entering acceleration-only: start from the estimate
@@ -264,7 +278,10 @@ def model_acceleration(ms: ModelState, model: VehicleModel, p: np.ndarray, v: np
     direct = accel_only if model.accel_mode == "direct" else np.zeros_like(accel_only)
     a_cmd = np.where(loop, ff + model.vel_p * err + model.vel_i * ms.integral,
                      np.where(direct, model.accel_gain * ff, 0.0))
-    a_cmd = _clip_xy(a_cmd, model.max_accel_mps2)
+    if model.vel_accel_limit_mps2 > 0:
+        a_cmd = np.where(loop, _clip_xy(a_cmd, model.vel_accel_limit_mps2), _clip_xy(a_cmd, model.max_accel_mps2))
+    else:
+        a_cmd = _clip_xy(a_cmd, model.max_accel_mps2)
     a_cmd[grounded] = 0.0
     if model.max_jerk_mps3 > 0:
         step = _clip_xy(a_cmd - ms.a_shaped, model.max_jerk_mps3 * dt)

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default a suggestion appears when settling exceeds the mission)")
     parser.add_argument("--settle-tol-m", type=float, default=0.01, metavar="M",
                         help="formation error tolerance of --settle-s (default 0.01 m)")
+    parser.add_argument("--vehicle-model", default=None, metavar="ideal|px4|arducopter|FILE",
+                        help="the autopilot to certify with (default: the mission's vehicles.model, else the "
+                             "packaged model of vehicles.autopilot)")
     parser.add_argument("--distributed", action="store_true",
                         help="also certify decentralised flight (one agent per vehicle) with neighbour data --delay-ms old")
     parser.add_argument("--delay-ms", type=float, default=None, metavar="D",
@@ -71,11 +74,12 @@ def main(args: argparse.Namespace) -> int:
     for line in cert.lines():
         print("  " + line)
     require_certified(scenario, args.mission)
+    ap = autopilot_check(scenario, args.mission, args.vehicle_model)
     for line in _suggestion_lines(scenario, args.settle_s, args.settle_tol_m):
         print(line)
     if args.distributed:
         distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
-    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
+    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings or ap.warnings else ""))
     return 0
 
 
@@ -123,3 +127,38 @@ def distributed_check(scenario, path: str, delay_ms: float) -> None:
     if not dc.stable:
         raise StabilityError(f"{path}: decentralised flight is unstable with neighbour data {delay_ms:g} ms old "
                              f"(spectral radius {dc.spectral_radius:.4f} >= 1): lower c or k, or the delay")
+
+
+AUTOPILOT_MODELS = {"px4": "px4", "ardupilot": "arducopter"}  # vehicles.autopilot -> packaged model
+
+
+def autopilot_check(scenario, path: str, spec: str | None):
+    """Print the certificate with the autopilot in the loop (swarm_mav.control.autopilot_certificate).
+
+    The model is --vehicle-model, else the mission's vehicles.model, else the packaged model of its
+    autopilot. An unstable loop fails (StabilityError) only with a model the user chose; with the
+    default model it is a warning."""
+    from sitl_mock.vehicle_model import load_model
+    from swarm_mav.control.autopilot_certificate import (
+        LoopModel,
+        certify_with_autopilot,
+    )
+    from swarm_mav.errors import StabilityError
+
+    m = scenario.mission
+    chosen = spec or getattr(m.vehicles, "model", None)
+    try:
+        model = load_model(chosen or AUTOPILOT_MODELS.get(m.vehicles.autopilot, "px4"))
+    except ValueError as exc:
+        raise MissionError(str(exc), path=path) from None
+    loop = LoopModel.ideal() if model.ideal else LoopModel.from_vehicle_model(model)
+    law = scenario.law
+    ap = certify_with_autopilot(law.graph, law.k, law.gamma, law.c, scenario.xi1, scenario.xi2, loop,
+                                m.setpoint.mode, scenario.dt_s, scenario.certificate.decay_rate,
+                                m.setpoint.max_accel_mps2)
+    for line in ap.lines():
+        print("  " + line)
+    if chosen and not ap.stable:
+        raise StabilityError(f"{path}: unstable with the {model.name} autopilot in {m.setpoint.mode} mode "
+                             f"(decay rate {ap.decay_rate:+.3g} 1/s)")
+    return ap

@@ -28,13 +28,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from swarm_mav.control.graph import Graph
 
-__all__ = ["LoopModel", "AutopilotCertificate", "certify_with_autopilot", "pade", "closed_loop_eigenvalues",
-           "OSCILLATORY_DAMPING", "MIN_DELAY_MARGIN_S"]
+__all__ = [
+    "MIN_DELAY_MARGIN_S",
+    "OSCILLATORY_DAMPING",
+    "AutopilotCertificate",
+    "LoopModel",
+    "certify_with_autopilot",
+    "closed_loop_eigenvalues",
+    "pade",
+]
 
 PADE_ORDER = 3
 DENSE_MAX = 120
@@ -60,10 +68,10 @@ class LoopModel:
     max_accel_mps2: float = math.inf
 
     @classmethod
-    def from_vehicle_model(cls, m: object) -> LoopModel:
+    def from_vehicle_model(cls, m: Any) -> LoopModel:  # a sitl_mock VehicleModel (duck-typed: control stays pure)
         names = ("vel_p", "vel_i", "accel_gain", "drag_per_s", "lag_s", "delay_s", "max_jerk_mps3", "max_accel_mps2")
         vals = {n: float(getattr(m, n)) for n in names}
-        return cls(str(getattr(m, "name")), accel_mode=str(getattr(m, "accel_mode")), **vals)
+        return cls(str(m.name), accel_mode=str(m.accel_mode), **vals)
 
     @classmethod
     def ideal(cls, kv_vel: float = 4.0) -> LoopModel:
@@ -158,7 +166,7 @@ def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: f
     if uniform:
         lams = np.linalg.eigvals(L)
         j0 = int(np.argmin(np.abs(lams)))
-        one = lambda x: np.array([x[0]])  # noqa: E731
+        one = lambda x: np.array([x[0]])
         zs = [np.linalg.eigvals(_mode_matrix(np.array([[lam]]), one(k), one(gamma), c, one(xi1), one(xi2),
                                              model, mode, delay_s)) for lam in lams]
         formation = np.concatenate([z for i, z in enumerate(zs) if i != j0]) if N > 1 else np.zeros(0)
@@ -193,11 +201,11 @@ class AutopilotCertificate:
 
     def lines(self) -> list[str]:
         margin = (f"{self.delay_margin_s:.3f} s" if self.delay_margin_s is not None else f"> {MAX_MARGIN_S:g} s")
-        out = [f"with the {self.model} autopilot ({self.mode} setpoints, delay {self.delay_s:.3f} s incl. "
-               f"half the control period): decay rate {self.decay_rate:.4g} 1/s (ideal {self.ideal_decay_rate:.4g})"
-               + ("" if self.stable else " UNSTABLE"),
-               f"  slowest oscillatory mode: damping {self.damping:.3f} at {self.frequency_hz:.3f} Hz; "
-               f"delay margin (extra delay still stable): {margin}"]
+        head = (f"with the {self.model} autopilot ({self.mode} setpoints, delay {self.delay_s:.3f} s incl. "
+                f"half the control period): decay rate {self.decay_rate:.4g} 1/s (ideal {self.ideal_decay_rate:.4g})")
+        modes = (f"  slowest oscillatory mode: damping {self.damping:.3f} at {self.frequency_hz:.3f} Hz; "
+                 f"delay margin (extra delay still stable): {margin}")
+        out = [head + ("" if self.stable else " UNSTABLE"), modes]
         return out + [f"warning: {w}" for w in self.warnings]
 
 
@@ -211,7 +219,7 @@ def _damping(z: np.ndarray) -> tuple[float, float]:
     return float(zeta[j]), float(abs(osc[j].imag) / (2 * math.pi))
 
 
-def _margin(stable_at) -> float | None:  # noqa: ANN001 - a predicate on the extra delay
+def _margin(stable_at) -> float | None:
     if stable_at(MAX_MARGIN_S):
         return None
     if not stable_at(0.0):

@@ -38,11 +38,11 @@ class Behaviour:
 
 def record_behaviour(path: str | os.PathLike[str]) -> Behaviour:
     """The Behaviour of a swarm-mav record (a real flight or a mock run)."""
+    import yaml
+
     from swarm_mav.mission import parse_mission
     from swarm_mav.record.reader import open_record
     from swarm_mav.scenario import build_scenario
-
-    import yaml
 
     with open_record(path) as rec:
         tel, sp = rec.series("telemetry"), rec.series("setpoint")

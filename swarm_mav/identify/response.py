@@ -30,7 +30,7 @@ DT_S = 0.02  # simulation step (the mock's physics rate)
 # parameters fitted per setpoint path, with bounds
 FIT_PARAMS: dict[str, tuple[tuple[str, float, float, float], ...]] = {
     "velocity": (("vel_p", 1.5, 0.2, 10.0), ("vel_i", 0.3, 0.0, 5.0), ("drag_per_s", 0.3, 0.0, 5.0),
-                 ("lag_s", 0.15, 0.01, 1.5)),
+                 ("lag_s", 0.15, 0.01, 1.5), ("vel_pos_p", 0.5, 0.0, 5.0)),
     "direct": (("accel_gain", 0.9, 0.2, 2.0), ("drag_per_s", 0.3, 0.0, 5.0), ("lag_s", 0.15, 0.01, 1.5)),
     "integrate": (("vel_p", 1.5, 0.2, 10.0), ("drag_per_s", 0.3, 0.0, 5.0), ("lag_s", 0.15, 0.01, 1.5)),
 }
@@ -121,6 +121,8 @@ def simulate_windows(model: VehicleModel, tracks: list[Track], starts: list[list
     ms.a_shaped[:] = a_init
     ms.delay_line[:] = a_init
     ms.v_ref[:] = v
+    ms.p_ref[:] = p
+    ms.vel_only[:] = ~np.isnan(vel_a[0])
     ms.accel_only[:] = np.isnan(vel_a[0]) & ~np.isnan(acc_a[0])
     nan_pos = np.full((m, 3), np.nan)
     grounded = np.zeros(m, dtype=bool)
