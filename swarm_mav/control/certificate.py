@@ -282,7 +282,7 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
 
     State ``[p, v, p_hat, v_hat, phi, vd_hat]`` (6N,) with zero formation and reference (the map's
     linear part): u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u;
-    phi, vd_hat by `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
+    phi, vd_hat by `advance` (with the new positions); observer `luenberger_step` with gains (g1, g2) (None: true velocity).
     The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
     on (N, 6N) arrays gives the whole (6N, 6N) matrix.
     """
@@ -304,7 +304,7 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
     out = control_outputs(state, 0.0, p, v_hat, lin)
     p1 = p + dt * v + 0.5 * dt * dt * out.u
     v1 = v + dt * out.u
-    st1 = advance(state, out, dt, lin)
+    st1 = advance(state, out, dt, lin, p_next=p1)
     if g1 is None:
         ph1, vh1 = p1, v1
     else:

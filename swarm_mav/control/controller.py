@@ -19,20 +19,26 @@ of (24) (partial information). The coupling sums are ``L @ (p - delta - phi)`` a
 
 Discrete tick (the coordinator and replay at the control rate)::
 
-    out   = control_outputs(state, t, p, v_hat, law)     # pure, (N, n) arrays
-    state = advance(state, out, dt, law)                 # pure
+    out   = control_outputs(state, t, p, v_hat, law)          # pure, (N, n) arrays
+    state = advance(state, out, dt, law, p_next=p_at_t_plus_dt)  # pure
 
-`advance` integrates phi and vd_hat over dt with **exponential Euler on the diagonal split**: each
-vehicle's own decay (rate k_i + c deg_i for phi, mu (deg_i + d_i) for vd_hat) is integrated exactly
-and the neighbour / measurement terms are held over the step, i.e.
-``x+ = x + (1 - exp(-alpha dt)) / alpha * x_dot``. It is first-order accurate like the zero-order
-hold of u itself, needs no dense matrix exponential (O(edges) per tick, distributable), and unlike
-forward Euler its self-term is stable for any gain and rate.
-Everything is elementwise numpy plus one CSR product, so the tick is bit-for-bit reproducible.
+`advance` integrates phi and vd_hat over dt by **second-order exponential time differencing**
+(ETD2RK, Cox and Matthews, J. Comput. Phys. 176 (2002) 430) on the diagonal split
+``x_dot = -alpha x + g(t)``: each vehicle's own decay (alpha = k_i + c deg_i for phi,
+mu (deg_i + d_i) for vd_hat) is integrated exactly, and the rest g(t) is taken as linear over the
+step. g holds the measured inputs, p - delta(t) through L and v_d(t) at the pins, which are known at
+both ends (the tick at t + dt has its new positions), and the neighbours' phi_j / vd_hat_j, whose
+end values come from one exponential-Euler predictor. Holding g instead (exponential Euler, first
+order) made the 50 Hz paper formation settle ~15% faster at 10 s than the law with only u held;
+this scheme agrees with it to 0.02% (tests/control/test_sampled_fidelity.py; docs/theory.md).
+It costs three L products per tick (O(edges), the same data a vehicle gets from its neighbours),
+and its self-term is stable for any gain and rate. Without p_next the positions are held.
+Everything is elementwise numpy plus L products, so the tick is bit-for-bit reproducible.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -163,7 +169,8 @@ class Outputs:
 
     u : commanded acceleration (8c)/(19c); theta : virtual velocity (8a); theta_dot : its
     derivative (the acceleration feed-forward in velocity mode); phi_dot : (8b);
-    vd_hat_dot : (24) (zeros under full information); vd : the v_d each vehicle used.
+    vd_hat_dot : (24) (zeros under full information); vd : the v_d each vehicle used;
+    t : the time (s) they were evaluated at; p_minus_delta : p - delta(t), the measured input of (8b).
     """
 
     u: np.ndarray
@@ -172,6 +179,8 @@ class Outputs:
     phi_dot: np.ndarray
     vd_hat_dot: np.ndarray
     vd: np.ndarray
+    t: float = 0.0
+    p_minus_delta: np.ndarray | None = None
 
     @property
     def virtual_velocity(self) -> np.ndarray:
@@ -201,18 +210,26 @@ def control_outputs(state: ControllerState, t: float, p: np.ndarray, v_hat: np.n
         vd_hat_dot = -float(law.mu) * (L @ vd + np.where(d, vd - v_d, 0.0))  # type: ignore[arg-type]
         vd_dot = vd_hat_dot
     phi = state.phi
-    phi_dot = -k * phi + law.c * (L @ (p - law.formation.delta(t) - phi))  # (8b)
+    p_minus_delta = p - law.formation.delta(t)
+    phi_dot = -k * phi + law.c * (L @ (p_minus_delta - phi))  # (8b)
     theta = vd + law.formation.delta_dot(t) - k * phi  # (8a)
     theta_dot = vd_dot + law.formation.delta_ddot(t) - k * phi_dot
     u = theta_dot - law.gamma[:, None] * (v_hat - theta)  # (8c) / (19c)
-    return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd))
+    return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd), float(t), p_minus_delta)
 
 
-def _phi1_weight(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
-    """(1 - exp(-rate dt)) / rate, -> dt as rate -> 0."""
-    x = rate * dt
-    safe = np.where(x > 1e-12, x, 1.0)
-    return np.where(x > 1e-12, -np.expm1(-safe) / safe, 1.0) * dt
+def _etd_weights(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
+    """(3, N): exp(-rate dt), (1 - exp(-x)) / rate and (x - 1 + exp(-x)) / (rate x), x = rate dt.
+
+    For x' = -rate x + g0 + (g1 - g0) s / dt over s in [0, dt]:
+    x(dt) = w0 x(0) + w1 g0 + w2 (g1 - g0). Series below x = 1e-3, where the closed forms cancel."""
+    x = np.broadcast_to(rate * dt, np.shape(rate)).astype(float)
+    small = x < 1e-3
+    safe = np.where(small, 1.0, x)
+    em1 = np.expm1(-safe)
+    w1 = np.where(small, 1.0 - x / 2.0 + x * x / 6.0, -em1 / safe)
+    w2 = np.where(small, 0.5 - x / 6.0 + x * x / 24.0, (safe + em1) / (safe * safe))
+    return np.stack([np.exp(-x), w1 * dt, w2 * dt])
 
 
 class _WeightCache:
@@ -223,25 +240,59 @@ class _WeightCache:
         self._value: np.ndarray | None = None
 
     def __call__(self, rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        """(3, N, 1) weights of `_etd_weights`."""
         if dt.ndim == 0:
             key = (rate.tobytes(), float(dt))
             if key != self._key:
-                self._key, self._value = key, _phi1_weight(rate, dt)[:, None]
+                self._key, self._value = key, _etd_weights(rate, dt)[:, :, None]
             return self._value  # type: ignore[return-value]
-        return _phi1_weight(rate, dt)[:, None]
+        return _etd_weights(rate, dt)[:, :, None]
 
 
 _phi_weights, _vd_weights = _WeightCache(), _WeightCache()
 
 
-def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray,
-            law: ControlLaw) -> ControllerState:
-    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by exponential Euler (module docstring)."""
+def _etd2(x: np.ndarray, x_dot: np.ndarray, rate: np.ndarray, dg_measured: np.ndarray,
+          neighbours: Callable[[np.ndarray], np.ndarray], w: np.ndarray) -> np.ndarray:
+    """One ETD2RK step of x' = -rate x + g: g(0) = x_dot + rate x; g's change over the step is the
+    measured part dg_measured plus the neighbour coupling `neighbours` of the predictor's change."""
+    g0 = x_dot + rate[:, None] * x
+    base = w[0] * x + w[1] * g0
+    pred = base + w[2] * dg_measured
+    return pred + w[2] * neighbours(pred - x)
+
+
+def _rows_at(fn: Callable[[float], np.ndarray], t: np.ndarray) -> np.ndarray:
+    """fn(t) for a scalar t; for (N,) times, row i of fn(t_i), one call per distinct time."""
+    if t.ndim == 0:
+        return fn(float(t))
+    values = {float(ti): np.asarray(fn(float(ti))) for ti in np.unique(t)}
+    return np.stack([values[float(ti)][i] if values[float(ti)].ndim == 2 else values[float(ti)]
+                     for i, ti in enumerate(t)])
+
+
+def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray, law: ControlLaw,
+            p_next: np.ndarray | None = None) -> ControllerState:
+    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by ETD2RK (module docstring).
+
+    outputs : `control_outputs` at the step's start; p_next : (N, n) positions at its end (the next
+    tick's samples), or None to hold the positions over the step."""
     law = getattr(law, "law", law)
     dt_a = np.asarray(dt, dtype=float)
-    w_phi = _phi_weights(law.phi_decay, dt_a)
-    phi = state.phi + w_phi * outputs.phi_dot
+    L, c = law._lap, law.c
+    deg = law.graph.in_degree[:, None]
+    t_end = outputs.t + dt_a
+    if p_next is None or outputs.p_minus_delta is None:
+        dg = np.zeros_like(state.phi)
+    else:  # the change of c L (p - delta) over the step
+        delta_end = _rows_at(law.formation.delta, t_end)
+        dg = c * (L @ (p_next - delta_end - outputs.p_minus_delta))
+    phi = _etd2(state.phi, outputs.phi_dot, law.phi_decay, dg,
+                lambda d: c * (deg * d - L @ d), _phi_weights(law.phi_decay, dt_a))
     if law.pins is None:
         return ControllerState(phi, state.vd_hat)
-    w_vd = _vd_weights(law.vd_hat_decay, dt_a)
-    return ControllerState(phi, state.vd_hat + w_vd * outputs.vd_hat_dot)
+    mu = float(law.mu)  # type: ignore[arg-type]
+    dv = law.pins[:, None] * mu * (_rows_at(law.reference.v_d, t_end) - law.reference.v_d(outputs.t))
+    vd_hat = _etd2(state.vd_hat, outputs.vd_hat_dot, law.vd_hat_decay, dv,
+                   lambda d: mu * (deg * d - L @ d), _vd_weights(law.vd_hat_decay, dt_a))
+    return ControllerState(phi, vd_hat)

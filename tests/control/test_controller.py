@@ -84,24 +84,53 @@ def test_tick_is_deterministic():
     assert np.array_equal(a.phi, b.phi) and np.array_equal(a.vd_hat, b.vd_hat)
 
 
-def test_advance_is_exponential_euler():
+def _exact_step(st, t, h, p0, p1, law):
+    """phi, vd_hat at t + h by solve_ivp: p linear from p0 to p1, delta(t) and v_d(t) exact."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(s, y):
+        p = p0 + (s - t) / h * (p1 - p0)
+        out = control_outputs(ControllerState(*y.reshape(2, N, n)), s, p, p, law)
+        return np.concatenate([out.phi_dot.ravel(), out.vd_hat_dot.ravel()])
+
+    y = solve_ivp(rhs, (t, t + h), np.concatenate([st.phi.ravel(), st.vd_hat.ravel()]),
+                  method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
+    return y.reshape(2, N, n)
+
+
+def test_advance_is_second_order_with_the_new_positions():
+    """ETD2: the one-step error falls ~8x per halving of h (exponential Euler: ~4x); tiny steps
+    are forward Euler; without p_next the positions are held."""
     law = _law(np.array([1, 0, 0, 0, 1, 0], bool))
-    p, v, v_hat, st = _random_state()
-    out = control_outputs(st, 1.0, p, v_hat, law)
+    p, _, v_hat, st = _random_state()
+    out = control_outputs(st, 9.5, p, v_hat, law)
     dt = 1e-6
     small = advance(st, out, dt, law)
-    np.testing.assert_allclose(small.phi, st.phi + dt * out.phi_dot, rtol=1e-9, atol=1e-15)
-    # exact for each vehicle's own decay with the neighbour terms g held: phi_dot = -alpha phi + g
-    alpha = law.phi_decay[:, None]
-    np.testing.assert_allclose(alpha[:, 0], K + 2.0 * law.graph.in_degree)
-    g = out.phi_dot + alpha * st.phi
-    h = 0.5
-    expected = np.exp(-alpha * h) * st.phi + (1 - np.exp(-alpha * h)) / alpha * g
-    np.testing.assert_allclose(advance(st, out, h, law).phi, expected, rtol=1e-12, atol=1e-14)
-    beta = law.vd_hat_decay[:, None]
-    gv = out.vd_hat_dot + beta * st.vd_hat
-    expected_vd = np.exp(-beta * h) * st.vd_hat + (1 - np.exp(-beta * h)) / beta * gv
-    np.testing.assert_allclose(advance(st, out, h, law).vd_hat, expected_vd, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(small.phi, st.phi + dt * out.phi_dot, rtol=1e-9, atol=1e-9)  # O(dt^2)
+    np.testing.assert_allclose(small.vd_hat, st.vd_hat + dt * out.vd_hat_dot, rtol=1e-9, atol=1e-9)  # O(dt^2)
+    velocity = RNG.normal(size=(N, n))
+    errors = []
+    for h in (0.02, 0.01, 0.005):
+        p1 = p + h * velocity
+        got = advance(st, out, h, law, p_next=p1)
+        exact = _exact_step(st, 9.5, h, p, p1, law)
+        errors.append([np.abs(got.phi - exact[0]).max(), np.abs(got.vd_hat - exact[1]).max()])
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert (ratios > 6.0).all(), ratios  # exponential Euler: ~4
+    held = advance(st, out, 0.02, law)
+    assert np.array_equal(held.phi, advance(st, out, 0.02, law, p_next=None).phi)
+    assert np.abs(held.phi - advance(st, out, 0.02, law, p_next=p + 0.02 * velocity).phi).max() > 1e-4
+
+
+def test_advance_per_vehicle_dt_matches_scalar_dt_row_by_row():
+    law = _law(np.array([1, 0, 0, 0, 1, 0], bool))
+    p, _, v_hat, st = _random_state()
+    out = control_outputs(st, 3.0, p, v_hat, law)
+    p1 = p + 0.02
+    scalar = advance(st, out, 0.02, law, p_next=p1)
+    vector = advance(st, out, np.full(N, 0.02), law, p_next=p1)
+    np.testing.assert_allclose(vector.phi, scalar.phi, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(vector.vd_hat, scalar.vd_hat, rtol=1e-14, atol=1e-15)
 
 
 def test_without_lost_vehicles():

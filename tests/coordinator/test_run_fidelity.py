@@ -33,6 +33,11 @@ def test_paper_formation_lockstep_matches_simulate(fly) -> None:
     assert err[t >= 10].max() < 1e-3
     assert err[0] == pytest.approx(6.895, abs=0.02)  # SPEC 7: 6.895 at t = 0
     assert 6.4 < m["settling_time_s"]["0.01"] < 7.2  # continuous: 6.81 s
+    # and it is the sampled tick of `simulate --loop sampled`, flown over UDP: the same numbers
+    sampled = simulate(build_scenario(load_mission(path)), sample_dt=0.1, loop="sampled")
+    e_s = np.interp(t, sampled.t, sampled.metrics()["formation_error"])
+    # (measured 0.06%: LOCAL_POSITION_NED carries float32); the held-u check is in tests/control
+    assert np.abs(err / e_s - 1)[t <= 10].max() < 0.01
 
 
 def test_paper_flocking_kalman_converges(fly) -> None:
