@@ -239,9 +239,9 @@ class FlightCore:
         self.estimate = self._observe(samples)
         est = self.estimate
         keep, n = self.keep, self.n
-        p = samples.p[keep, :n]
         if self.t_prev is not None and self._outputs is not None and t_s > self.t_prev:
-            self.state = advance(self.state, self._outputs, t_s - self.t_prev, self.law, p_next=p)
+            self.state = advance(self.state, self._outputs, t_s - self.t_prev, self.law)
+        p = samples.p[keep, :n]
         v_hat = est.v[keep, :n]
         out = control_outputs(self.state, t_s, p, v_hat, self.law)
         self._outputs, self.t_prev = out, t_s

@@ -280,11 +280,12 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
 def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> np.ndarray:
     """The linear map of one discrete tick (as `swarm_mav.simulate.simulate_sampled` runs it), per axis.
 
-    State ``[p, v, p_hat, v_hat, phi, vd_hat]`` (6N,) with zero formation and reference (the map's
-    linear part): u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u;
-    phi, vd_hat by `advance` (with the new positions); observer `luenberger_step` with gains (g1, g2) (None: true velocity).
-    The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
-    on (N, 6N) arrays gives the whole (6N, 6N) matrix.
+    State ``[p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g]`` (8N,) with zero formation and reference
+    (the map's linear part); phi_g, vd_g are the previous tick's g that `advance` extrapolates from:
+    u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u; phi, vd_hat by
+    `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
+    The n axes decouple identically, so the 8N basis vectors ride in the axis dimension: one tick
+    on (N, 8N) arrays gives the whole (8N, 8N) matrix.
     """
     from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
     from swarm_mav.control.formation import ConstantFormation
@@ -293,26 +294,31 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
 
     assert isinstance(law, ControlLaw)
     N = law.n_vehicles
-    m = 6 * N
+    m = SAMPLED_BLOCKS * N
     lin = ControlLaw(law.graph, law.k, law.gamma, law.c, ConstantFormation(np.zeros((N, m))),
                      ZeroReference(m), law.pins, law.mu)
-    X = np.eye(m).reshape(6, N, m)  # X[b, i, col]: block b, vehicle i, basis column
-    p, v, p_hat, v_hat, phi, vd_hat = X
+    X = np.eye(m).reshape(SAMPLED_BLOCKS, N, m)  # X[b, i, col]: block b, vehicle i, basis column
+    p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g = X
     if g1 is None:
         v_hat = v
-    state = ControllerState(phi, vd_hat)
+    state = ControllerState(phi, vd_hat, phi_g, vd_g, dt)
     out = control_outputs(state, 0.0, p, v_hat, lin)
     p1 = p + dt * v + 0.5 * dt * dt * out.u
     v1 = v + dt * out.u
-    st1 = advance(state, out, dt, lin, p_next=p1)
+    st1 = advance(state, out, dt, lin)
     if g1 is None:
         ph1, vh1 = p1, v1
     else:
         ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1, g2)  # type: ignore[arg-type]
-    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat], axis=0)
+    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat, st1.phi_g,
+                           vd_g if st1.vd_g is None else st1.vd_g], axis=0)
 
 
-MAX_SAMPLED_CHECK_N = 300  # the (6N, 6N) eigenproblem costs O(N^3)
+SAMPLED_BLOCKS = 8
+FULL_INFORMATION_BLOCKS = (0, 1, 2, 3, 4, 6)  # vd_hat and vd_g are unused (constant) without pins
+
+
+MAX_SAMPLED_CHECK_N = 300  # the (8N, 8N) eigenproblem costs O(N^3)
 
 
 def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray | None,
@@ -326,8 +332,9 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     if n_vehicles > MAX_SAMPLED_CHECK_N:
         return cert
     M = sampled_loop_matrix(law, dt, g1, g2)
-    if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
-        M = M[:5 * n_vehicles, :5 * n_vehicles]
+    if getattr(law, "pins", None) is None:
+        live = np.concatenate([np.arange(b * n_vehicles, (b + 1) * n_vehicles) for b in FULL_INFORMATION_BLOCKS])
+        M = M[np.ix_(live, live)]
     z = np.linalg.eigvals(M)
     # A common shift of p and p_hat changes nothing the law sees: that one eigenvalue is exactly 1
     # (the mode Q removes in the continuous certificate). Drop it, if present.

@@ -19,26 +19,25 @@ of (24) (partial information). The coupling sums are ``L @ (p - delta - phi)`` a
 
 Discrete tick (the coordinator and replay at the control rate)::
 
-    out   = control_outputs(state, t, p, v_hat, law)          # pure, (N, n) arrays
-    state = advance(state, out, dt, law, p_next=p_at_t_plus_dt)  # pure
+    out   = control_outputs(state, t, p, v_hat, law)     # pure, (N, n) arrays
+    state = advance(state, out, dt, law)                 # pure
 
-`advance` integrates phi and vd_hat over dt by **second-order exponential time differencing**
-(ETD2RK, Cox and Matthews, J. Comput. Phys. 176 (2002) 430) on the diagonal split
-``x_dot = -alpha x + g(t)``: each vehicle's own decay (alpha = k_i + c deg_i for phi,
-mu (deg_i + d_i) for vd_hat) is integrated exactly, and the rest g(t) is taken as linear over the
-step. g holds the measured inputs, p - delta(t) through L and v_d(t) at the pins, which are known at
-both ends (the tick at t + dt has its new positions), and the neighbours' phi_j / vd_hat_j, whose
-end values come from one exponential-Euler predictor. Holding g instead (exponential Euler, first
-order) made the 50 Hz paper formation settle ~15% faster at 10 s than the law with only u held;
-this scheme agrees with it to 0.02% (tests/control/test_sampled_fidelity.py; docs/theory.md).
-It costs three L products per tick (O(edges), the same data a vehicle gets from its neighbours),
-and its self-term is stable for any gain and rate. Without p_next the positions are held.
-Everything is elementwise numpy plus L products, so the tick is bit-for-bit reproducible.
+`advance` integrates phi and vd_hat over dt by **second-order exponential time differencing**, the
+multistep ETD2 of Cox and Matthews (J. Comput. Phys. 176 (2002) 430), on the diagonal split
+``x_dot = -alpha x + g``: each vehicle's own decay (alpha = k_i + c deg_i for phi,
+mu (deg_i + d_i) for vd_hat) is integrated exactly, and the rest g (its neighbours' phi_j / vd_hat_j,
+its measured p - delta through L, v_d at a pin) is extrapolated linearly from this tick's and the
+previous tick's values (kept in the state; the first step holds g, i.e. exponential Euler, and
+so does a vehicle whose decay rate times dt exceeds ETD2_MAX_STEP, where holding is the stable choice).
+Holding g at every step is first order and made the 50 Hz paper formation ~15% off the law with
+only u held at 10 s; the linear extrapolation brings it within 0.1%
+(tests/control/test_sampled_fidelity.py, docs/theory.md). Row i needs only vehicle i's own outputs,
+so each agent computes its own phi_i exactly as the centre does; O(edges) per tick, stable
+self-term for any gain and rate, and elementwise numpy plus one L product: bit-for-bit reproducible.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -53,6 +52,11 @@ __all__ = ["ControlLaw", "ControllerState", "Outputs", "control_outputs", "advan
 
 
 DENSE_MAX_VEHICLES = 64  # below this a dense L @ x is cheaper than a sparse one
+# Extrapolate g only where a vehicle's decay rate times dt is at most this. Beyond it the
+# extrapolation can destabilise the sampled loop (k = 3, gamma = 20, c = 60 on the paper ring at
+# 50 Hz: spectral radius 1.17, against 0.98 with g held); below it, 0 of 600 random gain sets,
+# graphs and rates that are stable with g held became unstable.
+ETD2_MAX_STEP = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,10 +152,14 @@ class ControlLaw:
 @dataclass(frozen=True, eq=False)
 class ControllerState:
     """phi : (N, n) auxiliary states (8b); vd_hat : (N, n) reference estimates (24), unused
-    (left at zero) under full information."""
+    (left at zero) under full information. phi_g, vd_g : (N, n) the non-decay part g of their
+    derivatives at the last `advance`'s start, and g_dt its step (s); None before the first step."""
 
     phi: np.ndarray
     vd_hat: np.ndarray
+    phi_g: np.ndarray | None = None
+    vd_g: np.ndarray | None = None
+    g_dt: float | np.ndarray | None = None
 
     @classmethod
     def zeros(cls, n_vehicles: int, dimension: int) -> ControllerState:
@@ -160,7 +168,10 @@ class ControllerState:
 
     def select(self, keep: np.ndarray) -> ControllerState:
         k = np.asarray(keep)
-        return ControllerState(self.phi[k], self.vd_hat[k])
+        g_dt = self.g_dt if self.g_dt is None or np.ndim(self.g_dt) == 0 else np.asarray(self.g_dt)[k]
+        return ControllerState(self.phi[k], self.vd_hat[k],
+                               None if self.phi_g is None else self.phi_g[k],
+                               None if self.vd_g is None else self.vd_g[k], g_dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,8 +180,7 @@ class Outputs:
 
     u : commanded acceleration (8c)/(19c); theta : virtual velocity (8a); theta_dot : its
     derivative (the acceleration feed-forward in velocity mode); phi_dot : (8b);
-    vd_hat_dot : (24) (zeros under full information); vd : the v_d each vehicle used;
-    t : the time (s) they were evaluated at; p_minus_delta : p - delta(t), the measured input of (8b).
+    vd_hat_dot : (24) (zeros under full information); vd : the v_d each vehicle used.
     """
 
     u: np.ndarray
@@ -179,8 +189,6 @@ class Outputs:
     phi_dot: np.ndarray
     vd_hat_dot: np.ndarray
     vd: np.ndarray
-    t: float = 0.0
-    p_minus_delta: np.ndarray | None = None
 
     @property
     def virtual_velocity(self) -> np.ndarray:
@@ -210,25 +218,26 @@ def control_outputs(state: ControllerState, t: float, p: np.ndarray, v_hat: np.n
         vd_hat_dot = -float(law.mu) * (L @ vd + np.where(d, vd - v_d, 0.0))  # type: ignore[arg-type]
         vd_dot = vd_hat_dot
     phi = state.phi
-    p_minus_delta = p - law.formation.delta(t)
-    phi_dot = -k * phi + law.c * (L @ (p_minus_delta - phi))  # (8b)
+    phi_dot = -k * phi + law.c * (L @ (p - law.formation.delta(t) - phi))  # (8b)
     theta = vd + law.formation.delta_dot(t) - k * phi  # (8a)
     theta_dot = vd_dot + law.formation.delta_ddot(t) - k * phi_dot
     u = theta_dot - law.gamma[:, None] * (v_hat - theta)  # (8c) / (19c)
-    return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd), float(t), p_minus_delta)
+    return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd))
 
 
 def _etd_weights(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
-    """(3, N): exp(-rate dt), (1 - exp(-x)) / rate and (x - 1 + exp(-x)) / (rate x), x = rate dt.
+    """(3, N): exp(-x), (1 - exp(-x)) / rate and (x - 1 + exp(-x)) / (rate x), x = rate dt.
 
     For x' = -rate x + g0 + (g1 - g0) s / dt over s in [0, dt]:
-    x(dt) = w0 x(0) + w1 g0 + w2 (g1 - g0). Series below x = 1e-3, where the closed forms cancel."""
-    x = np.broadcast_to(rate * dt, np.shape(rate)).astype(float)
+    x(dt) = w0 x(0) + w1 g0 + w2 (g1 - g0). Series below x = 1e-3, where the closed forms cancel.
+    w2 is zero (g held: exponential Euler) where x > ETD2_MAX_STEP."""
+    x = np.asarray(rate * dt, dtype=float)
     small = x < 1e-3
     safe = np.where(small, 1.0, x)
     em1 = np.expm1(-safe)
     w1 = np.where(small, 1.0 - x / 2.0 + x * x / 6.0, -em1 / safe)
     w2 = np.where(small, 0.5 - x / 6.0 + x * x / 24.0, (safe + em1) / (safe * safe))
+    w2 = np.where(x <= ETD2_MAX_STEP, w2, 0.0)
     return np.stack([np.exp(-x), w1 * dt, w2 * dt])
 
 
@@ -240,7 +249,7 @@ class _WeightCache:
         self._value: np.ndarray | None = None
 
     def __call__(self, rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
-        """(3, N, 1) weights of `_etd_weights`."""
+        """(3, N, 1): the weights of `_etd_weights`."""
         if dt.ndim == 0:
             key = (rate.tobytes(), float(dt))
             if key != self._key:
@@ -252,47 +261,29 @@ class _WeightCache:
 _phi_weights, _vd_weights = _WeightCache(), _WeightCache()
 
 
-def _etd2(x: np.ndarray, x_dot: np.ndarray, rate: np.ndarray, dg_measured: np.ndarray,
-          neighbours: Callable[[np.ndarray], np.ndarray], w: np.ndarray) -> np.ndarray:
-    """One ETD2RK step of x' = -rate x + g: g(0) = x_dot + rate x; g's change over the step is the
-    measured part dg_measured plus the neighbour coupling `neighbours` of the predictor's change."""
-    g0 = x_dot + rate[:, None] * x
-    base = w[0] * x + w[1] * g0
-    pred = base + w[2] * dg_measured
-    return pred + w[2] * neighbours(pred - x)
+def _etd2(x: np.ndarray, x_dot: np.ndarray, rate: np.ndarray, g_prev: np.ndarray | None,
+          dt: np.ndarray, dt_prev: float | np.ndarray | None, w: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """One multistep ETD2 step of x' = -rate x + g; returns (x(dt), g now)."""
+    g = x_dot + rate[:, None] * x
+    x_new = w[0] * x + w[1] * g
+    if g_prev is not None and dt_prev is not None:
+        ratio = dt / np.asarray(dt_prev, dtype=float)
+        x_new = x_new + w[2] * ((g - g_prev) * (ratio if ratio.ndim == 0 else ratio[:, None]))
+    return x_new, g
 
 
-def _rows_at(fn: Callable[[float], np.ndarray], t: np.ndarray) -> np.ndarray:
-    """fn(t) for a scalar t; for (N,) times, row i of fn(t_i), one call per distinct time."""
-    if t.ndim == 0:
-        return fn(float(t))
-    values = {float(ti): np.asarray(fn(float(ti))) for ti in np.unique(t)}
-    return np.stack([values[float(ti)][i] if values[float(ti)].ndim == 2 else values[float(ti)]
-                     for i, ti in enumerate(t)])
-
-
-def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray, law: ControlLaw,
-            p_next: np.ndarray | None = None) -> ControllerState:
-    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by ETD2RK (module docstring).
-
-    outputs : `control_outputs` at the step's start; p_next : (N, n) positions at its end (the next
-    tick's samples), or None to hold the positions over the step."""
+def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray,
+            law: ControlLaw) -> ControllerState:
+    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by multistep ETD2 (module docstring).
+    `outputs` : `control_outputs` for `state` at the step's start."""
     law = getattr(law, "law", law)
     dt_a = np.asarray(dt, dtype=float)
-    L, c = law._lap, law.c
-    deg = law.graph.in_degree[:, None]
-    t_end = outputs.t + dt_a
-    if p_next is None or outputs.p_minus_delta is None:
-        dg = np.zeros_like(state.phi)
-    else:  # the change of c L (p - delta) over the step
-        delta_end = _rows_at(law.formation.delta, t_end)
-        dg = c * (L @ (p_next - delta_end - outputs.p_minus_delta))
-    phi = _etd2(state.phi, outputs.phi_dot, law.phi_decay, dg,
-                lambda d: c * (deg * d - L @ d), _phi_weights(law.phi_decay, dt_a))
+    phi, phi_g = _etd2(state.phi, outputs.phi_dot, law.phi_decay, state.phi_g, dt_a, state.g_dt,
+                       _phi_weights(law.phi_decay, dt_a))
+    g_dt = float(dt_a) if dt_a.ndim == 0 else dt_a.copy()
     if law.pins is None:
-        return ControllerState(phi, state.vd_hat)
-    mu = float(law.mu)  # type: ignore[arg-type]
-    dv = law.pins[:, None] * mu * (_rows_at(law.reference.v_d, t_end) - law.reference.v_d(outputs.t))
-    vd_hat = _etd2(state.vd_hat, outputs.vd_hat_dot, law.vd_hat_decay, dv,
-                   lambda d: mu * (deg * d - L @ d), _vd_weights(law.vd_hat_decay, dt_a))
-    return ControllerState(phi, vd_hat)
+        return ControllerState(phi, state.vd_hat, phi_g, None, g_dt)
+    vd_hat, vd_g = _etd2(state.vd_hat, outputs.vd_hat_dot, law.vd_hat_decay, state.vd_g, dt_a,
+                         state.g_dt, _vd_weights(law.vd_hat_decay, dt_a))
+    return ControllerState(phi, vd_hat, phi_g, vd_g, g_dt)

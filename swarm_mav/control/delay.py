@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_mav.control.certificate import SAMPLED_BLOCKS
 from swarm_mav.control.controller import (
     ControlLaw,
     ControllerState,
@@ -33,7 +34,7 @@ __all__ = [
     "extrapolate_neighbour",
 ]
 
-MAX_DELAY_CHECK_STATES = 2500  # (6 + 3 d) N per axis: the eigenproblem is O(states^3)
+MAX_DELAY_CHECK_STATES = 2500  # (8 + 3 d) N per axis: the eigenproblem is O(states^3)
 
 
 def extrapolate_neighbour(law: ControlLaw, local: int, p: np.ndarray, vd_hat: np.ndarray,
@@ -74,7 +75,8 @@ def delayed_loop_matrix(law: ControlLaw, dt: float, g1: np.ndarray | None, g2: n
                         delay_ticks: int) -> np.ndarray:
     """One tick's linear map, per axis, with neighbour data `delay_ticks` old.
 
-    State ``[p, v, p_hat, v_hat, phi, vd_hat, (p, phi, vd_hat) at k-1, ..., at k-d]``, (6 + 3d) N.
+    State ``[p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g, (p, phi, vd_hat) at k-1, ..., at k-d]``,
+    (8 + 3d) N (phi_g, vd_g: the previous g that `advance` extrapolates from, as in `sampled_loop_matrix`).
     Zero formation and reference (the map's linear part); the basis vectors ride in the axis
     dimension as in `sampled_loop_matrix`."""
     from swarm_mav.control.formation import ConstantFormation
@@ -82,25 +84,27 @@ def delayed_loop_matrix(law: ControlLaw, dt: float, g1: np.ndarray | None, g2: n
     from swarm_mav.control.reference import ZeroReference
 
     N, d = law.n_vehicles, int(delay_ticks)
-    m = (6 + 3 * d) * N
+    b0 = SAMPLED_BLOCKS
+    m = (b0 + 3 * d) * N
     lin = ControlLaw(law.graph, law.k, law.gamma, law.c, ConstantFormation(np.zeros((N, m))),
                      ZeroReference(m), law.pins, law.mu)
-    X = np.eye(m).reshape(6 + 3 * d, N, m)
-    p, v, p_hat, v_hat, phi, vd_hat = X[:6]
-    hist = [tuple(X[6 + 3 * s: 9 + 3 * s]) for s in range(d)]  # hist[s]: values at tick k-1-s
+    X = np.eye(m).reshape(b0 + 3 * d, N, m)
+    p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g = X[:b0]
+    hist = [tuple(X[b0 + 3 * s: b0 + 3 + 3 * s]) for s in range(d)]  # hist[s]: values at tick k-1-s
     if g1 is None:
         v_hat = v
     cur = (p, phi, vd_hat)
     out = _row_outputs(lin, cur, hist[-1] if d else cur, v_hat, d * dt)
     p1 = p + dt * v + 0.5 * dt * dt * out.u
     v1 = v + dt * out.u
-    st1 = advance(ControllerState(phi, vd_hat), out, dt, lin)
+    st1 = advance(ControllerState(phi, vd_hat, phi_g, vd_g, dt), out, dt, lin)
     if g1 is None:
         ph1, vh1 = p1, v1
     else:
         ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1, g2)  # type: ignore[arg-type]
     shifted = [cur] + hist[:-1] if d else []
-    blocks = [p1, v1, ph1, vh1, st1.phi, st1.vd_hat] + [b for h in shifted for b in h]
+    blocks = [p1, v1, ph1, vh1, st1.phi, st1.vd_hat, st1.phi_g, vd_g if st1.vd_g is None else st1.vd_g]
+    blocks += [b for h in shifted for b in h]
     return np.concatenate(blocks, axis=0)
 
 
@@ -128,14 +132,14 @@ def delay_certificate(law: ControlLaw, dt: float, g1: np.ndarray | None, g2: np.
     if not (delay_ms >= 0 and math.isfinite(delay_ms)):
         raise ValueError(f"delay must be a finite number of ms >= 0, got {delay_ms}")
     d = math.ceil(delay_ms / (1000.0 * dt) - 1e-9)
-    states = (6 + 3 * d) * law.n_vehicles
+    states = (SAMPLED_BLOCKS + 3 * d) * law.n_vehicles
     if states > MAX_DELAY_CHECK_STATES:
         raise ValueError(f"a {d}-tick delay for {law.n_vehicles} vehicles is {states} states per axis, "
                          f"above the {MAX_DELAY_CHECK_STATES} this check solves")
     M = delayed_loop_matrix(law, dt, g1, g2, d)
     if law.pins is None:  # vd_hat is constant under full information: drop its blocks
         N = law.n_vehicles
-        vd_rows = [5] + [8 + 3 * s for s in range(d)]
+        vd_rows = [5, 7] + [SAMPLED_BLOCKS + 2 + 3 * s for s in range(d)]
         live = np.ones(M.shape[0], dtype=bool)
         for b in vd_rows:
             live[b * N:(b + 1) * N] = False

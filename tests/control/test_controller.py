@@ -84,53 +84,75 @@ def test_tick_is_deterministic():
     assert np.array_equal(a.phi, b.phi) and np.array_equal(a.vd_hat, b.vd_hat)
 
 
-def _exact_step(st, t, h, p0, p1, law):
-    """phi, vd_hat at t + h by solve_ivp: p linear from p0 to p1, delta(t) and v_d(t) exact."""
+def _path(t):
+    """A smooth prescribed motion p(t) for the advance tests (N, n)."""
+    return D0 * np.cos(0.7 * t) + D1 * t
+
+
+def _march(law, st, t0, T, h):
+    """phi, vd_hat at t0 + T by repeated control_outputs + advance along `_path`."""
+    for k in range(round(T / h)):
+        t = t0 + k * h
+        st = advance(st, control_outputs(st, t, _path(t), _path(t), law), h, law)
+    return st
+
+
+def test_advance_is_second_order():
+    """Multistep ETD2: the error after 1 s halves ~4x per halving of h (exponential Euler: ~2x);
+    a tiny first step is forward Euler."""
     from scipy.integrate import solve_ivp
 
-    def rhs(s, y):
-        p = p0 + (s - t) / h * (p1 - p0)
-        out = control_outputs(ControllerState(*y.reshape(2, N, n)), s, p, p, law)
-        return np.concatenate([out.phi_dot.ravel(), out.vd_hat_dot.ravel()])
-
-    y = solve_ivp(rhs, (t, t + h), np.concatenate([st.phi.ravel(), st.vd_hat.ravel()]),
-                  method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
-    return y.reshape(2, N, n)
-
-
-def test_advance_is_second_order_with_the_new_positions():
-    """ETD2: the one-step error falls ~8x per halving of h (exponential Euler: ~4x); tiny steps
-    are forward Euler; without p_next the positions are held."""
     law = _law(np.array([1, 0, 0, 0, 1, 0], bool))
     p, _, v_hat, st = _random_state()
     out = control_outputs(st, 9.5, p, v_hat, law)
     dt = 1e-6
     small = advance(st, out, dt, law)
     np.testing.assert_allclose(small.phi, st.phi + dt * out.phi_dot, rtol=1e-9, atol=1e-9)  # O(dt^2)
-    np.testing.assert_allclose(small.vd_hat, st.vd_hat + dt * out.vd_hat_dot, rtol=1e-9, atol=1e-9)  # O(dt^2)
-    velocity = RNG.normal(size=(N, n))
+    np.testing.assert_allclose(small.vd_hat, st.vd_hat + dt * out.vd_hat_dot, rtol=1e-9, atol=1e-9)
+
+    def rhs(t, y):
+        o = control_outputs(ControllerState(*y.reshape(2, N, n)), t, _path(t), _path(t), law)
+        return np.concatenate([o.phi_dot.ravel(), o.vd_hat_dot.ravel()])
+
+    y0 = np.concatenate([st.phi.ravel(), st.vd_hat.ravel()])
+    exact = solve_ivp(rhs, (9.5, 10.5), y0, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1].reshape(2, N, n)
     errors = []
     for h in (0.02, 0.01, 0.005):
-        p1 = p + h * velocity
-        got = advance(st, out, h, law, p_next=p1)
-        exact = _exact_step(st, 9.5, h, p, p1, law)
-        errors.append([np.abs(got.phi - exact[0]).max(), np.abs(got.vd_hat - exact[1]).max()])
+        end = _march(law, st, 9.5, 1.0, h)
+        errors.append([np.abs(end.phi - exact[0]).max(), np.abs(end.vd_hat - exact[1]).max()])
     ratios = np.array(errors[:-1]) / np.array(errors[1:])
-    assert (ratios > 6.0).all(), ratios  # exponential Euler: ~4
-    held = advance(st, out, 0.02, law)
-    assert np.array_equal(held.phi, advance(st, out, 0.02, law, p_next=None).phi)
-    assert np.abs(held.phi - advance(st, out, 0.02, law, p_next=p + 0.02 * velocity).phi).max() > 1e-4
+    assert (ratios > 3.5).all(), ratios  # exponential Euler: ~2
+
+
+def test_advance_holds_g_where_the_step_is_stiff():
+    """Where a vehicle's decay rate times dt exceeds ETD2_MAX_STEP, the step is exponential Euler."""
+    from swarm_mav.control.controller import ETD2_MAX_STEP
+
+    law = ControlLaw(Graph.directed_ring(N), K, GAMMA, 60.0, FORM, REF)
+    h = 0.02
+    stiff = law.phi_decay * h > ETD2_MAX_STEP
+    assert stiff.all()
+    p, _, v_hat, st = _random_state()
+    st1 = advance(st, control_outputs(st, 1.0, p, v_hat, law), h, law)  # now carries g
+    out = control_outputs(st1, 1.0 + h, p, v_hat, law)
+    alpha = law.phi_decay[:, None]
+    g = out.phi_dot + alpha * st1.phi
+    euler = np.exp(-alpha * h) * st1.phi + (1 - np.exp(-alpha * h)) / alpha * g
+    np.testing.assert_allclose(advance(st1, out, h, law).phi, euler, rtol=1e-12, atol=1e-14)
 
 
 def test_advance_per_vehicle_dt_matches_scalar_dt_row_by_row():
     law = _law(np.array([1, 0, 0, 0, 1, 0], bool))
     p, _, v_hat, st = _random_state()
-    out = control_outputs(st, 3.0, p, v_hat, law)
-    p1 = p + 0.02
-    scalar = advance(st, out, 0.02, law, p_next=p1)
-    vector = advance(st, out, np.full(N, 0.02), law, p_next=p1)
+    a = advance(st, control_outputs(st, 3.0, p, v_hat, law), 0.02, law)
+    b = advance(st, control_outputs(st, 3.0, p, v_hat, law), np.full(N, 0.02), law)
+    out_a = control_outputs(a, 3.02, p + 0.01, v_hat, law)
+    out_b = control_outputs(b, 3.02, p + 0.01, v_hat, law)
+    scalar, vector = advance(a, out_a, 0.02, law), advance(b, out_b, np.full(N, 0.02), law)
     np.testing.assert_allclose(vector.phi, scalar.phi, rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(vector.vd_hat, scalar.vd_hat, rtol=1e-14, atol=1e-15)
+    kept = scalar.select(np.array([0, 2, 3]))
+    assert kept.phi_g.shape == (3, n) and np.array_equal(kept.phi_g, scalar.phi_g[[0, 2, 3]])
 
 
 def test_without_lost_vehicles():

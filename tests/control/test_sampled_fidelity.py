@@ -90,8 +90,11 @@ def test_paper_flocking_tick_follows_the_held_u_law_through_the_first_v_d_change
     e_ref = _formation_error(s, t_ref, p_ref)
     samp = simulate_sampled(s, sample_dt=0.02)
     e = _formation_error(s, samp.t, samp.p)[: t_ref.size]
-    # |v_d| = 0.6 m/s; exponential Euler was 0.037 off in the first second (measured 0.003 now)
-    np.testing.assert_allclose(samp.vd_hat[: t_ref.size], vd_ref, atol=5e-3)
+    # |v_d| = 0.6 m/s. The first step has no history and holds g (0.01 off in the first 0.1 s);
+    # from 0.5 s the gap is < 3.3e-4 (exponential Euler throughout: 0.037 and 0.032)
+    gap = np.abs(samp.vd_hat[: t_ref.size] - vd_ref).max(axis=(1, 2))
+    assert gap.max() < 0.015
+    assert gap[t_ref >= 0.5].max() < 1e-3
     for t in (2.0, 5.0, 10.7, 14.0):  # 10.7 s: the formation error's bump as v_d changes
         i = round(t * 50)
         assert e[i] == pytest.approx(e_ref[i], rel=0.05), t
