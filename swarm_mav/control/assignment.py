@@ -35,6 +35,7 @@ __all__ = [
     "assign",
     "assign_bottleneck",
     "assign_min_sum",
+    "assign_schedule",
     "closest_approach",
 ]
 
@@ -141,3 +142,19 @@ def closest_approach(start: np.ndarray, end: np.ndarray, chunk: int = 256) -> Ap
             best = Approach(float(dist[k]), (int(ii[k]), int(jj[k])), float(s[k]))
     return best
 
+
+def assign_schedule(start: np.ndarray, shapes: np.ndarray, methods: tuple[str, ...]) -> np.ndarray:
+    """Assign every key of a shape schedule. start : (N, n) positions when the schedule begins;
+    shapes : (M, N, n) the keys' slots in the user's order; methods : (M,) each key's method.
+    Key 0 is assigned from `start`, key m from where key m - 1 put the vehicles (the positions
+    expected when change m begins: the formation's centre moves, the shape does not).
+    Returns (M, N) int: perms[m, i] is the slot of key m that vehicle i takes."""
+    shapes = np.asarray(shapes, dtype=float)
+    if len(methods) != len(shapes):
+        raise ValueError(f"{len(shapes)} keys but {len(methods)} assignment methods")
+    perms = np.empty(shapes.shape[:2], dtype=np.intp)
+    here = np.asarray(start, dtype=float)
+    for m, (slots, method) in enumerate(zip(shapes, methods, strict=True)):
+        perms[m] = assign(method, here, slots)
+        here = slots[perms[m]]
+    return perms
