@@ -27,9 +27,8 @@ carries the centripetal term |v_t|^2 / r). Saturation stays a hard limit: the QP
 by the limit and, if the solution's norm is still over it, adds the linearised bound
 (x* / |x*|) . x <= limit and solves again.
 
-Solving: when a vehicle's nominal command breaks exactly one constraint, the answer is the
-closed-form projection onto that half-space (checked against every other constraint and the
-norm); otherwise its QP goes to DAQP (dual active set, exact on these small dense problems) or
+Solving: the closed form where one constraint is active at the solution (the projection onto the
+most violated row, kept when it meets every other row and the norm); otherwise its QP goes to DAQP (dual active set, exact on these small dense problems) or
 OSQP, selected by ``solver`` (see docs/theory.md, "Safety filter", for the measurements).
 If the QP is infeasible, the vehicle brakes at the limit (velocity mode: a zero velocity setpoint)
 and `FilterResult.braked` reports it: never an unsafe setpoint.
@@ -40,6 +39,7 @@ back unchanged, bit for bit.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -244,16 +244,25 @@ Problem = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x_nominal (k,), A (m, k)
 
 
 def _solve_daqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
+    """Each vehicle's QP on its own (DAQP: exact, no setup cost): min |x - x_nominal|^2 with the
+    rows and the box |x_k| <= limit (DAQP's simple bounds, the first k entries of the bounds)."""
     import daqp
 
     out: list[np.ndarray | None] = []
+    if not problems:
+        return out
+    k = len(problems[0][0])
+    H = np.eye(k)
+    m_max = max(len(b) for _, _, b in problems)
+    bu = np.empty(k + m_max)
+    bl = np.full(k + m_max, -1e30)
+    bu[:k], bl[:k] = limit, -limit
+    sense = np.zeros(k + m_max, dtype=np.int32)
     for xn, A, b in problems:
-        k = len(xn)
-        bu = np.concatenate([np.full(k, limit), b])
-        bl = np.concatenate([np.full(k, -limit), np.full(len(b), -1e30)])
-        x, _, flag, _ = daqp.solve(np.eye(k), -xn, np.ascontiguousarray(A), bu, bl,
-                                   np.zeros(k + len(b), dtype=np.int32))
-        out.append(np.asarray(x, dtype=float) if flag == 1 else None)
+        m = len(b)
+        bu[k:k + m] = b
+        x, _, flag, _ = daqp.solve(H, -xn, A, bu[:k + m], bl[:k + m], sense[:k + m])
+        out.append(x if flag == 1 else None)
     return out
 
 
@@ -295,7 +304,7 @@ def _solve_qps(problems: list[Problem], params: FilterParams) -> list[np.ndarray
         again = []
         for i, x in zip(pending, xs, strict=True):
             results[i] = x
-            norm = float(np.linalg.norm(x)) if x is not None else 0.0
+            norm = math.sqrt(float(x @ x)) if x is not None else 0.0
             if x is not None and norm > limit:
                 xn, A, b = work[i]
                 work[i] = (xn, np.vstack([A, x / norm]), np.append(b, limit))
@@ -350,20 +359,26 @@ def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
     return x * np.minimum(1.0, limit / np.where(norm > 0, norm, 1.0))
 
 
-def _one_violation(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
-                   limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The closed form where a vehicle's nominal command breaks one row: its projection onto that
-    half-space. Returns (vehicles that break rows (N,) count, candidate x (N, k), ok (N,))."""
+def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
+                limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closed form where one constraint is active at the solution: project the nominal onto
+    the vehicle's most violated row. The projection is the nearest point of that half-space, which
+    holds the whole feasible set, so if it also meets every other row and the norm it is the QP's
+    answer. Returns (rows broken per vehicle (N,), candidate x (N, k), ok (N,))."""
     N = len(xn)
     viol = slack > 0
     n_viol = np.bincount(cons.owner[viol], minlength=N)
-    one = n_viol == 1
-    rows = np.flatnonzero(viol & one[cons.owner])
+    order = np.lexsort((-slack, cons.owner))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = cons.owner[order][1:] != cons.owner[order][:-1]
+    top = order[first]  # each owner's most violated row
+    top = top[slack[top] > 0]
     cand = xn.copy()
-    cand[cons.owner[rows]] -= slack[rows, None] * cons.a[rows]
-    miss = (np.einsum("ij,ij->i", cons.a, cand[cons.owner]) - cons.b > FEAS_TOL) & one[cons.owner]
+    cand[cons.owner[top]] -= slack[top, None] * cons.a[top]
+    hit = n_viol > 0
+    miss = (np.einsum("ij,ij->i", cons.a, cand[cons.owner]) - cons.b > FEAS_TOL) & hit[cons.owner]
     bad = np.bincount(cons.owner[miss], minlength=N) > 0
-    ok = one & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
+    ok = hit & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
     return n_viol, cand, ok
 
 
@@ -371,7 +386,7 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
            params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows."""
     slack = np.einsum("ij,ij->i", cons.a, xn[cons.owner]) - cons.b
-    n_viol, cand, ok = _one_violation(xn, cons, slack, params.limit)
+    n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
     x = xn.copy()
     x[ok] = cand[ok]
     changed = n_viol > 0
@@ -380,7 +395,8 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
     if need.size:
         start = np.searchsorted(cons.owner, need, side="left")
         stop = np.searchsorted(cons.owner, need, side="right")
-        problems = [(xn[i], cons.a[s:e], cons.b[s:e]) for i, s, e in zip(need, start, stop, strict=True)]
+        a_rows = np.ascontiguousarray(cons.a)
+        problems = [(xn[i], a_rows[s:e], cons.b[s:e]) for i, s, e in zip(need, start, stop, strict=True)]
         failed = []
         for r, (i, sol) in enumerate(zip(need, _solve_qps(problems, params), strict=True)):
             if sol is None:
