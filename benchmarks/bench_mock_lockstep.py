@@ -107,7 +107,7 @@ def _sysids(n: int) -> list[int]:
 
 def run_mock(n: int, steps: int, profile: str | None) -> dict[str, float]:
     gcs = Gcs(n)
-    cmd = [sys.executable, "-m", "sitl_mock", "--lockstep", "--vehicles", str(n), "--gcs-port", str(gcs.port),
+    cmd = [sys.executable, "-m", "sitl_mock", "--lockstep", "--vehicles", str(n), "--gcs-port", str(gcs.port), "--reuse-sysids",
            "--no-velocity", "--prearm-s", "0", "--lockstep-timeout-s", "5"]
     if profile:
         cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]

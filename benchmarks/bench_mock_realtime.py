@@ -50,7 +50,7 @@ def run_fleet(n: int, seconds: float, setpoints: bool, profile: str | None = Non
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.5)
-    cmd = [sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port), "--prearm-s", "0",
+    cmd = [sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port), "--prearm-s", "0", "--reuse-sysids",
            "--no-velocity"]
     if profile:
         cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]

@@ -71,18 +71,31 @@ import signal
 import sys
 from collections.abc import Sequence
 
+from swarm_mav.errorline import OneLineParser
+
 __all__ = ["main", "build_parser", "config_from_args"]
 
 
+def port(text: str) -> int:
+    """argparse type of a UDP/TCP port: an integer in 1..65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number 1..65535, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port {value} is outside 1..65535")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sitl-mock", description="Mock PX4 / ArduPilot vehicles speaking MAVLink 2 "
+    p = OneLineParser(prog="sitl-mock", description="Mock PX4 / ArduPilot vehicles speaking MAVLink 2 "
                                 "on loopback (simulated double integrators).")
     p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, or the mission's)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None, help="flavour (default px4)")
     p.add_argument("--mission", default=None, help="mission YAML: vehicles, homes, sysids, autopilot")
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the grid centre (default CMAC)")
-    p.add_argument("--base-port", type=int, default=None, help="PX4 14540 (UDP) / ArduPilot 5760 (TCP)")
-    p.add_argument("--gcs-port", type=int, default=None, help="every vehicle sends UDP to this one port")
+    p.add_argument("--base-port", type=port, default=None, help="PX4 14540 (UDP) / ArduPilot 5760 (TCP)")
+    p.add_argument("--gcs-port", type=port, default=None, help="every vehicle sends UDP to this one port")
     p.add_argument("--out", default=None, help="ArduPilot: also send UDP, udp:127.0.0.1:P (vehicle i to P+i-1)")
     p.add_argument("--bind", default="127.0.0.1", help="address the mock binds (default 127.0.0.1)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate")
@@ -113,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-out", metavar="FILE.npz", default=None,
                    help="at exit, write the true state of every step: t_ms, time_boot_ms (T, N), "
                         "position_mission and velocity (T, N, 3), for scoring a ground station")
+    p.add_argument("--reuse-sysids", action="store_true",
+                   help="allow more than 255 vehicles, repeating sysids (k mod 255 + 1): only for load tests "
+                        "whose ground station tells vehicles apart by source address")
+    p.add_argument("--debug", action="store_true", help="print the traceback of an internal error")
     return p
 
 
@@ -165,8 +182,8 @@ def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
             kw["home"] = CMAC_HOME
     if args.out:
         parts = args.out.split(":")
-        if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
-            raise ValueError(f"--out: expected udp:HOST:PORT, got {args.out!r}")
+        if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit() or not 1 <= int(parts[2]) <= 65535:
+            raise ValueError(f"--out: expected udp:HOST:PORT with a port in 1..65535, got {args.out!r}")
         if kw["autopilot"] != "ardupilot":
             raise ValueError("--out is for the ArduPilot flavour; PX4 vehicles already send UDP (see --gcs-port)")
         kw["udp_out_port"] = int(parts[2])
@@ -196,13 +213,23 @@ def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
         kill=tuple(parse_vehicle_at(k) for k in args.kill), reboot=tuple(parse_vehicle_at(k) for k in args.reboot),
         prearm_s=args.prearm_s, reject_offboard=args.reject_offboard, params=tuple(params),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
-        epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out, **kw)
+        epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out,
+        reuse_sysids=args.reuse_sysids, **kw)
     cfg.validate()
     return cfg
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        return _serve(args)
+    except Exception as exc:  # a bug: one line and a file to report, never a bare traceback
+        from swarm_mav.errorline import report_crash
+
+        return report_crash("sitl-mock", None, exc, debug=args.debug, argv=None if argv is None else list(argv))
+
+
+def _serve(args: argparse.Namespace) -> int:
     try:
         from swarm_mav.errors import SwarmMavError
     except ImportError:  # pragma: no cover - sitl_mock ships with swarm_mav
@@ -213,7 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         server = MockServer(cfg)
     except (ValueError, OSError, SwarmMavError) as exc:
-        print(f"sitl-mock: error: {exc}", file=sys.stderr)
+        print(f"sitl-mock: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
 
     def on_signal(signum: int, frame: object) -> None:
@@ -221,6 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    server.on_warning = lambda text: print(text, file=sys.stderr, flush=True)
 
     def ready() -> None:
         for e in server.endpoints:

@@ -10,11 +10,24 @@ import numpy as np
 
 from sitl_mock.dynamics import DynamicsParams
 
-__all__ = ["MockConfig", "CMAC_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "grid_positions"]
+__all__ = ["MockConfig", "CMAC_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "grid_positions",
+           "MAX_VEHICLES_PER_NETWORK", "network_problem"]
 
 # ArduPilot SITL's default location, Canberra Model Aircraft Club (Tools/autotest/locations.txt)
 CMAC_HOME = (-35.363261, 149.165230, 584.0)
 EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; flat-earth offsets as in MAVLink's local frames
+# MAVLink system ids are one byte, 1..255 (0 is broadcast): one network holds at most 255 vehicles
+MAX_VEHICLES_PER_NETWORK = 255
+
+
+def network_problem(vehicles: int, reuse_sysids: bool) -> str | None:
+    """Why ``vehicles`` cannot share one MAVLink network, or None. The one place this limit lives."""
+    if vehicles <= MAX_VEHICLES_PER_NETWORK or reuse_sysids:
+        return None
+    return (f"{vehicles} vehicles do not fit one MAVLink network: system ids are 1..{MAX_VEHICLES_PER_NETWORK}, "
+            f"so vehicle {MAX_VEHICLES_PER_NETWORK + 1} would repeat sysid 1 and a ground station could not tell "
+            f"them apart; run one sitl-mock per group of at most {MAX_VEHICLES_PER_NETWORK} vehicles, each on its "
+            f"own ports (or --reuse-sysids for a load test that tells vehicles apart by source address)")
 
 
 def ned_to_geodetic(origin: tuple[float, float, float], ned: np.ndarray) -> np.ndarray:
@@ -79,11 +92,41 @@ class MockConfig:
     epoch_unix_s: float | None = None  # SYSTEM_TIME epoch; None: wall clock at start (0 in lockstep)
     dynamics: DynamicsParams = field(default_factory=DynamicsParams)
     truth_path: str | None = None  # write the true state (every step) to this .npz at exit
+    reuse_sysids: bool = False  # allow > 255 vehicles, sysids repeating (load tests only)
 
     def resolved_base_port(self) -> int:
         if self.base_port is not None:
             return self.base_port
         return 14540 if self.autopilot == "px4" else 5760
+
+    def udp_ports(self) -> list[int]:
+        """The GCS port each vehicle sends UDP to (empty for ArduPilot vehicles without UDP output)."""
+        if self.autopilot == "px4":
+            base = self.resolved_base_port()
+            return [self.gcs_port if self.gcs_port is not None else base + i for i in range(self.vehicles)]
+        if self.gcs_port is not None:
+            return [self.gcs_port] * self.vehicles
+        if self.udp_out_port is not None:
+            return [self.udp_out_port + i for i in range(self.vehicles)]
+        return []
+
+    def _port_problem(self) -> str | None:
+        base = self.resolved_base_port()
+        for name, value in (("base-port", base), ("gcs-port", self.gcs_port), ("out", self.udp_out_port)):
+            if value is not None and not 1 <= value <= 65535:
+                return f"--{name} {value} is outside 1..65535"
+        last = self.vehicles - 1
+        layouts = [("UDP", "base-port", base, 1)] if self.autopilot == "px4" and self.gcs_port is None else []
+        if self.autopilot == "ardupilot":
+            layouts.append(("TCP", "base-port", base, 10))
+            if self.udp_out_port is not None and self.gcs_port is None:
+                layouts.append(("UDP", "out", self.udp_out_port, 1))
+        for kind, name, first, stride in layouts:
+            if first + stride * last > 65535:
+                return (f"--{name} {first} with {self.vehicles} vehicles needs {kind} ports up to "
+                        f"{first + stride * last} (vehicle i on {first} + {stride}(i - 1)), beyond 65535: "
+                        f"choose a base port <= {65535 - stride * last}")
+        return None
 
     def home_offsets(self) -> np.ndarray:
         if self.initial_positions is None:
@@ -94,7 +137,7 @@ class MockConfig:
         return pos
 
     def resolved_sysids(self) -> tuple[int, ...]:
-        # MAVLink system ids are 1..255; beyond 255 vehicles they repeat and the ground station tells
+        # beyond 255 vehicles (only with reuse_sysids) they repeat and the ground station tells
         # vehicles apart by their endpoint (each vehicle has its own socket)
         return self.sysids if self.sysids is not None else tuple(k % 255 + 1 for k in range(self.vehicles))
 
@@ -102,8 +145,15 @@ class MockConfig:
         """Raise ValueError with a one-line message naming the bad field."""
         if self.vehicles < 1:
             raise ValueError(f"vehicles must be >= 1, got {self.vehicles}")
+        problem = network_problem(self.vehicles, self.reuse_sysids) or self._port_problem()
+        if problem:
+            raise ValueError(problem)
         if self.autopilot not in ("px4", "ardupilot"):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {self.autopilot!r}")
+        for name in ("rate_hz", "speedup", "lockstep_timeout_s", "position_noise_m", "latency_ms", "jitter_ms",
+                     "prearm_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name.replace('_', '-')} must be a finite number, got {getattr(self, name)}")
         if not self.rate_hz > 0:
             raise ValueError(f"rate-hz must be > 0, got {self.rate_hz}")
         if not self.speedup > 0:
@@ -116,7 +166,7 @@ class MockConfig:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         sysids = self.resolved_sysids()
-        unique = len(set(sysids)) == len(sysids) or self.vehicles > 255
+        unique = len(set(sysids)) == len(sysids) or self.reuse_sysids
         if len(sysids) != self.vehicles or not unique or not all(1 <= s <= 255 for s in sysids):
             raise ValueError(f"sysids must be {self.vehicles} unique ids in 1..255, got {sysids}")
         if self.initial_positions is not None and len(self.initial_positions) != self.vehicles:

@@ -41,6 +41,7 @@ from sitl_mock.config import MockConfig
 from sitl_mock.faults import FaultPlan
 from sitl_mock.fleet import FleetCore
 from sitl_mock.flavour import Flavour
+from sitl_mock.ports import UdpClaim
 from sitl_mock.px4 import PX4
 from sitl_mock.transport import TcpClient, TcpServer, UdpLink
 
@@ -111,6 +112,10 @@ class MockServer:
         self.garbage_bytes = 0
         self.late_steps = 0
         self.steps_taken = 0
+        # told while it happens (the CLI prints to stderr): steps late in each LATENESS_WINDOW_S of wall time
+        self.on_warning: Callable[[str], None] | None = None
+        self.lateness_window_s = LATENESS_WINDOW_S
+        self._late_window: tuple[float, int, int] | None = None  # (wall start, late_steps, steps_taken)
         self.ticked: set[int] = set()  # vehicles that sent this step's "step done" (lockstep)
         self._n_alive = core.n
         core.pending_once = []  # type: ignore[attr-defined]
@@ -126,6 +131,7 @@ class MockServer:
         self.tcp: list[TcpServer | None] = [None] * core.n
         self._tcp_servers: list[TcpServer] = []  # the non-None entries of tcp
         self.endpoints: list[Endpoint] = []
+        self._claim: UdpClaim | None = None
         self._handlers: dict[int, Callable[[int, Frame, Any], None]] = {
             m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint,
             m.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
@@ -154,6 +160,7 @@ class MockServer:
         _raise_fd_limit(4 * core.n + 64)
         base = cfg.resolved_base_port()
         host = cfg.gcs_host
+        self._claim = UdpClaim(host, [(port, int(core.sysids[i])) for i, port in enumerate(cfg.udp_ports())])
         for i in range(core.n):
             sysid = int(core.sysids[i])
             out = None
@@ -180,6 +187,8 @@ class MockServer:
         self.sel.register(link.sock, selectors.EVENT_READ, ("udp", i, link))
 
     def close(self) -> None:
+        if self._claim is not None:
+            self._claim.close()
         for link in self.udp:
             if link is not None:
                 link.close()
@@ -602,12 +611,33 @@ class MockServer:
                     if behind > 50:  # more than a second behind: re-anchor rather than burst
                         t0 = now - self.steps_taken * dt_wall
                         break
+                self._watch_lateness(now)
+
+    def _watch_lateness(self, now: float) -> None:
+        """Every lateness_window_s of wall time, warn if steps were late in it (real-time mode)."""
+        window = self._late_window
+        if window is None or self.on_warning is None:
+            self._late_window = (now, self.late_steps, self.steps_taken)
+            return
+        start, late0, steps0 = window
+        if now - start < self.lateness_window_s:
+            return
+        self._late_window = (now, self.late_steps, self.steps_taken)
+        late, steps = self.late_steps - late0, self.steps_taken - steps0
+        if late:
+            cfg = self.cfg
+            self.on_warning(f"sitl-mock: warning: {late} of the last {steps} steps were late: this machine does not "
+                            f"keep {cfg.vehicles} vehicles at {cfg.rate_hz:g} Hz x {cfg.speedup:g} in real time "
+                            f"(lower --speedup, use --lockstep, or fewer vehicles per process)")
 
     def report(self) -> str:
         """One line for the exit report (signing rejections, garbage)."""
         return (f"sitl-mock: {self.steps_taken} steps, {int(self.rejected_unsigned.sum())} unsigned and "
                 f"{int(self.rejected_bad_signature.sum())} wrongly signed frames rejected, "
                 f"{self.garbage_bytes} garbage bytes skipped, {self.late_steps} late steps")
+
+
+LATENESS_WINDOW_S = 5.0
 
 
 def _raise_fd_limit(want: int) -> None:

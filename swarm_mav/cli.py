@@ -1,5 +1,9 @@
 """The `swarm-mav` command line: argument parsing and error reporting only.
 
+Errors: a SwarmMavError (bad input, a refusing vehicle) is one line ``swarm-mav CMD: error: ...``
+and exit status 1; argparse usage errors exit 2; any other exception is a bug, reported by
+`swarm_mav.errorline.report_crash` as one line (exit 1), with the traceback under ``--debug``.
+
 Each subcommand lives in `swarm_mav.commands.<module>` with two functions,
 `add_arguments(parser)` and `main(args) -> int`. They are imported lazily so that
 `swarm-mav check` does not pay for matplotlib or pymavlink.
@@ -13,6 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from swarm_mav import __version__
+from swarm_mav.errorline import OneLineParser, one_line, report_crash
 from swarm_mav.errors import SwarmMavError
 
 # name -> (module, one-line help)
@@ -27,8 +32,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
-    parser = argparse.ArgumentParser(prog="swarm-mav", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="swarm-mav", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"swarm-mav {__version__}")
+    parser.add_argument("--debug", action="store_true", help="print the traceback of an internal error")
+    common = argparse.ArgumentParser(add_help=False)  # --debug after the command name too
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules: dict[str, object] = {}
     for name, (module_name, help_text) in COMMANDS.items():
@@ -38,7 +46,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
             if exc.name != module_name:
                 raise
             continue  # a subcommand not built yet
-        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
         module.add_arguments(sub_parser)  # type: ignore[attr-defined]
         modules[name] = module
     return parser, modules
@@ -53,11 +61,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(modules[args.command].main(args))  # type: ignore[attr-defined]
     except SwarmMavError as exc:
-        print(f"swarm-mav {args.command}: error: {exc}", file=sys.stderr)
+        print(f"swarm-mav {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"swarm-mav {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: one line and a file to report, never a bare traceback
+        return report_crash("swarm-mav", args.command, exc, debug=args.debug,
+                            argv=None if argv is None else list(argv))
 
 
 if __name__ == "__main__":
