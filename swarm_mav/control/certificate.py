@@ -172,6 +172,43 @@ class Certificate:
         return out
 
 
+def observer_poles(xi1: np.ndarray, xi2: np.ndarray) -> np.ndarray:
+    """(N, 2) roots of s^2 + xi1 s + xi2 (the spectrum of A - Xi C), finite for every finite gain.
+
+    Scaled by m = max(|xi1|/2, sqrt|xi2|) so nothing overflows, and the smaller root taken from the
+    product of the roots (xi2) so nothing cancels: xi1 = 1e308 gives -1e308 and -xi2/1e308.
+    """
+    h = 0.5 * np.asarray(xi1, float)
+    x2 = np.asarray(xi2, float)
+    m = np.maximum(np.abs(h), np.sqrt(np.abs(x2)))
+    m = np.where(m > 0, m, 1.0)
+    hs, x2s = h / m, x2 / m / m  # |hs|, |x2s| <= 1
+    root = np.sqrt((hs * hs - x2s).astype(complex))
+    big = -(hs + np.where(hs >= 0, 1.0, -1.0) * root) * m  # no cancellation
+    small = np.divide(x2.astype(complex), big, out=np.zeros_like(big), where=big != 0)
+    return np.column_stack([big, small])
+
+
+def _observer_problem(xi1: np.ndarray, xi2: np.ndarray, slowest: float) -> str:
+    if np.all(xi1 > 0) and np.all(xi2 > 0):  # Hurwitz in exact arithmetic, but too slow to count
+        return (f"observer A - Xi C is not Hurwitz to margin {HURWITZ_MARGIN:g}: its slowest pole is {slowest:.3g} "
+                f"1/s (about -xi2/xi1 when xi1^2 >> xi2): lower xi1 or raise xi2")
+    return (f"observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0, got "
+            f"xi1 = {xi1.tolist()}, xi2 = {xi2.tolist()})")
+
+
+def _finite_problems(named: dict[str, object]) -> list[str]:
+    """A problem for each input that is not finite (a gain of inf or nan certifies nothing)."""
+    out = []
+    for name, value in named.items():
+        if value is None:
+            continue
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            out.append(f"{name} must be a finite number for every vehicle, got {arr.ravel().tolist()}")
+    return out
+
+
 def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray | None,
               xi2: np.ndarray | None, pins: np.ndarray | None, mu: float | None
               ) -> list[tuple[np.ndarray, str]]:
@@ -179,15 +216,13 @@ def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.
     N = graph.n_vehicles
     Q = q_matrix(N)
     blocks = [(-np.asarray(k, float).astype(complex), "phi: -k_i"),
-              (np.linalg.eigvals(-c * (Q @ graph.laplacian @ Q.T)).astype(complex), "graph: -c L_r"),
+              (-c * np.linalg.eigvals(Q @ graph.laplacian @ Q.T).astype(complex), "graph: -c L_r"),
               (-np.asarray(gamma, float).astype(complex), "velocity loop: -gamma_i")]
     if xi1 is not None and xi2 is not None:
-        x1, x2 = np.asarray(xi1, float), np.asarray(xi2, float)
-        disc = np.sqrt((x1 * x1 / 4.0 - x2).astype(complex))
-        blocks.append((np.concatenate([-x1 / 2 + disc, -x1 / 2 - disc]), "observer: A - Xi C"))
+        blocks.append((observer_poles(xi1, xi2).T.ravel(), "observer: A - Xi C"))
     if pins is not None and mu is not None:
         F = graph.laplacian + np.diag(np.asarray(pins, dtype=float))
-        blocks.append((np.linalg.eigvals(-mu * F).astype(complex), "reference observer: -mu (L + D)"))
+        blocks.append((-mu * np.linalg.eigvals(F).astype(complex), "reference observer: -mu (L + D)"))
     return blocks
 
 
@@ -226,6 +261,11 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
         if not connected:
             problems.append("graph: not connected: L has a repeated zero eigenvalue (no vehicle's "
                             "information reaches all others)")
+    problems += _finite_problems({"gain k": k, "gain gamma": gamma, "coupling c": c, "observer gain xi1": xi1,
+                                  "observer gain xi2": xi2, "mu": mu if partial else None})
+    if problems and not all(p.startswith("graph") for p in problems):  # nothing finite to certify
+        return Certificate(law, matrix, N, connected, strong, connectivity_ok, False, math.nan, (),
+                           initial_error_m, {}, duration_s, tuple(problems), ())
     for name, g in (("k", k), ("gamma", gamma)):
         if np.any(g <= 0):
             problems.append(f"gain {name} must be > 0 for every vehicle, got {g.tolist()}")
@@ -234,7 +274,13 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
     if partial and not (mu is not None and mu > 0):
         problems.append(f"mu must be > 0, got {mu}")
 
-    blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    with np.errstate(all="ignore"):  # overflow is reported below, not printed
+        blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    overflow = [name for zs, name in blocks if not np.all(np.isfinite(zs))]
+    if overflow:
+        problems.append(f"eigenvalues of {', '.join(overflow)} overflow: the gains are too large to compute with")
+        return Certificate(law, matrix, N, connected, strong, connectivity_ok, False, math.nan, (),
+                           initial_error_m, {}, duration_s, tuple(problems), ())
     modes = [Mode(complex(z), name) for zs, name in blocks for z in zs]
     modes.sort(key=lambda m: (-m.eigenvalue.real, -abs(m.eigenvalue.imag)))
     decay = max(m.eigenvalue.real for m in modes)
@@ -242,7 +288,7 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
     for zs, name in blocks:
         if np.max(zs.real) >= -HURWITZ_MARGIN:
             if name.startswith("observer"):
-                problems.append("observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0)")
+                problems.append(_observer_problem(np.asarray(xi1), np.asarray(xi2), float(np.max(zs.real))))
             elif name.startswith("graph"):
                 if connectivity_ok:  # already reported as a graph problem otherwise
                     problems.append("graph block -c L_r is not Hurwitz")
@@ -325,9 +371,14 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     n_vehicles = getattr(law, "n_vehicles", 0)
     if n_vehicles > MAX_SAMPLED_CHECK_N:
         return cert
-    M = sampled_loop_matrix(law, dt, g1, g2)
+    with np.errstate(all="ignore"):  # overflow is checked below, not printed
+        M = sampled_loop_matrix(law, dt, g1, g2)
     if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
         M = M[:5 * n_vehicles, :5 * n_vehicles]
+    if not np.all(np.isfinite(M)):
+        return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=math.inf, problems=cert.problems + (
+            f"the sampled loop at {1 / dt:g} Hz cannot be evaluated: one tick overflows (gains far too large "
+            f"for a {dt:g} s period): lower the gains or raise control_rate_hz",))
     z = np.linalg.eigvals(M)
     # A common shift of p and p_hat changes nothing the law sees: that one eigenvalue is exactly 1
     # (the mode Q removes in the continuous certificate). Drop it, if present.

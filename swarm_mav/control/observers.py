@@ -65,8 +65,11 @@ def luenberger_discrete_gains(xi1: np.ndarray, xi2: np.ndarray, dt: float | np.n
     dt_a = np.asarray(dt, dtype=float)
     disc = 0.25 * xi1 * xi1 - xi2  # roots s = -xi1/2 +- sqrt(disc)
     w = np.sqrt(np.abs(disc))
-    osc = np.where(disc >= 0.0, np.cosh(w * dt_a), np.cos(w * dt_a))
-    trace = 2.0 * np.exp(-0.5 * xi1 * dt_a) * osc
+    h = 0.5 * xi1
+    # trace = 2 exp(-h dt) cosh(w dt), written as two exponentials so that a long period cannot overflow
+    # cosh into inf * 0; oscillatory roots: 2 exp(-h dt) cos(w dt)
+    real = np.exp((w - h) * dt_a) + np.exp((-w - h) * dt_a)
+    trace = np.where(disc >= 0.0, real, 2.0 * np.exp(-h * dt_a) * np.cos(w * dt_a))
     g1 = -np.expm1(-xi1 * dt_a)
     g2 = (2.0 - g1 - trace) / dt_a
     return g1, g2
