@@ -39,6 +39,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
 
 
+def _make_out_dir(out: Path) -> None:
+    """Create the output directory up front, so a bad --out fails before any vehicle is touched."""
+    if out.exists() and not out.is_dir():
+        raise MissionError(f"--out {out}: exists and is not a directory; give a directory for run.mcap, "
+                           f"metrics.json and the figures")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MissionError(f"--out {out}: cannot create the output directory: {exc.strerror}") from None
+
+
 def main(args: argparse.Namespace) -> int:
     from swarm_mav.coordinator.progress import Progress
     from swarm_mav.coordinator.run import RunOptions, run_mission
@@ -52,7 +63,10 @@ def main(args: argparse.Namespace) -> int:
     if args.lockstep and args.link == "mavsdk":
         raise MissionError("--lockstep needs --link pymavlink: MAVSDK paces its own heartbeats and "
                            "setpoint re-sends by wall time, so it cannot drive the mock step by step")
+    if not args.connect_timeout > 0 or args.connect_timeout == float("inf"):
+        raise MissionError(f"--connect-timeout must be a number of seconds > 0, got {args.connect_timeout:g}")
     out = Path(args.out) if args.out else Path("out") / mission.name
+    _make_out_dir(out)
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
