@@ -35,7 +35,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
     parser = OneLineParser(prog="swarm-mav", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"swarm-mav {__version__}")
     parser.add_argument("--debug", action="store_true", help="print the traceback of an internal error")
-    common = argparse.ArgumentParser(add_help=False)  # --debug after the command name too
+    common = OneLineParser(add_help=False)  # --debug after the command name too
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules: dict[str, object] = {}
