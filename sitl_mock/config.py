@@ -9,6 +9,7 @@ from typing import Literal
 import numpy as np
 
 from sitl_mock.dynamics import DynamicsParams
+from sitl_mock.vehicle_model import VehicleModel
 
 __all__ = ["MockConfig", "CMAC_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "grid_positions",
            "MAX_VEHICLES_PER_NETWORK", "network_problem"]
@@ -93,6 +94,8 @@ class MockConfig:
     dynamics: DynamicsParams = field(default_factory=DynamicsParams)
     truth_path: str | None = None  # write the true state (every step) to this .npz at exit
     reuse_sysids: bool = False  # allow > 255 vehicles, sysids repeating (load tests only)
+    # the autopilot's setpoint response and estimate errors (sitl_mock.vehicle_model); ideal: dynamics
+    vehicle_model: VehicleModel = field(default_factory=VehicleModel)
 
     def resolved_base_port(self) -> int:
         if self.base_port is not None:
@@ -165,6 +168,7 @@ class MockConfig:
         for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "lockstep_timeout_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        self.vehicle_model.validate()
         sysids = self.resolved_sysids()
         unique = len(set(sysids)) == len(sysids) or self.reuse_sysids
         if len(sysids) != self.vehicles or not unique or not all(1 <= s <= 255 for s in sysids):
