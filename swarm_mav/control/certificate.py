@@ -446,4 +446,6 @@ def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray 
     F = np.asarray(law.graph.laplacian) + np.diag(law.pins.astype(float))
     G = np.diag(law.vd_hat_decay) - float(law.mu) * F  # type: ignore[arg-type]
     vd_map = np.block([[np.diag(w0) + (w1 + w2)[:, None] * G, -np.diag(w2)], [G, np.zeros_like(G)]])
+    if not np.all(np.isfinite(vd_map)):
+        return math.inf
     return max(rho, float(np.max(np.abs(np.linalg.eigvals(vd_map)))))

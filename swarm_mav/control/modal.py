@@ -15,6 +15,7 @@ function of L alone); `swarm_mav.control.certificate.with_sampled_check` adds th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,7 +94,10 @@ def modal_spectral_radius(lams: np.ndarray, k: float, gamma: float, c: float, de
     included. The zero mode's eigenvalue 1 (a common shift of every position, invisible to the
     law) is dropped, as in `with_sampled_check`."""
     lams = np.asarray(lams, dtype=complex)
-    z = np.linalg.eigvals(modal_tick_matrices(lams, k, gamma, c, degree, dt, g1, g2))  # (N, 6)
+    T = modal_tick_matrices(lams, k, gamma, c, degree, dt, g1, g2)
+    if not np.all(np.isfinite(T)):
+        return math.inf  # the tick overflows (gains far too large for dt): reported by the caller
+    z = np.linalg.eigvals(T)  # (N, 6)
     j0 = int(np.argmin(np.abs(lams)))
     zero_mode = z[j0]
     i1 = int(np.argmin(np.abs(zero_mode - 1.0)))
