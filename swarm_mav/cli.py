@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("swarm_mav.commands.replay", "replay a run.mcap through the controller offline"),
     "report": ("swarm_mav.commands.report", "figures, metrics and an HTML page from a run.mcap"),
     "import": ("swarm_mav.commands.import_log", "convert a tlog / ULog / dataflash BIN into run.mcap"),
+    "agent": ("swarm_mav.commands.agent", "fly one vehicle of a mission as its own agent (decentralised, over Zenoh)"),
+    "fleet": ("swarm_mav.commands.fleet", "start, hold or land a fleet of agents over Zenoh"),
 }
 
 

@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
                         help="seconds to wait for every vehicle's HEARTBEAT and origin (default 15)")
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
+    parser.add_argument("--agents", action="store_true",
+                        help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
+                             "Zenoh router (built-in mock only)")
+    parser.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
+                        help="with --agents: extra argument for every agent, e.g. --agent-arg=--drop=0.2 (repeatable)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -53,11 +58,30 @@ def main(args: argparse.Namespace) -> int:
         raise MissionError("--lockstep needs --link pymavlink: MAVSDK paces its own heartbeats and "
                            "setpoint re-sends by wall time, so it cannot drive the mock step by step")
     out = Path(args.out) if args.out else Path("out") / mission.name
+    if args.agents:
+        return _run_agents(mission, args, out)
+    if args.agent_arg:
+        raise MissionError("--agent-arg needs --agents")
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
                          connect_timeout_s=args.connect_timeout)
     progress = Progress()
     summary = run_mission(mission, options, progress)
+    progress.message(summary.text())
+    return summary.exit_code
+
+
+def _run_agents(mission, args: argparse.Namespace, out: Path) -> int:
+    from swarm_mav.agent.launch import LaunchOptions, launch_agents
+    from swarm_mav.coordinator.progress import Progress
+
+    if args.connect or args.speedup or args.link != "pymavlink" or args.dry_run or args.signing_key:
+        raise MissionError("--agents flies the built-in mock; for real vehicles start one `swarm-mav agent` per "
+                           "vehicle with its own --connect (and not --speedup, --link, --dry-run, --signing-key)")
+    progress = Progress()
+    summary = launch_agents(mission, LaunchOptions(out_dir=out, lockstep=args.lockstep,
+                                                   agent_args=tuple(args.agent_arg),
+                                                   mock_args=tuple(args.mock_arg)), progress)
     progress.message(summary.text())
     return summary.exit_code

@@ -1,0 +1,298 @@
+"""One agent's formation phase: its vehicle's telemetry drives the ticks, Zenoh brings the
+neighbours' state, and the central core's row i makes the setpoints.
+
+Per tick (own sample k, mission time t_k from the vehicle's own clock)::
+
+    advance phi_i, vd_hat_i to t_k  ->  publish (p_i, phi_i, vd_hat_i, t_k, seq)
+    lockstep: wait for every in-neighbour's tick-k state | real time: take what has arrived
+    lost set (tokens gone, silent neighbours, what others report) -> the certificate rule
+    row i of the law -> SET_POSITION_TARGET_LOCAL_NED to its own autopilot -> record
+
+The watch is the central one's, per vehicle: own link silent, geofence, separation from the
+neighbours it hears, the operator's hold / land, and isolation (no operator and no other agent
+heard for the link timeout) all end the formation; the caller then holds or lands.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm_mav.agent.bus import Bus, BusEvent
+from swarm_mav.agent.message import (
+    FLAG_AIRBORNE,
+    FLAG_FORMATION,
+    FLAG_READY,
+    StateMessage,
+)
+from swarm_mav.agent.neighbours import NeighbourBuffer
+from swarm_mav.agent.roster import Roster
+from swarm_mav.agent.row import NeighbourState, RowCore
+from swarm_mav.coordinator.loop import TickRecord
+from swarm_mav.coordinator.station import Station
+from swarm_mav.errors import SwarmMavError
+from swarm_mav.flight import Command, SampleFolder, setpoint_batch
+from swarm_mav.link.events import PositionBatch, SetpointBatch
+from swarm_mav.link.frames import MissionFrame
+from swarm_mav.safety import close_pairs, geofence
+
+__all__ = ["LOCKSTEP_NEIGHBOUR_WAIT_S", "AgentLoop", "AgentResult"]
+
+LOCKSTEP_NEIGHBOUR_WAIT_S = 5.0  # wall seconds a lockstep tick waits for a live neighbour
+RESEND_S = 0.1  # no new own sample for this long: re-send the last setpoint (PX4 wants > 2 Hz)
+
+
+class _Fault(Exception):
+    pass
+
+
+@dataclass
+class AgentResult:
+    reason: str = "completed"  # completed | interrupted | fault | operator
+    fault: str | None = None
+    operator: str | None = None  # 'hold' | 'land' when the operator ended the formation
+    ticks: int = 0
+    lost: list[int] = field(default_factory=list)
+    lost_at_s: dict[int, float] = field(default_factory=dict)  # sysid -> mission time found lost
+    cpu_s: float = 0.0  # process CPU of the ticks (pumping, Zenoh, law, recording)
+    ages_s: list[float] = field(default_factory=list)  # age of the neighbour data used, per tick (max)
+    t_s: float = 0.0
+
+
+@dataclass
+class AgentLoop:
+    st: Station
+    bus: Bus
+    roster: Roster
+    row: RowCore
+    frame: MissionFrame
+    folder: SampleFolder  # this vehicle only
+    sysids: np.ndarray  # the whole fleet's, in mission order
+    type_mask: int
+    mission_hash: bytes
+    duration_s: float
+    link_timeout_s: float
+    fence: tuple[float, float]
+    min_separation_m: float
+    lockstep: bool
+    stop: Callable[[], bool]
+    buffer: NeighbourBuffer
+    on_tick: Callable[[TickRecord], None] | None = None
+    on_event: Callable[[str, str, int | None], None] | None = None
+    publish_status: Callable[[str, list[int]], None] | None = None  # (phase, lost sysids)
+    status_period_s: float = 0.5
+    operator_id: str = ""
+
+    def __post_init__(self) -> None:
+        self.me = int(self.sysids[self.row.index])
+        self.index_of = {int(s): i for i, s in enumerate(self.sysids)}
+        self._pending: list[PositionBatch] = []
+        self._seq = 0
+        self._heard_wall = time.monotonic()  # last wall time anything came from another agent / operator
+        self._own_wall = time.monotonic()
+        self._status_wall = -np.inf
+        self._last_sp: SetpointBatch | None = None
+        self._lost: set[int] = set()
+
+    # ------------------------------------------------------------------ inputs
+
+    def _collect(self, batch: PositionBatch) -> None:
+        if (batch.sysid == self.me).any():
+            self._pending.append(batch)
+            self._own_wall = time.monotonic()
+
+    def _fold(self) -> None:
+        if not self._pending:
+            return
+        b = PositionBatch.concat(self._pending)
+        self._pending = []
+        mine = b.sysid == self.me
+        p = self.frame.to_mission(b.sysid[mine], b.xyz[mine])
+        if self.folder.fold(np.zeros(int(mine.sum()), dtype=np.int64), b.time_boot_ms[mine], p).any():
+            raise _Fault(f"vehicle sysid {self.me} rebooted (time_boot_ms went back)")
+
+    def _handle(self, events: list[BusEvent], res: AgentResult) -> None:
+        for ev in events:
+            if ev.kind in ("state", "status", "operator"):
+                self._heard_wall = time.monotonic()
+            if ev.kind == "state":
+                self.buffer.put(ev.payload)
+            elif ev.kind == "status":
+                self.roster.saw_status(ev.payload)
+            elif ev.kind == "alive":
+                self.roster.saw_liveliness(ev.sysid, bool(ev.payload))
+            elif ev.kind == "operator" and ev.payload["command"] in ("hold", "land"):
+                res.operator, self.operator_id = ev.payload["command"], ev.payload["id"]
+            elif ev.kind == "bad" and self.on_event is not None:
+                self.on_event("warning", str(ev.payload), ev.sysid if ev.sysid > 0 else None)
+
+    def _wait_own_sample(self, t_prev: float, res: AgentResult) -> bool:
+        """Pump until this vehicle has a sample newer than t_prev; False when told to stop."""
+        while True:
+            if self.stop():
+                res.reason = "interrupted"
+                return False
+            self._handle(self.bus.events(0.0), res)
+            if res.operator:
+                return False
+            if self._pending:
+                self._fold()
+                if self.folder.t_s[0] > t_prev:
+                    return True
+            now = time.monotonic()
+            if now - self._own_wall > self.link_timeout_s:
+                raise _Fault(f"vehicle sysid {self.me} lost: no telemetry for more than {self.link_timeout_s:g} s")
+            if now - self._heard_wall > self.link_timeout_s:
+                raise _Fault(f"no operator and no other agent heard for {self.link_timeout_s:g} s: isolated")
+            if not self.lockstep and self._last_sp is not None and now - self._own_wall > RESEND_S:
+                self.st.link.send_setpoints(self._last_sp)
+                self._own_wall = now  # one re-send per RESEND_S while the telemetry is late
+            self.st.pump(0.002)
+
+    def _wait_neighbours(self, t_s: float, res: AgentResult) -> None:
+        """Lockstep: every live in-neighbour's state for this tick (they publish before they wait)."""
+        deadline = time.monotonic() + LOCKSTEP_NEIGHBOUR_WAIT_S
+        while not self.stop():
+            pending = [s for s in self.buffer.sysids if not (s in self.buffer.newest and
+                                                              self.buffer.newest[s].t_s >= t_s)]
+            pending = [s for s in pending if s not in self.roster.lost()]
+            if not pending or time.monotonic() > deadline:
+                return
+            self._handle(self.bus.events(0.05), res)
+
+    # ------------------------------------------------------------------ the lost-vehicle rule
+
+    def _apply_lost(self, t_s: float, res: AgentResult) -> None:
+        silent = self.buffer.silent(t_s)
+        mine = set(silent) | self.roster.lost()
+        new = sorted(mine - self._lost)
+        if not new:
+            return
+        self._lost |= set(new)
+        for s in new:
+            res.lost_at_s[s] = t_s
+            why = "its liveliness token went" if s in self.roster.token_gone else (
+                f"no state for more than {self.buffer.max_age_s * 1000:g} ms" if s in silent else "reported by the fleet")
+            if self.on_event is not None:
+                self.on_event("link", f"vehicle sysid {s} lost: {why}", s)
+        if self.publish_status is not None:
+            self.publish_status("formation", sorted(self._lost))
+        if self.me in self._lost:
+            raise _Fault(f"the fleet counts this vehicle (sysid {self.me}) as lost")
+        lost = np.isin(self.sysids, sorted(self._lost))
+        try:
+            self.row.drop(lost)
+        except SwarmMavError as exc:
+            raise _Fault(f"without vehicle(s) {sorted(self._lost)} the formation fails its certificate: {exc}") from None
+        if self.row.core.keep.size < 2:
+            raise _Fault("fewer than two vehicles left in the formation")
+        self.buffer.forget(new)
+
+    # ------------------------------------------------------------------ one tick
+
+    def _neighbour_states(self, t_s: float, res: AgentResult) -> dict[int, NeighbourState]:
+        usable = self.buffer.usable(t_s)
+        out: dict[int, NeighbourState] = {}
+        age = 0.0
+        for j in self.row.in_neighbours():
+            m = usable.get(int(self.sysids[j]))
+            if m is None:
+                raise _Fault(f"no usable state from in-neighbour sysid {int(self.sysids[j])}")
+            out[int(j)] = NeighbourState(m.t_s, m.p, m.phi, m.vd_hat)
+            age = max(age, t_s - m.t_s)
+        res.ages_s.append(age)
+        return out
+
+    def _publish(self, t_s: float, p: np.ndarray) -> None:
+        phi, vd_hat = self.row.advance_to(t_s)
+        self.bus.publish_state(StateMessage(self.me, self._seq, t_s, p, phi, vd_hat,
+                                            FLAG_AIRBORNE | FLAG_READY | FLAG_FORMATION, self.mission_hash))
+        self._seq += 1
+
+    def _watch(self, nbrs: dict[int, NeighbourState]) -> None:
+        p = self.folder.p[0]
+        fence = geofence(p[None], *self.fence)
+        if fence.any:
+            raise _Fault(f"geofence breached by vehicle sysid {self.me} (radius {self.fence[0]:g} m, "
+                         f"ceiling {self.fence[1]:g} m)")
+        if nbrs:
+            pts = np.vstack([p[None]] + [nb.p[None] for nb in nbrs.values()])
+            pairs = close_pairs(pts, self.min_separation_m)
+            if len(pairs) and (np.asarray(pairs) == 0).any():
+                if self.on_event is not None:
+                    self.on_event("separation", f"vehicle sysid {self.me} is closer than "
+                                  f"{self.min_separation_m:g} m to a neighbour", self.me)
+
+    def _tick(self, k: int, res: AgentResult) -> float:
+        t_s = float(self.folder.t_s[0])
+        samples1 = self.folder.take()
+        p = samples1.p[0]
+        self._publish(t_s, p)
+        if self.lockstep:
+            self._wait_neighbours(t_s, res)
+        else:
+            self._handle(self.bus.events(0.0), res)
+        self._apply_lost(t_s, res)
+        nbrs = self._neighbour_states(t_s, res)
+        cmd = self.row.command(t_s, p, bool(samples1.mask[0]), nbrs)
+        sp = setpoint_batch(cmd, self.sysids, np.full(len(self.sysids), self.type_mask))
+        self.st.link.send_setpoints(sp)
+        self._last_sp = sp
+        if self.on_tick is not None:
+            self.on_tick(TickRecord(k, t_s, samples1, _one(cmd, self.row.index), sp))
+        self._watch(nbrs)
+        return t_s
+
+    def run(self) -> AgentResult:
+        res = AgentResult()
+        chained = self.st.on_positions
+
+        def on_positions(batch: PositionBatch) -> None:
+            self._collect(batch)
+            if chained is not None:
+                chained(batch)
+
+        self.st.on_positions = on_positions
+        self.st.stream, self.st.ticking = None, False
+        t_prev = -np.inf
+        cpu0 = time.process_time()
+        try:
+            first = True
+            while True:
+                if not first and not self._wait_own_sample(t_prev, res):
+                    break
+                first = False
+                t_prev = self._tick(res.ticks, res)
+                res.ticks += 1
+                res.t_s = t_prev
+                self._status(t_prev)
+                if t_prev >= self.duration_s - 1e-9:
+                    break
+        except _Fault as exc:
+            res.reason, res.fault = "fault", str(exc)
+        finally:
+            res.cpu_s = time.process_time() - cpu0
+            self.st.ticking = True
+            self.st.on_positions = chained
+        if res.operator and res.reason == "completed":
+            res.reason = "operator"
+        res.lost = sorted(self._lost)
+        return res
+
+    def _status(self, t_s: float) -> None:
+        now = time.monotonic()
+        if self.publish_status is not None and now - self._status_wall >= self.status_period_s:
+            self._status_wall = now
+            self.publish_status("formation", sorted(self._lost))
+
+
+def _one(cmd: Command, i: int) -> Command:
+    """The command as a one-vehicle fleet (what this agent's own record holds)."""
+    r = slice(i, i + 1)
+    return Command(cmd.t_s, cmd.active[r], cmd.u[r], cmd.theta[r], cmd.theta_dot[r], cmd.phi[r],
+                   cmd.vd_hat[r], cmd.p_hat[r], cmd.v_hat[r], cmd.acceleration[r], cmd.velocity[r],
+                   cmd.saturated[r])
+
