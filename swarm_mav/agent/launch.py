@@ -97,6 +97,7 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
         with MockProcess(margs):
             progress.message(f"mock: {N} vehicles on UDP {base}..{base + N - 1}; Zenoh router on tcp/127.0.0.1:{port}")
             _supervise(procs, mission, options, progress, summary)
+        _merge(out, summary)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -147,6 +148,20 @@ def _supervise(procs: dict[int, subprocess.Popen[bytes]], mission: Mission, opti
     for v, p in procs.items():
         summary.codes[v] = p.poll()
         summary.text_lines.append(f"agent {v}: exit {p.poll()}")
+
+
+def _merge(out: Path, summary: LaunchSummary) -> None:
+    """The fleet record and its final formation error (when every agent reached the formation)."""
+    from swarm_mav.agent.merge import merge_records
+    from swarm_mav.errors import RecordError
+
+    try:
+        merge_records([out], out / "run.mcap")
+    except RecordError as exc:
+        summary.text_lines.append(f"no fleet record: {exc}")
+        return
+    summary.merged = out / "run.mcap"
+    summary.text_lines.append(f"fleet record: {summary.merged} (swarm-mav report / replay read it)")
 
 
 def _wait_bound(procs: dict[int, subprocess.Popen[bytes]], ports: list[int], timeout_s: float = 120.0) -> None:
