@@ -67,7 +67,7 @@ def _open(conf: Any, what: str) -> Any:
 
     try:
         return zenoh.open(conf)
-    except Exception as exc:  # zenoh raises its own ZError (unreachable router, bad locator)
+    except zenoh.ZError as exc:  # unreachable router, bad locator
         raise LinkError(f"cannot open the Zenoh session ({what}): {exc}") from None
 
 

@@ -25,7 +25,7 @@ from swarm_mav.coordinator.run import RunOptions, _free_udp_base, _mock_args
 from swarm_mav.errors import LinkError, LinkTimeout, MissionError
 from swarm_mav.mission import Mission
 
-__all__ = ["LaunchOptions", "LaunchSummary", "launch_agents", "agent_command"]
+__all__ = ["LaunchOptions", "LaunchSummary", "agent_command", "launch_agents"]
 
 AGENT_EXIT_S = 60.0  # after the mission's duration, how long the agents may take to land and exit
 

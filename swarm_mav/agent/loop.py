@@ -31,7 +31,7 @@ from swarm_mav.agent.message import (
 from swarm_mav.agent.neighbours import NeighbourBuffer
 from swarm_mav.agent.roster import Roster
 from swarm_mav.agent.row import NeighbourState, RowCore
-from swarm_mav.coordinator.loop import TickRecord
+from swarm_mav.coordinator.loop import SEPARATION_HOLD_S, TickRecord
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
 from swarm_mav.flight import Command, SampleFolder, setpoint_batch
@@ -83,8 +83,8 @@ class AgentLoop:
     on_tick: Callable[[TickRecord], None] | None = None
     on_event: Callable[[str, str, int | None], None] | None = None
     publish_status: Callable[[str, list[int]], None] | None = None  # (phase, lost sysids)
+    on_operator: Callable[[str, str], None] | None = None  # (command, id) heard from the operator
     status_period_s: float = 0.5
-    operator_id: str = ""
 
     def __post_init__(self) -> None:
         self.me = int(self.sysids[self.row.index])
@@ -96,6 +96,7 @@ class AgentLoop:
         self._status_wall = -np.inf
         self._last_sp: SetpointBatch | None = None
         self._lost: set[int] = set()
+        self._breach_since: float | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -124,8 +125,11 @@ class AgentLoop:
                 self.roster.saw_status(ev.payload)
             elif ev.kind == "alive":
                 self.roster.saw_liveliness(ev.sysid, bool(ev.payload))
-            elif ev.kind == "operator" and ev.payload["command"] in ("hold", "land"):
-                res.operator, self.operator_id = ev.payload["command"], ev.payload["id"]
+            elif ev.kind == "operator":
+                if ev.payload["command"] in ("hold", "land"):
+                    res.operator = ev.payload["command"]
+                if self.on_operator is not None:
+                    self.on_operator(ev.payload["command"], ev.payload["id"])
             elif ev.kind == "bad" and self.on_event is not None:
                 self.on_event("warning", str(ev.payload), ev.sysid if ev.sysid > 0 else None)
 
@@ -212,19 +216,25 @@ class AgentLoop:
                                             FLAG_AIRBORNE | FLAG_READY | FLAG_FORMATION, self.mission_hash))
         self._seq += 1
 
-    def _watch(self, nbrs: dict[int, NeighbourState]) -> None:
+    def _watch(self, t_s: float, nbrs: dict[int, NeighbourState]) -> None:
+        """Geofence (own position) and separation from the neighbours heard, as the central watch."""
         p = self.folder.p[0]
         fence = geofence(p[None], *self.fence)
         if fence.any:
             raise _Fault(f"geofence breached by vehicle sysid {self.me} (radius {self.fence[0]:g} m, "
                          f"ceiling {self.fence[1]:g} m)")
-        if nbrs:
-            pts = np.vstack([p[None]] + [nb.p[None] for nb in nbrs.values()])
-            pairs = close_pairs(pts, self.min_separation_m)
-            if len(pairs) and (np.asarray(pairs) == 0).any():
-                if self.on_event is not None:
-                    self.on_event("separation", f"vehicle sysid {self.me} is closer than "
-                                  f"{self.min_separation_m:g} m to a neighbour", self.me)
+        pts = np.vstack([p[None]] + [nb.p[None] for nb in nbrs.values()])
+        pairs = close_pairs(pts, self.min_separation_m) if len(pts) > 1 else np.zeros((0, 2), dtype=int)
+        if not (len(pairs) and (np.asarray(pairs) == 0).any()):
+            self._breach_since = None
+            return
+        if self._breach_since is None:
+            self._breach_since = t_s
+            if self.on_event is not None:
+                self.on_event("separation", f"vehicle sysid {self.me} is closer than {self.min_separation_m:g} m "
+                              "to a neighbour", self.me)
+        elif t_s - self._breach_since >= SEPARATION_HOLD_S:
+            raise _Fault(f"minimum separation {self.min_separation_m:g} m violated for {SEPARATION_HOLD_S:g} s")
 
     def _tick(self, k: int, res: AgentResult) -> float:
         t_s = float(self.folder.t_s[0])
@@ -243,7 +253,7 @@ class AgentLoop:
         self._last_sp = sp
         if self.on_tick is not None:
             self.on_tick(TickRecord(k, t_s, samples1, _one(cmd, self.row.index), sp))
-        self._watch(nbrs)
+        self._watch(t_s, nbrs)
         return t_s
 
     def run(self) -> AgentResult:

@@ -24,7 +24,7 @@ from swarm_mav.errors import RecordError
 from swarm_mav.record import schema as S
 from swarm_mav.record.reader import open_record
 
-__all__ = ["AgentRecord", "agent_records", "merge_records", "CONTROL_START_EVENT"]
+__all__ = ["CONTROL_START_EVENT", "AgentRecord", "agent_records", "merge_records"]
 
 CONTROL_START_EVENT = "control_start"
 
@@ -79,7 +79,7 @@ def _fleet_start(recs: list[AgentRecord], sysids: list[int], t_ns: int) -> dict[
     if missing:
         raise RecordError(f"no agent record reached formation control for vehicle sysid {missing}: the fleet "
                           "record needs every vehicle's control_start")
-    pick = lambda key: [by[s][key][0] for s in sysids]  # noqa: E731
+    pick = lambda key: [by[s][key][0] for s in sysids]
     return {"sysids": sysids, "boot0_ms": pick("boot0_ms"), "start_ms": pick("start_ms"),
             "clock_source": ",".join(sorted({str(by[s].get("clock_source", "")) for s in sysids})),
             "flavours": pick("flavours"), "p0": pick("p0"), "z_ref_m": pick("z_ref_m"),
@@ -121,7 +121,7 @@ def _write_tick(rec: Any, t_ns: int, sid: int, k: int, kinds: dict[str, dict[str
     recorded = RecordedSetpoints(int(sp["time_boot_ms"]), int(sp["type_mask"]), int(sp["coordinate_frame"]),
                                  _arr(sp["position"])[None], _arr(sp["velocity"])[None],
                                  _arr(sp["acceleration"])[None], float(sp["yaw"]), float(sp["yaw_rate"]))
-    vec = lambda row, key: None if row is None or row.get(key) is None else _arr(row[key])[None]  # noqa: E731
+    vec = lambda row, key: None if row is None or row.get(key) is None else _arr(row[key])[None]
     rec.tick(t_ns, k, [sid], p_hat=vec(est, "p_hat"), v_hat=vec(est, "v_hat"), phi=vec(ctl, "phi"),
              theta=vec(ctl, "theta"), theta_dot=vec(ctl, "theta_dot"), u=vec(ctl, "u"),
              vd_hat=vec(ctl, "vd_hat"), setpoint=recorded)

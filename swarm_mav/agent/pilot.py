@@ -201,6 +201,13 @@ class _Ctx:
             self.bus.publish_status(Status(self.sysid, self.roster.mission_hash, self.phase, self.start_ms,
                                            self.lost, self.operator_id, self.reason))
 
+    def obey(self, command: str, command_id: str) -> None:
+        """An operator command: remembered, and acknowledged in the next status."""
+        if command_id != self.operator_id:
+            self.operator, self.operator_id = command, command_id
+            self.record_event("operator", f"the operator says {command}")
+            self.status()
+
     def handle(self, events: list[BusEvent]) -> None:
         for ev in events:
             if ev.kind == "status":
@@ -208,7 +215,7 @@ class _Ctx:
             elif ev.kind == "alive":
                 self.roster.saw_liveliness(ev.sysid, bool(ev.payload))
             elif ev.kind == "operator":
-                self.operator, self.operator_id = ev.payload["command"], ev.payload["id"]
+                self.obey(ev.payload["command"], ev.payload["id"])
 
     def wait(self, done: Callable[[], bool], timeout_s: float, what: str,
              each: Callable[[], None] | None = None) -> None:
@@ -436,5 +443,5 @@ def _formation(ctx: _Ctx, scenario: Scenario, frame: MissionFrame, run_rec: RunR
                      (mission.safety.geofence_radius_m, mission.safety.max_altitude_m),
                      mission.safety.min_separation_m, ctx.options.lockstep, ctx.stop, buffer,
                      on_tick=run_rec.tick if run_rec is not None else None, on_event=ctx.record_event,
-                     publish_status=lambda phase, lost: ctx.status(phase, lost))
+                     publish_status=lambda phase, lost: ctx.status(phase, lost), on_operator=ctx.obey)
     return loop.run()

@@ -116,7 +116,7 @@ def _whatif(args, inp, recorded, out, load_scenario) -> int:
     write_replay_record(out / "run.mcap", inp, chk.replayed, mission_text=m.text, start=start,
                         extra={"whatif_mission": str(args.mission)})
     a = metrics["acceleration_setpoint_mps2"]
-    fmt = lambda x: "n/a" if x is None else f"{x:.4g}"  # noqa: E731
+    fmt = lambda x: "n/a" if x is None else f"{x:.4g}"
     print(f"what-if {m.name!r} on the recorded telemetry: {chk.ticks} ticks, open loop")
     print(f"  acceleration setpoints: recorded vs replayed differ by {fmt(a['rms_difference'])} m/s² rms, "
           f"{fmt(a['max_difference'])} max; peak {fmt(a.get('recorded_peak'))} -> {fmt(a.get('replayed_peak'))}")

@@ -14,7 +14,10 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from swarm_mav.record.report import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
+    from swarm_mav.record.report import (
+        DEFAULT_ACCEL_NOISE_STD_MPS2,
+        DEFAULT_POSITION_NOISE_STD_M,
+    )
 
     parser.add_argument("record", metavar="RUN.mcap", help="flight record")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")

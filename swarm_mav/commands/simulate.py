@@ -107,7 +107,7 @@ def main(args: argparse.Namespace) -> int:
 
     fe = np.asarray(metrics["formation_error"])
     st = metrics["settling_time_s"]
-    fmt = lambda x: "never" if x is None else f"{x:.2f} s"  # noqa: E731
+    fmt = lambda x: "never" if x is None else f"{x:.2f} s"
     print(f"{scenario.mission.name}: {scenario.n_vehicles} vehicles, {scenario.duration_s:g} s, "
           f"{result.loop} loop ({metrics.get('integrator', f'{1 / scenario.dt_s:g} Hz tick')})")
     print(f"  formation error: {fe[0]:.3g} m at start, {fe[-1]:.3g} m at end; "
