@@ -37,6 +37,8 @@ class LaunchOptions:
     agent_args: tuple[str, ...] = ()  # extra `swarm-mav agent` arguments (fault injection, ...)
     mock_args: tuple[str, ...] = ()
     kill: tuple[tuple[int, float], ...] = ()  # (vehicle 1..N, wall seconds after formation start): SIGKILL
+    router_port: int | None = None  # default: a free loopback port
+    vehicle_missions: tuple[tuple[int, str], ...] = ()  # (vehicle, file): fly it with another mission file
 
 
 @dataclass
@@ -74,7 +76,8 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
     N = mission.n_vehicles
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    port = _free_tcp_port()
+    port = options.router_port or _free_tcp_port()
+    files = dict(options.vehicle_missions)
     router = open_router(port)
     base = _free_udp_base(N)
     run_opts = RunOptions(out_dir=out, lockstep=options.lockstep, mock_args=options.mock_args)
@@ -88,7 +91,7 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
             d = out / f"agent-{i + 1}"
             d.mkdir(parents=True, exist_ok=True)
             summary.out_dirs.append(d)
-            cmd = agent_command(mission.path, i + 1, f"udpin:127.0.0.1:{base + i}", f"tcp/127.0.0.1:{port}", d,
+            cmd = agent_command(files.get(i + 1, mission.path), i + 1, f"udpin:127.0.0.1:{base + i}", f"tcp/127.0.0.1:{port}", d,
                                 lockstep=options.lockstep, extra=options.agent_args)
             with open(d / "agent.log", "wb") as log:
                 procs[i + 1] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,

@@ -188,6 +188,7 @@ class _Ctx:
     operator: str | None = None  # the last operator command heard: start | hold | land
     operator_id: str = ""
     reason: str = ""
+    early: list[StateMessage] = field(default_factory=list)  # neighbour states that came before the formation
     _status_wall: float = -1e9
 
     def status(self, phase: str | None = None, lost: list[int] | None = None, *, force: bool = True) -> None:
@@ -210,7 +211,9 @@ class _Ctx:
 
     def handle(self, events: list[BusEvent]) -> None:
         for ev in events:
-            if ev.kind == "status":
+            if ev.kind == "state":
+                self.early.append(ev.payload)  # a neighbour already at tick 0: kept for the formation loop
+            elif ev.kind == "status":
                 self.roster.saw_status(ev.payload)
             elif ev.kind == "alive":
                 self.roster.saw_liveliness(ev.sysid, bool(ev.payload))
@@ -437,6 +440,8 @@ def _formation(ctx: _Ctx, scenario: Scenario, frame: MissionFrame, run_rec: RunR
                               offsets=frame.offsets(np.array([me])), clock_source=clock_source, flavours=[flavour])
     sysids = np.array(ctx.roster.sysids, dtype=np.int64)
     buffer = NeighbourBuffer([int(sysids[j]) for j in row.in_neighbours()], ctx.options.max_age_ms / 1000.0)
+    for msg in ctx.early[-64 * len(buffer.sysids) - 1:]:
+        buffer.put(msg)
     loop = AgentLoop(st, ctx.bus, ctx.roster, row, frame, folder, sysids,
                      type_mask_for(flavour, mission.setpoint.mode), mission_hash(mission.text),
                      mission.duration_s, mission.safety.link_timeout_s,
