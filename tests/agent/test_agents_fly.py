@@ -14,10 +14,10 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from swarm_mav.agent.launch import LaunchOptions, launch_agents  # noqa: E402
-from swarm_mav.coordinator.progress import Progress  # noqa: E402
-from swarm_mav.mission import load_mission  # noqa: E402
-from swarm_mav.record.reader import open_record  # noqa: E402
+from swarm_mav.agent.launch import LaunchOptions, launch_agents
+from swarm_mav.coordinator.progress import Progress
+from swarm_mav.mission import load_mission
+from swarm_mav.record.reader import open_record
 
 ROOT = Path(__file__).resolve().parents[2]
 SQUARE = Path(__file__).resolve().parent / "data" / "square4.yaml"
