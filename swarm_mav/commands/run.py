@@ -44,6 +44,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --agents: extra argument for every agent, e.g. --agent-arg=--drop=0.2 (repeatable)")
 
 
+def _make_out_dir(out: Path) -> None:
+    """Create the output directory up front, so a bad --out fails before any vehicle is touched."""
+    if out.exists() and not out.is_dir():
+        raise MissionError(f"--out {out}: exists and is not a directory; give a directory for run.mcap, "
+                           f"metrics.json and the figures")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MissionError(f"--out {out}: cannot create the output directory: {exc.strerror}") from None
+
+
 def main(args: argparse.Namespace) -> int:
     from swarm_mav.coordinator.progress import Progress
     from swarm_mav.coordinator.run import RunOptions, run_mission
@@ -57,7 +68,10 @@ def main(args: argparse.Namespace) -> int:
     if args.lockstep and args.link == "mavsdk":
         raise MissionError("--lockstep needs --link pymavlink: MAVSDK paces its own heartbeats and "
                            "setpoint re-sends by wall time, so it cannot drive the mock step by step")
+    if not args.connect_timeout > 0 or args.connect_timeout == float("inf"):
+        raise MissionError(f"--connect-timeout must be a number of seconds > 0, got {args.connect_timeout:g}")
     out = Path(args.out) if args.out else Path("out") / mission.name
+    _make_out_dir(out)
     if args.agents:
         return _run_agents(mission, args, out)
     if args.agent_arg:

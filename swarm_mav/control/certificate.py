@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from swarm_mav.control.graph import Graph
+from swarm_mav.control.spectrum import laplacian_spectrum, pinned_spectrum, reduced
 from swarm_mav.errors import GraphError, StabilityError
 
 __all__ = ["q_matrix", "build_a_sigma", "Mode", "Certificate", "certify", "sampled_loop_matrix",
@@ -172,22 +173,55 @@ class Certificate:
         return out
 
 
+def observer_poles(xi1: np.ndarray, xi2: np.ndarray) -> np.ndarray:
+    """(N, 2) roots of s^2 + xi1 s + xi2 (the spectrum of A - Xi C), finite for every finite gain.
+
+    Scaled by m = max(|xi1|/2, sqrt|xi2|) so nothing overflows, and the smaller root taken from the
+    product of the roots (xi2) so nothing cancels: xi1 = 1e308 gives -1e308 and -xi2/1e308.
+    """
+    h = 0.5 * np.asarray(xi1, float)
+    x2 = np.asarray(xi2, float)
+    m = np.maximum(np.abs(h), np.sqrt(np.abs(x2)))
+    m = np.where(m > 0, m, 1.0)
+    hs, x2s = h / m, x2 / m / m  # |hs|, |x2s| <= 1
+    root = np.sqrt((hs * hs - x2s).astype(complex))
+    big = -(hs + np.where(hs >= 0, 1.0, -1.0) * root) * m  # no cancellation
+    small = np.divide(x2.astype(complex), big, out=np.zeros_like(big), where=big != 0)
+    return np.column_stack([big, small])
+
+
+def _observer_problem(xi1: np.ndarray, xi2: np.ndarray, slowest: float) -> str:
+    if np.all(xi1 > 0) and np.all(xi2 > 0):  # Hurwitz in exact arithmetic, but too slow to count
+        return (f"observer A - Xi C is not Hurwitz to margin {HURWITZ_MARGIN:g}: its slowest pole is {slowest:.3g} "
+                f"1/s (about -xi2/xi1 when xi1^2 >> xi2): lower xi1 or raise xi2")
+    return (f"observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0, got "
+            f"xi1 = {xi1.tolist()}, xi2 = {xi2.tolist()})")
+
+
+def _finite_problems(named: dict[str, object]) -> list[str]:
+    """A problem for each input that is not finite (a gain of inf or nan certifies nothing)."""
+    out = []
+    for name, value in named.items():
+        if value is None:
+            continue
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            out.append(f"{name} must be a finite number for every vehicle, got {arr.ravel().tolist()}")
+    return out
+
+
 def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray | None,
               xi2: np.ndarray | None, pins: np.ndarray | None, mu: float | None
               ) -> list[tuple[np.ndarray, str]]:
     """Eigenvalues of each diagonal block of A_sigma (each once; the n copies are identical)."""
-    N = graph.n_vehicles
-    Q = q_matrix(N)
+    lam_r = reduced(laplacian_spectrum(graph).values)  # spec(L_r) = spec(L) minus one zero
     blocks = [(-np.asarray(k, float).astype(complex), "phi: -k_i"),
-              (np.linalg.eigvals(-c * (Q @ graph.laplacian @ Q.T)).astype(complex), "graph: -c L_r"),
+              (-c * lam_r, "graph: -c L_r"),
               (-np.asarray(gamma, float).astype(complex), "velocity loop: -gamma_i")]
     if xi1 is not None and xi2 is not None:
-        x1, x2 = np.asarray(xi1, float), np.asarray(xi2, float)
-        disc = np.sqrt((x1 * x1 / 4.0 - x2).astype(complex))
-        blocks.append((np.concatenate([-x1 / 2 + disc, -x1 / 2 - disc]), "observer: A - Xi C"))
+        blocks.append((observer_poles(xi1, xi2).T.ravel(), "observer: A - Xi C"))
     if pins is not None and mu is not None:
-        F = graph.laplacian + np.diag(np.asarray(pins, dtype=float))
-        blocks.append((np.linalg.eigvals(-mu * F).astype(complex), "reference observer: -mu (L + D)"))
+        blocks.append((-mu * pinned_spectrum(graph, pins), "reference observer: -mu (L + D)"))
     return blocks
 
 
@@ -226,6 +260,11 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
         if not connected:
             problems.append("graph: not connected: L has a repeated zero eigenvalue (no vehicle's "
                             "information reaches all others)")
+    problems += _finite_problems({"gain k": k, "gain gamma": gamma, "coupling c": c, "observer gain xi1": xi1,
+                                  "observer gain xi2": xi2, "mu": mu if partial else None})
+    if problems and not all(p.startswith("graph") for p in problems):  # nothing finite to certify
+        return Certificate(law, matrix, N, connected, strong, connectivity_ok, False, math.nan, (),
+                           initial_error_m, {}, duration_s, tuple(problems), ())
     for name, g in (("k", k), ("gamma", gamma)):
         if np.any(g <= 0):
             problems.append(f"gain {name} must be > 0 for every vehicle, got {g.tolist()}")
@@ -234,15 +273,21 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
     if partial and not (mu is not None and mu > 0):
         problems.append(f"mu must be > 0, got {mu}")
 
-    blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    with np.errstate(all="ignore"):  # overflow is reported below, not printed
+        blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    overflow = [name for zs, name in blocks if not np.all(np.isfinite(zs))]
+    if overflow:
+        problems.append(f"eigenvalues of {', '.join(overflow)} overflow: the gains are too large to compute with")
+        return Certificate(law, matrix, N, connected, strong, connectivity_ok, False, math.nan, (),
+                           initial_error_m, {}, duration_s, tuple(problems), ())
     modes = [Mode(complex(z), name) for zs, name in blocks for z in zs]
-    modes.sort(key=lambda m: (-m.eigenvalue.real, -abs(m.eigenvalue.imag)))
+    modes.sort(key=lambda m: (-round(m.eigenvalue.real, 9), -abs(m.eigenvalue.imag)))  # ties: oscillatory first
     decay = max(m.eigenvalue.real for m in modes)
     hurwitz = decay < -HURWITZ_MARGIN
     for zs, name in blocks:
         if np.max(zs.real) >= -HURWITZ_MARGIN:
             if name.startswith("observer"):
-                problems.append("observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0)")
+                problems.append(_observer_problem(np.asarray(xi1), np.asarray(xi2), float(np.max(zs.real))))
             elif name.startswith("graph"):
                 if connectivity_ok:  # already reported as a graph problem otherwise
                     problems.append("graph block -c L_r is not Hurwitz")
@@ -286,7 +331,12 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
     The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
     on (N, 6N) arrays gives the whole (6N, 6N) matrix.
     """
-    from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
+    from swarm_mav.control.controller import (
+        ControlLaw,
+        ControllerState,
+        advance,
+        control_outputs,
+    )
     from swarm_mav.control.formation import ConstantFormation
     from swarm_mav.control.observers import luenberger_step
     from swarm_mav.control.reference import ZeroReference
@@ -312,7 +362,7 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
     return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat], axis=0)
 
 
-MAX_SAMPLED_CHECK_N = 300  # the (6N, 6N) eigenproblem costs O(N^3)
+MAX_SAMPLED_CHECK_N = 300  # the whole (6N, 6N) eigenproblem costs O(N^3)
 
 
 def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray | None,
@@ -320,14 +370,36 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     """Add the discrete tick's spectral radius at period dt; radius >= 1 is a problem (StabilityError).
 
     The continuous certificate cannot see this: large gains at a low control rate destabilise the
-    sampled loop although A_sigma is Hurwitz. Skipped (fields None) above MAX_SAMPLED_CHECK_N vehicles.
+    sampled loop although A_sigma is Hurwitz. Computed per Laplacian eigenvalue
+    (`swarm_mav.control.modal`) where that is exact (uniform gains, regular graph), else from the
+    whole tick matrix up to MAX_SAMPLED_CHECK_N vehicles, else skipped (fields None).
     """
+    with np.errstate(all="ignore"):  # overflow is reported below, not printed
+        rho_or_none = _modal_radius(law, dt, g1, g2)
+        if rho_or_none is not None:
+            rho = rho_or_none
+        elif getattr(law, "n_vehicles", 0) <= MAX_SAMPLED_CHECK_N:
+            rho = _dense_radius(law, dt, g1, g2)
+        else:
+            return cert
+    problems = list(cert.problems)
+    if not math.isfinite(rho):
+        problems.append(f"the sampled loop at {1 / dt:g} Hz cannot be evaluated: one tick overflows (gains far "
+                        f"too large for a {dt:g} s period): lower the gains or raise control_rate_hz")
+        rho = math.inf
+    elif rho >= 1.0 - 1e-12:
+        problems.append(f"the sampled loop at {1 / dt:g} Hz is unstable (spectral radius {rho:.4f} >= 1): "
+                        f"lower the gains or raise control_rate_hz")
+    return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=rho, problems=tuple(problems))
+
+
+def _dense_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> float:
     n_vehicles = getattr(law, "n_vehicles", 0)
-    if n_vehicles > MAX_SAMPLED_CHECK_N:
-        return cert
     M = sampled_loop_matrix(law, dt, g1, g2)
     if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
         M = M[:5 * n_vehicles, :5 * n_vehicles]
+    if not np.all(np.isfinite(M)):
+        return math.inf  # the tick overflows: reported by with_sampled_check
     z = np.linalg.eigvals(M)
     # A common shift of p and p_hat changes nothing the law sees: that one eigenvalue is exactly 1
     # (the mode Q removes in the continuous certificate). Drop it, if present.
@@ -335,9 +407,34 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     j = int(np.argmin(np.abs(z - 1.0)))
     if abs(z[j] - 1.0) < 1e-7:
         keep[j] = False
-    rho = float(np.max(np.abs(z[keep])))
-    problems = list(cert.problems)
-    if rho >= 1.0 - 1e-12:
-        problems.append(f"the sampled loop at {1 / dt:g} Hz is unstable (spectral radius {rho:.4f} >= 1): "
-                        f"lower the gains or raise control_rate_hz")
-    return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=rho, problems=tuple(problems))
+    return float(np.max(np.abs(z[keep])))
+
+
+def _uniform(x: np.ndarray | None) -> bool:
+    return x is None or bool(np.all(np.asarray(x) == np.asarray(x).flat[0]))
+
+
+def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> float | None:
+    """The sampled radius one Laplacian eigenvalue at a time (`swarm_mav.control.modal`), or None
+    where that is not exact or affordable: gains differing between vehicles, an irregular graph,
+    an incomplete spectrum, or (partial information) a vd_hat block too large for LAPACK."""
+    from swarm_mav.control.controller import ControlLaw, _phi1_weight
+    from swarm_mav.control.modal import modal_spectral_radius
+    from swarm_mav.control.spectrum import DENSE_MAX_VEHICLES
+
+    assert isinstance(law, ControlLaw)
+    deg = law.graph.in_degree
+    spec = laplacian_spectrum(law.graph)
+    if not (spec.complete and all(_uniform(x) for x in (law.k, law.gamma, g1, g2, deg))):
+        return None
+    rho = modal_spectral_radius(spec.values, float(law.k[0]), float(law.gamma[0]), law.c, float(deg[0]), dt,
+                                None if g1 is None else float(g1[0]), None if g2 is None else float(g2[0]))
+    if law.pins is None:
+        return rho
+    if law.n_vehicles > DENSE_MAX_VEHICLES:
+        return None
+    # vd_hat+ = (I - mu W (L + D)) vd_hat, W the exponential-Euler weights (it drives, is not driven)
+    w = _phi1_weight(law.vd_hat_decay, dt)
+    F = np.asarray(law.graph.laplacian) + np.diag(law.pins.astype(float))
+    vd_map = np.eye(law.n_vehicles) - float(law.mu) * w[:, None] * F  # type: ignore[arg-type]
+    return max(rho, float(np.max(np.abs(np.linalg.eigvals(vd_map)))))
