@@ -25,7 +25,8 @@ API = {
 }
 ALLOWED_IMPORTS = {"numpy", "scipy", "filterpy", "swarm_mav", "__future__", "math", "dataclasses", "typing",
                    "collections", "functools",
-                   "weakref", "itertools"}  # weakref: a per-graph spectrum cache; neither does I/O
+                   "weakref", "itertools",  # weakref: a per-graph spectrum cache; neither does I/O
+                   "daqp", "osqp"}  # the safety filter's QP solvers: pure numerics
 
 
 @pytest.mark.parametrize("name", sorted(API))
