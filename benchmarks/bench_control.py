@@ -1,6 +1,6 @@
 """Cost of one controller-plus-observer tick at N = 6, 100, 1000: batched numpy vs per-vehicle filterpy.
 
-Run: /work/venv/bin/python benchmarks/bench_control.py [--repeats R]
+Run: python benchmarks/bench_control.py [--repeats R]
 The tick is what the coordinator does at 50 Hz: Kalman bank step (every vehicle has a new sample,
 per-vehicle dt), control_outputs (law 28, distributed reference observer), advance. Both variants
 share the controller; they differ in the observer backend. Figures are medians of R runs, printed

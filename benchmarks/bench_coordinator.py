@@ -1,6 +1,6 @@
 """Coordinator CPU per vehicle-tick at N = 6, 100, 1000, paced at 50 Hz, against raw UDP in the same run.
 
-    /work/venv/bin/python benchmarks/bench_coordinator.py [--sizes 6,100,1000] [--seconds 4]
+    python benchmarks/bench_coordinator.py [--sizes 6,100,1000] [--seconds 4]
         [--source gen|mock]
 
 Goal (issue 4): 1,000 vehicles at 50 Hz at <= 50% of one core with no late ticks.

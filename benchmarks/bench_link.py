@@ -9,7 +9,7 @@
 2. The batched codec against pymavlink's per-message encode / decode, plain and signed, and the
    vectorised CRC against the per-frame (fastcrc) CRC.
 
-Run: /work/venv/bin/python benchmarks/bench_link.py [--ticks 200]
+Run: python benchmarks/bench_link.py [--ticks 200]
 """
 
 from __future__ import annotations

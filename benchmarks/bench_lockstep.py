@@ -1,6 +1,6 @@
 """Lockstep real-time factor of the paper mission through the real `swarm-mav run --lockstep` path.
 
-    /work/venv/bin/python benchmarks/bench_lockstep.py [--mission missions/paper_flocking.yaml]
+    python benchmarks/bench_lockstep.py [--mission missions/paper_flocking.yaml]
         [--repeats 1] [--profile DIR] [--skip-baselines]
 
 What it measures (goal, issue 4: >= 20x real time for 6 vehicles, 60 s at 50 Hz):

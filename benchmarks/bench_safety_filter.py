@@ -1,6 +1,6 @@
 """Safety filter cost per tick at N = 100 and 1,000 in the antipodal swap, against the controller tick.
 
-Run: /work/venv/bin/python benchmarks/bench_safety_filter.py [--sizes 100,1000] [--seconds S]
+Run: python benchmarks/bench_safety_filter.py [--sizes 100,1000] [--seconds S]
 
 N vehicles on a circle (neighbours 2.5 x min_separation_m apart) each fly to the antipodal slot:
 every path crosses the centre, the densest conflict there is. The loop is the coordinator's:

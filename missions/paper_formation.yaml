@@ -1,6 +1,6 @@
 # The paper's experiment 6.1 (Montanez-Molina et al., Entropy 2023, 25(6), 834):
 # time-varying formation on a directed ring of six double integrators, no velocity
-# measurements (Luenberger observer (18)), controller (19). Values are SPEC.md section 7.
+# measurements (Luenberger observer (18)), controller (19). Values are docs/theory.md §7.
 version: 1
 name: paper_formation
 description: "Paper section 6.1: hexagon -> line morph on a directed ring, Luenberger observer"

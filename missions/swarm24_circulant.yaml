@@ -1,6 +1,6 @@
 # A larger swarm: 24 vehicles on a directed circulant graph (each listens to the
 # vehicles 1, 2 and 5 places behind it). A single directed ring of 24 would settle in
-# minutes (SPEC section 6, "Scale matters"); the extra offsets make it seconds.
+# minutes (docs/theory.md §6, scale); the extra offsets make it seconds.
 version: 1
 name: swarm24_circulant
 description: "24 vehicles: ring of radius 14 m morphing into a 5 m grid while flocking north-east"

@@ -7,7 +7,7 @@ each of position / velocity / acceleration is ignored when any of its bits is se
 combinations are pos, vel, acc, vel+acc, pos+vel, pos+vel+acc, anything else stops the vehicle, and
 it acts only in GUIDED), ``ArduCopter/mode_guided.cpp`` (velocity / acceleration targets time out
 after GUID_TIMEOUT and the vehicle stops), ``libraries/GCS_MAVLink/GCS_Signing.cpp``, and the
-measurements in ../shared/MAVLINK_NOTES.md (GUIDED during boot ACKed then reverted, take-off needs
+measurements in docs/autopilots.md §4 (GUIDED during boot ACKed then reverted, take-off needs
 GUIDED and arming, result 4 otherwise).
 """
 

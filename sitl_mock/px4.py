@@ -5,7 +5,7 @@ sub << 24), ``src/modules/mavlink/mavlink_receiver.cpp`` (SET_POSITION_TARGET_LO
 LOCAL_NED and BODY_NED only, per-axis ignore bits, every accepted message refreshes the offboard
 signal), ``src/modules/commander/Commander.cpp`` (arming / mode results), the parameter docs for
 COM_OF_LOSS_T, COM_OBL_RC_ACT, NAV_RCL_ACT, MIS_TAKEOFF_ALT, COM_DISARM_LAND, COM_DISARM_PRFLT, and
-the measurements in ../shared/MAVLINK_NOTES.md (base_mode 0x1d / 0x9d / 0x91, failsafe timings,
+the measurements in docs/autopilots.md §3, §5 (base_mode 0x1d / 0x9d / 0x91, failsafe timings,
 SIH take-off ~7 s to 2 m).
 """
 

@@ -32,7 +32,7 @@ def test_paper_flocking_values_are_spec_section_7() -> None:
     np.testing.assert_array_equal(m.observer.xi1, 6.0)
     np.testing.assert_array_equal(m.observer.xi2, 5.0)
     np.testing.assert_array_equal(np.flatnonzero(m.reference.pins), [0, 4])  # d_1 = d_5 = 1
-    # delta0 - delta1 is the regular hexagon of circumradius 3.2 (SPEC section 7)
+    # delta0 - delta1 is the regular hexagon of circumradius 3.2 (docs/theory.md §7)
     hexagon = m.formation.delta0 - m.formation.delta1
     np.testing.assert_allclose(np.linalg.norm(hexagon, axis=1), 3.2, atol=0.03)  # (1.6, 2.8) is 3.22 from the centre
 

@@ -1,4 +1,4 @@
-"""SPEC §7: the paper's experiments reproduced by `simulate` on the shipped missions."""
+"""docs/theory.md §7: the paper's experiments reproduced by `simulate` on the shipped missions."""
 
 import math
 from pathlib import Path

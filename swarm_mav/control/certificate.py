@@ -1,4 +1,4 @@
-"""Stability certificate (SPEC §6): A_xi / A_eta / A_sigma, Hurwitz, decay rate, settling.
+"""Stability certificate (docs/theory.md §6): A_xi / A_eta / A_sigma, Hurwitz, decay rate, settling.
 
 Error coordinates ``sigma = [phi; q; v~; x~; vbar_d]`` (vehicle-major, axis-minor ordering, so
 ``M ⊗ I_n`` is ``np.kron(M, I_n)``)::

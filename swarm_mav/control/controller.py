@@ -1,4 +1,4 @@
-"""The hierarchical controller (SPEC §3, §4, §5), vectorised over vehicles.
+"""The hierarchical controller (docs/theory.md §3, §4, §5), vectorised over vehicles.
 
 One function serves all three laws:
 - (8)  full state: pass the true velocity as ``v_hat``;

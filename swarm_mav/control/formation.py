@@ -1,4 +1,4 @@
-"""Formation offsets delta(t), delta_dot(t), delta_ddot(t), each an (N, n) ndarray (SPEC §3).
+"""Formation offsets delta(t), delta_dot(t), delta_ddot(t), each an (N, n) ndarray (docs/theory.md §3).
 
 Every formation is C2 in time so the controller's theta_dot = ... + delta_ddot is defined.
 Shapes are in the mission frame (local NED: axis 0 north, axis 1 east, axis 2 down); angles are

@@ -1,4 +1,4 @@
-"""Communication graphs (SPEC §2): adjacency, Laplacian, connectivity.
+"""Communication graphs (docs/theory.md §2): adjacency, Laplacian, connectivity.
 
 Conventions
 -----------
@@ -6,7 +6,7 @@ Conventions
   `swarm_mav.mission` converts them.
 - ``adjacency[i, j] = 1`` iff vehicle i **receives** information from vehicle j, so information
   flows j -> i. The Laplacian is ``L = D_in - A`` with ``D_in = diag(sum_j a_ij)`` and ``L 1 = 0``.
-- ``is_connected`` is the SPEC's "connected" for a digraph: L has a *simple* zero eigenvalue.
+- ``is_connected`` is docs/theory.md §2's "connected" for a digraph: L has a *simple* zero eigenvalue.
   That holds iff the digraph has a directed spanning tree (one root whose information reaches
   every vehicle), which is what we test combinatorially (exact, no eigenvalue tolerance).
   For an undirected graph it is ordinary connectivity.

@@ -1,9 +1,9 @@
 """Observers: Luenberger (18), a Kalman bank (filterpy reference + batched numpy), and the
-distributed reference observer (24). SPEC §4, §5.
+distributed reference observer (24). docs/theory.md §4, §5.
 
 Shapes: N vehicles, n axes. Positions / velocities are (N, n); per-vehicle gains are (N,).
 
-Kalman model (SPEC §4), per vehicle, state ``x = [p; v]`` (filterpy ordering: all positions, then
+Kalman model (docs/theory.md §4), per vehicle, state ``x = [p; v]`` (filterpy ordering: all positions, then
 all velocities, i.e. ``Q_discrete_white_noise(2, dt, var, block_size=n, order_by_dim=False)``)::
 
     F = [[I, dt I], [0, I]],  B = [[dt^2/2 I], [dt I]],  H = [I, 0],
@@ -220,7 +220,7 @@ def _filterpy_matrices(dt: float, n: int, q_var: float) -> tuple[np.ndarray, np.
 
 
 class KalmanBank:
-    """One Kalman filter per vehicle (SPEC §4). ``backend='batched'`` (default) runs `kalman_step`;
+    """One Kalman filter per vehicle (docs/theory.md §4). ``backend='batched'`` (default) runs `kalman_step`;
     ``backend='filterpy'`` runs one filterpy ``KalmanFilter`` per vehicle and is the reference.
 
     Parameters

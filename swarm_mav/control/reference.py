@@ -1,6 +1,6 @@
-"""Reference (flocking) velocity profiles v_d(t), v_d_dot(t), each an (n,) ndarray (SPEC §3, §7).
+"""Reference (flocking) velocity profiles v_d(t), v_d_dot(t), each an (n,) ndarray (docs/theory.md §3, §7).
 
-`displacement(t)` = integral of v_d from 0 to t, i.e. p_d(t) of SPEC §3: where the group's
+`displacement(t)` = integral of v_d from 0 to t, i.e. p_d(t) of docs/theory.md §3: where the group's
 centroid should be relative to its start (used by metrics and tests).
 """
 

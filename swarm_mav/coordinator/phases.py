@@ -1,6 +1,6 @@
 """The flight phases before and after formation control, per autopilot flavour.
 
-Sequences (MAVLINK_NOTES.md, measured on PX4 1.18 SIH and ArduCopter SITL):
+Sequences (docs/autopilots.md §3-§4, measured on PX4 1.18 SIH and ArduCopter SITL):
 - PX4: stream setpoints, switch to OFFBOARD while still disarmed to prove the vehicle accepts it
   (so a refusal arms nothing), back to AUTO_LOITER, arm, NAV_TAKEOFF, wait for the altitude
   (about 7 s to 2 m on SIH), stream a zero-velocity hold, OFFBOARD again.
@@ -35,7 +35,7 @@ def hold_batch(st: Station, sysids: list[int]) -> SetpointBatch:
     """Zero velocity for every vehicle: what PX4 needs streamed before OFFBOARD, and a safe hold.
 
     In acceleration-only offboard a vehicle keeps whatever velocity it has, so the first thing a
-    vehicle sees in offboard is a velocity target of zero (MAVLINK_NOTES.md, PX4 SIH)."""
+    vehicle sees in offboard is a velocity target of zero (docs/autopilots.md §3, PX4 SIH)."""
     flavours = [st.fleet.get(s).autopilot for s in sysids]
     masks = [type_mask_for(f, "velocity_only") for f in flavours]
     return SetpointBatch.make(sysids, masks, velocity=np.zeros((len(sysids), 3)))

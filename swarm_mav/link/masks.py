@@ -9,7 +9,7 @@ One table per flavour, each citing where it comes from:
 - ArduCopter: ``ArduCopter/mode.h`` (``enum class Mode::Number``) and
   ``ArduCopter/GCS_MAVLink_Copter.cpp`` (``handle_message_set_position_target_local_ned``:
   position, velocity and acceleration each all-or-nothing; yaw / yaw_rate bits separate).
-- The measured values in ``/work/shared/MAVLINK_NOTES.md`` (PX4 1.18 SIH and ArduCopter SITL).
+- The measured values in docs/autopilots.md §1 (PX4 1.18 SIH and ArduCopter SITL).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ POSITION_TARGET_TYPEMASK: Mapping[str, int] = MappingProxyType({
     "FORCE": 512, "YAW": 1024, "YAW_RATE": 2048,
 })
 
-# type_mask per flavour and setpoint mode (MAVLINK_NOTES.md table).
+# type_mask per flavour and setpoint mode (docs/autopilots.md §1).
 # - acceleration: 0x0C3F, accelerations only, yaw and yaw rate ignored (both flavours).
 # - velocity: velocity with acceleration feed-forward. PX4 takes per-axis bits, so 0x0C07 (yaw
 #   ignored). ArduCopter takes whole groups; with both yaw bits set WP_YAW_BEHAVIOR turns the nose

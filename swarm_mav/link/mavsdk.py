@@ -1,6 +1,6 @@
 """The MAVSDK 4.x backend (``pip install mavsdk``: ctypes over the bundled libcmavsdk, sync API).
 
-What MAVSDK 4.1's Python package exposes, and what this backend uses (MAVLINK_NOTES.md and the
+What MAVSDK 4.1's Python package exposes, and what this backend uses (docs/autopilots.md §6 and the
 installed package, ``mavsdk/plugins/*``):
 
 - One ``Mavsdk`` instance and one connection per vehicle port: a MAVSDK connection fans every

@@ -3,7 +3,7 @@ messages and the batched codec (``codec.py``) for the two hot ones.
 
 Why not ``mavutil`` connections: one per vehicle costs 27-33 us per vehicle-tick and uses
 ``select``; one shared non-blocking socket with a batched codec costs a fraction of that
-(MAVLINK_NOTES.md, benchmarks/bench_link.py). Sockets are registered with ``selectors``
+(docs/autopilots.md §7, benchmarks/bench_link.py). Sockets are registered with ``selectors``
 (epoll on Linux), never ``select.select``.
 
 Routing: the link is given connection strings (one per vehicle, or one shared). It discovers

@@ -150,7 +150,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     "swarm_mav.Controller": _obj(
         "swarm_mav.Controller",
-        "Hierarchical controller state (SPEC section 3/5): phi, theta (virtual velocity), "
+        "Hierarchical controller state (docs/theory.md §3, §5): phi, theta (virtual velocity), "
         "theta_dot, u and the reference estimate vd_hat.",
         {
             "t_ns": _T_NS,

@@ -1,4 +1,4 @@
-"""Certificate (SPEC §6): matrices, the paper's -1, connectivity/stability errors, hypothesis."""
+"""Certificate (docs/theory.md §6): matrices, the paper's -1, connectivity/stability errors, hypothesis."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""The hierarchical law (8)/(19)/(28): closed loops of SPEC §3-§5, locality, determinism, advance."""
+"""The hierarchical law (8)/(19)/(28): closed loops of docs/theory.md §3-§5, locality, determinism, advance."""
 
 import numpy as np
 import pytest

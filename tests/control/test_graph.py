@@ -1,4 +1,4 @@
-"""Graphs: adjacency conventions (SPEC §2), topologies, connectivity definitions."""
+"""Graphs: adjacency conventions (docs/theory.md §2), topologies, connectivity definitions."""
 
 import numpy as np
 import pytest

@@ -13,7 +13,7 @@ from conftest import MISSIONS
 
 
 def test_paper_formation_lockstep_matches_simulate(fly) -> None:
-    """SPEC 6.1 flown over UDP at 50 Hz tracks the continuous closed loop to within the
+    """docs/theory.md §7 (the paper's 6.1) flown over UDP at 50 Hz tracks the continuous closed loop to within the
     discretisation of the control rate, and is below 1e-3 m after 10 s."""
     path = MISSIONS / "paper_formation.yaml"
     summary, _, out = fly(path, lockstep=True)
@@ -31,7 +31,7 @@ def test_paper_formation_lockstep_matches_simulate(fly) -> None:
     assert np.abs(err - ref).max() < 0.15
     assert np.abs(err - ref)[t >= 5].max() < 0.01
     assert err[t >= 10].max() < 1e-3
-    assert err[0] == pytest.approx(6.895, abs=0.02)  # SPEC 7: 6.895 at t = 0
+    assert err[0] == pytest.approx(6.895, abs=0.02)  # docs/theory.md §7: 6.895 at t = 0
     assert 6.4 < m["settling_time_s"]["0.01"] < 7.2  # continuous: 6.81 s
     # and it is the sampled tick of `simulate --loop sampled`, flown over UDP: the same numbers
     sampled = simulate(build_scenario(load_mission(path)), sample_dt=0.1, loop="sampled")
@@ -41,7 +41,7 @@ def test_paper_formation_lockstep_matches_simulate(fly) -> None:
 
 
 def test_paper_flocking_kalman_converges(fly) -> None:
-    """SPEC 6.2 with the Kalman observer: the distributed observer and the formation both settle.
+    """docs/theory.md §7 (the paper's 6.2) with the Kalman observer: the distributed observer and the formation both settle.
     Measured: formation error 2e-11 m and reference estimate error < 1e-6 at 60 s."""
     summary, _, _ = fly(MISSIONS / "paper_flocking_kalman.yaml", lockstep=True)
     assert summary.reason == "completed", summary.text()

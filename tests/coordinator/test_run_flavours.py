@@ -24,7 +24,7 @@ def test_flavour_and_mode(fly, mission_file, autopilot: str, mode: str) -> None:
     summary, progress, out = fly(path, lockstep=True)
     assert summary.reason == "completed", summary.text() + "\n" + "\n".join(progress.lines)
     _converged(summary, 0.01, 10.0)
-    # the type_mask on the wire is the flavour's own for the mode (MAVLINK_NOTES.md)
+    # the type_mask on the wire is the flavour's own for the mode (docs/autopilots.md)
     expected = {("px4", "velocity"): 0x0C07, ("ardupilot", "acceleration"): 0x0C3F,
                 ("ardupilot", "velocity"): 0x0807}[(autopilot, mode)]
     with open_record(out / "run.mcap") as rec:

@@ -83,7 +83,7 @@ def test_metrics_use_the_mocks_true_velocity(fly, mission_file) -> None:
 
 def test_report_of_a_run_uses_mission_time(fly, mission_file, tmp_path: Path) -> None:
     """A run's record also holds the take-off; the report's formation error starts at control
-    start (SPEC 7: 6.895 m) on the mission's own axes, not at boot."""
+    start (docs/theory.md §7: 6.895 m) on the mission's own axes, not at boot."""
     import json
 
     from swarm_mav.record.report import make_report

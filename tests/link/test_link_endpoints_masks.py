@@ -45,7 +45,7 @@ def test_parse_endpoint_errors_name_the_string(s, match):
 
 
 def test_px4_custom_mode_values_match_measured():
-    # MAVLINK_NOTES.md: PX4 1.18 SIH heartbeats
+    # docs/autopilots.md: PX4 1.18 SIH heartbeats
     measured = {"OFFBOARD": 393216, "AUTO_LOITER": 50593792, "AUTO_TAKEOFF": 33816576,
                 "AUTO_RTL": 84148224, "AUTO_LAND": 100925440, "MANUAL": 0x00010000, "POSCTL": 0x00030000,
                 "AUTO_MISSION": 0x04040000}

@@ -43,7 +43,7 @@ def test_report_on_a_simulate_record_matches_the_papers_numbers(simulated_record
     assert cli_main(["report", str(simulated_record), "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     fe = metrics["swarm"]["formation_error_m"]
-    # SPEC §7 (Luenberger, paper gains): max_ij ||p_ij - delta_ij|| is 6.895 at t = 0 and 1.61e-8 at 20 s.
+    # docs/theory.md §7 (Luenberger, paper gains): max_ij ||p_ij - delta_ij|| is 6.895 at t = 0 and 1.61e-8 at 20 s.
     # The report recomputes it from the recorded positions and the recorded mission's delta(t).
     assert fe["start"] == pytest.approx(6.895, abs=1e-3)
     assert fe["end"] == pytest.approx(1.61e-8, rel=0.05)
