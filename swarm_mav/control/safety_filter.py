@@ -56,11 +56,9 @@ __all__ = [
     "FilterParams",
     "FilterResult",
     "build_constraints",
-    "deadlock_update",
     "filter_fleet",
     "filter_vehicle",
     "neighbour_radius",
-    "perturb_nominal",
 ]
 
 KIND_PAIR, KIND_FENCE, KIND_CEILING, KIND_SPEED = 1, 2, 4, 32  # bits of FilterResult.kinds
@@ -471,36 +469,3 @@ def filter_vehicle(p_own: np.ndarray, v_own: np.ndarray, x_nominal: np.ndarray,
     bind[:, 1] -= 1
     d = np.linalg.norm(p[1:] - p[0], axis=1)
     return FilterResult(x, changed, braked, n_active, kinds, bind, float(d.min(initial=np.inf)))
-
-
-# ------------------------------------------------------------------ deadlock
-
-
-def deadlock_update(stuck_s: np.ndarray, active: np.ndarray, v: np.ndarray, dt_s: float,
-                    params: FilterParams) -> np.ndarray:
-    """(N,) each vehicle's deadlock clock. It counts up while the filter changes the vehicle's
-    command and the vehicle is (nearly) stopped (speed under deadlock_speed_mps), and down (to 0)
-    otherwise: a jam in which the filter lets a vehicle go for one tick now and then still counts.
-    Past deadlock_s the vehicle is deadlocked: the clock then runs up regardless for another
-    deadlock_s (the perturbation is held that long, whatever the filter does meanwhile) and
-    restarts from 0."""
-    slow = np.linalg.norm(v, axis=1) < params.deadlock_speed_mps
-    held = stuck_s >= params.deadlock_s
-    out = np.where(held | (active & slow), stuck_s + dt_s, np.maximum(stuck_s - dt_s, 0.0))
-    return np.where(out >= 2.0 * params.deadlock_s, 0.0, out)
-
-
-def perturb_nominal(x_nominal: np.ndarray, stuck_s: np.ndarray, params: FilterParams) -> np.ndarray:
-    """The deadlock rule: a vehicle held for deadlock_s or longer has its nominal command's
-    horizontal part turned by deadlock_angle_deg clockwise seen from above (to the right of where
-    it wants to go, NED). Every vehicle turns the same way, so a symmetric jam becomes a
-    roundabout; the result still goes through the filter."""
-    x = np.array(x_nominal, dtype=float, copy=True)
-    hit = stuck_s >= params.deadlock_s
-    if not hit.any():
-        return x
-    th = np.radians(params.deadlock_angle_deg)
-    n, e = x[hit, 0].copy(), x[hit, 1].copy()
-    x[hit, 0] = np.cos(th) * n - np.sin(th) * e
-    x[hit, 1] = np.sin(th) * n + np.cos(th) * e
-    return x

@@ -8,6 +8,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from swarm_mav.control.filter_stage import (
+    FilterState,
+    deadlock_update,
+    filter_step,
+    perturb_nominal,
+)
 from swarm_mav.control.safety_filter import (
     FLAG_BRAKED,
     KIND_CEILING,
@@ -16,11 +22,9 @@ from swarm_mav.control.safety_filter import (
     FilterParams,
     _solve_qps,
     build_constraints,
-    deadlock_update,
     filter_fleet,
     filter_vehicle,
     neighbour_radius,
-    perturb_nominal,
 )
 from swarm_mav.safety import saturate_norm
 
@@ -37,17 +41,17 @@ def _fly(p0, goal, params, seconds, deadlock=True):
     """Closed loop: a PD (acceleration) or P (velocity) nominal law to the goals, the filter, and
     an exact double-integrator (or kinematic) plant. Returns the per-tick history."""
     p, v = np.array(p0, float), np.zeros_like(np.asarray(p0, float))
-    stuck = np.zeros(len(p))
+    state = FilterState.start(len(p))
     out = {"min_sep": [], "norm": [], "braked": 0, "active": 0}
-    for _ in range(int(seconds / DT)):
+    for k in range(int(seconds / DT)):
         if params.mode == "acceleration":
             x_nom, _ = saturate_norm(1.0 * (goal - p) - 2.0 * v, params.limit)
         else:
             x_nom, _ = saturate_norm(1.0 * (goal - p), params.limit)
         if deadlock:
-            x_nom = perturb_nominal(x_nom, stuck, params)
-        r = filter_fleet(p, v, x_nom, params)
-        stuck = deadlock_update(stuck, r.active, v, DT, params)
+            r, state = filter_step(state, k * DT, p, v, x_nom, params)
+        else:
+            r = filter_fleet(p, v, x_nom, params)
         x = r.command
         out["norm"].append(np.linalg.norm(x, axis=1).max())
         out["braked"] += int(r.braked.sum())

@@ -1,0 +1,85 @@
+"""The safety filter as a stage of the tick: the deadlock rule around `filter_fleet`. Pure.
+
+A deadlock (for example three vehicles exactly symmetric, or a ring jammed at the centre of an
+antipodal swap) is a vehicle the filter holds while it is nearly stopped. The rule, deterministic
+so that replay stays bit for bit: after deadlock_s of it, the vehicle's nominal command is turned
+deadlock_angle_deg clockwise seen from above (to its right, NED) for deadlock_s; every vehicle
+turns the same way, so a symmetric jam becomes a roundabout. The turned command still goes
+through the filter, so the rule never makes a command unsafe.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_mav.control.safety_filter import (
+    FLAG_DEADLOCK,
+    FilterParams,
+    FilterResult,
+    filter_fleet,
+)
+
+__all__ = ["FilterState", "deadlock_update", "filter_step", "perturb_nominal"]
+
+
+@dataclass(frozen=True, eq=False)
+class FilterState:
+    """stuck_s : (N,) each vehicle's deadlock clock; t_s : the previous tick's time (None first)."""
+
+    stuck_s: np.ndarray
+    t_s: float | None = None
+
+    @staticmethod
+    def start(n_vehicles: int) -> FilterState:
+        return FilterState(np.zeros(n_vehicles))
+
+
+def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray,
+                params: FilterParams, mask: np.ndarray | None = None) -> tuple[FilterResult, FilterState]:
+    """One tick of the filter with the deadlock rule: (result, next state). result.active also marks
+    the vehicles whose nominal the rule turned (kinds has FLAG_DEADLOCK for them)."""
+    turned = state.stuck_s >= params.deadlock_s
+    if mask is not None:
+        turned &= mask
+    x = perturb_nominal(x_nominal, np.where(turned, state.stuck_s, 0.0), params) if turned.any() else x_nominal
+    r = filter_fleet(p, v, x, params, mask)
+    if turned.any():
+        kinds = r.kinds.copy()
+        kinds[turned] |= FLAG_DEADLOCK
+        r = FilterResult(r.command, r.active | turned, r.braked, r.n_active, kinds, r.pairs, r.min_separation_m)
+    dt = 0.0 if state.t_s is None else max(t_s - state.t_s, 0.0)
+    stuck = deadlock_update(state.stuck_s, r.active, v, dt, params)
+    return r, FilterState(stuck, t_s)
+
+
+
+def deadlock_update(stuck_s: np.ndarray, active: np.ndarray, v: np.ndarray, dt_s: float,
+                    params: FilterParams) -> np.ndarray:
+    """(N,) each vehicle's deadlock clock. It counts up while the filter changes the vehicle's
+    command and the vehicle is (nearly) stopped (speed under deadlock_speed_mps), and down (to 0)
+    otherwise: a jam in which the filter lets a vehicle go for one tick now and then still counts.
+    Past deadlock_s the vehicle is deadlocked: the clock then runs up regardless for another
+    deadlock_s (the perturbation is held that long, whatever the filter does meanwhile) and
+    restarts from 0."""
+    slow = np.linalg.norm(v, axis=1) < params.deadlock_speed_mps
+    held = stuck_s >= params.deadlock_s
+    out = np.where(held | (active & slow), stuck_s + dt_s, np.maximum(stuck_s - dt_s, 0.0))
+    return np.where(out >= 2.0 * params.deadlock_s, 0.0, out)
+
+
+def perturb_nominal(x_nominal: np.ndarray, stuck_s: np.ndarray, params: FilterParams) -> np.ndarray:
+    """The deadlock rule: a vehicle held for deadlock_s or longer has its nominal command's
+    horizontal part turned by deadlock_angle_deg clockwise seen from above (to the right of where
+    it wants to go, NED). Every vehicle turns the same way, so a symmetric jam becomes a
+    roundabout; the result still goes through the filter."""
+    x = np.array(x_nominal, dtype=float, copy=True)
+    hit = stuck_s >= params.deadlock_s
+    if not hit.any():
+        return x
+    th = np.radians(params.deadlock_angle_deg)
+    n, e = x[hit, 0].copy(), x[hit, 1].copy()
+    x[hit, 0] = np.cos(th) * n - np.sin(th) * e
+    x[hit, 1] = np.sin(th) * n + np.cos(th) * e
+    return x
