@@ -53,7 +53,7 @@ def mission(N: int) -> tuple[dict, float]:
     return m, blend_s
 
 
-def run(N: int, window: float) -> dict:
+def run(N: int, window: float, max_ticks: int | None = None) -> dict:
     """Fly the change from START to `window` of the way (the crossing is at 0.5). The loop is
     entered on the slots (spacing still 2 min_separation_m): one second of exact slot positions
     warms the Kalman filter, then the filtered commands fly the plant."""
@@ -73,7 +73,8 @@ def run(N: int, window: float) -> dict:
     p = np.column_stack([centre + law.formation.delta(t_begin), np.full(N, -5.0)])
     v = np.column_stack([law.formation.delta_dot(t_begin), np.zeros(N)])
     t_ctl, t_flt, active, multi, braked, closest, pair = [], [], 0, 0, 0, np.inf, 0
-    for k in range(int((window - START) * blend_s * RATE_HZ)):
+    n_ticks = int((window - START) * blend_s * RATE_HZ)
+    for k in range(n_ticks if max_ticks is None else min(n_ticks, max_ticks)):
         t = t_begin + k * dt
         t0 = time.perf_counter()
         cmd = core.tick(t, Samples(np.ones(N, bool), np.full(N, t), p.copy()))
@@ -98,11 +99,12 @@ def main() -> None:
     ap.add_argument("--sizes", default="100,1000")
     ap.add_argument("--window", type=float, default=0.6,
                     help="where in the change the window closes (opens at 0.25; the crossing is at 0.5; default 0.6)")
+    ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size")
     args = ap.parse_args()
     print(f"{'N':>5} {'ticks':>6} {'controller ms':>13} {'filter ms':>9} {'p95':>7} {'worst':>7} "
           f"{'filter/ctl':>10} {'active %':>8} {'pair %':>7} {'>1 row %':>8} {'brakes':>6} {'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
-        r = run(N, args.window)
+        r = run(N, args.window, args.max_ticks)
         ctl, flt = r["ctl"] * 1e3, r["flt"] * 1e3
         vt = r["ticks"] * N
         print(f"{N:5d} {r['ticks']:6d} {ctl.mean():13.3f} {flt.mean():9.3f} {np.percentile(flt, 95):7.3f} "

@@ -46,7 +46,9 @@ def load_scenario(path: str, *, check: bool):
 
 
 def require_certified(scenario, path: str) -> None:
-    """Raise GraphError / StabilityError, prefixed with the mission file, if the certificate fails."""
+    """Raise GraphError / StabilityError, prefixed with the mission file, if the certificate fails;
+    MissionError if a held shape has slots closer than min_separation_m or the slots leave the
+    geofence (see `require_safe_shapes`)."""
     from swarm_mav.errors import GraphError, StabilityError
 
     try:
@@ -55,6 +57,39 @@ def require_certified(scenario, path: str) -> None:
         raise GraphError(f"{path}: {exc}") from None
     except StabilityError as exc:
         raise StabilityError(f"{path}: {exc}") from None
+    require_safe_shapes(scenario, path)
+
+
+def require_safe_shapes(scenario, path: str | None) -> None:
+    """Refuse (MissionError naming the vehicles, 1-based, and the time) a formation whose held
+    slots are closer than safety.min_separation_m (the filter would act for ever), or whose slots
+    leave the geofence or rise above max_altitude_m at any time."""
+    from swarm_mav.control.transitions import fence_exit, slot_conflicts
+
+    m = scenario.mission
+    sf = m.safety
+    for c in slot_conflicts(scenario.law.formation, sf.min_separation_m):
+        i, j = c.pair
+        when = "from the start" if c.t_s == 0 else ("in its final shape" if c.t_s == float("inf")
+                                                    else f"from {c.t_s:g} s")
+        raise MissionError(f"slots of vehicles {i + 1} and {j + 1} are {c.distance_m:.3g} m apart {when}, "
+                           f"closer than safety.min_separation_m ({sf.min_separation_m:g} m)",
+                           path=path, field=f"formation (shape {c.key})" if m.formation.type == "piecewise"
+                           else "formation")
+    p0 = scenario.p0
+    if m.dimension == 2:
+        import numpy as np
+
+        p0 = np.column_stack([p0, np.full(len(p0), -m.vehicles.altitude_m)])
+        f3 = _planar_in_3d(scenario.law.formation)
+    else:
+        f3 = scenario.law.formation
+    ex = fence_exit(f3, _reference_3d(scenario), p0, m.duration_s, sf.geofence_radius_m, sf.max_altitude_m)
+    if ex is not None:
+        limit = (f"safety.geofence_radius_m ({sf.geofence_radius_m:g} m)" if ex.what == "geofence"
+                 else f"safety.max_altitude_m ({sf.max_altitude_m:g} m)")
+        raise MissionError(f"the slot of vehicle {ex.vehicle + 1} leaves the {ex.what} at {ex.t_s:.2f} s "
+                           f"({ex.value_m:.3g} m, over {limit})", path=path, field="formation")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -70,6 +105,8 @@ def main(args: argparse.Namespace) -> int:
               f"xi2 = {scenario.xi2[0]:.4g}")
     for line in cert.lines():
         print("  " + line)
+    for line in shape_change_lines(scenario):
+        print(line)
     require_certified(scenario, args.mission)
     for line in _suggestion_lines(scenario, args.settle_s, args.settle_tol_m):
         print(line)
@@ -77,6 +114,57 @@ def main(args: argparse.Namespace) -> int:
         distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
     print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
     return 0
+
+
+def _planar_in_3d(formation):
+    """A planar formation seen in 3D (z offset 0), for the ceiling test at the flight altitude."""
+    import numpy as np
+
+    class Planar:
+        def delta(self, t: float) -> np.ndarray:
+            d = formation.delta(t)
+            return np.column_stack([d, np.zeros(len(d))])
+
+    return Planar()
+
+
+def _reference_3d(scenario):
+    import numpy as np
+
+    ref = scenario.law.reference
+
+    class Ref3:
+        def displacement(self, t: float) -> np.ndarray:
+            d = ref.displacement(t)
+            return d if len(d) == 3 else np.append(d, 0.0)
+
+    return Ref3()
+
+
+def shape_change_lines(scenario) -> list[str]:
+    """Each shape change with its closest approach (1-based vehicles), and a warning where it is
+    under safety.min_separation_m (the safety filter will act there)."""
+    from swarm_mav.control.transitions import shape_changes
+
+    m = scenario.mission
+    sep = m.safety.min_separation_m
+    out = []
+    for c in shape_changes(scenario.law.formation, scenario.p0, m.duration_s):
+        i, j = c.approach.pair
+        if c.approach.distance_m == float("inf"):
+            continue
+        if c.index == 0:
+            line = (f"  start -> first shape, on straight lines (a prediction: the controller's transient "
+                    f"is not straight): closest approach {c.approach.distance_m:.3g} m, vehicles {i + 1} "
+                    f"and {j + 1}")
+        else:
+            line = (f"  change {c.index} ({c.t_start_s:g}-{c.t_end_s:.3g} s): closest approach "
+                    f"{c.approach.distance_m:.3g} m, vehicles {i + 1} and {j + 1} at {c.t_closest_s:.3g} s")
+        if c.approach.distance_m < sep:
+            line += f" -- under min_separation_m {sep:g} m: the safety filter " + (
+                "may act" if c.index == 0 else "will act")
+        out.append(line)
+    return out
 
 
 def _suggestion_lines(scenario, settle_s: float | None, tol_m: float) -> list[str]:
