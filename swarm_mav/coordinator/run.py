@@ -296,7 +296,9 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
         mock_ports = ["--base-port", str(base)]
     else:
         connections = ["udpin:127.0.0.1:0"]  # every mock vehicle sends here; the OS picks the port
-    link = open_link(options.link, connections, signing_key=signing_key, on_frame=on_frame)
+    # MAVSDK picks its setpoint path (Offboard plugin or raw) before the first setpoint
+    backend_options = {"setpoint_mode": mission.setpoint.mode} if options.link == "mavsdk" else {}
+    link = open_link(options.link, connections, signing_key=signing_key, on_frame=on_frame, **backend_options)
     fleet = Fleet(on_mode_change=on_mode, on_statustext=on_text)
     with link:
         if not options.connect:

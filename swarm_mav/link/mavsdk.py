@@ -17,7 +17,11 @@ installed package, ``mavsdk/plugins/*``):
   ... become the same events as in the pymavlink backend. Masks the Offboard plugin cannot express
   (velocity + acceleration feed-forward 0x0C07, position) go out raw through ``send_message``.
   A vehicle is either on the plugin path or the raw path while in offboard: mixing would leave
-  MAVSDK's 20 Hz re-send of the plugin setpoint fighting the raw one, so it is refused.
+  MAVSDK's 20 Hz re-send of the plugin setpoint fighting the raw one, so it is refused. The path
+  is therefore chosen before the first setpoint, from the flight's ``setpoint_mode``: velocity with
+  acceleration feed-forward flies raw from the zero-velocity hold on (OFFBOARD by DO_SET_MODE, the
+  coordinator streaming at its own rate, as with the pymavlink backend); acceleration flies the
+  plugin (Offboard.start, MAVSDK's re-send).
 
 Not available through MAVSDK's Python API, and so refused or reduced here: MAVLink 2 signing
 (``signing_key`` raises; use the pymavlink backend), raw frames (``on_frame`` sees no bytes;
@@ -62,13 +66,18 @@ from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosit
                                    LinkCounters, Origin, ParamValue, PollResult, PositionBatch, SetpointBatch,
                                    StatusText, Timesync)
 from swarm_mav.link.masks import (MAV_CMD, MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode,
-                                  flavour_of)
+                                  flavour_of, type_mask_for)
 
 __all__ = ["MavsdkLink"]
 
 _PLUGIN_ACC = 0x0C3F    # Offboard.set_acceleration_ned
 _PLUGIN_VEL = {0x0DC7, 0x09C7}  # Offboard.set_velocity_ned (it sends 0x09C7: yaw held)
 _MAV_AUTOPILOT_INVALID = 8
+
+
+def _plugin_mask(type_mask: int) -> bool:
+    """True where an Offboard-plugin call sends exactly this type_mask's fields."""
+    return type_mask == _PLUGIN_ACC or type_mask in _PLUGIN_VEL
 
 
 @dataclass
@@ -102,7 +111,11 @@ class MavsdkLink:
     """Link over MAVSDK 4.x for PX4-style vehicles. One connection string per vehicle."""
 
     def __init__(self, connections: Sequence[str | Endpoint] | str, *, signing_key: bytes | None = None,
-                 on_frame: FrameTap | None = None, quiet: bool = True, **_ignored: Any) -> None:
+                 on_frame: FrameTap | None = None, quiet: bool = True, setpoint_mode: str | None = None,
+                 **_ignored: Any) -> None:
+        """setpoint_mode: the flight's control mode ('acceleration', 'velocity', ...; see
+        `masks.TYPE_MASK`); one whose PX4 type_mask no Offboard-plugin call sends puts every
+        setpoint of the flight on the raw path. None: the path follows the first setpoint's mask."""
         if signing_key is not None:
             raise LinkError("the MAVSDK backend cannot sign MAVLink 2 frames (MAVSDK's Python API has no "
                             "signing); use --link pymavlink with --signing-key")
@@ -119,6 +132,7 @@ class MavsdkLink:
                                 f"to every remote on a shared port, so the mavsdk backend needs one port per vehicle")
             seen.add(key)
         self._endpoints = eps
+        self._raw = setpoint_mode is not None and not _plugin_mask(type_mask_for("px4", setpoint_mode))
         self.counters = LinkCounters()
         self.on_frame = on_frame  # never called: MAVSDK exposes no raw frames
         self._quiet = quiet
@@ -344,7 +358,7 @@ class MavsdkLink:
 
         v = self._vehicle(sysid)
         name = mode_name.upper().replace(".", "_")
-        if v.autopilot == "px4" and name == "OFFBOARD" and v.setpoint_path != "raw":
+        if v.autopilot == "px4" and name == "OFFBOARD" and v.setpoint_path != "raw" and not self._raw:
             if not v.plugin_setpoint:
                 v.offboard.set_velocity_ned(VelocityNed(0.0, 0.0, 0.0, 0.0))
                 v.plugin_setpoint = True
@@ -406,10 +420,9 @@ class MavsdkLink:
 
     def send_setpoints(self, batch: SetpointBatch) -> int:
         """Per vehicle: 0x0C3F -> Offboard.set_acceleration_ned; 0x0DC7/0x09C7 -> set_velocity_ned
-        (yaw in degrees); any other mask -> raw SET_POSITION_TARGET_LOCAL_NED via MavlinkDirect.
+        (yaw in degrees); any other mask, and every mask of a flight on the raw path (`setpoint_mode`)
+        -> raw SET_POSITION_TARGET_LOCAL_NED via MavlinkDirect.
         Refuses (nothing sent) a used non-finite field or an undiscovered vehicle."""
-        from mavsdk.plugins.offboard import AccelerationNed, VelocityNedYaw as VelocityNed
-
         if not self._open:
             raise LinkError("link is not open")
         n = len(batch)
@@ -423,34 +436,38 @@ class MavsdkLink:
             raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent")
         masks = batch.type_mask.tolist()
         for v, m in zip(vs, masks):
-            path = "plugin" if (m == _PLUGIN_ACC or m in _PLUGIN_VEL) else "raw"
+            path = "raw" if self._raw or not _plugin_mask(m) else "plugin"
             if v.setpoint_path and v.setpoint_path != path and v.mode == "OFFBOARD":  # type: ignore[union-attr]
                 raise LinkError(f"vehicle sysid {v.sysid}: type_mask {m:#06x} needs the {path} setpoint path but "  # type: ignore[union-attr]
                                 f"offboard runs on the {v.setpoint_path} path; stop offboard first")  # type: ignore[union-attr]
         sent = 0
         for i, (v, m) in enumerate(zip(vs, masks)):
-            row = f[i]
             try:
-                if m == _PLUGIN_ACC:
-                    v.offboard.set_acceleration_ned(AccelerationNed(row[6], row[7], row[8]))  # type: ignore[union-attr]
-                    v.setpoint_path, v.plugin_setpoint = "plugin", True  # type: ignore[union-attr]
-                elif m in _PLUGIN_VEL:
-                    v.offboard.set_velocity_ned(VelocityNed(row[3], row[4], row[5], math.degrees(row[9])))  # type: ignore[union-attr]
-                    v.setpoint_path, v.plugin_setpoint = "plugin", True  # type: ignore[union-attr]
-                else:
-                    names = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
-                    fields = {k: float(row[j]) for j, k in enumerate(names)}
-                    fields.update(time_boot_ms=int(batch.time_boot_ms[i]), target_system=sids[i], target_component=1,
-                                  coordinate_frame=int(batch.coordinate_frame[i]), type_mask=m)
-                    self._send_msg(v, "SET_POSITION_TARGET_LOCAL_NED", fields)  # type: ignore[arg-type]
-                    v.setpoint_path = "raw"  # type: ignore[union-attr]
-                    sent += 1
-                    continue
+                self._send_one(v, m, f[i], int(batch.time_boot_ms[i]), int(batch.coordinate_frame[i]))  # type: ignore[arg-type]
                 sent += 1
-                self.counters.frames_out += 1
             except Exception:
                 self.counters.send_errors += 1
         return sent
+
+    def _send_one(self, v: _V, m: int, row: np.ndarray, time_boot_ms: int, frame: int) -> None:
+        """One vehicle's setpoint: the Offboard plugin for its own masks (unless the flight is on the
+        raw path), else a raw SET_POSITION_TARGET_LOCAL_NED through MavlinkDirect."""
+        from mavsdk.plugins.offboard import AccelerationNed, VelocityNedYaw as VelocityNed
+
+        if self._raw or not _plugin_mask(m):
+            names = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
+            fields: dict[str, float | int] = {k: float(row[j]) for j, k in enumerate(names)}
+            fields.update(time_boot_ms=time_boot_ms, target_system=v.sysid, target_component=1,
+                          coordinate_frame=frame, type_mask=m)
+            self._send_msg(v, "SET_POSITION_TARGET_LOCAL_NED", fields)
+            v.setpoint_path = "raw"
+            return
+        if m == _PLUGIN_ACC:
+            v.offboard.set_acceleration_ned(AccelerationNed(row[6], row[7], row[8]))
+        else:
+            v.offboard.set_velocity_ned(VelocityNed(row[3], row[4], row[5], math.degrees(row[9])))
+        v.setpoint_path, v.plugin_setpoint = "plugin", True
+        self.counters.frames_out += 1
 
     def stop_offboard(self, sysid: int) -> None:
         """Offboard.stop: MAVSDK stops re-sending and switches PX4 to Hold."""

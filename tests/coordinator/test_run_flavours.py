@@ -47,12 +47,18 @@ def test_3d_ardupilot_velocity_mission(fly) -> None:
     assert np.ptp(final[:, 2]) > 1.0  # the staggered octagon really uses the third axis
 
 
-def test_mavsdk_backend_flies_px4_mock(fly, mission_file) -> None:
-    """--link mavsdk: MAVSDK 4.x, one connection per vehicle port, real time."""
-    path = mission_file("paper_formation", {"duration_s": 8.0})
-    summary, progress, _ = fly(path, link="mavsdk")
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_mavsdk_backend_flies_px4_mock(fly, mission_file, mode: str) -> None:
+    """--link mavsdk: MAVSDK 4.x, one connection per vehicle port, real time, both setpoint modes.
+    Velocity with acceleration feed-forward (0x0C07) has no Offboard-plugin call, so it flies the
+    raw path through MavlinkDirect from the first hold on (before: refused at the first tick)."""
+    path = mission_file("paper_formation", {"duration_s": 8.0, "setpoint.mode": mode})
+    summary, progress, out = fly(path, link="mavsdk")
     assert summary.reason == "completed", summary.text() + "\n" + "\n".join(progress.lines)
     assert summary.ticks > 0.8 * 8 * 50  # real time at 50 Hz, a few ticks may come late
     m = summary.metrics
     t, err = np.array(m["t"]), np.array(m["formation_error"])
     assert err[-1] < 0.2 * err[0] and err[t >= 7].max() < 0.02
+    with open_record(out / "run.mcap") as rec:
+        masks = {row["type_mask"] for row in rec.rows("setpoint")}
+    assert masks == {0x0C3F if mode == "acceleration" else 0x0C07}
