@@ -53,7 +53,7 @@ def mission(N: int) -> tuple[dict, float]:
     return m, blend_s
 
 
-def run(N: int, window: float, max_ticks: int | None = None) -> dict:
+def run(N: int, window: float, max_ticks: int | None = None, start: float = START) -> dict:
     """Fly the change from START to `window` of the way (the crossing is at 0.5). The loop is
     entered on the slots (spacing still 2 min_separation_m): one second of exact slot positions
     warms the Kalman filter, then the filtered commands fly the plant."""
@@ -63,7 +63,7 @@ def run(N: int, window: float, max_ticks: int | None = None) -> dict:
     prm = FilterParams("acceleration", MIN_SEP_M, 4.0, 2.0, geofence_radius_m=m["safety"]["geofence_radius_m"],
                        max_altitude_m=50.0, max_speed_mps=5.0, dt_s=1.0 / RATE_HZ)
     dt = 1.0 / RATE_HZ
-    t_begin = blend_s * (1.0 + START)
+    t_begin = blend_s * (1.0 + start)
     law = sc.law
     centre = sc.p0.mean(axis=0)
     for k in range(int(RATE_HZ), 0, -1):  # warm-up on the slots
@@ -73,7 +73,7 @@ def run(N: int, window: float, max_ticks: int | None = None) -> dict:
     p = np.column_stack([centre + law.formation.delta(t_begin), np.full(N, -5.0)])
     v = np.column_stack([law.formation.delta_dot(t_begin), np.zeros(N)])
     t_ctl, t_flt, active, multi, braked, closest, pair = [], [], 0, 0, 0, np.inf, 0
-    n_ticks = int((window - START) * blend_s * RATE_HZ)
+    n_ticks = int((window - start) * blend_s * RATE_HZ)
     for k in range(n_ticks if max_ticks is None else min(n_ticks, max_ticks)):
         t = t_begin + k * dt
         t0 = time.perf_counter()
@@ -100,11 +100,12 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=0.6,
                     help="where in the change the window closes (opens at 0.25; the crossing is at 0.5; default 0.6)")
     ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size")
+    ap.add_argument("--start", type=float, default=START, help=f"where the window opens (default {START})")
     args = ap.parse_args()
     print(f"{'N':>5} {'ticks':>6} {'controller ms':>13} {'filter ms':>9} {'p95':>7} {'worst':>7} "
           f"{'filter/ctl':>10} {'active %':>8} {'pair %':>7} {'>1 row %':>8} {'brakes':>6} {'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
-        r = run(N, args.window, args.max_ticks)
+        r = run(N, args.window, args.max_ticks, args.start)
         ctl, flt = r["ctl"] * 1e3, r["flt"] * 1e3
         vt = r["ticks"] * N
         print(f"{N:5d} {r['ticks']:6d} {ctl.mean():13.3f} {flt.mean():9.3f} {np.percentile(flt, 95):7.3f} "

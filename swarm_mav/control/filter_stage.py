@@ -21,7 +21,7 @@ from swarm_mav.control.safety_filter import (
     filter_fleet,
 )
 
-__all__ = ["FilterState", "deadlock_update", "filter_step", "perturb_nominal"]
+__all__ = ["FilterState", "SafetyOutput", "deadlock_update", "filter_step", "perturb_nominal", "safety_step"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +53,38 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
     stuck = deadlock_update(state.stuck_s, r.active, v, dt, params)
     return r, FilterState(stuck, t_s)
 
+
+
+@dataclass(frozen=True, eq=False)
+class SafetyOutput:
+    """One tick of the filter on the tick's setpoints. acceleration, velocity : (N, 3) what is
+    sent; nominal : (N, 3) the command the filter saw (acceleration or velocity, by mode);
+    result : the filter's report (result.command is the filtered command)."""
+
+    acceleration: np.ndarray
+    velocity: np.ndarray
+    nominal: np.ndarray
+    result: FilterResult
+
+
+def safety_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, acceleration: np.ndarray,
+                velocity: np.ndarray, params: FilterParams,
+                mask: np.ndarray | None = None) -> tuple[SafetyOutput, FilterState]:
+    """The filter between the controller's saturated setpoints and the link. p, v : (N, 3)
+    mission-frame positions and velocity estimates. Acceleration mode filters the acceleration;
+    velocity mode filters the velocity setpoint and drops the acceleration feed-forward of every
+    vehicle whose velocity it changed (the feed-forward would push along the old command).
+    Vehicles the filter leaves alone keep both setpoints bit for bit."""
+    nominal = acceleration if params.mode == "acceleration" else velocity
+    r, nxt = filter_step(state, t_s, p, v, nominal, params, mask)
+    if not r.active.any():
+        return SafetyOutput(acceleration, velocity, nominal, r), nxt
+    if params.mode == "acceleration":
+        acc = np.where(r.active[:, None], r.command, acceleration)
+        return SafetyOutput(acc, velocity, nominal, r), nxt
+    vel = np.where(r.active[:, None], r.command, velocity)
+    acc = np.where(r.active[:, None], 0.0, acceleration)
+    return SafetyOutput(acc, vel, nominal, r), nxt
 
 
 def deadlock_update(stuck_s: np.ndarray, active: np.ndarray, v: np.ndarray, dt_s: float,
