@@ -1,9 +1,9 @@
 """Observers: Luenberger (18), a Kalman bank (filterpy reference + batched numpy), and the
-distributed reference observer (24). SPEC §4, §5.
+distributed reference observer (24). docs/theory.md §4, §5.
 
 Shapes: N vehicles, n axes. Positions / velocities are (N, n); per-vehicle gains are (N,).
 
-Kalman model (SPEC §4), per vehicle, state ``x = [p; v]`` (filterpy ordering: all positions, then
+Kalman model (docs/theory.md §4), per vehicle, state ``x = [p; v]`` (filterpy ordering: all positions, then
 all velocities, i.e. ``Q_discrete_white_noise(2, dt, var, block_size=n, order_by_dim=False)``)::
 
     F = [[I, dt I], [0, I]],  B = [[dt^2/2 I], [dt I]],  H = [I, 0],
@@ -65,8 +65,11 @@ def luenberger_discrete_gains(xi1: np.ndarray, xi2: np.ndarray, dt: float | np.n
     dt_a = np.asarray(dt, dtype=float)
     disc = 0.25 * xi1 * xi1 - xi2  # roots s = -xi1/2 +- sqrt(disc)
     w = np.sqrt(np.abs(disc))
-    osc = np.where(disc >= 0.0, np.cosh(w * dt_a), np.cos(w * dt_a))
-    trace = 2.0 * np.exp(-0.5 * xi1 * dt_a) * osc
+    h = 0.5 * xi1
+    # trace = 2 exp(-h dt) cosh(w dt), written as two exponentials so that a long period cannot overflow
+    # cosh into inf * 0; oscillatory roots: 2 exp(-h dt) cos(w dt)
+    real = np.exp((w - h) * dt_a) + np.exp((-w - h) * dt_a)
+    trace = np.where(disc >= 0.0, real, 2.0 * np.exp(-h * dt_a) * np.cos(w * dt_a))
     g1 = -np.expm1(-xi1 * dt_a)
     g2 = (2.0 - g1 - trace) / dt_a
     return g1, g2
@@ -217,7 +220,7 @@ def _filterpy_matrices(dt: float, n: int, q_var: float) -> tuple[np.ndarray, np.
 
 
 class KalmanBank:
-    """One Kalman filter per vehicle (SPEC §4). ``backend='batched'`` (default) runs `kalman_step`;
+    """One Kalman filter per vehicle (docs/theory.md §4). ``backend='batched'`` (default) runs `kalman_step`;
     ``backend='filterpy'`` runs one filterpy ``KalmanFilter`` per vehicle and is the reference.
 
     Parameters
