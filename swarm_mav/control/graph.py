@@ -22,6 +22,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from swarm_mav.errors import GraphError
 
@@ -111,9 +112,7 @@ class Graph:
         _check_count(n)
         if not 1 <= k <= n - 1:
             raise GraphError(f"k-nearest needs 1 <= k <= N-1 = {n - 1}, got k = {k}")
-        d2 = np.sum((pos[:, None, :] - pos[None, :, :]) ** 2, axis=-1)
-        np.fill_diagonal(d2, np.inf)
-        nearest = np.argsort(d2, axis=1, kind="stable")[:, :k]
+        nearest = _nearest(pos, k)
         a = np.zeros((n, n))
         a[np.repeat(np.arange(n), k), nearest.ravel()] = 1.0
         if symmetric:
@@ -205,6 +204,32 @@ class Graph:
         """0-based (i, j) pairs with a_ij = 1."""
         i, j = np.nonzero(self.adjacency)
         return list(zip(i.tolist(), j.tolist(), strict=True))
+
+
+def _nearest(pos: np.ndarray, k: int) -> np.ndarray:
+    """(N, k) indices of each point's k nearest others, ties broken by index. A k-d tree above a few
+    hundred vehicles (the (N, N) distance table would cost N^2 memory), then an exact re-sort of
+    the candidates by (distance, index) so that both routes give the same neighbours."""
+    n = pos.shape[0]
+    if n <= 512:
+        d2 = np.sum((pos[:, None, :] - pos[None, :, :]) ** 2, axis=-1)
+        np.fill_diagonal(d2, np.inf)
+        return np.argsort(d2, axis=1, kind="stable")[:, :k]
+    extra = min(n, k + 1 + 8)  # a few spares: points at an equal distance are re-sorted by index
+    _, idx = cKDTree(pos).query(pos, k=extra)
+    out = np.empty((n, k), dtype=int)
+    for i in range(n):  # building a graph, not the hot path
+        cand = idx[i][idx[i] != i]
+        d2 = np.sum((pos[cand] - pos[i]) ** 2, axis=1)
+        kth = np.sort(d2)[k - 1]
+        if np.count_nonzero(d2 <= kth) < cand.size or extra == n:  # every tie at the k-th distance seen
+            order = np.lexsort((cand, d2))
+            out[i] = cand[order[:k]]
+        else:  # ties may continue past the spares: exact row
+            d_all = np.sum((pos - pos[i]) ** 2, axis=1)
+            d_all[i] = np.inf
+            out[i] = np.argsort(d_all, kind="stable")[:k]
+    return out
 
 
 def _check_count(n_vehicles: int) -> None:

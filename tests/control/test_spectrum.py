@@ -117,3 +117,18 @@ def test_modal_check_declines_irregular_graphs_and_mixed_gains():
     assert _modal_radius(_law(g, 5.0, 5.0, 2.0), 0.02, None, None) is None
     mixed = _law(Graph.directed_ring(5), np.array([5.0, 5, 5, 5, 4]), 5.0, 2.0)
     assert _modal_radius(mixed, 0.02, None, None) is None
+
+
+@pytest.mark.parametrize("positions", [
+    np.random.default_rng(0).uniform(0, 100, size=(800, 2)),
+    np.array([[4.0 * (i % 30), 4.0 * (i // 30)] for i in range(900)]),  # a grid: ties everywhere
+    np.random.default_rng(1).uniform(0, 50, size=(700, 3)),
+])
+def test_k_nearest_by_kd_tree_equals_the_distance_table(positions):
+    d2 = np.sum((positions[:, None] - positions[None]) ** 2, axis=-1)
+    np.fill_diagonal(d2, np.inf)
+    want = np.argsort(d2, axis=1, kind="stable")[:, :4]
+    g = Graph.k_nearest(positions, 4, symmetric=False)
+    for i in (0, 17, 450, len(positions) - 1):
+        assert set(g.neighbours(i)) == set(want[i])
+    assert np.all(g.in_degree == 4)

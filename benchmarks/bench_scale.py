@@ -1,0 +1,110 @@
+"""Large swarms: `check` (certificate + suggestion) and `simulate` wall time at N = 100, 1,000, 3,000.
+
+Run: python benchmarks/bench_scale.py [--sizes 100,1000,3000] [--duration 20]
+
+check: the spectral route (circulant closed form / ARPACK, per-eigenvalue sampled check) against
+the dense route it replaced (LAPACK on the (N-1) x (N-1) ``Q L Q'``, plus the whole (5N x 5N) tick
+up to 300 vehicles, above which it used to skip the sampled check), in the same run; the dense
+baseline is skipped above --dense-max vehicles (O(N^3)).
+Also the `swarm-mav check` subprocess as a user sees it (imports included).
+simulate: mission seconds per wall second of the sampled loop (the coordinator's FlightCore, Kalman
+observer) and of the continuous loop (solve_ivp), on a circulant graph the suggestion picked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from swarm_mav.control.certificate import MAX_SAMPLED_CHECK_N, _dense_radius, q_matrix
+from swarm_mav.control.spectrum import best_circulant
+from swarm_mav.mission import load_mission
+from swarm_mav.scenario import build_scenario
+from swarm_mav.simulate import simulate
+
+
+def mission_text(N: int, offsets: list[int], observer: str, duration_s: float) -> str:
+    cols = int(np.ceil(np.sqrt(N)))
+    pos = [[4.0 * (i % cols), 4.0 * (i // cols)] for i in range(N)]
+    obs = ("{type: luenberger, xi1: 6.0, xi2: 5.0}" if observer == "luenberger" else
+           "{type: kalman, initial: measured, accel_noise_std_mps2: 1.0, position_noise_std_m: 0.02}")
+    return f"""version: 1
+name: bench{N}
+duration_s: {duration_s}
+vehicles: {{count: {N}, initial_positions: {pos}}}
+graph: {{topology: circulant, offsets: {offsets}}}
+formation: {{type: constant, shape: {{kind: grid, spacing_m: 5.0, columns: {cols}}}}}
+controller: {{k: 5.0, gamma: 5.0, c: 2.0}}
+observer: {obs}
+setpoint: {{mode: acceleration, max_accel_mps2: 50.0, max_speed_mps: 50.0}}
+safety: {{geofence_radius_m: 100000.0, max_altitude_m: 100.0}}
+"""
+
+
+def timed(fn) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def bench_check(path: Path, dense_max: int) -> dict[str, float | None]:
+    mission = load_mission(str(path))
+    t_build, scenario = timed(lambda: build_scenario(mission, check=False))
+    t_cert, cert = timed(lambda: scenario.certificate)
+    N = scenario.n_vehicles
+    dense = None
+    if N <= dense_max:  # the old route: LAPACK on Q L Q', and on the whole tick up to 300 vehicles
+        Q = q_matrix(N)
+        L = np.asarray(scenario.graph.laplacian)
+        dense, _ = timed(lambda: np.linalg.eigvals(Q @ L @ Q.T))
+        if N <= MAX_SAMPLED_CHECK_N:
+            t_tick, _ = timed(lambda: _dense_radius(scenario.law, scenario.dt_s,
+                                                    *scenario.discrete_observer_gains()))
+            dense += t_tick
+    t_cli, r = timed(lambda: subprocess.run([sys.executable, "-m", "swarm_mav.cli", "check", str(path),
+                                             "--settle-s", "30"], capture_output=True, text=True, check=False))
+    assert r.returncode == 0, r.stderr
+    return {"build": t_build, "certificate": t_cert, "dense": dense, "cli": t_cli,
+            "sampled": cert.sampled_spectral_radius is not None}  # type: ignore[attr-defined]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="100,1000,3000")
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--dense-max", type=int, default=1000)
+    ap.add_argument("--no-continuous-above", type=int, default=1000)
+    a = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f} (nproc {os.cpu_count()})")
+    print("| N | certificate s | dense route s | ratio | check CLI s | sampled × real time | continuous × real time |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for N in (int(s) for s in a.sizes.split(",")):
+            offsets, _ = best_circulant(N, 3)
+            kal, lue = Path(tmp) / f"k{N}.yaml", Path(tmp) / f"l{N}.yaml"
+            kal.write_text(mission_text(N, list(offsets), "kalman", a.duration))
+            lue.write_text(mission_text(N, list(offsets), "luenberger", a.duration))
+            c = bench_check(lue, a.dense_max)
+            t_s, _ = timed(lambda: simulate(build_scenario(load_mission(str(kal))), loop="sampled"))  # noqa: B023
+            if N <= a.no_continuous_above:
+                t_c, _ = timed(lambda: simulate(build_scenario(load_mission(str(lue))), loop="continuous"))  # noqa: B023
+                cont = f"{a.duration / t_c:.1f}"
+            else:
+                cont = "—"
+            dense = "—" if c["dense"] is None else f"{c['dense']:.2f}"
+            ratio = "—" if c["dense"] is None else f"{c['dense'] / c['certificate']:.0f}×"  # type: ignore[operator]
+            print(f"| {N:,} | {c['certificate']:.3f} | {dense} | {ratio} | {c['cli']:.2f} | "
+                  f"{a.duration / t_s:.1f} | {cont} |", flush=True)
+    print(f"load average {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
