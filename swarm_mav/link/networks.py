@@ -1,0 +1,234 @@
+"""Several MAVLink networks behind one Link, vehicles keyed by (network, sysid).
+
+`NetworkLink([link0, link1, ...])` is itself a `Link`: network j is ``links[j]`` (its own sockets,
+its own sysid space 1..255). Everything it hands out names a vehicle by its key
+``j * 256 + sysid`` (`swarm_mav.vehicle_key`): events, position batches, `vehicles()`, the frame
+tap; everything it is given (commands, setpoint batches) is routed by key to network j with the
+plain sysid. Network 0's keys are its sysids, so one network behind a NetworkLink behaves exactly
+like the link itself.
+
+One poll drains every network; a poll with a timeout waits on all of them at once (each network's
+selector is itself selectable, so a datagram on any network wakes it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import selectors
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from swarm_mav.errors import LinkError
+from swarm_mav.link.base import Direction, FrameTap, Link, VehicleInfo
+from swarm_mav.link.events import Event, LinkCounters, PollResult, PositionBatch, SetpointBatch
+from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
+
+__all__ = ["NetworkLink"]
+
+
+class NetworkLink:
+    """A Link over several networks (module docstring). links : one opened-or-not Link each."""
+
+    def __init__(self, links: Sequence[Link]) -> None:
+        if not links:
+            raise LinkError("a multi-network link needs at least one network")
+        self._links = list(links)
+        self._outer: selectors.BaseSelector | None = None
+        self._tap: FrameTap | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def networks(self) -> list[Link]:
+        return list(self._links)
+
+    def open(self) -> NetworkLink:
+        if self._outer is not None:
+            return self
+        opened: list[Link] = []
+        try:
+            for link in self._links:
+                link.open()
+                opened.append(link)
+            self._outer = selectors.DefaultSelector()
+            for j, link in enumerate(self._links):
+                inner = getattr(link, "_sel", None)
+                if inner is None or not hasattr(inner, "fileno"):
+                    raise LinkError(f"network {j}: its link backend cannot be waited on with the others "
+                                    f"(multi-network missions fly with the pymavlink backend)")
+                self._outer.register(inner, selectors.EVENT_READ, j)
+        except BaseException:
+            for link in opened:
+                link.close()
+            if self._outer is not None:
+                self._outer.close()
+                self._outer = None
+            raise
+        return self
+
+    def close(self) -> None:
+        if self._outer is not None:
+            self._outer.close()
+            self._outer = None
+        for link in self._links:
+            link.close()
+
+    def __enter__(self) -> NetworkLink:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ identity
+    @property
+    def counters(self) -> LinkCounters:  # type: ignore[override]
+        """The networks' counters summed (a fresh snapshot object)."""
+        total = LinkCounters()
+        for link in self._links:
+            c = link.counters
+            for name in ("frames_in", "frames_out", "bytes_in", "bytes_out", "malformed",
+                         "signature_failures", "unsigned_in", "send_errors"):
+                setattr(total, name, getattr(total, name) + getattr(c, name))
+            for msg, n in c.per_msg_in.items():
+                total.per_msg_in[msg] = total.per_msg_in.get(msg, 0) + n
+        return total
+
+    @property
+    def on_frame(self) -> FrameTap | None:
+        return self._tap
+
+    @on_frame.setter
+    def on_frame(self, tap: FrameTap | None) -> None:
+        self._tap = tap
+        for j, link in enumerate(self._links):
+            link.on_frame = None if tap is None else _keyed_tap(tap, j * NETWORK_STRIDE)
+
+    def _route(self, key: int) -> tuple[Link, int]:
+        net, sysid = divmod(int(key), NETWORK_STRIDE)
+        if not 0 <= net < len(self._links):
+            raise LinkError(f"{describe_vehicle(key)}: there are only {len(self._links)} networks")
+        return self._links[net], sysid
+
+    def vehicles(self) -> dict[int, VehicleInfo]:
+        out: dict[int, VehicleInfo] = {}
+        for j, link in enumerate(self._links):
+            base = j * NETWORK_STRIDE
+            for sysid, info in link.vehicles().items():
+                out[base + sysid] = info if base == 0 else dataclasses.replace(info, sysid=base + sysid)
+        return out
+
+    def local_addresses(self) -> list[str]:
+        return [a for link in self._links for a in link.local_addresses()]
+
+    def time_boot_ms(self) -> int:
+        return int(self._links[0].time_boot_ms())  # type: ignore[attr-defined]
+
+    # ------------------------------------------------------------------ receive
+    def poll(self, timeout_s: float = 0.0) -> PollResult:
+        if self._outer is None:
+            raise LinkError("link is not open")
+        results = [link.poll(0.0) for link in self._links]
+        if timeout_s > 0 and not any(len(r) for r in results):
+            ready = self._outer.select(timeout_s)
+            for key, _ in ready:
+                results[key.data] = self._links[key.data].poll(0.0)
+        return _merge(results)
+
+    # ------------------------------------------------------------------ send
+    def send_setpoints(self, batch: SetpointBatch) -> int:
+        keys = np.asarray(batch.sysid, dtype=np.int64)
+        nets = keys // NETWORK_STRIDE
+        if len(keys) and (nets.min() < 0 or nets.max() >= len(self._links)):
+            bad = int(keys[(nets < 0) | (nets >= len(self._links))][0])
+            raise LinkError(f"setpoint for {describe_vehicle(bad)}: there are only {len(self._links)} networks")
+        if len(keys) == 0 or nets.max() == 0:
+            return self._links[0].send_setpoints(batch)
+        sent = 0
+        for j in np.unique(nets):
+            sel = np.flatnonzero(nets == j)
+            sub = SetpointBatch(keys[sel] - j * NETWORK_STRIDE, *(np.asarray(getattr(batch, f))[sel] for f in
+                                ("time_boot_ms", "coordinate_frame", "type_mask", "position", "velocity",
+                                 "acceleration", "yaw", "yaw_rate")))
+            sent += self._links[int(j)].send_setpoints(sub)
+        return sent
+
+    def send_heartbeat(self) -> None:
+        for link in self._links:
+            link.send_heartbeat()
+
+    def send_command_long(self, sysid: int, command: int, params: Sequence[float] = (),
+                          confirmation: int = 0) -> None:
+        link, sid = self._route(sysid)
+        link.send_command_long(sid, command, params, confirmation)
+
+    def set_mode(self, sysid: int, mode_name: str) -> None:
+        link, sid = self._route(sysid)
+        link.set_mode(sid, mode_name)
+
+    def arm(self, sysid: int, force: bool = False) -> None:
+        link, sid = self._route(sysid)
+        link.arm(sid, force)
+
+    def disarm(self, sysid: int, force: bool = False) -> None:
+        link, sid = self._route(sysid)
+        link.disarm(sid, force)
+
+    def takeoff(self, sysid: int, alt_m: float) -> None:
+        link, sid = self._route(sysid)
+        link.takeoff(sid, alt_m)
+
+    def land(self, sysid: int) -> None:
+        link, sid = self._route(sysid)
+        link.land(sid)
+
+    def set_message_interval(self, sysid: int, msg_id: int, rate_hz: float) -> None:
+        link, sid = self._route(sysid)
+        link.set_message_interval(sid, msg_id, rate_hz)
+
+    def request_message(self, sysid: int, msg_id: int) -> None:
+        link, sid = self._route(sysid)
+        link.request_message(sid, msg_id)
+
+    def send_timesync(self, sysid: int, ts1_ns: int | None = None) -> None:
+        link, sid = self._route(sysid)
+        link.send_timesync(sid, ts1_ns)
+
+    def __getattr__(self, name: str) -> Any:
+        """Per-vehicle extras of the backend (send_message, send_param_set ...), routed by key."""
+        if name.startswith("_") or name not in ("send_message", "send_param_set"):
+            raise AttributeError(name)
+
+        def routed(sysid: int, *args: Any, **kwargs: Any) -> Any:
+            link, sid = self._route(sysid)
+            return getattr(link, name)(sid, *args, **kwargs)
+        return routed
+
+
+def _keyed_tap(tap: FrameTap, base: int) -> FrameTap:
+    def keyed(direction: Direction, sysid: int, data: bytes, t_s: float) -> None:
+        tap(direction, base + sysid, data, t_s)
+    return keyed
+
+
+def _rekey(events: list[Event], base: int) -> list[Event]:
+    if base == 0:
+        return events
+    return [dataclasses.replace(e, sysid=base + e.sysid) if hasattr(e, "sysid") else e  # type: ignore[arg-type]
+            for e in events]
+
+
+def _merge(results: list[PollResult]) -> PollResult:
+    """One PollResult in keys: each network's events and positions, network by network."""
+    if len(results) == 1:
+        return results[0]
+    events: list[Event] = []
+    batches: list[PositionBatch] = []
+    for j, r in enumerate(results):
+        base = j * NETWORK_STRIDE
+        events.extend(_rekey(r.events, base))
+        pos = r.positions
+        if len(pos) and base:
+            pos = PositionBatch(pos.sysid + base, pos.time_boot_ms, pos.xyz, pos.t_recv_s)
+        batches.append(pos)
+    return PollResult(events, PositionBatch.concat(batches))

@@ -1,0 +1,49 @@
+"""A vehicle is identified by (network, sysid): one integer key for both.
+
+A MAVLink system id is one byte (1..255, 0 is broadcast), so a swarm of more than 255 vehicles
+flies on several MAVLink networks (one UDP port or one router each, as Skybrush wires one network
+per ~250 drones), and the same sysid may fly on two networks. Everything past the link (fleet
+state, station, health watch, recorder, replay, report) keys vehicles by
+
+    key = network * NETWORK_STRIDE + sysid
+
+Network 0's keys are its sysids, so a single-network mission, its records and its reports are
+exactly what they were before networks existed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["NETWORK_STRIDE", "MAX_SYSID", "vehicle_key", "network_of", "sysid_of", "describe_vehicle",
+           "describe_vehicles"]
+
+NETWORK_STRIDE = 256
+MAX_SYSID = 255
+
+
+def vehicle_key(network: int, sysid: int) -> int:
+    """The key of (network, sysid); network >= 0, sysid 1..255."""
+    return int(network) * NETWORK_STRIDE + int(sysid)
+
+
+def network_of(key: int | np.ndarray) -> int | np.ndarray:
+    return key // NETWORK_STRIDE
+
+
+def sysid_of(key: int | np.ndarray) -> int | np.ndarray:
+    return key % NETWORK_STRIDE
+
+
+def describe_vehicle(key: int) -> str:
+    """'sysid 5' on network 0, 'sysid 5 on network 2' elsewhere (what an operator reads)."""
+    net, sid = divmod(int(key), NETWORK_STRIDE)
+    return f"sysid {sid}" if net == 0 else f"sysid {sid} on network {net}"
+
+
+def describe_vehicles(keys: list[int]) -> str:
+    """'sysid [1, 2]' on network 0 alone (as before networks), else 'sysid 1 on network 1, ...'."""
+    keys = [int(k) for k in keys]
+    if all(k < NETWORK_STRIDE for k in keys):
+        return f"sysid {keys}"
+    return ", ".join(describe_vehicle(k) for k in keys)

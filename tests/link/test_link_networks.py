@@ -1,0 +1,71 @@
+"""NetworkLink: two mock processes, each a MAVLink network with sysids 1-3, behind one link keyed
+by (network, sysid). Real UDP on loopback, the mock started as a ground station starts a SITL."""
+
+import time
+
+import numpy as np
+import pytest
+
+from swarm_mav.coordinator.mockproc import MockProcess
+from swarm_mav.link import CommandAck, Heartbeat, SetpointBatch, open_link, wait_heartbeats
+from swarm_mav.link.networks import NetworkLink
+from swarm_mav.vehicle_key import describe_vehicle, vehicle_key
+
+pytest.importorskip("sitl_mock", reason="sitl_mock is not available")
+
+KEYS = [vehicle_key(net, sid) for net in (0, 1) for sid in (1, 2, 3)]
+MSG_ID_LOCAL_POSITION_NED = 32
+
+
+@pytest.fixture
+def two_networks():
+    link = NetworkLink([open_link("pymavlink", ["udpin:127.0.0.1:0"]) for _ in range(2)])
+    taps: list[tuple[str, int]] = []
+    link.on_frame = lambda direction, key, data, t: taps.append((direction, key))
+    with link:
+        ports = [int(a.rsplit(":", 1)[1]) for a in link.local_addresses()]
+        mocks = [MockProcess(["--vehicles", "3", "--gcs-port", str(p), "--rate-hz", "20"]) for p in ports]
+        try:
+            for m in mocks:
+                m.__enter__()
+            yield link, taps
+        finally:
+            for m in mocks:
+                m.stop()
+
+
+def test_same_sysids_on_two_networks_are_six_vehicles(two_networks):
+    link, taps = two_networks
+    events, _ = wait_heartbeats(link, KEYS, 20.0)
+    assert sorted(link.vehicles()) == KEYS
+    assert all(info.sysid == key for key, info in link.vehicles().items())
+    assert {e.sysid for e in events if isinstance(e, Heartbeat)} <= set(KEYS)
+    seen: set[int] = set()
+    deadline = time.monotonic() + 10.0
+    while seen != set(KEYS):
+        assert time.monotonic() < deadline, f"positions only from {sorted(seen)}"
+        seen.update(link.poll(0.05).positions.sysid.tolist())
+    assert {k for d, k in taps if d == "in"} >= set(KEYS)  # the tap names the network too
+
+    # a command to sysid 2 on network 1 is answered by that vehicle, not by sysid 2 on network 0
+    link.set_message_interval(vehicle_key(1, 2), MSG_ID_LOCAL_POSITION_NED, 20.0)
+    acks: list[CommandAck] = []
+    deadline = time.monotonic() + 5.0
+    while not acks:
+        assert time.monotonic() < deadline, "no COMMAND_ACK"
+        acks += [e for e in link.poll(0.05).events if isinstance(e, CommandAck)]
+    assert {a.sysid for a in acks} == {vehicle_key(1, 2)}
+    assert ("out", vehicle_key(1, 2)) in taps
+
+    batch = SetpointBatch.make(np.array(KEYS), 0b110111000111, velocity=np.zeros((6, 3)))
+    assert link.send_setpoints(batch) == 6
+    assert describe_vehicle(vehicle_key(1, 2)) == "sysid 2 on network 1"
+
+
+def test_unknown_network_is_refused_before_anything_is_sent(two_networks):
+    link, _ = two_networks
+    wait_heartbeats(link, KEYS, 20.0)
+    with pytest.raises(Exception, match="only 2 networks"):
+        link.arm(vehicle_key(2, 1))
+    with pytest.raises(Exception, match="only 2 networks"):
+        link.send_setpoints(SetpointBatch.make(np.array([1, vehicle_key(5, 1)]), 0b110111000111))
