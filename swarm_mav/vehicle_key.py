@@ -15,8 +15,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NETWORK_STRIDE", "MAX_SYSID", "vehicle_key", "network_of", "sysid_of", "describe_vehicle",
-           "describe_vehicles"]
+__all__ = [
+    "MAX_SYSID",
+    "NETWORK_STRIDE",
+    "describe_vehicle",
+    "describe_vehicles",
+    "network_of",
+    "sysid_of",
+    "vehicle_key",
+]
 
 NETWORK_STRIDE = 256
 MAX_SYSID = 255

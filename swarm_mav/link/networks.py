@@ -22,7 +22,13 @@ import numpy as np
 
 from swarm_mav.errors import LinkError
 from swarm_mav.link.base import Direction, FrameTap, Link, VehicleInfo
-from swarm_mav.link.events import Event, LinkCounters, PollResult, PositionBatch, SetpointBatch
+from swarm_mav.link.events import (
+    Event,
+    LinkCounters,
+    PollResult,
+    PositionBatch,
+    SetpointBatch,
+)
 from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
 
 __all__ = ["NetworkLink"]
@@ -74,7 +80,7 @@ class NetworkLink:
         for link in self._links:
             link.close()
 
-    def __enter__(self) -> NetworkLink:
+    def __enter__(self) -> NetworkLink:  # noqa: PYI034 - the Link protocol spells it so
         return self.open()
 
     def __exit__(self, *exc: object) -> None:

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from swarm_mav.coordinator.mockproc import MockProcess
-from swarm_mav.link import CommandAck, Heartbeat, SetpointBatch, open_link, wait_heartbeats
+from swarm_mav.link import (
+    CommandAck,
+    Heartbeat,
+    SetpointBatch,
+    open_link,
+    wait_heartbeats,
+)
 from swarm_mav.link.networks import NetworkLink
 from swarm_mav.vehicle_key import describe_vehicle, vehicle_key
 
