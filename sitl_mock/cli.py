@@ -74,7 +74,7 @@ import hashlib
 import signal
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from sitl_mock.config import MockConfig
@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, or the mission's)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None, help="flavour (default px4)")
     p.add_argument("--mission", default=None, help="mission YAML: vehicles, homes, sysids, autopilot")
+    p.add_argument("--network", type=int, default=None, metavar="J",
+                   help="with a --mission whose vehicles fly on several MAVLink networks "
+                        "(vehicles.networks): serve network J (0-based) only, its vehicles, homes and sysids")
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the grid centre (default CMAC)")
     p.add_argument("--base-port", type=port, default=None, help="PX4 14540 (UDP) / ArduPilot 5760 (TCP)")
     p.add_argument("--gcs-port", type=port, default=None, help="every vehicle sends UDP to this one port")
@@ -177,12 +180,16 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
 
         mission = load_mission(args.mission)
         veh = mission.vehicles
-        if args.vehicles is not None and args.vehicles != veh.count:
+        if args.vehicles is not None and args.vehicles != veh.count and args.network is None:
             raise ValueError(f"--vehicles {args.vehicles} contradicts the mission's vehicles.count {veh.count}")
-        pos = [tuple(float(x) for x in row[:2]) + (0.0,) for row in veh.initial_positions]
+        rows = _network_rows(veh, args.network)
+        pos = [tuple(float(x) for x in veh.initial_positions[i][:2]) + (0.0,) for i in rows]
         kw["model"] = getattr(veh, "model", None)
-        kw.update(vehicles=veh.count, autopilot=args.autopilot or veh.autopilot, initial_positions=tuple(pos),
-                  home=(veh.origin.lat_deg, veh.origin.lon_deg, veh.origin.alt_m), sysids=tuple(veh.sysids))
+        kw.update(vehicles=len(rows), autopilot=args.autopilot or veh.autopilot, initial_positions=tuple(pos),
+                  home=(veh.origin.lat_deg, veh.origin.lon_deg, veh.origin.alt_m),
+                  sysids=tuple(veh.sysids[i] for i in rows))
+    elif args.network is not None:
+        raise ValueError("--network selects one network of a --mission with vehicles.networks; give --mission")
     else:
         kw.update(vehicles=args.vehicles if args.vehicles is not None else 1, autopilot=args.autopilot or "px4")
         if args.home:
@@ -233,6 +240,22 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         reuse_sysids=args.reuse_sysids, **kw)
     cfg.validate()
     return cfg
+
+
+def _network_rows(veh: Any, network: int | None) -> list[int]:
+    """The mission's vehicle rows this mock serves: all on one network, or network J's."""
+    nets = getattr(veh, "networks", ()) or ()
+    n_nets = max(1, len(nets))
+    if network is None:
+        if n_nets > 1:
+            raise ValueError(f"the mission's {veh.count} vehicles fly on {n_nets} MAVLink networks (each its own "
+                             f"sysids 1..255): start one sitl-mock per network with --network 0..{n_nets - 1}, "
+                             f"each on its own ports (swarm-mav run does this itself)")
+        return list(range(veh.count))
+    if not 0 <= network < n_nets:
+        raise ValueError(f"--network {network}: the mission has {n_nets} network(s), 0..{n_nets - 1}")
+    per_vehicle = getattr(veh, "network", None) or (0,) * veh.count
+    return [i for i, j in enumerate(per_vehicle) if j == network]
 
 
 def _vehicle_model(args: argparse.Namespace, mission_model: str | None) -> VehicleModel:

@@ -28,7 +28,9 @@ def network_problem(vehicles: int, reuse_sysids: bool) -> str | None:
     return (f"{vehicles} vehicles do not fit one MAVLink network: system ids are 1..{MAX_VEHICLES_PER_NETWORK}, "
             f"so vehicle {MAX_VEHICLES_PER_NETWORK + 1} would repeat sysid 1 and a ground station could not tell "
             f"them apart; run one sitl-mock per group of at most {MAX_VEHICLES_PER_NETWORK} vehicles, each on its "
-            f"own ports (or --reuse-sysids for a load test that tells vehicles apart by source address)")
+            f"own ports (with a mission: list the groups in vehicles.networks and start one sitl-mock per network "
+            f"with --network J, or let swarm-mav run start them), or --reuse-sysids for a load test that tells "
+            f"vehicles apart by source address")
 
 
 def ned_to_geodetic(origin: tuple[float, float, float], ned: np.ndarray) -> np.ndarray:
