@@ -1,11 +1,11 @@
 """The sampled loop one Laplacian eigenvalue at a time (exact for uniform gains on a regular graph).
 
-With the same gains for every vehicle and the same in-degree everywhere (so exponential Euler's
-self-decay k + c deg is the same number for all), one tick of the coordinator is
+With the same gains for every vehicle and the same in-degree everywhere (so the self-decay
+k + c deg is the same number for all), one tick of the coordinator is
 ``x+ = sum_j A_j ⊗ L^j x`` with small real matrices A_j. In the Schur basis of L (``L = U T U*``,
 T upper triangular with L's eigenvalues on its diagonal) that map is block upper triangular, its
 diagonal blocks ``sum_j A_j lambda^j``, one per eigenvalue. So the spectrum of the (6N x 6N) tick
-is the union of N small (5 x 5) spectra: O(N) instead of O(N^3), and exact (no diagonalisability
+is the union of N small (6 x 6) spectra: O(N) instead of O(N^3), and exact (no diagonalisability
 assumed). The blocks are computed by running the core's own `control_outputs`, `advance` and
 `luenberger_step` on complex modal coordinates, so they cannot drift from the real tick.
 
@@ -15,6 +15,7 @@ function of L alone); `swarm_mav.control.certificate.with_sampled_check` adds th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +25,7 @@ from swarm_mav.control.reference import ZeroReference
 
 __all__ = ["modal_spectral_radius", "modal_tick_matrices"]
 
-N_BLOCKS = 5  # p, v, p_hat, v_hat, phi
+N_BLOCKS = 6  # p, v, p_hat, v_hat, phi, phi_g (the g `advance` extrapolates from)
 
 
 class _Diagonal:
@@ -61,7 +62,7 @@ class _ModalLaw:
 
 def modal_tick_matrices(lams: np.ndarray, k: float, gamma: float, c: float, degree: float, dt: float,
                         g1: float | None, g2: float | None) -> np.ndarray:
-    """(M, 5, 5) complex: one tick at period dt on the state [p, v, p_hat, v_hat, phi] of each mode
+    """(M, 6, 6) complex: one tick at period dt on the state [p, v, p_hat, v_hat, phi, phi_g] of each mode
     lambda (M,) of L, with zero formation and reference (the tick's linear part, as
     `swarm_mav.control.certificate.sampled_loop_matrix`). g1 None: the law sees the true velocity."""
     from swarm_mav.control.controller import ControllerState, advance, control_outputs
@@ -72,19 +73,19 @@ def modal_tick_matrices(lams: np.ndarray, k: float, gamma: float, c: float, degr
     ones = np.ones(M)
     law = _ModalLaw(lams, k * ones, gamma * ones, float(c), (k + c * degree) * ones)
     X = np.broadcast_to(np.eye(N_BLOCKS, dtype=complex)[:, None, :], (N_BLOCKS, M, N_BLOCKS))
-    p, v, p_hat, v_hat, phi = (np.array(b) for b in X)  # block b, mode, basis column
+    p, v, p_hat, v_hat, phi, phi_g = (np.array(b) for b in X)  # block b, mode, basis column
     if g1 is None:
         v_hat = v
-    state = ControllerState(phi, np.zeros_like(phi))
+    state = ControllerState(phi, np.zeros_like(phi), phi_g, None, dt)
     out = control_outputs(state, 0.0, p, v_hat, law)  # type: ignore[arg-type]
     p1 = p + dt * v + 0.5 * dt * dt * out.u
     v1 = v + dt * out.u
-    phi1 = advance(state, out, dt, law).phi  # type: ignore[arg-type]
+    st1 = advance(state, out, dt, law)  # type: ignore[arg-type]
     if g1 is None:
         ph1, vh1 = p1, v1
     else:
         ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1 * ones, g2 * ones)  # type: ignore[operator]
-    return np.stack([p1, v1, ph1, vh1, phi1], axis=1)  # (M, 5 rows, 5 columns)
+    return np.stack([p1, v1, ph1, vh1, st1.phi, st1.phi_g], axis=1)  # (M, 6 rows, 6 columns)
 
 
 def modal_spectral_radius(lams: np.ndarray, k: float, gamma: float, c: float, degree: float, dt: float,
@@ -93,7 +94,10 @@ def modal_spectral_radius(lams: np.ndarray, k: float, gamma: float, c: float, de
     included. The zero mode's eigenvalue 1 (a common shift of every position, invisible to the
     law) is dropped, as in `with_sampled_check`."""
     lams = np.asarray(lams, dtype=complex)
-    z = np.linalg.eigvals(modal_tick_matrices(lams, k, gamma, c, degree, dt, g1, g2))  # (N, 5)
+    T = modal_tick_matrices(lams, k, gamma, c, degree, dt, g1, g2)
+    if not np.all(np.isfinite(T)):
+        return math.inf  # the tick overflows (gains far too large for dt): reported by the caller
+    z = np.linalg.eigvals(T)  # (N, 6)
     j0 = int(np.argmin(np.abs(lams)))
     zero_mode = z[j0]
     i1 = int(np.argmin(np.abs(zero_mode - 1.0)))
