@@ -36,8 +36,9 @@ KV_VERTICAL = 4.0  # the ideal mock's velocity loop, for the vertical axis
 class Flight:
     t: np.ndarray  # (T,) control ticks, s
     p: np.ndarray  # (T, N, 3) true mission-frame positions
-    formation_error: np.ndarray  # (T,) m, max_ij ||p_ij - δ_ij|| on the formation axes
-    min_separation: np.ndarray  # (T,) m, horizontal
+    formation_error: np.ndarray  # (T,) m, max_ij ||z_ij - δ_ij|| of the reported positions z (as a record's)
+    true_formation_error: np.ndarray  # (T,) m, the same of the true positions
+    min_separation: np.ndarray  # (T,) m, horizontal, true
 
     def settling_time(self, tol_m: float, after_s: float = 0.0) -> float | None:
         """First time after which the formation error stays below tol_m (None: never)."""
@@ -76,7 +77,7 @@ def fly(scenario: Scenario, model: VehicleModel, *, duration_s: float | None = N
     grounded = np.zeros(N, dtype=bool)
     speed = max(m.setpoint.max_speed_mps, 12.0)
     n_ticks = round((duration_s if duration_s is not None else m.duration_s) * rate)
-    ts, P, err, sep = [], [], [], []
+    ts, P, err, true_err, sep = [], [], [], [], []
     everyone = np.arange(N)
     for k in range(n_ticks + 1):
         if k > 0:
@@ -85,7 +86,9 @@ def fly(scenario: Scenario, model: VehicleModel, *, duration_s: float | None = N
         cmd = core.tick(t, folder.take())
         ts.append(t)
         P.append(p.copy())
-        err.append(float(pdist(p[:, :n] - scenario.law.formation.delta(t)).max()) if N > 1 else 0.0)
+        delta = scenario.law.formation.delta(t)
+        err.append(float(pdist(folder.p[:, :n] - delta).max()) if N > 1 else 0.0)
+        true_err.append(float(pdist(p[:, :n] - delta).max()) if N > 1 else 0.0)
         sep.append(float(pdist(p[:, :2]).min()) if N > 1 else np.inf)
         vel = cmd.velocity if m.setpoint.mode == "velocity" else no_target
         for _ in range(sub):
@@ -100,4 +103,4 @@ def fly(scenario: Scenario, model: VehicleModel, *, duration_s: float | None = N
             p = p + v * dt + 0.5 * a * dt * dt
             v = v + a * dt
             advance_errors(ms, model, dt, rng)
-    return Flight(np.array(ts), np.array(P), np.array(err), np.array(sep))
+    return Flight(np.array(ts), np.array(P), np.array(err), np.array(true_err), np.array(sep))
