@@ -98,7 +98,9 @@ def port(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="sitl-mock", description="Mock PX4 / ArduPilot vehicles speaking MAVLink 2 "
-                                "on loopback (simulated double integrators).")
+                                "on loopback (simulated double integrators, or calibrated autopilot models). "
+                                "Prints one 'vehicle ... connect ...' line per vehicle, then READY; "
+                                "stops on Ctrl-C / SIGTERM.")
     p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, or the mission's)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None, help="flavour (default px4)")
     p.add_argument("--mission", default=None, help="mission YAML: vehicles, homes, sysids, autopilot")
@@ -107,31 +109,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-port", type=port, default=None, help="every vehicle sends UDP to this one port")
     p.add_argument("--out", default=None, help="ArduPilot: also send UDP, udp:127.0.0.1:P (vehicle i to P+i-1)")
     p.add_argument("--bind", default="127.0.0.1", help="address the mock binds (default 127.0.0.1)")
-    p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate")
+    p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate (default 50)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speedup", type=float, default=1.0, help="run K x wall time (default 1)")
     clock.add_argument("--lockstep", action="store_true", help="advance a step when the GCS has sent its tick")
-    p.add_argument("--lockstep-timeout-s", type=float, default=0.5)
+    p.add_argument("--lockstep-timeout-s", type=float, default=0.5, metavar="S",
+                   help="lockstep: advance anyway after S wall seconds without the GCS's tick (default 0.5)")
     p.add_argument("--no-velocity", action="store_true", help="NaN velocity in LOCAL_POSITION_NED")
     p.add_argument("--position-noise", type=float, default=0.0, metavar="S", help="position noise std (m)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--loss", type=float, default=0.0, help="datagram loss probability, both directions")
-    p.add_argument("--latency-ms", type=float, default=0.0)
-    p.add_argument("--jitter-ms", type=float, default=0.0)
-    p.add_argument("--duplicate", type=float, default=0.0, help="duplicate probability")
-    p.add_argument("--reorder", type=float, default=0.0, help="reorder probability")
-    p.add_argument("--kill", action="append", default=[], metavar="VEHICLE@T")
-    p.add_argument("--reboot", action="append", default=[], metavar="VEHICLE@T")
-    p.add_argument("--prearm-s", type=float, default=2.0, help="seconds after boot during which arming is refused")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise and fault draws (default 0): same seed, same run")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+                   help="probability that a datagram is lost, both directions (default 0)")
+    p.add_argument("--latency-ms", type=float, default=0.0, metavar="L",
+                   help="one-way delay of every datagram, ms (default 0)")
+    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J",
+                   help="extra random delay U(0, J) ms on top of --latency-ms (default 0)")
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="P",
+                   help="probability that a datagram is delivered twice (default 0)")
+    p.add_argument("--reorder", type=float, default=0.0, metavar="P",
+                   help="probability that a datagram is held back behind the next one (default 0)")
+    p.add_argument("--kill", action="append", default=[], metavar="VEHICLE@T",
+                   help="vehicle number VEHICLE (1-based) goes silent for good at sim time T s; repeatable")
+    p.add_argument("--reboot", action="append", default=[], metavar="VEHICLE@T",
+                   help="vehicle VEHICLE is silent for 1 s from sim time T s, then boots again disarmed at "
+                        "home (time_boot_ms restarts); repeatable")
+    p.add_argument("--prearm-s", type=float, default=2.0, metavar="S",
+                   help="arming is refused for S sim seconds after boot, with the autopilot's own text, as a "
+                        "real EKF settling does (default 2; 0 arms at once)")
     p.add_argument("--reject-offboard", "--reject-guided", action="store_true", dest="reject_offboard",
                    help="PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
-    p.add_argument("--signing-key", default=None, metavar="FILE")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set an autopilot parameter at boot (e.g. COM_OBL_RC_ACT=5, GUID_TIMEOUT=3); repeatable")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex digits, 32 raw bytes, or a passphrase): unsigned frames "
+                        "are rejected and the mock signs what it sends")
     p.add_argument("--epoch-unix-s", type=float, default=None, help="SYSTEM_TIME epoch (default now; 0 in lockstep)")
-    p.add_argument("--max-speed", type=float, default=None, help="m/s")
-    p.add_argument("--max-accel", type=float, default=None, help="m/s^2 horizontal")
-    p.add_argument("--max-tilt-deg", type=float, default=None)
-    p.add_argument("--accel-lag-s", type=float, default=None, help="first-order lag of the acceleration")
+    p.add_argument("--max-speed", type=float, default=None, metavar="M_S", help="speed limit of the ideal vehicle, m/s")
+    p.add_argument("--max-accel", type=float, default=None, metavar="M_S2",
+                   help="horizontal acceleration limit of the ideal vehicle, m/s^2")
+    p.add_argument("--max-tilt-deg", type=float, default=None, metavar="DEG",
+                   help="tilt limit of the ideal vehicle, which caps its horizontal acceleration")
+    p.add_argument("--accel-lag-s", type=float, default=None, metavar="S",
+                   help="time constant of a first-order lag between commanded and achieved acceleration, s")
     p.add_argument("--vehicle-model", default=None, metavar="ideal|px4|arducopter|FILE",
                    help="the autopilot's setpoint response and estimate errors (default ideal: double "
                         "integrators; or the mission's vehicles.model); FILE is a model YAML")

@@ -123,6 +123,7 @@ class FleetCore:
         # phases are staggered by vehicle index, see due_streams)
         self.heartbeat_now = np.ones(n, dtype=bool)
         self.statustext_log: list[tuple[int, int, str]] = []  # (vehicle, t_us, text) for tests / exit report
+        self._text_id = 0  # STATUSTEXT id of the last chunked text
         # parameters: name -> (N,) float64 values, and MAV_PARAM_TYPE
         self.param_types: dict[str, int] = {}
         self.params: dict[str, np.ndarray] = {}
@@ -167,8 +168,17 @@ class FleetCore:
         return ((self.t_us - self.boot_us[rows]) // 1000).astype(np.uint32)
 
     def statustext(self, i: int, severity: int, text: str) -> None:
+        """Vehicle i says `text`. Longer than STATUSTEXT's 50 bytes, it goes out in chunks that
+        share a non-zero id, chunk_seq 0, 1, ..., as PX4 and ArduPilot send them (MAVLink 2)."""
         self.statustext_log.append((i, self.t_us, text))
-        self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)))
+        raw = text.encode()
+        if len(raw) <= 50:
+            self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, raw, 0, 0)))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, start in enumerate(range(0, len(raw) + 1, 50)):  # a 50k-byte text ends with an empty chunk
+            self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, raw[start:start + 50],
+                                                                      self._text_id, seq)))
 
     def set_mode(self, i: int, custom_mode: int, behaviour: Behaviour | None) -> None:
         """Switch vehicle i's mode; ``behaviour`` None keeps the current one."""

@@ -20,6 +20,11 @@ from swarm_mav import __version__
 from swarm_mav.errorline import OneLineParser, one_line, report_crash
 from swarm_mav.errors import SwarmMavError
 
+DESCRIPTION = ("Fly PX4 and ArduPilot vehicles in time-varying formation and flocking over MAVLink, "
+               "from position telemetry alone (the hierarchical controller of Montanez-Molina et al., "
+               "Entropy 2023). Start with: swarm-mav run missions/paper_flocking.yaml --lockstep "
+               "(built-in mock vehicles). Docs: README.md, docs/theory.md, docs/autopilots.md.")
+
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("swarm_mav.commands.check", "validate a mission and print its stability certificate"),
@@ -34,7 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
-    parser = OneLineParser(prog="swarm-mav", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="swarm-mav", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"swarm-mav {__version__}")
     parser.add_argument("--debug", action="store_true", help="print the traceback of an internal error")
     common = OneLineParser(add_help=False)  # --debug after the command name too

@@ -117,7 +117,7 @@ def check_delay(scenario: Scenario, max_age_ms: float, progress: Progress) -> No
     """The delayed-data certificate at the freshness bound; refuse to fly when it fails."""
     d = int(np.ceil(max_age_ms / (1000.0 * scenario.dt_s) - 1e-9))
     if (6 + 3 * d) * scenario.n_vehicles > MAX_DELAY_CHECK_STATES:
-        progress.message(f"warning: the delayed-data certificate at {max_age_ms:g} ms is too large to solve "
+        progress.warn(f"warning: the delayed-data certificate at {max_age_ms:g} ms is too large to solve "
                          f"here ({scenario.n_vehicles} vehicles); not checked")
         return
     g1, g2 = scenario.discrete_observer_gains()
@@ -349,7 +349,7 @@ def _fly(mission: Mission, scenario: Scenario, options: AgentOptions, progress: 
         if run_rec is not None:
             run_rec.event(kind, text, sid)
         if kind in ("link", "fault", "warning", "operator", "phase"):
-            progress.message(f"[{kind}] {text}")
+            progress.warn(f"[{kind}] {text}")
 
     graph = scenario.graph
     in_nbrs = [sysids[j] for j in graph.neighbours(index)]

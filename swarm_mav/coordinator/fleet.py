@@ -46,6 +46,7 @@ class VehicleState:
     utc_minus_boot_ms: int | None = None  # SYSTEM_TIME: UTC (ms) at time_boot_ms 0
     acks: dict[int, int] = field(default_factory=dict)  # command -> newest MAV_RESULT
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
+    text_chunks: dict[int, dict[int, str]] = field(default_factory=dict)  # STATUSTEXT id -> chunks
 
     @property
     def local_origin(self) -> tuple[float, float, float] | None:
@@ -110,9 +111,26 @@ class Fleet:
         v.acks[ack.command] = ack.result
 
     def _statustext(self, v: VehicleState, st: StatusText) -> None:
-        v.statustext.append(st.text)
+        whole = self._assemble(v, st)
+        if whole is None:
+            return
+        v.statustext.append(whole.text)
         if self.on_statustext is not None:
-            self.on_statustext(v, st)
+            self.on_statustext(v, whole)
+
+    @staticmethod
+    def _assemble(v: VehicleState, st: StatusText) -> StatusText | None:
+        """A chunked STATUSTEXT (non-zero id) once its last chunk (under 50 characters) is in;
+        chunks are joined in chunk_seq order. An unchunked one as it is."""
+        if st.chunk_id == 0:
+            return st
+        parts = v.text_chunks.setdefault(st.chunk_id, {})
+        parts[st.chunk_seq] = st.text
+        if len(st.text.encode()) >= 50:
+            return None
+        del v.text_chunks[st.chunk_id]
+        text = "".join(parts[k] for k in sorted(parts))
+        return StatusText(st.sysid, st.severity, text, st.t_recv_s)
 
     def _home(self, v: VehicleState, h: HomePosition) -> None:
         v.home = (h.lat_deg, h.lon_deg, h.alt_m)

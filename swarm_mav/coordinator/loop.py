@@ -153,7 +153,7 @@ class ControlLoop:
     # ------------------------------------------------------------------ watch
 
     def _event(self, kind: str, text: str, sysid: int | None = None) -> None:
-        self.progress.message(f"[{kind}] {text}")
+        self.progress.warn(f"[{kind}] {text}")  # all of them need the operator's attention
         if self.on_event is not None:
             self.on_event(kind, text, sysid)
 
@@ -217,8 +217,10 @@ class ControlLoop:
             if breach_since[0] is None:
                 breach_since[0] = t_s
                 a, b = self.sysids[active][pairs[0]]
-                self._event("separation", f"vehicles sysid {a} and {b} are closer than "
-                            f"{self.min_separation_m:g} m", int(a))
+                gap = float(np.linalg.norm(self.p[active][pairs[0][0]] - self.p[active][pairs[0][1]]))
+                self._event("separation", f"t={t_s:.1f} s: vehicles sysid {a} and {b} are {gap:.2f} m apart, closer than "
+                            f"min_separation_m {self.min_separation_m:g} m (the fleet holds if it lasts "
+                            f"{SEPARATION_HOLD_S:g} s)", int(a))
             elif t_s - breach_since[0] >= SEPARATION_HOLD_S:
                 return f"minimum separation {self.min_separation_m:g} m violated for {SEPARATION_HOLD_S:g} s"
         else:

@@ -1,5 +1,9 @@
 """The live progress line: one status line, redrawn in place on a terminal, logged every few
-seconds otherwise (CI logs and pipes get readable lines, not carriage-return soup)."""
+seconds otherwise (CI logs and pipes get readable lines, not carriage-return soup).
+
+Progress and the summary go to stdout (so a run's summary can be piped); warnings and errors go
+to stderr (`Progress.warn`). Expected pre-arm refusals while an autopilot boots are folded into
+one line per distinct text (`PrearmNotice`), not one line per vehicle and retry."""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ import time
 from dataclasses import dataclass
 from typing import TextIO
 
-__all__ = ["Status", "Progress"]
+__all__ = ["PrearmNotice", "Progress", "Status", "is_prearm_text"]
 
 
 @dataclass(frozen=True)
@@ -32,8 +36,10 @@ class Status:
 class Progress:
     """Rate-limited by wall time: drawing must never cost the control loop."""
 
-    def __init__(self, stream: TextIO | None = None, *, every_s: float | None = None) -> None:
-        self.stream = stream or sys.stderr
+    def __init__(self, stream: TextIO | None = None, *, every_s: float | None = None,
+                 err_stream: TextIO | None = None) -> None:
+        self.stream = stream or sys.stdout
+        self.err_stream = err_stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_s = every_s if every_s is not None else (0.2 if self.tty else 5.0)
         self._last = -float("inf")
@@ -63,8 +69,70 @@ class Progress:
         self.stream.write(text + "\n")
         self.stream.flush()
 
+    def warn(self, text: str) -> None:
+        """A warning or error line: stderr, after clearing a status line drawn on the terminal."""
+        if self._drawn:
+            self.stream.write("\r\x1b[2K")
+            self.stream.flush()
+            self._drawn = False
+        self.err_stream.write(text + "\n")
+        self.err_stream.flush()
+
     def close(self) -> None:
         if self._drawn:
             self.stream.write("\n")
             self.stream.flush()
             self._drawn = False
+
+
+# What PX4 and ArduPilot say while they refuse to arm because their checks have not passed yet
+# (the EKF settling after boot): expected, and retried until they pass.
+_PREARM = ("arming denied", "prearm:", "preflight fail", "arm: ", "waiting for home",
+           "need position estimate", "resolve system health")
+
+
+def is_prearm_text(text: str) -> bool:
+    low = text.lower()
+    return any(p in low for p in _PREARM)
+
+
+class PrearmNotice:
+    """Folds pre-arm refusals into one progress line per distinct autopilot text, naming the
+    vehicles that said it: ``pre-arm checks not passed yet (expected after boot; retrying):
+    sysid 1-6: "Arming denied: Resolve system health failures first"``."""
+
+    def __init__(self, progress: Progress) -> None:
+        self.progress = progress
+        self.said: dict[str, set[int]] = {}
+
+    def offer(self, sysid: int, text: str) -> bool:
+        """True if the text was a pre-arm refusal (shown once, or not at all if already shown)."""
+        if not is_prearm_text(text):
+            return False
+        first = text not in self.said
+        self.said.setdefault(text, set()).add(sysid)
+        if first:
+            self.progress.message(f"pre-arm checks not passed yet (expected while the autopilot boots; "
+                                  f"retrying): sysid {sysid}: \"{text}\"")
+        return True
+
+    def summary(self) -> str | None:
+        """One line naming every text and its vehicles, or None if nothing was refused."""
+        if not self.said:
+            return None
+        parts = [f"sysid {_ranges(sorted(ids))}: \"{text}\"" for text, ids in self.said.items()]
+        return "pre-arm waits: " + "; ".join(parts)
+
+
+def _ranges(ids: list[int]) -> str:
+    """[1, 2, 3, 5] -> '1-3, 5'."""
+    out: list[str] = []
+    start = prev = ids[0]
+    for i in ids[1:] + [None]:  # type: ignore[list-item]
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(out)

@@ -25,7 +25,7 @@ from swarm_mav.coordinator.loop import ControlLoop, LoopResult
 from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
-from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.progress import PrearmNotice, Progress
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import Interrupted, LinkError, PreflightError, SwarmMavError
 from swarm_mav.flight import FlightCore
@@ -110,7 +110,7 @@ def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: 
         raise PreflightError(f"{mission.path or mission.name}: the stability certificate fails, nothing "
                              f"will be armed: {exc}") from None
     for w in cert.warnings:
-        progress.message(f"warning: {w}")
+        progress.warn(f"warning: {w}")
     if mission.link.baud or mission.link.bandwidth_bytes_s:
         budget = link_budget(mission.n_vehicles, control_rate_hz=mission.control_rate_hz,
                              telemetry_rate_hz=mission.link.telemetry_rate_hz, signed=signing,
@@ -118,7 +118,7 @@ def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: 
         if budget.warning:
             if connect:
                 raise PreflightError(budget.message())
-            progress.message(f"warning: {budget.message()}")
+            progress.warn(f"warning: {budget.message()}")
     return scenario
 
 
@@ -255,7 +255,7 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
         if recorder is not None:
             stats = recorder.close()
             if stats.dropped:
-                progress.message(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
+                progress.warn(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
     if recorder is not None:
         summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
     return summary
@@ -276,10 +276,14 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
     def on_mode(v: VehicleState, old: str, new: str) -> None:
         record_event("mode", f"sysid {v.sysid}: {old} -> {new}", v.sysid)
 
+    prearm = PrearmNotice(progress)
+
     def on_text(v: VehicleState, st_: StatusText) -> None:
         record_event("statustext", st_.text, v.sysid)
+        if not v.armed and prearm.offer(v.sysid, st_.text):
+            return  # an expected refusal while the EKF settles: one line per distinct text
         if st_.severity <= 4:  # warning and worse reach the operator
-            progress.message(f"vehicle sysid {v.sysid}: {st_.text}")
+            progress.warn(f"vehicle sysid {v.sysid}: {st_.text}")
 
     on_frame = run_rec.on_frame if run_rec is not None else None
 
@@ -412,7 +416,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     summary.ticks, summary.late_ticks = result.ticks, result.late_ticks
     summary.achieved_rate_hz, summary.lost = result.achieved_rate_hz, result.lost
     if result.fault:
-        progress.message(f"fault: {result.fault}")
+        progress.warn(f"fault: {result.fault}")
         record_event("fault", result.fault)
     summary.result = result
     return summary

@@ -96,6 +96,8 @@ class StatusText:
     severity: int           # MAV_SEVERITY, 0 emergency .. 7 debug
     text: str
     t_recv_s: float = 0.0
+    chunk_id: int = 0       # MAVLink 2 `id`: non-zero for a text sent in 50-byte chunks
+    chunk_seq: int = 0      # its chunk number
 
 
 @dataclass(frozen=True, slots=True)

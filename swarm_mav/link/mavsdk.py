@@ -278,7 +278,8 @@ class MavsdkLink:
         if name == "COMMAND_ACK":
             return CommandAck(sysid, f["command"], f["result"], t)
         if name == "STATUSTEXT":
-            return StatusText(sysid, f["severity"], str(f.get("text", "")).rstrip("\x00"), t)
+            return StatusText(sysid, f["severity"], str(f.get("text", "")).rstrip("\x00"), t,
+                              int(f.get("id", 0) or 0), int(f.get("chunk_seq", 0) or 0))
         if name == "GLOBAL_POSITION_INT":
             v = self._by_sysid.get(sysid)
             if v is not None:

@@ -751,7 +751,8 @@ class PymavlinkLink:
 
     def _on_statustext(self, m, sysid, compid, t, peer, fr):
         text = m.text.decode("utf-8", "replace") if isinstance(m.text, (bytes, bytearray)) else str(m.text)
-        return StatusText(sysid, m.severity, text.rstrip("\x00"), t)
+        return StatusText(sysid, m.severity, text.rstrip("\x00"), t, int(getattr(m, "id", 0) or 0),
+                          int(getattr(m, "chunk_seq", 0) or 0))
 
     def _on_ext_state(self, m, sysid, compid, t, peer, fr):
         return ExtendedState(sysid, m.landed_state, t)

@@ -33,6 +33,9 @@ class _Quiet(Progress):
     def message(self, text: str) -> None:
         self.lines.append(text)
 
+    def warn(self, text: str) -> None:
+        self.lines.append(text)
+
 
 def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "swarm_mav.cli", *args], check=False, capture_output=True,

@@ -32,6 +32,9 @@ class _Quiet(Progress):
     def message(self, text: str) -> None:
         self.lines.append(text)
 
+    def warn(self, text: str) -> None:
+        self.lines.append(text)
+
 
 @pytest.fixture
 def mission_file(tmp_path: Path) -> Callable[..., Path]:
