@@ -1,6 +1,10 @@
 # The paper's experiment 6.2: flocking with a time-varying formation and partial
 # information. Only vehicles 1 and 5 know v_d(t); the others estimate it with the
 # distributed observer (24), controller (28). Luenberger observer for fidelity.
+# The paper's starting positions put vehicle 5 0.9 m east of vehicle 6 at the same north, but
+# 5's hexagon slot is 5.6 m west of 6's: the two cross in the first 0.3 s and pass about 0.1 m
+# apart, so `run` warns once ([separation] ... closer than min_separation_m 0.2 m) and `check`
+# predicts it. The paper's vehicles are points; keep these positions to reproduce its numbers.
 version: 1
 name: paper_flocking
 description: "Paper section 6.2: flocking, pins d1 = d5 = 1, distributed reference observer, Luenberger observer"

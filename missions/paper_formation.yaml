@@ -1,6 +1,10 @@
 # The paper's experiment 6.1 (Montanez-Molina et al., Entropy 2023, 25(6), 834):
 # time-varying formation on a directed ring of six double integrators, no velocity
 # measurements (Luenberger observer (18)), controller (19). Values are docs/theory.md §7.
+# The paper's starting positions put vehicle 5 0.9 m east of vehicle 6 at the same north, but
+# 5's hexagon slot is 5.6 m west of 6's: the two cross in the first 0.3 s and pass about 0.1 m
+# apart, so `run` warns once ([separation] ... closer than min_separation_m 0.2 m) and `check`
+# predicts it. The paper's vehicles are points; keep these positions to reproduce its numbers.
 version: 1
 name: paper_formation
 description: "Paper section 6.1: hexagon -> line morph on a directed ring, Luenberger observer"

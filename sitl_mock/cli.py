@@ -139,6 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prearm-s", type=float, default=2.0, metavar="S",
                    help="arming is refused for S sim seconds after boot, with the autopilot's own text, as a "
                         "real EKF settling does (default 2; 0 arms at once)")
+    p.add_argument("--origin-s", type=float, default=0.0, metavar="S",
+                   help="no EKF origin for S sim seconds after boot: HOME_POSITION and GPS_GLOBAL_ORIGIN are "
+                        "withheld, then the vehicle says 'EKF3 IMU0 origin set', as real ArduCopter SITL does "
+                        "20-45 s after start (default 0)")
     p.add_argument("--reject-offboard", "--reject-guided", action="store_true", dest="reject_offboard",
                    help="PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -253,7 +257,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         no_velocity=args.no_velocity, position_noise_m=args.position_noise, seed=args.seed, loss=args.loss,
         latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate, reorder=args.reorder,
         kill=tuple(parse_vehicle_at(k) for k in args.kill), reboot=tuple(parse_vehicle_at(k) for k in args.reboot),
-        prearm_s=args.prearm_s, reject_offboard=args.reject_offboard, params=tuple(params),
+        prearm_s=args.prearm_s, origin_s=args.origin_s, reject_offboard=args.reject_offboard, params=tuple(params),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
         epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out,
         reuse_sysids=args.reuse_sysids, **kw)

@@ -89,6 +89,7 @@ class MockConfig:
     kill: tuple[tuple[int, float], ...] = ()  # (vehicle number, sim time s)
     reboot: tuple[tuple[int, float], ...] = ()
     prearm_s: float = 2.0
+    origin_s: float = 0.0  # no EKF origin / home (HOME_POSITION, GPS_GLOBAL_ORIGIN) this long after boot
     reject_offboard: bool = False  # PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED
     params: tuple[tuple[str, float], ...] = ()
     signing_key: bytes | None = None
@@ -156,7 +157,7 @@ class MockConfig:
         if self.autopilot not in ("px4", "ardupilot"):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {self.autopilot!r}")
         for name in ("rate_hz", "speedup", "lockstep_timeout_s", "position_noise_m", "latency_ms", "jitter_ms",
-                     "prearm_s"):
+                     "prearm_s", "origin_s"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name.replace('_', '-')} must be a finite number, got {getattr(self, name)}")
         if not self.rate_hz > 0:
@@ -167,7 +168,7 @@ class MockConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
-        for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "lockstep_timeout_s"):
+        for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "origin_s", "lockstep_timeout_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         self.vehicle_model.validate()

@@ -34,7 +34,7 @@ from sitl_mock.vehicle_model import ModelState, advance_errors, init_errors, mod
 if TYPE_CHECKING:
     from sitl_mock.flavour import Flavour
 
-__all__ = ["Behaviour", "FleetCore", "Stream", "LandedState", "NEVER_US"]
+__all__ = ["NEVER_US", "ORIGIN_MSGS", "Behaviour", "FleetCore", "LandedState", "Stream"]
 
 NEVER_US = -(1 << 62)
 
@@ -313,6 +313,7 @@ class FleetCore:
             self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
         self.k += 1
         # events at t_{k+1}
+        self.announce_origin()
         p = self.plant.p
         if count[_LAND] or count[_FALL]:
             touched = ((b == _LAND) | (b == _FALL)) & (p[:, 2] >= 0.0)
@@ -386,15 +387,34 @@ class FleetCore:
                 due = rows_alive & self.heartbeat_now
                 due[rows] = True
                 rows = np.nonzero(due)[0]
+            if len(rows) and msgid in ORIGIN_MSGS:
+                rows = rows[self.origin_known(rows)]
             if len(rows):
                 out.append((msgid, rows))
         self.heartbeat_now[:] = False
         return out
 
+    def origin_known(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) bool: the vehicle's EKF has its origin (cfg.origin_s after boot)."""
+        return (self.t_us - self.boot_us[rows]) >= getattr(self.cfg, "origin_s", 0.0) * 1e6
+
+    def announce_origin(self) -> None:
+        """'EKF3 IMU0 origin set' at the step the origin becomes known (ArduPilot's text)."""
+        wait_us = getattr(self.cfg, "origin_s", 0.0) * 1e6
+        if wait_us <= 0:
+            return
+        since = self.t_us - self.boot_us
+        for i in np.nonzero(self.alive & (since >= wait_us) & (since - self.step_us < wait_us))[0]:
+            self.statustext(int(i), mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+
     def build_payloads(self, msgid: int, rows: np.ndarray) -> np.ndarray:
         rec = self.encoders[msgid].empty(len(rows))
         self.streams[msgid].build(self, rows, rec)
         return rec
+
+
+# the EKF origin's messages, withheld until it is known (cfg.origin_s)
+ORIGIN_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN})
 
 
 # ---- stream builders (shared by both flavours) --------------------------------------------------

@@ -39,7 +39,7 @@ from sitl_mock.codec import (Frame, MessagePacker, Signer, crc16, mavlink, paylo
                              verify_signature)
 from sitl_mock.config import MockConfig
 from sitl_mock.faults import FaultPlan
-from sitl_mock.fleet import FleetCore
+from sitl_mock.fleet import ORIGIN_MSGS, FleetCore
 from sitl_mock.flavour import Flavour
 from sitl_mock.ports import UdpClaim
 from sitl_mock.px4 import PX4
@@ -232,6 +232,8 @@ class MockServer:
             pending, core.pending_once = core.pending_once, []  # type: ignore[attr-defined]
             for msgid, i in pending:
                 rows = np.array([i])
+                if msgid in ORIGIN_MSGS and not core.origin_known(rows)[0]:
+                    continue  # no EKF origin yet: nothing to answer with (as ArduPilot)
                 self._send_rows(msgid, rows)
         if core.outbox:
             outbox, core.outbox = core.outbox, []

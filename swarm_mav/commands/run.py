@@ -35,7 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
                         help="extra argument for the built-in sitl-mock, e.g. --mock-arg=--loss=0.2 (repeatable)")
     parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
-                        help="seconds to wait for every vehicle's HEARTBEAT and origin (default 15)")
+                        help="seconds a vehicle may stay silent: to its first HEARTBEAT, and between heartbeats "
+                             "while it gets ready (default 15)")
+    parser.add_argument("--wait-max", type=float, default=180.0, metavar="S",
+                        help="seconds a vehicle that keeps heartbeating may take to get ready: its EKF origin "
+                             "(ArduCopter: 20-45 s after boot) and pre-arm checks (default 180)")
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
@@ -70,6 +74,8 @@ def main(args: argparse.Namespace) -> int:
                            "setpoint re-sends by wall time, so it cannot drive the mock step by step")
     if not args.connect_timeout > 0 or args.connect_timeout == float("inf"):
         raise MissionError(f"--connect-timeout must be a number of seconds > 0, got {args.connect_timeout:g}")
+    if not args.wait_max > 0 or args.wait_max == float("inf"):
+        raise MissionError(f"--wait-max must be a number of seconds > 0, got {args.wait_max:g}")
     out = Path(args.out) if args.out else Path("out") / mission.name
     _make_out_dir(out)
     if args.agents:
@@ -79,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
-                         connect_timeout_s=args.connect_timeout)
+                         connect_timeout_s=args.connect_timeout, wait_max_s=args.wait_max)
     progress = Progress()
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())

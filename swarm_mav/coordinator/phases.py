@@ -58,17 +58,17 @@ def identify(st: Station, *, telemetry_rate_hz: float, timeout_s: float) -> None
         st.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
         st.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
 
-    st.wait_for(ready, st.sysids, timeout_s=timeout_s, resend=ask,
+    st.wait_for(ready, st.sysids, timeout_s=timeout_s, resend=ask, patient=True,
                 what="waiting for HOME_POSITION / GPS_GLOBAL_ORIGIN and LOCAL_POSITION_NED")
 
 
-def _set_mode(st: Station, sysids: Iterable[int], role: str, timeout_s: float) -> None:
+def _set_mode(st: Station, sysids: Iterable[int], role: str, timeout_s: float, patient: bool = False) -> None:
     sysids = list(sysids)
     want = {s: role_mode(st.fleet.get(s).autopilot, role) for s in sysids}
     for s in sysids:
         st.link.set_mode(s, want[s])
     st.wait_for(lambda s: st.fleet.get(s).mode == want[s], sysids, timeout_s=timeout_s,
-                resend=lambda s: st.link.set_mode(s, want[s]), command=MAV_CMD["DO_SET_MODE"],
+                resend=lambda s: st.link.set_mode(s, want[s]), command=MAV_CMD["DO_SET_MODE"], patient=patient,
                 what=f"switching to {role} ({', '.join(sorted(set(want.values())))})")
 
 
@@ -77,7 +77,7 @@ def _arm(st: Station, sysids: list[int], timeout_s: float) -> None:
         st.link.arm(s)
     # Retried every second while the vehicle reports PreArm failures (its EKF settling).
     st.wait_for(lambda s: st.fleet.get(s).armed, sysids, timeout_s=timeout_s,
-                resend=st.link.arm, command=MAV_CMD["COMPONENT_ARM_DISARM"], what="arming")
+                resend=st.link.arm, command=MAV_CMD["COMPONENT_ARM_DISARM"], what="arming", patient=True)
 
 
 def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_timeout_s: float,
@@ -88,7 +88,7 @@ def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_time
     if apm:
         # GUIDED before arming (ArduCopter). During boot it is ACKed and reverted until the EKF
         # settles (20-45 s on real SITL), so this waits as long as arming may.
-        _set_mode(st, apm, "offboard", max(mode_timeout_s, arm_timeout_s))
+        _set_mode(st, apm, "offboard", max(mode_timeout_s, arm_timeout_s), patient=True)
     if px4:
         # Prove OFFBOARD is accepted while nothing is armed: a refusal here leaves all on the ground.
         # (PX4 vehicles only: a GUIDED ArduCopter would take the zero velocity over its take-off)

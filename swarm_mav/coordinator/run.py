@@ -55,6 +55,7 @@ class RunOptions:
     yes: bool = False
     mock_args: tuple[str, ...] = ()  # extra sitl-mock arguments (faults, prearm delay)
     connect_timeout_s: float = 15.0
+    wait_max_s: float = 180.0  # how long a heartbeating vehicle may take to get ready (EKF, pre-arm)
     arm_timeout_s: float = 60.0
     climb_timeout_s: float = 90.0
     mode_timeout_s: float = 10.0
@@ -314,7 +315,8 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             mock.__enter__()
         try:
             st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run,
-                         stop=stop.is_set)
+                         stop=stop.is_set, patience_s=options.wait_max_s,
+                         silence_s=options.connect_timeout_s, notify=progress.message)
             if run_rec is not None:
                 st.on_positions, st.after_pump = run_rec.on_positions, run_rec.flush_raw
             _fly_connected(st, mission, scenario, options, progress, summary, names, stop,

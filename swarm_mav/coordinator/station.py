@@ -24,6 +24,7 @@ __all__ = ["Station", "Sample"]
 
 HEARTBEAT_PERIOD_S = 1.0
 STREAM_PERIOD_S = 0.05  # 20 Hz, as MAVSDK re-sends offboard setpoints: PX4 wants > 2 Hz
+WAIT_LINE_S = 5.0  # a patient wait says what each vehicle still waits for this often
 
 
 @dataclass
@@ -50,6 +51,11 @@ class Station:
     addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
     track_addresses: bool = True  # for the pre-flight duplicate check; off once it has run
     stream_sends: int = 0
+    # Patient waits (EKF origin, pre-arm): a vehicle that keeps heartbeating may take this long;
+    # one silent for silence_s is given up on. notify shows what each vehicle still waits for.
+    patience_s: float = 180.0
+    silence_s: float = 15.0
+    notify: Callable[[str], None] | None = None
     _step_ms: int = -1
     _last_heartbeat_s: float = field(default=-float("inf"))
     _last_stream_s: float = field(default=-float("inf"))
@@ -119,23 +125,36 @@ class Station:
 
     def wait_for(self, done: Callable[[int], bool], sysids: Iterable[int], *, timeout_s: float,
                  what: str, resend: Callable[[int], None] | None = None, retry_s: float = 1.0,
-                 command: int | None = None) -> None:
+                 command: int | None = None, patient: bool = False, flag: str | None = None) -> None:
         """Pump until done(sysid) for every sysid, re-sending every `retry_s` to those not done.
 
+        patient: the wait goes on past timeout_s, up to `patience_s`, while every pending vehicle
+        keeps heartbeating (an EKF settling, a GPS fix coming), with a line every few seconds
+        saying what each one still waits for; a vehicle silent for `silence_s` ends it.
         Raises VehicleRefused when a vehicle answered `command` with a final refusal, and
-        LinkTimeout naming the vehicles still not done at the deadline, with what they said.
+        LinkTimeout naming the vehicles still not done, what they said, and the flag (`flag`,
+        or --wait-max for a patient wait) that gives them longer.
         """
         pending = [s for s in sysids if not done(s)]
-        deadline = time.monotonic() + timeout_s
-        last_send = {s: time.monotonic() for s in pending}
+        start = time.monotonic()
+        deadline = start + (max(timeout_s, self.patience_s) if patient else timeout_s)
+        last_send = {s: start for s in pending}
+        shown = start
         while pending:
             if self.stop():
                 raise Interrupted(f"{what}: interrupted by the operator")
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise LinkTimeout(f"{what}: no confirmation within {timeout_s:g} s from "
+            now = time.monotonic()
+            if patient:
+                self._check_patience(what, pending, start, now, deadline, command, flag)
+                if self.notify is not None and now - shown >= WAIT_LINE_S:
+                    shown = now
+                    self.notify(f"still {what} ({now - start:.0f} s, at most {deadline - start:.0f} s): "
+                                + "; ".join(self.describe(s, command) for s in pending))
+            elif now >= deadline:
+                hint = f" (raise it with {flag})" if flag else ""
+                raise LinkTimeout(f"{what}: no confirmation within {timeout_s:g} s{hint} from "
                                   + "; ".join(self.describe(s, command) for s in pending))
-            self.pump(min(left, 0.02))
+            self.pump(min(max(deadline - now, 0.0), 0.02))
             pending = [s for s in pending if not done(s)]
             for s in pending:
                 if command is not None:
@@ -145,6 +164,21 @@ class Station:
                 if resend is not None and time.monotonic() - last_send[s] >= retry_s:
                     resend(s)
                     last_send[s] = time.monotonic()
+
+    def _check_patience(self, what: str, pending: list[int], start: float, now: float, deadline: float,
+                        command: int | None, flag: str | None) -> None:
+        """LinkTimeout if a pending vehicle fell silent (or never spoke) for silence_s, or the
+        patient wait's deadline has passed."""
+        silent = [s for s in pending
+                  if now - max(start, self.fleet.get(s).last_heartbeat_s or -float("inf")) > self.silence_s]
+        if silent:
+            raise LinkTimeout(f"{what}: no heartbeat for {self.silence_s:g} s (raise it with "
+                              f"{flag or '--connect-timeout'}) from "
+                              + "; ".join(self.describe(s, command) for s in silent))
+        if now >= deadline:
+            raise LinkTimeout(f"{what}: not ready within {deadline - start:g} s although still heartbeating "
+                              f"(raise it with --wait-max) from "
+                              + "; ".join(self.describe(s, command) for s in pending))
 
     def describe(self, sysid: int, command: int | None = None) -> str:
         """'vehicle sysid 3 (mode LOITER, disarmed; ack TEMPORARILY_REJECTED; said "PreArm: ...")'."""

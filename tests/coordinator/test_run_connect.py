@@ -14,7 +14,7 @@ import pytest
 
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.run import RunOptions, run_mission
-from swarm_mav.errors import PreflightError
+from swarm_mav.errors import LinkTimeout, PreflightError
 from swarm_mav.mission import load_mission
 
 from conftest import _Quiet
@@ -87,3 +87,41 @@ def test_cli_connect_without_a_terminal_refuses(ardupilot_fleet, tmp_path: Path)
                           stdin=subprocess.DEVNULL)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert "pass --yes" in proc.stderr
+
+
+def _slow_ekf_fleet(mission_file, origin_s: float) -> tuple[Path, list[str]]:
+    base = _free_tcp_base(2)
+    path = mission_file("paper_formation", {
+        "name": "slow_ekf", "duration_s": 3.0, "vehicles.count": 2, "vehicles.autopilot": "ardupilot",
+        "vehicles.initial_positions": [[0.0, 0.0], [0.0, 10.0]],
+        "vehicles.connections": [f"tcp:127.0.0.1:{base + 10 * i}" for i in range(2)],
+        "formation": {"type": "constant", "shape": {"kind": "line", "spacing_m": 4.0}},
+        "graph": {"topology": "ring"}, "reference": {"type": "zero"},
+        "observer": {"type": "kalman"}, "setpoint.max_accel_mps2": 4.0,
+    })
+    return path, ["--mission", str(path), "--base-port", str(base), "--origin-s", str(origin_s),
+                  "--prearm-s", str(origin_s), "--no-velocity"]
+
+
+def test_connect_waits_for_a_slow_ekf_while_it_heartbeats(mission_file, tmp_path: Path) -> None:
+    """ArduCopter gives its EKF origin 20-45 s after boot. The mock withholds HOME_POSITION /
+    GPS_GLOBAL_ORIGIN for 6 s (then says 'EKF3 IMU0 origin set'), beyond --connect-timeout 2: the
+    vehicles keep heartbeating, so the wait goes on, saying what each still waits for, and flies.
+    (Before: 'no confirmation within 2 s'.)"""
+    path, args = _slow_ekf_fleet(mission_file, 6.0)
+    progress = _Quiet()
+    with MockProcess(args):
+        summary = run_mission(load_mission(path), RunOptions(connect=True, yes=True, out_dir=tmp_path / "o",
+                                                             figures=False, connect_timeout_s=2.0), progress)
+    assert summary.reason == "completed", summary.text() + "\n".join(progress.lines)
+    waiting = [line for line in progress.lines if line.startswith("still waiting for HOME_POSITION")]
+    assert waiting and "vehicle sysid" in waiting[0], progress.lines
+
+
+def test_connect_gives_up_at_wait_max_and_names_the_flag(mission_file, tmp_path: Path) -> None:
+    path, args = _slow_ekf_fleet(mission_file, 60.0)
+    progress = _Quiet()
+    with MockProcess(args), pytest.raises(LinkTimeout, match="raise it with --wait-max") as info:
+        run_mission(load_mission(path), RunOptions(connect=True, yes=True, out_dir=tmp_path / "o",
+                                                   figures=False, connect_timeout_s=2.0, wait_max_s=4.0), progress)
+    assert "HOME_POSITION" in str(info.value) and "vehicle sysid 1" in str(info.value)
