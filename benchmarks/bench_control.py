@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from swarm_mav.control.controller import ControllerState, ControlLaw, advance, control_outputs
+from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
 from swarm_mav.control.formation import TanhFormation, shape_offsets
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.observers import KalmanBank

@@ -223,7 +223,7 @@ def coordinator_window(n: int, links: list, sizes: list[int], warm_s: float, sec
     from swarm_mav.link.events import PositionBatch
     from swarm_mav.link.frames import Geodetic, MissionFrame
     from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
-    from swarm_mav.metrics import formation_error
+    from swarm_mav.report.metrics import formation_error
     from swarm_mav.safety import close_pairs, geofence
 
     mission, sc, core = make_core(n)

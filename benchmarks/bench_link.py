@@ -144,7 +144,8 @@ def bench_codec(n: int, reps: int = 15) -> dict[str, float]:
                            time_boot_ms=rng.integers(0, 2**31, n))
     key = hashlib.sha256(b"bench").digest()
     msgs = [mavlink2.MAVLink_set_position_target_local_ned_message(int(b.time_boot_ms[i]), int(b.sysid[i]), 1, 1,
-                                                                   0x0C3F, 0, 0, 0, 0, 0, 0, *map(float, b.acceleration[i]), 0, 0)
+                                                                   0x0C3F, 0, 0, 0, 0, 0, 0,
+                                                                   *map(float, b.acceleration[i]), 0, 0)
             for i in range(n)]
     mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     smav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -187,11 +188,14 @@ def main() -> None:
     print("codec per message (us, median), batched vs pymavlink")
     for n in (6, 16, 40, 100, 250, 1000):
         r = bench_codec(n)
-        print(f"N={n:>4}: encode {r['enc_batched']:.2f} vs {r['enc_pymavlink']:.2f} (x{r['enc_pymavlink'] / r['enc_batched']:.1f});"
+        print(f"N={n:>4}: encode {r['enc_batched']:.2f} vs {r['enc_pymavlink']:.2f}"
+              f" (x{r['enc_pymavlink'] / r['enc_batched']:.1f});"
               f" signed {r['enc_batched_signed']:.2f} vs {r['enc_pymavlink_signed']:.2f}"
               f" (x{r['enc_pymavlink_signed'] / r['enc_batched_signed']:.1f});"
-              f" decode {r['dec_batched']:.2f} vs {r['dec_pymavlink']:.2f} (x{r['dec_pymavlink'] / r['dec_batched']:.1f});"
-              f" enc rows/numpy+scalar CRC/numpy+vector CRC {r['enc_batched_rows']:.2f}/{r['enc_batched_scalar_crc']:.2f}"
+              f" decode {r['dec_batched']:.2f} vs {r['dec_pymavlink']:.2f}"
+              f" (x{r['dec_pymavlink'] / r['dec_batched']:.1f});"
+              f" enc rows/numpy+scalar CRC/numpy+vector CRC {r['enc_batched_rows']:.2f}"
+              f"/{r['enc_batched_scalar_crc']:.2f}"
               f"/{r['enc_batched_vector_crc']:.2f}"
               f"; dec scan/vector CRC {r['dec_batched']:.2f}/{r['dec_batched_vector_crc']:.2f}")
 

@@ -102,7 +102,7 @@ class _ControlPhaseMeter:
     def __init__(self) -> None:
         self.coord_cpu = self.mock_cpu = 0.0
 
-    def __enter__(self) -> "_ControlPhaseMeter":
+    def __enter__(self) -> _ControlPhaseMeter:
         self._orig = ControlLoop.run
         meter = self
 
@@ -240,7 +240,7 @@ class _ThreadProfiles:
     def __init__(self) -> None:
         self.profiles: list[cProfile.Profile] = []
 
-    def __enter__(self) -> "_ThreadProfiles":
+    def __enter__(self) -> _ThreadProfiles:
         def start(*_: object) -> None:
             sys.setprofile(None)
             prof = cProfile.Profile()

@@ -227,7 +227,8 @@ def main() -> None:
     ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile the mock of the first size into FILE")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; {args.steps} measured steps")
-    print(f"{'N':>5} {'mock CPU us/step':>17} {'of it sys':>10} {'wall us/step':>13} {'x real time':>12} {'echo CPU us':>12} "
+    print(f"{'N':>5} {'mock CPU us/step':>17} {'of it sys':>10} {'wall us/step':>13} {'x real time':>12} "
+          f"{'echo CPU us':>12} "
           f"{'echo wall us':>13} {'mock/echo CPU':>14}")
     for k, n in enumerate(int(x) for x in args.sizes.split(",")):
         base = pingpong(n, args.steps)

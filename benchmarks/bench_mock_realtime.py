@@ -154,7 +154,8 @@ def main() -> None:
         r = run_fleet(n, args.seconds, not args.no_setpoints, args.profile if k == len(sizes) - 1 else None)
         ok = r["sim_per_wall"] >= 0.98 and r["lpn_ratio"] >= 0.95
         best = max(best, n) if ok else best
-        print(f"{n:>6} {r['sim_per_wall']:>9.3f} {r['lpn_ratio']:>9.3f} {r['cpu']:>9.2f}  {'real time' if ok else 'BEHIND'}")
+        verdict = "real time" if ok else "BEHIND"
+        print(f"{n:>6} {r['sim_per_wall']:>9.3f} {r['lpn_ratio']:>9.3f} {r['cpu']:>9.2f}  {verdict}")
     print(f"largest fleet in real time at 50 Hz: {best} vehicles (target 1000: {best / 1000:.2f} of target)")
 
 

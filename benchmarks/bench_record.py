@@ -101,7 +101,8 @@ def main() -> int:
             e2e = time.perf_counter() - w0
             prod_drops = 0
             if mode == "process":
-                prec = FlightRecorder(Path(d) / "prod.mcap", "name: bench\n", per_vehicle_max=per_vehicle_max, mode=mode)
+                prec = FlightRecorder(Path(d) / "prod.mcap", "name: bench\n", per_vehicle_max=per_vehicle_max,
+                                      mode=mode)
                 _, in_rec = _loop(n, T, prec)
                 prod_drops = prec.close().dropped
             vt = n * T
@@ -127,8 +128,8 @@ def bench_replay(duration_s: float) -> None:
     import yaml
 
     from swarm_mav.mission import parse_mission
-    from swarm_mav.record.replay import check_record, load_replay, write_replay_record
     from swarm_mav.record.sim import SampledRecorder
+    from swarm_mav.replay import check_record, load_replay, write_replay_record
     from swarm_mav.scenario import build_scenario
     from swarm_mav.simulate import simulate_sampled
 

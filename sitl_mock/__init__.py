@@ -38,7 +38,7 @@ class MockFleet:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
 
-    def __enter__(self) -> "MockFleet":
+    def __enter__(self) -> MockFleet:
         self.server = MockServer(self.config)
         # an in-process client and the mock's thread hand the GIL over at every datagram; the default
         # 5 ms switch interval would make each lockstep round trip cost ~15 ms (restored on exit)

@@ -18,8 +18,8 @@ import math
 import numpy as np
 
 from sitl_mock.codec import mavlink as m
-from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
 from sitl_mock.flavour import MAV_RESULT, Flavour
+from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
 from sitl_mock.px4 import _rotate_xy
 
 __all__ = ["ArduPilot", "COPTER_MODE"]

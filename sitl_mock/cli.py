@@ -135,7 +135,7 @@ def read_signing_key(path: str) -> bytes:
     return hashlib.sha256(text).digest()
 
 
-def config_from_args(args: argparse.Namespace) -> "MockConfig":  # noqa: F821
+def config_from_args(args: argparse.Namespace) -> MockConfig:  # noqa: F821
     from dataclasses import replace
 
     from sitl_mock.config import CMAC_HOME, MockConfig

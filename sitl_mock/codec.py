@@ -21,7 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import hashlib
 import re
 import struct
-from functools import lru_cache
+from functools import cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -196,7 +196,7 @@ def payload_dtype(msg_cls: type) -> np.dtype:
     fmt = msg_cls.native_format.decode() if isinstance(msg_cls.native_format, bytearray) else msg_cls.native_format
     tokens = _FMT_TOKEN.findall(fmt.lstrip("<"))
     fields = []
-    for name, (count, code), alen in zip(msg_cls.ordered_fieldnames, tokens, msg_cls.array_lengths, strict=True):
+    for name, (_count, code), alen in zip(msg_cls.ordered_fieldnames, tokens, msg_cls.array_lengths, strict=True):
         if code in "sc" and alen:
             fields.append((name, f"S{alen}"))
         elif alen:
@@ -206,7 +206,7 @@ def payload_dtype(msg_cls: type) -> np.dtype:
     return np.dtype(fields)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _crc_tables(length: int, crc_extra: int) -> tuple[int, np.ndarray]:
     """crc(0...0 ++ extra) and T[j, v] = crc(e_j(v)) XOR crc(0) for a message of ``length`` bytes."""
     zeros = bytearray(length)

@@ -58,7 +58,7 @@ class PlantState:
     a: np.ndarray
 
     @classmethod
-    def zeros(cls, n: int) -> "PlantState":
+    def zeros(cls, n: int) -> PlantState:
         return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
 

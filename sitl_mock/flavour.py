@@ -72,7 +72,7 @@ class Flavour:
     def param_alias(self, name: str) -> str:
         return name
 
-    def streams(self, core: "FleetCore") -> dict[int, "Stream"]:
+    def streams(self, core: FleetCore) -> dict[int, Stream]:
         from sitl_mock.fleet import common_streams
 
         return common_streams(1.0 / core.cfg.rate_hz)
@@ -80,36 +80,36 @@ class Flavour:
     def base_mode(self, custom_mode: np.ndarray, armed: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def system_status(self, core: "FleetCore", rows: np.ndarray) -> np.ndarray:
+    def system_status(self, core: FleetCore, rows: np.ndarray) -> np.ndarray:
         out = np.where(core.armed[rows], m.MAV_STATE_ACTIVE, m.MAV_STATE_STANDBY).astype(np.uint8)
         out[core.failsafe[rows]] = m.MAV_STATE_CRITICAL
         return out
 
     # ---- hooks ---------------------------------------------------------------------------------
-    def init(self, core: "FleetCore") -> None:
+    def init(self, core: FleetCore) -> None:
         core.flew = np.zeros(core.n, dtype=bool)  # type: ignore[attr-defined]
         for i in range(core.n):
             self.on_boot(core, i)
 
-    def on_boot(self, core: "FleetCore", i: int) -> None:
+    def on_boot(self, core: FleetCore, i: int) -> None:
         core.flew[i] = False  # type: ignore[attr-defined]
 
-    def on_param(self, core: "FleetCore", i: int | None, name: str) -> None:
+    def on_param(self, core: FleetCore, i: int | None, name: str) -> None:
         pass
 
-    def on_takeoff_complete(self, core: "FleetCore", i: int) -> None:
+    def on_takeoff_complete(self, core: FleetCore, i: int) -> None:
         raise NotImplementedError
 
-    def on_landed(self, core: "FleetCore", i: int) -> None:
+    def on_landed(self, core: FleetCore, i: int) -> None:
         pass
 
-    def step_checks(self, core: "FleetCore") -> None:
+    def step_checks(self, core: FleetCore) -> None:
         self._auto_disarm(core)
 
-    def handle_set_mode(self, core: "FleetCore", i: int, base_mode: int, custom_mode: int) -> int:
+    def handle_set_mode(self, core: FleetCore, i: int, base_mode: int, custom_mode: int) -> int:
         raise NotImplementedError
 
-    def handle_setpoints(self, core: "FleetCore", rows: np.ndarray, rec: np.ndarray) -> None:
+    def handle_setpoints(self, core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
         raise NotImplementedError
 
     def command_handlers(self) -> dict[int, Any]:
@@ -124,23 +124,23 @@ class Flavour:
             m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.cmd_request_capabilities,
         }
 
-    def handle_command(self, core: "FleetCore", i: int, command: int, params: tuple[float, ...]) -> int:
+    def handle_command(self, core: FleetCore, i: int, command: int, params: tuple[float, ...]) -> int:
         handler = self.command_handlers().get(command)
         if handler is None:
             return MAV_RESULT.UNSUPPORTED
         return int(handler(core, i, params))
 
     # ---- commands shared by both -----------------------------------------------------------------
-    def in_prearm(self, core: "FleetCore", i: int) -> bool:
+    def in_prearm(self, core: FleetCore, i: int) -> bool:
         return (core.t_us - core.boot_us[i]) < self.prearm_s * 1e6
 
-    def cmd_do_set_mode(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_do_set_mode(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         return self.handle_set_mode(core, i, int(p[0]), self.custom_mode_from_command(p))
 
     def custom_mode_from_command(self, p: tuple[float, ...]) -> int:
         return int(p[1])
 
-    def cmd_set_message_interval(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_set_message_interval(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         msgid, interval_us = int(p[0]), p[1]
         if msgid not in core.streams or math.isnan(interval_us):
             return MAV_RESULT.UNSUPPORTED if msgid not in core.streams else MAV_RESULT.DENIED
@@ -153,7 +153,7 @@ class Flavour:
         core.set_interval(msgid, i, steps)
         return MAV_RESULT.ACCEPTED
 
-    def cmd_request_message(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_request_message(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         msgid = int(p[0])
         if msgid == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             core.outbox.append((i, self.autopilot_version(core, i)))
@@ -163,22 +163,22 @@ class Flavour:
             return MAV_RESULT.ACCEPTED
         return MAV_RESULT.UNSUPPORTED
 
-    def cmd_request_capabilities(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_request_capabilities(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         core.outbox.append((i, self.autopilot_version(core, i)))
         return MAV_RESULT.ACCEPTED
 
-    def autopilot_version(self, core: "FleetCore", i: int) -> Any:
+    def autopilot_version(self, core: FleetCore, i: int) -> Any:
         uid = 0x4D4F434B00000000 | int(core.sysids[i])  # "MOCK" + sysid
         return m.MAVLink_autopilot_version_message(
             self.capabilities | (m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.param_bytewise
                                  else m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST),
             self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5741, uid, [0] * 18)
 
-    def arm_refusal(self, core: "FleetCore", i: int) -> tuple[int, str] | None:
+    def arm_refusal(self, core: FleetCore, i: int) -> tuple[int, str] | None:
         """(MAV_RESULT, STATUSTEXT) if vehicle i may not arm now."""
         return None
 
-    def cmd_arm_disarm(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_arm_disarm(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         from sitl_mock.fleet import Behaviour
 
         forced = int(round(p[1])) == FORCE_MAGIC if not math.isnan(p[1]) else False
@@ -206,7 +206,7 @@ class Flavour:
     disarm_refused_text = "Disarming denied: not landed"
     disarm_refused_result = MAV_RESULT.DENIED
 
-    def disarm(self, core: "FleetCore", i: int) -> None:
+    def disarm(self, core: FleetCore, i: int) -> None:
         from sitl_mock.fleet import Behaviour
 
         core.armed[i] = False
@@ -215,12 +215,11 @@ class Flavour:
         if core.behaviour[i] != Behaviour.IDLE:
             core.behaviour[i] = Behaviour.FALL
 
-    def auto_disarm_delays(self, core: "FleetCore") -> tuple[np.ndarray, np.ndarray]:
+    def auto_disarm_delays(self, core: FleetCore) -> tuple[np.ndarray, np.ndarray]:
         """(seconds armed on the ground before take-off, seconds after landing) before auto-disarm."""
         raise NotImplementedError
 
-    def _auto_disarm(self, core: "FleetCore") -> None:
-        from sitl_mock.fleet import Behaviour
+    def _auto_disarm(self, core: FleetCore) -> None:
 
         idle = core.armed & (core.behaviour == _IDLE) & core.alive
         if not idle.any():
@@ -234,19 +233,19 @@ class Flavour:
             self.disarm(core, int(i))
             self.on_auto_disarm(core, int(i))
 
-    def on_auto_disarm(self, core: "FleetCore", i: int) -> None:
+    def on_auto_disarm(self, core: FleetCore, i: int) -> None:
         pass
 
-    def cmd_takeoff(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_takeoff(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         raise NotImplementedError
 
-    def cmd_land(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_land(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         raise NotImplementedError
 
-    def cmd_rtl(self, core: "FleetCore", i: int, p: tuple[float, ...]) -> int:
+    def cmd_rtl(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
         raise NotImplementedError
 
-    def start_takeoff(self, core: "FleetCore", i: int, alt_m: float) -> None:
+    def start_takeoff(self, core: FleetCore, i: int, alt_m: float) -> None:
         from sitl_mock.fleet import Behaviour
 
         core.hold_pos[i] = core.plant.p[i]
@@ -260,7 +259,8 @@ class Flavour:
         if self.param_bytewise and ptype in (m.MAV_PARAM_TYPE_INT32, m.MAV_PARAM_TYPE_UINT8, m.MAV_PARAM_TYPE_INT8,
                                              m.MAV_PARAM_TYPE_INT16, m.MAV_PARAM_TYPE_UINT16, m.MAV_PARAM_TYPE_UINT32):
             fmt = {m.MAV_PARAM_TYPE_INT32: "<i", m.MAV_PARAM_TYPE_UINT32: "<I", m.MAV_PARAM_TYPE_INT16: "<hxx",
-                   m.MAV_PARAM_TYPE_UINT16: "<Hxx", m.MAV_PARAM_TYPE_INT8: "<bxxx", m.MAV_PARAM_TYPE_UINT8: "<Bxxx"}[ptype]
+                   m.MAV_PARAM_TYPE_UINT16: "<Hxx", m.MAV_PARAM_TYPE_INT8: "<bxxx",
+                   m.MAV_PARAM_TYPE_UINT8: "<Bxxx"}[ptype]
             return float(struct.unpack("<f", struct.pack(fmt, int(value)))[0])
         return float(value)
 

@@ -20,9 +20,10 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -67,13 +68,13 @@ class Stream:
 
     msg_cls: type
     default_interval_s: float
-    build: Callable[["FleetCore", np.ndarray, np.ndarray], None]  # (core, rows, payload records)
+    build: Callable[[FleetCore, np.ndarray, np.ndarray], None]  # (core, rows, payload records)
 
 
 class FleetCore:
     """N vehicles' state; see the module docstring. Times are integer microseconds of sim time."""
 
-    def __init__(self, cfg: MockConfig, flavour: "Flavour") -> None:
+    def __init__(self, cfg: MockConfig, flavour: Flavour) -> None:
         cfg.validate()
         self.cfg = cfg
         self.flavour = flavour
@@ -218,7 +219,7 @@ class FleetCore:
         n = self.n
         t_us = self.t_us
         b = self.behaviour
-        p, v = self.plant.p, self.plant.v
+        p, _v = self.plant.p, self.plant.v
         count = np.bincount(b, minlength=_N_BEHAVIOURS).tolist()  # vehicles per behaviour: skip empty branches
         if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
             sp = self.setpoint[:, :9].copy()

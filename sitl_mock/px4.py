@@ -16,8 +16,8 @@ import math
 import numpy as np
 
 from sitl_mock.codec import mavlink as m
-from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
 from sitl_mock.flavour import MAV_RESULT, Flavour
+from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
 
 __all__ = ["PX4", "PX4_MODE"]
 
@@ -67,7 +67,7 @@ class PX4(Flavour):
     def param_defaults(self) -> dict[str, tuple[float, int]]:
         i32, f = m.MAV_PARAM_TYPE_INT32, m.MAV_PARAM_TYPE_REAL32
         return {
-            "COM_OBL_RC_ACT": (0, i32),  # 0 Position (needs RC, so NAV_RCL_ACT), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
+            "COM_OBL_RC_ACT": (0, i32),  # 0 Position (needs RC), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
             "COM_OF_LOSS_T": (1.0, f),  # s
             "NAV_RCL_ACT": (2, i32),  # 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm (lockdown)
             "MIS_TAKEOFF_ALT": (2.5, f),  # m above home

@@ -30,17 +30,17 @@ import struct
 import sys
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from sitl_mock.ardupilot import ArduPilot
-from sitl_mock.codec import (Frame, MessagePacker, Signer, crc16, mavlink, payload_dtype, split_frames,
-                             verify_signature)
+from sitl_mock.codec import Frame, MessagePacker, Signer, crc16, mavlink, payload_dtype, split_frames, verify_signature
 from sitl_mock.config import MockConfig
 from sitl_mock.faults import FaultPlan
-from sitl_mock.fleet import FleetCore
 from sitl_mock.flavour import Flavour
+from sitl_mock.fleet import FleetCore
 from sitl_mock.px4 import PX4
 from sitl_mock.transport import TcpClient, TcpServer, UdpLink
 

@@ -32,7 +32,8 @@ from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
 from swarm_mav.safety import saturate_norm
 from swarm_mav.scenario import Scenario
 
-__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
+__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FlightCore", "ALTITUDE_KP",
+           "ALTITUDE_KD", "REBOOT_JUMP_MS"]
 
 # Altitude hold for planar missions: a_z = -kp (z - z_ref) - kd v_z, poles at -1 and -2 s^-1.
 ALTITUDE_KP = 2.0

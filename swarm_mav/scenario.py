@@ -13,14 +13,17 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from swarm_mav.control.certificate import Certificate, certify, with_sampled_check
-from swarm_mav.control.controller import ControllerState, ControlLaw
-from swarm_mav.control.formation import (ConstantFormation, Formation, PiecewiseFormation,
-                                         TanhFormation, shape_offsets)
+from swarm_mav.control.controller import ControlLaw, ControllerState
+from swarm_mav.control.formation import ConstantFormation, Formation, PiecewiseFormation, TanhFormation, shape_offsets
 from swarm_mav.control.graph import Graph
-from swarm_mav.control.observers import (KalmanBank, equivalent_xi, kalman_steady_state,
-                                         luenberger_discrete_gains)
-from swarm_mav.control.reference import (ConstantReference, PiecewiseReference, Reference,
-                                         TanhPulseReference, ZeroReference)
+from swarm_mav.control.observers import KalmanBank, equivalent_xi, kalman_steady_state, luenberger_discrete_gains
+from swarm_mav.control.reference import (
+    ConstantReference,
+    PiecewiseReference,
+    Reference,
+    TanhPulseReference,
+    ZeroReference,
+)
 from swarm_mav.errors import GraphError, MissionError
 from swarm_mav.mission import FormationSpec, GraphSpec, Mission, ReferenceSpec, ShapeSpec
 

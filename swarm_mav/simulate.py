@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 from swarm_mav.control.controller import ControllerState, control_outputs
 from swarm_mav.control.observers import luenberger_rhs
 from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples
-from swarm_mav.metrics import compute_metrics
+from swarm_mav.report.metrics import compute_metrics
 from swarm_mav.scenario import Scenario
 
 __all__ = ["SimulationResult", "SimTick", "simulate", "simulate_continuous", "simulate_sampled", "RTOL", "ATOL"]

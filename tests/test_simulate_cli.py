@@ -27,7 +27,7 @@ def test_simulate_paper_flocking(tmp_path):
     r = _run("paper_flocking.yaml", tmp_path)
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert KEYS <= set(m)
+    assert set(m) >= KEYS
     t = np.asarray(m["t"])
     np.testing.assert_allclose(np.diff(t), 0.1, atol=1e-9)
     assert t[-1] == pytest.approx(60.0)

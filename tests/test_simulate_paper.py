@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm_mav.metrics import settling_time
 from swarm_mav.mission import load_mission
+from swarm_mav.report.metrics import settling_time
 from swarm_mav.scenario import build_scenario
 from swarm_mav.simulate import simulate_continuous, simulate_sampled
 

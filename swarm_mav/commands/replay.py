@@ -41,7 +41,7 @@ def main(args: argparse.Namespace) -> int:
         return _serve(args)
     from swarm_mav.commands.check import load_scenario
     from swarm_mav.errors import RecordError
-    from swarm_mav.record.replay import check_record, load_replay, write_replay_record
+    from swarm_mav.replay import check_record, load_replay, write_replay_record
 
     if args.mission is not None and args.out is None:
         raise RecordError("--mission writes a comparison: give --out DIR")
@@ -70,14 +70,12 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _recorded_scenario(inp):
-    import yaml
-
     from swarm_mav.errors import RecordError, SwarmMavError
-    from swarm_mav.mission import parse_mission
+    from swarm_mav.mission import parse_mission_text
     from swarm_mav.scenario import build_scenario
 
     try:
-        return build_scenario(parse_mission(yaml.safe_load(inp.mission_text), text=inp.mission_text), check=False)
+        return build_scenario(parse_mission_text(inp.mission_text), check=False)
     except (SwarmMavError, ValueError, ArithmeticError) as exc:
         raise RecordError(f"{inp.path}: the recorded mission cannot be rebuilt ({exc})") from None
 
@@ -89,7 +87,8 @@ def _whatif(args, inp, recorded, out, load_scenario) -> int:
 
     from swarm_mav.errors import RecordError
     from swarm_mav.link.masks import type_mask_for
-    from swarm_mav.record.replay import check_record, whatif_report, write_replay_record
+    from swarm_mav.replay import check_record, write_replay_record
+    from swarm_mav.report.whatif import whatif_report
 
     other = load_scenario(args.mission, check=False)
     warnings: list[str] = []
@@ -97,7 +96,8 @@ def _whatif(args, inp, recorded, out, load_scenario) -> int:
         warnings.append(f"{args.mission}: the stability certificate fails ({p}); computed anyway (open loop)")
     n = inp.start.sysids.size
     if other.n_vehicles != n:
-        raise RecordError(f"{args.mission} has {other.n_vehicles} vehicles, the record {n}: a what-if needs the same fleet")
+        raise RecordError(f"{args.mission} has {other.n_vehicles} vehicles, the record {n}: "
+                          "a what-if needs the same fleet")
     m = other.mission
     if m.control_rate_hz != recorded.mission.control_rate_hz:
         warnings.append(f"{args.mission} asks for {m.control_rate_hz:g} Hz; the what-if ticks at the recorded "
@@ -129,7 +129,7 @@ def _whatif(args, inp, recorded, out, load_scenario) -> int:
 
 def _serve(args: argparse.Namespace) -> int:
     from swarm_mav.errors import RecordError
-    from swarm_mav.record.serve import serve_record
+    from swarm_mav.replay.serve import serve_record
 
     if not args.speedup > 0:
         raise RecordError(f"--speedup must be > 0, got {args.speedup}")

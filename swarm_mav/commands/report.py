@@ -2,7 +2,7 @@
 
 Works on records from simulate, run, replay and import. On an imported flight it runs swarm-mav's
 position-only Kalman observer over the recorded positions and compares it with the autopilot's
-own velocity estimate (RMSE per axis). See swarm_mav.record.report.
+own velocity estimate (RMSE per axis). See swarm_mav.report.flight_report.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from swarm_mav.record.report import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
+    from swarm_mav.report.flight_report import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
 
     parser.add_argument("record", metavar="RUN.mcap", help="flight record")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from swarm_mav.errors import RecordError
-    from swarm_mav.record.report import make_report
+    from swarm_mav.report.flight_report import make_report
 
     if not (args.accel_noise > 0 and args.position_noise > 0):
         raise RecordError("--accel-noise and --position-noise must be > 0")

@@ -20,11 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output directory for run.mcap, metrics.json and figures (default: out/<mission name>)")
     parser.add_argument("--connect", action="store_true",
-                        help="fly the mission's vehicles.connections (real SITL / hardware) instead of the built-in mock")
+                        help="fly the mission's vehicles.connections (real SITL / hardware) instead of the "
+                             "built-in mock")
     timing = parser.add_mutually_exclusive_group()
-    timing.add_argument("--speedup", type=float, metavar="K", help="run the built-in mock K times faster than real time")
+    timing.add_argument("--speedup", type=float, metavar="K",
+                        help="run the built-in mock K times faster than real time")
     timing.add_argument("--lockstep", action="store_true",
-                        help="advance the built-in mock one step per control tick: deterministic and as fast as possible")
+                        help="advance the built-in mock one step per control tick: deterministic and as fast as "
+                             "possible")
     parser.add_argument("--link", choices=("pymavlink", "mavsdk"), default="pymavlink",
                         help="link backend (mavsdk: PX4-style vehicles, one connection per vehicle port)")
     parser.add_argument("--dry-run", action="store_true",

@@ -9,7 +9,6 @@ swarm_mav.simulate). The sampled loop's record has every tick and replays bit fo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -88,7 +87,9 @@ def main(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.close()
     metrics = result.metrics(cert.decay_rate)
-    (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
+    from swarm_mav.report.metrics import write_metrics
+
+    write_metrics(out, metrics)
     written = ["metrics.json"]
     if not args.no_record:
         if recorder is None:
@@ -98,7 +99,7 @@ def main(args: argparse.Namespace) -> int:
                               sysids=scenario.mission.vehicles.sysids)
         written.append("run.mcap")
     if not args.no_figures:
-        from swarm_mav.figures import make_figures
+        from swarm_mav.report.figures import make_figures
 
         paths = make_figures(out, result.t, result.p, result.v, result.v_hat, result.delta, result.v_d,
                              None if result.full_information else result.vd_hat,

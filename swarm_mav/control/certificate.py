@@ -166,7 +166,8 @@ class Certificate:
             out.append(f"predicted settling from {self.initial_error_m:.3g} m: " + ", ".join(parts) + dur)
         if self.sampled_spectral_radius is not None:
             out.append(f"sampled loop at {self.sampled_rate_hz:g} Hz: spectral radius "
-                       f"{self.sampled_spectral_radius:.6f} ({'stable' if self.sampled_spectral_radius < 1 else 'UNSTABLE'})")
+                       f"{self.sampled_spectral_radius:.6f} "
+                       f"({'stable' if self.sampled_spectral_radius < 1 else 'UNSTABLE'})")
         out += [f"problem: {p}" for p in self.problems]
         out += [f"warning: {w}" for w in self.warnings]
         return out

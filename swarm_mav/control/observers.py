@@ -99,7 +99,8 @@ def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray,
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman update (Joseph form, as filterpy), batched on leading axes. z : (..., m); H : (..., m, d); R : (..., m, m)."""
+    """Kalman update (Joseph form, as filterpy), batched on leading axes.
+    z : (..., m); H : (..., m, d); R : (..., m, m)."""
     y = z - np.einsum("...ij,...j->...i", H, x)  # y = z - H x
     PHt = P @ np.swapaxes(H, -1, -2)
     S = H @ PHt + R  # S = H P H' + R

@@ -27,7 +27,7 @@ from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, mission
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
 from swarm_mav.link.masks import role_mode, type_mask_for
-from swarm_mav.metrics import formation_error
+from swarm_mav.report.metrics import formation_error
 from swarm_mav.safety import close_pairs, geofence
 
 __all__ = ["ControlLoop", "LoopResult", "TickRecord"]

@@ -71,7 +71,8 @@ class MockProcess:
                 tail = "\n".join(self.output[-10:])
                 self.stop()
                 if time.monotonic() > deadline:
-                    raise LinkTimeout(f"the mock autopilot did not report READY within {self.ready_timeout_s:.0f} s:\n{tail}")
+                    raise LinkTimeout(f"the mock autopilot did not report READY within "
+                                      f"{self.ready_timeout_s:.0f} s:\n{tail}")
                 raise LinkError(f"the mock autopilot exited with code {self._proc.returncode}:\n{tail}")
         return self
 

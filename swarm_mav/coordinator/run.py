@@ -22,10 +22,10 @@ import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet, VehicleState
 from swarm_mav.coordinator.loop import ControlLoop, LoopResult
-from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
 from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import Interrupted, LinkError, PreflightError, SwarmMavError
 from swarm_mav.flight import FlightCore
@@ -255,7 +255,8 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
         if recorder is not None:
             stats = recorder.close()
             if stats.dropped:
-                progress.message(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
+                progress.message(f"warning: the flight record dropped {stats.dropped} records "
+                                 f"({stats.dropped_by_kind})")
     if recorder is not None:
         summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
     return summary
@@ -418,9 +419,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
 
 def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
     """metrics.json and figures over the vehicles still in the formation at the end."""
-    import json
-
-    from swarm_mav.metrics import compute_metrics
+    from swarm_mav.report.metrics import compute_metrics, write_metrics
 
     n = scenario.dimension
     sysids = list(scenario.mission.vehicles.sysids)
@@ -447,9 +446,9 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
     if options.out_dir is None:
         return
     out = Path(options.out_dir)
-    (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
+    write_metrics(out, metrics)
     if options.figures:
-        from swarm_mav.figures import make_figures
+        from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
                      title=scenario.mission.name)
@@ -475,7 +474,7 @@ def _true_velocity(options: RunOptions, result: LoopResult, t: np.ndarray) -> np
     except (OSError, KeyError, ValueError):
         return None
     N = boot.shape[1]
-    if N != len(result.boot0_ms):
+    if len(result.boot0_ms) != N:
         return None
     out = np.empty((len(t), N, 3))
     for i in range(N):

@@ -44,8 +44,8 @@ class Station:
     on_positions: Callable[[PositionBatch], None] | None = None
     after_pump: Callable[[], None] | None = None
     stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
-    ticking: bool = True
-    stop: Callable[[], bool] = lambda: False  # the operator's Ctrl-C / SIGTERM  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
+    ticking: bool = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
+    stop: Callable[[], bool] = lambda: False  # the operator's Ctrl-C / SIGTERM
     latest: dict[int, Sample] = field(default_factory=dict)
     addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
     track_addresses: bool = True  # for the pre-flight duplicate check; off once it has run

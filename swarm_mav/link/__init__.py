@@ -6,16 +6,32 @@ pymavlink message object. The MAVSDK backend is imported on demand (it loads lib
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from swarm_mav.errors import LinkError
 from swarm_mav.link.base import FrameTap, Link, VehicleInfo, wait_heartbeats
 from swarm_mav.link.budget import LinkBudget, frame_bytes, link_budget
 from swarm_mav.link.codec import load_signing_key
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
-from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
-                                   LinkCounters, LocalPosition, Malformed, Origin, ParamValue, PollResult,
-                                   PositionBatch, SetpointBatch, StatusText, Timesync)
+from swarm_mav.link.events import (
+    CommandAck,
+    Event,
+    ExtendedState,
+    GlobalPosition,
+    Heartbeat,
+    HomePosition,
+    LinkCounters,
+    LocalPosition,
+    Malformed,
+    Origin,
+    ParamValue,
+    PollResult,
+    PositionBatch,
+    SetpointBatch,
+    StatusText,
+    Timesync,
+)
 from swarm_mav.link.frames import Geodetic, MissionFrame
 from swarm_mav.link.masks import decode_mode, encode_mode, role_mode, type_mask_for
 

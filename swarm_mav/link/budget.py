@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
-from typing import Mapping
+from functools import cache
 
 from swarm_mav.errors import LinkError
 
@@ -26,7 +26,7 @@ DEFAULT_OTHER_DOWN_HZ: Mapping[str, float] = {"HEARTBEAT": 1.0, "GLOBAL_POSITION
                                               "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 1.0}
 
 
-@lru_cache(maxsize=None)
+@cache
 def _payload_len(msg_name: str) -> int:
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2

@@ -43,7 +43,8 @@ __all__ = [
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
     "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "encode_setpoint_buffer",
     "EncodedFrames", "FrameBuffer",
-    "decode_local_position_ned", "decode_lpn_datagrams", "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid",
+    "decode_local_position_ned", "decode_lpn_datagrams", "split_datagram", "StreamSplitter", "frame_msgid",
+    "frame_sysid",
     "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
 ]
 
@@ -659,7 +660,7 @@ def split_datagram(data: bytes) -> tuple[list[bytes], int]:
     n = len(data)
     if n >= 12 and data[0] == STX_V2:  # the common case: exactly one MAVLink 2 frame
         L = 12 + data[1] + (SIGNATURE_LEN if data[2] & IFLAG_SIGNED else 0)
-        if L == n:
+        if n == L:
             return [data], 0
     frames: list[bytes] = []
     garbage = 0

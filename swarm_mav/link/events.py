@@ -9,7 +9,6 @@ coordinates, ``time_boot_ms`` is the vehicle's own clock, ``t_recv_s`` is the gr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Union
 
 import numpy as np
 
@@ -143,8 +142,8 @@ class Malformed:
     t_recv_s: float = 0.0
 
 
-Event = Union[Heartbeat, LocalPosition, GlobalPosition, HomePosition, Origin, CommandAck,
-              StatusText, ExtendedState, Timesync, SystemTime, ParamValue, Malformed]
+Event = (Heartbeat | LocalPosition | GlobalPosition | HomePosition | Origin | CommandAck | StatusText
+         | ExtendedState | Timesync | SystemTime | ParamValue | Malformed)
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -165,12 +164,12 @@ class PositionBatch:
     t_recv_s: np.ndarray
 
     @staticmethod
-    def empty() -> "PositionBatch":
+    def empty() -> PositionBatch:
         return PositionBatch(_ro(np.zeros(0, np.int64)), _ro(np.zeros(0, np.int64)),
                              _ro(np.zeros((0, 3))), _ro(np.zeros(0)))
 
     @staticmethod
-    def concat(batches: list["PositionBatch"]) -> "PositionBatch":
+    def concat(batches: list[PositionBatch]) -> PositionBatch:
         batches = [b for b in batches if len(b)]
         if not batches:
             return PositionBatch.empty()
@@ -182,7 +181,7 @@ class PositionBatch:
     def __len__(self) -> int:
         return int(self.sysid.shape[0])
 
-    def latest(self) -> "PositionBatch":
+    def latest(self) -> PositionBatch:
         """Keep the sample with the newest time_boot_ms for each sysid (ties: the later arrival)."""
         if len(self) <= 1:
             return self
@@ -222,7 +221,7 @@ class SetpointBatch:
 
     @staticmethod
     def make(sysid, type_mask, *, position=None, velocity=None, acceleration=None, yaw=None,
-             yaw_rate=None, time_boot_ms=0, coordinate_frame: int = 1) -> "SetpointBatch":
+             yaw_rate=None, time_boot_ms=0, coordinate_frame: int = 1) -> SetpointBatch:
         """Build a batch; absent fields are zeros; scalars broadcast over the N vehicles."""
         sid = np.atleast_1d(np.asarray(sysid, dtype=np.int64))
         n = sid.shape[0]

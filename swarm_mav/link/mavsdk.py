@@ -32,8 +32,9 @@ import collections
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -58,11 +59,23 @@ from swarm_mav.errors import LinkError
 from swarm_mav.link import codec
 from swarm_mav.link.base import FrameTap, VehicleInfo
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
-from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
-                                   LinkCounters, Origin, ParamValue, PollResult, PositionBatch, SetpointBatch,
-                                   StatusText, Timesync)
-from swarm_mav.link.masks import (MAV_CMD, MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode,
-                                  flavour_of)
+from swarm_mav.link.events import (
+    CommandAck,
+    Event,
+    ExtendedState,
+    GlobalPosition,
+    Heartbeat,
+    HomePosition,
+    LinkCounters,
+    Origin,
+    ParamValue,
+    PollResult,
+    PositionBatch,
+    SetpointBatch,
+    StatusText,
+    Timesync,
+)
+from swarm_mav.link.masks import MAV_CMD, MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode, flavour_of
 
 __all__ = ["MavsdkLink"]
 
@@ -130,7 +143,7 @@ class MavsdkLink:
         self._log_handle: Any = None
 
     # -------------------------------------------------------------- lifecycle
-    def open(self) -> "MavsdkLink":
+    def open(self) -> MavsdkLink:
         if self._open:
             return self
         from mavsdk import ComponentType, Configuration, Mavsdk  # loads libcmavsdk
@@ -174,7 +187,7 @@ class MavsdkLink:
             self._log_handle = None
         self._open = False
 
-    def __enter__(self) -> "MavsdkLink":
+    def __enter__(self) -> MavsdkLink:
         return self.open()
 
     def __exit__(self, *exc: object) -> None:
@@ -408,7 +421,8 @@ class MavsdkLink:
         """Per vehicle: 0x0C3F -> Offboard.set_acceleration_ned; 0x0DC7/0x09C7 -> set_velocity_ned
         (yaw in degrees); any other mask -> raw SET_POSITION_TARGET_LOCAL_NED via MavlinkDirect.
         Refuses (nothing sent) a used non-finite field or an undiscovered vehicle."""
-        from mavsdk.plugins.offboard import AccelerationNed, VelocityNedYaw as VelocityNed
+        from mavsdk.plugins.offboard import AccelerationNed
+        from mavsdk.plugins.offboard import VelocityNedYaw as VelocityNed
 
         if not self._open:
             raise LinkError("link is not open")

@@ -23,8 +23,9 @@ import math
 import selectors
 import socket
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -33,12 +34,34 @@ from swarm_mav.errors import LinkError, LinkTimeout
 from swarm_mav.link import codec, mmsg
 from swarm_mav.link.base import FrameTap, VehicleInfo
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
-from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
-                                   LinkCounters, Malformed, Origin, ParamValue, PollResult, PositionBatch,
-                                   SetpointBatch, StatusText, SystemTime, Timesync)
-from swarm_mav.link.masks import (MAV_CMD, MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_MISSIONPLANNER,
-                                  MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode,
-                                  flavour_of)
+from swarm_mav.link.events import (
+    CommandAck,
+    Event,
+    ExtendedState,
+    GlobalPosition,
+    Heartbeat,
+    HomePosition,
+    LinkCounters,
+    Malformed,
+    Origin,
+    ParamValue,
+    PollResult,
+    PositionBatch,
+    SetpointBatch,
+    StatusText,
+    SystemTime,
+    Timesync,
+)
+from swarm_mav.link.masks import (
+    MAV_CMD,
+    MAV_COMP_ID_AUTOPILOT1,
+    MAV_COMP_ID_MISSIONPLANNER,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_TYPE_GCS,
+    decode_mode,
+    encode_mode,
+    flavour_of,
+)
 
 __all__ = ["PymavlinkLink"]
 
@@ -204,7 +227,7 @@ class _Stream(_Transport):
     """A TCP connection or a serial port: a byte stream cut into frames by ``StreamSplitter``."""
 
     def __init__(self, ep: Endpoint, fileobj: Any, reader: Callable[[], bytes], writer: Callable[[bytes], int],
-                 parent: "_TcpServer | None" = None) -> None:
+                 parent: _TcpServer | None = None) -> None:
         self.endpoint = ep
         self.fileobj = fileobj
         self._read, self._write = reader, writer
@@ -448,7 +471,7 @@ class PymavlinkLink:
             self._handlers[mid] = (h, _lite_decoder(mid))
 
     # -------------------------------------------------------------- lifecycle
-    def open(self) -> "PymavlinkLink":
+    def open(self) -> PymavlinkLink:
         if self._sel is not None:
             return self
         sel = selectors.DefaultSelector()
@@ -499,7 +522,7 @@ class PymavlinkLink:
         self._sel.close()
         self._sel = None
 
-    def __enter__(self) -> "PymavlinkLink":
+    def __enter__(self) -> PymavlinkLink:
         return self.open()
 
     def __exit__(self, *exc: object) -> None:
@@ -576,7 +599,7 @@ class PymavlinkLink:
                         tap("in", d[5], d, times[i])
         elif cold:
             k = 0
-            for tr, i0, i1 in segments:
+            for tr, _i0, i1 in segments:
                 self._current = tr
                 while k < len(cold) and cold[k] < i1:
                     i = cold[k]

@@ -1,1 +1,2 @@
-"""Flight records in MCAP: writing, reading, replay, import and report."""
+"""Flight records in MCAP, the file formats: writing, reading, the schema, the control-start event
+and importers of autopilot logs."""

@@ -267,7 +267,8 @@ def import_log(path: str | os.PathLike[str], out_path: str | os.PathLike[str], *
         raise RecordError(f"{src}: the log holds no position messages "
                           f"(looked for LOCAL_POSITION_NED / GLOBAL_POSITION_INT, vehicle_local_position, "
                           f"XKF1 / NKF1 / POS); {rep.messages} messages, {rep.corrupt_packets} corrupt packets")
-    rep.position_source = samples[pos_i[0]].source + ("" if kind == "pos" else " (converted to local NED about the first fix)")
+    converted = "" if kind == "pos" else " (converted to local NED about the first fix)"
+    rep.position_source = samples[pos_i[0]].source + converted
     vel_i = [i for i, s in enumerate(samples) if s.kind == "vel"]
 
     # duplicates and gaps, per vehicle, on the position stream

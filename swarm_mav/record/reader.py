@@ -14,7 +14,6 @@ read, and `warnings` says what was missing. Wrong input raises RecordError with 
 from __future__ import annotations
 
 import io
-import orjson
 import os
 import struct
 from collections import Counter
@@ -22,13 +21,14 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import orjson
+from mcap._message_queue import make_message_queue
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
 from mcap.stream_reader import breakup_chunk
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap._message_queue import make_message_queue
 
 from swarm_mav.errors import RecordError
 from swarm_mav.record import schema as S
@@ -68,7 +68,7 @@ class FlightRecordReader:
         self.complete = False
         self._sysids: list[int] | None = None
         try:
-            self._f = open(self.path, "rb")
+            self._f = open(self.path, "rb")  # noqa: SIM115 - open for the reader's lifetime, closed by close()
         except OSError as exc:
             raise RecordError(f"cannot open the record {self.path}: {exc.strerror}") from exc
         try:
@@ -202,7 +202,7 @@ class FlightRecordReader:
             raise RecordError(
                 f"{self.path} is an MCAP file but not a swarm-mav flight record: no /mission message "
                 f"(written by {self.library or 'an unknown library'}; topics: {shown})")
-        for cid, ch in self._channels.items():
+        for _cid, ch in self._channels.items():
             if ch.topic.startswith("/vehicle/") or ch.topic in (S.MISSION_TOPIC, S.EVENTS_TOPIC, S.RAW_TOPIC):
                 if ch.message_encoding != "json":
                     raise RecordError(f"{self.path}: channel {ch.topic} is encoded as "

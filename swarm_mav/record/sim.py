@@ -60,7 +60,8 @@ class SampledRecorder:
         self.type_mask = np.full(self.sysids.size, type_mask_for(self.flavour, mission.setpoint.mode), dtype=np.int64)
 
     def __call__(self, tk: Any) -> None:
-        from swarm_mav.record.replay import CONTROL_START_EVENT, ControlStart, setpoints_of
+        from swarm_mav.flight import setpoint_batch as setpoints_of
+        from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
         from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 
         rec, sysids = self.rec, self.sysids

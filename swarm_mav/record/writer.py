@@ -34,7 +34,6 @@ import base64
 import contextlib
 import ctypes
 import io
-import orjson
 import os
 import pickle
 import platform
@@ -45,12 +44,14 @@ import socket
 import threading
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
+import orjson
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -218,7 +219,7 @@ class FlightRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self._file = open(self.path, "wb")
+            self._file = open(self.path, "wb")  # noqa: SIM115 - open until close()
         except OSError as exc:
             raise RecordError(f"cannot write the record {self.path}: {exc.strerror}") from exc
         self._writer = Writer(
@@ -324,7 +325,8 @@ class FlightRecorder:
     def controller(self, sysid: int, t_ns: int, *, phi: Any, theta: Any, theta_dot: Any, u: Any,
                    vd_hat: Any = None, tick: int | None = None) -> None:
         self._put(("one", "controller", int(sysid), _t(t_ns),
-                   {"tick": None if tick is None else int(tick), "phi": np.array(phi, dtype=float), "theta": np.array(theta, dtype=float),
+                   {"tick": None if tick is None else int(tick), "phi": np.array(phi, dtype=float),
+                    "theta": np.array(theta, dtype=float),
                     "theta_dot": np.array(theta_dot, dtype=float), "u": np.array(u, dtype=float),
                     "vd_hat": None if vd_hat is None else np.array(vd_hat, dtype=float)}),
                   "controller", 1)
@@ -333,7 +335,8 @@ class FlightRecorder:
                  coordinate_frame: int, position: Any, velocity: Any, acceleration: Any,
                  yaw: float = 0.0, yaw_rate: float = 0.0, tick: int | None = None) -> None:
         self._put(("one", "setpoint", int(sysid), _t(t_ns),
-                   {"tick": None if tick is None else int(tick), "time_boot_ms": int(time_boot_ms), "type_mask": int(type_mask),
+                   {"tick": None if tick is None else int(tick), "time_boot_ms": int(time_boot_ms),
+                    "type_mask": int(type_mask),
                     "coordinate_frame": int(coordinate_frame),
                     "position": np.array(position, dtype=float), "velocity": np.array(velocity, dtype=float),
                     "acceleration": np.array(acceleration, dtype=float), "yaw": float(yaw),

@@ -8,9 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from swarm_mav.control.certificate import (build_a_sigma, certify, q_matrix, sampled_loop_matrix,
-                                           with_sampled_check)
-from swarm_mav.control.controller import ControllerState, ControlLaw, control_outputs
+from swarm_mav.control.certificate import build_a_sigma, certify, q_matrix, sampled_loop_matrix, with_sampled_check
+from swarm_mav.control.controller import ControlLaw, ControllerState, control_outputs
 from swarm_mav.control.formation import ConstantFormation, shape_offsets
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.observers import luenberger_discrete_gains, luenberger_rhs

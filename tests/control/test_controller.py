@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from swarm_mav.control.controller import ControllerState, ControlLaw, advance, control_outputs
+from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
 from swarm_mav.control.formation import TanhFormation
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.reference import TanhPulseReference

@@ -5,10 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from swarm_mav.control.formation import (ConstantFormation, PiecewiseFormation, TanhFormation,
-                                         shape_offsets)
-from swarm_mav.control.reference import (ConstantReference, PiecewiseReference, TanhPulseReference,
-                                         ZeroReference)
+from swarm_mav.control.formation import ConstantFormation, PiecewiseFormation, TanhFormation, shape_offsets
+from swarm_mav.control.reference import ConstantReference, PiecewiseReference, TanhPulseReference, ZeroReference
 
 D0 = np.array([[-1.2, 1.4], [-2, -1.4], [-3.6, 0], [3.6, 0], [2, -1.4], [1.2, 1.4]])
 D1 = np.array([[0.4, -1.4], [-0.4, 1.4], [-0.4, 0], [0.4, 0], [0.4, 1.4], [-0.4, -1.4]])

@@ -3,8 +3,16 @@
 import numpy as np
 import pytest
 
-from swarm_mav.control.observers import (KalmanBank, equivalent_xi, kalman_init, kalman_predict,
-                                         kalman_steady_state, kalman_update, predict, update)
+from swarm_mav.control.observers import (
+    KalmanBank,
+    equivalent_xi,
+    kalman_init,
+    kalman_predict,
+    kalman_steady_state,
+    kalman_update,
+    predict,
+    update,
+)
 
 
 def _irregular_run(bank_kwargs, N=7, n=3, steps=400, seed=3):

@@ -11,13 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import _Quiet
 
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.run import RunOptions, run_mission
 from swarm_mav.errors import PreflightError
 from swarm_mav.mission import load_mission
-
-from conftest import _Quiet
 
 
 def _free_tcp_base(n: int) -> int:

@@ -13,11 +13,10 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np
 import pytest
+from conftest import MISSIONS
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.record.reader import open_record
-
-from conftest import MISSIONS
 
 SET_POSITION_TARGET_LOCAL_NED = 84
 HEARTBEAT = 0
@@ -26,7 +25,7 @@ COMMAND_LONG = 76
 
 def _decode(frames):
     mav = mavlink2.MAVLink(None)
-    for direction, sysid, t_ns, data in frames:
+    for direction, _sysid, _t_ns, data in frames:
         try:
             yield direction, mav.decode(bytearray(data))
         except Exception:  # noqa: BLE001 - a frame pymavlink cannot decode is counted by the caller
@@ -66,7 +65,8 @@ def test_offboard_refused_arms_nothing(fly, mission_file) -> None:
     path = mission_file("paper_formation", {"duration_s": 5.0})
     summary, progress, out = fly(path, lockstep=True, mock_args=("--reject-offboard",), mode_timeout_s=3.0)
     assert summary.reason == "refused"
-    assert "switching to offboard" in summary.fault and "Switching to Offboard is currently not possible" in summary.fault
+    assert "switching to offboard" in summary.fault
+    assert "Switching to Offboard is currently not possible" in summary.fault
     assert summary.exit_code == 1
     with open_record(out / "run.mcap") as rec:
         msgs = list(_decode(rec.raw_frames()))

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import MISSIONS
 
 from swarm_mav.mission import load_mission
 from swarm_mav.scenario import build_scenario
 from swarm_mav.simulate import simulate
-
-from conftest import MISSIONS
 
 
 def test_paper_formation_lockstep_matches_simulate(fly) -> None:

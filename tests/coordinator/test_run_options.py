@@ -86,7 +86,7 @@ def test_report_of_a_run_uses_mission_time(fly, mission_file, tmp_path: Path) ->
     start (SPEC 7: 6.895 m) on the mission's own axes, not at boot."""
     import json
 
-    from swarm_mav.record.report import make_report
+    from swarm_mav.report.flight_report import make_report
 
     summary, _, out = fly(mission_file("paper_formation", {"duration_s": 10.0}), lockstep=True)
     make_report(out / "run.mcap", tmp_path / "report")

@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.errors import LinkError
-from swarm_mav.link.budget import link_budget, frame_bytes
+from swarm_mav.link.budget import frame_bytes, link_budget
 
 
 def _packed_len(msg, signed):

@@ -74,7 +74,8 @@ def test_encode_setpoints_byte_equal_to_pymavlink(crc, zero_tail):
     # also rows that are all zero after the header fields (truncate to a single byte)
     b = SetpointBatch.make(np.r_[b.sysid, 3], np.r_[b.type_mask, 0xFFFF], position=np.r_[b.position, [[0, 0, 0]]],
                            velocity=np.r_[b.velocity, [[0, 0, 0]]], acceleration=np.r_[b.acceleration, [[0, 0, 0]]],
-                           yaw=np.r_[b.yaw, 0.0], yaw_rate=np.r_[b.yaw_rate, 0.0], time_boot_ms=np.r_[b.time_boot_ms, 0],
+                           yaw=np.r_[b.yaw, 0.0], yaw_rate=np.r_[b.yaw_rate, 0.0],
+                           time_boot_ms=np.r_[b.time_boot_ms, 0],
                            coordinate_frame=np.r_[b.coordinate_frame, 0])
     tc = 0 if zero_tail else 1
     ours = codec.encode_setpoints(b, seq0=250, src_system=255, src_component=190, crc=crc, target_component=tc)
@@ -140,7 +141,7 @@ def test_guard_refuses_nan_yaw_only_when_yaw_used():
 
 def _lpn_frames(rng, n, mav, zero_vel=False, nan_vel=False):
     frames, truth = [], []
-    for i in range(n):
+    for _i in range(n):
         t = int(rng.integers(0, 2**32))
         x, y, z = (float(v) for v in rng.normal(0, 30, 3))
         v = [0.0, 0.0, 0.0] if zero_vel else ([float("nan")] * 3 if nan_vel else list(rng.normal(0, 2, 3)))

@@ -12,9 +12,17 @@ import pytest
 
 sitl_mock = pytest.importorskip("sitl_mock", reason="sitl_mock is not available")
 from sitl_mock import MockConfig, MockFleet, free_udp_ports  # noqa: E402
-
-from swarm_mav.link import (CommandAck, Geodetic, Heartbeat, MissionFrame, Origin, SetpointBatch, open_link,  # noqa: E402
-                            role_mode, type_mask_for, wait_heartbeats)
+from swarm_mav.link import (  # noqa: E402
+    CommandAck,
+    Geodetic,
+    MissionFrame,
+    Origin,
+    SetpointBatch,
+    open_link,
+    role_mode,
+    type_mask_for,
+    wait_heartbeats,
+)
 
 
 def run_until(link, cond, timeout_s, what, each=None):
@@ -51,7 +59,8 @@ def until_mode(link, sids, mode, timeout_s, each=None):
         return run_until(link, lambda st: all(link.vehicles()[s].mode == mode for s in sids), timeout_s, mode, step)
     except AssertionError:
         texts = [e.text for e in link.poll(0.1).events if hasattr(e, "text")]
-        raise AssertionError(f"{mode} never confirmed; modes {[v.mode for v in link.vehicles().values()]}, {texts}")
+        modes = [v.mode for v in link.vehicles().values()]
+        raise AssertionError(f"{mode} never confirmed; modes {modes}, {texts}") from None
 
 
 def fly(backend, autopilot, mode, n=2, speedup=4.0):
@@ -78,8 +87,8 @@ def fly(backend, autopilot, mode, n=2, speedup=4.0):
             run_until(link, lambda st: all(v.armed for v in link.vehicles().values()), 10, "armed (heartbeat)")
             for s in sids:
                 link.takeoff(s, 2.0)
-            run_until(link, lambda st: len(st["positions"]) == n and all(p[2] < -1.7 for _, p in st["positions"].values()),
-                      40, "takeoff altitude")
+            run_until(link, lambda st: len(st["positions"]) == n
+                      and all(p[2] < -1.7 for _, p in st["positions"].values()), 40, "takeoff altitude")
             mask = type_mask_for(flavour, mode)
             acc = np.array([[0.6, 0.0, 0.0], [0.0, -0.6, 0.0], [0.4, 0.4, 0.0]])[:n]
             vel = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.7, 0.7, 0.0]])[:n]

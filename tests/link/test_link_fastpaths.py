@@ -365,7 +365,8 @@ def test_batched_send_signs_every_frame(monkeypatch):
             socks.append(v)
         wait_heartbeats(link, [1, 2, 3], 5.0)
         assert link._tix[1:4].tolist() == [0, 0, 0]
-        assert link.send_setpoints(SetpointBatch.make([3, 1, 2], 0x0C3F, acceleration=[[0, 0, 3], [0, 0, 1], [0, 0, 2]])) == 3
+        three = SetpointBatch.make([3, 1, 2], 0x0C3F, acceleration=[[0, 0, 3], [0, 0, 1], [0, 0, 2]])
+        assert link.send_setpoints(three) == 3
         stamps = []
         for sid, v in zip((1, 2, 3), socks):
             data, _ = v.recvfrom(65535)

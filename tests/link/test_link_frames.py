@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 
 from swarm_mav.errors import LinkError
-from swarm_mav.link.frames import (Geodetic, MissionFrame, ecef_to_enu, geodetic_to_ecef, geodetic_to_ned,
-                                   ned_to_geodetic)
+from swarm_mav.link.frames import (
+    Geodetic,
+    MissionFrame,
+    ecef_to_enu,
+    geodetic_to_ecef,
+    geodetic_to_ned,
+    ned_to_geodetic,
+)
 
 CMAC = Geodetic(-35.363261, 149.165230, 584.0)
 

@@ -16,8 +16,20 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 import swarm_mav.link as link_api
 from swarm_mav.errors import LinkError, LinkTimeout
-from swarm_mav.link import (CommandAck, ExtendedState, GlobalPosition, Heartbeat, HomePosition, Malformed, Origin,
-                            ParamValue, SetpointBatch, StatusText, Timesync, wait_heartbeats)
+from swarm_mav.link import (
+    CommandAck,
+    ExtendedState,
+    GlobalPosition,
+    Heartbeat,
+    HomePosition,
+    Malformed,
+    Origin,
+    ParamValue,
+    SetpointBatch,
+    StatusText,
+    Timesync,
+    wait_heartbeats,
+)
 from swarm_mav.link.masks import px4_custom_mode
 from swarm_mav.link.pymavlink import PymavlinkLink
 

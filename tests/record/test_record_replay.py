@@ -21,8 +21,8 @@ import yaml
 
 from swarm_mav.errors import RecordError
 from swarm_mav.record.reader import open_record
-from swarm_mav.record.replay import check_record, load_replay
 from swarm_mav.record.writer import FlightRecorder
+from swarm_mav.replay import check_record, load_replay
 
 REPO = Path(__file__).resolve().parents[2]
 MISSIONS = REPO / "missions"
@@ -300,7 +300,7 @@ class _Listener:
 def test_serve_emits_the_recorded_positions(run_record: Path) -> None:
     from pymavlink import mavutil
 
-    from swarm_mav.record.serve import serve_record
+    from swarm_mav.replay.serve import serve_record
 
     base, gcs = _free_ports(2)
     with open_record(run_record) as rec:

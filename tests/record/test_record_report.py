@@ -12,9 +12,14 @@ import pytest
 from swarm_mav.cli import main as cli_main
 from swarm_mav.record.importers import import_log
 from swarm_mav.record.reader import open_record
-from swarm_mav.record.report import (DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M, GAP_S,
-                                     SETTLE_SAMPLES, make_report)
 from swarm_mav.record.writer import FlightRecorder
+from swarm_mav.report.flight_report import (
+    DEFAULT_ACCEL_NOISE_STD_MPS2,
+    DEFAULT_POSITION_NOISE_STD_M,
+    GAP_S,
+    SETTLE_SAMPLES,
+    make_report,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 REAL_TLOG = REPO / ".." / "shared" / "data" / "arducopter_real_flight.tlog"

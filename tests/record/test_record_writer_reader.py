@@ -116,7 +116,7 @@ def test_every_message_validates_against_its_channel_schema(tmp_path: Path, mode
             assert ch.message_encoding == "json" and ch.schema_id != 0
             assert summary.schemas[ch.schema_id].encoding == "jsonschema"
         validators: dict[int, jsonschema.Draft202012Validator] = {}
-        for schema, channel, message in reader.iter_messages():
+        for schema, _channel, message in reader.iter_messages():
             assert schema is not None
             if schema.id not in validators:
                 doc = json.loads(schema.data)

@@ -7,10 +7,10 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import socket
+import struct
 import subprocess
 import sys
 import threading
-import struct
 import time
 
 import numpy as np

@@ -32,8 +32,13 @@ def _fly_offboard(gcs: RawGCS) -> None:
     assert gcs.command(m.MAV_CMD_DO_SET_MODE, 129, 6, 0) == m.MAV_RESULT_ACCEPTED
     gcs.send(gcs.velocity_setpoint((0.0, 0.0, 0.0)))
     # the mode shows in the next step's heartbeat; keep ticking meanwhile
-    gcs.recv_until(lambda h: (h.get_type() == "HEARTBEAT" and h.custom_mode == OFFBOARD)
-                   or (gcs.send(gcs.velocity_setpoint((0.0, 0.0, 0.0))) if h.get_type() == "LOCAL_POSITION_NED" else False))
+    def offboard_or_tick(h) -> bool:
+        if h.get_type() == "LOCAL_POSITION_NED":
+            gcs.send(gcs.velocity_setpoint((0.0, 0.0, 0.0)))
+            return False
+        return h.get_type() == "HEARTBEAT" and h.custom_mode == OFFBOARD
+
+    gcs.recv_until(offboard_or_tick)
 
 
 def _run_closed_loop(port: int, steps: int) -> list[bytes]:

@@ -40,21 +40,23 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from swarm_mav.errors import RecordError  # noqa: E402
+from swarm_mav.errors import RecordError, SwarmMavError  # noqa: E402
 from swarm_mav.link.frames import Geodetic, ned_to_geodetic  # noqa: E402
 from swarm_mav.link.masks import (  # noqa: E402
+    ARDUCOPTER_MODES,
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_GENERIC,
     MAV_AUTOPILOT_PX4,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    ARDUCOPTER_MODES,
     PX4_MODES,
     flavour_of,
     px4_custom_mode,
 )
+from swarm_mav.mission import Mission, parse_mission_text  # noqa: E402
 from swarm_mav.record import schema as S  # noqa: E402
+from swarm_mav.record.control_start import CONTROL_START_EVENT  # noqa: E402
 from swarm_mav.record.reader import open_record  # noqa: E402
-from swarm_mav.record.replay import CONTROL_START_EVENT, heartbeats_in  # noqa: E402
+from swarm_mav.replay.load import heartbeats_in  # noqa: E402
 
 __all__ = ["ServePlan", "ServeStats", "load_serve_plan", "serve_record", "serve_plan"]
 
@@ -187,32 +189,29 @@ def load_serve_plan(path: str | Path) -> ServePlan:
                      origin_source, mode_source, warnings)
 
 
-def _mission_yaml(text: str) -> dict[str, Any]:
-    try:
-        import yaml
-
-        d = yaml.safe_load(text)
-        return d if isinstance(d, dict) else {}
-    except Exception:
-        return {}
-
-
-def _mission_origin(text: str) -> Geodetic | None:
-    """vehicles.origin of the recorded mission (its default when absent), or None."""
+def _recorded_mission(text: str) -> Mission | None:
+    """The recorded mission, or None when there is none or this version cannot read it."""
     if not text.strip():
         return None
     try:
-        from swarm_mav.mission import parse_mission
-
-        o = parse_mission(_mission_yaml(text), text=text).vehicles.origin
-        return Geodetic(o.lat_deg, o.lon_deg, o.alt_m)
-    except Exception:  # a mission this version cannot read: origins must come from the frames
+        return parse_mission_text(text)
+    except (SwarmMavError, ValueError, TypeError):
         return None
 
 
+def _mission_origin(text: str) -> Geodetic | None:
+    """vehicles.origin of the recorded mission (its default when absent), or None (a mission this
+    version cannot read: origins must then come from the frames)."""
+    m = _recorded_mission(text)
+    if m is None:
+        return None
+    o = m.vehicles.origin
+    return Geodetic(o.lat_deg, o.lon_deg, o.alt_m)
+
+
 def _mission_autopilot(text: str) -> str:
-    v = _mission_yaml(text).get("vehicles", {})
-    a = v.get("autopilot", "px4") if isinstance(v, dict) else "px4"
+    m = _recorded_mission(text)
+    a = m.vehicles.autopilot if m is not None else "px4"
     return a if a in ("px4", "ardupilot") else "generic"
 
 

@@ -1,7 +1,7 @@
 """PNG figures in the style of the paper's Figs. 3-10, from recorded arrays (simulate, report).
 
 Import this module only where figures are wanted: it loads matplotlib with the Agg backend.
-Inputs are the arrays of `swarm_mav.metrics` (t : (T,), p, v_hat, delta, vd_hat : (T, N, n), v_d : (T, n)).
+Inputs are the arrays of `swarm_mav.report.metrics` (t : (T,), p, v_hat, delta, vd_hat : (T, N, n), v_d : (T, n)).
 """
 
 from __future__ import annotations

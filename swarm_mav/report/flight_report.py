@@ -2,7 +2,7 @@
 
 Two kinds of record:
 - swarm-mav's own (simulate, run, replay): estimates and controller states are on the record. The
-  figures are the paper's Figs. 3-10 style (`swarm_mav.figures`), on the tick grid; positions are
+  figures are the paper's Figs. 3-10 style (`swarm_mav.report.figures`), on the tick grid; positions are
   the latest telemetry sample at each tick; the velocity-estimate error is measured against the
   finite-difference velocity of the telemetry (a record holds no true velocity); delta(t) and
   v_d(t) come from the recorded mission (its t_ns is mission time 0).
@@ -14,7 +14,6 @@ Two kinds of record:
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,8 @@ import numpy as np
 from swarm_mav.errors import RecordError, SwarmMavError
 from swarm_mav.record import schema as S
 from swarm_mav.record.reader import FlightRecordReader, open_record
+from swarm_mav.report.html import write_html
+from swarm_mav.report.metrics import write_metrics
 
 __all__ = ["make_report", "kalman_vs_autopilot", "KalmanComparison", "DEFAULT_ACCEL_NOISE_STD_MPS2",
            "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
@@ -123,12 +124,10 @@ def _mission_core(rec: FlightRecordReader) -> Any:
     if not text.strip() or rec.source == "import":
         return None
     try:
-        import yaml
-
-        from swarm_mav.mission import parse_mission
+        from swarm_mav.mission import parse_mission_text
         from swarm_mav.scenario import build_scenario
 
-        return build_scenario(parse_mission(yaml.safe_load(text), text=text), check=False)
+        return build_scenario(parse_mission_text(text), check=False)
     except (SwarmMavError, ValueError, TypeError, ImportError, AttributeError) as exc:
         rec.warnings.append(f"the recorded mission could not be rebuilt ({exc}); figures without delta(t)")
         return None
@@ -176,7 +175,7 @@ def _grid(rec: FlightRecordReader, dimension: int | None = None) -> dict[str, An
 
 
 def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -> list[Path]:
-    from swarm_mav.figures import make_figures
+    from swarm_mav.report.figures import make_figures
 
     scen = _mission_core(rec)
     g = _grid(rec, scen.dimension if scen is not None else None)
@@ -223,7 +222,7 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
 def _mission_time_zero(rec: FlightRecordReader) -> int:
     """Log time (ns) of mission time 0: the control_start event of a run or sampled simulate,
     else the /mission message."""
-    from swarm_mav.record.replay import CONTROL_START_EVENT, ControlStart
+    from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
 
     for e in rec.topic("/events"):
         if e.get("kind") == CONTROL_START_EVENT:
@@ -300,8 +299,6 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
                 accel_noise_std_mps2: float = DEFAULT_ACCEL_NOISE_STD_MPS2,
                 position_noise_std_m: float = DEFAULT_POSITION_NOISE_STD_M) -> dict[str, Any]:
     """Write figures, metrics.json and report.html into out_dir; return the metrics."""
-    from swarm_mav.record.html import write_html
-
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -327,16 +324,8 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
             rec.warnings.append("the record holds no telemetry or estimates: nothing to plot")
         metrics["warnings"] = list(rec.warnings)
         events = rec.topic(S.EVENTS_TOPIC)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=1, allow_nan=False, default=_plain) + "\n",
-                                          encoding="utf-8")
+        write_metrics(out, metrics)
         write_html(out / "report.html", title=f"swarm-mav report: {rec.path.name}", mission_text=rec.mission_text,
                    metrics=metrics, events=events, figures=figures, warnings=rec.warnings)
     return metrics
 
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x)}")

@@ -1,4 +1,5 @@
-"""metrics.json from recorded arrays, shared by `simulate`, `run` and `report`.
+"""metrics.json from recorded arrays, shared by `simulate`, `run`, `replay` and `report`; and the one
+function that writes it (`write_metrics`).
 
 All inputs are arrays sampled at times t : (T,) (s, increasing; `simulate` uses 0.1 s):
 p, v, v_hat, delta, delta_dot, vd_hat : (T, N, n); v_d : (T, n). Pure numpy; no I/O.
@@ -6,13 +7,17 @@ p, v, v_hat, delta, delta_dot, vd_hat : (T, N, n); v_d : (T, n). Pure numpy; no 
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.spatial.distance import pdist
 
-__all__ = ["formation_error", "settling_time", "fitted_decay_rate", "compute_metrics"]
+__all__ = ["formation_error", "settling_time", "fitted_decay_rate", "compute_metrics", "write_metrics", "METRICS_FILE"]
+
+METRICS_FILE = "metrics.json"
 
 
 def formation_error(p: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -97,3 +102,19 @@ def compute_metrics(t: np.ndarray, p: np.ndarray, v: np.ndarray, v_hat: np.ndarr
     if extra:
         out.update(extra)
     return out
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def write_metrics(out_dir: str | Path, metrics: dict[str, Any]) -> Path:
+    """Write ``out_dir/metrics.json`` (strict JSON: NaN or Inf is an error, numpy scalars and arrays
+    become numbers and lists). Every command writes its metrics through here."""
+    path = Path(out_dir) / METRICS_FILE
+    path.write_text(json.dumps(metrics, indent=1, allow_nan=False, default=_plain) + "\n", encoding="utf-8")
+    return path

@@ -1,4 +1,5 @@
-"""Mission files: YAML into frozen dataclasses, with errors that name the file and the field.
+"""Mission files: YAML into the frozen dataclasses of ``spec``, with errors that name the file and
+the field.
 
 The schema is documented in docs/mission-format.md. Validation here is structural (types,
 shapes, ranges, unknown keys); whether the graph is connected enough and the gains stable is
@@ -7,357 +8,46 @@ the certificate's job (`swarm_mav.control.certificate`), run by `check` and befo
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
 
 import numpy as np
 import yaml
 
 from swarm_mav.errors import MissionError
+from swarm_mav.mission.fields import (
+    _MISSING,
+    _describe,
+    _integer,
+    _matrix,
+    _per_vehicle,
+    _Section,
+    _vector,
+    _vehicle_number,
+)
+from swarm_mav.mission.spec import (
+    CMAC,
+    FORMATION_TYPES,
+    OBSERVER_TYPES,
+    REFERENCE_TYPES,
+    SCHEMA_VERSION,
+    SHAPE_PARAMS,
+    TOPOLOGIES,
+    ControllerSpec,
+    FormationKey,
+    FormationSpec,
+    GeoPoint,
+    GraphSpec,
+    LinkSpec,
+    Mission,
+    ObserverSpec,
+    ReferenceSegment,
+    ReferenceSpec,
+    SafetySpec,
+    SetpointSpec,
+    ShapeSpec,
+    VehiclesSpec,
+)
 
-__all__ = [
-    "SCHEMA_VERSION",
-    "Mission",
-    "VehiclesSpec",
-    "GeoPoint",
-    "GraphSpec",
-    "ShapeSpec",
-    "FormationKey",
-    "FormationSpec",
-    "ReferenceSegment",
-    "ReferenceSpec",
-    "ControllerSpec",
-    "ObserverSpec",
-    "SetpointSpec",
-    "SafetySpec",
-    "LinkSpec",
-    "load_mission",
-    "parse_mission",
-]
-
-SCHEMA_VERSION = 1
-
-# ArduPilot SITL's default home (CMAC, Canberra): the customary origin of simulated flights.
-CMAC = (-35.363261, 149.165230, 584.0)
-
-TOPOLOGIES = ("directed-ring", "ring", "complete", "circulant", "k-nearest", "edges")
-FORMATION_TYPES = ("constant", "tanh", "piecewise")
-REFERENCE_TYPES = ("zero", "constant", "tanh-pulse", "piecewise")
-OBSERVER_TYPES = ("kalman", "luenberger", "none")
-
-# shape kind -> {parameter: (required, default)}; z_step_m is added for 2D kinds.
-SHAPE_PARAMS: dict[str, dict[str, tuple[bool, float | None]]] = {
-    "polygon": {"radius_m": (True, None), "rotation_deg": (False, 0.0)},
-    "line": {"spacing_m": (True, None), "heading_deg": (False, 90.0)},
-    "grid": {"spacing_m": (True, None), "columns": (False, None)},
-    "v": {"spacing_m": (True, None), "angle_deg": (False, 90.0)},
-    "sphere": {"radius_m": (True, None)},
-}
-
-
-@dataclass(frozen=True)
-class GeoPoint:
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-
-
-@dataclass(frozen=True, eq=False)
-class VehiclesSpec:
-    count: int
-    initial_positions: np.ndarray  # (N, n) mission frame, metres
-    initial_velocities: np.ndarray  # (N, n)
-    autopilot: Literal["px4", "ardupilot"]
-    altitude_m: float
-    origin: GeoPoint
-    sysids: tuple[int, ...]
-    connections: tuple[str, ...] | None
-
-
-@dataclass(frozen=True, eq=False)
-class GraphSpec:
-    topology: str
-    offsets: tuple[int, ...] | None = None
-    k: int | None = None
-    symmetric: bool = True
-    edges: tuple[tuple[int, int], ...] | None = None  # 0-based (i receives from j)
-
-
-@dataclass(frozen=True)
-class ShapeSpec:
-    kind: str
-    params: Mapping[str, float]
-
-
-@dataclass(frozen=True, eq=False)
-class FormationKey:
-    at_s: float
-    offsets: np.ndarray | None  # (N, n), or None when `shape` is given
-    shape: ShapeSpec | None
-
-
-@dataclass(frozen=True, eq=False)
-class FormationSpec:
-    type: str
-    offsets: np.ndarray | None = None
-    shape: ShapeSpec | None = None
-    delta0: np.ndarray | None = None
-    delta1: np.ndarray | None = None
-    a: float = 1.0
-    b: float = 0.0
-    keys: tuple[FormationKey, ...] = ()
-    blend_s: float = 1.0
-
-
-@dataclass(frozen=True, eq=False)
-class ReferenceSegment:
-    at_s: float
-    velocity: np.ndarray  # (n,)
-
-
-@dataclass(frozen=True, eq=False)
-class ReferenceSpec:
-    type: str
-    velocity: np.ndarray | None = None
-    base: np.ndarray | None = None
-    amplitude: np.ndarray | None = None
-    t_on_s: float = 0.0
-    t_off_s: float = 0.0
-    rate: float = 1.0
-    segments: tuple[ReferenceSegment, ...] = ()
-    blend_s: float = 1.0
-    pins: np.ndarray | None = None  # (N,) bool; None means every vehicle knows v_d
-
-    @property
-    def full_information(self) -> bool:
-        return self.pins is None
-
-
-@dataclass(frozen=True, eq=False)
-class ControllerSpec:
-    k: np.ndarray  # (N,)
-    gamma: np.ndarray  # (N,)
-    c: float
-    mu: float | None
-
-
-@dataclass(frozen=True, eq=False)
-class ObserverSpec:
-    type: str
-    initial: Literal["measured", "zero"]
-    xi1: np.ndarray  # (N,)
-    xi2: np.ndarray  # (N,)
-    accel_noise_std_mps2: float
-    position_noise_std_m: float
-    initial_position_std_m: float
-    initial_velocity_std_mps: float
-
-
-@dataclass(frozen=True)
-class SetpointSpec:
-    mode: Literal["acceleration", "velocity"]
-    max_accel_mps2: float
-    max_speed_mps: float
-
-
-@dataclass(frozen=True)
-class SafetySpec:
-    geofence_radius_m: float
-    max_altitude_m: float
-    min_separation_m: float
-    end_action: Literal["hold", "land"]
-    link_timeout_s: float
-
-
-@dataclass(frozen=True)
-class LinkSpec:
-    telemetry_rate_hz: float
-    baud: int | None
-    bandwidth_bytes_s: float | None
-
-
-@dataclass(frozen=True, eq=False)
-class Mission:
-    version: int
-    name: str
-    description: str
-    duration_s: float
-    dimension: int
-    vehicles: VehiclesSpec
-    graph: GraphSpec
-    formation: FormationSpec
-    reference: ReferenceSpec
-    controller: ControllerSpec
-    observer: ObserverSpec
-    control_rate_hz: float
-    setpoint: SetpointSpec
-    safety: SafetySpec
-    link: LinkSpec
-    path: str | None = None
-    text: str = field(default="", repr=False)
-
-    @property
-    def n_vehicles(self) -> int:
-        return self.vehicles.count
-
-
-# --------------------------------------------------------------------------- reading helpers
-
-_MISSING = object()
-
-
-def _describe(value: object) -> str:
-    if isinstance(value, bool):
-        return f"boolean {value!r}"
-    if isinstance(value, (int, float)):
-        return f"number {value!r}"
-    if isinstance(value, str):
-        return f"string {value!r}"
-    if isinstance(value, list):
-        return f"a list of {len(value)}"
-    if isinstance(value, dict):
-        return "a mapping"
-    if value is None:
-        return "null"
-    return type(value).__name__
-
-
-class _Section:
-    """A mapping being read: typed getters that pop keys, then a check for leftovers."""
-
-    def __init__(self, data: object, where: str, path: str | None) -> None:
-        self.where = where
-        self.path = path
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise self.error(f"expected a mapping, got {_describe(data)}", where)
-        self.data: dict[str, Any] = dict(data)
-
-    def field(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def error(self, message: str, field_path: str | None = None) -> MissionError:
-        return MissionError(message, path=self.path, field=field_path or self.where or None)
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str, default: object = _MISSING) -> Any:
-        if key in self.data:
-            return self.data.pop(key)
-        if default is _MISSING:
-            raise self.error("is required", self.field(key))
-        return default
-
-    def section(self, key: str, *, required: bool = False) -> _Section:
-        value = self.raw(key, _MISSING if required else None)
-        return _Section(value, self.field(key), self.path)
-
-    def number(self, key: str, default: object = _MISSING, *, positive: bool = False,
-               minimum: float | None = None, allow_null: bool = False) -> Any:
-        value = self.raw(key, default)
-        if value is None and allow_null:
-            return None
-        return _number(value, self.field(key), self.path, positive=positive, minimum=minimum)
-
-    def integer(self, key: str, default: object = _MISSING, *, minimum: int | None = None,
-                maximum: int | None = None, allow_null: bool = False) -> Any:
-        value = self.raw(key, default)
-        if value is None and allow_null:
-            return None
-        return _integer(value, self.field(key), self.path, minimum=minimum, maximum=maximum)
-
-    def string(self, key: str, default: object = _MISSING) -> str:
-        value = self.raw(key, default)
-        if not isinstance(value, str) or not value.strip():
-            raise self.error(f"expected a non-empty string, got {_describe(value)}", self.field(key))
-        return value
-
-    def choice(self, key: str, allowed: tuple[str, ...], default: object = _MISSING) -> str:
-        value = self.raw(key, default)
-        if value not in allowed:
-            raise self.error(f"got {_describe(value)}; allowed: {', '.join(allowed)}", self.field(key))
-        return str(value)
-
-    def boolean(self, key: str, default: object = _MISSING) -> bool:
-        value = self.raw(key, default)
-        if not isinstance(value, bool):
-            raise self.error(f"expected true or false, got {_describe(value)}", self.field(key))
-        return value
-
-    def finish(self, allowed_hint: tuple[str, ...] | None = None) -> None:
-        if self.data:
-            key = sorted(self.data, key=str)[0]
-            hint = f"; allowed here: {', '.join(allowed_hint)}" if allowed_hint else ""
-            raise self.error(f"unknown key {key!r}{hint}", self.field(str(key)))
-
-
-def _number(value: object, where: str, path: str | None, *, positive: bool = False,
-            minimum: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise MissionError(f"expected a number, got {_describe(value)}", path=path, field=where)
-    number = float(value)
-    if not math.isfinite(number):
-        raise MissionError(f"expected a finite number, got {number}", path=path, field=where)
-    if positive and number <= 0:
-        raise MissionError(f"must be > 0, got {value}", path=path, field=where)
-    if minimum is not None and number < minimum:
-        raise MissionError(f"must be >= {minimum}, got {value}", path=path, field=where)
-    return number
-
-
-def _integer(value: object, where: str, path: str | None, *, minimum: int | None = None,
-             maximum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise MissionError(f"expected a whole number, got {_describe(value)}", path=path, field=where)
-    if minimum is not None and value < minimum:
-        raise MissionError(f"must be >= {minimum}, got {value}", path=path, field=where)
-    if maximum is not None and value > maximum:
-        raise MissionError(f"must be <= {maximum}, got {value}", path=path, field=where)
-    return value
-
-
-def _matrix(value: object, rows: int, cols: int, where: str, path: str | None) -> np.ndarray:
-    """An exact (rows, cols) array of finite numbers."""
-    if not isinstance(value, list):
-        raise MissionError(f"expected a list of {rows} rows of {cols} numbers, got {_describe(value)}",
-                           path=path, field=where)
-    if len(value) != rows:
-        raise MissionError(f"expected {rows} rows (one per vehicle), got {len(value)}", path=path, field=where)
-    out = np.empty((rows, cols))
-    for i, row in enumerate(value):
-        out[i] = _vector(row, cols, f"{where}[{i}]", path)
-    return out
-
-
-def _vector(value: object, size: int, where: str, path: str | None) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != size:
-        got = f"{len(value)} numbers" if isinstance(value, list) else _describe(value)
-        raise MissionError(f"expected {size} numbers (the mission's dimension), got {got}",
-                           path=path, field=where)
-    return np.array([_number(x, f"{where}[{j}]", path) for j, x in enumerate(value)])
-
-
-def _per_vehicle(value: object, n_vehicles: int, where: str, path: str | None) -> np.ndarray:
-    """A positive gain, scalar or one per vehicle."""
-    if isinstance(value, list):
-        if len(value) != n_vehicles:
-            raise MissionError(f"expected a number or a list of {n_vehicles} (one per vehicle), "
-                               f"got a list of {len(value)}", path=path, field=where)
-        return np.array([_number(x, f"{where}[{i}]", path, positive=True) for i, x in enumerate(value)])
-    return np.full(n_vehicles, _number(value, where, path, positive=True))
-
-
-def _vehicle_number(value: object, n_vehicles: int, where: str, path: str | None) -> int:
-    """A 1-based vehicle number from the file, returned 0-based."""
-    return _integer(value, where, path, minimum=1, maximum=n_vehicles) - 1
-
-
-# --------------------------------------------------------------------------- sections
 
 def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
     count = s.integer("count", minimum=2)
@@ -648,6 +338,19 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
                    controller, observer, control_rate_hz, setpoint, safety, link, path, text)
 
 
+def parse_mission_text(text: str, *, path: str | None = None) -> Mission:
+    """Parse and validate a mission from its YAML text (a file's, or one stored in a flight
+    record). Raises MissionError, naming the line of malformed YAML or the field."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise MissionError(f"malformed YAML: {where}{problem}", path=path) from None
+    return parse_mission(data, path=path, text=text)
+
+
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission file. Raises MissionError naming the file and the field."""
     path_str = str(path)
@@ -657,11 +360,4 @@ def load_mission(path: str | Path) -> Mission:
         raise MissionError("no such file", path=path_str) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"cannot read: {exc}", path=path_str) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise MissionError(f"malformed YAML: {where}{problem}", path=path_str) from None
-    return parse_mission(data, path=path_str, text=text)
+    return parse_mission_text(text, path=path_str)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import base64
 import html
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 __all__ = ["write_html"]
 
@@ -56,7 +57,8 @@ def write_html(path: str | Path, *, title: str, mission_text: str, metrics: dict
         parts.append(f"<figure><img alt='{e(fig.stem)}' src='data:image/png;base64,{data}'>"
                      f"<figcaption>{e(fig.name)}</figcaption></figure>")
     parts.append(f"<h2>Mission</h2><pre>{e(mission_text) or '(none)'}</pre>")
-    parts.append(f"<h2>Events ({len(events)})</h2><table><tr><th>t [s]</th><th>kind</th><th>vehicle</th><th>text</th></tr>")
+    parts.append(f"<h2>Events ({len(events)})</h2>"
+                 "<table><tr><th>t [s]</th><th>kind</th><th>vehicle</th><th>text</th></tr>")
     for ev in list(events)[:MAX_EVENTS]:
         sysid = "" if ev.get("sysid") is None else str(ev["sysid"])
         parts.append(f"<tr><td>{ev.get('t_ns', 0) / 1e9:.3f}</td><td>{e(str(ev.get('kind', '')))}</td>"

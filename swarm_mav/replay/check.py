@@ -1,0 +1,307 @@
+"""`replay`: a flight record's telemetry fed back through a fresh `FlightCore`, offline.
+
+The record holds everything the control loop consumed, in the order it consumed it:
+
+- the ``control_start`` event: sysids, each vehicle's clock origin ``boot0_ms``, its starting
+  sample (``start_ms``, ``p0``), the altitude it holds ``z_ref_m`` and its frame ``offsets``;
+- every telemetry row, in arrival order (``seq``), tagged with the tick it was folded into;
+- every setpoint sent, per tick, only for vehicles still in the formation (so the set of sysids
+  with a setpoint at tick k is the formation at tick k).
+
+Replay rebuilds `SampleFolder` and `FlightCore` from these, folds tick k's rows, takes the
+samples, ticks at ``t_s = max(folder.t_s[core.keep])`` and builds the setpoints exactly as the
+coordinator does (`setpoints_of`). Formation changes come from the record (they are decided by
+link health on the wall clock, which no replay can reproduce): when the formation shrinks,
+``core.drop`` runs before that tick, as the live loop's watch does after the previous one.
+
+`check_record` compares every field bit for bit (floats by their IEEE-754 bits). With another
+mission it is an open-loop what-if: same telemetry, other gains / observer / limits.
+
+Pure apart from `load_replay` (reads the file) and `write_replay_record` (writes one).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_mav.errors import RecordError, SwarmMavError
+from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, setpoint_batch
+from swarm_mav.link.events import SetpointBatch
+from swarm_mav.link.masks import type_mask_for
+from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
+from swarm_mav.replay.load import (
+    CONTROLLER_FIELDS,
+    ESTIMATE_FIELDS,
+    INT_FIELDS,
+    SETPOINT_FIELDS,
+    RecordedTick,
+    ReplayInput,
+    nan_for_null,
+)
+
+__all__ = ["ReplayedTick", "Mismatch", "ReplayCheck", "replay_ticks", "setpoints_of", "check_record",
+           "write_replay_record"]
+
+
+# ---------------------------------------------------------------------------- the replay (pure)
+
+setpoints_of = setpoint_batch  # one definition, shared with the live loop
+
+
+@dataclass(eq=False)
+class ReplayedTick:
+    k: int
+    t_s: float
+    samples: Samples
+    command: Command
+    setpoints: SetpointBatch
+
+
+def replay_ticks(core: FlightCore, start: ControlStart, ticks: Sequence[RecordedTick],
+                 type_mask: np.ndarray) -> Iterator[ReplayedTick]:
+    """Drive `core` with the recorded ticks. Raises SwarmMavError if a recorded drop fails the
+    certificate of this core's mission, and RecordError if a vehicle rejoins the formation."""
+    N = start.sysids.size
+    folder = SampleFolder(start.boot0_ms, start.start_ms, start.p0)
+    pos = {int(s): i for i, s in enumerate(start.sysids)}
+    for t in ticks:
+        want = np.zeros(N, dtype=bool)
+        want[[pos[int(s)] for s in t.active if int(s) in pos]] = True
+        if (want & ~np.isin(np.arange(N), core.keep)).any():
+            back = start.sysids[want & ~np.isin(np.arange(N), core.keep)].tolist()
+            raise RecordError(f"tick {t.k}: vehicle sysid {back} rejoined the formation, which the "
+                              "coordinator never does: the record is inconsistent")
+        lost = ~want
+        if lost[core.keep].any():
+            core.drop(lost)
+        if t.index.size:
+            folder.fold(t.index, t.time_boot_ms, t.p)
+        keep = core.keep
+        t_s = float(folder.t_s[keep].max())
+        samples = folder.take()
+        cmd = core.tick(t_s, samples)
+        yield ReplayedTick(t.k, t_s, samples, cmd, setpoints_of(cmd, start.sysids, type_mask))
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    tick: int
+    sysid: int | None
+    field: str
+    recorded: Any
+    replayed: Any
+
+    def text(self) -> str:
+        who = f", sysid {self.sysid}" if self.sysid is not None else ""
+        return f"tick {self.tick}{who}, {self.field}: recorded {self.recorded!r}, replayed {self.replayed!r}"
+
+
+def _bits_equal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise: every element has the same IEEE-754 bits (so -0.0 != 0.0 and NaN == same NaN)."""
+    a64 = np.ascontiguousarray(a, dtype=np.float64)
+    b64 = np.ascontiguousarray(b, dtype=np.float64)
+    eq = a64.view(np.uint64) == b64.view(np.uint64)
+    return eq.reshape(eq.shape[0], -1).all(axis=1) if eq.ndim > 1 else eq
+
+
+def _value(x: Any) -> Any:
+    return x.tolist() if isinstance(x, np.ndarray) else (x.item() if isinstance(x, np.generic) else x)
+
+
+def _compare(k: int, active: np.ndarray, recorded: dict[str, np.ndarray], replayed: dict[str, np.ndarray],
+             names: Sequence[str]) -> tuple[int, Mismatch | None]:
+    """(rows that differ, first difference) between recorded and replayed rows of one tick."""
+    bad = np.zeros(active.size, dtype=bool)
+    first: Mismatch | None = None
+    first_row = 0
+    for name in names:
+        if name not in recorded or name not in replayed:
+            continue
+        r, p = recorded[name], replayed[name]
+        if r.ndim == 2 and p.ndim == 2 and r.shape[1] != p.shape[1]:
+            w = min(r.shape[1], p.shape[1])
+            r, p = r[:, :w], p[:, :w]
+        if name in INT_FIELDS:
+            ok = np.asarray(r, dtype=np.int64) == np.asarray(p, dtype=np.int64)
+        else:
+            ok = _bits_equal(r, p)
+        ok = ok.reshape(active.size, -1).all(axis=1)
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            if first is None or i < first_row:
+                first, first_row = Mismatch(k, int(active[i]), name, _value(r[i]), _value(p[i])), i
+        bad |= ~ok
+    return int(bad.sum()), first
+
+
+@dataclass(eq=False)
+class ReplayCheck:
+    """What `check_record` found. identical: every recorded setpoint reproduced bit for bit."""
+
+    ticks: int
+    setpoints: int
+    mismatched_setpoints: int
+    first_mismatch: Mismatch | None
+    state_rows: int  # estimate + controller rows compared
+    mismatched_state_rows: int
+    first_state_mismatch: Mismatch | None
+    replayed: list[ReplayedTick]
+    error: str | None = None  # replay could not go on (e.g. a drop failed the certificate)
+
+    @property
+    def identical(self) -> bool:
+        return self.mismatched_setpoints == 0 and self.error is None and self.setpoints > 0
+
+    def verdict(self) -> str:
+        head = f"{self.ticks} ticks, {self.setpoints} setpoints"
+        if self.error:
+            return f"{head}: replay stopped: {self.error}"
+        if self.identical:
+            state = ""
+            if self.state_rows:
+                state = ("; estimates and controller state identical too" if not self.mismatched_state_rows
+                         else f"; but {self.mismatched_state_rows} of {self.state_rows} estimate/controller rows "
+                              f"differ, first at {self.first_state_mismatch.text()}")  # type: ignore[union-attr]
+            return f"{head}: identical (bit for bit: {', '.join(SETPOINT_FIELDS)}){state}"
+        assert self.first_mismatch is not None
+        return (f"{head}: MISMATCH in {self.mismatched_setpoints} setpoints; the first at "
+                f"{self.first_mismatch.text()}")
+
+
+def _sp_dict(sp: SetpointBatch) -> dict[str, np.ndarray]:
+    return {"time_boot_ms": np.asarray(sp.time_boot_ms), "type_mask": np.asarray(sp.type_mask),
+            "coordinate_frame": np.asarray(sp.coordinate_frame), "velocity": np.asarray(sp.velocity),
+            "acceleration": np.asarray(sp.acceleration), "position": np.asarray(sp.position),
+            "yaw": np.asarray(sp.yaw, dtype=float), "yaw_rate": np.asarray(sp.yaw_rate, dtype=float)}
+
+
+def _state_dict(cmd: Command, rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {"p_hat": cmd.p_hat[rows], "v_hat": cmd.v_hat[rows], "phi": cmd.phi[rows], "theta": cmd.theta[rows],
+            "theta_dot": cmd.theta_dot[rows], "u": cmd.u[rows], "vd_hat": cmd.vd_hat[rows]}
+
+
+def check_record(inp: ReplayInput, scenario: Any, *, z_ref_m: np.ndarray | None = None,
+                 type_mask: np.ndarray | None = None, keep: bool = True) -> ReplayCheck:
+    """Replay `inp` through a fresh FlightCore of `scenario` and compare with the record.
+
+    z_ref_m, type_mask : default the recorded ones (control_start, the flavours and the mission's
+    mode); a what-if passes its own. keep : keep every ReplayedTick (for writing and figures)."""
+    start = inp.start
+    z_ref = start.z_ref_m if z_ref_m is None else z_ref_m
+    if type_mask is None:
+        mode = scenario.mission.setpoint.mode
+        type_mask = np.array([type_mask_for(f, mode) for f in inp.flavours], dtype=np.int64)
+    if scenario.n_vehicles != start.sysids.size:
+        raise RecordError(f"the mission has {scenario.n_vehicles} vehicles, the record {start.sysids.size}")
+    core = FlightCore(scenario, z_ref_m=z_ref)
+    pos = {int(s): i for i, s in enumerate(start.sysids)}
+    n_sp = bad_sp = n_state = bad_state = 0
+    first = first_state = None
+    out: list[ReplayedTick] = []
+    error = None
+    done = 0
+    it = replay_ticks(core, start, inp.ticks, type_mask)
+    for t in inp.ticks:
+        try:
+            rt = next(it)
+        except SwarmMavError as exc:
+            error = f"at tick {t.k}: {exc}"
+            break
+        done += 1
+        if keep:
+            out.append(rt)
+        n_sp += t.active.size
+        got = rt.setpoints
+        order = {int(s): i for i, s in enumerate(np.asarray(got.sysid))}
+        if sorted(order) != sorted(int(s) for s in t.active):
+            bad_sp += t.active.size
+            if first is None:
+                first = Mismatch(t.k, None, "vehicles", sorted(int(s) for s in t.active), sorted(order))
+            continue
+        rows = np.array([order[int(s)] for s in t.active], dtype=np.int64)
+        rep = {k: (v[rows] if np.ndim(v) else np.full(rows.size, v)) for k, v in _sp_dict(got).items()}
+        nb, fm = _compare(t.k, t.active, t.setpoint, rep, SETPOINT_FIELDS)
+        bad_sp += nb
+        if first is None and fm is not None:
+            first = fm
+        if t.estimate or t.controller:
+            fleet_rows = np.array([pos[int(s)] for s in t.active], dtype=np.int64)
+            state = _state_dict(rt.command, fleet_rows)
+            recorded = {**t.estimate, **t.controller}
+            nb, fm = _compare(t.k, t.active, recorded, state, ESTIMATE_FIELDS + CONTROLLER_FIELDS)
+            n_state += t.active.size
+            bad_state += nb
+            if first_state is None and fm is not None:
+                first_state = fm
+    return ReplayCheck(done, n_sp, bad_sp, first, n_state, bad_state, first_state,
+                       out, error)
+
+
+# ---------------------------------------------------------------------------- the replay's own record
+
+def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[ReplayedTick], *,
+                        mission_text: str | None = None, extra: dict[str, Any] | None = None,
+                        start: ControlStart | None = None) -> Any:
+    """DIR/run.mcap of a replay: the recorded events and telemetry (same ticks, same order) and the
+    replayed estimates, controller state and setpoints, on the recorded log times. Returns stats."""
+    from swarm_mav.record.writer import FlightRecorder
+    from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
+
+    start = start or inp.start
+    ex = {"replay_of": str(inp.path), "replayed_source": inp.source, **(extra or {})}
+    by_tick: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    order: list[int] = []
+    for r in inp.telemetry:
+        t = -1 if r.get("tick") is None else int(r["tick"])
+        if t not in by_tick:
+            order.append(t)
+        by_tick[t].append(r)
+    with FlightRecorder(path, mission_text if mission_text is not None else inp.mission_text, source="replay",
+                        drop_when_full=False, extra=ex) as rec:
+        for e in inp.events:
+            if e.get("kind") == "recorder":  # the replay's recorder writes its own count at close
+                continue
+            text = start.to_json() if e.get("kind") == CONTROL_START_EVENT else str(e.get("text", ""))
+            rec.event(str(e.get("kind", "")), text, sysid=e.get("sysid"), t_ns=int(e.get("t_ns", 0)))
+
+        def telemetry(rows: list[dict[str, Any]], tick: int) -> None:
+            rx = [r.get("receive_ns") for r in rows]
+            rec.telemetry_batch(np.array([int(r["t_ns"]) for r in rows], dtype=np.int64),
+                                [int(r["sysid"]) for r in rows],
+                                time_boot_ms=np.array([int(r["time_boot_ms"]) for r in rows], dtype=np.int64),
+                                position_vehicle=np.array([nan_for_null(r["position_vehicle"]) for r in rows],
+                                                          dtype=float),
+                                position_mission=np.array([nan_for_null(r["position_mission"]) for r in rows],
+                                                          dtype=float),
+                                receive_ns=None if any(x is None for x in rx) else np.array(rx, dtype=np.int64),
+                                tick=None if tick == -1 and rows[0].get("tick") is None else tick)
+
+        sysids = start.sysids
+        replayed_by_k = {rt.k: rt for rt in replayed}
+        done: set[int] = set()
+        for t in order:
+            telemetry(by_tick[t], t)
+            rt = replayed_by_k.get(t)
+            if rt is not None:
+                _tick(rec, start, sysids, rt, RecordedSetpoints)
+                done.add(t)
+        for k in sorted(set(replayed_by_k) - done):  # ticks that folded no telemetry
+            _tick(rec, start, sysids, replayed_by_k[k], RecordedSetpoints)
+    return rec.stats
+
+
+def _tick(rec: Any, start: ControlStart, sysids: np.ndarray, rt: ReplayedTick, RecordedSetpoints: Any) -> None:
+    cmd, sp = rt.command, rt.setpoints
+    active = cmd.active
+    rec.tick(start.t_ns + int(round(rt.t_s * 1e9)), rt.k, sysids[active], p_hat=cmd.p_hat[active],
+             v_hat=cmd.v_hat[active], phi=cmd.phi[active], theta=cmd.theta[active],
+             theta_dot=cmd.theta_dot[active], u=cmd.u[active], vd_hat=cmd.vd_hat[active],
+             setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
+                                        sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
+             position=rt.samples.p[active])
