@@ -19,6 +19,22 @@ MODULE_ALLOW: dict[str, str] = {
 
 # "module:qualified.name" -> why the function may stay over MAX_FUNCTION_LINES
 FUNCTION_ALLOW: dict[str, str] = {
+    # Kept for now (issue 8 lands in stages); each is one sequence that reads top to bottom, and is
+    # split when its stage reaches it.
+    "commands/simulate.py:main": "the simulate command's steps; output moves to report/ in stage 2",
+    "control/certificate.py:certify": "the paper's conditions checked in order, one block each",
+    "control/formation.py:shape_offsets": "one branch per shape kind",
+    "coordinator/loop.py:ControlLoop._run": "the live tick; becomes FlightCore.step in stage 2",
+    "coordinator/run.py:_fly_connected": "the flight phases in order; the Station rework of stage 2",
+    "link/codec.py:_encode": "the setpoint encoder's numpy pass, kept whole for speed (bench_link.py)",
+    "link/codec.py:_lpn_scan": "the hot decode loop, kept whole for speed (bench_link.py)",
+    "link/inbound.py:Inbound.handle": "the receive path of one poll; split with the decode-once change",
+    "record/importers.py:import_log": "one importer's steps in order",
+    "record/writer.py:FlightRecorder._child_main": "the writer process's loop with its signal handling",
+    "replay/load.py:load_replay": "one pass over the record; split with the one Tick type of stage 2",
+    "replay/serve.py:load_serve_plan": "one pass over the record",
+    "report/figures.py:make_figures": "one figure after another",
+    "simulate.py:simulate_sampled": "the sampled loop; becomes FlightCore.step in stage 2",
 }
 
 

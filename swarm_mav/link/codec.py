@@ -7,34 +7,45 @@
   arrays, zero-extending truncated payloads, checking CRC and signatures; bad frames are counted,
   never raised.
 
-The X.25 (CRC-16/MCRF4XX) CRC has two implementations giving identical results: ``x25_crc``
-per frame (``fastcrc``'s C routine when installed, as pymavlink itself uses; else a table loop)
-and ``x25_crc_rows``, vectorised over frames of one length with a 65,536-entry table that takes
-two bytes per step. ``crc="auto"`` takes the vectorised one from ``VECTOR_CRC_MIN_ROWS`` frames
-(the crossover measured by benchmarks/bench_link.py).
-
-Signing (MAVLink 2 spec, "Message signing"): incompat flag 0x01, then link_id (1 byte), a 48-bit
-timestamp in 10 us units since 2015-01-01 00:00 UTC, and the first 6 bytes of
-SHA-256(secret_key + header + payload + crc + link_id + timestamp).
+CRC (``framing.x25_crc`` / ``x25_crc_rows``): ``crc="auto"`` takes the vectorised one from
+``VECTOR_CRC_MIN_ROWS`` frames (the crossover measured by benchmarks/bench_link.py). Signing is
+``signing``; its names, and the framing ones, are re-exported here for the callers of the codec.
 """
 
 from __future__ import annotations
 
 import hashlib
 import struct
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from swarm_mav.errors import LinkError
 from swarm_mav.link.events import PositionBatch, SetpointBatch
+from swarm_mav.link.framing import (
+    _T8,
+    HEADER_LEN_V2,
+    IFLAG_SIGNED,
+    SIGNATURE_LEN,
+    STX_V1,
+    STX_V2,
+    StreamSplitter,
+    _mcrf4xx,
+    frame_msgid,
+    frame_sysid,
+    split_datagram,
+    x25_crc,
+    x25_crc_rows,
+)
 from swarm_mav.link.masks import field_used
-
-try:  # the same C routine pymavlink's mavcrc uses when present
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except Exception:  # pragma: no cover - fastcrc is an optional speed-up
-    _mcrf4xx = None
+from swarm_mav.link.signing import (
+    SignatureChecker,
+    Signer,
+    key_from_text,
+    load_signing_key,
+    signing_timestamp_now,
+    verify_signature,
+)
 
 __all__ = [
     "STX_V1", "STX_V2", "IFLAG_SIGNED", "SIGNATURE_LEN", "HEADER_LEN_V2",
@@ -48,11 +59,6 @@ __all__ = [
     "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
 ]
 
-STX_V1 = 0xFE
-STX_V2 = 0xFD
-IFLAG_SIGNED = 0x01
-SIGNATURE_LEN = 13
-HEADER_LEN_V2 = 10
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
 CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143
 MSG_ID_LOCAL_POSITION_NED = 32
@@ -60,148 +66,6 @@ CRC_EXTRA_LOCAL_POSITION_NED = 185
 VECTOR_CRC_MIN_ROWS = 256  # measured crossover (bench_link.py): scalar wins below
 VECTOR_DECODE_MIN_ROWS = 320  # decode: the one-pass scan wins below (bench_link.py)
 SMALL_BATCH_ROWS = 40  # below this, per-row struct packing beats numpy's fixed overhead (bench_link.py)
-
-# 2015-01-01T00:00:00Z, the signing epoch.
-_SIGNING_EPOCH_S = 1420070400
-
-
-# ---------------------------------------------------------------- CRC -----------------------
-def _make_tables() -> tuple[np.ndarray, np.ndarray]:
-    t8 = np.zeros(256, dtype=np.uint16)
-    for b in range(256):
-        tmp = b
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        t8[b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    # Two bytes per step: crc' = T16[crc ^ (b0 | b1 << 8)] (the CRC is 16 bits wide, so a 16-bit
-    # chunk replaces the whole register).
-    w = np.arange(65536, dtype=np.uint32)
-    c = (w >> 8) ^ t8[w & 0xFF].astype(np.uint32)
-    c = (c >> 8) ^ t8[c & 0xFF].astype(np.uint32)
-    return t8, c.astype(np.uint16)
-
-
-_T8, _T16 = _make_tables()
-_T8_LIST = [int(v) for v in _T8]
-
-
-def x25_crc(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX of one buffer (MAVLink's X.25 checksum)."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(bytes(data) if isinstance(data, memoryview) else data, crc)
-    t = _T8_LIST
-    for b in bytes(data):
-        crc = (crc >> 8) ^ t[(crc ^ b) & 0xFF]
-    return crc
-
-
-def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
-    """Vectorised CRC of each row of a (M, L) uint8 array (all rows the same length L)."""
-    rows = np.ascontiguousarray(rows, dtype=np.uint8)
-    m, n = rows.shape
-    crc = np.full(m, 0xFFFF, dtype=np.uint16)
-    even = n - (n & 1)
-    if even:
-        words = rows[:, :even].view("<u2")  # little-endian pairs: b0 | b1 << 8
-        for j in range(even // 2):
-            crc = _T16[crc ^ words[:, j]]
-    if n & 1:
-        crc = (crc >> 8) ^ _T8[(crc ^ rows[:, -1]) & 0xFF]
-    return crc
-
-
-# ------------------------------------------------------------ signing ----------------------
-def signing_timestamp_now() -> int:
-    """Now, in 10 us units since 2015-01-01 (the MAVLink 2 signing clock)."""
-    return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
-
-
-def key_from_text(text: str) -> bytes:
-    """64 hex digits -> those 32 bytes; anything else is a passphrase -> SHA-256(passphrase),
-    as MAVProxy's ``signing setup PASSPHRASE`` derives its key."""
-    t = text.strip()
-    if not t:
-        raise LinkError("signing key is empty")
-    if len(t) == 64:
-        try:
-            return bytes.fromhex(t)
-        except ValueError:
-            pass
-    return hashlib.sha256(t.encode("utf-8")).digest()
-
-
-def load_signing_key(path: str) -> bytes:
-    """Read a signing key file: exactly 32 bytes that are not all printable ASCII -> a raw key;
-    otherwise text, see ``key_from_text`` (64 hex digits, or a passphrase hashed with SHA-256)."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read(4097)
-    except OSError as e:
-        raise LinkError(f"cannot read signing key file {path!r}: {e.strerror}") from None
-    if len(data) == 32 and not all(32 <= b < 127 for b in data):
-        return data
-    try:
-        return key_from_text(data.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise LinkError(f"signing key file {path!r} is neither 32 raw bytes nor text "
-                        f"({len(data)} bytes)") from None
-    except LinkError as e:
-        raise LinkError(f"signing key file {path!r}: {e}") from None
-
-
-@dataclass
-class Signer:
-    """Outgoing signing state: key, link_id and a strictly increasing 48-bit timestamp."""
-    key: bytes
-    link_id: int = 0
-    timestamp: int = 0
-
-    def __post_init__(self) -> None:
-        if len(self.key) != 32:
-            raise LinkError(f"signing key must be 32 bytes, got {len(self.key)}")
-        if not 0 <= self.link_id <= 255:
-            raise LinkError(f"signing link_id must be 0..255, got {self.link_id}")
-
-    def take(self, n: int) -> int:
-        """Reserve n consecutive timestamps, never behind the clock nor behind the last one."""
-        ts = max(self.timestamp, signing_timestamp_now())
-        self.timestamp = ts + n
-        return ts
-
-    def sign(self, unsigned_frame: bytes | bytearray, ts: int) -> bytes:
-        """Append link_id, timestamp and signature to a frame whose header has IFLAG_SIGNED set."""
-        tail = bytes((self.link_id,)) + ts.to_bytes(6, "little")
-        body = bytes(unsigned_frame) + tail
-        return body + hashlib.sha256(self.key + body).digest()[:6]
-
-
-@dataclass
-class SignatureChecker:
-    """Incoming check, as pymavlink's ``check_signature``: per (link_id, sysid, compid) stream a
-    timestamp must increase; a new stream may be at most one minute behind our clock."""
-    key: bytes
-    stream_ts: dict[tuple[int, int, int], int] = field(default_factory=dict)
-
-    def check(self, frame: bytes) -> bool:
-        if len(frame) < HEADER_LEN_V2 + 2 + SIGNATURE_LEN:
-            return False
-        link_id = frame[-13]
-        ts = int.from_bytes(frame[-12:-6], "little")
-        k = (link_id, frame[5], frame[6])
-        last = self.stream_ts.get(k)
-        if last is not None and ts <= last:
-            return False
-        if last is None and ts + 6_000_000 < signing_timestamp_now():
-            return False
-        if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
-            return False
-        self.stream_ts[k] = ts
-        return True
-
-
-def verify_signature(key: bytes, frame: bytes) -> bool:
-    """Signature bytes only (no replay window): SHA-256(key + frame[:-6])[:6] == frame[-6:]."""
-    return (len(frame) > SIGNATURE_LEN and bool(frame[2] & IFLAG_SIGNED)
-            and hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:])
 
 
 # --------------------------------------------------------- setpoints ------------------------
@@ -628,108 +492,3 @@ def _lpn_scan(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, a
 def _ro(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
-
-
-# ------------------------------------------------------------ framing ------------------------
-def frame_msgid(frame: bytes) -> int:
-    if frame[0] == STX_V2:
-        return frame[7] | frame[8] << 8 | frame[9] << 16
-    return frame[5]
-
-
-def frame_sysid(frame: bytes) -> int:
-    return frame[5] if frame[0] == STX_V2 else frame[3]
-
-
-def _frame_len(data: bytes, i: int) -> int:
-    """Total length of the frame starting at data[i], or 0 if the header is incomplete."""
-    stx = data[i]
-    if stx == STX_V2:
-        if len(data) - i < 3:
-            return 0
-        return 12 + data[i + 1] + (SIGNATURE_LEN if data[i + 2] & IFLAG_SIGNED else 0)
-    if len(data) - i < 2:
-        return 0
-    return 8 + data[i + 1]
-
-
-def split_datagram(data: bytes) -> tuple[list[bytes], int]:
-    """Split one datagram into candidate frames by structure (CRC is checked by the decoders).
-
-    Returns (frames, garbage_bytes): bytes before a start marker, or a frame cut short, are garbage."""
-    n = len(data)
-    if n >= 12 and data[0] == STX_V2:  # the common case: exactly one MAVLink 2 frame
-        L = 12 + data[1] + (SIGNATURE_LEN if data[2] & IFLAG_SIGNED else 0)
-        if n == L:
-            return [data], 0
-    frames: list[bytes] = []
-    garbage = 0
-    i = 0
-    while i < n:
-        b = data[i]
-        if b != STX_V2 and b != STX_V1:
-            j1, j2 = data.find(b"\xfd", i), data.find(b"\xfe", i)
-            j = min(x for x in (j1, j2, n) if x >= 0)
-            garbage += j - i
-            i = j
-            continue
-        L = _frame_len(data, i)
-        if L == 0 or i + L > n:
-            garbage += n - i
-            break
-        frames.append(data[i:i + L])
-        i += L
-    return frames, garbage
-
-
-class StreamSplitter:
-    """Frames from a byte stream (TCP, serial). A candidate frame whose CRC fails is skipped one
-    byte at a time so a corrupted length byte cannot desynchronise the stream.
-
-    crc_extra : msgid -> CRC_EXTRA (pymavlink's ``mavlink_map``); unknown ids count as garbage."""
-
-    def __init__(self, crc_extra: dict[int, int], max_buffer: int = 1 << 20) -> None:
-        self._buf = bytearray()
-        self._crc_extra = crc_extra
-        self._max = max_buffer
-        self.garbage_bytes = 0
-
-    def feed(self, data: bytes) -> list[bytes]:
-        buf = self._buf
-        buf += data
-        out: list[bytes] = []
-        i = 0
-        n = len(buf)
-        while i < n:
-            b = buf[i]
-            if b != STX_V2 and b != STX_V1:
-                i += 1
-                self.garbage_bytes += 1
-                continue
-            L = _frame_len(buf, i)
-            if L == 0 or i + L > n:
-                break
-            fr = bytes(buf[i:i + L])
-            if self._crc_ok(fr):
-                out.append(fr)
-                i += L
-            else:
-                i += 1
-                self.garbage_bytes += 1
-        del buf[:i]
-        if len(buf) > self._max:
-            self.garbage_bytes += len(buf)
-            buf.clear()
-        return out
-
-    def _crc_ok(self, fr: bytes) -> bool:
-        if fr[0] == STX_V2:
-            mid, hl = frame_msgid(fr), HEADER_LEN_V2
-            plen = fr[1]
-        else:
-            mid, hl, plen = fr[5], 6, fr[1]
-        extra = self._crc_extra.get(mid)
-        if extra is None:  # cannot be verified, and could not be decoded anyway
-            return False
-        c = x25_crc(bytes((extra,)), x25_crc(fr[1:hl + plen]))
-        return c == (fr[hl + plen] | fr[hl + plen + 1] << 8)

@@ -14,6 +14,7 @@ One table per flavour, each citing where it comes from:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Literal
@@ -31,6 +32,7 @@ __all__ = [
     "PX4_MODES", "ARDUCOPTER_MODES", "px4_custom_mode", "decode_mode", "encode_mode",
     "ROLE_MODES", "role_mode", "SETPOINT_LOSS_TIMEOUT_S",
     "MAV_CMD", "MAV_RESULT", "MAV_TYPE_GCS", "MAV_COMP_ID_AUTOPILOT1", "MAV_COMP_ID_MISSIONPLANNER",
+    "MAV_AUTOPILOT_INVALID", "MAV_STATE_ACTIVE", "ARM_FORCE_MAGIC", "takeoff_params", "land_params",
 ]
 
 Flavour = Literal["px4", "ardupilot", "generic"]
@@ -40,7 +42,9 @@ SetpointMode = Literal["acceleration", "velocity", "velocity_only", "position"]
 MAV_AUTOPILOT_GENERIC = 0
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8  # a ground station or a router, not a vehicle
 MAV_TYPE_GCS = 6
+MAV_STATE_ACTIVE = 4
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_MISSIONPLANNER = 190
 
@@ -185,6 +189,26 @@ MAV_CMD: Mapping[str, int] = MappingProxyType({
     "NAV_TAKEOFF": 22, "NAV_LAND": 21, "DO_SET_MODE": 176, "COMPONENT_ARM_DISARM": 400,
     "SET_MESSAGE_INTERVAL": 511, "REQUEST_MESSAGE": 512, "DO_SET_HOME": 179,
 })
+ARM_FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 to force (common.xml)
+
+
+def takeoff_params(flavour: str, alt_m: float, home_amsl_m: float) -> tuple[float, ...]:
+    """NAV_TAKEOFF's seven params to ``alt_m`` above home. ArduPilot reads param7 as altitude above
+    home; PX4 reads it as AMSL, so home's AMSL altitude is added; before that is known PX4 gets NaN
+    (its MIS_TAKEOFF_ALT), and NaN in params 1, 4-6 (use the current value)."""
+    nan = math.nan
+    if flavour == "px4":
+        p7 = home_amsl_m + alt_m if math.isfinite(home_amsl_m) else nan
+        return (nan, 0.0, 0.0, nan, nan, nan, p7)
+    return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(alt_m))
+
+
+def land_params(flavour: str) -> tuple[float, ...]:
+    """NAV_LAND's seven params: land here (PX4: NaN yaw and position, i.e. current)."""
+    nan = math.nan
+    return (0.0, 0.0, 0.0, nan, nan, nan, nan) if flavour == "px4" else (0.0,) * 7
+
+
 # MAV_RESULT (common.xml)
 MAV_RESULT: Mapping[int, str] = MappingProxyType({
     0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",

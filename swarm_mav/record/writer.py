@@ -1,7 +1,7 @@
 """FlightRecorder: write a swarm-mav flight record (MCAP, JSON channels) without blocking the loop.
 
-The control loop only copies its arrays and puts one item on a bounded queue; a writer thread
-turns items into JSON messages and MCAP chunks. When the queue is full the item is dropped, and
+The control loop only copies its arrays and puts one item on a bounded queue; a writer thread (its
+`mcap_sink.McapSink`) turns items into JSON messages and MCAP chunks. When the queue is full the item is dropped, and
 the records it would have produced are counted (per kind). The count is returned by `close()`
 and written to `/events` at the end, so a slow disk never loses data silently.
 
@@ -30,7 +30,6 @@ Typical use by the coordinator::
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import ctypes
 import io
@@ -51,18 +50,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, IndexType, Writer
 
 from swarm_mav import __version__
 from swarm_mav.errors import RecordError
-from swarm_mav.record import schema as S
+from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink
 
 __all__ = ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
 
-PROFILE = ""  # plain JSON channels: no ROS profile
-LIBRARY = f"swarm-mav/{__version__}"
 
 
 def software_versions() -> dict[str, str]:
@@ -118,9 +112,7 @@ class RecordStats:
 
 
 _STOP = object()
-_FLUSH = object()
 # process mode: control messages (pickled, so tags rather than sentinel objects)
-_P_FLUSH = "__flush__"
 _P_STOP = "__stop__"
 _FRAG = 1 << 16  # bytes per SEQPACKET message; a longer item is sent as several fragments
 _MORE, _LAST = b"\x01", b"\x00"  # first byte of each fragment
@@ -154,13 +146,6 @@ def _t(t_ns: Any) -> int:
     if t < 0:
         raise RecordError(f"record log time must be >= 0 ns, got {t}")
     return t
-
-
-def _dumps(obj: Any) -> bytes:
-    """JSON bytes. orjson writes float64 as the shortest text that reads back to the same bits
-    (so replay can compare setpoints exactly), serialises numpy arrays natively, and writes NaN
-    and Inf as null (JSON has no NaN)."""
-    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
@@ -211,56 +196,29 @@ class FlightRecorder:
     ) -> None:
         if mode not in ("thread", "process"):
             raise RecordError(f"recorder mode must be thread or process, got {mode!r}")
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if compression not in comp:
+        if compression not in COMPRESSION:
             raise RecordError(f"compression must be zstd, lz4 or none, got {compression!r}")
         if queue_size < 1:
             raise RecordError(f"queue_size must be >= 1, got {queue_size}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 - open until close()
-        except OSError as exc:
-            raise RecordError(f"cannot write the record {self.path}: {exc.strerror}") from exc
-        self._writer = Writer(
-            self._file,
-            chunk_size=chunk_size,
-            compression=comp[compression],
-            index_types=IndexType.ALL,
-            enable_data_crcs=True,
-        )
-        self._writer.start(profile=PROFILE, library=LIBRARY)
-        self._schema_ids = {
-            name: self._writer.register_schema(name, SchemaEncoding.JSONSchema, S.schema_bytes(name))
-            for name in S.SCHEMAS
-        }
-        self._channels: dict[str, int] = {}
         self._drop_when_full = drop_when_full
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
-        self._flush_interval_s = float(flush_interval_s)
         self._drop_lock = threading.Lock()
         self._dropped: Counter[str] = Counter()
-        self._written: Counter[str] = Counter()
-        self._telemetry_seq = 0
-        self._last_t_ns = _t(start_t_ns)
-        self._log_start: int | None = None
-        self._log_end: int | None = None
-        self._error: BaseException | None = None
-        self._per_vehicle_max = int(per_vehicle_max)
-        self._pose_period_ns = int(1e9 / poses_rate_hz) if poses_rate_hz > 0 else 0
-        self._next_pose_ns: int | None = None
         self._closed = False
         self.stats: RecordStats | None = None
 
         mission = {
-            "t_ns": self._last_t_ns,
+            "t_ns": _t(start_t_ns),
             "mission_yaml": mission_text,
             "source": source,
             "versions": software_versions(),
             "extra": extra or {},
         }
-        self._write(S.MISSION_TOPIC, "mission", self._last_t_ns, _dumps(mission))
-        self._writer.flush()  # the mission survives even if we are killed before the first chunk
+        self._sink = McapSink(self.path, mission, compression=compression, chunk_size=chunk_size,
+                              flush_interval_s=flush_interval_s, per_vehicle_max=per_vehicle_max,
+                              poses_rate_hz=poses_rate_hz)
         self._mode = mode
         if mode == "thread":
             self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
@@ -273,13 +231,13 @@ class FlightRecorder:
         if self._closed:
             raise RecordError(f"the record {self.path} is closed")
         if self._mode == "process":
-            if item[0] is _FLUSH:
-                item = (_P_FLUSH,)
+            if item[0] is FLUSH:
+                item = (P_FLUSH,)
             if not self._batch:
                 self._batch_deadline = time.monotonic() + _BATCH_S
             self._batch.append(item)
             self._batch_counts.append((kind, n))
-            if len(self._batch) >= _BATCH_ITEMS or item[0] == _P_FLUSH or time.monotonic() >= self._batch_deadline:
+            if len(self._batch) >= _BATCH_ITEMS or item[0] == P_FLUSH or time.monotonic() >= self._batch_deadline:
                 self._send_batch()
             return
         if not self._drop_when_full:
@@ -407,7 +365,7 @@ class FlightRecorder:
 
     def flush(self) -> None:
         """Ask the writer thread to close the current chunk soon (non-blocking)."""
-        self._put((_FLUSH,), "flush", 0)
+        self._put((FLUSH,), "flush", 0)
 
     @property
     def dropped(self) -> int:
@@ -416,7 +374,7 @@ class FlightRecorder:
 
     # ------------------------------------------------------------------ process mode
     def _start_child(self, buffer_bytes: int) -> None:
-        self._file.flush()  # nothing buffered here may be written twice (by us and by the child)
+        self._sink.file.flush()  # nothing buffered here may be written twice (by us and by the child)
         parent_end, child_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         parent_end.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, max(buffer_bytes, 2 * _FRAG))
         parent_ppid = os.getpid()
@@ -430,8 +388,8 @@ class FlightRecorder:
             finally:
                 os._exit(code)
         child_end.close()
-        self._file.close()  # the child owns the file and the MCAP writer state from here
-        self._writer = None  # type: ignore[assignment]
+        self._sink.file.close()  # the child owns the file and the MCAP writer state from here
+        self._sink.writer = None  # type: ignore[assignment]
         self._sock = parent_end
         self._sock.setblocking(not self._drop_when_full)
         self._pid = pid
@@ -500,7 +458,7 @@ class FlightRecorder:
 
         signal.signal(signal.SIGTERM, on_term)
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the coordinator, which closes us
-        keep = {sock.fileno(), self._file.fileno(), 0, 1, 2}
+        keep = {sock.fileno(), self._sink.fileno(), 0, 1, 2}
         for fd in os.listdir("/proc/self/fd"):  # drop inherited sockets and pipes (e.g. to the mock)
             if int(fd) not in keep:
                 try:
@@ -509,7 +467,8 @@ class FlightRecorder:
                     pass
         if os.getppid() != parent_pid:
             stopping[0] = True
-        next_flush = time.monotonic() + self._flush_interval_s
+        sink = self._sink
+        next_flush = time.monotonic() + sink.flush_interval_s
         parts: list[bytes] = []
         try:
             while not stopping[0]:
@@ -525,27 +484,27 @@ class FlightRecorder:
                     batch = pickle.loads(b"".join(parts))
                     parts = []
                     if batch[0][0] == _P_STOP:
-                        result = self._finish(batch[0][1])
+                        result = self._sink.finish(batch[0][1])
                         sock.setblocking(True)
                         sock.sendall(pickle.dumps(result, protocol=5))
                         return
                 else:
-                    batch = [(_P_FLUSH,)]
+                    batch = [(P_FLUSH,)]
                 try:
-                    if self._error is None:
+                    if sink.error is None:
                         for item in batch:
-                            next_flush = self._consume(item, next_flush)
+                            next_flush = sink.consume(item, next_flush)
                 except InterruptedError:
                     raise
                 except BaseException as exc:  # keep draining so the producer never blocks
-                    self._error = exc
+                    sink.error = exc
         except InterruptedError:
             pass
         # killed parent (SIGTERM from PDEATHSIG) or parent gone: close the current chunk, no footer
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         with contextlib.suppress(OSError, ValueError):  # a full disk: keep what is already written
-            self._writer.flush()
-            self._file.flush()
+            sink.writer.flush()
+            sink.file.flush()
 
     def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:
         sock = self._sock
@@ -573,132 +532,26 @@ class FlightRecorder:
         finally:
             sock.close()
             os.waitpid(self._pid, 0)
-        self._written = Counter(written)
-        self._log_start, self._log_end = log_start, log_end
+        self._sink.written = Counter(written)
+        self._sink.log_start, self._sink.log_end = log_start, log_end
         return dropped, log_start, log_end, err
 
-    # ------------------------------------------------------------------ writer thread
-    def _channel(self, topic: str, kind: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            schema_id = self._schema_ids[S.SCHEMA_NAME_BY_KIND[kind]]
-            cid = self._writer.register_channel(topic, MessageEncoding.JSON, schema_id)
-            self._channels[topic] = cid
-        return cid
-
-    def _write(self, topic: str, kind: str, t_ns: int, data: bytes) -> None:
-        cid = self._channel(topic, kind)
-        self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns,
-                                 sequence=self._written[kind] & 0xFFFFFFFF)
-        self._written[kind] += 1
-        if self._log_start is None or t_ns < self._log_start:
-            self._log_start = t_ns
-        if self._log_end is None or t_ns > self._log_end:
-            self._log_end = t_ns
-        if t_ns > self._last_t_ns:
-            self._last_t_ns = t_ns
-
     def _run(self) -> None:
-        next_flush = time.monotonic() + self._flush_interval_s
+        sink = self._sink
+        next_flush = time.monotonic() + sink.flush_interval_s
         while True:
             timeout = max(0.0, next_flush - time.monotonic())
             try:
                 item = self._queue.get(timeout=timeout)
             except queue.Empty:
-                item = (_FLUSH,)
+                item = (FLUSH,)
             if item is _STOP:
                 return
             try:
-                if self._error is None:
-                    next_flush = self._consume(item, next_flush)
+                if sink.error is None:
+                    next_flush = sink.consume(item, next_flush)
             except BaseException as exc:  # keep draining so the producer never blocks; report at close
-                self._error = exc
-
-    def _rows(self, kind: str, t_ns: int, tick: int | None, sysids: np.ndarray,
-              cols: dict[str, Any], sample_t_ns: np.ndarray | None = None) -> None:
-        """Write N rows of one kind: per-vehicle messages, or one column-form /swarm message."""
-        n = sysids.size
-        if n > self._per_vehicle_max:
-            msg: dict[str, Any] = {"t_ns": t_ns, "tick": tick, "sysid": sysids}
-            if sample_t_ns is not None:
-                msg["sample_t_ns"] = sample_t_ns
-            msg.update(cols)
-            self._write(S.swarm_topic(kind), f"swarm_{kind}", t_ns, _dumps(msg))
-            return
-        sys_l = sysids.tolist()
-        t_l = sample_t_ns.tolist() if sample_t_ns is not None else [t_ns] * n
-        lists = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cols.items()}
-        for i in range(n):
-            row: dict[str, Any] = {"t_ns": t_l[i], "sysid": sys_l[i], "tick": tick}
-            for k, v in lists.items():
-                row[k] = v[i]
-            self._write(S.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
-
-    def _consume(self, item: tuple[Any, ...], next_flush: float) -> float:
-        """Write one item (or honour a flush request) and close the chunk when it is due; the
-        thread and the child process share this. Returns the next flush time."""
-        if item[0] is _FLUSH or item[0] == _P_FLUSH:
-            self._writer.flush()
-        else:
-            self._handle(item)
-        if time.monotonic() >= next_flush:
-            self._writer.flush()
-            next_flush = time.monotonic() + self._flush_interval_s
-        return next_flush
-
-    def _handle(self, item: tuple[Any, ...]) -> None:
-        op = item[0]
-        if op == "tick":
-            self._write_tick(*item[1:])
-        elif op == "telemetry_batch":
-            _, t_a, sys_a, tb_a, pv, pm, rx, tick = item
-            m = sys_a.size
-            seq = np.arange(self._telemetry_seq, self._telemetry_seq + m, dtype=np.int64)
-            self._telemetry_seq += m
-            cols = {"time_boot_ms": tb_a, "position_vehicle": pv, "position_mission": pm,
-                    "receive_ns": rx if rx is not None else [None] * m, "seq": seq}
-            t_msg = int(t_a.max()) if m else self._last_t_ns
-            self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
-        elif op == "one":
-            _, kind, sysid, t_ns, fields = item
-            msg: dict[str, Any] = {"t_ns": t_ns, "sysid": sysid}
-            msg.update(fields)
-            if kind == "telemetry":
-                msg["seq"] = self._telemetry_seq
-                self._telemetry_seq += 1
-            self._write(S.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
-        elif op == "raw":
-            _, direction, t_ns, frames = item
-            self._write(S.RAW_TOPIC, "raw", t_ns, _dumps({
-                "t_ns": t_ns, "direction": direction,
-                "frames": [{"sysid": s, "t_ns": t, "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
-        elif op == "event":
-            _, kind, sysid, t_ns, text = item
-            t = self._last_t_ns if t_ns is None else t_ns
-            self._write(S.EVENTS_TOPIC, "event", t,
-                        _dumps({"t_ns": t, "kind": kind, "sysid": sysid, "text": text}))
-
-    def _write_tick(self, t_ns: int, tick: int, sys_a: np.ndarray, p_hat: Any, v_hat: Any, cov: Any,
-                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any) -> None:
-        n = sys_a.size
-        nulls = [None] * n
-        if p_hat is not None:
-            self._rows("estimate", t_ns, tick, sys_a, {
-                "p_hat": p_hat, "v_hat": v_hat if v_hat is not None else nulls,
-                "covariance": cov if cov is not None else nulls})
-        if phi is not None:
-            self._rows("controller", t_ns, tick, sys_a, {
-                "phi": phi, "theta": theta, "theta_dot": theta_dot, "u": u,
-                "vd_hat": vd_hat if vd_hat is not None else nulls})
-        if sp is not None:
-            tb, tm, cf, pos, vel, acc, yaw, yr = sp
-            self._rows("setpoint", t_ns, tick, sys_a, {
-                "time_boot_ms": tb, "type_mask": tm, "coordinate_frame": cf, "position": pos,
-                "velocity": vel, "acceleration": acc, "yaw": yaw, "yaw_rate": yr})
-        pts = position if position is not None else p_hat
-        if pts is not None and (self._next_pose_ns is None or t_ns >= self._next_pose_ns):
-            self._write(S.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
-            self._next_pose_ns = t_ns + self._pose_period_ns
+                sink.error = exc
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> RecordStats:
@@ -716,37 +569,20 @@ class FlightRecorder:
             self._thread.join()
             dropped = dict(self._dropped)
             total = sum(dropped.values())
-            self._finish(dropped)
-            if self._error is not None:
-                raise RecordError(f"writing the record {self.path} failed: {self._error}") from self._error
+            self._sink.finish(dropped)
+            if self._sink.error is not None:
+                raise RecordError(f"writing the record {self.path} failed: {self._sink.error}") from self._sink.error
         self.stats = RecordStats(
             path=str(self.path),
-            messages=sum(self._written.values()),
+            messages=sum(self._sink.written.values()),
             dropped=total,
             dropped_by_kind=dropped,
-            by_kind=dict(self._written),
+            by_kind=dict(self._sink.written),
             bytes=self.path.stat().st_size,
-            log_start_ns=self._log_start,
-            log_end_ns=self._log_end,
+            log_start_ns=self._sink.log_start,
+            log_end_ns=self._sink.log_end,
         )
         return self.stats
-
-    def _finish(self, dropped: dict[str, int]) -> tuple[dict[str, int], int | None, int | None, str | None]:
-        """Consumer side of close: write the drop count to /events, the summary and footer."""
-        total = sum(dropped.values())
-        try:
-            if self._error is None:
-                text = (f"recorder dropped {total} records (queue full): {dropped}" if total
-                        else "recorder dropped 0 records")
-                self._write(S.EVENTS_TOPIC, "event", self._last_t_ns,
-                            _dumps({"t_ns": self._last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
-            self._writer.finish()
-        except BaseException as exc:
-            self._error = self._error or exc
-        finally:
-            self._file.close()
-        err = None if self._error is None else f"{type(self._error).__name__}: {self._error}"
-        return dict(self._written), self._log_start, self._log_end, err
 
     def __enter__(self) -> FlightRecorder:
         return self
@@ -755,21 +591,3 @@ class FlightRecorder:
         self.close()
 
 
-def poses_json(t_ns: int, positions_ned: Any) -> bytes:
-    """foxglove.PosesInFrame JSON for N positions in the mission frame (NED), shown as ENU."""
-    p = np.asarray(positions_ned, dtype=float)
-    p = p.reshape(p.shape[0], -1) if p.ndim > 1 else p.reshape(1, -1)
-    n, dim = p.shape
-    enu = np.zeros((n, 3))
-    enu[:, 0] = p[:, 1]  # east
-    enu[:, 1] = p[:, 0]  # north
-    if dim >= 3:
-        enu[:, 2] = -p[:, 2]  # up
-    enu = np.where(np.isfinite(enu), enu, 0.0)  # the schema's numbers may not be null
-    ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return _dumps({
-        "timestamp": {"sec": sec, "nsec": nsec},
-        "frame_id": S.POSES_FRAME_ID,
-        "poses": [{"position": {"x": x, "y": y, "z": z}, "orientation": ident} for x, y, z in enu.tolist()],
-    })

@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.link import Malformed, SetpointBatch, StatusText, codec, mmsg, wait_heartbeats
-from swarm_mav.link.pymavlink import PymavlinkLink, _lite_decoder
+from swarm_mav.link.pymavlink import PymavlinkLink, lite_decoder
 
 KEY = hashlib.sha256(b"fast path test key").digest()
 
@@ -75,7 +75,7 @@ HANDLED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN", "COMMAND_ACK
 def test_struct_payload_decoder_equals_pymavlink_on_random_and_truncated_payloads(name):
     mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
     cls = mavlink2.mavlink_map[mid]
-    dec = _lite_decoder(mid)
+    dec = lite_decoder(mid)
     assert dec is not None
     rng = np.random.default_rng(mid)
     rx = mavlink2.MAVLink(None)
@@ -100,15 +100,15 @@ def test_struct_payload_decoder_equals_pymavlink_on_random_and_truncated_payload
 
 
 def test_numeric_array_messages_fall_back_to_pymavlink():
-    assert _lite_decoder(mavlink2.MAVLINK_MSG_ID_HOME_POSITION) is None  # q is float[4]
+    assert lite_decoder(mavlink2.MAVLINK_MSG_ID_HOME_POSITION) is None  # q is float[4]
 
 
 # ------------------------------------------------------------ cold path from the header
 def test_unhandled_messages_are_counted_not_decoded_and_bad_crc_is_malformed(vehicle_link, monkeypatch):
     link, s, dest = vehicle_link
     decoded = []
-    real = link._rx.decode
-    monkeypatch.setattr(link._rx, "decode", lambda b: decoded.append(b) or real(b))
+    real = link.inbound.rx.decode
+    monkeypatch.setattr(link.inbound.rx, "decode", lambda b: decoded.append(b) or real(b))
     mav = _mav()
     att = mavlink2.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)
     sys_status = mavlink2.MAVLink_sys_status_message(0, 0, 0, 500, 12000, 100, 80, 0, 0, 0, 0, 0, 0).pack(mav)
@@ -199,17 +199,17 @@ def test_send_errors_are_counted_never_raised_and_the_tap_still_sees_every_frame
     link, s, _dest = vehicle_link
     seen = []
     link.on_frame = lambda d, sid, data, t: seen.append((d, sid, data))
-    sendto, peer = link._targets[1]
+    sendto, peer = link.routes.targets[1]
 
     def refuse(data, p):
         raise BlockingIOError("send buffer full")
-    link._targets[1] = (refuse, peer)
+    link.routes.targets[1] = (refuse, peer)
     before = link.counters.snapshot()
     assert link.send_setpoints(SetpointBatch.make([1], 0x0C3F, acceleration=[[0, 0, 1]])) == 0
     after = link.counters.snapshot()
     assert after["send_errors"] == before["send_errors"] + 1
     assert (after["frames_out"], after["bytes_out"]) == (before["frames_out"], before["bytes_out"])
-    link._targets[1] = (sendto, peer)
+    link.routes.targets[1] = (sendto, peer)
     assert link.send_setpoints(SetpointBatch.make([1], 0x0C3F, acceleration=[[0, 0, 2]])) == 1
     outs = [data for d, _, data in seen if d == "out"]
     assert len(outs) == 2
@@ -292,7 +292,7 @@ def _batch(n, k):
 def test_batched_send_delivers_each_vehicle_exactly_the_per_datagram_frames(fleet_link):
     link, socks = fleet_link
     n = len(socks)
-    assert link._tix[1:n + 1].tolist() == [0] * n  # all behind the one batching socket
+    assert link.routes.batch_index[1:n + 1].tolist() == [0] * n  # all behind the one batching socket
     seen = []
     link.on_frame = lambda d, sid, data, t: seen.append((sid, data)) if d == "out" else None
     sids, acc, b = _batch(n, 0)
@@ -323,7 +323,7 @@ def test_batched_send_counts_a_failed_datagram_and_still_sends_the_rest(fleet_li
     calls = []
 
     def flaky(fd, addr, count, flags):  # at most 4 per call, and the 7th datagram of the batch fails
-        first = (addr - ctypes.addressof(link._batchers[0].batch._msgs)) // size
+        first = (addr - ctypes.addressof(link.routes.batchers[0].batch._msgs)) // size
         calls.append(first)
         if first == 6:
             ctypes.set_errno(errno.EAGAIN)
@@ -364,7 +364,7 @@ def test_batched_send_signs_every_frame(monkeypatch):
             v.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 0, 4, 3).pack(_mav(sid, KEY)), ("127.0.0.1", port))
             socks.append(v)
         wait_heartbeats(link, [1, 2, 3], 5.0)
-        assert link._tix[1:4].tolist() == [0, 0, 0]
+        assert link.routes.batch_index[1:4].tolist() == [0, 0, 0]
         three = SetpointBatch.make([3, 1, 2], 0x0C3F, acceleration=[[0, 0, 3], [0, 0, 1], [0, 0, 2]])
         assert link.send_setpoints(three) == 3
         stamps = []
@@ -448,9 +448,9 @@ def test_recvmmsg_and_recvfrom_polls_give_the_same_result():
 @pytest.mark.skipif(not mmsg.available(), reason="recvmmsg needs 64-bit Linux")
 def test_udp_drain_switches_to_recvmmsg_on_bursts_and_back_when_traffic_is_thin():
     from swarm_mav.link.endpoints import parse_endpoint
-    from swarm_mav.link.pymavlink import _BULK_MIN, _Udp
+    from swarm_mav.link.transports import BULK_MIN, UdpTransport
 
-    u = _Udp(parse_endpoint("udpin:127.0.0.1:0"), 1 << 20)
+    u = UdpTransport(parse_endpoint("udpin:127.0.0.1:0"), 1 << 20)
     u.receiver = mmsg.BatchReceiver()
     used = []
     real = u.receiver.recv
@@ -468,10 +468,10 @@ def test_udp_drain_switches_to_recvmmsg_on_bursts_and_back_when_traffic_is_thin(
                 u.collect(d, p, t, 10_000)
             assert d == [bytes([i]) * (i + 1) for i in range(k)] and set(p) == {tx.getsockname()}
             return d
-        burst(_BULK_MIN)  # read by recvfrom; big enough to switch
+        burst(BULK_MIN)  # read by recvfrom; big enough to switch
         assert used == [] and u._bulk
-        burst(3 * _BULK_MIN)
-        assert sum(used) == 3 * _BULK_MIN  # read by recvmmsg
+        burst(3 * BULK_MIN)
+        assert sum(used) == 3 * BULK_MIN  # read by recvmmsg
         burst(1)  # thin: back to recvfrom for the next drain
         assert not u._bulk
         n = len(used)

@@ -1,0 +1,176 @@
+"""MAVLink frames by structure: the start markers and header sizes, the X.25 checksum, a
+datagram or a byte stream cut into frames.
+
+The X.25 (CRC-16/MCRF4XX) CRC has two implementations giving identical results: ``x25_crc``
+per frame (``fastcrc``'s C routine when installed, as pymavlink itself uses; else a table loop)
+and ``x25_crc_rows``, vectorised over frames of one length with a 65,536-entry table that takes
+two bytes per step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # the same C routine pymavlink's mavcrc uses when present
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is an optional speed-up
+    _mcrf4xx = None
+
+__all__ = ["STX_V1", "STX_V2", "IFLAG_SIGNED", "SIGNATURE_LEN", "HEADER_LEN_V2", "x25_crc", "x25_crc_rows",
+           "frame_msgid", "frame_sysid", "split_datagram", "StreamSplitter"]
+
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+IFLAG_SIGNED = 0x01
+SIGNATURE_LEN = 13
+HEADER_LEN_V2 = 10
+
+
+# ---------------------------------------------------------------- CRC -----------------------
+def _make_tables() -> tuple[np.ndarray, np.ndarray]:
+    t8 = np.zeros(256, dtype=np.uint16)
+    for b in range(256):
+        tmp = b
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        t8[b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    # Two bytes per step: crc' = T16[crc ^ (b0 | b1 << 8)] (the CRC is 16 bits wide, so a 16-bit
+    # chunk replaces the whole register).
+    w = np.arange(65536, dtype=np.uint32)
+    c = (w >> 8) ^ t8[w & 0xFF].astype(np.uint32)
+    c = (c >> 8) ^ t8[c & 0xFF].astype(np.uint32)
+    return t8, c.astype(np.uint16)
+
+
+_T8, _T16 = _make_tables()
+_T8_LIST = [int(v) for v in _T8]
+
+
+def x25_crc(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX of one buffer (MAVLink's X.25 checksum)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(bytes(data) if isinstance(data, memoryview) else data, crc)
+    t = _T8_LIST
+    for b in bytes(data):
+        crc = (crc >> 8) ^ t[(crc ^ b) & 0xFF]
+    return crc
+
+
+def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
+    """Vectorised CRC of each row of a (M, L) uint8 array (all rows the same length L)."""
+    rows = np.ascontiguousarray(rows, dtype=np.uint8)
+    m, n = rows.shape
+    crc = np.full(m, 0xFFFF, dtype=np.uint16)
+    even = n - (n & 1)
+    if even:
+        words = rows[:, :even].view("<u2")  # little-endian pairs: b0 | b1 << 8
+        for j in range(even // 2):
+            crc = _T16[crc ^ words[:, j]]
+    if n & 1:
+        crc = (crc >> 8) ^ _T8[(crc ^ rows[:, -1]) & 0xFF]
+    return crc
+
+
+
+# ------------------------------------------------------------ framing ------------------------
+def frame_msgid(frame: bytes) -> int:
+    if frame[0] == STX_V2:
+        return frame[7] | frame[8] << 8 | frame[9] << 16
+    return frame[5]
+
+
+def frame_sysid(frame: bytes) -> int:
+    return frame[5] if frame[0] == STX_V2 else frame[3]
+
+
+def _frame_len(data: bytes, i: int) -> int:
+    """Total length of the frame starting at data[i], or 0 if the header is incomplete."""
+    stx = data[i]
+    if stx == STX_V2:
+        if len(data) - i < 3:
+            return 0
+        return 12 + data[i + 1] + (SIGNATURE_LEN if data[i + 2] & IFLAG_SIGNED else 0)
+    if len(data) - i < 2:
+        return 0
+    return 8 + data[i + 1]
+
+
+def split_datagram(data: bytes) -> tuple[list[bytes], int]:
+    """Split one datagram into candidate frames by structure (CRC is checked by the decoders).
+
+    Returns (frames, garbage_bytes): bytes before a start marker, or a frame cut short, are garbage."""
+    n = len(data)
+    if n >= 12 and data[0] == STX_V2:  # the common case: exactly one MAVLink 2 frame
+        L = 12 + data[1] + (SIGNATURE_LEN if data[2] & IFLAG_SIGNED else 0)
+        if n == L:
+            return [data], 0
+    frames: list[bytes] = []
+    garbage = 0
+    i = 0
+    while i < n:
+        b = data[i]
+        if b != STX_V2 and b != STX_V1:
+            j1, j2 = data.find(b"\xfd", i), data.find(b"\xfe", i)
+            j = min(x for x in (j1, j2, n) if x >= 0)
+            garbage += j - i
+            i = j
+            continue
+        L = _frame_len(data, i)
+        if L == 0 or i + L > n:
+            garbage += n - i
+            break
+        frames.append(data[i:i + L])
+        i += L
+    return frames, garbage
+
+
+class StreamSplitter:
+    """Frames from a byte stream (TCP, serial). A candidate frame whose CRC fails is skipped one
+    byte at a time so a corrupted length byte cannot desynchronise the stream.
+
+    crc_extra : msgid -> CRC_EXTRA (pymavlink's ``mavlink_map``); unknown ids count as garbage."""
+
+    def __init__(self, crc_extra: dict[int, int], max_buffer: int = 1 << 20) -> None:
+        self._buf = bytearray()
+        self._crc_extra = crc_extra
+        self._max = max_buffer
+        self.garbage_bytes = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        buf = self._buf
+        buf += data
+        out: list[bytes] = []
+        i = 0
+        n = len(buf)
+        while i < n:
+            b = buf[i]
+            if b != STX_V2 and b != STX_V1:
+                i += 1
+                self.garbage_bytes += 1
+                continue
+            L = _frame_len(buf, i)
+            if L == 0 or i + L > n:
+                break
+            fr = bytes(buf[i:i + L])
+            if self._crc_ok(fr):
+                out.append(fr)
+                i += L
+            else:
+                i += 1
+                self.garbage_bytes += 1
+        del buf[:i]
+        if len(buf) > self._max:
+            self.garbage_bytes += len(buf)
+            buf.clear()
+        return out
+
+    def _crc_ok(self, fr: bytes) -> bool:
+        if fr[0] == STX_V2:
+            mid, hl = frame_msgid(fr), HEADER_LEN_V2
+            plen = fr[1]
+        else:
+            mid, hl, plen = fr[5], 6, fr[1]
+        extra = self._crc_extra.get(mid)
+        if extra is None:  # cannot be verified, and could not be decoded anyway
+            return False
+        c = x25_crc(bytes((extra,)), x25_crc(fr[1:hl + plen]))
+        return c == (fr[hl + plen] | fr[hl + plen + 1] << 8)

@@ -1,0 +1,216 @@
+"""The writing side of a flight record: items from `FlightRecorder` into MCAP messages.
+
+`McapSink` owns the file and the MCAP writer. It runs in the recorder's writer thread, or in its
+forked child process; either way only it touches the file. Every message is JSON (`_dumps`), on
+the topics and schemas of ``schema``.
+"""
+
+from __future__ import annotations
+
+import base64
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, IndexType, Writer
+
+from swarm_mav import __version__
+from swarm_mav.errors import RecordError
+from swarm_mav.record import schema as S
+
+__all__ = ["McapSink", "FLUSH", "P_FLUSH", "poses_json", "COMPRESSION"]
+
+PROFILE = ""  # plain JSON channels: no ROS profile
+LIBRARY = f"swarm-mav/{__version__}"
+COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+FLUSH = object()  # thread mode: "close the current chunk" on the queue
+P_FLUSH = "__flush__"  # process mode: the same, pickled (a tag rather than a sentinel object)
+
+
+def _dumps(obj: Any) -> bytes:
+    """JSON bytes. orjson writes float64 as the shortest text that reads back to the same bits
+    (so replay can compare setpoints exactly), serialises numpy arrays natively, and writes NaN
+    and Inf as null (JSON has no NaN)."""
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+class McapSink:
+    """An open flight record being written: the /mission message first, then items, then `finish`."""
+
+    def __init__(self, path: Path, mission: dict[str, Any], *, compression: str, chunk_size: int,
+                 flush_interval_s: float, per_vehicle_max: int, poses_rate_hz: float) -> None:
+        try:
+            self.file = open(path, "wb")  # noqa: SIM115 - open until finish()
+        except OSError as exc:
+            raise RecordError(f"cannot write the record {path}: {exc.strerror}") from exc
+        self.writer = Writer(self.file, chunk_size=chunk_size, compression=COMPRESSION[compression],
+                             index_types=IndexType.ALL, enable_data_crcs=True)
+        self.writer.start(profile=PROFILE, library=LIBRARY)
+        self._schema_ids = {
+            name: self.writer.register_schema(name, SchemaEncoding.JSONSchema, S.schema_bytes(name))
+            for name in S.SCHEMAS
+        }
+        self._channels: dict[str, int] = {}
+        self.flush_interval_s = float(flush_interval_s)
+        self.written: Counter[str] = Counter()
+        self._telemetry_seq = 0
+        self.last_t_ns = int(mission["t_ns"])
+        self.log_start: int | None = None
+        self.log_end: int | None = None
+        self.error: BaseException | None = None
+        self._per_vehicle_max = int(per_vehicle_max)
+        self._pose_period_ns = int(1e9 / poses_rate_hz) if poses_rate_hz > 0 else 0
+        self._next_pose_ns: int | None = None
+        self._write(S.MISSION_TOPIC, "mission", self.last_t_ns, _dumps(mission))
+        self.writer.flush()  # the mission survives even if we are killed before the first chunk
+
+    def fileno(self) -> int:
+        return self.file.fileno()
+
+    def _channel(self, topic: str, kind: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            schema_id = self._schema_ids[S.SCHEMA_NAME_BY_KIND[kind]]
+            cid = self.writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+            self._channels[topic] = cid
+        return cid
+
+    def _write(self, topic: str, kind: str, t_ns: int, data: bytes) -> None:
+        cid = self._channel(topic, kind)
+        self.writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns,
+                                 sequence=self.written[kind] & 0xFFFFFFFF)
+        self.written[kind] += 1
+        if self.log_start is None or t_ns < self.log_start:
+            self.log_start = t_ns
+        if self.log_end is None or t_ns > self.log_end:
+            self.log_end = t_ns
+        if t_ns > self.last_t_ns:
+            self.last_t_ns = t_ns
+
+    def _rows(self, kind: str, t_ns: int, tick: int | None, sysids: np.ndarray,
+              cols: dict[str, Any], sample_t_ns: np.ndarray | None = None) -> None:
+        """Write N rows of one kind: per-vehicle messages, or one column-form /swarm message."""
+        n = sysids.size
+        if n > self._per_vehicle_max:
+            msg: dict[str, Any] = {"t_ns": t_ns, "tick": tick, "sysid": sysids}
+            if sample_t_ns is not None:
+                msg["sample_t_ns"] = sample_t_ns
+            msg.update(cols)
+            self._write(S.swarm_topic(kind), f"swarm_{kind}", t_ns, _dumps(msg))
+            return
+        sys_l = sysids.tolist()
+        t_l = sample_t_ns.tolist() if sample_t_ns is not None else [t_ns] * n
+        lists = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cols.items()}
+        for i in range(n):
+            row: dict[str, Any] = {"t_ns": t_l[i], "sysid": sys_l[i], "tick": tick}
+            for k, v in lists.items():
+                row[k] = v[i]
+            self._write(S.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
+
+    def consume(self, item: tuple[Any, ...], next_flush: float) -> float:
+        """Write one item (or honour a flush request) and close the chunk when it is due; the
+        thread and the child process share this. Returns the next flush time."""
+        if item[0] is FLUSH or item[0] == P_FLUSH:
+            self.writer.flush()
+        else:
+            self._handle(item)
+        if time.monotonic() >= next_flush:
+            self.writer.flush()
+            next_flush = time.monotonic() + self._flush_interval_s
+        return next_flush
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        op = item[0]
+        if op == "tick":
+            self._write_tick(*item[1:])
+        elif op == "telemetry_batch":
+            _, t_a, sys_a, tb_a, pv, pm, rx, tick = item
+            m = sys_a.size
+            seq = np.arange(self._telemetry_seq, self._telemetry_seq + m, dtype=np.int64)
+            self._telemetry_seq += m
+            cols = {"time_boot_ms": tb_a, "position_vehicle": pv, "position_mission": pm,
+                    "receive_ns": rx if rx is not None else [None] * m, "seq": seq}
+            t_msg = int(t_a.max()) if m else self.last_t_ns
+            self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
+        elif op == "one":
+            _, kind, sysid, t_ns, fields = item
+            msg: dict[str, Any] = {"t_ns": t_ns, "sysid": sysid}
+            msg.update(fields)
+            if kind == "telemetry":
+                msg["seq"] = self._telemetry_seq
+                self._telemetry_seq += 1
+            self._write(S.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
+        elif op == "raw":
+            _, direction, t_ns, frames = item
+            self._write(S.RAW_TOPIC, "raw", t_ns, _dumps({
+                "t_ns": t_ns, "direction": direction,
+                "frames": [{"sysid": s, "t_ns": t, "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
+        elif op == "event":
+            _, kind, sysid, t_ns, text = item
+            t = self.last_t_ns if t_ns is None else t_ns
+            self._write(S.EVENTS_TOPIC, "event", t,
+                        _dumps({"t_ns": t, "kind": kind, "sysid": sysid, "text": text}))
+
+    def _write_tick(self, t_ns: int, tick: int, sys_a: np.ndarray, p_hat: Any, v_hat: Any, cov: Any,
+                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any) -> None:
+        n = sys_a.size
+        nulls = [None] * n
+        if p_hat is not None:
+            self._rows("estimate", t_ns, tick, sys_a, {
+                "p_hat": p_hat, "v_hat": v_hat if v_hat is not None else nulls,
+                "covariance": cov if cov is not None else nulls})
+        if phi is not None:
+            self._rows("controller", t_ns, tick, sys_a, {
+                "phi": phi, "theta": theta, "theta_dot": theta_dot, "u": u,
+                "vd_hat": vd_hat if vd_hat is not None else nulls})
+        if sp is not None:
+            tb, tm, cf, pos, vel, acc, yaw, yr = sp
+            self._rows("setpoint", t_ns, tick, sys_a, {
+                "time_boot_ms": tb, "type_mask": tm, "coordinate_frame": cf, "position": pos,
+                "velocity": vel, "acceleration": acc, "yaw": yaw, "yaw_rate": yr})
+        pts = position if position is not None else p_hat
+        if pts is not None and (self._next_pose_ns is None or t_ns >= self._next_pose_ns):
+            self._write(S.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
+            self._next_pose_ns = t_ns + self._pose_period_ns
+
+    def finish(self, dropped: dict[str, int]) -> tuple[dict[str, int], int | None, int | None, str | None]:
+        """Close the file: the drop count to /events, the summary and footer. Returns (written per kind,
+        log start, log end, error text or None)."""
+        total = sum(dropped.values())
+        try:
+            if self.error is None:
+                text = (f"recorder dropped {total} records (queue full): {dropped}" if total
+                        else "recorder dropped 0 records")
+                self._write(S.EVENTS_TOPIC, "event", self.last_t_ns,
+                            _dumps({"t_ns": self.last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
+            self.writer.finish()
+        except BaseException as exc:
+            self.error = self.error or exc
+        finally:
+            self.file.close()
+        err = None if self.error is None else f"{type(self.error).__name__}: {self.error}"
+        return dict(self.written), self.log_start, self.log_end, err
+
+
+def poses_json(t_ns: int, positions_ned: Any) -> bytes:
+    """foxglove.PosesInFrame JSON for N positions in the mission frame (NED), shown as ENU."""
+    p = np.asarray(positions_ned, dtype=float)
+    p = p.reshape(p.shape[0], -1) if p.ndim > 1 else p.reshape(1, -1)
+    n, dim = p.shape
+    enu = np.zeros((n, 3))
+    enu[:, 0] = p[:, 1]  # east
+    enu[:, 1] = p[:, 0]  # north
+    if dim >= 3:
+        enu[:, 2] = -p[:, 2]  # up
+    enu = np.where(np.isfinite(enu), enu, 0.0)  # the schema's numbers may not be null
+    ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return _dumps({
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "frame_id": S.POSES_FRAME_ID,
+        "poses": [{"position": {"x": x, "y": y, "z": z}, "orientation": ident} for x, y, z in enu.tolist()],
+    })
