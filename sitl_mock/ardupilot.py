@@ -18,9 +18,8 @@ import math
 import numpy as np
 
 from sitl_mock.codec import mavlink as m
-from sitl_mock.flavour import MAV_RESULT, Flavour
+from sitl_mock.flavour import MAV_RESULT, Flavour, rotate_xy
 from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
-from sitl_mock.px4 import _rotate_xy
 
 __all__ = ["ArduPilot", "COPTER_MODE"]
 
@@ -150,7 +149,7 @@ class ArduPilot(Flavour):
         if body.any():
             yaw = core.yaw[rows[body]]
             for arr in (pos, vel, acc):
-                arr[body] = _rotate_xy(arr[body], yaw)
+                arr[body] = rotate_xy(arr[body], yaw)
         pos[offset] += core.plant.p[rows[offset]]
         pos[~use_pos] = np.nan
         vel[~use_vel] = np.nan

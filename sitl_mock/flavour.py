@@ -18,12 +18,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sitl_mock.codec import mavlink
-from sitl_mock.fleet import Behaviour
+from sitl_mock.fleet import Behaviour, common_streams
 
 if TYPE_CHECKING:
     from sitl_mock.fleet import FleetCore, Stream
 
-__all__ = ["Flavour", "MAV_RESULT", "FORCE_MAGIC"]
+__all__ = ["Flavour", "MAV_RESULT", "FORCE_MAGIC", "rotate_xy"]
 
 m = mavlink
 
@@ -73,8 +73,6 @@ class Flavour:
         return name
 
     def streams(self, core: FleetCore) -> dict[int, Stream]:
-        from sitl_mock.fleet import common_streams
-
         return common_streams(1.0 / core.cfg.rate_hz)
 
     def base_mode(self, custom_mode: np.ndarray, armed: np.ndarray) -> np.ndarray:
@@ -179,8 +177,6 @@ class Flavour:
         return None
 
     def cmd_arm_disarm(self, core: FleetCore, i: int, p: tuple[float, ...]) -> int:
-        from sitl_mock.fleet import Behaviour
-
         forced = int(round(p[1])) == FORCE_MAGIC if not math.isnan(p[1]) else False
         if p[0] >= 0.5:
             if core.armed[i]:
@@ -207,8 +203,6 @@ class Flavour:
     disarm_refused_result = MAV_RESULT.DENIED
 
     def disarm(self, core: FleetCore, i: int) -> None:
-        from sitl_mock.fleet import Behaviour
-
         core.armed[i] = False
         core.failsafe[i] = False
         core.heartbeat_now[i] = self.heartbeat_on_change
@@ -246,8 +240,6 @@ class Flavour:
         raise NotImplementedError
 
     def start_takeoff(self, core: FleetCore, i: int, alt_m: float) -> None:
-        from sitl_mock.fleet import Behaviour
-
         core.hold_pos[i] = core.plant.p[i]
         core.takeoff_alt[i] = alt_m
         core.takeoff_start_us[i] = core.t_us
@@ -276,3 +268,12 @@ class Flavour:
         if ptype != m.MAV_PARAM_TYPE_REAL32 and ptype != m.MAV_PARAM_TYPE_REAL64:
             return float(round(wire))
         return float(wire)
+
+
+def rotate_xy(v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Body (heading-aligned) x, y into NED north, east."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = v.copy()
+    out[:, 0] = c * v[:, 0] - s * v[:, 1]
+    out[:, 1] = s * v[:, 0] + c * v[:, 1]
+    return out

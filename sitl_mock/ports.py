@@ -1,51 +1,7 @@
-"""Free loopback ports for tests and demos, so parallel runs never collide."""
+"""Free loopback ports for tests and demos (``swarm_mav.link.ports``, the one port finder)."""
 
 from __future__ import annotations
 
-import socket
+from swarm_mav.link.ports import free_port_block, free_tcp_ports, free_udp_ports
 
-__all__ = ["free_udp_ports", "free_tcp_ports"]
-
-
-def _free_ports(kind: int, n: int, host: str) -> list[int]:
-    socks: list[socket.socket] = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, kind)
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct UDP ports that were free on ``host`` a moment ago (held together, then released)."""
-    return _free_ports(socket.SOCK_DGRAM, n, host)
-
-
-def free_tcp_ports(n: int, host: str = "127.0.0.1", stride: int = 1) -> list[int]:
-    """``n`` free TCP ports; with ``stride`` > 1 a base port whose base + stride·i are all free.
-
-    ``free_tcp_ports(3, stride=10)`` finds an ArduPilot-style layout (5760, 5770, 5780 ...).
-    """
-    if stride == 1:
-        return _free_ports(socket.SOCK_STREAM, n, host)
-    for _ in range(200):
-        base = _free_ports(socket.SOCK_STREAM, 1, host)[0]
-        if base + stride * (n - 1) > 65535:
-            continue
-        socks: list[socket.socket] = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-                socks.append(s)
-                s.bind((host, base + stride * i))
-            return [base + stride * i for i in range(n)]
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise OSError(f"no free TCP port layout of {n} ports with stride {stride} on {host}")
+__all__ = ["free_udp_ports", "free_tcp_ports", "free_port_block"]

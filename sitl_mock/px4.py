@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from sitl_mock.codec import mavlink as m
-from sitl_mock.flavour import MAV_RESULT, Flavour
+from sitl_mock.flavour import MAV_RESULT, Flavour, rotate_xy
 from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
 
 __all__ = ["PX4", "PX4_MODE"]
@@ -212,7 +212,7 @@ class PX4(Flavour):
         if body.any():
             yaw = core.yaw[rows[body]]
             for arr in (vel, acc, pos):
-                arr[body] = _rotate_xy(arr[body], yaw)
+                arr[body] = rotate_xy(arr[body], yaw)
             pos[body] += core.plant.p[rows[body]]
         core.setpoint[rows] = target  # sp_pos, sp_vel, sp_acc, yaw_sp, yaw_rate_sp
         core.sp_time_us[rows] = core.t_us  # every accepted message keeps offboard alive
@@ -255,12 +255,3 @@ class PX4(Flavour):
             self.disarm(core, i)  # terminate / disarm: it falls
         else:
             core.set_mode(i, PX4_MODE["AUTO_LOITER"], Behaviour.HOLD if airborne else None)
-
-
-def _rotate_xy(v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Body (heading-aligned) x, y into NED north, east."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = v.copy()
-    out[:, 0] = c * v[:, 0] - s * v[:, 1]
-    out[:, 1] = s * v[:, 0] + c * v[:, 1]
-    return out

@@ -27,7 +27,8 @@ from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples
 from swarm_mav.report.metrics import compute_metrics
 from swarm_mav.scenario import Scenario
 
-__all__ = ["SimulationResult", "SimTick", "simulate", "simulate_continuous", "simulate_sampled", "RTOL", "ATOL"]
+__all__ = ["SimulationResult", "SimTick", "simulate", "simulate_continuous", "simulate_sampled", "resolve_loop", "RTOL",
+           "ATOL"]
 
 RTOL = 1e-10
 ATOL = 1e-12
@@ -144,7 +145,7 @@ class SimTick:
 
 
 def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progress | None = None,
-                     noise_seed: int | None = None, kalman_backend: str = "batched",
+                     noise_seed: int | None = None,
                      on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
     """The coordinator's own tick (`FlightCore` fed through a `SampleFolder`, as `run` flies it)
     at control_rate_hz against an exact zero-order-hold double-integrator plant.
@@ -159,11 +160,8 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
     tick; the record it writes replays bit for bit (`swarm-mav replay`).
 
     Unlike the continuous loop, the core never sees the true velocity: with observer "none" the
-    velocity comes from the Kalman filter, as in `run`. kalman_backend is accepted for backward
-    compatibility; only the core's batched filter is used.
+    velocity comes from the Kalman filter, as in `run`.
     """
-    if kalman_backend != "batched":
-        raise ValueError(f"the sampled loop uses FlightCore's batched Kalman filter, not {kalman_backend!r}")
     m = scenario.mission
     law = scenario.law
     N, n = scenario.n_vehicles, scenario.dimension
@@ -227,13 +225,20 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
          "plant": "exact zero-order-hold double integrator", "measurement_noise_seed": noise_seed})
 
 
+def resolve_loop(loop: str, scenario: Scenario, noise_seed: int | None = None) -> str:
+    """The loop 'auto' stands for: sampled when the observer is the (discrete) Kalman filter or
+    measurement noise is asked for, else continuous. Other values are returned as given."""
+    if loop != "auto":
+        return loop
+    return "sampled" if scenario.observer == "kalman" or noise_seed is not None else "continuous"
+
+
 def simulate(scenario: Scenario, sample_dt: float = 0.1, loop: str = "auto",
              progress: Progress | None = None, noise_seed: int | None = None,
              on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
     """`loop`: 'continuous', 'sampled' or 'auto' (continuous unless the observer is Kalman or noise is
     asked for). on_tick: the sampled loop's per-tick hook (ignored by the continuous loop)."""
-    if loop == "auto":
-        loop = "sampled" if scenario.observer == "kalman" or noise_seed is not None else "continuous"
+    loop = resolve_loop(loop, scenario, noise_seed)
     if loop == "continuous":
         return simulate_continuous(scenario, sample_dt, progress)
     if loop == "sampled":

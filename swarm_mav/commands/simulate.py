@@ -52,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
     import numpy as np
 
     from swarm_mav.commands.check import load_scenario
-    from swarm_mav.simulate import simulate
+    from swarm_mav.simulate import resolve_loop, simulate
 
     if not args.dt > 0:
         raise MissionError(f"--dt must be > 0, got {args.dt}")
@@ -68,9 +68,7 @@ def main(args: argparse.Namespace) -> int:
     cert = scenario.certificate
     for w in cert.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    loop = args.loop
-    if loop == "auto":
-        loop = "sampled" if scenario.observer == "kalman" or args.noise_seed is not None else "continuous"
+    loop = resolve_loop(args.loop, scenario, args.noise_seed)
     recorder = on_tick = None
     if not args.no_record and loop == "sampled":
         from swarm_mav.record.sim import SampledRecorder

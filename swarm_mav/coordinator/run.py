@@ -34,6 +34,7 @@ from swarm_mav.link.base import wait_heartbeats
 from swarm_mav.link.budget import link_budget
 from swarm_mav.link.events import StatusText
 from swarm_mav.link.frames import Geodetic, MissionFrame
+from swarm_mav.link.ports import free_port_block
 from swarm_mav.mission import Mission
 from swarm_mav.safety import geofence, min_separation
 from swarm_mav.scenario import Scenario, build_scenario
@@ -208,26 +209,14 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None) -> l
     return args + list(options.mock_args)
 
 
-def _free_udp_base(n: int, tries: int = 50) -> int:
+def _free_udp_base(n: int) -> int:
     """A base port with n consecutive free loopback UDP ports (PX4-style per-vehicle ports)."""
-    import random
     import socket
 
-    for _ in range(tries):
-        base = random.randint(20000, 60000 - n)
-        socks: list[socket.socket] = []
-        try:
-            for i in range(n):
-                sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(sk)
-                sk.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sk in socks:
-                sk.close()
-    raise LinkError(f"no {n} consecutive free UDP ports on 127.0.0.1")
+    try:
+        return free_port_block(socket.SOCK_DGRAM, n)[0]
+    except OSError as exc:
+        raise LinkError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- the run

@@ -143,15 +143,15 @@ class Inbound:
             self._poll.events.append(event)
 
     def end(self) -> list[Event]:
-        st, self._poll = self._poll, None
-        return st.events if st is not None else []
+        poll, self._poll = self._poll, None
+        return poll.events if poll is not None else []
 
     def handle(self, datas: list[bytes], peers: list[Any], times: list[float],
                segments: list[tuple[Transport, int, int]], tap: FrameTap | None) -> PositionBatch:
         """Decode the poll's whole MAVLink 2 LOCAL_POSITION_NED datagrams in one batch, hand every
         other datagram to the cold path in arrival order, tap every frame in arrival order."""
-        st = self._poll
-        assert st is not None, "handle() outside begin() / end()"
+        poll = self._poll
+        assert poll is not None, "handle() outside begin() / end()"
         self._tap = tap
         c = self.counters
         m = len(datas)
@@ -171,7 +171,7 @@ class Inbound:
                 self._current = tr  # the transport whose datagrams are being handled
                 for i in range(i0, i1):
                     if is_cold[i]:
-                        st.index = i
+                        poll.index = i
                         self._on_datagram(datas[i], peers[i], times[i])
                     else:
                         d = datas[i]
@@ -182,24 +182,24 @@ class Inbound:
                 self._current = tr
                 while k < len(cold) and cold[k] < i1:
                     i = cold[k]
-                    st.index = i
+                    poll.index = i
                     self._on_datagram(datas[i], peers[i], times[i])
                     k += 1
-        if st.split_hot:  # rare: frames inside multi-frame datagrams; decode again, all in arrival order
+        if poll.split_hot:  # rare: frames inside multi-frame datagrams; decode again, all in arrival order
             if chk is not None:
                 chk.stream_ts = saved  # type: ignore[assignment]
             cold_set = set(cold)
-            fl, tl = [], []
+            hot_frames, hot_times = [], []
             for i in range(m):
                 if i not in cold_set:
-                    fl.append(datas[i])
-                    tl.append(times[i])
-                for fr in st.split_hot.get(i, ()):
-                    fl.append(fr)
-                    tl.append(times[i])
+                    hot_frames.append(datas[i])
+                    hot_times.append(times[i])
+                for fr in poll.split_hot.get(i, ()):
+                    hot_frames.append(fr)
+                    hot_times.append(times[i])
             stats = codec.DecodeStats()
-            pb = codec.decode_local_position_ned(fl, tl, checker=chk, accept_unsigned=self._accept_unsigned,
-                                                 stats=stats)
+            pb = codec.decode_local_position_ned(hot_frames, hot_times, checker=chk,
+                                                 accept_unsigned=self._accept_unsigned, stats=stats)
         if len(pb):
             c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
         if stats.signature_failures or stats.unsigned or stats.crc_errors or stats.length_errors:
@@ -212,8 +212,8 @@ class Inbound:
                 self._malformed("bad length (LOCAL_POSITION_NED)", 0, t0)
             for _ in range(stats.signature_failures):
                 self._malformed("bad signature (LOCAL_POSITION_NED)", 0, t0)
-        if st.extra_pos:
-            a = np.array(st.extra_pos, dtype=np.float64)
+        if poll.extra_pos:
+            a = np.array(poll.extra_pos, dtype=np.float64)
             extra = PositionBatch(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), a[:, 2:5].copy(),
                                   a[:, 5].copy())
             pb = PositionBatch.concat([pb, extra])
@@ -221,10 +221,10 @@ class Inbound:
 
     def _malformed(self, reason: str, nbytes: int, t: float) -> None:
         self.counters.malformed += 1
-        st = self._poll
-        if st is not None and st.malformed_events < self._max_malformed_events:
-            st.malformed_events += 1
-            st.events.append(Malformed(reason, nbytes, t))
+        poll = self._poll
+        if poll is not None and poll.malformed_events < self._max_malformed_events:
+            poll.malformed_events += 1
+            poll.events.append(Malformed(reason, nbytes, t))
 
     def _on_datagram(self, data: bytes, peer: Any, t: float) -> None:
         """Anything but a whole MAVLink 2 LOCAL_POSITION_NED datagram (those are batched)."""
@@ -243,8 +243,8 @@ class Inbound:
             if self._tap is not None:
                 self._tap("in", codec.frame_sysid(fr), fr, t)
             if fr[0] == 0xFD and codec.frame_msgid(fr) == _HOT:
-                st = self._poll
-                st.split_hot.setdefault(st.index, []).append(fr)  # type: ignore[union-attr]
+                poll = self._poll
+                poll.split_hot.setdefault(poll.index, []).append(fr)  # type: ignore[union-attr]
             else:
                 self._cold(fr, peer, t)
 
@@ -284,10 +284,10 @@ class Inbound:
             self._malformed(f"undecodable: invalid MAVLink CRC in msgID {mid}", n, t)
             return
         c.per_msg_in[name] = c.per_msg_in.get(name, 0) + 1
-        hd = self._handlers.get(mid)
-        if hd is None:
+        entry = self._handlers.get(mid)
+        if entry is None:
             return  # checked and counted; nobody reads it, so it is never decoded
-        h, lite = hd
+        h, lite = entry
         try:
             msg = lite(fr, hl, plen) if lite is not None else self.rx.decode(bytearray(fr))
         except Exception as e:  # pymavlink raises MAVError and, on odd input, struct/Unicode errors

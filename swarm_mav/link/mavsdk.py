@@ -37,23 +37,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-try:
-    import orjson as _json
-
-    def _loads(s: str) -> Any:
-        return _json.loads(s)
-
-    def _dumps(d: dict) -> str:
-        return _json.dumps(d).decode()
-except ImportError:  # pragma: no cover
-    import json as _json  # type: ignore[no-redef]
-
-    def _loads(s: str) -> Any:
-        return _json.loads(s)
-
-    def _dumps(d: dict) -> str:
-        return _json.dumps(d)
+import orjson
+from mavsdk.exceptions import MavsdkError
 
 from swarm_mav.errors import LinkError
 from swarm_mav.link import codec
@@ -78,6 +63,15 @@ from swarm_mav.link.events import (
 from swarm_mav.link.masks import MAV_CMD, MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode, flavour_of
 
 __all__ = ["MavsdkLink"]
+
+
+def _loads(s: str) -> Any:
+    return orjson.loads(s)
+
+
+def _dumps(d: dict[str, Any]) -> str:
+    return orjson.dumps(d).decode()
+
 
 _PLUGIN_ACC = 0x0C3F    # Offboard.set_acceleration_ned
 _PLUGIN_VEL = {0x0DC7, 0x09C7}  # Offboard.set_velocity_ned (it sends 0x09C7: yaw held)
@@ -172,8 +166,8 @@ class MavsdkLink:
             try:
                 if v.direct is not None and v.subscription is not None:
                     v.direct.unsubscribe_message(v.subscription)
-            except Exception:
-                pass
+            except MavsdkError:
+                pass  # closing anyway: a subscription MAVSDK no longer knows is already gone
             for p in (v.offboard, v.action, v.direct):
                 if p is not None:
                     p.destroy()
@@ -328,7 +322,7 @@ class MavsdkLink:
         try:
             v.direct.send_message(msg)
             self.counters.frames_out += 1
-        except Exception:
+        except MavsdkError:  # counted, as the pymavlink backend counts a failed send
             self.counters.send_errors += 1
 
     def send_command_long(self, sysid: int, command: int, params: Sequence[float] = (),
@@ -462,7 +456,7 @@ class MavsdkLink:
                     continue
                 sent += 1
                 self.counters.frames_out += 1
-            except Exception:
+            except MavsdkError:  # counted, as the pymavlink backend counts a failed send
                 self.counters.send_errors += 1
         return sent
 

@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from swarm_mav import __version__
 from swarm_mav.errors import RecordError
-from swarm_mav.record import schema as S
+from swarm_mav.record import schema
 
 __all__ = ["McapSink", "FLUSH", "P_FLUSH", "poses_json", "COMPRESSION"]
 
@@ -51,8 +51,8 @@ class McapSink:
                              index_types=IndexType.ALL, enable_data_crcs=True)
         self.writer.start(profile=PROFILE, library=LIBRARY)
         self._schema_ids = {
-            name: self.writer.register_schema(name, SchemaEncoding.JSONSchema, S.schema_bytes(name))
-            for name in S.SCHEMAS
+            name: self.writer.register_schema(name, SchemaEncoding.JSONSchema, schema.schema_bytes(name))
+            for name in schema.SCHEMAS
         }
         self._channels: dict[str, int] = {}
         self.flush_interval_s = float(flush_interval_s)
@@ -65,7 +65,7 @@ class McapSink:
         self._per_vehicle_max = int(per_vehicle_max)
         self._pose_period_ns = int(1e9 / poses_rate_hz) if poses_rate_hz > 0 else 0
         self._next_pose_ns: int | None = None
-        self._write(S.MISSION_TOPIC, "mission", self.last_t_ns, _dumps(mission))
+        self._write(schema.MISSION_TOPIC, "mission", self.last_t_ns, _dumps(mission))
         self.writer.flush()  # the mission survives even if we are killed before the first chunk
 
     def fileno(self) -> int:
@@ -74,7 +74,7 @@ class McapSink:
     def _channel(self, topic: str, kind: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            schema_id = self._schema_ids[S.SCHEMA_NAME_BY_KIND[kind]]
+            schema_id = self._schema_ids[schema.SCHEMA_NAME_BY_KIND[kind]]
             cid = self.writer.register_channel(topic, MessageEncoding.JSON, schema_id)
             self._channels[topic] = cid
         return cid
@@ -100,7 +100,7 @@ class McapSink:
             if sample_t_ns is not None:
                 msg["sample_t_ns"] = sample_t_ns
             msg.update(cols)
-            self._write(S.swarm_topic(kind), f"swarm_{kind}", t_ns, _dumps(msg))
+            self._write(schema.swarm_topic(kind), f"swarm_{kind}", t_ns, _dumps(msg))
             return
         sys_l = sysids.tolist()
         t_l = sample_t_ns.tolist() if sample_t_ns is not None else [t_ns] * n
@@ -109,7 +109,7 @@ class McapSink:
             row: dict[str, Any] = {"t_ns": t_l[i], "sysid": sys_l[i], "tick": tick}
             for k, v in lists.items():
                 row[k] = v[i]
-            self._write(S.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
+            self._write(schema.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
 
     def consume(self, item: tuple[Any, ...], next_flush: float) -> float:
         """Write one item (or honour a flush request) and close the chunk when it is due; the
@@ -143,16 +143,16 @@ class McapSink:
             if kind == "telemetry":
                 msg["seq"] = self._telemetry_seq
                 self._telemetry_seq += 1
-            self._write(S.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
+            self._write(schema.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
         elif op == "raw":
             _, direction, t_ns, frames = item
-            self._write(S.RAW_TOPIC, "raw", t_ns, _dumps({
+            self._write(schema.RAW_TOPIC, "raw", t_ns, _dumps({
                 "t_ns": t_ns, "direction": direction,
                 "frames": [{"sysid": s, "t_ns": t, "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
         elif op == "event":
             _, kind, sysid, t_ns, text = item
             t = self.last_t_ns if t_ns is None else t_ns
-            self._write(S.EVENTS_TOPIC, "event", t,
+            self._write(schema.EVENTS_TOPIC, "event", t,
                         _dumps({"t_ns": t, "kind": kind, "sysid": sysid, "text": text}))
 
     def _write_tick(self, t_ns: int, tick: int, sys_a: np.ndarray, p_hat: Any, v_hat: Any, cov: Any,
@@ -174,7 +174,7 @@ class McapSink:
                 "velocity": vel, "acceleration": acc, "yaw": yaw, "yaw_rate": yr})
         pts = position if position is not None else p_hat
         if pts is not None and (self._next_pose_ns is None or t_ns >= self._next_pose_ns):
-            self._write(S.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
+            self._write(schema.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
             self._next_pose_ns = t_ns + self._pose_period_ns
 
     def finish(self, dropped: dict[str, int]) -> tuple[dict[str, int], int | None, int | None, str | None]:
@@ -185,7 +185,7 @@ class McapSink:
             if self.error is None:
                 text = (f"recorder dropped {total} records (queue full): {dropped}" if total
                         else "recorder dropped 0 records")
-                self._write(S.EVENTS_TOPIC, "event", self.last_t_ns,
+                self._write(schema.EVENTS_TOPIC, "event", self.last_t_ns,
                             _dumps({"t_ns": self.last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
             self.writer.finish()
         except BaseException as exc:
@@ -211,6 +211,6 @@ def poses_json(t_ns: int, positions_ned: Any) -> bytes:
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
     return _dumps({
         "timestamp": {"sec": sec, "nsec": nsec},
-        "frame_id": S.POSES_FRAME_ID,
+        "frame_id": schema.POSES_FRAME_ID,
         "poses": [{"position": {"x": x, "y": y, "z": z}, "orientation": ident} for x, y, z in enu.tolist()],
     })

@@ -31,7 +31,7 @@ from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
 from mcap.stream_reader import breakup_chunk
 
 from swarm_mav.errors import RecordError
-from swarm_mav.record import schema as S
+from swarm_mav.record import schema
 
 __all__ = ["open_record", "FlightRecordReader", "Record"]
 
@@ -180,6 +180,7 @@ class FlightRecordReader:
             + (f", {bad_chunks} damaged chunks skipped" if bad_chunks else ""))
 
     def _header_library(self) -> str:
+        """The library named in the MCAP header, for error messages only ("" if unreadable)."""
         try:
             self._f.seek(len(MAGIC))
             opcode, length = struct.unpack("<BQ", self._f.read(9))
@@ -187,14 +188,14 @@ class FlightRecordReader:
                 return ""
             from mcap.records import Header
             return Header.read(ReadDataStream(io.BytesIO(self._f.read(length)))).library
-        except Exception:
+        except (OSError, struct.error, McapError, ValueError, UnicodeDecodeError):
             return ""
 
     def _read_mission(self, require: bool) -> None:
         self.mission: dict[str, Any] = {}
         topics = set(self.topics)
-        if S.MISSION_TOPIC in topics:
-            for r in self.messages([S.MISSION_TOPIC]):
+        if schema.MISSION_TOPIC in topics:
+            for r in self.messages([schema.MISSION_TOPIC]):
                 self.mission = r.data
                 break
         if require and not self.mission:
@@ -203,7 +204,8 @@ class FlightRecordReader:
                 f"{self.path} is an MCAP file but not a swarm-mav flight record: no /mission message "
                 f"(written by {self.library or 'an unknown library'}; topics: {shown})")
         for _cid, ch in self._channels.items():
-            if ch.topic.startswith("/vehicle/") or ch.topic in (S.MISSION_TOPIC, S.EVENTS_TOPIC, S.RAW_TOPIC):
+            json_topics = (schema.MISSION_TOPIC, schema.EVENTS_TOPIC, schema.RAW_TOPIC)
+            if ch.topic.startswith("/vehicle/") or ch.topic in json_topics:
                 if ch.message_encoding != "json":
                     raise RecordError(f"{self.path}: channel {ch.topic} is encoded as "
                                       f"{ch.message_encoding!r}, expected json")
@@ -232,10 +234,10 @@ class FlightRecordReader:
     def sysids(self) -> list[int]:
         """System ids of every vehicle in the record (vehicle topics and column-form /swarm topics)."""
         if self._sysids is None:
-            ids = {p[0] for t in self.topics if (p := S.parse_vehicle_topic(t))}
-            for kind in S.SWARM_KINDS:
-                if S.swarm_topic(kind) in self.topics:
-                    for r in self.messages([S.swarm_topic(kind)], order="file"):
+            ids = {p[0] for t in self.topics if (p := schema.parse_vehicle_topic(t))}
+            for kind in schema.SWARM_KINDS:
+                if schema.swarm_topic(kind) in self.topics:
+                    for r in self.messages([schema.swarm_topic(kind)], order="file"):
                         ids.update(int(x) for x in r.data["sysid"])
                     break
             self._sysids = sorted(ids)
@@ -301,12 +303,12 @@ class FlightRecordReader:
         kinds = set(kinds)
         topic_kind: dict[str, tuple[str, bool]] = {}
         for t in self.topics:
-            pk = S.parse_vehicle_topic(t)
+            pk = schema.parse_vehicle_topic(t)
             if pk is not None and pk[1] in kinds:
                 topic_kind[t] = (pk[1], False)
         for k in kinds:
-            if S.swarm_topic(k) in self.topics:
-                topic_kind[S.swarm_topic(k)] = (k, True)
+            if schema.swarm_topic(k) in self.topics:
+                topic_kind[schema.swarm_topic(k)] = (k, True)
         for r in self.messages(list(topic_kind), order=order):
             kind, columns = topic_kind[r.topic]
             if not columns:
@@ -350,7 +352,7 @@ class FlightRecordReader:
         """(direction, sysid, t_ns, frame bytes) of every recorded MAVLink frame, in log-time order."""
         import base64
 
-        for r in self.messages([S.RAW_TOPIC]):
+        for r in self.messages([schema.RAW_TOPIC]):
             for fr in r.data["frames"]:
                 yield r.data["direction"], int(fr["sysid"]), int(fr["t_ns"]), base64.b64decode(fr["data"])
 

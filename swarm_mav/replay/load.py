@@ -14,7 +14,7 @@ import numpy as np
 
 from swarm_mav.errors import RecordError, SwarmMavError
 from swarm_mav.link.masks import TYPE_MASK, flavour_of
-from swarm_mav.record import schema as S
+from swarm_mav.record import schema
 from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
 from swarm_mav.record.reader import open_record
 
@@ -141,7 +141,7 @@ def _flavours(rec: Any, start: ControlStart, first_mask: dict[int, int], mode: s
         return list(start.flavours), "control_start"
     sysids = [int(s) for s in start.sysids]
     found: dict[int, str] = {}
-    if S.RAW_TOPIC in rec.topics:
+    if schema.RAW_TOPIC in rec.topics:
         for _, sid, hb in heartbeats_in(rec):
             if sid in sysids and sid not in found:
                 found[sid] = flavour_of(hb["autopilot"])
@@ -170,7 +170,7 @@ def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: boo
 
     with open_record(path) as rec:
         warnings = list(rec.warnings)
-        events = rec.topic(S.EVENTS_TOPIC)
+        events = rec.topic(schema.EVENTS_TOPIC)
         starts = [e for e in events if e.get("kind") == CONTROL_START_EVENT]
         if not starts:
             raise RecordError(_not_replayable(rec))

@@ -29,6 +29,7 @@ import math  # noqa: E402
 import re  # noqa: E402
 import signal  # noqa: E402
 import socket  # noqa: E402
+import struct  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
@@ -53,7 +54,7 @@ from swarm_mav.link.masks import (  # noqa: E402
     px4_custom_mode,
 )
 from swarm_mav.mission import Mission, parse_mission_text  # noqa: E402
-from swarm_mav.record import schema as S  # noqa: E402
+from swarm_mav.record import schema  # noqa: E402
 from swarm_mav.record.control_start import CONTROL_START_EVENT  # noqa: E402
 from swarm_mav.record.reader import open_record  # noqa: E402
 from swarm_mav.replay.load import heartbeats_in  # noqa: E402
@@ -110,13 +111,15 @@ class ServeStats:
                 f"{self.send_errors} send errors; stopped: {self.stopped}")
 
 
-def _decode(frames: list[bytes]) -> Iterator[Any]:
+def _decode(frames: list[bytes], skipped: list[int]) -> Iterator[Any]:
+    """The recorded frames pymavlink can decode; ``skipped[0]`` counts the damaged ones."""
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = True
     for fr in frames:
         try:
             msg = mav.decode(bytearray(fr))
-        except Exception:  # a damaged recorded frame: skip it
+        except (mavlink.MAVError, struct.error, ValueError, TypeError, IndexError):  # a damaged recorded frame
+            skipped[0] += 1
             continue
         if msg is not None:
             yield msg
@@ -136,14 +139,14 @@ def load_serve_plan(path: str | Path) -> ServePlan:
         xyz = np.array([[np.nan if x is None else x for x in (list(r["position_vehicle"]) + [0.0])[:3]]
                         for r in rows], dtype=float)
         vehicles = sorted(set(sysid.tolist()))
-        events = rec.topic(S.EVENTS_TOPIC)
+        events = rec.topic(schema.EVENTS_TOPIC)
         mission_origin = _mission_origin(rec.mission_text)
         start = next((json.loads(e["text"]) for e in events if e.get("kind") == CONTROL_START_EVENT), None)
 
         hb: dict[int, list[tuple[int, dict[str, int]]]] = {s: [] for s in vehicles}
         origin: dict[int, Geodetic] = {}
         home: dict[int, tuple[Geodetic, tuple[float, float, float]]] = {}
-        if S.RAW_TOPIC in rec.topics:
+        if schema.RAW_TOPIC in rec.topics:
             for t, sid, fields in heartbeats_in(rec):
                 if sid in hb:
                     hb[sid].append((t, fields))
@@ -152,13 +155,17 @@ def load_serve_plan(path: str | Path) -> ServePlan:
                 if direction == "in" and sid in hb and len(data) > 10 and data[0] == 0xFD and \
                         (data[7] | data[8] << 8 | data[9] << 16) in (_GPS_GLOBAL_ORIGIN, _HOME_POSITION):
                     wanted.append(data)
-            for msg in _decode(wanted):
+            skipped = [0]
+            for msg in _decode(wanted, skipped):
                 sid = msg.get_srcSystem()
                 if msg.get_type() == "GPS_GLOBAL_ORIGIN" and sid not in origin:
                     origin[sid] = Geodetic(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
                 elif msg.get_type() == "HOME_POSITION" and sid not in home:
                     home[sid] = (Geodetic(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0),
                                  (float(msg.x), float(msg.y), float(msg.z)))
+            if skipped[0]:
+                warnings.append(f"{skipped[0]} recorded GPS_GLOBAL_ORIGIN / HOME_POSITION frames are damaged "
+                                "and were skipped")
     sources = {"recorded GPS_GLOBAL_ORIGIN"} if origin else set()
     for s in vehicles:
         if s in origin:

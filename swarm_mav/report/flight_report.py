@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import RecordError, SwarmMavError
-from swarm_mav.record import schema as S
+from swarm_mav.record import schema
 from swarm_mav.record.reader import FlightRecordReader, open_record
 from swarm_mav.report.html import write_html
 from swarm_mav.report.metrics import write_metrics
@@ -309,7 +309,7 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
         metrics: dict[str, Any] = {
             "record": str(rec.path), "source": rec.source, "complete": rec.complete,
             "versions": rec.versions, "topics": topics, "vehicles": rec.sysids,
-            "events": sum(n for t, n in topics.items() if t == S.EVENTS_TOPIC),
+            "events": sum(n for t, n in topics.items() if t == schema.EVENTS_TOPIC),
         }
         if "import" in rec.mission.get("extra", {}):
             metrics["import"] = rec.mission["extra"]["import"]
@@ -323,7 +323,7 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
         if not figures:
             rec.warnings.append("the record holds no telemetry or estimates: nothing to plot")
         metrics["warnings"] = list(rec.warnings)
-        events = rec.topic(S.EVENTS_TOPIC)
+        events = rec.topic(schema.EVENTS_TOPIC)
         write_metrics(out, metrics)
         write_html(out / "report.html", title=f"swarm-mav report: {rec.path.name}", mission_text=rec.mission_text,
                    metrics=metrics, events=events, figures=figures, warnings=rec.warnings)
