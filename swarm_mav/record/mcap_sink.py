@@ -120,7 +120,7 @@ class McapSink:
             self._handle(item)
         if time.monotonic() >= next_flush:
             self.writer.flush()
-            next_flush = time.monotonic() + self._flush_interval_s
+            next_flush = time.monotonic() + self.flush_interval_s
         return next_flush
 
     def _handle(self, item: tuple[Any, ...]) -> None:
