@@ -8,8 +8,9 @@ the topics and schemas of ``schema``.
 from __future__ import annotations
 
 import base64
-import time
+import platform
 from collections import Counter
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +23,24 @@ from swarm_mav import __version__
 from swarm_mav.errors import RecordError
 from swarm_mav.record import schema
 
-__all__ = ["McapSink", "FLUSH", "P_FLUSH", "poses_json", "COMPRESSION"]
+__all__ = ["McapSink", "FLUSH", "P_FLUSH", "poses_json", "COMPRESSION", "software_versions"]
 
 PROFILE = ""  # plain JSON channels: no ROS profile
 LIBRARY = f"swarm-mav/{__version__}"
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 FLUSH = object()  # thread mode: "close the current chunk" on the queue
 P_FLUSH = "__flush__"  # process mode: the same, pickled (a tag rather than a sentinel object)
+
+
+def software_versions() -> dict[str, str]:
+    """Versions stored in /mission: swarm-mav, pymavlink, numpy, mcap, python."""
+    out = {"swarm_mav": __version__, "numpy": np.__version__, "python": platform.python_version()}
+    for dist in ("pymavlink", "mcap", "pyulog", "filterpy"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "absent"
+    return out
 
 
 def _dumps(obj: Any) -> bytes:
@@ -111,19 +123,8 @@ class McapSink:
                 row[k] = v[i]
             self._write(schema.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
 
-    def consume(self, item: tuple[Any, ...], next_flush: float) -> float:
-        """Write one item (or honour a flush request) and close the chunk when it is due; the
-        thread and the child process share this. Returns the next flush time."""
-        if item[0] is FLUSH or item[0] == P_FLUSH:
-            self.writer.flush()
-        else:
-            self._handle(item)
-        if time.monotonic() >= next_flush:
-            self.writer.flush()
-            next_flush = time.monotonic() + self.flush_interval_s
-        return next_flush
-
-    def _handle(self, item: tuple[Any, ...]) -> None:
+    def handle(self, item: tuple[Any, ...]) -> None:
+        """Write the messages of one producer item (a tick, a telemetry batch, a record, frames, an event)."""
         op = item[0]
         if op == "tick":
             self._write_tick(*item[1:])

@@ -35,7 +35,6 @@ import ctypes
 import io
 import os
 import pickle
-import platform
 import queue
 import select
 import signal
@@ -45,29 +44,16 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swarm_mav import __version__
 from swarm_mav.errors import RecordError
-from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink
+from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink, software_versions
 
 __all__ = ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
 
-
-
-def software_versions() -> dict[str, str]:
-    """Versions stored in /mission: swarm-mav, pymavlink, numpy, mcap, python."""
-    out = {"swarm_mav": __version__, "numpy": np.__version__, "python": platform.python_version()}
-    for dist in ("pymavlink", "mcap", "pyulog", "filterpy"):
-        try:
-            out[dist] = version(dist)
-        except PackageNotFoundError:
-            out[dist] = "absent"
-    return out
 
 
 @dataclass(frozen=True)
@@ -493,7 +479,7 @@ class FlightRecorder:
                 try:
                     if sink.error is None:
                         for item in batch:
-                            next_flush = sink.consume(item, next_flush)
+                            next_flush = self._consume(item, next_flush)
                 except InterruptedError:
                     raise
                 except BaseException as exc:  # keep draining so the producer never blocks
@@ -549,9 +535,25 @@ class FlightRecorder:
                 return
             try:
                 if sink.error is None:
-                    next_flush = sink.consume(item, next_flush)
+                    next_flush = self._consume(item, next_flush)
             except BaseException as exc:  # keep draining so the producer never blocks; report at close
                 sink.error = exc
+
+    def _consume(self, item: tuple[Any, ...], next_flush: float) -> float:
+        """Write one item (or honour a flush request) and close the chunk when it is due; the
+        thread and the child process share this. Returns the next flush time."""
+        sink = self._sink
+        if item[0] is FLUSH or item[0] == P_FLUSH:
+            sink.writer.flush()
+        else:
+            self._handle(item)
+        if time.monotonic() >= next_flush:
+            sink.writer.flush()
+            next_flush = time.monotonic() + sink.flush_interval_s
+        return next_flush
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        self._sink.handle(item)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> RecordStats:
