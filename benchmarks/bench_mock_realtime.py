@@ -51,7 +51,7 @@ def run_fleet(n: int, seconds: float, setpoints: bool, profile: str | None = Non
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.5)
     cmd = [sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port), "--prearm-s", "0",
-           "--no-velocity"]
+           "--reuse-sysids", "--no-velocity"]
     if profile:
         cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -1,4 +1,4 @@
-"""Stability certificate (SPEC §6): A_xi / A_eta / A_sigma, Hurwitz, decay rate, settling.
+"""Stability certificate (docs/theory.md §6): A_xi / A_eta / A_sigma, Hurwitz, decay rate, settling.
 
 Error coordinates ``sigma = [phi; q; v~; x~; vbar_d]`` (vehicle-major, axis-minor ordering, so
 ``M ⊗ I_n`` is ``np.kron(M, I_n)``)::
@@ -174,6 +174,43 @@ class Certificate:
         return out
 
 
+def observer_poles(xi1: np.ndarray, xi2: np.ndarray) -> np.ndarray:
+    """(N, 2) roots of s^2 + xi1 s + xi2 (the spectrum of A - Xi C), finite for every finite gain.
+
+    Scaled by m = max(|xi1|/2, sqrt|xi2|) so nothing overflows, and the smaller root taken from the
+    product of the roots (xi2) so nothing cancels: xi1 = 1e308 gives -1e308 and -xi2/1e308.
+    """
+    h = 0.5 * np.asarray(xi1, float)
+    x2 = np.asarray(xi2, float)
+    m = np.maximum(np.abs(h), np.sqrt(np.abs(x2)))
+    m = np.where(m > 0, m, 1.0)
+    hs, x2s = h / m, x2 / m / m  # |hs|, |x2s| <= 1
+    root = np.sqrt((hs * hs - x2s).astype(complex))
+    big = -(hs + np.where(hs >= 0, 1.0, -1.0) * root) * m  # no cancellation
+    small = np.divide(x2.astype(complex), big, out=np.zeros_like(big), where=big != 0)
+    return np.column_stack([big, small])
+
+
+def _observer_problem(xi1: np.ndarray, xi2: np.ndarray, slowest: float) -> str:
+    if np.all(xi1 > 0) and np.all(xi2 > 0):  # Hurwitz in exact arithmetic, but too slow to count
+        return (f"observer A - Xi C is not Hurwitz to margin {HURWITZ_MARGIN:g}: its slowest pole is {slowest:.3g} "
+                f"1/s (about -xi2/xi1 when xi1^2 >> xi2): lower xi1 or raise xi2")
+    return (f"observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0, got "
+            f"xi1 = {xi1.tolist()}, xi2 = {xi2.tolist()})")
+
+
+def _finite_problems(named: dict[str, object]) -> list[str]:
+    """A problem for each input that is not finite (a gain of inf or nan certifies nothing)."""
+    out = []
+    for name, value in named.items():
+        if value is None:
+            continue
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            out.append(f"{name} must be a finite number for every vehicle, got {arr.ravel().tolist()}")
+    return out
+
+
 def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray | None,
               xi2: np.ndarray | None, pins: np.ndarray | None, mu: float | None
               ) -> list[tuple[np.ndarray, str]]:
@@ -183,9 +220,7 @@ def _spectrum(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.
               (-c * lam_r, "graph: -c L_r"),
               (-np.asarray(gamma, float).astype(complex), "velocity loop: -gamma_i")]
     if xi1 is not None and xi2 is not None:
-        x1, x2 = np.asarray(xi1, float), np.asarray(xi2, float)
-        disc = np.sqrt((x1 * x1 / 4.0 - x2).astype(complex))
-        blocks.append((np.concatenate([-x1 / 2 + disc, -x1 / 2 - disc]), "observer: A - Xi C"))
+        blocks.append((observer_poles(xi1, xi2).T.ravel(), "observer: A - Xi C"))
     if pins is not None and mu is not None:
         blocks.append((-mu * pinned_spectrum(graph, pins), "reference observer: -mu (L + D)"))
     return blocks
@@ -226,6 +261,11 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
         if not connected:
             problems.append("graph: not connected: L has a repeated zero eigenvalue (no vehicle's "
                             "information reaches all others)")
+    problems += _finite_problems({"gain k": k, "gain gamma": gamma, "coupling c": c, "observer gain xi1": xi1,
+                                  "observer gain xi2": xi2, "mu": mu if partial else None})
+    if problems and not all(p.startswith("graph") for p in problems):  # nothing finite to certify
+        return Certificate(law, matrix, N, connected, strong, connectivity_ok, False, math.nan, (),
+                           initial_error_m, {}, duration_s, tuple(problems), ())
     for name, g in (("k", k), ("gamma", gamma)):
         if np.any(g <= 0):
             problems.append(f"gain {name} must be > 0 for every vehicle, got {g.tolist()}")
@@ -234,7 +274,13 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
     if partial and not (mu is not None and mu > 0):
         problems.append(f"mu must be > 0, got {mu}")
 
-    blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    with np.errstate(all="ignore"):  # overflow is reported below, not printed
+        blocks = _spectrum(graph, k, gamma, c, xi1, xi2, pins if partial else None, mu)
+    overflow = [name for zs, name in blocks if not np.all(np.isfinite(zs))]
+    if overflow:
+        problems.append(f"eigenvalues of {', '.join(overflow)} overflow: the gains are too large to compute with")
+        return Certificate(law, matrix, N, connected, strong, connectivity_ok, False, math.nan, (),
+                           initial_error_m, {}, duration_s, tuple(problems), ())
     modes = [Mode(complex(z), name) for zs, name in blocks for z in zs]
     modes.sort(key=lambda m: (-round(m.eigenvalue.real, 9), -abs(m.eigenvalue.imag)))  # ties: oscillatory first
     decay = max(m.eigenvalue.real for m in modes)
@@ -242,7 +288,7 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
     for zs, name in blocks:
         if np.max(zs.real) >= -HURWITZ_MARGIN:
             if name.startswith("observer"):
-                problems.append("observer gains make A - Xi C non-Hurwitz (need xi1 > 0 and xi2 > 0)")
+                problems.append(_observer_problem(np.asarray(xi1), np.asarray(xi2), float(np.max(zs.real))))
             elif name.startswith("graph"):
                 if connectivity_ok:  # already reported as a graph problem otherwise
                     problems.append("graph block -c L_r is not Hurwitz")
@@ -280,11 +326,12 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
 def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> np.ndarray:
     """The linear map of one discrete tick (as `swarm_mav.simulate.simulate_sampled` runs it), per axis.
 
-    State ``[p, v, p_hat, v_hat, phi, vd_hat]`` (6N,) with zero formation and reference (the map's
-    linear part): u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u;
-    phi, vd_hat by `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
-    The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
-    on (N, 6N) arrays gives the whole (6N, 6N) matrix.
+    State ``[p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g]`` (8N,) with zero formation and reference
+    (the map's linear part); phi_g, vd_g are the previous tick's g that `advance` extrapolates from:
+    u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u; phi, vd_hat by
+    `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
+    The n axes decouple identically, so the 8N basis vectors ride in the axis dimension: one tick
+    on (N, 8N) arrays gives the whole (8N, 8N) matrix.
     """
     from swarm_mav.control.controller import (
         ControlLaw,
@@ -298,14 +345,14 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
 
     assert isinstance(law, ControlLaw)
     N = law.n_vehicles
-    m = 6 * N
+    m = SAMPLED_BLOCKS * N
     lin = ControlLaw(law.graph, law.k, law.gamma, law.c, ConstantFormation(np.zeros((N, m))),
                      ZeroReference(m), law.pins, law.mu)
-    X = np.eye(m).reshape(6, N, m)  # X[b, i, col]: block b, vehicle i, basis column
-    p, v, p_hat, v_hat, phi, vd_hat = X
+    X = np.eye(m).reshape(SAMPLED_BLOCKS, N, m)  # X[b, i, col]: block b, vehicle i, basis column
+    p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g = X
     if g1 is None:
         v_hat = v
-    state = ControllerState(phi, vd_hat)
+    state = ControllerState(phi, vd_hat, phi_g, vd_g, dt)
     out = control_outputs(state, 0.0, p, v_hat, lin)
     p1 = p + dt * v + 0.5 * dt * dt * out.u
     v1 = v + dt * out.u
@@ -314,10 +361,15 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
         ph1, vh1 = p1, v1
     else:
         ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1, g2)  # type: ignore[arg-type]
-    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat], axis=0)
+    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat, st1.phi_g,
+                           vd_g if st1.vd_g is None else st1.vd_g], axis=0)
 
 
-MAX_SAMPLED_CHECK_N = 300  # the whole (6N, 6N) eigenproblem costs O(N^3)
+SAMPLED_BLOCKS = 8
+FULL_INFORMATION_BLOCKS = (0, 1, 2, 3, 4, 6)  # vd_hat and vd_g are unused (constant) without pins
+
+
+MAX_SAMPLED_CHECK_N = 300  # the whole (8N, 8N) eigenproblem costs O(N^3)
 
 
 def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray | None,
@@ -329,15 +381,20 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
     (`swarm_mav.control.modal`) where that is exact (uniform gains, regular graph), else from the
     whole tick matrix up to MAX_SAMPLED_CHECK_N vehicles, else skipped (fields None).
     """
-    rho_or_none = _modal_radius(law, dt, g1, g2)
-    if rho_or_none is not None:
-        rho = rho_or_none
-    elif getattr(law, "n_vehicles", 0) <= MAX_SAMPLED_CHECK_N:
-        rho = _dense_radius(law, dt, g1, g2)
-    else:
-        return cert
+    with np.errstate(all="ignore"):  # overflow is reported below, not printed
+        rho_or_none = _modal_radius(law, dt, g1, g2)
+        if rho_or_none is not None:
+            rho = rho_or_none
+        elif getattr(law, "n_vehicles", 0) <= MAX_SAMPLED_CHECK_N:
+            rho = _dense_radius(law, dt, g1, g2)
+        else:
+            return cert
     problems = list(cert.problems)
-    if rho >= 1.0 - 1e-12:
+    if not math.isfinite(rho):
+        problems.append(f"the sampled loop at {1 / dt:g} Hz cannot be evaluated: one tick overflows (gains far "
+                        f"too large for a {dt:g} s period): lower the gains or raise control_rate_hz")
+        rho = math.inf
+    elif rho >= 1.0 - 1e-12:
         problems.append(f"the sampled loop at {1 / dt:g} Hz is unstable (spectral radius {rho:.4f} >= 1): "
                         f"lower the gains or raise control_rate_hz")
     return replace(cert, sampled_rate_hz=1.0 / dt, sampled_spectral_radius=rho, problems=tuple(problems))
@@ -346,8 +403,11 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
 def _dense_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> float:
     n_vehicles = getattr(law, "n_vehicles", 0)
     M = sampled_loop_matrix(law, dt, g1, g2)
-    if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
-        M = M[:5 * n_vehicles, :5 * n_vehicles]
+    if getattr(law, "pins", None) is None:
+        live = np.concatenate([np.arange(b * n_vehicles, (b + 1) * n_vehicles) for b in FULL_INFORMATION_BLOCKS])
+        M = M[np.ix_(live, live)]
+    if not np.all(np.isfinite(M)):
+        return math.inf  # the tick overflows: reported by with_sampled_check
     z = np.linalg.eigvals(M)
     # A common shift of p and p_hat changes nothing the law sees: that one eigenvalue is exactly 1
     # (the mode Q removes in the continuous certificate). Drop it, if present.
@@ -366,7 +426,7 @@ def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray 
     """The sampled radius one Laplacian eigenvalue at a time (`swarm_mav.control.modal`), or None
     where that is not exact or affordable: gains differing between vehicles, an irregular graph,
     an incomplete spectrum, or (partial information) a vd_hat block too large for LAPACK."""
-    from swarm_mav.control.controller import ControlLaw, _phi1_weight
+    from swarm_mav.control.controller import ControlLaw, _etd_weights
     from swarm_mav.control.modal import modal_spectral_radius
     from swarm_mav.control.spectrum import DENSE_MAX_VEHICLES
 
@@ -381,8 +441,12 @@ def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray 
         return rho
     if law.n_vehicles > DENSE_MAX_VEHICLES:
         return None
-    # vd_hat+ = (I - mu W (L + D)) vd_hat, W the exponential-Euler weights (it drives, is not driven)
-    w = _phi1_weight(law.vd_hat_decay, dt)
+    # [vd_hat, vd_g]+ under `advance` (it drives, is not driven): g = G vd_hat, G = beta - mu (L + D),
+    # vd_hat+ = w0 vd_hat + w1 g + w2 (g - vd_g), vd_g+ = g
+    w0, w1, w2 = _etd_weights(law.vd_hat_decay, dt)
     F = np.asarray(law.graph.laplacian) + np.diag(law.pins.astype(float))
-    vd_map = np.eye(law.n_vehicles) - float(law.mu) * w[:, None] * F  # type: ignore[arg-type]
+    G = np.diag(law.vd_hat_decay) - float(law.mu) * F  # type: ignore[arg-type]
+    vd_map = np.block([[np.diag(w0) + (w1 + w2)[:, None] * G, -np.diag(w2)], [G, np.zeros_like(G)]])
+    if not np.all(np.isfinite(vd_map)):
+        return math.inf
     return max(rho, float(np.max(np.abs(np.linalg.eigvals(vd_map)))))
