@@ -17,8 +17,8 @@ from scipy.integrate import solve_ivp
 
 from swarm_mav.control.controller import ControllerState, control_outputs
 from swarm_mav.control.observers import luenberger_rhs
-from swarm_mav.metrics import formation_error, settling_time
 from swarm_mav.mission import load_mission
+from swarm_mav.report.metrics import formation_error, settling_time
 from swarm_mav.scenario import Scenario, build_scenario
 from swarm_mav.simulate import simulate_sampled
 
