@@ -60,7 +60,7 @@ def bench_check(path: Path, dense_max: int) -> dict[str, float | None]:
     t_cert, cert = timed(lambda: scenario.certificate)
     N = scenario.n_vehicles
     dense = None
-    if N <= dense_max:  # the old route: LAPACK on Q L Q', and on the whole tick up to 300 vehicles
+    if dense_max >= N:  # the old route: LAPACK on Q L Q', and on the whole tick up to 300 vehicles
         Q = q_matrix(N)
         L = np.asarray(scenario.graph.laplacian)
         dense, _ = timed(lambda: np.linalg.eigvals(Q @ L @ Q.T))
@@ -93,7 +93,7 @@ def main() -> int:
             lue.write_text(mission_text(N, list(offsets), "luenberger", a.duration))
             c = bench_check(lue, a.dense_max)
             t_s, _ = timed(lambda: simulate(build_scenario(load_mission(str(kal))), loop="sampled"))  # noqa: B023
-            if N <= a.no_continuous_above:
+            if a.no_continuous_above >= N:
                 t_c, _ = timed(lambda: simulate(build_scenario(load_mission(str(lue))), loop="continuous"))  # noqa: B023
                 cont = f"{a.duration / t_c:.1f}"
             else:

@@ -120,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: advance anyway after S wall seconds without the GCS's tick (default 0.5)")
     p.add_argument("--no-velocity", action="store_true", help="NaN velocity in LOCAL_POSITION_NED")
     p.add_argument("--position-noise", type=float, default=0.0, metavar="S", help="position noise std (m)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise and fault draws (default 0): same seed, same run")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the noise and fault draws (default 0): same seed, same run")
     p.add_argument("--loss", type=float, default=0.0, metavar="P",
                    help="probability that a datagram is lost, both directions (default 0)")
     p.add_argument("--latency-ms", type=float, default=0.0, metavar="L",
@@ -252,7 +253,8 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     if not args.lockstep and args.latency_ms == 0 and args.jitter_ms == 0:
         args.latency_ms, args.jitter_ms = model.telemetry_latency_ms, model.telemetry_jitter_ms
     cfg = MockConfig(
-        vehicle_model=model, base_port=args.base_port, gcs_port=args.gcs_port, bind_host=args.bind, rate_hz=args.rate_hz,
+        vehicle_model=model, base_port=args.base_port, gcs_port=args.gcs_port, bind_host=args.bind,
+        rate_hz=args.rate_hz,
         speedup=args.speedup, lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout_s,
         no_velocity=args.no_velocity, position_noise_m=args.position_noise, seed=args.seed, loss=args.loss,
         latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate, reorder=args.reorder,

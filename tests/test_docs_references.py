@@ -1,6 +1,6 @@
 """The repository explains itself: nothing shipped points at ../shared's notes (SPEC.md and
-MAVLINK_NOTES.md are not shipped; only flight data there may be read), and every `docs/theory.md §N` / `docs/autopilots.md
-§N` reference names a section that exists (issue 9, "What a newcomer sees")."""
+MAVLINK_NOTES.md are not shipped; only flight data there may be read), and every `docs/theory.md §N` /
+`docs/autopilots.md §N` reference names a section that exists (issue 9, "What a newcomer sees")."""
 
 from __future__ import annotations
 

@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", choices=("tlog", "ulg", "bin"), default=None,
                         help="log format (default: from the file's extension)")
     parser.add_argument("--force", action="store_true",
-                        help="replace OUT if it is an existing flight record (never the input, never another kind of file)")
+                        help="replace OUT if it is an existing flight record (never the input, never another "
+                             "kind of file)")
 
 
 def _is_record(path: Path) -> bool:

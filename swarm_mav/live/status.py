@@ -3,7 +3,7 @@
 `/swarm/status` (swarm_mav.SwarmStatus), one message per tick, is what Foxglove's Plot panel
 draws: `/swarm/status.formation_error_m`, `.closest_approach_m`, `.reference_estimate_error_mps`,
 and per vehicle `/swarm/status.link[:]{sysid==3}.age_s`. The definitions are those of
-metrics.json (swarm_mav.metrics), so the live plot and the report agree:
+metrics.json (swarm_mav.report.metrics), so the live plot and the report agree:
 
 - formation error: max_ij ||(p_i - delta_i) - (p_j - delta_j)|| on the formation axes, over the
   vehicles in the formation;
