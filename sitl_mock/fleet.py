@@ -20,9 +20,10 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,7 +35,7 @@ from sitl_mock.vehicle_model import ModelState, advance_errors, init_errors, mod
 if TYPE_CHECKING:
     from sitl_mock.flavour import Flavour
 
-__all__ = ["Behaviour", "FleetCore", "Stream", "LandedState", "NEVER_US"]
+__all__ = ["NEVER_US", "ORIGIN_MSGS", "Behaviour", "FleetCore", "LandedState", "Stream"]
 
 NEVER_US = -(1 << 62)
 
@@ -68,13 +69,13 @@ class Stream:
 
     msg_cls: type
     default_interval_s: float
-    build: Callable[["FleetCore", np.ndarray, np.ndarray], None]  # (core, rows, payload records)
+    build: Callable[[FleetCore, np.ndarray, np.ndarray], None]  # (core, rows, payload records)
 
 
 class FleetCore:
     """N vehicles' state; see the module docstring. Times are integer microseconds of sim time."""
 
-    def __init__(self, cfg: MockConfig, flavour: "Flavour") -> None:
+    def __init__(self, cfg: MockConfig, flavour: Flavour) -> None:
         cfg.validate()
         self.cfg = cfg
         self.flavour = flavour
@@ -123,6 +124,7 @@ class FleetCore:
         # phases are staggered by vehicle index, see due_streams)
         self.heartbeat_now = np.ones(n, dtype=bool)
         self.statustext_log: list[tuple[int, int, str]] = []  # (vehicle, t_us, text) for tests / exit report
+        self._text_id = 0  # STATUSTEXT id of the last chunked text
         # parameters: name -> (N,) float64 values, and MAV_PARAM_TYPE
         self.param_types: dict[str, int] = {}
         self.params: dict[str, np.ndarray] = {}
@@ -167,8 +169,17 @@ class FleetCore:
         return ((self.t_us - self.boot_us[rows]) // 1000).astype(np.uint32)
 
     def statustext(self, i: int, severity: int, text: str) -> None:
+        """Vehicle i says `text`. Longer than STATUSTEXT's 50 bytes, it goes out in chunks that
+        share a non-zero id, chunk_seq 0, 1, ..., as PX4 and ArduPilot send them (MAVLink 2)."""
         self.statustext_log.append((i, self.t_us, text))
-        self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)))
+        raw = text.encode()
+        if len(raw) <= 50:
+            self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, raw, 0, 0)))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, start in enumerate(range(0, len(raw) + 1, 50)):  # a 50k-byte text ends with an empty chunk
+            self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, raw[start:start + 50],
+                                                                      self._text_id, seq)))
 
     def set_mode(self, i: int, custom_mode: int, behaviour: Behaviour | None) -> None:
         """Switch vehicle i's mode; ``behaviour`` None keeps the current one."""
@@ -230,7 +241,7 @@ class FleetCore:
         n = self.n
         t_us = self.t_us
         b = self.behaviour
-        p, v = self.plant.p, self.plant.v
+        p, _v = self.plant.p, self.plant.v
         count = np.bincount(b, minlength=_N_BEHAVIOURS).tolist()  # vehicles per behaviour: skip empty branches
         if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
             sp = self.setpoint[:, :9].copy()
@@ -303,6 +314,7 @@ class FleetCore:
             self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
         self.k += 1
         # events at t_{k+1}
+        self.announce_origin()
         p = self.plant.p
         if count[_LAND] or count[_FALL]:
             touched = ((b == _LAND) | (b == _FALL)) & (p[:, 2] >= 0.0)
@@ -376,15 +388,34 @@ class FleetCore:
                 due = rows_alive & self.heartbeat_now
                 due[rows] = True
                 rows = np.nonzero(due)[0]
+            if len(rows) and msgid in ORIGIN_MSGS:
+                rows = rows[self.origin_known(rows)]
             if len(rows):
                 out.append((msgid, rows))
         self.heartbeat_now[:] = False
         return out
 
+    def origin_known(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) bool: the vehicle's EKF has its origin (cfg.origin_s after boot)."""
+        return (self.t_us - self.boot_us[rows]) >= getattr(self.cfg, "origin_s", 0.0) * 1e6
+
+    def announce_origin(self) -> None:
+        """'EKF3 IMU0 origin set' at the step the origin becomes known (ArduPilot's text)."""
+        wait_us = getattr(self.cfg, "origin_s", 0.0) * 1e6
+        if wait_us <= 0:
+            return
+        since = self.t_us - self.boot_us
+        for i in np.nonzero(self.alive & (since >= wait_us) & (since - self.step_us < wait_us))[0]:
+            self.statustext(int(i), mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+
     def build_payloads(self, msgid: int, rows: np.ndarray) -> np.ndarray:
         rec = self.encoders[msgid].empty(len(rows))
         self.streams[msgid].build(self, rows, rec)
         return rec
+
+
+# the EKF origin's messages, withheld until it is known (cfg.origin_s)
+ORIGIN_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN})
 
 
 # ---- stream builders (shared by both flavours) --------------------------------------------------

@@ -174,5 +174,5 @@ def merge_records(paths: list[str | Path], out_path: str | Path) -> dict[str, An
             rec.event(CONTROL_START_EVENT, json.dumps(fleet_start), t_ns=c_ns)
     finally:
         rec.close()
-    return {"records": [str(p) for p in files], "sysids": sysids, "incomplete": [str(r.path) for r in recs if not r.complete],
-            "out": str(out_path)}
+    return {"records": [str(p) for p in files], "sysids": sysids,
+            "incomplete": [str(r.path) for r in recs if not r.complete], "out": str(out_path)}

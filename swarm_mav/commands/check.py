@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the autopilot to certify with (default: the mission's vehicles.model, else the "
                              "packaged model of vehicles.autopilot)")
     parser.add_argument("--distributed", action="store_true",
-                        help="also certify decentralised flight (one agent per vehicle) with neighbour data --delay-ms old")
+                        help="also certify decentralised flight (one agent per vehicle) with neighbour data "
+                             "--delay-ms old")
     parser.add_argument("--delay-ms", type=float, default=None, metavar="D",
                         help="with --distributed: the age of neighbour data to certify (default: 100 ms)")
 

@@ -36,39 +36,53 @@ import collections
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
-
-try:
-    import orjson as _json
-
-    def _loads(s: str) -> Any:
-        return _json.loads(s)
-
-    def _dumps(d: dict) -> str:
-        return _json.dumps(d).decode()
-except ImportError:  # pragma: no cover
-    import json as _json  # type: ignore[no-redef]
-
-    def _loads(s: str) -> Any:
-        return _json.loads(s)
-
-    def _dumps(d: dict) -> str:
-        return _json.dumps(d)
+import orjson
+from mavsdk.exceptions import MavsdkError
 
 from swarm_mav.errors import LinkError
 from swarm_mav.link import codec
 from swarm_mav.link.base import FrameTap, VehicleInfo
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
-from swarm_mav.link.events import (CommandAck, Event, ExtendedState, GlobalPosition, Heartbeat, HomePosition,
-                                   LinkCounters, Origin, ParamValue, PollResult, PositionBatch, SetpointBatch,
-                                   StatusText, Timesync)
-from swarm_mav.link.masks import (MAV_CMD, MAV_MODE_FLAG_SAFETY_ARMED, MAV_TYPE_GCS, decode_mode, encode_mode,
-                                  flavour_of, type_mask_for)
+from swarm_mav.link.events import (
+    CommandAck,
+    Event,
+    ExtendedState,
+    GlobalPosition,
+    Heartbeat,
+    HomePosition,
+    LinkCounters,
+    Origin,
+    ParamValue,
+    PollResult,
+    PositionBatch,
+    SetpointBatch,
+    StatusText,
+    Timesync,
+)
+from swarm_mav.link.masks import (
+    MAV_CMD,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_TYPE_GCS,
+    decode_mode,
+    encode_mode,
+    flavour_of,
+    type_mask_for,
+)
 
 __all__ = ["MavsdkLink"]
+
+
+def _loads(s: str) -> Any:
+    return orjson.loads(s)
+
+
+def _dumps(d: dict[str, Any]) -> str:
+    return orjson.dumps(d).decode()
 
 _PLUGIN_ACC = 0x0C3F    # Offboard.set_acceleration_ned
 _PLUGIN_VEL = {0x0DC7, 0x09C7}  # Offboard.set_velocity_ned (it sends 0x09C7: yaw held)
@@ -144,7 +158,7 @@ class MavsdkLink:
         self._log_handle: Any = None
 
     # -------------------------------------------------------------- lifecycle
-    def open(self) -> "MavsdkLink":
+    def open(self) -> MavsdkLink:
         if self._open:
             return self
         from mavsdk import ComponentType, Configuration, Mavsdk  # loads libcmavsdk
@@ -173,8 +187,8 @@ class MavsdkLink:
             try:
                 if v.direct is not None and v.subscription is not None:
                     v.direct.unsubscribe_message(v.subscription)
-            except Exception:
-                pass
+            except MavsdkError:
+                pass  # closing anyway: a subscription MAVSDK no longer knows is already gone
             for p in (v.offboard, v.action, v.direct):
                 if p is not None:
                     p.destroy()
@@ -188,7 +202,7 @@ class MavsdkLink:
             self._log_handle = None
         self._open = False
 
-    def __enter__(self) -> "MavsdkLink":
+    def __enter__(self) -> MavsdkLink:
         return self.open()
 
     def __exit__(self, *exc: object) -> None:
@@ -278,7 +292,8 @@ class MavsdkLink:
         if name == "COMMAND_ACK":
             return CommandAck(sysid, f["command"], f["result"], t)
         if name == "STATUSTEXT":
-            return StatusText(sysid, f["severity"], str(f.get("text", "")).rstrip("\x00"), t)
+            return StatusText(sysid, f["severity"], str(f.get("text", "")).rstrip("\x00"), t,
+                              int(f.get("id", 0) or 0), int(f.get("chunk_seq", 0) or 0))
         if name == "GLOBAL_POSITION_INT":
             v = self._by_sysid.get(sysid)
             if v is not None:
@@ -329,7 +344,7 @@ class MavsdkLink:
         try:
             v.direct.send_message(msg)
             self.counters.frames_out += 1
-        except Exception:
+        except MavsdkError:  # counted, as the pymavlink backend counts a failed send
             self.counters.send_errors += 1
 
     def send_command_long(self, sysid: int, command: int, params: Sequence[float] = (),
@@ -445,14 +460,15 @@ class MavsdkLink:
             try:
                 self._send_one(v, m, f[i], int(batch.time_boot_ms[i]), int(batch.coordinate_frame[i]))  # type: ignore[arg-type]
                 sent += 1
-            except Exception:
+            except MavsdkError:  # counted, as the pymavlink backend counts a failed send
                 self.counters.send_errors += 1
         return sent
 
     def _send_one(self, v: _V, m: int, row: np.ndarray, time_boot_ms: int, frame: int) -> None:
         """One vehicle's setpoint: the Offboard plugin for its own masks (unless the flight is on the
         raw path), else a raw SET_POSITION_TARGET_LOCAL_NED through MavlinkDirect."""
-        from mavsdk.plugins.offboard import AccelerationNed, VelocityNedYaw as VelocityNed
+        from mavsdk.plugins.offboard import AccelerationNed
+        from mavsdk.plugins.offboard import VelocityNedYaw as VelocityNed
 
         if self._raw or not _plugin_mask(m):
             names = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")

@@ -37,7 +37,7 @@ def test_profile_stays_within_speed_acceleration_and_jerk(d, v, a, j):
         jerk = np.diff(s[:, 2]) / h * d
         assert np.max(np.abs(jerk)) <= j * 1.02
     # and it is not slower than it must be: the time-optimal bound plus the jerk ramp
-    assert T <= max(d / v + v / a, 2 * np.sqrt(d / a)) + (2 * a / j if j > 0 else 0.0) + 1e-3
+    assert max(d / v + v / a, 2 * np.sqrt(d / a)) + (2 * a / j if j > 0 else 0.0) + 1e-3 >= T
 
 
 def test_engage_starts_where_the_vehicles_are_and_keeps_theta():

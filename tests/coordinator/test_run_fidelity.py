@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import MISSIONS
 
 from swarm_mav.mission import load_mission
 from swarm_mav.scenario import build_scenario
 from swarm_mav.simulate import simulate
-
-from conftest import MISSIONS
 
 
 def test_paper_formation_lockstep_matches_simulate(fly) -> None:
@@ -41,7 +40,8 @@ def test_paper_formation_lockstep_matches_simulate(fly) -> None:
 
 
 def test_paper_flocking_kalman_converges(fly) -> None:
-    """docs/theory.md §7 (the paper's 6.2) with the Kalman observer: the distributed observer and the formation both settle.
+    """docs/theory.md §7 (the paper's 6.2) with the Kalman observer: the distributed observer and the
+    formation both settle.
     Measured: formation error 2e-11 m and reference estimate error < 1e-6 at 60 s."""
     summary, _, _ = fly(MISSIONS / "paper_flocking_kalman.yaml", lockstep=True)
     assert summary.reason == "completed", summary.text()
