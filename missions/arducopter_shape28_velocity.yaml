@@ -8,6 +8,7 @@ dimension: 2
 vehicles:
   count: 3
   autopilot: ardupilot
+  model: arducopter  # the mock flies the calibrated ArduCopter model; check certifies with it
   altitude_m: 10.0
   origin:
     lat_deg: -35.363261

@@ -10,6 +10,7 @@ dimension: 2
 vehicles:
   count: 3
   autopilot: ardupilot
+  model: arducopter  # the mock flies the calibrated ArduCopter model; check certifies with it
   altitude_m: 10.0
   origin: {lat_deg: -35.363261, lon_deg: 149.165230, alt_m: 584.0}
   initial_positions: [[0.0, 0.0], [0.0, 10.0], [0.0, 20.0]]

@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("swarm_mav.commands.replay", "replay a run.mcap through the controller offline"),
     "report": ("swarm_mav.commands.report", "figures, metrics and an HTML page from a run.mcap"),
     "import": ("swarm_mav.commands.import_log", "convert a tlog / ULog / dataflash BIN into run.mcap"),
+    "identify": ("swarm_mav.commands.identify", "fit the vehicles' autopilot response from a run.mcap; write a model"),
     "agent": ("swarm_mav.commands.agent", "fly one vehicle of a mission as its own agent (decentralised, over Zenoh)"),
     "fleet": ("swarm_mav.commands.fleet", "start, hold or land a fleet of agents over Zenoh"),
 }

@@ -14,12 +14,13 @@ Only positions enter: telemetry velocity fields never reach this module.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from swarm_mav.control.antiwindup import Limits, engage
 from swarm_mav.control.certificate import certify
-from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
+from swarm_mav.control.controller import ControlLaw, ControllerState, Outputs, advance, control_outputs
 from swarm_mav.control.observers import (
     KalmanState,
     kalman_init,
@@ -160,9 +161,15 @@ class FlightCore:
         self.estimate: KalmanState | None = None  # p, v (N, 3) at each vehicle's last sample
         self.u_applied = np.zeros((self.N, 3))  # the acceleration held since each last sample
         self.t_prev: float | None = None
-        self._outputs = None
+        self._outputs: Outputs | None = None
         self._gain_key: tuple[bytes, bytes] | None = None
         self._gains: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+        # anti-windup (swarm_mav.control.antiwindup): the law without the governor, and until when
+        # the governed shape trajectory replaces delta(t); it engages only when a command saturates
+        self.anti_windup = m.setpoint.anti_windup == "governor"
+        self.base_law: ControlLaw = scenario.law
+        self.governed_until: float | None = None
+        self.governor_jerk = scenario.autopilot_jerk_mps3
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -176,12 +183,13 @@ class FlightCore:
         if lost_now.size == 0:
             return
         law = self.law.without(lost_now)
+        base_law = self.base_law.without(lost_now)
         observing = self.scenario.observer != "none"
         keep_local = np.setdiff1d(np.arange(len(self.keep)), lost_now)
         xi1, xi2 = self.scenario.xi1[self.keep][keep_local], self.scenario.xi2[self.keep][keep_local]
         certify(law.graph, law.k, law.gamma, law.c, xi1=xi1 if observing else None,
                 xi2=xi2 if observing else None, pins=law.pins, mu=law.mu).raise_for_problems()
-        self.law = law
+        self.law, self.base_law = law, base_law
         self.state = self.state.select(keep_local)
         self.keep = self.keep[keep_local]
         self._outputs = None
@@ -270,6 +278,8 @@ class FlightCore:
         active[keep] = True
         acc[~active] = 0.0
         vel[~active] = 0.0
+        if self.anti_windup:
+            self._govern(t_s, p, v_hat, out, bool(saturated[keep].any()))
 
         def full(a: np.ndarray) -> np.ndarray:
             f = np.zeros((N, n))
@@ -279,6 +289,20 @@ class FlightCore:
         return Command(t_s, active, full(out.u), full(out.theta), full(out.theta_dot),
                        full(self.state.phi), full(self.state.vd_hat), est.p.copy(), est.v.copy(),
                        acc, vel, saturated & active)
+
+
+    def _govern(self, t_s: float, p: np.ndarray, v_hat: np.ndarray, out: Outputs, saturated: bool) -> None:
+        """Engage the reference governor when a command saturates; hand delta(t) back when done."""
+        if self.governed_until is not None and t_s >= self.governed_until:
+            self.law, self.governed_until = self.base_law, None
+        if self.governed_until is not None or not saturated:
+            return
+        limits = Limits(self.max_speed, self.max_accel, self.governor_jerk)
+        gov, self.state = engage(t_s, p, out.theta, out.vd, self.base_law.k, self.base_law.formation, limits,
+                                 self.state)
+        self.law = replace(self.base_law, formation=gov)  # type: ignore[arg-type]  # a Formation (protocol)
+        self.governed_until = gov.end_s
+        self._outputs = control_outputs(self.state, t_s, p, v_hat, self.law)
 
 
 def setpoint_batch(cmd: Command, sysids: np.ndarray, type_mask: np.ndarray) -> SetpointBatch:

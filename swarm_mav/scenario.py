@@ -67,6 +67,22 @@ class Scenario:
     def duration_s(self) -> float:
         return self.mission.duration_s
 
+    @cached_property
+    def vehicle_model(self):  # noqa: ANN201 - a sitl_mock VehicleModel, or None (the ideal mock)
+        """The mission's vehicles.model, loaded (None without one)."""
+        spec = getattr(self.mission.vehicles, "model", None)
+        if spec is None:
+            return None
+        from sitl_mock.vehicle_model import load_model
+
+        return load_model(spec)
+
+    @property
+    def autopilot_jerk_mps3(self) -> float:
+        """The vehicles' jerk limit if the mission names a model (0: none known)."""
+        model = self.vehicle_model
+        return 0.0 if model is None else float(model.max_jerk_mps3)
+
     def initial_controller_state(self) -> ControllerState:
         return ControllerState.zeros(self.n_vehicles, self.dimension)
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from swarm_mav.control.graph import Graph
 
-__all__ = [
+__all__ = ["GainSuggestion", "suggest_with_autopilot",
     "MIN_DELAY_MARGIN_S",
     "OSCILLATORY_DAMPING",
     "AutopilotCertificate",
@@ -279,3 +279,40 @@ def certify_with_autopilot(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: fl
                         f"or lower the gains ({gains})")
     return AutopilotCertificate(model.name, mode, delay, ideal_decay_rate, decay, zeta, f_hz, margin,
                                 tuple(warnings))
+
+
+@dataclass(frozen=True)
+class GainSuggestion:
+    k: float
+    gamma: float
+    c: float
+    certificate: AutopilotCertificate
+    required_rate: float  # 1/s the settling time asks for (with its margin)
+
+
+def suggest_with_autopilot(graph: Graph, xi1: np.ndarray, xi2: np.ndarray, model: LoopModel, mode: str,
+                           control_period_s: float, required_rate: float, max_accel_mps2: float = 0.0,
+                           grid: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+                           ) -> GainSuggestion | None:
+    """Uniform gains (k, γ, c) on a grid whose loop with the autopilot decays at required_rate or
+    faster, without a warning (damping, delay margin, jerk lag); of those, the largest delay
+    margin, then the smallest gains. None if no grid point qualifies."""
+    N = graph.n_vehicles
+    best: tuple[float, float, GainSuggestion] | None = None
+    for k in grid:
+        for gamma in grid:
+            for c in grid:
+                ks, gs = np.full(N, k), np.full(N, gamma)
+                z, _ = closed_loop_eigenvalues(graph, ks, gs, c, xi1, xi2, model, mode,
+                                               model.delay_s + 0.5 * control_period_s)
+                if np.max(z.real) > -required_rate or _damping(z)[0] < OSCILLATORY_DAMPING:
+                    continue
+                cert = certify_with_autopilot(graph, ks, gs, c, xi1, xi2, model, mode, control_period_s,
+                                              float("nan"), max_accel_mps2)
+                if cert.warnings:
+                    continue
+                margin = cert.delay_margin_s if cert.delay_margin_s is not None else MAX_MARGIN_S
+                key = (margin, -(k + gamma + c))
+                if best is None or key > (best[0], best[1]):
+                    best = (margin, -(k + gamma + c), GainSuggestion(k, gamma, c, cert, required_rate))
+    return None if best is None else best[2]

@@ -90,9 +90,33 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
                 raise s.error(f"expected a connection string such as 'udpin:127.0.0.1:14540', "
                               f"got {_describe(c)}", f"{s.field('connections')}[{i}]")
         connections = tuple(conns_raw)
+    model = _vehicle_model(s)
     s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
-              "origin", "sysids", "connections"))
-    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections)  # type: ignore[arg-type]
+              "origin", "sysids", "connections", "model"))
+    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections,  # type: ignore[arg-type]
+                        model)
+
+
+def _vehicle_model(s: _Section) -> str | None:
+    """vehicles.model: a packaged model name or a model file (relative to the mission's directory),
+    loaded once here so that a bad one is an error naming the field."""
+    from sitl_mock.vehicle_model import load_model, model_names
+
+    raw = s.raw("model", None)
+    if raw is None:
+        return None
+    if not isinstance(raw, str) or not raw.strip():
+        raise s.error(f"expected one of {', '.join(model_names())} or a model file, got {_describe(raw)}",
+                      s.field("model"))
+    spec = raw
+    looks_like_file = "/" in raw or raw.endswith((".yaml", ".yml"))
+    if looks_like_file and s.path is not None and not Path(raw).is_absolute():
+        spec = str(Path(s.path).resolve().parent / raw)
+    try:
+        load_model(spec)
+    except ValueError as exc:
+        raise s.error(str(exc), s.field("model")) from None
+    return spec
 
 
 def _graph(s: _Section, n_vehicles: int) -> GraphSpec:
@@ -309,8 +333,9 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
         mode=sp.choice("mode", ("acceleration", "velocity"), "acceleration"),  # type: ignore[arg-type]
         max_accel_mps2=sp.number("max_accel_mps2", 4.0, positive=True),
         max_speed_mps=sp.number("max_speed_mps", 5.0, positive=True),
+        anti_windup=sp.choice("anti_windup", ("governor", "none"), "governor"),  # type: ignore[arg-type]
     )
-    sp.finish(("mode", "max_accel_mps2", "max_speed_mps"))
+    sp.finish(("mode", "max_accel_mps2", "max_speed_mps", "anti_windup"))
 
     sf = top.section("safety")
     safety = SafetySpec(

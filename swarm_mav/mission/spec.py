@@ -68,6 +68,9 @@ class VehiclesSpec:
     origin: GeoPoint
     sysids: tuple[int, ...]
     connections: tuple[str, ...] | None
+    # the autopilot model the mock flies and `check` certifies with: ideal | px4 | arducopter | a
+    # model YAML (resolved against the mission's directory); None: the mock's ideal double integrator
+    model: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +157,9 @@ class SetpointSpec:
     mode: Literal["acceleration", "velocity"]
     max_accel_mps2: float
     max_speed_mps: float
+    # governor: the reference governor on delta(t) engages when a command saturates
+    # (swarm_mav.control.antiwindup); none: the paper's law through saturation
+    anti_windup: Literal["governor", "none"] = "governor"
 
 
 @dataclass(frozen=True)
