@@ -450,7 +450,7 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
         from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
-                     title=scenario.mission.name)
+                     title=scenario.mission.name, names=[f"sysid {s}" for s, k in zip(sysids, keep) if k])
 
 
 def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:

@@ -200,10 +200,15 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     vd_hat = g["vd_hat"]
     if vd_hat is not None and np.isnan(vd_hat).all():
         vd_hat = None
+    sysids = list(rec.sysids)[:N] if len(rec.sysids) >= N else list(range(1, N + 1))
+    marks = _flight_events(rec, t0, float(t[-1]) if T else 0.0)
     paths = make_figures(out, t, p, v_fd, v_hat, delta, v_d, None if vd_hat is None else _ffill(vd_hat),
-                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name)
+                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name,
+                         names=[f"sysid {s}" for s in sysids], events=marks)
     e = p - delta
     ferr = np.array([np.max(np.linalg.norm(x[:, None] - x[None], axis=-1)) for x in e])
+    metrics["key"] = _key_figures(t, p, ferr, sysids, marks,
+                                  scen.mission.safety.min_separation_m if scen is not None else None)
     metrics["swarm"] = {
         "vehicles": N, "dimension": n, "ticks": T, "duration_s": float(t[-1] - t[0]) if T else 0.0,
         "mission_rebuilt": scen is not None,
@@ -217,6 +222,55 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
                                    else float(np.nanmax(np.linalg.norm(g["u"], axis=-1)))),
     }
     return paths
+
+
+def _captions(figures: list[Path]) -> dict[str, str]:
+    if not figures:
+        return {}
+    from swarm_mav.report.figures import CAPTIONS
+
+    return dict(CAPTIONS)
+
+
+FLIGHT_EVENT_KINDS = ("link", "reboot", "separation", "geofence", "fault")
+
+
+def _flight_events(rec: FlightRecordReader, t0_ns: int, t_end_s: float) -> list[tuple[float, str]]:
+    """(mission time s, label) of what happened in flight: lost vehicles, reboots, separation and
+    geofence warnings, faults, and mode changes during control (failsafes), for the time axes."""
+    out: list[tuple[float, str]] = []
+    for ev in rec.topic(schema.EVENTS_TOPIC):
+        t = (int(ev.get("t_ns", 0)) - t0_ns) / 1e9
+        kind, sid = ev.get("kind"), ev.get("sysid")
+        who = f"sysid {sid} " if sid is not None else ""
+        if kind in FLIGHT_EVENT_KINDS and t >= 0:
+            out.append((t, f"{who}{'lost' if kind == 'link' else kind}"))
+        elif kind == "mode" and 0.5 < t < t_end_s - 0.5:  # not the switches into and out of control
+            out.append((t, f"{who}→ {str(ev.get('text', '')).split('-> ')[-1]}"))
+    return out
+
+
+def _key_figures(t: np.ndarray, p: np.ndarray, ferr: np.ndarray, sysids: list[int],
+                 marks: list[tuple[float, str]], min_separation_m: float | None) -> dict[str, Any]:
+    """What a reader wants first: settling, steady error, closest approach, lost vehicles."""
+    from scipy.spatial.distance import pdist
+
+    from swarm_mav.report.metrics import settling_time
+
+    N = p.shape[1]
+    key: dict[str, Any] = {"settling_time_s": {f"{tol:g}": settling_time(t, ferr, tol) for tol in (0.01, 0.001)},
+                           "final_formation_error_m": float(ferr[-1]) if ferr.size else None}
+    tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if t.size else np.zeros(0, bool)
+    key["steady_formation_error_m"] = float(ferr[tail].max()) if tail.any() else None
+    if N >= 2 and t.size:
+        d = np.array([pdist(x) for x in p])  # (T, pairs)
+        k, j = np.unravel_index(int(np.nanargmin(d)), d.shape)
+        a, b = np.triu_indices(N, 1)
+        key["closest_approach"] = {"distance_m": float(d[k, j]), "t_s": float(t[k]),
+                                   "sysids": [sysids[int(a[j])], sysids[int(b[j])]],
+                                   "min_separation_m": min_separation_m}
+    key["lost_vehicles"] = sorted({int(lbl.split()[1]) for _, lbl in marks if lbl.endswith(" lost")})
+    return key
 
 
 def _mission_time_zero(rec: FlightRecordReader) -> int:
@@ -326,6 +380,7 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
         events = rec.topic(schema.EVENTS_TOPIC)
         write_metrics(out, metrics)
         write_html(out / "report.html", title=f"swarm-mav report: {rec.path.name}", mission_text=rec.mission_text,
-                   metrics=metrics, events=events, figures=figures, warnings=rec.warnings)
+                   metrics=metrics, events=events, figures=figures, warnings=rec.warnings,
+                   captions=_captions(figures))
     return metrics
 

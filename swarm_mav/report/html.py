@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["write_html"]
+__all__ = ["verdict", "write_html"]
 
 MAX_EVENTS = 2000
 
@@ -19,7 +19,8 @@ h1{font-size:1.5em} h2{font-size:1.15em;border-bottom:1px solid #ccc;padding-bot
 pre{background:#f6f6f6;padding:.8em;overflow-x:auto;font-size:.85em}
 table{border-collapse:collapse;font-size:.85em} td,th{border:1px solid #ddd;padding:.25em .5em;text-align:left}
 .warn{background:#fff4d6;border-left:4px solid #e0a800;padding:.5em .8em;margin:.4em 0}
-figure{margin:1em 0} img{max-width:100%}
+figure{margin:1em 0} img{max-width:100%} figcaption{font-size:.85em;color:#444}
+.verdict{font-size:1.1em} td pre{margin:0;padding:0;background:none}
 """
 
 
@@ -42,31 +43,91 @@ def _scalars(metrics: dict[str, Any], prefix: str = "") -> list[tuple[str, str]]
     return rows
 
 
-def write_html(path: str | Path, *, title: str, mission_text: str, metrics: dict[str, Any],
-               events: Sequence[dict[str, Any]], figures: Sequence[Path], warnings: Sequence[str]) -> Path:
+def _fmt_s(x: float | None) -> str:
+    return "not reached" if x is None else f"{x:.2f} s"
+
+
+def verdict(metrics: dict[str, Any]) -> tuple[str, list[tuple[str, str]]]:
+    """(one-sentence verdict, key figures) from metrics["key"] (see flight_report._key_figures)."""
+    key = metrics.get("key")
+    if not key:
+        return ("No formation data in this record: see the figures and the events below.", [])
+    settle = key["settling_time_s"].get("0.01")
+    final = key.get("final_formation_error_m")
+    lost = key.get("lost_vehicles") or []
+    ok = settle is not None and final is not None and final < 0.01 and not lost
+    words = (f"The formation was reached: within 0.01 m from {settle:.2f} s" if ok else
+             "The formation was not held: " + ("vehicles were lost" if lost else "the error ended above 0.01 m"))
+    rows = [("settling to 0.01 m / 0.001 m", f"{_fmt_s(settle)} / {_fmt_s(key['settling_time_s'].get('0.001'))}"),
+            ("formation error at the end", f"{final:.3g} m" if final is not None else "-"),
+            ("steady error (last 10% of the flight, max)",
+             f"{key['steady_formation_error_m']:.3g} m" if key.get("steady_formation_error_m") is not None else "-")]
+    ca = key.get("closest_approach")
+    if ca:
+        limit = ca.get("min_separation_m")
+        under = limit is not None and ca["distance_m"] < limit
+        rows.append(("closest approach", f"{ca['distance_m']:.3g} m, sysids {ca['sysids'][0]} and {ca['sysids'][1]} "
+                     f"at t = {ca['t_s']:.2f} s" + (f" (under min_separation_m {limit:g} m)" if under else "")))
+        if under:
+            words += f"; two vehicles came {ca['distance_m']:.2g} m close at {ca['t_s']:.1f} s"
+    rows.append(("lost vehicles", ", ".join(f"sysid {s}" for s in lost) if lost else "none"))
+    return words + ".", rows
+
+
+def _mode_table(events: Sequence[dict[str, Any]]) -> str:
+    """Every mode change, one row per vehicle: its modes in order, with times."""
+    per: dict[str, list[str]] = {}
+    for ev in events:
+        if ev.get("kind") == "mode":
+            text = str(ev.get("text", ""))
+            when = f"{ev.get('t_ns', 0) / 1e9:.1f} s"
+            per.setdefault(str(ev.get("sysid", "")), []).append(f"{when}: {text.split(': ', 1)[-1]}")
+    if not per:
+        return ""
     e = html.escape
+    n = sum(len(v) for v in per.values())
+    rows = "".join(f"<tr><td>{e(k)}</td><td>{e('; '.join(v))}</td></tr>" for k, v in sorted(per.items()))
+    return (f"<details><summary>Mode changes ({n}, every vehicle's arming, take-off, offboard and hold)</summary>"
+            f"<table><tr><th>sysid</th><th>modes (record time)</th></tr>{rows}</table></details>")
+
+
+def write_html(path: str | Path, *, title: str, mission_text: str, metrics: dict[str, Any],
+               events: Sequence[dict[str, Any]], figures: Sequence[Path], warnings: Sequence[str],
+               captions: dict[str, str] | None = None) -> Path:
+    """The page: verdict and key figures first, then the figures with captions, warnings, the
+    mission, mode changes folded into one table, the other events, and every metric (folded)."""
+    e = html.escape
+    words, rows = verdict(metrics)
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
-             f"<style>{_CSS}</style></head><body><h1>{e(title)}</h1>"]
+             f"<style>{_CSS}</style></head><body><h1>{e(title)}</h1>",
+             f"<p class='verdict'><b>{e(words)}</b></p>"]
+    if rows:
+        parts.append("<table>" + "".join(f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in rows) + "</table>")
     for w in warnings:
         parts.append(f"<div class='warn'>warning: {e(w)}</div>")
-    parts.append("<h2>Summary</h2><table>")
-    parts += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in _scalars(metrics)]
-    parts.append("</table><h2>Figures</h2>")
+    parts.append("<h2>Figures</h2>")
     for fig in figures:
         data = base64.b64encode(Path(fig).read_bytes()).decode()
+        caption = (captions or {}).get(Path(fig).stem, Path(fig).name)
         parts.append(f"<figure><img alt='{e(fig.stem)}' src='data:image/png;base64,{data}'>"
-                     f"<figcaption>{e(fig.name)}</figcaption></figure>")
-    parts.append(f"<h2>Mission</h2><pre>{e(mission_text) or '(none)'}</pre>")
-    parts.append(f"<h2>Events ({len(events)})</h2>"
+                     f"<figcaption>{e(caption)}</figcaption></figure>")
+    others = [ev for ev in events if ev.get("kind") != "mode"]
+    parts.append(f"<h2>Events</h2>{_mode_table(events)}"
+                 f"<details open><summary>Other events ({len(others)})</summary>"
                  "<table><tr><th>t [s]</th><th>kind</th><th>vehicle</th><th>text</th></tr>")
-    for ev in list(events)[:MAX_EVENTS]:
+    for ev in others[:MAX_EVENTS]:
         sysid = "" if ev.get("sysid") is None else str(ev["sysid"])
         parts.append(f"<tr><td>{ev.get('t_ns', 0) / 1e9:.3f}</td><td>{e(str(ev.get('kind', '')))}</td>"
-                     f"<td>{e(sysid)}</td><td>{e(str(ev.get('text', '')))}</td></tr>")
-    parts.append("</table>")
-    if len(events) > MAX_EVENTS:
-        parts.append(f"<p>... {len(events) - MAX_EVENTS} more events in the record.</p>")
-    parts.append("</body></html>\n")
+                     f"<td>{e(sysid)}</td><td><pre>{e(str(ev.get('text', '')))}</pre></td></tr>")
+    parts.append("</table></details>")
+    if len(others) > MAX_EVENTS:
+        parts.append(f"<p>... {len(others) - MAX_EVENTS} more events in the record.</p>")
+    parts.append(f"<h2>Mission</h2><details><summary>mission YAML</summary>"
+                 f"<pre>{e(mission_text) or '(none)'}</pre></details>")
+    parts.append("<h2>All metrics</h2><details><summary>every scalar of metrics.json (versions, topics, "
+                 "counts)</summary><table>")
+    parts += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in _scalars(metrics)]
+    parts.append("</table></details></body></html>\n")
     out = Path(path)
     out.write_text("".join(parts), encoding="utf-8")
     return out
