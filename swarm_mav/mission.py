@@ -17,6 +17,8 @@ import numpy as np
 import yaml
 
 from swarm_mav.errors import MissionError
+from swarm_mav.mission_networks import NetworkSpec, keys_of, network_index, parse_networks
+from swarm_mav.vehicle_key import MAX_SYSID
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -73,8 +75,19 @@ class VehiclesSpec:
     autopilot: Literal["px4", "ardupilot"]
     altitude_m: float
     origin: GeoPoint
-    sysids: tuple[int, ...]
+    sysids: tuple[int, ...]  # each vehicle's MAVLink system id (on its own network)
     connections: tuple[str, ...] | None
+    networks: tuple[NetworkSpec, ...] = ()  # several MAVLink networks; () is one network
+
+    @property
+    def network(self) -> tuple[int, ...]:
+        """Each vehicle's network, 0-based (all 0 on a single network)."""
+        return network_index(self.networks, self.count)
+
+    @property
+    def keys(self) -> tuple[int, ...]:
+        """Each vehicle's key, network * 256 + sysid (`swarm_mav.vehicle_key`): its identity past the link."""
+        return keys_of(self.networks, self.sysids)
 
 
 @dataclass(frozen=True, eq=False)
@@ -378,8 +391,14 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
     if not -180.0 <= origin.lon_deg <= 180.0:
         raise o.error(f"must be within [-180, 180], got {origin.lon_deg}", o.field("lon_deg"))
     o.finish(("lat_deg", "lon_deg", "alt_m"))
+    networks = _vehicle_networks(s, count)
     sysids_raw = s.raw("sysids", None)
-    if sysids_raw is None:
+    if networks:
+        sysids = tuple(sid for net in networks for sid in net.sysids)
+    elif sysids_raw is None:
+        if count > MAX_SYSID:
+            raise s.error(f"{count} vehicles do not fit one MAVLink network (system ids 1..{MAX_SYSID}): list them "
+                          f"in vehicles.networks, e.g. {-(-count // 250)} networks of at most 250", s.field("count"))
         sysids = tuple(range(1, count + 1))
     else:
         if not isinstance(sysids_raw, list) or len(sysids_raw) != count:
@@ -401,8 +420,20 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
                               f"got {_describe(c)}", f"{s.field('connections')}[{i}]")
         connections = tuple(conns_raw)
     s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
-              "origin", "sysids", "connections"))
-    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections)  # type: ignore[arg-type]
+              "origin", "sysids", "connections", "networks"))
+    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections,  # type: ignore[arg-type]
+                        networks)
+
+
+def _vehicle_networks(s: _Section, count: int) -> tuple[NetworkSpec, ...]:
+    """vehicles.networks, which replaces vehicles.sysids and vehicles.connections."""
+    if not s.has("networks"):
+        return ()
+    for other in ("sysids", "connections"):
+        if s.has(other):
+            raise s.error(f"vehicles.networks gives each network's sysids and connection: drop vehicles.{other}",
+                          s.field(other))
+    return parse_networks(s.raw("networks"), count, s.field("networks"), s.path)
 
 
 def _graph(s: _Section, n_vehicles: int) -> GraphSpec:

@@ -27,6 +27,14 @@ __all__ = [
 
 NETWORK_STRIDE = 256
 MAX_SYSID = 255
+MAX_NETWORKS = 16  # 4,080 vehicles; vehicle-indexed tables have KEY_SPACE entries
+KEY_SPACE = MAX_NETWORKS * NETWORK_STRIDE
+
+
+def is_key(key: int) -> bool:
+    """A valid vehicle key: a network below MAX_NETWORKS and a sysid 1..255."""
+    net, sid = divmod(int(key), NETWORK_STRIDE)
+    return 0 <= net < MAX_NETWORKS and 1 <= sid <= MAX_SYSID
 
 
 def vehicle_key(network: int, sysid: int) -> int:

@@ -23,12 +23,20 @@ from swarm_mav.coordinator.health import LinkHealth
 from swarm_mav.coordinator.progress import Progress, Status
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
-from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, mission_clock_origin, setpoint_batch
+from swarm_mav.flight import (
+    Command,
+    FlightCore,
+    SampleFolder,
+    Samples,
+    mission_clock_origin,
+    setpoint_batch,
+)
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
 from swarm_mav.link.masks import role_mode, type_mask_for
 from swarm_mav.metrics import formation_error
 from swarm_mav.safety import close_pairs, geofence
+from swarm_mav.vehicle_key import KEY_SPACE
 
 __all__ = ["ControlLoop", "LoopResult", "TickRecord"]
 
@@ -96,7 +104,7 @@ class ControlLoop:
         self._ticks = 0
         self.clock_source = ""
         self._pending: list[PositionBatch] = []
-        self._index_of = np.full(256, -1, dtype=np.int64)
+        self._index_of = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key
         self._index_of[self.sysids] = np.arange(self.N)
         self.on_start: Callable[[ControlLoop], None] | None = None
         self._fence_warned: set[int] = set()

@@ -21,8 +21,9 @@ from swarm_mav.flight import REBOOT_JUMP_MS
 from swarm_mav.link.events import PositionBatch
 from swarm_mav.record.writer import FlightRecorder
 from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
+from swarm_mav.vehicle_key import KEY_SPACE
 
-__all__ = ["RunRecorder", "CONTROL_START_EVENT"]
+__all__ = ["CONTROL_START_EVENT", "RunRecorder"]
 
 CONTROL_START_EVENT = "control_start"
 
@@ -31,7 +32,8 @@ class RunRecorder:
     def __init__(self, recorder: FlightRecorder, sysids: list[int]) -> None:
         self.rec = recorder
         self.sysids = np.array(sysids, dtype=np.int64)
-        self._first_ms = np.full(256, -1, dtype=np.int64)  # by sysid: time_boot_ms of the first sample
+        self._first_ms = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key: its first sample's time_boot_ms
+        self._joined_ns = np.zeros(KEY_SPACE, dtype=np.int64)  # by vehicle key: the record clock at that sample
         self.clock_ns = 0
         self.control_start_ns: int | None = None
         self._raw: dict[str, tuple[list[int], list[bytes]]] = {"in": ([], []), "out": ([], [])}
@@ -50,12 +52,15 @@ class RunRecorder:
         control tick, or -1 before control starts)."""
         sid = batch.sysid
         unseen = self._first_ms[sid] < 0
-        if unseen.any():  # each vehicle's first sample, in arrival order, starts its clock
+        if unseen.any():  # each vehicle's first sample, in arrival order, starts its clock...
             new, at = np.unique(sid[unseen], return_index=True)
             self._first_ms[new] = batch.time_boot_ms[unseen][at]
+            # ...at the record's present: a vehicle heard later (another network's process, a
+            # vehicle booted later) joins the timeline where it is, not at its start
+            self._joined_ns[new] = self.clock_ns
         first = self._first_ms[sid]
         # each sample at its own time on the record clock (after a reboot: no earlier than the clock)
-        t_ns = (batch.time_boot_ms - first) * 1_000_000
+        t_ns = (batch.time_boot_ms - first) * 1_000_000 + self._joined_ns[sid]
         t_ns = np.where(t_ns < self.clock_ns - REBOOT_JUMP_MS * 1_000_000, self.clock_ns, t_ns)
         self.clock_ns = max(self.clock_ns, int(t_ns.max()))
         mission = (np.full_like(batch.xyz, np.nan) if self.frame is None

@@ -21,15 +21,21 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet, VehicleState
+from swarm_mav.coordinator.fleetlink import mock_arg_lists, open_fleet_link, truth_files
 from swarm_mav.coordinator.loop import ControlLoop, LoopResult
-from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.mockproc import MockProcess
-from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
+from swarm_mav.coordinator.phases import (
+    disarm_on_ground,
+    end_flight,
+    enter_offboard,
+    identify,
+    take_off,
+)
 from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import Interrupted, LinkError, PreflightError, SwarmMavError
 from swarm_mav.flight import FlightCore
-from swarm_mav.link import open_link
 from swarm_mav.link.base import wait_heartbeats
 from swarm_mav.link.budget import link_budget
 from swarm_mav.link.events import StatusText
@@ -37,10 +43,10 @@ from swarm_mav.link.frames import Geodetic, MissionFrame
 from swarm_mav.mission import Mission
 from swarm_mav.safety import geofence, min_separation
 from swarm_mav.scenario import Scenario, build_scenario
+from swarm_mav.vehicle_key import describe_vehicle, describe_vehicles
 
 __all__ = ["RunOptions", "RunSummary", "run_mission"]
 
-MOCK_TRUTH = "mock_truth.npz"  # the embedded mock's true state, for scoring the run
 
 
 @dataclass(frozen=True)
@@ -90,7 +96,7 @@ class RunSummary:
         if self.final_formation_error_m is not None:
             lines.append(f"  final formation error {self.final_formation_error_m:.3g} m")
         if self.lost:
-            lines.append(f"  vehicles lost: sysid {self.lost}")
+            lines.append(f"  vehicles lost: {describe_vehicles(self.lost)}")
         for p in self.end_problems:
             lines.append(f"  end: {p}")
         if self.out_dir:
@@ -128,11 +134,11 @@ def _check_positions(st: Station, frame: MissionFrame, mission: Mission) -> np.n
     p = frame.to_mission(sysids, xyz)
     if not np.isfinite(p).all():
         bad = sysids[~np.isfinite(p).all(axis=1)].tolist()
-        raise PreflightError(f"invalid (non-finite) position from vehicle sysid {bad}")
+        raise PreflightError(f"invalid (non-finite) position from vehicle {describe_vehicles(bad)}")
     fence = geofence(p, mission.safety.geofence_radius_m, mission.safety.max_altitude_m)
     if fence.any:
         bad = sysids[fence.outside].tolist()
-        raise PreflightError(f"vehicle sysid {bad} is outside the geofence "
+        raise PreflightError(f"vehicle {describe_vehicles(bad)} is outside the geofence "
                              f"({mission.safety.geofence_radius_m:g} m about the mission origin)")
     return p
 
@@ -143,9 +149,14 @@ def _summary_table(st: Station, p: np.ndarray, mission: Mission) -> str:
             f"{mission.setpoint.max_speed_mps:g} m/s, take-off to {mission.vehicles.altitude_m:g} m):"]
     for s, pi in zip(st.sysids, p):
         v = st.fleet.get(s)
-        rows.append(f"  sysid {s:3d}  {v.autopilot:<9} mode {v.mode:<12} at N {pi[0]:8.2f} E {pi[1]:8.2f} m")
+        rows.append(f"  {_vehicle_column(s)}  {v.autopilot:<9} mode {v.mode:<12} at N {pi[0]:8.2f} E {pi[1]:8.2f} m")
     rows.append(f"  minimum separation now {min_separation(p):.2f} m; end action: {mission.safety.end_action}")
     return "\n".join(rows)
+
+
+def _vehicle_column(key: int) -> str:
+    net, sid = divmod(int(key), 256)
+    return f"sysid {sid:3d}" if net == 0 else f"net {net} sysid {sid:3d}"
 
 
 def _ask(question: str) -> bool:
@@ -183,9 +194,13 @@ def _stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(sig, h)
 
 
-def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None) -> list[str]:
-    args = ["--vehicles", str(mission.n_vehicles), "--autopilot", mission.vehicles.autopilot,
+def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
+               network: int | None = None) -> list[str]:
+    count = mission.n_vehicles if network is None else len(mission.vehicles.networks[network].sysids)
+    args = ["--vehicles", str(count), "--autopilot", mission.vehicles.autopilot,
             "--rate-hz", f"{mission.link.telemetry_rate_hz:g}", "--no-velocity"]
+    if network is not None:
+        args += ["--network", str(network)]
     if gcs_port is not None:
         args += ["--gcs-port", str(gcs_port)]
     # The built-in vehicles can do what the mission allows: the paper missions command far more
@@ -197,8 +212,9 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None) -> l
         args += ["--max-tilt-deg", f"{min(tilt_deg, 89.0):.1f}"]
     if mission.path:
         args += ["--mission", mission.path]
-    if options.out_dir is not None:
-        args += ["--truth-out", str(Path(options.out_dir) / MOCK_TRUTH)]
+    truth = truth_files(mission, options.out_dir)
+    if truth:
+        args += ["--truth-out", str(truth[network or 0])]
     if options.lockstep:
         args.append("--lockstep")
     elif options.speedup:
@@ -264,7 +280,7 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
 def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Progress,
          signing_key: bytes | None, recorder: Any, stop: threading.Event) -> RunSummary:
     summary = RunSummary(mission.name, "completed", out_dir=str(options.out_dir) if options.out_dir else None)
-    sysids = list(mission.vehicles.sysids)
+    sysids = list(mission.vehicles.keys)  # (network, sysid) keys; network 0's are its sysids
     names = {s: f"{i + 1}" for i, s in enumerate(sysids)}
 
     run_rec = RunRecorder(recorder, sysids) if recorder is not None else None
@@ -274,41 +290,26 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             run_rec.event(kind, text, sysid)
 
     def on_mode(v: VehicleState, old: str, new: str) -> None:
-        record_event("mode", f"sysid {v.sysid}: {old} -> {new}", v.sysid)
+        record_event("mode", f"{describe_vehicle(v.sysid)}: {old} -> {new}", v.sysid)
 
     def on_text(v: VehicleState, st_: StatusText) -> None:
         record_event("statustext", st_.text, v.sysid)
         if st_.severity <= 4:  # warning and worse reach the operator
-            progress.message(f"vehicle sysid {v.sysid}: {st_.text}")
+            progress.message(f"vehicle {describe_vehicle(v.sysid)}: {st_.text}")
 
     on_frame = run_rec.on_frame if run_rec is not None else None
 
-    mock: MockProcess | None = None
-    mock_ports: list[str] = []
-    if options.connect:
-        if not mission.vehicles.connections:
-            raise PreflightError(f"{mission.path}: --connect needs vehicles.connections in the mission")
-        connections = list(mission.vehicles.connections)
-    elif options.link == "mavsdk":
-        # MAVSDK fans out every message to every remote on a port: one port per vehicle, PX4 style.
-        base = _free_udp_base(mission.n_vehicles)
-        connections = [f"udpin:127.0.0.1:{base + i}" for i in range(mission.n_vehicles)]
-        mock_ports = ["--base-port", str(base)]
-    else:
-        connections = ["udpin:127.0.0.1:0"]  # every mock vehicle sends here; the OS picks the port
-    # MAVSDK picks its setpoint path (Offboard plugin or raw) before the first setpoint
-    backend_options = {"setpoint_mode": mission.setpoint.mode} if options.link == "mavsdk" else {}
-    link = open_link(options.link, connections, signing_key=signing_key, on_frame=on_frame, **backend_options)
+    link, mock_ports = open_fleet_link(mission, options.link, options.connect, signing_key, on_frame,
+                                       _free_udp_base)
     fleet = Fleet(on_mode_change=on_mode, on_statustext=on_text)
+    mocks: list[MockProcess] = []
     with link:
-        if not options.connect:
-            if mock_ports:
-                args = _mock_args(mission, options, None) + mock_ports
-            else:
-                args = _mock_args(mission, options, int(link.local_addresses()[0].rsplit(":", 1)[1]))
-            mock = MockProcess(args)
-            mock.__enter__()
         try:
+            if not options.connect:  # one mock process per network, each on its network's port
+                for args in mock_arg_lists(link, mock_ports,
+                                           lambda port, net: _mock_args(mission, options, port, net)):
+                    mocks.append(MockProcess(args))
+                    mocks[-1].__enter__()
             st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run,
                          stop=stop.is_set)
             if run_rec is not None:
@@ -316,7 +317,7 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
                            run_rec, record_event)
         finally:
-            if mock is not None:
+            for mock in mocks:
                 mock.stop()  # it writes its truth file as it exits
     if summary.result is not None and summary.result.t:
         _write_outputs(summary, summary.result, scenario, options)
@@ -425,7 +426,7 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
     from swarm_mav.metrics import compute_metrics
 
     n = scenario.dimension
-    sysids = list(scenario.mission.vehicles.sysids)
+    sysids = list(scenario.mission.vehicles.keys)
     keep = np.array([s not in result.lost for s in sysids])
     t = np.array(result.t)
     p = np.stack(result.p)[:, keep, :n]
@@ -435,7 +436,7 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
     delta = np.stack([form.delta(ti) for ti in t])
     delta_dot = np.stack([form.delta_dot(ti) for ti in t])
     v_d = np.stack([ref.v_d(ti) for ti in t])
-    v = _true_velocity(options, result, t)
+    v = _true_velocity(scenario.mission, options, result, t)
     source = "estimate" if v is None else "mock truth"
     v = v_hat if v is None else v[:, keep, :n]
     vd_hat = None if scenario.law.full_information else np.stack(result.vd_hat)[:, keep]
@@ -463,25 +464,28 @@ def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:
     return [(int(new[i]), int(new[j])) for i, j in scenario.graph.edges() if keep[i] and keep[j]]
 
 
-def _true_velocity(options: RunOptions, result: LoopResult, t: np.ndarray) -> np.ndarray | None:
+def _true_velocity(mission: Mission, options: RunOptions, result: LoopResult, t: np.ndarray) -> np.ndarray | None:
     """(T, N, 3) true velocities at the metric times, from the embedded mock's --truth-out file.
 
     The file is stamped with each vehicle's time_boot_ms; the loop's boot0_ms maps mission time
     onto it. None when there is no mock truth (a real fleet, --connect)."""
     if options.connect or options.out_dir is None or result.boot0_ms is None:
         return None
-    path = Path(options.out_dir) / MOCK_TRUTH
-    try:
-        with np.load(path) as truth:
-            boot, vel = truth["time_boot_ms"], truth["velocity"]
-    except (OSError, KeyError, ValueError):
+    parts: list[tuple[np.ndarray, np.ndarray]] = []  # one file per network, its vehicles in order
+    for path in truth_files(mission, options.out_dir):
+        try:
+            with np.load(path) as truth:
+                parts.append((truth["time_boot_ms"], truth["velocity"]))
+        except (OSError, KeyError, ValueError):
+            return None
+    if sum(boot.shape[1] for boot, _ in parts) != len(result.boot0_ms):
         return None
-    N = boot.shape[1]
-    if N != len(result.boot0_ms):
-        return None
-    out = np.empty((len(t), N, 3))
-    for i in range(N):
-        want = result.boot0_ms[i] + t * 1000.0
-        for a in range(3):
-            out[:, i, a] = np.interp(want, boot[:, i], vel[:, i, a])
+    out = np.empty((len(t), len(result.boot0_ms), 3))
+    i = 0
+    for boot, vel in parts:
+        for j in range(boot.shape[1]):
+            want = result.boot0_ms[i] + t * 1000.0
+            for a in range(3):
+                out[:, i, a] = np.interp(want, boot[:, j], vel[:, j, a])
+            i += 1
     return out

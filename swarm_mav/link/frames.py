@@ -24,9 +24,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_mav.errors import LinkError
+from swarm_mav.vehicle_key import KEY_SPACE, MAX_NETWORKS, is_key
 
-__all__ = ["Geodetic", "WGS84_A", "WGS84_F", "geodetic_to_ned", "ned_to_geodetic", "geodetic_to_ecef",
-           "ecef_to_enu", "sphere_geodetic_to_ned", "sphere_ned_to_geodetic", "MissionFrame", "ORIGIN_SOURCES"]
+__all__ = [
+    "ORIGIN_SOURCES",
+    "WGS84_A",
+    "WGS84_F",
+    "Geodetic",
+    "MissionFrame",
+    "ecef_to_enu",
+    "geodetic_to_ecef",
+    "geodetic_to_ned",
+    "ned_to_geodetic",
+    "sphere_geodetic_to_ned",
+    "sphere_ned_to_geodetic",
+]
 
 WGS84_A = 6378137.0
 WGS84_F = 1 / 298.257223563
@@ -134,7 +146,8 @@ class MissionFrame:
 
     ``to_mission``/``to_vehicle`` map (N, 3) positions between each vehicle's own
     LOCAL_POSITION_NED frame and the mission frame: p_mission = p_vehicle + offset(vehicle origin).
-    Vectorised over vehicles by a 256-entry sysid table."""
+    Vectorised over vehicles by a table indexed by vehicle key (`swarm_mav.vehicle_key`: the
+    sysid on network 0, network * 256 + sysid elsewhere)."""
 
     def __init__(self, origin: Geodetic, *, earth: str = "wgs84", radius_m: float = 6378137.0) -> None:
         if earth not in ("wgs84", "sphere"):
@@ -142,7 +155,7 @@ class MissionFrame:
         self.origin = origin
         self.earth = earth
         self.radius_m = float(radius_m)
-        self._offset = np.full((256, 3), np.nan)
+        self._offset = np.full((KEY_SPACE, 3), np.nan)
         self._source: dict[int, int] = {}
         self._vehicle_origin: dict[int, Geodetic] = {}
 
@@ -168,8 +181,8 @@ class MissionFrame:
         if source not in ORIGIN_SOURCES:
             raise LinkError(f"unknown origin source {source!r}; one of {ORIGIN_SOURCES}")
         rank = ORIGIN_SOURCES.index(source)
-        if not 1 <= sysid <= 255:
-            raise LinkError(f"sysid {sysid} outside 1..255")
+        if not is_key(sysid):
+            raise LinkError(f"vehicle {sysid} is not (network 0..{MAX_NETWORKS - 1}, sysid 1..255)")
         if self._source.get(sysid, len(ORIGIN_SOURCES)) < rank:
             return False
         self._source[sysid] = rank

@@ -159,12 +159,17 @@ def _grid(rec: FlightRecordReader, dimension: int | None = None) -> dict[str, An
 
     p = np.full((T, N, n), np.nan)
     v_fd = np.full((T, N, n), np.nan)
+    grid_tick = _grid_ticks(est, sysids, t_ns)
     for i, s in enumerate(sysids):
         if s not in tel:
             continue
         tt = tel[s]["t_ns"]
         pm = tel[s]["position_mission"][:, :n]
-        k = np.searchsorted(tt, t_ns, side="right") - 1  # latest sample at or before each tick
+        if grid_tick is not None and "tick" in tel[s]:  # the sample each tick folded in, exactly
+            tk = np.where(tel[s]["tick"] < 0, -1, tel[s]["tick"])
+            k = np.searchsorted(tk, grid_tick, side="right") - 1
+        else:
+            k = np.searchsorted(tt, t_ns, side="right") - 1  # latest sample at or before each tick
         ok = k >= 0
         p[ok, i] = pm[k[ok]]
         if tt.size >= 3:
@@ -220,15 +225,31 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     return paths
 
 
-def _mission_time_zero(rec: FlightRecordReader) -> int:
-    """Log time (ns) of mission time 0: the control_start event of a run or sampled simulate,
-    else the /mission message."""
+def _grid_ticks(est: dict[int, dict[str, Any]], sysids: list[int], t_ns: np.ndarray) -> np.ndarray | None:
+    """The control tick of each grid time (from the estimates' tick column), or None."""
+    ticks = np.full(t_ns.size, -1.0)
+    for s in sysids:
+        if "tick" not in est[s]:
+            return None
+        ticks[np.searchsorted(t_ns, est[s]["t_ns"])] = est[s]["tick"]
+    return None if np.any(ticks < 0) else ticks
+
+
+def _control_start(rec: FlightRecordReader) -> Any:
+    """The record's control_start event (a run or sampled simulate), or None."""
     from swarm_mav.record.replay import CONTROL_START_EVENT, ControlStart
 
     for e in rec.topic("/events"):
         if e.get("kind") == CONTROL_START_EVENT:
-            return ControlStart.parse(e["text"], str(rec.path)).t_ns
-    return int(rec.mission.get("t_ns", 0))
+            return ControlStart.parse(e["text"], str(rec.path))
+    return None
+
+
+def _mission_time_zero(rec: FlightRecordReader) -> int:
+    """Log time (ns) of mission time 0: the control_start event of a run or sampled simulate,
+    else the /mission message."""
+    start = _control_start(rec)
+    return start.t_ns if start is not None else int(rec.mission.get("t_ns", 0))
 
 
 def _ffill(a: np.ndarray | None) -> np.ndarray:
