@@ -28,8 +28,9 @@ by the limit and, if the solution's norm is still over it, adds the linearised b
 (x* / |x*|) . x <= limit and solves again.
 
 Solving: the closed form where one constraint is active at the solution (the projection onto the
-most violated row, kept when it meets every other row and the norm); otherwise its QP goes to DAQP (dual active set, exact on these small dense problems) or
-OSQP, selected by ``solver`` (see docs/theory.md, "Safety filter", for the measurements).
+most violated row, kept when it meets every other row and the norm); otherwise its QP goes to DAQP
+(dual active set, exact on these small dense problems) or OSQP, selected by ``solver`` (see
+docs/theory.md, "Safety filter", for the measurements).
 If the QP is infeasible, the vehicle brakes at the limit (velocity mode: a zero velocity setpoint)
 and `FilterResult.braked` reports it: never an unsafe setpoint.
 

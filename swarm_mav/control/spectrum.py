@@ -116,7 +116,7 @@ def _compute(graph: Graph) -> LaplacianSpectrum:
     if offs is not None:
         return LaplacianSpectrum(circulant_eigenvalues(N, offs), True, "circulant closed form")
     symmetric = graph.is_undirected
-    if N <= (DENSE_MAX_SYMMETRIC if symmetric else DENSE_MAX_VEHICLES):
+    if (DENSE_MAX_SYMMETRIC if symmetric else DENSE_MAX_VEHICLES) >= N:
         L = np.asarray(graph.laplacian)
         vals = np.linalg.eigvalsh(L).astype(complex) if symmetric else np.linalg.eigvals(L).astype(complex)
         return LaplacianSpectrum(vals, True, "dense (LAPACK)")
