@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from swarm_mav.errors import PreflightError
 from swarm_mav.link import Link, open_link
@@ -44,7 +44,7 @@ def open_fleet_link(mission: Mission, backend: str, connect: bool, signing_key: 
             conns = ["udpin:127.0.0.1:0"] * len(nets)  # each network's mock sends to its own port
         link = NetworkLink([open_link("pymavlink", [c], **kw) for c in conns])
         link.on_frame = on_frame
-        return link, []
+        return cast(Link, link), []  # a Link (its counters are a read-only sum)
     mock_ports: list[str] = []
     if connect:
         conns_one = list(mission.vehicles.connections or ())

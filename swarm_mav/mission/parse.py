@@ -14,8 +14,6 @@ import numpy as np
 import yaml
 
 from swarm_mav.errors import MissionError
-from swarm_mav.mission.networks import NetworkSpec, parse_networks
-from swarm_mav.vehicle_key import MAX_SYSID
 from swarm_mav.mission.fields import (
     _MISSING,
     _describe,
@@ -26,6 +24,7 @@ from swarm_mav.mission.fields import (
     _vector,
     _vehicle_number,
 )
+from swarm_mav.mission.networks import NetworkSpec, parse_networks
 from swarm_mav.mission.spec import (
     CMAC,
     FORMATION_TYPES,
@@ -49,6 +48,7 @@ from swarm_mav.mission.spec import (
     ShapeSpec,
     VehiclesSpec,
 )
+from swarm_mav.vehicle_key import MAX_SYSID
 
 
 def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
