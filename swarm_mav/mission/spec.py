@@ -13,6 +13,8 @@ from typing import Literal
 
 import numpy as np
 
+from swarm_mav.mission.networks import NetworkSpec, keys_of, network_index
+
 __all__ = [
     "SCHEMA_VERSION",
     "Mission",
@@ -66,8 +68,19 @@ class VehiclesSpec:
     autopilot: Literal["px4", "ardupilot"]
     altitude_m: float
     origin: GeoPoint
-    sysids: tuple[int, ...]
+    sysids: tuple[int, ...]  # each vehicle's MAVLink system id (on its own network)
     connections: tuple[str, ...] | None
+    networks: tuple[NetworkSpec, ...] = ()  # several MAVLink networks; () is one network
+
+    @property
+    def network(self) -> tuple[int, ...]:
+        """Each vehicle's network, 0-based (all 0 on a single network)."""
+        return network_index(self.networks, self.count)
+
+    @property
+    def keys(self) -> tuple[int, ...]:
+        """Each vehicle's key, network * 256 + sysid (`swarm_mav.vehicle_key`): its identity past the link."""
+        return keys_of(self.networks, self.sysids)
 
 
 @dataclass(frozen=True, eq=False)
