@@ -36,10 +36,10 @@ from swarm_mav.live.status import (
     swarm_status,
     vehicles_table,
 )
+from swarm_mav.record.schema import LOG_TOPIC
 
 __all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log"]
 
-LOG_TOPIC = "/log"
 # event kinds that are the operator's business: the rest are information
 _WARNING_KINDS = {"failsafe", "link_lost", "geofence", "warning", "separation"}
 _ERROR_KINDS = {"fault", "error"}

@@ -38,11 +38,9 @@ from foxglove.messages import (
     Vector3,
 )
 
-from swarm_mav.record.schema import POSES_FRAME_ID
+from swarm_mav.record.schema import POSES_FRAME_ID, SCENE_TOPIC
 
 __all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "ned_to_enu", "scene_update"]
-
-SCENE_TOPIC = "/swarm/scene"
 
 # matplotlib's tab10, the default colour cycle of the figures
 TAB10 = np.array([

@@ -25,6 +25,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
+from swarm_mav.record.schema import STATUS_TOPIC, VEHICLES_TOPIC
+
 __all__ = [
     "STATUS_TOPIC",
     "VEHICLES_TOPIC",
@@ -34,8 +36,6 @@ __all__ = [
     "vehicles_table",
 ]
 
-STATUS_TOPIC = "/swarm/status"
-VEHICLES_TOPIC = "/swarm/vehicles"
 
 
 def formation_error_now(p: np.ndarray, delta: np.ndarray) -> float:

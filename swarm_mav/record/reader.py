@@ -51,7 +51,7 @@ class Record(NamedTuple):
     topic: str
     log_time_ns: int
     publish_time_ns: int
-    data: dict[str, Any]
+    data: dict[str, Any] | Any  # bytes for a non-JSON channel (protobuf)
 
 
 def open_record(path: str | os.PathLike[str], *, require_swarm_mav: bool = True) -> FlightRecordReader:
@@ -280,7 +280,11 @@ class FlightRecordReader:
                 yield r
 
     def _decode(self, m: Message) -> Record:
+        """A JSON message decoded; a message in another encoding (the live view's protobuf
+        foxglove.SceneUpdate / foxglove.Log) as its bytes."""
         ch = self._channels[m.channel_id]
+        if ch.message_encoding != "json":
+            return Record(ch.topic, m.log_time, m.publish_time, bytes(m.data))
         try:
             data = orjson.loads(m.data)
         except orjson.JSONDecodeError as exc:

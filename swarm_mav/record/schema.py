@@ -1,7 +1,8 @@
 """Topic names and JSON schemas of a swarm-mav flight record (`run.mcap`).
 
-Every channel is JSON encoded (`message_encoding = "json"`) with a `jsonschema` schema, so
-Foxglove and the mcap tools can decode every message without swarm-mav.
+Every swarm_mav channel is JSON encoded (`message_encoding = "json"`) with a `jsonschema` schema,
+so Foxglove and the mcap tools can decode every message without swarm-mav; the two Foxglove
+protobuf channels below carry their schema (a FileDescriptorSet) in the file.
 
 Topics (sysid is the vehicle's MAVLink system id, 1..255):
 
@@ -17,11 +18,20 @@ Topics (sysid is the vehicle's MAVLink system id, 1..255):
 | /events                              | swarm_mav.Event                | mode changes, acks, ...   |
 | /swarm/poses                         | foxglove.PosesInFrame          | <= poses_rate_hz          |
 | /swarm/<kind> (large swarms)         | swarm_mav.Swarm<Kind>          | each tick, column form    |
+| /swarm/status                        | swarm_mav.SwarmStatus          | each tick (live view)     |
+| /swarm/scene                         | foxglove.SceneUpdate (protobuf)| <= scene rate (live view) |
+| /swarm/vehicles                      | swarm_mav.SwarmVehicles        | with each scene           |
+| /log                                 | foxglove.Log (protobuf)        | one per /events message   |
 
 Large swarms (more vehicles than `FlightRecorder(per_vehicle_max=...)`) write the per-tick kinds
 (telemetry, estimate, controller, setpoint) as one column-form message per tick on
 `/swarm/<kind>` instead of N per-vehicle messages: the reader's `rows(kind)` yields the same
 per-vehicle dicts for both layouts.
+
+The live view's channels (swarm_mav.live: the 3D scene, plot-ready numbers, the vehicles table and
+the event log for Foxglove's panels) are written by the recorder's writer side from what the
+record already holds; /swarm/scene and /log use the protobuf schemas that foxglove-sdk ships
+(`message_encoding = "protobuf"`), as the SDK itself serves them live.
 
 Times: every message carries `t_ns`, the record's log time. It is the mission clock in
 nanoseconds, derived from the vehicles' telemetry timestamps (never wall time). MCAP log time and
@@ -41,6 +51,12 @@ __all__ = [
     "RAW_TOPIC",
     "EVENTS_TOPIC",
     "POSES_TOPIC",
+    "SCENE_TOPIC",
+    "STATUS_TOPIC",
+    "VEHICLES_TOPIC",
+    "LOG_TOPIC",
+    "PROTOBUF_SCHEMAS",
+    "protobuf_schema",
     "POSES_FRAME_ID",
     "VEHICLE_KINDS",
     "SCHEMAS",
@@ -57,6 +73,10 @@ MISSION_TOPIC = "/mission"
 RAW_TOPIC = "/mavlink/raw"
 EVENTS_TOPIC = "/events"
 POSES_TOPIC = "/swarm/poses"
+SCENE_TOPIC = "/swarm/scene"
+STATUS_TOPIC = "/swarm/status"
+VEHICLES_TOPIC = "/swarm/vehicles"
+LOG_TOPIC = "/log"
 # Foxglove's 3D panel is z-up: the poses topic carries the mission frame as ENU (x east, y north,
 # z up), converted from the NED used everywhere else in the record.
 POSES_FRAME_ID = "mission_enu"
@@ -305,6 +325,54 @@ def _swarm_schema(kind: str) -> dict[str, Any]:
 for _k in SWARM_KINDS:
     SCHEMAS[f"swarm_mav.Swarm{_k.capitalize()}"] = _swarm_schema(_k)
 
+_OPT_NUM = {"type": ["number", "null"]}
+SCHEMAS["swarm_mav.SwarmStatus"] = _obj(
+    "swarm_mav.SwarmStatus",
+    "Plot-ready numbers of one tick (live view): formation error max_ij |p_ij - delta_ij| on the "
+    "formation axes, closest approach (3D) and its pair, reference estimate error max_i "
+    "|vd_hat_i - v_d| (null under full information), and each vehicle's link health.",
+    {
+        "t_ns": _T_NS,
+        "tick": _TICK,
+        "formation_error_m": _OPT_NUM,
+        "closest_approach_m": _OPT_NUM,
+        "closest_pair": {"type": ["array", "null"], "items": _SYSID, "minItems": 2, "maxItems": 2},
+        "reference_estimate_error_mps": _OPT_NUM,
+        "vehicles_in_formation": {"type": "integer", "minimum": 0},
+        "link": {"type": "array", "items": {
+            "type": "object",
+            "properties": {"sysid": _SYSID, "age_s": _OPT_NUM, "fresh": {"type": "boolean"}},
+            "required": ["sysid", "age_s", "fresh"]}},
+    },
+    ["t_ns", "tick", "formation_error_m", "closest_approach_m", "reference_estimate_error_mps", "link"],
+)
+SCHEMAS["swarm_mav.SwarmVehicles"] = _obj(
+    "swarm_mav.SwarmVehicles",
+    "The vehicles table (live view): mode, in formation, link age, position (mission NED) and speed.",
+    {
+        "t_ns": _T_NS,
+        "vehicles": {"type": "array", "items": {
+            "type": "object",
+            "properties": {"sysid": _SYSID, "mode": {"type": "string"}, "in_formation": {"type": "boolean"},
+                           "link_age_s": _OPT_NUM, "north_m": _OPT_NUM, "east_m": _OPT_NUM,
+                           "down_m": _OPT_NUM, "speed_mps": _OPT_NUM},
+            "required": ["sysid", "mode", "in_formation", "link_age_s"]}},
+    },
+    ["t_ns", "vehicles"],
+)
+
+# Foxglove's well-known schemas as foxglove-sdk ships them (protobuf FileDescriptorSets).
+PROTOBUF_SCHEMAS = ("foxglove.SceneUpdate", "foxglove.Log")
+
+
+def protobuf_schema(name: str) -> bytes:
+    """The FileDescriptorSet foxglove-sdk ships for a Foxglove schema (imported on first use:
+    commands that write no record never load the SDK)."""
+    import foxglove.messages as fm
+
+    return bytes(getattr(fm, name.removeprefix("foxglove.")).get_schema().data)
+
+
 SCHEMA_NAME_BY_KIND: dict[str, str] = {
     **{f"swarm_{k}": f"swarm_mav.Swarm{k.capitalize()}" for k in SWARM_KINDS},
     "telemetry": "swarm_mav.Telemetry",
@@ -316,6 +384,10 @@ SCHEMA_NAME_BY_KIND: dict[str, str] = {
     "raw": "swarm_mav.RawFrames",
     "event": "swarm_mav.Event",
     "poses": "foxglove.PosesInFrame",
+    "status": "swarm_mav.SwarmStatus",
+    "vehicles": "swarm_mav.SwarmVehicles",
+    "scene": "foxglove.SceneUpdate",
+    "log": "foxglove.Log",
 }
 
 

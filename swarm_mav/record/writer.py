@@ -188,6 +188,11 @@ class FlightRecorder:
         process (Linux), which keeps the writer's work off this process's GIL. In process mode the
         bound is `buffer_bytes` of socket buffer rather than `queue_size` items.
     buffer_bytes : process mode: SO_SNDBUF of the item socket.
+    painter : a `swarm_mav.live.painter.LivePainter` (or None): the writer side feeds it the
+        telemetry, events and ticks, and writes the live view's channels it returns (scene,
+        status, vehicles table, log) into the record.
+    live : a `swarm_mav.live.server.LiveServer` (or None): every message written into the
+        record is also published to it, on the writer side (thread mode only).
     """
 
     def __init__(
@@ -207,9 +212,13 @@ class FlightRecorder:
         poses_rate_hz: float = 10.0,
         mode: str = "thread",
         buffer_bytes: int = 4 << 20,
+        painter: Any = None,
+        live: Any = None,
     ) -> None:
         if mode not in ("thread", "process"):
             raise RecordError(f"recorder mode must be thread or process, got {mode!r}")
+        if live is not None and mode != "thread":
+            raise RecordError("the live view publishes from the writer thread: use mode='thread' with live")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in comp:
             raise RecordError(f"compression must be zstd, lz4 or none, got {compression!r}")
@@ -229,10 +238,19 @@ class FlightRecorder:
             enable_data_crcs=True,
         )
         self._writer.start(profile=PROFILE, library=LIBRARY)
-        self._schema_ids = {
-            name: self._writer.register_schema(name, SchemaEncoding.JSONSchema, S.schema_bytes(name))
-            for name in S.SCHEMAS
-        }
+        # name -> (schema id, schema encoding, schema bytes, message encoding)
+        self._schemas: dict[str, tuple[int, str, bytes, str]] = {}
+        for name in S.SCHEMAS:
+            data = S.schema_bytes(name)
+            self._schemas[name] = (self._writer.register_schema(name, SchemaEncoding.JSONSchema, data),
+                                   SchemaEncoding.JSONSchema, data, MessageEncoding.JSON)
+        if painter is not None:  # its protobuf channels
+            for name in S.PROTOBUF_SCHEMAS:
+                data = S.protobuf_schema(name)
+                self._schemas[name] = (self._writer.register_schema(name, SchemaEncoding.Protobuf, data),
+                                       SchemaEncoding.Protobuf, data, MessageEncoding.Protobuf)
+        self._painter = painter
+        self._live = live
         self._channels: dict[str, int] = {}
         self._drop_when_full = drop_when_full
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
@@ -373,7 +391,8 @@ class FlightRecorder:
     def tick(self, t_ns: int, tick: int, sysids: Sequence[int] | np.ndarray, *,
              p_hat: Any = None, v_hat: Any = None, covariance: Any = None,
              phi: Any = None, theta: Any = None, theta_dot: Any = None, u: Any = None,
-             vd_hat: Any = None, setpoint: SetpointBatch | None = None, position: Any = None) -> None:
+             vd_hat: Any = None, setpoint: SetpointBatch | None = None, position: Any = None,
+             t_s: float | None = None, active_pairs: Any = None) -> None:
         """Everything one control tick produced for N vehicles, as (N, dim) arrays.
 
         Writes /vehicle/<sysid>/estimate when p_hat is given (covariance: (N, m, m), (N, m) or
@@ -381,6 +400,11 @@ class FlightRecorder:
         and /swarm/poses (at most poses_rate_hz) from `position` (measured, mission frame NED) or
         else p_hat. One queue item: the control thread only copies the arrays. If it is dropped,
         its N rows per kind are counted (the poses view is not).
+
+        With a painter, also the live view's channels of the tick: t_s is its mission time (the
+        formation's delta(t) and v_d(t) are read there; without it no live channels), and
+        active_pairs the (K, 2) sysid pairs whose safety constraint is active (the safety
+        filter's, or None).
         """
         sys_a = np.array(sysids, dtype=np.int64).ravel()
         n = sys_a.size
@@ -398,7 +422,9 @@ class FlightRecorder:
                   _col(setpoint.yaw_rate, n, float))
         item = ("tick", _t(t_ns), int(tick), sys_a, cp(p_hat), cp(v_hat),
                 None if covariance is None else np.array(covariance, dtype=float).reshape(n, -1),
-                cp(phi), cp(theta), cp(theta_dot), cp(u), cp(vd_hat), sp, cp(position))
+                cp(phi), cp(theta), cp(theta_dot), cp(u), cp(vd_hat), sp, cp(position),
+                None if t_s is None else float(t_s),
+                None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2))
         count = n * ((p_hat is not None) + (phi is not None) + (setpoint is not None))
         self._put(item, "tick", count)
 
@@ -578,8 +604,8 @@ class FlightRecorder:
     def _channel(self, topic: str, kind: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            schema_id = self._schema_ids[S.SCHEMA_NAME_BY_KIND[kind]]
-            cid = self._writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+            schema_id, _, _, encoding = self._schemas[S.SCHEMA_NAME_BY_KIND[kind]]
+            cid = self._writer.register_channel(topic, encoding, schema_id)
             self._channels[topic] = cid
         return cid
 
@@ -587,6 +613,10 @@ class FlightRecorder:
         cid = self._channel(topic, kind)
         self._writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns,
                                  sequence=self._written[kind] & 0xFFFFFFFF)
+        if self._live is not None:  # the same bytes, live: what is seen is what is recorded
+            name = S.SCHEMA_NAME_BY_KIND[kind]
+            _, schema_encoding, schema_data, encoding = self._schemas[name]
+            self._live.publish(topic, name, schema_encoding, schema_data, encoding, data, t_ns)
         self._written[kind] += 1
         if self._log_start is None or t_ns < self._log_start:
             self._log_start = t_ns
@@ -656,6 +686,8 @@ class FlightRecorder:
                     "receive_ns": rx if rx is not None else [None] * m, "seq": seq}
             t_msg = int(t_a.max()) if m else self._last_t_ns
             self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
+            if self._painter is not None:
+                self._painter.on_telemetry(t_a, sys_a)
         elif op == "one":
             _, kind, sysid, t_ns, fields = item
             msg: dict[str, Any] = {"t_ns": t_ns, "sysid": sysid}
@@ -663,6 +695,8 @@ class FlightRecorder:
             if kind == "telemetry":
                 msg["seq"] = self._telemetry_seq
                 self._telemetry_seq += 1
+                if self._painter is not None:
+                    self._painter.on_telemetry(t_ns, sysid)
             self._write(S.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
         elif op == "raw":
             _, direction, t_ns, frames = item
@@ -672,11 +706,20 @@ class FlightRecorder:
         elif op == "event":
             _, kind, sysid, t_ns, text = item
             t = self._last_t_ns if t_ns is None else t_ns
-            self._write(S.EVENTS_TOPIC, "event", t,
-                        _dumps({"t_ns": t, "kind": kind, "sysid": sysid, "text": text}))
+            self._write_event(t, kind, sysid, text)
+
+    def _write_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> None:
+        self._write(S.EVENTS_TOPIC, "event", t_ns, _dumps({"t_ns": t_ns, "kind": kind, "sysid": sysid, "text": text}))
+        if self._painter is not None:
+            self._write_live(t_ns, self._painter.on_event(t_ns, kind, sysid, text))
+
+    def _write_live(self, t_ns: int, messages: list[tuple[str, str, bytes]]) -> None:
+        for topic, kind, data in messages:
+            self._write(topic, kind, t_ns, data)
 
     def _write_tick(self, t_ns: int, tick: int, sys_a: np.ndarray, p_hat: Any, v_hat: Any, cov: Any,
-                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any) -> None:
+                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any,
+                    t_s: float | None = None, active_pairs: Any = None) -> None:
         n = sys_a.size
         nulls = [None] * n
         if p_hat is not None:
@@ -696,6 +739,8 @@ class FlightRecorder:
         if pts is not None and (self._next_pose_ns is None or t_ns >= self._next_pose_ns):
             self._write(S.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
             self._next_pose_ns = t_ns + self._pose_period_ns
+        if self._painter is not None and t_s is not None and pts is not None:
+            self._write_live(t_ns, self._painter.on_tick(t_ns, t_s, tick, sys_a, pts, v_hat, vd_hat, active_pairs))
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> RecordStats:
@@ -735,8 +780,7 @@ class FlightRecorder:
             if self._error is None:
                 text = (f"recorder dropped {total} records (queue full): {dropped}" if total
                         else "recorder dropped 0 records")
-                self._write(S.EVENTS_TOPIC, "event", self._last_t_ns,
-                            _dumps({"t_ns": self._last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
+                self._write_event(self._last_t_ns, "recorder", None, text)
             self._writer.finish()
         except BaseException as exc:
             self._error = self._error or exc

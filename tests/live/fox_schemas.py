@@ -103,3 +103,31 @@ def validate_json(name: str, obj: dict[str, Any]) -> Message:
 def to_dict(msg: Message) -> dict[str, Any]:
     return json_format.MessageToDict(msg, preserving_proto_field_name=True,
                                      always_print_fields_with_no_presence=False)
+
+
+def validate_record(path: Any) -> dict[str, int]:
+    """Validate every message of an MCAP file on a Foxglove-schema channel against the schema
+    foxglove-sdk ships (and that the file's schema record holds the SDK's own bytes), and every
+    swarm_mav.* JSON message against its JSON schema. Returns messages checked per schema."""
+    import jsonschema
+    import orjson
+    from mcap.reader import make_reader
+
+    checked: dict[str, int] = {}
+    validators: dict[int, Any] = {}
+    with open(path, "rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages():
+            assert schema is not None, channel.topic
+            if schema.name.startswith("foxglove."):
+                if channel.message_encoding == "protobuf":
+                    assert schema.encoding == "protobuf" and schema.data == sdk_schema(schema.name).data
+                    decode_protobuf(schema.name, msg.data)
+                else:
+                    validate_json(schema.name, orjson.loads(msg.data))
+            else:
+                v = validators.get(schema.id)
+                if v is None:
+                    v = validators[schema.id] = jsonschema.Draft202012Validator(orjson.loads(schema.data))
+                v.validate(orjson.loads(msg.data))
+            checked[schema.name] = checked.get(schema.name, 0) + 1
+    return checked
