@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from swarm_mav.errors import MissionError
+from swarm_mav.live.options import add_live_arguments
 
 __all__ = ["add_arguments", "main"]
 
@@ -37,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
                         help="seconds to wait for every vehicle's HEARTBEAT and origin (default 15)")
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
+    add_live_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -56,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
-                         connect_timeout_s=args.connect_timeout)
+                         connect_timeout_s=args.connect_timeout, live=args.live, live_wait_s=args.live_wait)
     progress = Progress()
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())

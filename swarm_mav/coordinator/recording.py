@@ -98,5 +98,5 @@ class RunRecorder:
         self.rec.tick(t_ns, tr.k, self.sysids[active], p_hat=cmd.p_hat[active], v_hat=cmd.v_hat[active],
                       phi=cmd.phi[active], theta=cmd.theta[active], theta_dot=cmd.theta_dot[active],
                       u=cmd.u[active], vd_hat=cmd.vd_hat[active], setpoint=recorded,
-                      position=tr.samples.p[active])
+                      position=tr.samples.p[active], t_s=tr.t_s)
         self.next_tick = tr.k + 1

@@ -61,6 +61,8 @@ class RunOptions:
     end_timeout_s: float = 10.0
     record: bool = True
     figures: bool = True
+    live: str | None = None  # --live HOST:PORT: serve the record's channels over Foxglove WebSocket
+    live_wait_s: float = 0.0  # --live-wait: hold the start until a viewer subscribes (at most this long)
     confirm: Callable[[str], bool] | None = None  # asks the operator; default reads stdin
 
 
@@ -243,12 +245,24 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
     out_dir = Path(options.out_dir) if options.out_dir is not None else None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-    recorder = None
+    recorder = live = None
+    if options.live is not None and not (options.record and out_dir is not None):
+        raise PreflightError("--live serves the flight record's channels: it needs the record (an output directory)")
     if options.record and out_dir is not None:
+        from swarm_mav.live.painter import LivePainter, PainterSetup
         from swarm_mav.record.writer import FlightRecorder
 
-        recorder = FlightRecorder(out_dir / "run.mcap", mission.text, source="run")
+        if options.live is not None:
+            from swarm_mav.live.server import start_live
+
+            live = start_live(options.live, progress.message)
+        recorder = FlightRecorder(out_dir / "run.mcap", mission.text, source="run",
+                                  painter=LivePainter(PainterSetup.from_scenario(scenario)), live=live)
     try:
+        if live is not None:
+            from swarm_mav.live.server import wait_for_viewer
+
+            wait_for_viewer(live, options.live_wait_s, progress.message)
         with _stop_on_signals() as stop:
             summary = _fly(mission, scenario, options, progress, signing_key, recorder, stop)
     finally:
@@ -256,6 +270,8 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
             stats = recorder.close()
             if stats.dropped:
                 progress.message(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
+        if live is not None:
+            live.close()
     if recorder is not None:
         summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
     return summary

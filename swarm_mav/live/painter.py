@@ -29,7 +29,7 @@ from foxglove.messages import Log, LogLevel, Timestamp
 
 from swarm_mav.control.formation import Formation
 from swarm_mav.control.reference import Reference
-from swarm_mav.live.scene import SCENE_TOPIC, SceneState, scene_update
+from swarm_mav.live.scene import SCENE_TOPIC, SceneState, heading, scene_update
 from swarm_mav.live.status import (
     STATUS_TOPIC,
     VEHICLES_TOPIC,
@@ -43,6 +43,7 @@ __all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log
 # event kinds that are the operator's business: the rest are information
 _WARNING_KINDS = {"failsafe", "link_lost", "geofence", "warning", "separation"}
 _ERROR_KINDS = {"fault", "error"}
+HOVER_SPEED_MPS = 0.05  # below this horizontal speed an arrow keeps its last heading
 
 # (topic, kind, bytes): kind names the schema (record.schema.SCHEMA_NAME_BY_KIND)
 LiveMessage = tuple[str, str, bytes]
@@ -99,6 +100,7 @@ class LivePainter:
         self._index[setup.sysids] = np.arange(N)
         self.p = np.full((N, 3), np.nan)
         self.v = np.zeros((N, 3))
+        self.yaw = np.zeros(N)  # arrow headings (ENU rad), held while a vehicle hovers
         self.last_sample_ns = np.full(N, -1, dtype=np.int64)
         self._fresh = np.zeros(N, dtype=bool)
         self.modes: dict[int, str] = {}
@@ -142,6 +144,8 @@ class LivePainter:
         self.p[rows] = np.asarray(position, dtype=float).reshape(-1, 3)[ok]
         if v_hat is not None:
             self.v[rows] = np.asarray(v_hat, dtype=float).reshape(len(ids), -1)[ok, :3]
+            moving = np.hypot(self.v[:, 0], self.v[:, 1]) > HOVER_SPEED_MPS  # at rest: keep the heading
+            self.yaw = np.where(moving, heading(self.v), self.yaw)
         self._sample_trail(t_ns)
         if active_pairs is not None:  # a pair active for one tick between two scenes still shows
             self._pairs.append(np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2))
@@ -211,4 +215,4 @@ class LivePainter:
         return scene_update(SceneState(
             t_ns=t_ns, sysids=self.setup.sysids, p=self.p, v=self.v, slot=self.slots(t_s, active),
             active=active, trails=self.trails(), edges=self.setup.edges, fence=self.setup.fence,
-            active_pairs=pairs))
+            active_pairs=pairs, yaw=self.yaw))

@@ -40,7 +40,7 @@ from foxglove.messages import (
 
 from swarm_mav.record.schema import POSES_FRAME_ID, SCENE_TOPIC
 
-__all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "ned_to_enu", "scene_update"]
+__all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "heading", "ned_to_enu", "scene_update"]
 
 # matplotlib's tab10, the default colour cycle of the figures
 TAB10 = np.array([
@@ -61,7 +61,8 @@ class SceneState:
     arrows' heading); slot : (N, 3) formation position + delta_i(t); active : (N,) bool, in the
     formation; trails : N arrays (M_i, 3), oldest first; edges : (E, 2) vehicle indices (i, j),
     i receives from j; fence : (radius_m, max_altitude_m) or None; active_pairs : (K, 2)
-    vehicle indices whose safety constraint is active, or None before the safety filter exists.
+    vehicle indices whose safety constraint is active, or None before the safety filter exists;
+    yaw : (N,) arrow headings (ENU, rad) or None to take them from v.
     """
 
     t_ns: int
@@ -75,6 +76,7 @@ class SceneState:
     fence: tuple[float, float] | None = None
     active_pairs: np.ndarray | None = None
     arrow_length_m: float = 0.6
+    yaw: np.ndarray | None = None  # (N,) ENU headings (rad); None: from v
 
 
 def ned_to_enu(p_ned: np.ndarray) -> np.ndarray:
@@ -83,6 +85,12 @@ def ned_to_enu(p_ned: np.ndarray) -> np.ndarray:
     p = np.asarray(p_ned, dtype=float)
     enu = np.stack([p[..., 1], p[..., 0], -p[..., 2]], axis=-1)
     return np.where(np.isfinite(enu), enu, 0.0)
+
+
+def heading(v_ned: np.ndarray) -> np.ndarray:
+    """(N,) ENU yaw (rad, from east, counter-clockwise) of horizontal NED velocities."""
+    v = ned_to_enu(v_ned)
+    return np.arctan2(v[:, 1], v[:, 0])
 
 
 def _color(rgb: tuple[float, float, float] | np.ndarray, a: float = 1.0) -> Color:
@@ -111,8 +119,7 @@ def _vehicle_colors(s: SceneState) -> np.ndarray:
 
 def _vehicles(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
     p = ned_to_enu(s.p)
-    v = ned_to_enu(s.v)
-    yaw = np.arctan2(v[:, 1], v[:, 0])  # ENU heading; a vehicle at rest points east (yaw 0)
+    yaw = heading(s.v) if s.yaw is None else np.asarray(s.yaw, dtype=float)
     L = float(s.arrow_length_m)
     out = []
     for i, sid in enumerate(s.sysids.tolist()):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Self
 
@@ -30,10 +31,17 @@ import foxglove
 from foxglove.websocket import Capability, ServerListener
 
 from swarm_mav.errors import LiveError
+from swarm_mav.live.options import DEFAULT_LIVE_ADDRESS
 
-__all__ = ["DEFAULT_LIVE_ADDRESS", "LiveAddress", "LiveServer", "parse_live_address"]
+__all__ = [
+    "DEFAULT_LIVE_ADDRESS",
+    "LiveAddress",
+    "LiveServer",
+    "parse_live_address",
+    "start_live",
+    "wait_for_viewer",
+]
 
-DEFAULT_LIVE_ADDRESS = "127.0.0.1:8765"
 DEFAULT_BACKLOG = 1024  # messages a slow client may have queued before the oldest are dropped
 
 
@@ -164,9 +172,14 @@ class LiveServer:
     def subscriptions(self) -> dict[str, int]:
         return {k: v for k, v in self._listener.subscriptions.items() if v > 0}
 
-    def close(self) -> None:
+    def close(self, linger_s: float = 1.0) -> None:
+        """Stop serving. With a viewer subscribed, first give its queue up to linger_s of wall
+        time to drain (the SDK drops what is still queued at stop, and has no drain call), so a
+        viewer sees the flight's last messages."""
         if not self._closed:
             self._closed = True
+            if self.subscriptions and linger_s > 0:
+                self._sleep(linger_s)
             self._server.stop()
 
     def __enter__(self) -> Self:
@@ -174,3 +187,22 @@ class LiveServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def start_live(address: str | None, say: Callable[[str], None], *, rate: float | None = None) -> LiveServer:
+    """The server for one command's --live, announced to the operator with how to open it."""
+    live = LiveServer(address, rate=rate)
+    say(f"live view: {live.url} (Foxglove: Open connection > Foxglove WebSocket; layout: "
+        "docs/foxglove-layout.json)")
+    return live
+
+
+def wait_for_viewer(live: LiveServer, timeout_s: float, say: Callable[[str], None]) -> bool:
+    """--live-wait: hold the start until a viewer subscribes, or timeout_s passes."""
+    if timeout_s <= 0:
+        return False
+    say(f"live view: waiting up to {timeout_s:g} s for a viewer to subscribe")
+    seen = live.wait_for_subscriber(timeout_s)
+    if not seen:
+        say("live view: no viewer subscribed; going on")
+    return seen

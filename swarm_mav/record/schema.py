@@ -56,6 +56,7 @@ __all__ = [
     "VEHICLES_TOPIC",
     "LOG_TOPIC",
     "PROTOBUF_SCHEMAS",
+    "LIVE_TOPIC_BY_KIND",
     "protobuf_schema",
     "POSES_FRAME_ID",
     "VEHICLE_KINDS",
@@ -363,6 +364,12 @@ SCHEMAS["swarm_mav.SwarmVehicles"] = _obj(
 
 # Foxglove's well-known schemas as foxglove-sdk ships them (protobuf FileDescriptorSets).
 PROTOBUF_SCHEMAS = ("foxglove.SceneUpdate", "foxglove.Log")
+
+
+# the fixed topics of the kinds the live view advertises before their first message
+LIVE_TOPIC_BY_KIND = {"mission": MISSION_TOPIC, "event": EVENTS_TOPIC, "poses": POSES_TOPIC,
+                      "scene": SCENE_TOPIC, "status": STATUS_TOPIC, "vehicles": VEHICLES_TOPIC,
+                      "log": LOG_TOPIC}
 
 
 def protobuf_schema(name: str) -> bytes:

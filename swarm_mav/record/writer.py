@@ -251,6 +251,12 @@ class FlightRecorder:
                                        SchemaEncoding.Protobuf, data, MessageEncoding.Protobuf)
         self._painter = painter
         self._live = live
+        if live is not None:  # advertised from the start, so a viewer can subscribe before the first tick
+            kinds = ["mission", "event", "poses"] + (["scene", "status", "vehicles", "log"] if painter is not None else [])
+            for kind in kinds:
+                name = S.SCHEMA_NAME_BY_KIND[kind]
+                _, schema_encoding, schema_data, encoding = self._schemas[name]
+                live.channel(S.LIVE_TOPIC_BY_KIND[kind], name, schema_encoding, schema_data, encoding)
         self._channels: dict[str, int] = {}
         self._drop_when_full = drop_when_full
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
