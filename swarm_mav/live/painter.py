@@ -10,7 +10,8 @@ positions (the trails). Given the mission's formation and reference, it turns ea
 
 - /swarm/status   (JSON) every tick: formation error, closest approach, reference estimate
   error, link health per vehicle (see `status`);
-- /swarm/scene    (foxglove.SceneUpdate, protobuf) at `scene_rate_hz` of log time;
+- /swarm/scene    (foxglove.SceneUpdate, protobuf) at `scene_rate_hz` of log time (by default
+  10 Hz up to 50 vehicles, then 500 / N Hz, so a large swarm's scenes cost the writer no more);
 - /swarm/vehicles (JSON) with each scene: the vehicles table;
 - /log            (foxglove.Log, protobuf) one per /events message, for Foxglove's Log panel.
 
@@ -43,6 +44,8 @@ __all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log
 # event kinds that are the operator's business: the rest are information
 _WARNING_KINDS = {"failsafe", "link_lost", "geofence", "warning", "separation"}
 _ERROR_KINDS = {"fault", "error"}
+MAX_SCENE_RATE_HZ = 10.0
+SCENE_VEHICLES_PER_S = 500.0  # scene rate = min(10 Hz, this / N): 10 Hz up to 50 vehicles, 5 Hz at 100
 HOVER_SPEED_MPS = 0.05  # below this horizontal speed an arrow keeps its last heading
 
 # (topic, kind, bytes): kind names the schema (record.schema.SCHEMA_NAME_BY_KIND)
@@ -91,11 +94,14 @@ class LivePainter:
     """Stateful; feed it in record order. Call `on_telemetry`, `on_event` and `on_tick` with
     what the recorder writes, and write what `on_tick` returns."""
 
-    def __init__(self, setup: PainterSetup, *, scene_rate_hz: float = 10.0, trail_s: float = 5.0,
+    def __init__(self, setup: PainterSetup, *, scene_rate_hz: float | None = None, trail_s: float = 5.0,
                  trail_hz: float = 4.0) -> None:
         self.setup = setup
         self._pairs: list[np.ndarray] = []  # active safety pairs (sysids) since the last scene
         N = len(setup.sysids)
+        if scene_rate_hz is None:  # a scene costs the writer ~0.1 ms per vehicle: bound it
+            scene_rate_hz = min(MAX_SCENE_RATE_HZ, SCENE_VEHICLES_PER_S / max(N, 1))
+        self.scene_rate_hz = float(scene_rate_hz)
         self._index = np.full(256, -1, dtype=np.int64)
         self._index[setup.sysids] = np.arange(N)
         self.p = np.full((N, 3), np.nan)

@@ -51,6 +51,7 @@ TAB10 = np.array([
 _GREY = (0.6, 0.6, 0.6)
 FENCE_SEGMENTS = 72  # points on each geofence ring
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+_ORIGIN = Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY)
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,16 +147,22 @@ def _slots(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
 
 def _line(kind: LinePrimitiveLineType, enu: np.ndarray, rgb: tuple[float, float, float] | np.ndarray,
           a: float = 1.0, thickness: float = 2.0) -> LinePrimitive:
-    return LinePrimitive(type=kind, pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY),
+    return LinePrimitive(type=kind, pose=_ORIGIN,
                          thickness=thickness, scale_invariant=True, points=_points(enu),
                          color=_color(rgb, a))
 
 
 def _trails(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
-    out = []
+    lengths = [len(tr) for tr in s.trails]
+    flat = np.concatenate([np.asarray(tr, dtype=float).reshape(-1, 3) for tr in s.trails]) if sum(lengths) else \
+        np.empty((0, 3))
+    enu = ned_to_enu(flat).tolist()  # one conversion for every trail
+    out, at = [], 0
     for i, sid in enumerate(s.sysids.tolist()):
-        tr = np.asarray(s.trails[i], dtype=float).reshape(-1, 3)
-        lines = [_line(LinePrimitiveLineType.LineStrip, ned_to_enu(tr), rgb[i], 0.8, 1.5)] if len(tr) >= 2 else []
+        pts, at = enu[at:at + lengths[i]], at + lengths[i]
+        lines = [LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_ORIGIN, thickness=1.5,
+                               scale_invariant=True, points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
+                               color=_color(rgb[i], 0.8))] if len(pts) >= 2 else []
         out.append(_entity(ts, f"trail/{sid}", lines=lines))
     return out
 

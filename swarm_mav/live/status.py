@@ -27,6 +27,8 @@ from scipy.spatial.distance import pdist
 
 from swarm_mav.record.schema import STATUS_TOPIC, VEHICLES_TOPIC
 
+KDTREE_FROM = 400  # vehicles: below, one pdist is cheaper than building a k-d tree
+
 __all__ = [
     "STATUS_TOPIC",
     "VEHICLES_TOPIC",
@@ -46,14 +48,22 @@ def formation_error_now(p: np.ndarray, delta: np.ndarray) -> float:
 
 def closest_approach(p: np.ndarray) -> tuple[float, int, int] | None:
     """(distance, i, j) of the closest two of the (N, 3) positions, i < j; None for fewer than two.
-    A k-d tree keeps it O(N log N) for large swarms."""
+    One condensed distance vector up to KDTREE_FROM vehicles, a k-d tree beyond (O(N log N))."""
     p = np.asarray(p, dtype=float)
-    if len(p) < 2:
+    n = len(p)
+    if n < 2:
         return None
-    d, idx = cKDTree(p).query(p, k=2)
-    i = int(np.argmin(d[:, 1]))
+    if n < KDTREE_FROM:
+        d = pdist(p)
+        k = int(np.argmin(d))
+        # condensed index k -> (i, j): row i starts at i (2n - i - 1) / 2
+        i = int(n - 2 - np.floor(np.sqrt(-8 * k + 4 * n * (n - 1) - 7) / 2.0 - 0.5))
+        j = int(k + i + 1 - n * (n - 1) // 2 + (n - i) * ((n - i) - 1) // 2)
+        return float(d[k]), i, j
+    dist, idx = cKDTree(p).query(p, k=2)
+    i = int(np.argmin(dist[:, 1]))
     j = int(idx[i, 1])
-    return float(d[i, 1]), min(i, j), max(i, j)
+    return float(dist[i, 1]), min(i, j), max(i, j)
 
 
 def _finite(x: float | None) -> float | None:
@@ -84,7 +94,8 @@ def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta:
         "closest_pair": None if close is None else [int(ids[close[1]]), int(ids[close[2]])],
         "reference_estimate_error_mps": _finite(ref_err),
         "vehicles_in_formation": int(act.sum()),
-        "link": [{"sysid": int(s), "age_s": _finite(a), "fresh": bool(f)}
+        # NaN ages (never heard) are written as null by the recorder's JSON (orjson)
+        "link": [{"sysid": s, "age_s": a, "fresh": f}
                  for s, a, f in zip(sysids.tolist(), age.tolist(), np.asarray(fresh, dtype=bool).tolist(),
                                     strict=True)],
     }

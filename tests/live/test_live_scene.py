@@ -193,3 +193,29 @@ def test_painter_scene_shows_pairs_active_between_two_scenes() -> None:
     d = to_dict(decode_protobuf("foxglove.SceneUpdate", scene))
     pair = next(e for e in d["entities"] if e["id"] == "safety/active")
     _close([_xyz(q) for q in pair["lines"][0]["points"]], ned_to_enu(p[[0, 1]]))
+
+
+def test_closest_approach_kdtree_and_pdist_paths_agree() -> None:
+    """Large swarms take the k-d tree; it must name the same pair as the full distance matrix."""
+    from scipy.spatial.distance import squareform
+
+    from swarm_mav.live.status import KDTREE_FROM
+
+    rng = np.random.default_rng(11)
+    p = rng.uniform(-100, 100, size=(KDTREE_FROM + 50, 3))
+    d = squareform(np.asarray([np.linalg.norm(p[i] - p[j]) for i, j in itertools.combinations(range(len(p)), 2)]))
+    np.fill_diagonal(d, np.inf)
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    assert closest_approach(p) == (pytest.approx(d[i, j]), min(i, j), max(i, j))
+    small = p[:40]
+    ds = d[:40, :40]
+    i, j = np.unravel_index(np.argmin(ds), ds.shape)
+    assert closest_approach(small) == (pytest.approx(ds[i, j]), min(i, j), max(i, j))
+
+
+def test_scene_rate_is_bounded_for_large_swarms() -> None:
+    def rate(n: int) -> float:
+        setup = PainterSetup(np.arange(1, n + 1), ConstantFormation(np.zeros((n, 2))), ConstantReference(np.zeros(2)),
+                             False, np.zeros((0, 2), dtype=np.int64))
+        return LivePainter(setup).scene_rate_hz
+    assert rate(6) == rate(50) == 10.0 and rate(100) == 5.0 and rate(250) == 2.0
