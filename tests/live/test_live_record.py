@@ -115,3 +115,32 @@ def test_live_client_receives_the_records_bytes(tmp_path: Path) -> None:
     assert all(m.data in raw[(m.topic, m.log_time)] for m in got)  # the same bytes at the same log time
     scenes = [m.log_time for m in got if m.topic == S.SCENE_TOPIC]
     assert scenes[-6:] == [3_000_000_000 + k * 200_000_000 for k in range(6)]  # every scene of the flight
+
+
+def test_a_record_played_to_the_live_view_is_the_record(tmp_path: Path) -> None:
+    from swarm_mav.errors import RecordError
+    from swarm_mav.live.playback import advertise_record, publish_record
+
+    path = tmp_path / "run.mcap"
+    with FlightRecorder(path, MISSION, painter=_painter()) as rec:
+        _fly(rec)
+    topics = [S.SCENE_TOPIC, S.STATUS_TOPIC, S.LOG_TOPIC, S.MISSION_TOPIC]
+    with LiveServer("127.0.0.1:0") as live:
+        assert advertise_record(path, live) >= len(topics)  # before play, so the viewer can subscribe
+        client = FoxgloveClient(live.url, topics).start()
+        assert client.subscribed.wait(30) and live.wait_for_subscriber(30)
+        n = publish_record(path, live)
+        with open(path, "rb") as f:
+            expected = {(ch.topic, m.log_time): m.data for _, ch, m in make_reader(f).iter_messages(topics=topics)}
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert client.wait_until(lambda got: len(got) >= len(expected), 60)
+    client.join(30)
+    assert n == sum(summary.statistics.channel_message_counts.values())
+    assert {(m.topic, m.log_time): m.data for m in client.received} == expected
+    assert client.channels[S.SCENE_TOPIC]["encoding"] == "protobuf"
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with LiveServer("127.0.0.1:0") as live, pytest.raises(RecordError, match="broken.mcap"):
+        publish_record(broken, live)
