@@ -82,6 +82,8 @@ class AgentOptions:
     mode_timeout_s: float = 10.0
     end_timeout_s: float = 10.0
     record: bool = True
+    live: str | None = None  # --live HOST:PORT: serve this agent's record over Foxglove WebSocket
+    live_wait_s: float = 0.0
 
 
 @dataclass
@@ -138,19 +140,25 @@ def run_agent(mission: Mission, options: AgentOptions, progress: Progress | None
     check_delay(scenario, options.max_age_ms, progress)
     sysid = int(mission.vehicles.sysids[options.vehicle - 1])
     summary = AgentSummary(mission.name, sysid, "completed")
-    recorder = None
+    recorder = live = None
+    if options.live is not None and not (options.record and options.out_dir is not None):
+        raise PreflightError("--live serves the agent's flight record: it needs the record (an output directory)")
     if options.record and options.out_dir is not None:
-        from swarm_mav.record.writer import FlightRecorder
+        from swarm_mav.live.session import open_record_with_view
 
         Path(options.out_dir).mkdir(parents=True, exist_ok=True)
-        recorder = FlightRecorder(Path(options.out_dir) / "run.mcap", mission.text, source="agent")
+        recorder, live = open_record_with_view(  # the live view of its own vehicle
+            Path(options.out_dir) / "run.mcap", mission.text, scenario, source="agent", say=progress.message,
+            live=options.live, live_wait_s=options.live_wait_s, keep=np.array([options.vehicle - 1]))
         summary.record = str(Path(options.out_dir) / "run.mcap")
     try:
         with _stop_on_signals() as stop:
             _fly(mission, scenario, options, progress, summary, recorder, stop.is_set)
     finally:
         if recorder is not None:
-            recorder.close()
+            from swarm_mav.live.session import close_record_with_view
+
+            close_record_with_view(recorder, live)
     if options.out_dir is not None:
         _write_summary(Path(options.out_dir), summary)
     return summary

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from swarm_mav.errors import MissionError
+from swarm_mav.live.options import add_live_arguments
 
 __all__ = ["add_arguments", "main"]
 
@@ -40,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --connect: arm without waiting for `swarm-mav fleet start`")
     parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
                         help="seconds to wait for the autopilot's HEARTBEAT and origin (default 15)")
+    add_live_arguments(parser)
     parser.add_argument("--agree-timeout", type=float, default=30.0, metavar="S",
                         help="seconds to wait for every other agent before arming (default 30)")
 
@@ -59,7 +61,8 @@ def main(args: argparse.Namespace) -> int:
                            zenoh_mode=args.zenoh_mode, out_dir=out, lockstep=args.lockstep,
                            max_age_ms=args.max_age_ms, drop=args.drop, delay_ms=args.delay_ms, seed=args.seed,
                            wait_operator=bool(args.connect) and not args.yes,
-                           connect_timeout_s=args.connect_timeout, agree_timeout_s=args.agree_timeout)
+                           connect_timeout_s=args.connect_timeout, agree_timeout_s=args.agree_timeout,
+                           live=args.live, live_wait_s=args.live_wait)
     progress = Progress()
     summary = run_agent(mission, options, progress)
     progress.message(summary.text())

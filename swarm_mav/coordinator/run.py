@@ -249,29 +249,19 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
     if options.live is not None and not (options.record and out_dir is not None):
         raise PreflightError("--live serves the flight record's channels: it needs the record (an output directory)")
     if options.record and out_dir is not None:
-        from swarm_mav.live.painter import LivePainter, PainterSetup
-        from swarm_mav.record.writer import FlightRecorder
+        from swarm_mav.live.session import close_record_with_view, open_record_with_view
 
-        if options.live is not None:
-            from swarm_mav.live.server import start_live
-
-            live = start_live(options.live, progress.message)
-        recorder = FlightRecorder(out_dir / "run.mcap", mission.text, source="run",
-                                  painter=LivePainter(PainterSetup.from_scenario(scenario)), live=live)
+        recorder, live = open_record_with_view(out_dir / "run.mcap", mission.text, scenario, source="run",
+                                               say=progress.message, live=options.live,
+                                               live_wait_s=options.live_wait_s)
     try:
-        if live is not None:
-            from swarm_mav.live.server import wait_for_viewer
-
-            wait_for_viewer(live, options.live_wait_s, progress.message)
         with _stop_on_signals() as stop:
             summary = _fly(mission, scenario, options, progress, signing_key, recorder, stop)
     finally:
         if recorder is not None:
-            stats = recorder.close()
+            stats = close_record_with_view(recorder, live)
             if stats.dropped:
                 progress.message(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
-        if live is not None:
-            live.close()
     if recorder is not None:
         summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
     return summary

@@ -68,12 +68,22 @@ class PainterSetup:
     fence: tuple[float, float] | None = None
 
     @classmethod
-    def from_scenario(cls, scenario: Any, sysids: Any = None) -> PainterSetup:
+    def from_scenario(cls, scenario: Any, keep: Any = None) -> PainterSetup:
+        """The mission's fleet, or only the vehicles at fleet indices `keep` (an agent's record
+        holds its own vehicle): their slots, and the graph's edges between them."""
         m = scenario.mission
-        ids = np.asarray(sysids if sysids is not None else m.vehicles.sysids, dtype=np.int64)
         law = scenario.law
+        ids = np.asarray(m.vehicles.sysids, dtype=np.int64)
         edges = np.asarray(law.graph.edges(), dtype=np.int64).reshape(-1, 2)
-        return cls(ids, law.formation, law.reference, law.pins is not None, edges,
+        formation = law.formation
+        if keep is not None:
+            keep = np.asarray(keep, dtype=np.int64)
+            new = np.full(len(ids), -1, dtype=np.int64)
+            new[keep] = np.arange(len(keep))
+            edges = new[edges]
+            edges = edges[(edges >= 0).all(axis=1)]
+            ids, formation = ids[keep], formation.select(keep)
+        return cls(ids, formation, law.reference, law.pins is not None, edges,
                    (float(m.safety.geofence_radius_m), float(m.safety.max_altitude_m)))
 
 
