@@ -325,11 +325,12 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
 def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> np.ndarray:
     """The linear map of one discrete tick (as `swarm_mav.simulate.simulate_sampled` runs it), per axis.
 
-    State ``[p, v, p_hat, v_hat, phi, vd_hat]`` (6N,) with zero formation and reference (the map's
-    linear part): u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u;
-    phi, vd_hat by `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
-    The n axes decouple identically, so the 6N basis vectors ride in the axis dimension: one tick
-    on (N, 6N) arrays gives the whole (6N, 6N) matrix.
+    State ``[p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g]`` (8N,) with zero formation and reference
+    (the map's linear part); phi_g, vd_g are the previous tick's g that `advance` extrapolates from:
+    u = law(phi, vd_hat, p, v_hat); plant p+ = p + dt v + dt^2/2 u, v+ = v + dt u; phi, vd_hat by
+    `advance`; observer `luenberger_step` with gains (g1, g2) (None: true velocity).
+    The n axes decouple identically, so the 8N basis vectors ride in the axis dimension: one tick
+    on (N, 8N) arrays gives the whole (8N, 8N) matrix.
     """
     from swarm_mav.control.controller import (
         ControlLaw,
@@ -343,14 +344,14 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
 
     assert isinstance(law, ControlLaw)
     N = law.n_vehicles
-    m = 6 * N
+    m = SAMPLED_BLOCKS * N
     lin = ControlLaw(law.graph, law.k, law.gamma, law.c, ConstantFormation(np.zeros((N, m))),
                      ZeroReference(m), law.pins, law.mu)
-    X = np.eye(m).reshape(6, N, m)  # X[b, i, col]: block b, vehicle i, basis column
-    p, v, p_hat, v_hat, phi, vd_hat = X
+    X = np.eye(m).reshape(SAMPLED_BLOCKS, N, m)  # X[b, i, col]: block b, vehicle i, basis column
+    p, v, p_hat, v_hat, phi, vd_hat, phi_g, vd_g = X
     if g1 is None:
         v_hat = v
-    state = ControllerState(phi, vd_hat)
+    state = ControllerState(phi, vd_hat, phi_g, vd_g, dt)
     out = control_outputs(state, 0.0, p, v_hat, lin)
     p1 = p + dt * v + 0.5 * dt * dt * out.u
     v1 = v + dt * out.u
@@ -359,10 +360,15 @@ def sampled_loop_matrix(law: object, dt: float, g1: np.ndarray | None, g2: np.nd
         ph1, vh1 = p1, v1
     else:
         ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1, g2)  # type: ignore[arg-type]
-    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat], axis=0)
+    return np.concatenate([p1, v1, ph1, vh1, st1.phi, st1.vd_hat, st1.phi_g,
+                           vd_g if st1.vd_g is None else st1.vd_g], axis=0)
 
 
-MAX_SAMPLED_CHECK_N = 300  # the whole (6N, 6N) eigenproblem costs O(N^3)
+SAMPLED_BLOCKS = 8
+FULL_INFORMATION_BLOCKS = (0, 1, 2, 3, 4, 6)  # vd_hat and vd_g are unused (constant) without pins
+
+
+MAX_SAMPLED_CHECK_N = 300  # the whole (8N, 8N) eigenproblem costs O(N^3)
 
 
 def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray | None,
@@ -396,8 +402,9 @@ def with_sampled_check(cert: Certificate, law: object, dt: float, g1: np.ndarray
 def _dense_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray | None) -> float:
     n_vehicles = getattr(law, "n_vehicles", 0)
     M = sampled_loop_matrix(law, dt, g1, g2)
-    if getattr(law, "pins", None) is None:  # vd_hat is unused (constant) under full information
-        M = M[:5 * n_vehicles, :5 * n_vehicles]
+    if getattr(law, "pins", None) is None:
+        live = np.concatenate([np.arange(b * n_vehicles, (b + 1) * n_vehicles) for b in FULL_INFORMATION_BLOCKS])
+        M = M[np.ix_(live, live)]
     if not np.all(np.isfinite(M)):
         return math.inf  # the tick overflows: reported by with_sampled_check
     z = np.linalg.eigvals(M)
@@ -418,7 +425,7 @@ def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray 
     """The sampled radius one Laplacian eigenvalue at a time (`swarm_mav.control.modal`), or None
     where that is not exact or affordable: gains differing between vehicles, an irregular graph,
     an incomplete spectrum, or (partial information) a vd_hat block too large for LAPACK."""
-    from swarm_mav.control.controller import ControlLaw, _phi1_weight
+    from swarm_mav.control.controller import ControlLaw, _etd_weights
     from swarm_mav.control.modal import modal_spectral_radius
     from swarm_mav.control.spectrum import DENSE_MAX_VEHICLES
 
@@ -433,8 +440,12 @@ def _modal_radius(law: object, dt: float, g1: np.ndarray | None, g2: np.ndarray 
         return rho
     if law.n_vehicles > DENSE_MAX_VEHICLES:
         return None
-    # vd_hat+ = (I - mu W (L + D)) vd_hat, W the exponential-Euler weights (it drives, is not driven)
-    w = _phi1_weight(law.vd_hat_decay, dt)
+    # [vd_hat, vd_g]+ under `advance` (it drives, is not driven): g = G vd_hat, G = beta - mu (L + D),
+    # vd_hat+ = w0 vd_hat + w1 g + w2 (g - vd_g), vd_g+ = g
+    w0, w1, w2 = _etd_weights(law.vd_hat_decay, dt)
     F = np.asarray(law.graph.laplacian) + np.diag(law.pins.astype(float))
-    vd_map = np.eye(law.n_vehicles) - float(law.mu) * w[:, None] * F  # type: ignore[arg-type]
+    G = np.diag(law.vd_hat_decay) - float(law.mu) * F  # type: ignore[arg-type]
+    vd_map = np.block([[np.diag(w0) + (w1 + w2)[:, None] * G, -np.diag(w2)], [G, np.zeros_like(G)]])
+    if not np.all(np.isfinite(vd_map)):
+        return math.inf
     return max(rho, float(np.max(np.abs(np.linalg.eigvals(vd_map)))))

@@ -22,13 +22,18 @@ Discrete tick (the coordinator and replay at the control rate)::
     out   = control_outputs(state, t, p, v_hat, law)     # pure, (N, n) arrays
     state = advance(state, out, dt, law)                 # pure
 
-`advance` integrates phi and vd_hat over dt with **exponential Euler on the diagonal split**: each
-vehicle's own decay (rate k_i + c deg_i for phi, mu (deg_i + d_i) for vd_hat) is integrated exactly
-and the neighbour / measurement terms are held over the step, i.e.
-``x+ = x + (1 - exp(-alpha dt)) / alpha * x_dot``. It is first-order accurate like the zero-order
-hold of u itself, needs no dense matrix exponential (O(edges) per tick, distributable), and unlike
-forward Euler its self-term is stable for any gain and rate.
-Everything is elementwise numpy plus one CSR product, so the tick is bit-for-bit reproducible.
+`advance` integrates phi and vd_hat over dt by **second-order exponential time differencing**, the
+multistep ETD2 of Cox and Matthews (J. Comput. Phys. 176 (2002) 430), on the diagonal split
+``x_dot = -alpha x + g``: each vehicle's own decay (alpha = k_i + c deg_i for phi,
+mu (deg_i + d_i) for vd_hat) is integrated exactly, and the rest g (its neighbours' phi_j / vd_hat_j,
+its measured p - delta through L, v_d at a pin) is extrapolated linearly from this tick's and the
+previous tick's values (kept in the state; the first step holds g, i.e. exponential Euler, and
+so does a vehicle whose decay rate times dt exceeds ETD2_MAX_STEP, where holding is the stable choice).
+Holding g at every step is first order and made the 50 Hz paper formation ~15% off the law with
+only u held at 10 s; the linear extrapolation brings it within 0.1%
+(tests/control/test_sampled_fidelity.py, docs/theory.md). Row i needs only vehicle i's own outputs,
+so each agent computes its own phi_i exactly as the centre does; O(edges) per tick, stable
+self-term for any gain and rate, and elementwise numpy plus one L product: bit-for-bit reproducible.
 """
 
 from __future__ import annotations
@@ -47,6 +52,11 @@ __all__ = ["ControlLaw", "ControllerState", "Outputs", "control_outputs", "advan
 
 
 DENSE_MAX_VEHICLES = 64  # below this a dense L @ x is cheaper than a sparse one
+# Extrapolate g only where a vehicle's decay rate times dt is at most this. Beyond it the
+# extrapolation can destabilise the sampled loop (k = 3, gamma = 20, c = 60 on the paper ring at
+# 50 Hz: spectral radius 1.17, against 0.98 with g held); below it, 0 of 600 random gain sets,
+# graphs and rates that are stable with g held became unstable.
+ETD2_MAX_STEP = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,10 +152,14 @@ class ControlLaw:
 @dataclass(frozen=True, eq=False)
 class ControllerState:
     """phi : (N, n) auxiliary states (8b); vd_hat : (N, n) reference estimates (24), unused
-    (left at zero) under full information."""
+    (left at zero) under full information. phi_g, vd_g : (N, n) the non-decay part g of their
+    derivatives at the last `advance`'s start, and g_dt its step (s); None before the first step."""
 
     phi: np.ndarray
     vd_hat: np.ndarray
+    phi_g: np.ndarray | None = None
+    vd_g: np.ndarray | None = None
+    g_dt: float | np.ndarray | None = None
 
     @classmethod
     def zeros(cls, n_vehicles: int, dimension: int) -> ControllerState:
@@ -154,7 +168,10 @@ class ControllerState:
 
     def select(self, keep: np.ndarray) -> ControllerState:
         k = np.asarray(keep)
-        return ControllerState(self.phi[k], self.vd_hat[k])
+        g_dt = self.g_dt if self.g_dt is None or np.ndim(self.g_dt) == 0 else np.asarray(self.g_dt)[k]
+        return ControllerState(self.phi[k], self.vd_hat[k],
+                               None if self.phi_g is None else self.phi_g[k],
+                               None if self.vd_g is None else self.vd_g[k], g_dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,11 +225,20 @@ def control_outputs(state: ControllerState, t: float, p: np.ndarray, v_hat: np.n
     return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd))
 
 
-def _phi1_weight(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
-    """(1 - exp(-rate dt)) / rate, -> dt as rate -> 0."""
-    x = rate * dt
-    safe = np.where(x > 1e-12, x, 1.0)
-    return np.where(x > 1e-12, -np.expm1(-safe) / safe, 1.0) * dt
+def _etd_weights(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
+    """(3, N): exp(-x), (1 - exp(-x)) / rate and (x - 1 + exp(-x)) / (rate x), x = rate dt.
+
+    For x' = -rate x + g0 + (g1 - g0) s / dt over s in [0, dt]:
+    x(dt) = w0 x(0) + w1 g0 + w2 (g1 - g0). Series below x = 1e-3, where the closed forms cancel.
+    w2 is zero (g held: exponential Euler) where x > ETD2_MAX_STEP."""
+    x = np.asarray(rate * dt, dtype=float)
+    small = x < 1e-3
+    safe = np.where(small, 1.0, x)
+    em1 = np.expm1(-safe)
+    w1 = np.where(small, 1.0 - x / 2.0 + x * x / 6.0, -em1 / safe)
+    w2 = np.where(small, 0.5 - x / 6.0 + x * x / 24.0, (safe + em1) / (safe * safe))
+    w2 = np.where(x <= ETD2_MAX_STEP, w2, 0.0)
+    return np.stack([np.exp(-x), w1 * dt, w2 * dt])
 
 
 class _WeightCache:
@@ -223,25 +249,41 @@ class _WeightCache:
         self._value: np.ndarray | None = None
 
     def __call__(self, rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        """(3, N, 1): the weights of `_etd_weights`."""
         if dt.ndim == 0:
             key = (rate.tobytes(), float(dt))
             if key != self._key:
-                self._key, self._value = key, _phi1_weight(rate, dt)[:, None]
+                self._key, self._value = key, _etd_weights(rate, dt)[:, :, None]
             return self._value  # type: ignore[return-value]
-        return _phi1_weight(rate, dt)[:, None]
+        return _etd_weights(rate, dt)[:, :, None]
 
 
 _phi_weights, _vd_weights = _WeightCache(), _WeightCache()
 
 
+def _etd2(x: np.ndarray, x_dot: np.ndarray, rate: np.ndarray, g_prev: np.ndarray | None,
+          dt: np.ndarray, dt_prev: float | np.ndarray | None, w: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """One multistep ETD2 step of x' = -rate x + g; returns (x(dt), g now)."""
+    g = x_dot + rate[:, None] * x
+    x_new = w[0] * x + w[1] * g
+    if g_prev is not None and dt_prev is not None:
+        ratio = dt / np.asarray(dt_prev, dtype=float)
+        x_new = x_new + w[2] * ((g - g_prev) * (ratio if ratio.ndim == 0 else ratio[:, None]))
+    return x_new, g
+
+
 def advance(state: ControllerState, outputs: Outputs, dt: float | np.ndarray,
             law: ControlLaw) -> ControllerState:
-    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by exponential Euler (module docstring)."""
+    """Integrate phi and vd_hat over dt (s, scalar or (N,)) by multistep ETD2 (module docstring).
+    `outputs` : `control_outputs` for `state` at the step's start."""
     law = getattr(law, "law", law)
     dt_a = np.asarray(dt, dtype=float)
-    w_phi = _phi_weights(law.phi_decay, dt_a)
-    phi = state.phi + w_phi * outputs.phi_dot
+    phi, phi_g = _etd2(state.phi, outputs.phi_dot, law.phi_decay, state.phi_g, dt_a, state.g_dt,
+                       _phi_weights(law.phi_decay, dt_a))
+    g_dt = float(dt_a) if dt_a.ndim == 0 else dt_a.copy()
     if law.pins is None:
-        return ControllerState(phi, state.vd_hat)
-    w_vd = _vd_weights(law.vd_hat_decay, dt_a)
-    return ControllerState(phi, state.vd_hat + w_vd * outputs.vd_hat_dot)
+        return ControllerState(phi, state.vd_hat, phi_g, None, g_dt)
+    vd_hat, vd_g = _etd2(state.vd_hat, outputs.vd_hat_dot, law.vd_hat_decay, state.vd_g, dt_a,
+                         state.g_dt, _vd_weights(law.vd_hat_decay, dt_a))
+    return ControllerState(phi, vd_hat, phi_g, vd_g, g_dt)
