@@ -35,7 +35,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import yaml
 
@@ -56,7 +56,7 @@ def _mission(n: int, seconds: float, d: Path) -> Path:
         data = yaml.safe_load((REPO / "missions" / "paper_formation.yaml").read_text())
     else:  # a 10 x 10 grid (4 m) spreading to 5 m while flocking east, on a circulant graph
         data = yaml.safe_load((REPO / "missions" / "swarm24_circulant.yaml").read_text())
-        side = int(round(n ** 0.5))
+        side = round(n ** 0.5)
         data["name"] = f"grid{n}"
         data["vehicles"]["count"] = n
         data["vehicles"]["initial_positions"] = [[4.0 * (i % side), 4.0 * (i // side)] for i in range(n)]
@@ -114,7 +114,7 @@ LAYOUT_TOPICS = "/swarm/scene,/swarm/status,/swarm/vehicles,/log"
 class _Meter:
     """Wraps ControlLoop.run (here only) to take this process's CPU over the control phase."""
 
-    def __enter__(self) -> _Meter:
+    def __enter__(self) -> Self:
         self._orig, meter = ControlLoop.run, self
         self.cpu = 0.0
 
