@@ -6,6 +6,8 @@
   limits); DIR/metrics.json and figures of recorded against replayed setpoints and estimates.
 - --serve: re-emit the recorded telemetry as live MAVLink vehicles on UDP loopback.
 With --out DIR the replay writes DIR/run.mcap with the same topics (source "replay").
+--live [HOST:PORT] serves that record to Foxglove while it is written, at the recorded speed
+(or --rate K); with --serve it plays the record itself to Foxglove, at --speedup.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+from swarm_mav.live.options import add_live_arguments
 
 __all__ = ["add_arguments", "main"]
 
@@ -34,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     serve.add_argument("--gcs-port", type=int, default=14550, metavar="P",
                        help="every vehicle also sends to 127.0.0.1:P, a ground station's port "
                             "(default 14550; 0: none)")
+    add_live_arguments(parser, offline=True)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -45,6 +50,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.mission is not None and args.out is None:
         raise RecordError("--mission writes a comparison: give --out DIR")
+    if args.live is not None and args.out is None:
+        raise RecordError("--live serves the replay's own record as it is written: give --out DIR")
     out = Path(args.out) if args.out is not None else None
     if out is not None:
         try:
@@ -64,7 +71,7 @@ def main(args: argparse.Namespace) -> int:
     chk = check_record(inp, scenario)
     print(f"replay: {chk.verdict()}")
     if out is not None:
-        stats = write_replay_record(out / "run.mcap", inp, chk.replayed)
+        stats = write_replay_record(out / "run.mcap", inp, chk.replayed, view=_view(args, scenario))
         print(f"  wrote {stats.path} ({stats.messages} messages)")
     return 0 if chk.identical else 1
 
@@ -114,7 +121,7 @@ def _whatif(args, inp, recorded, out, load_scenario) -> int:
                             whatif_name=f"{Path(args.mission).name}", warnings=warnings, figures=not args.no_figures)
     start = dataclasses.replace(inp.start, z_ref_m=z_ref)
     write_replay_record(out / "run.mcap", inp, chk.replayed, mission_text=m.text, start=start,
-                        extra={"whatif_mission": str(args.mission)})
+                        extra={"whatif_mission": str(args.mission)}, view=_view(args, other))
     a = metrics["acceleration_setpoint_mps2"]
     fmt = lambda x: "n/a" if x is None else f"{x:.4g}"
     print(f"what-if {m.name!r} on the recorded telemetry: {chk.ticks} ticks, open loop")
@@ -125,6 +132,16 @@ def _whatif(args, inp, recorded, out, load_scenario) -> int:
           f"replayed setpoints saturated {100 * metrics['replayed_saturated_fraction']:.1f} % of vehicle-ticks")
     print(f"  wrote {out}/metrics.json, {', '.join(metrics['figures']) or 'no figures'}, run.mcap")
     return 0
+
+
+def _view(args: argparse.Namespace, scenario):
+    """What write_replay_record needs for the live view: the scenario, and the --live options."""
+    from swarm_mav.errors import RecordError
+
+    if args.live is not None and not args.rate > 0:
+        raise RecordError(f"--rate must be > 0, got {args.rate}")
+    return {"scenario": scenario, "live": args.live, "live_wait_s": args.live_wait, "rate": args.rate,
+            "say": lambda s: print(s, file=sys.stderr, flush=True)}
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -141,7 +158,35 @@ def _serve(args: argparse.Namespace) -> int:
         raise RecordError("--serve re-emits the record as it is: --mission and --out do not apply")
     if not (args.base_port or args.gcs_port):
         raise RecordError("--base-port 0 and --gcs-port 0: nowhere to send")
-    stats = serve_record(args.record, speedup=args.speedup, base_port=args.base_port or None,
-                         gcs_port=args.gcs_port or None, log=lambda s: print(s, file=sys.stderr, flush=True))
+    say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    playback = _serve_live(args, say) if args.live is not None else None
+    try:
+        stats = serve_record(args.record, speedup=args.speedup, base_port=args.base_port or None,
+                             gcs_port=args.gcs_port or None, log=say)
+    finally:
+        if playback is not None:
+            playback.stop()
+            playback.live.close()
     print(stats.text())
+    if playback is not None:
+        print(f"live view: {playback.published} messages published")
+        if playback.error is not None:
+            raise playback.error
     return 0
+
+
+def _serve_live(args: argparse.Namespace, say):
+    """--serve --live: the record itself to Foxglove, on the same clock as the MAVLink (--speedup)."""
+    from swarm_mav.live.playback import PlaybackThread, advertise_record
+    from swarm_mav.live.server import start_live, wait_for_viewer
+
+    live = start_live(args.live, say, rate=args.speedup)
+    try:
+        advertise_record(args.record, live)
+        wait_for_viewer(live, args.live_wait, say)
+    except BaseException:
+        live.close(linger_s=0.0)
+        raise
+    playback = PlaybackThread(args.record, live)
+    playback.start()
+    return playback

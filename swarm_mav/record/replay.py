@@ -26,6 +26,7 @@ import json
 import re
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -530,9 +531,13 @@ def check_record(inp: ReplayInput, scenario: Any, *, z_ref_m: np.ndarray | None 
 
 def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[ReplayedTick], *,
                         mission_text: str | None = None, extra: dict[str, Any] | None = None,
-                        start: ControlStart | None = None) -> Any:
+                        start: ControlStart | None = None, view: dict[str, Any] | None = None) -> Any:
     """DIR/run.mcap of a replay: the recorded events and telemetry (same ticks, same order) and the
-    replayed estimates, controller state and setpoints, on the recorded log times. Returns stats."""
+    replayed estimates, controller state and setpoints, on the recorded log times. Returns stats.
+
+    view: {"scenario", "live", "live_wait_s", "rate", "say"}: the record gets the live view's
+    channels (swarm_mav.live) and, with "live", is served to Foxglove while written, paced at
+    "rate" x the recorded speed (the replay waits for the writer: nothing is dropped)."""
     from swarm_mav.record.writer import FlightRecorder
     from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 
@@ -545,13 +550,32 @@ def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[R
         if t not in by_tick:
             order.append(t)
         by_tick[t].append(r)
-    with FlightRecorder(path, mission_text if mission_text is not None else inp.mission_text, source="replay",
-                        drop_when_full=False, extra=ex) as rec:
-        for e in inp.events:
-            if e.get("kind") == "recorder":  # the replay's recorder writes its own count at close
-                continue
+    text = mission_text if mission_text is not None else inp.mission_text
+    server = None
+    if view is not None:
+        from swarm_mav.live.session import open_record_with_view
+
+        rec, server = open_record_with_view(
+            path, text, view["scenario"], source="replay", say=view["say"], live=view.get("live"),
+            live_wait_s=view.get("live_wait_s", 0.0), rate=view.get("rate"), drop_when_full=False, extra=ex)
+    else:
+        rec = FlightRecorder(path, text, source="replay", drop_when_full=False, extra=ex)
+    events = [e for e in inp.events if e.get("kind") != "recorder"]  # the replay's recorder counts its own
+    if server is not None:  # served live at the recorded pace: every message in log-time order
+        events.sort(key=lambda e: int(e.get("t_ns", 0)))
+    written = 0  # events written so far
+
+    def events_until(t_ns: float) -> None:
+        nonlocal written
+        while written < len(events) and int(events[written].get("t_ns", 0)) <= t_ns:
+            e = events[written]
             text = start.to_json() if e.get("kind") == CONTROL_START_EVENT else str(e.get("text", ""))
             rec.event(str(e.get("kind", "")), text, sysid=e.get("sysid"), t_ns=int(e.get("t_ns", 0)))
+            written += 1
+
+    with _closing_view(rec, server):
+        if server is None:  # every event first, as recorded
+            events_until(float("inf"))
 
         def telemetry(rows: list[dict[str, Any]], tick: int) -> None:
             rx = [r.get("receive_ns") for r in rows]
@@ -567,13 +591,16 @@ def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[R
         replayed_by_k = {rt.k: rt for rt in replayed}
         done: set[int] = set()
         for t in order:
+            events_until(min(int(r["t_ns"]) for r in by_tick[t]))
             telemetry(by_tick[t], t)
             rt = replayed_by_k.get(t)
             if rt is not None:
+                events_until(start.t_ns + rt.t_s * 1e9)
                 _tick(rec, start, sysids, rt, RecordedSetpoints)
                 done.add(t)
         for k in sorted(set(replayed_by_k) - done):  # ticks that folded no telemetry
             _tick(rec, start, sysids, replayed_by_k[k], RecordedSetpoints)
+        events_until(float("inf"))
     return rec.stats
 
 
@@ -585,7 +612,17 @@ def _tick(rec: Any, start: ControlStart, sysids: np.ndarray, rt: ReplayedTick, R
              theta_dot=cmd.theta_dot[active], u=cmd.u[active], vd_hat=cmd.vd_hat[active],
              setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
                                         sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
-             position=rt.samples.p[active])
+             position=rt.samples.p[active], t_s=rt.t_s)
+
+
+@contextmanager
+def _closing_view(rec: Any, server: Any) -> Iterator[None]:
+    from swarm_mav.live.session import close_record_with_view
+
+    try:
+        yield
+    finally:
+        close_record_with_view(rec, server)
 
 
 # ---------------------------------------------------------------------------- what-if (open loop)

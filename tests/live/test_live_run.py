@@ -68,12 +68,20 @@ def _recorded(path: Path, topics: list[str]) -> dict[tuple[str, int], bytes]:
         return {(ch.topic, m.log_time): m.data for _, ch, m in make_reader(f).iter_messages(topics=topics)}
 
 
-def test_live_view_of_a_lockstep_run_is_its_record(tmp_path: Path) -> None:
-    topics = [S.SCENE_TOPIC, S.STATUS_TOPIC]
-    proc, url, out = _start(tmp_path, 6.0)
-    client = FoxgloveClient(url, topics).start()  # subscribing releases --live-wait
+@pytest.fixture(scope="module")
+def watched_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, FoxgloveClient, str]:
+    """A 6 s lockstep run watched from before control starts: (out dir, the viewer, its output)."""
+    tmp = tmp_path_factory.mktemp("watched")
+    proc, url, out = _start(tmp, 6.0)
+    client = FoxgloveClient(url, [S.SCENE_TOPIC, S.STATUS_TOPIC]).start()  # subscribing releases --live-wait
     text = _finish(proc)
     client.join(60)
+    return out, client, text
+
+
+def test_live_view_of_a_lockstep_run_is_its_record(watched_run: tuple[Path, FoxgloveClient, str]) -> None:
+    out, client, text = watched_run
+    topics = [S.SCENE_TOPIC, S.STATUS_TOPIC]
     assert client.error is None, client.error
     assert "mission paper_formation: completed" in text
     record = _recorded(out / "run.mcap", topics)
@@ -123,3 +131,35 @@ def test_a_client_that_stalls_and_disconnects_does_not_touch_the_flight(tmp_path
     got = [m.log_time for m in reader.received]
     recorded = sorted(t for _, t in _recorded(out / "run.mcap", [S.STATUS_TOPIC]))
     assert got == recorded[recorded.index(got[0]):recorded.index(got[-1]) + 1]  # nothing lost in between
+
+
+def test_replay_live_serves_the_replays_record(watched_run: tuple[Path, FoxgloveClient, str], tmp_path: Path) -> None:
+    """`replay --out DIR --live`: the replayed flight is watched as its record is written (paced;
+    --rate 50 keeps the test short), and the replay is still bit for bit."""
+    out, _, _ = watched_run
+    topics = [S.SCENE_TOPIC, S.STATUS_TOPIC]
+    proc = subprocess.Popen([*_command(), "replay", str(out / "run.mcap"), "--out", str(tmp_path / "re"),
+                             "--live", "127.0.0.1:0", "--live-wait", "120", "--rate", "50"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    assert proc.stdout is not None
+    url, before = None, []
+    for line in proc.stdout:
+        before.append(line)
+        m = URL.search(line)
+        if m:
+            url = m.group(1)
+            break
+    assert url is not None, before
+    client = FoxgloveClient(url, topics).start()
+    text = "".join(before) + _finish(proc)
+    client.join(60)
+    assert client.error is None and "identical" in text, text
+    record = _recorded(tmp_path / "re" / "run.mcap", topics)
+    got = {(m.topic, m.log_time): m.data for m in client.received}
+    assert got and all(record[key] == data for key, data in got.items())
+    assert len(got) >= 0.9 * len(record)
+    # the replay's view is the run's view: the same formation error at the same log times
+    status_run = _recorded(out / "run.mcap", [S.STATUS_TOPIC])
+    for (topic, t), data in got.items():
+        if topic == S.STATUS_TOPIC:
+            assert orjson.loads(data)["formation_error_m"] == orjson.loads(status_run[(topic, t)])["formation_error_m"]
