@@ -163,13 +163,65 @@ def fly(mission_path: Path, config: str) -> dict[str, float]:
             "viewer_mb": got["bytes"] / 1e6}
 
 
+def writer_side(n: int, ticks: int, config: str) -> float:
+    """The recorder alone, in this process, as `run` feeds it (column form above 32 vehicles):
+    CPU ms per tick of writing one tick's records, with the painter and, for live*, the server
+    and a viewer process. No flight, so no mock or control noise."""
+    import numpy as np
+
+    from swarm_mav.control.formation import ConstantFormation
+    from swarm_mav.control.reference import ConstantReference
+    from swarm_mav.live.painter import LivePainter, PainterSetup
+    from swarm_mav.live.server import LiveServer
+    from swarm_mav.record.writer import FlightRecorder, SetpointBatch
+
+    rng = np.random.default_rng(1)
+    ids = np.arange(1, n + 1)
+    setup = PainterSetup(ids, ConstantFormation(rng.normal(size=(n, 2)) * 20), ConstantReference(np.array([0.5, 0.0])),
+                         True, np.array([[i, (i + o) % n] for i in range(n) for o in (1, 2, 5)]), (200.0, 30.0))
+    live = viewer = None
+    if config.startswith("live"):
+        live = LiveServer("127.0.0.1:0")
+        viewer = subprocess.Popen([sys.executable, "-c", _VIEWER, live.url,
+                                   "all" if config == "live-all" else LAYOUT_TOPICS], stdout=subprocess.PIPE, text=True)
+    with tempfile.TemporaryDirectory() as d:
+        rec = FlightRecorder(Path(d) / "w.mcap", "bench", drop_when_full=False, live=live,
+                             painter=None if config == "bare" else LivePainter(setup))
+        if live is not None:
+            live.wait_for_subscriber(60)
+        p = rng.normal(size=(n, 3)) * 20
+        c0 = time.process_time()
+        for k in range(ticks):
+            t = 1_000_000_000 + k * 20_000_000
+            p = p + rng.normal(size=(n, 3)) * 0.01
+            rec.telemetry_batch(t, ids, time_boot_ms=20 * k, position_vehicle=p, position_mission=p, tick=k)
+            rec.raw_batch("in", t, ids.tolist(), [bytes(62)] * n)
+            rec.tick(t, k, ids, p_hat=p, v_hat=p * 0.1, phi=p[:, :2], theta=p[:, :2], theta_dot=p[:, :2],
+                     u=p[:, :2], vd_hat=p[:, :2], setpoint=SetpointBatch(20 * k, 0x0C3F, 1, p, p, p), position=p,
+                     t_s=k * 0.02)
+        rec.close()
+        cpu = time.process_time() - c0
+    if live is not None:
+        live.close()
+        assert viewer is not None
+        viewer.communicate(timeout=60)
+    return 1e3 * cpu / ticks
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default="6,100")
     ap.add_argument("--seconds", type=float, default=6.0)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--writer-only", action="store_true", help="only the writer-side table")
     args = ap.parse_args()
     sizes = [int(x) for x in args.sizes.split(",")]
+    print("writer side alone (recorder + painter + server in this process, no flight): CPU ms per tick")
+    for n in sizes:
+        w = {c: min(writer_side(n, 250, c) for _ in range(max(args.repeats, 2))) for c in CONFIGS}
+        print(f"  N = {n:4d}: " + ", ".join(f"{c} {w[c]:.3f} ({w[c] / w['record']:.2f}x)" for c in CONFIGS))
+    if args.writer_only:
+        return 0
     print(f"run --lockstep, {args.seconds:g} s missions, 50 Hz; per control tick: coordinator CPU and wall")
     with tempfile.TemporaryDirectory() as d:
         for n in sizes:
