@@ -1,6 +1,6 @@
 """Cost of one controller-plus-observer tick at N = 6, 100, 1000: batched numpy vs per-vehicle filterpy.
 
-Run: /work/venv/bin/python benchmarks/bench_control.py [--repeats R]
+Run: python benchmarks/bench_control.py [--repeats R]
 The tick is what the coordinator does at 50 Hz: Kalman bank step (every vehicle has a new sample,
 per-vehicle dt), control_outputs (law 28, distributed reference observer), advance. Both variants
 share the controller; they differ in the observer backend. Figures are medians of R runs, printed
@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from swarm_mav.control.controller import ControllerState, ControlLaw, advance, control_outputs
+from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
 from swarm_mav.control.formation import TanhFormation, shape_offsets
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.observers import KalmanBank

@@ -1,6 +1,6 @@
 """Coordinator CPU per vehicle-tick at N = 6, 100, 1000, paced at 50 Hz, against raw UDP in the same run.
 
-    /work/venv/bin/python benchmarks/bench_coordinator.py [--sizes 6,100,1000] [--seconds 4]
+    python benchmarks/bench_coordinator.py [--sizes 6,100,1000] [--seconds 4]
         [--source gen|mock]
 
 Goal (issue 4): 1,000 vehicles at 50 Hz at <= 50% of one core with no late ticks.
@@ -223,7 +223,7 @@ def coordinator_window(n: int, links: list, sizes: list[int], warm_s: float, sec
     from swarm_mav.link.events import PositionBatch
     from swarm_mav.link.frames import Geodetic, MissionFrame
     from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
-    from swarm_mav.metrics import formation_error
+    from swarm_mav.report.metrics import formation_error
     from swarm_mav.safety import close_pairs, geofence
 
     mission, sc, core = make_core(n)

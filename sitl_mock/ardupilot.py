@@ -7,7 +7,7 @@ each of position / velocity / acceleration is ignored when any of its bits is se
 combinations are pos, vel, acc, vel+acc, pos+vel, pos+vel+acc, anything else stops the vehicle, and
 it acts only in GUIDED), ``ArduCopter/mode_guided.cpp`` (velocity / acceleration targets time out
 after GUID_TIMEOUT and the vehicle stops), ``libraries/GCS_MAVLink/GCS_Signing.cpp``, and the
-measurements in ../shared/MAVLINK_NOTES.md (GUIDED during boot ACKed then reverted, take-off needs
+measurements in docs/autopilots.md §4 (GUIDED during boot ACKed then reverted, take-off needs
 GUIDED and arming, result 4 otherwise).
 """
 
@@ -18,9 +18,8 @@ import math
 import numpy as np
 
 from sitl_mock.codec import mavlink as m
+from sitl_mock.flavour import MAV_RESULT, Flavour, rotate_xy
 from sitl_mock.fleet import NEVER_US, Behaviour, FleetCore
-from sitl_mock.flavour import MAV_RESULT, Flavour
-from sitl_mock.px4 import _rotate_xy
 
 __all__ = ["ArduPilot", "COPTER_MODE"]
 
@@ -150,7 +149,7 @@ class ArduPilot(Flavour):
         if body.any():
             yaw = core.yaw[rows[body]]
             for arr in (pos, vel, acc):
-                arr[body] = _rotate_xy(arr[body], yaw)
+                arr[body] = rotate_xy(arr[body], yaw)
         pos[offset] += core.plant.p[rows[offset]]
         pos[~use_pos] = np.nan
         vel[~use_vel] = np.nan

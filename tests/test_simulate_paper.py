@@ -1,4 +1,4 @@
-"""SPEC §7: the paper's experiments reproduced by `simulate` on the shipped missions."""
+"""docs/theory.md §7: the paper's experiments reproduced by `simulate` on the shipped missions."""
 
 import math
 from pathlib import Path
@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm_mav.metrics import settling_time
 from swarm_mav.mission import load_mission
+from swarm_mav.report.metrics import settling_time
 from swarm_mav.scenario import build_scenario
 from swarm_mav.simulate import simulate_continuous, simulate_sampled
 

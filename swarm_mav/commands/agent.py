@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", type=int, required=True, metavar="I",
                         help="which vehicle of the mission this agent flies (1..N, the order of the mission file)")
     parser.add_argument("--connect", metavar="CONN", default=None,
-                        help="pymavlink connection string of this vehicle's autopilot (default udpin:127.0.0.1:14540+I-1)")
+                        help="pymavlink connection string of this vehicle's autopilot "
+                             "(default udpin:127.0.0.1:14540+I-1)")
     parser.add_argument("--zenoh", nargs="+", metavar="ENDPOINT", default=[],
                         help="Zenoh endpoints to connect to, e.g. tcp/192.168.1.10:7447 (default tcp/127.0.0.1:7447)")
     parser.add_argument("--zenoh-mode", choices=("client", "peer"), default="client",
@@ -31,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep", action="store_true",
                         help="the autopilot is a lockstep sitl-mock: wait for every neighbour's state each tick")
     parser.add_argument("--max-age-ms", type=float, default=300.0, metavar="MS",
-                        help="neighbour data older than this is not used and the neighbour counts as lost (default 300)")
+                        help="neighbour data older than this is not used and the neighbour counts as lost "
+                             "(default 300)")
     parser.add_argument("--drop", type=float, default=0.0, metavar="F",
                         help="fault injection: drop this fraction of received neighbour states (0..1)")
     parser.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",

@@ -9,7 +9,6 @@ swarm_mav.simulate). The sampled loop's record has every tick and replays bit fo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -53,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
     import numpy as np
 
     from swarm_mav.commands.check import load_scenario
-    from swarm_mav.simulate import simulate
+    from swarm_mav.simulate import resolve_loop, simulate
 
     if not args.dt > 0:
         raise MissionError(f"--dt must be > 0, got {args.dt}")
@@ -69,9 +68,7 @@ def main(args: argparse.Namespace) -> int:
     cert = scenario.certificate
     for w in cert.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    loop = args.loop
-    if loop == "auto":
-        loop = "sampled" if scenario.observer == "kalman" or args.noise_seed is not None else "continuous"
+    loop = resolve_loop(args.loop, scenario, args.noise_seed)
     recorder = on_tick = None
     if not args.no_record and loop == "sampled":
         from swarm_mav.record.sim import SampledRecorder
@@ -88,7 +85,9 @@ def main(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.close()
     metrics = result.metrics(cert.decay_rate)
-    (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
+    from swarm_mav.report.metrics import write_metrics
+
+    write_metrics(out, metrics)
     written = ["metrics.json"]
     if not args.no_record:
         if recorder is None:
@@ -98,7 +97,7 @@ def main(args: argparse.Namespace) -> int:
                               sysids=scenario.mission.vehicles.sysids)
         written.append("run.mcap")
     if not args.no_figures:
-        from swarm_mav.figures import make_figures
+        from swarm_mav.report.figures import make_figures
 
         paths = make_figures(out, result.t, result.p, result.v, result.v_hat, result.delta, result.v_d,
                              None if result.full_information else result.vd_hat,

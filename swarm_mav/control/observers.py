@@ -1,9 +1,9 @@
 """Observers: Luenberger (18), a Kalman bank (filterpy reference + batched numpy), and the
-distributed reference observer (24). SPEC §4, §5.
+distributed reference observer (24). docs/theory.md §4, §5.
 
 Shapes: N vehicles, n axes. Positions / velocities are (N, n); per-vehicle gains are (N,).
 
-Kalman model (SPEC §4), per vehicle, state ``x = [p; v]`` (filterpy ordering: all positions, then
+Kalman model (docs/theory.md §4), per vehicle, state ``x = [p; v]`` (filterpy ordering: all positions, then
 all velocities, i.e. ``Q_discrete_white_noise(2, dt, var, block_size=n, order_by_dim=False)``)::
 
     F = [[I, dt I], [0, I]],  B = [[dt^2/2 I], [dt I]],  H = [I, 0],
@@ -102,7 +102,8 @@ def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray,
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman update (Joseph form, as filterpy), batched on leading axes. z : (..., m); H : (..., m, d); R : (..., m, m)."""
+    """Kalman update (Joseph form, as filterpy), batched on leading axes.
+    z : (..., m); H : (..., m, d); R : (..., m, m)."""
     y = z - np.einsum("...ij,...j->...i", H, x)  # y = z - H x
     PHt = P @ np.swapaxes(H, -1, -2)
     S = H @ PHt + R  # S = H P H' + R
@@ -220,7 +221,7 @@ def _filterpy_matrices(dt: float, n: int, q_var: float) -> tuple[np.ndarray, np.
 
 
 class KalmanBank:
-    """One Kalman filter per vehicle (SPEC §4). ``backend='batched'`` (default) runs `kalman_step`;
+    """One Kalman filter per vehicle (docs/theory.md §4). ``backend='batched'`` (default) runs `kalman_step`;
     ``backend='filterpy'`` runs one filterpy ``KalmanFilter`` per vehicle and is the reference.
 
     Parameters

@@ -1,9 +1,9 @@
-"""The hierarchical law (8)/(19)/(28): closed loops of SPEC §3-§5, locality, determinism, advance."""
+"""The hierarchical law (8)/(19)/(28): closed loops of docs/theory.md §3-§5, locality, determinism, advance."""
 
 import numpy as np
 import pytest
 
-from swarm_mav.control.controller import ControllerState, ControlLaw, advance, control_outputs
+from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
 from swarm_mav.control.formation import TanhFormation
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.reference import TanhPulseReference

@@ -68,7 +68,8 @@ def test_record_carries_the_live_channels_and_they_validate(tmp_path: Path, mode
     for k, (msg, p) in enumerate(zip(status, positions, strict=True)):
         delta = TanhFormation(DELTA0, DELTA0 * 1.5, 0.5, 1.0).delta(k * 0.02)
         e = p[:, :2] - delta
-        assert msg["formation_error_m"] == pytest.approx(max(np.linalg.norm(a - b) for a, b in itertools.combinations(e, 2)))
+        brute = max(np.linalg.norm(a - b) for a, b in itertools.combinations(e, 2))
+        assert msg["formation_error_m"] == pytest.approx(brute)
         assert msg["reference_estimate_error_mps"] == pytest.approx(np.hypot(0.5 - 0.25, 0.25))
         assert msg["closest_approach_m"] == pytest.approx(
             min(np.linalg.norm(a - b) for a, b in itertools.combinations(p, 2)))
