@@ -63,6 +63,8 @@ class RunOptions:
     end_timeout_s: float = 10.0
     record: bool = True
     figures: bool = True
+    live: str | None = None  # --live HOST:PORT: serve the record's channels over Foxglove WebSocket
+    live_wait_s: float = 0.0  # --live-wait: hold the start until a viewer subscribes (at most this long)
     confirm: Callable[[str], bool] | None = None  # asks the operator; default reads stdin
 
 
@@ -243,17 +245,21 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
     out_dir = Path(options.out_dir) if options.out_dir is not None else None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-    recorder = None
+    recorder = live = None
+    if options.live is not None and not (options.record and out_dir is not None):
+        raise PreflightError("--live serves the flight record's channels: it needs the record (an output directory)")
     if options.record and out_dir is not None:
-        from swarm_mav.record.writer import FlightRecorder
+        from swarm_mav.live.session import close_record_with_view, open_record_with_view
 
-        recorder = FlightRecorder(out_dir / "run.mcap", mission.text, source="run")
+        recorder, live = open_record_with_view(out_dir / "run.mcap", mission.text, scenario, source="run",
+                                               say=progress.message, live=options.live,
+                                               live_wait_s=options.live_wait_s)
     try:
         with _stop_on_signals() as stop:
             summary = _fly(mission, scenario, options, progress, signing_key, recorder, stop)
     finally:
         if recorder is not None:
-            stats = recorder.close()
+            stats = close_record_with_view(recorder, live)
             if stats.dropped:
                 progress.warn(f"warning: the flight record dropped {stats.dropped} records "
                               f"({stats.dropped_by_kind})")
