@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from swarm_mav.errors import MissionError
+from swarm_mav.live.options import add_live_arguments
 
 __all__ = ["add_arguments", "main"]
 
@@ -49,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "Zenoh router (built-in mock only)")
     parser.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
                         help="with --agents: extra argument for every agent, e.g. --agent-arg=--drop=0.2 (repeatable)")
+    add_live_arguments(parser)
 
 
 def _make_out_dir(out: Path) -> None:
@@ -88,7 +90,8 @@ def main(args: argparse.Namespace) -> int:
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
-                         connect_timeout_s=args.connect_timeout, wait_max_s=args.wait_max)
+                         connect_timeout_s=args.connect_timeout, wait_max_s=args.wait_max,
+                         live=args.live, live_wait_s=args.live_wait)
     progress = Progress()
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())
@@ -102,6 +105,9 @@ def _run_agents(mission, args: argparse.Namespace, out: Path) -> int:
     if args.connect or args.speedup or args.link != "pymavlink" or args.dry_run or args.signing_key:
         raise MissionError("--agents flies the built-in mock; for real vehicles start one `swarm-mav agent` per "
                            "vehicle with its own --connect (and not --speedup, --link, --dry-run, --signing-key)")
+    if args.live is not None:
+        raise MissionError("--live serves one flight record; with --agents each agent has its own: run "
+                           "`swarm-mav agent ... --live HOST:PORT` per vehicle, each on its own port")
     progress = Progress()
     summary = launch_agents(mission, LaunchOptions(out_dir=out, lockstep=args.lockstep,
                                                    agent_args=tuple(args.agent_arg),

@@ -38,11 +38,9 @@ from foxglove.messages import (
     Vector3,
 )
 
-from swarm_mav.record.schema import POSES_FRAME_ID
+from swarm_mav.record.schema import POSES_FRAME_ID, SCENE_TOPIC
 
-__all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "ned_to_enu", "scene_update"]
-
-SCENE_TOPIC = "/swarm/scene"
+__all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "heading", "ned_to_enu", "scene_update"]
 
 # matplotlib's tab10, the default colour cycle of the figures
 TAB10 = np.array([
@@ -53,6 +51,7 @@ TAB10 = np.array([
 _GREY = (0.6, 0.6, 0.6)
 FENCE_SEGMENTS = 72  # points on each geofence ring
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+_ORIGIN = Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY)
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,7 +62,8 @@ class SceneState:
     arrows' heading); slot : (N, 3) formation position + delta_i(t); active : (N,) bool, in the
     formation; trails : N arrays (M_i, 3), oldest first; edges : (E, 2) vehicle indices (i, j),
     i receives from j; fence : (radius_m, max_altitude_m) or None; active_pairs : (K, 2)
-    vehicle indices whose safety constraint is active, or None before the safety filter exists.
+    vehicle indices whose safety constraint is active, or None before the safety filter exists;
+    yaw : (N,) arrow headings (ENU, rad) or None to take them from v.
     """
 
     t_ns: int
@@ -77,6 +77,7 @@ class SceneState:
     fence: tuple[float, float] | None = None
     active_pairs: np.ndarray | None = None
     arrow_length_m: float = 0.6
+    yaw: np.ndarray | None = None  # (N,) ENU headings (rad); None: from v
 
 
 def ned_to_enu(p_ned: np.ndarray) -> np.ndarray:
@@ -85,6 +86,12 @@ def ned_to_enu(p_ned: np.ndarray) -> np.ndarray:
     p = np.asarray(p_ned, dtype=float)
     enu = np.stack([p[..., 1], p[..., 0], -p[..., 2]], axis=-1)
     return np.where(np.isfinite(enu), enu, 0.0)
+
+
+def heading(v_ned: np.ndarray) -> np.ndarray:
+    """(N,) ENU yaw (rad, from east, counter-clockwise) of horizontal NED velocities."""
+    v = ned_to_enu(v_ned)
+    return np.arctan2(v[:, 1], v[:, 0])
 
 
 def _color(rgb: tuple[float, float, float] | np.ndarray, a: float = 1.0) -> Color:
@@ -113,8 +120,7 @@ def _vehicle_colors(s: SceneState) -> np.ndarray:
 
 def _vehicles(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
     p = ned_to_enu(s.p)
-    v = ned_to_enu(s.v)
-    yaw = np.arctan2(v[:, 1], v[:, 0])  # ENU heading; a vehicle at rest points east (yaw 0)
+    yaw = heading(s.v) if s.yaw is None else np.asarray(s.yaw, dtype=float)
     L = float(s.arrow_length_m)
     out = []
     for i, sid in enumerate(s.sysids.tolist()):
@@ -141,16 +147,22 @@ def _slots(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
 
 def _line(kind: LinePrimitiveLineType, enu: np.ndarray, rgb: tuple[float, float, float] | np.ndarray,
           a: float = 1.0, thickness: float = 2.0) -> LinePrimitive:
-    return LinePrimitive(type=kind, pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY),
+    return LinePrimitive(type=kind, pose=_ORIGIN,
                          thickness=thickness, scale_invariant=True, points=_points(enu),
                          color=_color(rgb, a))
 
 
 def _trails(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
-    out = []
+    lengths = [len(tr) for tr in s.trails]
+    flat = np.concatenate([np.asarray(tr, dtype=float).reshape(-1, 3) for tr in s.trails]) if sum(lengths) else \
+        np.empty((0, 3))
+    enu = ned_to_enu(flat).tolist()  # one conversion for every trail
+    out, at = [], 0
     for i, sid in enumerate(s.sysids.tolist()):
-        tr = np.asarray(s.trails[i], dtype=float).reshape(-1, 3)
-        lines = [_line(LinePrimitiveLineType.LineStrip, ned_to_enu(tr), rgb[i], 0.8, 1.5)] if len(tr) >= 2 else []
+        pts, at = enu[at:at + lengths[i]], at + lengths[i]
+        lines = [LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_ORIGIN, thickness=1.5,
+                               scale_invariant=True, points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
+                               color=_color(rgb[i], 0.8))] if len(pts) >= 2 else []
         out.append(_entity(ts, f"trail/{sid}", lines=lines))
     return out
 
