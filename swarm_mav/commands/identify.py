@@ -68,6 +68,8 @@ def main(args: argparse.Namespace) -> int:
     ident = {n: (v if ci < v else 0.0) for n, v, ci in zip(fit.names, fit.values, fit.ci95)}
     model = replace(fit.model, **ident, vel_error_std_mps=fit.drift_mps, wander_std_m=0.0,  # type: ignore[arg-type]
                     pos_error_std_m=fit.position_noise_m)
+    if "anti_windup" not in text:  # a record from before the governor flew the paper's law
+        mission = replace(mission, setpoint=replace(mission.setpoint, anti_windup="none"))
     scenario = build_scenario(mission, check=False)
     _compare(args.record, scenario, model)
     if args.out:
