@@ -51,4 +51,7 @@ observer:
 
 control_rate_hz: 50.0
 setpoint: {mode: acceleration, max_accel_mps2: 100.0, max_speed_mps: 10.0}
-safety: {geofence_radius_m: 60.0, max_altitude_m: 20.0, min_separation_m: 0.2, end_action: hold}
+# The paper's numbers are points, not vehicles: in its first 0.3 s vehicles 5 and 6 pass 9 cm
+# apart, under min_separation_m, so the safety filter would act and the reproduction would no
+# longer be the paper's. Its missions fly the law alone (filter: off); see docs/theory.md.
+safety: {geofence_radius_m: 60.0, max_altitude_m: 20.0, min_separation_m: 0.2, end_action: hold, filter: off}

@@ -20,6 +20,8 @@ import numpy as np
 
 from swarm_mav.control.certificate import certify
 from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
+from swarm_mav.control.filter_stage import FilterState, SafetyOutput, safety_step
+from swarm_mav.control.safety_filter import FilterResult
 from swarm_mav.control.observers import (
     KalmanState,
     kalman_init,
@@ -32,7 +34,7 @@ from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
 from swarm_mav.safety import saturate_norm
 from swarm_mav.scenario import Scenario
 
-__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
+__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FilterStats", "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
 
 # Altitude hold for planar missions: a_z = -kp (z - z_ref) - kd v_z, poles at -1 and -2 s^-1.
 ALTITUDE_KP = 2.0
@@ -135,6 +137,30 @@ class Command:
     acceleration: np.ndarray
     velocity: np.ndarray
     saturated: np.ndarray
+    safety: SafetyOutput | None = None  # the filter's report, None with safety.filter: off
+
+
+@dataclass(frozen=True)
+class FilterStats:
+    """The safety filter over a flight: vehicle-ticks flown and filtered, brakes, the smallest
+    separation it measured (from the samples it filtered)."""
+
+    vehicle_ticks: int = 0
+    active: int = 0
+    braked: int = 0
+    min_separation_m: float = float("inf")
+
+    def add(self, r: FilterResult, flying: int) -> FilterStats:
+        return FilterStats(self.vehicle_ticks + flying, self.active + int(r.active.sum()),
+                           self.braked + int(r.braked.sum()), min(self.min_separation_m, r.min_separation_m))
+
+    def metrics(self) -> dict[str, float | int | None]:
+        """metrics.json keys: safety_filter_active_fraction (of vehicle-ticks), brakes, and the
+        smallest separation at a tick (None if never measured)."""
+        frac = self.active / self.vehicle_ticks if self.vehicle_ticks else 0.0
+        sep = self.min_separation_m if np.isfinite(self.min_separation_m) else None
+        return {"safety_filter_active_fraction": frac, "safety_filter_brakes": self.braked,
+                "min_separation_tick_m": sep}
 
 
 class FlightCore:
@@ -162,6 +188,9 @@ class FlightCore:
         self._outputs = None
         self._gain_key: tuple[bytes, bytes] | None = None
         self._gains: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+        self.filter_params = scenario.filter_params()  # None: safety.filter off
+        self.filter_state = FilterState.start(self.N)
+        self.filter_stats = FilterStats()
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -269,6 +298,12 @@ class FlightCore:
         active[keep] = True
         acc[~active] = 0.0
         vel[~active] = 0.0
+        safety = None
+        if self.filter_params is not None:
+            safety, self.filter_state = safety_step(self.filter_state, t_s, samples.p, est.v, acc, vel,
+                                                    self.filter_params, active)
+            acc, vel = self._filtered(safety, acc, est.v)
+            self.filter_stats = self.filter_stats.add(safety.result, int(active.sum()))
 
         def full(a: np.ndarray) -> np.ndarray:
             f = np.zeros((N, n))
@@ -277,7 +312,23 @@ class FlightCore:
 
         return Command(t_s, active, full(out.u), full(out.theta), full(out.theta_dot),
                        full(self.state.phi), full(self.state.vd_hat), est.p.copy(), est.v.copy(),
-                       acc, vel, saturated & active)
+                       acc, vel, saturated & active, safety)
+
+    def _filtered(self, safety: SafetyOutput, acc: np.ndarray, v_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The filtered setpoints, and the acceleration the observer (and `simulate`'s plant) takes
+        as applied: the filtered acceleration; in velocity mode, for a vehicle whose velocity the
+        filter changed, the velocity loop's answer gamma_i (v_filtered - v_hat), saturated."""
+        hit = safety.result.active
+        if not hit.any():
+            return acc, safety.velocity
+        if self.mode == "acceleration":
+            self.u_applied = safety.acceleration.copy()
+            return safety.acceleration, safety.velocity
+        gamma = np.zeros(self.N)
+        gamma[self.keep] = self.law.gamma
+        loop, _ = saturate_norm(gamma[:, None] * (safety.velocity - v_hat), self.max_accel)
+        self.u_applied = np.where(hit[:, None], loop, self.u_applied)
+        return safety.acceleration, safety.velocity
 
 
 def setpoint_batch(cmd: Command, sysids: np.ndarray, type_mask: np.ndarray) -> SetpointBatch:

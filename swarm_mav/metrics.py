@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.distance import pdist
 
+from swarm_mav.safety import min_separation
+
 __all__ = ["formation_error", "settling_time", "fitted_decay_rate", "compute_metrics"]
 
 
@@ -73,7 +75,8 @@ def compute_metrics(t: np.ndarray, p: np.ndarray, v: np.ndarray, v_hat: np.ndarr
     velocity_tracking_error (max_i ||v_i - (v_d + delta_dot_i)||); reference_estimate_error
     (max_i ||vd_hat_i - v_d||, or None); settling_time_s {"0.01": s, "0.001": s}; decay_rate (fitted,
     1/s, positive = decaying); certificate_decay_rate; final_positions; final_centroid;
-    peak_acceleration_mps2 (max_i ||u_i||, when u is given).
+    peak_acceleration_mps2 (max_i ||u_i||, when u is given); min_separation (the closest pair at each
+    sample) and min_separation_m (its minimum; the loops lower it to the closest pair at any tick).
     """
     t = np.asarray(t, dtype=float)
     ferr = formation_error(p, delta)
@@ -94,6 +97,12 @@ def compute_metrics(t: np.ndarray, p: np.ndarray, v: np.ndarray, v_hat: np.ndarr
     }
     if u is not None:
         out["peak_acceleration_mps2"] = float(_norms(u).max())
+    sep = np.array([min_separation(pk) for pk in p])
+    out["min_separation"] = [None if not np.isfinite(x) else float(x) for x in sep]
+    out["min_separation_m"] = float(sep.min()) if np.isfinite(sep).any() else None
     if extra:
         out.update(extra)
+    tick_sep = out.get("min_separation_tick_m")
+    if tick_sep is not None and (out["min_separation_m"] is None or tick_sep < out["min_separation_m"]):
+        out["min_separation_m"] = float(tick_sep)
     return out

@@ -33,6 +33,7 @@ __all__ = [
     "ObserverSpec",
     "SetpointSpec",
     "SafetySpec",
+    "FilterSpec",
     "LinkSpec",
     "load_mission",
     "parse_mission",
@@ -47,6 +48,8 @@ TOPOLOGIES = ("directed-ring", "ring", "complete", "circulant", "k-nearest", "ed
 FORMATION_TYPES = ("constant", "tanh", "piecewise")
 REFERENCE_TYPES = ("zero", "constant", "tanh-pulse", "piecewise")
 OBSERVER_TYPES = ("kalman", "luenberger", "none")
+ASSIGN_METHODS = ("auto", "bottleneck", "none")
+FILTER_TYPES = ("cbf", "off")
 
 # shape kind -> {parameter: (required, default)}; z_step_m is added for 2D kinds.
 SHAPE_PARAMS: dict[str, dict[str, tuple[bool, float | None]]] = {
@@ -110,6 +113,7 @@ class FormationSpec:
     b: float = 0.0
     keys: tuple[FormationKey, ...] = ()
     blend_s: float = 1.0
+    assign: str | None = None  # auto | bottleneck | none; None: auto for shapes, none for offsets
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,12 +168,27 @@ class SetpointSpec:
 
 
 @dataclass(frozen=True)
+class FilterSpec:
+    """safety.filter and safety.cbf (docs/mission-format.md, "Safety filter")."""
+
+    type: Literal["cbf", "off"] = "cbf"
+    gamma: float = 1.0
+    margin_m: float = 0.1
+    braking_fraction: float = 0.5
+    lag_s: float = 0.3
+    deadlock_s: float = 1.0
+    deadlock_angle_deg: float = 90.0
+    solver: Literal["daqp", "osqp"] = "daqp"
+
+
+@dataclass(frozen=True)
 class SafetySpec:
     geofence_radius_m: float
     max_altitude_m: float
     min_separation_m: float
     end_action: Literal["hold", "land"]
     link_timeout_s: float
+    filter: FilterSpec = field(default_factory=FilterSpec)
 
 
 @dataclass(frozen=True)
@@ -470,12 +489,25 @@ def _offsets_or_shape(s: _Section, n_vehicles: int, dim: int) -> tuple[np.ndarra
     raise s.error("needs offsets (one row per vehicle) or a shape")
 
 
+def _assign(s: _Section, kind: str) -> str | None:
+    value = s.raw("assign", None)
+    if value is None:
+        return None
+    if value not in ASSIGN_METHODS:
+        raise s.error(f"got {_describe(value)}; allowed: {', '.join(ASSIGN_METHODS)}", s.field("assign"))
+    if kind == "tanh" and value != "none":
+        raise s.error("a tanh morph keeps its rows (delta0, delta1 per vehicle): only 'none' applies",
+                      s.field("assign"))
+    return str(value)
+
+
 def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
     kind = s.choice("type", FORMATION_TYPES, "constant")
+    assign = _assign(s, kind)
     if kind == "constant":
         offsets, shape = _offsets_or_shape(s, n_vehicles, dim)
-        s.finish(("type", "offsets", "shape"))
-        return FormationSpec(kind, offsets=offsets, shape=shape)
+        s.finish(("type", "offsets", "shape", "assign"))
+        return FormationSpec(kind, offsets=offsets, shape=shape, assign=assign)
     if kind == "tanh":
         spec = FormationSpec(
             kind,
@@ -484,7 +516,7 @@ def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
             a=s.number("a"),
             b=s.number("b", 0.0),
         )
-        s.finish(("type", "delta0", "delta1", "a", "b"))
+        s.finish(("type", "delta0", "delta1", "a", "b", "assign"))
         return spec
     raw = s.raw("shapes")
     if not isinstance(raw, list) or not raw:
@@ -500,8 +532,8 @@ def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
             raise k.error(f"must be at least blend_s ({blend_s} s) after the previous shape "
                           f"(at {keys[-1].at_s} s), got {at_s}", k.field("at_s"))
         keys.append(FormationKey(at_s, offsets, shape))
-    s.finish(("type", "shapes", "blend_s"))
-    return FormationSpec(kind, keys=tuple(keys), blend_s=blend_s)
+    s.finish(("type", "shapes", "blend_s", "assign"))
+    return FormationSpec(kind, keys=tuple(keys), blend_s=blend_s, assign=assign)
 
 
 def _reference(s: _Section, n_vehicles: int, dim: int) -> ReferenceSpec:
@@ -586,6 +618,30 @@ def _observer(s: _Section, n_vehicles: int) -> ObserverSpec:
     return spec
 
 
+def _safety_filter(sf: _Section) -> FilterSpec:
+    """safety.filter (cbf | off) and its parameters, safety.cbf."""
+    if sf.data.get("filter") is False:  # YAML 1.1 reads a bare `off` as false
+        sf.data["filter"] = "off"
+    kind = sf.choice("filter", FILTER_TYPES, "cbf")
+    c = sf.section("cbf")
+    d = FilterSpec()
+    spec = FilterSpec(
+        type=kind,  # type: ignore[arg-type]
+        gamma=c.number("gamma", d.gamma, positive=True),
+        margin_m=c.number("margin_m", d.margin_m, minimum=0.0),
+        braking_fraction=c.number("braking_fraction", d.braking_fraction, positive=True),
+        lag_s=c.number("lag_s", d.lag_s, minimum=0.0),
+        deadlock_s=c.number("deadlock_s", d.deadlock_s, positive=True),
+        deadlock_angle_deg=c.number("deadlock_angle_deg", d.deadlock_angle_deg),
+        solver=c.choice("solver", ("daqp", "osqp"), d.solver),  # type: ignore[arg-type]
+    )
+    if spec.braking_fraction > 1.0:
+        raise c.error(f"must be in (0, 1] (a fraction of setpoint.max_accel_mps2), got {spec.braking_fraction}",
+                      c.field("braking_fraction"))
+    c.finish(("gamma", "margin_m", "braking_fraction", "lag_s", "deadlock_s", "deadlock_angle_deg", "solver"))
+    return spec
+
+
 TOP_LEVEL = ("version", "name", "description", "duration_s", "dimension", "vehicles", "graph",
              "formation", "reference", "controller", "observer", "control_rate_hz", "setpoint",
              "safety", "link")
@@ -629,8 +685,10 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
         min_separation_m=sf.number("min_separation_m", 0.3, minimum=0.0),
         end_action=sf.choice("end_action", ("hold", "land"), "hold"),  # type: ignore[arg-type]
         link_timeout_s=sf.number("link_timeout_s", 1.0, positive=True),
+        filter=_safety_filter(sf),
     )
-    sf.finish(("geofence_radius_m", "max_altitude_m", "min_separation_m", "end_action", "link_timeout_s"))
+    sf.finish(("geofence_radius_m", "max_altitude_m", "min_separation_m", "end_action", "link_timeout_s",
+               "filter", "cbf"))
     if vehicles.altitude_m > safety.max_altitude_m:
         raise top.error(f"vehicles.altitude_m ({vehicles.altitude_m}) is above safety.max_altitude_m "
                         f"({safety.max_altitude_m})", "vehicles.altitude_m")

@@ -12,11 +12,13 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial.distance import pdist
 
+from swarm_mav.control.assignment import assign_schedule
 from swarm_mav.control.certificate import Certificate, certify, with_sampled_check
 from swarm_mav.control.controller import ControllerState, ControlLaw
 from swarm_mav.control.formation import (ConstantFormation, Formation, PiecewiseFormation,
                                          TanhFormation, shape_offsets)
 from swarm_mav.control.graph import Graph
+from swarm_mav.control.safety_filter import FilterParams
 from swarm_mav.control.observers import (KalmanBank, equivalent_xi, kalman_steady_state,
                                          luenberger_discrete_gains)
 from swarm_mav.control.reference import (ConstantReference, PiecewiseReference, Reference,
@@ -47,6 +49,20 @@ class Scenario:
     p_hat0: np.ndarray
     v_hat0: np.ndarray
     dt_s: float
+    assignment: np.ndarray | None = None  # (M, N): slot of each vehicle in each formation key
+
+    def filter_params(self) -> FilterParams | None:
+        """The safety filter's parameters from the mission (None with safety.filter: off)."""
+        m = self.mission
+        f, sp = m.safety.filter, m.setpoint
+        if f.type == "off":
+            return None
+        accel = sp.mode == "acceleration"
+        return FilterParams(sp.mode, m.safety.min_separation_m, sp.max_accel_mps2 if accel else sp.max_speed_mps,
+                            f.braking_fraction * sp.max_accel_mps2, gamma=f.gamma, margin_m=f.margin_m,
+                            geofence_radius_m=m.safety.geofence_radius_m, max_altitude_m=m.safety.max_altitude_m,
+                            lag_s=f.lag_s, max_speed_mps=sp.max_speed_mps if accel else None, dt_s=self.dt_s,
+                            solver=f.solver, deadlock_s=f.deadlock_s, deadlock_angle_deg=f.deadlock_angle_deg)
 
     @property
     def graph(self) -> Graph:
@@ -128,19 +144,38 @@ def _shape(shape: ShapeSpec, n_vehicles: int, dim: int, where: str, path: str | 
         raise MissionError(f"cannot build shape {shape.kind!r}: {exc}", path=path, field=where) from None
 
 
-def build_formation(spec: FormationSpec, n_vehicles: int, dim: int, path: str | None = None) -> Formation:
+def _keys(spec: FormationSpec, n_vehicles: int, dim: int, path: str | None) -> list[tuple[np.ndarray, bool]]:
+    """Each key's slots in the file's order, and whether it was given by shape."""
     if spec.type == "constant":
-        offsets = spec.offsets if spec.offsets is not None else _shape(
-            spec.shape, n_vehicles, dim, "formation.shape", path)  # type: ignore[arg-type]
-        return ConstantFormation(offsets)
+        if spec.offsets is not None:
+            return [(spec.offsets, False)]
+        return [(_shape(spec.shape, n_vehicles, dim, "formation.shape", path), True)]  # type: ignore[arg-type]
+    return [(key.offsets, False) if key.offsets is not None else
+            (_shape(key.shape, n_vehicles, dim, f"formation.shapes[{i}].shape", path), True)  # type: ignore[arg-type]
+            for i, key in enumerate(spec.keys)]
+
+
+def build_formation(spec: FormationSpec, n_vehicles: int, dim: int, path: str | None = None,
+                    start: np.ndarray | None = None) -> tuple[Formation, np.ndarray | None]:
+    """The formation schedule and its assignment ((M, N) slot per vehicle per key, or None when
+    every key keeps the file's order). Keys given by shape are assigned (formation.assign, default
+    auto) from `start` (the mission's initial positions) and then from key to key; explicit
+    offsets keep the user's order unless formation.assign says otherwise."""
     if spec.type == "tanh":
-        return TanhFormation(spec.delta0, spec.delta1, spec.a, spec.b)  # type: ignore[arg-type]
-    if spec.type == "piecewise":
-        shapes = [key.offsets if key.offsets is not None else
-                  _shape(key.shape, n_vehicles, dim, f"formation.shapes[{i}].shape", path)  # type: ignore[arg-type]
-                  for i, key in enumerate(spec.keys)]
-        return PiecewiseFormation(np.stack(shapes), np.array([key.at_s for key in spec.keys]), spec.blend_s)
-    raise MissionError(f"unknown formation type {spec.type!r}", path=path, field="formation.type")
+        return TanhFormation(spec.delta0, spec.delta1, spec.a, spec.b), None  # type: ignore[arg-type]
+    if spec.type not in ("constant", "piecewise"):
+        raise MissionError(f"unknown formation type {spec.type!r}", path=path, field="formation.type")
+    keys = _keys(spec, n_vehicles, dim, path)
+    methods = tuple(spec.assign or ("auto" if by_shape else "none") for _, by_shape in keys)
+    shapes = np.stack([k for k, _ in keys])
+    perms = None
+    if any(mth != "none" for mth in methods):
+        p0 = np.zeros((n_vehicles, dim)) if start is None else np.asarray(start, dtype=float)
+        perms = assign_schedule(p0, shapes, methods)
+        shapes = np.stack([shapes[m][perms[m]] for m in range(len(shapes))])
+    if spec.type == "constant":
+        return ConstantFormation(shapes[0]), perms
+    return PiecewiseFormation(shapes, np.array([key.at_s for key in spec.keys]), spec.blend_s), perms
 
 
 def build_reference(spec: ReferenceSpec, dim: int) -> Reference:
@@ -163,7 +198,7 @@ def build_scenario(mission: Mission, *, check: bool = True) -> Scenario:
     p0 = np.array(mission.vehicles.initial_positions, dtype=float)
     v0 = np.array(mission.vehicles.initial_velocities, dtype=float)
     graph = build_graph(mission.graph, N, p0)
-    formation = build_formation(mission.formation, N, n, mission.path)
+    formation, assignment = build_formation(mission.formation, N, n, mission.path, start=p0)
     reference = build_reference(mission.reference, n)
     ctl = mission.controller
     law = ControlLaw(graph, ctl.k, ctl.gamma, ctl.c, formation, reference,
@@ -182,7 +217,7 @@ def build_scenario(mission: Mission, *, check: bool = True) -> Scenario:
         p_hat0, v_hat0 = np.zeros((N, n)), np.zeros((N, n))
     else:
         p_hat0, v_hat0 = p0.copy(), np.zeros((N, n))
-    scenario = Scenario(mission, law, obs.type, xi1, xi2, p0, v0, p_hat0, v_hat0, dt_s)
+    scenario = Scenario(mission, law, obs.type, xi1, xi2, p0, v0, p_hat0, v_hat0, dt_s, assignment)
     if check:
         scenario.certificate.raise_for_problems()
     return scenario

@@ -15,7 +15,7 @@ Two loops:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -23,6 +23,7 @@ from scipy.integrate import solve_ivp
 
 from swarm_mav.control.controller import ControllerState, control_outputs
 from swarm_mav.control.observers import luenberger_rhs
+from swarm_mav.control.safety_filter import FilterParams, filter_fleet
 from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples
 from swarm_mav.metrics import compute_metrics
 from swarm_mav.scenario import Scenario
@@ -69,6 +70,17 @@ def _sample_times(duration_s: float, sample_dt: float) -> np.ndarray:
     return t if abs(t[-1] - duration_s) < 1e-9 else np.append(t, duration_s)
 
 
+def _continuous_filter(scenario: Scenario) -> FilterParams | None:
+    """The safety filter in the continuous loop: the acceleration law's filter (the continuous loop
+    has no setpoint mode and no deadlock clock: its right-hand side is a function of the state)."""
+    prm = scenario.filter_params()
+    if prm is None:
+        return None
+    m = scenario.mission
+    return replace(prm, mode="acceleration", limit=m.setpoint.max_accel_mps2,
+                   max_altitude_m=prm.max_altitude_m if scenario.dimension == 3 else None)
+
+
 def simulate_continuous(scenario: Scenario, sample_dt: float = 0.1, progress: Progress | None = None,
                         rtol: float = RTOL, atol: float = ATOL) -> SimulationResult:
     """Integrate the continuous closed loop (law 8, 19 or 28 with observer (18) / true velocity)."""
@@ -85,17 +97,20 @@ def simulate_continuous(scenario: Scenario, sample_dt: float = 0.1, progress: Pr
     def unpack(y: np.ndarray) -> list[np.ndarray]:
         return [y[i * blk:(i + 1) * blk].reshape(N, n) for i in range(6)]
 
+    fprm = _continuous_filter(scenario)
+
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         p, v, p_hat, v_hat, phi, vd_hat = unpack(y)
         out = control_outputs(ControllerState(phi, vd_hat), t, p, v if full_state else v_hat, law)
+        u = out.u if fprm is None else filter_fleet(p, v if full_state else v_hat, out.u, fprm).command
         if full_state:
-            dp_hat, dv_hat = v, out.u  # the estimate is the truth
+            dp_hat, dv_hat = v, u  # the estimate is the truth
         else:
-            dp_hat, dv_hat = luenberger_rhs(p_hat, v_hat, p, out.u, xi1, xi2)
+            dp_hat, dv_hat = luenberger_rhs(p_hat, v_hat, p, u, xi1, xi2)
         if progress is not None and t - last[0] > 0.01 * T:
             last[0] = t
             progress(min(t / T, 1.0))
-        return np.concatenate([v.ravel(), out.u.ravel(), dp_hat.ravel(), dv_hat.ravel(),
+        return np.concatenate([v.ravel(), u.ravel(), dp_hat.ravel(), dv_hat.ravel(),
                                out.phi_dot.ravel(), out.vd_hat_dot.ravel()])
 
     st0 = scenario.initial_controller_state()
@@ -114,7 +129,7 @@ def simulate_continuous(scenario: Scenario, sample_dt: float = 0.1, progress: Pr
     us, thetas = [], []
     for k, tk in enumerate(sol.t):
         o = control_outputs(ControllerState(phi[k], vd_hat[k]), tk, p[k], v_hat[k], law)
-        us.append(o.u)
+        us.append(o.u if fprm is None else filter_fleet(p[k], v_hat[k], o.u, fprm).command)
         thetas.append(o.theta)
     return SimulationResult(
         "continuous", sol.t, p, v, p_hat, v_hat, phi, vd_hat, np.array(us), np.array(thetas),
@@ -223,7 +238,7 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
         np.array([law.formation.delta(tk) for tk in ts]),
         np.array([law.formation.delta_dot(tk) for tk in ts]),
         np.array([law.reference.v_d(tk) for tk in ts]), law.full_information,
-        {"control_rate_hz": rate, "observer_step": core.observer, "core": "FlightCore",
+        {**core.filter_stats.metrics(), "control_rate_hz": rate, "observer_step": core.observer, "core": "FlightCore",
          "plant": "exact zero-order-hold double integrator", "measurement_noise_seed": noise_seed})
 
 

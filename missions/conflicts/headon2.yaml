@@ -15,7 +15,7 @@ formation:
   assign: none
   shapes:
     - {at_s: 0.0, offsets: [[0, -10], [0, 10]]}
-    - {at_s: 5, offsets: [[0, 10], [0, -10]]}
+    - {at_s: 10, offsets: [[0, 10], [0, -10]]}
 reference: {type: zero}
 controller: {k: 1.0, gamma: 2.0, c: 1.0}
 observer: {type: kalman, position_noise_std_m: 0.02, initial_velocity_std_mps: 0.5}

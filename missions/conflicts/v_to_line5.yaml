@@ -15,7 +15,7 @@ formation:
   assign: none
   shapes:
     - {at_s: 0.0, offsets: [[0, 0], [-3, 3], [-3, -3], [-6, 6], [-6, -6]]}
-    - {at_s: 5, offsets: [[-3, 0], [-3, -4], [-3, 4], [-3, -8], [-3, 8]]}
+    - {at_s: 8, offsets: [[-3, 0], [-3, -4], [-3, 4], [-3, -8], [-3, 8]]}
 reference: {type: zero}
 controller: {k: 1.0, gamma: 2.0, c: 1.0}
 observer: {type: kalman, position_noise_std_m: 0.02, initial_velocity_std_mps: 0.5}

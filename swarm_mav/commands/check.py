@@ -141,6 +141,22 @@ def _reference_3d(scenario):
     return Ref3()
 
 
+def _assignment_lines(scenario) -> list[str]:
+    """The slot each vehicle takes in each assigned key (1-based vehicles and slots)."""
+    perms = scenario.assignment
+    if perms is None:
+        return []
+    f = scenario.mission.formation
+    method = f.assign or "auto"
+    out = []
+    for m, perm in enumerate(perms):
+        if (perm == range(len(perm))).all():
+            continue
+        pairs = ", ".join(f"{i + 1}->{int(s) + 1}" for i, s in enumerate(perm))
+        out.append(f"  assignment ({method}), shape {m}: vehicle->slot {pairs}")
+    return out
+
+
 def shape_change_lines(scenario) -> list[str]:
     """Each shape change with its closest approach (1-based vehicles), and a warning where it is
     under safety.min_separation_m (the safety filter will act there)."""
@@ -148,7 +164,7 @@ def shape_change_lines(scenario) -> list[str]:
 
     m = scenario.mission
     sep = m.safety.min_separation_m
-    out = []
+    out = _assignment_lines(scenario)
     for c in shape_changes(scenario.law.formation, scenario.p0, m.duration_s):
         i, j = c.approach.pair
         if c.approach.distance_m == float("inf"):
