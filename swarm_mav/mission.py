@@ -173,7 +173,7 @@ class FilterSpec:
 
     type: Literal["cbf", "off"] = "cbf"
     gamma: float = 1.0
-    margin_m: float = 0.1
+    margin_m: float = 0.2
     braking_fraction: float = 0.5
     lag_s: float = 0.3
     deadlock_s: float = 1.0

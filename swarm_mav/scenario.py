@@ -61,7 +61,7 @@ class Scenario:
         return FilterParams(sp.mode, m.safety.min_separation_m, sp.max_accel_mps2 if accel else sp.max_speed_mps,
                             f.braking_fraction * sp.max_accel_mps2, gamma=f.gamma, margin_m=f.margin_m,
                             geofence_radius_m=m.safety.geofence_radius_m, max_altitude_m=m.safety.max_altitude_m,
-                            lag_s=f.lag_s, max_speed_mps=sp.max_speed_mps if accel else None, dt_s=self.dt_s,
+                            lag_s=f.lag_s, dt_s=self.dt_s,
                             solver=f.solver, deadlock_s=f.deadlock_s, deadlock_angle_deg=f.deadlock_angle_deg)
 
     @property

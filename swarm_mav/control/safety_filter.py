@@ -45,6 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm_mav.safety import saturate_norm
+
 __all__ = [
     "FLAG_BRAKED",
     "FLAG_DEADLOCK",
@@ -85,7 +87,7 @@ class FilterParams:
     limit: float
     alpha_mps2: float
     gamma: float = 1.0
-    margin_m: float = 0.1
+    margin_m: float = 0.2
     geofence_radius_m: float | None = None
     max_altitude_m: float | None = None
     lag_s: float = 0.3
@@ -171,7 +173,9 @@ def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
         h = d * d - Ds * Ds
         return a, params.gamma * h / (4.0 * d)
     A = 2.0 * params.alpha_mps2
-    root = np.sqrt(2.0 * A * np.maximum(d - params.separation_m, GAP_FLOOR_M))
+    # the command is held for a control period: keep the distance the pair closes in one period
+    Ds = params.separation_m + params.dt_s * np.maximum(-pv, 0.0)
+    root = np.sqrt(2.0 * A * np.maximum(d - Ds, GAP_FLOOR_M))
     h = root + pv
     b = params.gamma * h**3 * d + np.einsum("ij,ij->i", dv, dv) - pv * pv + A * pv * d / root
     return a, b / (2.0 * d)
@@ -404,6 +408,8 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
                 x[i] = sol
         if failed:
             x[need[failed]] = _evade([problems[r] for r in failed], v[need[failed]], params)
+    if changed.any():  # never over the limit, not even by rounding
+        x[changed] = saturate_norm(x[changed], params.limit)[0]
     return x, changed, braked
 
 

@@ -79,6 +79,7 @@ class RunSummary:
     metrics: dict[str, Any] | None = None
     record: str | None = None
     result: LoopResult | None = field(default=None, repr=False)
+    safety: dict[str, Any] = field(default_factory=dict)  # FlightCore.filter_stats.metrics()
 
     @property
     def exit_code(self) -> int:
@@ -413,6 +414,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
         progress.message(f"fault: {result.fault}")
         record_event("fault", result.fault)
     summary.result = result
+    summary.safety = core.filter_stats.metrics()
     return summary
 
 
@@ -441,7 +443,7 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
                               certificate_decay_rate=scenario.certificate.decay_rate,
                               extra={"velocity_source": source, "vehicles": [s for s, k in zip(sysids, keep) if k],
                                      "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
-                                     "ticks": result.ticks, "end_reason": result.reason})
+                                     "ticks": result.ticks, "end_reason": result.reason, **summary.safety})
     summary.metrics = metrics
     summary.final_formation_error_m = metrics["formation_error"][-1]
     if options.out_dir is None:

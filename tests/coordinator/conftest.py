@@ -46,7 +46,7 @@ def mission_file(tmp_path: Path) -> Callable[..., Path]:
             for k in parents:
                 d = d.setdefault(k, {})
             d[last] = value
-        path = tmp_path / f"{name}-{len(list(tmp_path.glob('*.yaml')))}.yaml"
+        path = tmp_path / f"{name.replace('/', '-')}-{len(list(tmp_path.glob('*.yaml')))}.yaml"
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         return path
 
