@@ -107,8 +107,8 @@ def _sysids(n: int) -> list[int]:
 
 def run_mock(n: int, steps: int, profile: str | None) -> dict[str, float]:
     gcs = Gcs(n)
-    cmd = [sys.executable, "-m", "sitl_mock", "--lockstep", "--vehicles", str(n), "--gcs-port", str(gcs.port), "--reuse-sysids",
-           "--no-velocity", "--prearm-s", "0", "--lockstep-timeout-s", "5"]
+    cmd = [sys.executable, "-m", "sitl_mock", "--lockstep", "--vehicles", str(n), "--gcs-port", str(gcs.port),
+           "--reuse-sysids", "--no-velocity", "--prearm-s", "0", "--lockstep-timeout-s", "5"]
     if profile:
         cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -227,7 +227,8 @@ def main() -> None:
     ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile the mock of the first size into FILE")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; {args.steps} measured steps")
-    print(f"{'N':>5} {'mock CPU us/step':>17} {'of it sys':>10} {'wall us/step':>13} {'x real time':>12} {'echo CPU us':>12} "
+    print(f"{'N':>5} {'mock CPU us/step':>17} {'of it sys':>10} {'wall us/step':>13} {'x real time':>12} "
+          f"{'echo CPU us':>12} "
           f"{'echo wall us':>13} {'mock/echo CPU':>14}")
     for k, n in enumerate(int(x) for x in args.sizes.split(",")):
         base = pingpong(n, args.steps)

@@ -28,7 +28,9 @@ def network_problem(vehicles: int, reuse_sysids: bool) -> str | None:
     return (f"{vehicles} vehicles do not fit one MAVLink network: system ids are 1..{MAX_VEHICLES_PER_NETWORK}, "
             f"so vehicle {MAX_VEHICLES_PER_NETWORK + 1} would repeat sysid 1 and a ground station could not tell "
             f"them apart; run one sitl-mock per group of at most {MAX_VEHICLES_PER_NETWORK} vehicles, each on its "
-            f"own ports (or --reuse-sysids for a load test that tells vehicles apart by source address)")
+            f"own ports (with a mission: list the groups in vehicles.networks and start one sitl-mock per network "
+            f"with --network J, or let swarm-mav run start them), or --reuse-sysids for a load test that tells "
+            f"vehicles apart by source address")
 
 
 def ned_to_geodetic(origin: tuple[float, float, float], ned: np.ndarray) -> np.ndarray:
@@ -87,6 +89,7 @@ class MockConfig:
     kill: tuple[tuple[int, float], ...] = ()  # (vehicle number, sim time s)
     reboot: tuple[tuple[int, float], ...] = ()
     prearm_s: float = 2.0
+    origin_s: float = 0.0  # no EKF origin / home (HOME_POSITION, GPS_GLOBAL_ORIGIN) this long after boot
     reject_offboard: bool = False  # PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED
     params: tuple[tuple[str, float], ...] = ()
     signing_key: bytes | None = None
@@ -154,7 +157,7 @@ class MockConfig:
         if self.autopilot not in ("px4", "ardupilot"):
             raise ValueError(f"autopilot must be px4 or ardupilot, got {self.autopilot!r}")
         for name in ("rate_hz", "speedup", "lockstep_timeout_s", "position_noise_m", "latency_ms", "jitter_ms",
-                     "prearm_s"):
+                     "prearm_s", "origin_s"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name.replace('_', '-')} must be a finite number, got {getattr(self, name)}")
         if not self.rate_hz > 0:
@@ -165,7 +168,7 @@ class MockConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
-        for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "lockstep_timeout_s"):
+        for name in ("latency_ms", "jitter_ms", "position_noise_m", "prearm_s", "origin_s", "lockstep_timeout_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         self.vehicle_model.validate()
