@@ -21,7 +21,6 @@ import numpy as np
 from swarm_mav.control.certificate import certify
 from swarm_mav.control.controller import ControlLaw, ControllerState, advance, control_outputs
 from swarm_mav.control.filter_stage import FilterState, SafetyOutput, safety_step
-from swarm_mav.control.safety_filter import FilterResult
 from swarm_mav.control.observers import (
     KalmanState,
     kalman_init,
@@ -29,6 +28,7 @@ from swarm_mav.control.observers import (
     luenberger_discrete_gains,
     luenberger_step,
 )
+from swarm_mav.control.safety_filter import FilterResult
 from swarm_mav.link.events import SetpointBatch
 from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
 from swarm_mav.safety import saturate_norm

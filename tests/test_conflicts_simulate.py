@@ -67,8 +67,8 @@ def test_conflict_corpus_is_safe_and_converges(name, mode):
     free, _ = _fly(_with(m, filter_type="off"))
     # the same formation at the end as without the filter (which, here, collides on the way)
     assert _final_error(r) < 1e-3 and _final_error(free) < 1e-3
-    if name != "fence_flock6":
-        assert min_separation(free.p[len(free.t) // 2]) >= 0 and min(min_separation(pk) for pk in free.p) < m.safety.min_separation_m
+    if name != "fence_flock6":  # and without it the conflict is real
+        assert min(min_separation(pk) for pk in free.p) < m.safety.min_separation_m
 
 
 @pytest.mark.slow

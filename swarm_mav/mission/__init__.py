@@ -33,7 +33,8 @@ from swarm_mav.mission.spec import (
 )
 
 __all__ = [
-    "ASSIGN_METHODS", "CMAC", "FILTER_TYPES", "FilterSpec", "FORMATION_TYPES", "OBSERVER_TYPES", "REFERENCE_TYPES", "SCHEMA_VERSION", "SHAPE_PARAMS", "TOPOLOGIES",
+    "ASSIGN_METHODS", "CMAC", "FILTER_TYPES", "FilterSpec",
+    "FORMATION_TYPES", "OBSERVER_TYPES", "REFERENCE_TYPES", "SCHEMA_VERSION", "SHAPE_PARAMS", "TOPOLOGIES",
     "TOP_LEVEL", "ControllerSpec", "FormationKey", "FormationSpec", "GeoPoint", "GraphSpec", "LinkSpec", "Mission",
     "ObserverSpec", "ReferenceSegment", "ReferenceSpec", "SafetySpec", "SetpointSpec", "ShapeSpec", "VehiclesSpec",
     "load_mission", "parse_mission", "parse_mission_text",

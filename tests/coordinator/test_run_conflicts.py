@@ -8,12 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MISSIONS
 
 from swarm_mav.mission import load_mission
 from swarm_mav.record.reader import open_record
 from swarm_mav.safety import min_separation
-
-from conftest import MISSIONS
 
 CONFLICTS = MISSIONS / "conflicts"
 
