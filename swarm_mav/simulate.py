@@ -241,18 +241,21 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
 
 
 def resolve_loop(loop: str, scenario: Scenario, noise_seed: int | None = None) -> str:
-    """The loop 'auto' stands for: sampled when the observer is the (discrete) Kalman filter or
-    measurement noise is asked for, else continuous. Other values are returned as given."""
+    """The loop 'auto' stands for: sampled when the observer is the (discrete) Kalman filter, when
+    measurement noise is asked for, or when the safety filter is on (the filter, its deadlock
+    clock and its neighbour search are per tick, as `run` flies them), else continuous. Other
+    values are returned as given."""
     if loop != "auto":
         return loop
-    return "sampled" if scenario.observer == "kalman" or noise_seed is not None else "continuous"
+    sampled = scenario.observer == "kalman" or noise_seed is not None or scenario.filter_params() is not None
+    return "sampled" if sampled else "continuous"
 
 
 def simulate(scenario: Scenario, sample_dt: float = 0.1, loop: str = "auto",
              progress: Progress | None = None, noise_seed: int | None = None,
              on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
-    """`loop`: 'continuous', 'sampled' or 'auto' (continuous unless the observer is Kalman or noise is
-    asked for). on_tick: the sampled loop's per-tick hook (ignored by the continuous loop)."""
+    """`loop`: 'continuous', 'sampled' or 'auto' (see `resolve_loop`). on_tick: the sampled loop's
+    per-tick hook (ignored by the continuous loop)."""
     loop = resolve_loop(loop, scenario, noise_seed)
     if loop == "continuous":
         return simulate_continuous(scenario, sample_dt, progress)

@@ -147,19 +147,9 @@ def _reference_3d(scenario):
 
 
 def _assignment_lines(scenario) -> list[str]:
-    """The slot each vehicle takes in each assigned key (1-based vehicles and slots)."""
-    perms = scenario.assignment
-    if perms is None:
-        return []
-    f = scenario.mission.formation
-    method = f.assign or "auto"
-    out = []
-    for m, perm in enumerate(perms):
-        if (perm == range(len(perm))).all():
-            continue
-        pairs = ", ".join(f"{i + 1}->{int(s) + 1}" for i, s in enumerate(perm))
-        out.append(f"  assignment ({method}), shape {m}: vehicle->slot {pairs}")
-    return out
+    from swarm_mav.control.assignment import describe_assignment
+
+    return ["  " + ln for ln in describe_assignment(scenario.assignment, scenario.mission.formation.assign or "auto")]
 
 
 def shape_change_lines(scenario) -> list[str]:

@@ -77,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
         recorder = FlightRecorder(out / "run.mcap", scenario.mission.text, source="simulate", drop_when_full=False,
                                   extra={"loop": "sampled", "noise_seed": args.noise_seed,
                                          "plant": "exact zero-order-hold double integrator"})
-        on_tick = SampledRecorder(recorder, scenario.mission)
+        on_tick = SampledRecorder(recorder, scenario.mission, scenario.assignment)
     try:
         result = simulate(scenario, sample_dt=args.dt, loop=loop, progress=_progress(args.quiet),
                           noise_seed=args.noise_seed, on_tick=on_tick)

@@ -36,6 +36,7 @@ __all__ = [
     "assign_bottleneck",
     "assign_min_sum",
     "assign_schedule",
+    "describe_assignment",
     "closest_approach",
 ]
 
@@ -158,3 +159,17 @@ def assign_schedule(start: np.ndarray, shapes: np.ndarray, methods: tuple[str, .
         perms[m] = assign(method, here, slots)
         here = slots[perms[m]]
     return perms
+
+
+def describe_assignment(perms: np.ndarray | None, method: str) -> list[str]:
+    """One line per re-ordered key: 'assignment (auto), shape 0: vehicle->slot 1->3, 2->1, ...'
+    (1-based vehicles and slots). Keys in the file's order are left out."""
+    if perms is None:
+        return []
+    out = []
+    for m, perm in enumerate(np.asarray(perms)):
+        if np.array_equal(perm, np.arange(len(perm))):
+            continue
+        pairs = ", ".join(f"{i + 1}->{int(s) + 1}" for i, s in enumerate(perm))
+        out.append(f"assignment ({method}), shape {m}: vehicle->slot {pairs}")
+    return out

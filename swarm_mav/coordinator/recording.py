@@ -19,6 +19,7 @@ import numpy as np
 from swarm_mav.coordinator.loop import TickRecord
 from swarm_mav.flight import REBOOT_JUMP_MS
 from swarm_mav.link.events import PositionBatch
+from swarm_mav.record.safety_events import ASSIGNMENT_EVENT, SAFETY_EVENT, assignment_event_text, safety_event_text
 from swarm_mav.record.writer import FlightRecorder
 from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 
@@ -88,6 +89,12 @@ class RunRecorder:
             "p0": np.asarray(p0).tolist(), "z_ref_m": np.asarray(z_ref_m).tolist(),
             "offsets": np.asarray(offsets).tolist(), "t_ns": self.clock_ns}))
 
+    def assignment(self, assignment: np.ndarray | None) -> None:
+        """The formation's slot assignment (Scenario.assignment), once, at control start."""
+        text = assignment_event_text(assignment, self.sysids)
+        if text is not None:
+            self.event(ASSIGNMENT_EVENT, text)
+
     def tick(self, tr: TickRecord) -> None:
         cmd, sp = tr.command, tr.setpoints
         t_ns = (self.control_start_ns or 0) + int(round(tr.t_s * 1e9))
@@ -99,4 +106,7 @@ class RunRecorder:
                       phi=cmd.phi[active], theta=cmd.theta[active], theta_dot=cmd.theta_dot[active],
                       u=cmd.u[active], vd_hat=cmd.vd_hat[active], setpoint=recorded,
                       position=tr.samples.p[active])
+        safety = safety_event_text(tr.k, tr.t_s, self.sysids, cmd.safety)
+        if safety is not None:
+            self.rec.event(SAFETY_EVENT, safety, t_ns=t_ns)
         self.next_tick = tr.k + 1

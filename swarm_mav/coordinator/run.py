@@ -378,6 +378,10 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
             return summary
         record_event("phase", "formation control starts")
 
+    from swarm_mav.control.assignment import describe_assignment
+
+    for line in describe_assignment(scenario.assignment, mission.formation.assign or "auto"):
+        progress.message(line)
     core = FlightCore(scenario, z_ref_m=z_ref)
     loop_obj = ControlLoop(st, core, frame, duration_s=mission.duration_s, rate_hz=mission.control_rate_hz,
                            lockstep=options.lockstep, dry_run=options.dry_run, progress=progress,
@@ -394,6 +398,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
             run_rec.control_start(boot0_ms=folder.boot0_ms, start_ms=folder.last_ms, p0=folder.p,
                                   z_ref_m=z_ref, offsets=frame.offsets(np.array(st.sysids)),
                                   clock_source=lp.clock_source, flavours=lp.flavours)
+            run_rec.assignment(scenario.assignment)
         loop_obj.on_start = on_start
     try:
         result = loop_obj.run()

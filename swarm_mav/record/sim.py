@@ -51,10 +51,11 @@ class SampledRecorder:
     at mission time 0, in the mission frame: every origin offset is zero).
     """
 
-    def __init__(self, recorder: FlightRecorder, mission: Any) -> None:
+    def __init__(self, recorder: FlightRecorder, mission: Any, assignment: np.ndarray | None = None) -> None:
         from swarm_mav.link.masks import type_mask_for
 
         self.rec = recorder
+        self.assignment = assignment  # Scenario.assignment, written once at control start
         self.sysids = np.asarray(mission.vehicles.sysids, dtype=np.int64)
         self.flavour = mission.vehicles.autopilot
         self.type_mask = np.full(self.sysids.size, type_mask_for(self.flavour, mission.setpoint.mode), dtype=np.int64)
@@ -62,6 +63,8 @@ class SampledRecorder:
     def __call__(self, tk: Any) -> None:
         from swarm_mav.flight import setpoint_batch as setpoints_of
         from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
+        from swarm_mav.record.safety_events import (ASSIGNMENT_EVENT, SAFETY_EVENT, assignment_event_text,
+                                                    safety_event_text)
         from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 
         rec, sysids = self.rec, self.sysids
@@ -73,6 +76,9 @@ class SampledRecorder:
             cs = ControlStart(sysids, tk.boot0_ms, tk.start_ms, tk.p0, tk.z_ref_m, np.zeros((sysids.size, 3)),
                               "simulation", t_ns, (self.flavour,) * sysids.size)
             rec.event(CONTROL_START_EVENT, cs.to_json(), t_ns=t_ns)
+            assigned = assignment_event_text(self.assignment, sysids)
+            if assigned is not None:
+                rec.event(ASSIGNMENT_EVENT, assigned, t_ns=t_ns)
         else:
             rec.telemetry_batch(tk.time_boot_ms * 1_000_000, sysids, time_boot_ms=tk.time_boot_ms,
                                 position_vehicle=tk.z, position_mission=tk.z, tick=tk.k)
@@ -84,3 +90,6 @@ class SampledRecorder:
                  setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
                                             sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
                  position=tk.samples.p[a])
+        safety = safety_event_text(tk.k, tk.t_s, sysids, cmd.safety)
+        if safety is not None:
+            rec.event(SAFETY_EVENT, safety, t_ns=t_ns)
