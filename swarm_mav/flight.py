@@ -192,6 +192,7 @@ class FlightCore:
         self.filter_params = scenario.filter_params()  # None: safety.filter off
         self.filter_state = FilterState.start(self.N)
         self.filter_stats = FilterStats()
+        self.filter_log: list[tuple[float, np.ndarray]] = []  # (t_s, positions of the vehicles it changed)
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -305,6 +306,8 @@ class FlightCore:
                                                     self.filter_params, active)
             acc, vel = self._filtered(safety, acc, est.v)
             self.filter_stats = self.filter_stats.add(safety.result, int(active.sum()))
+            if safety.result.active.any():
+                self.filter_log.append((t_s, samples.p[safety.result.active].copy()))
 
         def full(a: np.ndarray) -> np.ndarray:
             f = np.zeros((N, n))

@@ -57,6 +57,7 @@ class SimulationResult:
     v_d: np.ndarray
     full_information: bool
     info: dict[str, Any] = field(default_factory=dict)
+    acted: list[tuple[float, np.ndarray]] = field(default_factory=list, repr=False)  # FlightCore.filter_log
 
     def metrics(self, certificate_decay_rate: float | None = None) -> dict[str, Any]:
         return compute_metrics(self.t, self.p, self.v, self.v_hat, self.delta, self.delta_dot, self.v_d,
@@ -237,7 +238,7 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
         np.array([law.formation.delta_dot(tk) for tk in ts]),
         np.array([law.reference.v_d(tk) for tk in ts]), law.full_information,
         {**core.filter_stats.metrics(), "control_rate_hz": rate, "observer_step": core.observer, "core": "FlightCore",
-         "plant": "exact zero-order-hold double integrator", "measurement_noise_seed": noise_seed})
+         "plant": "exact zero-order-hold double integrator", "measurement_noise_seed": noise_seed}, core.filter_log)
 
 
 def resolve_loop(loop: str, scenario: Scenario, noise_seed: int | None = None) -> str:

@@ -101,7 +101,8 @@ def main(args: argparse.Namespace) -> int:
 
         paths = make_figures(out, result.t, result.p, result.v, result.v_hat, result.delta, result.v_d,
                              None if result.full_information else result.vd_hat,
-                             edges=scenario.graph.edges(), title=scenario.mission.name)
+                             edges=scenario.graph.edges(), title=scenario.mission.name,
+                             min_separation_m=scenario.mission.safety.min_separation_m, acted=result.acted)
         written += [p.name for p in paths]
 
     fe = np.asarray(metrics["formation_error"])

@@ -82,6 +82,7 @@ class RunSummary:
     record: str | None = None
     result: LoopResult | None = field(default=None, repr=False)
     safety: dict[str, Any] = field(default_factory=dict)  # FlightCore.filter_stats.metrics()
+    acted: list[Any] = field(default_factory=list, repr=False)  # FlightCore.filter_log
 
     @property
     def exit_code(self) -> int:
@@ -420,6 +421,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
         record_event("fault", result.fault)
     summary.result = result
     summary.safety = core.filter_stats.metrics()
+    summary.acted = core.filter_log
     return summary
 
 
@@ -457,7 +459,8 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
         from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
-                     title=scenario.mission.name)
+                     title=scenario.mission.name, min_separation_m=scenario.mission.safety.min_separation_m,
+                     acted=summary.acted)
 
 
 def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:

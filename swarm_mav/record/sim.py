@@ -63,8 +63,12 @@ class SampledRecorder:
     def __call__(self, tk: Any) -> None:
         from swarm_mav.flight import setpoint_batch as setpoints_of
         from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
-        from swarm_mav.record.safety_events import (ASSIGNMENT_EVENT, SAFETY_EVENT, assignment_event_text,
-                                                    safety_event_text)
+        from swarm_mav.record.safety_events import (
+            ASSIGNMENT_EVENT,
+            SAFETY_EVENT,
+            assignment_event_text,
+            safety_event_text,
+        )
         from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 
         rec, sysids = self.rec, self.sysids

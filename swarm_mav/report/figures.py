@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["make_figures"]
+__all__ = ["make_figures", "separation_figure"]
 
 AXES = ("x (north)", "y (east)", "z (down)")
 
@@ -27,15 +27,52 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
+def separation_figure(out_dir: str | Path, t: np.ndarray, p: np.ndarray, min_separation_m: float | None,
+                      acted: Sequence[tuple[float, np.ndarray]] = (), title: str = "") -> Path:
+    """separation.png: the closest pair over time with min_separation_m drawn, the ticks where the
+    safety filter acted marked below it; and, in the plane, where it acted. p : (T, N, n);
+    acted : (t_s, positions (k, >= 2) of the vehicles it changed) per tick where it acted."""
+    from swarm_mav.safety import min_separation
+
+    sep = np.array([min_separation(pk) for pk in p])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    ax.plot(t, sep, lw=1.0, label="closest pair")
+    if min_separation_m is not None:
+        ax.axhline(min_separation_m, color="r", ls="--", lw=1.0, label=f"min_separation_m = {min_separation_m:g}")
+    if len(acted):
+        ta = np.array([a[0] for a in acted])
+        ax.plot(ta, np.zeros_like(ta), "|", color="tab:orange", ms=8, label="filter acted")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("closest approach [m]")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    ax.set_title("Closest approach" + (f" — {title}" if title else ""))
+    for i in range(p.shape[1]):
+        bx.plot(p[:, i, 1], p[:, i, 0], lw=0.6, color="0.7")
+    if len(acted):
+        where = np.concatenate([np.asarray(a[1])[:, :2] for a in acted])
+        bx.plot(where[:, 1], where[:, 0], ".", ms=2, color="tab:orange", label="filter acted")
+        bx.legend(loc="upper right")
+    bx.set_xlabel("east [m]")
+    bx.set_ylabel("north [m]")
+    bx.set_aspect("equal", adjustable="datalim")
+    bx.set_title("Where the safety filter acted")
+    bx.grid(alpha=0.3)
+    return _save(fig, Path(out_dir) / "separation.png")
+
+
 def make_figures(out_dir: str | Path, t: np.ndarray, p: np.ndarray, v: np.ndarray, v_hat: np.ndarray,
                  delta: np.ndarray, v_d: np.ndarray, vd_hat: np.ndarray | None = None,
-                 edges: Sequence[tuple[int, int]] = (), title: str = "") -> list[Path]:
+                 edges: Sequence[tuple[int, int]] = (), title: str = "", *, min_separation_m: float | None = None,
+                 acted: Sequence[tuple[float, np.ndarray]] = ()) -> list[Path]:
     """Write the figures into out_dir and return their paths.
 
     velocity_estimate_error.png (Figs. 3, 7: ||e_v|| per axis over vehicles), formation_error.png
     (Fig. 4: p_ij - delta_ij per axis along the graph's edges, and the max norm), estimated_velocities.png
-    (Figs. 5, 9), trajectories.png (Figs. 6, 10: plane, start o, end square) and, under partial
-    information, reference_estimates.png (Fig. 8).
+    (Figs. 5, 9), trajectories.png (Figs. 6, 10: plane, start o, end square), separation.png (the
+    closest pair over time against min_separation_m, and where the safety filter acted) and, under
+    partial information, reference_estimates.png (Fig. 8).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,4 +142,6 @@ def make_figures(out_dir: str | Path, t: np.ndarray, p: np.ndarray, v: np.ndarra
         axs[0].set_title("Reference-velocity estimates (24)" + suffix)
         axs[-1].set_xlabel("t [s]")
         paths.append(_save(fig, out / "reference_estimates.png"))
+    if N >= 2:
+        paths.append(separation_figure(out, t, p, min_separation_m, acted, title))
     return paths

@@ -26,6 +26,7 @@ from swarm_mav.record import schema
 from swarm_mav.record.reader import FlightRecordReader, open_record
 from swarm_mav.report.html import write_html
 from swarm_mav.report.metrics import write_metrics
+from swarm_mav.safety import min_separation
 
 __all__ = ["make_report", "kalman_vs_autopilot", "KalmanComparison", "DEFAULT_ACCEL_NOISE_STD_MPS2",
            "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
@@ -200,8 +201,11 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     vd_hat = g["vd_hat"]
     if vd_hat is not None and np.isnan(vd_hat).all():
         vd_hat = None
+    acted, frac = _safety_events(rec, t0, g["t_ns"], g["sysids"], p)
     paths = make_figures(out, t, p, v_fd, v_hat, delta, v_d, None if vd_hat is None else _ffill(vd_hat),
-                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name)
+                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name,
+                         min_separation_m=scen.mission.safety.min_separation_m if scen is not None else None,
+                         acted=acted)
     e = p - delta
     ferr = np.array([np.max(np.linalg.norm(x[:, None] - x[None], axis=-1)) for x in e])
     metrics["swarm"] = {
@@ -213,10 +217,33 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
             "end": float(np.nanmax(np.linalg.norm(v_hat[-1] - v_fd[-1], axis=-1))),
         },
         "final_positions": p[-1].tolist(),
+        "min_separation_m": float(np.nanmin([min_separation(x) for x in p])) if N >= 2 else None,
+        "safety_filter_active_fraction": frac,
         "peak_acceleration_mps2": (None if g["u"] is None or np.isnan(g["u"]).all()
                                    else float(np.nanmax(np.linalg.norm(g["u"], axis=-1)))),
     }
     return paths
+
+
+def _safety_events(rec: FlightRecordReader, t0_ns: int, t_ns: np.ndarray, sysids: list[int],
+                   p: np.ndarray) -> tuple[list[tuple[float, np.ndarray]], float]:
+    """The record's `safety` events as (mission time, positions of the vehicles the filter changed)
+    on the tick grid, and the fraction of vehicle-ticks where it acted."""
+    from swarm_mav.record.safety_events import SAFETY_EVENT, parse_safety_event
+
+    col = {s: i for i, s in enumerate(sysids)}
+    acted, n = [], 0
+    for ev in rec.topic(schema.EVENTS_TOPIC):
+        if ev.get("kind") != SAFETY_EVENT:
+            continue
+        e = parse_safety_event(ev["text"])
+        k = min(int(np.searchsorted(t_ns, int(ev["t_ns"]))), len(t_ns) - 1)
+        idx = [col[s] for s in e["sysids"] if s in col]
+        n += len(idx)
+        if idx and t_ns[k] >= t0_ns:
+            acted.append(((int(t_ns[k]) - t0_ns) / 1e9, p[k, idx]))
+    total = p.shape[0] * p.shape[1]
+    return acted, (n / total if total else 0.0)
 
 
 def _mission_time_zero(rec: FlightRecordReader) -> int:
