@@ -15,6 +15,9 @@ MAX_FUNCTION_LINES = 60
 
 # module (relative to swarm_mav/) -> why it may stay over MAX_MODULE_LINES
 MODULE_ALLOW: dict[str, str] = {
+    # 612 lines after the live view's hooks joined the producer; its process-mode transport (the
+    # child's loop, the SEQPACKET framing) is the part to move out next
+    "record/writer.py": "the recorder's producer API and its two transports (thread, child process)",
 }
 
 # "module:qualified.name" -> why the function may stay over MAX_FUNCTION_LINES
@@ -28,12 +31,11 @@ FUNCTION_ALLOW: dict[str, str] = {
     "coordinator/run.py:_fly_connected": "the flight phases in order; the Station rework of stage 2",
     "link/codec.py:_encode": "the setpoint encoder's numpy pass, kept whole for speed (bench_link.py)",
     "link/codec.py:_lpn_scan": "the hot decode loop, kept whole for speed (bench_link.py)",
-    "link/inbound.py:Inbound.handle": "the receive path of one poll; split with the decode-once change",
     "record/importers.py:import_log": "one importer's steps in order",
     "record/writer.py:FlightRecorder._child_main": "the writer process's loop with its signal handling",
+    "replay/check.py:write_replay_record": "the replay's record with the live view's events interleaved",
     "replay/load.py:load_replay": "one pass over the record; split with the one Tick type of stage 2",
     "replay/serve.py:load_serve_plan": "one pass over the record",
-    "report/figures.py:make_figures": "one figure after another",
     "simulate.py:simulate_sampled": "the sampled loop; becomes FlightCore.step in stage 2",
 }
 

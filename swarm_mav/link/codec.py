@@ -54,8 +54,8 @@ __all__ = [
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
     "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "encode_setpoint_buffer",
     "EncodedFrames", "FrameBuffer",
-    "decode_local_position_ned", "decode_lpn_datagrams", "split_datagram", "StreamSplitter", "frame_msgid",
-    "frame_sysid",
+    "decode_local_position_ned", "decode_lpn_datagrams", "decode_poll", "split_datagram", "StreamSplitter",
+    "frame_msgid", "frame_sysid",
     "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
 ]
 
@@ -399,24 +399,58 @@ def _decode_lpn_joined(frames: list[bytes], buf: np.ndarray, lens: np.ndarray, s
                          _ro(tr))
 
 
+Split = tuple[list[bytes], int]  # a datagram cut into frames, and its bytes outside any frame
+
+
 def decode_lpn_datagrams(datagrams: list[bytes], t_recv_s: list[float] | None = None, *,
                          checker: SignatureChecker | None = None, accept_unsigned: bool = True,
                          stats: DecodeStats | None = None) -> tuple[PositionBatch, list[int]]:
     """Decode every datagram that is exactly one MAVLink 2 LOCAL_POSITION_NED frame (by marker,
     message id and length) and return (positions, indices of all other datagrams).
 
-    What a poll does with its datagrams before the others go to the general parser: below
-    ``VECTOR_DECODE_MIN_ROWS`` one pass in Python with one CRC call per frame, from there numpy
+    Below ``VECTOR_DECODE_MIN_ROWS`` one pass in Python with one CRC call per frame, from there numpy
     over all of them with the table CRC."""
     st = stats if stats is not None else DecodeStats()
-    m = len(datagrams)
-    if m < VECTOR_DECODE_MIN_ROWS and _mcrf4xx is not None:
+    if len(datagrams) < VECTOR_DECODE_MIN_ROWS and _mcrf4xx is not None:
         return _lpn_scan(datagrams, t_recv_s, checker, accept_unsigned, st, True)
-    buf, lens, start = _join_frames(datagrams)
+    joined = _join_frames(datagrams)
+    hot, _single = _classify(*joined)
+    return _decode_hot(datagrams, joined, hot, t_recv_s, checker, accept_unsigned, st)
+
+
+def decode_poll(datagrams: list[bytes], t_recv_s: list[float] | None = None, *,
+                checker: SignatureChecker | None = None, accept_unsigned: bool = True,
+                stats: DecodeStats | None = None) -> tuple[PositionBatch, list[int], dict[int, Split]]:
+    """A poll's LOCAL_POSITION_NED, every frame decoded once and in arrival order (the signing
+    window needs the order): whole datagrams in one batch, and the ones inside multi-frame
+    datagrams, which are split here, once. Returns (positions, indices of the datagrams that are
+    not one LOCAL_POSITION_NED frame, {index: (its frames, garbage bytes)} for those split)."""
+    st = stats if stats is not None else DecodeStats()
+    expanded: dict[int, Split] = {}
+    if len(datagrams) >= VECTOR_DECODE_MIN_ROWS or _mcrf4xx is None:
+        joined = _join_frames(datagrams)
+        hot, single = _classify(*joined)
+        if (hot | single).all():  # the usual poll: nothing to split, numpy over all of it
+            pb, other = _decode_hot(datagrams, joined, hot, t_recv_s, checker, accept_unsigned, st)
+            return pb, other, expanded
+    pb, other = _lpn_scan(datagrams, t_recv_s, checker, accept_unsigned, st, True, expanded)
+    return pb, other, expanded
+
+
+def _classify(buf: np.ndarray, lens: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(hot, single) : (M,) bool over joined datagrams: exactly one MAVLink 2 LOCAL_POSITION_NED
+    frame; exactly one MAVLink 2 frame of another message."""
     plen = buf[start + 1].astype(np.int64)
-    whole = lens == 12 + plen + SIGNATURE_LEN * ((buf[start + 2] & IFLAG_SIGNED) != 0)
-    hot = ((lens >= 12) & whole & (buf[start] == STX_V2) & (buf[start + 7] == MSG_ID_LOCAL_POSITION_NED)
-           & (buf[start + 8] == 0) & (buf[start + 9] == 0))
+    signed = (buf[start + 2] & IFLAG_SIGNED) != 0
+    whole = (lens >= 12) & (buf[start] == STX_V2) & (lens == 12 + plen + SIGNATURE_LEN * signed)
+    lpn = (buf[start + 7] == MSG_ID_LOCAL_POSITION_NED) & (buf[start + 8] == 0) & (buf[start + 9] == 0)
+    return whole & lpn, whole & ~lpn
+
+
+def _decode_hot(datagrams: list[bytes], joined: tuple[np.ndarray, np.ndarray, np.ndarray], hot: np.ndarray,
+                t_recv_s: list[float] | None, checker: SignatureChecker | None, accept_unsigned: bool,
+                st: DecodeStats) -> tuple[PositionBatch, list[int]]:
+    buf, lens, start = joined
     sel = np.nonzero(hot)[0]
     other = np.nonzero(~hot)[0].tolist()
     tr = None if t_recv_s is None else np.asarray(t_recv_s, dtype=np.float64)[sel]
@@ -425,54 +459,69 @@ def decode_lpn_datagrams(datagrams: list[bytes], t_recv_s: list[float] | None = 
                               accept_unsigned=accept_unsigned, stats=st), other
 
 
+def _one_frame(fr: bytes, n: int) -> bool:
+    """The datagram is exactly one MAVLink frame, by its start marker and length field."""
+    b = fr[0]
+    if b == STX_V2:
+        return n >= 3 and n == 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0)
+    return b == STX_V1 and n >= 2 and n == 8 + fr[1]
+
+
 def _lpn_scan(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, accept_unsigned: bool,
-              st: DecodeStats, split: bool) -> tuple[PositionBatch, list[int]]:
+              st: DecodeStats, split: bool,
+              expanded: dict[int, Split] | None = None) -> tuple[PositionBatch, list[int]]:
     """split: leave datagrams that are not LOCAL_POSITION_NED frames to the caller (their indices);
-    otherwise every frame is taken to be one and counted as a length error when it is not whole."""
+    otherwise every frame is taken to be one and counted as a length error when it is not whole.
+    expanded (with split): also cut every datagram that is not one frame into its frames
+    (``expanded[i] = split_datagram(...)``) and decode the LOCAL_POSITION_NED among them, in place."""
     one = _mcrf4xx if _mcrf4xx is not None else x25_crc
     extra, zeros = _LP_EXTRA, _ZEROS
     pays: list[bytes] = []
     sids: list[int] = []
     keep: list[int] = []
     other: list[int] = []
-    length_errors = crc_errors = 0
+    errors = [0, 0]  # length, CRC
+
+    def take(fr: bytes, i: int) -> None:
+        L = fr[1]
+        if not 1 <= L <= _LP_LEN:
+            errors[0] += 1
+            return
+        if one(fr[1:HEADER_LEN_V2 + L] + extra) != fr[HEADER_LEN_V2 + L] | fr[HEADER_LEN_V2 + 1 + L] << 8:
+            errors[1] += 1
+            return
+        if checker is not None:  # signatures: per frame (SHA-256), in arrival order (replay window)
+            if fr[2] & IFLAG_SIGNED:
+                if not checker.check(fr):
+                    st.signature_failures += 1
+                    return
+            else:
+                st.unsigned += 1
+                if not accept_unsigned:
+                    return
+        # time_boot_ms, x, y, z: the first 16 payload bytes, zero-extended when truncated
+        pays.append(fr[10:26] if L >= 16 else fr[10:10 + L] + zeros[:16 - L])
+        sids.append(fr[5])
+        keep.append(i)
+
     for i, fr in enumerate(frames):
         n = len(fr)
         if split:  # structure as the poll's classifier sees it: whole, marker, message id
             if not (n >= 12 and fr[7] == MSG_ID_LOCAL_POSITION_NED and fr[0] == STX_V2 and fr[8] == 0
                     and fr[9] == 0 and n == 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0)):
                 other.append(i)
+                if expanded is not None and n and not _one_frame(fr, n):
+                    expanded[i] = parts = split_datagram(fr)
+                    for f in parts[0]:
+                        if f[0] == STX_V2 and f[7] == MSG_ID_LOCAL_POSITION_NED and f[8] == 0 and f[9] == 0:
+                            take(f, i)
                 continue
-            L = fr[1]
-            if not 1 <= L <= _LP_LEN:
-                length_errors += 1
-                continue
-        else:
-            if n < 12 or fr[0] != STX_V2:
-                length_errors += 1
-                continue
-            L = fr[1]
-            if not 1 <= L <= _LP_LEN or n != 12 + L + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0):
-                length_errors += 1
-                continue
-        if one(fr[1:HEADER_LEN_V2 + L] + extra) != fr[HEADER_LEN_V2 + L] | fr[HEADER_LEN_V2 + 1 + L] << 8:
-            crc_errors += 1
+        elif n < 12 or fr[0] != STX_V2 or n != 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0):
+            errors[0] += 1
             continue
-        if checker is not None:  # signatures: per frame (SHA-256), in arrival order (replay window)
-            if fr[2] & IFLAG_SIGNED:
-                if not checker.check(fr):
-                    st.signature_failures += 1
-                    continue
-            else:
-                st.unsigned += 1
-                if not accept_unsigned:
-                    continue
-        # time_boot_ms, x, y, z: the first 16 payload bytes, zero-extended when truncated
-        pays.append(fr[10:26] if L >= 16 else fr[10:10 + L] + zeros[:16 - L])
-        sids.append(fr[5])
-        keep.append(i)
-    st.length_errors += length_errors
-    st.crc_errors += crc_errors
+        take(fr, i)
+    st.length_errors += errors[0]
+    st.crc_errors += errors[1]
     k = len(keep)
     if k == 0:
         return PositionBatch.empty(), other
@@ -481,7 +530,7 @@ def _lpn_scan(frames: list[bytes], t_recv_s, checker: SignatureChecker | None, a
     xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec["x"], rec["y"], rec["z"]
     if t_recv_s is None:
         tr = np.zeros(k)
-    elif k == len(frames):
+    elif k == len(frames) and not expanded:
         tr = np.array(t_recv_s, dtype=np.float64)
     else:
         tr = np.array([t_recv_s[i] for i in keep], dtype=np.float64)

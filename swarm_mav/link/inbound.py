@@ -93,11 +93,8 @@ def lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
 @dataclass
 class PollState:
     events: list[Event] = field(default_factory=list)
-    # LOCAL_POSITION_NED frames found inside multi-frame datagrams: datagram index -> frames
-    split_hot: dict[int, list[bytes]] = field(default_factory=dict)
     extra_pos: list[tuple[int, int, float, float, float, float]] = field(default_factory=list)
     malformed_events: int = 0
-    index: int = 0  # the datagram being handled
 
 
 Handler = Callable[[Any, int, int, float, Any, bytes], "Event | None"]
@@ -156,11 +153,9 @@ class Inbound:
         c = self.counters
         m = len(datas)
         c.bytes_in += sum(map(len, datas))
-        chk = self._check_hot
-        saved = dict(chk.stream_ts) if chk is not None else None  # to redo the rare split case in order
         stats = codec.DecodeStats()
-        pb, cold = codec.decode_lpn_datagrams(datas, times, checker=chk, accept_unsigned=self._accept_unsigned,
-                                              stats=stats)
+        pb, cold, split = codec.decode_poll(datas, times, checker=self._check_hot,
+                                            accept_unsigned=self._accept_unsigned, stats=stats)
         c.frames_in += m - len(cold)
         tap = self._tap
         if tap is not None:
@@ -171,8 +166,7 @@ class Inbound:
                 self._current = tr  # the transport whose datagrams are being handled
                 for i in range(i0, i1):
                     if is_cold[i]:
-                        poll.index = i
-                        self._on_datagram(datas[i], peers[i], times[i])
+                        self._on_datagram(datas[i], peers[i], times[i], split.get(i))
                     else:
                         d = datas[i]
                         tap("in", d[5], d, times[i])
@@ -182,24 +176,8 @@ class Inbound:
                 self._current = tr
                 while k < len(cold) and cold[k] < i1:
                     i = cold[k]
-                    poll.index = i
-                    self._on_datagram(datas[i], peers[i], times[i])
+                    self._on_datagram(datas[i], peers[i], times[i], split.get(i))
                     k += 1
-        if poll.split_hot:  # rare: frames inside multi-frame datagrams; decode again, all in arrival order
-            if chk is not None:
-                chk.stream_ts = saved  # type: ignore[assignment]
-            cold_set = set(cold)
-            hot_frames, hot_times = [], []
-            for i in range(m):
-                if i not in cold_set:
-                    hot_frames.append(datas[i])
-                    hot_times.append(times[i])
-                for fr in poll.split_hot.get(i, ()):
-                    hot_frames.append(fr)
-                    hot_times.append(times[i])
-            stats = codec.DecodeStats()
-            pb = codec.decode_local_position_ned(hot_frames, hot_times, checker=chk,
-                                                 accept_unsigned=self._accept_unsigned, stats=stats)
         if len(pb):
             c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
         if stats.signature_failures or stats.unsigned or stats.crc_errors or stats.length_errors:
@@ -226,26 +204,24 @@ class Inbound:
             poll.malformed_events += 1
             poll.events.append(Malformed(reason, nbytes, t))
 
-    def _on_datagram(self, data: bytes, peer: Any, t: float) -> None:
-        """Anything but a whole MAVLink 2 LOCAL_POSITION_NED datagram (those are batched)."""
+    def _on_datagram(self, data: bytes, peer: Any, t: float, split: codec.Split | None) -> None:
+        """Anything but a whole MAVLink 2 LOCAL_POSITION_NED datagram (those are batched). split:
+        its frames and garbage bytes when the decoder cut it (its LOCAL_POSITION_NED are decoded)."""
         c = self.counters
         if not data:  # a stream reported skipped garbage bytes
             self._malformed("garbage bytes in stream", peer[1], t)
             return
-        if isinstance(peer, StreamTransport):
-            frames, garbage = [data], 0
+        if split is not None and not isinstance(peer, StreamTransport):
+            frames, garbage = split
         else:
-            frames, garbage = codec.split_datagram(data)
+            frames, garbage = [data], 0  # one frame: a stream's, or a datagram of one frame
         if garbage:
             self._malformed("bytes outside any MAVLink frame", garbage, t)
         for fr in frames:
             c.frames_in += 1
             if self._tap is not None:
                 self._tap("in", codec.frame_sysid(fr), fr, t)
-            if fr[0] == 0xFD and codec.frame_msgid(fr) == _HOT:
-                poll = self._poll
-                poll.split_hot.setdefault(poll.index, []).append(fr)  # type: ignore[union-attr]
-            else:
+            if fr[0] != 0xFD or codec.frame_msgid(fr) != _HOT:  # a LOCAL_POSITION_NED here is decoded
                 self._cold(fr, peer, t)
 
     def _cold(self, fr: bytes, peer: Any, t: float) -> None:
