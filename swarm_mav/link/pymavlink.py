@@ -23,12 +23,13 @@ import selectors
 import socket
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from swarm_mav.errors import LinkError
+from swarm_mav.errors import LinkError, LinkTimeout
 from swarm_mav.link import codec, mmsg
 from swarm_mav.link.base import FrameTap, VehicleInfo
 from swarm_mav.link.endpoints import Endpoint, parse_endpoint
@@ -48,12 +49,27 @@ from swarm_mav.link.masks import (
     takeoff_params,
 )
 from swarm_mav.link.routes import Routes, Vehicle
-from swarm_mav.link.transports import StreamTransport, TcpServer, Transport, UdpTransport, open_transport
+from swarm_mav.link.transports import StreamTransport, TcpServer, Transport, UdpTransport, open_tcp, open_transport
 
 __all__ = ["PymavlinkLink", "lite_decoder"]
 
 _MAX_DATAGRAMS_PER_POLL = 200_000
 _BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each (measured crossover)
+
+
+# Re-dialling a lost TCP connection (MAVProxy style): first try after REDIAL_FIRST_S, then the wait
+# doubles up to REDIAL_MAX_S; each attempt blocks at most REDIAL_CONNECT_TIMEOUT_S (loopback
+# refusals return at once).
+REDIAL_FIRST_S = 0.5
+REDIAL_MAX_S = 8.0
+REDIAL_CONNECT_TIMEOUT_S = 0.2
+
+
+@dataclass
+class _Redial:
+    endpoint: Endpoint
+    next_s: float
+    backoff_s: float
 
 
 class PymavlinkLink:
@@ -89,6 +105,7 @@ class PymavlinkLink:
         self._mav.robust_parsing = False
         self._seq = 0
         self._transports: list[Transport] = []
+        self._redial: list[_Redial] = []  # TCP connections to re-establish, with backoff
         self._sel: selectors.BaseSelector | None = None
         self.routes = Routes()
         self.inbound = Inbound(self.routes, self.counters, signing_key=signing_key, accept_unsigned=accept_unsigned,
@@ -161,6 +178,8 @@ class PymavlinkLink:
             raise LinkError("link is not open")
         inbound = self.inbound
         inbound.begin()
+        if self._redial:
+            self._redial_due()
         ready = self._sel.select(max(0.0, timeout_s))
         budget = _MAX_DATAGRAMS_PER_POLL
         datas: list[bytes] = []
@@ -194,7 +213,36 @@ class PymavlinkLink:
         t.close()
         if t in self._transports:
             self._transports.remove(t)
-        self.inbound.note(StatusText(0, 4, f"link: connection closed on {t.endpoint.text}", time.monotonic()))
+        again = t.endpoint.kind == "tcp"  # one we dialled (not one a vehicle dialled into us)
+        if again:
+            self._redial.append(_Redial(t.endpoint, time.monotonic() + REDIAL_FIRST_S, REDIAL_FIRST_S))
+        self.inbound.note(StatusText(0, 4, f"link: connection closed on {t.endpoint.text}"
+                                     + ("; reconnecting" if again else ""), time.monotonic()))
+
+    def _redial_due(self) -> None:
+        """Re-establish lost TCP connections whose time has come; back off (doubling, up to
+        REDIAL_MAX_S) while the other end refuses, as MAVProxy does. The vehicle's route follows
+        its next heartbeat on the new connection; whether it is lost is the watch's call."""
+        now = time.monotonic()
+        for r in [r for r in self._redial if r.next_s <= now]:
+            try:
+                t = open_tcp(r.endpoint, REDIAL_CONNECT_TIMEOUT_S)
+            except (LinkError, LinkTimeout):
+                r.backoff_s = min(2.0 * r.backoff_s, REDIAL_MAX_S)
+                r.next_s = now + r.backoff_s
+                continue
+            self._redial.remove(r)
+            self._transports.append(t)
+            self._sel.register(t.fileobj, selectors.EVENT_READ, t)  # type: ignore[union-attr]
+            self.inbound.note(StatusText(0, 5, f"link: reconnected to {r.endpoint.text}", now))
+            self._emit_heartbeat_on(t)
+
+    def _emit_heartbeat_on(self, t: Transport) -> None:
+        """Our GCS heartbeat on a fresh connection, so the vehicle knows us again at once."""
+        msg = mavlink2.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+        frame = self._pack(msg)
+        for peer in t.default_peers():
+            t.send(peer, frame)
 
     # -------------------------------------------------------------- send
     def _emit(self, v: Vehicle, frame: bytes, sysid: int) -> None:
