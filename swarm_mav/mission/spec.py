@@ -71,6 +71,9 @@ class VehiclesSpec:
     sysids: tuple[int, ...]  # each vehicle's MAVLink system id (on its own network)
     connections: tuple[str, ...] | None
     networks: tuple[NetworkSpec, ...] = ()  # several MAVLink networks; () is one network
+    # the autopilot model the mock flies and `check` certifies with: ideal | px4 | arducopter | a
+    # model YAML (resolved against the mission's directory); None: the mock's ideal double integrator
+    model: str | None = None
 
     @property
     def network(self) -> tuple[int, ...]:
@@ -167,6 +170,9 @@ class SetpointSpec:
     mode: Literal["acceleration", "velocity"]
     max_accel_mps2: float
     max_speed_mps: float
+    # governor: the reference governor on delta(t) engages when a command saturates
+    # (swarm_mav.control.antiwindup); none: the paper's law through saturation
+    anti_windup: Literal["governor", "none"] = "governor"
 
 
 @dataclass(frozen=True)
