@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.control.graph import Graph
+from swarm_mav.control.spectrum import laplacian_spectrum
 
 __all__ = ["GainSuggestion", "suggest_with_autopilot",
     "MIN_DELAY_MARGIN_S",
@@ -164,7 +165,8 @@ def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: f
     uniform = all(np.ptp(x) == 0 for x in (k, gamma, xi1, xi2))
     L = np.asarray(graph.laplacian, dtype=float)
     if uniform:
-        lams = np.linalg.eigvals(L)
+        spec = laplacian_spectrum(graph)  # cached per graph; closed form for circulants
+        lams = spec.values if spec.complete else np.linalg.eigvals(L)
         j0 = int(np.argmin(np.abs(lams)))
         one = lambda x: np.array([x[0]])
         zs = [np.linalg.eigvals(_mode_matrix(np.array([[lam]]), one(k), one(gamma), c, one(xi1), one(xi2),
