@@ -145,3 +145,21 @@ def test_a_record_played_to_the_live_view_is_the_record(tmp_path: Path) -> None:
     broken.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with LiveServer("127.0.0.1:0") as live, pytest.raises(RecordError, match="broken.mcap"):
         publish_record(broken, live)
+
+
+def test_the_scene_figure_is_drawn_from_the_scene_messages_alone(tmp_path: Path) -> None:
+    """tests/live/scene_figure.py (the picture in docs/images): it reads only /swarm/scene, decoded
+    with the SDK's schema; its first and last frames are the record's first and last scenes."""
+    import scene_figure
+
+    path = tmp_path / "run.mcap"
+    with FlightRecorder(path, MISSION, painter=_painter()) as rec:
+        positions = _fly(rec)
+    scenes = scene_figure.render(path, tmp_path / "scene.png")
+    assert (tmp_path / "scene.png").stat().st_size > 10_000
+    assert [t for t, _ in scenes] == [1_000_000_000 + k * 200_000_000 for k in range(6)]
+    for (_, update), p in ((scenes[0], positions[0]), (scenes[-1], positions[50])):
+        arrows = {e["id"]: e["arrows"][0]["pose"]["position"] for e in update["entities"] if e.get("arrows")}
+        for i, sid in enumerate(SYSIDS.tolist()):
+            a = arrows[f"vehicle/{sid}"]
+            assert [a.get("x", 0.0), a.get("y", 0.0)] == pytest.approx([p[i, 1], p[i, 0]])  # east, north
