@@ -97,9 +97,8 @@ def is_prearm_text(text: str) -> bool:
 
 
 class PrearmNotice:
-    """Folds pre-arm refusals into one progress line per distinct autopilot text, naming the
-    vehicles that said it: ``pre-arm checks not passed yet (expected after boot; retrying):
-    sysid 1-6: "Arming denied: Resolve system health failures first"``."""
+    """Folds pre-arm refusals into one progress line per distinct autopilot text (the first vehicle
+    to say it is named; `said` keeps every vehicle that did)."""
 
     def __init__(self, progress: Progress) -> None:
         self.progress = progress
@@ -115,24 +114,3 @@ class PrearmNotice:
             self.progress.message(f"pre-arm checks not passed yet (expected while the autopilot boots; "
                                   f"retrying): sysid {sysid}: \"{text}\"")
         return True
-
-    def summary(self) -> str | None:
-        """One line naming every text and its vehicles, or None if nothing was refused."""
-        if not self.said:
-            return None
-        parts = [f"sysid {_ranges(sorted(ids))}: \"{text}\"" for text, ids in self.said.items()]
-        return "pre-arm waits: " + "; ".join(parts)
-
-
-def _ranges(ids: list[int]) -> str:
-    """[1, 2, 3, 5] -> '1-3, 5'."""
-    out: list[str] = []
-    start = prev = ids[0]
-    for i in ids[1:] + [None]:  # type: ignore[list-item]
-        if i is not None and i == prev + 1:
-            prev = i
-            continue
-        out.append(f"{start}" if start == prev else f"{start}-{prev}")
-        if i is not None:
-            start = prev = i
-    return ", ".join(out)
