@@ -458,8 +458,8 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
         from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
-                     title=scenario.mission.name, min_separation_m=scenario.mission.safety.min_separation_m,
-                     acted=summary.acted)
+                     title=scenario.mission.name, names=[f"sysid {s}" for s, k in zip(sysids, keep) if k],
+                     min_separation_m=scenario.mission.safety.min_separation_m, acted=summary.acted)
 
 
 def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:
