@@ -46,8 +46,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from swarm_mav.safety import saturate_norm
-
 __all__ = [
     "FLAG_BRAKED",
     "FLAG_DEADLOCK",
@@ -357,9 +355,11 @@ def _evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.n
 
 
 def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
-    """Each row scaled into the norm limit (direction kept)."""
+    """Each row scaled into the norm limit (direction kept; a hair under it where it scales, so
+    that rounding never leaves a norm above the limit)."""
     norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return x * np.minimum(1.0, limit / np.where(norm > 0, norm, 1.0))
+    scale = limit * (1.0 - 4 * np.finfo(float).eps) / np.where(norm > 0, norm, 1.0)
+    return np.where(norm > limit, x * scale, x)
 
 
 def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
@@ -410,7 +410,7 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
         if failed:
             x[need[failed]] = _evade([problems[r] for r in failed], v[need[failed]], params)
     if changed.any():  # never over the limit, not even by rounding
-        x[changed] = saturate_norm(x[changed], params.limit)[0]
+        x[changed] = saturate_rows(x[changed], params.limit)
     return x, changed, braked
 
 

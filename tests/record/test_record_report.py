@@ -55,7 +55,7 @@ def test_report_on_a_simulate_record_matches_the_papers_numbers(simulated_record
     assert metrics["swarm"]["vehicles"] == 6 and metrics["swarm"]["mission_rebuilt"] is True
     assert metrics["source"] == "simulate" and metrics["warnings"] == []
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["estimated_velocities.png", "formation_error.png", "trajectories.png",
+    assert pngs == ["estimated_velocities.png", "formation_error.png", "separation.png", "trajectories.png",
                     "velocity_estimate_error.png"]
     html = (out / "report.html").read_text()
     _html_is_self_contained(html, len(pngs))
