@@ -35,12 +35,16 @@ def _is_record(path: Path) -> bool:
         return False
 
 
-def check_paths(flight: Path, out: Path, *, force: bool) -> None:
-    """Refuse a FLIGHT that is not a file, and an OUT that is FLIGHT or would destroy another file."""
+def check_flight(flight: Path) -> None:
     if flight.is_dir():
         raise RecordError(f"{flight}: is a directory; expected one log file (.tlog, .ulg or .bin)")
     if not flight.exists():
         raise RecordError(f"{flight}: no such file")
+
+
+def check_paths(flight: Path, out: Path, *, force: bool) -> None:
+    """Refuse a FLIGHT that is not a file, and an OUT that is FLIGHT or would destroy another file."""
+    check_flight(flight)
     if out.exists() or out.is_symlink():
         if flight.exists() and out.exists() and out.samefile(flight):
             raise RecordError(f"-o {out}: is the input log itself; choose another output (default: FLIGHT.mcap)")
@@ -59,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
     from swarm_mav.record.importers import import_log
 
     flight = Path(args.flight)
+    check_flight(flight)
     out = Path(args.out) if args.out else flight.with_suffix(".mcap")
     check_paths(flight, out, force=args.force)
     report, stats = import_log(flight, out, fmt=args.format)
