@@ -71,12 +71,22 @@ def main(args: argparse.Namespace) -> int:
     for line in cert.lines():
         print("  " + line)
     require_certified(scenario, args.mission)
+    rates = _rate_warnings(m)
+    for line in rates:
+        print("  warning: " + line)
     for line in _suggestion_lines(scenario, args.settle_s, args.settle_tol_m):
         print(line)
     if args.distributed:
         distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
-    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings else ""))
+    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings or rates else ""))
     return 0
+
+
+def _rate_warnings(m) -> list[str]:
+    from swarm_mav.link.rates import rate_warnings
+
+    return rate_warnings(m.n_vehicles, control_rate_hz=m.control_rate_hz, telemetry_rate_hz=m.link.telemetry_rate_hz,
+                         baud=m.link.baud, bandwidth_bytes_s=m.link.bandwidth_bytes_s)
 
 
 def _suggestion_lines(scenario, settle_s: float | None, tol_m: float) -> list[str]:
