@@ -1,0 +1,60 @@
+"""Is the real-time loop keeping up? Said early, with the achieved rate and what to do.
+
+The vehicles' clock, not the wall clock, is what matters: a tick every 1 / control_rate_hz of
+vehicle time is what the certificate checked, and the autopilot drops out of offboard control when
+setpoints stop for longer than its timeout (PX4 needs them above 2 Hz and fails safe after
+COM_OF_LOSS_T; ArduCopter's GUIDED stops after GUID_TIMEOUT, 3 s). `RateWatch` looks at how much
+vehicle time passes per tick over a window of vehicle time, and gives one warning line when a tick
+takes longer than SLOW_FACTOR periods, and one (worse) when it comes close to the setpoint timeout.
+Pure: the caller passes the times in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["RateWatch", "SETPOINT_TIMEOUT_S", "SLOW_FACTOR", "WINDOW_S"]
+
+SETPOINT_TIMEOUT_S = {"px4": 0.5, "ardupilot": 3.0}  # longest setpoint interval an autopilot accepts
+SLOW_FACTOR = 2.0  # a tick per more than 2 control periods of vehicle time: the loop falls behind
+WINDOW_S = 1.0  # vehicle time over which the tick interval is averaged
+TIMEOUT_FRACTION = 0.5  # warn once the interval reaches half the autopilot's timeout
+
+
+@dataclass
+class RateWatch:
+    period_s: float  # 1 / control_rate_hz
+    timeout_s: float  # the tightest setpoint timeout among the fleet's autopilots
+    hint: str = "a lower --speedup, or --lockstep"
+    _t0: float | None = None  # vehicle time at the window start
+    _wall0: float = 0.0
+    _ticks0: int = 0
+    warned_slow: bool = False
+    warned_timeout: bool = False
+
+    def tick(self, t_s: float, wall_s: float, ticks: int) -> str | None:
+        """Call after each tick with the vehicle (mission) time, the wall time and the tick count;
+        returns a warning line at most twice per flight, else None."""
+        if self._t0 is None:
+            self._t0, self._wall0, self._ticks0 = t_s, wall_s, ticks
+            return None
+        span = t_s - self._t0
+        n = ticks - self._ticks0
+        if span < WINDOW_S or n <= 0:
+            return None
+        interval = span / n
+        wall_rate = n / (wall_s - self._wall0) if wall_s > self._wall0 else float("inf")
+        clock = span / (wall_s - self._wall0) if wall_s > self._wall0 else float("inf")
+        self._t0, self._wall0, self._ticks0 = t_s, wall_s, ticks
+        needed = clock / self.period_s  # wall-time tick rate this vehicle clock needs
+        said = (f"the control loop achieved {wall_rate:.0f} Hz of the {needed:.0f} Hz it needs "
+                f"({1 / self.period_s:g} Hz of vehicle time, whose clock runs {clock:.2g}x wall time): "
+                f"a setpoint every {interval:.3g} s of vehicle time")
+        if interval >= TIMEOUT_FRACTION * self.timeout_s and not self.warned_timeout:
+            self.warned_timeout = self.warned_slow = True
+            return (f"{said}, near the autopilot's {self.timeout_s:g} s setpoint timeout: vehicles will fail "
+                    f"safe out of the formation; use {self.hint}")
+        if interval >= SLOW_FACTOR * self.period_s and not self.warned_slow:
+            self.warned_slow = True
+            return f"{said}, not the certified {self.period_s:g} s; use {self.hint}"
+        return None

@@ -1,0 +1,37 @@
+"""RateWatch: the early warning of a real-time loop that cannot keep the autopilot's rate (issue 9, item 7)."""
+
+from __future__ import annotations
+
+from swarm_mav.coordinator.ratewatch import RateWatch
+
+
+def _fly(watch: RateWatch, wall_hz: float, clock: float, seconds: float) -> list[tuple[float, str]]:
+    """Ticks at wall_hz, the vehicles' clock running `clock` x wall time; (vehicle time, warning)."""
+    out = []
+    for k in range(int(seconds * wall_hz)):
+        wall = k / wall_hz
+        line = watch.tick(wall * clock, wall, k)
+        if line:
+            out.append((wall * clock, line))
+    return out
+
+
+def test_the_issue_case_is_said_within_the_first_vehicle_seconds() -> None:
+    # paper_flocking --speedup 10 on a loaded machine: 24 Hz of the 500 Hz needed, PX4 vehicles
+    said = _fly(RateWatch(period_s=0.02, timeout_s=0.5), wall_hz=24, clock=10.0, seconds=3)
+    assert len(said) == 1
+    t, line = said[0]
+    assert t <= 1.5  # before the 1.7 s at which the mock's vehicles failed safe
+    assert "achieved 24 Hz of the 500 Hz" in line and "0.417 s" in line
+    assert "setpoint timeout" in line and "--lockstep" in line and "--speedup" in line
+
+
+def test_a_loop_that_keeps_up_says_nothing() -> None:
+    assert _fly(RateWatch(period_s=0.02, timeout_s=0.5), wall_hz=50, clock=1.0, seconds=5) == []
+    assert _fly(RateWatch(period_s=0.02, timeout_s=0.5), wall_hz=480, clock=10.0, seconds=2) == []
+
+
+def test_slow_but_within_the_timeout_is_one_milder_warning() -> None:
+    said = _fly(RateWatch(period_s=0.02, timeout_s=3.0), wall_hz=15, clock=1.0, seconds=6)
+    assert len(said) == 1
+    assert "not the certified 0.02 s" in said[0][1] and "setpoint timeout" not in said[0][1]
