@@ -78,3 +78,17 @@ def test_run_connect_timeout_must_be_positive(value: str, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     _fails_with(["run", str(MISSION), "--connect-timeout", value, "--out", str(tmp_path / "o")], capsys,
                 "--connect-timeout must be")
+
+
+def test_simulate_refuses_a_duration_whose_results_do_not_fit(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    # duration_s 1e300 passed check and then ended in "ValueError: Maximum allowed size exceeded"
+    text = MISSION.read_text()
+    (tmp_path / "long.yaml").write_text(text.replace("duration_s: 20.0", "duration_s: 80000.0"))
+    _fails_with(["simulate", str(tmp_path / "long.yaml"), "--out", str(tmp_path / "o"), "--dt", "0.0001"], capsys,
+                "614 GB of results", "raise --dt to at least 0.0307 s")
+
+
+@pytest.mark.parametrize("dt", ["nan", "inf", "0", "-1"])
+def test_simulate_dt_must_be_a_positive_number(dt: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _fails_with(["simulate", str(MISSION), "--out", str(tmp_path / "o"), "--dt", dt], capsys, "--dt must be")

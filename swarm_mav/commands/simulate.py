@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -49,15 +50,33 @@ def _progress(quiet: bool):
     return bar
 
 
+MAX_RESULT_BYTES = 2e9  # the arrays simulate holds (and writes) must fit a laptop's memory
+ARRAYS_PER_SAMPLE = 8  # p, v, v_hat, delta, delta_dot, vd_hat, u and slack, each (N, n) per sample
+
+
+def _check_result_size(scenario: object, dt: float, path: str) -> None:
+    """Refuse, before computing anything, a simulation whose results would not fit in memory."""
+    n_vehicles, dim = scenario.n_vehicles, scenario.dimension  # type: ignore[attr-defined]
+    duration = scenario.duration_s  # type: ignore[attr-defined]
+    samples = duration / dt + 1
+    size = samples * n_vehicles * dim * 8 * ARRAYS_PER_SAMPLE
+    if size > MAX_RESULT_BYTES:
+        raise MissionError(f"{duration:g} s sampled every {dt:g} s for {n_vehicles} vehicles would hold about "
+                           f"{size / 1e9:.3g} GB of results (limit {MAX_RESULT_BYTES / 1e9:g} GB): raise --dt "
+                           f"to at least {dt * size / MAX_RESULT_BYTES:.3g} s, or shorten "
+                           f"duration_s", path=path)
+
+
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
     from swarm_mav.commands.check import load_scenario
     from swarm_mav.simulate import simulate
 
-    if not args.dt > 0:
-        raise MissionError(f"--dt must be > 0, got {args.dt}")
+    if not (args.dt > 0 and math.isfinite(args.dt)):
+        raise MissionError(f"--dt must be a number of seconds > 0, got {args.dt}")
     scenario = load_scenario(args.mission, check=True)
+    _check_result_size(scenario, args.dt, args.mission)
     if scenario.observer == "kalman" and args.loop == "continuous":
         raise MissionError("the Kalman observer is a discrete filter: use --loop sampled (or auto)",
                            path=args.mission, field="observer.type")
