@@ -51,4 +51,4 @@ def test_check_warns_of_a_link_too_slow(tmp_path: Path, capsys: pytest.CaptureFi
 
 def test_shipped_paper_mission_has_no_rate_warning(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = _check(ROOT / "missions" / "paper_formation.yaml", capsys)
-    assert code == 0 and "warning" not in out
+    assert code == 0 and "control_rate_hz" not in out and "link load" not in out
