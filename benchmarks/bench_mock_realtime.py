@@ -50,8 +50,8 @@ def run_fleet(n: int, seconds: float, setpoints: bool, profile: str | None = Non
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.5)
-    cmd = [sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port), "--prearm-s", "0", "--reuse-sysids",
-           "--no-velocity"]
+    cmd = [sys.executable, "-m", "sitl_mock", "--vehicles", str(n), "--gcs-port", str(port), "--prearm-s", "0",
+           "--reuse-sysids", "--no-velocity"]
     if profile:
         cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -154,7 +154,8 @@ def main() -> None:
         r = run_fleet(n, args.seconds, not args.no_setpoints, args.profile if k == len(sizes) - 1 else None)
         ok = r["sim_per_wall"] >= 0.98 and r["lpn_ratio"] >= 0.95
         best = max(best, n) if ok else best
-        print(f"{n:>6} {r['sim_per_wall']:>9.3f} {r['lpn_ratio']:>9.3f} {r['cpu']:>9.2f}  {'real time' if ok else 'BEHIND'}")
+        verdict = "real time" if ok else "BEHIND"
+        print(f"{n:>6} {r['sim_per_wall']:>9.3f} {r['lpn_ratio']:>9.3f} {r['cpu']:>9.2f}  {verdict}")
     print(f"largest fleet in real time at 50 Hz: {best} vehicles (target 1000: {best / 1000:.2f} of target)")
 
 

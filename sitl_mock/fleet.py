@@ -20,9 +20,10 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -68,13 +69,13 @@ class Stream:
 
     msg_cls: type
     default_interval_s: float
-    build: Callable[["FleetCore", np.ndarray, np.ndarray], None]  # (core, rows, payload records)
+    build: Callable[[FleetCore, np.ndarray, np.ndarray], None]  # (core, rows, payload records)
 
 
 class FleetCore:
     """N vehicles' state; see the module docstring. Times are integer microseconds of sim time."""
 
-    def __init__(self, cfg: MockConfig, flavour: "Flavour") -> None:
+    def __init__(self, cfg: MockConfig, flavour: Flavour) -> None:
         cfg.validate()
         self.cfg = cfg
         self.flavour = flavour
@@ -123,6 +124,7 @@ class FleetCore:
         # phases are staggered by vehicle index, see due_streams)
         self.heartbeat_now = np.ones(n, dtype=bool)
         self.statustext_log: list[tuple[int, int, str]] = []  # (vehicle, t_us, text) for tests / exit report
+        self._text_id = 0  # STATUSTEXT id of the last chunked text
         # parameters: name -> (N,) float64 values, and MAV_PARAM_TYPE
         self.param_types: dict[str, int] = {}
         self.params: dict[str, np.ndarray] = {}
@@ -167,8 +169,17 @@ class FleetCore:
         return ((self.t_us - self.boot_us[rows]) // 1000).astype(np.uint32)
 
     def statustext(self, i: int, severity: int, text: str) -> None:
+        """Vehicle i says `text`. Longer than STATUSTEXT's 50 bytes, it goes out in chunks that
+        share a non-zero id, chunk_seq 0, 1, ..., as PX4 and ArduPilot send them (MAVLink 2)."""
         self.statustext_log.append((i, self.t_us, text))
-        self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)))
+        raw = text.encode()
+        if len(raw) <= 50:
+            self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, raw, 0, 0)))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, start in enumerate(range(0, len(raw) + 1, 50)):  # a 50k-byte text ends with an empty chunk
+            self.outbox.append((i, mavlink.MAVLink_statustext_message(severity, raw[start:start + 50],
+                                                                      self._text_id, seq)))
 
     def set_mode(self, i: int, custom_mode: int, behaviour: Behaviour | None) -> None:
         """Switch vehicle i's mode; ``behaviour`` None keeps the current one."""
@@ -230,7 +241,7 @@ class FleetCore:
         n = self.n
         t_us = self.t_us
         b = self.behaviour
-        p, v = self.plant.p, self.plant.v
+        p, _v = self.plant.p, self.plant.v
         count = np.bincount(b, minlength=_N_BEHAVIOURS).tolist()  # vehicles per behaviour: skip empty branches
         if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
             sp = self.setpoint[:, :9].copy()

@@ -91,8 +91,8 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
             d = out / f"agent-{i + 1}"
             d.mkdir(parents=True, exist_ok=True)
             summary.out_dirs.append(d)
-            cmd = agent_command(files.get(i + 1, mission.path), i + 1, f"udpin:127.0.0.1:{base + i}", f"tcp/127.0.0.1:{port}", d,
-                                lockstep=options.lockstep, extra=options.agent_args)
+            cmd = agent_command(files.get(i + 1, mission.path), i + 1, f"udpin:127.0.0.1:{base + i}",
+                                f"tcp/127.0.0.1:{port}", d, lockstep=options.lockstep, extra=options.agent_args)
             with open(d / "agent.log", "wb") as log:
                 procs[i + 1] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                                 stdin=subprocess.DEVNULL, env=dict(os.environ, PYTHONUNBUFFERED="1"))

@@ -179,7 +179,8 @@ class AgentLoop:
         for s in new:
             res.lost_at_s[s] = t_s
             why = "its liveliness token went" if s in self.roster.token_gone else (
-                f"no state for more than {self.buffer.max_age_s * 1000:g} ms" if s in silent else "reported by the fleet")
+                f"no state for more than {self.buffer.max_age_s * 1000:g} ms" if s in silent
+                else "reported by the fleet")
             if self.on_event is not None:
                 self.on_event("link", f"vehicle sysid {s} lost: {why}", s)
         if self.publish_status is not None:
@@ -190,7 +191,8 @@ class AgentLoop:
         try:
             self.row.drop(lost)
         except SwarmMavError as exc:
-            raise _Fault(f"without vehicle(s) {sorted(self._lost)} the formation fails its certificate: {exc}") from None
+            raise _Fault(f"without vehicle(s) {sorted(self._lost)} the formation fails its certificate: "
+                         f"{exc}") from None
         if self.row.core.keep.size < 2:
             raise _Fault("fewer than two vehicles left in the formation")
         self.buffer.forget(new)

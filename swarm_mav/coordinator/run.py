@@ -22,10 +22,10 @@ import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet, VehicleState
 from swarm_mav.coordinator.loop import ControlLoop, LoopResult
-from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
-from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.progress import PrearmNotice, Progress
+from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import Interrupted, LinkError, PreflightError, SwarmMavError
 from swarm_mav.flight import FlightCore
@@ -34,6 +34,7 @@ from swarm_mav.link.base import wait_heartbeats
 from swarm_mav.link.budget import link_budget
 from swarm_mav.link.events import StatusText
 from swarm_mav.link.frames import Geodetic, MissionFrame
+from swarm_mav.link.ports import free_port_block
 from swarm_mav.mission import Mission
 from swarm_mav.safety import geofence, min_separation
 from swarm_mav.scenario import Scenario, build_scenario
@@ -110,7 +111,7 @@ def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: 
         raise PreflightError(f"{mission.path or mission.name}: the stability certificate fails, nothing "
                              f"will be armed: {exc}") from None
     for w in cert.warnings:
-        progress.message(f"warning: {w}")
+        progress.warn(f"warning: {w}")
     if mission.link.baud or mission.link.bandwidth_bytes_s:
         budget = link_budget(mission.n_vehicles, control_rate_hz=mission.control_rate_hz,
                              telemetry_rate_hz=mission.link.telemetry_rate_hz, signed=signing,
@@ -118,7 +119,7 @@ def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: 
         if budget.warning:
             if connect:
                 raise PreflightError(budget.message())
-            progress.message(f"warning: {budget.message()}")
+            progress.warn(f"warning: {budget.message()}")
     return scenario
 
 
@@ -208,26 +209,14 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None) -> l
     return args + list(options.mock_args)
 
 
-def _free_udp_base(n: int, tries: int = 50) -> int:
+def _free_udp_base(n: int) -> int:
     """A base port with n consecutive free loopback UDP ports (PX4-style per-vehicle ports)."""
-    import random
     import socket
 
-    for _ in range(tries):
-        base = random.randint(20000, 60000 - n)
-        socks: list[socket.socket] = []
-        try:
-            for i in range(n):
-                sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(sk)
-                sk.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sk in socks:
-                sk.close()
-    raise LinkError(f"no {n} consecutive free UDP ports on 127.0.0.1")
+    try:
+        return free_port_block(socket.SOCK_DGRAM, n)[0]
+    except OSError as exc:
+        raise LinkError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- the run
@@ -255,10 +244,24 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
         if recorder is not None:
             stats = recorder.close()
             if stats.dropped:
-                progress.message(f"warning: the flight record dropped {stats.dropped} records ({stats.dropped_by_kind})")
+                progress.warn(f"warning: the flight record dropped {stats.dropped} records "
+                              f"({stats.dropped_by_kind})")
     if recorder is not None:
         summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
     return summary
+
+
+def _connections(mission: Mission, options: RunOptions) -> tuple[list[str], list[str]]:
+    """(the link's connection strings, the embedded mock's port arguments)."""
+    if options.connect:
+        if not mission.vehicles.connections:
+            raise PreflightError(f"{mission.path}: --connect needs vehicles.connections in the mission")
+        return list(mission.vehicles.connections), []
+    if options.link == "mavsdk":
+        # MAVSDK fans out every message to every remote on a port: one port per vehicle, PX4 style.
+        base = _free_udp_base(mission.n_vehicles)
+        return [f"udpin:127.0.0.1:{base + i}" for i in range(mission.n_vehicles)], ["--base-port", str(base)]
+    return ["udpin:127.0.0.1:0"], []  # every mock vehicle sends here; the OS picks the port
 
 
 def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Progress,
@@ -276,26 +279,19 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
     def on_mode(v: VehicleState, old: str, new: str) -> None:
         record_event("mode", f"sysid {v.sysid}: {old} -> {new}", v.sysid)
 
+    prearm = PrearmNotice(progress)
+
     def on_text(v: VehicleState, st_: StatusText) -> None:
         record_event("statustext", st_.text, v.sysid)
+        if not v.armed and prearm.offer(v.sysid, st_.text):
+            return  # an expected refusal while the EKF settles: one line per distinct text
         if st_.severity <= 4:  # warning and worse reach the operator
-            progress.message(f"vehicle sysid {v.sysid}: {st_.text}")
+            progress.warn(f"vehicle sysid {v.sysid}: {st_.text}")
 
     on_frame = run_rec.on_frame if run_rec is not None else None
 
     mock: MockProcess | None = None
-    mock_ports: list[str] = []
-    if options.connect:
-        if not mission.vehicles.connections:
-            raise PreflightError(f"{mission.path}: --connect needs vehicles.connections in the mission")
-        connections = list(mission.vehicles.connections)
-    elif options.link == "mavsdk":
-        # MAVSDK fans out every message to every remote on a port: one port per vehicle, PX4 style.
-        base = _free_udp_base(mission.n_vehicles)
-        connections = [f"udpin:127.0.0.1:{base + i}" for i in range(mission.n_vehicles)]
-        mock_ports = ["--base-port", str(base)]
-    else:
-        connections = ["udpin:127.0.0.1:0"]  # every mock vehicle sends here; the OS picks the port
+    connections, mock_ports = _connections(mission, options)
     # MAVSDK picks its setpoint path (Offboard plugin or raw) before the first setpoint
     backend_options = {"setpoint_mode": mission.setpoint.mode} if options.link == "mavsdk" else {}
     link = open_link(options.link, connections, signing_key=signing_key, on_frame=on_frame, **backend_options)
@@ -412,7 +408,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     summary.ticks, summary.late_ticks = result.ticks, result.late_ticks
     summary.achieved_rate_hz, summary.lost = result.achieved_rate_hz, result.lost
     if result.fault:
-        progress.message(f"fault: {result.fault}")
+        progress.warn(f"fault: {result.fault}")
         record_event("fault", result.fault)
     summary.result = result
     return summary
@@ -420,9 +416,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
 
 def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
     """metrics.json and figures over the vehicles still in the formation at the end."""
-    import json
-
-    from swarm_mav.metrics import compute_metrics
+    from swarm_mav.report.metrics import compute_metrics, write_metrics
 
     n = scenario.dimension
     sysids = list(scenario.mission.vehicles.sysids)
@@ -449,9 +443,9 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
     if options.out_dir is None:
         return
     out = Path(options.out_dir)
-    (out / "metrics.json").write_text(json.dumps(metrics, allow_nan=False) + "\n", encoding="utf-8")
+    write_metrics(out, metrics)
     if options.figures:
-        from swarm_mav.figures import make_figures
+        from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
                      title=scenario.mission.name)
@@ -477,7 +471,7 @@ def _true_velocity(options: RunOptions, result: LoopResult, t: np.ndarray) -> np
     except (OSError, KeyError, ValueError):
         return None
     N = boot.shape[1]
-    if N != len(result.boot0_ms):
+    if len(result.boot0_ms) != N:
         return None
     out = np.empty((len(t), N, 3))
     for i in range(N):

@@ -105,7 +105,8 @@ def test_check_flags_the_arducopter_acceleration_triangle_and_passes_the_velocit
 def test_check_refuses_an_unstable_loop_with_a_chosen_model(tmp_path):
     slow = tmp_path / "slow.yaml"
     slow.write_text("name: slow\ndelay_s: 0.6\nvel_p: 2\naccel_gain: 1\n")
-    r = subprocess.run([sys.executable, "-m", "swarm_mav.cli", "check", str(MISSIONS / "arducopter_triangle_acceleration.yaml"),
-                        "--vehicle-model", str(slow)], capture_output=True, text=True, timeout=120, check=False)
+    r = subprocess.run([sys.executable, "-m", "swarm_mav.cli", "check",
+                        str(MISSIONS / "arducopter_triangle_acceleration.yaml"), "--vehicle-model", str(slow)],
+                       capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 1
     assert "unstable with the slow autopilot in acceleration mode" in r.stderr
