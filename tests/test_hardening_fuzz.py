@@ -176,14 +176,13 @@ TOKENS = st.sampled_from([
 @given(command=st.sampled_from(["check", "simulate", "replay", "report", "import", "run", "bogus"]),
        tokens=st.lists(TOKENS, max_size=6), with_mission=st.booleans())
 def test_fuzz_command_lines(command: str, tokens: list[str], with_mission: bool) -> None:
-    if command == "run" and "--dry-run" not in tokens and "--connect" not in tokens:
-        tokens = tokens + ["--connect-timeout", "0"]  # stop before starting any vehicle
-    if command == "run":
+    if command == "run":  # stop before starting any vehicle: a bad --connect-timeout ends it first
         tokens = [t for t in tokens if t not in ("--connect", "--lockstep", "--dry-run")] + ["--connect-timeout", "-1"]
     argv = [command] + ([str(SMALL)] if with_mission else []) + tokens
     with tempfile.TemporaryDirectory() as d:
-        argv = [a.replace("--out", "--out") for a in argv]
-        code, _, err = run_main(cli_main, argv + ["--out", str(Path(d) / "o")] if command in ("simulate", "report") else argv)
+        if command in ("simulate", "report"):
+            argv += ["--out", str(Path(d) / "o")]
+        code, _, err = run_main(cli_main, argv)
     assert_clean(code, err, argv)
 
 

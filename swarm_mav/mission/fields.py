@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import MissionError
+from swarm_mav.mission.limits import limit_for, minimum_for
 
 # --------------------------------------------------------------------------- reading helpers
 
@@ -113,7 +114,21 @@ def _number(value: object, where: str, path: str | None, *, positive: bool = Fal
         raise MissionError(f"must be > 0, got {value}", path=path, field=where)
     if minimum is not None and number < minimum:
         raise MissionError(f"must be >= {minimum}, got {value}", path=path, field=where)
+    _within_limits(number, where, path)
     return number
+
+
+def _within_limits(number: float, where: str, path: str | None) -> None:
+    """The practical limits of `swarm_mav.mission.limits`, for every number read."""
+    limit = limit_for(where)
+    if abs(number) > limit:
+        bound = f"<= {limit:g}" if number > 0 else f">= {-limit:g}"
+        raise MissionError(f"must be {bound} (the practical limit of this field, see docs/mission-format.md), "
+                           f"got {number:g}", path=path, field=where)
+    low = minimum_for(where)
+    if low is not None and number < low:
+        raise MissionError(f"must be >= {low:g} (the practical limit of this field), got {number:g}",
+                           path=path, field=where)
 
 
 def _integer(value: object, where: str, path: str | None, *, minimum: int | None = None,
@@ -124,6 +139,7 @@ def _integer(value: object, where: str, path: str | None, *, minimum: int | None
         raise MissionError(f"must be >= {minimum}, got {value}", path=path, field=where)
     if maximum is not None and value > maximum:
         raise MissionError(f"must be <= {maximum}, got {value}", path=path, field=where)
+    _within_limits(value, where, path)
     return value
 
 

@@ -8,12 +8,14 @@ the certificate's job (`swarm_mav.control.certificate`), run by `check` and befo
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from swarm_mav.errors import MissionError
+from swarm_mav.yamlload import load_strict
 from swarm_mav.mission.fields import (
     _MISSING,
     _describe,
@@ -79,20 +81,36 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
         dup = sorted({x for x in sysids if sysids.count(x) > 1})
         if dup:
             raise s.error(f"system ids must be unique; duplicated: {dup}", s.field("sysids"))
+    connections = _connections(s, count)
+    s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
+              "origin", "sysids", "connections", "connection"))
+    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections)  # type: ignore[arg-type]
+
+
+def _connections(s: _Section, count: int) -> tuple[str, ...] | None:
+    """``connections``: one string per vehicle; ``connection``: one link every vehicle shares."""
+    if s.has("connection") and s.has("connections"):
+        raise s.error("give either connection (one link for every vehicle) or connections (one per vehicle), "
+                      "not both", s.field("connection"))
+    if s.has("connection"):
+        one = s.raw("connection")
+        if not isinstance(one, str) or not one.strip():
+            raise s.error(f"expected a connection string such as 'udpin:0.0.0.0:14550', got {_describe(one)}",
+                          s.field("connection"))
+        return (one,)
     conns_raw = s.raw("connections", None)
     connections = None
     if conns_raw is not None:
-        if not isinstance(conns_raw, list) or len(conns_raw) not in (1, count):
-            raise s.error(f"expected a list of 1 (shared) or {count} connection strings, "
-                          f"got {_describe(conns_raw)}", s.field("connections"))
+        if not isinstance(conns_raw, list) or len(conns_raw) != count:
+            raise s.error(f"expected {count} connection strings (one per vehicle), got {_describe(conns_raw)}; "
+                          f"for one link that every vehicle shares, write connection: 'udpin:...' instead",
+                          s.field("connections"))
         for i, c in enumerate(conns_raw):
             if not isinstance(c, str) or not c.strip():
                 raise s.error(f"expected a connection string such as 'udpin:127.0.0.1:14540', "
                               f"got {_describe(c)}", f"{s.field('connections')}[{i}]")
         connections = tuple(conns_raw)
-    s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
-              "origin", "sysids", "connections"))
-    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections)  # type: ignore[arg-type]
+    return connections
 
 
 def _graph(s: _Section, n_vehicles: int) -> GraphSpec:
@@ -276,6 +294,35 @@ def _observer(s: _Section, n_vehicles: int) -> ObserverSpec:
     return spec
 
 
+NAME_CHARS = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def _safe_name(name: str, top: _Section) -> str:
+    """The name becomes a folder (out/<name>): one path component, no '..', no hidden file."""
+    if not NAME_CHARS.fullmatch(name) or ".." in name:
+        raise top.error(f"must be usable as a folder name: 1-100 letters, digits, '_', '-' or '.', starting with a "
+                        f"letter or digit, no '..'; got {name!r}", "name")
+    return name
+
+
+def _inside_geofence(vehicles: VehiclesSpec, safety: SafetySpec, dim: int, top: _Section) -> None:
+    """Every vehicle must start inside the fence (run refuses to arm otherwise: say it here)."""
+    p = vehicles.initial_positions
+    dist = np.hypot(p[:, 0], p[:, 1])
+    outside = np.flatnonzero(dist > safety.geofence_radius_m)
+    if outside.size:
+        i = int(outside[0])
+        raise top.error(f"{safety.geofence_radius_m:g} m leaves {outside.size} vehicle(s) outside the geofence at the "
+                        f"start: vehicle {i + 1} is {dist[i]:.3g} m from the mission origin "
+                        f"(vehicles.initial_positions[{i}])", "safety.geofence_radius_m")
+    if dim == 3:
+        high = np.flatnonzero(-p[:, 2] > safety.max_altitude_m)
+        if high.size:
+            i = int(high[0])
+            raise top.error(f"{safety.max_altitude_m:g} m is below vehicle {i + 1}'s starting altitude "
+                            f"{-p[i, 2]:.3g} m (vehicles.initial_positions[{i}])", "safety.max_altitude_m")
+
+
 TOP_LEVEL = ("version", "name", "description", "duration_s", "dimension", "vehicles", "graph",
              "formation", "reference", "controller", "observer", "control_rate_hz", "setpoint",
              "safety", "link")
@@ -289,7 +336,7 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
     version = top.integer("version")
     if version != SCHEMA_VERSION:
         raise top.error(f"unsupported version {version}; this swarm-mav reads version {SCHEMA_VERSION}", "version")
-    name = top.string("name")
+    name = _safe_name(top.string("name"), top)
     description = top.raw("description", "")
     if not isinstance(description, str):
         raise top.error(f"expected a string, got {_describe(description)}", "description")
@@ -321,6 +368,7 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
         link_timeout_s=sf.number("link_timeout_s", 1.0, positive=True),
     )
     sf.finish(("geofence_radius_m", "max_altitude_m", "min_separation_m", "end_action", "link_timeout_s"))
+    _inside_geofence(vehicles, safety, dim, top)
     if vehicles.altitude_m > safety.max_altitude_m:
         raise top.error(f"vehicles.altitude_m ({vehicles.altitude_m}) is above safety.max_altitude_m "
                         f"({safety.max_altitude_m})", "vehicles.altitude_m")
@@ -342,12 +390,18 @@ def parse_mission_text(text: str, *, path: str | None = None) -> Mission:
     """Parse and validate a mission from its YAML text (a file's, or one stored in a flight
     record). Raises MissionError, naming the line of malformed YAML or the field."""
     try:
-        data = yaml.safe_load(text)
+        data = load_strict(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise MissionError(f"malformed YAML: {where}{problem}", path=path) from None
+    if data is None:
+        raise MissionError("the file is empty (or only comments): a mission is a mapping that starts with "
+                           f"version: {SCHEMA_VERSION} and name: (see docs/mission-format.md)", path=path)
+    if not isinstance(data, dict):
+        raise MissionError(f"expected a mapping of mission fields (version: {SCHEMA_VERSION}, name: ...) at the "
+                           f"top level, got {_describe(data)}", path=path)
     return parse_mission(data, path=path, text=text)
 
 
@@ -358,6 +412,8 @@ def load_mission(path: str | Path) -> Mission:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise MissionError("no such file", path=path_str) from None
+    except IsADirectoryError:
+        raise MissionError("is a directory; expected a mission YAML file", path=path_str) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"cannot read: {exc}", path=path_str) from None
     return parse_mission_text(text, path=path_str)
