@@ -92,3 +92,13 @@ def test_simulate_refuses_a_duration_whose_results_do_not_fit(tmp_path: Path,
 @pytest.mark.parametrize("dt", ["nan", "inf", "0", "-1"])
 def test_simulate_dt_must_be_a_positive_number(dt: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _fails_with(["simulate", str(MISSION), "--out", str(tmp_path / "o"), "--dt", dt], capsys, "--dt must be")
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "directory"])
+def test_signing_key_errors_print_the_path(kind: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    key = {"missing": tmp_path / "none.key", "empty": tmp_path / "empty.key", "directory": tmp_path}[kind]
+    if kind == "empty":
+        key.write_bytes(b"")
+    err = _fails_with(["run", str(MISSION), "--lockstep", "--signing-key", str(key), "--out", str(tmp_path / "o")],
+                      capsys, f"signing key file {key}")
+    assert "PosixPath" not in err

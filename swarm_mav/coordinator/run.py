@@ -415,12 +415,15 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
 
 
 def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
-    """metrics.json and figures over the vehicles still in the formation at the end."""
+    """metrics.json and figures over the vehicles still in the formation at the end; when fewer than
+    two are (every vehicle failed safe or rebooted), over all of them for the time that was flown."""
     from swarm_mav.report.metrics import compute_metrics, write_metrics
 
     n = scenario.dimension
     sysids = list(scenario.mission.vehicles.sysids)
     keep = np.array([s not in result.lost for s in sysids])
+    if keep.sum() < 2:
+        keep[:] = True
     t = np.array(result.t)
     p = np.stack(result.p)[:, keep, :n]
     v_hat = np.stack(result.v_hat)[:, keep, :n]

@@ -44,16 +44,16 @@ def load_signing_key(path: str) -> bytes:
         with open(path, "rb") as f:
             data = f.read(4097)
     except OSError as e:
-        raise LinkError(f"cannot read signing key file {path!r}: {e.strerror}") from None
+        raise LinkError(f"cannot read signing key file {path}: {e.strerror}") from None
     if len(data) == 32 and not all(32 <= b < 127 for b in data):
         return data
     try:
         return key_from_text(data.decode("utf-8"))
     except UnicodeDecodeError:
-        raise LinkError(f"signing key file {path!r} is neither 32 raw bytes nor text "
+        raise LinkError(f"signing key file {path} is neither 32 raw bytes nor text "
                         f"({len(data)} bytes)") from None
     except LinkError as e:
-        raise LinkError(f"signing key file {path!r}: {e}") from None
+        raise LinkError(f"signing key file {path}: {e}") from None
 
 
 @dataclass
