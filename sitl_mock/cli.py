@@ -81,19 +81,9 @@ if TYPE_CHECKING:
     from sitl_mock.vehicle_model import VehicleModel
 
 from swarm_mav.errorline import OneLineParser
+from swarm_mav.errorline import port_number as port
 
 __all__ = ["main", "build_parser", "config_from_args"]
-
-
-def port(text: str) -> int:
-    """argparse type of a UDP/TCP port: an integer in 1..65535."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number 1..65535, got {text!r}") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port {value} is outside 1..65535")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

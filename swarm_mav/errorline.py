@@ -17,7 +17,7 @@ import time
 import traceback
 from typing import NoReturn
 
-__all__ = ["one_line", "report_crash", "OneLineParser", "CRASH_PREFIX"]
+__all__ = ["one_line", "report_crash", "OneLineParser", "CRASH_PREFIX", "port_number"]
 
 CRASH_PREFIX = "swarm-mav-crash-"
 
@@ -25,6 +25,21 @@ CRASH_PREFIX = "swarm-mav-crash-"
 def one_line(text: object) -> str:
     """``text`` on one line: newlines and runs of blanks become single spaces."""
     return " ".join(str(text).split())
+
+
+def port_number(text: str, *, allow_zero: bool = False) -> int:
+    """argparse type of a UDP/TCP port: an integer in 1..65535 (0 too with allow_zero: "none")."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number 1..65535, got {text!r}") from None
+    if not (1 if not allow_zero else 0) <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port {value} is outside {'0' if allow_zero else '1'}..65535")
+    return value
+
+
+def port_or_zero(text: str) -> int:
+    return port_number(text, allow_zero=True)
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -102,3 +102,13 @@ def test_signing_key_errors_print_the_path(kind: str, tmp_path: Path, capsys: py
     err = _fails_with(["run", str(MISSION), "--lockstep", "--signing-key", str(key), "--out", str(tmp_path / "o")],
                       capsys, f"signing key file {key}")
     assert "PosixPath" not in err
+
+
+@pytest.mark.parametrize("option, value", [("--base-port", "70000"), ("--gcs-port", "-3"), ("--base-port", "x")])
+def test_replay_serve_ports_are_checked(option: str, value: str, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc_info:
+        cli_main(["replay", str(tmp_path / "run.mcap"), "--serve", option, value])
+    assert exc_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "port" in err, err

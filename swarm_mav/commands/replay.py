@@ -18,6 +18,8 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from swarm_mav.errorline import port_or_zero
+
     parser.add_argument("record", metavar="RUN.mcap", help="flight record (swarm-mav run / simulate --loop sampled)")
     parser.add_argument("--mission", metavar="OTHER.yaml", default=None,
                         help="what-if: replay the same telemetry through this mission's controller (open loop)")
@@ -29,9 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     serve = parser.add_argument_group("serve: re-emit the record as live MAVLink vehicles on UDP loopback")
     serve.add_argument("--serve", action="store_true", help="serve the record instead of checking it")
     serve.add_argument("--speedup", type=float, default=1.0, metavar="K", help="K x real time (default 1)")
-    serve.add_argument("--base-port", type=int, default=14540, metavar="P",
+    serve.add_argument("--base-port", type=port_or_zero, default=14540, metavar="P",
                        help="vehicle i sends to 127.0.0.1:P+i-1, PX4 style (default 14540; 0: none)")
-    serve.add_argument("--gcs-port", type=int, default=14550, metavar="P",
+    serve.add_argument("--gcs-port", type=port_or_zero, default=14550, metavar="P",
                        help="every vehicle also sends to 127.0.0.1:P, a ground station's port "
                             "(default 14550; 0: none)")
 

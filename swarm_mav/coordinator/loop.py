@@ -21,6 +21,7 @@ import numpy as np
 
 from swarm_mav.coordinator.health import LinkHealth
 from swarm_mav.coordinator.progress import Progress, Status
+from swarm_mav.coordinator.ratewatch import SETPOINT_TIMEOUT_S, RateWatch
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
 from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, mission_clock_origin, setpoint_batch
@@ -100,6 +101,9 @@ class ControlLoop:
         self._index_of[self.sysids] = np.arange(self.N)
         self.on_start: Callable[[ControlLoop], None] | None = None
         self._fence_warned: set[int] = set()
+        timeout = min((SETPOINT_TIMEOUT_S.get(f, 0.5) for f in self.flavours), default=0.5)
+        self.rate_watch = RateWatch(self.period_s, timeout, hint="with the built-in mock a lower --speedup, or "
+                                    "--lockstep; otherwise a lower control_rate_hz or fewer vehicles per station")
 
     @property
     def p(self) -> np.ndarray:
@@ -343,6 +347,10 @@ class ControlLoop:
             res.ticks += 1
             self._ticks = res.ticks
             t_prev = t_s
+            if not self.lockstep:
+                said = self.rate_watch.tick(t_s, time.monotonic(), res.ticks)
+                if said:
+                    self._event("rate", said)
             self.st.keep_alive()
             if t_s >= next_sample_t - 1e-9:
                 res.t.append(t_s)

@@ -15,7 +15,6 @@ import numpy as np
 import yaml
 
 from swarm_mav.errors import MissionError
-from swarm_mav.yamlload import load_strict
 from swarm_mav.mission.fields import (
     _MISSING,
     _describe,
@@ -49,6 +48,7 @@ from swarm_mav.mission.spec import (
     ShapeSpec,
     VehiclesSpec,
 )
+from swarm_mav.yamlload import load_strict
 
 
 def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
