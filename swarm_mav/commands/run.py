@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from swarm_mav.errors import MissionError
+from swarm_mav.live.options import add_live_arguments
 
 __all__ = ["add_arguments", "main"]
 
@@ -38,13 +39,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
                         help="extra argument for the built-in sitl-mock, e.g. --mock-arg=--loss=0.2 (repeatable)")
     parser.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
-                        help="seconds to wait for every vehicle's HEARTBEAT and origin (default 15)")
+                        help="seconds a vehicle may stay silent: to its first HEARTBEAT, and between heartbeats "
+                             "while it gets ready (default 15)")
+    parser.add_argument("--wait-max", type=float, default=180.0, metavar="S",
+                        help="seconds a vehicle that keeps heartbeating may take to get ready: its EKF origin "
+                             "(ArduCopter: 20-45 s after boot) and pre-arm checks (default 180)")
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
                              "Zenoh router (built-in mock only)")
     parser.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
                         help="with --agents: extra argument for every agent, e.g. --agent-arg=--drop=0.2 (repeatable)")
+    add_live_arguments(parser)
 
 
 def _make_out_dir(out: Path) -> None:
@@ -73,6 +79,8 @@ def main(args: argparse.Namespace) -> int:
                            "setpoint re-sends by wall time, so it cannot drive the mock step by step")
     if not args.connect_timeout > 0 or args.connect_timeout == float("inf"):
         raise MissionError(f"--connect-timeout must be a number of seconds > 0, got {args.connect_timeout:g}")
+    if not args.wait_max > 0 or args.wait_max == float("inf"):
+        raise MissionError(f"--wait-max must be a number of seconds > 0, got {args.wait_max:g}")
     out = Path(args.out) if args.out else Path("out") / mission.name
     _make_out_dir(out)
     if args.agents:
@@ -82,7 +90,8 @@ def main(args: argparse.Namespace) -> int:
     options = RunOptions(out_dir=out, connect=args.connect, lockstep=args.lockstep, speedup=args.speedup,
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
-                         connect_timeout_s=args.connect_timeout)
+                         connect_timeout_s=args.connect_timeout, wait_max_s=args.wait_max,
+                         live=args.live, live_wait_s=args.live_wait)
     progress = Progress()
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())
@@ -96,6 +105,9 @@ def _run_agents(mission, args: argparse.Namespace, out: Path) -> int:
     if args.connect or args.speedup or args.link != "pymavlink" or args.dry_run or args.signing_key:
         raise MissionError("--agents flies the built-in mock; for real vehicles start one `swarm-mav agent` per "
                            "vehicle with its own --connect (and not --speedup, --link, --dry-run, --signing-key)")
+    if args.live is not None:
+        raise MissionError("--live serves one flight record; with --agents each agent has its own: run "
+                           "`swarm-mav agent ... --live HOST:PORT` per vehicle, each on its own port")
     progress = Progress()
     summary = launch_agents(mission, LaunchOptions(out_dir=out, lockstep=args.lockstep,
                                                    agent_args=tuple(args.agent_arg),

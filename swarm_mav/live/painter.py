@@ -10,7 +10,8 @@ positions (the trails). Given the mission's formation and reference, it turns ea
 
 - /swarm/status   (JSON) every tick: formation error, closest approach, reference estimate
   error, link health per vehicle (see `status`);
-- /swarm/scene    (foxglove.SceneUpdate, protobuf) at `scene_rate_hz` of log time;
+- /swarm/scene    (foxglove.SceneUpdate, protobuf) at `scene_rate_hz` of log time (by default
+  10 Hz up to 50 vehicles, then 500 / N Hz, so a large swarm's scenes cost the writer no more);
 - /swarm/vehicles (JSON) with each scene: the vehicles table;
 - /log            (foxglove.Log, protobuf) one per /events message, for Foxglove's Log panel.
 
@@ -29,20 +30,23 @@ from foxglove.messages import Log, LogLevel, Timestamp
 
 from swarm_mav.control.formation import Formation
 from swarm_mav.control.reference import Reference
-from swarm_mav.live.scene import SCENE_TOPIC, SceneState, scene_update
+from swarm_mav.live.scene import SCENE_TOPIC, SceneState, heading, scene_update
 from swarm_mav.live.status import (
     STATUS_TOPIC,
     VEHICLES_TOPIC,
     swarm_status,
     vehicles_table,
 )
+from swarm_mav.record.schema import LOG_TOPIC
 
 __all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log"]
 
-LOG_TOPIC = "/log"
 # event kinds that are the operator's business: the rest are information
 _WARNING_KINDS = {"failsafe", "link_lost", "geofence", "warning", "separation"}
 _ERROR_KINDS = {"fault", "error"}
+MAX_SCENE_RATE_HZ = 10.0
+SCENE_VEHICLES_PER_S = 500.0  # scene rate = min(10 Hz, this / N): 10 Hz up to 50 vehicles, 5 Hz at 100
+HOVER_SPEED_MPS = 0.05  # below this horizontal speed an arrow keeps its last heading
 
 # (topic, kind, bytes): kind names the schema (record.schema.SCHEMA_NAME_BY_KIND)
 LiveMessage = tuple[str, str, bytes]
@@ -64,12 +68,22 @@ class PainterSetup:
     fence: tuple[float, float] | None = None
 
     @classmethod
-    def from_scenario(cls, scenario: Any, sysids: Any = None) -> PainterSetup:
+    def from_scenario(cls, scenario: Any, keep: Any = None) -> PainterSetup:
+        """The mission's fleet, or only the vehicles at fleet indices `keep` (an agent's record
+        holds its own vehicle): their slots, and the graph's edges between them."""
         m = scenario.mission
-        ids = np.asarray(sysids if sysids is not None else m.vehicles.sysids, dtype=np.int64)
         law = scenario.law
+        ids = np.asarray(m.vehicles.sysids, dtype=np.int64)
         edges = np.asarray(law.graph.edges(), dtype=np.int64).reshape(-1, 2)
-        return cls(ids, law.formation, law.reference, law.pins is not None, edges,
+        formation = law.formation
+        if keep is not None:
+            keep = np.asarray(keep, dtype=np.int64)
+            new = np.full(len(ids), -1, dtype=np.int64)
+            new[keep] = np.arange(len(keep))
+            edges = new[edges]
+            edges = edges[(edges >= 0).all(axis=1)]
+            ids, formation = ids[keep], formation.select(keep)
+        return cls(ids, formation, law.reference, law.pins is not None, edges,
                    (float(m.safety.geofence_radius_m), float(m.safety.max_altitude_m)))
 
 
@@ -90,15 +104,19 @@ class LivePainter:
     """Stateful; feed it in record order. Call `on_telemetry`, `on_event` and `on_tick` with
     what the recorder writes, and write what `on_tick` returns."""
 
-    def __init__(self, setup: PainterSetup, *, scene_rate_hz: float = 10.0, trail_s: float = 5.0,
+    def __init__(self, setup: PainterSetup, *, scene_rate_hz: float | None = None, trail_s: float = 5.0,
                  trail_hz: float = 4.0) -> None:
         self.setup = setup
         self._pairs: list[np.ndarray] = []  # active safety pairs (sysids) since the last scene
         N = len(setup.sysids)
+        if scene_rate_hz is None:  # a scene costs the writer ~0.1 ms per vehicle: bound it
+            scene_rate_hz = min(MAX_SCENE_RATE_HZ, SCENE_VEHICLES_PER_S / max(N, 1))
+        self.scene_rate_hz = float(scene_rate_hz)
         self._index = np.full(256, -1, dtype=np.int64)
         self._index[setup.sysids] = np.arange(N)
         self.p = np.full((N, 3), np.nan)
         self.v = np.zeros((N, 3))
+        self.yaw = np.zeros(N)  # arrow headings (ENU rad), held while a vehicle hovers
         self.last_sample_ns = np.full(N, -1, dtype=np.int64)
         self._fresh = np.zeros(N, dtype=bool)
         self.modes: dict[int, str] = {}
@@ -142,6 +160,8 @@ class LivePainter:
         self.p[rows] = np.asarray(position, dtype=float).reshape(-1, 3)[ok]
         if v_hat is not None:
             self.v[rows] = np.asarray(v_hat, dtype=float).reshape(len(ids), -1)[ok, :3]
+            moving = np.hypot(self.v[:, 0], self.v[:, 1]) > HOVER_SPEED_MPS  # at rest: keep the heading
+            self.yaw = np.where(moving, heading(self.v), self.yaw)
         self._sample_trail(t_ns)
         if active_pairs is not None:  # a pair active for one tick between two scenes still shows
             self._pairs.append(np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2))
@@ -211,4 +231,4 @@ class LivePainter:
         return scene_update(SceneState(
             t_ns=t_ns, sysids=self.setup.sysids, p=self.p, v=self.v, slot=self.slots(t_s, active),
             active=active, trails=self.trails(), edges=self.setup.edges, fence=self.setup.fence,
-            active_pairs=pairs))
+            active_pairs=pairs, yaw=self.yaw))

@@ -2,7 +2,12 @@
 
 `McapSink` owns the file and the MCAP writer. It runs in the recorder's writer thread, or in its
 forked child process; either way only it touches the file. Every message is JSON (`_dumps`), on
-the topics and schemas of ``schema``.
+the topics and schemas of ``schema``, except the live view's two foxglove-sdk protobuf channels.
+
+The live view hangs off `_write`, the one place every message passes: a painter
+(swarm_mav.live.painter) is fed the telemetry, events and ticks and its messages (scene, status,
+vehicles table, log) are written like any other; a live server (swarm_mav.live.server) is
+handed every message written, with its schema, so a viewer sees the record's own bytes.
 """
 
 from __future__ import annotations
@@ -54,7 +59,8 @@ class McapSink:
     """An open flight record being written: the /mission message first, then items, then `finish`."""
 
     def __init__(self, path: Path, mission: dict[str, Any], *, compression: str, chunk_size: int,
-                 flush_interval_s: float, per_vehicle_max: int, poses_rate_hz: float) -> None:
+                 flush_interval_s: float, per_vehicle_max: int, poses_rate_hz: float,
+                 painter: Any = None, live: Any = None) -> None:
         try:
             self.file = open(path, "wb")  # noqa: SIM115 - open until finish()
         except OSError as exc:
@@ -62,10 +68,25 @@ class McapSink:
         self.writer = Writer(self.file, chunk_size=chunk_size, compression=COMPRESSION[compression],
                              index_types=IndexType.ALL, enable_data_crcs=True)
         self.writer.start(profile=PROFILE, library=LIBRARY)
-        self._schema_ids = {
-            name: self.writer.register_schema(name, SchemaEncoding.JSONSchema, schema.schema_bytes(name))
-            for name in schema.SCHEMAS
-        }
+        # name -> (schema id, schema encoding, schema bytes, message encoding)
+        self._schemas: dict[str, tuple[int, str, bytes, str]] = {}
+        for name in schema.SCHEMAS:
+            data = schema.schema_bytes(name)
+            self._schemas[name] = (self.writer.register_schema(name, SchemaEncoding.JSONSchema, data),
+                                   SchemaEncoding.JSONSchema, data, MessageEncoding.JSON)
+        if painter is not None:  # its protobuf channels
+            for name in schema.PROTOBUF_SCHEMAS:
+                data = schema.protobuf_schema(name)
+                self._schemas[name] = (self.writer.register_schema(name, SchemaEncoding.Protobuf, data),
+                                       SchemaEncoding.Protobuf, data, MessageEncoding.Protobuf)
+        self._painter = painter
+        self._live = live
+        if live is not None:  # advertised from the start, so a viewer can subscribe before the first tick
+            kinds = ["mission", "event", "poses"] + (["scene", "status", "vehicles", "log"] if painter else [])
+            for kind in kinds:
+                name = schema.SCHEMA_NAME_BY_KIND[kind]
+                _, schema_encoding, schema_data, encoding = self._schemas[name]
+                live.channel(schema.LIVE_TOPIC_BY_KIND[kind], name, schema_encoding, schema_data, encoding)
         self._channels: dict[str, int] = {}
         self.flush_interval_s = float(flush_interval_s)
         self.written: Counter[str] = Counter()
@@ -86,8 +107,8 @@ class McapSink:
     def _channel(self, topic: str, kind: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            schema_id = self._schema_ids[schema.SCHEMA_NAME_BY_KIND[kind]]
-            cid = self.writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+            schema_id, _, _, encoding = self._schemas[schema.SCHEMA_NAME_BY_KIND[kind]]
+            cid = self.writer.register_channel(topic, encoding, schema_id)
             self._channels[topic] = cid
         return cid
 
@@ -95,6 +116,10 @@ class McapSink:
         cid = self._channel(topic, kind)
         self.writer.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns,
                                  sequence=self.written[kind] & 0xFFFFFFFF)
+        if self._live is not None:  # the same bytes, live: what is seen is what is recorded
+            name = schema.SCHEMA_NAME_BY_KIND[kind]
+            _, schema_encoding, schema_data, encoding = self._schemas[name]
+            self._live.publish(topic, name, schema_encoding, schema_data, encoding, data, t_ns)
         self.written[kind] += 1
         if self.log_start is None or t_ns < self.log_start:
             self.log_start = t_ns
@@ -137,6 +162,8 @@ class McapSink:
                     "receive_ns": rx if rx is not None else [None] * m, "seq": seq}
             t_msg = int(t_a.max()) if m else self.last_t_ns
             self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
+            if self._painter is not None:
+                self._painter.on_telemetry(t_a, sys_a)
         elif op == "one":
             _, kind, sysid, t_ns, fields = item
             msg: dict[str, Any] = {"t_ns": t_ns, "sysid": sysid}
@@ -144,6 +171,8 @@ class McapSink:
             if kind == "telemetry":
                 msg["seq"] = self._telemetry_seq
                 self._telemetry_seq += 1
+                if self._painter is not None:
+                    self._painter.on_telemetry(t_ns, sysid)
             self._write(schema.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
         elif op == "raw":
             _, direction, t_ns, frames = item
@@ -152,12 +181,21 @@ class McapSink:
                 "frames": [{"sysid": s, "t_ns": t, "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
         elif op == "event":
             _, kind, sysid, t_ns, text = item
-            t = self.last_t_ns if t_ns is None else t_ns
-            self._write(schema.EVENTS_TOPIC, "event", t,
-                        _dumps({"t_ns": t, "kind": kind, "sysid": sysid, "text": text}))
+            self._write_event(self.last_t_ns if t_ns is None else t_ns, kind, sysid, text)
+
+    def _write_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> None:
+        self._write(schema.EVENTS_TOPIC, "event", t_ns,
+                    _dumps({"t_ns": t_ns, "kind": kind, "sysid": sysid, "text": text}))
+        if self._painter is not None:
+            self._write_live(t_ns, self._painter.on_event(t_ns, kind, sysid, text))
+
+    def _write_live(self, t_ns: int, messages: list[tuple[str, str, bytes]]) -> None:
+        for topic, kind, data in messages:
+            self._write(topic, kind, t_ns, data)
 
     def _write_tick(self, t_ns: int, tick: int, sys_a: np.ndarray, p_hat: Any, v_hat: Any, cov: Any,
-                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any) -> None:
+                    phi: Any, theta: Any, theta_dot: Any, u: Any, vd_hat: Any, sp: Any, position: Any,
+                    t_s: float | None = None, active_pairs: Any = None) -> None:
         n = sys_a.size
         nulls = [None] * n
         if p_hat is not None:
@@ -177,6 +215,8 @@ class McapSink:
         if pts is not None and (self._next_pose_ns is None or t_ns >= self._next_pose_ns):
             self._write(schema.POSES_TOPIC, "poses", t_ns, poses_json(t_ns, pts))
             self._next_pose_ns = t_ns + self._pose_period_ns
+        if self._painter is not None and t_s is not None and pts is not None:
+            self._write_live(t_ns, self._painter.on_tick(t_ns, t_s, tick, sys_a, pts, v_hat, vd_hat, active_pairs))
 
     def finish(self, dropped: dict[str, int]) -> tuple[dict[str, int], int | None, int | None, str | None]:
         """Close the file: the drop count to /events, the summary and footer. Returns (written per kind,
@@ -186,8 +226,7 @@ class McapSink:
             if self.error is None:
                 text = (f"recorder dropped {total} records (queue full): {dropped}" if total
                         else "recorder dropped 0 records")
-                self._write(schema.EVENTS_TOPIC, "event", self.last_t_ns,
-                            _dumps({"t_ns": self.last_t_ns, "kind": "recorder", "sysid": None, "text": text}))
+                self._write_event(self.last_t_ns, "recorder", None, text)
             self.writer.finish()
         except BaseException as exc:
             self.error = self.error or exc

@@ -158,12 +158,17 @@ def _grid(rec: FlightRecordReader, dimension: int | None = None) -> dict[str, An
 
     p = np.full((T, N, n), np.nan)
     v_fd = np.full((T, N, n), np.nan)
+    grid_tick = _grid_ticks(est, sysids, t_ns)
     for i, s in enumerate(sysids):
         if s not in tel:
             continue
         tt = tel[s]["t_ns"]
         pm = tel[s]["position_mission"][:, :n]
-        k = np.searchsorted(tt, t_ns, side="right") - 1  # latest sample at or before each tick
+        if grid_tick is not None and "tick" in tel[s]:  # the sample each tick folded in, exactly
+            tk = np.where(tel[s]["tick"] < 0, -1, tel[s]["tick"])
+            k = np.searchsorted(tk, grid_tick, side="right") - 1
+        else:
+            k = np.searchsorted(tt, t_ns, side="right") - 1  # latest sample at or before each tick
         ok = k >= 0
         p[ok, i] = pm[k[ok]]
         if tt.size >= 3:
@@ -200,10 +205,15 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     vd_hat = g["vd_hat"]
     if vd_hat is not None and np.isnan(vd_hat).all():
         vd_hat = None
+    sysids = list(rec.sysids)[:N] if len(rec.sysids) >= N else list(range(1, N + 1))
+    marks = _flight_events(rec, t0, float(t[-1]) if T else 0.0)
     paths = make_figures(out, t, p, v_fd, v_hat, delta, v_d, None if vd_hat is None else _ffill(vd_hat),
-                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name)
+                         edges=edges, title=scen.mission.name if scen is not None else rec.path.name,
+                         names=[f"sysid {s}" for s in sysids], events=marks)
     e = p - delta
     ferr = np.array([np.max(np.linalg.norm(x[:, None] - x[None], axis=-1)) for x in e])
+    metrics["key"] = _key_figures(t, p, ferr, sysids, marks,
+                                  scen.mission.safety.min_separation_m if scen is not None else None)
     metrics["swarm"] = {
         "vehicles": N, "dimension": n, "ticks": T, "duration_s": float(t[-1] - t[0]) if T else 0.0,
         "mission_rebuilt": scen is not None,
@@ -219,15 +229,80 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     return paths
 
 
-def _mission_time_zero(rec: FlightRecordReader) -> int:
-    """Log time (ns) of mission time 0: the control_start event of a run or sampled simulate,
-    else the /mission message."""
+def _captions(figures: list[Path]) -> dict[str, str]:
+    if not figures:
+        return {}
+    from swarm_mav.report.figures import CAPTIONS
+
+    return dict(CAPTIONS)
+
+
+FLIGHT_EVENT_KINDS = ("link", "reboot", "separation", "geofence", "fault")
+
+
+def _flight_events(rec: FlightRecordReader, t0_ns: int, t_end_s: float) -> list[tuple[float, str]]:
+    """(mission time s, label) of what happened in flight: lost vehicles, reboots, separation and
+    geofence warnings, faults, and mode changes during control (failsafes), for the time axes."""
+    out: list[tuple[float, str]] = []
+    for ev in rec.topic(schema.EVENTS_TOPIC):
+        t = (int(ev.get("t_ns", 0)) - t0_ns) / 1e9
+        kind, sid = ev.get("kind"), ev.get("sysid")
+        who = f"sysid {sid} " if sid is not None else ""
+        if kind in FLIGHT_EVENT_KINDS and t >= 0:
+            out.append((t, f"{who}{'lost' if kind == 'link' else kind}"))
+        elif kind == "mode" and 0.5 < t < t_end_s - 0.5:  # not the switches into and out of control
+            out.append((t, f"{who}→ {str(ev.get('text', '')).split('-> ')[-1]}"))
+    return out
+
+
+def _key_figures(t: np.ndarray, p: np.ndarray, ferr: np.ndarray, sysids: list[int],
+                 marks: list[tuple[float, str]], min_separation_m: float | None) -> dict[str, Any]:
+    """What a reader wants first: settling, steady error, closest approach, lost vehicles."""
+    from scipy.spatial.distance import pdist
+
+    from swarm_mav.report.metrics import settling_time
+
+    N = p.shape[1]
+    key: dict[str, Any] = {"settling_time_s": {f"{tol:g}": settling_time(t, ferr, tol) for tol in (0.01, 0.001)},
+                           "final_formation_error_m": float(ferr[-1]) if ferr.size else None}
+    tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if t.size else np.zeros(0, bool)
+    key["steady_formation_error_m"] = float(ferr[tail].max()) if tail.any() else None
+    if N >= 2 and t.size:
+        d = np.array([pdist(x) for x in p])  # (T, pairs)
+        k, j = np.unravel_index(int(np.nanargmin(d)), d.shape)
+        a, b = np.triu_indices(N, 1)
+        key["closest_approach"] = {"distance_m": float(d[k, j]), "t_s": float(t[k]),
+                                   "sysids": [sysids[int(a[j])], sysids[int(b[j])]],
+                                   "min_separation_m": min_separation_m}
+    key["lost_vehicles"] = sorted({int(lbl.split()[1]) for _, lbl in marks if lbl.endswith(" lost")})
+    return key
+
+
+def _grid_ticks(est: dict[int, dict[str, Any]], sysids: list[int], t_ns: np.ndarray) -> np.ndarray | None:
+    """The control tick of each grid time (from the estimates' tick column), or None."""
+    ticks = np.full(t_ns.size, -1.0)
+    for s in sysids:
+        if "tick" not in est[s]:
+            return None
+        ticks[np.searchsorted(t_ns, est[s]["t_ns"])] = est[s]["tick"]
+    return None if np.any(ticks < 0) else ticks
+
+
+def _control_start(rec: FlightRecordReader) -> Any:
+    """The record's control_start event (a run or sampled simulate), or None."""
     from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
 
     for e in rec.topic("/events"):
         if e.get("kind") == CONTROL_START_EVENT:
-            return ControlStart.parse(e["text"], str(rec.path)).t_ns
-    return int(rec.mission.get("t_ns", 0))
+            return ControlStart.parse(e["text"], str(rec.path))
+    return None
+
+
+def _mission_time_zero(rec: FlightRecordReader) -> int:
+    """Log time (ns) of mission time 0: the control_start event of a run or sampled simulate,
+    else the /mission message."""
+    start = _control_start(rec)
+    return start.t_ns if start is not None else int(rec.mission.get("t_ns", 0))
 
 
 def _ffill(a: np.ndarray | None) -> np.ndarray:
@@ -326,6 +401,7 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
         events = rec.topic(schema.EVENTS_TOPIC)
         write_metrics(out, metrics)
         write_html(out / "report.html", title=f"swarm-mav report: {rec.path.name}", mission_text=rec.mission_text,
-                   metrics=metrics, events=events, figures=figures, warnings=rec.warnings)
+                   metrics=metrics, events=events, figures=figures, warnings=rec.warnings,
+                   captions=_captions(figures))
     return metrics
 
