@@ -61,7 +61,8 @@ def _large_mission(n: int) -> str:
     data = yaml.safe_load(FORMATION)
     data["name"] = f"grid{n}"
     data["vehicles"] = {"count": n, "autopilot": "px4", "altitude_m": 5.0,
-                        "initial_positions": [[3.0 * (i % side), 3.0 * (i // side)] for i in range(n)]}
+                        "initial_positions": [[3.0 * (i % side), 3.0 * (i // side)] for i in range(n)],
+                        "networks": [{"sysids": f"1-{min(250, n - 250 * j)}"} for j in range(-(-n // 250))]}
     data["graph"] = {"topology": "circulant", "offsets": [1, 2]}
     data["formation"] = {"type": "constant", "shape": {"kind": "grid", "spacing_m": 3.0}}
     data["safety"].update(geofence_radius_m=1000.0, min_separation_m=0.5)
