@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,6 +40,7 @@ class LaunchOptions:
     kill: tuple[tuple[int, float], ...] = ()  # (vehicle 1..N, wall seconds after formation start): SIGKILL
     router_port: int | None = None  # default: a free loopback port
     vehicle_missions: tuple[tuple[int, str], ...] = ()  # (vehicle, file): fly it with another mission file
+    figures: bool = True  # the fleet report (metrics.json, figures, report.html) from the merged record
 
 
 @dataclass
@@ -46,6 +48,7 @@ class LaunchSummary:
     codes: dict[int, int | None] = field(default_factory=dict)  # vehicle -> agent exit code
     out_dirs: list[Path] = field(default_factory=list)
     merged: Path | None = None
+    final_formation_error_m: float | None = None
     text_lines: list[str] = field(default_factory=list)
 
     @property
@@ -100,7 +103,7 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
         with MockProcess(margs):
             progress.message(f"mock: {N} vehicles on UDP {base}..{base + N - 1}; Zenoh router on tcp/127.0.0.1:{port}")
             _supervise(procs, mission, options, progress, summary)
-        _merge(out, summary)
+        _merge(out, summary, options.figures)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -123,7 +126,8 @@ def _supervise(procs: dict[int, subprocess.Popen[bytes]], mission: Mission, opti
     def on_signal(signum: int, frame: object) -> None:
         stop["asked"] = True
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    main = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
     started: float | None = None
     kills = sorted(options.kill, key=lambda k: k[1])
     try:
@@ -153,7 +157,7 @@ def _supervise(procs: dict[int, subprocess.Popen[bytes]], mission: Mission, opti
         summary.text_lines.append(f"agent {v}: exit {p.poll()}")
 
 
-def _merge(out: Path, summary: LaunchSummary) -> None:
+def _merge(out: Path, summary: LaunchSummary, figures: bool) -> None:
     """The fleet record and its final formation error (when every agent reached the formation)."""
     from swarm_mav.agent.merge import merge_records
     from swarm_mav.errors import RecordError
@@ -164,7 +168,17 @@ def _merge(out: Path, summary: LaunchSummary) -> None:
         summary.text_lines.append(f"no fleet record: {exc}")
         return
     summary.merged = out / "run.mcap"
-    summary.text_lines.append(f"fleet record: {summary.merged} (swarm-mav report / replay read it)")
+    summary.text_lines.append(f"fleet record: {summary.merged} (swarm-mav replay reads it)")
+    if not figures:
+        return
+    from swarm_mav.record.report import make_report
+
+    metrics = make_report(summary.merged, out)
+    sw = metrics.get("swarm")
+    if sw:
+        summary.final_formation_error_m = float(sw["formation_error_m"]["end"])
+        summary.text_lines.append(f"final formation error {summary.final_formation_error_m:.3g} m; "
+                                  f"report: {out / 'report.html'}")
 
 
 def _wait_bound(procs: dict[int, subprocess.Popen[bytes]], ports: list[int], timeout_s: float = 120.0) -> None:

@@ -154,7 +154,7 @@ class AgentLoop:
             if not self.lockstep and self._last_sp is not None and now - self._own_wall > RESEND_S:
                 self.st.link.send_setpoints(self._last_sp)
                 self._own_wall = now  # one re-send per RESEND_S while the telemetry is late
-            self.st.pump(0.002)
+            self.st.pump(0.05)  # returns on the next datagram: the own telemetry paces the agent
 
     def _wait_neighbours(self, t_s: float, res: AgentResult) -> None:
         """Lockstep: every live in-neighbour's state for this tick (they publish before they wait)."""
@@ -163,7 +163,7 @@ class AgentLoop:
             pending = [s for s in self.buffer.sysids if not (s in self.buffer.newest and
                                                               self.buffer.newest[s].t_s >= t_s)]
             pending = [s for s in pending if s not in self.roster.lost()]
-            if not pending or time.monotonic() > deadline:
+            if not pending or time.monotonic() > deadline or res.operator:
                 return
             self._handle(self.bus.events(0.05), res)
 

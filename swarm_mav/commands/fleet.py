@@ -16,7 +16,7 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("command", choices=("start", "hold", "land"), help="what every agent should do")
+    parser.add_argument("action", choices=("start", "hold", "land"), help="what every agent should do")
     parser.add_argument("mission", help="mission YAML file (names the fleet: its mission name)")
     parser.add_argument("--zenoh", nargs="+", metavar="ENDPOINT", default=[],
                         help="Zenoh endpoints to connect to (default tcp/127.0.0.1:7447)")
@@ -39,11 +39,10 @@ def main(args: argparse.Namespace) -> int:
     cid = uuid.uuid4().hex[:12]
 
     def acked(seen: dict[int, Status]) -> bool:
-        live = [s for s in sysids if s in seen and seen[s].phase != "done"]
-        return bool(live) and all(seen[s].operator == cid for s in live)
+        return all(s in seen and seen[s].operator == cid for s in sysids)
 
     conf = zenoh_config(args.zenoh or [DEFAULT_ENDPOINT])
-    seen = operator_publish(conf, mission_key(mission.name), args.command, cid, acked, args.timeout)
+    seen = operator_publish(conf, mission_key(mission.name), args.action, cid, acked, args.timeout)
     ok = True
     for s in sysids:
         st = seen.get(s)
@@ -54,5 +53,5 @@ def main(args: argparse.Namespace) -> int:
         got = "acknowledged" if st.operator == cid else "NOT acknowledged"
         ok &= st.operator == cid or st.phase == "done"
         print(f"  sysid {s:3d}: {st.phase:<9} {got}" + (f" ({st.reason})" if st.reason else ""))
-    print(f"fleet {args.command} {mission.name}: " + ("every agent has it" if ok else "not every agent has it"))
+    print(f"fleet {args.action} {mission.name}: " + ("every agent has it" if ok else "not every agent has it"))
     return 0 if ok else 1

@@ -19,7 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         DEFAULT_POSITION_NOISE_STD_M,
     )
 
-    parser.add_argument("record", metavar="RUN.mcap", help="flight record")
+    parser.add_argument("record", metavar="RUN.mcap", nargs="+",
+                        help="flight record; or agents' records / folders of them (swarm-mav agent, run --agents), "
+                             "merged into one fleet record OUT/run.mcap first")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--accel-noise", type=float, default=DEFAULT_ACCEL_NOISE_STD_MPS2, metavar="MPS2",
                         help="imported flights: Kalman acceleration-noise std "
@@ -34,6 +36,7 @@ def main(args: argparse.Namespace) -> int:
 
     if not (args.accel_noise > 0 and args.position_noise > 0):
         raise RecordError("--accel-noise and --position-noise must be > 0")
+    args.record = _fleet_record(args.record, args.out)
     metrics = make_report(args.record, args.out, accel_noise_std_mps2=args.accel_noise,
                           position_noise_std_m=args.position_noise)
     for w in metrics["warnings"]:
@@ -51,3 +54,26 @@ def main(args: argparse.Namespace) -> int:
               f"over {c['samples_in_rmse']} samples")
     print(f"  wrote {args.out}/report.html, metrics.json and figures")
     return 0
+
+
+def _fleet_record(records: list[str], out: str) -> str:
+    """One record as given; several, or a folder of agents' records, merged into OUT/run.mcap."""
+    from pathlib import Path
+
+    from swarm_mav.errors import RecordError
+
+    if len(records) == 1 and Path(records[0]).is_file():
+        from swarm_mav.record.reader import open_record
+
+        with open_record(records[0]) as rec:
+            if rec.source != "agent":
+                return records[0]
+    from swarm_mav.agent.merge import merge_records
+
+    target = Path(out) / "run.mcap"
+    if any(Path(r).resolve() == target.resolve() for r in records):
+        raise RecordError(f"{target} is an input: give another --out for the merged fleet record")
+    Path(out).mkdir(parents=True, exist_ok=True)
+    merged = merge_records(list(records), target)
+    print(f"merged {len(merged['records'])} agent records into {target}")
+    return str(target)

@@ -96,6 +96,7 @@ def _run_agents(mission, args: argparse.Namespace, out: Path) -> int:
     progress = Progress()
     summary = launch_agents(mission, LaunchOptions(out_dir=out, lockstep=args.lockstep,
                                                    agent_args=tuple(args.agent_arg),
-                                                   mock_args=tuple(args.mock_arg)), progress)
+                                                   mock_args=tuple(args.mock_arg),
+                                                   figures=not args.no_figures), progress)
     progress.message(summary.text())
     return summary.exit_code

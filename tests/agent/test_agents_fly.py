@@ -7,6 +7,8 @@ import json
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from sitl_mock.ports import free_tcp_ports
 from swarm_mav.agent.launch import LaunchOptions, launch_agents
 from swarm_mav.coordinator.progress import Progress
 from swarm_mav.mission import load_mission
@@ -66,7 +69,8 @@ def test_lockstep_agents_reproduce_the_central_core_bit_for_bit(tmp_path: Path) 
     assert "201 ticks, 804 setpoints: identical (bit for bit" in r.stdout
     assert "estimates and controller state identical too" in r.stdout
     # and the fleet reaches the formation the central run reaches (its start differs by the barrier)
-    e_agents = _final_error(summary.merged, tmp_path / "report_agents")
+    e_agents = summary.final_formation_error_m
+    assert e_agents is not None and (out / "report.html").is_file()
     c = cli("run", str(SQUARE), "--lockstep", "--out", str(tmp_path / "central"), "--no-figures")
     assert c.returncode == 0, c.stderr
     e_central = _final_error(tmp_path / "central" / "run.mcap", tmp_path / "report_central")
@@ -116,3 +120,38 @@ def test_sigkill_of_one_agent_its_neighbours_report_it_and_fly_on(tmp_path: Path
         lost_at = a["lost_at_s"]["4"]
         assert 0.0 < lost_at - (killed_at - t0) <= timeout, (lost_at, killed_at - t0)
     assert np.isfinite(_final_error(summary.merged, tmp_path / "report"))
+
+
+@pytest.mark.slow
+def test_fleet_hold_over_zenoh_ends_every_agents_formation(tmp_path: Path) -> None:
+    long = tmp_path / "square4.yaml"
+    long.write_text(SQUARE.read_text().replace("duration_s: 4.0", "duration_s: 600.0"))
+    mission = load_mission(long)
+    out = tmp_path / "agents"
+    port = int(free_tcp_ports(1)[0])
+    result: dict[str, object] = {}
+
+    def fly() -> None:
+        result["summary"] = launch_agents(mission, LaunchOptions(out_dir=out, lockstep=True, router_port=port,
+                                                                 figures=False), _Quiet())
+
+    th = threading.Thread(target=fly)
+    th.start()
+    try:
+        deadline = time.monotonic() + 240
+        while not all((out / f"agent-{v}" / "agent.log").is_file() and
+                      "formation control starts" in (out / f"agent-{v}" / "agent.log").read_text()
+                      for v in range(1, 5)):
+            assert time.monotonic() < deadline and th.is_alive()
+            time.sleep(0.2)  # watching other processes' logs, not synchronising data
+        r = cli("fleet", "hold", str(long), "--zenoh", f"tcp/127.0.0.1:{port}", "--timeout", "30")
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert r.stdout.count("acknowledged") == 4 and "every agent has it" in r.stdout
+    finally:
+        th.join(300)
+    summary = result["summary"]
+    assert summary.exit_code == 0  # type: ignore[attr-defined]
+    for v in range(1, 5):
+        a = _agent(out, v)
+        assert a["reason"] == "operator" and a["t_s"] < 600.0, a
+        assert "the operator says hold" in (out / f"agent-{v}" / "agent.log").read_text()
