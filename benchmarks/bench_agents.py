@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import multiprocessing as mp
 import socket
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+print = functools.partial(print, flush=True)  # progress of a long benchmark
 sys.path.insert(0, str(ROOT))
 
 
@@ -62,7 +64,8 @@ def central(path: Path, out: Path) -> dict:
 
     loop_mod.ControlLoop.run = timed  # type: ignore[method-assign]
     try:
-        s = run_mission(load_mission(path), RunOptions(out_dir=out, figures=False), Progress(open("/dev/null", "w")))
+        with open("/dev/null", "w") as quiet:
+            s = run_mission(load_mission(path), RunOptions(out_dir=out, figures=False), Progress(quiet))
     finally:
         loop_mod.ControlLoop.run = original  # type: ignore[method-assign]
     n = load_mission(path).n_vehicles
@@ -76,8 +79,8 @@ def agents(path: Path, out: Path, extra: tuple[str, ...] = ()) -> dict:
     from swarm_mav.coordinator.progress import Progress
     from swarm_mav.mission import load_mission
 
-    s = launch_agents(load_mission(path), LaunchOptions(out_dir=out, agent_args=extra),
-                      Progress(open("/dev/null", "w")))
+    with open("/dev/null", "w") as quiet:
+        s = launch_agents(load_mission(path), LaunchOptions(out_dir=out, agent_args=extra), Progress(quiet))
     rows = [json.loads(p.read_text()) for p in sorted(out.glob("agent-*/agent.json"))]
     cpu = [r["cpu_s"] / r["ticks"] for r in rows if r.get("ticks")]
     return {"error_m": s.final_formation_error_m, "exit": s.exit_code,
@@ -89,7 +92,7 @@ def agents(path: Path, out: Path, extra: tuple[str, ...] = ()) -> dict:
 
 # ------------------------------------------------------------------------- latency
 
-def _latency_agent(i: int, n: int, offsets: list[int], port: int, seconds: float, q: "mp.Queue") -> None:
+def _latency_agent(i: int, n: int, offsets: list[int], port: int, seconds: float, q: mp.Queue) -> None:
     from swarm_mav.agent.bus import Bus, mission_key, zenoh_config
     from swarm_mav.agent.message import StateMessage
 

@@ -66,6 +66,15 @@ def agent_command(mission_path: str, vehicle: int, connect: str, zenoh: str, out
     return cmd + (["--lockstep"] if lockstep else []) + list(extra)
 
 
+def _agent_env() -> dict[str, str]:
+    """One process per vehicle on one machine: no BLAS thread pools fighting over the cores
+    (the agent's arrays are tiny; a pool per agent costs far more than it gives)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
+
+
 def _free_tcp_port() -> int:
     from sitl_mock.ports import free_tcp_ports
 
@@ -98,8 +107,8 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
                                 lockstep=options.lockstep, extra=options.agent_args)
             with open(d / "agent.log", "wb") as log:
                 procs[i + 1] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                                stdin=subprocess.DEVNULL, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-        _wait_bound(procs, [base + i for i in range(N)])
+                                                stdin=subprocess.DEVNULL, env=_agent_env())
+        _wait_bound(procs, [base + i for i in range(N)], timeout_s=120.0 + 10.0 * N)
         with MockProcess(margs):
             progress.message(f"mock: {N} vehicles on UDP {base}..{base + N - 1}; Zenoh router on tcp/127.0.0.1:{port}")
             _supervise(procs, mission, options, progress, summary)

@@ -121,6 +121,23 @@ class DelayCertificate:
                 f"spectral radius {self.spectral_radius:.6f} ({verdict})")
 
 
+DENSE_EIG_MAX = 300  # above this many states the map (mostly a shift register) goes to ARPACK
+
+
+def _largest_eigenvalues(M: np.ndarray) -> np.ndarray:
+    """All eigenvalues (small maps), or the few of largest modulus (large, sparse ones: the
+    delayed map is mostly the history shift), which is all the radius needs."""
+    if M.shape[0] <= DENSE_EIG_MAX:
+        return np.linalg.eigvals(M)
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import ArpackNoConvergence, eigs
+
+    try:
+        return eigs(sp.csr_matrix(M), k=6, which="LM", return_eigenvectors=False, tol=1e-12, maxiter=20000)
+    except ArpackNoConvergence:
+        return np.linalg.eigvals(M)
+
+
 def delay_certificate(law: ControlLaw, dt: float, g1: np.ndarray | None, g2: np.ndarray | None,
                       delay_ms: float) -> DelayCertificate:
     """The delayed sampled loop's spectral radius, with neighbour data delay_ms old (rounded up to
@@ -140,7 +157,7 @@ def delay_certificate(law: ControlLaw, dt: float, g1: np.ndarray | None, g2: np.
         for b in vd_rows:
             live[b * N:(b + 1) * N] = False
         M = M[np.ix_(live, live)]
-    z = np.linalg.eigvals(M)
+    z = _largest_eigenvalues(M)
     keep = np.ones(z.size, dtype=bool)
     j = int(np.argmin(np.abs(z - 1.0)))
     if abs(z[j] - 1.0) < 1e-7:  # the common translation of every position (see with_sampled_check)

@@ -98,3 +98,15 @@ def test_the_certificate_predicts_what_delayed_agents_do() -> None:
     # once the slowest mode dominates, the error grows by the spectral radius per tick
     growth = (e_slow[-1] / e_slow[-4]) ** (1.0 / 300)
     assert growth == pytest.approx(slow.spectral_radius, rel=2e-3)
+
+
+def test_large_maps_go_to_arpack_and_agree_with_the_dense_spectrum() -> None:
+    from swarm_mav.control.delay import DENSE_EIG_MAX, _largest_eigenvalues
+
+    sc = build_scenario(load_mission(MISSIONS / "flocking12.yaml"))
+    g1, g2 = sc.discrete_observer_gains()
+    M = delayed_loop_matrix(sc.law, sc.dt_s, g1, g2, 10)
+    assert M.shape[0] > DENSE_EIG_MAX
+    dense = np.sort(np.abs(np.linalg.eigvals(M)))[::-1][:4]
+    sparse = np.sort(np.abs(_largest_eigenvalues(M)))[::-1][:4]
+    np.testing.assert_allclose(sparse, dense, atol=1e-9)
