@@ -38,9 +38,11 @@ print = functools.partial(print, flush=True)  # progress of a long benchmark
 sys.path.insert(0, str(ROOT))
 
 
-def _shortened(mission: Path, duration: float, tmp: Path) -> Path:
+def _shortened(mission: Path, duration: float, rate_hz: float | None, tmp: Path) -> Path:
     text = mission.read_text()
     lines = [f"duration_s: {duration:g}" if ln.startswith("duration_s:") else ln for ln in text.splitlines()]
+    if rate_hz is not None:
+        lines = [f"control_rate_hz: {rate_hz:g}" if ln.startswith("control_rate_hz:") else ln for ln in lines]
     out = tmp / mission.name
     out.write_text("\n".join(lines) + "\n")
     return out
@@ -167,13 +169,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", default=str(ROOT / "missions" / "flocking12.yaml"))
     ap.add_argument("--duration", type=float, default=30.0, help="mission seconds flown by each flight")
+    ap.add_argument("--rate-hz", type=float, default=None,
+                    help="fly the mission at this control (and telemetry) rate instead of its own")
     ap.add_argument("--latency-s", type=float, default=5.0)
     ap.add_argument("--skip-flights", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         if not args.skip_flights:
-            path = _shortened(Path(args.mission), args.duration, tmp)
+            path = _shortened(Path(args.mission), args.duration, args.rate_hz, tmp)
             c = central(path, tmp / "central")
             print(f"central      : final formation error {c['error_m']:.4f} m, {c['ticks']} ticks ({c['late']} late), "
                   f"formation loop CPU {c['cpu_per_tick_us']:.0f} us/tick = {c['cpu_per_vehicle_tick_us']:.0f} us per vehicle-tick")

@@ -122,7 +122,8 @@ class Bus:
         self.session = _open(conf, f"agent sysid {sysid}")
         s = self.session
         try:
-            self._state_pub = s.declare_publisher(f"{key}/{self.sysid}/state")
+            # express: each tick's state goes out at once rather than waiting to be batched
+            self._state_pub = s.declare_publisher(f"{key}/{self.sysid}/state", express=True)
             self._status_pub = s.declare_publisher(f"{key}/{self.sysid}/status")
             self._subs = [s.declare_subscriber(f"{key}/{int(j)}/state", self._on_state) for j in listen_state]
             self._subs.append(s.declare_subscriber(f"{key}/*/status", self._on_status))

@@ -37,7 +37,7 @@ from swarm_mav.errors import SwarmMavError
 from swarm_mav.flight import Command, SampleFolder, setpoint_batch
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
-from swarm_mav.safety import close_pairs, geofence
+from swarm_mav.safety import geofence
 
 __all__ = ["LOCKSTEP_NEIGHBOUR_WAIT_S", "AgentLoop", "AgentResult"]
 
@@ -223,9 +223,10 @@ class AgentLoop:
         if fence.any:
             raise _Fault(f"geofence breached by vehicle sysid {self.me} (radius {self.fence[0]:g} m, "
                          f"ceiling {self.fence[1]:g} m)")
-        pts = np.vstack([p[None]] + [nb.p[None] for nb in nbrs.values()])
-        pairs = close_pairs(pts, self.min_separation_m) if len(pts) > 1 else np.zeros((0, 2), dtype=int)
-        if not (len(pairs) and (np.asarray(pairs) == 0).any()):
+        # this vehicle against the neighbours it hears (a handful: direct distances, no k-d tree)
+        others = np.array([nb.p for nb in nbrs.values()]).reshape(-1, 3)
+        close = bool((np.linalg.norm(others - p, axis=1) < self.min_separation_m).any())
+        if not close:
             self._breach_since = None
             return
         if self._breach_since is None:
