@@ -48,7 +48,7 @@ def _shortened(mission: Path, duration: float, rate_hz: float | None, tmp: Path)
     return out
 
 
-def central(path: Path, out: Path) -> dict:
+def central(path: Path, out: Path, speedup: float | None) -> dict:
     from swarm_mav.coordinator import loop as loop_mod
     from swarm_mav.coordinator.progress import Progress
     from swarm_mav.coordinator.run import RunOptions, run_mission
@@ -67,7 +67,7 @@ def central(path: Path, out: Path) -> dict:
     loop_mod.ControlLoop.run = timed  # type: ignore[method-assign]
     try:
         with open("/dev/null", "w") as quiet:
-            s = run_mission(load_mission(path), RunOptions(out_dir=out, figures=False), Progress(quiet))
+            s = run_mission(load_mission(path), RunOptions(out_dir=out, figures=False, speedup=speedup), Progress(quiet))
     finally:
         loop_mod.ControlLoop.run = original  # type: ignore[method-assign]
     n = load_mission(path).n_vehicles
@@ -76,13 +76,14 @@ def central(path: Path, out: Path) -> dict:
             "cpu_per_vehicle_tick_us": 1e6 * spent["cpu_s"] / max(s.ticks, 1) / n, "reason": s.reason}
 
 
-def agents(path: Path, out: Path, extra: tuple[str, ...] = ()) -> dict:
+def agents(path: Path, out: Path, extra: tuple[str, ...], speedup: float | None) -> dict:
     from swarm_mav.agent.launch import LaunchOptions, launch_agents
     from swarm_mav.coordinator.progress import Progress
     from swarm_mav.mission import load_mission
 
     with open("/dev/null", "w") as quiet:
-        s = launch_agents(load_mission(path), LaunchOptions(out_dir=out, agent_args=extra), Progress(quiet))
+        mock = ("--speedup", f"{speedup:g}") if speedup else ()
+        s = launch_agents(load_mission(path), LaunchOptions(out_dir=out, agent_args=extra, mock_args=mock), Progress(quiet))
     rows = [json.loads(p.read_text()) for p in sorted(out.glob("agent-*/agent.json"))]
     cpu = [r["cpu_s"] / r["ticks"] for r in rows if r.get("ticks")]
     return {"error_m": s.final_formation_error_m, "exit": s.exit_code,
@@ -171,6 +172,9 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="mission seconds flown by each flight")
     ap.add_argument("--rate-hz", type=float, default=None,
                     help="fly the mission at this control (and telemetry) rate instead of its own")
+    ap.add_argument("--speedup", type=float, default=None,
+                    help="run the mock K times real time (K < 1 on a loaded machine); the added delay is scaled "
+                         "so that it stays 100 ms of mission time")
     ap.add_argument("--latency-s", type=float, default=5.0)
     ap.add_argument("--skip-flights", action="store_true")
     args = ap.parse_args()
@@ -178,11 +182,12 @@ def main() -> int:
         tmp = Path(tmp_s)
         if not args.skip_flights:
             path = _shortened(Path(args.mission), args.duration, args.rate_hz, tmp)
-            c = central(path, tmp / "central")
+            c = central(path, tmp / "central", args.speedup)
+            k = args.speedup or 1.0
             print(f"central      : final formation error {c['error_m']:.4f} m, {c['ticks']} ticks ({c['late']} late), "
                   f"formation loop CPU {c['cpu_per_tick_us']:.0f} us/tick = {c['cpu_per_vehicle_tick_us']:.0f} us per vehicle-tick")
-            for name, extra in (("agents", ()), ("agents+fault", ("--agent-arg=--drop=0.2", "--agent-arg=--delay-ms=100"))):
-                a = agents(path, tmp / name, tuple(x.split("=", 1)[1] for x in extra))
+            for name, extra in (("agents", ()), ("agents+fault", ("--drop=0.2", f"--delay-ms={100 / k:g}"))):
+                a = agents(path, tmp / name, extra, args.speedup)
                 ratio = a["error_m"] / c["error_m"] if a["error_m"] and c["error_m"] else float("nan")
                 print(f"{name:<13}: final formation error {a['error_m']:.4f} m (x{ratio:.2f} of central), end {a['reasons']}, "
                       f"lost {a['lost']}, agent CPU {a['cpu_per_tick_us']:.0f} us/tick "
