@@ -103,8 +103,8 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
             d = out / f"agent-{i + 1}"
             d.mkdir(parents=True, exist_ok=True)
             summary.out_dirs.append(d)
-            cmd = agent_command(files.get(i + 1, mission.path), i + 1, f"udpin:127.0.0.1:{base + i}", f"tcp/127.0.0.1:{port}", d,
-                                lockstep=options.lockstep, extra=options.agent_args)
+            cmd = agent_command(files.get(i + 1, mission.path), i + 1, f"udpin:127.0.0.1:{base + i}",
+                                f"tcp/127.0.0.1:{port}", d, lockstep=options.lockstep, extra=options.agent_args)
             with open(d / "agent.log", "wb") as log:
                 procs[i + 1] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                                 stdin=subprocess.DEVNULL, env=_agent_env())
@@ -180,7 +180,7 @@ def _merge(out: Path, summary: LaunchSummary, figures: bool) -> None:
     summary.text_lines.append(f"fleet record: {summary.merged} (swarm-mav replay reads it)")
     if not figures:
         return
-    from swarm_mav.record.report import make_report
+    from swarm_mav.report.flight_report import make_report
 
     metrics = make_report(summary.merged, out)
     sw = metrics.get("swarm")

@@ -22,6 +22,7 @@ import numpy as np
 
 from swarm_mav.errors import RecordError
 from swarm_mav.record import schema as S
+from swarm_mav.record.control_start import CONTROL_START_EVENT
 from swarm_mav.record.reader import open_record
 
 __all__ = ["CONTROL_START_EVENT", "AgentRecord", "agent_records", "merge_records"]
@@ -174,5 +175,5 @@ def merge_records(paths: list[str | Path], out_path: str | Path) -> dict[str, An
             rec.event(CONTROL_START_EVENT, json.dumps(fleet_start), t_ns=c_ns)
     finally:
         rec.close()
-    return {"records": [str(p) for p in files], "sysids": sysids, "incomplete": [str(r.path) for r in recs if not r.complete],
-            "out": str(out_path)}
+    return {"records": [str(p) for p in files], "sysids": sysids,
+            "incomplete": [str(r.path) for r in recs if not r.complete], "out": str(out_path)}

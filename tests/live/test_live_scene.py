@@ -147,7 +147,8 @@ def test_painter_link_age_modes_trails_and_rate() -> None:
     scenes = 0
     for k in range(40):  # 50 Hz ticks for 0.8 s; vehicle 9 stops reporting after k = 10
         t_ns = 1_000_000_000 + k * 20_000_000
-        pt.on_telemetry(np.array([t_ns, t_ns] + ([t_ns] if k <= 10 else [])), np.array([3, 5] + ([9] if k <= 10 else [])))
+        pt.on_telemetry(np.array([t_ns, t_ns] + ([t_ns] if k <= 10 else [])),
+                        np.array([3, 5] + ([9] if k <= 10 else [])))
         p[:, 0] += 0.1
         msgs = pt.on_tick(t_ns, k * 0.02, k, [3, 5, 9], p)
         scenes += sum(topic == "/swarm/scene" for topic, _, _ in msgs)
