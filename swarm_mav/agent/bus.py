@@ -111,7 +111,10 @@ class Bus:
     """One agent's Zenoh session. listen_state : the in-neighbours' sysids."""
 
     def __init__(self, conf: Any, key: str, sysid: int, listen_state: Iterable[int], *,
-                 faults: Faults | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 faults: Faults | None = None, clock: Callable[[], float] = time.monotonic,
+                 reliable_state: bool = False) -> None:
+        import zenoh
+
         self.key, self.sysid = key, int(sysid)
         self.faults = faults or Faults()
         self.clock = clock
@@ -122,8 +125,12 @@ class Bus:
         self.session = _open(conf, f"agent sysid {sysid}")
         s = self.session
         try:
-            # express: each tick's state goes out at once rather than waiting to be batched
-            self._state_pub = s.declare_publisher(f"{key}/{self.sysid}/state", express=True)
+            # express: each tick's state goes out at once rather than waiting to be batched. Real
+            # time drops a state when the link is congested (the next one is fresher); lockstep
+            # blocks instead, because every neighbour waits for exactly this tick's state
+            congestion = zenoh.CongestionControl.BLOCK if reliable_state else zenoh.CongestionControl.DROP
+            self._state_pub = s.declare_publisher(f"{key}/{self.sysid}/state", express=True,
+                                                  congestion_control=congestion)
             self._status_pub = s.declare_publisher(f"{key}/{self.sysid}/status")
             self._subs = [s.declare_subscriber(f"{key}/{int(j)}/state", self._on_state) for j in listen_state]
             self._subs.append(s.declare_subscriber(f"{key}/*/status", self._on_status))

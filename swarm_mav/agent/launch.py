@@ -95,7 +95,7 @@ def launch_agents(mission: Mission, options: LaunchOptions, progress: Progress |
     run_opts = RunOptions(out_dir=out, lockstep=options.lockstep, mock_args=options.mock_args)
     margs = _mock_args(mission, run_opts, None) + ["--base-port", str(base)]
     if options.lockstep:
-        margs += ["--lockstep-timeout-s", "2"]  # a loaded machine must not step a vehicle unanswered
+        margs += ["--lockstep-timeout-s", "5"]  # a loaded machine must not step a vehicle unanswered
     summary = LaunchSummary()
     procs: dict[int, subprocess.Popen[bytes]] = {}
     try:

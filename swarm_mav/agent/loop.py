@@ -41,7 +41,8 @@ from swarm_mav.safety import geofence
 
 __all__ = ["LOCKSTEP_NEIGHBOUR_WAIT_S", "AgentLoop", "AgentResult"]
 
-LOCKSTEP_NEIGHBOUR_WAIT_S = 5.0  # wall seconds a lockstep tick waits for a live neighbour
+LOCKSTEP_NEIGHBOUR_WAIT_S = 60.0  # wall seconds a lockstep tick waits for a live neighbour (a dead one: its token goes)
+LOCKSTEP_WALL_TIMEOUT_S = 10.0  # lockstep: wall seconds without own telemetry before the link counts as lost
 RESEND_S = 0.1  # no new own sample for this long: re-send the last setpoint (PX4 wants > 2 Hz)
 
 
@@ -147,10 +148,12 @@ class AgentLoop:
                 if self.folder.t_s[0] > t_prev:
                     return True
             now = time.monotonic()
-            if now - self._own_wall > self.link_timeout_s:
-                raise _Fault(f"vehicle sysid {self.me} lost: no telemetry for more than {self.link_timeout_s:g} s")
-            if now - self._heard_wall > self.link_timeout_s:
-                raise _Fault(f"no operator and no other agent heard for {self.link_timeout_s:g} s: isolated")
+            # lockstep: the mock waits for the slowest agent, so wall time says little; real time: the watch's timeout
+            limit = LOCKSTEP_WALL_TIMEOUT_S if self.lockstep else self.link_timeout_s
+            if now - self._own_wall > limit:
+                raise _Fault(f"vehicle sysid {self.me} lost: no telemetry for more than {limit:g} s")
+            if now - self._heard_wall > limit:
+                raise _Fault(f"no operator and no other agent heard for {limit:g} s: isolated")
             if not self.lockstep and self._last_sp is not None and now - self._own_wall > RESEND_S:
                 self.st.link.send_setpoints(self._last_sp)
                 self._own_wall = now  # one re-send per RESEND_S while the telemetry is late
@@ -160,9 +163,7 @@ class AgentLoop:
         """Lockstep: every live in-neighbour's state for this tick (they publish before they wait)."""
         deadline = time.monotonic() + LOCKSTEP_NEIGHBOUR_WAIT_S
         while not self.stop():
-            pending = [s for s in self.buffer.sysids if not (s in self.buffer.newest and
-                                                              self.buffer.newest[s].t_s >= t_s)]
-            pending = [s for s in pending if s not in self.roster.lost()]
+            pending = [s for s in self.buffer.waiting_for(t_s) if s not in self.roster.lost()]
             if not pending or time.monotonic() > deadline or res.operator:
                 return
             self._handle(self.bus.events(0.05), res)
@@ -171,7 +172,8 @@ class AgentLoop:
 
     def _apply_lost(self, t_s: float, res: AgentResult) -> None:
         silent = self.buffer.silent(t_s)
-        mine = set(silent) | self.roster.lost()
+        # an agent one tick ahead that has finished the mission is leaving, not lost
+        mine = (set(silent) | self.roster.lost()) - self.roster.finished()
         new = sorted(mine - self._lost)
         if not new:
             return
@@ -201,10 +203,13 @@ class AgentLoop:
 
     def _neighbour_states(self, t_s: float, res: AgentResult) -> dict[int, NeighbourState]:
         usable = self.buffer.usable(t_s)
+        finished = self.roster.finished()
         out: dict[int, NeighbourState] = {}
         age = 0.0
         for j in self.row.in_neighbours():
-            m = usable.get(int(self.sysids[j]))
+            sid = int(self.sysids[j])
+            m = self.buffer.at(sid, t_s) if self.lockstep else None  # lockstep: exactly this tick's
+            m = m or usable.get(sid) or (self.buffer.newest.get(sid) if sid in finished else None)
             if m is None:
                 raise _Fault(f"no usable state from in-neighbour sysid {int(self.sysids[j])}")
             out[int(j)] = NeighbourState(m.t_s, m.p, m.phi, m.vd_hat)

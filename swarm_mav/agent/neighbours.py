@@ -9,6 +9,7 @@ rule the issue asks for and that `swarm_mav.control.delay` certifies.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -16,7 +17,9 @@ import numpy as np
 
 from swarm_mav.agent.message import StateMessage
 
-__all__ = ["BufferStats", "NeighbourBuffer"]
+__all__ = ["HISTORY", "BufferStats", "NeighbourBuffer"]
+
+HISTORY = 16  # messages kept per neighbour, for lockstep's exact-tick match
 
 
 @dataclass
@@ -36,6 +39,7 @@ class NeighbourBuffer:
         self.sysids = sorted(int(s) for s in sysids)
         self.max_age_s = float(max_age_s)
         self.newest: dict[int, StateMessage] = {}
+        self._recent: dict[int, deque[StateMessage]] = {s: deque(maxlen=HISTORY) for s in self.sysids}
         self.stats = BufferStats()
 
     def put(self, msg: StateMessage) -> bool:
@@ -52,8 +56,17 @@ class NeighbourBuffer:
                 self.stats.reordered += 1
                 return False
         self.newest[msg.sysid] = msg
+        self._recent[msg.sysid].append(msg)
         self.stats.accepted += 1
         return True
+
+    def at(self, sysid: int, t_s: float) -> StateMessage | None:
+        """Lockstep: the neighbour's message of exactly this tick, if it is among the last few
+        (a neighbour already a tick ahead has sent a newer one, which this tick must not use)."""
+        for m in reversed(self._recent.get(sysid, ())):
+            if m.t_s == t_s:
+                return m
+        return None
 
     def usable(self, t_s: float) -> dict[int, StateMessage]:
         """Neighbour sysid -> newest message not older than max_age_s at mission time t_s."""
@@ -64,9 +77,15 @@ class NeighbourBuffer:
         ok = self.usable(t_s)
         return [s for s in self.sysids if s not in ok]
 
+    def waiting_for(self, t_s: float) -> list[int]:
+        """Lockstep: in-neighbours whose message for mission time t_s has not come yet (one that
+        has moved past t_s without it, having missed the step, is not waited for)."""
+        return [s for s in self.sysids if self.at(s, t_s) is None
+                and not (s in self.newest and self.newest[s].t_s > t_s)]
+
     def has_step(self, t_s: float) -> bool:
-        """Lockstep: every in-neighbour has a message for mission time t_s (or later)."""
-        return all(s in self.newest and self.newest[s].t_s >= t_s for s in self.sysids)
+        """Lockstep: every in-neighbour's message for t_s is in (or it has moved past it)."""
+        return not self.waiting_for(t_s)
 
     def ages(self, t_s: float) -> np.ndarray:
         """(K,) age (s) of each in-neighbour's newest message at t_s (inf if never heard)."""
@@ -78,3 +97,4 @@ class NeighbourBuffer:
         self.sysids = [s for s in self.sysids if s not in gone]
         for s in gone:
             self.newest.pop(s, None)
+            self._recent.pop(s, None)

@@ -355,7 +355,7 @@ def _fly(mission: Mission, scenario: Scenario, options: AgentOptions, progress: 
     in_nbrs = [sysids[j] for j in graph.neighbours(index)]
     faults = Faults(options.drop, options.delay_ms / 1000.0, seed=options.seed + sysid)
     conf = zenoh_config(options.zenoh or ("tcp/127.0.0.1:7447",), mode=options.zenoh_mode)
-    bus = Bus(conf, mission_key(mission.name), sysid, in_nbrs, faults=faults)
+    bus = Bus(conf, mission_key(mission.name), sysid, in_nbrs, faults=faults, reliable_state=options.lockstep)
     connect = options.connect or f"udpin:127.0.0.1:{14540 + index}"
     link = open_link("pymavlink", [connect], on_frame=run_rec.on_frame if run_rec is not None else None)
     roster = Roster(sysids, sysid, hashlib.sha256(mission.text.encode("utf-8")).hexdigest())
@@ -408,6 +408,7 @@ def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRe
         result = _formation(ctx, scenario, frame, run_rec, t0_ms, offset_ms, clock_source)
     finally:  # whatever happened in the loop, the vehicle holds or lands
         st.stop = lambda: False
+        ctx.reason = result.reason if result.reason == "completed" else (result.fault or result.reason)
         action = _end_action(ctx, result.operator)
         ctx.status("holding" if action == "hold" else "landing", result.lost)
         summary.end_problems += end_flight(st, st.sysids, action, timeout_s=options.end_timeout_s)

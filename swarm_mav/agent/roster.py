@@ -106,6 +106,11 @@ class Roster:
         """Mission time 0: the latest proposal of all (this agent's own included)."""
         return max([mine] + [st.start_ms for st in self.status.values() if st.start_ms is not None])
 
+    def finished(self) -> set[int]:
+        """Agents that flew the whole mission and are ending it: gone, but not lost."""
+        return {s for s, st in self.status.items()
+                if st.phase in ("holding", "landing", "done") and st.reason == "completed"}
+
     def lost(self) -> set[int]:
         """Tokens gone, and whatever any agent reported lost (a set that only grows)."""
         out = set(self.token_gone)

@@ -117,7 +117,9 @@ def test_roster_agreement_barrier_and_lost_set() -> None:
     r.saw_liveliness(2, False)
     assert r.token_gone == {2}
     r.saw_status(Status(2, "aaa", "refused", reason="PreArm"))
-    assert r.out() == {2: "PreArm"}
+    assert r.out() == {2: "PreArm"} and r.finished() == set()
+    r.saw_status(Status(3, "aaa", "holding", reason="completed"))  # flew the whole mission: leaving, not lost
+    assert r.finished() == {3}
     assert Status.decode(Status(3, "h", "holding", 7, (1, 2), "op", "why").encode()) == \
         Status(3, "h", "holding", 7, (1, 2), "op", "why")
     with pytest.raises(StatusError):

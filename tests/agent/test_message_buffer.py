@@ -72,6 +72,8 @@ def test_buffer_keeps_the_newest_and_drops_duplicates_and_reordered() -> None:
     assert buf.silent(1.14) == [] and set(buf.usable(1.14)) == {3, 4}
     assert buf.silent(1.145) == [3]  # 105 ms old: beyond the bound, lost
     assert not buf.has_step(1.05) and buf.has_step(1.04)
+    assert buf.at(3, 1.00).seq == 1 and buf.at(3, 1.02) is None  # the reordered one was never taken
+    assert buf.waiting_for(1.05) == [3] and buf.waiting_for(1.00) == []  # 3 has moved past 1.00
     np.testing.assert_allclose(buf.ages(1.10), [0.06, 0.05])
     buf.forget([3])
     assert buf.sysids == [4] and 3 not in buf.newest
