@@ -67,7 +67,8 @@ def central(path: Path, out: Path, speedup: float | None) -> dict:
     loop_mod.ControlLoop.run = timed  # type: ignore[method-assign]
     try:
         with open("/dev/null", "w") as quiet:
-            s = run_mission(load_mission(path), RunOptions(out_dir=out, figures=False, speedup=speedup), Progress(quiet))
+            opts = RunOptions(out_dir=out, figures=False, speedup=speedup)
+            s = run_mission(load_mission(path), opts, Progress(quiet))
     finally:
         loop_mod.ControlLoop.run = original  # type: ignore[method-assign]
     n = load_mission(path).n_vehicles
@@ -83,13 +84,15 @@ def agents(path: Path, out: Path, extra: tuple[str, ...], speedup: float | None)
 
     with open("/dev/null", "w") as quiet:
         mock = ("--speedup", f"{speedup:g}") if speedup else ()
-        s = launch_agents(load_mission(path), LaunchOptions(out_dir=out, agent_args=extra, mock_args=mock), Progress(quiet))
+        opts = LaunchOptions(out_dir=out, agent_args=extra, mock_args=mock)
+        s = launch_agents(load_mission(path), opts, Progress(quiet))
     rows = [json.loads(p.read_text()) for p in sorted(out.glob("agent-*/agent.json"))]
     cpu = [r["cpu_s"] / r["ticks"] for r in rows if r.get("ticks")]
     return {"error_m": s.final_formation_error_m, "exit": s.exit_code,
             "reasons": sorted({r["reason"] for r in rows}), "lost": sorted({x for r in rows for x in r["lost"]}),
             "cpu_per_tick_us": 1e6 * float(np.mean(cpu)) if cpu else float("nan"),
-            "age_median_ms": 1e3 * float(np.median([r["age_median_s"] for r in rows if r.get("age_median_s") is not None])),
+            "age_median_ms": 1e3 * float(np.median([r["age_median_s"] for r in rows
+                                                    if r.get("age_median_s") is not None])),
             "age_max_ms": 1e3 * float(max(r["age_max_s"] for r in rows if r.get("age_max_s") is not None))}
 
 
@@ -175,6 +178,8 @@ def main() -> int:
     ap.add_argument("--speedup", type=float, default=None,
                     help="run the mock K times real time (K < 1 on a loaded machine); the added delay is scaled "
                          "so that it stays 100 ms of mission time")
+    ap.add_argument("--max-age-ms", type=float, default=None, help="the agents' neighbour freshness bound")
+    ap.add_argument("--flights", default="central,agents,fault", help="which flights (comma separated)")
     ap.add_argument("--latency-s", type=float, default=5.0)
     ap.add_argument("--skip-flights", action="store_true")
     args = ap.parse_args()
@@ -182,22 +187,31 @@ def main() -> int:
         tmp = Path(tmp_s)
         if not args.skip_flights:
             path = _shortened(Path(args.mission), args.duration, args.rate_hz, tmp)
-            c = central(path, tmp / "central", args.speedup)
+            fl = args.flights.split(",")
+            c = central(path, tmp / "central", args.speedup) if "central" in fl else {"error_m": None,
+                                                                                    "cpu_per_vehicle_tick_us": None}
             k = args.speedup or 1.0
-            print(f"central      : final formation error {c['error_m']:.4f} m, {c['ticks']} ticks ({c['late']} late), "
-                  f"formation loop CPU {c['cpu_per_tick_us']:.0f} us/tick = {c['cpu_per_vehicle_tick_us']:.0f} us per vehicle-tick")
-            for name, extra in (("agents", ()), ("agents+fault", ("--drop=0.2", f"--delay-ms={100 / k:g}"))):
+            if c["error_m"] is not None:
+                print(f"central      : final formation error {c['error_m']:.4f} m, {c['ticks']} ticks "
+                      f"({c['late']} late), formation loop CPU {c['cpu_per_tick_us']:.0f} us/tick = "
+                      f"{c['cpu_per_vehicle_tick_us']:.0f} us per vehicle-tick")
+            age = (f"--max-age-ms={args.max_age_ms:g}",) if args.max_age_ms else ()
+            for name, extra in (("agents", age), ("fault", age + ("--drop=0.2", f"--delay-ms={100 / k:g}"))):
+                if name not in fl:
+                    continue
                 a = agents(path, tmp / name, extra, args.speedup)
                 ratio = a["error_m"] / c["error_m"] if a["error_m"] and c["error_m"] else float("nan")
-                print(f"{name:<13}: final formation error {a['error_m']:.4f} m (x{ratio:.2f} of central), end {a['reasons']}, "
-                      f"lost {a['lost']}, agent CPU {a['cpu_per_tick_us']:.0f} us/tick "
-                      f"(x{a['cpu_per_tick_us'] / c['cpu_per_vehicle_tick_us']:.1f} of central per vehicle-tick), "
+                per = c["cpu_per_vehicle_tick_us"]
+                vs = f" (x{a['cpu_per_tick_us'] / per:.1f} of central per vehicle-tick)" if per else ""
+                print(f"{name:<13}: final formation error {a['error_m']} m (x{ratio:.2f} of central), "
+                      f"end {a['reasons']}, lost {a['lost']}, agent CPU {a['cpu_per_tick_us']:.0f} us/tick{vs}, "
                       f"neighbour data age median {a['age_median_ms']:.0f} ms, max {a['age_max_ms']:.0f} ms")
         base = udp_half_rtt_ms()
         print(f"baseline     : loopback UDP one-way (half round trip) {base * 1000:.0f} us")
         for n, offs in ((12, [1, 2, 4]), (24, [1, 2, 5])):
             r = latency(n, offs, args.latency_s)
-            print(f"zenoh N={n:<3}: publish->receive median {r['median_ms']:.2f} ms (x{r['median_ms'] / base:.0f} of UDP), "
+            print(f"zenoh N={n:<3}: publish->receive median {r['median_ms']:.2f} ms "
+                  f"(x{r['median_ms'] / base:.0f} of UDP), "
                   f"p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.1f} ms over {r['samples']} samples; "
                   f"{r['cpu_pct_per_agent']:.1f}% of a core per agent at 50 Hz")
     return 0

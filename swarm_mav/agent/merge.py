@@ -25,9 +25,7 @@ from swarm_mav.record import schema as S
 from swarm_mav.record.control_start import CONTROL_START_EVENT
 from swarm_mav.record.reader import open_record
 
-__all__ = ["CONTROL_START_EVENT", "AgentRecord", "agent_records", "merge_records"]
-
-CONTROL_START_EVENT = "control_start"
+__all__ = ["AgentRecord", "agent_records", "merge_records"]
 
 
 @dataclass
