@@ -24,6 +24,7 @@ from swarm_mav.mission.fields import (
     _vector,
     _vehicle_number,
 )
+from swarm_mav.mission.networks import NetworkSpec, parse_networks
 from swarm_mav.mission.spec import (
     CMAC,
     FORMATION_TYPES,
@@ -47,6 +48,7 @@ from swarm_mav.mission.spec import (
     ShapeSpec,
     VehiclesSpec,
 )
+from swarm_mav.vehicle_key import MAX_SYSID
 
 
 def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
@@ -68,8 +70,14 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
     if not -180.0 <= origin.lon_deg <= 180.0:
         raise o.error(f"must be within [-180, 180], got {origin.lon_deg}", o.field("lon_deg"))
     o.finish(("lat_deg", "lon_deg", "alt_m"))
+    networks = _vehicle_networks(s, count)
     sysids_raw = s.raw("sysids", None)
-    if sysids_raw is None:
+    if networks:
+        sysids = tuple(sid for net in networks for sid in net.sysids)
+    elif sysids_raw is None:
+        if count > MAX_SYSID:
+            raise s.error(f"{count} vehicles do not fit one MAVLink network (system ids 1..{MAX_SYSID}): list them "
+                          f"in vehicles.networks, e.g. {-(-count // 250)} networks of at most 250", s.field("count"))
         sysids = tuple(range(1, count + 1))
     else:
         if not isinstance(sysids_raw, list) or len(sysids_raw) != count:
@@ -90,9 +98,44 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
                 raise s.error(f"expected a connection string such as 'udpin:127.0.0.1:14540', "
                               f"got {_describe(c)}", f"{s.field('connections')}[{i}]")
         connections = tuple(conns_raw)
+    model = _vehicle_model(s)
     s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
-              "origin", "sysids", "connections"))
-    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections)  # type: ignore[arg-type]
+              "origin", "sysids", "connections", "networks", "model"))
+    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections,  # type: ignore[arg-type]
+                        networks, model)
+
+
+def _vehicle_networks(s: _Section, count: int) -> tuple[NetworkSpec, ...]:
+    """vehicles.networks, which replaces vehicles.sysids and vehicles.connections."""
+    if not s.has("networks"):
+        return ()
+    for other in ("sysids", "connections"):
+        if s.has(other):
+            raise s.error(f"vehicles.networks gives each network's sysids and connection: drop vehicles.{other}",
+                          s.field(other))
+    return parse_networks(s.raw("networks"), count, s.field("networks"), s.path)
+
+
+def _vehicle_model(s: _Section) -> str | None:
+    """vehicles.model: a packaged model name or a model file (relative to the mission's directory),
+    loaded once here so that a bad one is an error naming the field."""
+    from sitl_mock.vehicle_model import load_model, model_names
+
+    raw = s.raw("model", None)
+    if raw is None:
+        return None
+    if not isinstance(raw, str) or not raw.strip():
+        raise s.error(f"expected one of {', '.join(model_names())} or a model file, got {_describe(raw)}",
+                      s.field("model"))
+    spec = raw
+    looks_like_file = "/" in raw or raw.endswith((".yaml", ".yml"))
+    if looks_like_file and s.path is not None and not Path(raw).is_absolute():
+        spec = str(Path(s.path).resolve().parent / raw)
+    try:
+        load_model(spec)
+    except ValueError as exc:
+        raise s.error(str(exc), s.field("model")) from None
+    return spec
 
 
 def _graph(s: _Section, n_vehicles: int) -> GraphSpec:
@@ -309,8 +352,9 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
         mode=sp.choice("mode", ("acceleration", "velocity"), "acceleration"),  # type: ignore[arg-type]
         max_accel_mps2=sp.number("max_accel_mps2", 4.0, positive=True),
         max_speed_mps=sp.number("max_speed_mps", 5.0, positive=True),
+        anti_windup=sp.choice("anti_windup", ("governor", "none"), "governor"),  # type: ignore[arg-type]
     )
-    sp.finish(("mode", "max_accel_mps2", "max_speed_mps"))
+    sp.finish(("mode", "max_accel_mps2", "max_speed_mps", "anti_windup"))
 
     sf = top.section("safety")
     safety = SafetySpec(
