@@ -136,6 +136,10 @@ def run_agent(mission: Mission, options: AgentOptions, progress: Progress | None
         raise MissionError(f"--vehicle {options.vehicle}: the mission has vehicles 1..{N}")
     if options.lockstep and (options.drop or options.delay_ms):
         raise MissionError("--drop and --delay-ms inject faults in real time; they cannot be used with --lockstep")
+    if mission.setpoint.anti_windup != "none":
+        from swarm_mav.agent.row import GOVERNOR_MESSAGE
+
+        raise MissionError(GOVERNOR_MESSAGE, path=mission.path, field="setpoint.anti_windup")
     scenario = preflight_mission(mission, bool(options.connect), False, progress)
     check_delay(scenario, options.max_age_ms, progress)
     sysid = int(mission.vehicles.sysids[options.vehicle - 1])

@@ -28,10 +28,15 @@ import numpy as np
 
 from swarm_mav.control.controller import advance
 from swarm_mav.control.delay import extrapolate_neighbour
+from swarm_mav.errors import MissionError
 from swarm_mav.flight import Command, FlightCore, Samples
 from swarm_mav.scenario import Scenario
 
-__all__ = ["NeighbourState", "RowCore"]
+__all__ = ["GOVERNOR_MESSAGE", "NeighbourState", "RowCore"]
+
+GOVERNOR_MESSAGE = ("the reference governor (anti_windup: governor, the default) re-plans the formation from the "
+                    "whole fleet's state, which no single agent has: set setpoint.anti_windup: none to fly "
+                    "decentralised")
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +56,8 @@ class RowCore:
         N = scenario.n_vehicles
         if not 0 <= index < N:
             raise ValueError(f"vehicle index {index} outside 0..{N - 1}")
+        if scenario.mission.setpoint.anti_windup != "none":
+            raise MissionError(GOVERNOR_MESSAGE, path=scenario.mission.path, field="setpoint.anti_windup")
         z = np.zeros(N)
         z[index] = z_ref_m
         self.core = FlightCore(scenario, z_ref_m=z)

@@ -46,7 +46,7 @@ def _stiff(name: str = "paper_formation"):
     sc = build_scenario(load_mission(MISSIONS / f"{name}.yaml"))
     L, m = sc.law, sc.mission
     law = ControlLaw(L.graph, 3.0, 20.0, 60.0, L.formation, L.reference, L.pins, L.mu)
-    free = replace(m, setpoint=replace(m.setpoint, max_accel_mps2=1e6, max_speed_mps=1e6))
+    free = replace(m, setpoint=replace(m.setpoint, max_accel_mps2=1e6, max_speed_mps=1e6, anti_windup="none"))
     return replace(sc, law=law, mission=free)
 
 

@@ -4,6 +4,7 @@ vehicle dropped by the certificate rule."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 
 from swarm_mav.agent.row import NeighbourState, RowCore
 from swarm_mav.control.delay import extrapolate_neighbour
-from swarm_mav.errors import SwarmMavError
+from swarm_mav.errors import MissionError, SwarmMavError
 from swarm_mav.flight import FlightCore, Samples
 from swarm_mav.mission import load_mission
 from swarm_mav.scenario import build_scenario
@@ -20,10 +21,22 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 FIELDS = ("acceleration", "velocity", "u", "theta", "theta_dot", "phi", "vd_hat", "p_hat", "v_hat")
 
 
+def _ungoverned(name: str):
+    """The shipped mission without the reference governor (fleet-wide, so not for agents)."""
+    m = load_mission(MISSIONS / f"{name}.yaml")
+    return build_scenario(replace(m, setpoint=replace(m.setpoint, anti_windup="none")))
+
+
+def test_the_fleet_wide_governor_is_refused_by_an_agent() -> None:
+    sc = build_scenario(load_mission(MISSIONS / "paper_flocking.yaml"))  # anti_windup: governor (default)
+    with pytest.raises(MissionError, match="anti_windup: none"):
+        RowCore(sc, 0, z_ref_m=-5.0)
+
+
 def _fly_both(name: str, ticks: int, drop_at: int | None = None, drop: int = 0):
     """Close the loop on double integrators with the central core, and run every vehicle's
     RowCore on the same samples. Yields (k, central command, [row commands])."""
-    sc = build_scenario(load_mission(MISSIONS / f"{name}.yaml"))
+    sc = _ungoverned(name)
     N, n, dt = sc.n_vehicles, sc.dimension, sc.dt_s
     rng = np.random.default_rng(7)
     z_ref = -5.0 - np.arange(N) * 0.1
