@@ -160,11 +160,7 @@ class FlightRecorder:
         process (Linux), which keeps the writer's work off this process's GIL. In process mode the
         bound is `buffer_bytes` of socket buffer rather than `queue_size` items.
     buffer_bytes : process mode: SO_SNDBUF of the item socket.
-    painter : a `swarm_mav.live.painter.LivePainter` (or None): the writer side feeds it the
-        telemetry, events and ticks, and writes the live view's channels it returns (scene,
-        status, vehicles table, log) into the record.
-    live : a `swarm_mav.live.server.LiveServer` (or None): every message written into the
-        record is also published to it, on the writer side (thread mode only).
+    painter, live : the live view's LivePainter and LiveServer (swarm_mav.live, McapSink; thread mode).
     """
 
     def __init__(
@@ -184,13 +180,10 @@ class FlightRecorder:
         poses_rate_hz: float = 10.0,
         mode: str = "thread",
         buffer_bytes: int = 4 << 20,
-        painter: Any = None,
-        live: Any = None,
+        painter: Any = None, live: Any = None,
     ) -> None:
-        if mode not in ("thread", "process"):
-            raise RecordError(f"recorder mode must be thread or process, got {mode!r}")
-        if live is not None and mode != "thread":
-            raise RecordError("the live view publishes from the writer thread: use mode='thread' with live")
+        if mode not in ("thread", "process") or (live is not None and mode != "thread"):  # a live server: this process
+            raise RecordError(f"recorder mode must be thread or process (thread with a live view), got {mode!r}")
         if compression not in COMPRESSION:
             raise RecordError(f"compression must be zstd, lz4 or none, got {compression!r}")
         if queue_size < 1:
@@ -337,12 +330,8 @@ class FlightRecorder:
         None), /controller when phi is given (vd_hat optional), /setpoint when setpoint is given,
         and /swarm/poses (at most poses_rate_hz) from `position` (measured, mission frame NED) or
         else p_hat. One queue item: the control thread only copies the arrays. If it is dropped,
-        its N rows per kind are counted (the poses view is not).
-
-        With a painter, also the live view's channels of the tick: t_s is its mission time (the
-        formation's delta(t) and v_d(t) are read there; without it no live channels), and
-        active_pairs the (K, 2) sysid pairs whose safety constraint is active (the safety
-        filter's, or None).
+        its N rows per kind are counted (the poses view is not). The painter gets t_s (mission time)
+        and active_pairs ((K, 2) sysids whose safety constraint is active, or None).
         """
         sys_a = np.array(sysids, dtype=np.int64).ravel()
         n = sys_a.size
@@ -360,8 +349,7 @@ class FlightRecorder:
                   _col(setpoint.yaw_rate, n, float))
         item = ("tick", _t(t_ns), int(tick), sys_a, cp(p_hat), cp(v_hat),
                 None if covariance is None else np.array(covariance, dtype=float).reshape(n, -1),
-                cp(phi), cp(theta), cp(theta_dot), cp(u), cp(vd_hat), sp, cp(position),
-                None if t_s is None else float(t_s),
+                cp(phi), cp(theta), cp(theta_dot), cp(u), cp(vd_hat), sp, cp(position), t_s,
                 None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2))
         count = n * ((p_hat is not None) + (phi is not None) + (setpoint is not None))
         self._put(item, "tick", count)

@@ -268,28 +268,8 @@ def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[R
             order.append(t)
         by_tick[t].append(r)
     text = mission_text if mission_text is not None else inp.mission_text
-    server = None
-    if view is not None:
-        from swarm_mav.live.session import open_record_with_view
-
-        rec, server = open_record_with_view(
-            path, text, view["scenario"], source="replay", say=view["say"], live=view.get("live"),
-            live_wait_s=view.get("live_wait_s", 0.0), rate=view.get("rate"), drop_when_full=False, extra=ex)
-    else:
-        rec = FlightRecorder(path, text, source="replay", drop_when_full=False, extra=ex)
-    events = [e for e in inp.events if e.get("kind") != "recorder"]  # the replay's recorder counts its own
-    if server is not None:  # served live at the recorded pace: every message in log-time order
-        events.sort(key=lambda e: int(e.get("t_ns", 0)))
-    written = 0  # events written so far
-
-    def events_until(t_ns: float) -> None:
-        nonlocal written
-        while written < len(events) and int(events[written].get("t_ns", 0)) <= t_ns:
-            e = events[written]
-            text = start.to_json() if e.get("kind") == CONTROL_START_EVENT else str(e.get("text", ""))
-            rec.event(str(e.get("kind", "")), text, sysid=e.get("sysid"), t_ns=int(e.get("t_ns", 0)))
-            written += 1
-
+    rec, server = _open_replay_record(path, text, ex, view, FlightRecorder)
+    events_until = _EventFeed(rec, start, inp.events, in_time_order=server is not None)
     with _closing_view(rec, server):
         if server is None:  # every event first, as recorded
             events_until(float("inf"))
@@ -332,6 +312,37 @@ def _tick(rec: Any, start: ControlStart, sysids: np.ndarray, rt: ReplayedTick, R
              setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
                                         sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
              position=rt.samples.p[active], t_s=rt.t_s)
+
+
+def _open_replay_record(path: str | Path, text: str, extra: dict[str, Any], view: dict[str, Any] | None,
+                        FlightRecorder: Any) -> tuple[Any, Any]:
+    """(recorder, live server or None) of a replay's record; with `view`, the live view's."""
+    if view is None:
+        return FlightRecorder(path, text, source="replay", drop_when_full=False, extra=extra), None
+    from swarm_mav.live.session import open_record_with_view
+
+    return open_record_with_view(
+        path, text, view["scenario"], source="replay", say=view["say"], live=view.get("live"),
+        live_wait_s=view.get("live_wait_s", 0.0), rate=view.get("rate"), drop_when_full=False, extra=extra)
+
+
+class _EventFeed:
+    """The recorded events into the replay's record: `feed(t_ns)` writes those up to t_ns. In
+    time order when served live at the recorded pace (every message in log-time order)."""
+
+    def __init__(self, rec: Any, start: ControlStart, events: Sequence[dict[str, Any]], in_time_order: bool) -> None:
+        self.rec, self.start = rec, start
+        self.events = [e for e in events if e.get("kind") != "recorder"]  # the replay's recorder counts its own
+        if in_time_order:
+            self.events.sort(key=lambda e: int(e.get("t_ns", 0)))
+        self.written = 0
+
+    def __call__(self, t_ns: float) -> None:
+        while self.written < len(self.events) and int(self.events[self.written].get("t_ns", 0)) <= t_ns:
+            e = self.events[self.written]
+            text = self.start.to_json() if e.get("kind") == CONTROL_START_EVENT else str(e.get("text", ""))
+            self.rec.event(str(e.get("kind", "")), text, sysid=e.get("sysid"), t_ns=int(e.get("t_ns", 0)))
+            self.written += 1
 
 
 @contextmanager
