@@ -37,11 +37,12 @@ from swarm_mav.errors import SwarmMavError
 from swarm_mav.flight import Command, SampleFolder, setpoint_batch
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
-from swarm_mav.safety import close_pairs, geofence
+from swarm_mav.safety import geofence
 
 __all__ = ["LOCKSTEP_NEIGHBOUR_WAIT_S", "AgentLoop", "AgentResult"]
 
-LOCKSTEP_NEIGHBOUR_WAIT_S = 5.0  # wall seconds a lockstep tick waits for a live neighbour
+LOCKSTEP_NEIGHBOUR_WAIT_S = 60.0  # wall seconds a lockstep tick waits for a live neighbour (a dead one: its token goes)
+LOCKSTEP_WALL_TIMEOUT_S = 10.0  # lockstep: wall seconds without own telemetry before the link counts as lost
 RESEND_S = 0.1  # no new own sample for this long: re-send the last setpoint (PX4 wants > 2 Hz)
 
 
@@ -147,23 +148,23 @@ class AgentLoop:
                 if self.folder.t_s[0] > t_prev:
                     return True
             now = time.monotonic()
-            if now - self._own_wall > self.link_timeout_s:
-                raise _Fault(f"vehicle sysid {self.me} lost: no telemetry for more than {self.link_timeout_s:g} s")
-            if now - self._heard_wall > self.link_timeout_s:
-                raise _Fault(f"no operator and no other agent heard for {self.link_timeout_s:g} s: isolated")
+            # lockstep: the mock waits for the slowest agent, so wall time says little; real time: the watch's timeout
+            limit = LOCKSTEP_WALL_TIMEOUT_S if self.lockstep else self.link_timeout_s
+            if now - self._own_wall > limit:
+                raise _Fault(f"vehicle sysid {self.me} lost: no telemetry for more than {limit:g} s")
+            if now - self._heard_wall > limit:
+                raise _Fault(f"no operator and no other agent heard for {limit:g} s: isolated")
             if not self.lockstep and self._last_sp is not None and now - self._own_wall > RESEND_S:
                 self.st.link.send_setpoints(self._last_sp)
                 self._own_wall = now  # one re-send per RESEND_S while the telemetry is late
-            self.st.pump(0.002)
+            self.st.pump(0.05)  # returns on the next datagram: the own telemetry paces the agent
 
     def _wait_neighbours(self, t_s: float, res: AgentResult) -> None:
         """Lockstep: every live in-neighbour's state for this tick (they publish before they wait)."""
         deadline = time.monotonic() + LOCKSTEP_NEIGHBOUR_WAIT_S
         while not self.stop():
-            pending = [s for s in self.buffer.sysids if not (s in self.buffer.newest and
-                                                              self.buffer.newest[s].t_s >= t_s)]
-            pending = [s for s in pending if s not in self.roster.lost()]
-            if not pending or time.monotonic() > deadline:
+            pending = [s for s in self.buffer.waiting_for(t_s) if s not in self.roster.lost()]
+            if not pending or time.monotonic() > deadline or res.operator:
                 return
             self._handle(self.bus.events(0.05), res)
 
@@ -171,7 +172,8 @@ class AgentLoop:
 
     def _apply_lost(self, t_s: float, res: AgentResult) -> None:
         silent = self.buffer.silent(t_s)
-        mine = set(silent) | self.roster.lost()
+        # an agent one tick ahead that has finished the mission is leaving, not lost
+        mine = (set(silent) | self.roster.lost()) - self.roster.finished()
         new = sorted(mine - self._lost)
         if not new:
             return
@@ -201,10 +203,13 @@ class AgentLoop:
 
     def _neighbour_states(self, t_s: float, res: AgentResult) -> dict[int, NeighbourState]:
         usable = self.buffer.usable(t_s)
+        finished = self.roster.finished()
         out: dict[int, NeighbourState] = {}
         age = 0.0
         for j in self.row.in_neighbours():
-            m = usable.get(int(self.sysids[j]))
+            sid = int(self.sysids[j])
+            m = self.buffer.at(sid, t_s) if self.lockstep else None  # lockstep: exactly this tick's
+            m = m or usable.get(sid) or (self.buffer.newest.get(sid) if sid in finished else None)
             if m is None:
                 raise _Fault(f"no usable state from in-neighbour sysid {int(self.sysids[j])}")
             out[int(j)] = NeighbourState(m.t_s, m.p, m.phi, m.vd_hat)
@@ -225,9 +230,10 @@ class AgentLoop:
         if fence.any:
             raise _Fault(f"geofence breached by vehicle sysid {self.me} (radius {self.fence[0]:g} m, "
                          f"ceiling {self.fence[1]:g} m)")
-        pts = np.vstack([p[None]] + [nb.p[None] for nb in nbrs.values()])
-        pairs = close_pairs(pts, self.min_separation_m) if len(pts) > 1 else np.zeros((0, 2), dtype=int)
-        if not (len(pairs) and (np.asarray(pairs) == 0).any()):
+        # this vehicle against the neighbours it hears (a handful: direct distances, no k-d tree)
+        others = np.array([nb.p for nb in nbrs.values()]).reshape(-1, 3)
+        close = bool((np.linalg.norm(others - p, axis=1) < self.min_separation_m).any())
+        if not close:
             self._breach_since = None
             return
         if self._breach_since is None:
