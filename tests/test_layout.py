@@ -17,7 +17,6 @@ MAX_FUNCTION_LINES = 60
 MODULE_ALLOW: dict[str, str] = {
     # 612 lines after the live view's hooks joined the producer; its process-mode transport (the
     # child's loop, the SEQPACKET framing) is the part to move out next
-    "record/writer.py": "the recorder's producer API and its two transports (thread, child process)",
 }
 
 # "module:qualified.name" -> why the function may stay over MAX_FUNCTION_LINES
@@ -33,7 +32,6 @@ FUNCTION_ALLOW: dict[str, str] = {
     "link/codec.py:_lpn_scan": "the hot decode loop, kept whole for speed (bench_link.py)",
     "record/importers.py:import_log": "one importer's steps in order",
     "record/writer.py:FlightRecorder._child_main": "the writer process's loop with its signal handling",
-    "replay/check.py:write_replay_record": "the replay's record with the live view's events interleaved",
     "replay/load.py:load_replay": "one pass over the record; split with the one Tick type of stage 2",
     "replay/serve.py:load_serve_plan": "one pass over the record",
     "simulate.py:simulate_sampled": "the sampled loop; becomes FlightCore.step in stage 2",
