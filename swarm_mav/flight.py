@@ -310,14 +310,7 @@ class FlightCore:
         vel[~active] = 0.0
         if self.anti_windup:
             self._govern(t_s, p, v_hat, out, bool(saturated[keep].any()))
-        safety = None
-        if self.filter_params is not None:
-            safety, self.filter_state = safety_step(self.filter_state, t_s, samples.p, est.v, acc, vel,
-                                                    self.filter_params, active)
-            acc, vel = self._filtered(safety, acc, est.v)
-            self.filter_stats = self.filter_stats.add(safety.result, int(active.sum()))
-            if safety.result.active.any():
-                self.filter_log.append((t_s, samples.p[safety.result.active].copy()))
+        acc, vel, safety = self._safety(t_s, samples.p, est.v, acc, vel, active)
 
         def full(a: np.ndarray) -> np.ndarray:
             f = np.zeros((N, n))
@@ -327,6 +320,18 @@ class FlightCore:
         return Command(t_s, active, full(out.u), full(out.theta), full(out.theta_dot),
                        full(self.state.phi), full(self.state.vd_hat), est.p.copy(), est.v.copy(),
                        acc, vel, saturated & active, safety)
+
+    def _safety(self, t_s: float, p: np.ndarray, v_hat: np.ndarray, acc: np.ndarray, vel: np.ndarray,
+                active: np.ndarray) -> tuple[np.ndarray, np.ndarray, SafetyOutput | None]:
+        """The safety filter between the saturated setpoints and the link (None: filter off)."""
+        if self.filter_params is None:
+            return acc, vel, None
+        safety, self.filter_state = safety_step(self.filter_state, t_s, p, v_hat, acc, vel, self.filter_params, active)
+        acc, vel = self._filtered(safety, acc, v_hat)
+        self.filter_stats = self.filter_stats.add(safety.result, int(active.sum()))
+        if safety.result.active.any():
+            self.filter_log.append((t_s, p[safety.result.active].copy()))
+        return acc, vel, safety
 
     def _filtered(self, safety: SafetyOutput, acc: np.ndarray, v_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The filtered setpoints, and the acceleration the observer (and `simulate`'s plant) takes
