@@ -78,3 +78,37 @@ def test_run_connect_timeout_must_be_positive(value: str, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     _fails_with(["run", str(MISSION), "--connect-timeout", value, "--out", str(tmp_path / "o")], capsys,
                 "--connect-timeout must be")
+
+
+def test_simulate_refuses_a_duration_whose_results_do_not_fit(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    # duration_s 1e300 passed check and then ended in "ValueError: Maximum allowed size exceeded"
+    text = MISSION.read_text()
+    (tmp_path / "long.yaml").write_text(text.replace("duration_s: 20.0", "duration_s: 80000.0"))
+    _fails_with(["simulate", str(tmp_path / "long.yaml"), "--out", str(tmp_path / "o"), "--dt", "0.0001"], capsys,
+                "614 GB of results", "raise --dt to at least 0.0307 s")
+
+
+@pytest.mark.parametrize("dt", ["nan", "inf", "0", "-1"])
+def test_simulate_dt_must_be_a_positive_number(dt: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _fails_with(["simulate", str(MISSION), "--out", str(tmp_path / "o"), "--dt", dt], capsys, "--dt must be")
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "directory"])
+def test_signing_key_errors_print_the_path(kind: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    key = {"missing": tmp_path / "none.key", "empty": tmp_path / "empty.key", "directory": tmp_path}[kind]
+    if kind == "empty":
+        key.write_bytes(b"")
+    err = _fails_with(["run", str(MISSION), "--lockstep", "--signing-key", str(key), "--out", str(tmp_path / "o")],
+                      capsys, f"signing key file {key}")
+    assert "PosixPath" not in err
+
+
+@pytest.mark.parametrize("option, value", [("--base-port", "70000"), ("--gcs-port", "-3"), ("--base-port", "x")])
+def test_replay_serve_ports_are_checked(option: str, value: str, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc_info:
+        cli_main(["replay", str(tmp_path / "run.mcap"), "--serve", option, value])
+    assert exc_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "port" in err, err

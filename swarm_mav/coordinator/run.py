@@ -83,6 +83,8 @@ class RunSummary:
     metrics: dict[str, Any] | None = None
     record: str | None = None
     result: LoopResult | None = field(default=None, repr=False)
+    safety: dict[str, Any] = field(default_factory=dict)  # FlightCore.filter_stats.metrics()
+    acted: list[Any] = field(default_factory=list, repr=False)  # FlightCore.filter_log
 
     @property
     def exit_code(self) -> int:
@@ -376,6 +378,10 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
             return summary
         record_event("phase", "formation control starts")
 
+    from swarm_mav.control.assignment import describe_assignment
+
+    for line in describe_assignment(scenario.assignment, mission.formation.assign or "auto"):
+        progress.message(line)
     core = FlightCore(scenario, z_ref_m=z_ref)
     loop_obj = ControlLoop(st, core, frame, duration_s=mission.duration_s, rate_hz=mission.control_rate_hz,
                            lockstep=options.lockstep, dry_run=options.dry_run, progress=progress,
@@ -392,6 +398,7 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
             run_rec.control_start(boot0_ms=folder.boot0_ms, start_ms=folder.last_ms, p0=folder.p,
                                   z_ref_m=z_ref, offsets=frame.offsets(np.array(st.sysids)),
                                   clock_source=lp.clock_source, flavours=lp.flavours)
+            run_rec.assignment(scenario.assignment)
         loop_obj.on_start = on_start
     try:
         result = loop_obj.run()
@@ -412,16 +419,21 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
         progress.warn(f"fault: {result.fault}")
         record_event("fault", result.fault)
     summary.result = result
+    summary.safety = core.filter_stats.metrics()
+    summary.acted = core.filter_log
     return summary
 
 
 def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
-    """metrics.json and figures over the vehicles still in the formation at the end."""
+    """metrics.json and figures over the vehicles still in the formation at the end; when fewer than
+    two are (every vehicle failed safe or rebooted), over all of them for the time that was flown."""
     from swarm_mav.report.metrics import compute_metrics, write_metrics
 
     n = scenario.dimension
     sysids = list(scenario.mission.vehicles.keys)
     keep = np.array([s not in result.lost for s in sysids])
+    if keep.sum() < 2:
+        keep[:] = True
     t = np.array(result.t)
     p = np.stack(result.p)[:, keep, :n]
     v_hat = np.stack(result.v_hat)[:, keep, :n]
@@ -438,7 +450,7 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
                               certificate_decay_rate=scenario.certificate.decay_rate,
                               extra={"velocity_source": source, "vehicles": [s for s, k in zip(sysids, keep) if k],
                                      "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
-                                     "ticks": result.ticks, "end_reason": result.reason})
+                                     "ticks": result.ticks, "end_reason": result.reason, **summary.safety})
     summary.metrics = metrics
     summary.final_formation_error_m = metrics["formation_error"][-1]
     if options.out_dir is None:
@@ -449,7 +461,8 @@ def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, 
         from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
-                     title=scenario.mission.name, names=[f"sysid {s}" for s, k in zip(sysids, keep) if k])
+                     title=scenario.mission.name, names=[f"sysid {s}" for s, k in zip(sysids, keep) if k],
+                     min_separation_m=scenario.mission.safety.min_separation_m, acted=summary.acted)
 
 
 def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:

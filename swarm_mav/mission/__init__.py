@@ -6,7 +6,9 @@ from __future__ import annotations
 
 from swarm_mav.mission.parse import TOP_LEVEL, load_mission, parse_mission, parse_mission_text
 from swarm_mav.mission.spec import (
+                                    ASSIGN_METHODS,
                                     CMAC,
+                                    FILTER_TYPES,
                                     FORMATION_TYPES,
                                     OBSERVER_TYPES,
                                     REFERENCE_TYPES,
@@ -14,6 +16,7 @@ from swarm_mav.mission.spec import (
                                     SHAPE_PARAMS,
                                     TOPOLOGIES,
                                     ControllerSpec,
+                                    FilterSpec,
                                     FormationKey,
                                     FormationSpec,
                                     GeoPoint,
@@ -30,7 +33,8 @@ from swarm_mav.mission.spec import (
 )
 
 __all__ = [
-    "CMAC", "FORMATION_TYPES", "OBSERVER_TYPES", "REFERENCE_TYPES", "SCHEMA_VERSION", "SHAPE_PARAMS", "TOPOLOGIES",
+    "ASSIGN_METHODS", "CMAC", "FILTER_TYPES", "FilterSpec",
+    "FORMATION_TYPES", "OBSERVER_TYPES", "REFERENCE_TYPES", "SCHEMA_VERSION", "SHAPE_PARAMS", "TOPOLOGIES",
     "TOP_LEVEL", "ControllerSpec", "FormationKey", "FormationSpec", "GeoPoint", "GraphSpec", "LinkSpec", "Mission",
     "ObserverSpec", "ReferenceSegment", "ReferenceSpec", "SafetySpec", "SetpointSpec", "ShapeSpec", "VehiclesSpec",
     "load_mission", "parse_mission", "parse_mission_text",

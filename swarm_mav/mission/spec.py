@@ -30,6 +30,7 @@ __all__ = [
     "ObserverSpec",
     "SetpointSpec",
     "SafetySpec",
+    "FilterSpec",
     "LinkSpec",
 ]
 
@@ -42,6 +43,8 @@ TOPOLOGIES = ("directed-ring", "ring", "complete", "circulant", "k-nearest", "ed
 FORMATION_TYPES = ("constant", "tanh", "piecewise")
 REFERENCE_TYPES = ("zero", "constant", "tanh-pulse", "piecewise")
 OBSERVER_TYPES = ("kalman", "luenberger", "none")
+ASSIGN_METHODS = ("auto", "bottleneck", "none")
+FILTER_TYPES = ("cbf", "off")
 
 # shape kind -> {parameter: (required, default)}; z_step_m is added for 2D kinds.
 SHAPE_PARAMS: dict[str, dict[str, tuple[bool, float | None]]] = {
@@ -119,6 +122,7 @@ class FormationSpec:
     b: float = 0.0
     keys: tuple[FormationKey, ...] = ()
     blend_s: float = 1.0
+    assign: str | None = None  # auto | bottleneck | none; None: auto for shapes, none for offsets
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,12 +180,27 @@ class SetpointSpec:
 
 
 @dataclass(frozen=True)
+class FilterSpec:
+    """safety.filter and safety.cbf (docs/mission-format.md, "Safety filter")."""
+
+    type: Literal["cbf", "off"] = "cbf"
+    gamma: float = 1.0
+    margin_m: float = 0.2
+    braking_fraction: float = 0.5
+    lag_s: float = 0.3
+    deadlock_s: float = 1.0
+    deadlock_angle_deg: float = 90.0
+    solver: Literal["daqp", "osqp"] = "daqp"
+
+
+@dataclass(frozen=True)
 class SafetySpec:
     geofence_radius_m: float
     max_altitude_m: float
     min_separation_m: float
     end_action: Literal["hold", "land"]
     link_timeout_s: float
+    filter: FilterSpec = field(default_factory=FilterSpec)
 
 
 @dataclass(frozen=True)

@@ -19,13 +19,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["make_figures", "schedule_events", "CAPTIONS"]
+__all__ = ["make_figures", "schedule_events", "separation_figure", "CAPTIONS"]
 
 AXES = ("x (north)", "y (east)", "z (down)")
 MAX_LINES = 30  # vehicles / edges drawn per panel; a larger fleet is sampled
 LEGEND_MAX = 12  # vehicles named in a legend
 
 CAPTIONS = {
+    "separation": "Closest approach: the smallest distance between any two vehicles at each time, with "
+                  "safety.min_separation_m dashed; orange marks the ticks (left) and places (right) where the "
+                  "safety filter changed a command.",
     "formation_error": "Formation error. Top panels: the offset error p_i - p_j - (delta_i - delta_j) along "
                        "each edge of the communication graph (i listens to j), per axis; it goes to zero "
                        "when every vehicle holds its place. Bottom: the largest error between any two "
@@ -167,7 +170,9 @@ def _trajectories(out: Path, p: np.ndarray, names: Sequence[str], colours: Seque
 def make_figures(out_dir: str | Path, t: np.ndarray, p: np.ndarray, v: np.ndarray, v_hat: np.ndarray,
                  delta: np.ndarray, v_d: np.ndarray, vd_hat: np.ndarray | None = None,
                  edges: Sequence[tuple[int, int]] = (), title: str = "", *,
-                 names: Sequence[str] | None = None, events: Sequence[tuple[float, str]] = ()) -> list[Path]:
+                 names: Sequence[str] | None = None, events: Sequence[tuple[float, str]] = (),
+                 min_separation_m: float | None = None,
+                 acted: Sequence[tuple[float, np.ndarray]] = ()) -> list[Path]:
     """Write the figures into out_dir and return their paths (captions: `CAPTIONS[path.stem]`).
 
     velocity_estimate_error.png (Figs. 3, 7), formation_error.png (Fig. 4), estimated_velocities.png
@@ -205,4 +210,41 @@ def make_figures(out_dir: str | Path, t: np.ndarray, p: np.ndarray, v: np.ndarra
         paths.append(_per_vehicle(out, "reference_estimates", t, vd_hat, "$\\hat v^d$ [m/s]",
                                   "Flock-velocity estimates, distributed observer" + suffix, names, colours,
                                   marks, reference=v_d))
+    if N >= 2:  # separation.png: the closest pair against min_separation_m, where the safety filter acted
+        paths.append(separation_figure(out, t, p, min_separation_m, acted, title))
     return paths
+
+
+def separation_figure(out_dir: str | Path, t: np.ndarray, p: np.ndarray, min_separation_m: float | None,
+                      acted: Sequence[tuple[float, np.ndarray]] = (), title: str = "") -> Path:
+    """separation.png: the closest pair over time with min_separation_m drawn, the ticks where the
+    safety filter acted marked below it; and, in the plane, where it acted. p : (T, N, n);
+    acted : (t_s, positions (k, >= 2) of the vehicles it changed) per tick where it acted."""
+    from swarm_mav.safety import min_separation
+
+    sep = np.array([min_separation(pk) for pk in p])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    ax.plot(t, sep, lw=1.0, label="closest pair")
+    if min_separation_m is not None:
+        ax.axhline(min_separation_m, color="r", ls="--", lw=1.0, label=f"min_separation_m = {min_separation_m:g}")
+    if len(acted):
+        ta = np.array([a[0] for a in acted])
+        ax.plot(ta, np.zeros_like(ta), "|", color="tab:orange", ms=8, label="filter acted")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("closest approach [m]")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    ax.set_title("Closest approach" + (f" — {title}" if title else ""))
+    for i in range(p.shape[1]):
+        bx.plot(p[:, i, 1], p[:, i, 0], lw=0.6, color="0.7")
+    if len(acted):
+        where = np.concatenate([np.asarray(a[1])[:, :2] for a in acted])
+        bx.plot(where[:, 1], where[:, 0], ".", ms=2, color="tab:orange", label="filter acted")
+        bx.legend(loc="upper right")
+    bx.set_xlabel("east [m]")
+    bx.set_ylabel("north [m]")
+    bx.set_aspect("equal", adjustable="datalim")
+    bx.set_title("Where the safety filter acted")
+    bx.grid(alpha=0.3)
+    return _save(fig, Path(out_dir) / "separation.png")
