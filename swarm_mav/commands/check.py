@@ -112,13 +112,23 @@ def main(args: argparse.Namespace) -> int:
     for line in shape_change_lines(scenario):
         print(line)
     require_certified(scenario, args.mission)
+    rates = _rate_warnings(m)
+    for line in rates:
+        print("  warning: " + line)
     ap = autopilot_check(scenario, args.mission, args.vehicle_model)
     for line in _suggestion_lines(scenario, args.settle_s, args.settle_tol_m):
         print(line)
     if args.distributed:
         distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
-    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings or ap.warnings else ""))
+    print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings or rates or ap.warnings else ""))
     return 0
+
+
+def _rate_warnings(m) -> list[str]:
+    from swarm_mav.link.rates import rate_warnings
+
+    return rate_warnings(m.n_vehicles, control_rate_hz=m.control_rate_hz, telemetry_rate_hz=m.link.telemetry_rate_hz,
+                         baud=m.link.baud, bandwidth_bytes_s=m.link.bandwidth_bytes_s)
 
 
 def _planar_in_3d(formation):
@@ -146,6 +156,12 @@ def _reference_3d(scenario):
     return Ref3()
 
 
+def _assignment_lines(scenario) -> list[str]:
+    from swarm_mav.control.assignment import describe_assignment
+
+    return ["  " + ln for ln in describe_assignment(scenario.assignment, scenario.mission.formation.assign or "auto")]
+
+
 def shape_change_lines(scenario) -> list[str]:
     """Each shape change with its closest approach (1-based vehicles), and a warning where it is
     under safety.min_separation_m (the safety filter will act there)."""
@@ -153,7 +169,7 @@ def shape_change_lines(scenario) -> list[str]:
 
     m = scenario.mission
     sep = m.safety.min_separation_m
-    out = []
+    out = _assignment_lines(scenario)
     for c in shape_changes(scenario.law.formation, scenario.p0, m.duration_s):
         i, j = c.approach.pair
         if c.approach.distance_m == float("inf"):

@@ -86,7 +86,7 @@ class FilterParams:
     limit: float
     alpha_mps2: float
     gamma: float = 1.0
-    margin_m: float = 0.1
+    margin_m: float = 0.2
     geofence_radius_m: float | None = None
     max_altitude_m: float | None = None
     lag_s: float = 0.3
@@ -172,7 +172,9 @@ def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
         h = d * d - Ds * Ds
         return a, params.gamma * h / (4.0 * d)
     A = 2.0 * params.alpha_mps2
-    root = np.sqrt(2.0 * A * np.maximum(d - params.separation_m, GAP_FLOOR_M))
+    # the command is held for a control period: keep the distance the pair closes in one period
+    Ds = params.separation_m + params.dt_s * np.maximum(-pv, 0.0)
+    root = np.sqrt(2.0 * A * np.maximum(d - Ds, GAP_FLOOR_M))
     h = root + pv
     b = params.gamma * h**3 * d + np.einsum("ij,ij->i", dv, dv) - pv * pv + A * pv * d / root
     return a, b / (2.0 * d)
@@ -353,9 +355,11 @@ def _evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.n
 
 
 def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
-    """Each row scaled into the norm limit (direction kept)."""
+    """Each row scaled into the norm limit (direction kept; a hair under it where it scales, so
+    that rounding never leaves a norm above the limit)."""
     norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return x * np.minimum(1.0, limit / np.where(norm > 0, norm, 1.0))
+    scale = limit * (1.0 - 4 * np.finfo(float).eps) / np.where(norm > 0, norm, 1.0)
+    return np.where(norm > limit, x * scale, x)
 
 
 def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
@@ -405,6 +409,8 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
                 x[i] = sol
         if failed:
             x[need[failed]] = _evade([problems[r] for r in failed], v[need[failed]], params)
+    if changed.any():  # never over the limit, not even by rounding
+        x[changed] = saturate_rows(x[changed], params.limit)
     return x, changed, braked
 
 

@@ -8,6 +8,7 @@ the certificate's job (`swarm_mav.control.certificate`), run by `check` and befo
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,9 @@ from swarm_mav.mission.fields import (
 )
 from swarm_mav.mission.networks import NetworkSpec, parse_networks
 from swarm_mav.mission.spec import (
+    ASSIGN_METHODS,
     CMAC,
+    FILTER_TYPES,
     FORMATION_TYPES,
     OBSERVER_TYPES,
     REFERENCE_TYPES,
@@ -34,6 +37,7 @@ from swarm_mav.mission.spec import (
     SHAPE_PARAMS,
     TOPOLOGIES,
     ControllerSpec,
+    FilterSpec,
     FormationKey,
     FormationSpec,
     GeoPoint,
@@ -49,6 +53,7 @@ from swarm_mav.mission.spec import (
     VehiclesSpec,
 )
 from swarm_mav.vehicle_key import MAX_SYSID
+from swarm_mav.yamlload import load_strict
 
 
 def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
@@ -87,22 +92,38 @@ def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
         dup = sorted({x for x in sysids if sysids.count(x) > 1})
         if dup:
             raise s.error(f"system ids must be unique; duplicated: {dup}", s.field("sysids"))
+    connections = _connections(s, count)
+    model = _vehicle_model(s)
+    s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
+              "origin", "sysids", "connections", "connection", "networks", "model"))
+    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections,  # type: ignore[arg-type]
+                        networks, model)
+
+
+def _connections(s: _Section, count: int) -> tuple[str, ...] | None:
+    """``connections``: one string per vehicle; ``connection``: one link every vehicle shares."""
+    if s.has("connection") and s.has("connections"):
+        raise s.error("give either connection (one link for every vehicle) or connections (one per vehicle), "
+                      "not both", s.field("connection"))
+    if s.has("connection"):
+        one = s.raw("connection")
+        if not isinstance(one, str) or not one.strip():
+            raise s.error(f"expected a connection string such as 'udpin:0.0.0.0:14550', got {_describe(one)}",
+                          s.field("connection"))
+        return (one,)
     conns_raw = s.raw("connections", None)
     connections = None
     if conns_raw is not None:
-        if not isinstance(conns_raw, list) or len(conns_raw) not in (1, count):
-            raise s.error(f"expected a list of 1 (shared) or {count} connection strings, "
-                          f"got {_describe(conns_raw)}", s.field("connections"))
+        if not isinstance(conns_raw, list) or len(conns_raw) != count:
+            raise s.error(f"expected {count} connection strings (one per vehicle), got {_describe(conns_raw)}; "
+                          f"for one link that every vehicle shares, write connection: 'udpin:...' instead",
+                          s.field("connections"))
         for i, c in enumerate(conns_raw):
             if not isinstance(c, str) or not c.strip():
                 raise s.error(f"expected a connection string such as 'udpin:127.0.0.1:14540', "
                               f"got {_describe(c)}", f"{s.field('connections')}[{i}]")
         connections = tuple(conns_raw)
-    model = _vehicle_model(s)
-    s.finish(("count", "initial_positions", "initial_velocities", "autopilot", "altitude_m",
-              "origin", "sysids", "connections", "networks", "model"))
-    return VehiclesSpec(count, positions, velocities, autopilot, altitude_m, origin, sysids, connections,  # type: ignore[arg-type]
-                        networks, model)
+    return connections
 
 
 def _vehicle_networks(s: _Section, count: int) -> tuple[NetworkSpec, ...]:
@@ -203,12 +224,25 @@ def _offsets_or_shape(s: _Section, n_vehicles: int, dim: int) -> tuple[np.ndarra
     raise s.error("needs offsets (one row per vehicle) or a shape")
 
 
+def _assign(s: _Section, kind: str) -> str | None:
+    value = s.raw("assign", None)
+    if value is None:
+        return None
+    if value not in ASSIGN_METHODS:
+        raise s.error(f"got {_describe(value)}; allowed: {', '.join(ASSIGN_METHODS)}", s.field("assign"))
+    if kind == "tanh" and value != "none":
+        raise s.error("a tanh morph keeps its rows (delta0, delta1 per vehicle): only 'none' applies",
+                      s.field("assign"))
+    return str(value)
+
+
 def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
     kind = s.choice("type", FORMATION_TYPES, "constant")
+    assign = _assign(s, kind)
     if kind == "constant":
         offsets, shape = _offsets_or_shape(s, n_vehicles, dim)
-        s.finish(("type", "offsets", "shape"))
-        return FormationSpec(kind, offsets=offsets, shape=shape)
+        s.finish(("type", "offsets", "shape", "assign"))
+        return FormationSpec(kind, offsets=offsets, shape=shape, assign=assign)
     if kind == "tanh":
         spec = FormationSpec(
             kind,
@@ -217,7 +251,7 @@ def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
             a=s.number("a"),
             b=s.number("b", 0.0),
         )
-        s.finish(("type", "delta0", "delta1", "a", "b"))
+        s.finish(("type", "delta0", "delta1", "a", "b", "assign"))
         return spec
     raw = s.raw("shapes")
     if not isinstance(raw, list) or not raw:
@@ -233,8 +267,8 @@ def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
             raise k.error(f"must be at least blend_s ({blend_s} s) after the previous shape "
                           f"(at {keys[-1].at_s} s), got {at_s}", k.field("at_s"))
         keys.append(FormationKey(at_s, offsets, shape))
-    s.finish(("type", "shapes", "blend_s"))
-    return FormationSpec(kind, keys=tuple(keys), blend_s=blend_s)
+    s.finish(("type", "shapes", "blend_s", "assign"))
+    return FormationSpec(kind, keys=tuple(keys), blend_s=blend_s, assign=assign)
 
 
 def _reference(s: _Section, n_vehicles: int, dim: int) -> ReferenceSpec:
@@ -319,6 +353,59 @@ def _observer(s: _Section, n_vehicles: int) -> ObserverSpec:
     return spec
 
 
+def _safety_filter(sf: _Section) -> FilterSpec:
+    """safety.filter (cbf | off) and its parameters, safety.cbf."""
+    if sf.data.get("filter") is False:  # YAML 1.1 reads a bare `off` as false
+        sf.data["filter"] = "off"
+    kind = sf.choice("filter", FILTER_TYPES, "cbf")
+    c = sf.section("cbf")
+    d = FilterSpec()
+    spec = FilterSpec(
+        type=kind,  # type: ignore[arg-type]
+        gamma=c.number("gamma", d.gamma, positive=True),
+        margin_m=c.number("margin_m", d.margin_m, minimum=0.0),
+        braking_fraction=c.number("braking_fraction", d.braking_fraction, positive=True),
+        lag_s=c.number("lag_s", d.lag_s, minimum=0.0),
+        deadlock_s=c.number("deadlock_s", d.deadlock_s, positive=True),
+        deadlock_angle_deg=c.number("deadlock_angle_deg", d.deadlock_angle_deg),
+        solver=c.choice("solver", ("daqp", "osqp"), d.solver),  # type: ignore[arg-type]
+    )
+    if spec.braking_fraction > 1.0:
+        raise c.error(f"must be in (0, 1] (a fraction of setpoint.max_accel_mps2), got {spec.braking_fraction}",
+                      c.field("braking_fraction"))
+    c.finish(("gamma", "margin_m", "braking_fraction", "lag_s", "deadlock_s", "deadlock_angle_deg", "solver"))
+    return spec
+
+
+NAME_CHARS = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def _safe_name(name: str, top: _Section) -> str:
+    """The name becomes a folder (out/<name>): one path component, no '..', no hidden file."""
+    if not NAME_CHARS.fullmatch(name) or ".." in name:
+        raise top.error(f"must be usable as a folder name: 1-100 letters, digits, '_', '-' or '.', starting with a "
+                        f"letter or digit, no '..'; got {name!r}", "name")
+    return name
+
+
+def _inside_geofence(vehicles: VehiclesSpec, safety: SafetySpec, dim: int, top: _Section) -> None:
+    """Every vehicle must start inside the fence (run refuses to arm otherwise: say it here)."""
+    p = vehicles.initial_positions
+    dist = np.hypot(p[:, 0], p[:, 1])
+    outside = np.flatnonzero(dist > safety.geofence_radius_m)
+    if outside.size:
+        i = int(outside[0])
+        raise top.error(f"{safety.geofence_radius_m:g} m leaves {outside.size} vehicle(s) outside the geofence at the "
+                        f"start: vehicle {i + 1} is {dist[i]:.3g} m from the mission origin "
+                        f"(vehicles.initial_positions[{i}])", "safety.geofence_radius_m")
+    if dim == 3:
+        high = np.flatnonzero(-p[:, 2] > safety.max_altitude_m)
+        if high.size:
+            i = int(high[0])
+            raise top.error(f"{safety.max_altitude_m:g} m is below vehicle {i + 1}'s starting altitude "
+                            f"{-p[i, 2]:.3g} m (vehicles.initial_positions[{i}])", "safety.max_altitude_m")
+
+
 TOP_LEVEL = ("version", "name", "description", "duration_s", "dimension", "vehicles", "graph",
              "formation", "reference", "controller", "observer", "control_rate_hz", "setpoint",
              "safety", "link")
@@ -332,7 +419,7 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
     version = top.integer("version")
     if version != SCHEMA_VERSION:
         raise top.error(f"unsupported version {version}; this swarm-mav reads version {SCHEMA_VERSION}", "version")
-    name = top.string("name")
+    name = _safe_name(top.string("name"), top)
     description = top.raw("description", "")
     if not isinstance(description, str):
         raise top.error(f"expected a string, got {_describe(description)}", "description")
@@ -363,8 +450,11 @@ def parse_mission(data: object, *, path: str | None = None, text: str = "") -> M
         min_separation_m=sf.number("min_separation_m", 0.3, minimum=0.0),
         end_action=sf.choice("end_action", ("hold", "land"), "hold"),  # type: ignore[arg-type]
         link_timeout_s=sf.number("link_timeout_s", 1.0, positive=True),
+        filter=_safety_filter(sf),
     )
-    sf.finish(("geofence_radius_m", "max_altitude_m", "min_separation_m", "end_action", "link_timeout_s"))
+    sf.finish(("geofence_radius_m", "max_altitude_m", "min_separation_m", "end_action", "link_timeout_s",
+               "filter", "cbf"))
+    _inside_geofence(vehicles, safety, dim, top)
     if vehicles.altitude_m > safety.max_altitude_m:
         raise top.error(f"vehicles.altitude_m ({vehicles.altitude_m}) is above safety.max_altitude_m "
                         f"({safety.max_altitude_m})", "vehicles.altitude_m")
@@ -386,12 +476,18 @@ def parse_mission_text(text: str, *, path: str | None = None) -> Mission:
     """Parse and validate a mission from its YAML text (a file's, or one stored in a flight
     record). Raises MissionError, naming the line of malformed YAML or the field."""
     try:
-        data = yaml.safe_load(text)
+        data = load_strict(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise MissionError(f"malformed YAML: {where}{problem}", path=path) from None
+    if data is None:
+        raise MissionError("the file is empty (or only comments): a mission is a mapping that starts with "
+                           f"version: {SCHEMA_VERSION} and name: (see docs/mission-format.md)", path=path)
+    if not isinstance(data, dict):
+        raise MissionError(f"expected a mapping of mission fields (version: {SCHEMA_VERSION}, name: ...) at the "
+                           f"top level, got {_describe(data)}", path=path)
     return parse_mission(data, path=path, text=text)
 
 
@@ -402,6 +498,8 @@ def load_mission(path: str | Path) -> Mission:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise MissionError("no such file", path=path_str) from None
+    except IsADirectoryError:
+        raise MissionError("is a directory; expected a mission YAML file", path=path_str) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"cannot read: {exc}", path=path_str) from None
     return parse_mission_text(text, path=path_str)
