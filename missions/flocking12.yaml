@@ -63,4 +63,4 @@ observer:
 
 control_rate_hz: 50.0
 setpoint: {mode: acceleration, max_accel_mps2: 5.0, max_speed_mps: 5.0, anti_windup: none}  # decentralised: no governor
-safety: {geofence_radius_m: 80.0, max_altitude_m: 20.0, min_separation_m: 0.5, end_action: hold}
+safety: {geofence_radius_m: 80.0, max_altitude_m: 20.0, min_separation_m: 0.5, end_action: hold, filter: off}  # decentralised: no fleet-wide filter

@@ -32,11 +32,14 @@ from swarm_mav.errors import MissionError
 from swarm_mav.flight import Command, FlightCore, Samples
 from swarm_mav.scenario import Scenario
 
-__all__ = ["GOVERNOR_MESSAGE", "NeighbourState", "RowCore"]
+__all__ = ["FILTER_MESSAGE", "GOVERNOR_MESSAGE", "NeighbourState", "RowCore"]
 
 GOVERNOR_MESSAGE = ("the reference governor (anti_windup: governor, the default) re-plans the formation from the "
                     "whole fleet's state, which no single agent has: set setpoint.anti_windup: none to fly "
                     "decentralised")
+FILTER_MESSAGE = ("the safety filter (safety.filter: cbf, the default) keeps apart every pair of vehicles within "
+                  "reach, but an agent hears only its graph in-neighbours, so its share of the filter would miss "
+                  "the others: set safety.filter: off to fly decentralised (the watch's separation hold stays)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +61,8 @@ class RowCore:
             raise ValueError(f"vehicle index {index} outside 0..{N - 1}")
         if scenario.mission.setpoint.anti_windup != "none":
             raise MissionError(GOVERNOR_MESSAGE, path=scenario.mission.path, field="setpoint.anti_windup")
+        if scenario.mission.safety.filter.type != "off":
+            raise MissionError(FILTER_MESSAGE, path=scenario.mission.path, field="safety.filter")
         z = np.zeros(N)
         z[index] = z_ref_m
         self.core = FlightCore(scenario, z_ref_m=z)

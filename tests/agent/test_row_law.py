@@ -22,14 +22,23 @@ FIELDS = ("acceleration", "velocity", "u", "theta", "theta_dot", "phi", "vd_hat"
 
 
 def _ungoverned(name: str):
-    """The shipped mission without the reference governor (fleet-wide, so not for agents)."""
+    """The shipped mission without the reference governor and the safety filter (both act on the
+    whole fleet's state, so neither is for agents)."""
     m = load_mission(MISSIONS / f"{name}.yaml")
-    return build_scenario(replace(m, setpoint=replace(m.setpoint, anti_windup="none")))
+    safety = replace(m.safety, filter=replace(m.safety.filter, type="off"))
+    return build_scenario(replace(m, setpoint=replace(m.setpoint, anti_windup="none"), safety=safety))
 
 
 def test_the_fleet_wide_governor_is_refused_by_an_agent() -> None:
     sc = build_scenario(load_mission(MISSIONS / "paper_flocking.yaml"))  # anti_windup: governor (default)
     with pytest.raises(MissionError, match="anti_windup: none"):
+        RowCore(sc, 0, z_ref_m=-5.0)
+
+
+def test_the_fleet_wide_safety_filter_is_refused_by_an_agent() -> None:
+    m = load_mission(MISSIONS / "sphere8_3d.yaml")  # safety.filter: cbf (default)
+    sc = build_scenario(replace(m, setpoint=replace(m.setpoint, anti_windup="none")))
+    with pytest.raises(MissionError, match="safety.filter: off"):
         RowCore(sc, 0, z_ref_m=-5.0)
 
 
