@@ -38,6 +38,7 @@ from swarm_mav.live.status import (
     vehicles_table,
 )
 from swarm_mav.record.schema import LOG_TOPIC
+from swarm_mav.vehicle_key import KEY_SPACE
 
 __all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log"]
 
@@ -112,7 +113,7 @@ class LivePainter:
         if scene_rate_hz is None:  # a scene costs the writer ~0.1 ms per vehicle: bound it
             scene_rate_hz = min(MAX_SCENE_RATE_HZ, SCENE_VEHICLES_PER_S / max(N, 1))
         self.scene_rate_hz = float(scene_rate_hz)
-        self._index = np.full(256, -1, dtype=np.int64)
+        self._index = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key (network, sysid)
         self._index[setup.sysids] = np.arange(N)
         self.p = np.full((N, 3), np.nan)
         self.v = np.zeros((N, 3))
