@@ -70,6 +70,8 @@ def main(args: argparse.Namespace) -> int:
                     pos_error_std_m=fit.position_noise_m)
     if "anti_windup" not in text:  # a record from before the governor flew the paper's law
         mission = replace(mission, setpoint=replace(mission.setpoint, anti_windup="none"))
+    if "filter" not in text:  # nor did it have the safety filter
+        mission = replace(mission, safety=replace(mission.safety, filter=replace(mission.safety.filter, type="off")))
     scenario = build_scenario(mission, check=False)
     _compare(args.record, scenario, model)
     if args.out:

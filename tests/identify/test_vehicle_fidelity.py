@@ -29,12 +29,14 @@ needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data/sitl (
 
 
 def _record_scenario(name: str, anti_windup: str = "none"):
-    """The record's own mission, flown with the record's law (no governor: it had none)."""
+    """The record's own mission, flown with the record's law (no governor, no safety filter: it had
+    neither)."""
     from swarm_mav.record.reader import open_record
 
     with open_record(DATA / f"{name}.mcap") as rec:
         doc = yaml.safe_load(rec.mission_text)
     doc.setdefault("setpoint", {})["anti_windup"] = anti_windup
+    doc.setdefault("safety", {}).setdefault("filter", "off")
     doc["vehicles"].pop("connections", None)
     return build_scenario(parse_mission(doc), check=False)
 
