@@ -58,6 +58,7 @@ def test_more_than_255_vehicles_on_one_network_is_refused(tmp_path: Path) -> Non
     data["vehicles"]["initial_positions"] = [[float(i), 0.0] for i in range(n)]
     data["graph"] = {"topology": "directed-ring"}
     data["formation"] = {"type": "constant", "shape": {"kind": "line", "spacing_m": 2.0}}
+    data["safety"]["geofence_radius_m"] = 1000.0  # every start inside it: only the network limit is at fault
     path = tmp_path / "big.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     with pytest.raises(MissionError, match=r"vehicles.count: 300 vehicles do not fit one MAVLink network.*"

@@ -55,4 +55,4 @@ def test_simulate_dt_and_kalman(tmp_path):
 
 def test_simulate_rejects_bad_dt(tmp_path):
     r = _run("paper_formation.yaml", tmp_path, "--dt", "0")
-    assert r.returncode == 1 and "--dt must be > 0" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "--dt must be a number of seconds > 0" in r.stderr and "Traceback" not in r.stderr
