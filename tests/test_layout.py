@@ -14,10 +14,7 @@ MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 60
 
 # module (relative to swarm_mav/) -> why it may stay over MAX_MODULE_LINES
-MODULE_ALLOW: dict[str, str] = {
-    # 612 lines after the live view's hooks joined the producer; its process-mode transport (the
-    # child's loop, the SEQPACKET framing) is the part to move out next
-}
+MODULE_ALLOW: dict[str, str] = {}
 
 # "module:qualified.name" -> why the function may stay over MAX_FUNCTION_LINES
 FUNCTION_ALLOW: dict[str, str] = {
