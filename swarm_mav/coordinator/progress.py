@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from typing import TextIO
 
-__all__ = ["PrearmNotice", "Progress", "Status", "is_prearm_text"]
+__all__ = ["KeptProgress", "PrearmNotice", "Progress", "Status", "is_prearm_text"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,23 @@ _PREARM = ("arming denied", "prearm:", "preflight fail", "arm: ", "waiting for h
 def is_prearm_text(text: str) -> bool:
     low = text.lower()
     return any(p in low for p in _PREARM)
+
+
+class KeptProgress(Progress):
+    """Progress that keeps its messages and warnings in `lines` instead of printing them: for
+    callers (and tests) that fly a mission in-process and read what it said."""
+
+    def __init__(self) -> None:
+        import io
+
+        super().__init__(io.StringIO(), every_s=1e9)
+        self.lines: list[str] = []
+
+    def message(self, text: str) -> None:
+        self.lines.append(text)
+
+    def warn(self, text: str) -> None:
+        self.lines.append(text)
 
 
 class PrearmNotice:

@@ -18,7 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from sitl_mock.ports import free_tcp_ports
 from swarm_mav.agent.launch import LaunchOptions, launch_agents
-from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.progress import KeptProgress
 from swarm_mav.mission import load_mission
 from swarm_mav.record.reader import open_record
 
@@ -26,18 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SQUARE = Path(__file__).resolve().parent / "data" / "square4.yaml"
 
 
-class _Quiet(Progress):
-    def __init__(self) -> None:
-        import io
-
-        super().__init__(io.StringIO(), every_s=1e9)
-        self.lines: list[str] = []
-
-    def message(self, text: str) -> None:
-        self.lines.append(text)
-
-    def warn(self, text: str) -> None:
-        self.lines.append(text)
+_Quiet = KeptProgress  # the tests read what a flight said
 
 
 def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

@@ -13,27 +13,14 @@ from typing import Any
 import pytest
 import yaml
 
-from swarm_mav.coordinator.progress import Progress
+from swarm_mav.coordinator.progress import KeptProgress
 from swarm_mav.coordinator.run import RunOptions, RunSummary, run_mission
 from swarm_mav.mission import Mission, load_mission
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
 
-class _Quiet(Progress):
-    """Progress that keeps its lines for the test to read instead of printing them."""
-
-    def __init__(self) -> None:
-        import io
-
-        super().__init__(io.StringIO(), every_s=1e9)
-        self.lines: list[str] = []
-
-    def message(self, text: str) -> None:
-        self.lines.append(text)
-
-    def warn(self, text: str) -> None:
-        self.lines.append(text)
+_Quiet = KeptProgress  # the tests read what a flight said
 
 
 @pytest.fixture
