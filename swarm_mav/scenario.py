@@ -65,7 +65,8 @@ class Scenario:
                             f.braking_fraction * sp.max_accel_mps2, gamma=f.gamma, margin_m=f.margin_m,
                             geofence_radius_m=m.safety.geofence_radius_m, max_altitude_m=m.safety.max_altitude_m,
                             lag_s=f.lag_s, dt_s=self.dt_s,
-                            solver=f.solver, deadlock_s=f.deadlock_s, deadlock_angle_deg=f.deadlock_angle_deg)
+                            solver=f.solver, deadlock_s=f.deadlock_s, deadlock_angle_deg=f.deadlock_angle_deg,
+                            right_hand_deg=f.right_hand_deg)
 
     @property
     def graph(self) -> Graph:

@@ -52,11 +52,7 @@ def _final_error(r) -> float:
 
 @pytest.mark.parametrize("name", ["headon2", "line_triangle3", "v_to_line5", "antipodal24", "fence_flock6"])
 @pytest.mark.parametrize("mode", ["acceleration", "velocity"])
-def test_conflict_corpus_is_safe_and_converges(name, mode, request):
-    if (name, mode) == ("antipodal24", "velocity"):
-        # Known defect (issue 10, open): safe all the way, but the 24-vehicle jam in velocity mode
-        # is not cleared by the deadlock rule in time (final error 0.062 m, not < 1e-3 m).
-        request.applymarker(pytest.mark.xfail(strict=True, reason="issue 10: velocity-mode deadlock at 24"))
+def test_conflict_corpus_is_safe_and_converges(name, mode):
     m = load_mission(CONFLICTS / f"{name}.yaml")
     m = dataclasses.replace(m, setpoint=dataclasses.replace(m.setpoint, mode=mode))
     r, seen = _fly(m)
@@ -76,8 +72,6 @@ def test_conflict_corpus_is_safe_and_converges(name, mode, request):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 10 (open): the 100-vehicle grid swap closes to 0.93 m of a 1.0 m "
-                                       "minimum in the merged tree; a separation defect, not yet fixed")
 def test_grid_swap_100_is_safe():
     m = load_mission(CONFLICTS / "grid_swap100.yaml")
     r, seen = _fly(m)

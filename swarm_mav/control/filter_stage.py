@@ -1,4 +1,12 @@
-"""The safety filter as a stage of the tick: the deadlock rule around `filter_fleet`. Pure.
+"""The safety filter as a stage of the tick: the right-hand rule and the deadlock rule around
+`filter_fleet`. Pure.
+
+The right-hand rule (a tie-break, as on a road): a vehicle that a pair constraint held in the
+previous tick has its nominal command's horizontal part turned right_hand_deg clockwise seen from
+above (to its right, NED) before the filter. Two vehicles meeting head-on, or a ring crossing its
+centre, then veer the same way and pass instead of pressing against each other in a symmetric
+jam. A vehicle no pair constraint holds gets its nominal unchanged, so a flight in which the
+filter never acts stays bit for bit the unfiltered one.
 
 A deadlock (for example three vehicles exactly symmetric, or a ring jammed at the centre of an
 antipodal swap) is a vehicle the filter holds while it is nearly stopped. The rule, deterministic
@@ -16,20 +24,25 @@ import numpy as np
 
 from swarm_mav.control.safety_filter import (
     FLAG_DEADLOCK,
+    FLAG_YIELD,
+    KIND_PAIR,
     FilterParams,
     FilterResult,
     filter_fleet,
 )
 
-__all__ = ["FilterState", "SafetyOutput", "deadlock_update", "filter_step", "perturb_nominal", "safety_step"]
+__all__ = ["FilterState", "SafetyOutput", "deadlock_update", "filter_step", "perturb_nominal", "safety_step",
+           "turn_right"]
 
 
 @dataclass(frozen=True, eq=False)
 class FilterState:
-    """stuck_s : (N,) each vehicle's deadlock clock; t_s : the previous tick's time (None first)."""
+    """stuck_s : (N,) each vehicle's deadlock clock; t_s : the previous tick's time (None first);
+    held : (N,) a pair constraint bound the vehicle's command in the previous tick (None: none)."""
 
     stuck_s: np.ndarray
     t_s: float | None = None
+    held: np.ndarray | None = None
 
     @staticmethod
     def start(n_vehicles: int) -> FilterState:
@@ -41,18 +54,26 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
     """One tick of the filter with the deadlock rule: (result, next state). result.active also marks
     the vehicles whose nominal the rule turned (kinds has FLAG_DEADLOCK for them)."""
     turned = state.stuck_s >= params.deadlock_s
+    yielding = np.zeros_like(turned) if state.held is None or not params.right_hand_deg else state.held & ~turned
     if mask is not None:
         turned &= mask
-    x = perturb_nominal(x_nominal, np.where(turned, state.stuck_s, 0.0), params) if turned.any() else x_nominal
-    r = filter_fleet(p, v, x, params, mask)
+        yielding &= mask
+    x = x_nominal
     if turned.any():
+        x = perturb_nominal(x, np.where(turned, state.stuck_s, 0.0), params)
+    if yielding.any():
+        x = turn_right(x, yielding, params.right_hand_deg)
+    r = filter_fleet(p, v, x, params, mask)
+    held = (r.kinds & KIND_PAIR) > 0
+    if turned.any() or yielding.any():
         kinds = r.kinds.copy()
         kinds[turned] |= FLAG_DEADLOCK
-        r = FilterResult(r.command, r.active | turned, r.braked, r.n_active, kinds, r.pairs, r.min_separation_m)
+        kinds[yielding] |= FLAG_YIELD
+        r = FilterResult(r.command, r.active | turned | yielding, r.braked, r.n_active, kinds, r.pairs,
+                         r.min_separation_m)
     dt = 0.0 if state.t_s is None else max(t_s - state.t_s, 0.0)
     stuck = deadlock_update(state.stuck_s, r.active, v, dt, params)
-    return r, FilterState(stuck, t_s)
-
+    return r, FilterState(stuck, t_s, held)
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,11 +127,16 @@ def perturb_nominal(x_nominal: np.ndarray, stuck_s: np.ndarray, params: FilterPa
     horizontal part turned by deadlock_angle_deg clockwise seen from above (to the right of where
     it wants to go, NED). Every vehicle turns the same way, so a symmetric jam becomes a
     roundabout; the result still goes through the filter."""
-    x = np.array(x_nominal, dtype=float, copy=True)
-    hit = stuck_s >= params.deadlock_s
+    return turn_right(x_nominal, stuck_s >= params.deadlock_s, params.deadlock_angle_deg)
+
+
+def turn_right(x: np.ndarray, hit: np.ndarray, angle_deg: float) -> np.ndarray:
+    """x (N, k) with the horizontal part of the rows `hit` turned angle_deg clockwise seen from
+    above (north to east: to the right, NED). A copy; the other rows bit for bit."""
+    x = np.array(x, dtype=float, copy=True)
     if not hit.any():
         return x
-    th = np.radians(params.deadlock_angle_deg)
+    th = np.radians(angle_deg)
     n, e = x[hit, 0].copy(), x[hit, 1].copy()
     x[hit, 0] = np.cos(th) * n - np.sin(th) * e
     x[hit, 1] = np.sin(th) * n + np.cos(th) * e

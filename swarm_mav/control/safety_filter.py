@@ -40,15 +40,17 @@ back unchanged, bit for bit.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm_mav.control.cbf_qp import FEAS_TOL, evade, saturate_rows, solve_group, solve_qps
+
 __all__ = [
     "FLAG_BRAKED",
     "FLAG_DEADLOCK",
+    "FLAG_YIELD",
     "KIND_CEILING",
     "KIND_FENCE",
     "KIND_PAIR",
@@ -63,10 +65,9 @@ __all__ = [
 ]
 
 KIND_PAIR, KIND_FENCE, KIND_CEILING, KIND_SPEED = 1, 2, 4, 32  # bits of FilterResult.kinds
-FLAG_BRAKED, FLAG_DEADLOCK = 8, 16
+FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand rule turned the nominal
 SPEED_GAMMA = 2.0  # 1/s: class-K gain of the speed barrier v_max^2 - |v|^2
 GAP_FLOOR_M = 1e-4  # d - Ds is floored here: inside the barrier the constraint is very demanding, not NaN
-FEAS_TOL = 1e-7  # a solution may miss a constraint's b by this much (normalised rows: m/s^2 or m/s)
 SOLVERS = ("daqp", "osqp")
 
 
@@ -79,7 +80,8 @@ class FilterParams:
     margin_m : added to min_separation_m and taken off the fence and ceiling (latency, noise).
     geofence_radius_m / max_altitude_m : None to leave out. lag_s : velocity mode's lag margin.
     max_speed_mps : acceleration mode only, a speed barrier (|v| <= max_speed_mps), or None.
-    dt_s : the control period (a brake never reverses a velocity within one period)."""
+    dt_s : the control period (a brake never reverses a velocity within one period).
+    right_hand_deg : the right-hand rule's turn (filter_stage; 0: off)."""
 
     mode: str
     min_separation_m: float
@@ -96,6 +98,7 @@ class FilterParams:
     deadlock_s: float = 1.0
     deadlock_speed_mps: float = 0.3
     deadlock_angle_deg: float = 90.0
+    right_hand_deg: float = 30.0
     brake_weight: float = 0.1
 
     def __post_init__(self) -> None:
@@ -241,127 +244,6 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
 
 # ------------------------------------------------------------------ solving
 
-Problem = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x_nominal (k,), A (m, k), b (m,))
-
-
-def _solve_daqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
-    """Each vehicle's QP on its own (DAQP: exact, no setup cost): min |x - x_nominal|^2 with the
-    rows and the box |x_k| <= limit (DAQP's simple bounds, the first k entries of the bounds)."""
-    import daqp
-
-    out: list[np.ndarray | None] = []
-    if not problems:
-        return out
-    k = len(problems[0][0])
-    H = np.eye(k)
-    m_max = max(len(b) for _, _, b in problems)
-    bu = np.empty(k + m_max)
-    bl = np.full(k + m_max, -1e30)
-    bu[:k], bl[:k] = limit, -limit
-    sense = np.zeros(k + m_max, dtype=np.int32)
-    for xn, A, b in problems:
-        m = len(b)
-        bu[k:k + m] = b
-        x, _, flag, _ = daqp.solve(H, -xn, A, bu[:k + m], bl[:k + m], sense[:k + m])
-        out.append(x if flag == 1 else None)
-    return out
-
-
-def _solve_osqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
-    """All the vehicles' QPs as one block-diagonal problem (separable: the same answers)."""
-    import osqp
-    from scipy import sparse
-
-    if not problems:
-        return []
-    k = len(problems[0][0])
-    blocks = [sparse.csc_matrix(A) for _, A, _ in problems]
-    n = k * len(problems)
-    A = sparse.vstack([sparse.block_diag(blocks, format="csc"), sparse.eye(n, format="csc")], format="csc")
-    b = np.concatenate([pb for _, _, pb in problems])
-    lower = np.concatenate([np.full(len(b), -np.inf), np.full(n, -limit)])
-    upper = np.concatenate([b - FEAS_TOL, np.full(n, limit)])  # tightened: OSQP meets rows to ~eps
-    solver = osqp.OSQP()
-    solver.setup(sparse.eye(n, format="csc"), -np.concatenate([xn for xn, _, _ in problems]), A,
-                 lower, upper, verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
-    res = solver.solve(raise_error=False)
-    if res.x is None or not np.all(np.isfinite(res.x)):
-        return [None] * len(problems)
-    xs = np.asarray(res.x, dtype=float).reshape(-1, k)
-    return [xs[i] if np.all(A_i @ xs[i] <= b_i + FEAS_TOL) else None
-            for i, (_, A_i, b_i) in enumerate(problems)]
-
-
-def _solve_qps(problems: list[Problem], params: FilterParams) -> list[np.ndarray | None]:
-    """The QPs of the vehicles that need one, with the norm limit: an axis box first, then at most
-    three rounds of the linearised norm bound (x*/|x*|) . x <= limit where the box was not enough."""
-    solve = _solve_daqp if params.solver == "daqp" else _solve_osqp
-    limit = params.limit
-    results: list[np.ndarray | None] = [None] * len(problems)
-    pending = list(range(len(problems)))
-    work = list(problems)
-    for _ in range(4):
-        xs = solve([work[i] for i in pending], limit)
-        again = []
-        for i, x in zip(pending, xs, strict=True):
-            results[i] = x
-            norm = math.sqrt(float(x @ x)) if x is not None else 0.0
-            if x is not None and norm > limit:
-                xn, A, b = work[i]
-                work[i] = (xn, np.vstack([A, x / norm]), np.append(b, limit))
-                again.append(i)
-        pending = again
-        if not pending:
-            break
-    for i in pending:  # still over after the cuts: scale in, keep only if still feasible
-        x = results[i]
-        if x is not None:
-            x = x * (limit / float(np.linalg.norm(x)))
-            _, A, b = problems[i]
-            results[i] = x if np.all(A @ x <= b + FEAS_TOL) else None
-    return results
-
-
-def _velocity_brake(v: np.ndarray, params: FilterParams) -> np.ndarray:
-    """Full braking against the velocity, no harder than stops it within one control period
-    (velocity mode: a zero velocity setpoint)."""
-    if params.mode == "velocity":
-        return np.zeros_like(v)
-    speed = np.linalg.norm(v, axis=1, keepdims=True)
-    return -v * (np.minimum(params.limit, speed / params.dt_s) / np.where(speed > 0, speed, 1.0))
-
-
-def _evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.ndarray:
-    """The brake for vehicles whose QP is infeasible: within the limit, the command that breaks
-    their barrier rows least (least squares of the violations) and, among those, the one nearest
-    to braking against the vehicle's own velocity. A QP in (x, s), always feasible:
-    min |s|^2 + 1e-4 |x - x_brake|^2, a . x - s <= b, s >= 0, |x_k| <= limit; then scaled into
-    the norm limit. (If DAQP still fails: the velocity brake alone.)"""
-    import daqp
-
-    brake = _velocity_brake(v, params)
-    out = brake.copy()
-    for r, (_, A, b) in enumerate(problems):
-        k, m = A.shape[1], len(b)
-        H = np.diag(np.r_[np.full(k, params.brake_weight), np.ones(m)])
-        G = np.hstack([A, -np.eye(m)])
-        bu = np.r_[np.full(k, params.limit), np.full(m, 1e30), b]
-        bl = np.r_[np.full(k, -params.limit), np.zeros(m), np.full(m, -1e30)]
-        x, _, flag, _ = daqp.solve(H, np.r_[-params.brake_weight * brake[r], np.zeros(m)], np.ascontiguousarray(G),
-                                   bu, bl, np.zeros(k + 2 * m, dtype=np.int32))
-        if flag == 1:
-            out[r] = saturate_rows(np.asarray(x[:k], dtype=float)[None], params.limit)[0]
-    return out
-
-
-def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
-    """Each row scaled into the norm limit (direction kept; a hair under it where it scales, so
-    that rounding never leaves a norm above the limit)."""
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
-    scale = limit * (1.0 - 4 * np.finfo(float).eps) / np.where(norm > 0, norm, 1.0)
-    return np.where(norm > limit, x * scale, x)
-
-
 def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
                 limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The closed form where one constraint is active at the solution: project the nominal onto
@@ -385,8 +267,8 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     return n_viol, cand, ok
 
 
-def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
-           params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints,
+                params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows."""
     slack = np.einsum("ij,ij->i", cons.a, xn[cons.owner]) - cons.b
     n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
@@ -401,16 +283,89 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
         a_rows = np.ascontiguousarray(cons.a)
         problems = [(xn[i], a_rows[s:e], cons.b[s:e]) for i, s, e in zip(need, start, stop, strict=True)]
         failed = []
-        for r, (i, sol) in enumerate(zip(need, _solve_qps(problems, params), strict=True)):
+        for r, (i, sol) in enumerate(zip(need, solve_qps(problems, params), strict=True)):
             if sol is None:
                 braked[i] = True
                 failed.append(r)
             else:
                 x[i] = sol
         if failed:
-            x[need[failed]] = _evade([problems[r] for r in failed], v[need[failed]], params)
+            x[need[failed]] = evade([problems[r] for r in failed], v[need[failed]], params)
     if changed.any():  # never over the limit, not even by rounding
         x[changed] = saturate_rows(x[changed], params.limit)
+    return x, changed, braked
+
+
+def _reverse_rows(cons: Constraints, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, rev): each pair row r = (i, j) in rows and rev[r], the row (j, i) of the same pair."""
+    rows = np.flatnonzero(cons.kind == KIND_PAIR)
+    key = cons.owner[rows] * n + cons.other[rows]
+    order = np.argsort(key)
+    at = np.searchsorted(key[order], cons.other[rows] * n + cons.owner[rows])
+    return rows, rows[order[np.minimum(at, len(rows) - 1)]]
+
+
+def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
+                rev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The group's rows for `solve_group` (own, oth, a, h over group positions): the whole pair
+    constraint a . (x_i - x_j) <= b_ij + b_ji once per pair inside the group; for a pair with an
+    outsider j (command fixed) a . x_i <= b_ij + (b_ji - a_ji . x_j), what j's half leaves;
+    one-vehicle rows as they are."""
+    pos = np.full(len(x), -1)
+    pos[group] = np.arange(len(group))
+    rows = np.flatnonzero(pos[cons.owner] >= 0)
+    pair = cons.kind[rows] == KIND_PAIR
+    other = np.where(pair, cons.other[rows], cons.owner[rows])
+    inside = pair & (pos[other] >= 0)
+    keep = ~inside | (cons.owner[rows] < other)
+    rows, pair, inside, other = rows[keep], pair[keep], inside[keep], other[keep]
+    h = cons.b[rows].copy()
+    h[pair] += cons.b[rev[rows[pair]]]
+    out = pair & ~inside
+    h[out] -= np.einsum("ij,ij->i", cons.a[rev[rows[out]]], x[other[out]])
+    return pos[cons.owner[rows]], np.where(inside, pos[other], -1), cons.a[rows], h
+
+
+def _reverse_rows(cons: Constraints, n: int) -> np.ndarray:
+    """(M,) for each pair row (i, j) the index of the row (j, i) of the same pair (others: itself)."""
+    rev = np.arange(len(cons))
+    rows = np.flatnonzero(cons.kind == KIND_PAIR)
+    key = cons.owner[rows] * n + cons.other[rows]
+    order = np.argsort(key)
+    at = np.searchsorted(key[order], cons.other[rows] * n + cons.owner[rows])
+    rev[rows] = rows[order[np.minimum(at, len(rows) - 1)]]
+    return rev
+
+
+def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
+           params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The split QPs (`_solve_pass`). The split form trusts each neighbour to meet its half; a
+    vehicle pressed from several sides (a jam) cannot, and its neighbours, keeping to their halves,
+    would close in on it. So the vehicles whose split QPs are infeasible are solved together, one
+    QP with whole pair constraints (`solve_group`); then each of their neighbours takes what the
+    group's fixed commands leave of the whole pair constraint (its row's b less what the group
+    member missed its half by) and solves again. braked : the vehicles still infeasible (their
+    least violation is sent, reported)."""
+    x, changed, braked = _solve_pass(xn, v, cons, params)
+    if not braked.any():
+        return x, changed, braked
+    N = len(xn)
+    rev = _reverse_rows(cons, N)
+    group = np.flatnonzero(braked)
+    x[group], ok = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
+    braked[group] = ~ok
+    fixed = np.zeros(N, dtype=bool)
+    fixed[group] = True
+    miss = np.einsum("ij,ij->i", cons.a[rev], x[cons.owner[rev]]) - cons.b[rev]
+    take = (cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner] & (miss > FEAS_TOL)
+    if take.any():
+        b = np.where(take, cons.b - miss, cons.b)
+        redo = np.zeros(N, dtype=bool)
+        redo[cons.owner[take]] = True
+        sel = redo[cons.owner]
+        sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], b[sel])
+        x2, ch2, br2 = _solve_pass(xn, v, sub, params)
+        x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
     return x, changed, braked
 
 
@@ -464,14 +419,16 @@ def filter_vehicle(p_own: np.ndarray, v_own: np.ndarray, x_nominal: np.ndarray,
     """One vehicle's filter, as an onboard agent runs it: its own position, velocity estimate and
     nominal command (k,), and its neighbours' positions and velocities (K, k) (the ones it hears;
     give every vehicle within `neighbour_radius`). Returns a one-row FilterResult: command[0] is
-    the filtered command; pairs' "other" indexes the neighbour arrays."""
+    the filtered command; pairs' "other" indexes the neighbour arrays. The split form alone: an
+    agent does not know its neighbours' commands, so there is no joint QP of a jam (`_solve`);
+    where its own QP is infeasible it brakes."""
     p = np.vstack([np.asarray(p_own, dtype=float)[None], np.asarray(p_neighbours, dtype=float)])
     v = np.vstack([np.asarray(v_own, dtype=float)[None], np.asarray(v_neighbours, dtype=float)])
     K = len(p) - 1
     pairs = np.column_stack([np.zeros(K, dtype=np.intp), np.arange(1, K + 1)])
     cons = build_constraints(p, v, pairs, np.array([0]), params)
     xn = np.asarray(x_nominal, dtype=float)[None]
-    x, changed, braked = _solve(xn, v[:1], cons, params)
+    x, changed, braked = _solve_pass(xn, v[:1], cons, params)  # the split form alone: no neighbour's command
     n_active, kinds, bind = _binding(x, cons, changed, braked)
     bind[:, 1] -= 1
     d = np.linalg.norm(p[1:] - p[0], axis=1)

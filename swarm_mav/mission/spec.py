@@ -190,6 +190,7 @@ class FilterSpec:
     lag_s: float = 0.3
     deadlock_s: float = 1.0
     deadlock_angle_deg: float = 90.0
+    right_hand_deg: float = 30.0
     solver: Literal["daqp", "osqp"] = "daqp"
 
 

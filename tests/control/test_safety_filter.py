@@ -8,6 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from swarm_mav.control.cbf_qp import solve_qps as _solve_qps
 from swarm_mav.control.filter_stage import (
     FilterState,
     deadlock_update,
@@ -20,7 +21,6 @@ from swarm_mav.control.safety_filter import (
     KIND_FENCE,
     KIND_PAIR,
     FilterParams,
-    _solve_qps,
     build_constraints,
     filter_fleet,
     filter_vehicle,
@@ -264,3 +264,54 @@ def test_kinds_name_the_binding_pair():
     r = filter_fleet(p, v, np.array([[4.0, 0.0], [-4.0, 0.0]]), _params())
     assert r.active.all() and (r.kinds & KIND_PAIR).all()
     assert sorted(map(tuple, r.pairs.tolist())) == [(0, 1), (1, 0)]
+
+
+def _whole_pair_excess(p, v, x, prm):
+    """max over pairs of a_ij . x_i + a_ji . x_j - (b_ij + b_ji): the whole pair constraint (both
+    halves summed), recomputed from build_constraints; > 0 means the pair's barrier is broken."""
+    n = len(p)
+    pairs = np.array([(i, j) for i in range(n) for j in range(n) if i != j])
+    cons = build_constraints(p, v, pairs, np.empty(0, int), prm)
+    row = {(int(o), int(t)): r for r, (o, t) in enumerate(zip(cons.owner, cons.other))}
+    return max(cons.a[row[i, j]] @ x[i] + cons.a[row[j, i]] @ x[j] - cons.b[row[i, j]] - cons.b[row[j, i]]
+               for i in range(n) for j in range(i + 1, n))
+
+
+def test_a_jammed_vehicle_leaves_the_rest_to_its_neighbours():
+    """Vehicle 0 is pressed from both sides: its own split QP is infeasible, so it cannot meet its
+    halves. Split alone, its neighbours keep to their halves and the whole pair constraints break
+    (the grid-swap defect); the fleet filter has them take the rest, and every pair holds."""
+    prm = _params()
+    p = np.array([[0.0, 0.0], [-2.2, 0.05], [2.2, -0.05]])
+    v = np.array([[0.0, 0.0], [2.0, 0.0], [-2.0, 0.0]])
+    x_nom = np.array([[0.0, 0.0], [4.0, 0.0], [-4.0, 0.0]])  # both pushing in at the limit
+    split = np.array([filter_vehicle(p[i], v[i], x_nom[i], np.delete(p, i, 0), np.delete(v, i, 0), prm).command[0]
+                      for i in range(3)])
+    assert _whole_pair_excess(p, v, split, prm) > 0.5
+    r = filter_fleet(p, v, x_nom, prm)
+    assert r.braked[0]  # its own QP is infeasible, reported
+    assert _whole_pair_excess(p, v, r.command, prm) <= 1e-9
+    assert np.all(np.linalg.norm(r.command, axis=1) <= prm.limit * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_right_hand_rule_passes_a_symmetric_head_on_on_the_right(mode):
+    """Exactly head-on, no deadlock rule (deadlock_s huge): without the right-hand rule the pair
+    stops face to face; with it each veers to its right (east for the one flying north) and both
+    arrive."""
+    p0 = np.array([[-10.0, 0.0], [10.0, 0.0]])
+    stuck = _fly(p0, p0[::-1].copy(), _params(mode, deadlock_s=1e9, right_hand_deg=0.0), 30.0)
+    assert np.abs(stuck["p"] - p0[::-1]).max() > 5.0
+    prm = _params(mode, deadlock_s=1e9, right_hand_deg=30.0)
+    p, v, state, east = p0.copy(), np.zeros_like(p0), FilterState.start(2), []
+    for k in range(int(30.0 / DT)):
+        gain = 1.0 * (p0[::-1] - p) - (2.0 * v if mode == "acceleration" else 0.0)
+        r, state = filter_step(state, k * DT, p, v, saturate_norm(gain, prm.limit)[0], prm)
+        x = r.command
+        p, v = (p + DT * v + 0.5 * DT * DT * x, v + DT * x) if mode == "acceleration" else (p + DT * x, x.copy())
+        assert np.linalg.norm(p[0] - p[1]) >= prm.min_separation_m
+        east.append(p[:, 1].copy())
+    east = np.array(east)
+    assert east[:, 0].max() > 0.5 and east[:, 1].min() < -0.5  # north-bound passes east, south-bound west
+    assert east[:, 0].min() > -1e-9 and east[:, 1].max() < 1e-9
+    assert np.abs(p - p0[::-1]).max() < 1e-3

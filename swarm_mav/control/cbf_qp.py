@@ -1,0 +1,225 @@
+"""The safety filter's quadratic programmes: the per-vehicle QPs (DAQP or OSQP), the norm
+limit's linearised cuts, the evasive brake, and the joint QP of a jam. Pure numpy (and the solvers).
+
+Every QP here is min |x - x_nominal|^2 over a vehicle's (or a group's) command under linear rows
+G x <= h and the limit: an axis box first (the solver's simple bounds), then, where the
+solution's norm is still over the limit, the linearised bound (x*/|x*|) . x <= limit added and
+solved again. No solver is written here: DAQP (dual active set, exact on small dense problems)
+by default, OSQP on request (see docs/theory.md, "Safety filter").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+if TYPE_CHECKING:
+    from swarm_mav.control.safety_filter import FilterParams
+
+__all__ = ["FEAS_TOL", "Problem", "evade", "saturate_rows", "solve_group", "solve_qps", "velocity_brake"]
+
+FEAS_TOL = 1e-7  # a solution may miss a constraint's b by this much (normalised rows: m/s^2 or m/s)
+INF = 1e30  # DAQP's "no bound"
+
+Problem = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x_nominal (k,), A (m, k), b (m,))
+
+
+def _solve_daqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
+    """Each vehicle's QP on its own (DAQP: exact, no setup cost): min |x - x_nominal|^2 with the
+    rows and the box |x_k| <= limit (DAQP's simple bounds, the first k entries of the bounds)."""
+    import daqp
+
+    out: list[np.ndarray | None] = []
+    if not problems:
+        return out
+    k = len(problems[0][0])
+    H = np.eye(k)
+    m_max = max(len(b) for _, _, b in problems)
+    bu = np.empty(k + m_max)
+    bl = np.full(k + m_max, -1e30)
+    bu[:k], bl[:k] = limit, -limit
+    sense = np.zeros(k + m_max, dtype=np.int32)
+    for xn, A, b in problems:
+        m = len(b)
+        bu[k:k + m] = b
+        x, _, flag, _ = daqp.solve(H, -xn, A, bu[:k + m], bl[:k + m], sense[:k + m])
+        out.append(x if flag == 1 else None)
+    return out
+
+
+def _solve_osqp(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
+    """All the vehicles' QPs as one block-diagonal problem (separable: the same answers)."""
+    import osqp
+    from scipy import sparse
+
+    if not problems:
+        return []
+    k = len(problems[0][0])
+    blocks = [sparse.csc_matrix(A) for _, A, _ in problems]
+    n = k * len(problems)
+    A = sparse.vstack([sparse.block_diag(blocks, format="csc"), sparse.eye(n, format="csc")], format="csc")
+    b = np.concatenate([pb for _, _, pb in problems])
+    lower = np.concatenate([np.full(len(b), -np.inf), np.full(n, -limit)])
+    upper = np.concatenate([b - FEAS_TOL, np.full(n, limit)])  # tightened: OSQP meets rows to ~eps
+    solver = osqp.OSQP()
+    solver.setup(sparse.eye(n, format="csc"), -np.concatenate([xn for xn, _, _ in problems]), A,
+                 lower, upper, verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
+    res = solver.solve(raise_error=False)
+    if res.x is None or not np.all(np.isfinite(res.x)):
+        return [None] * len(problems)
+    xs = np.asarray(res.x, dtype=float).reshape(-1, k)
+    return [xs[i] if np.all(A_i @ xs[i] <= b_i + FEAS_TOL) else None
+            for i, (_, A_i, b_i) in enumerate(problems)]
+
+
+def solve_qps(problems: list[Problem], params: FilterParams) -> list[np.ndarray | None]:
+    """The QPs of the vehicles that need one, with the norm limit: an axis box first, then at most
+    three rounds of the linearised norm bound (x*/|x*|) . x <= limit where the box was not enough."""
+    solve = _solve_daqp if params.solver == "daqp" else _solve_osqp
+    limit = params.limit
+    results: list[np.ndarray | None] = [None] * len(problems)
+    pending = list(range(len(problems)))
+    work = list(problems)
+    for _ in range(4):
+        xs = solve([work[i] for i in pending], limit)
+        again = []
+        for i, x in zip(pending, xs, strict=True):
+            results[i] = x
+            norm = math.sqrt(float(x @ x)) if x is not None else 0.0
+            if x is not None and norm > limit:
+                xn, A, b = work[i]
+                work[i] = (xn, np.vstack([A, x / norm]), np.append(b, limit))
+                again.append(i)
+        pending = again
+        if not pending:
+            break
+    for i in pending:  # still over after the cuts: scale in, keep only if still feasible
+        x = results[i]
+        if x is not None:
+            x = x * (limit / float(np.linalg.norm(x)))
+            _, A, b = problems[i]
+            results[i] = x if np.all(A @ x <= b + FEAS_TOL) else None
+    return results
+
+
+def velocity_brake(v: np.ndarray, params: FilterParams) -> np.ndarray:
+    """Full braking against the velocity, no harder than stops it within one control period
+    (velocity mode: a zero velocity setpoint)."""
+    if params.mode == "velocity":
+        return np.zeros_like(v)
+    speed = np.linalg.norm(v, axis=1, keepdims=True)
+    return -v * (np.minimum(params.limit, speed / params.dt_s) / np.where(speed > 0, speed, 1.0))
+
+
+def evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.ndarray:
+    """The brake for vehicles whose QP is infeasible: within the limit, the command that breaks
+    their barrier rows least (least squares of the violations) and, among those, the one nearest
+    to braking against the vehicle's own velocity. A QP in (x, s), always feasible:
+    min |s|^2 + 1e-4 |x - x_brake|^2, a . x - s <= b, s >= 0, |x_k| <= limit; then scaled into
+    the norm limit. (If DAQP still fails: the velocity brake alone.)"""
+    import daqp
+
+    brake = velocity_brake(v, params)
+    out = brake.copy()
+    for r, (_, A, b) in enumerate(problems):
+        k, m = A.shape[1], len(b)
+        H = np.diag(np.r_[np.full(k, params.brake_weight), np.ones(m)])
+        G = np.hstack([A, -np.eye(m)])
+        bu = np.r_[np.full(k, params.limit), np.full(m, 1e30), b]
+        bl = np.r_[np.full(k, -params.limit), np.zeros(m), np.full(m, -1e30)]
+        x, _, flag, _ = daqp.solve(H, np.r_[-params.brake_weight * brake[r], np.zeros(m)], np.ascontiguousarray(G),
+                                   bu, bl, np.zeros(k + 2 * m, dtype=np.int32))
+        if flag == 1:
+            out[r] = saturate_rows(np.asarray(x[:k], dtype=float)[None], params.limit)[0]
+    return out
+
+
+def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
+    """Each row scaled into the norm limit (direction kept; a hair under it where it scales, so
+    that rounding never leaves a norm above the limit)."""
+    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    scale = limit * (1.0 - 4 * np.finfo(float).eps) / np.where(norm > 0, norm, 1.0)
+    return np.where(norm > limit, x * scale, x)
+
+
+def _daqp_box_cuts(xn: np.ndarray, G: np.ndarray, h: np.ndarray, limit: float) -> np.ndarray | None:
+    """min |x - xn|^2, G x <= h, each vehicle's |x_i| <= limit (xn : (V, k), x stacked): the box,
+    then up to three rounds of norm cuts. None if infeasible."""
+    import daqp
+
+    V, k = xn.shape
+    n = V * k
+    f = -xn.ravel()
+    for _ in range(4):
+        m = len(h)
+        sol, _, flag, _ = daqp.solve(np.eye(n), f, np.ascontiguousarray(G), np.r_[np.full(n, limit), h],
+                                     np.r_[np.full(n, -limit), np.full(m, -INF)], np.zeros(n + m, dtype=np.int32))
+        if flag != 1:
+            return None
+        xs = np.asarray(sol, dtype=float).reshape(V, k)
+        norm = np.linalg.norm(xs, axis=1)
+        over = np.flatnonzero(norm > limit * (1.0 + 1e-9))
+        if not over.size:
+            return xs
+        cut = np.zeros((len(over), n))
+        cut[np.arange(len(over))[:, None], over[:, None] * k + np.arange(k)] = xs[over] / norm[over, None]
+        G, h = np.vstack([G, cut]), np.r_[h, np.full(len(over), limit)]
+    xs = saturate_rows(xs, limit)
+    return xs if np.all(G @ xs.ravel() <= h + FEAS_TOL) else None
+
+
+def _evade_group(G: np.ndarray, h: np.ndarray, v: np.ndarray, params: FilterParams) -> np.ndarray:
+    """A group's evasive brake: within the limit, the commands that break the group's rows least
+    (least squares of the violations) and, among those, the nearest to braking against each one's
+    velocity: min |s|^2 + w |x - x_brake|^2, G x - s <= h, s >= 0, |x_k| <= limit."""
+    import daqp
+
+    brake = velocity_brake(v, params)
+    n, m = G.shape[1], len(h)
+    w = params.brake_weight
+    H = np.diag(np.r_[np.full(n, w), np.ones(m)])
+    A = np.ascontiguousarray(np.hstack([G, -np.eye(m)]))
+    bu = np.r_[np.full(n, params.limit), np.full(m, INF), h]
+    bl = np.r_[np.full(n, -params.limit), np.zeros(m), np.full(m, -INF)]
+    sol, _, flag, _ = daqp.solve(H, np.r_[-w * brake.ravel(), np.zeros(m)], A, bu, bl,
+                                 np.zeros(n + 2 * m, dtype=np.int32))
+    if flag != 1:
+        return brake
+    return saturate_rows(np.asarray(sol[:n], dtype=float).reshape(brake.shape), params.limit)
+
+
+def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray, a: np.ndarray,
+                h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
+    """The joint QP of a group of V vehicles (a jam): min sum_i |x_i - xn_i|^2 under rows
+    a . (x_own - x_oth) <= h (oth = -1: a . x_own <= h, a one-vehicle row or a pair with an
+    outsider whose command is fixed), within the limit. xn, v : (V, k); own, oth : (M,) group
+    positions. Separable over the connected components of the pairs, so each component is its own
+    (small, dense) QP. Returns (x (V, k), feasible (V,)); an infeasible component gets its
+    evasive brake (`_evade_group`)."""
+    V, k = xn.shape
+    inside = oth >= 0
+    graph = coo_matrix((np.ones(int(inside.sum())), (own[inside], oth[inside])), shape=(V, V))
+    _, label = connected_components(graph, directed=False)
+    x = np.empty_like(xn)
+    ok = np.zeros(V, dtype=bool)
+    order = np.argsort(label[own], kind="stable")
+    bounds = np.searchsorted(label[own][order], np.arange(label.max() + 2))
+    for c in range(label.max() + 1):
+        members = np.flatnonzero(label == c)
+        rows = order[bounds[c]:bounds[c + 1]]
+        pos = np.empty(V, dtype=np.intp)
+        pos[members] = np.arange(len(members))
+        G = np.zeros((len(rows), len(members) * k))
+        cols = np.arange(k)
+        r = np.arange(len(rows))[:, None]
+        G[r, pos[own[rows]][:, None] * k + cols] = a[rows]
+        pi = np.flatnonzero(inside[rows])
+        G[pi[:, None], pos[oth[rows[pi]]][:, None] * k + cols] = -a[rows[pi]]
+        sol = _daqp_box_cuts(xn[members], G, h[rows], params.limit)
+        ok[members] = sol is not None
+        x[members] = sol if sol is not None else _evade_group(G, h[rows], v[members], params)
+    return x, ok
