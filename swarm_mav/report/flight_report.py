@@ -9,13 +9,16 @@ Two kinds of record:
 - imported logs: only positions and the autopilot's own velocity. `kalman_vs_autopilot` runs
   swarm-mav's position-only Kalman observer (`control.observers.KalmanBank`, batched path) over
   the recorded positions, with the log's timestamps and u = 0 (the input is unknown), and compares
-  it with the autopilot's estimate: RMSE per axis and a figure.
+  it with the autopilot's estimate: RMSE, median and 95th percentile of the error, per axis and
+  horizontally, and a figure. The observer starts afresh after each gap and at each position jump
+  (`record.log_damage.segment_starts`), so that one estimator reset in the log does not smear a
+  velocity spike over the comparison. Where a vehicle has no autopilot estimate, the report says why.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,13 +26,14 @@ import numpy as np
 
 from swarm_mav.errors import RecordError, SwarmMavError
 from swarm_mav.record import schema
+from swarm_mav.record.log_damage import segment_starts
 from swarm_mav.record.reader import FlightRecordReader, open_record
 from swarm_mav.report.html import write_html
 from swarm_mav.report.metrics import write_metrics
 from swarm_mav.safety import min_separation
 
-__all__ = ["make_report", "kalman_vs_autopilot", "KalmanComparison", "DEFAULT_ACCEL_NOISE_STD_MPS2",
-           "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
+__all__ = ["make_report", "kalman_vs_autopilot", "velocity_reference_absent", "KalmanComparison",
+           "DEFAULT_ACCEL_NOISE_STD_MPS2", "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
 
 # Observer settings for imported flights (no mission): a manned-pilot copter manoeuvres harder
 # than a formation; LOCAL_POSITION_NED is an EKF output, so its noise is small.
@@ -38,6 +42,16 @@ DEFAULT_POSITION_NOISE_STD_M = 0.1
 # samples after the start and after each gap that the RMSE skips: the filter has no velocity yet
 SETTLE_SAMPLES = 5
 GAP_S = 2.0
+
+
+def _error_stats(err: np.ndarray) -> dict[str, float]:
+    """RMSE, median and 95th percentile of |err| (one axis or a norm); robust beside the RMSE, which a
+    few spikes can dominate."""
+    a = np.abs(err[np.isfinite(err)])
+    if a.size == 0:
+        return {"rmse": math.nan, "median": math.nan, "p95": math.nan}
+    return {"rmse": float(np.sqrt(np.mean(a ** 2))), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95))}
 
 
 @dataclass
@@ -49,71 +63,128 @@ class KalmanComparison:
     t_s: np.ndarray  # (T,) log time, s
     v_kalman: np.ndarray  # (T, 3)
     v_autopilot: np.ndarray  # (T, 3)
-    used: np.ndarray  # (T,) bool: in the RMSE (not settling after start or a gap)
+    used: np.ndarray  # (T,) bool: in the statistics (not settling after start, a gap or a jump)
     rmse_mps: tuple[float, ...]  # per axis (north, east, down)
     accel_noise_std_mps2: float
     position_noise_std_m: float
+    restarts: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # where the observer restarted
+
+    def axis_stats(self) -> list[dict[str, float]]:
+        err = self.v_kalman[self.used] - self.v_autopilot[self.used]
+        return [_error_stats(err[:, a]) for a in range(err.shape[1])]
+
+    def horizontal_stats(self) -> dict[str, float]:
+        err = self.v_kalman[self.used, :2] - self.v_autopilot[self.used, :2]
+        return _error_stats(np.linalg.norm(err, axis=1))
 
     def to_dict(self) -> dict[str, Any]:
+        axes = ("north", "east", "down")
+        stats = self.axis_stats()
         return {
             "sysid": self.sysid, "autopilot_source": self.source,
-            "rmse_mps": dict(zip(("north", "east", "down"), self.rmse_mps)),
+            "rmse_mps": dict(zip(axes, self.rmse_mps)),
+            "median_abs_error_mps": {a: st["median"] for a, st in zip(axes, stats)},
+            "p95_abs_error_mps": {a: st["p95"] for a, st in zip(axes, stats)},
             "rmse_horizontal_mps": math.hypot(self.rmse_mps[0], self.rmse_mps[1]),
+            "horizontal_error_mps": self.horizontal_stats(),
             "samples": int(self.t_s.size), "samples_in_rmse": int(self.used.sum()),
-            "settle_samples_skipped_after_start_and_gaps": SETTLE_SAMPLES, "gap_s": GAP_S,
+            "observer_restarts_s": [round(float(self.t_s[k]), 3) for k in self.restarts],
+            "settle_samples_skipped_after_start_gaps_and_jumps": SETTLE_SAMPLES, "gap_s": GAP_S,
             "observer": "KalmanBank (batched), u = 0", "accel_noise_std_mps2": self.accel_noise_std_mps2,
             "position_noise_std_m": self.position_noise_std_m,
         }
 
 
+def _pick_estimate(ap: dict[str, Any]) -> tuple[str, np.ndarray, np.ndarray]:
+    """(source, t_ns, velocity) of the autopilot estimate to compare with: the EKF's own velocity from
+    the position message (LOCAL_POSITION_NED / XKF1 / NKF1 / EKF1 / vehicle_local_position) first."""
+    sources = ap["source"]
+    own = ("LOCAL_POSITION_NED", "XKF1", "NKF1", "EKF1", "vehicle_local_position")
+    pick = max(set(sources), key=lambda s: (s in own, sources.count(s)))
+    sel = np.array([s == pick for s in sources])
+    return pick, ap["t_ns"][sel], ap["velocity_ned"][sel]
+
+
+def _observe(pos: np.ndarray, t_s: np.ndarray, starts: np.ndarray, accel_noise_std_mps2: float,
+             position_noise_std_m: float) -> np.ndarray:
+    """v_hat at every sample: one KalmanBank run per segment. After a gap it starts from rest; after a
+    position jump or a step back in time it keeps the velocity it had (the vehicle did not change
+    speed; its estimator's position, or its clock, did)."""
+    from swarm_mav.control.observers import KalmanBank
+
+    n = pos.shape[1]
+    v_hat = np.zeros_like(pos)
+    mask, u = np.ones(1, dtype=bool), np.zeros((1, n))
+    bounds = list(starts) + [pos.shape[0]]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        gap = a == 0 or t_s[a] - t_s[a - 1] > GAP_S  # else a jump or a step back in time
+        v0 = np.zeros((1, n)) if gap else v_hat[a - 1:a]
+        bank = KalmanBank(pos[a:a + 1], v0, accel_noise_std_mps2=accel_noise_std_mps2,
+                          position_noise_std_m=position_noise_std_m, initial_position_std_m=position_noise_std_m,
+                          initial_velocity_std_mps=5.0, t0_s=t_s[a])
+        v_hat[a] = bank.v_hat[0]
+        for k in range(a + 1, b):
+            bank.step(pos[k:k + 1], t_s[k:k + 1], mask, u)
+            v_hat[k] = bank.v_hat[0]
+    return v_hat
+
+
+def _backward_steps(rec: FlightRecordReader, sysid: int, t0_s: float) -> tuple[float, ...]:
+    """Log times (s) after which the import dropped this vehicle's samples that went back in time (its
+    times count from the first position sample of the log, t0_s here)."""
+    steps = (rec.mission.get("extra", {}).get("import") or {}).get("backward_steps") or []
+    return tuple(t0_s + float(step[1]) for step in steps if int(step[0]) == sysid)
+
+
 def kalman_vs_autopilot(rec: FlightRecordReader, *, accel_noise_std_mps2: float = DEFAULT_ACCEL_NOISE_STD_MPS2,
                         position_noise_std_m: float = DEFAULT_POSITION_NOISE_STD_M) -> list[KalmanComparison]:
     """Run the position-only Kalman observer over each vehicle's telemetry and compare it with the
-    autopilot's own velocity from the same message (LOCAL_POSITION_NED / XKF1 / vehicle_local_position)."""
-    from swarm_mav.control.observers import KalmanBank
-
+    autopilot's own velocity estimate from the same message."""
     tel = rec.series("telemetry")
     ap = rec.series("autopilot_estimate")
     out: list[KalmanComparison] = []
+    t0_s = min((float(ts["t_ns"][0]) / 1e9 for ts in tel.values() if ts["t_ns"].size), default=0.0)
     for sysid, ts in tel.items():
         if sysid not in ap or ts["t_ns"].size < 2:
             continue
         pos = ts["position_vehicle"]
         t_s = ts["t_ns"] / 1e9
-        sources = ap[sysid]["source"]
-        # prefer the estimate that comes with the position samples themselves
-        pick = max(set(sources), key=lambda s: (s in ("LOCAL_POSITION_NED", "XKF1", "NKF1", "vehicle_local_position"),
-                                                 sources.count(s)))
-        sel = np.array([s == pick for s in sources])
-        ap_t = ap[sysid]["t_ns"][sel]
-        ap_v = ap[sysid]["velocity_ned"][sel]
+        pick, ap_t, ap_v = _pick_estimate(ap[sysid])
         n = pos.shape[1]
-        bank = KalmanBank(pos[:1], np.zeros((1, n)), accel_noise_std_mps2=accel_noise_std_mps2,
-                          position_noise_std_m=position_noise_std_m, initial_position_std_m=position_noise_std_m,
-                          initial_velocity_std_mps=5.0, t0_s=t_s[0])
-        v_hat = np.zeros_like(pos)
-        mask, u = np.ones(1, dtype=bool), np.zeros((1, n))
-        for k in range(pos.shape[0]):
-            if k:
-                bank.step(pos[k:k + 1], t_s[k:k + 1], mask, u)
-            v_hat[k] = bank.v_hat[0]
+        starts = segment_starts(t_s, pos, GAP_S, _backward_steps(rec, sysid, t0_s))
+        v_hat = _observe(pos, t_s, starts, accel_noise_std_mps2, position_noise_std_m)
         # the autopilot sample with the same log time as each position sample
-        j = np.searchsorted(ap_t, ts["t_ns"])
-        j = np.clip(j, 0, max(ap_t.size - 1, 0))
+        j = np.clip(np.searchsorted(ap_t, ts["t_ns"]), 0, max(ap_t.size - 1, 0))
         match = ap_t[j] == ts["t_ns"] if ap_t.size else np.zeros(pos.shape[0], dtype=bool)
         if not match.any():
             continue
         used = np.ones(pos.shape[0], dtype=bool)
-        starts = np.concatenate([[0], np.nonzero(np.diff(t_s) > GAP_S)[0] + 1])
         for s0 in starts:
             used[s0:s0 + SETTLE_SAMPLES] = False
         used &= match
         va = np.full_like(pos, np.nan)
         va[match] = ap_v[j[match], :n]
         err = v_hat[used] - va[used]
-        rmse = tuple(float(np.sqrt(np.mean(err[:, a] ** 2))) for a in range(n))
+        rmse = tuple(_error_stats(err[:, a])["rmse"] for a in range(n))
         out.append(KalmanComparison(sysid, pick, t_s, v_hat, va, used, rmse,
-                                    accel_noise_std_mps2, position_noise_std_m))
+                                    accel_noise_std_mps2, position_noise_std_m, restarts=starts[1:]))
+    return out
+
+
+def velocity_reference_absent(rec: FlightRecordReader, comps: list[KalmanComparison]) -> dict[int, str]:
+    """sysid -> why there is no autopilot velocity to measure the observer against, for every vehicle
+    with telemetry but no comparison."""
+    have = {c.sysid for c in comps}
+    ap = rec.series("autopilot_estimate")
+    why_log = (rec.mission.get("extra", {}).get("import") or {}).get("velocity_absent_reason", "")
+    out: dict[int, str] = {}
+    for sysid in rec.series("telemetry"):
+        if sysid in have:
+            continue
+        if sysid not in ap:
+            out[sysid] = why_log or "the record holds no autopilot velocity estimate for this vehicle"
+        else:
+            out[sysid] = "no autopilot velocity sample shares a timestamp with a position sample"
     return out
 
 
@@ -372,11 +443,18 @@ def _import_figures(rec: FlightRecordReader, comps: list[KalmanComparison], out:
             axs[a].plot(c.t_s, c.v_autopilot[:, a], lw=0.8, label=f"autopilot ({c.source})")
             axs[a].plot(c.t_s, c.v_kalman[:, a], lw=0.8, label="swarm-mav Kalman (positions only)")
             axs[a].set_ylabel(f"v {name} [m/s]")
-            axs[a].set_title(f"{name}: RMSE {c.rmse_mps[a]:.3f} m/s", fontsize=9)
+            st = c.axis_stats()[a]
+            axs[a].set_title(f"{name}: RMSE {st['rmse']:.3f}, median {st['median']:.3f}, "
+                             f"95th percentile {st['p95']:.3f} m/s", fontsize=9)
             axs[a].grid(alpha=0.3)
         axs[0].legend(loc="upper right", fontsize=8)
         err = np.linalg.norm(c.v_kalman - c.v_autopilot, axis=1)
         axs[3].plot(c.t_s, np.where(c.used, err, np.nan), lw=0.8, color="k")
+        for m, k in enumerate(c.restarts):
+            axs[3].axvline(c.t_s[k], ls="--", lw=0.6, color="tab:red",
+                           label="observer restart (gap, position jump or time step back)" if m == 0 else None)
+        if c.restarts.size:
+            axs[3].legend(loc="upper right", fontsize=8)
         axs[3].set_ylabel("|error| [m/s]")
         axs[3].set_xlabel("log time [s]")
         axs[3].grid(alpha=0.3)
@@ -419,6 +497,11 @@ def make_report(record_path: str | Path, out_dir: str | Path, *,
             comps = kalman_vs_autopilot(rec, accel_noise_std_mps2=accel_noise_std_mps2,
                                         position_noise_std_m=position_noise_std_m)
             metrics["kalman_vs_autopilot"] = [c.to_dict() for c in comps]
+            absent = velocity_reference_absent(rec, comps)
+            if absent:
+                metrics["velocity_reference_absent"] = {str(k): v for k, v in absent.items()}
+                rec.warnings += [f"vehicle {k}: no autopilot velocity to measure the observer against: {v}"
+                                 for k, v in absent.items()]
             figures = _import_figures(rec, comps, out)
         if not figures:
             rec.warnings.append("the record holds no telemetry or estimates: nothing to plot")

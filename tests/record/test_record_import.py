@@ -166,3 +166,38 @@ def test_bin_import_counts_corruption_and_a_reboot(tmp_path: Path) -> None:
     with open_record(tmp_path / "b.mcap") as r:
         t = r.series("telemetry")[1]["t_ns"]
     assert np.all(np.diff(t) > 0)  # unwrapped across the reboot
+
+
+@needs_real_tlog
+def test_real_tlog_is_cut_and_says_where(real_import) -> None:
+    """The real tlog is 665 x 4096 bytes: it was cut at a block boundary, inside its last packet."""
+    report, _, _ = real_import
+    data = REAL_TLOG.read_bytes()
+    assert len(data) % 4096 == 0
+    # independently: the packet that starts 11 bytes before the end (MAVLink 1: 0xFE, payload length)
+    start = len(data) - 11
+    assert data[start] == 0xFE and 6 + data[start + 1] + 2 > 11
+    missing = 6 + data[start + 1] + 2 - 11
+    assert f"starts at byte {start:,} of {len(data):,} and {missing} bytes of it are missing" in report.truncated
+    assert "still armed" not in report.truncated  # the flight ended disarmed: only the last packet is lost
+
+
+@needs_real_tlog
+def test_real_tlog_cut_in_half_says_the_flight_is_missing(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    data = REAL_TLOG.read_bytes()
+    half = tmp_path / "half.tlog"
+    half.write_bytes(data[: len(data) // 2 + 5])
+    # independently of the importer: the last autopilot HEARTBEAT before the cut says armed
+    conn = mavutil.mavlink_connection(str(half), robust_parsing=True, dialect="ardupilotmega")
+    armed = None
+    while (m := conn.recv_match(type="HEARTBEAT")) is not None:
+        if m.get_srcComponent() == 1 and m.type != 6:
+            armed = bool(m.base_mode & 128)
+    conn.close()
+    assert armed is True
+    report, _ = import_log(half, tmp_path / "half.mcap")
+    assert "the file ends inside a message" in report.truncated
+    assert "still armed when the log ends" in report.truncated and "is not in the log" in report.truncated
+    assert report.duration_s < 100  # of the 575 s of positions in the whole log

@@ -86,19 +86,27 @@ def test_report_on_a_foreign_file_is_one_line(tmp_path: Path, capsys: pytest.Cap
     assert err.count("\n") == 1 and "not an MCAP file" in err
 
 
-def _filterpy_reference(t_s: np.ndarray, z: np.ndarray, q_var: float, r_var: float) -> np.ndarray:
-    """filterpy's KalmanFilter, written out independently of swarm_mav.control.observers."""
+def _filterpy_reference(t_s: np.ndarray, z: np.ndarray, q_var: float, r_var: float,
+                        restarts: dict[int, bool] | None = None) -> np.ndarray:
+    """filterpy's KalmanFilter, written out independently of swarm_mav.control.observers. restarts:
+    sample index -> keep the velocity (a jump) or start from rest (a gap); a new filter starts there."""
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter
 
     n = z.shape[1]
-    kf = KalmanFilter(dim_x=2 * n, dim_z=n)
-    kf.x = np.concatenate([z[0], np.zeros(n)])[:, None]
-    kf.P = np.diag([r_var] * n + [25.0] * n)
-    kf.H = np.hstack([np.eye(n), np.zeros((n, n))])
-    kf.R = r_var * np.eye(n)
     out = np.zeros_like(z)
-    for k in range(1, len(t_s)):
+    restarts = {0: False, **(restarts or {})}
+    kf = KalmanFilter(dim_x=2 * n, dim_z=n)
+    for k in range(len(t_s)):
+        if k in restarts:
+            kf = KalmanFilter(dim_x=2 * n, dim_z=n)
+            v0 = out[k - 1] if restarts[k] else np.zeros(n)
+            kf.x = np.concatenate([z[k], v0])[:, None]
+            kf.P = np.diag([r_var] * n + [25.0] * n)
+            kf.H = np.hstack([np.eye(n), np.zeros((n, n))])
+            kf.R = r_var * np.eye(n)
+            out[k] = v0
+            continue
         dt = t_s[k] - t_s[k - 1]
         kf.F = np.block([[np.eye(n), dt * np.eye(n)], [np.zeros((n, n)), np.eye(n)]])
         kf.Q = Q_discrete_white_noise(dim=2, dt=dt, var=q_var, block_size=n, order_by_dim=False)
@@ -128,7 +136,11 @@ def test_report_on_the_real_flight_compares_kalman_with_the_autopilot(tmp_path: 
         tel = r.series("telemetry")[1]
         ap = r.series("autopilot_estimate")[1]
     t_s, z = tel["t_ns"] / 1e9, tel["position_vehicle"]
-    v_ref = _filterpy_reference(t_s, z, DEFAULT_ACCEL_NOISE_STD_MPS2**2, DEFAULT_POSITION_NOISE_STD_M**2)
+    gaps = np.nonzero(np.diff(t_s) > GAP_S)[0] + 1
+    assert metrics["import"]["position_jumps"] == []  # this log has gaps only: the observer restarts at each
+    assert comp["observer_restarts_s"] == pytest.approx(list(t_s[gaps]), abs=1e-3)
+    v_ref = _filterpy_reference(t_s, z, DEFAULT_ACCEL_NOISE_STD_MPS2**2, DEFAULT_POSITION_NOISE_STD_M**2,
+                                {int(k): False for k in gaps})
     lpn = np.array([s == "LOCAL_POSITION_NED" for s in ap["source"]])
     assert np.array_equal(ap["t_ns"][lpn], tel["t_ns"])  # same messages, same times
     used = np.ones(len(t_s), dtype=bool)
