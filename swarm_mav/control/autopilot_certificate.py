@@ -42,6 +42,7 @@ __all__ = ["GainSuggestion", "suggest_with_autopilot",
     "LoopModel",
     "certify_with_autopilot",
     "closed_loop_eigenvalues",
+    "mode_eigenvalues",
     "pade",
 ]
 
@@ -81,18 +82,24 @@ class LoopModel:
 
 
 def pade(delay_s: float, order: int = PADE_ORDER) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """State space (A, B, C, D) of the (order, order) Padé approximant of exp(-s delay)."""
+    """State space (A, B, C, D) of the (order, order) Padé approximant of exp(-s delay), in the
+    controllable canonical form (scipy.signal.tf2ss's, whose import alone costs about 2 s)."""
     if delay_s <= 0 or order == 0:
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1))
-    from scipy.signal import tf2ss
-
     m = order
     c = [math.factorial(2 * m - k) * math.factorial(m) / (math.factorial(2 * m) * math.factorial(k)
                                                          * math.factorial(m - k)) for k in range(m + 1)]
-    num = [c[k] * (-delay_s) ** k for k in range(m + 1)][::-1]  # highest power first
-    den = [c[k] * delay_s ** k for k in range(m + 1)][::-1]
-    A, B, C, D = tf2ss(num, den)
-    return A, B, C, D
+    num = np.array([c[k] * (-delay_s) ** k for k in range(m + 1)][::-1])  # highest power first
+    den = np.array([c[k] * delay_s ** k for k in range(m + 1)][::-1])
+    num, den = num / den[0], den / den[0]
+    D = num[0]
+    A = np.zeros((m, m))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(m - 1)
+    B = np.zeros((m, 1))
+    B[0, 0] = 1.0
+    C = (num[1:] - D * den[1:]).reshape(1, m)
+    return A, B, C, np.array([[D]])
 
 
 def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray, xi2: np.ndarray,
@@ -153,6 +160,21 @@ def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1:
     return np.vstack([rows[nm] for nm in names])
 
 
+def mode_eigenvalues(lams: np.ndarray, k: float, gamma: float, c: float, xi1: float, xi2: float,
+                     model: LoopModel, mode: str, delay_s: float) -> np.ndarray:
+    """(len(lams), S) eigenvalues of the per-mode loops of equal gains, one row per Laplacian eigenvalue.
+
+    L enters the loop only through φ' (linearly), so the mode matrix is A(λ) = A0 + λ A1: two
+    builds, then one batched LAPACK call over the (len(lams), S, S) stack."""
+    lams = np.asarray(lams)
+    one = np.ones(1)
+    args = (one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s)
+    A0 = _mode_matrix(np.zeros((1, 1)), *args)
+    A1 = _mode_matrix(np.ones((1, 1)), *args) - A0
+    stack = A0[None, :, :] + lams[:, None, None] * A1[None, :, :]
+    return np.linalg.eigvals(stack)
+
+
 def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray,
                             xi2: np.ndarray, model: LoopModel, mode: str, delay_s: float
                             ) -> tuple[np.ndarray, np.ndarray]:
@@ -168,10 +190,9 @@ def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: f
         spec = laplacian_spectrum(graph)  # cached per graph; closed form for circulants
         lams = spec.values if spec.complete else np.linalg.eigvals(L)
         j0 = int(np.argmin(np.abs(lams)))
-        one = lambda x: np.array([x[0]])
-        zs = [np.linalg.eigvals(_mode_matrix(np.array([[lam]]), one(k), one(gamma), c, one(xi1), one(xi2),
-                                             model, mode, delay_s)) for lam in lams]
-        formation = np.concatenate([z for i, z in enumerate(zs) if i != j0]) if N > 1 else np.zeros(0)
+        zs = mode_eigenvalues(lams, float(k[0]), float(gamma[0]), c, float(xi1[0]), float(xi2[0]), model, mode,
+                              delay_s)
+        formation = np.delete(zs, j0, axis=0).ravel() if N > 1 else np.zeros(0)
         common = zs[j0]
     elif N <= DENSE_MAX:
         formation = np.linalg.eigvals(_mode_matrix(L, k, gamma, c, xi1, xi2, model, mode, delay_s))
