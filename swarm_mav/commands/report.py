@@ -49,6 +49,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"  vehicle {c['sysid']}: Kalman vs autopilot ({c['autopilot_source']}) velocity RMSE "
               f"north {r['north']:.3f}, east {r['east']:.3f}, down {r['down']:.3f} m/s "
               f"over {c['samples_in_rmse']} samples")
+        h = c["horizontal_error_mps"]
+        restarts = len(c["observer_restarts_s"])
+        print(f"    horizontal error: RMSE {h['rmse']:.3f}, median {h['median']:.3f}, 95th percentile "
+              f"{h['p95']:.3f} m/s; the observer restarted {restarts} times (gaps, position jumps, time steps back)")
     print(f"  wrote {args.out}/report.html, metrics.json and figures")
     return 0
 
