@@ -112,7 +112,9 @@ def main(args: argparse.Namespace) -> int:
     for line in shape_change_lines(scenario):
         print(line)
     require_certified(scenario, args.mission)
-    rates = _rate_warnings(m)
+    from swarm_mav.link.rates import mission_rate_warnings
+
+    rates = mission_rate_warnings(m)
     for line in rates:
         print("  warning: " + line)
     ap = autopilot_check(scenario, args.mission, args.vehicle_model)
@@ -122,13 +124,6 @@ def main(args: argparse.Namespace) -> int:
         distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
     print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings or rates or ap.warnings else ""))
     return 0
-
-
-def _rate_warnings(m) -> list[str]:
-    from swarm_mav.link.rates import rate_warnings
-
-    return rate_warnings(m.n_vehicles, control_rate_hz=m.control_rate_hz, telemetry_rate_hz=m.link.telemetry_rate_hz,
-                         baud=m.link.baud, bandwidth_bytes_s=m.link.bandwidth_bytes_s)
 
 
 def _planar_in_3d(formation):

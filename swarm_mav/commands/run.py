@@ -67,6 +67,7 @@ def _make_out_dir(out: Path) -> None:
 def main(args: argparse.Namespace) -> int:
     from swarm_mav.coordinator.progress import Progress
     from swarm_mav.coordinator.run import RunOptions, run_mission
+    from swarm_mav.link.rates import mission_rate_warnings
     from swarm_mav.mission import load_mission
 
     mission = load_mission(args.mission)
@@ -93,6 +94,8 @@ def main(args: argparse.Namespace) -> int:
                          connect_timeout_s=args.connect_timeout, wait_max_s=args.wait_max,
                          live=args.live, live_wait_s=args.live_wait)
     progress = Progress()
+    for line in mission_rate_warnings(mission):  # as `check` says them, before anything connects
+        progress.warn("warning: " + line)
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())
     return summary.exit_code

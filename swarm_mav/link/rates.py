@@ -13,7 +13,9 @@
 
 from __future__ import annotations
 
-__all__ = ["rate_warnings", "PX4_OFFBOARD_MIN_HZ", "AUTOPILOT_MAX_SETPOINT_HZ"]
+from typing import Any
+
+__all__ = ["rate_warnings", "mission_rate_warnings", "PX4_OFFBOARD_MIN_HZ", "AUTOPILOT_MAX_SETPOINT_HZ"]
 
 PX4_OFFBOARD_MIN_HZ = 2.0
 AUTOPILOT_MAX_SETPOINT_HZ = 400.0  # ArduCopter's main loop; PX4's position control runs no faster
@@ -43,3 +45,10 @@ def rate_warnings(n_vehicles: int, *, control_rate_hz: float, telemetry_rate_hz:
         if budget.warning:
             out.append(budget.message())
     return out
+
+
+def mission_rate_warnings(mission: Any) -> list[str]:
+    """`rate_warnings` for a parsed Mission: what `check` prints and `run` says before it connects."""
+    return rate_warnings(mission.n_vehicles, control_rate_hz=mission.control_rate_hz,
+                         telemetry_rate_hz=mission.link.telemetry_rate_hz, baud=mission.link.baud,
+                         bandwidth_bytes_s=mission.link.bandwidth_bytes_s)
