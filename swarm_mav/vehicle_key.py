@@ -20,6 +20,8 @@ __all__ = [
     "NETWORK_STRIDE",
     "describe_vehicle",
     "describe_vehicles",
+    "join_keys",
+    "split_keys",
     "network_of",
     "sysid_of",
     "vehicle_key",
@@ -51,14 +53,27 @@ def sysid_of(key: int | np.ndarray) -> int | np.ndarray:
 
 
 def describe_vehicle(key: int) -> str:
-    """'sysid 5' on network 0, 'sysid 5 on network 2' elsewhere (what an operator reads)."""
+    """'sysid 5' on network 0, 'net 2 sysid 5' elsewhere (what an operator reads: never the raw key)."""
     net, sid = divmod(int(key), NETWORK_STRIDE)
-    return f"sysid {sid}" if net == 0 else f"sysid {sid} on network {net}"
+    return f"sysid {sid}" if net == 0 else f"net {net} sysid {sid}"
 
 
 def describe_vehicles(keys: list[int]) -> str:
-    """'sysid [1, 2]' on network 0 alone (as before networks), else 'sysid 1 on network 1, ...'."""
+    """'sysid [1, 2]' on network 0 alone (as before networks), else 'net 1 sysid 1, net 1 sysid 2, ...'."""
     keys = [int(k) for k in keys]
     if all(k < NETWORK_STRIDE for k in keys):
         return f"sysid {keys}"
     return ", ".join(describe_vehicle(k) for k in keys)
+
+
+def split_keys(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(network, sysid) arrays of an array of keys (what a record stores, field by field)."""
+    k = np.asarray(keys, dtype=np.int64)
+    return k // NETWORK_STRIDE, k % NETWORK_STRIDE
+
+
+def join_keys(network: np.ndarray | list[int] | None, sysid: np.ndarray | list[int]) -> np.ndarray:
+    """Keys from a record's network and sysid columns; no network column (a record written
+    before networks) means the sysid column holds the keys."""
+    s = np.asarray(sysid, dtype=np.int64)
+    return s if network is None else np.asarray(network, dtype=np.int64) * NETWORK_STRIDE + s

@@ -64,6 +64,15 @@ def require_certified(scenario, path: str) -> None:
     require_safe_shapes(scenario, path)
 
 
+def _vehicle(mission, i: int) -> str:
+    """Vehicle i (0-based) as the mission numbers it, with its (network, sysid) name when the
+    mission has several networks: "258 (net 1 sysid 8)"."""
+    from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
+
+    keys = mission.vehicles.keys
+    return f"{i + 1}" if max(keys) < NETWORK_STRIDE else f"{i + 1} ({describe_vehicle(keys[i])})"
+
+
 def require_safe_shapes(scenario, path: str | None) -> None:
     """Refuse (MissionError naming the vehicles, 1-based, and the time) a formation whose held
     slots are closer than safety.min_separation_m (the filter would act for ever), or whose slots
@@ -76,7 +85,8 @@ def require_safe_shapes(scenario, path: str | None) -> None:
         i, j = c.pair
         when = "from the start" if c.t_s == 0 else ("in its final shape" if c.t_s == float("inf")
                                                     else f"from {c.t_s:g} s")
-        raise MissionError(f"slots of vehicles {i + 1} and {j + 1} are {c.distance_m:.3g} m apart {when}, "
+        raise MissionError(f"slots of vehicles {_vehicle(m, i)} and {_vehicle(m, j)} are {c.distance_m:.3g} m apart "
+                           f"{when}, "
                            f"closer than safety.min_separation_m ({sf.min_separation_m:g} m)",
                            path=path, field=f"formation (shape {c.key})" if m.formation.type == "piecewise"
                            else "formation")
@@ -92,7 +102,7 @@ def require_safe_shapes(scenario, path: str | None) -> None:
     if ex is not None:
         limit = (f"safety.geofence_radius_m ({sf.geofence_radius_m:g} m)" if ex.what == "geofence"
                  else f"safety.max_altitude_m ({sf.max_altitude_m:g} m)")
-        raise MissionError(f"the slot of vehicle {ex.vehicle + 1} leaves the {ex.what} at {ex.t_s:.2f} s "
+        raise MissionError(f"the slot of vehicle {_vehicle(m, ex.vehicle)} leaves the {ex.what} at {ex.t_s:.2f} s "
                            f"({ex.value_m:.3g} m, over {limit})", path=path, field="formation")
 
 
@@ -176,11 +186,12 @@ def shape_change_lines(scenario) -> list[str]:
             continue
         if c.index == 0:
             line = (f"  start -> first shape, on straight lines (a prediction: the controller's transient "
-                    f"is not straight): closest approach {c.approach.distance_m:.3g} m, vehicles {i + 1} "
-                    f"and {j + 1}")
+                    f"is not straight): closest approach {c.approach.distance_m:.3g} m, vehicles {_vehicle(m, i)} "
+                    f"and {_vehicle(m, j)}")
         else:
             line = (f"  change {c.index} ({c.t_start_s:g}-{c.t_end_s:.3g} s): closest approach "
-                    f"{c.approach.distance_m:.3g} m, vehicles {i + 1} and {j + 1} at {c.t_closest_s:.3g} s")
+                    f"{c.approach.distance_m:.3g} m, vehicles {_vehicle(m, i)} and {_vehicle(m, j)} at "
+                    f"{c.t_closest_s:.3g} s")
         if c.approach.distance_m < sep:
             line += f" -- under min_separation_m {sep:g} m: the safety filter " + (
                 "may act" if c.index == 0 else "will act")

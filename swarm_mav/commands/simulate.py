@@ -113,7 +113,7 @@ def main(args: argparse.Namespace) -> int:
             from swarm_mav.record.sim import record_simulation
 
             record_simulation(out / "run.mcap", scenario.mission.text, result,
-                              sysids=scenario.mission.vehicles.sysids)
+                              sysids=scenario.mission.vehicles.keys)
         written.append("run.mcap")
     if not args.no_figures:
         from swarm_mav.report.figures import make_figures

@@ -38,7 +38,7 @@ from swarm_mav.live.status import (
     vehicles_table,
 )
 from swarm_mav.record.schema import LOG_TOPIC
-from swarm_mav.vehicle_key import KEY_SPACE
+from swarm_mav.vehicle_key import KEY_SPACE, describe_vehicle
 
 __all__ = ["LOG_TOPIC", "LiveMessage", "LivePainter", "PainterSetup", "event_log"]
 
@@ -74,7 +74,7 @@ class PainterSetup:
         holds its own vehicle): their slots, and the graph's edges between them."""
         m = scenario.mission
         law = scenario.law
-        ids = np.asarray(m.vehicles.sysids, dtype=np.int64)
+        ids = np.asarray(m.vehicles.keys, dtype=np.int64)  # (network, sysid) keys, as the recorder is given
         edges = np.asarray(law.graph.edges(), dtype=np.int64).reshape(-1, 2)
         formation = law.formation
         if keep is not None:
@@ -93,7 +93,7 @@ def event_log(t_ns: int, kind: str, sysid: int | None, text: str) -> bytes:
     level = (LogLevel.Error if kind in _ERROR_KINDS else
              LogLevel.Warning if kind in _WARNING_KINDS else LogLevel.Info)
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    name = kind if sysid is None else f"{kind} sysid {int(sysid)}"
+    name = kind if sysid is None else f"{kind} {describe_vehicle(int(sysid))}"
     return Log(timestamp=Timestamp(sec, nsec), level=level, message=text, name=name, file="", line=0).encode()
 
 

@@ -14,7 +14,9 @@ metrics.json (swarm_mav.report.metrics), so the live plot and the report agree:
   the tick had a new one.
 
 `/swarm/vehicles` (swarm_mav.SwarmVehicles), at the scene's rate, is the Table panel's list of
-vehicles: sysid, autopilot mode, in formation, link age, position and speed.
+vehicles: network, sysid, autopilot mode, in formation, link age, position and speed.
+
+Vehicles are named by (network, sysid) as in the rest of the record: `link[:]{network==1}{sysid==3}`.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
 from swarm_mav.record.schema import STATUS_TOPIC, VEHICLES_TOPIC
+from swarm_mav.vehicle_key import NETWORK_STRIDE
 
 KDTREE_FROM = 400  # vehicles: below, one pdist is cheaper than building a k-d tree
 
@@ -91,11 +94,14 @@ def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta:
         "tick": int(tick),
         "formation_error_m": _finite(ferr),
         "closest_approach_m": None if close is None else _finite(close[0]),
-        "closest_pair": None if close is None else [int(ids[close[1]]), int(ids[close[2]])],
+        "closest_pair": None if close is None else [int(ids[close[1]]) % NETWORK_STRIDE,
+                                                    int(ids[close[2]]) % NETWORK_STRIDE],
+        "closest_pair_network": None if close is None else [int(ids[close[1]]) // NETWORK_STRIDE,
+                                                            int(ids[close[2]]) // NETWORK_STRIDE],
         "reference_estimate_error_mps": _finite(ref_err),
         "vehicles_in_formation": int(act.sum()),
         # NaN ages (never heard) are written as null by the recorder's JSON (orjson)
-        "link": [{"sysid": s, "age_s": a, "fresh": f}
+        "link": [{"network": s // NETWORK_STRIDE, "sysid": s % NETWORK_STRIDE, "age_s": a, "fresh": f}
                  for s, a, f in zip(sysids.tolist(), age.tolist(), np.asarray(fresh, dtype=bool).tolist(),
                                     strict=True)],
     }
@@ -108,7 +114,8 @@ def vehicles_table(t_ns: int, sysids: np.ndarray, modes: dict[int, str], p: np.n
     rows = []
     for i, sid in enumerate(np.asarray(sysids, dtype=np.int64).tolist()):
         x, y, z = (float(c) for c in np.asarray(p[i], dtype=float))
-        rows.append({"sysid": sid, "mode": modes.get(sid, "unknown"), "in_formation": bool(active[i]),
+        rows.append({"network": sid // NETWORK_STRIDE, "sysid": sid % NETWORK_STRIDE,
+                     "mode": modes.get(sid, "unknown"), "in_formation": bool(active[i]),
                      "link_age_s": _finite(float(sample_age_s[i])),
                      "north_m": _finite(x), "east_m": _finite(y), "down_m": _finite(z),
                      "speed_mps": _finite(float(speed[i]))})

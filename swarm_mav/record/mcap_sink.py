@@ -3,6 +3,8 @@
 `McapSink` owns the file and the MCAP writer. It runs in the recorder's writer thread, or in its
 forked child process; either way only it touches the file. Every message is JSON (`_dumps`), on
 the topics and schemas of ``schema``, except the live view's two foxglove-sdk protobuf channels.
+Producers hand it vehicle keys (network * 256 + sysid); it writes them as the fields network and
+sysid, and the network into the topic of a per-vehicle message (``schema.vehicle_topic``).
 
 The live view hangs off `_write`, the one place every message passes: a painter
 (swarm_mav.live.painter) is fed the telemetry, events and ticks and its messages (scene, status,
@@ -27,6 +29,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from swarm_mav import __version__
 from swarm_mav.errors import RecordError
 from swarm_mav.record import schema
+from swarm_mav.vehicle_key import NETWORK_STRIDE, split_keys
 
 __all__ = ["McapSink", "FLUSH", "P_FLUSH", "poses_json", "COMPRESSION", "software_versions"]
 
@@ -132,21 +135,22 @@ class McapSink:
               cols: dict[str, Any], sample_t_ns: np.ndarray | None = None) -> None:
         """Write N rows of one kind: per-vehicle messages, or one column-form /swarm message."""
         n = sysids.size
+        net_a, sid_a = split_keys(sysids)
         if n > self._per_vehicle_max:
-            msg: dict[str, Any] = {"t_ns": t_ns, "tick": tick, "sysid": sysids}
+            msg: dict[str, Any] = {"t_ns": t_ns, "tick": tick, "network": net_a, "sysid": sid_a}
             if sample_t_ns is not None:
                 msg["sample_t_ns"] = sample_t_ns
             msg.update(cols)
             self._write(schema.swarm_topic(kind), f"swarm_{kind}", t_ns, _dumps(msg))
             return
-        sys_l = sysids.tolist()
+        keys, net_l, sid_l = sysids.tolist(), net_a.tolist(), sid_a.tolist()
         t_l = sample_t_ns.tolist() if sample_t_ns is not None else [t_ns] * n
         lists = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cols.items()}
         for i in range(n):
-            row: dict[str, Any] = {"t_ns": t_l[i], "sysid": sys_l[i], "tick": tick}
+            row: dict[str, Any] = {"t_ns": t_l[i], "network": net_l[i], "sysid": sid_l[i], "tick": tick}
             for k, v in lists.items():
                 row[k] = v[i]
-            self._write(schema.vehicle_topic(sys_l[i], kind), kind, t_l[i], _dumps(row))
+            self._write(schema.vehicle_topic(keys[i], kind), kind, t_l[i], _dumps(row))
 
     def handle(self, item: tuple[Any, ...]) -> None:
         """Write the messages of one producer item (a tick, a telemetry batch, a record, frames, an event)."""
@@ -166,7 +170,8 @@ class McapSink:
                 self._painter.on_telemetry(t_a, sys_a)
         elif op == "one":
             _, kind, sysid, t_ns, fields = item
-            msg: dict[str, Any] = {"t_ns": t_ns, "sysid": sysid}
+            net, sid = divmod(sysid, NETWORK_STRIDE)
+            msg: dict[str, Any] = {"t_ns": t_ns, "network": net, "sysid": sid}
             msg.update(fields)
             if kind == "telemetry":
                 msg["seq"] = self._telemetry_seq
@@ -178,14 +183,16 @@ class McapSink:
             _, direction, t_ns, frames = item
             self._write(schema.RAW_TOPIC, "raw", t_ns, _dumps({
                 "t_ns": t_ns, "direction": direction,
-                "frames": [{"sysid": s, "t_ns": t, "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
+                "frames": [{"network": s // NETWORK_STRIDE, "sysid": s % NETWORK_STRIDE, "t_ns": t,
+                            "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
         elif op == "event":
             _, kind, sysid, t_ns, text = item
             self._write_event(self.last_t_ns if t_ns is None else t_ns, kind, sysid, text)
 
     def _write_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> None:
+        net, sid = (None, None) if sysid is None else divmod(sysid, NETWORK_STRIDE)
         self._write(schema.EVENTS_TOPIC, "event", t_ns,
-                    _dumps({"t_ns": t_ns, "kind": kind, "sysid": sysid, "text": text}))
+                    _dumps({"t_ns": t_ns, "kind": kind, "network": net, "sysid": sid, "text": text}))
         if self._painter is not None:
             self._write_live(t_ns, self._painter.on_event(t_ns, kind, sysid, text))
 

@@ -9,6 +9,10 @@
 A complete file is read through its summary (chunk index). A file without summary/footer (killed
 with SIGKILL, or cut short) is scanned chunk by chunk: every complete chunk whose CRC checks is
 read, and `warnings` says what was missing. Wrong input raises RecordError with one line.
+
+Vehicles: the file stores each vehicle's network and sysid as two fields (``schema``); the
+decoded data holds one vehicle key in ``sysid`` (network * 256 + sysid, swarm_mav.vehicle_key) and
+no ``network``, so that everything downstream keys vehicles one way, for old records too.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from mcap.stream_reader import breakup_chunk
 
 from swarm_mav.errors import RecordError
 from swarm_mav.record import schema
+from swarm_mav.vehicle_key import NETWORK_STRIDE
 
 __all__ = ["open_record", "FlightRecordReader", "Record"]
 
@@ -45,6 +50,26 @@ def _stack(v: list[Any]) -> Any:
         return list(v)
     return np.array([[np.nan if x is None else x for x in row] if row is not None else [] for row in v],
                     dtype=float)
+
+
+def _fold_keys(d: dict[str, Any]) -> dict[str, Any]:
+    """network + sysid -> one key in sysid (module docstring): a message, a column-form message
+    (lists) or a frame. A message without network (written before networks) is left as it is."""
+    if "network" in d:
+        net, sid = d.pop("network"), d.get("sysid")
+        if isinstance(sid, list):
+            d["sysid"] = [n * NETWORK_STRIDE + s for n, s in zip(net, sid)]
+        elif sid is not None and net is not None:
+            d["sysid"] = net * NETWORK_STRIDE + sid
+    pair_net = d.pop("closest_pair_network", None)  # /swarm/status
+    if pair_net is not None and d.get("closest_pair") is not None:
+        d["closest_pair"] = [n * NETWORK_STRIDE + s for n, s in zip(pair_net, d["closest_pair"])]
+    for nested in ("frames", "link", "vehicles"):  # raw frames, /swarm/status, /swarm/vehicles
+        items = d.get(nested)
+        if isinstance(items, list) and items and isinstance(items[0], dict):
+            for it in items:
+                _fold_keys(it)
+    return d
 
 
 class Record(NamedTuple):
@@ -205,7 +230,7 @@ class FlightRecordReader:
                 f"(written by {self.library or 'an unknown library'}; topics: {shown})")
         for _cid, ch in self._channels.items():
             json_topics = (schema.MISSION_TOPIC, schema.EVENTS_TOPIC, schema.RAW_TOPIC)
-            if ch.topic.startswith("/vehicle/") or ch.topic in json_topics:
+            if schema.parse_vehicle_topic(ch.topic) is not None or ch.topic in json_topics:
                 if ch.message_encoding != "json":
                     raise RecordError(f"{self.path}: channel {ch.topic} is encoded as "
                                       f"{ch.message_encoding!r}, expected json")
@@ -292,7 +317,7 @@ class FlightRecordReader:
         except orjson.JSONDecodeError as exc:
             raise RecordError(f"{self.path}: a message on {ch.topic} at log time {m.log_time} ns is not "
                               f"valid JSON ({exc})") from exc
-        return Record(ch.topic, m.log_time, m.publish_time, data)
+        return Record(ch.topic, m.log_time, m.publish_time, _fold_keys(data) if isinstance(data, dict) else data)
 
     def rows(self, kind: str, *, order: str = "log_time") -> Iterator[dict[str, Any]]:
         """Per-vehicle dicts of one kind (telemetry, estimate, controller, setpoint,

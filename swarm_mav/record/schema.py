@@ -4,7 +4,8 @@ Every swarm_mav channel is JSON encoded (`message_encoding = "json"`) with a `js
 so Foxglove and the mcap tools can decode every message without swarm-mav; the two Foxglove
 protobuf channels below carry their schema (a FileDescriptorSet) in the file.
 
-Topics (sysid is the vehicle's MAVLink system id, 1..255):
+Topics (sysid is the vehicle's MAVLink system id, 1..255; network its MAVLink network, the index of
+its group in the mission's `vehicles.networks`, 0 in a single-network mission):
 
 | topic                                | schema                         | written                   |
 |--------------------------------------|--------------------------------|---------------------------|
@@ -14,6 +15,7 @@ Topics (sysid is the vehicle's MAVLink system id, 1..255):
 | /vehicle/<sysid>/controller          | swarm_mav.Controller           | each control tick         |
 | /vehicle/<sysid>/setpoint            | swarm_mav.Setpoint             | each setpoint sent        |
 | /vehicle/<sysid>/autopilot_estimate  | swarm_mav.AutopilotEstimate    | import: the log's own v   |
+| /network/<n>/vehicle/<sysid>/<kind>  | as /vehicle/<sysid>/<kind>     | vehicles of network n > 0 |
 | /mavlink/raw                         | swarm_mav.RawFrame             | each frame in / out       |
 | /events                              | swarm_mav.Event                | mode changes, acks, ...   |
 | /swarm/poses                         | foxglove.PosesInFrame          | <= poses_rate_hz          |
@@ -22,6 +24,12 @@ Topics (sysid is the vehicle's MAVLink system id, 1..255):
 | /swarm/scene                         | foxglove.SceneUpdate (protobuf)| <= scene rate (live view) |
 | /swarm/vehicles                      | swarm_mav.SwarmVehicles        | with each scene           |
 | /log                                 | foxglove.Log (protobuf)        | one per /events message   |
+
+Vehicles: a vehicle is (network, sysid), and the same sysid may fly on two networks. Every message
+about a vehicle carries both, as the fields `network` and `sysid` (and, in column form, as the
+columns `network` and `sysid`). Records written before networks have no `network` field: read it
+as 0, and their `sysid` may exceed 255 (it then held network * 256 + sysid). The reader folds the
+pair into one key (swarm_mav.vehicle_key) for the rest of swarm-mav, for old and new records alike.
 
 Large swarms (more vehicles than `FlightRecorder(per_vehicle_max=...)`) write the per-tick kinds
 (telemetry, estimate, controller, setpoint) as one column-form message per tick on
@@ -45,6 +53,8 @@ from __future__ import annotations
 
 import json
 from typing import Any
+
+from swarm_mav.vehicle_key import MAX_NETWORKS, NETWORK_STRIDE
 
 __all__ = [
     "MISSION_TOPIC",
@@ -91,17 +101,23 @@ EVENT_KINDS = (
 )
 
 
-def vehicle_topic(sysid: int, kind: str) -> str:
-    """`/vehicle/<sysid>/<kind>` for kind in VEHICLE_KINDS."""
-    return f"/vehicle/{int(sysid)}/{kind}"
+def vehicle_topic(key: int, kind: str) -> str:
+    """`/vehicle/<sysid>/<kind>` on network 0, `/network/<n>/vehicle/<sysid>/<kind>` on network n,
+    for a vehicle key (swarm_mav.vehicle_key) and kind in VEHICLE_KINDS."""
+    net, sid = divmod(int(key), NETWORK_STRIDE)
+    return f"/vehicle/{sid}/{kind}" if net == 0 else f"/network/{net}/vehicle/{sid}/{kind}"
 
 
 def parse_vehicle_topic(topic: str) -> tuple[int, str] | None:
-    """(sysid, kind) of a vehicle topic, or None for any other topic."""
+    """(vehicle key, kind) of a vehicle topic, or None for any other topic."""
     parts = topic.split("/")
+    net = 0
+    if len(parts) == 6 and parts[:3] == ["", "network", parts[2]] and parts[2].isdigit():
+        net = int(parts[2])
+        parts = ["", *parts[3:]]
     if len(parts) != 4 or parts[0] != "" or parts[1] != "vehicle" or not parts[2].isdigit():
         return None
-    return int(parts[2]), parts[3]
+    return net * NETWORK_STRIDE + int(parts[2]), parts[3]
 
 
 _NUM = {"type": ["number", "null"]}
@@ -109,6 +125,8 @@ _VEC = {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 3}
 _VEC_OR_NULL = {"type": ["array", "null"], "items": _NUM, "minItems": 2, "maxItems": 3}
 _T_NS = {"type": "integer", "minimum": 0, "description": "log time: mission clock, ns"}
 _SYSID = {"type": "integer", "minimum": 0, "maximum": 255}
+_NETWORK = {"type": "integer", "minimum": 0, "maximum": MAX_NETWORKS - 1,
+            "description": "MAVLink network of the vehicle (index in vehicles.networks); absent: 0"}
 _TICK = {"type": ["integer", "null"], "minimum": -1,
          "description": "index of the control tick that consumed / produced this record "
                         "(telemetry: -1 before control starts)"}
@@ -143,6 +161,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "One decoded position sample, in arrival order.",
         {
             "t_ns": _T_NS,
+            "network": _NETWORK,
             "sysid": _SYSID,
             "time_boot_ms": {"type": "integer", "minimum": 0,
                              "description": "the vehicle's own boot clock (LOCAL_POSITION_NED.time_boot_ms)"},
@@ -160,6 +179,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "Observer state after the tick: p_hat, v_hat (mission frame) and covariance (or null).",
         {
             "t_ns": _T_NS,
+            "network": _NETWORK,
             "sysid": _SYSID,
             "tick": _TICK,
             "p_hat": _VEC,
@@ -175,6 +195,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "theta_dot, u and the reference estimate vd_hat.",
         {
             "t_ns": _T_NS,
+            "network": _NETWORK,
             "sysid": _SYSID,
             "tick": _TICK,
             "phi": _VEC,
@@ -190,6 +211,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "Exactly what was sent in SET_POSITION_TARGET_LOCAL_NED (vehicle frame).",
         {
             "t_ns": _T_NS,
+            "network": _NETWORK,
             "sysid": _SYSID,
             "tick": _TICK,
             "time_boot_ms": {"type": "integer", "minimum": 0},
@@ -210,6 +232,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "controller never uses telemetry velocity.",
         {
             "t_ns": _T_NS,
+            "network": _NETWORK,
             "sysid": _SYSID,
             "time_boot_ms": {"type": "integer", "minimum": 0},
             "source": {"type": "string", "description": "message it came from, e.g. LOCAL_POSITION_NED"},
@@ -228,6 +251,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 "items": {
                     "type": "object",
                     "properties": {
+                        "network": _NETWORK,
                         "sysid": _SYSID,
                         "t_ns": _T_NS,
                         "data": {"type": "string", "contentEncoding": "base64"},
@@ -244,6 +268,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         {
             "t_ns": _T_NS,
             "kind": {"type": "string"},
+            "network": {**_NETWORK, "type": ["integer", "null"]},
             "sysid": {"type": ["integer", "null"], "minimum": 0, "maximum": 255},
             "text": {"type": "string"},
         },
@@ -338,11 +363,12 @@ SCHEMAS["swarm_mav.SwarmStatus"] = _obj(
         "formation_error_m": _OPT_NUM,
         "closest_approach_m": _OPT_NUM,
         "closest_pair": {"type": ["array", "null"], "items": _SYSID, "minItems": 2, "maxItems": 2},
+        "closest_pair_network": {"type": ["array", "null"], "items": _NETWORK, "minItems": 2, "maxItems": 2},
         "reference_estimate_error_mps": _OPT_NUM,
         "vehicles_in_formation": {"type": "integer", "minimum": 0},
         "link": {"type": "array", "items": {
             "type": "object",
-            "properties": {"sysid": _SYSID, "age_s": _OPT_NUM, "fresh": {"type": "boolean"}},
+            "properties": {"network": _NETWORK, "sysid": _SYSID, "age_s": _OPT_NUM, "fresh": {"type": "boolean"}},
             "required": ["sysid", "age_s", "fresh"]}},
     },
     ["t_ns", "tick", "formation_error_m", "closest_approach_m", "reference_estimate_error_mps", "link"],
@@ -354,7 +380,8 @@ SCHEMAS["swarm_mav.SwarmVehicles"] = _obj(
         "t_ns": _T_NS,
         "vehicles": {"type": "array", "items": {
             "type": "object",
-            "properties": {"sysid": _SYSID, "mode": {"type": "string"}, "in_formation": {"type": "boolean"},
+            "properties": {"network": _NETWORK, "sysid": _SYSID, "mode": {"type": "string"},
+                           "in_formation": {"type": "boolean"},
                            "link_age_s": _OPT_NUM, "north_m": _OPT_NUM, "east_m": _OPT_NUM,
                            "down_m": _OPT_NUM, "speed_mps": _OPT_NUM},
             "required": ["sysid", "mode", "in_formation", "link_age_s"]}},

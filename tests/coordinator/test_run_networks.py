@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from swarm_mav.errors import MissionError
 from swarm_mav.mission import load_mission
@@ -33,6 +34,17 @@ def test_same_sysids_on_two_networks_fly_record_replay_and_report(fly, mission_f
     assert m["vehicles"] == KEYS and m["velocity_source"] == "mock truth"  # both mocks' truth files
     assert m["formation_error"][-1] < 0.2 * m["formation_error"][0]
     assert any("connected: 6 vehicles" in line for line in progress.lines)
+
+    # the file names each vehicle by (network, sysid): topics and fields, sysids 1..3 on both networks
+    with open(out / "run.mcap", "rb") as f:
+        pairs = {(d["network"], d["sysid"]) for _, ch, msg in make_reader(f).iter_messages()
+                 if ch.topic.endswith("/setpoint") and (d := json.loads(msg.data))}
+        f.seek(0)
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    topics = {ch.topic for ch in summary.channels.values()}
+    assert pairs == {(n, s) for n in (0, 1) for s in (1, 2, 3)}
+    assert {"/vehicle/3/setpoint", "/network/1/vehicle/3/setpoint"} <= topics
 
     r = _cli("replay", str(out / "run.mcap"))
     assert r.returncode == 0, r.stderr

@@ -65,7 +65,7 @@ def test_same_sysids_on_two_networks_are_six_vehicles(two_networks):
 
     batch = SetpointBatch.make(np.array(KEYS), 0b110111000111, velocity=np.zeros((6, 3)))
     assert link.send_setpoints(batch) == 6
-    assert describe_vehicle(vehicle_key(1, 2)) == "sysid 2 on network 1"
+    assert describe_vehicle(vehicle_key(1, 2)) == "net 1 sysid 2"
 
 
 def test_unknown_network_is_refused_before_anything_is_sent(two_networks):
