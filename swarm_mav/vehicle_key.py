@@ -22,6 +22,7 @@ __all__ = [
     "describe_vehicles",
     "join_keys",
     "split_keys",
+    "summarize_vehicles",
     "network_of",
     "sysid_of",
     "vehicle_key",
@@ -64,6 +65,25 @@ def describe_vehicles(keys: list[int]) -> str:
     if all(k < NETWORK_STRIDE for k in keys):
         return f"sysid {keys}"
     return ", ".join(describe_vehicle(k) for k in keys)
+
+
+def summarize_vehicles(keys: list[int], list_max: int = 20) -> str:
+    """A short fleet listing: '[1, 2, 3]' for a few vehicles of network 0 (as before networks),
+    else '300: sysid 1-150, net 1 sysid 1-150' (ranges per network)."""
+    keys = sorted(int(k) for k in keys)
+    if len(keys) <= list_max and all(k < NETWORK_STRIDE for k in keys):
+        return str(keys)
+    parts: list[str] = []
+    start = prev = None
+    for k in keys + [-2]:  # the sentinel closes the last range
+        if prev is not None and k == prev + 1 and k // NETWORK_STRIDE == prev // NETWORK_STRIDE:
+            prev = k
+            continue
+        if start is not None and prev is not None:
+            name = describe_vehicle(start)
+            parts.append(name if prev == start else f"{name}-{prev % NETWORK_STRIDE}")
+        start = prev = k
+    return f"{len(keys)}: " + ", ".join(parts)
 
 
 def split_keys(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -38,7 +38,9 @@ def main(args: argparse.Namespace) -> int:
                           position_noise_std_m=args.position_noise)
     for w in metrics["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
-    print(f"{args.record}: {metrics['source'] or 'unknown'} record, vehicles {metrics['vehicles']}")
+    from swarm_mav.vehicle_key import summarize_vehicles
+
+    print(f"{args.record}: {metrics['source'] or 'unknown'} record, vehicles {summarize_vehicles(metrics['vehicles'])}")
     sw = metrics.get("swarm")
     if sw:
         fe = sw["formation_error_m"]

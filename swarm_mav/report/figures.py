@@ -2,7 +2,8 @@
 
 Import this module only where figures are wanted: it loads matplotlib with the Agg backend.
 Inputs are the arrays of `swarm_mav.report.metrics` (t : (T,), p, v_hat, delta, vd_hat : (T, N, n),
-v_d : (T, n)). Every vehicle keeps one colour in every figure, and a legend names it; events
+v_d : (T, n)). Every vehicle keeps one colour in every figure, and a legend names it (above
+MANY_VEHICLES, percentile bands over the fleet replace the per-vehicle lines); events
 (shape changes and changes of v_d, found from delta and v_d themselves, plus whatever the caller
 passes: lost vehicles, failsafes, separation warnings) are marked on every time axis.
 """
@@ -18,6 +19,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from swarm_mav.report.metrics import formation_error  # noqa: E402
+from swarm_mav.report.swarm_figures import MANY_VEHICLES, band, final_scatter  # noqa: E402
 
 __all__ = ["make_figures", "schedule_events", "separation_figure", "CAPTIONS"]
 
@@ -40,7 +44,9 @@ CAPTIONS = {
     "estimated_velocities": "Each vehicle's estimated velocity v_hat, per axis: what the inner loop of "
                             "the controller uses instead of a measured velocity.",
     "trajectories": "Paths in the horizontal plane (north up, east right): circle at the start, square "
-                    "at the end, one colour per vehicle.",
+                    "at the end, one colour per vehicle. Above 40 vehicles: start (grey) and end positions, "
+                    "coloured by each vehicle's final distance from the formation, the centroid's path, and "
+                    "the five worst vehicles circled and named.",
     "reference_estimates": "Each vehicle's estimate of the flock velocity v_d (distributed observer): "
                            "only the pinned vehicles are told v_d (dashed black); the others learn it "
                            "from their neighbours.",
@@ -113,15 +119,23 @@ def _per_vehicle(out: Path, name: str, t: np.ndarray, x: np.ndarray, ylabel: str
     fig, axs = plt.subplots(n, 1, figsize=(8, 2.4 * n), sharex=True, squeeze=False)
     axs = axs[:, 0]
     for a in range(n):
-        for i in range(min(N, MAX_LINES)):
-            axs[a].plot(t, x[:, i, a], lw=0.9, color=colours[i])
+        if N > MANY_VEHICLES:  # percentile bands over the fleet, not N lines
+            band(axs[a], t, x[:, :, a], label=f"{N} vehicles" if a == 0 else "")
+        else:
+            for i in range(min(N, MAX_LINES)):
+                axs[a].plot(t, x[:, i, a], lw=0.9, color=colours[i])
         if reference is not None:
             axs[a].plot(t, reference[:, a], "k--", lw=1.2)
         axs[a].set_ylabel(f"{ylabel} {AXES[a]}")
         axs[a].grid(alpha=0.3)
     axs[0].set_title(title)
     _mark(list(axs), events)
-    _vehicle_legend(axs[0], names, colours, None if reference is None else "v_d (told to the pinned vehicles)")
+    if N > MANY_VEHICLES:
+        if reference is not None:
+            axs[0].plot([], [], "k--", lw=1.2, label="v_d (told to the pinned vehicles)")
+        axs[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    else:
+        _vehicle_legend(axs[0], names, colours, None if reference is None else "v_d (told to the pinned vehicles)")
     axs[-1].set_xlabel("t [s]")
     return _save(fig, out / f"{name}.png")
 
@@ -130,17 +144,23 @@ def _formation(out: Path, t: np.ndarray, e: np.ndarray, pairs: list[tuple[int, i
                colours: Sequence[Any], events: Sequence[tuple[float, str]], suffix: str) -> Path:
     T, N, n = e.shape
     fig, axs = plt.subplots(n + 1, 1, figsize=(8, 2.2 * (n + 1)), sharex=True)
+    many = N > MANY_VEHICLES
+    ij = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     for a in range(n):
-        for i, j in pairs:
+        if many:  # every edge, as percentile bands
+            band(axs[a], t, e[:, ij[:, 0], a] - e[:, ij[:, 1], a], label=f"{len(ij)} edges" if a == 0 else "")
+        for i, j in ([] if many else pairs):
             axs[a].plot(t, e[:, i, a] - e[:, j, a], lw=0.9, color=colours[i],
                         label=f"{names[i]} ← {names[j]}" if a == 0 else None)
         axs[a].set_ylabel(f"{AXES[a]} [m]")
         axs[a].grid(alpha=0.3)
-    if len(pairs) <= LEGEND_MAX:
+    if many:
+        axs[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    elif len(pairs) <= LEGEND_MAX:
         axs[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False, title="edge",
                       title_fontsize=7)
     axs[0].set_title("Formation error along each graph edge, $p_i - p_j - (\\delta_i - \\delta_j)$" + suffix)
-    diam = np.array([np.max(np.linalg.norm(et[:, None] - et[None], axis=-1)) for et in e])
+    diam = formation_error(e, np.zeros_like(e))  # the diameter, from the convex hull at large N
     axs[n].semilogy(t, np.maximum(diam, 1e-16), color="k")
     axs[n].set_ylabel("largest error\nbetween two vehicles [m]")
     axs[n].set_xlabel("t [s]")
@@ -150,9 +170,17 @@ def _formation(out: Path, t: np.ndarray, e: np.ndarray, pairs: list[tuple[int, i
 
 
 def _trajectories(out: Path, p: np.ndarray, names: Sequence[str], colours: Sequence[Any],
-                  suffix: str) -> Path:
+                  suffix: str, delta: np.ndarray) -> Path:
     N = p.shape[1]
     fig, ax = plt.subplots(figsize=(7.5, 6))
+    if N > MANY_VEHICLES:  # a scatter of start and end, the worst vehicles named
+        final_scatter(ax, p, delta, names)
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"Start and end of {N} vehicles (5 worst circled)" + suffix)
+        ax.grid(alpha=0.3)
+        return _save(fig, out / "trajectories.png")
     # mission frame is NED: plot east to the right, north up
     for i in range(N):
         ax.plot(p[:, i, 1], p[:, i, 0], lw=0.9, color=colours[i])
@@ -201,11 +229,12 @@ def make_figures(out_dir: str | Path, t: np.ndarray, p: np.ndarray, v: np.ndarra
     _mark([ax], marks)
     paths.append(_save(fig, out / "velocity_estimate_error.png"))
 
-    pairs = list(edges)[:MAX_LINES] or [(i, (i - 1) % N) for i in range(N)][:MAX_LINES]
+    shown = None if N > MANY_VEHICLES else MAX_LINES  # bands use every edge
+    pairs = list(edges)[:shown] or [(i, (i - 1) % N) for i in range(N)][:shown]
     paths.append(_formation(out, t, p - delta, pairs, names, colours, marks, suffix))
     paths.append(_per_vehicle(out, "estimated_velocities", t, v_hat, "$\\hat v$ [m/s]",
                               "Estimated velocities" + suffix, names, colours, marks))
-    paths.append(_trajectories(out, p, names, colours, suffix))
+    paths.append(_trajectories(out, p, names, colours, suffix, delta))
     if vd_hat is not None:
         paths.append(_per_vehicle(out, "reference_estimates", t, vd_hat, "$\\hat v^d$ [m/s]",
                                   "Flock-velocity estimates, distributed observer" + suffix, names, colours,

@@ -29,8 +29,10 @@ from swarm_mav.record import schema
 from swarm_mav.record.log_damage import segment_starts
 from swarm_mav.record.reader import FlightRecordReader, open_record
 from swarm_mav.report.html import write_html
-from swarm_mav.report.metrics import write_metrics
+from swarm_mav.report.metrics import formation_error, write_metrics
+from swarm_mav.report.swarm_figures import closest_pairs, worst_vehicles
 from swarm_mav.safety import min_separation
+from swarm_mav.vehicle_key import describe_vehicle
 
 __all__ = ["make_report", "kalman_vs_autopilot", "velocity_reference_absent", "KalmanComparison",
            "DEFAULT_ACCEL_NOISE_STD_MPS2", "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
@@ -282,13 +284,14 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     marks = _flight_events(rec, t0, float(t[-1]) if T else 0.0)
     paths = make_figures(out, t, p, v_fd, v_hat, delta, v_d, None if vd_hat is None else _ffill(vd_hat),
                          edges=edges, title=scen.mission.name if scen is not None else rec.path.name,
-                         names=[f"sysid {s}" for s in sysids], events=marks,
+                         names=[describe_vehicle(s) for s in sysids], events=marks,
                          min_separation_m=scen.mission.safety.min_separation_m if scen is not None else None,
                          acted=acted)
-    e = p - delta
-    ferr = np.array([np.max(np.linalg.norm(x[:, None] - x[None], axis=-1)) for x in e])
+    ferr = formation_error(p, delta)
     metrics["key"] = _key_figures(t, p, ferr, sysids, marks,
                                   scen.mission.safety.min_separation_m if scen is not None else None)
+    metrics["key"]["worst_vehicles"] = [{"vehicle": name, "distance_from_formation_m": d} for name, d in
+                                        worst_vehicles(p[-1], delta[-1], [describe_vehicle(s) for s in sysids])]
     metrics["swarm"] = {
         "vehicles": N, "dimension": n, "ticks": T, "duration_s": float(t[-1] - t[0]) if T else 0.0,
         "mission_rebuilt": scen is not None,
@@ -343,7 +346,7 @@ def _flight_events(rec: FlightRecordReader, t0_ns: int, t_end_s: float) -> list[
     for ev in rec.topic(schema.EVENTS_TOPIC):
         t = (int(ev.get("t_ns", 0)) - t0_ns) / 1e9
         kind, sid = ev.get("kind"), ev.get("sysid")
-        who = f"sysid {sid} " if sid is not None else ""
+        who = f"{describe_vehicle(int(sid))} " if sid is not None else ""
         if kind in FLIGHT_EVENT_KINDS and t >= 0:
             out.append((t, f"{who}{'lost' if kind == 'link' else kind}"))
         elif kind == "mode" and 0.5 < t < t_end_s - 0.5:  # not the switches into and out of control
@@ -354,8 +357,6 @@ def _flight_events(rec: FlightRecordReader, t0_ns: int, t_end_s: float) -> list[
 def _key_figures(t: np.ndarray, p: np.ndarray, ferr: np.ndarray, sysids: list[int],
                  marks: list[tuple[float, str]], min_separation_m: float | None) -> dict[str, Any]:
     """What a reader wants first: settling, steady error, closest approach, lost vehicles."""
-    from scipy.spatial.distance import pdist
-
     from swarm_mav.report.metrics import settling_time
 
     N = p.shape[1]
@@ -364,13 +365,15 @@ def _key_figures(t: np.ndarray, p: np.ndarray, ferr: np.ndarray, sysids: list[in
     tail = t >= t[-1] - 0.1 * (t[-1] - t[0]) if t.size else np.zeros(0, bool)
     key["steady_formation_error_m"] = float(ferr[tail].max()) if tail.any() else None
     if N >= 2 and t.size:
-        d = np.array([pdist(x) for x in p])  # (T, pairs)
-        k, j = np.unravel_index(int(np.nanargmin(d)), d.shape)
-        a, b = np.triu_indices(N, 1)
-        key["closest_approach"] = {"distance_m": float(d[k, j]), "t_s": float(t[k]),
-                                   "sysids": [sysids[int(a[j])], sysids[int(b[j])]],
+        dist, pair = closest_pairs(p)  # a k-d tree per tick: no (T, N^2) array at N = 1,000
+        k = int(np.argmin(dist))
+        key["closest_approach"] = {"distance_m": float(dist[k]), "t_s": float(t[k]),
+                                   "sysids": [sysids[int(pair[k, 0])], sysids[int(pair[k, 1])]],
+                                   "vehicles": [describe_vehicle(sysids[int(i)]) for i in pair[k]],
                                    "min_separation_m": min_separation_m}
-    key["lost_vehicles"] = sorted({int(lbl.split()[1]) for _, lbl in marks if lbl.endswith(" lost")})
+    named = {describe_vehicle(s): s for s in sysids}
+    key["lost_vehicles"] = sorted({named[lbl[:-len(" lost")]] for _, lbl in marks
+                                   if lbl.endswith(" lost") and lbl[:-len(" lost")] in named})
     return key
 
 

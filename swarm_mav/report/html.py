@@ -9,6 +9,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from swarm_mav.vehicle_key import describe_vehicle
+
 __all__ = ["verdict", "write_html"]
 
 MAX_EVENTS = 2000
@@ -66,12 +68,22 @@ def verdict(metrics: dict[str, Any]) -> tuple[str, list[tuple[str, str]]]:
     if ca:
         limit = ca.get("min_separation_m")
         under = limit is not None and ca["distance_m"] < limit
-        rows.append(("closest approach", f"{ca['distance_m']:.3g} m, sysids {ca['sysids'][0]} and {ca['sysids'][1]} "
+        a, b = ca.get("vehicles") or [describe_vehicle(int(x)) for x in ca["sysids"]]
+        rows.append(("closest approach", f"{ca['distance_m']:.3g} m, {a} and {b} "
                      f"at t = {ca['t_s']:.2f} s" + (f" (under min_separation_m {limit:g} m)" if under else "")))
         if under:
             words += f"; two vehicles came {ca['distance_m']:.2g} m close at {ca['t_s']:.1f} s"
-    rows.append(("lost vehicles", ", ".join(f"sysid {s}" for s in lost) if lost else "none"))
+    rows.append(("lost vehicles", ", ".join(describe_vehicle(int(s)) for s in lost) if lost else "none"))
+    worst = key.get("worst_vehicles") or []
+    if worst:
+        rows.append(("furthest from the formation at the end",
+                     ", ".join(f"{w['vehicle']} ({w['distance_from_formation_m']:.3g} m)" for w in worst)))
     return words + ".", rows
+
+
+def _who(ev: dict[str, Any]) -> str:
+    """The vehicle an event names ("sysid 3", "net 1 sysid 3"), or ""."""
+    return "" if ev.get("sysid") is None else describe_vehicle(int(ev["sysid"]))
 
 
 def _mode_table(events: Sequence[dict[str, Any]]) -> str:
@@ -81,14 +93,14 @@ def _mode_table(events: Sequence[dict[str, Any]]) -> str:
         if ev.get("kind") == "mode":
             text = str(ev.get("text", ""))
             when = f"{ev.get('t_ns', 0) / 1e9:.1f} s"
-            per.setdefault(str(ev.get("sysid", "")), []).append(f"{when}: {text.split(': ', 1)[-1]}")
+            per.setdefault(_who(ev), []).append(f"{when}: {text.split(': ', 1)[-1]}")
     if not per:
         return ""
     e = html.escape
     n = sum(len(v) for v in per.values())
     rows = "".join(f"<tr><td>{e(k)}</td><td>{e('; '.join(v))}</td></tr>" for k, v in sorted(per.items()))
     return (f"<details><summary>Mode changes ({n}, every vehicle's arming, take-off, offboard and hold)</summary>"
-            f"<table><tr><th>sysid</th><th>modes (record time)</th></tr>{rows}</table></details>")
+            f"<table><tr><th>vehicle</th><th>modes (record time)</th></tr>{rows}</table></details>")
 
 
 def write_html(path: str | Path, *, title: str, mission_text: str, metrics: dict[str, Any],
@@ -116,7 +128,7 @@ def write_html(path: str | Path, *, title: str, mission_text: str, metrics: dict
                  f"<details open><summary>Other events ({len(others)})</summary>"
                  "<table><tr><th>t [s]</th><th>kind</th><th>vehicle</th><th>text</th></tr>")
     for ev in others[:MAX_EVENTS]:
-        sysid = "" if ev.get("sysid") is None else str(ev["sysid"])
+        sysid = _who(ev)
         parts.append(f"<tr><td>{ev.get('t_ns', 0) / 1e9:.3f}</td><td>{e(str(ev.get('kind', '')))}</td>"
                      f"<td>{e(sysid)}</td><td><pre>{e(str(ev.get('text', '')))}</pre></td></tr>")
     parts.append("</table></details>")

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.distance import pdist
 
 from swarm_mav.safety import min_separation
 
@@ -23,11 +22,14 @@ METRICS_FILE = "metrics.json"
 
 
 def formation_error(p: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """(T,) max_ij ||p_ij - delta_ij||: the diameter of the points p_i - delta_i at each sample."""
+    """(T,) max_ij ||p_ij - delta_ij||: the diameter of the points p_i - delta_i at each sample
+    (every pair up to 64 vehicles, the convex hull's vertices beyond: same pairs, O(N log N))."""
+    from swarm_mav.report.swarm_figures import point_set_diameter
+
     e = p - delta
     if e.shape[1] < 2:
         return np.zeros(e.shape[0])
-    return np.array([pdist(e_t).max() for e_t in e])
+    return np.array([point_set_diameter(e_t) for e_t in e])
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:

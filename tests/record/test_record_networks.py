@@ -16,7 +16,7 @@ from mcap.writer import Writer
 from swarm_mav.record import schema as S
 from swarm_mav.record.reader import open_record
 from swarm_mav.record.writer import FlightRecorder, SetpointBatch
-from swarm_mav.vehicle_key import describe_vehicle, describe_vehicles, vehicle_key
+from swarm_mav.vehicle_key import describe_vehicle, describe_vehicles, summarize_vehicles, vehicle_key
 
 MISSION = "version: 1\nname: two networks\nduration_s: 1.0\n"
 # sysids 1 and 2 on network 0 and on network 1, sysid 255 on network 3
@@ -119,3 +119,6 @@ def test_vehicle_topics_and_names() -> None:
     assert describe_vehicle(17) == "sysid 17"
     assert describe_vehicles([1, 2]) == "sysid [1, 2]"
     assert describe_vehicles([1, vehicle_key(1, 1)]) == "sysid 1, net 1 sysid 1"
+    assert summarize_vehicles([3, 1, 2]) == "[1, 2, 3]"  # a few vehicles of one network: as before
+    fleet = list(range(1, 151)) + [vehicle_key(1, s) for s in range(1, 151)] + [vehicle_key(2, 9)]
+    assert summarize_vehicles(fleet) == "301: sysid 1-150, net 1 sysid 1-150, net 2 sysid 9"
