@@ -30,9 +30,12 @@ by the limit and, if the solution's norm is still over it, adds the linearised b
 Solving: the closed form where one constraint is active at the solution (the projection onto the
 most violated row, kept when it meets every other row and the norm); otherwise its QP goes to DAQP
 (dual active set, exact on these small dense problems) or OSQP, selected by ``solver`` (see
-docs/theory.md, "Safety filter", for the measurements).
-If the QP is infeasible, the vehicle brakes at the limit (velocity mode: a zero velocity setpoint)
-and `FilterResult.braked` reports it: never an unsafe setpoint.
+docs/theory.md, "Safety filter", for the measurements; the QPs live in `cbf_qp`).
+Where a vehicle's own QP is infeasible (a jam), the split form's trust that each neighbour meets
+its half fails: the fleet filter solves those vehicles together, one QP under the whole pair
+constraints, and has their neighbours take what is left (`_solve`). Where that is infeasible too,
+the vehicles take the least violation, leaning to braking (velocity mode: towards a zero velocity
+setpoint), and `FilterResult.braked` reports it: never an unsafe or unsaturated setpoint.
 
 The filter is inactive when safe: a vehicle whose nominal command meets every constraint gets it
 back unchanged, bit for bit.

@@ -315,3 +315,19 @@ def test_right_hand_rule_passes_a_symmetric_head_on_on_the_right(mode):
     assert east[:, 0].max() > 0.5 and east[:, 1].min() < -0.5  # north-bound passes east, south-bound west
     assert east[:, 0].min() > -1e-9 and east[:, 1].max() < 1e-9
     assert np.abs(p - p0[::-1]).max() < 1e-3
+
+
+@pytest.mark.parametrize("value, ok", [(0.0, True), (45.0, True), (90.0, False), (-5.0, False)])
+def test_right_hand_deg_is_read_and_checked(value, ok):
+    from swarm_mav.errors import MissionError
+    from swarm_mav.mission import parse_mission_text
+
+    text = ("version: 1\nname: rh\nduration_s: 5\nvehicles: {count: 2, initial_positions: [[0, 0], [5, 0]]}\n"
+            "graph: {topology: complete}\nformation: {type: constant, offsets: [[0, 0], [5, 0]]}\n"
+            "controller: {k: 1.0, gamma: 2.0, c: 0.5}\n"
+            f"safety: {{min_separation_m: 1.0, cbf: {{right_hand_deg: {value}}}}}\n")
+    if ok:
+        assert parse_mission_text(text, path="m.yaml").safety.filter.right_hand_deg == value
+        return
+    with pytest.raises(MissionError, match=r"m\.yaml: safety\.cbf\.right_hand_deg: "):
+        parse_mission_text(text, path="m.yaml")
