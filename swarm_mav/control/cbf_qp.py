@@ -164,7 +164,7 @@ def _daqp_box_cuts(xn: np.ndarray, G: np.ndarray, h: np.ndarray, limit: float) -
         norm = np.linalg.norm(xs, axis=1)
         over = np.flatnonzero(norm > limit * (1.0 + 1e-9))
         if not over.size:
-            return xs
+            return saturate_rows(xs, limit)
         cut = np.zeros((len(over), n))
         cut[np.arange(len(over))[:, None], over[:, None] * k + np.arange(k)] = xs[over] / norm[over, None]
         G, h = np.vstack([G, cut]), np.r_[h, np.full(len(over), limit)]

@@ -299,15 +299,6 @@ def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints,
     return x, changed, braked
 
 
-def _reverse_rows(cons: Constraints, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, rev): each pair row r = (i, j) in rows and rev[r], the row (j, i) of the same pair."""
-    rows = np.flatnonzero(cons.kind == KIND_PAIR)
-    key = cons.owner[rows] * n + cons.other[rows]
-    order = np.argsort(key)
-    at = np.searchsorted(key[order], cons.other[rows] * n + cons.owner[rows])
-    return rows, rows[order[np.minimum(at, len(rows) - 1)]]
-
-
 def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
                 rev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The group's rows for `solve_group` (own, oth, a, h over group positions): the whole pair
@@ -355,8 +346,8 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
     N = len(xn)
     rev = _reverse_rows(cons, N)
     group = np.flatnonzero(braked)
-    x[group], ok = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
-    braked[group] = ~ok
+    xg, ok = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
+    x[group], braked[group] = saturate_rows(xg, params.limit), ~ok  # never over, not even by rounding
     fixed = np.zeros(N, dtype=bool)
     fixed[group] = True
     miss = np.einsum("ij,ij->i", cons.a[rev], x[cons.owner[rev]]) - cons.b[rev]
