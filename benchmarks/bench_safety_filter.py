@@ -4,16 +4,20 @@ Run: python benchmarks/bench_safety_filter.py [--sizes 100,1000] [--seconds S]
 
 N vehicles on a circle (neighbours 2.5 x min_separation_m apart) each fly to the antipodal slot:
 every path crosses the centre, the densest conflict there is. The loop is the coordinator's:
-Kalman + law (19) (`FlightCore.tick`, the baseline) -> the split CBF filter (`filter_fleet`, what
-is measured) -> an exact double-integrator plant flying the filtered command. Both are timed on
-the same ticks with time.perf_counter; the ratio filter / controller is printed with the mean,
-p95 and worst filter tick, and how often the closed form, the QP (DAQP) and the brake were needed.
+Kalman + law (19) (`FlightCore.tick` with the filter off: the baseline) -> the filter stage as the
+tick runs it (`filter_step`: the right-hand and deadlock rules around the split CBF filter; what is
+measured) -> an exact double-integrator plant flying the filtered command. On the same ticks and
+inputs the stage is run a second time with the closed forms for two and three binding rows off
+(every such QP to DAQP, one at a time: the path before them), so "speed-up" is a ratio in one run.
+Printed: mean, p95 and worst stage tick, the ratio stage / controller, how many vehicles the
+filter held, how many QPs went to DAQP per tick, brakes, and the closest pair.
 Goal (issue 10): <= 3 ms per tick at N = 1,000 (1,000 vehicles at 50 Hz in half a core).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -22,8 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import swarm_mav.control.safety_filter as safety_filter
+from swarm_mav.control.filter_stage import FilterState, filter_step
 from swarm_mav.control.formation import shape_offsets
-from swarm_mav.control.safety_filter import KIND_PAIR, FilterParams, filter_fleet
+from swarm_mav.control.safety_filter import KIND_PAIR, FilterParams
 from swarm_mav.flight import FlightCore, Samples
 from swarm_mav.mission import parse_mission
 from swarm_mav.scenario import build_scenario
@@ -48,9 +54,25 @@ def mission(N: int) -> tuple[dict, float]:
         "controller": {"k": 1.0, "gamma": 2.0, "c": 1.0},
         "observer": {"type": "kalman"},
         "setpoint": {"mode": "acceleration", "max_accel_mps2": 4.0, "max_speed_mps": 5.0},
-        "safety": {"geofence_radius_m": radius + 50, "max_altitude_m": 50.0, "min_separation_m": MIN_SEP_M},
+        "safety": {"geofence_radius_m": radius + 50, "max_altitude_m": 50.0, "min_separation_m": MIN_SEP_M,
+                   "filter": "off"},  # the baseline is the controller alone; the filter is timed apart
     }
+    if N > 250:  # one MAVLink network holds 255 system ids
+        m["vehicles"]["networks"] = [{"connection": f"udpin:127.0.0.1:{14550 + 10 * k}", "sysids": f"1-{n}"}
+                                     for k, n in enumerate(np.diff(np.r_[0:N:250, N]))]
     return m, blend_s
+
+
+class QPCount:
+    """Counts the vehicle QPs handed to the solver (wraps safety_filter.solve_qps)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._solve = safety_filter.solve_qps
+
+    def __call__(self, problems: list, params: FilterParams) -> list:
+        self.n += len(problems)
+        return self._solve(problems, params)
 
 
 def run(N: int, window: float, max_ticks: int | None = None, start: float = START) -> dict:
@@ -61,7 +83,8 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
     sc = build_scenario(parse_mission(m), check=False)
     core = FlightCore(sc, z_ref_m=-5.0)
     prm = FilterParams("acceleration", MIN_SEP_M, 4.0, 2.0, geofence_radius_m=m["safety"]["geofence_radius_m"],
-                       max_altitude_m=50.0, max_speed_mps=5.0, dt_s=1.0 / RATE_HZ)
+                       max_altitude_m=50.0, dt_s=1.0 / RATE_HZ)
+    ref = dataclasses.replace(prm, closed_form=False)
     dt = 1.0 / RATE_HZ
     t_begin = blend_s * (1.0 + start)
     law = sc.law
@@ -72,48 +95,66 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
         core.tick(t, Samples(np.ones(N, bool), np.full(N, t), p_slot))
     p = np.column_stack([centre + law.formation.delta(t_begin), np.full(N, -5.0)])
     v = np.column_stack([law.formation.delta_dot(t_begin), np.zeros(N)])
-    t_ctl, t_flt, active, multi, braked, closest, pair = [], [], 0, 0, 0, np.inf, 0
+    st, st_ref = FilterState.start(N), FilterState.start(N)
+    out: dict = {"ctl": [], "flt": [], "ref": [], "active": 0, "pair": 0, "braked": 0, "closest": np.inf,
+                 "qp": 0, "qp_ref": 0}
+    count = QPCount()
+    safety_filter.solve_qps = count
     n_ticks = int((window - start) * blend_s * RATE_HZ)
-    for k in range(n_ticks if max_ticks is None else min(n_ticks, max_ticks)):
-        t = t_begin + k * dt
-        t0 = time.perf_counter()
-        cmd = core.tick(t, Samples(np.ones(N, bool), np.full(N, t), p.copy()))
-        t1 = time.perf_counter()
-        r = filter_fleet(p, cmd.v_hat, cmd.acceleration, prm)
-        t2 = time.perf_counter()
-        t_ctl.append(t1 - t0)
-        t_flt.append(t2 - t1)
-        active += int(r.active.sum())
-        pair += int(((r.kinds & KIND_PAIR) > 0).sum())
-        multi += int((r.n_active > 1).sum())
-        braked += int(r.braked.sum())
-        closest = min(closest, r.min_separation_m)
-        core.u_applied = r.command.copy()
-        p, v = p + dt * v + 0.5 * dt * dt * r.command, v + dt * r.command
-    return {"ctl": np.array(t_ctl), "flt": np.array(t_flt), "active": active, "multi": multi,
-            "pair": pair, "braked": braked, "closest": closest, "ticks": len(t_ctl)}
+    try:
+        for k in range(n_ticks if max_ticks is None else min(n_ticks, max_ticks)):
+            t = t_begin + k * dt
+            t0 = time.perf_counter()
+            cmd = core.tick(t, Samples(np.ones(N, bool), np.full(N, t), p.copy()))
+            t1 = time.perf_counter()
+            n0 = count.n
+            r, st = filter_step(st, t, p, cmd.v_hat, cmd.acceleration, prm)
+            t2 = time.perf_counter()
+            n1 = count.n
+            _, st_ref = filter_step(st_ref, t, p, cmd.v_hat, cmd.acceleration, ref)
+            t3 = time.perf_counter()
+            out["qp"] += n1 - n0
+            out["qp_ref"] += count.n - n1
+            out["ctl"].append(t1 - t0)
+            out["flt"].append(t2 - t1)
+            out["ref"].append(t3 - t2)
+            out["active"] += int(r.active.sum())
+            out["pair"] += int(((r.kinds & KIND_PAIR) > 0).sum())
+            out["braked"] += int(r.braked.sum())
+            out["closest"] = min(out["closest"], r.min_separation_m)
+            core.u_applied = r.command.copy()
+            p, v = p + dt * v + 0.5 * dt * dt * r.command, v + dt * r.command
+    finally:
+        safety_filter.solve_qps = count._solve
+    out["ticks"] = len(out["ctl"])
+    return {key: np.array(val) if isinstance(val, list) else val for key, val in out.items()}
+
+
+WINDOWS = {100: (0.25, 0.6, None), 1000: (0.30, 0.6, 1500)}  # N: (start, window, max ticks)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="100,1000")
-    ap.add_argument("--window", type=float, default=0.6,
-                    help="where in the change the window closes (opens at 0.25; the crossing is at 0.5; default 0.6)")
-    ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size")
-    ap.add_argument("--start", type=float, default=START, help=f"where the window opens (default {START})")
+    ap.add_argument("--window", type=float, default=None,
+                    help="where in the change the window closes (the crossing is at 0.5; default 0.6)")
+    ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size (1,000: 1500)")
+    ap.add_argument("--start", type=float, default=None, help=f"where the window opens (default {START}; 1,000: 0.30)")
     args = ap.parse_args()
-    print(f"{'N':>5} {'ticks':>6} {'controller ms':>13} {'filter ms':>9} {'p95':>7} {'worst':>7} "
-          f"{'filter/ctl':>10} {'active %':>8} {'pair %':>7} {'>1 row %':>8} {'brakes':>6} {'closest m':>9}")
+    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'p95':>7} {'worst':>7} {'stage/ctl':>9} "
+          f"{'solver-only ms':>14} {'speed-up':>8} {'held %':>6} {'QPs/tick':>8} {'(before)':>8} {'brakes':>6} "
+          f"{'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
-        r = run(N, args.window, args.max_ticks, args.start)
-        ctl, flt = r["ctl"] * 1e3, r["flt"] * 1e3
-        vt = r["ticks"] * N
-        print(f"{N:5d} {r['ticks']:6d} {ctl.mean():13.3f} {flt.mean():9.3f} {np.percentile(flt, 95):7.3f} "
-              f"{flt.max():7.3f} {flt.mean() / ctl.mean():10.2f} {100 * r['active'] / vt:8.2f} "
-              f"{100 * r['pair'] / vt:7.2f} {100 * r['multi'] / vt:8.2f} {r['braked']:6d} "
+        start, window, cap = WINDOWS.get(N, (START, 0.6, None))
+        r = run(N, args.window or window, args.max_ticks or cap, args.start or start)
+        ctl, flt, ref = r["ctl"] * 1e3, r["flt"] * 1e3, r["ref"] * 1e3
+        n = r["ticks"]
+        print(f"{N:5d} {n:6d} {ctl.mean():7.3f} {flt.mean():8.3f} {np.percentile(flt, 95):7.3f} {flt.max():7.3f} "
+              f"{flt.mean() / ctl.mean():9.2f} {ref.mean():14.3f} {ref.mean() / flt.mean():8.2f} "
+              f"{100 * r['pair'] / (n * N):6.2f} {r['qp'] / n:8.2f} {r['qp_ref'] / n:8.2f} {r['braked']:6d} "
               f"{r['closest']:9.3f}")
-    print("goal: filter <= 3 ms per tick at N = 1,000 (mean); closest must stay >= "
-          f"{MIN_SEP_M} m (min_separation_m)")
+    print("stage: filter_step as the tick runs it; solver-only: the same with every 2-3-row QP to DAQP (before);"
+          f" goal: stage <= 3 ms per tick at N = 1,000 (mean); closest must stay >= {MIN_SEP_M} m")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ __all__ = ["FEAS_TOL", "Problem", "evade", "saturate_rows", "solve_group", "solv
 
 FEAS_TOL = 1e-7  # a solution may miss a constraint's b by this much (normalised rows: m/s^2 or m/s)
 INF = 1e30  # DAQP's "no bound"
+GROUP_MAX = 16  # vehicles in one joint QP (48 variables in 3D): above it, each keeps its own brake
 
 Problem = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x_nominal (k,), A (m, k), b (m,))
 
@@ -116,26 +117,9 @@ def velocity_brake(v: np.ndarray, params: FilterParams) -> np.ndarray:
 
 
 def evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.ndarray:
-    """The brake for vehicles whose QP is infeasible: within the limit, the command that breaks
-    their barrier rows least (least squares of the violations) and, among those, the one nearest
-    to braking against the vehicle's own velocity. A QP in (x, s), always feasible:
-    min |s|^2 + 1e-4 |x - x_brake|^2, a . x - s <= b, s >= 0, |x_k| <= limit; then scaled into
-    the norm limit. (If DAQP still fails: the velocity brake alone.)"""
-    import daqp
-
-    brake = velocity_brake(v, params)
-    out = brake.copy()
-    for r, (_, A, b) in enumerate(problems):
-        k, m = A.shape[1], len(b)
-        H = np.diag(np.r_[np.full(k, params.brake_weight), np.ones(m)])
-        G = np.hstack([A, -np.eye(m)])
-        bu = np.r_[np.full(k, params.limit), np.full(m, 1e30), b]
-        bl = np.r_[np.full(k, -params.limit), np.zeros(m), np.full(m, -1e30)]
-        x, _, flag, _ = daqp.solve(H, np.r_[-params.brake_weight * brake[r], np.zeros(m)], np.ascontiguousarray(G),
-                                   bu, bl, np.zeros(k + 2 * m, dtype=np.int32))
-        if flag == 1:
-            out[r] = saturate_rows(np.asarray(x[:k], dtype=float)[None], params.limit)[0]
-    return out
+    """The brake for vehicles whose QP is infeasible, each on its own: `_evade_group` of one."""
+    return np.array([_evade_group(A, b, v[r:r + 1], params)[0] for r, (_, A, b) in enumerate(problems)]
+                    ).reshape(v.shape)
 
 
 def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
@@ -173,43 +157,55 @@ def _daqp_box_cuts(xn: np.ndarray, G: np.ndarray, h: np.ndarray, limit: float) -
 
 
 def _evade_group(G: np.ndarray, h: np.ndarray, v: np.ndarray, params: FilterParams) -> np.ndarray:
-    """A group's evasive brake: within the limit, the commands that break the group's rows least
-    (least squares of the violations) and, among those, the nearest to braking against each one's
-    velocity: min |s|^2 + w |x - x_brake|^2, G x - s <= h, s >= 0, |x_k| <= limit."""
+    """The evasive brake of vehicles whose QP is infeasible (one, or a group together): within the
+    limit, the commands that break their rows G x <= h least (least squares of the violations)
+    and, among those, the nearest to braking against each one's velocity. A QP in (x, s), always
+    feasible: min |s|^2 + w |x - x_brake|^2, G x - s <= h, s >= 0, |x_k| <= limit (w =
+    brake_weight); then scaled into the norm limit. (If DAQP still fails: the velocity brake.)"""
     import daqp
 
     brake = velocity_brake(v, params)
     n, m = G.shape[1], len(h)
-    w = params.brake_weight
-    H = np.diag(np.r_[np.full(n, w), np.ones(m)])
-    A = np.ascontiguousarray(np.hstack([G, -np.eye(m)]))
-    bu = np.r_[np.full(n, params.limit), np.full(m, INF), h]
-    bl = np.r_[np.full(n, -params.limit), np.zeros(m), np.full(m, -INF)]
-    sol, _, flag, _ = daqp.solve(H, np.r_[-w * brake.ravel(), np.zeros(m)], A, bu, bl,
-                                 np.zeros(n + 2 * m, dtype=np.int32))
+    w, lim = params.brake_weight, params.limit
+    H = np.eye(n + m)
+    H[np.arange(n), np.arange(n)] = w
+    A = np.zeros((m, n + m))
+    A[:, :n] = G
+    A[np.arange(m), n + np.arange(m)] = -1.0
+    f = np.zeros(n + m)
+    f[:n] = -w * brake.ravel()
+    bu = np.full(n + 2 * m, INF)
+    bl = np.full(n + 2 * m, -INF)
+    bu[:n], bl[:n], bl[n:n + m], bu[n + m:] = lim, -lim, 0.0, h
+    sol, _, flag, _ = daqp.solve(H, f, A, bu, bl, np.zeros(n + 2 * m, dtype=np.int32))
     if flag != 1:
         return brake
-    return saturate_rows(np.asarray(sol[:n], dtype=float).reshape(brake.shape), params.limit)
+    return saturate_rows(np.asarray(sol[:n], dtype=float).reshape(brake.shape), lim)
 
 
 def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray, a: np.ndarray,
-                h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
+                h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The joint QP of a group of V vehicles (a jam): min sum_i |x_i - xn_i|^2 under rows
     a . (x_own - x_oth) <= h (oth = -1: a . x_own <= h, a one-vehicle row or a pair with an
     outsider whose command is fixed), within the limit. xn, v : (V, k); own, oth : (M,) group
     positions. Separable over the connected components of the pairs, so each component is its own
-    (small, dense) QP. Returns (x (V, k), feasible (V,)); an infeasible component gets its
-    evasive brake (`_evade_group`)."""
+    (small, dense) QP. Returns (x (V, k), feasible (V,), big (V,)); an infeasible component gets
+    its evasive brake (`_evade_group`). A component of more than GROUP_MAX vehicles is left out
+    (big; x is xn there, for the caller to brake one vehicle at a time): a dense QP's cost grows
+    with the cube of its size, and a tick must stay bounded."""
     V, k = xn.shape
     inside = oth >= 0
     graph = coo_matrix((np.ones(int(inside.sum())), (own[inside], oth[inside])), shape=(V, V))
     _, label = connected_components(graph, directed=False)
-    x = np.empty_like(xn)
-    ok = np.zeros(V, dtype=bool)
+    x = xn.copy()
+    ok, big = np.zeros(V, dtype=bool), np.zeros(V, dtype=bool)
     order = np.argsort(label[own], kind="stable")
     bounds = np.searchsorted(label[own][order], np.arange(label.max() + 2))
     for c in range(label.max() + 1):
         members = np.flatnonzero(label == c)
+        if len(members) > GROUP_MAX:
+            big[members] = True
+            continue
         rows = order[bounds[c]:bounds[c + 1]]
         pos = np.empty(V, dtype=np.intp)
         pos[members] = np.arange(len(members))
@@ -222,4 +218,4 @@ def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
         sol = _daqp_box_cuts(xn[members], G, h[rows], params.limit)
         ok[members] = sol is not None
         x[members] = sol if sol is not None else _evade_group(G, h[rows], v[members], params)
-    return x, ok
+    return x, ok, big

@@ -28,7 +28,8 @@ by the limit and, if the solution's norm is still over it, adds the linearised b
 (x* / |x*|) . x <= limit and solves again.
 
 Solving: the closed form where one constraint is active at the solution (the projection onto the
-most violated row, kept when it meets every other row and the norm); otherwise its QP goes to DAQP
+most violated row, kept when it meets every other row and the norm), then where two or three are
+(`cbf_closed_form`, checked by the KKT conditions), all vehicles at once; otherwise its QP goes to DAQP
 (dual active set, exact on these small dense problems) or OSQP, selected by ``solver`` (see
 docs/theory.md, "Safety filter", for the measurements; the QPs live in `cbf_qp`).
 Where a vehicle's own QP is infeasible (a jam), the split form's trust that each neighbour meets
@@ -48,7 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from swarm_mav.control.cbf_qp import FEAS_TOL, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.cbf_closed_form import few_active
+from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
 
 __all__ = [
     "FLAG_BRAKED",
@@ -84,7 +86,8 @@ class FilterParams:
     geofence_radius_m / max_altitude_m : None to leave out. lag_s : velocity mode's lag margin.
     max_speed_mps : acceleration mode only, a speed barrier (|v| <= max_speed_mps), or None.
     dt_s : the control period (a brake never reverses a velocity within one period).
-    right_hand_deg : the right-hand rule's turn (filter_stage; 0: off)."""
+    right_hand_deg : the right-hand rule's turn (filter_stage; 0: off). closed_form : where two or
+    three rows bind, the closed form (`cbf_closed_form`) before the solver (False: the solver alone)."""
 
     mode: str
     min_separation_m: float
@@ -102,6 +105,7 @@ class FilterParams:
     deadlock_speed_mps: float = 0.3
     deadlock_angle_deg: float = 90.0
     right_hand_deg: float = 30.0
+    closed_form: bool = True
     brake_weight: float = 0.1
 
     def __post_init__(self) -> None:
@@ -231,13 +235,25 @@ def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray,
 
 
 def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: np.ndarray,
-                      params: FilterParams) -> Constraints:
+                      params: FilterParams, symmetric: bool = False, bound: float | None = None) -> Constraints:
     """Every vehicle's rows. p, v : (N, k) mission-frame positions and velocity estimates;
-    pairs : (P, 2) directed (owner, other) pairs to constrain; owners : vehicles to fence."""
+    pairs : (P, 2) directed (owner, other) pairs to constrain; owners : vehicles to fence.
+    symmetric : pairs are unordered instead, each pair's row computed once and given to both
+    vehicles (b is the same for both, a flips). bound : drop the rows with b >= bound, which no
+    command of norm <= bound can break (|a . x| <= |x|; a pair's two rows go together)."""
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
-    a_pair, b_pair = _pair_rows(p, v, pairs[:, 0], pairs[:, 1], params)
-    blocks = [(pairs[:, 0], pairs[:, 1], np.full(len(pairs), KIND_PAIR), a_pair, b_pair)]
+    own, oth = pairs[:, 0], pairs[:, 1]
+    a_pair, b_pair = _pair_rows(p, v, own, oth, params)
+    if bound is not None:
+        keep = b_pair < bound
+        own, oth, a_pair, b_pair = own[keep], oth[keep], a_pair[keep], b_pair[keep]
+    if symmetric:
+        own, oth = np.r_[own, oth], np.r_[oth, own]
+        a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.r_[b_pair, b_pair]
+    blocks = [(own, oth, np.full(len(own), KIND_PAIR), a_pair, b_pair)]
     for i, a, b, bit in _fence_rows(p, v, np.asarray(owners, dtype=np.intp), params):
+        if bound is not None:
+            i, a, b = i[b < bound], a[b < bound], b[b < bound]
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
     order = np.argsort(own, kind="stable")
@@ -270,21 +286,31 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     return n_viol, cand, ok
 
 
-def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints,
-                params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows."""
+def _problems(xn: np.ndarray, cons: Constraints, idx: np.ndarray) -> list[Problem]:
+    """The vehicles idx's own QPs: (nominal, rows a, b) each (cons is owner-sorted)."""
+    start = np.searchsorted(cons.owner, idx, side="left")
+    stop = np.searchsorted(cons.owner, idx, side="right")
+    a_rows = np.ascontiguousarray(cons.a)
+    return [(xn[i], a_rows[s:e], cons.b[s:e]) for i, s, e in zip(idx, start, stop, strict=True)]
+
+
+def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
+                brake: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows;
+    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill)."""
     slack = np.einsum("ij,ij->i", cons.a, xn[cons.owner]) - cons.b
     n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
     x = xn.copy()
     x[ok] = cand[ok]
     changed = n_viol > 0
+    if params.closed_form:  # two or three binding rows, in closed form for all vehicles at once
+        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit)
+        x[ok2] = x2[ok2]
+        ok |= ok2
     need = np.flatnonzero(changed & ~ok)
     braked = np.zeros(len(xn), dtype=bool)
     if need.size:
-        start = np.searchsorted(cons.owner, need, side="left")
-        stop = np.searchsorted(cons.owner, need, side="right")
-        a_rows = np.ascontiguousarray(cons.a)
-        problems = [(xn[i], a_rows[s:e], cons.b[s:e]) for i, s, e in zip(need, start, stop, strict=True)]
+        problems = _problems(xn, cons, need)
         failed = []
         for r, (i, sol) in enumerate(zip(need, solve_qps(problems, params), strict=True)):
             if sol is None:
@@ -292,7 +318,7 @@ def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints,
                 failed.append(r)
             else:
                 x[i] = sol
-        if failed:
+        if failed and brake:
             x[need[failed]] = evade([problems[r] for r in failed], v[need[failed]], params)
     if changed.any():  # never over the limit, not even by rounding
         x[changed] = saturate_rows(x[changed], params.limit)
@@ -340,14 +366,16 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
     group's fixed commands leave of the whole pair constraint (its row's b less what the group
     member missed its half by) and solves again. braked : the vehicles still infeasible (their
     least violation is sent, reported)."""
-    x, changed, braked = _solve_pass(xn, v, cons, params)
+    x, changed, braked = _solve_pass(xn, v, cons, params, brake=False)
     if not braked.any():
         return x, changed, braked
     N = len(xn)
     rev = _reverse_rows(cons, N)
     group = np.flatnonzero(braked)
-    xg, ok = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
+    xg, ok, big = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
     x[group], braked[group] = saturate_rows(xg, params.limit), ~ok  # never over, not even by rounding
+    if big.any():  # components too large for one QP: each vehicle its own evasive brake
+        x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
     fixed = np.zeros(N, dtype=bool)
     fixed[group] = True
     miss = np.einsum("ij,ij->i", cons.a[rev], x[cons.owner[rev]]) - cons.b[rev]
@@ -396,12 +424,16 @@ def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: Fi
     pairs = np.empty((0, 2), dtype=np.intp)
     if idx.size >= 2:
         tree = cKDTree(p[idx])
-        dist, _ = tree.query(p[idx], k=2)
-        min_sep = float(dist[:, 1].min())
         local = tree.query_pairs(r=neighbour_radius(params, speed), output_type="ndarray")
         both = idx[np.asarray(local, dtype=np.intp).reshape(-1, 2)]
-        pairs = np.concatenate([both, both[:, ::-1]])
-    cons = build_constraints(p, v, pairs, idx, params)
+        if len(both):  # the closest pair is among them (it is no farther than any of them)
+            min_sep = float(np.linalg.norm(p[both[:, 0]] - p[both[:, 1]], axis=1).min())
+        else:
+            min_sep = float(tree.query(p[idx], k=2)[0][:, 1].min())
+        pairs = both
+    # rows that cannot bind are dropped: most of the k-d tree's pairs (it is sized for the fastest)
+    bound = max(params.limit, float(np.linalg.norm(xn, axis=1).max(initial=0.0)))
+    cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=bound)
     x, changed, braked = _solve(xn, v, cons, params)
     n_active, kinds, bind = _binding(x, cons, changed, braked)
     return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)

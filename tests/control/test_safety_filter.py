@@ -331,3 +331,52 @@ def test_right_hand_deg_is_read_and_checked(value, ok):
         return
     with pytest.raises(MissionError, match=r"m\.yaml: safety\.cbf\.right_hand_deg: "):
         parse_mission_text(text, path="m.yaml")
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_closed_forms_are_the_solvers_answers(dim):
+    """Random vehicle QPs of 2-6 rows: where the vectorised closed form (two or three binding rows)
+    answers, it is DAQP's answer; it answers most of those DAQP finds with 2-3 binding rows; and
+    the fleet filter gives the same commands with and without it."""
+    from swarm_mav.control.cbf_closed_form import few_active
+
+    rng = np.random.default_rng(3 + dim)
+    n_veh = 400
+    m = rng.integers(2, 7, size=n_veh)
+    owner = np.repeat(np.arange(n_veh), m)
+    a = rng.normal(size=(len(owner), dim))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    xn = rng.normal(size=(n_veh, dim)) * 2.0
+    b = np.einsum("ij,ij->i", a, xn[owner]) - rng.uniform(-1.0, 1.5, size=len(owner))
+    prm = _params(limit=6.0)
+    x, ok = few_active(xn, owner, a, b, np.ones(n_veh, bool), prm.limit)
+    ref = _solve_qps([(xn[i], a[owner == i], b[owner == i]) for i in range(n_veh)], prm)
+    tight = np.array([r is not None and 2 <= int((a[owner == i] @ r - b[owner == i] > -1e-9).sum()) <= min(dim, 3)
+                      for i, r in enumerate(ref)])
+    assert ok.sum() >= 0.85 * tight.sum() and tight.sum() >= 50  # a binding row outside the top 4: the solver
+    for i in np.flatnonzero(ok):
+        np.testing.assert_allclose(x[i], ref[i], atol=1e-7)
+    p = rng.uniform(-12, 12, size=(60, dim))
+    v = rng.normal(size=(60, dim)) * 1.5
+    x_nom, _ = saturate_norm(rng.normal(size=(60, dim)) * 3, 4.0)
+    with_cf, without = filter_fleet(p, v, x_nom, _params()), filter_fleet(p, v, x_nom, _params(closed_form=False))
+    np.testing.assert_allclose(with_cf.command, without.command, atol=1e-7)
+    assert (with_cf.braked == without.braked).all() and with_cf.active.sum() > 10
+
+
+def test_the_fleet_filter_equals_every_pair_unpruned():
+    """filter_fleet's k-d tree, its one-row-per-pair rows and its dropping of rows that cannot bind
+    change nothing: the same commands as every directed pair of the fleet, each row computed on
+    its own, none dropped."""
+    from swarm_mav.control.safety_filter import _solve
+
+    rng = np.random.default_rng(11)
+    p = rng.uniform(-15, 15, size=(80, 3))
+    v = rng.normal(size=(80, 3)) * 2.0
+    x_nom, _ = saturate_norm(rng.normal(size=(80, 3)) * 3, 4.0)
+    prm = _params(geofence_radius_m=20.0, max_altitude_m=12.0)
+    fleet = filter_fleet(p, v, x_nom, prm)
+    every = np.array([(i, j) for i in range(80) for j in range(80) if i != j])
+    x, changed, braked = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm), prm)
+    np.testing.assert_allclose(fleet.command, x, atol=1e-9)
+    assert (fleet.braked == braked).all() and (fleet.active == changed).all() and changed.sum() > 10

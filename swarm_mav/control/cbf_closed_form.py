@@ -1,0 +1,107 @@
+"""The safety filter's QPs in closed form where two or three rows bind, for many vehicles at once.
+Pure numpy.
+
+Each vehicle's QP is min |x - x_nominal|^2 subject to rows a . x <= b (unit a) and |x| <= limit.
+If the rows S bind at the solution and the norm does not, the solution is the projection of the
+nominal onto the intersection of their planes, x = x_n - A_S^T lam with (A_S A_S^T) lam =
+A_S x_n - b_S, and the KKT conditions of this convex QP are: lam >= 0, x meets every row, |x| <=
+limit. Those are checked, so a candidate that passes them is the QP's answer exactly (the QP is
+strictly convex: its answer is unique), and one that fails any goes on to the solver. Candidates
+are the pairs and triples among each vehicle's `top` most violated rows; all vehicles are done
+together, one numpy pass per combination of ranks.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+
+import numpy as np
+
+__all__ = ["few_active"]
+
+FEAS_TOL = 1e-7  # the same tolerance as the solvers' check (cbf_qp.FEAS_TOL)
+GRAM_MIN = 1e-9  # below this determinant the rows are (nearly) parallel: no closed form
+
+
+def _ranked_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
+                 todo: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(veh (T,), R (T, top) row indices by violation, -1 padded; rows (M,), their vehicle
+    positions (M,)) for the vehicles `todo` (N,) bool."""
+    rows = np.flatnonzero(todo[owner])
+    own = owner[rows]
+    slack = np.einsum("ij,ij->i", a[rows], xn[own]) - b[rows]
+    order = np.lexsort((-slack, own))
+    r_sorted, o_sorted = rows[order], own[order]
+    veh, first = np.unique(o_sorted, return_index=True)
+    pos = np.searchsorted(veh, o_sorted)
+    rank = np.arange(len(o_sorted)) - first[pos]
+    R = np.full((len(veh), top), -1, dtype=np.intp)
+    keep = rank < top
+    R[pos[keep], rank[keep]] = r_sorted[keep]
+    return veh, R, rows, np.searchsorted(veh, own)
+
+
+def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
+               limit: float, top: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """The QP's answer for each vehicle in `todo` (N,) bool where two or three of its `top` most
+    violated rows bind (three only in 3D). xn : (N, k); owner, a, b : the rows (owner-sorted or
+    not). Returns (x (N, k), ok (N,)): ok marks the vehicles whose answer was found (the others'
+    rows of x are xn's)."""
+    N, k = xn.shape
+    x, ok = xn.copy(), np.zeros(N, dtype=bool)
+    if not todo.any():
+        return x, ok
+    veh, R, rows, row_pos = _ranked_rows(xn, owner, a, b, todo, top)
+    T = len(veh)
+    x0 = xn[veh]
+    a_rows, b_rows = a[rows], b[rows]
+    best, best_x = np.full(T, np.inf), np.zeros((T, k))
+    combos = [c for m in ((2, 3) if k == 3 else (2,)) for c in combinations(range(top), m)]
+    for ranks in combos:
+        S = R[:, ranks]
+        valid = (S >= 0).all(axis=1)
+        if not valid.any():
+            continue
+        S = np.where(S >= 0, S, 0)
+        cand, lam_ok = (_project2 if len(ranks) == 2 else _project3)(x0, a[S], b[S])
+        valid &= lam_ok & (np.einsum("ij,ij->i", cand, cand) <= limit * limit)
+        miss = np.einsum("ij,ij->i", a_rows, cand[row_pos]) - b_rows > FEAS_TOL
+        valid &= np.bincount(row_pos[miss], minlength=T) == 0
+        dist = np.einsum("ij,ij->i", cand - x0, cand - x0)
+        take = valid & (dist < best)
+        best[take], best_x[take] = dist[take], cand[take]
+    found = np.isfinite(best)
+    x[veh[found]] = best_x[found]
+    ok[veh[found]] = True
+    return x, ok
+
+
+def _project2(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projection of x0 (T, k) onto the line (plane) where rows A (T, 2, k), b (T, 2) both bind:
+    the 2 x 2 Gram system [[1, c], [c, 1]] lam = A x0 - b in closed form. (x, lam >= 0 and the
+    rows not parallel)."""
+    a1, a2 = A[:, 0], A[:, 1]
+    c = np.einsum("ij,ij->i", a1, a2)
+    det = 1.0 - c * c
+    good = det > GRAM_MIN
+    det = np.where(good, det, 1.0)
+    s1 = np.einsum("ij,ij->i", a1, x0) - b[:, 0]
+    s2 = np.einsum("ij,ij->i", a2, x0) - b[:, 1]
+    l1, l2 = (s1 - c * s2) / det, (s2 - c * s1) / det
+    return x0 - l1[:, None] * a1 - l2[:, None] * a2, good & (l1 >= -1e-12) & (l2 >= -1e-12)
+
+
+def _project3(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The point where three rows A (T, 3, 3), b (T, 3) bind (3D): x* = sum_i b_i (a_j x a_k) /
+    det, and the multipliers of x0 - x* = A^T lam, lam_i = (x0 - x*) . (a_j x a_k) / det (the
+    rows of A^-T are the cross products over det). (x, lam >= 0 and det not ~0)."""
+    a1, a2, a3 = A[:, 0], A[:, 1], A[:, 2]
+    c23, c31, c12 = np.cross(a2, a3), np.cross(a3, a1), np.cross(a1, a2)
+    det = np.einsum("ij,ij->i", a1, c23)
+    good = np.abs(det) > GRAM_MIN
+    det = np.where(good, det, 1.0)[:, None]
+    x = (b[:, 0, None] * c23 + b[:, 1, None] * c31 + b[:, 2, None] * c12) / det
+    y = (x0 - x) / det
+    lam = np.column_stack([np.einsum("ij,ij->i", y, c23), np.einsum("ij,ij->i", y, c31),
+                           np.einsum("ij,ij->i", y, c12)])
+    return x, good & (lam >= -1e-12).all(axis=1)
