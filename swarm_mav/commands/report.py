@@ -46,6 +46,13 @@ def main(args: argparse.Namespace) -> int:
         fe = sw["formation_error_m"]
         print(f"  {sw['ticks']} ticks over {sw['duration_s']:.1f} s; formation error {fe['start']:.3g} m at start, "
               f"{fe['end']:.3g} m at end")
+        ve = sw.get("velocity_estimate_error_vs_autopilot_mps")
+        if ve:
+            print(f"  observer velocity error against the autopilot's EKF velocity: RMSE {ve['rmse']:.3f}, "
+                  f"median {ve['median']:.3f}, 95th percentile {ve['p95']:.3f}, max {ve['max']:.3f} m/s "
+                  f"over {ve['samples']} vehicle-ticks")
+        elif sw.get("velocity_reference_absent"):
+            print(f"  no autopilot velocity to measure the observer against: {sw['velocity_reference_absent']}")
     for c in metrics.get("kalman_vs_autopilot", []):
         r = c["rmse_mps"]
         print(f"  vehicle {c['sysid']}: Kalman vs autopilot ({c['autopilot_source']}) velocity RMSE "

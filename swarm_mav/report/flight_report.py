@@ -232,6 +232,7 @@ def _grid(rec: FlightRecordReader, dimension: int | None = None) -> dict[str, An
 
     p = np.full((T, N, n), np.nan)
     v_fd = np.full((T, N, n), np.nan)
+    rows: dict[int, np.ndarray] = {}  # per vehicle: the telemetry row each tick used, -1 for none
     grid_tick = _grid_ticks(est, sysids, t_ns)
     for i, s in enumerate(sysids):
         if s not in tel:
@@ -245,12 +246,13 @@ def _grid(rec: FlightRecordReader, dimension: int | None = None) -> dict[str, An
             k = np.searchsorted(tt, t_ns, side="right") - 1  # latest sample at or before each tick
         ok = k >= 0
         p[ok, i] = pm[k[ok]]
+        rows[s] = np.where(ok, k, -1)
         if tt.size >= 3:
             vel = np.gradient(pm, tt / 1e9, axis=0)
             for a in range(n):
                 v_fd[:, i, a] = np.interp(t_ns, tt, vel[:, a], left=np.nan, right=np.nan)
     return {"t_ns": t_ns, "sysids": sysids, "p": p, "v_fd": v_fd, "v_hat": on_grid(est, "v_hat"),
-            "vd_hat": on_grid(ctl, "vd_hat"), "u": on_grid(ctl, "u")}
+            "vd_hat": on_grid(ctl, "vd_hat"), "u": on_grid(ctl, "u"), "rows": rows, "tel": tel}
 
 
 def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -> list[Path]:
@@ -263,6 +265,7 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
     t0 = _mission_time_zero(rec)
     keep = g["t_ns"] >= t0  # a run's take-off is on the record's clock too: mission time starts later
     g = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v) for k, v in g.items()}
+    g["rows"] = {s: r[keep] for s, r in g["rows"].items()}
     t = (g["t_ns"] - t0) / 1e9
     T, N, n = g["p"].shape
     delta = np.zeros((T, N, n))
@@ -300,6 +303,7 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
             "max": float(np.nanmax(np.linalg.norm(v_hat - v_fd, axis=-1))),
             "end": float(np.nanmax(np.linalg.norm(v_hat[-1] - v_fd[-1], axis=-1))),
         },
+        **_vs_autopilot(rec, g),
         "final_positions": p[-1].tolist(),
         "min_separation_m": float(np.nanmin([min_separation(x) for x in p])) if N >= 2 else None,
         "safety_filter_active_fraction": frac,
@@ -307,6 +311,27 @@ def _swarm_report(rec: FlightRecordReader, out: Path, metrics: dict[str, Any]) -
                                    else float(np.nanmax(np.linalg.norm(g["u"], axis=-1)))),
     }
     return paths
+
+
+def _vs_autopilot(rec: FlightRecordReader, g: dict[str, Any]) -> dict[str, Any]:
+    """The observer's velocity error against the autopilot's own EKF velocity (from the raw frames):
+    RMSE, median, 95th percentile and max over vehicles and ticks; or why there is no such reference."""
+    from swarm_mav.report.autopilot_velocity import SOURCE, autopilot_velocities, velocity_on_grid
+
+    vel, why = autopilot_velocities(rec)
+    if g["v_hat"] is None:
+        why = why or "the record holds no observer estimates"
+    if why:
+        return {"velocity_estimate_error_vs_autopilot_mps": None, "velocity_reference_absent": why}
+    T, N, n = g["p"].shape
+    v_ap = velocity_on_grid(g["tel"], g["sysids"], g["rows"], vel, T, n)
+    err = np.linalg.norm(g["v_hat"] - v_ap, axis=-1).ravel()
+    err = err[np.isfinite(err)]
+    if err.size == 0:
+        return {"velocity_estimate_error_vs_autopilot_mps": None,
+                "velocity_reference_absent": "no tick's position sample has an autopilot velocity beside it"}
+    return {"velocity_estimate_error_vs_autopilot_mps": {**_error_stats(err), "max": float(err.max()),
+                                                         "samples": int(err.size), "source": SOURCE}}
 
 
 def _safety_events(rec: FlightRecordReader, t0_ns: int, t_ns: np.ndarray, sysids: list[int],
