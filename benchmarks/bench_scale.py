@@ -11,7 +11,8 @@ certificate (px4, velocity setpoints: 16 loop evaluations) batched against the p
 replaced (one matrix build and one eigvals per Laplacian eigenvalue), up to --dense-max vehicles.
 Missions above 255 vehicles fly on networks of 250 sysids.
 simulate: mission seconds per wall second of the sampled loop (the coordinator's FlightCore, Kalman
-observer) and of the continuous loop (solve_ivp), on a circulant graph the suggestion picked.
+observer; with the safety filter, as flown, and without it) and of the continuous loop (solve_ivp,
+filter off: the filter is per tick), on a circulant graph the suggestion picked.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from swarm_mav.scenario import build_scenario
 from swarm_mav.simulate import simulate
 
 
-def mission_text(N: int, offsets: list[int], observer: str, duration_s: float) -> str:
+def mission_text(N: int, offsets: list[int], observer: str, duration_s: float, safety_filter: str = "cbf") -> str:
     cols = int(np.ceil(np.sqrt(N)))
     pos = [[4.0 * (i % cols), 4.0 * (i // cols)] for i in range(N)]
     obs = ("{type: luenberger, xi1: 6.0, xi2: 5.0}" if observer == "luenberger" else
@@ -51,7 +52,7 @@ formation: {{type: constant, shape: {{kind: grid, spacing_m: 5.0, columns: {cols
 controller: {{k: 5.0, gamma: 5.0, c: 2.0}}
 observer: {obs}
 setpoint: {{mode: acceleration, max_accel_mps2: 50.0, max_speed_mps: 50.0}}
-safety: {{geofence_radius_m: 100000.0, max_altitude_m: 100.0}}
+safety: {{geofence_radius_m: 100000.0, max_altitude_m: 100.0, filter: {safety_filter}}}
 """
 
 
@@ -125,16 +126,18 @@ def main() -> int:
     a = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} (nproc {os.cpu_count()})")
     print("| N | certificate s | dense route s | ratio | autopilot cert. s | per-mode loop s | ratio | check CLI s "
-          "| sampled × real time | continuous × real time |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| sampled × real time | same, filter off | continuous × real time |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as tmp:
         for N in (int(s) for s in a.sizes.split(",")):
             offsets, _ = best_circulant(N, 3)
-            kal, lue = Path(tmp) / f"k{N}.yaml", Path(tmp) / f"l{N}.yaml"
+            kal, kal_off, lue = (Path(tmp) / f"{x}{N}.yaml" for x in ("k", "ko", "l"))
             kal.write_text(mission_text(N, list(offsets), "kalman", a.duration))
-            lue.write_text(mission_text(N, list(offsets), "luenberger", a.duration))
+            kal_off.write_text(mission_text(N, list(offsets), "kalman", a.duration, "off"))
+            lue.write_text(mission_text(N, list(offsets), "luenberger", a.duration, "off"))
             c = bench_check(lue, a.dense_max)
             t_s, _ = timed(lambda: simulate(build_scenario(load_mission(str(kal))), loop="sampled"))  # noqa: B023
+            t_o, _ = timed(lambda: simulate(build_scenario(load_mission(str(kal_off))), loop="sampled"))  # noqa: B023
             if a.no_continuous_above >= N:
                 t_c, _ = timed(lambda: simulate(build_scenario(load_mission(str(lue))), loop="continuous"))  # noqa: B023
                 cont = f"{a.duration / t_c:.1f}"
@@ -145,7 +148,7 @@ def main() -> int:
             slow = "—" if c["ap_slow"] is None else f"{c['ap_slow']:.2f}"
             ap_ratio = "—" if c["ap_slow"] is None else f"{c['ap_slow'] / c['ap']:.0f}×"  # type: ignore[operator]
             print(f"| {N:,} | {c['certificate']:.3f} | {dense} | {ratio} | {c['ap']:.3f} | {slow} | {ap_ratio} | "
-                  f"{c['cli']:.2f} | {a.duration / t_s:.1f} | {cont} |", flush=True)
+                  f"{c['cli']:.2f} | {a.duration / t_s:.1f} | {a.duration / t_o:.1f} | {cont} |", flush=True)
     root = Path(__file__).resolve().parents[1]
     cmd = [sys.executable, "-m", "swarm_mav.cli", "check", "missions/swarm1000.yaml"]
     t_1000, r = timed(lambda: subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=root))

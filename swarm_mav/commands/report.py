@@ -14,7 +14,7 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from swarm_mav.report.flight_report import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
+    from swarm_mav.report.import_defaults import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
 
     parser.add_argument("record", metavar="RUN.mcap", nargs="+",
                         help="flight record; or agents' records / folders of them (swarm-mav agent, run --agents), "

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.control.graph import Graph
-from swarm_mav.control.spectrum import laplacian_spectrum
+from swarm_mav.control.spectrum import CIRCULANT_METHOD, laplacian_spectrum
 
 __all__ = ["GainSuggestion", "suggest_with_autopilot",
     "MIN_DELAY_MARGIN_S",
@@ -161,18 +161,24 @@ def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1:
 
 
 def mode_eigenvalues(lams: np.ndarray, k: float, gamma: float, c: float, xi1: float, xi2: float,
-                     model: LoopModel, mode: str, delay_s: float) -> np.ndarray:
+                     model: LoopModel, mode: str, delay_s: float, mirror: bool = False) -> np.ndarray:
     """(len(lams), S) eigenvalues of the per-mode loops of equal gains, one row per Laplacian eigenvalue.
 
     L enters the loop only through φ' (linearly), so the mode matrix is A(λ) = A0 + λ A1: two
-    builds, then one batched LAPACK call over the (len(lams), S, S) stack."""
+    builds, then one batched LAPACK call over the (len(lams), S, S) stack. mirror: lams are a
+    circulant's λ_m in the order m = 0..N-1, so λ_{N-m} is the conjugate of λ_m; A0 and A1 are
+    real, so the loop of λ_{N-m} has the conjugate eigenvalues, and only m <= N/2 are solved."""
     lams = np.asarray(lams)
     one = np.ones(1)
     args = (one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s)
     A0 = _mode_matrix(np.zeros((1, 1)), *args)
     A1 = _mode_matrix(np.ones((1, 1)), *args) - A0
-    stack = A0[None, :, :] + lams[:, None, None] * A1[None, :, :]
-    return np.linalg.eigvals(stack)
+    N = lams.size
+    half = N // 2 + 1 if mirror and N > 2 else N
+    zs = np.linalg.eigvals(A0[None, :, :] + lams[:half, None, None] * A1[None, :, :])
+    if half == N:
+        return zs
+    return np.concatenate([zs, np.conj(zs[1:N - half + 1][::-1])])  # rows m > N/2: conj of rows N - m
 
 
 def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray,
@@ -191,7 +197,7 @@ def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: f
         lams = spec.values if spec.complete else np.linalg.eigvals(L)
         j0 = int(np.argmin(np.abs(lams)))
         zs = mode_eigenvalues(lams, float(k[0]), float(gamma[0]), c, float(xi1[0]), float(xi2[0]), model, mode,
-                              delay_s)
+                              delay_s, mirror=spec.complete and spec.method == CIRCULANT_METHOD)
         formation = np.delete(zs, j0, axis=0).ravel() if N > 1 else np.zeros(0)
         common = zs[j0]
     elif N <= DENSE_MAX:

@@ -33,6 +33,7 @@ from swarm_mav.control.graph import Graph
 from swarm_mav.errors import GraphError
 
 __all__ = [
+    "CIRCULANT_METHOD",
     "DENSE_MAX_VEHICLES",
     "LaplacianSpectrum",
     "best_circulant",
@@ -47,6 +48,7 @@ __all__ = [
 DENSE_MAX_VEHICLES = 1500  # LAPACK on a dense non-symmetric L: ~1 s at 1,000 on one core, O(N^3)
 DENSE_MAX_SYMMETRIC = 500  # beyond, ARPACK's shift-invert on the sparse L is faster
 N_SLOW = 6  # eigenvalues the sparse solvers return at the slow end
+CIRCULANT_METHOD = "circulant closed form"  # its values are lambda_m in the order m = 0..N-1
 
 
 @dataclass(frozen=True)
@@ -114,7 +116,7 @@ def _compute(graph: Graph) -> LaplacianSpectrum:
     N = graph.n_vehicles
     offs = circulant_offsets(graph)
     if offs is not None:
-        return LaplacianSpectrum(circulant_eigenvalues(N, offs), True, "circulant closed form")
+        return LaplacianSpectrum(circulant_eigenvalues(N, offs), True, CIRCULANT_METHOD)
     symmetric = graph.is_undirected
     if (DENSE_MAX_SYMMETRIC if symmetric else DENSE_MAX_VEHICLES) >= N:
         L = np.asarray(graph.laplacian)

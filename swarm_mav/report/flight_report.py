@@ -29,6 +29,7 @@ from swarm_mav.record import schema
 from swarm_mav.record.log_damage import segment_starts
 from swarm_mav.record.reader import FlightRecordReader, open_record
 from swarm_mav.report.html import write_html
+from swarm_mav.report.import_defaults import DEFAULT_ACCEL_NOISE_STD_MPS2, DEFAULT_POSITION_NOISE_STD_M
 from swarm_mav.report.metrics import formation_error, write_metrics
 from swarm_mav.report.swarm_figures import closest_pairs, worst_vehicles
 from swarm_mav.safety import min_separation
@@ -37,10 +38,6 @@ from swarm_mav.vehicle_key import describe_vehicle
 __all__ = ["make_report", "kalman_vs_autopilot", "velocity_reference_absent", "KalmanComparison",
            "DEFAULT_ACCEL_NOISE_STD_MPS2", "DEFAULT_POSITION_NOISE_STD_M", "SETTLE_SAMPLES"]
 
-# Observer settings for imported flights (no mission): a manned-pilot copter manoeuvres harder
-# than a formation; LOCAL_POSITION_NED is an EKF output, so its noise is small.
-DEFAULT_ACCEL_NOISE_STD_MPS2 = 2.0
-DEFAULT_POSITION_NOISE_STD_M = 0.1
 # samples after the start and after each gap that the RMSE skips: the filter has no velocity yet
 SETTLE_SAMPLES = 5
 GAP_S = 2.0

@@ -60,6 +60,19 @@ def test_batched_modes_equal_the_slow_path(graph, model, mode):
         assert _same_spectrum(row_fast, row_slow)
 
 
+@pytest.mark.parametrize("n, offsets", [(12, [1]), (21, [1, 5]), (1000, [1, 117, 165])])
+def test_mirrored_circulant_modes_are_the_solved_ones(n, offsets):
+    """mirror=True solves m <= N/2 and conjugates the rest: the same rows as solving every λ."""
+    lams = laplacian_spectrum(Graph.circulant(n, offsets)).values
+    g, model = GAINS, MODELS["px4"]
+    full = mode_eigenvalues(lams, g["k"], g["gamma"], g["c"], g["xi1"], g["xi2"], model, "velocity", 0.17)
+    half = mode_eigenvalues(lams, g["k"], g["gamma"], g["c"], g["xi1"], g["xi2"], model, "velocity", 0.17,
+                            mirror=True)
+    assert half.shape == full.shape
+    for a, b in zip(half, full):
+        assert _same_spectrum(a, b)
+
+
 def test_mode_matrix_is_affine_in_the_laplacian_eigenvalue():
     """The premise of the batching: A(λ) = A0 + λ A1 exactly (no λ² term anywhere in the loop)."""
     g = GAINS
