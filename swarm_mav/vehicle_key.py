@@ -59,9 +59,12 @@ def describe_vehicle(key: int) -> str:
     return f"sysid {sid}" if net == 0 else f"net {net} sysid {sid}"
 
 
-def describe_vehicles(keys: list[int]) -> str:
-    """'sysid [1, 2]' on network 0 alone (as before networks), else 'net 1 sysid 1, net 1 sysid 2, ...'."""
+def describe_vehicles(keys: list[int], list_max: int = 12) -> str:
+    """'sysid [1, 2]' on network 0 alone (as before networks), 'net 1 sysid 1, net 1 sysid 2' for a
+    few, and ranges per network beyond list_max: 'sysid 1-250, net 1 sysid 1-250 (500 vehicles)'."""
     keys = [int(k) for k in keys]
+    if len(keys) > list_max:
+        return f"{_ranges(keys)} ({len(keys)} vehicles)"
     if all(k < NETWORK_STRIDE for k in keys):
         return f"sysid {keys}"
     return ", ".join(describe_vehicle(k) for k in keys)
@@ -73,9 +76,14 @@ def summarize_vehicles(keys: list[int], list_max: int = 20) -> str:
     keys = sorted(int(k) for k in keys)
     if len(keys) <= list_max and all(k < NETWORK_STRIDE for k in keys):
         return str(keys)
+    return f"{len(keys)}: {_ranges(keys)}"
+
+
+def _ranges(keys: list[int]) -> str:
+    """'sysid 1-150, sysid 152, net 1 sysid 1-150': consecutive sysids of one network as a range."""
     parts: list[str] = []
     start = prev = None
-    for k in keys + [-2]:  # the sentinel closes the last range
+    for k in sorted(set(keys)) + [-2]:  # the sentinel closes the last range
         if prev is not None and k == prev + 1 and k // NETWORK_STRIDE == prev // NETWORK_STRIDE:
             prev = k
             continue
@@ -83,7 +91,7 @@ def summarize_vehicles(keys: list[int], list_max: int = 20) -> str:
             name = describe_vehicle(start)
             parts.append(name if prev == start else f"{name}-{prev % NETWORK_STRIDE}")
         start = prev = k
-    return f"{len(keys)}: " + ", ".join(parts)
+    return ", ".join(parts)
 
 
 def split_keys(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -119,6 +119,9 @@ def test_vehicle_topics_and_names() -> None:
     assert describe_vehicle(17) == "sysid 17"
     assert describe_vehicles([1, 2]) == "sysid [1, 2]"
     assert describe_vehicles([1, vehicle_key(1, 1)]) == "sysid 1, net 1 sysid 1"
+    lost = [vehicle_key(n, s) for n in range(4) for s in range(1, 251)]
+    assert describe_vehicles(lost) == ("sysid 1-250, net 1 sysid 1-250, net 2 sysid 1-250, net 3 sysid 1-250 "
+                                       "(1000 vehicles)")  # not 1,000 names
     assert summarize_vehicles([3, 1, 2]) == "[1, 2, 3]"  # a few vehicles of one network: as before
     fleet = list(range(1, 151)) + [vehicle_key(1, s) for s in range(1, 151)] + [vehicle_key(2, 9)]
     assert summarize_vehicles(fleet) == "301: sysid 1-150, net 1 sysid 1-150, net 2 sysid 9"
