@@ -183,15 +183,20 @@ def test_all_nan_ulog_is_one_clear_error(tmp_path: Path, capsys: pytest.CaptureF
     assert err.count("\n") == 1 and "10 position messages, 10 of them NaN or Inf" in err
 
 
-def test_a_cut_ulog_says_where_and_how_much(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    data = _ulog([(1_000_000 + 100_000 * k, 0.1 * k, 0.0, -2.0, 1.0, 0.0, 0.0) for k in range(40)])
-    message = 3 + 2 + 8 + 6 * 4  # header, msg_id, timestamp, six floats
+def _cut_import(tmp_path: Path, capsys: pytest.CaptureFixture[str], data: bytes, name: str,
+                message: int, keep: int) -> None:
+    """Cut `data` `keep` bytes into its last message (`message` bytes long); the import says so exactly."""
     last = len(data) - message
-    src = tmp_path / "cut.ulg"
-    src.write_bytes(data[:last + 20])
+    src = tmp_path / name
+    src.write_bytes(data[:last + keep])
     assert cli_main(["import", str(src), "-o", str(tmp_path / "o.mcap")]) == 0
     text = capsys.readouterr().out
-    assert f"starts at byte {last:,} of {last + 20:,} and {message - 20} bytes of it are missing" in text
+    assert f"starts at byte {last:,} of {last + keep:,} and {message - keep} bytes of it are missing" in text
+
+
+def test_a_cut_ulog_says_where_and_how_much(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = _ulog([(1_000_000 + 100_000 * k, 0.1 * k, 0.0, -2.0, 1.0, 0.0, 0.0) for k in range(40)])
+    _cut_import(tmp_path, capsys, data, "cut.ulg", 3 + 2 + 8 + 6 * 4, 20)  # header, msg_id, timestamp, 6 floats
     whole = tmp_path / "whole.ulg"
     whole.write_bytes(data)
     assert cli_main(["import", str(whole), "-o", str(tmp_path / "w.mcap")]) == 0
@@ -274,11 +279,4 @@ def test_dataflash_bad_headers_are_counted_not_printed(tmp_path: Path, capfd: py
 
 def test_a_cut_dataflash_log_says_where_and_how_much(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     recs = [(10_000_000 + 40_000 * k, 2.0, 0.0, 0.0, 0.08 * k, 1.0, -5.0) for k in range(60)]
-    data = _bin(recs, garbage_at=-1)
-    record = 3 + 8 + 1 + 24
-    last = len(data) - record
-    src = tmp_path / "cut.bin"
-    src.write_bytes(data[:last + 7])
-    assert cli_main(["import", str(src), "-o", str(tmp_path / "o.mcap")]) == 0
-    text = capsys.readouterr().out
-    assert f"starts at byte {last:,} of {last + 7:,} and {record - 7} bytes of it are missing" in text
+    _cut_import(tmp_path, capsys, _bin(recs, garbage_at=-1), "cut.bin", 3 + 8 + 1 + 24, 7)
