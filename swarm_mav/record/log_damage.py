@@ -1,10 +1,10 @@
 """Damage in one vehicle's position stream of a real log, found from the samples alone. Pure numpy.
 
-- **position jumps**: one step of at least `JUMP_MIN_M` that would need a speed above `JUMP_SPEED_MPS`.
-  No vehicle this tool flies moves like that (ArduCopter's WPNAV_SPEED tops out at 20 m/s, small
-  fixed wings cruise at 15-30 m/s); it is the estimator resetting its position (a new origin, a GPS
-  glitch, the land detector) or a corrupt sample. A Kalman observer fed through one would see a
-  huge velocity for a few samples, so `report` restarts it there (`segment_starts`).
+- **position jumps**: one step of at least `JUMP_MIN_M` that would need a speed above `JUMP_SPEED_MPS`
+  (the thresholds of `swarm_mav.control.jumps`, where the flight's own observer meets them): it is the
+  estimator resetting its position (a new origin, a GPS glitch, the land detector) or a corrupt
+  sample. A Kalman observer fed through one would see a huge velocity for a few samples, so
+  `report` restarts it there (`segment_starts`).
 - **backward time**: a sample older than the newest one already kept (the boot clock stepped back
   by less than a reboot). Such samples are dropped until the clock passes the newest kept time again,
   and `report` restarts its observer there too.
@@ -17,12 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_mav.control.jumps import JUMP_MIN_M, JUMP_SPEED_MPS
+
 __all__ = ["JUMP_MIN_M", "JUMP_SPEED_MPS", "Jump", "BackStep", "position_jumps", "monotonic_keep",
            "segment_starts"]
-
-JUMP_MIN_M = 5.0
-JUMP_SPEED_MPS = 50.0
-
 
 @dataclass(frozen=True)
 class Jump:
