@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import io
 import os
 import random
@@ -281,6 +282,40 @@ def test_fuzz_import(tlog_bytes: bytes, kind: str, seed: int, fmt: str) -> None:
         argv = ["import", str(path), "-o", str(Path(d) / "o.mcap")]
         code, _, err = run_main(cli_main, argv)
     assert_clean(code, err, argv + [kind, str(seed)])
+
+
+@functools.cache
+def _valid_logs() -> dict[str, bytes]:
+    """Small well-formed logs of each format (built as in tests/record), with a jump, a step back in
+    time and NaN positions in them: the damage paths of the importer and the report."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent / "record"))  # as pytest puts it for the tests there
+    from test_import_damage import _tlog
+    from test_record_import import _bin, _ulog
+
+    nan = float("nan")
+    ulog = [(1_000_000 + 100_000 * k, 0.1 * k, 0.0, -2.0, 1.0, 0.0, 0.0) for k in range(60)]
+    ulog[7] = (ulog[7][0], nan, nan, nan, nan, nan, nan)
+    recs = [(10_000_000 + 40_000 * k, 2.0, 0.0, 0.0, 0.08 * k, 1.0, -5.0) for k in range(80)]
+    return {"tlog": _tlog(20.0)[0], "ulg": _ulog(ulog), "bin": _bin(recs, garbage_at=20)}
+
+
+@settings(FUZZ, max_examples=_examples(15))
+@given(kind=DAMAGE, seed=st.integers(0, 2**32 - 1), fmt=st.sampled_from(["tlog", "ulg", "bin"]))
+def test_fuzz_import_then_report(kind: str, seed: int, fmt: str) -> None:
+    data = _damage(_valid_logs()[fmt], random.Random(seed), kind)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"flight.{fmt}"
+        path.write_bytes(data)
+        argv = ["import", str(path), "-o", str(Path(d) / "o.mcap")]
+        code, _, err = run_main(cli_main, argv)
+        assert_clean(code, err, argv + [kind, str(seed)])
+        if code == 0:
+            argv = ["report", str(Path(d) / "o.mcap"), "--out", str(Path(d) / "rep")]
+            code, _, err = run_main(cli_main, argv)
+            assert code == 0, err  # an import that succeeded gives a record that report reads
+            assert_clean(code, err, argv + [kind, str(seed)])
 
 
 # ---------------------------------------------------------------- a few real processes

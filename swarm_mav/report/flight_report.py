@@ -164,6 +164,8 @@ def kalman_vs_autopilot(rec: FlightRecordReader, *, accel_noise_std_mps2: float 
         for s0 in starts:
             used[s0:s0 + SETTLE_SAMPLES] = False
         used &= match
+        if not used.any():
+            continue  # nothing to compare once the observer has settled: velocity_reference_absent says so
         va = np.full_like(pos, np.nan)
         va[match] = ap_v[j[match], :n]
         err = v_hat[used] - va[used]
@@ -186,7 +188,8 @@ def velocity_reference_absent(rec: FlightRecordReader, comps: list[KalmanCompari
         if sysid not in ap:
             out[sysid] = why_log or "the record holds no autopilot velocity estimate for this vehicle"
         else:
-            out[sysid] = "no autopilot velocity sample shares a timestamp with a position sample"
+            out[sysid] = (f"no autopilot velocity sample shares a timestamp with a position sample once the "
+                          f"observer has settled ({SETTLE_SAMPLES} samples after the start and each restart)")
     return out
 
 

@@ -280,3 +280,14 @@ def test_dataflash_bad_headers_are_counted_not_printed(tmp_path: Path, capfd: py
 def test_a_cut_dataflash_log_says_where_and_how_much(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     recs = [(10_000_000 + 40_000 * k, 2.0, 0.0, 0.0, 0.08 * k, 1.0, -5.0) for k in range(60)]
     _cut_import(tmp_path, capsys, _bin(recs, garbage_at=-1), "cut.bin", 3 + 8 + 1 + 24, 7)
+
+
+def test_a_log_too_short_for_the_observer_to_settle_still_reports(tmp_path: Path) -> None:
+    """Found by the fuzz test: 4 samples leave nothing to compare after the observer's settling
+    samples; the report said NaN and then failed writing metrics.json."""
+    src = tmp_path / "short.ulg"
+    src.write_bytes(_ulog([(1_000_000 + 100_000 * k, 0.1 * k, 0.0, -2.0, 1.0, 0.0, 0.0) for k in range(4)]))
+    import_log(src, tmp_path / "s.mcap")
+    metrics = make_report(tmp_path / "s.mcap", tmp_path / "rep")
+    assert metrics["kalman_vs_autopilot"] == []
+    assert f"once the observer has settled ({SETTLE_SAMPLES} samples" in metrics["velocity_reference_absent"]["1"]
