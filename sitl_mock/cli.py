@@ -51,7 +51,8 @@ Contracts other code relies on
 6. **Faults.** ``--loss P`` (each datagram, both directions), ``--latency-ms L`` (one way), ``--jitter-ms
    J`` (+U(0, J)), ``--duplicate P``, ``--reorder P``, ``--kill VEHICLE@T`` (silent from sim time T;
    repeatable), ``--reboot VEHICLE@T`` (silent 1 s, then boots again at home: time_boot_ms restarts,
-   disarmed). ``--prearm-s S`` (default 2, sim time) refuses arming after boot with the autopilot's
+   disarmed), ``--jump VEHICLE@T:N,E[,D]`` (its LOCAL_POSITION_NED steps and stays shifted, as after an
+   EKF origin reset; the vehicle does not move). ``--prearm-s S`` (default 2, sim time) refuses arming after boot with the autopilot's
    text (PX4 "Arming denied: Resolve system health failures first", result TEMPORARILY_REJECTED;
    ArduPilot "Arm: Need Position Estimate", result FAILED); in the ArduPilot flavour a DO_SET_MODE to
    GUIDED during that time is ACKed ACCEPTED and the heartbeat keeps the old mode.
@@ -127,6 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reboot", action="append", default=[], metavar="VEHICLE@T",
                    help="vehicle VEHICLE is silent for 1 s from sim time T s, then boots again disarmed at "
                         "home (time_boot_ms restarts); repeatable")
+    p.add_argument("--jump", action="append", default=[], metavar="VEHICLE@T:N,E[,D]",
+                   help="at sim time T s, vehicle VEHICLE's estimated position (LOCAL_POSITION_NED) steps by "
+                        "N,E[,D] m and stays shifted, as an EKF origin reset or a recovered GPS glitch does; "
+                        "the vehicle itself does not move; repeatable")
     p.add_argument("--prearm-s", type=float, default=2.0, metavar="S",
                    help="arming is refused for S sim seconds after boot, with the autopilot's own text, as a "
                         "real EKF settling does (default 2; 0 arms at once)")
@@ -186,7 +191,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
 
     from sitl_mock.config import CMAC_HOME, MockConfig
     from sitl_mock.dynamics import DynamicsParams
-    from sitl_mock.faults import parse_vehicle_at
+    from sitl_mock.faults import parse_jump, parse_vehicle_at
 
     kw: dict = {}
     if args.mission:
@@ -249,6 +254,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         no_velocity=args.no_velocity, position_noise_m=args.position_noise, seed=args.seed, loss=args.loss,
         latency_ms=args.latency_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate, reorder=args.reorder,
         kill=tuple(parse_vehicle_at(k) for k in args.kill), reboot=tuple(parse_vehicle_at(k) for k in args.reboot),
+        jump=tuple(parse_jump(k) for k in args.jump),
         prearm_s=args.prearm_s, origin_s=args.origin_s, reject_offboard=args.reject_offboard, params=tuple(params),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
         epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out,

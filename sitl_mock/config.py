@@ -88,6 +88,7 @@ class MockConfig:
     reorder: float = 0.0
     kill: tuple[tuple[int, float], ...] = ()  # (vehicle number, sim time s)
     reboot: tuple[tuple[int, float], ...] = ()
+    jump: tuple[tuple[int, float, tuple[float, float, float]], ...] = ()  # (vehicle, t s, NED step m)
     prearm_s: float = 2.0
     origin_s: float = 0.0  # no EKF origin / home (HOME_POSITION, GPS_GLOBAL_ORIGIN) this long after boot
     reject_offboard: bool = False  # PX4: refuse OFFBOARD; ArduPilot: refuse GUIDED
@@ -178,7 +179,8 @@ class MockConfig:
             raise ValueError(f"sysids must be {self.vehicles} unique ids in 1..255, got {sysids}")
         if self.initial_positions is not None and len(self.initial_positions) != self.vehicles:
             raise ValueError(f"initial positions: expected {self.vehicles} rows, got {len(self.initial_positions)}")
-        for what, items in (("kill", self.kill), ("reboot", self.reboot)):
+        for what, items in (("kill", self.kill), ("reboot", self.reboot),
+                            ("jump", tuple((v, t) for v, t, _ in self.jump))):
             for vehicle, t in items:
                 if not 1 <= vehicle <= self.vehicles or t < 0:
                     raise ValueError(f"--{what} {vehicle}@{t}: vehicle must be 1..{self.vehicles} and time >= 0")

@@ -44,6 +44,19 @@ class FaultPlan:
         return [d, d] if u[3] < self.duplicate else [d]
 
 
+def parse_jump(text: str) -> tuple[int, float, tuple[float, float, float]]:
+    """'2@3.5:8,0[,0]' -> (2, 3.5, (8.0, 0.0, 0.0)): vehicle, sim time, the NED step (m) of its estimate."""
+    try:
+        at, step = text.split(":")
+        vehicle, t = parse_vehicle_at(at)
+        d = [float(x) for x in step.split(",")]
+        if len(d) not in (2, 3) or not all(abs(x) < 1e6 for x in d):
+            raise ValueError
+    except ValueError:
+        raise ValueError(f"expected VEHICLE@SECONDS:NORTH,EAST[,DOWN] like 2@3.5:8,0, got {text!r}") from None
+    return vehicle, t, (d[0], d[1], d[2] if len(d) == 3 else 0.0)
+
+
 def parse_vehicle_at(text: str) -> tuple[int, float]:
     """'3@12.5' -> (3, 12.5): vehicle number (1-based) and sim time in seconds."""
     try:

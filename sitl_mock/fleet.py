@@ -88,6 +88,7 @@ class FleetCore:
         self.home_offset[:, 2] = 0.0  # every vehicle boots on the ground at its home
         self.home_geo = ned_to_geodetic(cfg.home, self.home_offset)
         self.plant = PlantState.zeros(n)
+        self.estimate_offset = np.zeros((n, 3))  # --jump: the estimator's position step, never the plant's
         self.yaw = np.zeros(n)
         self.yaw_rate = np.zeros(n)
         # the ground station's targets, NaN = not commanded: x y z vx vy vz afx afy afz yaw yaw_rate (the
@@ -214,6 +215,7 @@ class FleetCore:
     def reset_vehicle(self, i: int) -> None:
         """A reboot: back on the ground at home, disarmed, boot mode, streams and setpoints reset."""
         self.plant.p[i] = 0.0
+        self.estimate_offset[i] = 0.0
         self.plant.v[i] = 0.0
         self.plant.a[i] = 0.0
         self.yaw[i] = 0.0
@@ -421,7 +423,7 @@ ORIGIN_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_M
 # ---- stream builders (shared by both flavours) --------------------------------------------------
 
 def build_local_position_ned(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
-    p = core.plant.p[rows] + core.noise[rows]
+    p = core.plant.p[rows] + core.noise[rows] + core.estimate_offset[rows]
     rec["time_boot_ms"] = core.time_boot_ms(rows)
     rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
     if core.cfg.no_velocity:

@@ -125,6 +125,7 @@ class MockServer:
         self._sp_payloads: list[bytes] = []
         self._kills = sorted((round(t * 1e6), v - 1) for v, t in cfg.kill)
         self._reboots = sorted((round(t * 1e6), v - 1) for v, t in cfg.reboot)
+        self._jumps = sorted((round(t * 1e6), v - 1, d) for v, t, d in cfg.jump)
         self._resume: dict[int, int] = {}
         self.links: list[list[Any]] = [[] for _ in range(core.n)]  # everything vehicle i sends to
         self.udp: list[UdpLink | None] = [None] * core.n
@@ -525,6 +526,9 @@ class MockServer:
             if core.alive[i]:
                 core.alive[i] = False
                 self._resume[i] = t + round(_REBOOT_SILENCE_S * 1e6)
+        while self._jumps and self._jumps[0][0] <= t:
+            _, i, d = self._jumps.pop(0)
+            core.estimate_offset[i] += d
         for i, resume in list(self._resume.items()):
             if resume <= t:
                 del self._resume[i]

@@ -107,3 +107,26 @@ def test_kill_and_reboot():
     finally:
         g1.close()
         g2.close()
+
+
+def test_jump_steps_the_estimate_not_the_vehicle():
+    """--jump 1@1:8,-3: LOCAL_POSITION_NED steps (8, -3, 0) m at sim time 1 s and stays there, as an EKF
+    origin reset does; GLOBAL_POSITION_INT (where the vehicle really is) does not move."""
+    from sitl_mock.faults import parse_jump
+
+    port = free_udp_ports(1)[0]
+    gcs = RawGCS(port)
+    try:
+        with MockFleet(MockConfig(base_port=port, prearm_s=0, speedup=5.0, jump=(parse_jump("1@1:8,-3"),))):
+            lpn, gpi = [], []
+            while len(lpn) < 100:
+                msg = gcs.recv_until(lambda m: m.get_type() in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"))
+                (lpn if msg.get_type() == "LOCAL_POSITION_NED" else gpi).append(msg)
+    finally:
+        gcs.close()
+    before = [m for m in lpn if m.time_boot_ms < 1000]
+    after = [m for m in lpn if m.time_boot_ms >= 1000]
+    assert before and after
+    assert all((m.x, m.y) == (0.0, 0.0) for m in before)
+    assert all((m.x, m.y) == (8.0, -3.0) for m in after)
+    assert len({(m.lat, m.lon) for m in gpi}) == 1  # the vehicle on the ground never moved
