@@ -332,7 +332,7 @@ def _what_if(name: str) -> Iterator[None]:
             writer.FlightRecorder = orig  # type: ignore[misc]
     elif name == "lazy_progress":  # formation error only when the progress line is drawn
         orig_p = ControlLoop._progress
-        ControlLoop._progress = lambda self, t_s, res, wall0: None  # type: ignore[assignment]
+        ControlLoop._progress = lambda self, t_s, res: None  # type: ignore[assignment]
         try:
             yield
         finally:

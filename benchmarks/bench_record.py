@@ -70,7 +70,8 @@ def _loop(n: int, ticks: int, rec: FlightRecorder | None) -> tuple[float, float]
                                 position_mission=z, tick=k)
             acc = np.column_stack([u, np.zeros(n)])
             rec.tick(t_ns, k, sysids, p_hat=p_hat, v_hat=v_hat, phi=phi, theta=theta, theta_dot=theta_dot,
-                     u=u, setpoint=SetpointBatch(int(t_s * 1e3), 0x0C3F, 1, zeros3, zeros3, acc), position=z)
+                     u=u, setpoint=SetpointBatch.make(sysids, 0x0C3F, velocity=zeros3, acceleration=acc,
+                                                                  time_boot_ms=int(t_s * 1e3)), position=z)
             in_rec += time.perf_counter() - r0
     return time.perf_counter() - t0, in_rec
 

@@ -21,12 +21,14 @@ os.environ.setdefault("MAVLINK20", "1")
 import hashlib
 import re
 import struct
+from collections.abc import Callable
 from functools import cache
 from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+_mcrf4xx: Callable[..., int]
 try:  # pymavlink itself prefers fastcrc; fall back to its pure Python x25crc
     import fastcrc
 
@@ -93,8 +95,9 @@ def split_frames(buf: bytes | bytearray) -> tuple[list[Frame], int, int]:
         plen = buf[1]
         if n == 12 + plen + (13 if buf[2] & SIGNED else 0):
             msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
-            extra = _EXTRA_BYTE.get(msgid)
-            if extra is not None and _mcrf4xx(buf[1:10 + plen] + extra) == buf[10 + plen] | (buf[11 + plen] << 8):
+            extra_byte = _EXTRA_BYTE.get(msgid)
+            crc = buf[10 + plen] | (buf[11 + plen] << 8)
+            if extra_byte is not None and _mcrf4xx(buf[1:10 + plen] + extra_byte) == crc:
                 raw = bytes(buf)
                 return [Frame(msgid, buf[5], buf[6], buf[4], raw[10:10 + plen], bool(buf[2] & SIGNED), raw)], n, 0
     frames: list[Frame] = []
@@ -191,11 +194,11 @@ _NP_CODE = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4"
             "f": "<f4", "d": "<f8", "c": "S1"}
 
 
-def payload_dtype(msg_cls: type) -> np.dtype:
+def payload_dtype(msg_cls: Any) -> np.dtype:
     """The wire-order numpy dtype of a pymavlink message class (from its struct format)."""
     fmt = msg_cls.native_format.decode() if isinstance(msg_cls.native_format, bytearray) else msg_cls.native_format
     tokens = _FMT_TOKEN.findall(fmt.lstrip("<"))
-    fields = []
+    fields: list[tuple[Any, ...]] = []
     for name, (_count, code), alen in zip(msg_cls.ordered_fieldnames, tokens, msg_cls.array_lengths, strict=True):
         if code in "sc" and alen:
             fields.append((name, f"S{alen}"))
@@ -241,7 +244,7 @@ class BatchEncoder:
     per row) is applied per frame with hashlib. Small batches are framed row by row (the same bytes).
     """
 
-    def __init__(self, msg_cls: type) -> None:
+    def __init__(self, msg_cls: Any) -> None:
         self.msg_cls = msg_cls
         self.msgid = int(msg_cls.id)
         self.crc_extra = int(msg_cls.crc_extra)

@@ -22,6 +22,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import functools
 import heapq
 import itertools
 import selectors
@@ -57,6 +58,7 @@ _SP_PREFIX = bytes((0xFD, _SP_SIZE, 0))
 _SP_MSGID = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
 _SP_CRC_EXTRA = bytes((m.MAVLink_set_position_target_local_ned_message.crc_extra,))
 _SP_FLOATS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
+assert _SP_DTYPE.fields is not None
 _SP_FLOAT_OFFSET = _SP_DTYPE.fields["x"][1]
 assert [_SP_DTYPE.fields[f][1] for f in _SP_FLOATS] == [_SP_FLOAT_OFFSET + 4 * k for k in range(len(_SP_FLOATS))]
 _TIMESYNC = struct.Struct("<qqBB")
@@ -218,7 +220,8 @@ class MockServer:
                 if d <= 0:
                     link.send(data)
                 else:
-                    heapq.heappush(self._delayed, (now + d, next(self._counter), lambda lk=link: lk.send(data)))
+                    send: Callable[[], None] = functools.partial(link.send, data)
+                    heapq.heappush(self._delayed, (now + d, next(self._counter), send))
 
     def _send_message(self, i: int, msg: Any) -> None:
         core = self.core

@@ -1,7 +1,8 @@
 """The coordinator's pure core: one control tick from position samples to saturated setpoints.
 
-`run` feeds it live telemetry, `replay` feeds it recorded telemetry; both get the same numbers
-because nothing here reads a clock, a socket or a file. One tick::
+`run` feeds it live telemetry, `simulate` a plant's, `replay` recorded telemetry; all get the same
+numbers because nothing here reads a clock, a socket or a file. Each driver folds its samples into
+a `SampleFolder` and calls `FlightCore.step(folder)`, which returns one `Tick`. One tick::
 
     samples (newest LOCAL_POSITION_NED per vehicle, mission frame, vehicle timestamps)
       -> observer (Kalman bank or sampled Luenberger, all three axes, per-vehicle dt)
@@ -17,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from swarm_mav.control.antiwindup import Limits, engage
 from swarm_mav.control.certificate import certify
@@ -31,12 +33,12 @@ from swarm_mav.control.observers import (
 )
 from swarm_mav.control.safety_filter import FilterResult
 from swarm_mav.link.events import SetpointBatch
-from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED
+from swarm_mav.link.masks import MAV_FRAME_LOCAL_NED, type_mask_for
 from swarm_mav.safety import saturate_norm
 from swarm_mav.scenario import Scenario
 
-__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FilterStats", "FlightCore",
-           "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS"]
+__all__ = ["Samples", "SampleFolder", "mission_clock_origin", "setpoint_batch", "Command", "FilterStats", "Tick",
+           "FlightCore", "ALTITUDE_KP", "ALTITUDE_KD", "REBOOT_JUMP_MS", "is_reboot"]
 
 # Altitude hold for planar missions: a_z = -kp (z - z_ref) - kd v_z, poles at -1 and -2 s^-1.
 ALTITUDE_KP = 2.0
@@ -44,6 +46,12 @@ ALTITUDE_KD = 3.0
 # A vehicle whose boot clock jumps back by more than this rebooted; a smaller step back is a late
 # (reordered or duplicated) packet, which is ignored.
 REBOOT_JUMP_MS = 2000
+
+
+def is_reboot(time_boot_ms: ArrayLike, last_ms: ArrayLike) -> np.ndarray:
+    """(M,) bool: samples whose boot clock went back by more than REBOOT_JUMP_MS from the last one
+    seen: the vehicle rebooted. The one reboot rule of the station, the folder and the recorder."""
+    return np.asarray(time_boot_ms, dtype=np.int64) < np.asarray(last_ms, dtype=np.int64) - REBOOT_JUMP_MS
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,7 +102,7 @@ class SampleFolder:
         index = np.asarray(index, dtype=np.int64)[finite]
         tb = np.asarray(time_boot_ms, dtype=np.int64)[finite]
         p = np.asarray(p, dtype=float)[finite]
-        back = tb < self.last_ms[index] - REBOOT_JUMP_MS
+        back = is_reboot(tb, self.last_ms[index])
         if back.any():
             hit = np.unique(index[back])
             newly[hit] = ~self.rebooted[hit]
@@ -165,14 +173,30 @@ class FilterStats:
                 "min_separation_tick_m": sep}
 
 
+@dataclass(frozen=True, eq=False)
+class Tick:
+    """One control tick, as every driver, the recorder and replay see it: its number k, its
+    mission time t_s, the core's input (samples) and output (command), and the wire setpoints
+    built from the command (the vehicles still in the formation)."""
+
+    k: int
+    t_s: float
+    samples: Samples
+    command: Command
+    setpoints: SetpointBatch
+
+
 class FlightCore:
-    """The deterministic heart of `run` and `replay`.
+    """The deterministic heart of `run`, `simulate` and `replay`.
 
     scenario : the mission's core objects; mode : 'acceleration' | 'velocity';
-    z_ref_m : (N,) or scalar, mission-frame NED altitude to hold when the mission is planar.
+    z_ref_m : (N,) or scalar, mission-frame NED altitude to hold when the mission is planar;
+    sysids, type_mask : (N,) what the setpoints of `step` are addressed with (default: the
+    mission's sysids and its autopilot's type_mask for the setpoint mode).
     """
 
-    def __init__(self, scenario: Scenario, *, z_ref_m: float | np.ndarray) -> None:
+    def __init__(self, scenario: Scenario, *, z_ref_m: float | np.ndarray, sysids: np.ndarray | None = None,
+                 type_mask: np.ndarray | None = None) -> None:
         m = scenario.mission
         self.scenario = scenario
         self.mode = m.setpoint.mode
@@ -200,6 +224,10 @@ class FlightCore:
         self.filter_state = FilterState.start(self.N)
         self.filter_stats = FilterStats()
         self.filter_log: list[tuple[float, np.ndarray]] = []  # (t_s, positions of the vehicles it changed)
+        self.sysids = np.asarray(m.vehicles.sysids if sysids is None else sysids, dtype=np.int64)
+        self.type_mask = (np.full(self.N, type_mask_for(m.vehicles.autopilot, self.mode), dtype=np.int64)
+                          if type_mask is None else np.asarray(type_mask, dtype=np.int64))
+        self.ticks = 0  # the number of the next tick
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -264,6 +292,20 @@ class FlightCore:
         g1, g2 = luenberger_discrete_gains(xi1, xi2, np.where(dt > 0, dt, 1.0))
         self._gain_key, self._gains = key, (np.where(dt > 0, g1, 0.0), np.where(dt > 0, g2, 0.0))
         return self._gains
+
+    def mission_time(self, folder: SampleFolder) -> float:
+        """The time the next tick runs at: the newest sample of the vehicles in the formation."""
+        return float(folder.t_s[self.keep].max())
+
+    def step(self, folder: SampleFolder) -> Tick:
+        """The one tick every driver runs: take the folder's samples, tick at `mission_time`, and
+        address the setpoints."""
+        t_s = self.mission_time(folder)
+        samples = folder.take()
+        cmd = self.tick(t_s, samples)
+        tick = Tick(self.ticks, t_s, samples, cmd, setpoint_batch(cmd, self.sysids, self.type_mask))
+        self.ticks += 1
+        return tick
 
     def tick(self, t_s: float, samples: Samples) -> Command:
         """Advance to mission time `t_s` with this tick's samples and return the setpoints.

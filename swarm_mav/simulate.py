@@ -24,11 +24,11 @@ from scipy.integrate import solve_ivp
 from swarm_mav.control.controller import ControllerState, control_outputs
 from swarm_mav.control.observers import luenberger_rhs
 from swarm_mav.control.safety_filter import FilterParams, filter_fleet
-from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples
+from swarm_mav.flight import FlightCore, SampleFolder, Tick
 from swarm_mav.report.metrics import compute_metrics
 from swarm_mav.scenario import Scenario
 
-__all__ = ["SimulationResult", "SimTick", "simulate", "simulate_continuous", "simulate_sampled", "resolve_loop", "RTOL",
+__all__ = ["SimulationResult", "simulate", "simulate_continuous", "simulate_sampled", "resolve_loop", "RTOL",
            "ATOL"]
 
 RTOL = 1e-10
@@ -141,28 +141,9 @@ def simulate_continuous(scenario: Scenario, sample_dt: float = 0.1, progress: Pr
         {"integrator": f"solve_ivp DOP853 rtol={rtol:g} atol={atol:g}", "nfev": int(sol.nfev)})
 
 
-@dataclass(frozen=True, eq=False)
-class SimTick:
-    """One tick of the sampled loop, for a recorder. time_boot_ms : (N,) the samples folded into
-    this tick (the starting samples at k = 0); z : (N, 3) their measured mission-frame positions;
-    samples / command: the core's input and output. At k = 0 also the clock origin the record's
-    control_start needs: boot0_ms, start_ms, p0, z_ref_m."""
-
-    k: int
-    t_s: float
-    time_boot_ms: np.ndarray
-    z: np.ndarray
-    samples: Samples
-    command: Command
-    boot0_ms: np.ndarray | None = None
-    start_ms: np.ndarray | None = None
-    p0: np.ndarray | None = None
-    z_ref_m: np.ndarray | None = None
-
-
 def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progress | None = None,
                      noise_seed: int | None = None,
-                     on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
+                     on_tick: Callable[[Tick], None] | None = None) -> SimulationResult:
     """The coordinator's own tick (`FlightCore` fed through a `SampleFolder`, as `run` flies it)
     at control_rate_hz against an exact zero-order-hold double-integrator plant.
 
@@ -198,23 +179,17 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
         return p.copy() if rng is None else p + rng.normal(0.0, sigma, size=p.shape)
 
     core = FlightCore(scenario, z_ref_m=z_ref)
-    z = measure()
-    boot0 = np.zeros(N, dtype=np.int64)
-    folder = SampleFolder(boot0, np.full(N, tick_ms[0]), z)
+    folder = SampleFolder(np.zeros(N, dtype=np.int64), np.full(N, tick_ms[0]), measure())
     everyone = np.arange(N)
     rec: dict[str, list[np.ndarray]] = {k: [] for k in
                                         ("t", "p", "v", "p_hat", "v_hat", "phi", "vd_hat", "u", "theta")}
     for k in range(n_ticks + 1):
-        tb = np.full(N, tick_ms[k])
         if k > 0:
-            z = measure()
-            folder.fold(everyone, tb, z)
-        t_s = float(folder.t_s[core.keep].max())
-        samples = folder.take()
-        cmd = core.tick(t_s, samples)
+            folder.fold(everyone, np.full(N, tick_ms[k]), measure())
+        tick = core.step(folder)
+        t_s, cmd = tick.t_s, tick.command
         if on_tick is not None:
-            on_tick(SimTick(k, t_s, tb, z, samples, cmd,
-                            *((boot0, tb, z, z_ref) if k == 0 else (None, None, None, None))))
+            on_tick(tick)
         if k % every == 0 or k == n_ticks:
             for key, val in (("t", np.array(t_s)), ("p", p[:, :n]), ("v", v[:, :n]), ("p_hat", cmd.p_hat[:, :n]),
                              ("v_hat", cmd.v_hat[:, :n]), ("phi", cmd.phi), ("vd_hat", cmd.vd_hat),
@@ -254,7 +229,7 @@ def resolve_loop(loop: str, scenario: Scenario, noise_seed: int | None = None) -
 
 def simulate(scenario: Scenario, sample_dt: float = 0.1, loop: str = "auto",
              progress: Progress | None = None, noise_seed: int | None = None,
-             on_tick: Callable[[SimTick], None] | None = None) -> SimulationResult:
+             on_tick: Callable[[Tick], None] | None = None) -> SimulationResult:
     """`loop`: 'continuous', 'sampled' or 'auto' (see `resolve_loop`). on_tick: the sampled loop's
     per-tick hook (ignored by the continuous loop)."""
     loop = resolve_loop(loop, scenario, noise_seed)

@@ -13,10 +13,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from swarm_mav.flight import Tick
 from swarm_mav.mission import Mission, load_mission, parse_mission
 from swarm_mav.safety import min_separation
 from swarm_mav.scenario import build_scenario
-from swarm_mav.simulate import SimTick, simulate
+from swarm_mav.simulate import simulate
 
 CONFLICTS = Path(__file__).resolve().parents[1] / "missions" / "conflicts"
 
@@ -34,8 +35,8 @@ def _fly(m: Mission):
     """simulate's sampled loop, watching every tick: (result, closest pair, max |a|, max |v|, ticks)."""
     seen = {"sep": np.inf, "acc": 0.0, "vel": 0.0, "active": 0, "braked": 0}
 
-    def on_tick(tk: SimTick) -> None:
-        seen["sep"] = min(seen["sep"], min_separation(tk.z))  # z: the plant's true positions (no noise)
+    def on_tick(tk: Tick) -> None:
+        seen["sep"] = min(seen["sep"], min_separation(tk.samples.p))  # the plant's true positions (no noise)
         seen["acc"] = max(seen["acc"], float(np.linalg.norm(tk.command.acceleration, axis=1).max()))
         seen["vel"] = max(seen["vel"], float(np.linalg.norm(tk.command.velocity, axis=1).max()))
         if tk.command.safety is not None:

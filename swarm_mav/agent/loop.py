@@ -31,10 +31,10 @@ from swarm_mav.agent.message import (
 from swarm_mav.agent.neighbours import NeighbourBuffer
 from swarm_mav.agent.roster import Roster
 from swarm_mav.agent.row import NeighbourState, RowCore
-from swarm_mav.coordinator.loop import SEPARATION_HOLD_S, TickRecord
+from swarm_mav.coordinator.loop import SEPARATION_HOLD_S
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
-from swarm_mav.flight import Command, SampleFolder, setpoint_batch
+from swarm_mav.flight import Command, SampleFolder, Tick, setpoint_batch
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
 from swarm_mav.safety import geofence
@@ -81,7 +81,7 @@ class AgentLoop:
     lockstep: bool
     stop: Callable[[], bool]
     buffer: NeighbourBuffer
-    on_tick: Callable[[TickRecord], None] | None = None
+    on_tick: Callable[[Tick], None] | None = None
     on_event: Callable[[str, str, int | None], None] | None = None
     publish_status: Callable[[str, list[int]], None] | None = None  # (phase, lost sysids)
     on_operator: Callable[[str, str], None] | None = None  # (command, id) heard from the operator
@@ -260,21 +260,15 @@ class AgentLoop:
         self.st.link.send_setpoints(sp)
         self._last_sp = sp
         if self.on_tick is not None:
-            self.on_tick(TickRecord(k, t_s, samples1, _one(cmd, self.row.index), sp))
+            self.on_tick(Tick(k, t_s, samples1, _one(cmd, self.row.index), sp))
         self._watch(t_s, nbrs)
         return t_s
 
     def run(self) -> AgentResult:
         res = AgentResult()
-        chained = self.st.on_positions
-
-        def on_positions(batch: PositionBatch) -> None:
-            self._collect(batch)
-            if chained is not None:
-                chained(batch)
-
-        self.st.on_positions = on_positions
-        self.st.stream, self.st.ticking = None, False
+        self.st.listen(positions=self._collect)
+        self.st.stop_stream()
+        self.st.set_ticking(False)
         t_prev = -np.inf
         cpu0 = time.process_time()
         try:
@@ -293,8 +287,8 @@ class AgentLoop:
             res.reason, res.fault = "fault", str(exc)
         finally:
             res.cpu_s = time.process_time() - cpu0
-            self.st.ticking = True
-            self.st.on_positions = chained
+            self.st.set_ticking(True)
+            self.st.unlisten(self._collect)
         if res.operator and res.reason == "completed":
             res.reason = "operator"
         res.lost = sorted(self._lost)

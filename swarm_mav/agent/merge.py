@@ -114,12 +114,13 @@ def _items(r: AgentRecord, shift: int) -> list[tuple[int, int, int, str, Any]]:
 
 
 def _write_tick(rec: Any, t_ns: int, sid: int, k: int, kinds: dict[str, dict[str, Any]]) -> None:
-    from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
+    from swarm_mav.link.events import SetpointBatch
 
     sp, est, ctl = kinds["setpoint"], kinds.get("estimate"), kinds.get("controller")
-    recorded = RecordedSetpoints(int(sp["time_boot_ms"]), int(sp["type_mask"]), int(sp["coordinate_frame"]),
-                                 _arr(sp["position"])[None], _arr(sp["velocity"])[None],
-                                 _arr(sp["acceleration"])[None], float(sp["yaw"]), float(sp["yaw_rate"]))
+    recorded = SetpointBatch.make([sid], int(sp["type_mask"]), position=_arr(sp["position"])[None],
+                                  velocity=_arr(sp["velocity"])[None], acceleration=_arr(sp["acceleration"])[None],
+                                  yaw=float(sp["yaw"]), yaw_rate=float(sp["yaw_rate"]),
+                                  time_boot_ms=int(sp["time_boot_ms"]), coordinate_frame=int(sp["coordinate_frame"]))
     vec = lambda row, key: None if row is None or row.get(key) is None else _arr(row[key])[None]
     rec.tick(t_ns, k, [sid], p_hat=vec(est, "p_hat"), v_hat=vec(est, "v_hat"), phi=vec(ctl, "phi"),
              theta=vec(ctl, "theta"), theta_dot=vec(ctl, "theta_dot"), u=vec(ctl, "u"),

@@ -313,7 +313,7 @@ def _wait_for_time0(ctx: _Ctx, t0_ms: int, offset_ms: int, p_of: Callable[[], np
     neighbours where it is (phi = vd_hat = 0, the initial state), so that tick 0 has fresh data."""
     st, me = ctx.st, ctx.sysid
     if ctx.options.lockstep:
-        st.ticking = False  # from here every step is answered by hand, the one at time 0 by tick 0
+        st.set_ticking(False)  # from here every step is answered by hand, the one at time 0 by tick 0
     seen = -1
     zero = np.zeros(n)
 
@@ -375,7 +375,7 @@ def _fly(mission: Mission, scenario: Scenario, options: AgentOptions, progress: 
         with link:
             st = Station(link, Fleet(), [sysid], lockstep=options.lockstep, stop=stop)
             if run_rec is not None:
-                st.on_positions, st.after_pump = run_rec.on_positions, run_rec.flush_raw
+                st.listen(positions=run_rec.on_positions, after_pump=run_rec.flush_raw)
             ctx = _Ctx(mission, options, progress, st, bus, roster, sysid, stop, record_event)
             _phases(ctx, scenario, summary, run_rec, in_nbrs)
     finally:
@@ -409,7 +409,7 @@ def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRe
         ctx.reason = str(exc)
         ctx.status("refused" if not interrupted else "done")
         ctx.record_event("fault", str(exc))
-        st.stop = lambda: False  # the way down runs to the end
+        st.finish_uninterruptible()  # the way down runs to the end
         summary.end_problems += (end_flight(st, st.sysids, _end_action(ctx), timeout_s=options.end_timeout_s)
                                  if airborne else disarm_on_ground(st, st.sysids, timeout_s=options.climb_timeout_s))
         return
@@ -419,7 +419,7 @@ def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRe
     try:
         result = _formation(ctx, scenario, frame, run_rec, t0_ms, offset_ms, clock_source)
     finally:  # whatever happened in the loop, the vehicle holds or lands
-        st.stop = lambda: False
+        st.finish_uninterruptible()
         ctx.reason = result.reason if result.reason == "completed" else (result.fault or result.reason)
         action = _end_action(ctx, result.operator)
         ctx.status("holding" if action == "hold" else "landing", result.lost)

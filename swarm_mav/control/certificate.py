@@ -85,8 +85,9 @@ def build_a_sigma(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *, d
     put(1, 2, kron(Q))
     put(2, 2, -kron(G))
     if observer:
+        assert xi1 is not None and xi2 is not None  # observer is True only with both gains
         x1 = np.broadcast_to(xi1, (N,))
-        x2 = np.broadcast_to(xi2, (N,))  # type: ignore[arg-type]
+        x2 = np.broadcast_to(xi2, (N,))
         E = np.zeros((N * n, 2 * N * n))
         Ao = np.zeros((2 * N * n, 2 * N * n))
         for i in range(N):  # building a matrix, not the hot path
@@ -314,9 +315,9 @@ def certify(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, *,
             else:
                 settling[f"{tol:g}"] = math.log(initial_error_m / tol) / -decay
         if duration_s is not None:
-            for tol, t in settling.items():
+            for tol_text, t in settling.items():
                 if t is not None and t > duration_s:
-                    warnings.append(f"predicted settling to {tol} m ({t:.1f} s) exceeds the mission "
+                    warnings.append(f"predicted settling to {tol_text} m ({t:.1f} s) exceeds the mission "
                                     f"duration ({duration_s:g} s)")
     return Certificate(law, matrix, N, connected, strong, connectivity_ok, hurwitz, float(decay),
                        tuple(slowest), initial_error_m, settling, duration_s, tuple(problems),

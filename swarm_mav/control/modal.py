@@ -85,7 +85,7 @@ def modal_tick_matrices(lams: np.ndarray, k: float, gamma: float, c: float, degr
         ph1, vh1 = p1, v1
     else:
         ph1, vh1 = luenberger_step(p_hat, v_hat, p1, out.u, dt, g1 * ones, g2 * ones)  # type: ignore[operator]
-    return np.stack([p1, v1, ph1, vh1, st1.phi, st1.phi_g], axis=1)  # (M, 6 rows, 6 columns)
+    return np.stack([p1, v1, ph1, vh1, st1.phi, st1.phi_g], axis=1)  # type: ignore[list-item]  # (M, 6, 6)
 
 
 def modal_spectral_radius(lams: np.ndarray, k: float, gamma: float, c: float, degree: float, dt: float,

@@ -25,7 +25,8 @@ __all__ = [
 
 @runtime_checkable
 class Reference(Protocol):
-    dimension: int
+    @property
+    def dimension(self) -> int: ...
 
     def v_d(self, t: float) -> np.ndarray: ...
     def v_d_dot(self, t: float) -> np.ndarray: ...

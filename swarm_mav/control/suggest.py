@@ -136,8 +136,8 @@ def _certify(graph: Graph, g: Gains, pins: np.ndarray | None, e0: float, tol: fl
                    tolerances_m=(tol,))
     if not cert.ok:
         return cert
-    law = ControlLaw(graph, k, gamma, g.c, ConstantFormation(np.zeros((N, 1))),  # type: ignore[arg-type]
-                     ZeroReference(1), pins=pins, mu=g.mu)  # type: ignore[arg-type]
+    law = ControlLaw(graph, k, gamma, g.c, ConstantFormation(np.zeros((N, 1))),
+                     ZeroReference(1), pins=pins, mu=g.mu)
     if observer == "luenberger":
         g1, g2 = luenberger_discrete_gains(np.full(N, g.xi1), np.full(N, g.xi2), dt)
     elif observer == "kalman" and kalman_gains is not None:

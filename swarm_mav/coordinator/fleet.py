@@ -83,6 +83,11 @@ class Fleet:
             SystemTime: self._system_time,  # type: ignore[dict-item]
         }
 
+    def take_mode_changes(self) -> set[int]:
+        """The sysids whose mode changed since the last call."""
+        changed, self.mode_changed = self.mode_changed, set()
+        return changed
+
     def get(self, sysid: int) -> VehicleState:
         v = self.vehicles.get(sysid)
         if v is None:

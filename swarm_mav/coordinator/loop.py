@@ -24,22 +24,15 @@ from swarm_mav.coordinator.progress import Progress, Status
 from swarm_mav.coordinator.ratewatch import SETPOINT_TIMEOUT_S, RateWatch
 from swarm_mav.coordinator.station import Station
 from swarm_mav.errors import SwarmMavError
-from swarm_mav.flight import (
-    Command,
-    FlightCore,
-    SampleFolder,
-    Samples,
-    mission_clock_origin,
-    setpoint_batch,
-)
+from swarm_mav.flight import FlightCore, SampleFolder, Tick, mission_clock_origin
 from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
-from swarm_mav.link.masks import role_mode, type_mask_for
+from swarm_mav.link.masks import role_mode
 from swarm_mav.report.metrics import formation_error
 from swarm_mav.safety import close_pairs, geofence
 from swarm_mav.vehicle_key import KEY_SPACE
 
-__all__ = ["ControlLoop", "LoopResult", "TickRecord"]
+__all__ = ["ControlLoop", "LoopResult", "ClockStart"]
 
 FENCE_WARN_FRACTION = 0.9  # warn at 90% of the geofence radius or ceiling, hold beyond it
 SEPARATION_HOLD_S = 0.5  # a separation breach that lasts this long (mission time) holds the fleet
@@ -49,15 +42,16 @@ HEARD_TICKS = 50  # a vehicle silent for this many ticks gets no lockstep TIMESY
 STRAGGLER_S = 0.05  # wall seconds a lockstep tick waits for the rest once a step's first sample is in
 
 
-@dataclass
-class TickRecord:
-    """One tick as the recorder and replay see it: the core's inputs and its outputs."""
+@dataclass(frozen=True, eq=False)
+class ClockStart:
+    """Mission time 0, as the loop fixed it: each vehicle's time_boot_ms then (boot0_ms), its
+    starting sample (start_ms, p0: mission frame) and the clock they share (clock_source)."""
 
-    k: int
-    t_s: float
-    samples: Samples
-    command: Command
-    setpoints: SetpointBatch | None
+    boot0_ms: np.ndarray
+    start_ms: np.ndarray
+    p0: np.ndarray
+    clock_source: str
+    flavours: list[str]
 
 
 @dataclass
@@ -77,46 +71,50 @@ class LoopResult:
 
 
 class ControlLoop:
-    def __init__(self, st: Station, core: FlightCore, frame: MissionFrame, *, duration_s: float,
+    """The formation phase of `run`. on_start: called once mission time 0 is fixed; on_tick: with
+    every tick; on_event: (kind, text, sysid) of what the watch saw."""
+
+    def __init__(self, station: Station, core: FlightCore, frame: MissionFrame, *, duration_s: float,
                  rate_hz: float, lockstep: bool, dry_run: bool, progress: Progress,
                  link_timeout_s: float, geofence_radius_m: float, max_altitude_m: float,
-                 min_separation_m: float, stop: Callable[[], bool],
-                 on_tick: Callable[[TickRecord], None] | None = None,
+                 min_separation_m: float,
+                 on_start: Callable[[ClockStart], None] | None = None,
+                 on_tick: Callable[[Tick], None] | None = None,
                  on_event: Callable[[str, str, int | None], None] | None = None) -> None:
-        self.st, self.core, self.frame = st, core, frame
-        self.sysids = np.array(st.sysids, dtype=np.int64)
-        self.index = {int(s): i for i, s in enumerate(st.sysids)}
-        self.N = len(st.sysids)
+        self.station, self.core, self.frame = station, core, frame
+        self.sysids = np.array(station.sysids, dtype=np.int64)
+        self.index = {int(s): i for i, s in enumerate(station.sysids)}
+        self.N = len(station.sysids)
         self.duration_s, self.period_s = duration_s, 1.0 / rate_hz
         self.lockstep, self.dry_run = lockstep, dry_run
         self.progress = progress
         self.health = LinkHealth(self.N, link_timeout_s)
         self.fence = (geofence_radius_m, max_altitude_m)
         self.min_separation_m = min_separation_m
-        self.stop = stop
-        self.on_tick, self.on_event = on_tick, on_event
-        self.flavours = [st.fleet.get(int(s)).autopilot for s in st.sysids]
+        self.on_start, self.on_tick, self.on_event = on_start, on_tick, on_event
+        self.flavours = [station.fleet.get(int(s)).autopilot for s in station.sysids]
         self.offboard_mode = [role_mode(f, "offboard") for f in self.flavours]
-        mode = core.mode
-        self.type_mask = np.array([type_mask_for(f, mode) for f in self.flavours], dtype=np.int64)
         self.folder: SampleFolder | None = None
         self._newest_ms = np.full(self.N, np.iinfo(np.int64).min)  # newest time_boot_ms collected
         self._heard_at = np.zeros(self.N, dtype=np.int64)  # tick count when each was last heard
         self._ticks = 0
         self.clock_source = ""
-        self._pending: list[PositionBatch] = []
         self._index_of = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key
         self._index_of[self.sysids] = np.arange(self.N)
-        self.on_start: Callable[[ControlLoop], None] | None = None
         self._fence_warned: set[int] = set()
         timeout = min((SETPOINT_TIMEOUT_S.get(f, 0.5) for f in self.flavours), default=0.5)
         self.rate_watch = RateWatch(self.period_s, timeout, hint="with the built-in mock a lower --speedup, or "
                                     "--lockstep; otherwise a lower control_rate_hz or fewer vehicles per station")
+        self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
+        self._rate_mark = (0, time.monotonic())  # (ticks, wall time) when the rate was last shown
+
+    def _folder(self) -> SampleFolder:
+        assert self.folder is not None, "the control loop has not started"
+        return self.folder
 
     @property
     def p(self) -> np.ndarray:
-        assert self.folder is not None, "the control loop has not started"
-        return self.folder.p
+        return self._folder().p
 
     def _start_clock(self) -> None:
         """Fix mission time 0 and the starting samples.
@@ -125,21 +123,21 @@ class ControlLoop:
         answered every step (with a tick or the hold stream), so wait for one step we leave
         unanswered, and tick 0's setpoint is what releases it.
         """
-        st = self.st
+        station = self.station
         if self.lockstep:
-            seen = {int(s): st.latest[int(s)].time_boot_ms for s in st.sysids}
+            seen = {int(s): station.latest[int(s)].time_boot_ms for s in station.sysids}
             deadline = time.monotonic() + LOCKSTEP_WAIT_S
-            while time.monotonic() < deadline and not self.stop():
-                st.pump(0.01)
-                if all(st.latest[s].time_boot_ms > seen[s] for s in seen):
+            while time.monotonic() < deadline and not station.stop():
+                station.pump(0.01)
+                if all(station.latest[s].time_boot_ms > seen[s] for s in seen):
                     break
-        self._pending = []
+        station.take_samples()  # what came before mission time 0 is in the starting samples
         # Mission time 0 is one instant on a clock the vehicles share: UTC from SYSTEM_TIME when
         # every vehicle has it (GPS time on real vehicles, the sim clock on the mock: exact and
         # deterministic), else the ground station's receive clock.
-        latest = [st.latest[int(s)] for s in st.sysids]
+        latest = [station.latest[int(s)] for s in station.sysids]
         start_ms = np.array([s.time_boot_ms for s in latest], dtype=np.int64)
-        utc = [st.fleet.get(int(s)).utc_minus_boot_ms for s in st.sysids]
+        utc = [station.fleet.get(int(s)).utc_minus_boot_ms for s in station.sysids]
         received = np.array([round(s.t_recv_s * 1000.0) - s.time_boot_ms for s in latest], dtype=np.int64)
         offset, self.clock_source = received, "receive time"
         if all(u is not None for u in utc):
@@ -152,11 +150,10 @@ class ControlLoop:
         p0 = self.frame.to_mission(self.sysids, np.stack([s.xyz for s in latest]))
         self.folder = SampleFolder(mission_clock_origin(start_ms, offset), start_ms, p0)
         if self.on_start is not None:
-            self.on_start(self)
+            self.on_start(ClockStart(self.folder.boot0_ms.copy(), start_ms, p0, self.clock_source, self.flavours))
 
-    def collect(self, batch: PositionBatch) -> None:
-        """Station.on_positions: keep every sample, in arrival order, for the next tick."""
-        self._pending.append(batch)
+    def _heard(self, batch: PositionBatch) -> None:
+        """The station's position listener: when each vehicle was last heard, and its newest sample."""
         idx = self._index_of[batch.sysid]
         mine = idx >= 0
         np.maximum.at(self._newest_ms, idx[mine], batch.time_boot_ms[mine])
@@ -171,35 +168,34 @@ class ControlLoop:
 
     def _take_samples(self, wall_s: float) -> None:
         """Fold what arrived since the last tick (newest sample per vehicle, reboots detected)."""
-        if self._pending:
-            batch = PositionBatch.concat(self._pending)
-            self._pending = []
+        if self.station.has_queued_samples():
+            batch = self.station.take_samples()
             idx = self._index_of[batch.sysid]
             mine = idx >= 0
             p = self.frame.to_mission(batch.sysid[mine], batch.xyz[mine])
-            rebooted = self.folder.fold(idx[mine], batch.time_boot_ms[mine], p)
+            rebooted = self._folder().fold(idx[mine], batch.time_boot_ms[mine], p)
             for i in np.flatnonzero(rebooted):
                 sid = int(self.sysids[i])
                 self.health.lost[i] = True
                 self._event("reboot", f"vehicle sysid {sid} rebooted (time_boot_ms went back); "
                             "taken out of the formation", sid)
-        self.health.saw(self.folder.fresh, self.folder.t_s, wall_s)
+        folder = self._folder()
+        self.health.saw(folder.fresh, folder.t_s, wall_s)
 
     def _watch(self, t_s: float, breach_since: list[float | None]) -> str | None:
         """Link loss, autopilot mode changes, geofence, separation. Returns a fault or None."""
         newly = self.health.check(time.monotonic())
-        changed, self.st.fleet.mode_changed = self.st.fleet.mode_changed, set()
+        changed = self.station.fleet.take_mode_changes()
         if not self.dry_run:
             for sid in changed:  # only vehicles whose heartbeat showed a new mode
                 i = self.index.get(sid)
-                v = self.st.fleet.get(sid)
+                v = self.station.fleet.get(sid)
                 if i is None or self.health.lost[i] or v.mode == self.offboard_mode[i]:
                     continue
                 self._event("mode", f"vehicle sysid {sid} left {self.offboard_mode[i]} for {v.mode} "
                             "(autopilot failsafe?); taken out of the formation", sid)
                 self.health.lost[i] = True
-        for i in np.flatnonzero(newly):
-            sid = int(self.sysids[i])
+        for sid in self.sysids[newly].tolist():
             self._event("link", f"vehicle sysid {sid} lost: no telemetry for more than "
                         f"{self.health.timeout_s:g} s", sid)
         in_formation = np.zeros(self.N, dtype=bool)
@@ -239,11 +235,6 @@ class ControlLoop:
             breach_since[0] = None
         return None
 
-    # ------------------------------------------------------------------ setpoints
-
-    def _setpoints(self, cmd: Command) -> SetpointBatch:
-        return setpoint_batch(cmd, self.sysids, self.type_mask)
-
     # ------------------------------------------------------------------ the loop
 
     def _dead(self) -> np.ndarray:
@@ -259,53 +250,49 @@ class ControlLoop:
         its packet was lost, and the tick goes on without it (link health takes it from there)."""
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
         first_seen: float | None = None
-        assert self.folder is not None
+        folder = self._folder()
         while True:
             active = self.core.keep
             # what has been collected but not yet folded tells whether the step is complete
-            newer = (self._newest_ms[active] > self.folder.last_ms[active]) | \
-                (self.folder.fresh[active] & (self.folder.t_s[active] > t_prev))
+            newer = (self._newest_ms[active] > folder.last_ms[active]) | \
+                (folder.fresh[active] & (folder.t_s[active] > t_prev))
             now = time.monotonic()
             if newer.any() and first_seen is None:
                 first_seen = now
-            if newer.all() or now > deadline or self.stop() or \
+            if newer.all() or now > deadline or self.station.stop() or \
                     (first_seen is not None and now - first_seen > STRAGGLER_S):
                 self._take_samples(now)
                 return
-            self.st.pump(0.002 if first_seen is not None else 0.01)
+            self.station.pump(0.002 if first_seen is not None else 0.01)
 
     def run(self) -> LoopResult:
         res = LoopResult("completed")
         breach_since: list[float | None] = [None]
-        self.st.stream = None
-        self.st.ticking = False  # from here on our setpoints mark each lockstep step done
-        chained = self.st.on_positions
-
-        def on_positions(batch: PositionBatch) -> None:
-            self.collect(batch)
-            if chained is not None:
-                chained(batch)
-
-        self.st.on_positions = on_positions
+        station = self.station
+        station.stop_stream()
+        station.set_ticking(False)  # from here on our setpoints mark each lockstep step done
+        station.listen(positions=self._heard)
+        station.queue_samples(True)
         gc.collect()
         gc.freeze()  # everything allocated so far lives for the flight: keep it out of collections
         try:
             self._start_clock()
-            assert self.folder is not None
-            res.boot0_ms = self.folder.boot0_ms.copy()
+            res.boot0_ms = self._folder().boot0_ms.copy()
             return self._run(res, breach_since)
         finally:
-            self.st.ticking = True
-            self.st.on_positions = chained
+            station.set_ticking(True)
+            station.unlisten(self._heard)
+            station.queue_samples(False)
             gc.unfreeze()
 
     def _run(self, res: LoopResult, breach_since: list[float | None]) -> LoopResult:
         t_prev = -1.0
         next_wall = time.monotonic()
         wall0 = next_wall
+        self._rate_mark = (0, wall0)
         next_sample_t = 0.0
         while True:
-            if self.stop():
+            if self.station.stop():
                 res.reason = "interrupted"
                 break
             if self.lockstep:
@@ -313,10 +300,10 @@ class ControlLoop:
             else:
                 now = time.monotonic()
                 if now < next_wall:
-                    self.st.pump(next_wall - now)
+                    self.station.pump(next_wall - now)
                     if time.monotonic() < next_wall:
                         continue
-                self.st.pump(0.0)
+                self.station.pump(0.0)
                 if time.monotonic() - next_wall > self.period_s:
                     res.late_ticks += 1
                 next_wall += self.period_s
@@ -326,9 +313,9 @@ class ControlLoop:
             if not self.lockstep:
                 # fold exactly once per tick (replay folds each tick's rows in one call), and only
                 # when something newer than the last tick has arrived
-                if res.ticks == 0 or (self._newest_ms[active] > self.folder.last_ms[active]).any():
+                if res.ticks == 0 or (self._newest_ms[active] > self._folder().last_ms[active]).any():
                     self._take_samples(time.monotonic())
-            t_s = float(self.folder.t_s[active].max()) if active.size else t_prev
+            t_s = self.core.mission_time(self._folder()) if active.size else t_prev
             if t_s <= t_prev and res.ticks > 0:
                 if not self.lockstep and self.core.keep.size:
                     # nothing new: keep the stream alive with the previous setpoints (PX4 > 2 Hz)
@@ -338,20 +325,19 @@ class ControlLoop:
                     res.reason, res.fault = "fault", fault
                     break
                 continue
-            samples = self.folder.take()
-            cmd = self.core.tick(t_s, samples)
-            sp = self._setpoints(cmd)
+            tick = self.core.step(self._folder())
+            cmd, sp = tick.command, tick.setpoints
             if not self.dry_run:
-                self.st.link.send_setpoints(sp)
+                self.station.link.send_setpoints(sp)
             if self.lockstep:
                 # TIMESYNC marks the step done where no setpoint does: every vehicle in a dry run,
                 # and vehicles out of the formation that still report (rebooted, failsafe).
                 ticked = np.zeros(self.N, dtype=bool) if self.dry_run else cmd.active
                 for sid in self.sysids[~ticked & ~self._dead()].tolist():
-                    self.st.link.send_timesync(sid)
+                    self.station.link.send_timesync(sid)
             self._last_sp = sp
             if self.on_tick is not None:
-                self.on_tick(TickRecord(res.ticks, t_s, samples, cmd, sp))
+                self.on_tick(tick)
             res.ticks += 1
             self._ticks = res.ticks
             t_prev = t_s
@@ -359,14 +345,14 @@ class ControlLoop:
                 said = self.rate_watch.tick(t_s, time.monotonic(), res.ticks)
                 if said:
                     self._event("rate", said)
-            self.st.keep_alive()
+            self.station.keep_alive()
             if t_s >= next_sample_t - 1e-9:
                 res.t.append(t_s)
                 res.p.append(self.p.copy())
                 res.v_hat.append(cmd.v_hat.copy())
                 res.vd_hat.append(cmd.vd_hat.copy())
                 next_sample_t += 0.1
-            self._progress(t_s, res, wall0)
+            self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
             if fault:
                 res.reason, res.fault = "fault", fault
@@ -380,15 +366,15 @@ class ControlLoop:
         return res
 
     def _resend(self, res: LoopResult) -> None:
-        sp = getattr(self, "_last_sp", None)
+        sp = self._last_sp
         if sp is not None and not self.dry_run:
             keep = np.isin(sp.sysid, self.sysids[self.core.keep])
             if keep.any():
-                self.st.link.send_setpoints(SetpointBatch.make(
+                self.station.link.send_setpoints(SetpointBatch.make(
                     sp.sysid[keep], sp.type_mask[keep], velocity=sp.velocity[keep],
                     acceleration=sp.acceleration[keep], time_boot_ms=sp.time_boot_ms[keep]))
 
-    def _progress(self, t_s: float, res: LoopResult, wall0: float) -> None:
+    def _progress(self, t_s: float, res: LoopResult) -> None:
         if not self.progress.due():  # the formation error costs more than drawing: only when shown
             return
         active = self.core.keep
@@ -396,7 +382,7 @@ class ControlLoop:
         delta = self.core.law.formation.delta(t_s)
         err = float(formation_error(self.p[active, :dim][None], delta[None])[0]) if active.size > 1 else 0.0
         now = time.monotonic()
-        ticks0, wall_prev = getattr(self, "_rate_mark", (0, wall0))
+        ticks0, wall_prev = self._rate_mark
         rate = (res.ticks - ticks0) / (now - wall_prev) if now > wall_prev and res.ticks > ticks0 else 0.0
         self._rate_mark = (res.ticks, now)
         self.progress.update(Status(t_s, self.duration_s, "formation", err, int(active.size),

@@ -31,129 +31,130 @@ MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
 LANDED_IN_AIR, LANDED_TAKEOFF = 2, 3  # MAV_LANDED_STATE
 
 
-def hold_batch(st: Station, sysids: list[int]) -> SetpointBatch:
+def hold_batch(station: Station, sysids: list[int]) -> SetpointBatch:
     """Zero velocity for every vehicle: what PX4 needs streamed before OFFBOARD, and a safe hold.
 
     In acceleration-only offboard a vehicle keeps whatever velocity it has, so the first thing a
     vehicle sees in offboard is a velocity target of zero (docs/autopilots.md §3, PX4 SIH)."""
-    flavours = [st.fleet.get(s).autopilot for s in sysids]
+    flavours = [station.fleet.get(s).autopilot for s in sysids]
     masks = [type_mask_for(f, "velocity_only") for f in flavours]
     return SetpointBatch.make(sysids, masks, velocity=np.zeros((len(sysids), 3)))
 
 
-def identify(st: Station, *, telemetry_rate_hz: float, timeout_s: float) -> None:
+def identify(station: Station, *, telemetry_rate_hz: float, timeout_s: float) -> None:
     """Ask for the streams and for each vehicle's origin, and wait until every origin is known."""
-    for s in st.sysids:
-        st.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
-        st.link.set_message_interval(s, MSG_ID["GLOBAL_POSITION_INT"], 5.0)
-        st.link.set_message_interval(s, MSG_ID["EXTENDED_SYS_STATE"], 2.0)
-        st.link.request_message(s, MSG_ID["HOME_POSITION"])
-        st.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
+    for s in station.sysids:
+        station.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
+        station.link.set_message_interval(s, MSG_ID["GLOBAL_POSITION_INT"], 5.0)
+        station.link.set_message_interval(s, MSG_ID["EXTENDED_SYS_STATE"], 2.0)
+        station.link.request_message(s, MSG_ID["HOME_POSITION"])
+        station.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
 
     def ready(s: int) -> bool:
-        return st.fleet.get(s).local_origin is not None and s in st.latest
+        return station.fleet.get(s).local_origin is not None and s in station.latest
 
     def ask(s: int) -> None:
-        st.link.request_message(s, MSG_ID["HOME_POSITION"])
-        st.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
-        st.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
+        station.link.request_message(s, MSG_ID["HOME_POSITION"])
+        station.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
+        station.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
 
-    st.wait_for(ready, st.sysids, timeout_s=timeout_s, resend=ask, patient=True,
-                what="waiting for HOME_POSITION / GPS_GLOBAL_ORIGIN and LOCAL_POSITION_NED")
+    station.wait_for(ready, station.sysids, timeout_s=timeout_s, resend=ask, patient=True,
+                     what="waiting for HOME_POSITION / GPS_GLOBAL_ORIGIN and LOCAL_POSITION_NED")
 
 
-def _set_mode(st: Station, sysids: Iterable[int], role: str, timeout_s: float, patient: bool = False) -> None:
+def _set_mode(station: Station, sysids: Iterable[int], role: str, timeout_s: float, patient: bool = False) -> None:
     sysids = list(sysids)
-    want = {s: role_mode(st.fleet.get(s).autopilot, role) for s in sysids}
+    want = {s: role_mode(station.fleet.get(s).autopilot, role) for s in sysids}
     for s in sysids:
-        st.link.set_mode(s, want[s])
-    st.wait_for(lambda s: st.fleet.get(s).mode == want[s], sysids, timeout_s=timeout_s,
-                resend=lambda s: st.link.set_mode(s, want[s]), command=MAV_CMD["DO_SET_MODE"], patient=patient,
-                what=f"switching to {role} ({', '.join(sorted(set(want.values())))})")
+        station.link.set_mode(s, want[s])
+    station.wait_for(lambda s: station.fleet.get(s).mode == want[s], sysids, timeout_s=timeout_s,
+                     resend=lambda s: station.link.set_mode(s, want[s]), command=MAV_CMD["DO_SET_MODE"],
+                     patient=patient, what=f"switching to {role} ({', '.join(sorted(set(want.values())))})")
 
 
-def _arm(st: Station, sysids: list[int], timeout_s: float) -> None:
+def _arm(station: Station, sysids: list[int], timeout_s: float) -> None:
     for s in sysids:
-        st.link.arm(s)
+        station.link.arm(s)
     # Retried every second while the vehicle reports PreArm failures (its EKF settling).
-    st.wait_for(lambda s: st.fleet.get(s).armed, sysids, timeout_s=timeout_s,
-                resend=st.link.arm, command=MAV_CMD["COMPONENT_ARM_DISARM"], what="arming", patient=True)
+    station.wait_for(lambda s: station.fleet.get(s).armed, sysids, timeout_s=timeout_s,
+                     resend=station.link.arm, command=MAV_CMD["COMPONENT_ARM_DISARM"], what="arming", patient=True)
 
 
-def take_off(st: Station, altitude_m: float, *, arm_timeout_s: float, climb_timeout_s: float,
+def take_off(station: Station, altitude_m: float, *, arm_timeout_s: float, climb_timeout_s: float,
              mode_timeout_s: float) -> None:
     """Arm and climb every vehicle to `altitude_m` above its home, the right way per flavour."""
-    px4 = [s for s in st.sysids if st.fleet.get(s).autopilot == "px4"]
-    apm = [s for s in st.sysids if st.fleet.get(s).autopilot != "px4"]
+    px4 = [s for s in station.sysids if station.fleet.get(s).autopilot == "px4"]
+    apm = [s for s in station.sysids if station.fleet.get(s).autopilot != "px4"]
     if apm:
         # GUIDED before arming (ArduCopter). During boot it is ACKed and reverted until the EKF
         # settles (20-45 s on real SITL), so this waits as long as arming may.
-        _set_mode(st, apm, "offboard", max(mode_timeout_s, arm_timeout_s), patient=True)
+        _set_mode(station, apm, "offboard", max(mode_timeout_s, arm_timeout_s), patient=True)
     if px4:
         # Prove OFFBOARD is accepted while nothing is armed: a refusal here leaves all on the ground.
         # (PX4 vehicles only: a GUIDED ArduCopter would take the zero velocity over its take-off)
-        st.start_stream(hold_batch(st, px4))
-        _set_mode(st, px4, "offboard", mode_timeout_s)
-        _set_mode(st, px4, "hold", mode_timeout_s)
-    _arm(st, st.sysids, arm_timeout_s)
-    for s in st.sysids:
-        st.link.takeoff(s, altitude_m)
+        station.start_stream(hold_batch(station, px4))
+        _set_mode(station, px4, "offboard", mode_timeout_s)
+        _set_mode(station, px4, "hold", mode_timeout_s)
+    _arm(station, station.sysids, arm_timeout_s)
+    for s in station.sysids:
+        station.link.takeoff(s, altitude_m)
 
     def climbed(s: int) -> bool:
-        return st.altitude_m(s) >= ARRIVED_FRACTION * altitude_m
+        return station.altitude_m(s) >= ARRIVED_FRACTION * altitude_m
 
     def resend(s: int) -> None:
         # Only a take-off that shows no sign of having started is sent again (its ACK may simply
         # have been lost): a second NAV_TAKEOFF during the climb can restart or stop it.
-        v = st.fleet.get(s)
+        v = station.fleet.get(s)
         started = (v.acks.get(MAV_CMD["NAV_TAKEOFF"]) in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
                    or v.mode == "AUTO_TAKEOFF" or v.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF)
-                   or st.altitude_m(s) > 0.2)
+                   or station.altitude_m(s) > 0.2)
         if not started:
-            st.link.takeoff(s, altitude_m)
+            station.link.takeoff(s, altitude_m)
 
-    st.wait_for(climbed, st.sysids, timeout_s=climb_timeout_s, what=f"climbing to {altitude_m:g} m",
+    station.wait_for(climbed, station.sysids, timeout_s=climb_timeout_s, what=f"climbing to {altitude_m:g} m",
                 resend=resend, retry_s=2.0, command=MAV_CMD["NAV_TAKEOFF"])
 
 
-def enter_offboard(st: Station, *, mode_timeout_s: float) -> None:
+def enter_offboard(station: Station, *, mode_timeout_s: float) -> None:
     """Start the zero-velocity hold stream, then OFFBOARD (PX4) / confirm GUIDED (ArduPilot)."""
-    st.start_stream(hold_batch(st, st.sysids))
-    _set_mode(st, st.sysids, "offboard", mode_timeout_s)
+    station.start_stream(hold_batch(station, station.sysids))
+    _set_mode(station, station.sysids, "offboard", mode_timeout_s)
 
 
-def end_flight(st: Station, sysids: list[int], action: str, *, timeout_s: float) -> list[str]:
+def end_flight(station: Station, sysids: list[int], action: str, *, timeout_s: float) -> list[str]:
     """Hold or land every listed vehicle and stop streaming. Returns problems (never raises):
     this runs on the way out, after Ctrl-C or a fault, and must try every vehicle."""
-    st.stream = None
+    station.stop_stream()
     problems: list[str] = []
     role = "land" if action == "land" else "hold"
     try:
-        _set_mode(st, sysids, role, timeout_s)
+        _set_mode(station, sysids, role, timeout_s)
     except SwarmMavError as exc:
         problems.append(str(exc))
         if role == "hold":  # a vehicle that will not hold is landed instead
             try:
-                stubborn = [s for s in sysids if st.fleet.get(s).mode != role_mode(st.fleet.get(s).autopilot, "hold")]
-                _set_mode(st, stubborn, "land", timeout_s)
+                fleet = station.fleet
+                stubborn = [s for s in sysids if fleet.get(s).mode != role_mode(fleet.get(s).autopilot, "hold")]
+                _set_mode(station, stubborn, "land", timeout_s)
             except SwarmMavError as exc2:
                 problems.append(str(exc2))
     return problems
 
 
-def disarm_on_ground(st: Station, sysids: list[int], *, timeout_s: float) -> list[str]:
+def disarm_on_ground(station: Station, sysids: list[int], *, timeout_s: float) -> list[str]:
     """After a refusal before or during take-off: land what flies, disarm what is armed."""
-    st.stream = None
+    station.stop_stream()
     problems: list[str] = []
-    armed = [s for s in sysids if st.fleet.get(s).armed]
-    flying = [s for s in armed if st.altitude_m(s) > 0.3]
+    armed = [s for s in sysids if station.fleet.get(s).armed]
+    flying = [s for s in armed if station.altitude_m(s) > 0.3]
     try:
         if flying:
-            _set_mode(st, flying, "land", timeout_s)
+            _set_mode(station, flying, "land", timeout_s)
         for s in armed:
-            st.link.disarm(s)
-        st.wait_for(lambda s: not st.fleet.get(s).armed, armed, timeout_s=timeout_s,
-                    resend=st.link.disarm, what="disarming after the refusal")
+            station.link.disarm(s)
+        station.wait_for(lambda s: not station.fleet.get(s).armed, armed, timeout_s=timeout_s,
+                    resend=station.link.disarm, what="disarming after the refusal")
     except (LinkTimeout, SwarmMavError) as exc:
         problems.append(str(exc))
     return problems

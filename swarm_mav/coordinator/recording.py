@@ -11,22 +11,19 @@ queue item per frame would cost more than the frame's decode.
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import numpy as np
 
-from swarm_mav.coordinator.loop import TickRecord
-from swarm_mav.flight import REBOOT_JUMP_MS
+from swarm_mav.flight import Tick, is_reboot
 from swarm_mav.link.events import PositionBatch
-from swarm_mav.record.safety_events import ASSIGNMENT_EVENT, SAFETY_EVENT, assignment_event_text, safety_event_text
+from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
+from swarm_mav.record.safety_events import ASSIGNMENT_EVENT, assignment_event_text
+from swarm_mav.record.ticks import record_tick
 from swarm_mav.record.writer import FlightRecorder
-from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 from swarm_mav.vehicle_key import KEY_SPACE
 
 __all__ = ["CONTROL_START_EVENT", "RunRecorder"]
-
-CONTROL_START_EVENT = "control_start"
 
 
 class RunRecorder:
@@ -62,7 +59,7 @@ class RunRecorder:
         first = self._first_ms[sid]
         # each sample at its own time on the record clock (after a reboot: no earlier than the clock)
         t_ns = (batch.time_boot_ms - first) * 1_000_000 + self._joined_ns[sid]
-        t_ns = np.where(t_ns < self.clock_ns - REBOOT_JUMP_MS * 1_000_000, self.clock_ns, t_ns)
+        t_ns = np.where(is_reboot(t_ns // 1_000_000, self.clock_ns // 1_000_000), self.clock_ns, t_ns)
         self.clock_ns = max(self.clock_ns, int(t_ns.max()))
         mission = (np.full_like(batch.xyz, np.nan) if self.frame is None
                    else self.frame.to_mission(batch.sysid, batch.xyz))
@@ -88,11 +85,9 @@ class RunRecorder:
         """Everything replay needs to rebuild the core: each vehicle's clock origin, its starting
         sample, the altitude it holds and its frame offset."""
         self.control_start_ns = self.clock_ns
-        self.event(CONTROL_START_EVENT, json.dumps({
-            "sysids": self.sysids.tolist(), "boot0_ms": np.asarray(boot0_ms).tolist(),
-            "start_ms": np.asarray(start_ms).tolist(), "clock_source": clock_source, "flavours": flavours,
-            "p0": np.asarray(p0).tolist(), "z_ref_m": np.asarray(z_ref_m).tolist(),
-            "offsets": np.asarray(offsets).tolist(), "t_ns": self.clock_ns}))
+        start = ControlStart(self.sysids, np.asarray(boot0_ms), np.asarray(start_ms), np.asarray(p0),
+                             np.asarray(z_ref_m), np.asarray(offsets), clock_source, self.clock_ns, tuple(flavours))
+        self.event(CONTROL_START_EVENT, start.to_json())
 
     def assignment(self, assignment: np.ndarray | None) -> None:
         """The formation's slot assignment (Scenario.assignment), once, at control start."""
@@ -100,18 +95,6 @@ class RunRecorder:
         if text is not None:
             self.event(ASSIGNMENT_EVENT, text)
 
-    def tick(self, tr: TickRecord) -> None:
-        cmd, sp = tr.command, tr.setpoints
-        t_ns = (self.control_start_ns or 0) + int(round(tr.t_s * 1e9))
-        recorded = None if sp is None else RecordedSetpoints(
-            sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position, sp.velocity,
-            sp.acceleration, sp.yaw, sp.yaw_rate)
-        active = cmd.active
-        self.rec.tick(t_ns, tr.k, self.sysids[active], p_hat=cmd.p_hat[active], v_hat=cmd.v_hat[active],
-                      phi=cmd.phi[active], theta=cmd.theta[active], theta_dot=cmd.theta_dot[active],
-                      u=cmd.u[active], vd_hat=cmd.vd_hat[active], setpoint=recorded,
-                      position=tr.samples.p[active], t_s=tr.t_s)
-        safety = safety_event_text(tr.k, tr.t_s, self.sysids, cmd.safety)
-        if safety is not None:
-            self.rec.event(SAFETY_EVENT, safety, t_ns=t_ns)
-        self.next_tick = tr.k + 1
+    def tick(self, tick: Tick) -> None:
+        record_tick(self.rec, (self.control_start_ns or 0) + int(round(tick.t_s * 1e9)), tick, self.sysids)
+        self.next_tick = tick.k + 1

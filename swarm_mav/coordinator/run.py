@@ -22,7 +22,7 @@ import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet, VehicleState
 from swarm_mav.coordinator.fleetlink import mock_arg_lists, open_fleet_link, truth_files
-from swarm_mav.coordinator.loop import ControlLoop, LoopResult
+from swarm_mav.coordinator.loop import ClockStart, ControlLoop, LoopResult
 from swarm_mav.coordinator.mockproc import MockProcess
 from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
 from swarm_mav.coordinator.progress import PrearmNotice, Progress
@@ -34,8 +34,10 @@ from swarm_mav.link.base import wait_heartbeats
 from swarm_mav.link.budget import link_budget
 from swarm_mav.link.events import StatusText
 from swarm_mav.link.frames import Geodetic, MissionFrame
+from swarm_mav.link.masks import type_mask_for
 from swarm_mav.link.ports import free_port_block
 from swarm_mav.mission import Mission
+from swarm_mav.report.run_outputs import run_outputs
 from swarm_mav.safety import geofence, min_separation
 from swarm_mav.scenario import Scenario, build_scenario
 from swarm_mav.vehicle_key import describe_vehicle, describe_vehicles
@@ -128,9 +130,9 @@ def preflight_mission(mission: Mission, connect: bool, signing: bool, progress: 
     return scenario
 
 
-def _check_positions(st: Station, frame: MissionFrame, mission: Mission) -> np.ndarray:
-    sysids = np.array(st.sysids)
-    xyz = np.stack([st.latest[s].xyz for s in st.sysids])
+def _check_positions(station: Station, frame: MissionFrame, mission: Mission) -> np.ndarray:
+    sysids = np.array(station.sysids)
+    xyz = np.stack([station.latest[s].xyz for s in station.sysids])
     p = frame.to_mission(sysids, xyz)
     if not np.isfinite(p).all():
         bad = sysids[~np.isfinite(p).all(axis=1)].tolist()
@@ -143,12 +145,12 @@ def _check_positions(st: Station, frame: MissionFrame, mission: Mission) -> np.n
     return p
 
 
-def _summary_table(st: Station, p: np.ndarray, mission: Mission) -> str:
-    rows = [f"Pre-flight summary for mission {mission.name!r} ({len(st.sysids)} vehicles, "
+def _summary_table(station: Station, p: np.ndarray, mission: Mission) -> str:
+    rows = [f"Pre-flight summary for mission {mission.name!r} ({len(station.sysids)} vehicles, "
             f"{mission.setpoint.mode} setpoints, limits {mission.setpoint.max_accel_mps2:g} m/s^2 / "
             f"{mission.setpoint.max_speed_mps:g} m/s, take-off to {mission.vehicles.altitude_m:g} m):"]
-    for s, pi in zip(st.sysids, p):
-        v = st.fleet.get(s)
+    for s, pi in zip(station.sysids, p):
+        v = station.fleet.get(s)
         rows.append(f"  {_vehicle_column(s)}  {v.autopilot:<9} mode {v.mode:<12} at N {pi[0]:8.2f} E {pi[1]:8.2f} m")
     rows.append(f"  minimum separation now {min_separation(p):.2f} m; end action: {mission.safety.end_action}")
     return "\n".join(rows)
@@ -242,7 +244,7 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
     if options.signing_key_file is not None:
         from swarm_mav.link.codec import load_signing_key
 
-        signing_key = load_signing_key(options.signing_key_file)
+        signing_key = load_signing_key(str(options.signing_key_file))
     scenario = preflight_mission(mission, options.connect, signing_key is not None, progress)
     out_dir = Path(options.out_dir) if options.out_dir is not None else None
     if out_dir is not None:
@@ -307,45 +309,54 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
                                            lambda port, net: _mock_args(mission, options, port, net)):
                     mocks.append(MockProcess(args))
                     mocks[-1].__enter__()
-            st = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run,
-                         stop=stop.is_set, patience_s=options.wait_max_s,
-                         silence_s=options.connect_timeout_s, notify=progress.message)
+            station = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run,
+                              stop=stop.is_set, patience_s=options.wait_max_s,
+                              silence_s=options.connect_timeout_s, notify=progress.message)
             if run_rec is not None:
-                st.on_positions, st.after_pump = run_rec.on_positions, run_rec.flush_raw
-            _fly_connected(st, mission, scenario, options, progress, summary, names, stop,
+                station.listen(positions=run_rec.on_positions, after_pump=run_rec.flush_raw)
+            _fly_connected(station, mission, scenario, options, progress, summary, names, stop,
                            run_rec, record_event)
         finally:
             for mock in mocks:
                 mock.stop()  # it writes its truth file as it exits
     if summary.result is not None and summary.result.t:
-        _write_outputs(summary, summary.result, scenario, options)
+        _outputs(summary, scenario, options)
     return summary
 
 
-def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: RunOptions,
+def _outputs(summary: RunSummary, scenario: Scenario, options: RunOptions) -> None:
+    """Metrics (and, with an output directory, metrics.json and figures), scored on the embedded
+    mock's true velocity when there is one."""
+    truth = [] if options.connect else truth_files(scenario.mission, options.out_dir)
+    summary.metrics = run_outputs(scenario, summary.result, truth=truth, out_dir=options.out_dir,
+                                  figures=options.figures, safety=summary.safety, acted=summary.acted)
+    summary.final_formation_error_m = summary.metrics["formation_error"][-1]
+
+
+def _fly_connected(station: Station, mission: Mission, scenario: Scenario, options: RunOptions,
                    progress: Progress, summary: RunSummary, names: dict[int, str],
                    stop: threading.Event, run_rec: RunRecorder | None,
                    record_event: Callable[..., None]) -> RunSummary:
-    events, _ = wait_heartbeats(st.link, st.sysids, options.connect_timeout_s, names=names)
-    st.fleet.fold(events)
-    flavours = sorted({st.fleet.get(s).autopilot for s in st.sysids})
-    progress.message(f"connected: {len(st.sysids)} vehicles ({', '.join(flavours)}); identifying")
-    identify(st, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
-    dup = st.duplicated_sysids()
-    st.track_addresses = False  # checked; the control loop need not build vehicle tables per poll
+    events, _ = wait_heartbeats(station.link, station.sysids, options.connect_timeout_s, names=names)
+    station.fleet.fold(events)
+    flavours = sorted({station.fleet.get(s).autopilot for s in station.sysids})
+    progress.message(f"connected: {len(station.sysids)} vehicles ({', '.join(flavours)}); identifying")
+    identify(station, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
+    dup = station.duplicated_sysids()
+    station.track_addresses = False  # checked; the control loop need not build vehicle tables per poll
     if dup:
         sid, where = next(iter(sorted(dup.items())))
         raise PreflightError(f"system id {sid} is used by more than one vehicle ({', '.join(sorted(where))}); "
                              "give every vehicle its own MAV_SYS_ID / SYSID_THISMAV")
     origin = mission.vehicles.origin
     frame = MissionFrame(Geodetic(origin.lat_deg, origin.lon_deg, origin.alt_m))
-    for s in st.sysids:
-        lat, lon, alt = st.fleet.get(s).local_origin  # type: ignore[misc]
+    for s in station.sysids:
+        lat, lon, alt = station.fleet.get(s).local_origin  # type: ignore[misc]
         frame.set_vehicle_origin(s, Geodetic(lat, lon, alt))
     if run_rec is not None:
         run_rec.frame = frame
-    p0 = _check_positions(st, frame, mission)
-    table = _summary_table(st, p0, mission)
+    p0 = _check_positions(station, frame, mission)
+    table = _summary_table(station, p0, mission)
     if options.connect and not options.dry_run and not options.yes:
         progress.message(table)
         ask = options.confirm or _ask
@@ -357,23 +368,23 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
         return summary
 
     # Planar missions hold each vehicle at altitude_m above its own home (mission-frame NED z).
-    z_ref = frame.offsets(np.array(st.sysids))[:, 2] - mission.vehicles.altitude_m
+    z_ref = frame.offsets(np.array(station.sysids))[:, 2] - mission.vehicles.altitude_m
     airborne = False
     if not options.dry_run:
         try:
             progress.message(f"arming and taking off to {mission.vehicles.altitude_m:g} m")
-            take_off(st, mission.vehicles.altitude_m, arm_timeout_s=options.arm_timeout_s,
+            take_off(station, mission.vehicles.altitude_m, arm_timeout_s=options.arm_timeout_s,
                      climb_timeout_s=options.climb_timeout_s, mode_timeout_s=options.mode_timeout_s)
             airborne = True
-            enter_offboard(st, mode_timeout_s=options.mode_timeout_s)
+            enter_offboard(station, mode_timeout_s=options.mode_timeout_s)
             progress.message("all vehicles in offboard control: formation control starts")
         except SwarmMavError as exc:
             interrupted = isinstance(exc, Interrupted)
             summary.reason, summary.fault = ("interrupted", None) if interrupted else ("refused", str(exc))
             record_event("fault", str(exc))
-            st.stop = lambda: False  # the way down must run to the end, whatever the operator presses
-            summary.end_problems += disarm_on_ground(st, st.sysids, timeout_s=options.climb_timeout_s) \
-                if not airborne else end_flight(st, st.sysids, mission.safety.end_action,
+            station.finish_uninterruptible()  # the way down must run to the end, whatever the operator presses
+            summary.end_problems += disarm_on_ground(station, station.sysids, timeout_s=options.climb_timeout_s) \
+                if not airborne else end_flight(station, station.sysids, mission.safety.end_action,
                                                 timeout_s=options.end_timeout_s)
             return summary
         record_event("phase", "formation control starts")
@@ -382,33 +393,34 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
 
     for line in describe_assignment(scenario.assignment, mission.formation.assign or "auto"):
         progress.message(line)
-    core = FlightCore(scenario, z_ref_m=z_ref)
-    loop_obj = ControlLoop(st, core, frame, duration_s=mission.duration_s, rate_hz=mission.control_rate_hz,
+    flavours = [station.fleet.get(s).autopilot for s in station.sysids]
+    type_mask = np.array([type_mask_for(f, mission.setpoint.mode) for f in flavours], dtype=np.int64)
+    core = FlightCore(scenario, z_ref_m=z_ref, sysids=np.array(station.sysids), type_mask=type_mask)
+
+    def on_start(start: ClockStart) -> None:
+        if run_rec is not None:
+            run_rec.control_start(boot0_ms=start.boot0_ms, start_ms=start.start_ms, p0=start.p0, z_ref_m=z_ref,
+                                  offsets=frame.offsets(np.array(station.sysids)), clock_source=start.clock_source,
+                                  flavours=start.flavours)
+            run_rec.assignment(scenario.assignment)
+
+    loop_obj = ControlLoop(station, core, frame, duration_s=mission.duration_s, rate_hz=mission.control_rate_hz,
                            lockstep=options.lockstep, dry_run=options.dry_run, progress=progress,
                            link_timeout_s=mission.safety.link_timeout_s,
                            geofence_radius_m=mission.safety.geofence_radius_m,
                            max_altitude_m=mission.safety.max_altitude_m,
-                           min_separation_m=mission.safety.min_separation_m, stop=stop.is_set,
+                           min_separation_m=mission.safety.min_separation_m, on_start=on_start,
                            on_tick=run_rec.tick if run_rec is not None else None,
                            on_event=record_event)
-    if run_rec is not None:
-        def on_start(lp: ControlLoop) -> None:
-            folder = lp.folder
-            assert folder is not None
-            run_rec.control_start(boot0_ms=folder.boot0_ms, start_ms=folder.last_ms, p0=folder.p,
-                                  z_ref_m=z_ref, offsets=frame.offsets(np.array(st.sysids)),
-                                  clock_source=lp.clock_source, flavours=lp.flavours)
-            run_rec.assignment(scenario.assignment)
-        loop_obj.on_start = on_start
     try:
         result = loop_obj.run()
     except SwarmMavError as exc:
         result = LoopResult("fault", fault=str(exc))
     finally:
-        st.stop = lambda: False  # the way down must run to the end, whatever the operator presses
+        station.finish_uninterruptible()  # the way down must run to the end, whatever the operator presses
         if not options.dry_run:
             progress.message(f"ending: every vehicle to {mission.safety.end_action}")
-            summary.end_problems += end_flight(st, st.sysids, mission.safety.end_action,
+            summary.end_problems += end_flight(station, station.sysids, mission.safety.end_action,
                                                timeout_s=options.end_timeout_s)
     if options.dry_run:
         progress.message(f"dry run: {result.ticks} ticks of setpoints computed and recorded, none sent")
@@ -422,77 +434,3 @@ def _fly_connected(st: Station, mission: Mission, scenario: Scenario, options: R
     summary.safety = core.filter_stats.metrics()
     summary.acted = core.filter_log
     return summary
-
-
-def _write_outputs(summary: RunSummary, result: LoopResult, scenario: Scenario, options: RunOptions) -> None:
-    """metrics.json and figures over the vehicles still in the formation at the end; when fewer than
-    two are (every vehicle failed safe or rebooted), over all of them for the time that was flown."""
-    from swarm_mav.report.metrics import compute_metrics, write_metrics
-
-    n = scenario.dimension
-    sysids = list(scenario.mission.vehicles.keys)
-    keep = np.array([s not in result.lost for s in sysids])
-    if keep.sum() < 2:
-        keep[:] = True
-    t = np.array(result.t)
-    p = np.stack(result.p)[:, keep, :n]
-    v_hat = np.stack(result.v_hat)[:, keep, :n]
-    form = scenario.law.formation.select(np.flatnonzero(keep))
-    ref = scenario.law.reference
-    delta = np.stack([form.delta(ti) for ti in t])
-    delta_dot = np.stack([form.delta_dot(ti) for ti in t])
-    v_d = np.stack([ref.v_d(ti) for ti in t])
-    v = _true_velocity(scenario.mission, options, result, t)
-    source = "estimate" if v is None else "mock truth"
-    v = v_hat if v is None else v[:, keep, :n]
-    vd_hat = None if scenario.law.full_information else np.stack(result.vd_hat)[:, keep]
-    metrics = compute_metrics(t, p, v, v_hat, delta, delta_dot, v_d, vd_hat,
-                              certificate_decay_rate=scenario.certificate.decay_rate,
-                              extra={"velocity_source": source, "vehicles": [s for s, k in zip(sysids, keep) if k],
-                                     "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
-                                     "ticks": result.ticks, "end_reason": result.reason, **summary.safety})
-    summary.metrics = metrics
-    summary.final_formation_error_m = metrics["formation_error"][-1]
-    if options.out_dir is None:
-        return
-    out = Path(options.out_dir)
-    write_metrics(out, metrics)
-    if options.figures:
-        from swarm_mav.report.figures import make_figures
-
-        make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
-                     title=scenario.mission.name, names=[f"sysid {s}" for s, k in zip(sysids, keep) if k],
-                     min_separation_m=scenario.mission.safety.min_separation_m, acted=summary.acted)
-
-
-def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:
-    """The graph's edges among the kept vehicles, renumbered."""
-    new = np.cumsum(keep) - 1
-    return [(int(new[i]), int(new[j])) for i, j in scenario.graph.edges() if keep[i] and keep[j]]
-
-
-def _true_velocity(mission: Mission, options: RunOptions, result: LoopResult, t: np.ndarray) -> np.ndarray | None:
-    """(T, N, 3) true velocities at the metric times, from the embedded mock's --truth-out file.
-
-    The file is stamped with each vehicle's time_boot_ms; the loop's boot0_ms maps mission time
-    onto it. None when there is no mock truth (a real fleet, --connect)."""
-    if options.connect or options.out_dir is None or result.boot0_ms is None:
-        return None
-    parts: list[tuple[np.ndarray, np.ndarray]] = []  # one file per network, its vehicles in order
-    for path in truth_files(mission, options.out_dir):
-        try:
-            with np.load(path) as truth:
-                parts.append((truth["time_boot_ms"], truth["velocity"]))
-        except (OSError, KeyError, ValueError):
-            return None
-    if sum(boot.shape[1] for boot, _ in parts) != len(result.boot0_ms):
-        return None
-    out = np.empty((len(t), len(result.boot0_ms), 3))
-    i = 0
-    for boot, vel in parts:
-        for j in range(boot.shape[1]):
-            want = result.boot0_ms[i] + t * 1000.0
-            for a in range(3):
-                out[:, i, a] = np.interp(want, boot[:, j], vel[:, j, a])
-            i += 1
-    return out

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet
 from swarm_mav.errors import Interrupted, LinkTimeout, VehicleRefused
+from swarm_mav.flight import is_reboot
 from swarm_mav.link.base import Link
 from swarm_mav.link.events import Event, Heartbeat, PollResult, PositionBatch, SetpointBatch
 from swarm_mav.link.masks import MAV_RESULT
@@ -34,31 +35,84 @@ class Sample:
     t_recv_s: float
 
 
-@dataclass
 class Station:
-    link: Link
-    fleet: Fleet
-    sysids: list[int]
-    lockstep: bool = False
-    dry_run: bool = False
-    on_events: Callable[[list[Event]], None] | None = None
-    on_positions: Callable[[PositionBatch], None] | None = None
-    after_pump: Callable[[], None] | None = None
-    stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
-    ticking: bool = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
-    stop: Callable[[], bool] = lambda: False  # the operator's Ctrl-C / SIGTERM
-    latest: dict[int, Sample] = field(default_factory=dict)
-    addresses: dict[int, set[str]] = field(default_factory=dict)  # where each sysid's heartbeats come from
-    track_addresses: bool = True  # for the pre-flight duplicate check; off once it has run
-    stream_sends: int = 0
-    # Patient waits (EKF origin, pre-arm): a vehicle that keeps heartbeating may take this long;
-    # one silent for silence_s is given up on. notify shows what each vehicle still waits for.
-    patience_s: float = 180.0
-    silence_s: float = 15.0
-    notify: Callable[[str], None] | None = None
-    _step_ms: int = -1
-    _last_heartbeat_s: float = field(default=-float("inf"))
-    _last_stream_s: float = field(default=-float("inf"))
+    """The ground station's state and its one I/O pump.
+
+    It owns what the link delivers: the fleet state (events folded), each vehicle's newest
+    position (`latest`, one reboot rule: `flight.is_reboot`), and, while the control loop runs, the
+    queue of every position sample in arrival order (`queue_samples` / `take_samples`). Others
+    see the traffic through listeners (`listen`): the recorder, the control loop. The operator's
+    stop request is asked through `stop()`; `finish_uninterruptible()` makes the way down run to
+    the end whatever is pressed.
+    """
+
+    def __init__(self, link: Link, fleet: Fleet, sysids: list[int], *, lockstep: bool = False,
+                 dry_run: bool = False, stop: Callable[[], bool] = lambda: False, patience_s: float = 180.0,
+                 silence_s: float = 15.0, notify: Callable[[str], None] | None = None) -> None:
+        self.link, self.fleet, self.sysids = link, fleet, sysids
+        self.lockstep, self.dry_run = lockstep, dry_run
+        self._stop_requested = stop  # the operator's Ctrl-C / SIGTERM
+        # Patient waits (EKF origin, pre-arm): a vehicle that keeps heartbeating may take this long;
+        # one silent for silence_s is given up on. notify shows what each vehicle still waits for.
+        self.patience_s, self.silence_s, self.notify = patience_s, silence_s, notify
+        self.latest: dict[int, Sample] = {}
+        self.addresses: dict[int, set[str]] = {}  # where each sysid's heartbeats come from
+        self.track_addresses = True  # for the pre-flight duplicate check; off once it has run
+        self.stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
+        self.stream_sends = 0
+        self._ticking = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
+        self._event_listeners: list[Callable[[list[Event]], None]] = []
+        self._position_listeners: list[Callable[[PositionBatch], None]] = []
+        self._pump_listeners: list[Callable[[], None]] = []
+        self._queue: list[PositionBatch] | None = None
+        self._step_ms = -1
+        self._last_heartbeat_s = -float("inf")
+        self._last_stream_s = -float("inf")
+
+    # ------------------------------------------------------------------ listeners and state
+
+    def listen(self, *, events: Callable[[list[Event]], None] | None = None,
+               positions: Callable[[PositionBatch], None] | None = None,
+               after_pump: Callable[[], None] | None = None) -> None:
+        """Call `events` with each poll's events, `positions` with each poll's samples (in arrival
+        order), `after_pump` after every pump. Listeners are called in the order they were added."""
+        for fn, listeners in ((events, self._event_listeners), (positions, self._position_listeners),
+                              (after_pump, self._pump_listeners)):
+            if fn is not None:
+                listeners.append(fn)  # type: ignore[arg-type]
+
+    def unlisten(self, fn: Callable[..., None]) -> None:
+        for listeners in (self._event_listeners, self._position_listeners, self._pump_listeners):
+            if fn in listeners:
+                listeners.remove(fn)
+
+    def stop(self) -> bool:
+        """Has the operator asked to stop (Ctrl-C / SIGTERM)?"""
+        return self._stop_requested()
+
+    def finish_uninterruptible(self) -> None:
+        """From now on `stop()` is False: the way down runs to the end, whatever the operator presses."""
+        self._stop_requested = lambda: False
+
+    def queue_samples(self, on: bool) -> None:
+        """Start (empty) or stop keeping every position sample for `take_samples`."""
+        self._queue = [] if on else None
+
+    def take_samples(self) -> PositionBatch:
+        """The samples queued since the last call, in arrival order."""
+        if not self._queue:
+            return PositionBatch.empty()
+        batch = PositionBatch.concat(self._queue) if len(self._queue) > 1 else self._queue[0]
+        self._queue = []
+        return batch
+
+    def has_queued_samples(self) -> bool:
+        return bool(self._queue)
+
+    def set_ticking(self, on: bool) -> None:
+        """Lockstep: whether the station answers each telemetry step (off while the control loop's
+        own setpoints mark each step done)."""
+        self._ticking = on
 
     # ------------------------------------------------------------------ pumping
 
@@ -68,38 +122,45 @@ class Station:
         if result.events:
             self.fleet.fold(result.events)
             if self.track_addresses:
-                beats = [ev for ev in result.events if isinstance(ev, Heartbeat) and ev.compid == 1]
-                known = self.link.vehicles() if beats else {}
-                for ev in beats:
-                    if ev.sysid in known:
-                        self.addresses.setdefault(ev.sysid, set()).add(known[ev.sysid].address)
-            if self.on_events is not None:
-                self.on_events(result.events)
+                self._note_addresses(result.events)
+            for on_events in self._event_listeners:
+                on_events(result.events)
         pos = result.positions
-        if len(pos):
-            newest = pos.latest()
-            for sid, tb, xyz, tr in zip(newest.sysid.tolist(), newest.time_boot_ms.tolist(),
-                                        newest.xyz, newest.t_recv_s.tolist()):
-                old = self.latest.get(sid)
-                if old is None or tb >= old.time_boot_ms or old.time_boot_ms - tb > 10_000:
-                    self.latest[sid] = Sample(tb, np.array(xyz), tr)  # newer, or a reboot
-            if self.on_positions is not None:
-                self.on_positions(pos)
         new_step = False
-        if len(pos):  # a lockstep step is new once the fleet's newest timestamp moves on
-            newest = int(pos.time_boot_ms.max())
+        if len(pos):
+            self._note_latest(pos)
+            if self._queue is not None:
+                self._queue.append(pos)
+            for on_positions in self._position_listeners:
+                on_positions(pos)
+            newest = int(pos.time_boot_ms.max())  # a lockstep step is new once the fleet's newest timestamp moves on
             new_step, self._step_ms = newest > self._step_ms, max(newest, self._step_ms)
         self.keep_alive(new_step=new_step)
-        if self.after_pump is not None:
-            self.after_pump()
+        for after_pump in self._pump_listeners:
+            after_pump()
         return result
+
+    def _note_addresses(self, events: list[Event]) -> None:
+        beats = [ev for ev in events if isinstance(ev, Heartbeat) and ev.compid == 1]
+        known = self.link.vehicles() if beats else {}
+        for ev in beats:
+            if ev.sysid in known:
+                self.addresses.setdefault(ev.sysid, set()).add(known[ev.sysid].address)
+
+    def _note_latest(self, pos: PositionBatch) -> None:
+        newest = pos.latest()
+        for sid, tb, xyz, tr in zip(newest.sysid.tolist(), newest.time_boot_ms.tolist(),
+                                    newest.xyz, newest.t_recv_s.tolist()):
+            old = self.latest.get(sid)
+            if old is None or tb >= old.time_boot_ms or bool(is_reboot(tb, old.time_boot_ms)):
+                self.latest[sid] = Sample(tb, np.array(xyz), tr)  # newer, or a reboot
 
     def keep_alive(self, *, new_step: bool = False) -> None:
         now = time.monotonic()
         if now - self._last_heartbeat_s >= HEARTBEAT_PERIOD_S:
             self.link.send_heartbeat()
             self._last_heartbeat_s = now
-        if self.lockstep and not self.ticking:
+        if self.lockstep and not self._ticking:
             return
         due = new_step if self.lockstep else now - self._last_stream_s >= STREAM_PERIOD_S
         if not due:
@@ -111,6 +172,9 @@ class Station:
         elif self.lockstep and new_step:
             for sid in self.sysids:  # "step done" without a setpoint (sitl_mock lockstep protocol)
                 self.link.send_timesync(sid)
+
+    def stop_stream(self) -> None:
+        self.stream = None
 
     def start_stream(self, batch: SetpointBatch, *, min_sends: int = 10, timeout_s: float = 5.0) -> None:
         """Stream `batch` and pump until it has gone out `min_sends` times (PX4 rejects OFFBOARD

@@ -255,6 +255,7 @@ def _encode(batch: SetpointBatch, seq0: int, src_system: int, src_component: int
     rows[ar, HEADER_LEN_V2 + 1 + plen] = crcs >> 8
     if not signed:
         return rows, plen + (HEADER_LEN_V2 + 2)
+    assert signer is not None  # signed is True only with a signer
     flat = rows.tobytes()
     ts0 = signer.take(n)
     key, lid = signer.key, bytes((signer.link_id,))
@@ -275,6 +276,8 @@ def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int
                  signer: Signer | None, target_component: int) -> list[bytes]:
     """The same frames, one struct.pack per row: cheaper than numpy for a handful of vehicles."""
     n = len(batch)
+    crc16 = _mcrf4xx
+    assert crc16 is not None  # chosen only with fastcrc installed
     flag = IFLAG_SIGNED if signer is not None else 0
     ts0 = signer.take(n) if signer is not None else 0
     rows = f.astype(np.float32).tolist()  # float32 rounding first, as numpy's path does
@@ -286,7 +289,7 @@ def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int
         L = len(pay.rstrip(b"\x00")) or 1
         body = _HDR.pack(STX_V2, L, flag, 0, (seq0 + i) & 0xFF, src_system, src_component,
                          MSG_ID_SET_POSITION_TARGET_LOCAL_NED, 0) + pay[:L]
-        body += _mcrf4xx(body[1:] + _SP_EXTRA).to_bytes(2, "little")
+        body += crc16(body[1:] + _SP_EXTRA).to_bytes(2, "little")
         if signer is not None:
             body = signer.sign(body, ts0 + i)
         parts.append(body)

@@ -9,8 +9,11 @@ two bytes per step.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
+_mcrf4xx: Callable[..., int] | None
 try:  # the same C routine pymavlink's mavcrc uses when present
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - fastcrc is an optional speed-up
@@ -82,7 +85,7 @@ def frame_sysid(frame: bytes) -> int:
     return frame[5] if frame[0] == STX_V2 else frame[3]
 
 
-def _frame_len(data: bytes, i: int) -> int:
+def _frame_len(data: bytes | bytearray, i: int) -> int:
     """Total length of the frame starting at data[i], or 0 if the header is incomplete."""
     stx = data[i]
     if stx == STX_V2:

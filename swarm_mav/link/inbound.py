@@ -68,7 +68,7 @@ def lite_decoder(mid: int) -> Callable[[bytes, int, int], Any] | None:
     names = list(cls.ordered_fieldnames)
     if len(unpacker.unpack(bytes(unpacker.size))) != len(names):
         return None
-    make = collections.namedtuple(f"{cls.msgname.lower()}_fields", names)._make
+    make = collections.namedtuple(f"{cls.msgname.lower()}_fields", names)._make  # type: ignore[attr-defined]
     size = unpacker.size
     zeros = bytes(size)
     text = [i for i, nm in enumerate(names) if cls.fieldtypes[cls.fieldnames.index(nm)] == "char"]

@@ -127,7 +127,8 @@ _APM_BY_VALUE = {v: k for k, v in ARDUCOPTER_MODES.items()}
 
 def flavour_of(autopilot: int) -> Flavour:
     """HEARTBEAT.autopilot -> 'px4' | 'ardupilot' | 'generic'."""
-    return {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(autopilot, "generic")
+    names: dict[int, Flavour] = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}
+    return names.get(autopilot, "generic")
 
 
 def decode_mode(flavour: str, base_mode: int, custom_mode: int) -> str:

@@ -357,8 +357,8 @@ class MavsdkLink:
             raise LinkError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
         if not all(math.isfinite(x) for x in p):
             raise LinkError("the MAVSDK backend sends COMMAND_LONG as JSON, which cannot carry NaN/Inf params")
-        fields = {"target_system": sysid, "target_component": 1, "command": int(command),
-                  "confirmation": int(confirmation)}
+        fields: dict[str, float] = {"target_system": sysid, "target_component": 1, "command": int(command),
+                                    "confirmation": int(confirmation)}
         fields.update({f"param{k + 1}": p[k] for k in range(7)})
         msg = MavlinkMessage("COMMAND_LONG", 0, 0, sysid, 1, _dumps(fields))
         # the ack arrives through the MavlinkDirect subscription like any other message

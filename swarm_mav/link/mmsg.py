@@ -118,8 +118,8 @@ class BatchSender:
         cap = max(n, 2 * self._cap)
         self._msgs = (_mmsghdr * cap)()
         self._iovs = (_iovec * cap)()
-        self._m = np.frombuffer(self._msgs, dtype=_MMSG_DTYPE)
-        self._v = np.frombuffer(self._iovs, dtype=_IOV_DTYPE)
+        self._m = np.frombuffer(self._msgs, dtype=_MMSG_DTYPE)  # type: ignore[call-overload]
+        self._v = np.frombuffer(self._iovs, dtype=_IOV_DTYPE)  # type: ignore[call-overload]
         self._m["iov"] = ctypes.addressof(self._iovs) + np.arange(cap, dtype=np.uint64) * ctypes.sizeof(_iovec)
         self._m["iovlen"] = 1
         self._m["namelen"] = _SOCKADDR_IN_LEN
@@ -143,7 +143,7 @@ class BatchSender:
         done = failed = failed_bytes = 0
         interrupted = 0
         while done < n:
-            r = _sendmmsg(self._fd, base + done * size, n - done, _MSG_DONTWAIT)  # type: ignore[misc]
+            r = _sendmmsg(self._fd, base + done * size, n - done, _MSG_DONTWAIT)
             if r > 0:
                 done += r
                 continue
@@ -171,8 +171,8 @@ class BatchReceiver:
         self._msgs = (_mmsghdr * slots)()
         self._iovs = (_iovec * slots)()
         self._names = (ctypes.c_char * (_SOCKADDR_IN_LEN * slots))()
-        self._m = np.frombuffer(self._msgs, dtype=_MMSG_DTYPE)
-        v = np.frombuffer(self._iovs, dtype=_IOV_DTYPE)
+        self._m = np.frombuffer(self._msgs, dtype=_MMSG_DTYPE)  # type: ignore[call-overload]
+        v = np.frombuffer(self._iovs, dtype=_IOV_DTYPE)  # type: ignore[call-overload]
         v["base"] = ctypes.addressof(self._buf) + np.arange(slots, dtype=np.uint64) * self.SLOT
         v["len"] = self.SLOT
         self._m["iov"] = ctypes.addressof(self._iovs) + np.arange(slots, dtype=np.uint64) * ctypes.sizeof(_iovec)
@@ -199,7 +199,7 @@ class BatchReceiver:
             want = min(slots, budget - got)
             self._namelen[:min(self._used, want)] = _SOCKADDR_IN_LEN  # the kernel writes back what it used
             self._used = 0
-            r = _recvmmsg(fd, base, want, _MSG_DONTWAIT, None)  # type: ignore[misc]
+            r = _recvmmsg(fd, base, want, _MSG_DONTWAIT, None)
             if r <= 0:
                 e = ctypes.get_errno() if r < 0 else errno.EAGAIN
                 if e in (errno.EAGAIN, errno.EWOULDBLOCK) or errors >= 8:

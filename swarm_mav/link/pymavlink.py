@@ -370,8 +370,8 @@ class PymavlinkLink:
         if not self.routes.known[sid_a].all():
             missing = sorted({int(s) for s in sid_a[~self.routes.known[sid_a]]})
             raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent")
-        enc = dict(seq0=self._seq, src_system=self._src_system, src_component=self._src_component,
-                   signer=self._signer, checked=checked)
+        enc: dict[str, Any] = dict(seq0=self._seq, src_system=self._src_system, src_component=self._src_component,
+                                   signer=self._signer, checked=checked)
         self._seq = (self._seq + n) & 0xFF
         tix = self.routes.batch_index[sid_a]
         frames: list[bytes] | None = None

@@ -8,6 +8,7 @@ came from and when, and sends a frame to a peer. Sockets are non-blocking and re
 from __future__ import annotations
 
 import errno
+import functools
 import socket
 import time
 from collections.abc import Callable
@@ -84,7 +85,7 @@ class UdpTransport(Transport):
         self.fileobj = s
         self._recvfrom = s.recvfrom
         self._sendto = s.sendto
-        self.sendto = s.sendto  # raises OSError (BlockingIOError, ECONNREFUSED ...) itself
+        self.sendto = s.sendto  # type: ignore[method-assign,assignment]  # raises OSError itself
         self.batch = mmsg.BatchSender.create(s)
         self.batch_index = -1
         self.receiver: mmsg.BatchReceiver | None = None  # set by the link (one buffer per link)
@@ -236,7 +237,7 @@ class TcpServer(Transport):
         self.fileobj = s
 
     def accept(self) -> list[StreamTransport]:
-        out = []
+        out: list[StreamTransport] = []
         while True:
             try:
                 c, _ = self.fileobj.accept()
@@ -246,7 +247,7 @@ class TcpServer(Transport):
                 return out
             c.setblocking(False)
             c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            out.append(StreamTransport(self.endpoint, c, lambda c=c: c.recv(65536), c.send, parent=self))
+            out.append(StreamTransport(self.endpoint, c, functools.partial(c.recv, 65536), c.send, parent=self))
 
     def local_address(self):
         h, p = self.fileobj.getsockname()[:2]

@@ -257,7 +257,7 @@ def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
     if not isinstance(raw, list) or not raw:
         raise s.error(f"expected a non-empty list of shapes, got {_describe(raw)}", s.field("shapes"))
     blend_s = s.number("blend_s", 1.0, positive=True)
-    keys = []
+    keys: list[FormationKey] = []
     for i, item in enumerate(raw):
         k = _Section(item, f"{s.field('shapes')}[{i}]", s.path)
         at_s = k.number("at_s", 0.0 if i == 0 else _MISSING, minimum=0.0)

@@ -11,11 +11,17 @@ sampled by the simulator (written as null).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
+from swarm_mav.record.safety_events import ASSIGNMENT_EVENT, assignment_event_text
+from swarm_mav.record.ticks import record_tick
 from swarm_mav.record.writer import FlightRecorder, RecordStats
+
+if TYPE_CHECKING:
+    from swarm_mav.flight import Tick
 
 __all__ = ["record_simulation", "SampledRecorder"]
 
@@ -52,48 +58,29 @@ class SampledRecorder:
     """
 
     def __init__(self, recorder: FlightRecorder, mission: Any, assignment: np.ndarray | None = None) -> None:
-        from swarm_mav.link.masks import type_mask_for
-
         self.rec = recorder
         self.assignment = assignment  # Scenario.assignment, written once at control start
         self.sysids = np.asarray(mission.vehicles.sysids, dtype=np.int64)
         self.flavour = mission.vehicles.autopilot
-        self.type_mask = np.full(self.sysids.size, type_mask_for(self.flavour, mission.setpoint.mode), dtype=np.int64)
+        self.z_ref_m = np.full(self.sysids.size, -mission.vehicles.altitude_m)  # as simulate_sampled holds it
 
-    def __call__(self, tk: Any) -> None:
-        from swarm_mav.flight import setpoint_batch as setpoints_of
-        from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
-        from swarm_mav.record.safety_events import (
-            ASSIGNMENT_EVENT,
-            SAFETY_EVENT,
-            assignment_event_text,
-            safety_event_text,
-        )
-        from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
-
+    def __call__(self, tick: Tick) -> None:
         rec, sysids = self.rec, self.sysids
-        t_ns = int(round(tk.t_s * 1e9))
-        if tk.k == 0:
-            rec.telemetry_batch(tk.time_boot_ms * 1_000_000, sysids, time_boot_ms=tk.time_boot_ms,
-                                position_vehicle=tk.z, position_mission=tk.z, tick=-1)
+        t_ns = int(round(tick.t_s * 1e9))
+        # every vehicle reports every tick, and its boot clock starts at mission time 0
+        tb = np.round(tick.samples.t_s * 1000.0).astype(np.int64)
+        z = tick.samples.p
+        if tick.k == 0:
+            rec.telemetry_batch(tb * 1_000_000, sysids, time_boot_ms=tb, position_vehicle=z, position_mission=z,
+                                tick=-1)
             rec.event("phase", "formation control starts (simulate, sampled loop)", t_ns=t_ns)
-            cs = ControlStart(sysids, tk.boot0_ms, tk.start_ms, tk.p0, tk.z_ref_m, np.zeros((sysids.size, 3)),
-                              "simulation", t_ns, (self.flavour,) * sysids.size)
+            cs = ControlStart(sysids, np.zeros(sysids.size, dtype=np.int64), tb, z, self.z_ref_m,
+                              np.zeros((sysids.size, 3)), "simulation", t_ns, (self.flavour,) * sysids.size)
             rec.event(CONTROL_START_EVENT, cs.to_json(), t_ns=t_ns)
             assigned = assignment_event_text(self.assignment, sysids)
             if assigned is not None:
                 rec.event(ASSIGNMENT_EVENT, assigned, t_ns=t_ns)
         else:
-            rec.telemetry_batch(tk.time_boot_ms * 1_000_000, sysids, time_boot_ms=tk.time_boot_ms,
-                                position_vehicle=tk.z, position_mission=tk.z, tick=tk.k)
-        cmd = tk.command
-        sp = setpoints_of(cmd, sysids, self.type_mask)
-        a = cmd.active
-        rec.tick(t_ns, tk.k, sysids[a], p_hat=cmd.p_hat[a], v_hat=cmd.v_hat[a], phi=cmd.phi[a],
-                 theta=cmd.theta[a], theta_dot=cmd.theta_dot[a], u=cmd.u[a], vd_hat=cmd.vd_hat[a],
-                 setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
-                                            sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
-                 position=tk.samples.p[a])
-        safety = safety_event_text(tk.k, tk.t_s, sysids, cmd.safety)
-        if safety is not None:
-            rec.event(SAFETY_EVENT, safety, t_ns=t_ns)
+            rec.telemetry_batch(tb * 1_000_000, sysids, time_boot_ms=tb, position_vehicle=z, position_mission=z,
+                                tick=tick.k)
+        record_tick(rec, t_ns, tick, sysids)

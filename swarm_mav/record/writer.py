@@ -24,7 +24,7 @@ Typical use by the coordinator::
             rec.telemetry(sysid, t_ns, time_boot_ms=..., position_vehicle=..., position_mission=..., tick=k)
         each tick k:
             rec.tick(t_ns, k, sysids, p_hat=..., v_hat=..., phi=..., theta=..., theta_dot=..., u=...,
-                     vd_hat=..., setpoint=SetpointBatch(...), position=p_measured)
+                     vd_hat=..., setpoint=tick.setpoints, position=p_measured)
     stats = rec.stats
 """
 
@@ -50,30 +50,11 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import RecordError
+from swarm_mav.link.events import SetpointBatch  # the wire batch: a tick's setpoints are recorded as sent
 from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink, software_versions
 
 __all__ = ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
 
-
-
-@dataclass(frozen=True)
-class SetpointBatch:
-    """The SET_POSITION_TARGET_LOCAL_NED fields sent to N vehicles in one tick (vehicle frame).
-
-    time_boot_ms : (N,) int or int      type_mask : (N,) int or int
-    coordinate_frame : (N,) int or int   position, velocity, acceleration : (N, 3) float
-    yaw : (N,) float or float            yaw_rate : (N,) float or float
-    Rows are in the order of the `sysids` given to `FlightRecorder.tick`.
-    """
-
-    time_boot_ms: Any
-    type_mask: Any
-    coordinate_frame: Any
-    position: Any
-    velocity: Any
-    acceleration: Any
-    yaw: Any = 0.0
-    yaw_rate: Any = 0.0
 
 
 @dataclass

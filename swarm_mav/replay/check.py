@@ -32,10 +32,11 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import RecordError, SwarmMavError
-from swarm_mav.flight import Command, FlightCore, SampleFolder, Samples, setpoint_batch
+from swarm_mav.flight import Command, FlightCore, SampleFolder, Tick, setpoint_batch
 from swarm_mav.link.events import SetpointBatch
 from swarm_mav.link.masks import type_mask_for
 from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
+from swarm_mav.record.ticks import record_tick
 from swarm_mav.replay.load import (
     CONTROLLER_FIELDS,
     ESTIMATE_FIELDS,
@@ -46,7 +47,7 @@ from swarm_mav.replay.load import (
     nan_for_null,
 )
 
-__all__ = ["ReplayedTick", "Mismatch", "ReplayCheck", "replay_ticks", "setpoints_of", "check_record",
+__all__ = ["Mismatch", "ReplayCheck", "replay_ticks", "setpoints_of", "check_record",
            "write_replay_record"]
 
 
@@ -55,17 +56,7 @@ __all__ = ["ReplayedTick", "Mismatch", "ReplayCheck", "replay_ticks", "setpoints
 setpoints_of = setpoint_batch  # one definition, shared with the live loop
 
 
-@dataclass(eq=False)
-class ReplayedTick:
-    k: int
-    t_s: float
-    samples: Samples
-    command: Command
-    setpoints: SetpointBatch
-
-
-def replay_ticks(core: FlightCore, start: ControlStart, ticks: Sequence[RecordedTick],
-                 type_mask: np.ndarray) -> Iterator[ReplayedTick]:
+def replay_ticks(core: FlightCore, start: ControlStart, ticks: Sequence[RecordedTick]) -> Iterator[Tick]:
     """Drive `core` with the recorded ticks. Raises SwarmMavError if a recorded drop fails the
     certificate of this core's mission, and RecordError if a vehicle rejoins the formation."""
     N = start.sysids.size
@@ -83,11 +74,7 @@ def replay_ticks(core: FlightCore, start: ControlStart, ticks: Sequence[Recorded
             core.drop(lost)
         if t.index.size:
             folder.fold(t.index, t.time_boot_ms, t.p)
-        keep = core.keep
-        t_s = float(folder.t_s[keep].max())
-        samples = folder.take()
-        cmd = core.tick(t_s, samples)
-        yield ReplayedTick(t.k, t_s, samples, cmd, setpoints_of(cmd, start.sysids, type_mask))
+        yield core.step(folder)
 
 
 @dataclass(frozen=True)
@@ -152,7 +139,7 @@ class ReplayCheck:
     state_rows: int  # estimate + controller rows compared
     mismatched_state_rows: int
     first_state_mismatch: Mismatch | None
-    replayed: list[ReplayedTick]
+    replayed: list[Tick]
     error: str | None = None  # replay could not go on (e.g. a drop failed the certificate)
 
     @property
@@ -192,7 +179,7 @@ def check_record(inp: ReplayInput, scenario: Any, *, z_ref_m: np.ndarray | None 
     """Replay `inp` through a fresh FlightCore of `scenario` and compare with the record.
 
     z_ref_m, type_mask : default the recorded ones (control_start, the flavours and the mission's
-    mode); a what-if passes its own. keep : keep every ReplayedTick (for writing and figures)."""
+    mode); a what-if passes its own. keep : keep every Tick (for writing and figures)."""
     start = inp.start
     z_ref = start.z_ref_m if z_ref_m is None else z_ref_m
     if type_mask is None:
@@ -200,14 +187,14 @@ def check_record(inp: ReplayInput, scenario: Any, *, z_ref_m: np.ndarray | None 
         type_mask = np.array([type_mask_for(f, mode) for f in inp.flavours], dtype=np.int64)
     if scenario.n_vehicles != start.sysids.size:
         raise RecordError(f"the mission has {scenario.n_vehicles} vehicles, the record {start.sysids.size}")
-    core = FlightCore(scenario, z_ref_m=z_ref)
+    core = FlightCore(scenario, z_ref_m=z_ref, sysids=start.sysids, type_mask=type_mask)
     pos = {int(s): i for i, s in enumerate(start.sysids)}
     n_sp = bad_sp = n_state = bad_state = 0
     first = first_state = None
-    out: list[ReplayedTick] = []
+    out: list[Tick] = []
     error = None
     done = 0
-    it = replay_ticks(core, start, inp.ticks, type_mask)
+    it = replay_ticks(core, start, inp.ticks)
     for t in inp.ticks:
         try:
             rt = next(it)
@@ -246,7 +233,7 @@ def check_record(inp: ReplayInput, scenario: Any, *, z_ref_m: np.ndarray | None 
 
 # ---------------------------------------------------------------------------- the replay's own record
 
-def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[ReplayedTick], *,
+def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[Tick], *,
                         mission_text: str | None = None, extra: dict[str, Any] | None = None,
                         start: ControlStart | None = None, view: dict[str, Any] | None = None) -> Any:
     """DIR/run.mcap of a replay: the recorded events and telemetry (same ticks, same order) and the
@@ -256,7 +243,6 @@ def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[R
     channels (swarm_mav.live) and, with "live", is served to Foxglove while written, paced at
     "rate" x the recorded speed (the replay waits for the writer: nothing is dropped)."""
     from swarm_mav.record.writer import FlightRecorder
-    from swarm_mav.record.writer import SetpointBatch as RecordedSetpoints
 
     start = start or inp.start
     ex = {"replay_of": str(inp.path), "replayed_source": inp.source, **(extra or {})}
@@ -295,23 +281,13 @@ def write_replay_record(path: str | Path, inp: ReplayInput, replayed: Sequence[R
             rt = replayed_by_k.get(t)
             if rt is not None:
                 events_until(start.t_ns + rt.t_s * 1e9)
-                _tick(rec, start, sysids, rt, RecordedSetpoints)
+                record_tick(rec, start.t_ns + int(round(rt.t_s * 1e9)), rt, sysids, events=False)
                 done.add(t)
         for k in sorted(set(replayed_by_k) - done):  # ticks that folded no telemetry
-            _tick(rec, start, sysids, replayed_by_k[k], RecordedSetpoints)
+            rt = replayed_by_k[k]
+            record_tick(rec, start.t_ns + int(round(rt.t_s * 1e9)), rt, sysids, events=False)
         events_until(float("inf"))
     return rec.stats
-
-
-def _tick(rec: Any, start: ControlStart, sysids: np.ndarray, rt: ReplayedTick, RecordedSetpoints: Any) -> None:
-    cmd, sp = rt.command, rt.setpoints
-    active = cmd.active
-    rec.tick(start.t_ns + int(round(rt.t_s * 1e9)), rt.k, sysids[active], p_hat=cmd.p_hat[active],
-             v_hat=cmd.v_hat[active], phi=cmd.phi[active], theta=cmd.theta[active],
-             theta_dot=cmd.theta_dot[active], u=cmd.u[active], vd_hat=cmd.vd_hat[active],
-             setpoint=RecordedSetpoints(sp.time_boot_ms, sp.type_mask, sp.coordinate_frame, sp.position,
-                                        sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate),
-             position=rt.samples.p[active], t_s=rt.t_s)
 
 
 def _open_replay_record(path: str | Path, text: str, extra: dict[str, Any], view: dict[str, Any] | None,

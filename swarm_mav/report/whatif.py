@@ -9,14 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from swarm_mav.replay.check import ReplayedTick
+from swarm_mav.flight import Tick
 from swarm_mav.replay.load import ReplayInput
 from swarm_mav.report.metrics import write_metrics
 
 __all__ = ["whatif_report"]
 
 
-def _grid(inp: ReplayInput, replayed: Sequence[ReplayedTick]) -> dict[str, np.ndarray]:
+def _grid(inp: ReplayInput, replayed: Sequence[Tick]) -> dict[str, np.ndarray]:
     """(K, N, 3) arrays over the replayed ticks, NaN where a vehicle is out of the formation:
     recorded and replayed acceleration / velocity setpoints and estimates."""
     N = inp.start.sysids.size
@@ -62,7 +62,7 @@ def _diff_stats(rec: np.ndarray, rep: np.ndarray, sysids: np.ndarray) -> dict[st
     }
 
 
-def whatif_report(inp: ReplayInput, replayed: Sequence[ReplayedTick], out_dir: str | Path, *,
+def whatif_report(inp: ReplayInput, replayed: Sequence[Tick], out_dir: str | Path, *,
                   recorded_name: str, whatif_name: str, warnings: Sequence[str] = (),
                   figures: bool = True) -> dict[str, Any]:
     """metrics.json and figures comparing recorded with replayed setpoints and estimates."""

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm_mav.coordinator.loop import LoopResult
-from swarm_mav.coordinator.run import RunOptions, RunSummary, _write_outputs
+from swarm_mav.coordinator.run import RunOptions, RunSummary, _outputs
 from swarm_mav.mission import load_mission
 from swarm_mav.scenario import build_scenario
 
@@ -30,7 +30,8 @@ def test_every_vehicle_lost_still_gives_metrics(tmp_path: Path) -> None:
                         lost=list(mission.vehicles.sysids), t=t, p=[p0 + 0.01 * k for k in range(18)],
                         v_hat=[np.zeros((n, 3)) for _ in t], vd_hat=[np.zeros((n, 2)) for _ in t])
     summary = RunSummary(mission.name, "fault")
-    _write_outputs(summary, result, scenario, RunOptions(out_dir=tmp_path, connect=True, figures=False))
+    summary.result = result
+    _outputs(summary, scenario, RunOptions(out_dir=tmp_path, connect=True, figures=False))
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["t"][-1] == 1.7 and len(metrics["formation_error"]) == 18
     assert metrics["vehicles"] == list(mission.vehicles.sysids)

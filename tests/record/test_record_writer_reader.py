@@ -44,8 +44,8 @@ def _fly(rec: FlightRecorder, n: int, ticks: int, rng: np.random.Generator, dim:
         acc = rng.normal(size=(n, 3))
         rec.tick(t_ns, k, sysids, p_hat=p_hat, v_hat=-p_hat, covariance=np.tile(np.eye(2 * dim), (n, 1, 1)),
                  phi=u * 2, theta=u * 3, theta_dot=u * 4, u=u, vd_hat=None,
-                 setpoint=SetpointBatch(time_boot_ms=5000 + 20 * k, type_mask=0x0C3F, coordinate_frame=1,
-                                        position=np.zeros((n, 3)), velocity=np.zeros((n, 3)), acceleration=acc),
+                 setpoint=SetpointBatch.make(sysids, 0x0C3F, time_boot_ms=5000 + 20 * k, coordinate_frame=1,
+                                             position=np.zeros((n, 3)), velocity=np.zeros((n, 3)), acceleration=acc),
                  position=pm)
         for key, val in (("pm", pm), ("p_hat", p_hat), ("u", u), ("acc", acc), ("tb", np.full(n, 5000 + 20 * k))):
             out[key].append(val)
@@ -289,7 +289,7 @@ while True:  # until SIGKILL
     rec.telemetry_batch(t, [1, 2], time_boot_ms=20 * k, position_vehicle=np.zeros((2, 3)),
                         position_mission=np.full((2, 2), float(k)), tick=k)
     rec.tick(t, k, [1, 2], p_hat=np.full((2, 2), float(k)), v_hat=np.zeros((2, 2)),
-             setpoint=SetpointBatch(20 * k, 0x0C3F, 1, np.zeros((2, 3)), np.zeros((2, 3)), np.full((2, 3), float(k))))
+             setpoint=SetpointBatch.make([1, 2], 0x0C3F, time_boot_ms=20 * k, acceleration=np.full((2, 3), float(k))))
     k += 1
     if k % 50 == 0:
         time.sleep(0.005)  # a real loop waits for telemetry; lets the writer thread run

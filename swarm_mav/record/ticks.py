@@ -1,0 +1,34 @@
+"""A control tick as the flight record holds it: the one function every driver records a tick with.
+
+Rows for the vehicles in the formation only (so the set of sysids with a setpoint at tick k is
+the formation at tick k, which is how replay learns of a shrinking formation): estimates,
+controller state, the setpoints as sent, and the measured positions for /swarm/poses; and, on a
+tick where the safety filter changed a command, one `safety` event.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from swarm_mav.record.safety_events import SAFETY_EVENT, safety_event_text
+
+if TYPE_CHECKING:
+    from swarm_mav.flight import Tick
+    from swarm_mav.record.writer import FlightRecorder
+
+__all__ = ["record_tick"]
+
+
+def record_tick(rec: FlightRecorder, t_ns: int, tick: Tick, sysids: np.ndarray, *, events: bool = True) -> None:
+    """Record `tick` at log time `t_ns`; sysids : (N,) the fleet, in the core's order. events=False:
+    no `safety` event (replay copies the recorded ones)."""
+    cmd = tick.command
+    a = cmd.active
+    rec.tick(t_ns, tick.k, sysids[a], p_hat=cmd.p_hat[a], v_hat=cmd.v_hat[a], phi=cmd.phi[a],
+             theta=cmd.theta[a], theta_dot=cmd.theta_dot[a], u=cmd.u[a], vd_hat=cmd.vd_hat[a],
+             setpoint=tick.setpoints, position=tick.samples.p[a], t_s=tick.t_s)
+    safety = safety_event_text(tick.k, tick.t_s, sysids, cmd.safety) if events else None
+    if safety is not None:
+        rec.event(SAFETY_EVENT, safety, t_ns=t_ns)
