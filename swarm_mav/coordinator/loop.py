@@ -202,6 +202,8 @@ class ControlLoop:
         in_formation[self.core.keep] = True
         lost = self.health.lost & in_formation
         if lost.any():
+            if (in_formation & ~lost).sum() < 2:  # no formation to certify: hold, do not drop
+                return f"fewer than two vehicles left in the formation (lost: {self.sysids[lost].tolist()})"
             try:
                 self.core.drop(lost)
             except SwarmMavError as exc:

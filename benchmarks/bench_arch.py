@@ -1,0 +1,106 @@
+"""The restructuring (issue 8) against the commit before it, side by side in one run.
+
+    python benchmarks/bench_arch.py [--base COMMIT] [--rounds 3] [--seconds 3]
+        [--skip-tick] [--skip-lockstep]
+
+The base commit is checked out into a temporary directory (`git worktree add --detach`), so both
+trees run their own code with the same interpreter, on the same machine, interleaved A B A B ...
+(load drifts; interleaving spreads it over both sides). Reported:
+
+- tick: `bench_coordinator.py --sizes 1000` in each tree (poll -> fold -> FlightCore -> send at
+  50 Hz against generated traffic; "CPU us/vt" is process CPU per vehicle-tick); the ratio
+  HEAD / base per round and its median. Goal: within 5%.
+- lockstep: `bench_lockstep.py --skip-baselines` in each tree (the paper mission through
+  `run --lockstep`, recording on and off); control-phase real-time factor. Goal: >= 20x with
+  recording on.
+
+The temporary worktree is removed at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_BASE = "e531454"  # main just before issue 8's first landing
+
+
+def _run(tree: Path, script: str, args: list[str]) -> str:
+    out = subprocess.run([sys.executable, str(tree / "benchmarks" / script), *args], cwd=tree,
+                         capture_output=True, text=True, timeout=900, check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"{script} in {tree} failed: {out.stderr[-2000:]}")
+    return out.stdout
+
+
+def tick_cost(tree: Path, seconds: float) -> float:
+    """CPU us per vehicle-tick at N = 1,000 (bench_coordinator's 'CPU us/vt' column)."""
+    text = _run(tree, "bench_coordinator.py", ["--sizes", "1000", "--seconds", f"{seconds:g}"])
+    for line in text.splitlines():
+        cols = line.split()
+        if cols and cols[0] == "1000":
+            return float(cols[2])
+    raise RuntimeError(f"no N=1000 row in:\n{text}")
+
+
+def lockstep_factors(tree: Path) -> dict[str, float]:
+    """Control-phase real-time factor per configuration of bench_lockstep.py."""
+    text = _run(tree, "bench_lockstep.py", ["--skip-baselines"])
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        m = re.match(r"^(.{24}) +\d+ +([\d.]+)x", line)
+        if m:
+            out[m.group(1).strip()] = float(m.group(2))
+    if not out:
+        raise RuntimeError(f"no configuration rows in:\n{text}")
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", default=DEFAULT_BASE)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--skip-tick", action="store_true")
+    ap.add_argument("--skip-lockstep", action="store_true")
+    args = ap.parse_args()
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                          check=True).stdout.strip()
+    print(f"HEAD {head} against base {args.base}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    with tempfile.TemporaryDirectory(prefix="swarm-mav-base-") as tmp:
+        base = Path(tmp) / "base"
+        subprocess.run(["git", "worktree", "add", "--detach", str(base), args.base], cwd=REPO, check=True,
+                       capture_output=True)
+        try:
+            if not args.skip_tick:
+                ratios = []
+                for k in range(args.rounds):
+                    b = tick_cost(base, args.seconds)
+                    h = tick_cost(REPO, args.seconds)
+                    ratios.append(h / b)
+                    print(f"tick N=1000 round {k + 1}: base {b:.2f} us/vt, HEAD {h:.2f} us/vt, HEAD/base {h / b:.3f}")
+                med = statistics.median(ratios)
+                verdict = "within 5%" if med <= 1.05 else "MORE than 5% slower"
+                print(f"tick N=1000: median HEAD/base {med:.3f} ({verdict})")
+            if not args.skip_lockstep:
+                for k in range(args.rounds):
+                    b = lockstep_factors(base)
+                    h = lockstep_factors(REPO)
+                    for name in h:
+                        print(f"lockstep round {k + 1} {name:<44} base {b.get(name, float('nan')):5.1f}x "
+                              f"HEAD {h[name]:5.1f}x")
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=REPO, check=False,
+                           capture_output=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
