@@ -31,7 +31,6 @@ FUNCTION_ALLOW: dict[str, str] = {
     "record/writer.py:FlightRecorder._child_main": "the writer process's loop with its signal handling",
     "replay/load.py:load_replay": "one pass over the record's chunks and the checks on what it found",
     "replay/serve.py:load_serve_plan": "one pass over the record",
-    "report/figures.py:make_figures": "one figure after another",
     "simulate.py:simulate_sampled": "the sampled loop and its exact plant",
 }
 

@@ -32,6 +32,8 @@ class RunRecorder:
         self.sysids = np.array(sysids, dtype=np.int64)
         self._first_ms = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key: its first sample's time_boot_ms
         self._joined_ns = np.zeros(KEY_SPACE, dtype=np.int64)  # by vehicle key: the record clock at that sample
+        self._last_ms = np.full(KEY_SPACE, np.iinfo(np.int64).min // 2, dtype=np.int64)  # its newest time_boot_ms
+        self._last_ns = np.full(KEY_SPACE, -1_000_000, dtype=np.int64)  # by vehicle key: its newest record time
         self.clock_ns = 0
         self.control_start_ns: int | None = None
         self._raw: dict[str, tuple[list[int], list[bytes]]] = {"in": ([], []), "out": ([], [])}
@@ -48,18 +50,20 @@ class RunRecorder:
     def on_positions(self, batch: PositionBatch) -> None:
         """Advance the clock from the samples and record them in arrival order (tick = the next
         control tick, or -1 before control starts)."""
-        sid = batch.sysid
-        unseen = self._first_ms[sid] < 0
-        if unseen.any():  # each vehicle's first sample, in arrival order, starts its clock...
-            new, at = np.unique(sid[unseen], return_index=True)
-            self._first_ms[new] = batch.time_boot_ms[unseen][at]
-            # ...at the record's present: a vehicle heard later (another network's process, a
-            # vehicle booted later) joins the timeline where it is, not at its start
-            self._joined_ns[new] = self.clock_ns
-        first = self._first_ms[sid]
-        # each sample at its own time on the record clock (after a reboot: no earlier than the clock)
-        t_ns = (batch.time_boot_ms - first) * 1_000_000 + self._joined_ns[sid]
-        t_ns = np.where(is_reboot(t_ns // 1_000_000, self.clock_ns // 1_000_000), self.clock_ns, t_ns)
+        sid, tb = batch.sysid, batch.time_boot_ms
+        # each vehicle's first sample, in arrival order, starts its clock at the record's present (a
+        # vehicle heard later -- another network's process, a later boot -- joins the timeline where
+        # it is, not at its start); so does its first sample after a reboot (its own clock went back)
+        restart = (self._first_ms[sid] < 0) | is_reboot(tb, self._last_ms[sid])
+        if restart.any():
+            new, at = np.unique(sid[restart], return_index=True)
+            self._first_ms[new] = tb[restart][at]
+            self._joined_ns[new] = np.maximum(self.clock_ns, self._last_ns[new] + 1_000_000)
+        self._last_ms[sid] = tb
+        # each sample at its own time on the record clock; a sample older than its vehicle's first
+        # (out of order across a reboot) no earlier than the vehicle joined
+        t_ns = np.maximum((tb - self._first_ms[sid]) * 1_000_000, 0) + self._joined_ns[sid]
+        self._last_ns[sid] = t_ns
         self.clock_ns = max(self.clock_ns, int(t_ns.max()))
         mission = (np.full_like(batch.xyz, np.nan) if self.frame is None
                    else self.frame.to_mission(batch.sysid, batch.xyz))
