@@ -307,6 +307,15 @@ class FlightCore:
         self.ticks += 1
         return tick
 
+    def advance_to(self, t_s: float) -> ControllerState:
+        """Integrate the controller state (phi, vd_hat) to mission time t_s under the last tick's
+        outputs (ETD2 with u held); idempotent for one t_s. `tick` calls it; the per-vehicle agent
+        calls it first to publish its state at t_s before it hears its neighbours'."""
+        if self.t_prev is not None and self._outputs is not None and t_s > self.t_prev:
+            self.state = advance(self.state, self._outputs, t_s - self.t_prev, self.law)
+            self.t_prev = t_s
+        return self.state
+
     def tick(self, t_s: float, samples: Samples) -> Command:
         """Advance to mission time `t_s` with this tick's samples and return the setpoints.
 
@@ -320,8 +329,7 @@ class FlightCore:
         self.estimate = self._observe(samples)
         est = self.estimate
         keep, n = self.keep, self.n
-        if self.t_prev is not None and self._outputs is not None and t_s > self.t_prev:
-            self.state = advance(self.state, self._outputs, t_s - self.t_prev, self.law)
+        self.advance_to(t_s)
         p = samples.p[keep, :n]
         v_hat = est.v[keep, :n]
         out = control_outputs(self.state, t_s, p, v_hat, self.law)

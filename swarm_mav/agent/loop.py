@@ -65,7 +65,7 @@ class AgentResult:
 
 @dataclass
 class AgentLoop:
-    st: Station
+    station: Station
     bus: Bus
     roster: Roster
     row: RowCore
@@ -155,9 +155,9 @@ class AgentLoop:
             if now - self._heard_wall > limit:
                 raise _Fault(f"no operator and no other agent heard for {limit:g} s: isolated")
             if not self.lockstep and self._last_sp is not None and now - self._own_wall > RESEND_S:
-                self.st.link.send_setpoints(self._last_sp)
+                self.station.link.send_setpoints(self._last_sp)
                 self._own_wall = now  # one re-send per RESEND_S while the telemetry is late
-            self.st.pump(0.05)  # returns on the next datagram: the own telemetry paces the agent
+            self.station.pump(0.05)  # returns on the next datagram: the own telemetry paces the agent
 
     def _wait_neighbours(self, t_s: float, res: AgentResult) -> None:
         """Lockstep: every live in-neighbour's state for this tick (they publish before they wait)."""
@@ -257,7 +257,7 @@ class AgentLoop:
         nbrs = self._neighbour_states(t_s, res)
         cmd = self.row.command(t_s, p, bool(samples1.mask[0]), nbrs)
         sp = setpoint_batch(cmd, self.sysids, np.full(len(self.sysids), self.type_mask))
-        self.st.link.send_setpoints(sp)
+        self.station.link.send_setpoints(sp)
         self._last_sp = sp
         if self.on_tick is not None:
             self.on_tick(Tick(k, t_s, samples1, _one(cmd, self.row.index), sp))
@@ -266,9 +266,9 @@ class AgentLoop:
 
     def run(self) -> AgentResult:
         res = AgentResult()
-        self.st.listen(positions=self._collect)
-        self.st.stop_stream()
-        self.st.set_ticking(False)
+        self.station.listen(positions=self._collect)
+        self.station.stop_stream()
+        self.station.set_ticking(False)
         t_prev = -np.inf
         cpu0 = time.process_time()
         try:
@@ -287,8 +287,8 @@ class AgentLoop:
             res.reason, res.fault = "fault", str(exc)
         finally:
             res.cpu_s = time.process_time() - cpu0
-            self.st.set_ticking(True)
-            self.st.unlisten(self._collect)
+            self.station.set_ticking(True)
+            self.station.unlisten(self._collect)
         if res.operator and res.reason == "completed":
             res.reason = "operator"
         res.lost = sorted(self._lost)

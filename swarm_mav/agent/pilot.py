@@ -188,7 +188,7 @@ class _Ctx:
     mission: Mission
     options: AgentOptions
     progress: Progress
-    st: Station
+    station: Station
     bus: Bus
     roster: Roster
     sysid: int
@@ -243,7 +243,7 @@ class _Ctx:
                 raise Interrupted(f"{what}: the operator said {self.operator}")
             if time.monotonic() > deadline:
                 raise LinkTimeout(f"{what}: not within {timeout_s:g} s")
-            self.st.pump(0.005)
+            self.station.pump(0.005)
             self.handle(self.bus.events(0.0))
             if each is not None:
                 each()
@@ -275,12 +275,12 @@ def _agree(ctx: _Ctx) -> None:
         ctx.wait(lambda: ctx.operator == "start", 24 * 3600.0, "waiting for the operator's start")
 
 
-def _common_offset(st: Station, sysid: int) -> tuple[int, str]:
+def _common_offset(station: Station, sysid: int) -> tuple[int, str]:
     """time_boot_ms -> the shared clock (ms): SYSTEM_TIME's UTC, else this computer's UTC on arrival."""
-    utc = st.fleet.get(sysid).utc_minus_boot_ms
+    utc = station.fleet.get(sysid).utc_minus_boot_ms
     if utc is not None:
         return int(utc), "SYSTEM_TIME"
-    s = st.latest[sysid]
+    s = station.latest[sysid]
     return round((time.time() - (time.monotonic() - s.t_recv_s)) * 1000.0) - s.time_boot_ms, "receive time"
 
 
@@ -288,9 +288,9 @@ def _barrier(ctx: _Ctx, offset_ms: int) -> int:
     """Airborne and ready: propose mission time 0 and wait until every agent is ready. Returns the
     agreed mission time 0 on the shared clock. Until then each step of the vehicle is answered
     with the hold stream; in lockstep the sample at time 0 is left for tick 0's setpoint."""
-    st, me = ctx.st, ctx.sysid
+    station, me = ctx.station, ctx.sysid
     period = max(1, round(1000.0 / ctx.mission.control_rate_hz))
-    now_ms = st.latest[me].time_boot_ms + offset_ms
+    now_ms = station.latest[me].time_boot_ms + offset_ms
     ctx.start_ms = (now_ms // period) * period + START_MARGIN_MS  # on the telemetry grid (lockstep: exact)
     ctx.status("airborne")
     r = ctx.roster
@@ -311,15 +311,15 @@ def _wait_for_time0(ctx: _Ctx, t0_ms: int, offset_ms: int, p_of: Callable[[], np
                     mhash: bytes, n: int) -> None:
     """Until the first sample at or after mission time 0: keep the vehicle fed and tell the
     neighbours where it is (phi = vd_hat = 0, the initial state), so that tick 0 has fresh data."""
-    st, me = ctx.st, ctx.sysid
+    station, me = ctx.station, ctx.sysid
     if ctx.options.lockstep:
-        st.set_ticking(False)  # from here every step is answered by hand, the one at time 0 by tick 0
+        station.set_ticking(False)  # from here every step is answered by hand, the one at time 0 by tick 0
     seen = -1
     zero = np.zeros(n)
 
     def arrived() -> bool:
         nonlocal seen
-        tb = st.latest[me].time_boot_ms
+        tb = station.latest[me].time_boot_ms
         if tb == seen:
             return False
         seen = tb
@@ -327,26 +327,27 @@ def _wait_for_time0(ctx: _Ctx, t0_ms: int, offset_ms: int, p_of: Callable[[], np
         if t >= 0:
             return True
         ctx.bus.publish_state(StateMessage(me, 0, t, p_of(), zero, zero, 3, mhash))
-        if ctx.options.lockstep and st.stream is not None:
-            st.link.send_setpoints(st.stream)  # "step done" for a step before time 0
+        if ctx.options.lockstep and station.stream is not None:
+            station.link.send_setpoints(station.stream)  # "step done" for a step before time 0
         return False
 
-    ctx.wait(arrived, (t0_ms - st.latest[me].time_boot_ms - offset_ms) / 1000.0 + ctx.options.connect_timeout_s,
+    ctx.wait(arrived, (t0_ms - station.latest[me].time_boot_ms - offset_ms) / 1000.0 + ctx.options.connect_timeout_s,
              "waiting for mission time 0")
 
 
-def _connect(mission: Mission, options: AgentOptions, progress: Progress, st: Station) -> MissionFrame:
-    sysid = st.sysids[0]
-    events, _ = wait_heartbeats(st.link, [sysid], options.connect_timeout_s, names={sysid: str(options.vehicle)})
-    st.fleet.fold(events)
-    identify(st, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
-    st.track_addresses = False
+def _connect(mission: Mission, options: AgentOptions, progress: Progress, station: Station) -> MissionFrame:
+    sysid = station.sysids[0]
+    events, _ = wait_heartbeats(station.link, [sysid], options.connect_timeout_s, names={sysid: str(options.vehicle)})
+    station.fleet.fold(events)
+    identify(station, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
+    station.track_addresses = False
     o = mission.vehicles.origin
     frame = MissionFrame(Geodetic(o.lat_deg, o.lon_deg, o.alt_m))
-    lat, lon, alt = st.fleet.get(sysid).local_origin  # type: ignore[misc]
+    lat, lon, alt = station.fleet.get(sysid).local_origin  # type: ignore[misc]
     frame.set_vehicle_origin(sysid, Geodetic(lat, lon, alt))
-    _check_positions(st, frame, mission)
-    progress.message(f"agent of vehicle {options.vehicle} (sysid {sysid}, {st.fleet.get(sysid).autopilot}) connected")
+    _check_positions(station, frame, mission)
+    autopilot = station.fleet.get(sysid).autopilot
+    progress.message(f"agent of vehicle {options.vehicle} (sysid {sysid}, {autopilot}) connected")
     return frame
 
 
@@ -373,10 +374,10 @@ def _fly(mission: Mission, scenario: Scenario, options: AgentOptions, progress: 
     roster = Roster(sysids, sysid, hashlib.sha256(mission.text.encode("utf-8")).hexdigest())
     try:
         with link:
-            st = Station(link, Fleet(), [sysid], lockstep=options.lockstep, stop=stop)
+            station = Station(link, Fleet(), [sysid], lockstep=options.lockstep, stop=stop)
             if run_rec is not None:
-                st.listen(positions=run_rec.on_positions, after_pump=run_rec.flush_raw)
-            ctx = _Ctx(mission, options, progress, st, bus, roster, sysid, stop, record_event)
+                station.listen(positions=run_rec.on_positions, after_pump=run_rec.flush_raw)
+            ctx = _Ctx(mission, options, progress, station, bus, roster, sysid, stop, record_event)
             _phases(ctx, scenario, summary, run_rec, in_nbrs)
     finally:
         bus.close()
@@ -385,9 +386,9 @@ def _fly(mission: Mission, scenario: Scenario, options: AgentOptions, progress: 
 def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRecorder | None,
             in_nbrs: list[int]) -> None:
     """Connect, agree, take off, start together, fly the formation, and always end safely."""
-    st, mission, options = ctx.st, ctx.mission, ctx.options
+    station, mission, options = ctx.station, ctx.mission, ctx.options
     ctx.status("waiting")
-    frame = _connect(mission, options, ctx.progress, st)
+    frame = _connect(mission, options, ctx.progress, station)
     if run_rec is not None:
         run_rec.frame = frame
     airborne = False
@@ -395,13 +396,13 @@ def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRe
         _agree(ctx)
         ctx.record_event("preflight", f"mission agreed by {len(ctx.roster.sysids)} agents")
         ctx.progress.message(f"arming and taking off to {mission.vehicles.altitude_m:g} m")
-        take_off(st, mission.vehicles.altitude_m, arm_timeout_s=options.arm_timeout_s,
+        take_off(station, mission.vehicles.altitude_m, arm_timeout_s=options.arm_timeout_s,
                  climb_timeout_s=options.climb_timeout_s, mode_timeout_s=options.mode_timeout_s)
         airborne = True
-        enter_offboard(st, mode_timeout_s=options.mode_timeout_s)
-        offset_ms, clock_source = _common_offset(st, ctx.sysid)
+        enter_offboard(station, mode_timeout_s=options.mode_timeout_s)
+        offset_ms, clock_source = _common_offset(station, ctx.sysid)
         t0_ms = _barrier(ctx, offset_ms)
-        p_of = lambda: frame.to_mission(np.array([ctx.sysid]), st.latest[ctx.sysid].xyz[None])[0]
+        p_of = lambda: frame.to_mission(np.array([ctx.sysid]), station.latest[ctx.sysid].xyz[None])[0]
         _wait_for_time0(ctx, t0_ms, offset_ms, p_of, mission_hash(mission.text), scenario.dimension)
     except SwarmMavError as exc:
         interrupted = isinstance(exc, Interrupted)
@@ -409,9 +410,12 @@ def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRe
         ctx.reason = str(exc)
         ctx.status("refused" if not interrupted else "done")
         ctx.record_event("fault", str(exc))
-        st.finish_uninterruptible()  # the way down runs to the end
-        summary.end_problems += (end_flight(st, st.sysids, _end_action(ctx), timeout_s=options.end_timeout_s)
-                                 if airborne else disarm_on_ground(st, st.sysids, timeout_s=options.climb_timeout_s))
+        station.finish_uninterruptible()  # the way down runs to the end
+        if airborne:
+            summary.end_problems += end_flight(station, station.sysids, _end_action(ctx),
+                                               timeout_s=options.end_timeout_s)
+        else:
+            summary.end_problems += disarm_on_ground(station, station.sysids, timeout_s=options.climb_timeout_s)
         return
     ctx.status("formation")
     ctx.record_event("phase", "formation control starts")
@@ -419,11 +423,11 @@ def _phases(ctx: _Ctx, scenario: Scenario, summary: AgentSummary, run_rec: RunRe
     try:
         result = _formation(ctx, scenario, frame, run_rec, t0_ms, offset_ms, clock_source)
     finally:  # whatever happened in the loop, the vehicle holds or lands
-        st.finish_uninterruptible()
+        station.finish_uninterruptible()
         ctx.reason = result.reason if result.reason == "completed" else (result.fault or result.reason)
         action = _end_action(ctx, result.operator)
         ctx.status("holding" if action == "hold" else "landing", result.lost)
-        summary.end_problems += end_flight(st, st.sysids, action, timeout_s=options.end_timeout_s)
+        summary.end_problems += end_flight(station, station.sysids, action, timeout_s=options.end_timeout_s)
     summary.reason, summary.fault, summary.ticks, summary.lost = result.reason, result.fault, result.ticks, result.lost
     summary.result = result
     if result.fault:
@@ -439,15 +443,15 @@ def _end_action(ctx: _Ctx, operator: str | None = None) -> str:
 
 def _formation(ctx: _Ctx, scenario: Scenario, frame: MissionFrame, run_rec: RunRecorder | None,
                t0_ms: int, offset_ms: int, clock_source: str) -> AgentResult:
-    st, me, mission = ctx.st, ctx.sysid, ctx.mission
+    station, me, mission = ctx.station, ctx.sysid, ctx.mission
     index = ctx.options.vehicle - 1
-    s = st.latest[me]
+    s = station.latest[me]
     p0 = frame.to_mission(np.array([me]), s.xyz[None])
     boot0 = np.array([t0_ms - offset_ms], dtype=np.int64)
     folder = SampleFolder(boot0, np.array([s.time_boot_ms]), p0)
     z_ref = float(frame.offsets(np.array([me]))[0, 2] - mission.vehicles.altitude_m)
     row = RowCore(scenario, index, z_ref_m=z_ref)
-    flavour = st.fleet.get(me).autopilot
+    flavour = station.fleet.get(me).autopilot
     if run_rec is not None:
         run_rec.control_start(boot0_ms=boot0, start_ms=folder.last_ms, p0=folder.p, z_ref_m=np.array([z_ref]),
                               offsets=frame.offsets(np.array([me])), clock_source=clock_source, flavours=[flavour])
@@ -455,7 +459,7 @@ def _formation(ctx: _Ctx, scenario: Scenario, frame: MissionFrame, run_rec: RunR
     buffer = NeighbourBuffer([int(sysids[j]) for j in row.in_neighbours()], ctx.options.max_age_ms / 1000.0)
     for msg in ctx.early[-64 * len(buffer.sysids) - 1:]:
         buffer.put(msg)
-    loop = AgentLoop(st, ctx.bus, ctx.roster, row, frame, folder, sysids,
+    loop = AgentLoop(station, ctx.bus, ctx.roster, row, frame, folder, sysids,
                      type_mask_for(flavour, mission.setpoint.mode), mission_hash(mission.text),
                      mission.duration_s, mission.safety.link_timeout_s,
                      (mission.safety.geofence_radius_m, mission.safety.max_altitude_m),

@@ -26,7 +26,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm_mav.control.controller import advance
 from swarm_mav.control.delay import extrapolate_neighbour
 from swarm_mav.errors import MissionError
 from swarm_mav.flight import Command, FlightCore, Samples
@@ -87,14 +86,9 @@ class RowCore:
 
     def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Integrate phi_i, vd_hat_i up to t_s; returns them (to publish). Idempotent for one t_s."""
-        core = self.core
-        out = core._outputs  # the previous tick's outputs (None before the first tick)
-        if core.t_prev is not None and out is not None and t_s > core.t_prev:
-            core.state = advance(core.state, out, t_s - core.t_prev, core.law)
-            core._outputs = None  # integrated: `FlightCore.tick` must not integrate again
-            core.t_prev = t_s
+        state = self.core.advance_to(t_s)
         i = self._local(self.index)
-        return core.state.phi[i].copy(), core.state.vd_hat[i].copy()
+        return state.phi[i].copy(), state.vd_hat[i].copy()
 
     def command(self, t_s: float, p: np.ndarray, fresh: bool,
                 neighbours: Mapping[int, NeighbourState]) -> Command:

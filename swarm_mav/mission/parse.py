@@ -9,7 +9,9 @@ the certificate's job (`swarm_mav.control.certificate`), run by `check` and befo
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import yaml
@@ -54,6 +56,8 @@ from swarm_mav.mission.spec import (
 )
 from swarm_mav.vehicle_key import MAX_SYSID
 from swarm_mav.yamlload import load_strict
+
+_Timed = TypeVar("_Timed", FormationKey, ReferenceSegment)  # an item of a timed list (shapes, segments)
 
 
 def _vehicles(s: _Section, dim: int) -> VehiclesSpec:
@@ -253,22 +257,35 @@ def _formation(s: _Section, n_vehicles: int, dim: int) -> FormationSpec:
         )
         s.finish(("type", "delta0", "delta1", "a", "b", "assign"))
         return spec
-    raw = s.raw("shapes")
-    if not isinstance(raw, list) or not raw:
-        raise s.error(f"expected a non-empty list of shapes, got {_describe(raw)}", s.field("shapes"))
-    blend_s = s.number("blend_s", 1.0, positive=True)
     keys: list[FormationKey] = []
-    for i, item in enumerate(raw):
-        k = _Section(item, f"{s.field('shapes')}[{i}]", s.path)
-        at_s = k.number("at_s", 0.0 if i == 0 else _MISSING, minimum=0.0)
+
+    def key(k: _Section, at_s: float) -> FormationKey:
         offsets, shape = _offsets_or_shape(k, n_vehicles, dim)
         k.finish(("at_s", "offsets", "shape"))
-        if keys and at_s < keys[-1].at_s + blend_s:
-            raise k.error(f"must be at least blend_s ({blend_s} s) after the previous shape "
-                          f"(at {keys[-1].at_s} s), got {at_s}", k.field("at_s"))
-        keys.append(FormationKey(at_s, offsets, shape))
+        return FormationKey(at_s, offsets, shape)
+
+    blend_s = _timed_list(s, "shapes", "shape", key, keys)
     s.finish(("type", "shapes", "blend_s", "assign"))
     return FormationSpec(kind, keys=tuple(keys), blend_s=blend_s, assign=assign)
+
+
+def _timed_list(s: _Section, name: str, what: str, item: Callable[[_Section, float], _Timed],
+                out: list[_Timed]) -> float:
+    """Parse s[name], a non-empty list of items each at `at_s` (the first at 0 by default), at least
+    blend_s apart, into `out` with item(section, at_s). Returns blend_s."""
+    raw = s.raw(name)
+    if not isinstance(raw, list) or not raw:
+        raise s.error(f"expected a non-empty list of {name}, got {_describe(raw)}", s.field(name))
+    blend_s = s.number("blend_s", 1.0, positive=True)
+    for i, x in enumerate(raw):
+        k = _Section(x, f"{s.field(name)}[{i}]", s.path)
+        at_s = k.number("at_s", 0.0 if i == 0 else _MISSING, minimum=0.0)
+        new = item(k, at_s)
+        if out and at_s < out[-1].at_s + blend_s:
+            raise k.error(f"must be at least blend_s ({blend_s} s) after the previous {what} "
+                          f"(at {out[-1].at_s} s), got {at_s}", k.field("at_s"))
+        out.append(new)
+    return blend_s
 
 
 def _reference(s: _Section, n_vehicles: int, dim: int) -> ReferenceSpec:
@@ -301,20 +318,14 @@ def _reference(s: _Section, n_vehicles: int, dim: int) -> ReferenceSpec:
             raise s.error(f"t_off_s ({spec.t_off_s}) must be after t_on_s ({spec.t_on_s})", s.field("t_off_s"))
         allowed = ("type", "base", "amplitude", "t_on_s", "t_off_s", "rate", "pins")
     else:
-        raw = s.raw("segments")
-        if not isinstance(raw, list) or not raw:
-            raise s.error(f"expected a non-empty list of segments, got {_describe(raw)}", s.field("segments"))
-        blend_s = s.number("blend_s", 1.0, positive=True)
         segments: list[ReferenceSegment] = []
-        for i, item in enumerate(raw):
-            g = _Section(item, f"{s.field('segments')}[{i}]", s.path)
-            at_s = g.number("at_s", 0.0 if i == 0 else _MISSING, minimum=0.0)
+
+        def segment(g: _Section, at_s: float) -> ReferenceSegment:
             velocity = _vector(g.raw("velocity"), dim, g.field("velocity"), s.path)
             g.finish(("at_s", "velocity"))
-            if segments and at_s < segments[-1].at_s + blend_s:
-                raise g.error(f"must be at least blend_s ({blend_s} s) after the previous segment "
-                              f"(at {segments[-1].at_s} s), got {at_s}", g.field("at_s"))
-            segments.append(ReferenceSegment(at_s, velocity))
+            return ReferenceSegment(at_s, velocity)
+
+        blend_s = _timed_list(s, "segments", "segment", segment, segments)
         spec = ReferenceSpec(kind, segments=tuple(segments), blend_s=blend_s, pins=pins)
         allowed = ("type", "segments", "blend_s", "pins")
     s.finish(allowed)
