@@ -38,17 +38,30 @@ def main(args: argparse.Namespace) -> int:
                           position_noise_std_m=args.position_noise)
     for w in metrics["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
-    print(f"{args.record}: {metrics['source'] or 'unknown'} record, vehicles {metrics['vehicles']}")
+    from swarm_mav.vehicle_key import summarize_vehicles
+
+    print(f"{args.record}: {metrics['source'] or 'unknown'} record, vehicles {summarize_vehicles(metrics['vehicles'])}")
     sw = metrics.get("swarm")
     if sw:
         fe = sw["formation_error_m"]
         print(f"  {sw['ticks']} ticks over {sw['duration_s']:.1f} s; formation error {fe['start']:.3g} m at start, "
               f"{fe['end']:.3g} m at end")
+        ve = sw.get("velocity_estimate_error_vs_autopilot_mps")
+        if ve:
+            print(f"  observer velocity error against the autopilot's EKF velocity: RMSE {ve['rmse']:.3f}, "
+                  f"median {ve['median']:.3f}, 95th percentile {ve['p95']:.3f}, max {ve['max']:.3f} m/s "
+                  f"over {ve['samples']} vehicle-ticks")
+        elif sw.get("velocity_reference_absent"):
+            print(f"  no autopilot velocity to measure the observer against: {sw['velocity_reference_absent']}")
     for c in metrics.get("kalman_vs_autopilot", []):
         r = c["rmse_mps"]
         print(f"  vehicle {c['sysid']}: Kalman vs autopilot ({c['autopilot_source']}) velocity RMSE "
               f"north {r['north']:.3f}, east {r['east']:.3f}, down {r['down']:.3f} m/s "
               f"over {c['samples_in_rmse']} samples")
+        h = c["horizontal_error_mps"]
+        restarts = len(c["observer_restarts_s"])
+        print(f"    horizontal error: RMSE {h['rmse']:.3f}, median {h['median']:.3f}, 95th percentile "
+              f"{h['p95']:.3f} m/s; the observer restarted {restarts} times (gaps, position jumps, time steps back)")
     print(f"  wrote {args.out}/report.html, metrics.json and figures")
     return 0
 
