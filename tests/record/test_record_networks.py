@@ -33,9 +33,9 @@ def _record(path: Path, per_vehicle_max: int, ticks: int = 4) -> np.ndarray:
                                 position_mission=np.zeros((n, 2)), tick=k)
             rec.tick(t_ns, k, KEYS, p_hat=np.zeros((n, 2)), v_hat=np.zeros((n, 2)), phi=np.zeros((n, 2)),
                      theta=np.zeros((n, 2)), theta_dot=np.zeros((n, 2)), u=np.zeros((n, 2)),
-                     setpoint=SetpointBatch(time_boot_ms=100 + 20 * k, type_mask=0x0C3F, coordinate_frame=1,
-                                            position=np.zeros((n, 3)), velocity=np.zeros((n, 3)),
-                                            acceleration=acc[k]))
+                     setpoint=SetpointBatch.make(KEYS, 0x0C3F, time_boot_ms=100 + 20 * k, coordinate_frame=1,
+                                                 position=np.zeros((n, 3)), velocity=np.zeros((n, 3)),
+                                                 acceleration=acc[k]))
         rec.event("mode", "OFFBOARD", sysid=int(KEYS[3]))
         rec.raw("in", int(KEYS[4]), 1_000_000_000, b"\xfd\x00")
     return acc
