@@ -52,10 +52,11 @@ Contracts other code relies on
    J`` (+U(0, J)), ``--duplicate P``, ``--reorder P``, ``--kill VEHICLE@T`` (silent from sim time T;
    repeatable), ``--reboot VEHICLE@T`` (silent 1 s, then boots again at home: time_boot_ms restarts,
    disarmed), ``--jump VEHICLE@T:N,E[,D]`` (its LOCAL_POSITION_NED steps and stays shifted, as after an
-   EKF origin reset; the vehicle does not move). ``--prearm-s S`` (default 2, sim time) refuses arming after boot with the autopilot's
-   text (PX4 "Arming denied: Resolve system health failures first", result TEMPORARILY_REJECTED;
-   ArduPilot "Arm: Need Position Estimate", result FAILED); in the ArduPilot flavour a DO_SET_MODE to
-   GUIDED during that time is ACKed ACCEPTED and the heartbeat keeps the old mode.
+   EKF origin reset; the vehicle does not move). ``--prearm-s S`` (default 2, sim time) refuses arming
+   after boot with the autopilot's text (PX4 "Arming denied: Resolve system health failures first",
+   result TEMPORARILY_REJECTED; ArduPilot "Arm: Need Position Estimate", result FAILED); in the
+   ArduPilot flavour a DO_SET_MODE to GUIDED during that time is ACKed ACCEPTED and the heartbeat
+   keeps the old mode.
    ``--reject-offboard``: PX4 refuses OFFBOARD with TEMPORARILY_REJECTED (PX4's mode-denied result);
    ArduPilot refuses GUIDED with FAILED.
 7. **Parameters** (PARAM_REQUEST_LIST / READ / SET, and ``--param NAME=VALUE``): PX4 COM_OBL_RC_ACT,
