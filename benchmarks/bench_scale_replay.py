@@ -37,14 +37,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=5.0, metavar="S", help="flight seconds recorded and replayed")
     ap.add_argument("--mission", default=str(ROOT / "missions" / "swarm1000.yaml"))
+    ap.add_argument("--filter-off", action="store_true",
+                    help="safety.filter: off (the filter's cost apart from the record and replay machinery)")
     a = ap.parse_args()
     data = yaml.safe_load(Path(a.mission).read_text())
     data["duration_s"] = a.duration
+    if a.filter_off:
+        data["safety"]["filter"] = "off"
     text = yaml.safe_dump(data, sort_keys=False)
     mission = parse_mission(data, text=text)
     scen = build_scenario(mission)
     print(f"load average {os.getloadavg()[0]:.2f} (nproc {os.cpu_count()}); {mission.name}: "
-          f"{scen.n_vehicles} vehicles, {a.duration:g} s at {mission.control_rate_hz:g} Hz")
+          f"{scen.n_vehicles} vehicles, {a.duration:g} s at {mission.control_rate_hz:g} Hz, safety filter "
+          f"{mission.safety.filter.type}")
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "run.mcap"
         t0 = time.perf_counter()

@@ -224,7 +224,7 @@ class FlightCore:
         self.filter_state = FilterState.start(self.N)
         self.filter_stats = FilterStats()
         self.filter_log: list[tuple[float, np.ndarray]] = []  # (t_s, positions of the vehicles it changed)
-        self.sysids = np.asarray(m.vehicles.sysids if sysids is None else sysids, dtype=np.int64)
+        self.sysids = np.asarray(m.vehicles.keys if sysids is None else sysids, dtype=np.int64)  # (network, sysid) keys
         self.type_mask = (np.full(self.N, type_mask_for(m.vehicles.autopilot, self.mode), dtype=np.int64)
                           if type_mask is None else np.asarray(type_mask, dtype=np.int64))
         self.ticks = 0  # the number of the next tick

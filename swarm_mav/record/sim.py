@@ -60,7 +60,7 @@ class SampledRecorder:
     def __init__(self, recorder: FlightRecorder, mission: Any, assignment: np.ndarray | None = None) -> None:
         self.rec = recorder
         self.assignment = assignment  # Scenario.assignment, written once at control start
-        self.sysids = np.asarray(mission.vehicles.sysids, dtype=np.int64)
+        self.sysids = np.asarray(mission.vehicles.keys, dtype=np.int64)  # (network, sysid) keys
         self.flavour = mission.vehicles.autopilot
         self.z_ref_m = np.full(self.sysids.size, -mission.vehicles.altitude_m)  # as simulate_sampled holds it
 
