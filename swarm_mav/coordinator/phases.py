@@ -11,6 +11,7 @@ Every command is re-sent until the heartbeat (or the altitude) confirms it, up t
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 
 import numpy as np
@@ -20,7 +21,10 @@ from swarm_mav.errors import LinkTimeout, SwarmMavError
 from swarm_mav.link.events import SetpointBatch
 from swarm_mav.link.masks import MAV_CMD, role_mode, type_mask_for
 
-__all__ = ["identify", "take_off", "enter_offboard", "end_flight", "hold_batch", "MSG_ID"]
+CLASH_LISTEN_SAMPLES = 30  # positions per vehicle before the duplicate-sysid check (0.6 s at 50 Hz)
+CLASH_LISTEN_S = 3.0
+
+__all__ = ["identify", "listen_for_clashes", "take_off", "enter_offboard", "end_flight", "hold_batch", "MSG_ID"]
 
 # MAVLink message ids (common.xml)
 MSG_ID = {"LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 242,
@@ -60,6 +64,16 @@ def identify(station: Station, *, telemetry_rate_hz: float, timeout_s: float) ->
 
     station.wait_for(ready, station.sysids, timeout_s=timeout_s, resend=ask, patient=True,
                      what="waiting for HOME_POSITION / GPS_GLOBAL_ORIGIN and LOCAL_POSITION_NED")
+
+
+def listen_for_clashes(station: Station, *, samples: int = CLASH_LISTEN_SAMPLES, max_s: float = CLASH_LISTEN_S) -> None:
+    """Listen until every vehicle has sent `samples` positions (or max_s of wall time), so that two
+    vehicles behind one system id have shown their two boot clocks and addresses before arming."""
+    deadline = time.monotonic() + max_s
+    while time.monotonic() < deadline:
+        if all(station.clocks.arrivals.get(s, 0) >= samples for s in station.sysids):
+            return
+        station.pump(0.02)
 
 
 def _set_mode(station: Station, sysids: Iterable[int], role: str, timeout_s: float, patient: bool = False) -> None:

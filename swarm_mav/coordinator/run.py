@@ -24,7 +24,14 @@ from swarm_mav.coordinator.fleet import Fleet, VehicleState
 from swarm_mav.coordinator.fleetlink import mock_arg_lists, open_fleet_link, truth_files
 from swarm_mav.coordinator.loop import ClockStart, ControlLoop, LoopResult
 from swarm_mav.coordinator.mockproc import MockProcess
-from swarm_mav.coordinator.phases import disarm_on_ground, end_flight, enter_offboard, identify, take_off
+from swarm_mav.coordinator.phases import (
+    disarm_on_ground,
+    end_flight,
+    enter_offboard,
+    identify,
+    listen_for_clashes,
+    take_off,
+)
 from swarm_mav.coordinator.progress import PrearmNotice, Progress
 from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.station import Station
@@ -342,12 +349,13 @@ def _fly_connected(station: Station, mission: Mission, scenario: Scenario, optio
     flavours = sorted({station.fleet.get(s).autopilot for s in station.sysids})
     progress.message(f"connected: {len(station.sysids)} vehicles ({', '.join(flavours)}); identifying")
     identify(station, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
+    listen_for_clashes(station)
     dup = station.duplicated_sysids()
     station.track_addresses = False  # checked; the control loop need not build vehicle tables per poll
     if dup:
-        sid, where = next(iter(sorted(dup.items())))
-        raise PreflightError(f"system id {sid} is used by more than one vehicle ({', '.join(sorted(where))}); "
-                             "give every vehicle its own MAV_SYS_ID / SYSID_THISMAV")
+        sid, why = next(iter(sorted(dup.items())))
+        raise PreflightError(f"system id {sid} is used by more than one vehicle ({why}); nothing was armed: "
+                             "give every vehicle its own MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot)")
     origin = mission.vehicles.origin
     frame = MissionFrame(Geodetic(origin.lat_deg, origin.lon_deg, origin.alt_m))
     for s in station.sysids:

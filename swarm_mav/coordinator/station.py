@@ -20,6 +20,7 @@ from swarm_mav.flight import is_reboot
 from swarm_mav.link.base import Link
 from swarm_mav.link.events import Event, Heartbeat, PollResult, PositionBatch, SetpointBatch
 from swarm_mav.link.masks import MAV_RESULT
+from swarm_mav.link.sysid_clash import BootClocks
 
 __all__ = ["Station", "Sample"]
 
@@ -58,6 +59,7 @@ class Station:
         self.latest: dict[int, Sample] = {}
         self.addresses: dict[int, set[str]] = {}  # where each sysid's heartbeats come from
         self.track_addresses = True  # for the pre-flight duplicate check; off once it has run
+        self.clocks = BootClocks()  # the same check from the position stream: two boot clocks in one sysid
         self.stream: SetpointBatch | None = None  # re-sent while phases wait (PX4 before OFFBOARD)
         self.stream_sends = 0
         self._ticking = True  # lockstep: answer each telemetry step; off while the control loop's setpoints do it
@@ -129,6 +131,8 @@ class Station:
         new_step = False
         if len(pos):
             self._note_latest(pos)
+            if self.track_addresses:
+                self.clocks.add(pos.sysid, pos.time_boot_ms, pos.xyz)
             if self._queue is not None:
                 self._queue.append(pos)
             for on_positions in self._position_listeners:
@@ -145,7 +149,8 @@ class Station:
         known = self.link.vehicles() if beats else {}
         for ev in beats:
             if ev.sysid in known:
-                self.addresses.setdefault(ev.sysid, set()).add(known[ev.sysid].address)
+                info = known[ev.sysid]
+                self.addresses.setdefault(ev.sysid, set()).update(info.addresses or (info.address,))
 
     def _note_latest(self, pos: PositionBatch) -> None:
         newest = pos.latest()
@@ -256,9 +261,13 @@ class Station:
             parts.append(f'said "{v.statustext[-1]}"')
         return f"vehicle sysid {sysid} ({'; '.join(parts)})"
 
-    def duplicated_sysids(self) -> dict[int, set[str]]:
-        """System ids whose heartbeats came from more than one address: two vehicles share it."""
-        return {s: a for s, a in self.addresses.items() if len(a) > 1}
+    def duplicated_sysids(self) -> dict[int, str]:
+        """System id -> what shows that two vehicles share it: heartbeats from more than one address,
+        or two boot clocks interleaving in its positions (one router, one radio: one address)."""
+        out = {s: f"heartbeats from {' and '.join(sorted(a))}" for s, a in self.addresses.items() if len(a) > 1}
+        for s, why in self.clocks.clashes().items():
+            out[s] = f"{out[s]}; {why}" if s in out else why
+        return out
 
     def altitude_m(self, sysid: int) -> float:
         s = self.latest.get(sysid)

@@ -39,6 +39,7 @@ class VehicleInfo:
     armed: bool
     last_heartbeat_s: float  # monotonic
     address: str             # where replies go, e.g. 'udpin:127.0.0.1:14540 <- 127.0.0.1:40211'
+    addresses: tuple[str, ...] = ()  # every address its autopilot's heartbeats came from (two: two vehicles?)
 
 
 @runtime_checkable

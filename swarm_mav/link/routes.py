@@ -34,6 +34,7 @@ class Vehicle:
     armed: bool = False
     last_heartbeat_s: float = 0.0
     home_amsl_m: float = math.nan
+    seen_at: tuple[str, ...] = ()  # every address it has sent a HEARTBEAT from, oldest first
 
     def target(self) -> tuple[Callable[[bytes, Any], Any], Any]:
         """(sendto, peer): how a frame reaches this vehicle, bound once per route change."""
@@ -41,7 +42,7 @@ class Vehicle:
 
     def info(self) -> VehicleInfo:
         return VehicleInfo(self.sysid, self.autopilot, self.vehicle_type, self.mode, self.armed,
-                           self.last_heartbeat_s, self.transport.describe(self.peer))
+                           self.last_heartbeat_s, self.transport.describe(self.peer), self.seen_at)
 
 
 class Routes:
@@ -78,6 +79,11 @@ class Routes:
         elif v.transport is not tr or v.peer != peer:
             v.transport, v.peer = tr, peer  # follow a vehicle that moved (reboot, new port)
             self.bind(v)
+        else:
+            return v
+        where = tr.describe(peer)
+        if where not in v.seen_at:
+            v.seen_at += (where,)
         return v
 
     def bind(self, v: Vehicle) -> None:
