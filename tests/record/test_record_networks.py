@@ -33,9 +33,9 @@ def _record(path: Path, per_vehicle_max: int, ticks: int = 4) -> np.ndarray:
                                 position_mission=np.zeros((n, 2)), tick=k)
             rec.tick(t_ns, k, KEYS, p_hat=np.zeros((n, 2)), v_hat=np.zeros((n, 2)), phi=np.zeros((n, 2)),
                      theta=np.zeros((n, 2)), theta_dot=np.zeros((n, 2)), u=np.zeros((n, 2)),
-                     setpoint=SetpointBatch(time_boot_ms=100 + 20 * k, type_mask=0x0C3F, coordinate_frame=1,
-                                            position=np.zeros((n, 3)), velocity=np.zeros((n, 3)),
-                                            acceleration=acc[k]))
+                     setpoint=SetpointBatch.make(KEYS, 0x0C3F, time_boot_ms=100 + 20 * k, coordinate_frame=1,
+                                                 position=np.zeros((n, 3)), velocity=np.zeros((n, 3)),
+                                                 acceleration=acc[k]))
         rec.event("mode", "OFFBOARD", sysid=int(KEYS[3]))
         rec.raw("in", int(KEYS[4]), 1_000_000_000, b"\xfd\x00")
     return acc
@@ -119,6 +119,9 @@ def test_vehicle_topics_and_names() -> None:
     assert describe_vehicle(17) == "sysid 17"
     assert describe_vehicles([1, 2]) == "sysid [1, 2]"
     assert describe_vehicles([1, vehicle_key(1, 1)]) == "sysid 1, net 1 sysid 1"
+    lost = [vehicle_key(n, s) for n in range(4) for s in range(1, 251)]
+    assert describe_vehicles(lost) == ("sysid 1-250, net 1 sysid 1-250, net 2 sysid 1-250, net 3 sysid 1-250 "
+                                       "(1000 vehicles)")  # not 1,000 names
     assert summarize_vehicles([3, 1, 2]) == "[1, 2, 3]"  # a few vehicles of one network: as before
     fleet = list(range(1, 151)) + [vehicle_key(1, s) for s in range(1, 151)] + [vehicle_key(2, 9)]
     assert summarize_vehicles(fleet) == "301: sysid 1-150, net 1 sysid 1-150, net 2 sysid 9"
