@@ -141,7 +141,7 @@ def main() -> None:
     ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size (1,000: 1500)")
     ap.add_argument("--start", type=float, default=None, help=f"where the window opens (default {START}; 1,000: 0.30)")
     args = ap.parse_args()
-    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'p95':>7} {'worst':>7} {'stage/ctl':>9} "
+    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'median':>7} {'p95':>7} {'worst':>7} {'stage/ctl':>9} "
           f"{'solver-only ms':>14} {'speed-up':>8} {'held %':>6} {'QPs/tick':>8} {'(before)':>8} {'brakes':>6} "
           f"{'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
@@ -149,7 +149,8 @@ def main() -> None:
         r = run(N, args.window or window, args.max_ticks or cap, args.start or start)
         ctl, flt, ref = r["ctl"] * 1e3, r["flt"] * 1e3, r["ref"] * 1e3
         n = r["ticks"]
-        print(f"{N:5d} {n:6d} {ctl.mean():7.3f} {flt.mean():8.3f} {np.percentile(flt, 95):7.3f} {flt.max():7.3f} "
+        print(f"{N:5d} {n:6d} {ctl.mean():7.3f} {flt.mean():8.3f} {np.median(flt):7.3f} {np.percentile(flt, 95):7.3f} "
+              f"{flt.max():7.3f} "
               f"{flt.mean() / ctl.mean():9.2f} {ref.mean():14.3f} {ref.mean() / flt.mean():8.2f} "
               f"{100 * r['pair'] / (n * N):6.2f} {r['qp'] / n:8.2f} {r['qp_ref'] / n:8.2f} {r['braked']:6d} "
               f"{r['closest']:9.3f}")

@@ -18,7 +18,16 @@ if TYPE_CHECKING:
     from swarm_mav.flight import Tick
     from swarm_mav.record.writer import FlightRecorder
 
-__all__ = ["record_tick"]
+__all__ = ["active_pairs", "record_tick"]
+
+
+def active_pairs(tick: Tick, sysids: np.ndarray) -> np.ndarray | None:
+    """(K, 2) sysids of the pairs whose separation constraint bound a command this tick (each pair
+    once, lower index first), or None: what the live view draws as safety/active."""
+    safety = tick.command.safety
+    if safety is None or len(safety.result.pairs) == 0:
+        return None
+    return np.asarray(sysids)[np.unique(np.sort(safety.result.pairs, axis=1), axis=0)]
 
 
 def record_tick(rec: FlightRecorder, t_ns: int, tick: Tick, sysids: np.ndarray, *, events: bool = True) -> None:
@@ -28,7 +37,8 @@ def record_tick(rec: FlightRecorder, t_ns: int, tick: Tick, sysids: np.ndarray, 
     a = cmd.active
     rec.tick(t_ns, tick.k, sysids[a], p_hat=cmd.p_hat[a], v_hat=cmd.v_hat[a], phi=cmd.phi[a],
              theta=cmd.theta[a], theta_dot=cmd.theta_dot[a], u=cmd.u[a], vd_hat=cmd.vd_hat[a],
-             setpoint=tick.setpoints, position=tick.samples.p[a], t_s=tick.t_s)
+             setpoint=tick.setpoints, position=tick.samples.p[a], t_s=tick.t_s,
+             active_pairs=active_pairs(tick, sysids))
     safety = safety_event_text(tick.k, tick.t_s, sysids, cmd.safety) if events else None
     if safety is not None:
         rec.event(SAFETY_EVENT, safety, t_ns=t_ns)

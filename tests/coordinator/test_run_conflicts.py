@@ -4,6 +4,7 @@ limits (decoded from run.mcap), and convergence to the formation."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,25 @@ from swarm_mav.mission import load_mission
 from swarm_mav.record.reader import open_record
 from swarm_mav.safety import min_separation
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "live"))  # the Foxglove schema helpers
+from fox_schemas import decode_protobuf, to_dict  # noqa: E402
+
+from swarm_mav.record import schema as S  # noqa: E402
+
 CONFLICTS = MISSIONS / "conflicts"
+
+
+def _drawn_pairs(record: Path) -> list[float]:
+    """The live view's safety/active lines in run.mcap: the length of every segment drawn."""
+    lengths = []
+    with open_record(record) as rec:
+        for msg in rec.messages([S.SCENE_TOPIC]):
+            scene = to_dict(decode_protobuf("foxglove.SceneUpdate", msg.data))
+            for e in scene["entities"]:
+                for line in e.get("lines", []) if e["id"] == "safety/active" else []:
+                    pts = np.array([[q.get("x", 0.0), q.get("y", 0.0), q.get("z", 0.0)] for q in line["points"]])
+                    lengths += list(np.linalg.norm(pts[0::2] - pts[1::2], axis=1))
+    return lengths
 
 
 def _closest_true(truth: Path) -> float:
@@ -37,7 +56,9 @@ def _max_setpoints(record: Path) -> tuple[float, float]:
 
 @pytest.mark.parametrize("name, mode", [("headon2", "acceleration"), ("headon2", "velocity"),
                                         ("v_to_line5", "acceleration"), ("line_triangle3", "acceleration"),
-                                        ("fence_flock6", "acceleration")])
+                                        ("fence_flock6", "acceleration"), ("antipodal24", "acceleration"),
+                                        ("antipodal24", "velocity"),
+                                        pytest.param("grid_swap100", "acceleration", marks=pytest.mark.slow)])
 def test_conflict_mission_lockstep_is_safe(fly, mission_file, tmp_path, name, mode) -> None:
     path = mission_file(f"conflicts/{name}", {"setpoint.mode": mode})
     m = load_mission(path)
@@ -51,6 +72,9 @@ def test_conflict_mission_lockstep_is_safe(fly, mission_file, tmp_path, name, mo
     acc, vel = _max_setpoints(out / "run.mcap")
     assert acc <= m.setpoint.max_accel_mps2 * (1 + 1e-6) and vel <= m.setpoint.max_speed_mps * (1 + 1e-6)
     assert summary.metrics["formation_error"][-1] < 1e-2
+    if name != "fence_flock6":  # the live view (recorded) drew the pairs the filter held apart
+        drawn = _drawn_pairs(out / "run.mcap")  # two distinct vehicles each, and a close encounter among them
+        assert drawn and min(drawn) > 0.5 * sep and min(drawn) < 3.0 * sep
     with np.load(truth) as z:
         r = np.hypot(z["position_mission"][..., 0], z["position_mission"][..., 1]).max()
     assert r <= m.safety.geofence_radius_m
