@@ -21,6 +21,7 @@ Vehicles are named by (network, sysid) as in the rest of the record: `link[:]{ne
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,7 @@ from swarm_mav.record.schema import STATUS_TOPIC, VEHICLES_TOPIC
 from swarm_mav.vehicle_key import NETWORK_STRIDE
 
 KDTREE_FROM = 400  # vehicles: below, one pdist is cheaper than building a k-d tree
+SMALL_FLEET = 64  # vehicles: below, numpy over the pairs beats scipy's pdist (its per-call cost dominates)
 
 __all__ = [
     "STATUS_TOPIC",
@@ -43,10 +45,24 @@ __all__ = [
 
 
 
+@lru_cache(maxsize=8)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
+
+
+def _condensed(x: np.ndarray) -> np.ndarray:
+    """The condensed Euclidean distances of the (N, n) rows, in scipy's pdist order (i < j)."""
+    if len(x) >= SMALL_FLEET:
+        return pdist(x)
+    i, j = _pairs(len(x))
+    d = x[i] - x[j]
+    return np.sqrt(np.einsum("ij,ij->i", d, d))
+
+
 def formation_error_now(p: np.ndarray, delta: np.ndarray) -> float:
     """max_ij ||(p_i - delta_i) - (p_j - delta_j)|| for (N, n) rows (0 for fewer than two)."""
     e = np.asarray(p, dtype=float) - np.asarray(delta, dtype=float)
-    return float(pdist(e).max()) if len(e) >= 2 else 0.0
+    return float(_condensed(e).max()) if len(e) >= 2 else 0.0
 
 
 def closest_approach(p: np.ndarray) -> tuple[float, int, int] | None:
@@ -57,12 +73,10 @@ def closest_approach(p: np.ndarray) -> tuple[float, int, int] | None:
     if n < 2:
         return None
     if n < KDTREE_FROM:
-        d = pdist(p)
+        d = _condensed(p)
         k = int(np.argmin(d))
-        # condensed index k -> (i, j): row i starts at i (2n - i - 1) / 2
-        i = int(n - 2 - np.floor(np.sqrt(-8 * k + 4 * n * (n - 1) - 7) / 2.0 - 0.5))
-        j = int(k + i + 1 - n * (n - 1) // 2 + (n - i) * ((n - i) - 1) // 2)
-        return float(d[k]), i, j
+        rows, cols = _pairs(n)  # condensed index k is the pair (rows[k], cols[k])
+        return float(d[k]), int(rows[k]), int(cols[k])
     dist, idx = cKDTree(p).query(p, k=2)
     i = int(np.argmin(dist[:, 1]))
     j = int(idx[i, 1])
