@@ -14,7 +14,9 @@ trees run their own code with the same interpreter, on the same machine, interle
   `run --lockstep`, recording on and off); control-phase real-time factor. Goal: >= 20x with
   recording on.
 
-The temporary worktree is removed at the end.
+Both sides run HEAD's copy of each benchmark script (it is the instrument, not the thing measured:
+a fix to the script, such as the networks a 1,000-vehicle mission now needs, applies to both). The
+temporary worktree is removed at the end.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -78,6 +81,8 @@ def main() -> int:
         base = Path(tmp) / "base"
         subprocess.run(["git", "worktree", "add", "--detach", str(base), args.base], cwd=REPO, check=True,
                        capture_output=True)
+        for script in ("bench_coordinator.py", "bench_lockstep.py"):
+            shutil.copy(REPO / "benchmarks" / script, base / "benchmarks" / script)
         try:
             if not args.skip_tick:
                 ratios = []

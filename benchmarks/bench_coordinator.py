@@ -155,6 +155,9 @@ def make_core(n: int):
     data["reference"]["pins"] = list(range(1, n + 1, 6))
     data["safety"]["geofence_radius_m"] = 10_000.0
     data["graph"]["offsets"] = [1, 2, 5] if n > 5 else [1]
+    if n > GROUP:  # the mission must say which network each vehicle is on (the maths does not care)
+        data["vehicles"]["networks"] = [{"connection": f"udpin:127.0.0.1:{15550 + 10 * g}", "sysids": f"1-{m}"}
+                                        for g, m in enumerate(_groups(n))]
     mission = parse_mission(data, path=f"<bench N={n}>")
     sc = build_scenario(mission, check=False)
     return mission, sc, FlightCore(sc, z_ref_m=-10.0)
