@@ -31,6 +31,7 @@ MSG_ID = {"LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 
           "GPS_GLOBAL_ORIGIN": 49, "EXTENDED_SYS_STATE": 245, "AUTOPILOT_VERSION": 148}
 
 ARRIVED_FRACTION = 0.9  # take-off is done at 90% of the target altitude
+DISARM_REFUSED_S = 3.0  # a vehicle still armed this long after a disarm on the ground is landed instead
 MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
 LANDED_IN_AIR, LANDED_TAKEOFF = 2, 3  # MAV_LANDED_STATE
 
@@ -119,11 +120,7 @@ def take_off(station: Station, altitude_m: float, *, arm_timeout_s: float, climb
     def resend(s: int) -> None:
         # Only a take-off that shows no sign of having started is sent again (its ACK may simply
         # have been lost): a second NAV_TAKEOFF during the climb can restart or stop it.
-        v = station.fleet.get(s)
-        started = (v.acks.get(MAV_CMD["NAV_TAKEOFF"]) in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
-                   or v.mode == "AUTO_TAKEOFF" or v.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF)
-                   or station.altitude_m(s) > 0.2)
-        if not started:
+        if not _take_off_started(station, s):
             station.link.takeoff(s, altitude_m)
 
     station.wait_for(climbed, station.sysids, timeout_s=climb_timeout_s, what=f"climbing to {altitude_m:g} m",
@@ -156,19 +153,40 @@ def end_flight(station: Station, sysids: list[int], action: str, *, timeout_s: f
     return problems
 
 
+def _take_off_started(station: Station, s: int) -> bool:
+    """Has vehicle s begun its take-off (accepted, in AUTO_TAKEOFF, in the air or off the ground)?"""
+    v = station.fleet.get(s)
+    return (v.acks.get(MAV_CMD["NAV_TAKEOFF"]) in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
+            or v.mode == "AUTO_TAKEOFF" or v.landed_state in (LANDED_IN_AIR, LANDED_TAKEOFF)
+            or station.altitude_m(s) > 0.2)
+
+
 def disarm_on_ground(station: Station, sysids: list[int], *, timeout_s: float) -> list[str]:
-    """After a refusal before or during take-off: land what flies, disarm what is armed."""
+    """After a refusal before or during take-off: land what flies, disarm what is armed.
+
+    A vehicle whose take-off may have begun is refused a disarm while it is still on the ground
+    (spooling up, below 0.3 m: "not landed"), and left alone it would finish the take-off and
+    loiter, armed. So what refuses the disarm for DISARM_REFUSED_S lands too, and disarms after."""
     station.stop_stream()
     problems: list[str] = []
     armed = [s for s in sysids if station.fleet.get(s).armed]
-    flying = [s for s in armed if station.altitude_m(s) > 0.3]
+    flying = [s for s in armed if station.altitude_m(s) > 0.3 or _take_off_started(station, s)]
     try:
         if flying:
             _set_mode(station, flying, "land", timeout_s)
         for s in armed:
             station.link.disarm(s)
-        station.wait_for(lambda s: not station.fleet.get(s).armed, armed, timeout_s=timeout_s,
-                    resend=station.link.disarm, what="disarming after the refusal")
+        ground = [s for s in armed if s not in flying]
+        try:
+            _disarmed(station, ground, min(timeout_s, DISARM_REFUSED_S))
+        except LinkTimeout:
+            _set_mode(station, [s for s in ground if station.fleet.get(s).armed], "land", timeout_s)
+        _disarmed(station, armed, timeout_s)
     except (LinkTimeout, SwarmMavError) as exc:
         problems.append(str(exc))
     return problems
+
+
+def _disarmed(station: Station, sysids: list[int], timeout_s: float) -> None:
+    station.wait_for(lambda s: not station.fleet.get(s).armed, sysids, timeout_s=timeout_s,
+                     resend=station.link.disarm, what="disarming after the refusal")
