@@ -24,6 +24,7 @@ from swarm_mav.control.antiwindup import Limits, engage
 from swarm_mav.control.certificate import certify
 from swarm_mav.control.controller import ControlLaw, ControllerState, Outputs, advance, control_outputs
 from swarm_mav.control.filter_stage import FilterState, SafetyOutput, safety_step
+from swarm_mav.control.jumps import innovations, jumped, reset_positions
 from swarm_mav.control.observers import (
     KalmanState,
     kalman_init,
@@ -228,6 +229,9 @@ class FlightCore:
         self.type_mask = (np.full(self.N, type_mask_for(m.vehicles.autopilot, self.mode), dtype=np.int64)
                           if type_mask is None else np.asarray(type_mask, dtype=np.int64))
         self.ticks = 0  # the number of the next tick
+        # position jumps (control/jumps.py): each vehicle's last innovation, and where the observer was reset
+        self.innovation = np.full(self.N, np.inf)
+        self.jump_log: list[tuple[float, int, float]] = []  # (t_s, vehicle index, step m)
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -263,10 +267,27 @@ class FlightCore:
         return kalman_init(p0, np.zeros((self.N, 3)), o.initial_position_std_m,
                            o.initial_velocity_std_mps, samples.t_s)
 
+    def _reset_jumps(self, est: KalmanState, samples: Samples) -> KalmanState:
+        """Move the observer of a vehicle whose position jumped to the new position, keeping its
+        velocity, so the jump never becomes a velocity (docs/autopilots.md, real flight logs)."""
+        dt = samples.t_s - est.t_s
+        mask = samples.mask
+        innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), self.u_applied)
+        rows = jumped(est.p, est.v, samples.p, dt, self.u_applied, mask, self.innovation)
+        self.innovation = np.where(mask & ~rows, innov, np.where(rows, 0.0, self.innovation))
+        if not rows.any():
+            return est
+        t_s = float(samples.t_s[rows].max())
+        self.jump_log += [(t_s, int(i), float(innov[i])) for i in np.flatnonzero(rows)]
+        r_var = self.scenario.mission.observer.position_noise_std_m ** 2
+        p, P = reset_positions(est.p, est.P, samples.p, rows, r_var, est.v, dt, self.u_applied)
+        return KalmanState(p, est.v, est.P if P is None else P, est.t_s)
+
     def _observe(self, samples: Samples) -> KalmanState:
         est = self.estimate
         if est is None:
             return self._init_estimate(samples)
+        est = self._reset_jumps(est, samples)
         mask = samples.mask
         if self.observer == "kalman":
             o = self.scenario.mission.observer

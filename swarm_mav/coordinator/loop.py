@@ -103,6 +103,7 @@ class ControlLoop:
         self._index_of[self.sysids] = np.arange(self.N)
         self._fence_warned: set[int] = set()
         timeout = min((SETPOINT_TIMEOUT_S.get(f, 0.5) for f in self.flavours), default=0.5)
+        self._jumps_said = 0  # FlightCore.jump_log entries already said
         self.rate_watch = RateWatch(self.period_s, timeout, hint="with the built-in mock a lower --speedup, or "
                                     "--lockstep; otherwise a lower control_rate_hz or fewer vehicles per station")
         self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
@@ -165,6 +166,16 @@ class ControlLoop:
         self.progress.warn(f"[{kind}] {text}")  # all of them need the operator's attention
         if self.on_event is not None:
             self.on_event(kind, text, sysid)
+
+    def _say_jumps(self) -> None:
+        """One event per observer reset at a position jump (FlightCore.jump_log), as it happens."""
+        log = self.core.jump_log
+        for t_s, i, step_m in log[self._jumps_said:]:
+            sid = int(self.sysids[i])
+            self._event("jump", f"t={t_s:.2f} s: vehicle sysid {sid}'s position jumped {step_m:.1f} m from where "
+                        f"its observer predicted it (an estimator reset?): the observer takes the new position "
+                        f"and keeps its velocity", sid)
+        self._jumps_said = len(log)
 
     def _take_samples(self, wall_s: float) -> None:
         """Fold what arrived since the last tick (newest sample per vehicle, reboots detected)."""
@@ -338,6 +349,7 @@ class ControlLoop:
                 for sid in self.sysids[~ticked & ~self._dead()].tolist():
                     self.station.link.send_timesync(sid)
             self._last_sp = sp
+            self._say_jumps()
             if self.on_tick is not None:
                 self.on_tick(tick)
             res.ticks += 1

@@ -22,7 +22,7 @@ API = {
     "spectrum": {"LaplacianSpectrum", "laplacian_spectrum", "circulant_offsets", "circulant_eigenvalues",
                  "pinned_spectrum", "reduced", "slowest_rate", "best_circulant", "DENSE_MAX_VEHICLES"},
     "modal": {"modal_tick_matrices", "modal_spectral_radius"},
-    "jumps": {"JUMP_MIN_M", "JUMP_SPEED_MPS", "jumped", "reset_positions"},
+    "jumps": {"JUMP_MIN_M", "JUMP_SPEED_MPS", "JUMP_SUDDEN", "innovations", "jumped", "reset_positions"},
 }
 ALLOWED_IMPORTS = {"numpy", "scipy", "filterpy", "swarm_mav", "__future__", "math", "dataclasses", "typing",
                    "collections", "functools",
