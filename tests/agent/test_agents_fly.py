@@ -13,12 +13,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from sitl_mock.ports import free_tcp_ports
 from swarm_mav.agent.launch import LaunchOptions, launch_agents
 from swarm_mav.coordinator.progress import KeptProgress
+from swarm_mav.link.masks import decode_mode
 from swarm_mav.mission import load_mission
 from swarm_mav.record.reader import open_record
 
@@ -36,6 +38,18 @@ def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
 
 def _agent(out: Path, v: int) -> dict:
     return json.loads((out / f"agent-{v}" / "agent.json").read_text())
+
+
+def _heartbeats(rec, after_ns: int) -> list:
+    """The vehicle's own HEARTBEATs (component 1) received at or after log time after_ns."""
+    mav = mavlink2.MAVLink(None)
+    out = []
+    for direction, _sysid, t_ns, data in rec.raw_frames():
+        if direction == "in" and t_ns >= after_ns:
+            m = mav.decode(bytearray(data))
+            if m.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT and m.get_srcComponent() == 1:
+                out.append(m)
+    return out
 
 
 def _final_error(record: Path, report_dir: Path) -> float:
@@ -115,7 +129,10 @@ def test_sigkill_of_one_agent_its_neighbours_report_it_and_fly_on(tmp_path: Path
 
 
 @pytest.mark.slow
-def test_fleet_hold_over_zenoh_ends_every_agents_formation(tmp_path: Path) -> None:
+@pytest.mark.parametrize("command", ["hold", "land"])
+def test_fleet_command_over_zenoh_ends_every_agents_formation(tmp_path: Path, command: str) -> None:
+    """`swarm-mav fleet hold|land` mid-flight: every agent acknowledges, leaves the formation, and
+    puts its vehicle in the autopilot's mode for it (AUTO_LOITER / AUTO_LAND on PX4)."""
     long = tmp_path / "square4.yaml"
     long.write_text(SQUARE.read_text().replace("duration_s: 4.0", "duration_s: 600.0"))
     mission = load_mission(long)
@@ -136,7 +153,7 @@ def test_fleet_hold_over_zenoh_ends_every_agents_formation(tmp_path: Path) -> No
                       for v in range(1, 5)):
             assert time.monotonic() < deadline and th.is_alive()
             time.sleep(0.2)  # watching other processes' logs, not synchronising data
-        r = cli("fleet", "hold", str(long), "--zenoh", f"tcp/127.0.0.1:{port}", "--timeout", "30")
+        r = cli("fleet", command, str(long), "--zenoh", f"tcp/127.0.0.1:{port}", "--timeout", "30")
         assert r.returncode == 0, r.stdout + r.stderr
         assert r.stdout.count("acknowledged") == 4 and "every agent has it" in r.stdout
     finally:
@@ -146,4 +163,9 @@ def test_fleet_hold_over_zenoh_ends_every_agents_formation(tmp_path: Path) -> No
     for v in range(1, 5):
         a = _agent(out, v)
         assert a["reason"] == "operator" and a["t_s"] < 600.0, a
-        assert "the operator says hold" in (out / f"agent-{v}" / "agent.log").read_text()
+        assert f"the operator says {command}" in (out / f"agent-{v}" / "agent.log").read_text()
+        with open_record(out / f"agent-{v}" / "run.mcap") as rec:
+            t_op = next(e["t_ns"] for e in rec.topic("/events") if e["kind"] == "operator")
+            modes = [decode_mode("px4", m.base_mode, m.custom_mode) for m in _heartbeats(rec, t_op)]
+        want = "AUTO_LAND" if command == "land" else "AUTO_LOITER"
+        assert modes and modes[-1] == want, modes  # what the vehicle itself said last
