@@ -59,7 +59,8 @@ class LoopResult:
     reason: str  # 'completed' | 'interrupted' | 'fault'
     fault: str | None = None
     ticks: int = 0
-    late_ticks: int = 0
+    late_ticks: int = 0  # control periods whose tick started over a period late, or never (skipped behind)
+    periods: int = 0  # real time: control periods of wall time the loop ran for (0 in lockstep)
     lost: list[int] = field(default_factory=list)
     left_formation: list[int] = field(default_factory=list)
     t: list[float] = field(default_factory=list)
@@ -105,7 +106,8 @@ class ControlLoop:
         timeout = min((SETPOINT_TIMEOUT_S.get(f, 0.5) for f in self.flavours), default=0.5)
         self._jumps_said = 0  # FlightCore.jump_log entries already said
         self.rate_watch = RateWatch(self.period_s, timeout, hint="with the built-in mock a lower --speedup, or "
-                                    "--lockstep; otherwise a lower control_rate_hz or fewer vehicles per station")
+                                    "--lockstep; otherwise a lower control_rate_hz or fewer vehicles per station",
+                                    telemetry_hz=core.scenario.mission.link.telemetry_rate_hz)
         self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
         self._rate_mark = (0, time.monotonic())  # (ticks, wall time) when the rate was last shown
 
@@ -320,7 +322,9 @@ class ControlLoop:
                 if time.monotonic() - next_wall > self.period_s:
                     res.late_ticks += 1
                 next_wall += self.period_s
-                if next_wall < time.monotonic() - self.period_s:  # far behind: do not burst
+                behind = time.monotonic() - next_wall
+                if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
+                    res.late_ticks += int(behind / self.period_s)
                     next_wall = time.monotonic()
             active = self.core.keep
             if not self.lockstep:
@@ -376,6 +380,7 @@ class ControlLoop:
         res.lost = [int(s) for s in self.sysids[self.health.lost]]
         wall = time.monotonic() - wall0
         res.achieved_rate_hz = res.ticks / wall if wall > 0 else 0.0
+        res.periods = 0 if self.lockstep else max(int(wall / self.period_s), res.ticks)
         self.progress.close()
         return res
 

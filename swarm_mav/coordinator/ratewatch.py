@@ -6,6 +6,8 @@ setpoints stop for longer than its timeout (PX4 needs them above 2 Hz and fails 
 COM_OF_LOSS_T; ArduCopter's GUIDED stops after GUID_TIMEOUT, 3 s). `RateWatch` looks at how much
 vehicle time passes per tick over a window of vehicle time, and gives one warning line when a tick
 takes longer than SLOW_FACTOR periods, and one (worse) when it comes close to the setpoint timeout.
+A loop ticks only on a new position sample: where the ticks come at the mission's telemetry rate,
+below its control rate, the warning names link.telemetry_rate_hz rather than the loop's speed.
 Pure: the caller passes the times in.
 """
 
@@ -26,6 +28,7 @@ class RateWatch:
     period_s: float  # 1 / control_rate_hz
     timeout_s: float  # the tightest setpoint timeout among the fleet's autopilots
     hint: str = "a lower --speedup, or --lockstep"
+    telemetry_hz: float | None = None  # the mission's link.telemetry_rate_hz
     _t0: float | None = None  # vehicle time at the window start
     _wall0: float = 0.0
     _ticks0: int = 0
@@ -54,6 +57,13 @@ class RateWatch:
             self.warned_timeout = self.warned_slow = True
             return (f"{said}, near the autopilot's {self.timeout_s:g} s setpoint timeout: vehicles will fail "
                     f"safe out of the formation; use {self.hint}")
+        sample_s = 1.0 / self.telemetry_hz if self.telemetry_hz else 0.0
+        if sample_s > self.period_s and 0.8 * sample_s <= interval <= 1.25 * sample_s and not self.warned_slow:
+            self.warned_slow = True
+            return (f"the control loop ticks on each new position sample, and they come every {interval:.3g} s "
+                    f"of vehicle time (link.telemetry_rate_hz {self.telemetry_hz:g}), not every {self.period_s:g} s "
+                    f"(control_rate_hz {1 / self.period_s:g}): raise link.telemetry_rate_hz to the control rate, "
+                    f"or lower control_rate_hz")
         if interval >= SLOW_FACTOR * self.period_s and not self.warned_slow:
             self.warned_slow = True
             return f"{said}, not the certified {self.period_s:g} s; use {self.hint}"

@@ -84,6 +84,7 @@ class RunSummary:
     fault: str | None = None
     ticks: int = 0
     late_ticks: int = 0
+    periods: int = 0  # real time: control periods of wall time; those without a tick are periods - ticks
     achieved_rate_hz: float = 0.0
     final_formation_error_m: float | None = None
     lost: list[int] = field(default_factory=list)
@@ -101,7 +102,9 @@ class RunSummary:
 
     def text(self) -> str:
         lines = [f"mission {self.mission}: {self.reason}" + (f" ({self.fault})" if self.fault else "")]
-        lines.append(f"  ticks {self.ticks}, late {self.late_ticks}, loop {self.achieved_rate_hz:.1f} Hz")
+        of = (f" of {self.periods} control periods ({self.periods - self.ticks} without a tick: no new telemetry, "
+              f"or the loop behind)" if self.periods else "")
+        lines.append(f"  ticks {self.ticks}{of}, late {self.late_ticks}, loop {self.achieved_rate_hz:.1f} Hz")
         if self.final_formation_error_m is not None:
             lines.append(f"  final formation error {self.final_formation_error_m:.3g} m")
         if self.lost:
@@ -433,7 +436,7 @@ def _fly_connected(station: Station, mission: Mission, scenario: Scenario, optio
     if options.dry_run:
         progress.message(f"dry run: {result.ticks} ticks of setpoints computed and recorded, none sent")
     summary.reason, summary.fault = result.reason, result.fault
-    summary.ticks, summary.late_ticks = result.ticks, result.late_ticks
+    summary.ticks, summary.late_ticks, summary.periods = result.ticks, result.late_ticks, result.periods
     summary.achieved_rate_hz, summary.lost = result.achieved_rate_hz, result.lost
     if result.fault:
         progress.warn(f"fault: {result.fault}")

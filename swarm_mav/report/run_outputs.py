@@ -49,7 +49,8 @@ def run_outputs(scenario: Scenario, result: Any, *, truth: list[Path], out_dir: 
                               certificate_decay_rate=scenario.certificate.decay_rate,
                               extra={"velocity_source": source, "vehicles": [s for s, k in zip(keys, keep) if k],
                                      "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
-                                     "ticks": result.ticks, "end_reason": result.reason, **(safety or {})})
+                                     "control_periods": result.periods, "ticks": result.ticks,
+                                     "end_reason": result.reason, **(safety or {})})
     if out_dir is None:
         return metrics
     out = Path(out_dir)

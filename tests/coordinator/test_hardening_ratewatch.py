@@ -35,3 +35,14 @@ def test_slow_but_within_the_timeout_is_one_milder_warning() -> None:
     said = _fly(RateWatch(period_s=0.02, timeout_s=3.0), wall_hz=15, clock=1.0, seconds=6)
     assert len(said) == 1
     assert "not the certified 0.02 s" in said[0][1] and "setpoint timeout" not in said[0][1]
+
+
+def test_ticks_at_the_telemetry_rate_name_the_telemetry_not_the_loop() -> None:
+    # control 50 Hz, telemetry 20 Hz: the loop keeps up, but it can tick only on a new sample
+    said = _fly(RateWatch(period_s=0.02, timeout_s=0.5, telemetry_hz=20.0), wall_hz=20, clock=1.0, seconds=3)
+    assert len(said) == 1
+    line = said[0][1]
+    assert "link.telemetry_rate_hz 20" in line and "every 0.05 s" in line and "--lockstep" not in line
+    # the same ticks without a mission telemetry rate below the control rate: the loop is the cause
+    said = _fly(RateWatch(period_s=0.02, timeout_s=0.5, telemetry_hz=50.0), wall_hz=20, clock=1.0, seconds=3)
+    assert len(said) == 1 and "--lockstep" in said[0][1]
