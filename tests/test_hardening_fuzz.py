@@ -275,13 +275,18 @@ def tlog_bytes() -> bytes:
 @settings(FUZZ, max_examples=_examples(20))
 @given(kind=DAMAGE, seed=st.integers(0, 2**32 - 1), fmt=st.sampled_from(["tlog", "ulg", "bin"]))
 def test_fuzz_import(tlog_bytes: bytes, kind: str, seed: int, fmt: str) -> None:
-    data = _damage(tlog_bytes, random.Random(seed), kind)
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / f"flight.{fmt}"
-        path.write_bytes(data)
-        argv = ["import", str(path), "-o", str(Path(d) / "o.mcap")]
-        code, _, err = run_main(cli_main, argv)
+        _import_damaged(tlog_bytes, fmt, Path(d), kind, seed)
+
+
+def _import_damaged(log: bytes, fmt: str, d: Path, kind: str, seed: int) -> int:
+    """`import` of `log` damaged by (kind, seed) into d/o.mcap: a clean exit either way; its code."""
+    path = d / f"flight.{fmt}"
+    path.write_bytes(_damage(log, random.Random(seed), kind))
+    argv = ["import", str(path), "-o", str(d / "o.mcap")]
+    code, _, err = run_main(cli_main, argv)
     assert_clean(code, err, argv + [kind, str(seed)])
+    return code
 
 
 @functools.cache
@@ -304,14 +309,8 @@ def _valid_logs() -> dict[str, bytes]:
 @settings(FUZZ, max_examples=_examples(15))
 @given(kind=DAMAGE, seed=st.integers(0, 2**32 - 1), fmt=st.sampled_from(["tlog", "ulg", "bin"]))
 def test_fuzz_import_then_report(kind: str, seed: int, fmt: str) -> None:
-    data = _damage(_valid_logs()[fmt], random.Random(seed), kind)
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / f"flight.{fmt}"
-        path.write_bytes(data)
-        argv = ["import", str(path), "-o", str(Path(d) / "o.mcap")]
-        code, _, err = run_main(cli_main, argv)
-        assert_clean(code, err, argv + [kind, str(seed)])
-        if code == 0:
+        if _import_damaged(_valid_logs()[fmt], fmt, Path(d), kind, seed) == 0:
             argv = ["report", str(Path(d) / "o.mcap"), "--out", str(Path(d) / "rep")]
             code, _, err = run_main(cli_main, argv)
             assert code == 0, err  # an import that succeeded gives a record that report reads
