@@ -358,7 +358,13 @@ def _captions(figures: list[Path]) -> dict[str, str]:
         return {}
     from swarm_mav.report.figures import CAPTIONS
 
-    return dict(CAPTIONS)
+    out = dict(CAPTIONS)
+    for f in figures:
+        if f.stem.startswith("kalman_vs_autopilot_"):
+            out[f.stem] = ("The autopilot's own velocity estimate against swarm-mav's position-only Kalman "
+                           "observer, per axis, and the size of the difference (bottom). Red dashes: where the "
+                           "observer restarted, after a gap, a position jump or a step back in time.")
+    return out
 
 
 FLIGHT_EVENT_KINDS = ("link", "reboot", "separation", "geofence", "fault")

@@ -49,9 +49,37 @@ def _fmt_s(x: float | None) -> str:
     return "not reached" if x is None else f"{x:.2f} s"
 
 
+def _count(n: int, one: str, many: str | None = None) -> str:
+    return "" if n == 0 else f"{n} {one if n == 1 else (many or one + 's')}"
+
+
+def _import_verdict(imp: dict[str, Any], comps: list[dict[str, Any]]) -> tuple[str, list[tuple[str, str]]]:
+    """An imported log's verdict: how damaged it is, and how the position-only observer compares."""
+    jumps, backs = imp.get("position_jumps") or [], imp.get("backward_steps") or []
+    damage = [_count(len(jumps), "position jump"), _count(len(backs), "step back in time", "steps back in time"),
+              _count(int(imp.get("reboots") or 0), "reboot"), _count(len(imp.get("gaps") or []), "gap"),
+              "truncated" if imp.get("truncated") else ""]
+    found = [d for d in damage if d]
+    words = (f"Imported {imp.get('format', '')}: " + (", ".join(found) if found else "no damage found")
+             + f"; {imp.get('corrupt_packets', 0)} corrupt packets")
+    rows = [("positions", f"{imp.get('position_samples', 0)} from {imp.get('position_source', '')}, "
+                          f"{imp.get('duration_s', 0):.1f} s"),
+            ("autopilot velocity", imp.get("velocity_source") or f"none: {imp.get('velocity_absent_reason', '')}")]
+    rows += [("largest position jump", f"{max(j[2] for j in jumps):.1f} m")] if jumps else []
+    rows += [("truncated", str(imp["truncated"]))] if imp.get("truncated") else []
+    for c in comps:
+        h = c["horizontal_error_mps"]
+        rows.append((f"observer vs autopilot, vehicle {c['sysid']} (horizontal)",
+                     f"RMSE {h['rmse']:.3f}, median {h['median']:.3f}, 95th percentile {h['p95']:.3f} m/s; "
+                     f"{len(c['observer_restarts_s'])} observer restarts"))
+    return words + ".", rows
+
+
 def verdict(metrics: dict[str, Any]) -> tuple[str, list[tuple[str, str]]]:
     """(one-sentence verdict, key figures) from metrics["key"] (see flight_report._key_figures)."""
     key = metrics.get("key")
+    if not key and metrics.get("import"):
+        return _import_verdict(metrics["import"], metrics.get("kalman_vs_autopilot") or [])
     if not key:
         return ("No formation data in this record: see the figures and the events below.", [])
     settle = key["settling_time_s"].get("0.01")

@@ -138,6 +138,9 @@ def test_report_restarts_the_observer_at_the_jump(damaged_tlog, tmp_path: Path) 
     assert smeared_h.max() > 100 and float(np.sqrt(np.mean(smeared_h ** 2))) > 10 * h["rmse"]
     assert h["rmse"] < 0.3 and h["p95"] < 0.5
     assert comp["median_abs_error_mps"]["north"] <= comp["p95_abs_error_mps"]["north"]
+    page = (tmp_path / "rep" / "report.html").read_text()  # the verdict leads with the damage
+    assert "Imported tlog: 1 position jump, 1 step back in time; 0 corrupt packets." in page
+    assert f"median {h['median']:.3f}" in page and "2 observer restarts" in page
 
 
 def test_a_cut_tlog_says_where_and_how_much(damaged_tlog, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
