@@ -163,11 +163,18 @@ def neighbour_radius(params: FilterParams, max_speed_mps: float) -> float:
         Ds += params.lag_s * w
         g = params.gamma
         return 2.0 * w / g + float(np.sqrt(4.0 * w * w / (g * g) + Ds * Ds))  # gamma h / 4d >= w / 2
-    A = 2.0 * params.alpha_mps2
-    # with sqrt(2A(d - Ds)) >= w + h_f: h >= h_f, the A-term >= -A, |dp . du| <= 2 limit d, so
-    # gamma h_f^3 >= 2 limit + A / Ds makes b_ij >= -dp . du for every command
-    h_f = ((2.0 * params.limit + A / max(Ds, GAP_FLOOR_M)) / params.gamma) ** (1.0 / 3.0)
-    return Ds + (w + h_f) ** 2 / (2.0 * A)
+    return float(_pair_radius(params, np.array(w)))
+
+
+def _pair_radius(params: FilterParams, w: np.ndarray) -> np.ndarray:
+    """Acceleration mode: the distance beyond which a pair closing at no more than w (m/s, (P,))
+    has a row that no admissible command can break. With the period's separation Ds + dt w and
+    sqrt(2A(d - Ds - dt w)) >= w + h_f: h >= h_f, the A-term A pv d / root >= -A d (root >= w >=
+    -pv), |dp . du| <= 2 limit d, so gamma h_f^3 >= 2 limit + A makes b_ij >= -dp . du for every
+    command."""
+    Ds, A = params.separation_m, 2.0 * params.alpha_mps2
+    h_f = ((2.0 * params.limit + A) / params.gamma) ** (1.0 / 3.0)
+    return Ds + params.dt_s * w + (w + h_f) ** 2 / (2.0 * A)
 
 
 def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
@@ -427,7 +434,10 @@ def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: Fi
         local = tree.query_pairs(r=neighbour_radius(params, speed), output_type="ndarray")
         both = idx[np.asarray(local, dtype=np.intp).reshape(-1, 2)]
         if len(both):  # the closest pair is among them (it is no farther than any of them)
-            min_sep = float(np.linalg.norm(p[both[:, 0]] - p[both[:, 1]], axis=1).min())
+            d = np.linalg.norm(p[both[:, 0]] - p[both[:, 1]], axis=1)
+            min_sep = float(d.min())
+            if params.mode == "acceleration":  # each pair by its own closing speed (<= |dv|)
+                both = both[d < _pair_radius(params, np.linalg.norm(v[both[:, 0]] - v[both[:, 1]], axis=1))]
         else:
             min_sep = float(tree.query(p[idx], k=2)[0][:, 1].min())
         pairs = both
