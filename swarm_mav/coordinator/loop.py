@@ -29,8 +29,9 @@ from swarm_mav.link.events import PositionBatch, SetpointBatch
 from swarm_mav.link.frames import MissionFrame
 from swarm_mav.link.masks import role_mode
 from swarm_mav.report.metrics import formation_error
+from swarm_mav.report.tick_budget import TickBudget
 from swarm_mav.safety import close_pairs, geofence
-from swarm_mav.vehicle_key import KEY_SPACE
+from swarm_mav.vehicle_key import KEY_SPACE, describe_vehicle, describe_vehicles
 
 __all__ = ["ControlLoop", "LoopResult", "ClockStart"]
 
@@ -68,6 +69,7 @@ class LoopResult:
     vd_hat: list[np.ndarray] = field(default_factory=list)
     achieved_rate_hz: float = 0.0
     boot0_ms: np.ndarray | None = None  # (N,) each vehicle's time_boot_ms at mission time 0
+    budget: TickBudget | None = None  # real time: the work of each tick, as a share of the period
 
 
 class ControlLoop:
@@ -177,7 +179,7 @@ class ControlLoop:
             for i in np.flatnonzero(rebooted):
                 sid = int(self.sysids[i])
                 self.health.lost[i] = True
-                self._event("reboot", f"vehicle sysid {sid} rebooted (time_boot_ms went back); "
+                self._event("reboot", f"vehicle {describe_vehicle(sid)} rebooted (time_boot_ms went back); "
                             "taken out of the formation", sid)
         folder = self._folder()
         self.health.saw(folder.fresh, folder.t_s, wall_s)
@@ -192,43 +194,48 @@ class ControlLoop:
                 v = self.station.fleet.get(sid)
                 if i is None or self.health.lost[i] or v.mode == self.offboard_mode[i]:
                     continue
-                self._event("mode", f"vehicle sysid {sid} left {self.offboard_mode[i]} for {v.mode} "
+                self._event("mode", f"vehicle {describe_vehicle(sid)} left {self.offboard_mode[i]} for {v.mode} "
                             "(autopilot failsafe?); taken out of the formation", sid)
                 self.health.lost[i] = True
         for sid in self.sysids[newly].tolist():
-            self._event("link", f"vehicle sysid {sid} lost: no telemetry for more than "
+            self._event("link", f"vehicle {describe_vehicle(sid)} lost: no telemetry for more than "
                         f"{self.health.timeout_s:g} s", sid)
         in_formation = np.zeros(self.N, dtype=bool)
         in_formation[self.core.keep] = True
         lost = self.health.lost & in_formation
         if lost.any():
             if (in_formation & ~lost).sum() < 2:  # no formation to certify: hold, do not drop
-                return f"fewer than two vehicles left in the formation (lost: {self.sysids[lost].tolist()})"
+                gone = describe_vehicles(self.sysids[lost].tolist())
+                return f"fewer than two vehicles left in the formation (lost: {gone})"
             try:
                 self.core.drop(lost)
             except SwarmMavError as exc:
-                return f"without vehicle(s) {self.sysids[lost].tolist()} the formation fails its certificate: {exc}"
+                return (f"without vehicle(s) {describe_vehicles(self.sysids[lost].tolist())} the formation fails its "
+                        f"certificate: {exc}")
             if self.core.keep.size < 2:
                 return "fewer than two vehicles left in the formation"
         active = self.core.keep
         fence = geofence(self.p[active], *self.fence)
         if fence.any:
             bad = self.sysids[active][fence.outside].tolist()
-            return f"geofence breached by vehicle sysid {bad} (radius {self.fence[0]:g} m, ceiling {self.fence[1]:g} m)"
+            return (f"geofence breached by vehicle {describe_vehicles(bad)} (radius {self.fence[0]:g} m, "
+                    f"ceiling {self.fence[1]:g} m)")
         near = (fence.distance_m > FENCE_WARN_FRACTION * self.fence[0]) | \
             (fence.altitude_m > FENCE_WARN_FRACTION * self.fence[1])
         for sid in self.sysids[active][near].tolist():
             if sid not in self._fence_warned:
                 self._fence_warned.add(sid)
-                self._event("geofence", f"vehicle sysid {sid} is within {100 * (1 - FENCE_WARN_FRACTION):.0f}% "
-                            "of the geofence; it holds the fleet if it crosses", sid)
+                self._event("geofence", f"vehicle {describe_vehicle(sid)} is within "
+                            f"{100 * (1 - FENCE_WARN_FRACTION):.0f}% of the geofence; it holds the fleet if it "
+                            "crosses", sid)
         pairs = close_pairs(self.p[active], self.min_separation_m)
         if len(pairs):
             if breach_since[0] is None:
                 breach_since[0] = t_s
                 a, b = self.sysids[active][pairs[0]]
                 gap = float(np.linalg.norm(self.p[active][pairs[0][0]] - self.p[active][pairs[0][1]]))
-                self._event("separation", f"t={t_s:.1f} s: vehicles sysid {a} and {b} are {gap:.2f} m apart, "
+                self._event("separation", f"t={t_s:.1f} s: vehicles {describe_vehicle(a)} and "
+                            f"{describe_vehicle(b)} are {gap:.2f} m apart, "
                             f"closer than min_separation_m {self.min_separation_m:g} m (the fleet holds if it lasts "
                             f"{SEPARATION_HOLD_S:g} s)", int(a))
             elif t_s - breach_since[0] >= SEPARATION_HOLD_S:
@@ -293,6 +300,7 @@ class ControlLoop:
         wall0 = next_wall
         self._rate_mark = (0, wall0)
         next_sample_t = 0.0
+        res.budget, tick_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0
         while True:
             if self.station.stop():
                 res.reason = "interrupted"
@@ -306,7 +314,8 @@ class ControlLoop:
                     if time.monotonic() < next_wall:
                         continue
                 self.station.pump(0.0)
-                if time.monotonic() - next_wall > self.period_s:
+                tick_t0 = time.monotonic()
+                if tick_t0 - next_wall > self.period_s:
                     res.late_ticks += 1
                 next_wall += self.period_s
                 if next_wall < time.monotonic() - self.period_s:  # far behind: do not burst
@@ -356,6 +365,8 @@ class ControlLoop:
                 next_sample_t += 0.1
             self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
+            if res.budget is not None:
+                res.budget.add(time.monotonic() - tick_t0)
             if fault:
                 res.reason, res.fault = "fault", fault
                 break

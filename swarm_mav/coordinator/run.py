@@ -45,6 +45,7 @@ from swarm_mav.link.masks import type_mask_for
 from swarm_mav.link.ports import free_port_block
 from swarm_mav.mission import Mission
 from swarm_mav.report.run_outputs import run_outputs
+from swarm_mav.report.tick_budget import BudgetSummary
 from swarm_mav.safety import geofence, min_separation
 from swarm_mav.scenario import Scenario, build_scenario
 from swarm_mav.vehicle_key import describe_vehicle, describe_vehicles
@@ -84,6 +85,7 @@ class RunSummary:
     fault: str | None = None
     ticks: int = 0
     late_ticks: int = 0
+    tick_budget: BudgetSummary | None = None  # real time only
     achieved_rate_hz: float = 0.0
     final_formation_error_m: float | None = None
     lost: list[int] = field(default_factory=list)
@@ -102,6 +104,8 @@ class RunSummary:
     def text(self) -> str:
         lines = [f"mission {self.mission}: {self.reason}" + (f" ({self.fault})" if self.fault else "")]
         lines.append(f"  ticks {self.ticks}, late {self.late_ticks}, loop {self.achieved_rate_hz:.1f} Hz")
+        if self.tick_budget is not None:
+            lines.append(f"  {self.tick_budget.line()}")
         if self.final_formation_error_m is not None:
             lines.append(f"  final formation error {self.final_formation_error_m:.3g} m")
         if self.lost:
@@ -434,6 +438,8 @@ def _fly_connected(station: Station, mission: Mission, scenario: Scenario, optio
         progress.message(f"dry run: {result.ticks} ticks of setpoints computed and recorded, none sent")
     summary.reason, summary.fault = result.reason, result.fault
     summary.ticks, summary.late_ticks = result.ticks, result.late_ticks
+    if result.budget is not None:
+        summary.tick_budget = result.budget.summary(late_ticks=result.late_ticks)
     summary.achieved_rate_hz, summary.lost = result.achieved_rate_hz, result.lost
     if result.fault:
         progress.warn(f"fault: {result.fault}")

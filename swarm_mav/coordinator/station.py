@@ -21,6 +21,7 @@ from swarm_mav.link.base import Link
 from swarm_mav.link.events import Event, Heartbeat, PollResult, PositionBatch, SetpointBatch
 from swarm_mav.link.masks import MAV_RESULT
 from swarm_mav.link.sysid_clash import BootClocks
+from swarm_mav.vehicle_key import describe_vehicle, describe_vehicles
 
 __all__ = ["Station", "Sample"]
 
@@ -218,11 +219,11 @@ class Station:
                 if self.notify is not None and now - shown >= WAIT_LINE_S:
                     shown = now
                     self.notify(f"still {what} ({now - start:.0f} s, at most {deadline - start:.0f} s): "
-                                + "; ".join(self.describe(s, command) for s in pending))
+                                + self.describe_some(pending, command))
             elif now >= deadline:
                 hint = f" (raise it with {flag})" if flag else ""
                 raise LinkTimeout(f"{what}: no confirmation within {timeout_s:g} s{hint} from "
-                                  + "; ".join(self.describe(s, command) for s in pending))
+                                  + self.describe_some(pending, command))
             self.pump(min(max(deadline - now, 0.0), 0.02))
             pending = [s for s in pending if not done(s)]
             for s in pending:
@@ -242,24 +243,28 @@ class Station:
                   if now - max(start, self.fleet.get(s).last_heartbeat_s or -float("inf")) > self.silence_s]
         if silent:
             raise LinkTimeout(f"{what}: no heartbeat for {self.silence_s:g} s (raise it with "
-                              f"{flag or '--connect-timeout'}) from "
-                              + "; ".join(self.describe(s, command) for s in silent))
+                              f"{flag or '--connect-timeout'}) from " + self.describe_some(silent, command))
         if now >= deadline:
             raise LinkTimeout(f"{what}: not ready within {deadline - start:g} s although still heartbeating "
-                              f"(raise it with --wait-max) from "
-                              + "; ".join(self.describe(s, command) for s in pending))
+                              f"(raise it with --wait-max) from " + self.describe_some(pending, command))
+
+    def describe_some(self, sysids: list[int], command: int | None = None, shown: int = 5) -> str:
+        """The first `shown` vehicles described, the rest as ranges (1,000 lines help nobody)."""
+        head = "; ".join(self.describe(s, command) for s in sysids[:shown])
+        rest = list(sysids[shown:])
+        return head + (f"; and {len(rest)} more: {describe_vehicles(rest)}" if rest else "")
 
     def describe(self, sysid: int, command: int | None = None) -> str:
         """'vehicle sysid 3 (mode LOITER, disarmed; ack TEMPORARILY_REJECTED; said "PreArm: ...")'."""
         v = self.fleet.get(sysid)
         if v.heartbeats == 0:
-            return f"vehicle sysid {sysid} (no heartbeat)"
+            return f"vehicle {describe_vehicle(sysid)} (no heartbeat)"
         parts = [f"mode {v.mode}", "armed" if v.armed else "disarmed"]
         if command is not None and command in v.acks:
             parts.append(f"ack {MAV_RESULT.get(v.acks[command], v.acks[command])}")
         if v.statustext:
             parts.append(f'said "{v.statustext[-1]}"')
-        return f"vehicle sysid {sysid} ({'; '.join(parts)})"
+        return f"vehicle {describe_vehicle(sysid)} ({'; '.join(parts)})"
 
     def duplicated_sysids(self) -> dict[int, str]:
         """System id -> what shows that two vehicles share it: heartbeats from more than one address,

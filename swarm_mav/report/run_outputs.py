@@ -14,6 +14,7 @@ import numpy as np
 
 from swarm_mav.report.metrics import compute_metrics, write_metrics
 from swarm_mav.scenario import Scenario
+from swarm_mav.vehicle_key import describe_vehicle
 
 __all__ = ["run_outputs", "form_edges", "true_velocity"]
 
@@ -49,7 +50,8 @@ def run_outputs(scenario: Scenario, result: Any, *, truth: list[Path], out_dir: 
                               certificate_decay_rate=scenario.certificate.decay_rate,
                               extra={"velocity_source": source, "vehicles": [s for s, k in zip(keys, keep) if k],
                                      "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
-                                     "ticks": result.ticks, "end_reason": result.reason, **(safety or {})})
+                                     "ticks": result.ticks, "end_reason": result.reason,
+                                     "tick_budget": _budget(result), **(safety or {})})
     if out_dir is None:
         return metrics
     out = Path(out_dir)
@@ -58,9 +60,15 @@ def run_outputs(scenario: Scenario, result: Any, *, truth: list[Path], out_dir: 
         from swarm_mav.report.figures import make_figures
 
         make_figures(out, t, p, v, v_hat, delta, v_d, vd_hat, edges=form_edges(scenario, keep),
-                     title=scenario.mission.name, names=[f"sysid {s}" for s, k in zip(keys, keep) if k],
+                     title=scenario.mission.name, names=[describe_vehicle(s) for s, k in zip(keys, keep) if k],
                      min_separation_m=scenario.mission.safety.min_separation_m, acted=acted or [])
     return metrics
+
+
+def _budget(result: Any) -> dict[str, float | int] | None:
+    """The real-time loop's tick budget (report.tick_budget) for metrics.json; None in lockstep."""
+    budget = getattr(result, "budget", None)
+    return None if budget is None else budget.summary(late_ticks=result.late_ticks).to_dict()
 
 
 def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:

@@ -1,10 +1,10 @@
 """The control loop's tick budget: how much of each control period the tick's work used.
 
 A real-time `run` at 50 Hz has 20 ms per tick. The loop hands `TickBudget.add` the seconds each
-tick's work took (fold the samples, the flight core, send, record: everything but the wait for
-the next tick); the summary reports the median and the 99th percentile as a percentage of the
-period, the worst tick, and the late ticks (a tick that started more than one period after its
-due time). Pure: the caller owns the clock.
+tick's work took (fold the samples, the flight core, send, record, the watch: everything from
+the tick's wake-up but the wait for the next one). The summary reports the median and the 99th
+percentile as a percentage of the period, the worst tick, and the late ticks (a tick that
+started more than one period after its due time). Pure: the caller owns the clock.
 """
 
 from __future__ import annotations
@@ -56,22 +56,21 @@ class TickBudget:
         self.period_s = float(period_s)
         self._used = np.zeros(max(1, int(capacity)))
         self._n = 0
-        self.late_ticks = 0
 
-    def add(self, used_s: float, late: bool = False) -> None:
+    def add(self, used_s: float) -> None:
         if self._n == self._used.size:
             self._used = np.concatenate([self._used, np.zeros(self._used.size)])
         self._used[self._n] = used_s
         self._n += 1
-        self.late_ticks += bool(late)
 
     @property
     def used_s(self) -> np.ndarray:
         return self._used[:self._n]
 
-    def summary(self) -> BudgetSummary:
+    def summary(self, late_ticks: int = 0) -> BudgetSummary:
+        """late_ticks: counted by the loop (a tick that started more than one period late)."""
         if self._n == 0:
-            return BudgetSummary(0, self.period_s, 0.0, 0.0, 0.0, self.late_ticks)
+            return BudgetSummary(0, self.period_s, 0.0, 0.0, 0.0, late_ticks)
         pct = 100.0 * self.used_s / self.period_s
         return BudgetSummary(self._n, self.period_s, float(np.median(pct)), float(np.percentile(pct, 99)),
-                             float(pct.max()), self.late_ticks)
+                             float(pct.max()), late_ticks)

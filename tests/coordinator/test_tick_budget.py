@@ -3,6 +3,8 @@ capacity, late ticks and the warning above 1 %."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -13,8 +15,8 @@ def test_budget_is_a_percentage_of_the_period() -> None:
     b = TickBudget(0.02, capacity=8)  # grows past 8
     for _k in range(199):
         b.add(0.005)
-    b.add(0.040, late=True)  # one tick took two periods
-    s = b.summary()
+    b.add(0.040)  # one tick took two periods, and the next started late
+    s = b.summary(late_ticks=1)
     assert s.ticks == 200 and b.used_s.size == 200
     assert s.median_pct == pytest.approx(25.0) and s.max_pct == pytest.approx(200.0)
     assert s.p99_pct == pytest.approx(np.percentile(np.r_[np.full(199, 25.0), 200.0], 99))
@@ -25,9 +27,27 @@ def test_budget_is_a_percentage_of_the_period() -> None:
 
 def test_more_than_one_percent_late_is_said() -> None:
     b = TickBudget(0.02)
-    for k in range(100):
-        b.add(0.019, late=k < 2)
-    assert "more than 1% late: this machine does not keep up at 50 Hz" in b.summary().line()
+    for _k in range(100):
+        b.add(0.019)
+    assert "more than 1% late: this machine does not keep up at 50 Hz" in b.summary(late_ticks=2).line()
+    assert "does not keep up" not in b.summary(late_ticks=1).line()
     assert TickBudget(0.02).summary().line() == "tick budget: no ticks"
     with pytest.raises(ValueError, match="period must be > 0"):
         TickBudget(0.0)
+
+
+def test_a_real_time_run_reports_its_tick_budget_and_lockstep_does_not(fly, mission_file) -> None:
+    """The run summary and metrics.json carry the budget of every tick the core ran (values depend
+    on the machine: only their consistency is checked)."""
+    path = mission_file("paper_formation", {"duration_s": 2.0})
+    summary, _, out = fly(path, lockstep=False)
+    assert summary.reason == "completed", summary.text()
+    b = summary.tick_budget
+    assert b is not None and b.ticks == summary.ticks > 50 and b.late_ticks == summary.late_ticks
+    assert 0.0 < b.median_pct <= b.p99_pct <= b.max_pct
+    assert "tick budget (20 ms period): median" in summary.text()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["tick_budget"]["ticks"] == b.ticks and metrics["tick_budget"]["p99_pct"] == b.p99_pct
+    lock, _, out = fly(path, lockstep=True)
+    assert lock.tick_budget is None and "tick budget" not in lock.text()
+    assert json.loads((out / "metrics.json").read_text())["tick_budget"] is None
