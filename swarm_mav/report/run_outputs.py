@@ -50,8 +50,9 @@ def run_outputs(scenario: Scenario, result: Any, *, truth: list[Path], out_dir: 
                               certificate_decay_rate=scenario.certificate.decay_rate,
                               extra={"velocity_source": source, "vehicles": [s for s, k in zip(keys, keep) if k],
                                      "lost_vehicles": result.lost, "late_ticks": result.late_ticks,
-                                     "ticks": result.ticks, "end_reason": result.reason,
-                                     "tick_budget": _budget(result), **(safety or {})})
+                                     "control_periods": result.periods, "ticks": result.ticks,
+                                     "end_reason": result.reason, "tick_budget": _budget(result),
+                                     **(safety or {})})
     if out_dir is None:
         return metrics
     out = Path(out_dir)
@@ -68,7 +69,7 @@ def run_outputs(scenario: Scenario, result: Any, *, truth: list[Path], out_dir: 
 def _budget(result: Any) -> dict[str, float | int] | None:
     """The real-time loop's tick budget (report.tick_budget) for metrics.json; None in lockstep."""
     budget = getattr(result, "budget", None)
-    return None if budget is None else budget.summary(late_ticks=result.late_ticks).to_dict()
+    return None if budget is None else budget.summary(late_ticks=result.late_ticks, periods=result.periods).to_dict()
 
 
 def form_edges(scenario: Scenario, keep: np.ndarray) -> list[tuple[int, int]]:

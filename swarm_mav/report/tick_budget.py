@@ -26,10 +26,12 @@ class BudgetSummary:
     p99_pct: float
     max_pct: float
     late_ticks: int
+    periods: int = 0  # control periods of wall time (late ticks count periods, ticked or skipped)
 
     @property
     def late_fraction(self) -> float:
-        return self.late_ticks / self.ticks if self.ticks else 0.0
+        whole = max(self.periods, self.ticks)
+        return self.late_ticks / whole if whole else 0.0
 
     def line(self) -> str:
         """One line for the run summary."""
@@ -37,14 +39,15 @@ class BudgetSummary:
             return "tick budget: no ticks"
         warn = (f" -- more than {100 * MAX_LATE_FRACTION:g}% late: this machine does not keep up at "
                 f"{1 / self.period_s:g} Hz" if self.late_fraction > MAX_LATE_FRACTION else "")
+        whole = max(self.periods, self.ticks)
         return (f"tick budget ({1000 * self.period_s:g} ms period): median {self.median_pct:.1f}%, "
-                f"p99 {self.p99_pct:.1f}%, max {self.max_pct:.0f}%; late ticks {self.late_ticks} of {self.ticks} "
+                f"p99 {self.p99_pct:.1f}%, max {self.max_pct:.0f}%; late {self.late_ticks} of {whole} "
                 f"({100 * self.late_fraction:.2f}%){warn}")
 
     def to_dict(self) -> dict[str, float | int]:
         return {"ticks": self.ticks, "period_s": self.period_s, "median_pct": self.median_pct,
                 "p99_pct": self.p99_pct, "max_pct": self.max_pct, "late_ticks": self.late_ticks,
-                "late_fraction": self.late_fraction}
+                "periods": self.periods, "late_fraction": self.late_fraction}
 
 
 class TickBudget:
@@ -67,10 +70,11 @@ class TickBudget:
     def used_s(self) -> np.ndarray:
         return self._used[:self._n]
 
-    def summary(self, late_ticks: int = 0) -> BudgetSummary:
-        """late_ticks: counted by the loop (a tick that started more than one period late)."""
+    def summary(self, late_ticks: int = 0, periods: int = 0) -> BudgetSummary:
+        """late_ticks, periods: counted by the loop (a period whose tick started more than one period
+        late or never ran; the control periods of wall time)."""
         if self._n == 0:
-            return BudgetSummary(0, self.period_s, 0.0, 0.0, 0.0, late_ticks)
+            return BudgetSummary(0, self.period_s, 0.0, 0.0, 0.0, late_ticks, periods)
         pct = 100.0 * self.used_s / self.period_s
         return BudgetSummary(self._n, self.period_s, float(np.median(pct)), float(np.percentile(pct, 99)),
-                             float(pct.max()), late_ticks)
+                             float(pct.max()), late_ticks, periods)

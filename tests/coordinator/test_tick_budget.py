@@ -22,7 +22,8 @@ def test_budget_is_a_percentage_of_the_period() -> None:
     assert s.p99_pct == pytest.approx(np.percentile(np.r_[np.full(199, 25.0), 200.0], 99))
     assert s.late_ticks == 1 and s.late_fraction == 0.005
     line = s.line()
-    assert "median 25.0%" in line and "late ticks 1 of 200 (0.50%)" in line and "does not keep up" not in line
+    assert "median 25.0%" in line and "late 1 of 200 (0.50%)" in line and "does not keep up" not in line
+    assert "late 1 of 400 (0.25%)" in b.summary(late_ticks=1, periods=400).line()  # periods without a tick count
 
 
 def test_more_than_one_percent_late_is_said() -> None:
