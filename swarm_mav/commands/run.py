@@ -66,7 +66,9 @@ def _make_out_dir(out: Path) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from swarm_mav.coordinator.progress import Progress
+    from swarm_mav.coordinator.ratewatch import speedup_warning
     from swarm_mav.coordinator.run import RunOptions, run_mission
+    from swarm_mav.coordinator.station import STREAM_PERIOD_S
     from swarm_mav.link.rates import mission_rate_warnings
     from swarm_mav.mission import load_mission
 
@@ -96,6 +98,10 @@ def main(args: argparse.Namespace) -> int:
     progress = Progress()
     for line in mission_rate_warnings(mission):  # as `check` says them, before anything connects
         progress.warn("warning: " + line)
+    too_fast = args.speedup and speedup_warning(args.speedup, mission.control_rate_hz, mission.vehicles.autopilot,
+                                                STREAM_PERIOD_S)
+    if too_fast:
+        progress.warn(f"[rate] {too_fast}")
     summary = run_mission(mission, options, progress)
     progress.message(summary.text())
     return summary.exit_code

@@ -13,14 +13,33 @@ Pure: the caller passes the times in.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-__all__ = ["RateWatch", "SETPOINT_TIMEOUT_S", "SLOW_FACTOR", "WINDOW_S"]
+__all__ = ["RateWatch", "speedup_warning", "SETPOINT_TIMEOUT_S", "SLOW_FACTOR", "WINDOW_S"]
 
 SETPOINT_TIMEOUT_S = {"px4": 0.5, "ardupilot": 3.0}  # longest setpoint interval an autopilot accepts
 SLOW_FACTOR = 2.0  # a tick per more than 2 control periods of vehicle time: the loop falls behind
 WINDOW_S = 1.0  # vehicle time over which the tick interval is averaged
 TIMEOUT_FRACTION = 0.5  # warn once the interval reaches half the autopilot's timeout
+
+
+def speedup_warning(speedup: float, control_rate_hz: float, autopilot: str, stream_period_s: float) -> str | None:
+    """Said before anything flies: the loop and the station's setpoint stream are paced in wall time,
+    so with the built-in mock at --speedup K a setpoint goes out every K / control_rate_hz of vehicle
+    time (and every K x stream_period_s while the phases wait). Near the autopilot's setpoint timeout
+    the vehicles will refuse offboard control or fail safe: say so with the numbers and what to do."""
+    timeout = SETPOINT_TIMEOUT_S.get(autopilot, 0.5)
+    base = max(1.0 / control_rate_hz, stream_period_s)
+    every = speedup * base
+    if every < TIMEOUT_FRACTION * timeout:
+        return None
+    fate = ("they will refuse offboard control or fail safe" if every >= timeout else
+            "close to it: on a loaded machine they will fail safe")
+    safe = max(1, math.ceil(TIMEOUT_FRACTION * timeout / base) - 1)
+    return (f"--speedup {speedup:g}: the loop is paced in wall time, so the vehicles get a setpoint only every "
+            f"{every:.2g} s of their time, against the {autopilot} setpoint timeout of {timeout:g} s; {fate}; "
+            f"use --lockstep (as fast as the machine allows, and deterministic) or --speedup {safe} or less")
 
 
 @dataclass

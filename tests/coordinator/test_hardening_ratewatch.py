@@ -46,3 +46,16 @@ def test_ticks_at_the_telemetry_rate_name_the_telemetry_not_the_loop() -> None:
     # the same ticks without a mission telemetry rate below the control rate: the loop is the cause
     said = _fly(RateWatch(period_s=0.02, timeout_s=0.5, telemetry_hz=50.0), wall_hz=20, clock=1.0, seconds=3)
     assert len(said) == 1 and "--lockstep" in said[0][1]
+
+
+def test_speedup_warning_against_each_autopilots_timeout() -> None:
+    from swarm_mav.coordinator.ratewatch import speedup_warning
+
+    # the loop at 50 Hz of wall time, the station's stream at 20 Hz: K x 0.05 s of vehicle time
+    assert speedup_warning(4, 50.0, "px4", 0.05) is None  # 0.2 s, under half of PX4's 0.5 s
+    mild = speedup_warning(5, 50.0, "px4", 0.05)
+    assert mild is not None and "close to it" in mild and "--speedup 4 or less" in mild
+    hard = speedup_warning(10, 50.0, "px4", 0.05)
+    assert hard is not None and "will refuse offboard control or fail safe" in hard
+    assert speedup_warning(20, 50.0, "ardupilot", 0.05) is None  # 1 s, under half of GUID_TIMEOUT's 3 s
+    assert speedup_warning(40, 50.0, "ardupilot", 0.05) is not None

@@ -35,3 +35,21 @@ def test_telemetry_below_the_control_rate_is_warned_and_counted(mission_file, tm
     # independently of the machine's speed: one tick per 50 ms sample, one period per 20 ms
     assert skipped / periods == pytest.approx(1 - TELEMETRY_HZ / CONTROL_HZ, abs=0.15)
     assert "[rate]" in err and "telemetry" in err.split("[rate]")[1].splitlines()[0]
+
+
+def test_a_speedup_beyond_the_setpoint_timeout_is_said_first(mission_file, tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """The issue's case: paper_formation --speedup 10. The loop is paced at 50 Hz of wall time, so PX4
+    gets a setpoint every 0.5 s of its own time: its offboard timeout. Before, the run failed safe with
+    no word about the rate (the loop's own watch needs a second of vehicle time, and the vehicles were
+    gone first)."""
+    path = mission_file("paper_formation", {"duration_s": 4.0})
+    cli_main(["run", str(path), "--speedup", "10", "--out", str(tmp_path / "o"), "--no-figures",
+              "--mock-arg=--prearm-s=0"])
+    err = capsys.readouterr().err.splitlines()
+    rate = [k for k, line in enumerate(err) if line.startswith("[rate] --speedup 10")]
+    assert rate, "\n".join(err)
+    line = err[rate[0]]
+    assert "every 0.5 s of their time" in line and "px4 setpoint timeout of 0.5 s" in line and "--lockstep" in line
+    trouble = [k for k, x in enumerate(err) if "Offboard" in x or x.startswith("[mode]") or "Failsafe" in x]
+    assert not trouble or rate[0] < trouble[0]  # said first, before the vehicles refuse or fail safe
