@@ -317,7 +317,13 @@ class FlightRecordReader:
         except orjson.JSONDecodeError as exc:
             raise RecordError(f"{self.path}: a message on {ch.topic} at log time {m.log_time} ns is not "
                               f"valid JSON ({exc})") from exc
-        return Record(ch.topic, m.log_time, m.publish_time, _fold_keys(data) if isinstance(data, dict) else data)
+        if isinstance(data, dict):
+            try:
+                data = _fold_keys(data)
+            except (TypeError, ValueError) as exc:
+                raise RecordError(f"{self.path}: a message on {ch.topic} at log time {m.log_time} ns has a malformed "
+                                  f"network or sysid, expected integers ({exc})") from exc
+        return Record(ch.topic, m.log_time, m.publish_time, data)
 
     def rows(self, kind: str, *, order: str = "log_time") -> Iterator[dict[str, Any]]:
         """Per-vehicle dicts of one kind (telemetry, estimate, controller, setpoint,

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
 
+from swarm_mav.errors import RecordError
 from swarm_mav.record import schema as S
 from swarm_mav.record.reader import open_record
 from swarm_mav.record.writer import FlightRecorder, SetpointBatch
@@ -78,8 +79,9 @@ def test_the_file_names_network_and_sysid_and_the_reader_folds_them(tmp_path: Pa
         assert all("network" not in row for row in r.rows("estimate"))
 
 
-def _old_record(path: Path) -> None:
-    """A record as swarm-mav wrote it before networks: no network field, the key in sysid."""
+def _old_record(path: Path, network: object = None) -> None:
+    """A record as swarm-mav wrote it before networks: no network field, the key in sysid
+    (with `network`: a setpoint that carries that network field)."""
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="swarm-mav/old")
@@ -92,7 +94,8 @@ def _old_record(path: Path) -> None:
             {"t_ns": 0, "mission_yaml": MISSION, "source": "run", "versions": {}}).encode())
         w.add_message(ch["/vehicle/7/setpoint"], log_time=5, publish_time=5, data=json.dumps(
             {"t_ns": 5, "sysid": 7, "tick": 0, "time_boot_ms": 1, "type_mask": 0, "coordinate_frame": 1,
-             "position": [0, 0, 0], "velocity": [0, 0, 0], "acceleration": [1, 2, 3], "yaw": 0}).encode())
+             "position": [0, 0, 0], "velocity": [0, 0, 0], "acceleration": [1, 2, 3], "yaw": 0}
+            | ({} if network is None else {"network": network})).encode())
         w.add_message(ch[S.swarm_topic("telemetry")], log_time=5, publish_time=5, data=json.dumps(
             {"t_ns": 5, "tick": 0, "sysid": [7, 258], "sample_t_ns": [5, 5], "time_boot_ms": [1, 1],
              "position_vehicle": [[0, 0, 0]] * 2, "position_mission": [[0, 0]] * 2, "seq": [0, 1]}).encode())
@@ -106,6 +109,14 @@ def test_records_from_before_networks_still_read(tmp_path: Path) -> None:
         assert r.sysids == [7, 258]  # 258: sysid 2 on network 1, as the old writer stored it
         assert [row["sysid"] for row in r.rows("setpoint")] == [7]
         assert r.series("setpoint")[7]["acceleration"].tolist() == [[1.0, 2.0, 3.0]]
+
+
+def test_a_malformed_network_field_is_a_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "bad.mcap"
+    _old_record(path, network="x")
+    with open_record(path) as r, pytest.raises(RecordError, match=r"/vehicle/7/setpoint at log time 5 ns has a "
+                                                                  r"malformed network or sysid, expected integers"):
+        list(r.rows("setpoint"))
 
 
 def test_vehicle_topics_and_names() -> None:
