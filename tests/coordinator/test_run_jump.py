@@ -28,7 +28,8 @@ def test_an_estimator_reset_in_flight_resets_the_observer(mission_file, tmp_path
     assert code == 0, text.out + text.err
     said = [line for line in text.err.splitlines() if line.startswith("[jump]")]
     assert len(said) == 1 and "vehicle sysid 2's position jumped" in said[0], text.err
-    assert f"t={JUMP_AT_S - 0.1:.1f}" in said[0] or f"t={JUMP_AT_S:.1f}" in said[0]
+    t_said = float(said[0].split("t=")[1].split(" s")[0])
+    assert JUMP_AT_S - 0.3 < t_said < JUMP_AT_S + 0.1  # take-off ends near 11 s of sim time, not exactly
     step = float(said[0].split("jumped ")[1].split(" m")[0])
     assert step == pytest.approx(JUMP_M, abs=0.5)  # the 8 m step, less the prediction's small error
     with open_record(out / "run.mcap") as r:

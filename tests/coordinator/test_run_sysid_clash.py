@@ -118,6 +118,6 @@ def test_two_vehicles_with_one_sysid_are_refused_before_arming(clash, tmp_path: 
     assert "system id 2" in err and "more than one vehicle" in err
     if how == "one router socket":
         assert "two boot clocks interleave" in err  # one address: only the clocks tell
-    else:
-        assert err.count("127.0.0.1:") >= 2  # both source addresses named
+    else:  # the clocks, or both source addresses when a heartbeat of each came in the listening time
+        assert "two boot clocks interleave" in err or err.count("127.0.0.1:") >= 2
     assert "arming" not in out.lower()
