@@ -52,3 +52,21 @@ def test_a_real_time_run_reports_its_tick_budget_and_lockstep_does_not(fly, miss
     lock, _, out = fly(path, lockstep=True)
     assert lock.tick_budget is None and "tick budget" not in lock.text()
     assert json.loads((out / "metrics.json").read_text())["tick_budget"] is None
+
+
+def test_run_without_a_record_writes_metrics_only(mission_file, tmp_path) -> None:
+    """`run --no-record` (the recording on / off comparison): no run.mcap, the rest as usual; with
+    --live it is refused, the live view serves the record."""
+    import subprocess
+    import sys
+
+    path = mission_file("paper_formation", {"duration_s": 1.0})
+    out = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-m", "swarm_mav.cli", "run", str(path), "--lockstep", "--no-record",
+                        "--no-figures", "--out", str(out), "--mock-arg=--prearm-s=0"],
+                       capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (out / "metrics.json").exists() and not (out / "run.mcap").exists()
+    r = subprocess.run([sys.executable, "-m", "swarm_mav.cli", "run", str(path), "--no-record", "--live", "127.0.0.1:0",
+                        "--out", str(tmp_path / "p")], capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode != 0 and "needs the record" in r.stderr
