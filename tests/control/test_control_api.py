@@ -20,7 +20,8 @@ API = {
     "certificate": {"q_matrix", "build_a_sigma", "Mode", "Certificate", "certify", "sampled_loop_matrix",
                     "with_sampled_check"},
     "spectrum": {"LaplacianSpectrum", "laplacian_spectrum", "circulant_offsets", "circulant_eigenvalues",
-                 "pinned_spectrum", "reduced", "slowest_rate", "best_circulant", "DENSE_MAX_VEHICLES"},
+                 "pinned_spectrum", "reduced", "slowest_rate", "best_circulant", "DENSE_MAX_VEHICLES",
+                 "CIRCULANT_METHOD"},
     "modal": {"modal_tick_matrices", "modal_spectral_radius"},
     "jumps": {"JUMP_MIN_M", "JUMP_SPEED_MPS", "JUMP_SUDDEN", "innovations", "jumped", "reset_positions"},
 }
