@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -125,12 +126,42 @@ def main() -> int:
     return 0
 
 
+class ReplayTimes(NamedTuple):
+    """One record through `swarm-mav replay`'s three stages, against a plain pass over its messages."""
+
+    messages: int  # MCAP messages in the record
+    read_s: float  # the baseline: one pass over every message
+    rows: int  # telemetry, setpoint, estimate and controller rows replay consumes
+    load_s: float
+    check_s: float
+    write_s: float
+    identical: bool
+
+
+def time_replay(path: Path, scen: Any, out: Path) -> ReplayTimes:
+    """Time load, check (bit for bit) and the replay's own record (written to out) of `path`."""
+    from swarm_mav.replay import check_record, load_replay, write_replay_record
+
+    with open_record(path) as r:
+        r0 = time.perf_counter()
+        n_msg = sum(1 for _ in r.messages())
+        read_s = time.perf_counter() - r0
+    t0 = time.perf_counter()
+    inp = load_replay(path)
+    t1 = time.perf_counter()
+    chk = check_record(inp, scen)
+    t2 = time.perf_counter()
+    write_replay_record(out, inp, chk.replayed)
+    t3 = time.perf_counter()
+    rows = len(inp.telemetry) + 3 * inp.n_setpoints
+    return ReplayTimes(n_msg, read_s, rows, t1 - t0, t2 - t1, t3 - t2, bool(chk.identical))
+
+
 def bench_replay(duration_s: float) -> None:
     import yaml
 
     from swarm_mav.mission import parse_mission
     from swarm_mav.record.sim import SampledRecorder
-    from swarm_mav.replay import check_record, load_replay, write_replay_record
     from swarm_mav.scenario import build_scenario
     from swarm_mav.simulate import simulate_sampled
 
@@ -148,23 +179,12 @@ def bench_replay(duration_s: float) -> None:
             path = Path(d) / f"{name}.mcap"
             with FlightRecorder(path, text, source="simulate", drop_when_full=False, extra={"loop": "sampled"}) as rec:
                 simulate_sampled(scen, on_tick=SampledRecorder(rec, mission))
-            with open_record(path) as r:
-                r0 = time.perf_counter()
-                n_msg = sum(1 for _ in r.messages())
-                read_s = time.perf_counter() - r0
-            t0 = time.perf_counter()
-            inp = load_replay(path)
-            t1 = time.perf_counter()
-            chk = check_record(inp, scen)
-            t2 = time.perf_counter()
-            write_replay_record(Path(d) / f"{name}-replay.mcap", inp, chk.replayed)
-            t3 = time.perf_counter()
-            n = len(inp.telemetry) + 3 * inp.n_setpoints  # telemetry, setpoint, estimate, controller rows
-            total = t3 - t0
-            print(f"{name:>18} {scen.n_vehicles:>3} {n:>8} {n_msg / read_s:>11,.0f} {n / (t1 - t0):>11,.0f} "
-                  f"{n / (t2 - t1):>11,.0f} {n / (t3 - t2):>11,.0f} {n / total:>11,.0f} "
-                  f"{(n / total) / (n_msg / read_s):>8.2f} {duration_s / total:>10.1f} "
-                  f"{'identical' if chk.identical else 'MISMATCH':>9}")
+            r = time_replay(path, scen, Path(d) / f"{name}-replay.mcap")
+            total = r.load_s + r.check_s + r.write_s
+            print(f"{name:>18} {scen.n_vehicles:>3} {r.rows:>8} {r.messages / r.read_s:>11,.0f} "
+                  f"{r.rows / r.load_s:>11,.0f} {r.rows / r.check_s:>11,.0f} {r.rows / r.write_s:>11,.0f} "
+                  f"{r.rows / total:>11,.0f} {(r.rows / total) / (r.messages / r.read_s):>8.2f} "
+                  f"{duration_s / total:>10.1f} {'identical' if r.identical else 'MISMATCH':>9}")
 
 
 if __name__ == "__main__":

@@ -21,12 +21,11 @@ import time
 from pathlib import Path
 
 import yaml
+from bench_record import time_replay  # the replay timing both benchmarks share
 
 from swarm_mav.mission import parse_mission
-from swarm_mav.record.reader import open_record
 from swarm_mav.record.sim import SampledRecorder
 from swarm_mav.record.writer import FlightRecorder
-from swarm_mav.replay import check_record, load_replay, write_replay_record
 from swarm_mav.scenario import build_scenario
 from swarm_mav.simulate import simulate_sampled
 
@@ -56,29 +55,19 @@ def main() -> int:
         with FlightRecorder(path, text, source="simulate", drop_when_full=False, extra={"loop": "sampled"}) as rec:
             simulate_sampled(scen, on_tick=SampledRecorder(rec, mission, scen.assignment))
         t_sim = time.perf_counter() - t0
-        with open_record(path) as r:
-            r0 = time.perf_counter()
-            n_msg = sum(1 for _ in r.messages())
-            read_s = time.perf_counter() - r0
-        t0 = time.perf_counter()
-        inp = load_replay(path)
-        t1 = time.perf_counter()
-        chk = check_record(inp, scen)
-        t2 = time.perf_counter()
-        write_replay_record(Path(d) / "replay.mcap", inp, chk.replayed)
-        t3 = time.perf_counter()
+        r = time_replay(path, scen, Path(d) / "replay.mcap")
         size_mb = path.stat().st_size / 1e6
-    n = len(inp.telemetry) + 3 * inp.n_setpoints  # telemetry, setpoint, estimate, controller rows
-    total = t3 - t0
-    print(f"record: {size_mb:.1f} MB, {n_msg:,} MCAP messages, {n:,} rows; simulate + record {t_sim:.1f} s")
+    total = r.load_s + r.check_s + r.write_s
+    print(f"record: {size_mb:.1f} MB, {r.messages:,} MCAP messages, {r.rows:,} rows; "
+          f"simulate + record {t_sim:.1f} s")
     print("| read msg/s (baseline) | load rows/s | check rows/s | write rows/s | replay rows/s | replay s "
           "| × real time | verdict |")
     print("|---:|---:|---:|---:|---:|---:|---:|---|")
-    print(f"| {n_msg / read_s:,.0f} | {n / (t1 - t0):,.0f} | {n / (t2 - t1):,.0f} | {n / (t3 - t2):,.0f} | "
-          f"{n / total:,.0f} | {total:.1f} | {a.duration / total:.2f} | "
-          f"{'identical' if chk.identical else 'MISMATCH'} |")
+    print(f"| {r.messages / r.read_s:,.0f} | {r.rows / r.load_s:,.0f} | {r.rows / r.check_s:,.0f} | "
+          f"{r.rows / r.write_s:,.0f} | {r.rows / total:,.0f} | {total:.1f} | {a.duration / total:.2f} | "
+          f"{'identical' if r.identical else 'MISMATCH'} |")
     print(f"load average {os.getloadavg()[0]:.2f}")
-    return 0 if chk.identical else 1
+    return 0 if r.identical else 1
 
 
 if __name__ == "__main__":
