@@ -33,7 +33,6 @@ class RunRecorder:
         self._first_ms = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key: its first sample's time_boot_ms
         self._joined_ns = np.zeros(KEY_SPACE, dtype=np.int64)  # by vehicle key: the record clock at that sample
         self._last_ms = np.full(KEY_SPACE, np.iinfo(np.int64).min // 2, dtype=np.int64)  # its newest time_boot_ms
-        self._last_ns = np.full(KEY_SPACE, -1_000_000, dtype=np.int64)  # by vehicle key: its newest record time
         self.clock_ns = 0
         self.control_start_ns: int | None = None
         self._raw: dict[str, tuple[list[int], list[bytes]]] = {"in": ([], []), "out": ([], [])}
@@ -57,13 +56,15 @@ class RunRecorder:
         restart = (self._first_ms[sid] < 0) | is_reboot(tb, self._last_ms[sid])
         if restart.any():
             new, at = np.unique(sid[restart], return_index=True)
+            seen = self._first_ms[new] >= 0  # restarted after a reboot: after its own last sample
+            own = np.maximum((self._last_ms[new] - self._first_ms[new]) * 1_000_000, 0) + self._joined_ns[new]
+            last_ns = np.where(seen, own, -1_000_000)
+            self._joined_ns[new] = np.maximum(self.clock_ns, last_ns + 1_000_000)
             self._first_ms[new] = tb[restart][at]
-            self._joined_ns[new] = np.maximum(self.clock_ns, self._last_ns[new] + 1_000_000)
         self._last_ms[sid] = tb
         # each sample at its own time on the record clock; a sample older than its vehicle's first
         # (out of order across a reboot) no earlier than the vehicle joined
         t_ns = np.maximum((tb - self._first_ms[sid]) * 1_000_000, 0) + self._joined_ns[sid]
-        self._last_ns[sid] = t_ns
         self.clock_ns = max(self.clock_ns, int(t_ns.max()))
         mission = (np.full_like(batch.xyz, np.nan) if self.frame is None
                    else self.frame.to_mission(batch.sysid, batch.xyz))
