@@ -99,25 +99,30 @@ class SampleFolder:
         newly = np.zeros(len(self.boot0_ms), dtype=bool)
         if len(index) == 0:
             return newly
-        finite = np.isfinite(np.asarray(p, dtype=float)).all(axis=1)  # a corrupt sample is no sample
-        index = np.asarray(index, dtype=np.int64)[finite]
-        tb = np.asarray(time_boot_ms, dtype=np.int64)[finite]
-        p = np.asarray(p, dtype=float)[finite]
+        index = np.asarray(index, dtype=np.int64)
+        tb = np.asarray(time_boot_ms, dtype=np.int64)
+        p = np.asarray(p, dtype=float)
+        finite = np.isfinite(p).all(axis=1)  # a corrupt sample is no sample
+        if not finite.all():
+            index, tb, p = index[finite], tb[finite], p[finite]
         back = is_reboot(tb, self.last_ms[index])
         if back.any():
             hit = np.unique(index[back])
             newly[hit] = ~self.rebooted[hit]
             self.rebooted[hit] = True
-        order = np.lexsort((np.arange(len(index)), tb, index))
-        last = np.r_[index[order][1:] != index[order][:-1], True]
-        rows = order[last]  # the newest sample of each vehicle (ties: the later arrival)
-        i = index[rows]
-        newer = (tb[rows] > self.last_ms[i]) & ~self.rebooted[i]
-        i, rows = i[newer], rows[newer]
-        self.last_ms[i] = tb[rows]
-        self.t_s[i] = (tb[rows] - self.boot0_ms[i]) / 1000.0
-        self.p[i] = np.asarray(p, dtype=float)[rows]
-        self.fresh[i] = True
+        ids = index.tolist()
+        if len(set(ids)) < len(ids):  # a vehicle twice: its newest sample (ties: the later arrival)
+            order = np.lexsort((np.arange(len(index)), tb, index))
+            ordered = index[order]
+            rows = order[np.append(ordered[1:] != ordered[:-1], True)]  # (np.r_ costs several times more)
+            index, tb, p = index[rows], tb[rows], p[rows]
+        newer = (tb > self.last_ms[index]) & ~self.rebooted[index]
+        if not newer.all():
+            index, tb, p = index[newer], tb[newer], p[newer]
+        self.last_ms[index] = tb
+        self.t_s[index] = (tb - self.boot0_ms[index]) / 1000.0
+        self.p[index] = p
+        self.fresh[index] = True
         return newly
 
     def take(self) -> Samples:
@@ -273,7 +278,7 @@ class FlightCore:
         dt = samples.t_s - est.t_s
         mask = samples.mask
         innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), self.u_applied)
-        rows = jumped(est.p, est.v, samples.p, dt, self.u_applied, mask, self.innovation)
+        rows = jumped(est.p, est.v, samples.p, dt, self.u_applied, mask, self.innovation, innovation=innov)
         self.innovation = np.where(mask & ~rows, innov, np.where(rows, 0.0, self.innovation))
         if not rows.any():
             return est
@@ -296,6 +301,11 @@ class FlightCore:
         idx = np.flatnonzero(mask)
         if idx.size == 0:
             return est
+        if idx.size == self.N:  # every vehicle sampled (the usual tick): the same rows, without copies
+            dt = samples.t_s - est.t_s
+            g1, g2 = self._luenberger_gains(idx, dt)
+            p_new, v_new = luenberger_step(est.p, est.v, samples.p, self.u_applied, dt, g1, g2)
+            return KalmanState(p_new, v_new, est.P, samples.t_s.copy())
         dt = samples.t_s[idx] - est.t_s[idx]
         g1, g2 = self._luenberger_gains(idx, dt)
         p_new, v_new = luenberger_step(est.p[idx], est.v[idx], samples.p[idx], self.u_applied[idx], dt, g1, g2)
@@ -349,7 +359,9 @@ class FlightCore:
                               np.where(bad[:, None], fallback, samples.p))
         self.estimate = self._observe(samples)
         est = self.estimate
-        keep, n = self.keep, self.n
+        n = self.n
+        whole = self.keep.size == self.N  # the whole fleet flies: rows as slices (same values, no copies)
+        keep = slice(None) if whole else self.keep
         self.advance_to(t_s)
         p = samples.p[keep, :n]
         v_hat = est.v[keep, :n]
@@ -377,13 +389,16 @@ class FlightCore:
             saturated = sat_v | sat_a
         active = np.zeros(N, dtype=bool)
         active[keep] = True
-        acc[~active] = 0.0
-        vel[~active] = 0.0
+        if not whole:
+            acc[~active] = 0.0
+            vel[~active] = 0.0
         if self.anti_windup:
             self._govern(t_s, p, v_hat, out, bool(saturated[keep].any()))
         acc, vel, safety = self._safety(t_s, samples.p, est.v, acc, vel, active)
 
         def full(a: np.ndarray) -> np.ndarray:
+            if whole:
+                return np.array(a, dtype=float)
             f = np.zeros((N, n))
             f[keep] = a
             return f

@@ -6,6 +6,7 @@ coordinator checks all vehicles in one call.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,11 @@ __all__ = [
     "close_pairs",
 ]
 
+# a hair under the limit, so that rounding never leaves a norm above it
+_UNDER_LIMIT = 1.0 - 4 * np.finfo(float).eps
+_FEW = 16  # close_pairs: fleets up to this size are first checked pair by pair, without a k-d tree
+_FEW_MARGIN = 1.0 + 1e-6  # ... with a margin far above rounding, so only the tree says which pairs are close
+
 
 def saturate_norm(vectors: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Scale each row down to a Euclidean norm of at most `limit`, keeping its direction.
@@ -28,15 +34,16 @@ def saturate_norm(vectors: np.ndarray, limit: float) -> tuple[np.ndarray, np.nda
     are returned as zeros and flagged as saturated: a setpoint that cannot be trusted becomes
     "no acceleration / no velocity" rather than NaN on the wire.
     """
-    if limit <= 0 or not np.isfinite(limit):
+    if not (limit > 0 and math.isfinite(limit)):
         raise ValueError(f"saturation limit must be a positive finite number, got {limit}")
     out = np.array(vectors, dtype=float, copy=True)
     bad = ~finite_rows(out)
-    out[bad] = 0.0
-    norms = np.linalg.norm(out, axis=1)
+    if bad.any():  # (the masked writes cost more than the rest at a few vehicles: only when needed)
+        out[bad] = 0.0
+    norms = np.sqrt(np.add.reduce(out * out, axis=1))  # np.linalg.norm(axis=1)'s own sum, without its checks
     over = norms > limit
-    # a hair under the limit, so that rounding never leaves a norm above it
-    out[over] *= (limit * (1.0 - 4 * np.finfo(float).eps) / norms[over])[:, None]
+    if over.any():
+        out[over] *= (limit * _UNDER_LIMIT / norms[over])[:, None]
     return out, over | bad
 
 
@@ -72,8 +79,19 @@ def close_pairs(positions: np.ndarray, min_distance_m: float) -> np.ndarray:
     """
     if min_distance_m <= 0 or len(positions) < 2:
         return np.empty((0, 2), dtype=np.intp)
+    if len(positions) <= _FEW and not _any_close(positions.tolist(), min_distance_m * _FEW_MARGIN):
+        return np.empty((0, 2), dtype=np.intp)  # the usual answer at a few vehicles, without a tree
     pairs = cKDTree(positions).query_pairs(r=min_distance_m, output_type="ndarray")
     return np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+
+
+def _any_close(points: list[list[float]], distance_m: float) -> bool:
+    """Whether any two points are within distance_m, or any coordinate is not finite (plain
+    Python: a few points cost less than one numpy call each)."""
+    if not all(math.isfinite(c) for pt in points for c in pt):
+        return True
+    dist = math.dist
+    return any(dist(a, b) <= distance_m for i, a in enumerate(points) for b in points[i + 1:])
 
 
 def min_separation(positions: np.ndarray) -> float:

@@ -30,10 +30,13 @@ def innovations(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndar
 
 
 def jumped(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, u: np.ndarray,
-           mask: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+           mask: np.ndarray, previous: np.ndarray | None = None, *,
+           innovation: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: rows in mask whose sample z is a jump from the observer's prediction over dt.
-    previous : (N,) each row's innovation at its last sample (inf: unknown), for the sudden test."""
-    innovation = innovations(p_hat, v_hat, z, np.where(mask, dt, 0.0), u)
+    previous : (N,) each row's innovation at its last sample (inf: unknown), for the sudden test;
+    innovation : `innovations(p_hat, v_hat, z, where(mask, dt, 0), u)` if the caller has it."""
+    if innovation is None:
+        innovation = innovations(p_hat, v_hat, z, np.where(mask, dt, 0.0), u)
     limit = np.maximum(JUMP_MIN_M, JUMP_SPEED_MPS * np.where(mask, np.maximum(dt, 0.0), 0.0))
     out = mask & np.isfinite(innovation) & (innovation >= limit)
     if previous is not None:

@@ -154,9 +154,16 @@ class Station:
                 self.addresses.setdefault(ev.sysid, set()).update(info.addresses or (info.address,))
 
     def _note_latest(self, pos: PositionBatch) -> None:
-        newest = pos.latest()
-        for sid, tb, xyz, tr in zip(newest.sysid.tolist(), newest.time_boot_ms.tolist(),
-                                    newest.xyz, newest.t_recv_s.tolist()):
+        sids = pos.sysid.tolist()
+        if len(set(sids)) == len(sids):  # one sample per vehicle (the usual poll): each is its newest
+            rows = sorted(range(len(sids)), key=sids.__getitem__)  # in sysid order, as latest() gives them
+            tbs, trs = pos.time_boot_ms.tolist(), pos.t_recv_s.tolist()
+            newest = [(sids[i], tbs[i], pos.xyz[i], trs[i]) for i in rows]
+        else:
+            batch = pos.latest()
+            newest = list(zip(batch.sysid.tolist(), batch.time_boot_ms.tolist(), batch.xyz,
+                              batch.t_recv_s.tolist()))
+        for sid, tb, xyz, tr in newest:
             old = self.latest.get(sid)
             if old is None or tb >= old.time_boot_ms or bool(is_reboot(tb, old.time_boot_ms)):
                 self.latest[sid] = Sample(tb, np.array(xyz), tr)  # newer, or a reboot

@@ -189,7 +189,7 @@ class PositionBatch:
             return self
         order = np.lexsort((np.arange(len(self)), self.time_boot_ms, self.sysid))
         s = self.sysid[order]
-        last = np.r_[s[1:] != s[:-1], True]
+        last = np.append(s[1:] != s[:-1], True)  # (np.r_ costs several times more)
         idx = order[last]
         return PositionBatch(_ro(self.sysid[idx]), _ro(self.time_boot_ms[idx]), _ro(self.xyz[idx]),
                              _ro(self.t_recv_s[idx]))
