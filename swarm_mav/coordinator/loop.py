@@ -187,8 +187,11 @@ class ControlLoop:
             batch = self.station.take_samples()
             idx = self._index_of[batch.sysid]
             mine = idx >= 0
-            p = self.frame.to_mission(batch.sysid[mine], batch.xyz[mine])
-            rebooted = self._folder().fold(idx[mine], batch.time_boot_ms[mine], p)
+            if mine.all():  # (the usual batch: no masked copies)
+                rebooted = self._folder().fold(idx, batch.time_boot_ms, self.frame.to_mission(batch.sysid, batch.xyz))
+            else:
+                p = self.frame.to_mission(batch.sysid[mine], batch.xyz[mine])
+                rebooted = self._folder().fold(idx[mine], batch.time_boot_ms[mine], p)
             for i in np.flatnonzero(rebooted):
                 sid = int(self.sysids[i])
                 self.health.lost[i] = True
@@ -210,13 +213,13 @@ class ControlLoop:
                 self._event("mode", f"vehicle {describe_vehicle(sid)} left {self.offboard_mode[i]} for {v.mode} "
                             "(autopilot failsafe?); taken out of the formation", sid)
                 self.health.lost[i] = True
-        for sid in self.sysids[newly].tolist():
+        for sid in self.sysids[newly].tolist() if newly.any() else ():
             self._event("link", f"vehicle {describe_vehicle(sid)} lost: no telemetry for more than "
                         f"{self.health.timeout_s:g} s", sid)
-        in_formation = np.zeros(self.N, dtype=bool)
-        in_formation[self.core.keep] = True
-        lost = self.health.lost & in_formation
-        if lost.any():
+        if self.health.lost[self.core.keep].any():
+            in_formation = np.zeros(self.N, dtype=bool)
+            in_formation[self.core.keep] = True
+            lost = self.health.lost & in_formation
             if (in_formation & ~lost).sum() < 2:  # no formation to certify: hold, do not drop
                 gone = describe_vehicles(self.sysids[lost].tolist())
                 return f"fewer than two vehicles left in the formation (lost: {gone})"
@@ -228,20 +231,21 @@ class ControlLoop:
             if self.core.keep.size < 2:
                 return "fewer than two vehicles left in the formation"
         active = self.core.keep
-        fence = geofence(self.p[active], *self.fence)
+        p_active = self.p if active.size == self.N else self.p[active]  # (keep is sorted: all of them is every row)
+        fence = geofence(p_active, *self.fence)
         if fence.any:
             bad = self.sysids[active][fence.outside].tolist()
             return (f"geofence breached by vehicle {describe_vehicles(bad)} (radius {self.fence[0]:g} m, "
                     f"ceiling {self.fence[1]:g} m)")
         near = (fence.distance_m > FENCE_WARN_FRACTION * self.fence[0]) | \
             (fence.altitude_m > FENCE_WARN_FRACTION * self.fence[1])
-        for sid in self.sysids[active][near].tolist():
+        for sid in self.sysids[active][near].tolist() if near.any() else ():
             if sid not in self._fence_warned:
                 self._fence_warned.add(sid)
                 self._event("geofence", f"vehicle {describe_vehicle(sid)} is within "
                             f"{100 * (1 - FENCE_WARN_FRACTION):.0f}% of the geofence; it holds the fleet if it "
                             "crosses", sid)
-        pairs = close_pairs(self.p[active], self.min_separation_m)
+        pairs = close_pairs(p_active, self.min_separation_m)
         if len(pairs):
             if breach_since[0] is None:
                 breach_since[0] = t_s
@@ -359,7 +363,7 @@ class ControlLoop:
                 # TIMESYNC marks the step done where no setpoint does: every vehicle in a dry run,
                 # and vehicles out of the formation that still report (rebooted, failsafe).
                 ticked = np.zeros(self.N, dtype=bool) if self.dry_run else cmd.active
-                for sid in self.sysids[~ticked & ~self._dead()].tolist():
+                for sid in self.sysids[~ticked & ~self._dead()].tolist() if not ticked.all() else ():
                     self.station.link.send_timesync(sid)
             self._last_sp = sp
             self._say_jumps()
