@@ -7,6 +7,11 @@ all sit on one timeline that comes from the vehicles, never from the wall clock.
 
 Raw frames are tapped one by one inside `poll` and written as one batch per pump, because a
 queue item per frame would cost more than the frame's decode.
+
+During the formation phase (`defer(True)`) a pump's samples and frames are only noted, and handed
+to the recorder at the next event or tick, which the loop records after it has sent the tick's
+setpoints: the same items in the same order with the same times, but off the path from a sample
+to its setpoint (in lockstep, that work then overlaps the mock's step).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ class RunRecorder:
         self._raw: dict[str, tuple[list[int], list[bytes]]] = {"in": ([], []), "out": ([], [])}
         self.next_tick = 0
         self.frame: Any | None = None  # MissionFrame, once every vehicle's origin is known
+        self._deferred: list[tuple[Any, ...]] | None = None  # ("positions", batch) / ("raw", frames by direction)
 
     # ------------------------------------------------------------------ taps (hot)
 
@@ -46,9 +52,35 @@ class RunRecorder:
         sysids.append(sysid)
         frames.append(data)
 
+    def defer(self, on: bool) -> None:
+        """Start noting pumps for later (the formation phase), or record what is noted and stop."""
+        if not on:
+            self._record_deferred()
+        self._deferred = [] if on else None
+
+    def _record_deferred(self) -> None:
+        deferred = self._deferred
+        if not deferred:
+            return
+        self._deferred = None  # record them now, in order, as the pumps would have
+        tapped_since = self._raw  # frames tapped after the last pump (a tick's setpoints): the next pump's
+        try:
+            for item in deferred:
+                if item[0] == "positions":
+                    self.on_positions(item[1])
+                else:
+                    self._raw = item[1]
+                    self.flush_raw()
+        finally:
+            self._raw = tapped_since
+            self._deferred = []
+
     def on_positions(self, batch: PositionBatch) -> None:
         """Advance the clock from the samples and record them in arrival order (tick = the next
         control tick, or -1 before control starts)."""
+        if self._deferred is not None:
+            self._deferred.append(("positions", batch))
+            return
         sid, tb = batch.sysid, batch.time_boot_ms
         # each vehicle's first sample, in arrival order, starts its clock at the record's present (a
         # vehicle heard later -- another network's process, a later boot -- joins the timeline where
@@ -74,6 +106,11 @@ class RunRecorder:
                                  tick=self.next_tick if self.control_start_ns is not None else -1)
 
     def flush_raw(self) -> None:
+        if self._deferred is not None:
+            if any(frames for _, frames in self._raw.values()):
+                self._deferred.append(("raw", self._raw))
+                self._raw = {"in": ([], []), "out": ([], [])}
+            return
         for direction, (sysids, frames) in self._raw.items():
             if frames:
                 self.rec.raw_batch(direction, self.clock_ns, sysids, frames)
@@ -82,6 +119,7 @@ class RunRecorder:
     # ------------------------------------------------------------------ events and ticks
 
     def event(self, kind: str, text: str, sysid: int | None = None) -> None:
+        self._record_deferred()
         self.rec.event(kind, text, sysid=sysid, t_ns=self.clock_ns)
 
     def control_start(self, *, boot0_ms: np.ndarray, start_ms: np.ndarray, p0: np.ndarray,
@@ -89,6 +127,7 @@ class RunRecorder:
                       flavours: list[str]) -> None:
         """Everything replay needs to rebuild the core: each vehicle's clock origin, its starting
         sample, the altitude it holds and its frame offset."""
+        self._record_deferred()
         self.control_start_ns = self.clock_ns
         start = ControlStart(self.sysids, np.asarray(boot0_ms), np.asarray(start_ms), np.asarray(p0),
                              np.asarray(z_ref_m), np.asarray(offsets), clock_source, self.clock_ns, tuple(flavours))
@@ -101,5 +140,6 @@ class RunRecorder:
             self.event(ASSIGNMENT_EVENT, text)
 
     def tick(self, tick: Tick) -> None:
+        self._record_deferred()
         record_tick(self.rec, (self.control_start_ns or 0) + int(round(tick.t_s * 1e9)), tick, self.sysids)
         self.next_tick = tick.k + 1

@@ -423,6 +423,7 @@ def _fly_connected(station: Station, mission: Mission, scenario: Scenario, optio
                                   offsets=frame.offsets(np.array(station.sysids)), clock_source=start.clock_source,
                                   flavours=start.flavours)
             run_rec.assignment(scenario.assignment)
+            run_rec.defer(True)  # from here the loop records each tick's traffic after sending its setpoints
 
     loop_obj = ControlLoop(station, core, frame, duration_s=mission.duration_s, rate_hz=mission.control_rate_hz,
                            lockstep=options.lockstep, dry_run=options.dry_run, progress=progress,
@@ -437,6 +438,8 @@ def _fly_connected(station: Station, mission: Mission, scenario: Scenario, optio
     except SwarmMavError as exc:
         result = LoopResult("fault", fault=str(exc))
     finally:
+        if run_rec is not None:
+            run_rec.defer(False)
         station.finish_uninterruptible()  # the way down must run to the end, whatever the operator presses
         if not options.dry_run:
             progress.message(f"ending: every vehicle to {mission.safety.end_action}")

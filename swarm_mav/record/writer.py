@@ -117,7 +117,10 @@ def _t(t_ns: Any) -> int:
 
 def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
     """Broadcast a scalar or (N,) value to an (N,) array copy."""
-    return np.array(np.broadcast_to(np.asarray(x, dtype=dtype), (n,)), copy=True)
+    a = np.asarray(x, dtype=dtype)
+    if a.shape == (n,):  # already a column: a plain copy (broadcast_to costs more than all the rest)
+        return a.copy()
+    return np.array(np.broadcast_to(a, (n,)), copy=True)
 
 
 class FlightRecorder:
