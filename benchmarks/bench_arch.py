@@ -11,8 +11,9 @@ trees run their own code with the same interpreter, on the same machine, interle
   50 Hz against generated traffic; "CPU us/vt" is process CPU per vehicle-tick); the ratio
   HEAD / base per round and its median. Goal: within 5%.
 - lockstep: `bench_lockstep.py --skip-baselines` in each tree (the paper mission through
-  `run --lockstep`, recording on and off); control-phase real-time factor. Goal: >= 20x with
-  recording on.
+  `run --lockstep`, recording on and off), the order of the trees swapped every round;
+  control-phase real-time factor and CPU per tick, HEAD / base per round and the medians.
+  Goal: >= 20x with recording on.
 
 Both sides run HEAD's copy of each benchmark script (it is the instrument, not the thing measured:
 a fix to the script, such as the networks a 1,000-vehicle mission now needs, applies to both). The
@@ -53,17 +54,37 @@ def tick_cost(tree: Path, seconds: float) -> float:
     raise RuntimeError(f"no N=1000 row in:\n{text}")
 
 
-def lockstep_factors(tree: Path) -> dict[str, float]:
-    """Control-phase real-time factor per configuration of bench_lockstep.py."""
+def lockstep_factors(tree: Path) -> dict[str, tuple[float, float, float]]:
+    """Per configuration of bench_lockstep.py: (control-phase real-time factor, coordinator CPU us
+    per tick, its children's CPU us per tick: the mock, and the recorder's writer process if any)."""
     text = _run(tree, "bench_lockstep.py", ["--skip-baselines"])
-    out: dict[str, float] = {}
+    out: dict[str, tuple[float, float, float]] = {}
     for line in text.splitlines():
-        m = re.match(r"^(.{24}) +\d+ +([\d.]+)x", line)
+        m = re.match(r"^(.{24}) +\d+ +([\d.]+)x.* (\d+) us +(\d+) us ", line)
         if m:
-            out[m.group(1).strip()] = float(m.group(2))
+            out[m.group(1).strip()] = (float(m.group(2)), float(m.group(3)), float(m.group(4)))
     if not out:
         raise RuntimeError(f"no configuration rows in:\n{text}")
     return out
+
+
+def lockstep_rounds(base: Path, rounds: int) -> None:
+    """bench_lockstep in both trees, the order swapped every round; per configuration the HEAD / base
+    ratio of the real-time factor (higher is faster) and of the coordinator's CPU per tick."""
+    ratios: dict[str, list[tuple[float, float]]] = {}
+    for k in range(rounds):
+        first, second = (base, REPO) if k % 2 == 0 else (REPO, base)
+        got = {first: lockstep_factors(first), second: lockstep_factors(second)}
+        b, h = got[base], got[REPO]
+        for name, (hx, hc, hm) in h.items():
+            bx, bc, bm = b.get(name, (float("nan"),) * 3)
+            ratios.setdefault(name, []).append((hx / bx, hc / bc))
+            print(f"lockstep round {k + 1} {name:<24} base {bx:5.1f}x (CPU/tick {bc:5.0f} us + {bm:5.0f} us children)  "
+                  f"HEAD {hx:5.1f}x ({hc:5.0f} us + {hm:5.0f} us)  x HEAD/base {hx / bx:.2f}")
+    for name, rs in ratios.items():
+        x = statistics.median(r[0] for r in rs)
+        c = statistics.median(r[1] for r in rs)
+        print(f"lockstep {name:<24} median HEAD/base: real-time factor {x:.2f}, coordinator CPU per tick {c:.2f}")
 
 
 def main() -> int:
@@ -95,12 +116,7 @@ def main() -> int:
                 verdict = "within 5%" if med <= 1.05 else "MORE than 5% slower"
                 print(f"tick N=1000: median HEAD/base {med:.3f} ({verdict})")
             if not args.skip_lockstep:
-                for k in range(args.rounds):
-                    b = lockstep_factors(base)
-                    h = lockstep_factors(REPO)
-                    for name in h:
-                        print(f"lockstep round {k + 1} {name:<44} base {b.get(name, float('nan')):5.1f}x "
-                              f"HEAD {h[name]:5.1f}x")
+                lockstep_rounds(base, args.rounds)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=REPO, check=False,
                            capture_output=True)

@@ -10,8 +10,9 @@ What it measures (goal, issue 4: >= 20x real time for 6 vehicles, 60 s at 50 Hz)
   does it (flight record + figures) and once with record=False, figures=False;
 - real-time factor of the control phase = mission seconds (ticks / control_rate_hz) / control wall
   seconds (ticks / achieved_rate_hz), and of the whole run (incl. connect, take-off, end, outputs);
-- CPU seconds of the coordinator process (time.process_time, all threads) and of the mock
-  (RUSAGE_CHILDREN after it exits), per control tick;
+- CPU seconds of the coordinator process (time.process_time, all threads) and of its children
+  (the mock, and the recorder's writer process when `run` records from one: RUSAGE_CHILDREN
+  after they exit, /proc for the control phase), per control tick;
 - baselines in the same run: (a) a raw-UDP lockstep ping-pong between this process and a plain
   Python child (6 datagrams each way per step, no MAVLink, no maths): the floor two Python
   processes impose; (b) the coordinator's compute alone (SampleFolder.fold + FlightCore.tick +
@@ -372,7 +373,7 @@ def main() -> int:
         print(f"baseline (b) compute only (fold + FlightCore.tick + encode): {base_cpu * 1e6:.0f} us/tick "
               f"= {1 / (base_cpu * mission.control_rate_hz):.0f}x real time")
     print(f"{'configuration':<24} {'ticks':>5} {'control x':>9} {'run x':>6} {'ctl wall s':>10} {'run wall s':>10} "
-          f"{'us/tick':>7} {'vs UDP':>6} {'vs compute':>10} {'coord CPU/tick':>14} {'mock CPU/tick':>13} "
+          f"{'us/tick':>7} {'vs UDP':>6} {'vs compute':>10} {'coord CPU/tick':>14} {'child CPU/tick':>13} "
           f"{'run CPU s c/m':>13} "
           f"{'goal':>6}")
     configs: list[tuple[str, bool, str | None]] = [("as CLI (record+figures)", True, None),

@@ -454,7 +454,12 @@ def setpoint_batch(cmd: Command, sysids: np.ndarray, type_mask: np.ndarray) -> S
     """The SET_POSITION_TARGET_LOCAL_NED batch for a command: the vehicles still in the formation,
     velocity and acceleration (the same in every parallel local NED frame, so no frame offset),
     LOCAL_NED, time_boot_ms = mission time in ms. `run` sends it; `replay` compares with it."""
-    active = cmd.active
-    return SetpointBatch.make(np.asarray(sysids)[active], np.asarray(type_mask)[active],
-                              velocity=cmd.velocity[active], acceleration=cmd.acceleration[active],
+    if cmd.active.all():  # the whole fleet (the usual tick): the same rows, without masked copies
+        sid, mask = np.array(sysids), np.array(type_mask)
+        vel, acc = cmd.velocity.copy(), cmd.acceleration.copy()
+    else:
+        active = cmd.active
+        sid, mask = np.asarray(sysids)[active], np.asarray(type_mask)[active]
+        vel, acc = cmd.velocity[active], cmd.acceleration[active]
+    return SetpointBatch.make(sid, mask, velocity=vel, acceleration=acc,
                               coordinate_frame=MAV_FRAME_LOCAL_NED, time_boot_ms=int(round(cmd.t_s * 1000)))

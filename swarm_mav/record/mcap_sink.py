@@ -91,6 +91,7 @@ class McapSink:
                 _, schema_encoding, schema_data, encoding = self._schemas[name]
                 live.channel(schema.LIVE_TOPIC_BY_KIND[kind], name, schema_encoding, schema_data, encoding)
         self._channels: dict[str, int] = {}
+        self._topics: dict[tuple[int, str], str] = {}  # (vehicle key, kind) -> its topic
         self.flush_interval_s = float(flush_interval_s)
         self.written: Counter[str] = Counter()
         self._telemetry_seq = 0
@@ -150,7 +151,10 @@ class McapSink:
             row: dict[str, Any] = {"t_ns": t_l[i], "network": net_l[i], "sysid": sid_l[i], "tick": tick}
             for k, v in lists.items():
                 row[k] = v[i]
-            self._write(schema.vehicle_topic(keys[i], kind), kind, t_l[i], _dumps(row))
+            topic = self._topics.get((keys[i], kind))
+            if topic is None:
+                topic = self._topics[(keys[i], kind)] = schema.vehicle_topic(keys[i], kind)
+            self._write(topic, kind, t_l[i], _dumps(row))
 
     def handle(self, item: tuple[Any, ...]) -> None:
         """Write the messages of one producer item (a tick, a telemetry batch, a record, frames, an event)."""
