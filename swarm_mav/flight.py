@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike
 from swarm_mav.control.antiwindup import Limits, engage
 from swarm_mav.control.certificate import certify
 from swarm_mav.control.controller import ControlLaw, ControllerState, Outputs, advance, control_outputs
+from swarm_mav.control.disturbance import disturbance_init, disturbance_step
 from swarm_mav.control.filter_stage import FilterState, SafetyOutput, safety_step
 from swarm_mav.control.jumps import innovations, jumped, reset_positions
 from swarm_mav.control.observers import (
@@ -211,6 +212,13 @@ class FlightCore:
         self.state: ControllerState = scenario.initial_controller_state()
         self.estimate: KalmanState | None = None  # p, v (N, 3) at each vehicle's last sample
         self.u_applied = np.zeros((self.N, 3))  # the acceleration held since each last sample
+        # the disturbance state (control/disturbance.py): d's input gain b per vehicle and axis,
+        # 1 in acceleration mode, the velocity loop's gain (gamma; ALTITUDE_KD on a held altitude) in velocity mode
+        self.disturbance = m.observer.disturbance
+        self.b_d = np.ones((self.N, 3))
+        if self.mode == "velocity":
+            self.b_d[:, : self.n] = scenario.law.gamma[:, None]
+            self.b_d[:, self.n:] = ALTITUDE_KD
         self.t_prev: float | None = None
         self._outputs: Outputs | None = None
         self._gain_key: tuple[bytes, bytes] | None = None
@@ -264,24 +272,29 @@ class FlightCore:
         if o.initial == "zero" and self.scenario.observer != "none":
             p0 = p0.copy()
             p0[:, : self.n] = 0.0  # the paper: p_hat(0) = v_hat(0) = 0 on the formation axes
-        return kalman_init(p0, np.zeros((self.N, 3)), o.initial_position_std_m,
-                           o.initial_velocity_std_mps, samples.t_s)
+        init = disturbance_init if self.disturbance else kalman_init
+        return init(p0, np.zeros((self.N, 3)), o.initial_position_std_m, o.initial_velocity_std_mps, samples.t_s)
+
+    def _u_predicted(self, est: KalmanState) -> np.ndarray:
+        """The acceleration the observer predicts with: the held u, plus b d̂ with the disturbance state."""
+        return self.u_applied if est.d is None else self.u_applied + self.b_d * est.d
 
     def _reset_jumps(self, est: KalmanState, samples: Samples) -> KalmanState:
         """Move the observer of a vehicle whose position jumped to the new position, keeping its
         velocity, so the jump never becomes a velocity (docs/autopilots.md, real flight logs)."""
         dt = samples.t_s - est.t_s
         mask = samples.mask
-        innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), self.u_applied)
-        rows = jumped(est.p, est.v, samples.p, dt, self.u_applied, mask, self.innovation)
+        u = self._u_predicted(est)
+        innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), u)
+        rows = jumped(est.p, est.v, samples.p, dt, u, mask, self.innovation)
         self.innovation = np.where(mask & ~rows, innov, np.where(rows, 0.0, self.innovation))
         if not rows.any():
             return est
         t_s = float(samples.t_s[rows].max())
         self.jump_log += [(t_s, int(i), float(innov[i])) for i in np.flatnonzero(rows)]
         r_var = self.scenario.mission.observer.position_noise_std_m ** 2
-        p, P = reset_positions(est.p, est.P, samples.p, rows, r_var, est.v, dt, self.u_applied)
-        return KalmanState(p, est.v, est.P if P is None else P, est.t_s)
+        p, P = reset_positions(est.p, est.P, samples.p, rows, r_var, est.v, dt, u)
+        return KalmanState(p, est.v, est.P if P is None else P, est.t_s, est.d)
 
     def _observe(self, samples: Samples) -> KalmanState:
         est = self.estimate
@@ -291,6 +304,10 @@ class FlightCore:
         mask = samples.mask
         if self.observer == "kalman":
             o = self.scenario.mission.observer
+            if self.disturbance:
+                return disturbance_step(est, samples.p, samples.t_s, mask, self.u_applied, self.b_d,
+                                        o.accel_noise_std_mps2**2, o.position_noise_std_m**2,
+                                        o.disturbance_walk_std**2)
             return kalman_step(est, samples.p, samples.t_s, mask, self.u_applied,
                                o.accel_noise_std_mps2**2, o.position_noise_std_m**2)
         idx = np.flatnonzero(mask)
@@ -361,6 +378,11 @@ class FlightCore:
         vel = np.zeros((N, 3))
         acc[keep, :n] = out.u
         vel[keep, :n] = out.theta
+        if est.d is not None:  # cancel the estimated disturbance (control/disturbance.py)
+            d_hat = est.d[keep, :n]
+            acc[keep, :n] -= self.b_d[keep, :n] * d_hat  # velocity mode: the answer to theta - d_hat
+            if self.mode == "velocity":
+                vel[keep, :n] -= d_hat
         if n == 2:  # hold the formation altitude
             z_err = samples.p[keep, 2] - self.z_ref[keep]
             acc[keep, 2] = -ALTITUDE_KP * z_err - ALTITUDE_KD * est.v[keep, 2]

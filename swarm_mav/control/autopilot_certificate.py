@@ -103,14 +103,15 @@ def pade(delay_s: float, order: int = PADE_ORDER) -> tuple[np.ndarray, np.ndarra
 
 
 def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray, xi2: np.ndarray,
-                 model: LoopModel, mode: str, delay_s: float) -> np.ndarray:
-    """The closed loop (module docstring) for M vehicles coupled by the (M, M) matrix L."""
+                 model: LoopModel, mode: str, delay_s: float, xi3: np.ndarray | None = None) -> np.ndarray:
+    """The closed loop (module docstring) for M vehicles coupled by the (M, M) matrix L. xi3: the
+    disturbance state's gain (d̂' = xi3 (p - p̂)), cancelled in the commands; None: no such state."""
     M = L.shape[0]
     I = np.eye(M)
     K, G, X1, X2 = np.diag(k), np.diag(gamma), np.diag(xi1), np.diag(xi2)
     Ad, Bd, Cd, Dd = pade(delay_s)
     md = Ad.shape[0]
-    names = ["phi", "p", "v", "ph", "vh"]
+    names = ["phi", "p", "v", "ph", "vh"] + (["dh"] if xi3 is not None else [])
     if mode == "velocity" and model.vel_i > 0:
         names.append("xi")
     if mode == "acceleration" and model.accel_mode == "integrate":
@@ -134,22 +135,29 @@ def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1:
     u = theta_dot - G @ (sig(vh=I) - theta)
     innov = sig(p=I, ph=-I)
     v = sig(v=I)
+    # the cancelled disturbance estimate: theta - d̂ sent in velocity mode, u - d̂ in acceleration mode;
+    # the observer predicts with u - b d̂ + b d̂ = u, so its rows keep their form
+    d_hat = sig(dh=I) if xi3 is not None else 0.0 * v
+    theta_sent = theta - d_hat if mode == "velocity" else theta
+    u_sent = u if mode == "velocity" else u - d_hat
     if mode == "velocity":
-        cmd = theta_dot + model.vel_p * (theta - v) + (model.vel_i * sig(xi=I) if "xi" in at else 0.0)
+        cmd = theta_dot + model.vel_p * (theta_sent - v) + (model.vel_i * sig(xi=I) if "xi" in at else 0.0)
     elif model.accel_mode == "integrate":
-        cmd = u + model.vel_p * (sig(vr=I) - v)
+        cmd = u_sent + model.vel_p * (sig(vr=I) - v)
     else:
-        cmd = model.accel_gain * u
+        cmd = model.accel_gain * u_sent
     delayed = cmd * float(Dd[0, 0])
     for j in range(md):
         delayed = delayed + float(Cd[0, j]) * sig(**{f"d{j}": I})
     a_ach = sig(aa=I) if model.lag_s > 0 else delayed
     rows = {"phi": phi_dot, "p": v, "v": a_ach - model.drag_per_s * v, "ph": sig(vh=I) + X1 @ innov,
             "vh": u + X2 @ innov}
+    if xi3 is not None:
+        rows["dh"] = np.diag(xi3) @ innov
     if "xi" in at:
-        rows["xi"] = theta - v
+        rows["xi"] = theta_sent - v
     if "vr" in at:
-        rows["vr"] = u
+        rows["vr"] = u_sent
     for j in range(md):
         r = float(Bd[j, 0]) * cmd
         for i in range(md):
@@ -161,7 +169,8 @@ def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1:
 
 
 def mode_eigenvalues(lams: np.ndarray, k: float, gamma: float, c: float, xi1: float, xi2: float,
-                     model: LoopModel, mode: str, delay_s: float, mirror: bool = False) -> np.ndarray:
+                     model: LoopModel, mode: str, delay_s: float, mirror: bool = False,
+                     xi3: float | None = None) -> np.ndarray:
     """(len(lams), S) eigenvalues of the per-mode loops of equal gains, one row per Laplacian eigenvalue.
 
     L enters the loop only through φ' (linearly), so the mode matrix is A(λ) = A0 + λ A1: two
@@ -170,7 +179,7 @@ def mode_eigenvalues(lams: np.ndarray, k: float, gamma: float, c: float, xi1: fl
     real, so the loop of λ_{N-m} has the conjugate eigenvalues, and only m <= N/2 are solved."""
     lams = np.asarray(lams)
     one = np.ones(1)
-    args = (one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s)
+    args = (one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s, None if xi3 is None else one * xi3)
     A0 = _mode_matrix(np.zeros((1, 1)), *args)
     A1 = _mode_matrix(np.ones((1, 1)), *args) - A0
     N = lams.size
@@ -182,26 +191,28 @@ def mode_eigenvalues(lams: np.ndarray, k: float, gamma: float, c: float, xi1: fl
 
 
 def closed_loop_eigenvalues(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray,
-                            xi2: np.ndarray, model: LoopModel, mode: str, delay_s: float
-                            ) -> tuple[np.ndarray, np.ndarray]:
+                            xi2: np.ndarray, model: LoopModel, mode: str, delay_s: float,
+                            xi3: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(formation modes, common modes): eigenvalues of the loop, the λ = 0 modes apart (they move the
     whole formation together: its velocity, the autopilot integrators' common part) and the
     free translation removed. With per-vehicle gains every mode counts as a formation mode."""
     N = graph.n_vehicles
     k, gamma = np.broadcast_to(k, (N,)).astype(float), np.broadcast_to(gamma, (N,)).astype(float)
     xi1, xi2 = np.broadcast_to(xi1, (N,)).astype(float), np.broadcast_to(xi2, (N,)).astype(float)
-    uniform = all(np.ptp(x) == 0 for x in (k, gamma, xi1, xi2))
+    x3 = None if xi3 is None else np.broadcast_to(xi3, (N,)).astype(float)
+    uniform = all(np.ptp(x) == 0 for x in (k, gamma, xi1, xi2) + (() if x3 is None else (x3,)))
     L = np.asarray(graph.laplacian, dtype=float)
     if uniform:
         spec = laplacian_spectrum(graph)  # cached per graph; closed form for circulants
         lams = spec.values if spec.complete else np.linalg.eigvals(L)
         j0 = int(np.argmin(np.abs(lams)))
         zs = mode_eigenvalues(lams, float(k[0]), float(gamma[0]), c, float(xi1[0]), float(xi2[0]), model, mode,
-                              delay_s, mirror=spec.complete and spec.method == CIRCULANT_METHOD)
+                              delay_s, mirror=spec.complete and spec.method == CIRCULANT_METHOD,
+                              xi3=None if x3 is None else float(x3[0]))
         formation = np.delete(zs, j0, axis=0).ravel() if N > 1 else np.zeros(0)
         common = zs[j0]
     elif N <= DENSE_MAX:
-        formation = np.linalg.eigvals(_mode_matrix(L, k, gamma, c, xi1, xi2, model, mode, delay_s))
+        formation = np.linalg.eigvals(_mode_matrix(L, k, gamma, c, xi1, xi2, model, mode, delay_s, x3))
         common = np.zeros(0, dtype=complex)
     else:
         raise ValueError(f"the autopilot certificate needs equal gains above {DENSE_MAX} vehicles")
@@ -264,7 +275,8 @@ def _margin(stable_at) -> float | None:
 
 def certify_with_autopilot(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray,
                            xi2: np.ndarray, model: LoopModel, mode: str, control_period_s: float,
-                           ideal_decay_rate: float, max_accel_mps2: float = 0.0) -> AutopilotCertificate:
+                           ideal_decay_rate: float, max_accel_mps2: float = 0.0,
+                           xi3: np.ndarray | None = None) -> AutopilotCertificate:
     """The realistic certificate; never raises for an unstable loop (it reports and warns).
 
     Large signals: a jerk limit J turns a swing of the commands between ±max_accel into ramps
@@ -273,17 +285,17 @@ def certify_with_autopilot(graph: Graph, k: np.ndarray, gamma: np.ndarray, c: fl
     swing = min(max_accel_mps2, model.max_accel_mps2)  # the autopilot clips the commands first
     jerk_delay_s = swing / model.max_jerk_mps3 if model.max_jerk_mps3 > 0 else 0.0
     ideal_z, _ = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, LoopModel.ideal(), mode,
-                                         0.5 * control_period_s)
+                                         0.5 * control_period_s, xi3)
     ideal_damping = _damping(ideal_z)[0]
     delay = model.delay_s + 0.5 * control_period_s
-    z, common = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, model, mode, delay)
+    z, common = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, model, mode, delay, xi3)
     decay = float(np.max(z.real))
     if common.size and np.max(common.real) >= -1e-9:
         decay = max(decay, float(np.max(common.real)))  # the whole formation diverges together
     zeta, f_hz = _damping(z)
 
     def stable_at(extra: float) -> bool:
-        zf, zc = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, model, mode, delay + extra)
+        zf, zc = closed_loop_eigenvalues(graph, k, gamma, c, xi1, xi2, model, mode, delay + extra, xi3)
         return bool(np.max(np.concatenate([zf.real, zc.real, [-1.0]])) < -1e-9)
 
     margin = _margin(stable_at)

@@ -57,5 +57,6 @@ def reset_positions(p_hat: np.ndarray, P: np.ndarray | None, z: np.ndarray, rows
         return p, None
     P2 = P.copy()
     P2[rows, :, 0, 0] = r_var
-    P2[rows, :, 0, 1] = P2[rows, :, 1, 0] = 0.0
+    P2[rows, :, 0, 1:] = 0.0  # (with the disturbance state, P is (N, n, 3, 3): d is kept too)
+    P2[rows, :, 1:, 0] = 0.0
     return p, P2

@@ -155,20 +155,23 @@ def kalman_update(p: np.ndarray, v: np.ndarray, P: np.ndarray, z: np.ndarray,
 @dataclass(frozen=True, eq=False)
 class KalmanState:
     """The batched bank's state. p, v : (N, n) estimates at times t_s : (N,) (each vehicle's last
-    sample timestamp, seconds); P : (N, n, 2, 2) per-axis covariance of (p, v)."""
+    sample timestamp, seconds); P : (N, n, 2, 2) per-axis covariance of (p, v). With the
+    disturbance state (`swarm_mav.control.disturbance`), d : (N, n) and P : (N, n, 3, 3) of (p, v, d)."""
 
     p: np.ndarray
     v: np.ndarray
     P: np.ndarray
     t_s: np.ndarray
+    d: np.ndarray | None = None
 
     def full_covariance(self) -> np.ndarray:
-        """(N, 2n, 2n) covariance in filterpy's [p; v] ordering."""
+        """(N, 2n, 2n) covariance in filterpy's [p; v] ordering ((N, 3n, 3n), [p; v; d], with d)."""
         N, n = self.p.shape
-        out = np.zeros((N, 2 * n, 2 * n))
+        m = self.P.shape[-1]
+        out = np.zeros((N, m * n, m * n))
         ax = np.arange(n)
-        for a in range(2):
-            for b in range(2):
+        for a in range(m):
+            for b in range(m):
                 out[:, a * n + ax, b * n + ax] = self.P[:, :, a, b]
         return out
 
@@ -179,7 +182,7 @@ class KalmanState:
 
     def select(self, keep: np.ndarray) -> KalmanState:
         k = np.asarray(keep)
-        return KalmanState(self.p[k], self.v[k], self.P[k], self.t_s[k])
+        return KalmanState(self.p[k], self.v[k], self.P[k], self.t_s[k], None if self.d is None else self.d[k])
 
 
 def kalman_init(p0: np.ndarray, v0: np.ndarray, position_std_m: float, velocity_std_mps: float,

@@ -58,6 +58,7 @@ LIMITS: dict[str, float] = {
     "observer.xi1": _GAIN,
     "observer.xi2": _GAIN * _GAIN,  # xi2 is a squared rate (1/s^2)
     "observer.*_std_*": 1e3,
+    "observer.disturbance_walk_std": 1e3,
     "control_rate_hz": 1000.0,
     "setpoint.max_accel_mps2": 200.0,  # 20 g
     "setpoint.max_speed_mps": _SPEED,

@@ -358,9 +358,14 @@ def _observer(s: _Section, n_vehicles: int) -> ObserverSpec:
         position_noise_std_m=s.number("position_noise_std_m", 0.05, positive=True),
         initial_position_std_m=s.number("initial_position_std_m", 1.0, positive=True),
         initial_velocity_std_mps=s.number("initial_velocity_std_mps", 1.0, positive=True),
+        disturbance=s.boolean("disturbance", False),
+        disturbance_walk_std=s.number("disturbance_walk_std", 0.3, positive=True),
     )
+    if spec.disturbance and kind != "kalman":
+        raise s.error(f"needs observer.type: kalman (the disturbance state extends the Kalman bank), got {kind!r}",
+                      s.field("disturbance"))
     s.finish(("type", "initial", "xi1", "xi2", "accel_noise_std_mps2", "position_noise_std_m",
-              "initial_position_std_m", "initial_velocity_std_mps"))
+              "initial_position_std_m", "initial_velocity_std_mps", "disturbance", "disturbance_walk_std"))
     return spec
 
 

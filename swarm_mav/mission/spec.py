@@ -167,6 +167,10 @@ class ObserverSpec:
     position_noise_std_m: float
     initial_position_std_m: float
     initial_velocity_std_mps: float
+    # the disturbance state (swarm_mav.control.disturbance): off by default; its random-walk
+    # intensity, in d's unit per sqrt(s) (m/s^2 in acceleration mode, m/s in velocity mode)
+    disturbance: bool = False
+    disturbance_walk_std: float = 0.3
 
 
 @dataclass(frozen=True)
