@@ -161,6 +161,40 @@ def _corr_time(x: np.ndarray, dt: float) -> float:
     return float(below[0] * dt) if below.size else float(len(x) * dt)
 
 
+SEMIVARIOGRAM_LAGS_S = np.geomspace(0.1, 10.0, 15)
+
+
+def semivariogram(series: list[np.ndarray], lags_s: np.ndarray, dt: float) -> np.ndarray:
+    """Pooled semivariogram 0.5 E[(x(t + h) - x(t))²] of the series at the lags (s)."""
+    out = []
+    for h in lags_s:
+        j = max(1, round(h / dt))
+        inc = np.concatenate([x[j:] - x[:-j] for x in series])
+        out.append(0.5 * float(np.mean(inc * inc)))
+    return np.array(out)
+
+
+def fit_error_shape(series: list[np.ndarray], dt: float) -> dict:
+    """The reported-position error's process: Ornstein-Uhlenbeck, semivariogram s²(1 - e^{-h/τ}),
+    against the smooth critically damped second order, s²(1 - (1 + h/τ) e^{-h/τ}); each τ fitted to
+    the pooled semivariogram (log scale, lags 0.1-10 s), the better one kept. Returns the fit."""
+    from scipy.optimize import minimize_scalar
+
+    var = float(np.mean(np.concatenate(series) ** 2))
+    target = np.log(semivariogram(series, SEMIVARIOGRAM_LAGS_S, dt))
+    h = SEMIVARIOGRAM_LAGS_S
+    shapes = {1: lambda tau: 1.0 - np.exp(-h / tau), 2: lambda tau: 1.0 - (1.0 + h / tau) * np.exp(-h / tau)}
+    fits = {}
+    for order, shape in shapes.items():
+        def cost(log_tau: float, shape=shape) -> float:
+            return float(np.sqrt(np.mean((np.log(var * shape(math.exp(log_tau))) - target) ** 2)))
+        r = minimize_scalar(cost, bounds=(math.log(0.05), math.log(100.0)), method="bounded")
+        fits[order] = (math.exp(r.x), float(r.fun))
+    order = min(fits, key=lambda o: fits[o][1])
+    return {"order": order, "tau_s": fits[order][0], "ou_tau_s": fits[1][0], "ou_log_rms": fits[1][1],
+            "second_order_tau_s": fits[2][0], "second_order_log_rms": fits[2][1]}
+
+
 def px4_errors(data: Path, base: VehicleModel) -> tuple[VehicleModel, dict]:
     ev, ep, tp = [], [], []
     for f in sorted((data / "px4_sih_identification").glob("flight*_hover.csv")):
@@ -179,11 +213,63 @@ def px4_errors(data: Path, base: VehicleModel) -> tuple[VehicleModel, dict]:
     std_v = float(np.sqrt(np.mean(np.concatenate(ev) ** 2)))
     std_p = float(np.sqrt(np.mean(np.concatenate(ep) ** 2)))
     tau_v = float(np.median([_corr_time(x, DT) for x in ev]))
-    tau_p = float(np.median([_corr_time(x, DT) for x in ep]))
+    shape = fit_error_shape(ep, DT)
+    print("px4 reported-position error, semivariogram fit (log RMS): Ornstein-Uhlenbeck "
+          f"{shape['ou_log_rms']:.3f} (tau {shape['ou_tau_s']:.2f} s), "
+          f"second order {shape['second_order_log_rms']:.3f} "
+          f"(1/omega {shape['second_order_tau_s']:.2f} s): order {shape['order']}")
     model = replace(base, vel_error_std_mps=std_v, vel_error_tau_s=tau_v, wander_std_m=std_w, pos_error_std_m=std_p,
-                    pos_error_tau_s=tau_p, telemetry_latency_ms=3.0, telemetry_jitter_ms=5.0)
+                    pos_error_tau_s=shape["tau_s"], pos_error_order=float(shape["order"]), telemetry_latency_ms=3.0,
+                    telemetry_jitter_ms=5.0)
     return model, {"hover_wander_std_m": std_w, "hover_vel_error_std_mps": std_v, "hover_vel_error_tau_s": tau_v,
-                   "hover_pos_error_std_m": std_p, "hover_pos_error_tau_s": tau_p}
+                   "hover_pos_error_std_m": std_p,
+                   "hover_pos_error_corr_s": float(np.median([_corr_time(x, DT) for x in ep])),
+                   **{f"hover_pos_error_{k}": v for k, v in shape.items()}}
+
+
+def _record_mission(path: Path):
+    """The scenario of a record's own mission (its law, no governor or safety filter: it had neither)."""
+    from swarm_mav.mission import parse_mission
+    from swarm_mav.record.reader import open_record
+    from swarm_mav.scenario import build_scenario
+
+    with open_record(path) as r:
+        doc = yaml.safe_load(r.mission_text)
+    doc.setdefault("setpoint", {})["anti_windup"] = "none"
+    doc.setdefault("safety", {}).setdefault("filter", "off")
+    doc["vehicles"].pop("connections", None)
+    return build_scenario(parse_mission(doc), check=False)
+
+
+def px4_accel_bias_closed_loop(data: Path, model: VehicleModel, seeds: tuple[int, ...] = (0, 1, 2)
+                               ) -> tuple[VehicleModel, dict]:
+    """The constant acceleration bias per vehicle (accel_bias_std_mps2), closed loop: in acceleration
+    mode nothing in PX4 or the law integrates it away, so the record's steady formation error (RMS
+    after 15 s, smooth: a bias, not noise) measures it. The std on a grid, flown on the model with
+    the record's mission (`swarm_mav.identify.closed_loop`, mean of three seeds), interpolated to
+    the record's RMS; the fit error is the relative RMS error at the chosen value."""
+    from swarm_mav.identify.closed_loop import fly
+    from swarm_mav.identify.fidelity import record_behaviour
+
+    path = data / "px4_triangle_acceleration.mcap"
+    target = record_behaviour(path).rms_after(15.0)
+    sc = _record_mission(path)
+
+    def rms(std: float) -> float:
+        out = []
+        for seed in seeds:
+            f = fly(sc, replace(model, accel_bias_std_mps2=std), seed=seed)
+            out.append(float(np.sqrt(np.mean(f.formation_error[f.t >= 15.0] ** 2))))
+        return float(np.mean(out))
+
+    grid = np.array([0.0, 0.1, 0.2])
+    sims = np.array([rms(float(x)) for x in grid])
+    best = float(np.interp(target, sims, grid))  # the RMS grows monotonically with the bias
+    got = rms(best)
+    print(f"px4 acceleration bias (closed loop): grid {dict(zip(grid.tolist(), np.round(sims, 3).tolist()))}, "
+          f"record RMS {target:.3f} m -> std {best:.3f} m/s², model RMS {got:.3f} m ({100 * (got / target - 1):+.0f}%)")
+    return replace(model, accel_bias_std_mps2=best), {"accel_bias_record_rms_m": target, "accel_bias_model_rms_m": got,
+                                                      "accel_bias_rms_rel_error": got / target - 1.0}
 
 
 def arducopter(data: Path) -> tuple[VehicleModel, dict]:
@@ -269,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
         m, info = px4_velocity(data)
         m, info_a = px4_accel(data, m)
         m, info_e = px4_errors(data, m)
-        info.update(info_a, **info_e)
+        m, info_b = px4_accel_bias_closed_loop(data, m)
+        info.update(info_a, **info_e, **info_b)
         print("px4:", {k: v for k, v in m.to_dict().items() if k != "description"})
         print("px4 fit:", info)
         if args.write:

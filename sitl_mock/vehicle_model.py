@@ -12,7 +12,7 @@ replaces its tracking loop by the autopilot's own, per vehicle and axis (NED, (N
                                   = g a_sp                             acceleration only, "direct"
     limits                  |a_cmd|_xy <= max_accel, then |a'|_xy <= max_jerk (rate limit)
     attitude / thrust path  a_del(t) = a_cmd(t - D),  a_ach' = (a_del - a_ach) / lag
-    plant                   v' = a_ach - drag v,   p' = v
+    plant                   v' = a_ach - drag v + b_a,   p' = v   (b_a: a constant bias per vehicle)
 
 The mock applies the model to the horizontal axes (what the flights identify); its vertical axis
 keeps the ideal loop. The PI loop against the drag is what gives PX4's two-lag velocity step (a fast part with a time
@@ -74,7 +74,12 @@ class VehicleModel:
     vel_error_tau_s: float = 3.0  # its correlation time (when wander_std_m is 0)
     wander_std_m: float = 0.0  # > 0: the drift the error causes is bounded (the EKF's GPS fusion), std
     pos_error_std_m: float = 0.0  # reported position against truth (horizontal, per axis)
-    pos_error_tau_s: float = 5.0
+    pos_error_tau_s: float = 5.0  # its correlation time (order 1) or 1 / ω (order 2)
+    pos_error_order: float = 1.0  # 1: Ornstein-Uhlenbeck; 2: smooth, critically damped second order
+    #                               (PX4's EKF position error: its semivariogram grows as h² at short lags)
+    accel_bias_std_mps2: float = 0.0  # a constant per-vehicle bias of the achieved horizontal acceleration
+    #                                   (thrust / tilt offsets); the autopilot's velocity integrator rejects it,
+    #                                   acceleration setpoints carry it into the motion
     telemetry_latency_ms: float = 0.0
     telemetry_jitter_ms: float = 0.0
 
@@ -95,6 +100,9 @@ class VehicleModel:
         for name in ("vel_error_tau_s", "pos_error_tau_s", "max_accel_mps2"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"vehicle model {self.name!r}: {name} must be > 0")
+        if self.pos_error_order not in (1.0, 2.0):
+            raise ValueError(f"vehicle model {self.name!r}: pos_error_order must be 1 or 2, "
+                             f"got {self.pos_error_order!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -167,13 +175,15 @@ class ModelState:
     wander: np.ndarray  # the drift the velocity error causes (second-order model)
     p_ref: np.ndarray  # vel_pos_p: the position target the velocity setpoints build up
     vel_only: np.ndarray  # (N, 3) bool: last step was velocity without position (p_ref is live)
+    e_p_rate: np.ndarray  # d/dt of e_p (pos_error_order 2)
+    accel_bias: np.ndarray  # the constant acceleration bias (accel_bias_std_mps2)
 
     @classmethod
     def zeros(cls, n: int, model: VehicleModel, dt_s: float) -> ModelState:
         k = max(0, round(model.delay_s / dt_s))
         z = lambda: np.zeros((n, 3))
         return cls(z(), z(), z(), z(), np.zeros((k, n, 3)), 0, z(), z(), np.zeros((n, 3), dtype=bool), z(), z(),
-                   np.zeros((n, 3), dtype=bool))
+                   np.zeros((n, 3), dtype=bool), z(), z())
 
 
 def _ou_step(x: np.ndarray, std: float, tau: float, dt: float, rng: np.random.Generator) -> np.ndarray:
@@ -195,8 +205,22 @@ def init_errors(ms: ModelState, model: VehicleModel, rng: np.random.Generator) -
     n = ms.e_v.shape[0]
     ms.e_v[:, :2] = model.vel_error_std_mps * rng.standard_normal((n, 2))
     ms.e_p[:, :2] = model.pos_error_std_m * rng.standard_normal((n, 2))
+    if model.pos_error_order == 2.0:
+        ms.e_p_rate[:, :2] = model.pos_error_std_m / model.pos_error_tau_s * rng.standard_normal((n, 2))
+    if model.accel_bias_std_mps2 > 0:
+        ms.accel_bias[:, :2] = model.accel_bias_std_mps2 * rng.standard_normal((n, 2))
     if model.wander_std_m > 0:
         ms.wander[:, :2] = model.wander_std_m * rng.standard_normal((n, 2))
+
+
+def _second_order_step(x: np.ndarray, x_dot: np.ndarray, std: float, omega: float, dt: float,
+                       rng: np.random.Generator) -> None:
+    """One step of the critically damped Gauss-Markov process x'' = -2 ω x' - ω² x + sqrt(4 ω³) σ ξ
+    (stationary std σ, std of x' ω σ) on the horizontal axes, in place; returns nothing."""
+    n = x.shape[0]
+    noise = math.sqrt(4.0 * omega ** 3) * std * math.sqrt(dt) * rng.standard_normal((n, 2))
+    x_dot[:, :2] = x_dot[:, :2] + (-2.0 * omega * x_dot[:, :2] - omega * omega * x[:, :2]) * dt + noise
+    x[:, :2] += x_dot[:, :2] * dt
 
 
 def advance_errors(ms: ModelState, model: VehicleModel, dt: float, rng: np.random.Generator) -> None:
@@ -205,18 +229,18 @@ def advance_errors(ms: ModelState, model: VehicleModel, dt: float, rng: np.rando
     Without wander_std_m, e_v is Ornstein-Uhlenbeck. With it, the drift w it causes is a critically
     damped second-order Gauss-Markov process, w'' = -2 ω w' - ω² w + sqrt(4 ω³) σ_w ξ, and
     e_v = -w', so std(e_v) = ω σ_w: the autopilot's error decorrelates in about 3 / ω while the
-    vehicle's wander stays bounded, as in the PX4 hover flights (GPS pulls the EKF back)."""
+    vehicle's wander stays bounded, as in the PX4 hover flights (GPS pulls the EKF back). e_p is
+    Ornstein-Uhlenbeck, or with pos_error_order 2 the same smooth process (ω = 1 / pos_error_tau_s)."""
     if model.wander_std_m > 0 and model.vel_error_std_mps > 0:
-        w = _wander_omega(model)
-        n = ms.e_v.shape[0]
-        wdot = -ms.e_v[:, :2]
-        noise = math.sqrt(4.0 * w ** 3) * model.wander_std_m * math.sqrt(dt) * rng.standard_normal((n, 2))
-        wdot_new = wdot + (-2.0 * w * wdot - w * w * ms.wander[:, :2]) * dt + noise
-        ms.wander[:, :2] += wdot_new * dt
-        ms.e_v[:, :2] = -wdot_new
+        wdot = -ms.e_v
+        _second_order_step(ms.wander, wdot, model.wander_std_m, _wander_omega(model), dt, rng)
+        ms.e_v[:, :2] = -wdot[:, :2]
     else:
         ms.e_v = _ou_step(ms.e_v, model.vel_error_std_mps, model.vel_error_tau_s, dt, rng)
-    ms.e_p = _ou_step(ms.e_p, model.pos_error_std_m, model.pos_error_tau_s, dt, rng)
+    if model.pos_error_order == 2.0 and model.pos_error_std_m > 0:
+        _second_order_step(ms.e_p, ms.e_p_rate, model.pos_error_std_m, 1.0 / model.pos_error_tau_s, dt, rng)
+    else:
+        ms.e_p = _ou_step(ms.e_p, model.pos_error_std_m, model.pos_error_tau_s, dt, rng)
 
 
 def _clip_xy(x: np.ndarray, limit: float) -> np.ndarray:
@@ -298,5 +322,7 @@ def model_acceleration(ms: ModelState, model: VehicleModel, p: np.ndarray, v: np
     else:
         ms.a_ach = a_del
     a = ms.a_ach - model.drag_per_s * v
+    if model.accel_bias_std_mps2 > 0:
+        a = a + ms.accel_bias
     a[grounded] = 0.0
     return a

@@ -15,6 +15,7 @@ from scipy.spatial.distance import pdist
 from swarm_mav.control.assignment import assign_schedule
 from swarm_mav.control.certificate import Certificate, certify, with_sampled_check
 from swarm_mav.control.controller import ControlLaw, ControllerState
+from swarm_mav.control.disturbance import disturbance_steady_state, equivalent_gains
 from swarm_mav.control.formation import ConstantFormation, Formation, PiecewiseFormation, TanhFormation, shape_offsets
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.observers import KalmanBank, equivalent_xi, kalman_steady_state, luenberger_discrete_gains
@@ -26,6 +27,12 @@ from swarm_mav.control.reference import (
     ZeroReference,
 )
 from swarm_mav.control.safety_filter import FilterParams
+from swarm_mav.control.separation import (
+    SeparatedSpectrum,
+    disturbance_input_gain,
+    separated_spectrum,
+    with_separated_check,
+)
 from swarm_mav.errors import GraphError, MissionError
 from swarm_mav.mission import FormationSpec, GraphSpec, Mission, ReferenceSpec, ShapeSpec
 
@@ -110,7 +117,10 @@ class Scenario:
 
     @cached_property
     def certificate(self) -> Certificate:
-        observing = self.observer != "none"
+        # with the disturbance state the loop separates (control/separation.py): the law's own
+        # certificate with the true velocity, and the sampled spectrum with the filter's error
+        disturbance = self.mission.observer.disturbance
+        observing = self.observer != "none" and not disturbance
         cert = certify(self.graph, self.law.k, self.law.gamma, self.law.c,
                        xi1=self.xi1 if observing else None, xi2=self.xi2 if observing else None,
                        pins=self.law.pins, mu=self.law.mu,
@@ -118,7 +128,29 @@ class Scenario:
                        duration_s=self.mission.duration_s)
         if not cert.ok:
             return cert
+        if disturbance:
+            return with_separated_check(cert, self.disturbance_spectrum)
         return with_sampled_check(cert, self.law, self.dt_s, *self.discrete_observer_gains())
+
+    @cached_property
+    def disturbance_spectrum(self) -> SeparatedSpectrum:
+        """The sampled loop's spectrum with the disturbance state (controller ∪ filter error)."""
+        o = self.mission.observer
+        return separated_spectrum(self.law, self.dt_s, self.mission.setpoint.mode, o.accel_noise_std_mps2,
+                                  o.position_noise_std_m, o.disturbance_walk_std)
+
+    def disturbance_gains(self) -> np.ndarray | None:
+        """(3, N) continuous-equivalent gains (xi1, xi2, xi3) of the disturbance filter, or None without it."""
+        o = self.mission.observer
+        if not o.disturbance:
+            return None
+        b = disturbance_input_gain(self.mission.setpoint.mode, self.law.gamma)
+        out = np.zeros((3, self.n_vehicles))
+        for i, bi in enumerate(b):
+            K, _ = disturbance_steady_state(self.dt_s, float(bi), o.accel_noise_std_mps2, o.position_noise_std_m,
+                                            o.disturbance_walk_std)
+            out[:, i] = equivalent_gains(K, self.dt_s, float(bi))
+        return out
 
     def discrete_observer_gains(self) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
         """(g1, g2) : (N,) of the sampled observer at dt_s: the pole-matched Luenberger gains, or the

@@ -4,6 +4,7 @@ description: PX4 v1.18 SIH quad (sihsim_quadx), stock parameters
 pos_p: 0.95
 vel_p: 1.388
 vel_i: 0.3304
+vel_pos_p: 0.0
 accel_mode: direct
 accel_gain: 0.927
 drag_per_s: 0.882
@@ -11,11 +12,14 @@ lag_s: 0.02668
 delay_s: 0.16
 max_accel_mps2: 3.0
 max_jerk_mps3: 8.0
+vel_accel_limit_mps2: 0.0
 vel_error_std_mps: 0.199
 vel_error_tau_s: 3.09
-wander_std_m: 1.123
+wander_std_m: 1.124
 pos_error_std_m: 0.1412
-pos_error_tau_s: 3.87
+pos_error_tau_s: 2.003
+pos_error_order: 2.0
+accel_bias_std_mps2: 0.1304
 telemetry_latency_ms: 3.0
 telemetry_jitter_ms: 5.0
 fit:
@@ -50,8 +54,17 @@ fit:
   accel_accel_gain_ci95: 0.01695
   accel_drag_per_s_ci95: 0.03193
   accel_lag_s_ci95: 0.01109
-  hover_wander_std_m: 1.123
+  hover_wander_std_m: 1.124
   hover_vel_error_std_mps: 0.199
   hover_vel_error_tau_s: 3.09
   hover_pos_error_std_m: 0.1412
-  hover_pos_error_tau_s: 3.87
+  hover_pos_error_corr_s: 3.87
+  hover_pos_error_order: 2
+  hover_pos_error_tau_s: 2.003
+  hover_pos_error_ou_tau_s: 15.02
+  hover_pos_error_ou_log_rms: 0.9153
+  hover_pos_error_second_order_tau_s: 2.003
+  hover_pos_error_second_order_log_rms: 0.1323
+  accel_bias_record_rms_m: 0.2468
+  accel_bias_model_rms_m: 0.2455
+  accel_bias_rms_rel_error: -0.005164

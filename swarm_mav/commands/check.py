@@ -114,11 +114,18 @@ def main(args: argparse.Namespace) -> int:
     cert = scenario.certificate
     print(f"mission {m.name!r}: {m.n_vehicles} vehicles, {m.dimension}D, {m.duration_s:g} s, "
           f"graph {m.graph.topology}, observer {scenario.observer}")
-    if scenario.observer == "kalman":
+    gains = scenario.disturbance_gains()
+    if gains is not None:
+        print(f"Kalman steady-state gain with the disturbance state at {scenario.dt_s:g} s ~ xi1 = {gains[0, 0]:.4g}, "
+              f"xi2 = {gains[1, 0]:.4g}, xi3 = {gains[2, 0]:.4g} (d̂' = xi3 (p - p̂))")
+    elif scenario.observer == "kalman":
         print(f"Kalman steady-state gain at {scenario.dt_s:g} s ~ Luenberger xi1 = {scenario.xi1[0]:.4g}, "
               f"xi2 = {scenario.xi2[0]:.4g}")
     for line in cert.lines():
         print("  " + line)
+    if gains is not None and cert.ok:
+        for line in scenario.disturbance_spectrum.lines():
+            print("  " + line)
     for line in shape_change_lines(scenario):
         print(line)
     require_certified(scenario, args.mission)
@@ -127,9 +134,14 @@ def main(args: argparse.Namespace) -> int:
     rates = mission_rate_warnings(m)
     for line in rates:
         print("  warning: " + line)
-    ap = autopilot_check(scenario, args.mission, args.vehicle_model)
+    ap, model = autopilot_check(scenario, args.mission, args.vehicle_model)
     for line in _suggestion_lines(scenario, args.settle_s, args.settle_tol_m):
         print(line)
+    if args.settle_s is not None and model is not None:  # a model the user named: tune for it too
+        from swarm_mav.identify.tuning import suggestion_lines
+
+        for line in suggestion_lines(scenario, model, args.settle_s, args.settle_tol_m):
+            print(line)
     if args.distributed:
         distributed_check(scenario, args.mission, 100.0 if args.delay_ms is None else args.delay_ms)
     print("ok: valid and certified stable" + (" (with warnings)" if cert.warnings or rates or ap.warnings else ""))
@@ -248,7 +260,8 @@ def autopilot_check(scenario, path: str, spec: str | None):
 
     The model is --vehicle-model, else the mission's vehicles.model, else the packaged model of its
     autopilot. An unstable loop fails (StabilityError) only with a model the user chose; with the
-    default model it is a warning."""
+    default model it is a warning. Returns the certificate and the model the user chose (None: the
+    default, or the ideal model)."""
     from sitl_mock.vehicle_model import load_model
     from swarm_mav.control.autopilot_certificate import (
         LoopModel,
@@ -264,12 +277,14 @@ def autopilot_check(scenario, path: str, spec: str | None):
         raise MissionError(str(exc), path=path) from None
     loop = LoopModel.ideal() if model.ideal else LoopModel.from_vehicle_model(model)
     law = scenario.law
-    ap = certify_with_autopilot(law.graph, law.k, law.gamma, law.c, scenario.xi1, scenario.xi2, loop,
+    gains = scenario.disturbance_gains()  # with the disturbance state: its filter's three gains
+    xi1, xi2, xi3 = (scenario.xi1, scenario.xi2, None) if gains is None else gains
+    ap = certify_with_autopilot(law.graph, law.k, law.gamma, law.c, xi1, xi2, loop,
                                 m.setpoint.mode, scenario.dt_s, scenario.certificate.decay_rate,
-                                m.setpoint.max_accel_mps2)
+                                m.setpoint.max_accel_mps2, xi3=xi3)
     for line in ap.lines():
         print("  " + line)
     if chosen and not ap.stable:
         raise StabilityError(f"{path}: unstable with the {model.name} autopilot in {m.setpoint.mode} mode "
                              f"(decay rate {ap.decay_rate:+.3g} 1/s)")
-    return ap
+    return ap, (model if chosen and not model.ideal else None)

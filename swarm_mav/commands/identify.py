@@ -115,25 +115,8 @@ def _write(model, fit, path: str) -> None:  # noqa: ANN001
 
 
 def _suggest(scenario, model, settle_s: float) -> None:  # noqa: ANN001
-    """Gains predicted to settle within settle_s with the fitted autopilot (margin 1.25 on the rate)."""
-    import math
+    """Gains predicted to settle within settle_s with the fitted autopilot (swarm_mav.identify.tuning)."""
+    from swarm_mav.identify.tuning import suggestion_lines
 
-    from swarm_mav.control.autopilot_certificate import LoopModel, suggest_with_autopilot
-
-    if not (settle_s > 0 and math.isfinite(settle_s)):
-        from swarm_mav.errors import MissionError
-
-        raise MissionError(f"--settle-s must be a positive number of seconds, got {settle_s}")
-    e0 = max(scenario.initial_formation_error_m, 0.02)
-    rate = 1.25 * math.log(e0 / 0.01) / settle_s
-    m = scenario.mission
-    s = suggest_with_autopilot(scenario.graph, scenario.xi1, scenario.xi2, LoopModel.from_vehicle_model(model),
-                               m.setpoint.mode, scenario.dt_s, rate, m.setpoint.max_accel_mps2)
-    if s is None:
-        print(f"no gains on the grid settle within {settle_s:g} s (decay rate {rate:.3g} 1/s) with this "
-              f"autopilot without oscillating: allow more time, or fly velocity setpoints")
-        return
-    print(f"suggested: controller: {{k: {s.k:g}, gamma: {s.gamma:g}, c: {s.c:g}}} (decay rate "
-          f"{s.certificate.decay_rate:.3g} 1/s with the fitted autopilot, needed {rate:.3g}; damping "
-          f"{s.certificate.damping:.2f}; delay margin "
-          + (f"{s.certificate.delay_margin_s:.3f} s)" if s.certificate.delay_margin_s is not None else "> 3 s)"))
+    for line in suggestion_lines(scenario, model, settle_s):
+        print(line)

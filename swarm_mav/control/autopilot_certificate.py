@@ -26,7 +26,9 @@ mode, and the delay margin: the largest extra delay for which the loop stays Hur
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +37,7 @@ import numpy as np
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.spectrum import CIRCULANT_METHOD, laplacian_spectrum
 
-__all__ = ["GainSuggestion", "suggest_with_autopilot",
+__all__ = ["GainSuggestion", "suggest_with_autopilot", "Wander", "wander_rms",
     "MIN_DELAY_MARGIN_S",
     "OSCILLATORY_DAMPING",
     "AutopilotCertificate",
@@ -102,15 +104,34 @@ def pade(delay_s: float, order: int = PADE_ORDER) -> tuple[np.ndarray, np.ndarra
     return A, B, C, np.array([[D]])
 
 
-def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray, xi2: np.ndarray,
-                 model: LoopModel, mode: str, delay_s: float, xi3: np.ndarray | None = None) -> np.ndarray:
-    """The closed loop (module docstring) for M vehicles coupled by the (M, M) matrix L. xi3: the
-    disturbance state's gain (d̂' = xi3 (p - p̂)), cancelled in the commands; None: no such state."""
-    M = L.shape[0]
-    I = np.eye(M)
-    K, G, X1, X2 = np.diag(k), np.diag(gamma), np.diag(xi1), np.diag(xi2)
-    Ad, Bd, Cd, Dd = pade(delay_s)
-    md = Ad.shape[0]
+@dataclass(frozen=True)
+class Wander:
+    """The autopilot's disturbances of a vehicle model (`sitl_mock.vehicle_model`), per vehicle and
+    axis: the EKF velocity error e_v = -ẇ of a critically damped drift w (std wander_std_m, ω =
+    vel_error_std / wander_std), and the reported-position error e_p (Ornstein-Uhlenbeck, or second
+    order with ω = 1 / pos_error_tau_s). Both enter the linear loop as white noise through shaping states."""
+
+    vel_error_std_mps: float
+    wander_std_m: float
+    pos_error_std_m: float
+    pos_error_tau_s: float
+    pos_error_order: float = 1.0
+
+    @classmethod
+    def from_vehicle_model(cls, m: Any) -> Wander:  # a sitl_mock VehicleModel (duck-typed)
+        return cls(float(m.vel_error_std_mps), float(m.wander_std_m), float(m.pos_error_std_m),
+                   float(m.pos_error_tau_s), float(getattr(m, "pos_error_order", 1.0)))
+
+    @property
+    def drift(self) -> bool:
+        return self.vel_error_std_mps > 0 and self.wander_std_m > 0
+
+    def names(self) -> list[str]:
+        return (["w", "wd"] if self.drift else []) + (["ep"] if self.pos_error_std_m > 0 else []) + \
+            (["epd"] if self.pos_error_std_m > 0 and self.pos_error_order == 2.0 else [])
+
+
+def _state_names(model: LoopModel, mode: str, md: int, xi3: object, wander: Wander | None) -> list[str]:
     names = ["phi", "p", "v", "ph", "vh"] + (["dh"] if xi3 is not None else [])
     if mode == "velocity" and model.vel_i > 0:
         names.append("xi")
@@ -119,21 +140,61 @@ def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1:
     names += [f"d{j}" for j in range(md)]
     if model.lag_s > 0:
         names.append("aa")
-    S = len(names)
-    at = {nm: j for j, nm in enumerate(names)}
-    Z = np.zeros((M, S * M), dtype=L.dtype)
+    return names + (wander.names() if wander is not None else [])
 
-    def sig(**parts: np.ndarray) -> np.ndarray:
-        out = Z.copy()
+
+class _Signals:
+    """Rows of the loop: ``sig(p=blk, ...)`` is the (M, S M) map from the state to a signal."""
+
+    def __init__(self, names: list[str], M: int, dtype: Any) -> None:
+        self.at = {nm: j for j, nm in enumerate(names)}
+        self.M = M
+        self.zero = np.zeros((M, len(names) * M), dtype=dtype)
+
+    def __call__(self, **parts: np.ndarray) -> np.ndarray:
+        out = self.zero.copy()
         for nm, blk in parts.items():
-            out[:, at[nm] * M:(at[nm] + 1) * M] = blk
+            j = self.at[nm]
+            out[:, j * self.M:(j + 1) * self.M] = blk
         return out
 
-    phi_dot = sig(phi=-K - c * L, p=c * L)
+    def has(self, name: str) -> bool:
+        return name in self.at
+
+
+def _wander_rows(sig: _Signals, wander: Wander, I: np.ndarray) -> dict[str, np.ndarray]:
+    rows: dict[str, np.ndarray] = {}
+    if sig.has("w"):
+        om = wander.vel_error_std_mps / wander.wander_std_m
+        rows["w"], rows["wd"] = sig(wd=I), sig(w=-om * om * I, wd=-2.0 * om * I)
+    if sig.has("epd"):
+        om = 1.0 / wander.pos_error_tau_s
+        rows["ep"], rows["epd"] = sig(epd=I), sig(ep=-om * om * I, epd=-2.0 * om * I)
+    elif sig.has("ep"):
+        rows["ep"] = sig(ep=-I / wander.pos_error_tau_s)
+    return rows
+
+
+def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1: np.ndarray, xi2: np.ndarray,
+                 model: LoopModel, mode: str, delay_s: float, xi3: np.ndarray | None = None,
+                 wander: Wander | None = None) -> np.ndarray:
+    """The closed loop (module docstring) for M vehicles coupled by the (M, M) matrix L. xi3: the
+    disturbance state's gain (d̂' = xi3 (p - p̂)), cancelled in the commands; None: no such state.
+    wander: add the autopilot's disturbance states (`Wander`), driven by `_noise_input`."""
+    M = L.shape[0]
+    I = np.eye(M)
+    K, G = np.diag(k), np.diag(gamma)
+    Ad, Bd, Cd, Dd = pade(delay_s)
+    md = Ad.shape[0]
+    names = _state_names(model, mode, md, xi3, wander)
+    sig = _Signals(names, M, L.dtype)
+    p_meas = sig(p=I) + (sig(ep=I) if sig.has("ep") else 0.0)  # what the ground station is told
+    v_est = sig(v=I) - (sig(wd=I) if sig.has("w") else 0.0)  # what the autopilot's loop closes on
+    phi_dot = sig(phi=-K - c * L) + c * L @ p_meas
     theta = sig(phi=-K)
     theta_dot = -K @ phi_dot
     u = theta_dot - G @ (sig(vh=I) - theta)
-    innov = sig(p=I, ph=-I)
+    innov = p_meas - sig(ph=I)
     v = sig(v=I)
     # the cancelled disturbance estimate: theta - d̂ sent in velocity mode, u - d̂ in acceleration mode;
     # the observer predicts with u - b d̂ + b d̂ = u, so its rows keep their form
@@ -141,31 +202,80 @@ def _mode_matrix(L: np.ndarray, k: np.ndarray, gamma: np.ndarray, c: float, xi1:
     theta_sent = theta - d_hat if mode == "velocity" else theta
     u_sent = u if mode == "velocity" else u - d_hat
     if mode == "velocity":
-        cmd = theta_dot + model.vel_p * (theta_sent - v) + (model.vel_i * sig(xi=I) if "xi" in at else 0.0)
+        cmd = theta_dot + model.vel_p * (theta_sent - v_est) + (model.vel_i * sig(xi=I) if sig.has("xi") else 0.0)
     elif model.accel_mode == "integrate":
-        cmd = u_sent + model.vel_p * (sig(vr=I) - v)
+        cmd = u_sent + model.vel_p * (sig(vr=I) - v_est)
     else:
         cmd = model.accel_gain * u_sent
     delayed = cmd * float(Dd[0, 0])
     for j in range(md):
         delayed = delayed + float(Cd[0, j]) * sig(**{f"d{j}": I})
     a_ach = sig(aa=I) if model.lag_s > 0 else delayed
-    rows = {"phi": phi_dot, "p": v, "v": a_ach - model.drag_per_s * v, "ph": sig(vh=I) + X1 @ innov,
-            "vh": u + X2 @ innov}
+    rows = {"phi": phi_dot, "p": v, "v": a_ach - model.drag_per_s * v, "ph": sig(vh=I) + np.diag(xi1) @ innov,
+            "vh": u + np.diag(xi2) @ innov, "xi": theta_sent - v_est, "vr": u_sent,
+            "aa": (delayed - sig(aa=I)) / model.lag_s if model.lag_s > 0 else v}
     if xi3 is not None:
         rows["dh"] = np.diag(xi3) @ innov
-    if "xi" in at:
-        rows["xi"] = theta_sent - v
-    if "vr" in at:
-        rows["vr"] = u_sent
     for j in range(md):
         r = float(Bd[j, 0]) * cmd
         for i in range(md):
             r = r + float(Ad[j, i]) * sig(**{f"d{i}": I})
         rows[f"d{j}"] = r
-    if "aa" in at:
-        rows["aa"] = (delayed - sig(aa=I)) / model.lag_s
+    if wander is not None:
+        rows.update(_wander_rows(sig, wander, I))
     return np.vstack([rows[nm] for nm in names])
+
+
+def _noise_input(names: list[str], wander: Wander) -> np.ndarray:
+    """(S, 2) the white noise of one vehicle's drift and position error into its shaping states."""
+    at = {nm: j for j, nm in enumerate(names)}
+    B = np.zeros((len(names), 2))
+    if "wd" in at:
+        om = wander.vel_error_std_mps / wander.wander_std_m
+        B[at["wd"], 0] = math.sqrt(4.0 * om ** 3) * wander.wander_std_m
+    if "epd" in at:
+        om = 1.0 / wander.pos_error_tau_s
+        B[at["epd"], 1] = math.sqrt(4.0 * om ** 3) * wander.pos_error_std_m
+    elif "ep" in at:
+        B[at["ep"], 1] = wander.pos_error_std_m * math.sqrt(2.0 / wander.pos_error_tau_s)
+    return B
+
+
+def wander_rms(graph: Graph, k: float, gamma: float, c: float, xi1: float, xi2: float, model: LoopModel, mode: str,
+               delay_s: float, wander: Wander, xi3: float | None = None) -> float | None:
+    """The predicted steady RMS (m) of the worst pair's horizontal formation error, as the ground station
+    measures it (reported positions), under the autopilot's disturbances: the stationary covariance
+    of the linear loop (continuous Lyapunov equation) per Laplacian mode, with equal gains on an
+    undirected graph (None otherwise); inf when the loop is unstable. Vehicles' disturbances are
+    independent, so each mode of the orthonormal eigenbasis U gets unit white noise and the pair
+    (i, j) sees, per axis, sum_m (U_im - U_jm)² var_m; two horizontal axes."""
+    import scipy.linalg
+
+    L = np.asarray(graph.laplacian, dtype=float)
+    if not np.allclose(L, L.T):
+        return None
+    lams, U = np.linalg.eigh(L)
+    one = np.ones(1)
+    var = np.zeros(lams.size)
+    names = _state_names(model, mode, pade(delay_s)[0].shape[0], xi3, wander)
+    at = {nm: j for j, nm in enumerate(names)}
+    B = _noise_input(names, wander)
+    C = np.zeros(len(names))
+    C[at["p"]] = 1.0
+    if "ep" in at:
+        C[at["ep"]] = 1.0
+    for m, lam in enumerate(lams):
+        if abs(lam) < 1e-9:
+            continue
+        A = _mode_matrix(np.array([[lam]]), one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s,
+                         None if xi3 is None else one * xi3, wander)
+        if np.max(np.linalg.eigvals(A).real) >= -1e-9:
+            return math.inf
+        X = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+        var[m] = float(C @ X @ C)
+    diff = U[:, None, :] - U[None, :, :]  # (N, N, modes)
+    pair = np.einsum("ijm,m->ij", diff * diff, var)
+    return float(np.sqrt(2.0 * pair.max()))
 
 
 def mode_eigenvalues(lams: np.ndarray, k: float, gamma: float, c: float, xi1: float, xi2: float,
@@ -329,31 +439,48 @@ class GainSuggestion:
     c: float
     certificate: AutopilotCertificate
     required_rate: float  # 1/s the settling time asks for (with its margin)
+    walk_std: float | None = None  # the disturbance state's random walk (None: without it)
+    wander_rms_m: float | None = None  # predicted steady error of the worst pair under the model's disturbances
+
+
+GAIN_GRID = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+ObserverGains = Callable[[float, "float | None"], "tuple[float, float, float | None]"]
 
 
 def suggest_with_autopilot(graph: Graph, xi1: np.ndarray, xi2: np.ndarray, model: LoopModel, mode: str,
                            control_period_s: float, required_rate: float, max_accel_mps2: float = 0.0,
-                           grid: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
-                           ) -> GainSuggestion | None:
+                           grid: tuple[float, ...] = GAIN_GRID, wander: Wander | None = None,
+                           observer_gains: ObserverGains | None = None,
+                           walks: tuple[float | None, ...] = (None,)) -> GainSuggestion | None:
     """Uniform gains (k, γ, c) on a grid whose loop with the autopilot decays at required_rate or
     faster, without a warning (damping, delay margin, jerk lag); of those, the largest delay
-    margin, then the smallest gains. None if no grid point qualifies."""
+    margin, then the smallest gains. None if no grid point qualifies.
+
+    With wander (the model's disturbances) the choice is the smallest predicted steady formation
+    error (`wander_rms`), trying each disturbance-state strength in walks (None: without the state);
+    observer_gains(gamma, walk) gives the filter's continuous gains (xi1, xi2, xi3) (in velocity mode
+    they depend on gamma, the disturbance's input gain)."""
     N = graph.n_vehicles
-    best: tuple[float, float, GainSuggestion] | None = None
-    for k in grid:
-        for gamma in grid:
-            for c in grid:
-                ks, gs = np.full(N, k), np.full(N, gamma)
-                z, _ = closed_loop_eigenvalues(graph, ks, gs, c, xi1, xi2, model, mode,
-                                               model.delay_s + 0.5 * control_period_s)
-                if np.max(z.real) > -required_rate or _damping(z)[0] < OSCILLATORY_DAMPING:
-                    continue
-                cert = certify_with_autopilot(graph, ks, gs, c, xi1, xi2, model, mode, control_period_s,
-                                              float("nan"), max_accel_mps2)
-                if cert.warnings:
-                    continue
-                margin = cert.delay_margin_s if cert.delay_margin_s is not None else MAX_MARGIN_S
-                key = (margin, -(k + gamma + c))
-                if best is None or key > (best[0], best[1]):
-                    best = (margin, -(k + gamma + c), GainSuggestion(k, gamma, c, cert, required_rate))
-    return None if best is None else best[2]
+    best: tuple[tuple[float, float], GainSuggestion] | None = None
+    delay = model.delay_s + 0.5 * control_period_s
+    for walk in walks:
+        for k, gamma, c in itertools.product(grid, grid, grid):
+            x1, x2, x3 = observer_gains(gamma, walk) if observer_gains else (float(xi1[0]), float(xi2[0]), None)
+            ks, gs, arr3 = np.full(N, k), np.full(N, gamma), None if x3 is None else np.full(N, x3)
+            z, _ = closed_loop_eigenvalues(graph, ks, gs, c, np.full(N, x1), np.full(N, x2), model, mode, delay, arr3)
+            if np.max(z.real) > -required_rate or _damping(z)[0] < OSCILLATORY_DAMPING:
+                continue
+            rms = wander_rms(graph, k, gamma, c, x1, x2, model, mode, delay, wander, x3) if wander else None
+            if wander is not None and (rms is None or not math.isfinite(rms)):
+                continue
+            cert = None
+            if best is None or wander is None or rms < -best[0][0]:  # type: ignore[operator]
+                cert = certify_with_autopilot(graph, ks, gs, c, np.full(N, x1), np.full(N, x2), model, mode,
+                                              control_period_s, float("nan"), max_accel_mps2, xi3=arr3)
+            if cert is None or cert.warnings:
+                continue
+            margin = cert.delay_margin_s if cert.delay_margin_s is not None else MAX_MARGIN_S
+            key = (-rms, -(k + gamma + c)) if rms is not None else (margin, -(k + gamma + c))
+            if best is None or key > best[0]:
+                best = (key, GainSuggestion(k, gamma, c, cert, required_rate, walk, rms))
+    return None if best is None else best[1]

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import yaml
@@ -120,7 +122,7 @@ def test_px4_velocity_step_matches_the_identification_flights_within_the_reporte
     assert np.max(np.abs(model - measured)) < fit["velocity_rms_mps"] + 2 * m.vel_error_std_mps
     # and the deterministic response alone (no estimate error) is within the fit error
     det = load_model("px4").__class__(**{**m.to_dict(), "vel_error_std_mps": 0.0, "pos_error_std_m": 0.0,
-                                         "wander_std_m": 0.0})
+                                         "wander_std_m": 0.0, "accel_bias_std_mps2": 0.0})
     core = _tracking_core(det, 1)
     core.setpoint[:, 3:6] = (1.0, 0.0, 0.0)
     v = []
@@ -144,3 +146,46 @@ def test_arducopter_acceleration_path_is_jerk_limited_and_lags():
             a.append((core.plant.v[0, 1] - v0) / 0.02)
         k = int(np.argmax(np.array(a) > 2.9))
         assert abs((k + 1) * 0.02 - t_reach) <= 0.12, (name, k)
+
+
+def _semivariogram(series: list[np.ndarray], lags: tuple[int, ...]) -> np.ndarray:
+    return np.array([0.5 * np.mean(np.concatenate([(x[j:] - x[:-j]) ** 2 for x in series])) for j in lags])
+
+
+@pytest.mark.skipif(not IDENT.is_dir(), reason="../shared/data/sitl/px4_sih_identification is not here")
+def test_px4_reported_position_error_is_smooth_like_the_hover_flights():
+    """The EKF's reported-position error (reported minus truth) grows as h² at short lags in the hover
+    flights: a smooth process. The model's (second order) matches its semivariogram within a factor
+    of 2 from 0.24 s to 6 s (1.5 at most today); an Ornstein-Uhlenbeck error of the same std and correlation time has
+    10-40 times too much short-lag motion, which a loop cannot follow."""
+    from sitl_mock.vehicle_model import ModelState, advance_errors, init_errors
+
+    dt = 0.024  # LOCAL_POSITION_NED's mean interval in those flights
+    lags = (10, 25, 50, 100, 250)
+    data = []
+    for f in sorted(IDENT.glob("flight*_hover.csv")):
+        d = np.genfromtxt(f, delimiter=",", names=True)
+        data += [d[a] - d[f"truth_{a}"] for a in ("x", "y")]
+    measured = _semivariogram(data, lags)
+    m = load_model("px4")
+    assert m.pos_error_order == 2.0
+    ms = ModelState.zeros(200, m, dt)
+    rng = np.random.default_rng(5)
+    init_errors(ms, m, rng)
+    trace = []
+    for _ in range(int(60.0 / dt)):
+        advance_errors(ms, m, dt, rng)
+        trace.append(ms.e_p[:, :2].copy())
+    ep = np.array(trace)  # (T, 200, 2)
+    model = _semivariogram([ep[:, i, a] for i in range(200) for a in range(2)], lags)
+    ratio = model / measured
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    ou = replace(m, pos_error_order=1.0, pos_error_tau_s=3.87)
+    ms = ModelState.zeros(200, ou, dt)
+    init_errors(ms, ou, rng)
+    trace = []
+    for _ in range(int(60.0 / dt)):
+        advance_errors(ms, ou, dt, rng)
+        trace.append(ms.e_p[:, :2].copy())
+    ep = np.array(trace)
+    assert _semivariogram([ep[:, i, a] for i in range(200) for a in range(2)], lags)[0] > 8 * measured[0]
