@@ -51,7 +51,9 @@ reference:
   rate: 1.0
   pins: [1, 7]
 
-controller: {k: 2.0, gamma: 4.0, c: 2.0, mu: 5.0}
+# gentler than the paper's: the PX4 model's delay margin is 0.38 s (0.10 s at k 2, gamma 4, c 2), so
+# neighbour data a few ticks old (Zenoh, a dropped state) does not make the formation ring
+controller: {k: 1.0, gamma: 3.0, c: 1.0, mu: 5.0}
 
 observer:
   type: kalman
@@ -61,6 +63,8 @@ observer:
   initial_position_std_m: 0.1
   initial_velocity_std_mps: 0.5
 
-control_rate_hz: 50.0
+# 25 Hz: twelve agents and the mock share two cores in real time (`run --agents`); the central run
+# flies the same rate. PX4 offboard needs setpoints above 2 Hz.
+control_rate_hz: 25.0
 setpoint: {mode: acceleration, max_accel_mps2: 5.0, max_speed_mps: 5.0, anti_windup: none}  # decentralised: no governor
 safety: {geofence_radius_m: 80.0, max_altitude_m: 20.0, min_separation_m: 0.5, end_action: hold, filter: off}  # decentralised: no fleet-wide filter

@@ -202,14 +202,15 @@ class AgentLoop:
     # ------------------------------------------------------------------ one tick
 
     def _neighbour_states(self, t_s: float, res: AgentResult) -> dict[int, NeighbourState]:
-        usable = self.buffer.usable(t_s)
-        finished = self.roster.finished()
         out: dict[int, NeighbourState] = {}
         age = 0.0
-        for j in self.row.in_neighbours():
+        for j in self.row.in_neighbours().tolist():
             sid = int(self.sysids[j])
             m = self.buffer.at(sid, t_s) if self.lockstep else None  # lockstep: exactly this tick's
-            m = m or usable.get(sid) or (self.buffer.newest.get(sid) if sid in finished else None)
+            m = m or self.buffer.newest.get(sid)
+            # older than the bound: not usable, unless the neighbour has finished the mission
+            if m is not None and t_s - m.t_s > self.buffer.max_age_s and sid not in self.roster.finished():
+                m = None
             if m is None:
                 raise _Fault(f"no usable state from in-neighbour sysid {int(self.sysids[j])}")
             out[int(j)] = NeighbourState(m.t_s, m.p, m.phi, m.vd_hat)

@@ -13,13 +13,14 @@ import hashlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from swarm_mav.agent.bus import Bus, BusEvent, Faults, mission_key, zenoh_config
+from swarm_mav.agent.freshness import freshness_bound
 from swarm_mav.agent.loop import AgentLoop, AgentResult
 from swarm_mav.agent.message import StateMessage, mission_hash
 from swarm_mav.agent.neighbours import NeighbourBuffer
@@ -70,7 +71,7 @@ class AgentOptions:
     zenoh_mode: str = "client"
     out_dir: Path | None = None
     lockstep: bool = False
-    max_age_ms: float = 300.0
+    max_age_ms: float | None = None  # None: derived (`swarm_mav.agent.freshness`)
     drop: float = 0.0
     delay_ms: float = 0.0
     seed: int = 0
@@ -84,6 +85,12 @@ class AgentOptions:
     record: bool = True
     live: str | None = None  # --live HOST:PORT: serve this agent's record over Foxglove WebSocket
     live_wait_s: float = 0.0
+
+    @property
+    def max_age_s(self) -> float:
+        if self.max_age_ms is None:
+            raise ValueError("the neighbour freshness bound is not resolved yet (run_agent derives it)")
+        return self.max_age_ms / 1000.0
 
 
 @dataclass
@@ -115,6 +122,18 @@ class AgentSummary:
         return "\n".join(lines)
 
 
+def _max_age_ms(scenario: Scenario, options: AgentOptions, progress: Progress) -> float:
+    """--max-age-ms, or the bound derived from the rate, the added delay and the drop rate."""
+    if options.max_age_ms is not None:
+        return options.max_age_ms
+    graph = scenario.graph
+    edges = sum(len(graph.neighbours(i)) for i in range(scenario.n_vehicles))
+    f = freshness_bound(rate_hz=1.0 / scenario.dt_s, delay_s=options.delay_ms / 1000.0, drop=options.drop,
+                        edges=edges, duration_s=scenario.mission.duration_s)
+    progress.message(f.line())
+    return 1000.0 * f.max_age_s
+
+
 def check_delay(scenario: Scenario, max_age_ms: float, progress: Progress) -> None:
     """The delayed-data certificate at the freshness bound; refuse to fly when it fails."""
     d = int(np.ceil(max_age_ms / (1000.0 * scenario.dt_s) - 1e-9))
@@ -127,6 +146,7 @@ def check_delay(scenario: Scenario, max_age_ms: float, progress: Progress) -> No
     if not dc.stable:
         raise PreflightError(f"decentralised flight is not certified with neighbour data up to {max_age_ms:g} ms "
                              f"old ({dc.line()}): lower --max-age-ms or the gains; nothing armed")
+    progress.message(f"certified: {dc.line()}")
 
 
 def run_agent(mission: Mission, options: AgentOptions, progress: Progress | None = None) -> AgentSummary:
@@ -141,19 +161,16 @@ def run_agent(mission: Mission, options: AgentOptions, progress: Progress | None
 
         raise MissionError(GOVERNOR_MESSAGE, path=mission.path, field="setpoint.anti_windup")
     scenario = preflight_mission(mission, bool(options.connect), False, progress)
-    check_delay(scenario, options.max_age_ms, progress)
+    max_age_ms = _max_age_ms(scenario, options, progress)
+    options = replace(options, max_age_ms=max_age_ms)
+    check_delay(scenario, max_age_ms, progress)
     sysid = int(mission.vehicles.sysids[options.vehicle - 1])
     summary = AgentSummary(mission.name, sysid, "completed")
     recorder = live = None
     if options.live is not None and not (options.record and options.out_dir is not None):
         raise PreflightError("--live serves the agent's flight record: it needs the record (an output directory)")
     if options.record and options.out_dir is not None:
-        from swarm_mav.live.session import open_record_with_view
-
-        Path(options.out_dir).mkdir(parents=True, exist_ok=True)
-        recorder, live = open_record_with_view(  # the live view of its own vehicle
-            Path(options.out_dir) / "run.mcap", mission.text, scenario, source="agent", say=progress.message,
-            live=options.live, live_wait_s=options.live_wait_s, keep=np.array([options.vehicle - 1]))
+        recorder, live = _open_record(Path(options.out_dir) / "run.mcap", mission, scenario, options, progress)
         summary.record = str(Path(options.out_dir) / "run.mcap")
     try:
         with _stop_on_signals() as stop:
@@ -166,6 +183,23 @@ def run_agent(mission: Mission, options: AgentOptions, progress: Progress | None
     if options.out_dir is not None:
         _write_summary(Path(options.out_dir), summary)
     return summary
+
+
+def _open_record(path: Path, mission: Mission, scenario: Scenario, options: AgentOptions,
+                 progress: Progress) -> tuple[Any, Any]:
+    """This agent's run.mcap. The live painter (scene and status for Foxglove) only with --live:
+    painting every tick cost a quarter of an agent's CPU, a dozen agents share the machine, and
+    neither the merged fleet record nor the report reads what it paints."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if options.live is None:
+        from swarm_mav.record.writer import FlightRecorder
+
+        return FlightRecorder(path, mission.text, source="agent"), None
+    from swarm_mav.live.session import open_record_with_view
+
+    return open_record_with_view(path, mission.text, scenario, source="agent", say=progress.message,
+                                 live=options.live, live_wait_s=options.live_wait_s,
+                                 keep=np.array([options.vehicle - 1]))
 
 
 def _write_summary(out: Path, s: AgentSummary) -> None:
@@ -456,7 +490,7 @@ def _formation(ctx: _Ctx, scenario: Scenario, frame: MissionFrame, run_rec: RunR
         run_rec.control_start(boot0_ms=boot0, start_ms=folder.last_ms, p0=folder.p, z_ref_m=np.array([z_ref]),
                               offsets=frame.offsets(np.array([me])), clock_source=clock_source, flavours=[flavour])
     sysids = np.array(ctx.roster.sysids, dtype=np.int64)
-    buffer = NeighbourBuffer([int(sysids[j]) for j in row.in_neighbours()], ctx.options.max_age_ms / 1000.0)
+    buffer = NeighbourBuffer([int(sysids[j]) for j in row.in_neighbours()], ctx.options.max_age_s)
     for msg in ctx.early[-64 * len(buffer.sysids) - 1:]:
         buffer.put(msg)
     loop = AgentLoop(station, ctx.bus, ctx.roster, row, frame, folder, sysids,

@@ -67,50 +67,52 @@ class RowCore:
         self.core = FlightCore(scenario, z_ref_m=z)
         self.index = index
         self.N = N
+        self._index_graph()
+
+    def _index_graph(self) -> None:
+        """Where this vehicle and its in-neighbours sit in the (possibly reduced) core: computed
+        when the graph changes, not every tick."""
+        keep = self.core.keep
+        self._active = bool(np.isin(self.index, keep))
+        self._me = int(np.searchsorted(keep, self.index))
+        nbrs = keep[self.core.law.graph.neighbours(self._me)] if self._active else np.array([], dtype=int)
+        self._nbrs = np.asarray(nbrs, dtype=int)
+        self._nbr_local = [(int(j), int(np.searchsorted(keep, j))) for j in self._nbrs]
 
     @property
     def active(self) -> bool:
         """Still in the formation."""
-        return bool(np.isin(self.index, self.core.keep))
+        return self._active
 
     def in_neighbours(self) -> np.ndarray:
         """0-based fleet indices this vehicle listens to, in the current (possibly reduced) graph."""
-        keep = self.core.keep
-        if not self.active:
-            return np.array([], dtype=int)
-        local = int(np.searchsorted(keep, self.index))
-        return keep[self.core.law.graph.neighbours(local)]
-
-    def _local(self, index: int) -> int:
-        return int(np.searchsorted(self.core.keep, index))
+        return self._nbrs
 
     def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Integrate phi_i, vd_hat_i up to t_s; returns them (to publish). Idempotent for one t_s."""
         state = self.core.advance_to(t_s)
-        i = self._local(self.index)
-        return state.phi[i].copy(), state.vd_hat[i].copy()
+        return state.phi[self._me].copy(), state.vd_hat[self._me].copy()
 
     def command(self, t_s: float, p: np.ndarray, fresh: bool,
                 neighbours: Mapping[int, NeighbourState]) -> Command:
         """Tick k: own newest sample p (3,) at t_s (fresh: new since the last tick), and the
         in-neighbours' states by fleet index. Returns the Command with only this vehicle active."""
         core = self.core
-        self.advance_to(t_s)
+        state = core.advance_to(t_s)
         law = core.law
-        phi = np.zeros_like(core.state.phi)
-        vd_hat = np.zeros_like(core.state.vd_hat)
-        me = self._local(self.index)
-        phi[me], vd_hat[me] = core.state.phi[me], core.state.vd_hat[me]
+        phi = np.zeros_like(state.phi)
+        vd_hat = np.zeros_like(state.vd_hat)
+        me = self._me
+        phi[me], vd_hat[me] = state.phi[me], state.vd_hat[me]
         P = np.zeros((self.N, 3))
         P[self.index] = p
-        for j in self.in_neighbours():
-            nb = neighbours.get(int(j))
+        for j, local in self._nbr_local:
+            nb = neighbours.get(j)
             if nb is None:
-                raise KeyError(f"no state from in-neighbour index {int(j)}")
-            local = self._local(int(j))
+                raise KeyError(f"no state from in-neighbour index {j}")
             phi[local], vd_hat[local] = nb.phi, nb.vd_hat
             P[j] = extrapolate_neighbour(law, local, nb.p, nb.vd_hat, nb.t_s, t_s)
-        core.state = replace(core.state, phi=phi, vd_hat=vd_hat)
+        core.state = replace(state, phi=phi, vd_hat=vd_hat)
         mask = np.zeros(self.N, dtype=bool)
         mask[self.index] = fresh
         cmd = core.tick(t_s, Samples(mask, np.full(self.N, t_s), P))
@@ -120,18 +122,19 @@ class RowCore:
         """The central watch's rule, unchanged: take the (N,) bool `lost` out of the formation, or
         raise GraphError / StabilityError when the rest fail the certificate (then every agent holds)."""
         self.core.drop(lost)
+        self._index_graph()
 
 
 def _only(cmd: Command, index: int) -> Command:
     """The command with every row but `index` inactive and zero."""
-    mine = np.zeros_like(cmd.active)
-    mine[index] = cmd.active[index]
+    on = bool(cmd.active[index])
 
     def row(a: np.ndarray) -> np.ndarray:
         out = np.zeros_like(a)
-        out[mine] = a[mine]
+        if on:
+            out[index] = a[index]
         return out
 
-    return Command(cmd.t_s, mine, row(cmd.u), row(cmd.theta), row(cmd.theta_dot), row(cmd.phi),
+    return Command(cmd.t_s, row(cmd.active), row(cmd.u), row(cmd.theta), row(cmd.theta_dot), row(cmd.phi),
                    row(cmd.vd_hat), row(cmd.p_hat), row(cmd.v_hat), row(cmd.acceleration),
-                   row(cmd.velocity), cmd.saturated & mine)
+                   row(cmd.velocity), row(cmd.saturated))

@@ -31,9 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None, help="output directory for this agent's run.mcap")
     parser.add_argument("--lockstep", action="store_true",
                         help="the autopilot is a lockstep sitl-mock: wait for every neighbour's state each tick")
-    parser.add_argument("--max-age-ms", type=float, default=300.0, metavar="MS",
+    parser.add_argument("--max-age-ms", type=float, default=None, metavar="MS",
                         help="neighbour data older than this is not used and the neighbour counts as lost "
-                             "(default 300)")
+                             "(default: derived from the control rate, --delay-ms and --drop; about 300 "
+                             "without faults)")
     parser.add_argument("--drop", type=float, default=0.0, metavar="F",
                         help="fault injection: drop this fraction of received neighbour states (0..1)")
     parser.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
@@ -56,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if not 0.0 <= args.drop < 1.0:
         raise MissionError(f"--drop must be in [0, 1), got {args.drop}")
-    if not args.delay_ms >= 0.0 or not args.max_age_ms > 0.0:
+    if not args.delay_ms >= 0.0 or not (args.max_age_ms is None or args.max_age_ms > 0.0):
         raise MissionError(f"--delay-ms must be >= 0 and --max-age-ms > 0, got {args.delay_ms}, {args.max_age_ms}")
     out = Path(args.out) if args.out else Path("out") / mission.name / f"agent-{args.vehicle}"
     options = AgentOptions(vehicle=args.vehicle, connect=args.connect, zenoh=tuple(args.zenoh),
