@@ -28,8 +28,8 @@ def _ranked_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray
     """(veh (T,), R (T, top) row indices by violation, -1 padded; rows (M,), their vehicle
     positions (M,)) for the vehicles `todo` (N,) bool."""
     rows = np.flatnonzero(todo[owner])
-    own = owner[rows]
-    slack = np.einsum("ij,ij->i", a[rows], xn[own]) - b[rows]
+    own = owner.take(rows)
+    slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
     order = np.lexsort((-slack, own))
     r_sorted, o_sorted = rows[order], own[order]
     veh, first = np.unique(o_sorted, return_index=True)
@@ -53,8 +53,8 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         return x, ok
     veh, R, rows, row_pos = _ranked_rows(xn, owner, a, b, todo, top)
     T = len(veh)
-    x0 = xn[veh]
-    a_rows, b_rows = a[rows], b[rows]
+    x0 = xn.take(veh, axis=0)
+    a_rows, b_rows = a.take(rows, axis=0), b.take(rows)
     best, best_x = np.full(T, np.inf), np.zeros((T, k))
     combos = [c for m in ((2, 3) if k == 3 else (2,)) for c in combinations(range(top), m)]
     for ranks in combos:
@@ -63,9 +63,9 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         if not valid.any():
             continue
         S = np.where(S >= 0, S, 0)
-        cand, lam_ok = (_project2 if len(ranks) == 2 else _project3)(x0, a[S], b[S])
+        cand, lam_ok = (_project2 if len(ranks) == 2 else _project3)(x0, a.take(S, axis=0), b.take(S))
         valid &= lam_ok & (np.einsum("ij,ij->i", cand, cand) <= limit * limit)
-        miss = np.einsum("ij,ij->i", a_rows, cand[row_pos]) - b_rows > FEAS_TOL
+        miss = np.einsum("ij,ij->i", a_rows, cand.take(row_pos, axis=0)) - b_rows > FEAS_TOL
         valid &= np.bincount(row_pos[miss], minlength=T) == 0
         dist = np.einsum("ij,ij->i", cand - x0, cand - x0)
         take = valid & (dist < best)

@@ -50,6 +50,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from swarm_mav.control.cbf_closed_form import few_active
+from swarm_mav.control.cbf_neighbours import candidate_pairs, pair_radius
 from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
 
 __all__ = [
@@ -155,32 +156,17 @@ class FilterResult:
 # ------------------------------------------------------------------ constraints
 
 
-def neighbour_radius(params: FilterParams, max_speed_mps: float) -> float:
-    """A distance beyond which no pair constraint can bind for any admissible command, when no
-    vehicle moves faster than max_speed_mps (so a pair closes at most at twice that)."""
-    Ds, w = params.separation_m, 2.0 * max_speed_mps
-    if params.mode == "velocity":
-        Ds += params.lag_s * w
-        g = params.gamma
-        return 2.0 * w / g + float(np.sqrt(4.0 * w * w / (g * g) + Ds * Ds))  # gamma h / 4d >= w / 2
-    return float(_pair_radius(params, np.array(w)))
-
-
-def _pair_radius(params: FilterParams, w: np.ndarray) -> np.ndarray:
-    """Acceleration mode: the distance beyond which a pair closing at no more than w (m/s, (P,))
-    has a row that no admissible command can break. With the period's separation Ds + dt w and
-    sqrt(2A(d - Ds - dt w)) >= w + h_f: h >= h_f, the A-term A pv d / root >= -A d (root >= w >=
-    -pv), |dp . du| <= 2 limit d, so gamma h_f^3 >= 2 limit + A makes b_ij >= -dp . du for every
-    command."""
-    Ds, A = params.separation_m, 2.0 * params.alpha_mps2
-    h_f = ((2.0 * params.limit + A) / params.gamma) ** (1.0 / 3.0)
-    return Ds + params.dt_s * w + (w + h_f) ** 2 / (2.0 * A)
+def neighbour_radius(params: FilterParams, max_speed_mps: float, reach: float | None = None) -> float:
+    """A distance beyond which no pair constraint can bind for any command of norm <= reach (default:
+    the limit, every admissible command), when no vehicle moves faster than max_speed_mps (so a pair
+    closes at most at twice that). Derivation: `cbf_neighbours`."""
+    return float(pair_radius(params, 2.0 * max_speed_mps, params.limit if reach is None else reach))
 
 
 def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
                params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
-    dp = p[own] - p[oth]
-    dv = v[own] - v[oth]
+    dp = p.take(own, axis=0) - p.take(oth, axis=0)
+    dv = v.take(own, axis=0) - v.take(oth, axis=0)
     d = np.maximum(np.linalg.norm(dp, axis=1), GAP_FLOOR_M)
     a = -dp / d[:, None]
     pv = np.einsum("ij,ij->i", dp, dv) / d  # range rate: < 0 when closing
@@ -242,25 +228,29 @@ def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray,
 
 
 def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: np.ndarray,
-                      params: FilterParams, symmetric: bool = False, bound: float | None = None) -> Constraints:
+                      params: FilterParams, symmetric: bool = False,
+                      bound: float | np.ndarray | None = None) -> Constraints:
     """Every vehicle's rows. p, v : (N, k) mission-frame positions and velocity estimates;
     pairs : (P, 2) directed (owner, other) pairs to constrain; owners : vehicles to fence.
     symmetric : pairs are unordered instead, each pair's row computed once and given to both
     vehicles (b is the same for both, a flips). bound : drop the rows with b >= bound, which no
-    command of norm <= bound can break (|a . x| <= |x|; a pair's two rows go together)."""
+    command of norm <= bound can break (|a . x| <= |x|; a pair's two rows go together, held to the
+    larger of their vehicles' bounds); a float, or (N,) one per vehicle."""
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     own, oth = pairs[:, 0], pairs[:, 1]
     a_pair, b_pair = _pair_rows(p, v, own, oth, params)
-    if bound is not None:
-        keep = b_pair < bound
+    per = None if bound is None else np.broadcast_to(np.asarray(bound, dtype=float), (len(p),))
+    if per is not None:
+        keep = b_pair < np.maximum(per.take(own), per.take(oth))
         own, oth, a_pair, b_pair = own[keep], oth[keep], a_pair[keep], b_pair[keep]
     if symmetric:
         own, oth = np.r_[own, oth], np.r_[oth, own]
         a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.r_[b_pair, b_pair]
     blocks = [(own, oth, np.full(len(own), KIND_PAIR), a_pair, b_pair)]
     for i, a, b, bit in _fence_rows(p, v, np.asarray(owners, dtype=np.intp), params):
-        if bound is not None:
-            i, a, b = i[b < bound], a[b < bound], b[b < bound]
+        if per is not None:
+            keep = b < per.take(i)
+            i, a, b = i[keep], a[keep], b[keep]
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
     order = np.argsort(own, kind="stable")
@@ -285,9 +275,9 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     top = order[first]  # each owner's most violated row
     top = top[slack[top] > 0]
     cand = xn.copy()
-    cand[cons.owner[top]] -= slack[top, None] * cons.a[top]
+    cand[cons.owner.take(top)] -= slack.take(top)[:, None] * cons.a.take(top, axis=0)
     hit = n_viol > 0
-    miss = (np.einsum("ij,ij->i", cons.a, cand[cons.owner]) - cons.b > FEAS_TOL) & hit[cons.owner]
+    miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
     bad = np.bincount(cons.owner[miss], minlength=N) > 0
     ok = hit & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
     return n_viol, cand, ok
@@ -305,7 +295,7 @@ def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: Filter
                 brake: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows;
     braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill)."""
-    slack = np.einsum("ij,ij->i", cons.a, xn[cons.owner]) - cons.b
+    slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
     n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
     x = xn.copy()
     x[ok] = cand[ok]
@@ -365,17 +355,19 @@ def _reverse_rows(cons: Constraints, n: int) -> np.ndarray:
 
 
 def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
-           params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The split QPs (`_solve_pass`). The split form trusts each neighbour to meet its half; a
     vehicle pressed from several sides (a jam) cannot, and its neighbours, keeping to their halves,
     would close in on it. So the vehicles whose split QPs are infeasible are solved together, one
     QP with whole pair constraints (`solve_group`); then each of their neighbours takes what the
     group's fixed commands leave of the whole pair constraint (its row's b less what the group
     member missed its half by) and solves again. braked : the vehicles still infeasible (their
-    least violation is sent, reported)."""
+    least violation is sent, reported). longest : (N,) each vehicle's longest command over the
+    passes (the split pass decides who is jammed: `filter_fleet` checks its reach on both)."""
     x, changed, braked = _solve_pass(xn, v, cons, params, brake=False)
+    first = np.sqrt(np.einsum("ij,ij->i", x, x))
     if not braked.any():
-        return x, changed, braked
+        return x, changed, braked, first
     N = len(xn)
     rev = _reverse_rows(cons, N)
     group = np.flatnonzero(braked)
@@ -385,7 +377,7 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
         x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
     fixed = np.zeros(N, dtype=bool)
     fixed[group] = True
-    miss = np.einsum("ij,ij->i", cons.a[rev], x[cons.owner[rev]]) - cons.b[rev]
+    miss = np.einsum("ij,ij->i", cons.a.take(rev, axis=0), x.take(cons.owner.take(rev), axis=0)) - cons.b.take(rev)
     take = (cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner] & (miss > FEAS_TOL)
     if take.any():
         b = np.where(take, cons.b - miss, cons.b)
@@ -395,15 +387,15 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
         sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], b[sel])
         x2, ch2, br2 = _solve_pass(xn, v, sub, params)
         x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
-    return x, changed, braked
+    return x, changed, braked, np.maximum(first, np.sqrt(np.einsum("ij,ij->i", x, x)))
 
 
 def _binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
              braked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n_active (N,), kinds (N,) uint8, pairs (M, 2)) of the rows that bind at x."""
     N = len(x)
-    tight = np.einsum("ij,ij->i", cons.a, x[cons.owner]) - cons.b >= -1e-6
-    tight &= changed[cons.owner]
+    tight = np.einsum("ij,ij->i", cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
+    tight &= changed.take(cons.owner)
     n_active = np.bincount(cons.owner[tight], minlength=N)
     kinds = np.zeros(N, dtype=np.uint8)
     np.bitwise_or.at(kinds, cons.owner[tight], cons.kind[tight])
@@ -420,31 +412,33 @@ def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: Fi
     """Filter every vehicle's command. p, v : (N, k) mission-frame positions and velocity
     estimates (k = 2 or 3; the ceiling needs k = 3); x_nominal : (N, k) the saturated nominal
     command; mask : (N,) vehicles in the formation (the others are neither filtered nor obstacles).
-    Neighbours come from a k-d tree within `neighbour_radius`, never all N^2 pairs."""
+    Neighbours come from a k-d tree, never all N^2 pairs: each pair within the radius where its rows
+    could bind for commands as long as its vehicles' reach (`cbf_neighbours`). Each vehicle's reach
+    starts at its nominal's norm (the filtered command is no longer while 0 is admissible); a
+    vehicle whose command came out longer at any stage is given the limit and the fleet solved again,
+    so the answer is the one with every row of every pair."""
     p, v, xn = (np.asarray(a, dtype=float) for a in (p, v, x_nominal))
     N = len(p)
     idx = np.arange(N) if mask is None else np.flatnonzero(mask)
-    speed = float(np.linalg.norm(v[idx], axis=1).max(initial=0.0))
-    if params.mode == "velocity":
-        speed = max(speed, params.limit)
-    min_sep = float("inf")
-    pairs = np.empty((0, 2), dtype=np.intp)
-    if idx.size >= 2:
-        tree = cKDTree(p[idx])
-        local = tree.query_pairs(r=neighbour_radius(params, speed), output_type="ndarray")
-        both = idx[np.asarray(local, dtype=np.intp).reshape(-1, 2)]
-        if len(both):  # the closest pair is among them (it is no farther than any of them)
-            d = np.linalg.norm(p[both[:, 0]] - p[both[:, 1]], axis=1)
-            min_sep = float(d.min())
-            if params.mode == "acceleration":  # each pair by its own closing speed (<= |dv|)
-                both = both[d < _pair_radius(params, np.linalg.norm(v[both[:, 0]] - v[both[:, 1]], axis=1))]
-        else:
-            min_sep = float(tree.query(p[idx], k=2)[0][:, 1].min())
-        pairs = both
-    # rows that cannot bind are dropped: most of the k-d tree's pairs (it is sized for the fastest)
-    bound = max(params.limit, float(np.linalg.norm(xn, axis=1).max(initial=0.0)))
-    cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=bound)
-    x, changed, braked = _solve(xn, v, cons, params)
+    tree = cKDTree(p[idx]) if idx.size >= 2 else None
+    reach = np.full(N, params.limit)
+    if params.mode == "velocity":  # acceleration mode: near a conflict the nominal is mostly saturated
+        reach = np.minimum(np.sqrt(np.einsum("ij,ij->i", xn, xn)), params.limit)
+    while True:
+        pairs, min_sep = (np.empty((0, 2), dtype=np.intp), float("inf")) if tree is None else \
+            candidate_pairs(tree, p, v, idx, reach, params)
+        cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach)
+        inside = np.zeros(N, dtype=bool)  # 0 breaks a row: no projection bound, the limit's reach
+        inside[cons.owner[cons.b < 0]] = True
+        inside &= reach < params.limit
+        if inside.any():
+            reach[inside] = params.limit
+            continue
+        x, changed, braked, longest = _solve(xn, v, cons, params)
+        over = (longest > reach + FEAS_TOL) & (reach < params.limit)
+        if not over.any():
+            break
+        reach[over] = params.limit
     n_active, kinds, bind = _binding(x, cons, changed, braked)
     return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)
 

@@ -364,19 +364,40 @@ def test_closed_forms_are_the_solvers_answers(dim):
     assert (with_cf.braked == without.braked).all() and with_cf.active.sum() > 10
 
 
-def test_the_fleet_filter_equals_every_pair_unpruned():
+@pytest.mark.parametrize("mode,scale", [("acceleration", 3.0), ("velocity", 3.0), ("velocity", 0.3)])
+def test_the_fleet_filter_equals_every_pair_unpruned(mode, scale):
     """filter_fleet's k-d tree, its one-row-per-pair rows and its dropping of rows that cannot bind
-    change nothing: the same commands as every directed pair of the fleet, each row computed on
-    its own, none dropped."""
+    (velocity mode: for most vehicles, those no command as long as the nominal can break) change
+    nothing: the same commands as every directed pair of the fleet, each row computed on its own,
+    none dropped. Nominals of every length (scale: short ones), some vehicles inside a barrier,
+    some jammed."""
     from swarm_mav.control.safety_filter import _solve
 
     rng = np.random.default_rng(11)
     p = rng.uniform(-15, 15, size=(80, 3))
+    p[:6] = [[0, 0, 0], [1.3, 0, 0], [-1.3, 0, 0], [0, 1.3, 0], [0, -1.3, 0], [0, 0, 1.1]]  # a jam
     v = rng.normal(size=(80, 3)) * 2.0
-    x_nom, _ = saturate_norm(rng.normal(size=(80, 3)) * 3, 4.0)
-    prm = _params(geofence_radius_m=20.0, max_altitude_m=12.0)
+    x_nom, _ = saturate_norm(rng.normal(size=(80, 3)) * scale * rng.uniform(0, 2, size=(80, 1)), 4.0)
+    x_nom[:6] = -p[:6]  # the jam presses in
+    prm = _params(mode, geofence_radius_m=20.0, max_altitude_m=12.0)
     fleet = filter_fleet(p, v, x_nom, prm)
     every = np.array([(i, j) for i in range(80) for j in range(80) if i != j])
-    x, changed, braked = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm), prm)
+    x, changed, braked, _ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm), prm)
     np.testing.assert_allclose(fleet.command, x, atol=1e-9)
     assert (fleet.braked == braked).all() and (fleet.active == changed).all() and changed.sum() > 10
+    assert braked.any()
+
+
+def test_the_velocity_neighbour_radius_is_tight():
+    """Velocity mode: beyond neighbour_radius no command within the reach breaks a pair's row, and
+    just inside it the worst one does (the radius is the row's own, not a loose bound: it was twice
+    too large before)."""
+    prm = _params("velocity")
+    for speed, reach in [(0.0, prm.limit), (3.0, prm.limit), (3.0, 1.0)]:
+        radius = neighbour_radius(prm, speed, reach)
+        for d, breaks in [(radius * 1.001, False), (radius * 0.99, True)]:
+            p = np.array([[d, 0.0], [0.0, 0.0]])
+            vel = np.array([[-speed, 0.0], [speed, 0.0]])  # closing at twice the speed
+            cons = build_constraints(p, vel, np.array([[0, 1]]), np.empty(0, int), prm)
+            worst = -reach * p[0] / d  # straight at the other vehicle
+            assert (cons.a[0] @ worst > cons.b[0]) == breaks

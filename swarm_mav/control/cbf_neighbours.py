@@ -1,0 +1,108 @@
+"""The safety filter's neighbour search: which pairs can have a row that binds. Pure numpy / scipy.
+
+A pair's row a . x <= b (unit a, `safety_filter._pair_rows`) can only bind for a command x with
+|x| > b. So a vehicle whose filtered command is known to stay within a norm ``reach`` needs no row
+with b >= reach, and a pair needs none with b >= max(reach_i, reach_j). Two bounds give the reach:
+the limit (every filtered command is saturated), and the nominal's own norm |x_n| for a vehicle
+that 0 satisfies (every row b >= 0: outside every barrier): its QP is the projection of x_n onto a
+convex set that holds 0, and a projection is non-expansive, |P(x_n) - P(0)| <= |x_n - 0|, so the
+answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts from the nominal's norm for every
+vehicle and checks it afterwards (`within_reach`), going back with the limit for any vehicle whose
+command came out longer (inside a barrier, a jam, or a neighbour of one).
+
+b grows with the distance d, so each reach is a radius (`pair_radius`), from the pair's closing
+speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
+
+- velocity mode, b = gamma (d^2 - Ds^2) / (4 d) with Ds = separation + lag w: b >= L when
+  d >= 2 L / gamma + sqrt(4 L^2 / gamma^2 + Ds^2);
+- acceleration mode (h_f^3 = (2 L + A) / gamma): d >= Ds + dt w + (w + h_f)^2 / (2 A) (derivation
+  in `pair_radius`).
+
+The k-d tree is asked for the pairs within the radius of the fastest pair at the largest reach of
+the vehicles on a nominal reach (one `query_pairs`), plus those around each vehicle on the limit's
+reach (`query_ball_point`); each pair is then held to its own radius from its own |v_i - v_j|.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from swarm_mav.control.safety_filter import FilterParams
+
+__all__ = ["BALL_FRACTION", "candidate_pairs", "pair_radius"]
+
+BALL_FRACTION = 0.125  # above this share of vehicles on the limit's reach, one query_pairs at that radius
+
+
+def pair_radius(params: FilterParams, w: np.ndarray | float, reach: np.ndarray | float) -> np.ndarray:
+    """The distance beyond which a pair closing at no more than w (m/s) has rows with b >= reach
+    (no command of norm <= reach breaks them). Acceleration mode: with the period's separation
+    Ds + dt w and sqrt(2A(d - Ds - dt w)) >= w + h_f, h >= h_f; the term A pv d / root >= -A d (root
+    >= w >= -pv) and |dv|^2 - pv^2 >= 0, so b = (gamma h^3 d + ...) / (2 d) >= (gamma h_f^3 - A) / 2,
+    which is >= reach when gamma h_f^3 >= 2 reach + A."""
+    g = params.gamma
+    if params.mode == "velocity":
+        Ds = params.separation_m + params.lag_s * w
+        return 2.0 * reach / g + np.sqrt(4.0 * reach * reach / (g * g) + Ds * Ds)
+    A = 2.0 * params.alpha_mps2
+    h_f = np.cbrt((2.0 * np.asarray(reach) + A) / g)
+    return params.separation_m + params.dt_s * w + (w + h_f) ** 2 / (2.0 * A)
+
+
+def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray,
+                    params: FilterParams) -> tuple[np.ndarray, float]:
+    """(pairs (P, 2) fleet indices, each unordered pair once, that may have a row with b < max(reach_i,
+    reach_j); the closest distance of the vehicles idx). tree : the k-d tree of p[idx]; reach : (N,)
+    each vehicle's reach (<= params.limit)."""
+    speed = float(np.sqrt(np.einsum("ij,ij->i", v[idx], v[idx]).max(initial=0.0)))
+    r_idx = reach.take(idx)
+    limit = params.limit
+    full = r_idx >= limit
+    r_full = r_small = float(pair_radius(params, 2.0 * speed, limit))
+    balls = bool(full.any()) and full.mean() <= BALL_FRACTION  # few on the limit's reach: a ball around each
+    if full.mean() <= BALL_FRACTION:
+        r_small = float(pair_radius(params, 2.0 * speed, r_idx[~full].max(initial=0.0)))
+    local = tree.query_pairs(r=r_small, output_type="ndarray")
+    both = idx.take(local.reshape(-1, 2))
+    d = _row_norm(p.take(both[:, 0], axis=0) - p.take(both[:, 1], axis=0))
+    closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
+    if balls:
+        extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(full), r_small, r_full)
+        both, d = np.vstack([both, extra]), np.r_[d, d_extra]
+    i, j = both[:, 0], both[:, 1]
+    w = _row_norm(v.take(i, axis=0) - v.take(j, axis=0))
+    pair_reach = limit if full.all() else np.maximum(reach.take(i), reach.take(j))
+    return both[d < pair_radius(params, w, pair_reach)], closest
+
+
+def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, r_small: float,
+                r_full: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (fleet indices) of the vehicles idx[centres] with every vehicle within r_full that
+    query_pairs(r_small) did not find (farther than r_small), each pair once, and their distances."""
+    near = tree.query_ball_point(p[idx[centres]], r_full, return_sorted=False)
+    counts = np.fromiter((len(n) for n in near), dtype=np.intp, count=len(near))
+    if not counts.sum():
+        return np.empty((0, 2), dtype=np.intp), np.empty(0)
+    other = np.concatenate([np.asarray(n, dtype=np.intp) for n in near])
+    own = np.repeat(centres, counts)
+    is_centre = np.zeros(len(idx), dtype=bool)
+    is_centre[centres] = True
+    once = (own < other) | ~is_centre[other]  # a pair of two centres is found from both
+    own, other = idx.take(own[once]), idx.take(other[once])
+    d = _row_norm(p.take(own, axis=0) - p.take(other, axis=0))
+    far = d >= r_small
+    return np.column_stack([own[far], other[far]]), d[far]
+
+
+def _nearest(tree: cKDTree, p: np.ndarray) -> float:
+    """The closest pair's distance where the tree's query found no pair (the closest pair is among
+    any pairs it finds: it is no farther than any of them): from each point's nearest neighbour."""
+    return float(tree.query(p, k=2)[0][:, 1].min()) if len(p) >= 2 else float("inf")
+
+
+def _row_norm(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", x, x))
