@@ -378,7 +378,7 @@ class FlightCore:
         est = self.estimate
         n = self.n
         whole = self.keep.size == self.N  # the whole fleet flies: rows as slices (same values, no copies)
-        keep = slice(None) if whole else self.keep
+        keep: slice | np.ndarray = slice(None) if whole else self.keep
         self.advance_to(t_s)
         p = samples.p[keep, :n]
         v_hat = est.v[keep, :n]
@@ -417,17 +417,18 @@ class FlightCore:
         if self.anti_windup:
             self._govern(t_s, p, v_hat, out, bool(saturated[keep].any()))
         acc, vel, safety = self._safety(t_s, samples.p, est.v, acc, vel, active)
-
-        def full(a: np.ndarray) -> np.ndarray:
-            if whole:
-                return np.array(a, dtype=float)
-            f = np.zeros((N, n))
-            f[keep] = a
-            return f
-
-        return Command(t_s, active, full(out.u), full(out.theta), full(out.theta_dot),
-                       full(self.state.phi), full(self.state.vd_hat), est.p.copy(), est.v.copy(),
+        full = self._fleet_rows
+        return Command(t_s, active, full(out.u, keep), full(out.theta, keep), full(out.theta_dot, keep),
+                       full(self.state.phi, keep), full(self.state.vd_hat, keep), est.p.copy(), est.v.copy(),
                        acc, vel, saturated & active, safety)
+
+    def _fleet_rows(self, a: np.ndarray, keep: slice | np.ndarray) -> np.ndarray:
+        """(N, n) for the fleet from the formation's rows `a` (zeros for vehicles out of it)."""
+        if isinstance(keep, slice):  # the whole fleet
+            return np.array(a, dtype=float)
+        f = np.zeros((self.N, self.n))
+        f[keep] = a
+        return f
 
     def _safety(self, t_s: float, p: np.ndarray, v_hat: np.ndarray, acc: np.ndarray, vel: np.ndarray,
                 active: np.ndarray) -> tuple[np.ndarray, np.ndarray, SafetyOutput | None]:
