@@ -24,6 +24,7 @@ from scipy.integrate import solve_ivp
 from swarm_mav.control.controller import ControllerState, control_outputs
 from swarm_mav.control.observers import luenberger_rhs
 from swarm_mav.control.safety_filter import FilterParams, filter_fleet
+from swarm_mav.errors import MissionError
 from swarm_mav.flight import FlightCore, SampleFolder, Tick
 from swarm_mav.report.metrics import compute_metrics
 from swarm_mav.scenario import Scenario
@@ -157,7 +158,9 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
     tick; the record it writes replays bit for bit (`swarm-mav replay`).
 
     Unlike the continuous loop, the core never sees the true velocity: with observer "none" the
-    velocity comes from the Kalman filter, as in `run`.
+    velocity comes from the Kalman filter, as in `run`. With a vehicles.model other than ideal the
+    plant is that model (`swarm_mav.identify.closed_loop.ModelPlant`, the mock's physics in process:
+    its setpoint path, delay, lag, limits and estimate errors; reported positions carry its e_p).
     """
     m = scenario.mission
     law = scenario.law
@@ -175,8 +178,18 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
     if n == 2:
         p[:, 2] = z_ref
 
+    # the mission's vehicles.model (not ideal): the vehicles fly it, as on the mock (identify.closed_loop)
+    model = scenario.vehicle_model
+    plant = None
+    if model is not None and not model.ideal:
+        from swarm_mav.identify.closed_loop import ModelPlant
+
+        plant = ModelPlant(scenario, model, p, 0 if noise_seed is None else noise_seed)
+        plant.v = v.copy()
+
     def measure() -> np.ndarray:
-        return p.copy() if rng is None else p + rng.normal(0.0, sigma, size=p.shape)
+        z = p if plant is None else plant.reported()
+        return z.copy() if rng is None else z + rng.normal(0.0, sigma, size=p.shape)
 
     core = FlightCore(scenario, z_ref_m=z_ref)
     folder = SampleFolder(np.zeros(N, dtype=np.int64), np.full(N, tick_ms[0]), measure())
@@ -199,8 +212,12 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
                 progress(k / n_ticks)
         if k == n_ticks:
             break
-        # exact double integrator under the held acceleration, over the stamped interval
         dt = (tick_ms[k + 1] - tick_ms[k]) / 1000.0
+        if plant is not None:
+            plant.advance(cmd, dt)
+            p, v = plant.p, plant.v
+            continue
+        # exact double integrator under the held acceleration, over the stamped interval
         a = core.u_applied
         p = p + dt * v + (0.5 * dt * dt) * a
         v = v + dt * a
@@ -213,17 +230,25 @@ def simulate_sampled(scenario: Scenario, sample_dt: float = 0.1, progress: Progr
         np.array([law.formation.delta_dot(tk) for tk in ts]),
         np.array([law.reference.v_d(tk) for tk in ts]), law.full_information,
         {**core.filter_stats.metrics(), "control_rate_hz": rate, "observer_step": core.observer, "core": "FlightCore",
-         "plant": "exact zero-order-hold double integrator", "measurement_noise_seed": noise_seed}, core.filter_log)
+         "plant": "exact zero-order-hold double integrator" if plant is None else
+         f"the {plant.model.name} vehicle model, {plant.sub} physics steps per tick",
+         "measurement_noise_seed": noise_seed}, core.filter_log)
 
 
 def resolve_loop(loop: str, scenario: Scenario, noise_seed: int | None = None) -> str:
     """The loop 'auto' stands for: sampled when the observer is the (discrete) Kalman filter, when
     measurement noise is asked for, or when the safety filter is on (the filter, its deadlock
     clock and its neighbour search are per tick, as `run` flies them), else continuous. Other
-    values are returned as given."""
+    values are returned as given. A vehicles.model other than ideal flies only in the sampled loop."""
+    model = scenario.vehicle_model
+    modelled = model is not None and not model.ideal
+    if loop == "continuous" and modelled:
+        raise MissionError(f"vehicles.model {model.name} flies in the sampled loop only (the continuous loop is "
+                           f"the paper's double integrator): use --loop sampled or auto", field="vehicles.model")
     if loop != "auto":
         return loop
-    sampled = scenario.observer == "kalman" or noise_seed is not None or scenario.filter_params() is not None
+    sampled = (scenario.observer == "kalman" or noise_seed is not None or scenario.filter_params() is not None
+               or modelled)
     return "sampled" if sampled else "continuous"
 
 

@@ -23,10 +23,10 @@ from sitl_mock.vehicle_model import (
     init_errors,
     model_acceleration,
 )
-from swarm_mav.flight import FlightCore, SampleFolder
+from swarm_mav.flight import Command, FlightCore, SampleFolder
 from swarm_mav.scenario import Scenario
 
-__all__ = ["PHYSICS_HZ", "Flight", "fly"]
+__all__ = ["PHYSICS_HZ", "Flight", "ModelPlant", "fly"]
 
 PHYSICS_HZ = 50.0
 KV_VERTICAL = 4.0  # the ideal mock's velocity loop, for the vertical axis
@@ -53,6 +53,50 @@ class Flight:
         return float(self.t[below[0]]) if below.size else None
 
 
+class ModelPlant:
+    """The vehicles under a model, between control ticks: the true state p, v : (N, 3), the model's
+    autopilot state and its errors. `reported` is what LOCAL_POSITION_NED says (p + e_p); `advance`
+    flies one control period under a tick's setpoints, at the physics rate, the horizontal axes
+    through the model (`sitl_mock.vehicle_model`) and the vertical through the ideal loop, as the mock."""
+
+    def __init__(self, scenario: Scenario, model: VehicleModel, p0: np.ndarray, seed: int = 0) -> None:
+        m = scenario.mission
+        self.model = model
+        self.mode = m.setpoint.mode
+        self.sub = max(1, round(PHYSICS_HZ / m.control_rate_hz))
+        self.p = np.array(p0, dtype=float)
+        self.v = np.zeros_like(self.p)
+        N = self.p.shape[0]
+        self.state = ModelState.zeros(N, model, 1.0 / (m.control_rate_hz * self.sub))
+        self.rng = np.random.default_rng([seed, 2])
+        init_errors(self.state, model, self.rng)
+        self.no_target = np.full((N, 3), np.nan)
+        self.grounded = np.zeros(N, dtype=bool)
+        self.speed = max(m.setpoint.max_speed_mps, 12.0)
+
+    def reported(self) -> np.ndarray:
+        return self.p + self.state.e_p
+
+    def advance(self, cmd: Command, period_s: float) -> None:
+        """Fly period_s under the command's setpoints (velocity mode: velocity + feed-forward)."""
+        dt = period_s / self.sub
+        ms, model, p, v = self.state, self.model, self.p, self.v
+        vel = cmd.velocity if self.mode == "velocity" else self.no_target
+        for _ in range(self.sub):
+            a = model_acceleration(ms, model, p, v, self.no_target, vel, cmd.acceleration, dt, self.speed, 3.0, 1.5,
+                                   self.grounded)
+            if model.ideal:
+                a = cmd.acceleration if self.mode == "acceleration" else \
+                    KV_VERTICAL * (vel - v) + cmd.acceleration
+            else:  # the vertical axis: the ideal loop (what the mock does)
+                a[:, 2] = cmd.acceleration[:, 2] if self.mode == "acceleration" else \
+                    KV_VERTICAL * (vel[:, 2] - v[:, 2]) + cmd.acceleration[:, 2]
+            p = p + v * dt + 0.5 * a * dt * dt
+            v = v + a * dt
+            advance_errors(ms, model, dt, self.rng)
+        self.p, self.v = p, v
+
+
 def fly(scenario: Scenario, model: VehicleModel, *, duration_s: float | None = None, seed: int = 0,
         core_factory: Callable[[Scenario, np.ndarray], FlightCore] | None = None) -> Flight:
     """Fly the scenario's mission on `model` (see module docstring). core_factory builds the
@@ -60,47 +104,27 @@ def fly(scenario: Scenario, model: VehicleModel, *, duration_s: float | None = N
     m = scenario.mission
     N, n = scenario.n_vehicles, scenario.dimension
     rate = m.control_rate_hz
-    sub = max(1, round(PHYSICS_HZ / rate))
-    dt = 1.0 / (rate * sub)
     z_ref = np.full(N, -m.vehicles.altitude_m)
-    p = np.zeros((N, 3))
-    v = np.zeros((N, 3))
-    p[:, :n] = scenario.p0
+    p0 = np.zeros((N, 3))
+    p0[:, :n] = scenario.p0
     if n == 2:
-        p[:, 2] = z_ref
+        p0[:, 2] = z_ref
     core = core_factory(scenario, z_ref) if core_factory else FlightCore(scenario, z_ref_m=z_ref)
-    ms = ModelState.zeros(N, model, dt)
-    rng = np.random.default_rng([seed, 2])
-    init_errors(ms, model, rng)
-    folder = SampleFolder(np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), p + ms.e_p)
-    no_target = np.full((N, 3), np.nan)
-    grounded = np.zeros(N, dtype=bool)
-    speed = max(m.setpoint.max_speed_mps, 12.0)
+    plant = ModelPlant(scenario, model, p0, seed)
+    folder = SampleFolder(np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), plant.reported())
     n_ticks = round((duration_s if duration_s is not None else m.duration_s) * rate)
     ts, P, err, true_err, sep = [], [], [], [], []
     everyone = np.arange(N)
     for k in range(n_ticks + 1):
         if k > 0:
-            folder.fold(everyone, np.full(N, round(k * 1000 / rate)), p + ms.e_p)
+            folder.fold(everyone, np.full(N, round(k * 1000 / rate)), plant.reported())
         t = float(folder.t_s.max())
         cmd = core.tick(t, folder.take())
         ts.append(t)
-        P.append(p.copy())
+        P.append(plant.p.copy())
         delta = scenario.law.formation.delta(t)
         err.append(float(pdist(folder.p[:, :n] - delta).max()) if N > 1 else 0.0)
-        true_err.append(float(pdist(p[:, :n] - delta).max()) if N > 1 else 0.0)
-        sep.append(float(pdist(p[:, :2]).min()) if N > 1 else np.inf)
-        vel = cmd.velocity if m.setpoint.mode == "velocity" else no_target
-        for _ in range(sub):
-            a = model_acceleration(ms, model, p, v, no_target, vel, cmd.acceleration, dt, speed, 3.0, 1.5,
-                                   grounded)
-            if model.ideal:
-                a = cmd.acceleration if m.setpoint.mode == "acceleration" else \
-                    KV_VERTICAL * (vel - v) + cmd.acceleration
-            else:  # the vertical axis: the ideal loop (what the mock does)
-                a[:, 2] = cmd.acceleration[:, 2] if m.setpoint.mode == "acceleration" else \
-                    KV_VERTICAL * (vel[:, 2] - v[:, 2]) + cmd.acceleration[:, 2]
-            p = p + v * dt + 0.5 * a * dt * dt
-            v = v + a * dt
-            advance_errors(ms, model, dt, rng)
+        true_err.append(float(pdist(plant.p[:, :n] - delta).max()) if N > 1 else 0.0)
+        sep.append(float(pdist(plant.p[:, :2]).min()) if N > 1 else np.inf)
+        plant.advance(cmd, 1.0 / rate)
     return Flight(np.array(ts), np.array(P), np.array(err), np.array(true_err), np.array(sep))
