@@ -269,13 +269,13 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
     if options.record and out_dir is not None:
         from swarm_mav.live.session import close_record_with_view, open_record_with_view
 
-        # The writer runs in a child process unless a live server needs it here: its JSON and MCAP
-        # work then never takes the control loop's GIL. A lockstep run waits for a busy writer
-        # (nothing is real time there) rather than dropping records.
+        # The writer runs in a (forked, Linux) child process unless a live server needs it here: its
+        # JSON and MCAP work then never takes the control loop's GIL. A lockstep run waits for a busy
+        # writer (nothing is real time there) rather than dropping records.
         recorder, live = open_record_with_view(out_dir / "run.mcap", mission.text, scenario, source="run",
                                                say=progress.message, live=options.live,
                                                live_wait_s=options.live_wait_s,
-                                               mode="thread" if options.live is not None else "process",
+                                               mode="process" if options.live is None and sys.platform.startswith("linux") else "thread",
                                                drop_when_full=not options.lockstep)
     try:
         with _stop_on_signals() as stop:
