@@ -272,10 +272,11 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
         # The writer runs in a (forked, Linux) child process unless a live server needs it here: its
         # JSON and MCAP work then never takes the control loop's GIL. A lockstep run waits for a busy
         # writer (nothing is real time there) rather than dropping records.
+        in_child = options.live is None and sys.platform.startswith("linux")
         recorder, live = open_record_with_view(out_dir / "run.mcap", mission.text, scenario, source="run",
                                                say=progress.message, live=options.live,
                                                live_wait_s=options.live_wait_s,
-                                               mode="process" if options.live is None and sys.platform.startswith("linux") else "thread",
+                                               mode="process" if in_child else "thread",
                                                drop_when_full=not options.lockstep)
     try:
         with _stop_on_signals() as stop:
