@@ -9,7 +9,9 @@ trees run their own code with the same interpreter, on the same machine, interle
 
 - tick: `bench_coordinator.py --sizes 1000` in each tree (poll -> fold -> FlightCore -> send at
   50 Hz against generated traffic; "CPU us/vt" is process CPU per vehicle-tick); the ratio
-  HEAD / base per round and its median. Goal: within 5%.
+  HEAD / base per round and its median. Goal: within 5%. Then the same path without sockets or
+  pacing (`--core-only`: fold, FlightCore.tick, encode; best of 3), which a loaded machine moves
+  much less (the paced figure also counts how many samples a late tick finds).
 - lockstep: `bench_lockstep.py --skip-baselines` in each tree (the paper mission through
   `run --lockstep`, recording on and off), the order of the trees swapped every round;
   control-phase real-time factor and CPU per tick, HEAD / base per round and the medians.
@@ -52,6 +54,16 @@ def tick_cost(tree: Path, seconds: float) -> float:
         if cols and cols[0] == "1000":
             return float(cols[2])
     raise RuntimeError(f"no N=1000 row in:\n{text}")
+
+
+def core_cost(tree: Path) -> float:
+    """CPU us per vehicle-tick at N = 1,000 of the tick path without sockets or pacing
+    (`bench_coordinator.py --core-only`)."""
+    text = _run(tree, "bench_coordinator.py", ["--core-only", "--sizes", "1000"])
+    m = re.search(r"core N=1000: ([\d.]+) us/vt", text)
+    if m is None:
+        raise RuntimeError(f"no core line in:\n{text}")
+    return float(m.group(1))
 
 
 def lockstep_factors(tree: Path) -> dict[str, tuple[float, float, float]]:
@@ -115,6 +127,16 @@ def main() -> int:
                 med = statistics.median(ratios)
                 verdict = "within 5%" if med <= 1.05 else "MORE than 5% slower"
                 print(f"tick N=1000: median HEAD/base {med:.3f} ({verdict})")
+                core = []
+                for k in range(args.rounds):
+                    first, second = (base, REPO) if k % 2 == 0 else (REPO, base)
+                    got = {first: core_cost(first), second: core_cost(second)}
+                    core.append(got[REPO] / got[base])
+                    print(f"core N=1000 round {k + 1} (no sockets, unpaced): base {got[base]:.3f} us/vt, "
+                          f"HEAD {got[REPO]:.3f} us/vt, HEAD/base {core[-1]:.3f}")
+                med = statistics.median(core)
+                verdict = 'within 5%' if med <= 1.05 else 'MORE than 5% slower'
+                print(f"core N=1000: median HEAD/base {med:.3f} ({verdict})")
             if not args.skip_lockstep:
                 lockstep_rounds(base, args.rounds)
         finally:

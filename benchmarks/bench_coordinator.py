@@ -419,6 +419,34 @@ def run_size(n: int, source: str, warm_s: float, seconds: float,
     return coord, raw, tail
 
 
+def core_path(n: int, ticks: int, repeats: int) -> float:
+    """CPU us per vehicle-tick of the tick path without sockets or pacing (the load-robust part of
+    the tick cost): one sample per vehicle folded, FlightCore.tick, the setpoints built and encoded.
+    The best of `repeats` windows of `ticks` ticks."""
+    from swarm_mav.flight import SampleFolder
+    from swarm_mav.link import SetpointBatch, codec
+
+    best = float("inf")
+    for _ in range(repeats):
+        _, sc, core = make_core(n)
+        p = np.zeros((n, 3))
+        p[:, :2] = sc.p0
+        p[:, 2] = -10.0
+        folder = SampleFolder(np.zeros(n, np.int64), np.zeros(n, np.int64), p)
+        sysid = np.arange(1, n + 1) % 250 + 1
+        idx = np.arange(n)
+        c0 = time.process_time()
+        for k in range(1, ticks + 1):
+            folder.fold(idx, np.full(n, 20 * k), p)
+            cmd = core.tick(k / RATE_HZ, folder.take())
+            sp = SetpointBatch.make(sysid, 0x0C3F, acceleration=cmd.acceleration, velocity=cmd.velocity,
+                                    time_boot_ms=20 * k)
+            codec.encode_setpoints(sp, seq0=k & 0xFF, src_system=255, src_component=190)
+            p = p + 0.02 * cmd.velocity
+        best = min(best, (time.process_time() - c0) / ticks / n * 1e6)
+    return best
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="6,100,1000")
@@ -429,7 +457,13 @@ def main() -> int:
                     help="cProfile the coordinator window into FILE_N<size>.prof (inflates the figures)")
     ap.add_argument("--generate", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--gen-sizes", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--core-only", action="store_true",
+                    help="only the tick path without sockets or pacing (fold, tick, encode): CPU us/vt, best of 3")
     args = ap.parse_args()
+    if args.core_only:
+        for n in (int(x) for x in args.sizes.split(",")):
+            print(f"core N={n}: {core_path(n, max(50, 20_000 // n), 3):.3f} us/vt")
+        return 0
     if args.generate:
         return generate([int(p) for p in args.generate.split(",")], [int(x) for x in args.gen_sizes.split(",")],
                         args.seconds)
