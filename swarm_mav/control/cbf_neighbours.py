@@ -33,9 +33,10 @@ from scipy.spatial import cKDTree
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
-__all__ = ["BALL_FRACTION", "candidate_pairs", "pair_radius"]
+__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "pair_radius"]
 
-BALL_FRACTION = 0.125  # above this share of vehicles on the limit's reach, one query_pairs at that radius
+TIER = 0.9  # the quantile of speed and of reach above which a vehicle gets a ball of its own
+TIER_GAIN = 0.8  # ... when the others' radius is under this share of the fleet's
 
 
 def pair_radius(params: FilterParams, w: np.ndarray | float, reach: np.ndarray | float) -> np.ndarray:
@@ -57,45 +58,52 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
                     params: FilterParams) -> tuple[np.ndarray, float]:
     """(pairs (P, 2) fleet indices, each unordered pair once, that may have a row with b < max(reach_i,
     reach_j); the closest distance of the vehicles idx). tree : the k-d tree of p[idx]; reach : (N,)
-    each vehicle's reach (<= params.limit)."""
-    speed = float(np.sqrt(np.einsum("ij,ij->i", v[idx], v[idx]).max(initial=0.0)))
+    each vehicle's reach (<= params.limit). A pair closes at most at |v_i| + |v_j|: the vehicles
+    over the TIER quantile of speed or reach are the few far-reaching ones, each with a ball of its
+    own radius (its speed plus the top speed, the larger reach); the others' pairs come from one
+    query_pairs at the radius of the quantiles."""
+    s = np.sqrt(np.einsum("ij,ij->i", v[idx], v[idx]))
     r_idx = reach.take(idx)
-    limit = params.limit
-    full = r_idx >= limit
-    r_full = r_small = float(pair_radius(params, 2.0 * speed, limit))
-    balls = bool(full.any()) and full.mean() <= BALL_FRACTION  # few on the limit's reach: a ball around each
-    if full.mean() <= BALL_FRACTION:
-        r_small = float(pair_radius(params, 2.0 * speed, r_idx[~full].max(initial=0.0)))
-    local = tree.query_pairs(r=r_small, output_type="ndarray")
+    at = int(TIER * (len(s) - 1))
+    s_cut, L_cut = (float(np.partition(x, at)[at]) if len(x) else 0.0 for x in (s, r_idx))
+    far = (s > s_cut) | (r_idx > L_cut)
+    r_pairs = float(pair_radius(params, 2.0 * s_cut, L_cut))
+    if r_pairs > TIER_GAIN * float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0))):
+        far[:] = False  # the balls would not save their cost: one query at the fleet's radius
+        r_pairs = float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0)))
+    local = tree.query_pairs(r=r_pairs, output_type="ndarray")
     both = idx.take(local.reshape(-1, 2))
     d = _row_norm(p.take(both[:, 0], axis=0) - p.take(both[:, 1], axis=0))
     closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
-    if balls:
-        extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(full), r_small, r_full)
-        both, d = np.vstack([both, extra]), np.r_[d, d_extra]
+    if far.any():
+        radii = pair_radius(params, s[far] + s.max(), np.maximum(r_idx[far], r_idx.max()))
+        extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(far), radii, r_pairs)
+        both, d = np.vstack([both, extra]), np.concatenate([d, d_extra])
     i, j = both[:, 0], both[:, 1]
     w = _row_norm(v.take(i, axis=0) - v.take(j, axis=0))
-    pair_reach = limit if full.all() else np.maximum(reach.take(i), reach.take(j))
-    return both[d < pair_radius(params, w, pair_reach)], closest
+    return both[d < pair_radius(params, w, np.maximum(reach.take(i), reach.take(j)))], closest
 
 
-def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, r_small: float,
-                r_full: float) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs (fleet indices) of the vehicles idx[centres] with every vehicle within r_full that
-    query_pairs(r_small) did not find (farther than r_small), each pair once, and their distances."""
-    near = tree.query_ball_point(p[idx[centres]], r_full, return_sorted=False)
+def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+                r_pairs: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (fleet indices) of the vehicles idx[centres] with every vehicle within their radii
+    that query_pairs(r_pairs) did not find (not nearer than r_pairs), each pair once (a pair of two
+    centres from the one with the larger radius), and their distances."""
+    near = tree.query_ball_point(p[idx[centres]], radii, return_sorted=False)
     counts = np.fromiter((len(n) for n in near), dtype=np.intp, count=len(near))
     if not counts.sum():
         return np.empty((0, 2), dtype=np.intp), np.empty(0)
     other = np.concatenate([np.asarray(n, dtype=np.intp) for n in near])
     own = np.repeat(centres, counts)
-    is_centre = np.zeros(len(idx), dtype=bool)
-    is_centre[centres] = True
-    once = (own < other) | ~is_centre[other]  # a pair of two centres is found from both
+    r_own = np.repeat(radii, counts)
+    r_of = np.full(len(idx), -np.inf)  # not a centre: -inf
+    r_of[centres] = radii
+    r_other = r_of.take(other)
+    once = (r_own > r_other) | ((r_own == r_other) & (own < other))
     own, other = idx.take(own[once]), idx.take(other[once])
     d = _row_norm(p.take(own, axis=0) - p.take(other, axis=0))
-    far = d >= r_small
-    return np.column_stack([own[far], other[far]]), d[far]
+    new = d >= r_pairs
+    return np.column_stack([own[new], other[new]]), d[new]
 
 
 def _nearest(tree: cKDTree, p: np.ndarray) -> float:

@@ -194,16 +194,30 @@ def _wall_rows(n_out: np.ndarray, gap: np.ndarray, w: np.ndarray, params: Filter
     return params.gamma * h**3 - al * w / root - curvature
 
 
-def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray,
-                params: FilterParams) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
-    """(owners, a, b, kind) blocks for the geofence cylinder, the ceiling and the speed limit."""
+def _fence_floor(gap: np.ndarray, r: np.ndarray, s: np.ndarray, params: FilterParams) -> np.ndarray:
+    """A lower bound of the fence row's b from the gap, the radius and the speed s alone (|w| <= s,
+    |v_t| <= s): velocity mode gamma gap; acceleration mode, where root = sqrt(2 alpha gap) >= s,
+    h >= root - s and alpha w / root <= alpha, so b >= gamma (root - s)^3 - alpha - s^2 / r (else -inf)."""
+    if params.mode == "velocity":
+        return params.gamma * gap
+    root = np.sqrt(2.0 * params.alpha_mps2 * np.maximum(gap, 0.0))
+    floor = params.gamma * (root - s) ** 3 - params.alpha_mps2 - s * s / np.maximum(r, 1e-6)
+    return np.where(root >= s, floor, -np.inf)
+
+
+def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams,
+                bound: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+    """(owners, a, b, kind) blocks for the geofence cylinder, the ceiling and the speed limit.
+    bound : (len(idx),) the rows are only needed where b < bound (None: everywhere)."""
     out = []
     k = p.shape[1]
     R = params.geofence_radius_m
     if R is not None and idx.size:
         xy, vxy = p[idx, :2], v[idx, :2]
-        r = np.linalg.norm(xy, axis=1)
+        r = np.sqrt(np.einsum("ij,ij->i", xy, xy))
         far = r > 1e-6  # at the centre there is no outward direction (and no fence nearby)
+        if bound is not None:  # and only where b can be under the bound (`_fence_floor`)
+            far &= _fence_floor(R - params.margin_m - r, r, np.sqrt(np.einsum("ij,ij->i", vxy, vxy)), params) < bound
         i, xy, vxy, r = idx[far], xy[far], vxy[far], r[far]
         n = np.zeros((len(i), k))
         n[:, :2] = xy / r[:, None]
@@ -244,10 +258,11 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
         keep = b_pair < np.maximum(per.take(own), per.take(oth))
         own, oth, a_pair, b_pair = own[keep], oth[keep], a_pair[keep], b_pair[keep]
     if symmetric:
-        own, oth = np.r_[own, oth], np.r_[oth, own]
-        a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.r_[b_pair, b_pair]
+        own, oth = np.concatenate([own, oth]), np.concatenate([oth, own])
+        a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.concatenate([b_pair, b_pair])
     blocks = [(own, oth, np.full(len(own), KIND_PAIR), a_pair, b_pair)]
-    for i, a, b, bit in _fence_rows(p, v, np.asarray(owners, dtype=np.intp), params):
+    owners = np.asarray(owners, dtype=np.intp)
+    for i, a, b, bit in _fence_rows(p, v, owners, params, None if per is None else per.take(owners)):
         if per is not None:
             keep = b < per.take(i)
             i, a, b = i[keep], a[keep], b[keep]

@@ -54,13 +54,23 @@ def _max_setpoints(record: Path) -> tuple[float, float]:
     return acc, vel
 
 
+# The runs end a few seconds after the formation error settles under 1e-2 in `simulate` (the
+# conflicts are all over by then; measured 17 December), not at the missions' 40 s: CI's time.
+DURATION = {(name, mode): {"duration_s": s} for name, mode, s in [
+    ("headon2", "acceleration", 28.0), ("headon2", "velocity", 30.0), ("v_to_line5", "acceleration", 28.0),
+    ("v_to_line5", "velocity", 36.0), ("line_triangle3", "acceleration", 18.0), ("line_triangle3", "velocity", 18.0),
+    ("fence_flock6", "acceleration", 22.0), ("fence_flock6", "velocity", 26.0)]}
+
+
 @pytest.mark.parametrize("name, mode", [("headon2", "acceleration"), ("headon2", "velocity"),
-                                        ("v_to_line5", "acceleration"), ("line_triangle3", "acceleration"),
-                                        ("fence_flock6", "acceleration"), ("antipodal24", "acceleration"),
-                                        ("antipodal24", "velocity"),
-                                        pytest.param("grid_swap100", "acceleration", marks=pytest.mark.slow)])
+                                        ("v_to_line5", "acceleration"), ("v_to_line5", "velocity"),
+                                        ("line_triangle3", "acceleration"), ("line_triangle3", "velocity"),
+                                        ("fence_flock6", "acceleration"), ("fence_flock6", "velocity"),
+                                        ("antipodal24", "acceleration"), ("antipodal24", "velocity"),
+                                        pytest.param("grid_swap100", "acceleration", marks=pytest.mark.slow),
+                                        pytest.param("grid_swap100", "velocity", marks=pytest.mark.slow)])
 def test_conflict_mission_lockstep_is_safe(fly, mission_file, tmp_path, name, mode) -> None:
-    path = mission_file(f"conflicts/{name}", {"setpoint.mode": mode})
+    path = mission_file(f"conflicts/{name}", {"setpoint.mode": mode, **DURATION.get((name, mode), {})})
     m = load_mission(path)
     truth = tmp_path / f"truth-{name}-{mode}.npz"
     summary, _, out = fly(path, lockstep=True, mock_args=("--truth-out", str(truth)))
