@@ -130,3 +130,15 @@ def test_random_fleets_never_violate(n, seed):
     _, seen = _fly(m)
     assert seen["sep"] >= m.safety.min_separation_m  # a violation never; a brake is reported
     assert seen["acc"] <= m.setpoint.max_accel_mps2
+
+
+def test_a_filtered_mission_is_flown_by_the_sampled_loop_with_its_rules():
+    """The continuous loop runs the filter without the right-hand and deadlock rules (its
+    right-hand side has no memory: docs/theory.md), so `--loop auto` never picks it for a filtered
+    mission, even with an observer it would integrate; with the filter off it does."""
+    from swarm_mav.simulate import resolve_loop
+
+    m = load_mission(CONFLICTS / "headon2.yaml")
+    m = dataclasses.replace(m, observer=dataclasses.replace(m.observer, type="luenberger"))
+    assert resolve_loop("auto", build_scenario(m)) == "sampled"
+    assert resolve_loop("auto", build_scenario(_with(m, filter_type="off"))) == "continuous"

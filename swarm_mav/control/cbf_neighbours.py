@@ -81,7 +81,9 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
         both, d = np.vstack([both, extra]), np.concatenate([d, d_extra])
     i, j = both[:, 0], both[:, 1]
     w = _row_norm(v.take(i, axis=0) - v.take(j, axis=0))
-    return both[d < pair_radius(params, w, np.maximum(reach.take(i), reach.take(j)))], closest
+    uniform = r_idx.min(initial=0.0) == r_idx.max(initial=0.0)  # acceleration mode: all on the limit
+    pair_reach = r_idx.max(initial=0.0) if uniform else np.maximum(reach.take(i), reach.take(j))
+    return both[d < pair_radius(params, w, pair_reach)], closest
 
 
 def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, radii: np.ndarray,

@@ -275,6 +275,17 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
 
 # ------------------------------------------------------------------ solving
 
+def _row_max(owner: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """For each owner of the owner-sorted rows, the index of its row of largest value (the first
+    such row on a tie)."""
+    if not len(owner):
+        return np.empty(0, dtype=np.intp)
+    start = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+    peak = np.maximum.reduceat(value, start)
+    is_peak = value == np.repeat(peak, np.diff(np.append(start, len(owner))))
+    return np.minimum.reduceat(np.where(is_peak, np.arange(len(owner)), len(owner)), start)
+
+
 def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
                 limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The closed form where one constraint is active at the solution: project the nominal onto
@@ -284,10 +295,7 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     N = len(xn)
     viol = slack > 0
     n_viol = np.bincount(cons.owner[viol], minlength=N)
-    order = np.lexsort((-slack, cons.owner))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = cons.owner[order][1:] != cons.owner[order][:-1]
-    top = order[first]  # each owner's most violated row
+    top = _row_max(cons.owner, slack)  # each owner's most violated row
     top = top[slack[top] > 0]
     cand = xn.copy()
     cand[cons.owner.take(top)] -= slack.take(top)[:, None] * cons.a.take(top, axis=0)

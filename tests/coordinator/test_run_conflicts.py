@@ -56,10 +56,13 @@ def _max_setpoints(record: Path) -> tuple[float, float]:
 
 # The runs end a few seconds after the formation error settles under 1e-2 in `simulate` (the
 # conflicts are all over by then; measured 17 December), not at the missions' 40 s: CI's time.
+# The grid swap in velocity mode needs longer than the mission's 80 s (simulate: 0.038 m at 80 s,
+# 1.3e-4 m at 100 s).
 DURATION = {(name, mode): {"duration_s": s} for name, mode, s in [
     ("headon2", "acceleration", 28.0), ("headon2", "velocity", 30.0), ("v_to_line5", "acceleration", 28.0),
     ("v_to_line5", "velocity", 36.0), ("line_triangle3", "acceleration", 18.0), ("line_triangle3", "velocity", 18.0),
-    ("fence_flock6", "acceleration", 22.0), ("fence_flock6", "velocity", 26.0)]}
+    ("fence_flock6", "acceleration", 22.0), ("fence_flock6", "velocity", 26.0),
+    ("grid_swap100", "velocity", 100.0)]}  # the single-integrator barrier passes the grids slowly: 0.04 m at 80 s
 
 
 @pytest.mark.parametrize("name, mode", [("headon2", "acceleration"), ("headon2", "velocity"),
