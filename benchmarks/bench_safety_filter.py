@@ -9,7 +9,7 @@ tick runs it (`filter_step`: the right-hand and deadlock rules around the split 
 measured) -> an exact double-integrator plant flying the filtered command. On the same ticks and
 inputs the stage is run a second time with the closed forms for two and three binding rows off
 (every such QP to DAQP, one at a time: the path before them), so "speed-up" is a ratio in one run.
-Printed: mean, p95 and worst stage tick, the ratio stage / controller, how many vehicles the
+Printed: mean, p95 and worst stage tick (wall), its mean CPU time, the ratio stage / controller, how many vehicles the
 filter held, how many QPs went to DAQP per tick, brakes, and the closest pair.
 Goal (issue 10): <= 3 ms per tick at N = 1,000 (1,000 vehicles at 50 Hz in half a core).
 """
@@ -96,7 +96,7 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
     p = np.column_stack([centre + law.formation.delta(t_begin), np.full(N, -5.0)])
     v = np.column_stack([law.formation.delta_dot(t_begin), np.zeros(N)])
     st, st_ref = FilterState.start(N), FilterState.start(N)
-    out: dict = {"ctl": [], "flt": [], "ref": [], "active": 0, "pair": 0, "braked": 0, "closest": np.inf,
+    out: dict = {"ctl": [], "flt": [], "cpu": [], "ref": [], "active": 0, "pair": 0, "braked": 0, "closest": np.inf,
                  "qp": 0, "qp_ref": 0}
     count = QPCount()
     safety_filter.solve_qps = count
@@ -108,8 +108,10 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
             cmd = core.tick(t, Samples(np.ones(N, bool), np.full(N, t), p.copy()))
             t1 = time.perf_counter()
             n0 = count.n
+            c1 = time.process_time()
             r, st = filter_step(st, t, p, cmd.v_hat, cmd.acceleration, prm)
             t2 = time.perf_counter()
+            out["cpu"].append(time.process_time() - c1)
             n1 = count.n
             _, st_ref = filter_step(st_ref, t, p, cmd.v_hat, cmd.acceleration, ref)
             t3 = time.perf_counter()
@@ -141,7 +143,7 @@ def main() -> None:
     ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size (1,000: 1500)")
     ap.add_argument("--start", type=float, default=None, help=f"where the window opens (default {START}; 1,000: 0.30)")
     args = ap.parse_args()
-    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'median':>7} {'p95':>7} {'worst':>7} {'stage/ctl':>9} "
+    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'median':>7} {'p95':>7} {'worst':>7} {'cpu ms':>6} {'stage/ctl':>9} "
           f"{'solver-only ms':>14} {'speed-up':>8} {'held %':>6} {'QPs/tick':>8} {'(before)':>8} {'brakes':>6} "
           f"{'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
@@ -150,11 +152,12 @@ def main() -> None:
         ctl, flt, ref = r["ctl"] * 1e3, r["flt"] * 1e3, r["ref"] * 1e3
         n = r["ticks"]
         print(f"{N:5d} {n:6d} {ctl.mean():7.3f} {flt.mean():8.3f} {np.median(flt):7.3f} {np.percentile(flt, 95):7.3f} "
-              f"{flt.max():7.3f} "
+              f"{flt.max():7.3f} {r['cpu'].mean() * 1e3:6.3f} "
               f"{flt.mean() / ctl.mean():9.2f} {ref.mean():14.3f} {ref.mean() / flt.mean():8.2f} "
               f"{100 * r['pair'] / (n * N):6.2f} {r['qp'] / n:8.2f} {r['qp_ref'] / n:8.2f} {r['braked']:6d} "
               f"{r['closest']:9.3f}")
-    print("stage: filter_step as the tick runs it; solver-only: the same with every 2-3-row QP to DAQP (before);"
+    print("stage: filter_step as the tick runs it (wall; cpu ms: its process CPU time, less sensitive to the"
+          " machine's load); solver-only: the same with every 2-3-row QP to DAQP (before);"
           f" goal: stage <= 3 ms per tick at N = 1,000 (mean); closest must stay >= {MIN_SEP_M} m")
 
 
