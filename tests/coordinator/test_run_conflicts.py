@@ -71,7 +71,8 @@ DURATION = {(name, mode): {"duration_s": s} for name, mode, s in [
                                         ("fence_flock6", "acceleration"), ("fence_flock6", "velocity"),
                                         ("antipodal24", "acceleration"), ("antipodal24", "velocity"),
                                         pytest.param("grid_swap100", "acceleration", marks=pytest.mark.slow),
-                                        pytest.param("grid_swap100", "velocity", marks=pytest.mark.slow)])
+                                        pytest.param("grid_swap100", "velocity",  # 100 s of flight: minutes under load
+                                                     marks=[pytest.mark.slow, pytest.mark.timeout(900)])])
 def test_conflict_mission_lockstep_is_safe(fly, mission_file, tmp_path, name, mode) -> None:
     path = mission_file(f"conflicts/{name}", {"setpoint.mode": mode, **DURATION.get((name, mode), {})})
     m = load_mission(path)
