@@ -143,9 +143,9 @@ def main() -> None:
     ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size (1,000: 1500)")
     ap.add_argument("--start", type=float, default=None, help=f"where the window opens (default {START}; 1,000: 0.30)")
     args = ap.parse_args()
-    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'median':>7} {'p95':>7} {'worst':>7} {'cpu ms':>6} {'stage/ctl':>9} "
-          f"{'solver-only ms':>14} {'speed-up':>8} {'held %':>6} {'QPs/tick':>8} {'(before)':>8} {'brakes':>6} "
-          f"{'closest m':>9}")
+    print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'median':>7} {'p95':>7} {'worst':>7} {'cpu ms':>6} "
+          f"{'stage/ctl':>9} {'solver-only ms':>14} {'speed-up':>8} {'held %':>6} {'QPs/tick':>8} {'(before)':>8} "
+          f"{'brakes':>6} {'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
         start, window, cap = WINDOWS.get(N, (START, 0.6, None))
         r = run(N, args.window or window, args.max_ticks or cap, args.start or start)
