@@ -296,35 +296,41 @@ def arducopter(data: Path) -> tuple[VehicleModel, dict]:
 
 
 def arducopter_closed_loop(data: Path, model: VehicleModel) -> tuple[VehicleModel, dict]:
-    """The velocity loop's gain from the whole flight: ArduCopter shapes velocity targets with its
-    position controller (acceleration WPNAV_ACCEL = 2.5 m/s², jerk PSC_JERK_XY), which the 3 s
-    windows see only in part. vel_p is chosen (grid) so that the mission, flown by the controller
-    on the model (`swarm_mav.identify.closed_loop`), matches the record's formation error over its
-    transient (1-6 s, log scale)."""
-    import yaml
+    """The velocity path's loop gains from the whole flight. ArduCopter GUIDED integrates velocity
+    setpoints into a position target that its position controller holds (gain vel_pos_p, the target
+    kept within vel_pos_leash_m of the vehicle), and limits the loop's acceleration (WPNAV_ACCEL =
+    2.5 m/s²): the 3 s windows see that only in part, and the record shows it plainly after the
+    transient, where the vehicles ignore 2 cm/s setpoints for 2-3 s (they are ahead of their own
+    position targets) before they follow. vel_p, vel_pos_p and the leash are chosen on a grid so that
+    the mission, flown by the controller on the model (`swarm_mav.identify.closed_loop`), matches the
+    record's formation error from 1 s to 12 s (log scale); the fit error is that log RMS."""
+    import itertools
 
     from swarm_mav.identify.closed_loop import fly
     from swarm_mav.identify.fidelity import record_behaviour
-    from swarm_mav.mission import parse_mission
-    from swarm_mav.record.reader import open_record
-    from swarm_mav.scenario import build_scenario
 
     path = data / "arducopter_triangle_velocity.mcap"
     rec = record_behaviour(path)
-    with open_record(path) as r:
-        text = r.mission_text
-    sc = build_scenario(parse_mission(yaml.safe_load(text), text=text), check=False)
-    ts = np.arange(1.0, 6.01, 0.25)
+    sc = _record_mission(path)
+    ts = np.arange(1.0, 12.01, 0.25)
     target = np.log(np.array([rec.error_at(x) for x in ts]))
     base = replace(model, vel_accel_limit_mps2=2.5)
     costs = {}
-    for vp in np.arange(1.4, 3.01, 0.1):
-        f = fly(sc, replace(base, vel_p=float(vp)), duration_s=7.0)
+    for vp, kv, leash in itertools.product((1.4, 1.6, 1.8, 2.0), (0.0, 0.3, 0.4, 0.5), (0.1, 0.15, 0.2)):
+        if kv == 0.0 and leash != 0.1:
+            continue  # without the position loop the leash does nothing
+        f = fly(sc, replace(base, vel_p=vp, vel_pos_p=kv, vel_pos_leash_m=leash if kv else 0.0), duration_s=12.5)
         sim = np.log(np.maximum(np.interp(ts, f.t, f.formation_error), 1e-4))
-        costs[round(float(vp), 2)] = float(np.sqrt(np.mean((sim - target) ** 2)))
+        costs[(vp, kv, leash if kv else 0.0)] = float(np.sqrt(np.mean((sim - target) ** 2)))
     best = min(costs, key=costs.get)  # type: ignore[arg-type]
-    print("arducopter closed-loop vel_p grid (log RMS):", costs)
-    return replace(base, vel_p=best), {"closed_loop_vel_p": best, "closed_loop_log_rms": costs[best]}
+    print("arducopter closed-loop (vel_p, vel_pos_p, leash) grid, log RMS of the formation error 1-12 s:")
+    for key in sorted(costs, key=costs.get)[:5]:  # type: ignore[arg-type]
+        print(f"  {key}: {costs[key]:.3f}")
+    vp, kv, leash = best
+    return replace(base, vel_p=vp, vel_pos_p=kv, vel_pos_leash_m=leash), {
+        "closed_loop_vel_p": vp, "closed_loop_vel_pos_p": kv, "closed_loop_leash_m": leash,
+        "closed_loop_log_rms": costs[best], "closed_loop_log_rms_without_position_loop":
+        min(v for k, v in costs.items() if k[1] == 0.0)}
 
 
 def _write(model: VehicleModel, info: dict, path: Path) -> None:

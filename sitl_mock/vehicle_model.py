@@ -3,10 +3,11 @@
 The ideal model is today's double integrator (`sitl_mock.dynamics`), untouched. A calibrated model
 replaces its tracking loop by the autopilot's own, per vehicle and axis (NED, (N, 3) arrays)::
 
-    autopilot's estimates   v_est = v + e_v,   p_est = p + e_p        (e_v, e_p: Ornstein-Uhlenbeck)
+    autopilot's estimates   v_est = v + e_v,   p_est = p + e_p        (e_v, e_p: Gauss-Markov, below)
     velocity target         v_tgt = kp (p_sp - p_est) + v_sp           position target
                                   = v_sp + kv (p_ref - p_est)          velocity target, p_ref' = v_sp
-                                                                       (kv = vel_pos_p; 0 on PX4)
+                                                                       (kv = vel_pos_p; 0 on PX4;
+                                                                       |p_ref - p_est| <= vel_pos_leash_m)
                                   = v_ref,  v_ref' = a_sp              acceleration only, "integrate"
     acceleration command    a_cmd = a_ff + P (v_tgt - v_est) + I ∫ (v_tgt - v_est) dt
                                   = g a_sp                             acceleration only, "direct"
@@ -59,6 +60,8 @@ class VehicleModel:
     pos_p: float = 1.0  # 1/s, position loop (MPC_XY_P / PSC_POSXY_P)
     vel_p: float = 4.0  # 1/s, velocity loop proportional gain (MPC_XY_VEL_P_ACC / PSC_VELXY_P)
     vel_i: float = 0.0  # 1/s², velocity loop integral gain
+    vel_pos_leash_m: float = 0.0  # with vel_pos_p: the position target stays within this of the estimate
+    #                               (ArduCopter's AC_P_2D error limit); 0 = unlimited
     vel_pos_p: float = 0.0  # 1/s, velocity setpoints integrated into a position target and held with this
     #                         gain (ArduCopter GUIDED runs its position controller on them); 0 = none (PX4)
     accel_mode: str = "direct"  # acceleration-only setpoints: "direct" (PX4) or "integrate" (ArduCopter)
@@ -263,6 +266,8 @@ def _velocity_target(ms: ModelState, model: VehicleModel, p_est: np.ndarray, v_e
     if model.vel_pos_p > 0:
         vel_only = np.isnan(pos_sp) & ~np.isnan(vel_sp)
         ms.p_ref = np.where(vel_only & ~ms.vel_only, p_est, ms.p_ref)  # entering: from the estimate
+        if model.vel_pos_leash_m > 0:  # the target is pulled back onto the leash
+            ms.p_ref = np.where(vel_only, p_est + _clip_xy(ms.p_ref - p_est, model.vel_pos_leash_m), ms.p_ref)
         v_tgt = np.where(vel_only, v_tgt + model.vel_pos_p * (ms.p_ref - p_est), v_tgt)
         ms.p_ref = np.where(vel_only, ms.p_ref + _nan0(vel_sp) * dt, ms.p_ref)
         ms.vel_only = vel_only

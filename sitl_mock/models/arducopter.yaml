@@ -2,9 +2,10 @@
 name: arducopter
 description: ArduCopter 4.7 SITL quad +, stock copter.parm
 pos_p: 1.0
-vel_p: 2.0
+vel_p: 1.6
 vel_i: 0.0
-vel_pos_p: 0.0
+vel_pos_leash_m: 0.15
+vel_pos_p: 0.4
 accel_mode: direct
 accel_gain: 1.036
 drag_per_s: 0.001736
@@ -18,11 +19,16 @@ vel_error_tau_s: 3.0
 wander_std_m: 0.0025
 pos_error_std_m: 0.0
 pos_error_tau_s: 5.0
+pos_error_order: 1.0
+accel_bias_std_mps2: 0.0
 telemetry_latency_ms: 0.0
 telemetry_jitter_ms: 0.0
 fit:
-  closed_loop_vel_p: 2.0
-  closed_loop_log_rms: 0.2938
+  closed_loop_vel_p: 1.6
+  closed_loop_vel_pos_p: 0.4
+  closed_loop_leash_m: 0.15
+  closed_loop_log_rms: 0.224
+  closed_loop_log_rms_without_position_loop: 1.035
   velocity_position_rms_m: 0.04105
   accel_position_rms_m: 0.04253
   vel_p_ci95: 0.009769

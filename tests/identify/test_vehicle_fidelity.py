@@ -46,14 +46,20 @@ def _within(sim: float, real: float, tol: float = 0.3) -> bool:
 
 
 @needs_data
-def test_arducopter_velocity_triangle_error_at_5_s_within_30_percent():
+def test_arducopter_velocity_triangle_error_at_5_and_10_s_within_30_percent():
+    """At 10 s the record keeps a slow residual (0.017 m): after the transient the vehicles are ahead of
+    their own position targets and ignore 2 cm/s setpoints for 2-3 s; the model has that position
+    loop (vel_pos_p, its leash), fitted closed loop. Without it the model is at 0.002 m there."""
     rec = record_behaviour(DATA / "arducopter_triangle_velocity.mcap")
-    f = fly(_record_scenario("arducopter_triangle_velocity"), load_model("arducopter"), duration_s=12.0)
-    sim5 = float(np.interp(5.0, f.t, f.formation_error))
-    assert _within(sim5, rec.error_at(5.0)), (sim5, rec.error_at(5.0))
-    # at 10 s the record (0.017 m) still carries a slow residual the model does not have (0.002 m):
-    # the model settles faster there; documented in docs/theory.md, not asserted
-    assert float(np.interp(10.0, f.t, f.formation_error)) < rec.error_at(10.0)
+    sc = _record_scenario("arducopter_triangle_velocity")
+    model = load_model("arducopter")
+    assert model.vel_pos_p > 0 and model.vel_pos_leash_m > 0
+    f = fly(sc, model, duration_s=12.0)
+    for t in (5.0, 10.0):
+        sim = float(np.interp(t, f.t, f.formation_error))
+        assert _within(sim, rec.error_at(t)), (t, sim, rec.error_at(t))
+    without = fly(sc, replace(model, vel_pos_p=0.0), duration_s=12.0)
+    assert float(np.interp(10.0, without.t, without.formation_error)) < 0.5 * rec.error_at(10.0)
 
 
 @needs_data
