@@ -6,9 +6,10 @@ with b >= reach, and a pair needs none with b >= max(reach_i, reach_j). Two boun
 the limit (every filtered command is saturated), and the nominal's own norm |x_n| for a vehicle
 that 0 satisfies (every row b >= 0: outside every barrier): its QP is the projection of x_n onto a
 convex set that holds 0, and a projection is non-expansive, |P(x_n) - P(0)| <= |x_n - 0|, so the
-answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts from the nominal's norm for every
-vehicle and checks it afterwards (`within_reach`), going back with the limit for any vehicle whose
-command came out longer (inside a barrier, a jam, or a neighbour of one).
+answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts velocity-mode vehicles on the
+nominal's norm, gives the limit to any with a row b < 0 (0 is then not admissible), and after
+solving goes back with the limit for any whose command came out longer (a jam, or a neighbour of
+one); acceleration mode keeps the limit for all.
 
 b grows with the distance d, so each reach is a radius (`pair_radius`), from the pair's closing
 speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
@@ -18,9 +19,9 @@ speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
 - acceleration mode (h_f^3 = (2 L + A) / gamma): d >= Ds + dt w + (w + h_f)^2 / (2 A) (derivation
   in `pair_radius`).
 
-The k-d tree is asked for the pairs within the radius of the fastest pair at the largest reach of
-the vehicles on a nominal reach (one `query_pairs`), plus those around each vehicle on the limit's
-reach (`query_ball_point`); each pair is then held to its own radius from its own |v_i - v_j|.
+The k-d tree is asked once (`query_pairs`) for the radius at the fleet's TIER quantiles of speed and
+reach, plus a ball (`query_ball_point`) of its own radius around each vehicle above either; each
+pair found is then held to its own radius from its own |v_i - v_j| and reach.
 """
 
 from __future__ import annotations
