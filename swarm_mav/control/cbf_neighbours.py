@@ -74,14 +74,18 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
         r_pairs = float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0)))
     local = tree.query_pairs(r=r_pairs, output_type="ndarray")
     both = idx.take(local.reshape(-1, 2))
-    d = _row_norm(p.take(both[:, 0], axis=0) - p.take(both[:, 1], axis=0))
+    k = p.shape[1]
+    pv = np.hstack([p, v])  # one gather per end for both differences
+    diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
+    d = _row_norm(diff[:, :k])
     closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
     if far.any():
-        radii = pair_radius(params, s[far] + s.max(), np.maximum(r_idx[far], r_idx.max()))
+        radii = pair_radius(params, s[far] + s.max(), r_idx.max())
         extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(far), radii, r_pairs)
         both, d = np.vstack([both, extra]), np.concatenate([d, d_extra])
+        diff = np.vstack([diff, pv.take(extra[:, 0], axis=0) - pv.take(extra[:, 1], axis=0)])
     i, j = both[:, 0], both[:, 1]
-    w = _row_norm(v.take(i, axis=0) - v.take(j, axis=0))
+    w = _row_norm(diff[:, k:])
     uniform = r_idx.min(initial=0.0) == r_idx.max(initial=0.0)  # acceleration mode: all on the limit
     pair_reach = r_idx.max(initial=0.0) if uniform else np.maximum(reach.take(i), reach.take(j))
     return both[d < pair_radius(params, w, pair_reach)], closest
