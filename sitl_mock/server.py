@@ -155,7 +155,7 @@ class MockServer:
         # PX4 vehicles (one UDP link each) can send without the per-link loop
         self._plain = not self.faults.active and cfg.signing_key is None
         self._plain_udp = not self.faults.active and cfg.autopilot == "px4"
-        self._reads_per_wake = 64 if cfg.lockstep else 1
+        self._reads_per_wake = 64 if cfg.lockstep else 4
 
     # ---- sockets ---------------------------------------------------------------------------------
     def _bind_all(self) -> None:
@@ -292,9 +292,11 @@ class MockServer:
     def _on_readable(self, kind: str, i: int, obj: Any) -> None:
         if kind == "udp":
             # lockstep: drain what is queued (up to 64), everything a ground station sent before the
-            # step-done check must count for this step, not leak into the next one. Real time: one
-            # datagram per readiness (the selector is level-triggered, so a socket with more queued is
-            # reported again at the next pass), which spares the usual second, raising recvfrom
+            # step-done check must count for this step, not leak into the next one. Real time: up to 4
+            # datagrams per readiness (the selector is level-triggered, so a socket with more queued is
+            # reported again at the next pass). Not one: a mock that runs late does a step per pass,
+            # so reading one datagram per pass let senders of slightly more than one per step (a
+            # setpoint, a heartbeat, a re-send) queue commands seconds old in the socket
             datagram = self._datagram
             for _ in range(self._reads_per_wake):
                 try:

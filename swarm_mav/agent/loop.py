@@ -43,7 +43,8 @@ __all__ = ["LOCKSTEP_NEIGHBOUR_WAIT_S", "AgentLoop", "AgentResult"]
 
 LOCKSTEP_NEIGHBOUR_WAIT_S = 60.0  # wall seconds a lockstep tick waits for a live neighbour (a dead one: its token goes)
 LOCKSTEP_WALL_TIMEOUT_S = 10.0  # lockstep: wall seconds without own telemetry before the link counts as lost
-RESEND_S = 0.1  # no new own sample for this long: re-send the last setpoint (PX4 wants > 2 Hz)
+RESEND_S = 0.25  # no new own sample for this long: re-send the last setpoint (PX4 wants > 2 Hz; more
+# often only adds datagrams to a vehicle that is already late)
 
 
 class _Fault(Exception):
