@@ -1,21 +1,22 @@
-"""Decentralised flight: agents against the central coordinator, measured in the same run.
+"""Decentralised flight: an agent's cost per tick against the central coordinator's per vehicle.
 
-    python benchmarks/bench_agents.py [--mission missions/flocking12.yaml] [--duration S] [--skip-flights]
+    python benchmarks/bench_agents.py [--ticks K] [--latency-s S] [--flights central,agents,fault]
 
-1. Flights, all real time on the built-in mock (the same mission, shortened to --duration):
-   - central: `run_mission` in this process; CPU of its formation loop (ControlLoop.run) per tick,
-     and per vehicle-tick;
-   - agents: `run --agents` (one process per vehicle + a loopback Zenoh router); each agent's CPU
-     of its formation loop per tick (its whole process: pumping, Zenoh, the law, recording), and
-     the age of the neighbour data it used;
-   - agents with faults: 20% of received neighbour states dropped and 100 ms added delay.
-   Printed: final formation error of each, the ratio agents / central (goal <= 2), and agent CPU
-   per tick against the central's per-vehicle cost.
-2. Publish-to-receive latency over Zenoh on loopback at N = 12 and 24: N processes, each one
-   agent's `Bus` with the mission graph's subscriptions (circulant 1, 2, 4 / 1, 2, 5), publishing
-   its 76-byte state at 50 Hz for --latency-s; the state's time field carries the sender's
-   CLOCK_MONOTONIC (system-wide on Linux), so receive - send is the one-way latency. Baseline:
-   a loopback UDP round trip / 2 of the same 76 bytes, measured here.
+1. The law, in this process, at N = 12 (missions/flocking12.yaml) and N = 24
+   (missions/swarm24_circulant.yaml made decentralisable: no governor, no fleet-wide filter):
+   - central: `FlightCore.tick` for the whole fleet, per tick and per vehicle-tick;
+   - agent: vehicle 1's `RowCore` (advance, its in-neighbours' states, row i of the same core),
+     plus encoding its state message, per tick.
+   Printed: agent / central-per-vehicle (the price of computing one row on the full-fleet core).
+2. Zenoh on loopback at N = 12 and 24: N processes, each one agent's `Bus` with its graph's
+   subscriptions (circulant 1, 2, 4 / 1, 2, 5), publishing its 76-byte state at 25 Hz. The state's
+   time field carries the sender's CLOCK_MONOTONIC (system-wide on Linux), so receive - send is
+   the one-way latency; each process's CPU per published state is the agent's Zenoh cost per
+   tick. Baseline: half a loopback UDP round trip of the same 76 bytes, measured here.
+3. --flights (minutes each, real time on the built-in mock): the central `run` and `run --agents`
+   of flocking12 (optionally with 20% of neighbour states dropped and 100 ms added): final
+   formation error, agent process CPU per tick (everything: pumping, Zenoh, the law, recording)
+   against the central formation loop's CPU per vehicle-tick, measured in the same run.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import argparse
 import functools
 import json
 import multiprocessing as mp
+import re
 import socket
 import statistics
 import sys
@@ -96,6 +98,57 @@ def agents(path: Path, out: Path, extra: tuple[str, ...], speedup: float | None)
             "age_max_ms": 1e3 * float(max(r["age_max_s"] for r in rows if r.get("age_max_s") is not None))}
 
 
+
+# ------------------------------------------------------------------------- the law
+
+def _decentralisable(path: Path, tmp: Path) -> Path:
+    """The mission with the fleet-wide governor and safety filter off (what the agents refuse)."""
+    text = path.read_text()
+    text = re.sub(r"(setpoint: \{[^}]*?)(, anti_windup: \w+)?\}", r"\1, anti_windup: none}", text, count=1)
+    text = re.sub(r"(safety: \{[^}]*?)(, filter: \w+)?\}", r"\1, filter: off}", text, count=1)
+    out = tmp / f"decentral-{path.name}"
+    out.write_text(text)
+    return out
+
+
+def law_cost(path: Path, ticks: int) -> dict:
+    from swarm_mav.agent.message import StateMessage, encode
+    from swarm_mav.agent.row import NeighbourState, RowCore
+    from swarm_mav.flight import FlightCore, Samples
+    from swarm_mav.mission import load_mission
+    from swarm_mav.scenario import build_scenario
+
+    sc = build_scenario(load_mission(path))
+    N, dt = sc.n_vehicles, sc.dt_s
+    p0 = np.zeros((N, 3))
+    p0[:, : sc.dimension] = sc.p0
+    core = FlightCore(sc, z_ref_m=np.zeros(N))
+    row = RowCore(sc, 0, z_ref_m=0.0)
+    nbrs = row.in_neighbours()
+    mask = np.ones(N, dtype=bool)
+
+    def central(k: int) -> None:
+        core.tick(k * dt, Samples(mask, np.full(N, k * dt), p0))
+
+    def agent(k: int) -> None:
+        t = k * dt
+        phi, vd = row.advance_to(t)
+        encode(StateMessage(1, k, t, p0[0], phi, vd))
+        heard = {int(j): NeighbourState(t - dt, p0[j], phi, vd) for j in nbrs}  # one tick old
+        row.command(t, p0[0], True, heard)
+
+    out = {"n": N}
+    for name, fn in (("central", central), ("agent", agent)):
+        for k in range(20):  # warm up
+            fn(k)
+        c0 = time.process_time()
+        for k in range(20, 20 + ticks):
+            fn(k)
+        out[name] = 1e6 * (time.process_time() - c0) / ticks
+    out["central_per_vehicle"] = out["central"] / N
+    return out
+
+
 # ------------------------------------------------------------------------- latency
 
 def _latency_agent(i: int, n: int, offsets: list[int], port: int, seconds: float, q: mp.Queue) -> None:
@@ -106,7 +159,7 @@ def _latency_agent(i: int, n: int, offsets: list[int], port: int, seconds: float
     listen = [((i - o) % n) + 1 for o in offsets]
     bus = Bus(zenoh_config([f"tcp/127.0.0.1:{port}"]), key, i + 1, listen)
     lat: list[float] = []
-    period, seq = 0.02, 0
+    period, seq = 0.04, 0  # 25 Hz, flocking12's control rate
     p, z = np.zeros(3), np.zeros(2)
     next_t = time.monotonic() + 1.0  # a second for the routes
     end = next_t + seconds
@@ -148,7 +201,8 @@ def latency(n: int, offsets: list[int], seconds: float) -> dict:
     return {"n": n, "samples": int(lat.size), "median_ms": 1e3 * float(np.median(lat)),
             "p99_ms": 1e3 * float(np.percentile(lat, 99)), "max_ms": 1e3 * float(lat.max()),
             "cpu_pct_per_agent": 100 * float(np.mean([r[1] for r in res])) / (seconds - 0.5),
-            "expected": sent * len(offsets)}
+            "cpu_per_state_us": 1e6 * sum(r[1] for r in res) / max(1, sent),
+            "delivered": float(lat.size) / max(1, sent * len(offsets)), "expected": sent * len(offsets)}
 
 
 def udp_half_rtt_ms(rounds: int = 2000) -> float:
@@ -169,51 +223,52 @@ def udp_half_rtt_ms(rounds: int = 2000) -> float:
     return 1e3 * statistics.median(t)
 
 
+def _flights(args: argparse.Namespace, tmp: Path) -> None:
+    path = _shortened(Path(args.mission), args.duration, None, tmp)
+    fl = args.flights.split(",")
+    c = central(path, tmp / "central", None) if "central" in fl else {"error_m": None, "cpu_per_vehicle_tick_us": None}
+    if c["error_m"] is not None:
+        print(f"flight central: final formation error {c['error_m']:.4f} m, {c['ticks']} ticks ({c['late']} late), "
+              f"formation loop CPU {c['cpu_per_tick_us']:.0f} us/tick = {c['cpu_per_vehicle_tick_us']:.0f} us "
+              "per vehicle-tick")
+    for name, extra in (("agents", ()), ("fault", ("--drop=0.2", "--delay-ms=100"))):
+        if name not in fl:
+            continue
+        a = agents(path, tmp / name, extra, None)
+        ratio = a["error_m"] / c["error_m"] if a["error_m"] and c["error_m"] else float("nan")
+        per = c["cpu_per_vehicle_tick_us"]
+        vs = f" = x{a['cpu_per_tick_us'] / per:.1f} the central per vehicle-tick" if per else ""
+        print(f"flight {name:<7}: final formation error {a['error_m']} m (x{ratio:.2f} of central), end "
+              f"{a['reasons']}, lost {a['lost']}, agent CPU {a['cpu_per_tick_us']:.0f} us/tick{vs}; "
+              f"neighbour data age median {a['age_median_ms']:.0f} ms, max {a['age_max_ms']:.0f} ms")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--mission", default=str(ROOT / "missions" / "flocking12.yaml"))
-    ap.add_argument("--duration", type=float, default=30.0, help="mission seconds flown by each flight")
-    ap.add_argument("--rate-hz", type=float, default=None,
-                    help="fly the mission at this control (and telemetry) rate instead of its own")
-    ap.add_argument("--speedup", type=float, default=None,
-                    help="run the mock K times real time (K < 1 on a loaded machine); the added delay is scaled "
-                         "so that it stays 100 ms of mission time")
-    ap.add_argument("--max-age-ms", type=float, default=None, help="the agents' neighbour freshness bound")
-    ap.add_argument("--flights", default="central,agents,fault", help="which flights (comma separated)")
-    ap.add_argument("--latency-s", type=float, default=5.0)
-    ap.add_argument("--skip-flights", action="store_true")
+    ap.add_argument("--ticks", type=int, default=1000, help="ticks timed per law measurement")
+    ap.add_argument("--latency-s", type=float, default=5.0, help="seconds of publishing per latency run")
+    ap.add_argument("--flights", default="", help="also fly in real time: central,agents,fault (minutes each)")
+    ap.add_argument("--mission", default=str(ROOT / "missions" / "flocking12.yaml"), help="the flights' mission")
+    ap.add_argument("--duration", type=float, default=40.0, help="mission seconds of each flight")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
-        if not args.skip_flights:
-            path = _shortened(Path(args.mission), args.duration, args.rate_hz, tmp)
-            fl = args.flights.split(",")
-            c = central(path, tmp / "central", args.speedup) if "central" in fl else {"error_m": None,
-                                                                                    "cpu_per_vehicle_tick_us": None}
-            k = args.speedup or 1.0
-            if c["error_m"] is not None:
-                print(f"central      : final formation error {c['error_m']:.4f} m, {c['ticks']} ticks "
-                      f"({c['late']} late), formation loop CPU {c['cpu_per_tick_us']:.0f} us/tick = "
-                      f"{c['cpu_per_vehicle_tick_us']:.0f} us per vehicle-tick")
-            age = (f"--max-age-ms={args.max_age_ms:g}",) if args.max_age_ms else ()
-            for name, extra in (("agents", age), ("fault", age + ("--drop=0.2", f"--delay-ms={100 / k:g}"))):
-                if name not in fl:
-                    continue
-                a = agents(path, tmp / name, extra, args.speedup)
-                ratio = a["error_m"] / c["error_m"] if a["error_m"] and c["error_m"] else float("nan")
-                per = c["cpu_per_vehicle_tick_us"]
-                vs = f" (x{a['cpu_per_tick_us'] / per:.1f} of central per vehicle-tick)" if per else ""
-                print(f"{name:<13}: final formation error {a['error_m']} m (x{ratio:.2f} of central), "
-                      f"end {a['reasons']}, lost {a['lost']}, agent CPU {a['cpu_per_tick_us']:.0f} us/tick{vs}, "
-                      f"neighbour data age median {a['age_median_ms']:.0f} ms, max {a['age_max_ms']:.0f} ms")
+        for name in ("flocking12", "swarm24_circulant"):
+            r = law_cost(_decentralisable(ROOT / "missions" / f"{name}.yaml", tmp), args.ticks)
+            print(f"law N={r['n']:<3}: central tick {r['central']:.0f} us = {r['central_per_vehicle']:.0f} us per "
+                  f"vehicle; agent tick (row on the full-fleet core + its message) {r['agent']:.0f} us = "
+                  f"x{r['agent'] / r['central_per_vehicle']:.1f} the central per vehicle, "
+                  f"x{r['agent'] / r['central']:.2f} the central tick")
         base = udp_half_rtt_ms()
         print(f"baseline     : loopback UDP one-way (half round trip) {base * 1000:.0f} us")
         for n, offs in ((12, [1, 2, 4]), (24, [1, 2, 5])):
             r = latency(n, offs, args.latency_s)
-            print(f"zenoh N={n:<3}: publish->receive median {r['median_ms']:.2f} ms "
-                  f"(x{r['median_ms'] / base:.0f} of UDP), "
-                  f"p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.1f} ms over {r['samples']} samples; "
-                  f"{r['cpu_pct_per_agent']:.1f}% of a core per agent at 50 Hz")
+            print(f"zenoh N={n:<3}: publish->receive median {r['median_ms']:.2f} ms (x{r['median_ms'] / base:.0f} of "
+                  f"UDP), p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.1f} ms over {r['samples']} samples "
+                  f"({100 * r['delivered']:.1f}% delivered); Zenoh CPU {r['cpu_per_state_us']:.0f} us per agent-tick "
+                  f"({r['cpu_pct_per_agent']:.1f}% of a core per agent at 25 Hz)")
+        if args.flights:
+            _flights(args, tmp)
     return 0
 
 

@@ -63,8 +63,9 @@ observer:
   initial_position_std_m: 0.1
   initial_velocity_std_mps: 0.5
 
-# 25 Hz: twelve agents and the mock share two cores in real time (`run --agents`); the central run
-# flies the same rate. PX4 offboard needs setpoints above 2 Hz.
-control_rate_hz: 25.0
+# 10 Hz: twelve agents, the mock and the router share two cores in real time (`run --agents`),
+# with other work on them; at 20-25 Hz a loaded machine starved them. The central run flies the
+# same rate. PX4 offboard needs setpoints above 2 Hz.
+control_rate_hz: 10.0
 setpoint: {mode: acceleration, max_accel_mps2: 5.0, max_speed_mps: 5.0, anti_windup: none}  # decentralised: no governor
 safety: {geofence_radius_m: 80.0, max_altitude_m: 20.0, min_separation_m: 0.5, end_action: hold, filter: off}  # decentralised: no fleet-wide filter

@@ -43,6 +43,7 @@ __all__ = ["LOCKSTEP_NEIGHBOUR_WAIT_S", "AgentLoop", "AgentResult"]
 
 LOCKSTEP_NEIGHBOUR_WAIT_S = 60.0  # wall seconds a lockstep tick waits for a live neighbour (a dead one: its token goes)
 LOCKSTEP_WALL_TIMEOUT_S = 10.0  # lockstep: wall seconds without own telemetry before the link counts as lost
+NEIGHBOUR_WAIT = 0.3  # real time: fraction of a control period a tick waits for its in-neighbours' same-tick state
 RESEND_S = 0.25  # no new own sample for this long: re-send the last setpoint (PX4 wants > 2 Hz; more
 # often only adds datagrams to a vehicle that is already late)
 
@@ -87,6 +88,7 @@ class AgentLoop:
     publish_status: Callable[[str, list[int]], None] | None = None  # (phase, lost sysids)
     on_operator: Callable[[str, str], None] | None = None  # (command, id) heard from the operator
     status_period_s: float = 0.5
+    period_s: float = 0.02  # the control period (real time: how long a tick may wait for its neighbours)
 
     def __post_init__(self) -> None:
         self.me = int(self.sysids[self.row.index])
@@ -159,6 +161,23 @@ class AgentLoop:
                 self.station.link.send_setpoints(self._last_sp)
                 self._own_wall = now  # one re-send per RESEND_S while the telemetry is late
             self.station.pump(0.05)  # returns on the next datagram: the own telemetry paces the agent
+
+    def _wait_neighbours_briefly(self, t_s: float, res: AgentResult) -> None:
+        """Real time: the agents tick together (their vehicles' telemetry comes on one grid), so
+        the in-neighbours' states for this tick are milliseconds away; waiting a fraction of the
+        period for them spares a whole period of neighbour delay. Late or lost ones are not waited
+        for past that: the newest usable state is extrapolated instead."""
+        deadline = time.monotonic() + NEIGHBOUR_WAIT * self.period_s
+        lost = self.roster.lost()
+        while True:
+            newest = self.buffer.newest
+            if res.operator or all(s in lost or (s in newest and newest[s].t_s >= t_s - 1e-9)
+                                   for s in self.buffer.sysids):
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._handle(self.bus.events(left), res)  # returns at the first arrival
 
     def _wait_neighbours(self, t_s: float, res: AgentResult) -> None:
         """Lockstep: every live in-neighbour's state for this tick (they publish before they wait)."""
@@ -255,6 +274,7 @@ class AgentLoop:
             self._wait_neighbours(t_s, res)
         else:
             self._handle(self.bus.events(0.0), res)
+            self._wait_neighbours_briefly(t_s, res)
         self._apply_lost(t_s, res)
         nbrs = self._neighbour_states(t_s, res)
         cmd = self.row.command(t_s, p, bool(samples1.mask[0]), nbrs)

@@ -102,6 +102,8 @@ class AgentSummary:
     ticks: int = 0
     lost: list[int] = field(default_factory=list)
     end_problems: list[str] = field(default_factory=list)
+    states_received: int = 0  # neighbour states delivered to the agent (after fault injection)
+    states_dropped: int = 0  # and dropped by its fault injection (--drop)
     record: str | None = None
     result: AgentResult | None = field(default=None, repr=False)
 
@@ -129,7 +131,8 @@ def _max_age_ms(scenario: Scenario, options: AgentOptions, progress: Progress) -
     graph = scenario.graph
     edges = sum(len(graph.neighbours(i)) for i in range(scenario.n_vehicles))
     f = freshness_bound(rate_hz=1.0 / scenario.dt_s, delay_s=options.delay_ms / 1000.0, drop=options.drop,
-                        edges=edges, duration_s=scenario.mission.duration_s)
+                        edges=edges, duration_s=scenario.mission.duration_s,
+                        link_timeout_s=scenario.mission.safety.link_timeout_s)
     progress.message(f.line())
     return 1000.0 * f.max_age_s
 
@@ -205,7 +208,8 @@ def _open_record(path: Path, mission: Mission, scenario: Scenario, options: Agen
 def _write_summary(out: Path, s: AgentSummary) -> None:
     r = s.result
     d: dict[str, Any] = {"sysid": s.sysid, "reason": s.reason, "fault": s.fault, "lost": s.lost,
-                         "end_problems": s.end_problems}
+                         "end_problems": s.end_problems, "states_received": s.states_received,
+                         "states_dropped": s.states_dropped}
     if r is not None:
         d.update(ticks=r.ticks, cpu_s=r.cpu_s, t_s=r.t_s, lost_at_s={str(k): v for k, v in r.lost_at_s.items()},
                  age_median_s=float(np.median(r.ages_s)) if r.ages_s else None,
@@ -414,6 +418,7 @@ def _fly(mission: Mission, scenario: Scenario, options: AgentOptions, progress: 
             ctx = _Ctx(mission, options, progress, station, bus, roster, sysid, stop, record_event)
             _phases(ctx, scenario, summary, run_rec, in_nbrs)
     finally:
+        summary.states_received, summary.states_dropped = bus.received, bus.faults.dropped
         bus.close()
 
 
@@ -499,5 +504,6 @@ def _formation(ctx: _Ctx, scenario: Scenario, frame: MissionFrame, run_rec: RunR
                      (mission.safety.geofence_radius_m, mission.safety.max_altitude_m),
                      mission.safety.min_separation_m, ctx.options.lockstep, ctx.stop, buffer,
                      on_tick=run_rec.tick if run_rec is not None else None, on_event=ctx.record_event,
-                     publish_status=lambda phase, lost: ctx.status(phase, lost), on_operator=ctx.obey)
+                     publish_status=lambda phase, lost: ctx.status(phase, lost), on_operator=ctx.obey,
+                     period_s=scenario.dt_s)
     return loop.run()

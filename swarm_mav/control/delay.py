@@ -136,10 +136,17 @@ def _largest_eigenvalues(M: np.ndarray) -> np.ndarray:
     import scipy.sparse as sp
     from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
+    # eigenvalues crowd the unit circle once d is large: with k = 6 ARPACK returned none of the
+    # largest at 40 ticks (flocking12: 0.9920 reported, 0.99895 true), so ask for many more and
+    # insist on the one every such map has (the common translation, exactly 1), else go dense
+    n = M.shape[0]
+    k = min(24, n - 2)
     try:
-        return eigs(sp.csr_matrix(M), k=6, which="LM", return_eigenvectors=False, tol=1e-12, maxiter=20000)
+        z = eigs(sp.csr_matrix(M), k=k, ncv=min(n, 5 * k), which="LM", return_eigenvectors=False, tol=1e-12,
+                 maxiter=20000)
     except ArpackNoConvergence:
         return np.linalg.eigvals(M)
+    return z if np.min(np.abs(z - 1.0)) < 1e-7 else np.linalg.eigvals(M)
 
 
 def delay_certificate(law: ControlLaw, dt: float, g1: np.ndarray | None, g2: np.ndarray | None,
