@@ -264,15 +264,18 @@ def wander_rms(graph: Graph, k: float, gamma: float, c: float, xi1: float, xi2: 
     C[at["p"]] = 1.0
     if "ep" in at:
         C[at["ep"]] = 1.0
+    solved: dict[float, float] = {}  # per distinct eigenvalue (a complete graph has one)
     for m, lam in enumerate(lams):
         if abs(lam) < 1e-9:
             continue
-        A = _mode_matrix(np.array([[lam]]), one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s,
-                         None if xi3 is None else one * xi3, wander)
-        if np.max(np.linalg.eigvals(A).real) >= -1e-9:
-            return math.inf
-        X = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
-        var[m] = float(C @ X @ C)
+        key = round(float(lam), 9)
+        if key not in solved:
+            A = _mode_matrix(np.array([[lam]]), one * k, one * gamma, c, one * xi1, one * xi2, model, mode, delay_s,
+                             None if xi3 is None else one * xi3, wander)
+            if np.max(np.linalg.eigvals(A).real) >= -1e-9:
+                return math.inf
+            solved[key] = float(C @ scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T) @ C)
+        var[m] = solved[key]
     diff = U[:, None, :] - U[None, :, :]  # (N, N, modes)
     pair = np.einsum("ijm,m->ij", diff * diff, var)
     return float(np.sqrt(2.0 * pair.max()))

@@ -4,6 +4,8 @@ built here independently, tick by tick, from the controller's own functions and 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -14,6 +16,8 @@ from swarm_mav.control.formation import ConstantFormation
 from swarm_mav.control.graph import Graph
 from swarm_mav.control.reference import ZeroReference
 from swarm_mav.control.separation import separated_spectrum
+from swarm_mav.mission import load_mission
+from swarm_mav.scenario import build_scenario
 
 
 def _filter_gain(dt: float, b: float, q_a: float, r: float, q_d: float) -> np.ndarray:
@@ -85,3 +89,28 @@ def test_the_disturbance_state_leaves_the_controller_part_alone():
     fast = separated_spectrum(law, 0.04, "acceleration", 1.0, 0.05, 3.0)
     np.testing.assert_array_equal(slow.controller, fast.controller)
     assert fast.observer_rate > slow.observer_rate
+
+
+def test_check_prints_the_separated_spectrum_and_the_disturbance_gains(tmp_path):
+    """`swarm-mav check` on a mission with the disturbance state (in process, the CLI's own main)."""
+    import yaml
+
+    from swarm_mav.cli import main
+
+    root = Path(__file__).resolve().parents[2]
+    doc = yaml.safe_load((root / "missions" / "arducopter_triangle_velocity.yaml").read_text())
+    doc["observer"].update(disturbance=True, disturbance_walk_std=0.3)
+    path = tmp_path / "m.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["check", str(path)]) == 0
+    text = out.getvalue()
+    assert "xi3 = " in text and "separation principle" in text
+    sc = build_scenario(load_mission(path), check=False)
+    rho = max(sc.disturbance_spectrum.controller_radius, sc.disturbance_spectrum.observer_radius)
+    assert f"sampled spectral radius {rho:.4f}" in text
+    assert sc.certificate.sampled_spectral_radius == rho
