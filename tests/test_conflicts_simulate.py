@@ -73,11 +73,16 @@ def test_conflict_corpus_is_safe_and_converges(name, mode):
 
 
 @pytest.mark.slow
-def test_grid_swap_100_is_safe():
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_grid_swap_100_is_safe(mode):
     m = load_mission(CONFLICTS / "grid_swap100.yaml")
+    # velocity mode: the single-integrator barrier passes the grids slowly (0.038 m at 80 s, 1.3e-4 at 100 s)
+    m = dataclasses.replace(m, setpoint=dataclasses.replace(m.setpoint, mode=mode),
+                            duration_s=m.duration_s if mode == "acceleration" else 100.0)
     r, seen = _fly(m)
     assert seen["sep"] >= m.safety.min_separation_m
-    assert seen["acc"] <= m.setpoint.max_accel_mps2
+    assert seen["acc"] <= m.setpoint.max_accel_mps2 and seen["vel"] <= m.setpoint.max_speed_mps
     assert _final_error(r) < 1e-2
 
 
