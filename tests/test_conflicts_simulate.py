@@ -73,11 +73,16 @@ def test_conflict_corpus_is_safe_and_converges(name, mode):
 
 
 @pytest.mark.slow
-def test_grid_swap_100_is_safe():
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_grid_swap_100_is_safe(mode):
     m = load_mission(CONFLICTS / "grid_swap100.yaml")
+    # velocity mode: the single-integrator barrier passes the grids slowly (0.038 m at 80 s, 1.3e-4 at 100 s)
+    m = dataclasses.replace(m, setpoint=dataclasses.replace(m.setpoint, mode=mode),
+                            duration_s=m.duration_s if mode == "acceleration" else 100.0)
     r, seen = _fly(m)
     assert seen["sep"] >= m.safety.min_separation_m
-    assert seen["acc"] <= m.setpoint.max_accel_mps2
+    assert seen["acc"] <= m.setpoint.max_accel_mps2 and seen["vel"] <= m.setpoint.max_speed_mps
     assert _final_error(r) < 1e-2
 
 
@@ -130,3 +135,15 @@ def test_random_fleets_never_violate(n, seed):
     _, seen = _fly(m)
     assert seen["sep"] >= m.safety.min_separation_m  # a violation never; a brake is reported
     assert seen["acc"] <= m.setpoint.max_accel_mps2
+
+
+def test_a_filtered_mission_is_flown_by_the_sampled_loop_with_its_rules():
+    """The continuous loop runs the filter without the right-hand and deadlock rules (its
+    right-hand side has no memory: docs/theory.md), so `--loop auto` never picks it for a filtered
+    mission, even with an observer it would integrate; with the filter off it does."""
+    from swarm_mav.simulate import resolve_loop
+
+    m = load_mission(CONFLICTS / "headon2.yaml")
+    m = dataclasses.replace(m, observer=dataclasses.replace(m.observer, type="luenberger"))
+    assert resolve_loop("auto", build_scenario(m)) == "sampled"
+    assert resolve_loop("auto", build_scenario(_with(m, filter_type="off"))) == "continuous"

@@ -6,9 +6,10 @@ with b >= reach, and a pair needs none with b >= max(reach_i, reach_j). Two boun
 the limit (every filtered command is saturated), and the nominal's own norm |x_n| for a vehicle
 that 0 satisfies (every row b >= 0: outside every barrier): its QP is the projection of x_n onto a
 convex set that holds 0, and a projection is non-expansive, |P(x_n) - P(0)| <= |x_n - 0|, so the
-answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts from the nominal's norm for every
-vehicle and checks it afterwards (`within_reach`), going back with the limit for any vehicle whose
-command came out longer (inside a barrier, a jam, or a neighbour of one).
+answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts velocity-mode vehicles on the
+nominal's norm, gives the limit to any with a row b < 0 (0 is then not admissible), and after
+solving goes back with the limit for any whose command came out longer (a jam, or a neighbour of
+one); acceleration mode keeps the limit for all.
 
 b grows with the distance d, so each reach is a radius (`pair_radius`), from the pair's closing
 speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
@@ -18,9 +19,9 @@ speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
 - acceleration mode (h_f^3 = (2 L + A) / gamma): d >= Ds + dt w + (w + h_f)^2 / (2 A) (derivation
   in `pair_radius`).
 
-The k-d tree is asked for the pairs within the radius of the fastest pair at the largest reach of
-the vehicles on a nominal reach (one `query_pairs`), plus those around each vehicle on the limit's
-reach (`query_ball_point`); each pair is then held to its own radius from its own |v_i - v_j|.
+The k-d tree is asked once (`query_pairs`) for the radius at the fleet's TIER quantiles of speed and
+reach, plus a ball (`query_ball_point`) of its own radius around each vehicle above either; each
+pair found is then held to its own radius from its own |v_i - v_j| and reach.
 """
 
 from __future__ import annotations
@@ -33,9 +34,10 @@ from scipy.spatial import cKDTree
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
-__all__ = ["BALL_FRACTION", "candidate_pairs", "pair_radius"]
+__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "pair_radius"]
 
-BALL_FRACTION = 0.125  # above this share of vehicles on the limit's reach, one query_pairs at that radius
+TIER = 0.9  # the quantile of speed and of reach above which a vehicle gets a ball of its own
+TIER_GAIN = 0.8  # ... when the others' radius is under this share of the fleet's
 
 
 def pair_radius(params: FilterParams, w: np.ndarray | float, reach: np.ndarray | float) -> np.ndarray:
@@ -57,45 +59,58 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
                     params: FilterParams) -> tuple[np.ndarray, float]:
     """(pairs (P, 2) fleet indices, each unordered pair once, that may have a row with b < max(reach_i,
     reach_j); the closest distance of the vehicles idx). tree : the k-d tree of p[idx]; reach : (N,)
-    each vehicle's reach (<= params.limit)."""
-    speed = float(np.sqrt(np.einsum("ij,ij->i", v[idx], v[idx]).max(initial=0.0)))
+    each vehicle's reach (<= params.limit). A pair closes at most at |v_i| + |v_j|: the vehicles
+    over the TIER quantile of speed or reach are the few far-reaching ones, each with a ball of its
+    own radius (its speed plus the top speed, the larger reach); the others' pairs come from one
+    query_pairs at the radius of the quantiles."""
+    s = np.sqrt(np.einsum("ij,ij->i", v[idx], v[idx]))
     r_idx = reach.take(idx)
-    limit = params.limit
-    full = r_idx >= limit
-    r_full = r_small = float(pair_radius(params, 2.0 * speed, limit))
-    balls = bool(full.any()) and full.mean() <= BALL_FRACTION  # few on the limit's reach: a ball around each
-    if full.mean() <= BALL_FRACTION:
-        r_small = float(pair_radius(params, 2.0 * speed, r_idx[~full].max(initial=0.0)))
-    local = tree.query_pairs(r=r_small, output_type="ndarray")
+    at = int(TIER * (len(s) - 1))
+    s_cut, L_cut = (float(np.partition(x, at)[at]) if len(x) else 0.0 for x in (s, r_idx))
+    far = (s > s_cut) | (r_idx > L_cut)
+    r_pairs = float(pair_radius(params, 2.0 * s_cut, L_cut))
+    if r_pairs > TIER_GAIN * float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0))):
+        far[:] = False  # the balls would not save their cost: one query at the fleet's radius
+        r_pairs = float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0)))
+    local = tree.query_pairs(r=r_pairs, output_type="ndarray")
     both = idx.take(local.reshape(-1, 2))
-    d = _row_norm(p.take(both[:, 0], axis=0) - p.take(both[:, 1], axis=0))
+    k = p.shape[1]
+    pv = np.hstack([p, v])  # one gather per end for both differences
+    diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
+    d = _row_norm(diff[:, :k])
     closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
-    if balls:
-        extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(full), r_small, r_full)
-        both, d = np.vstack([both, extra]), np.r_[d, d_extra]
+    if far.any():
+        radii = pair_radius(params, s[far] + s.max(), r_idx.max())
+        extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(far), radii, r_pairs)
+        both, d = np.vstack([both, extra]), np.concatenate([d, d_extra])
+        diff = np.vstack([diff, pv.take(extra[:, 0], axis=0) - pv.take(extra[:, 1], axis=0)])
     i, j = both[:, 0], both[:, 1]
-    w = _row_norm(v.take(i, axis=0) - v.take(j, axis=0))
-    pair_reach = limit if full.all() else np.maximum(reach.take(i), reach.take(j))
+    w = _row_norm(diff[:, k:])
+    uniform = r_idx.min(initial=0.0) == r_idx.max(initial=0.0)  # acceleration mode: all on the limit
+    pair_reach = r_idx.max(initial=0.0) if uniform else np.maximum(reach.take(i), reach.take(j))
     return both[d < pair_radius(params, w, pair_reach)], closest
 
 
-def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, r_small: float,
-                r_full: float) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs (fleet indices) of the vehicles idx[centres] with every vehicle within r_full that
-    query_pairs(r_small) did not find (farther than r_small), each pair once, and their distances."""
-    near = tree.query_ball_point(p[idx[centres]], r_full, return_sorted=False)
+def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+                r_pairs: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (fleet indices) of the vehicles idx[centres] with every vehicle within their radii
+    that query_pairs(r_pairs) did not find (not nearer than r_pairs), each pair once (a pair of two
+    centres from the one with the larger radius), and their distances."""
+    near = tree.query_ball_point(p[idx[centres]], radii, return_sorted=False)
     counts = np.fromiter((len(n) for n in near), dtype=np.intp, count=len(near))
     if not counts.sum():
         return np.empty((0, 2), dtype=np.intp), np.empty(0)
     other = np.concatenate([np.asarray(n, dtype=np.intp) for n in near])
     own = np.repeat(centres, counts)
-    is_centre = np.zeros(len(idx), dtype=bool)
-    is_centre[centres] = True
-    once = (own < other) | ~is_centre[other]  # a pair of two centres is found from both
+    r_own = np.repeat(radii, counts)
+    r_of = np.full(len(idx), -np.inf)  # not a centre: -inf
+    r_of[centres] = radii
+    r_other = r_of.take(other)
+    once = (r_own > r_other) | ((r_own == r_other) & (own < other))
     own, other = idx.take(own[once]), idx.take(other[once])
     d = _row_norm(p.take(own, axis=0) - p.take(other, axis=0))
-    far = d >= r_small
-    return np.column_stack([own[far], other[far]]), d[far]
+    new = d >= r_pairs
+    return np.column_stack([own[new], other[new]]), d[new]
 
 
 def _nearest(tree: cKDTree, p: np.ndarray) -> float:
