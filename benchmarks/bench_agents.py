@@ -164,7 +164,7 @@ def _latency_agent(i: int, n: int, offsets: list[int], port: int, seconds: float
     next_t = time.monotonic() + 1.0  # a second for the routes
     end = next_t + seconds
     warm = next_t + 0.5
-    c0 = None
+    c0, seq0 = None, 0
     while time.monotonic() < end:
         now = time.monotonic()
         if now >= next_t:
@@ -175,10 +175,10 @@ def _latency_agent(i: int, n: int, offsets: list[int], port: int, seconds: float
             if e.kind == "state" and time.monotonic() > warm:
                 lat.append(time.monotonic() - e.payload.t_s)
         if c0 is None and time.monotonic() > warm:
-            c0 = time.process_time()
+            c0, seq0 = time.process_time(), seq
     cpu = time.process_time() - (c0 or time.process_time())
     bus.close()
-    q.put((lat, cpu, seq))
+    q.put((lat, cpu, seq - seq0))  # states published after the warm-up, as the latencies are
 
 
 def latency(n: int, offsets: list[int], seconds: float) -> dict:
