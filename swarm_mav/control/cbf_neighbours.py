@@ -6,9 +6,10 @@ with b >= reach, and a pair needs none with b >= max(reach_i, reach_j). Two boun
 the limit (every filtered command is saturated), and the nominal's own norm |x_n| for a vehicle
 that 0 satisfies (every row b >= 0: outside every barrier): its QP is the projection of x_n onto a
 convex set that holds 0, and a projection is non-expansive, |P(x_n) - P(0)| <= |x_n - 0|, so the
-answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts from the nominal's norm for every
-vehicle and checks it afterwards (`within_reach`), going back with the limit for any vehicle whose
-command came out longer (inside a barrier, a jam, or a neighbour of one).
+answer has |x| <= |x_n|. `safety_filter.filter_fleet` starts velocity-mode vehicles on the
+nominal's norm, gives the limit to any with a row b < 0 (0 is then not admissible), and after
+solving goes back with the limit for any whose command came out longer (a jam, or a neighbour of
+one); acceleration mode keeps the limit for all.
 
 b grows with the distance d, so each reach is a radius (`pair_radius`), from the pair's closing
 speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
@@ -18,9 +19,9 @@ speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
 - acceleration mode (h_f^3 = (2 L + A) / gamma): d >= Ds + dt w + (w + h_f)^2 / (2 A) (derivation
   in `pair_radius`).
 
-The k-d tree is asked for the pairs within the radius of the fastest pair at the largest reach of
-the vehicles on a nominal reach (one `query_pairs`), plus those around each vehicle on the limit's
-reach (`query_ball_point`); each pair is then held to its own radius from its own |v_i - v_j|.
+The k-d tree is asked once (`query_pairs`) for the radius at the fleet's TIER quantiles of speed and
+reach, plus a ball (`query_ball_point`) of its own radius around each vehicle above either; each
+pair found is then held to its own radius from its own |v_i - v_j| and reach.
 """
 
 from __future__ import annotations
@@ -73,14 +74,18 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
         r_pairs = float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0)))
     local = tree.query_pairs(r=r_pairs, output_type="ndarray")
     both = idx.take(local.reshape(-1, 2))
-    d = _row_norm(p.take(both[:, 0], axis=0) - p.take(both[:, 1], axis=0))
+    k = p.shape[1]
+    pv = np.hstack([p, v])  # one gather per end for both differences
+    diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
+    d = _row_norm(diff[:, :k])
     closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
     if far.any():
-        radii = pair_radius(params, s[far] + s.max(), np.maximum(r_idx[far], r_idx.max()))
+        radii = pair_radius(params, s[far] + s.max(), r_idx.max())
         extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(far), radii, r_pairs)
         both, d = np.vstack([both, extra]), np.concatenate([d, d_extra])
+        diff = np.vstack([diff, pv.take(extra[:, 0], axis=0) - pv.take(extra[:, 1], axis=0)])
     i, j = both[:, 0], both[:, 1]
-    w = _row_norm(v.take(i, axis=0) - v.take(j, axis=0))
+    w = _row_norm(diff[:, k:])
     uniform = r_idx.min(initial=0.0) == r_idx.max(initial=0.0)  # acceleration mode: all on the limit
     pair_reach = r_idx.max(initial=0.0) if uniform else np.maximum(reach.take(i), reach.take(j))
     return both[d < pair_radius(params, w, pair_reach)], closest
