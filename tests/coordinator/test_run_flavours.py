@@ -52,7 +52,13 @@ def test_mavsdk_backend_flies_px4_mock(fly, mission_file, mode: str) -> None:
     """--link mavsdk: MAVSDK 4.x, one connection per vehicle port, real time, both setpoint modes.
     Velocity with acceleration feed-forward (0x0C07) has no Offboard-plugin call, so it flies the
     raw path through MavlinkDirect from the first hold on (before: refused at the first tick)."""
-    path = mission_file("paper_formation", {"duration_s": 8.0, "setpoint.mode": mode})
+    # The paper's points pass 0.1 m apart in the first second (the mission flies the law alone,
+    # filter off, min_separation_m 0.2). In real time the crossing varies with MAVSDK's threads, and
+    # once held the fleet (sysids 2 and 3 at 0.19 m for 0.5 s, on CI). The test is about the link:
+    # its watch holds only under 5 cm (the filter, which would keep 0.2 m, slows velocity mode's
+    # convergence past these 8 s).
+    path = mission_file("paper_formation", {"duration_s": 8.0, "setpoint.mode": mode,
+                                            "safety.min_separation_m": 0.05})
     summary, progress, out = fly(path, link="mavsdk")
     assert summary.reason == "completed", summary.text() + "\n" + "\n".join(progress.lines)
     assert summary.ticks > 0.8 * 8 * 50  # real time at 50 Hz, a few ticks may come late
