@@ -42,6 +42,7 @@ __all__ = [
     "wait_for_viewer",
 ]
 
+SUBSCRIBE_SETTLE_S = 0.2  # a viewer's one subscribe request arrives as one callback per channel
 DEFAULT_BACKLOG = 1024  # messages a slow client may have queued before the oldest are dropped
 
 
@@ -77,11 +78,28 @@ class _Listener(ServerListener):
         self.subscribed = threading.Event()
         self.subscriptions: Counter[str] = Counter()
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._events = 0
 
     def on_subscribe(self, client: object, channel: object) -> None:
         with self._lock:
             self.subscriptions[getattr(channel, "topic", "?")] += 1
+            self._events += 1
+            self._changed.notify_all()
         self.subscribed.set()
+
+    def settle(self, quiet_s: float, deadline: float) -> None:
+        """Return once no subscription has come for quiet_s (or at the monotonic deadline): a viewer
+        subscribes to several channels in one request, which the SDK reports one channel at a time."""
+        with self._lock:
+            while True:
+                seen = self._events
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._changed.wait(min(quiet_s, left))
+                if self._events == seen:  # quiet for quiet_s (or woken without a change): settled
+                    return
 
     def on_unsubscribe(self, client: object, channel: object) -> None:
         with self._lock:
@@ -164,9 +182,15 @@ class LiveServer:
         if not self._closed:
             self._server.broadcast_time(int(t_ns))
 
-    def wait_for_subscriber(self, timeout_s: float) -> bool:
-        """Block until some client subscribes to a channel (True), or timeout (False)."""
-        return self._listener.subscribed.wait(timeout_s)
+    def wait_for_subscriber(self, timeout_s: float, settle_s: float = SUBSCRIBE_SETTLE_S) -> bool:
+        """Block until some client subscribes (True), or timeout (False). After the first channel,
+        wait until its other channels' subscriptions have come too (settle_s without a new one), so
+        that the first message of every channel it asked for reaches it."""
+        deadline = time.monotonic() + timeout_s
+        if not self._listener.subscribed.wait(timeout_s):
+            return False
+        self._listener.settle(settle_s, deadline)
+        return True
 
     @property
     def subscriptions(self) -> dict[str, int]:
