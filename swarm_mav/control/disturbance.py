@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from swarm_mav.control.observers import KalmanState, predict, update
+from swarm_mav.control.observers import KalmanState, kalman_init, predict, update
 
 __all__ = ["INITIAL_DISTURBANCE_STD", "disturbance_init", "disturbance_matrices", "disturbance_step",
            "disturbance_steady_state", "equivalent_gains", "error_eigenvalues"]
@@ -71,13 +71,7 @@ def disturbance_matrices(dt: np.ndarray, b: np.ndarray, q_var: float, qd_var: fl
 def disturbance_init(p0: np.ndarray, v0: np.ndarray, position_std_m: float, velocity_std_mps: float,
                      t0_s: float | np.ndarray = 0.0) -> KalmanState:
     """A bank state with d = 0 and the prior INITIAL_DISTURBANCE_STD on it."""
-    N, n = p0.shape
-    P = np.zeros((N, n, 3, 3))
-    P[..., 0, 0] = position_std_m**2
-    P[..., 1, 1] = velocity_std_mps**2
-    P[..., 2, 2] = INITIAL_DISTURBANCE_STD**2
-    return KalmanState(np.array(p0, dtype=float), np.array(v0, dtype=float), P,
-                       np.broadcast_to(np.asarray(t0_s, dtype=float), (N,)).copy(), np.zeros((N, n)))
+    return kalman_init(p0, v0, position_std_m, velocity_std_mps, t0_s, disturbance_std=INITIAL_DISTURBANCE_STD)
 
 
 def disturbance_step(state: KalmanState, z: np.ndarray, t_s: np.ndarray, mask: np.ndarray, u: np.ndarray,

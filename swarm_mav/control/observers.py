@@ -186,13 +186,19 @@ class KalmanState:
 
 
 def kalman_init(p0: np.ndarray, v0: np.ndarray, position_std_m: float, velocity_std_mps: float,
-                t0_s: float | np.ndarray = 0.0) -> KalmanState:
+                t0_s: float | np.ndarray = 0.0, disturbance_std: float | None = None) -> KalmanState:
+    """A bank state on [p, v], or on [p, v, d] with d = 0 and the prior disturbance_std on it."""
     N, n = p0.shape
-    P = np.zeros((N, n, 2, 2))
+    k = 2 if disturbance_std is None else 3
+    P = np.zeros((N, n, k, k))
     P[..., 0, 0] = position_std_m**2
     P[..., 1, 1] = velocity_std_mps**2
+    d = None
+    if disturbance_std is not None:
+        P[..., 2, 2] = disturbance_std**2
+        d = np.zeros((N, n))
     return KalmanState(np.array(p0, dtype=float), np.array(v0, dtype=float), P,
-                       np.broadcast_to(np.asarray(t0_s, dtype=float), (N,)).copy())
+                       np.broadcast_to(np.asarray(t0_s, dtype=float), (N,)).copy(), d)
 
 
 def kalman_step(state: KalmanState, z: np.ndarray, t_s: np.ndarray, mask: np.ndarray, u: np.ndarray,
