@@ -73,7 +73,8 @@ class Scenario:
                             geofence_radius_m=m.safety.geofence_radius_m, max_altitude_m=m.safety.max_altitude_m,
                             lag_s=f.lag_s, dt_s=self.dt_s,
                             solver=f.solver, deadlock_s=f.deadlock_s, deadlock_angle_deg=f.deadlock_angle_deg,
-                            right_hand_deg=f.right_hand_deg)
+                            right_hand_deg=f.right_hand_deg, split=f.split if f.split != "auto" else
+                            "half" if accel else "nominal")
 
     @property
     def graph(self) -> Graph:

@@ -46,7 +46,8 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     """The QP's answer for each vehicle in `todo` (N,) bool where two or three of its `top` most
     violated rows bind (three only in 3D). xn : (N, k); owner, a, b : the rows (owner-sorted or
     not). Returns (x (N, k), ok (N,)): ok marks the vehicles whose answer was found (the others'
-    rows of x are xn's)."""
+    rows of x are xn's). The QP is strictly convex, so a candidate that meets the KKT conditions is
+    its answer: each vehicle leaves the search at its first (the combinations in order of rank)."""
     N, k = xn.shape
     x, ok = xn.copy(), np.zeros(N, dtype=bool)
     if not todo.any():
@@ -55,22 +56,28 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     T = len(veh)
     x0 = xn.take(veh, axis=0)
     a_rows, b_rows = a.take(rows, axis=0), b.take(rows)
-    best, best_x = np.full(T, np.inf), np.zeros((T, k))
+    best_x = np.zeros((T, k))
+    found = np.zeros(T, dtype=bool)
+    alive = np.arange(T)
+    pos_of = np.full(T, -1)
     combos = [c for m in ((2, 3) if k == 3 else (2,)) for c in combinations(range(top), m)]
     for ranks in combos:
-        S = R[:, ranks]
-        valid = (S >= 0).all(axis=1)
-        if not valid.any():
+        use = alive[R.take(alive, axis=0)[:, max(ranks)] >= 0]  # the vehicles with that many rows
+        if not use.size:
             continue
-        S = np.where(S >= 0, S, 0)
-        cand, lam_ok = (_project2 if len(ranks) == 2 else _project3)(x0, a.take(S, axis=0), b.take(S))
-        valid &= lam_ok & (np.einsum("ij,ij->i", cand, cand) <= limit * limit)
-        miss = np.einsum("ij,ij->i", a_rows, cand.take(row_pos, axis=0)) - b_rows > FEAS_TOL
-        valid &= np.bincount(row_pos[miss], minlength=T) == 0
-        dist = np.einsum("ij,ij->i", cand - x0, cand - x0)
-        take = valid & (dist < best)
-        best[take], best_x[take] = dist[take], cand[take]
-    found = np.isfinite(best)
+        S = R.take(use, axis=0)[:, ranks]
+        cand, valid = (_project2 if len(ranks) == 2 else _project3)(x0.take(use, axis=0), a.take(S, axis=0), b.take(S))
+        valid &= np.einsum("ij,ij->i", cand, cand) <= limit * limit
+        pos_of[use] = np.arange(len(use))
+        rp = pos_of.take(row_pos)
+        sel = np.flatnonzero(rp >= 0)
+        rp = rp.take(sel)
+        miss = np.einsum("ij,ij->i", a_rows.take(sel, axis=0), cand.take(rp, axis=0)) - b_rows.take(sel) > FEAS_TOL
+        valid &= np.bincount(rp[miss], minlength=len(use)) == 0
+        pos_of[use] = -1
+        best_x[use[valid]] = cand[valid]
+        found[use[valid]] = True
+        alive = alive[~found[alive]]
     x[veh[found]] = best_x[found]
     ok[veh[found]] = True
     return x, ok
@@ -96,7 +103,7 @@ def _project3(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
     det, and the multipliers of x0 - x* = A^T lam, lam_i = (x0 - x*) . (a_j x a_k) / det (the
     rows of A^-T are the cross products over det). (x, lam >= 0 and det not ~0)."""
     a1, a2, a3 = A[:, 0], A[:, 1], A[:, 2]
-    c23, c31, c12 = np.cross(a2, a3), np.cross(a3, a1), np.cross(a1, a2)
+    c23, c31, c12 = _cross(a2, a3), _cross(a3, a1), _cross(a1, a2)
     det = np.einsum("ij,ij->i", a1, c23)
     good = np.abs(det) > GRAM_MIN
     det = np.where(good, det, 1.0)[:, None]
@@ -105,3 +112,15 @@ def _project3(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
     lam = np.column_stack([np.einsum("ij,ij->i", y, c23), np.einsum("ij,ij->i", y, c31),
                            np.einsum("ij,ij->i", y, c12)])
     return x, good & (lam >= -1e-12).all(axis=1)
+
+
+def _cross(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (T, 3) arrays, the same arithmetic as np.cross without its axis
+    handling (which cost more than the products on these short rows)."""
+    out = np.empty_like(u)
+    u0, u1, u2 = u[:, 0], u[:, 1], u[:, 2]
+    w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
+    np.subtract(u1 * w2, u2 * w1, out=out[:, 0])
+    np.subtract(u2 * w0, u0 * w2, out=out[:, 1])
+    np.subtract(u0 * w1, u1 * w0, out=out[:, 2])
+    return out

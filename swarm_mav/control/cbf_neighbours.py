@@ -14,19 +14,26 @@ one); acceleration mode keeps the limit for all.
 b grows with the distance d, so each reach is a radius (`pair_radius`), from the pair's closing
 speed w (at most |v_i - v_j|, at most twice the fastest vehicle's speed):
 
-- velocity mode, b = gamma (d^2 - Ds^2) / (4 d) with Ds = separation + lag w: b >= L when
+- velocity mode, b = gamma (d^2 - Ds^2) / (4 d) with Ds = separation + lag w + w^2 / (4 alpha): b >= L when
   d >= 2 L / gamma + sqrt(4 L^2 / gamma^2 + Ds^2);
 - acceleration mode (h_f^3 = (2 L + A) / gamma): d >= Ds + dt w + (w + h_f)^2 / (2 A) (derivation
   in `pair_radius`).
 
+The nominal split (`safety_filter._split_rows`) shifts each share's b by a . m (m the pair's mean
+nominal), so the limit bounds a pair by b < L + |a . m|; and a deviation bound dev_i of |x_i - xn_i|
+by b < max(dev_i, dev_j) + a . (xn_i - xn_j) / 2 (`split_bound`; `safety_filter._fleet_nominal`
+grows the bounds until no command deviates past its own).
+
 The k-d tree is asked once (`query_pairs`) for the radius at the fleet's TIER quantiles of speed and
 reach, plus a ball (`query_ball_point`) of its own radius around each vehicle above either; each
-pair found is then held to its own radius from its own |v_i - v_j| and reach.
+pair found is then held to its own radius from its own |v_i - v_j| and reach. Speeds are taken from
+the fleet's mean velocity (a pair closes at most at |v_i - c| + |v_j - c| for any c).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -34,7 +41,7 @@ from scipy.spatial import cKDTree
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
-__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "pair_radius"]
+__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "pair_radius", "split_bound"]
 
 TIER = 0.9  # the quantile of speed and of reach above which a vehicle gets a ball of its own
 TIER_GAIN = 0.8  # ... when the others' radius is under this share of the fleet's
@@ -48,7 +55,7 @@ def pair_radius(params: FilterParams, w: np.ndarray | float, reach: np.ndarray |
     which is >= reach when gamma h_f^3 >= 2 reach + A."""
     g = params.gamma
     if params.mode == "velocity":
-        Ds = params.separation_m + params.lag_s * w
+        Ds = params.separation_m + params.lag_s * w + w * w / (4.0 * params.alpha_mps2)
         return 2.0 * reach / g + np.sqrt(4.0 * reach * reach / (g * g) + Ds * Ds)
     A = 2.0 * params.alpha_mps2
     h_f = np.cbrt((2.0 * np.asarray(reach) + A) / g)
@@ -56,39 +63,88 @@ def pair_radius(params: FilterParams, w: np.ndarray | float, reach: np.ndarray |
 
 
 def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray,
-                    params: FilterParams) -> tuple[np.ndarray, float]:
-    """(pairs (P, 2) fleet indices, each unordered pair once, that may have a row with b < max(reach_i,
-    reach_j); the closest distance of the vehicles idx). tree : the k-d tree of p[idx]; reach : (N,)
-    each vehicle's reach (<= params.limit). A pair closes at most at |v_i| + |v_j|: the vehicles
-    over the TIER quantile of speed or reach are the few far-reaching ones, each with a ball of its
-    own radius (its speed plus the top speed, the larger reach); the others' pairs come from one
-    query_pairs at the radius of the quantiles."""
-    s = np.sqrt(np.einsum("ij,ij->i", v[idx], v[idx]))
-    r_idx = reach.take(idx)
+                    params: FilterParams, nominal: np.ndarray | None = None,
+                    deviation: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """(pairs (P, 2) fleet indices, each unordered pair once, that may have a row that binds; the
+    closest distance of the vehicles idx). tree : the k-d tree of p[idx]; reach : (N,) each vehicle's
+    reach (<= params.limit). Half split: a pair's rows can bind only if b < max(reach_i, reach_j).
+    Nominal split (nominal given, with deviation (N,), None: 0; `split_bound`): only if b < min(L +
+    |a.m|, max(dev_i, dev_j) + a.(xn_i - xn_j) / 2), a = (p_j - p_i) / d. A pair closes at most at
+    |v_i - c| + |v_j - c| for any c (the fleet's mean velocity: vehicles flying together close
+    slowly): the vehicles over the TIER
+    quantile of that speed or of their reach term are the few far-reaching ones, each with a ball of
+    its own radius; the others' pairs come from one query_pairs at the radius of the quantiles."""
+    vi = v[idx]
+    s = _row_norm(vi - vi.mean(axis=0)) if len(idx) else np.empty(0)
+    dev = np.zeros(len(p)) if deviation is None else deviation
+    if nominal is None:
+        q, join = reach.take(idx), _join_max
+    else:
+        xi = nominal[idx]
+        q = dev.take(idx) + 0.5 * _row_norm(xi - xi.mean(axis=0))
+        cap = params.limit + float(_row_norm(xi).max(initial=0.0))
+        join = lambda a, b: np.minimum(a + b, cap)  # noqa: E731
+    both, diff, d, closest = _tree_pairs(tree, p, v, nominal, idx, s, q, join, params)
+    k = p.shape[1]
+    w = _row_norm(diff[:, k:2 * k])
+    if nominal is not None:
+        pair_reach = split_bound(diff, d, nominal.take(both[:, 1], axis=0), dev.take(both[:, 0]), dev.take(both[:, 1]),
+                                 params.limit)
+    elif reach.take(idx).min(initial=0.0) == reach.take(idx).max(initial=0.0):  # acceleration mode: all on the limit
+        pair_reach = reach.take(idx).max(initial=0.0)
+    else:
+        pair_reach = np.maximum(reach.take(both[:, 0]), reach.take(both[:, 1]))
+    return both[d < pair_radius(params, w, pair_reach)], closest
+
+
+def split_bound(diff: np.ndarray, d: np.ndarray, xn_j: np.ndarray, dev_i: np.ndarray, dev_j: np.ndarray,
+                limit: float) -> np.ndarray:
+    """The nominal split's bound on a pair's half b (`safety_filter._pair_rows`) under which one of its
+    rows can bind; >= 0. diff : (P, 3k) rows [p_i - p_j, v_i - v_j, xn_i - xn_j]; d : |p_i - p_j|;
+    xn_j : (P, k). Vehicle i's row is a . x_i <= b + a . m (a = -dp / d, m the nominals' mean), that
+    is a . (x_i - xn_i) <= b - a . (xn_i - xn_j) / 2 (half the pair's slack at the nominals): it binds
+    only for a command longer than its b (at most the limit L) and only for one that deviates from the
+    nominal by more than its right-hand side (at most dev_i, the deviation bound); j's row is the same
+    with -a."""
+    k = xn_j.shape[1]
+    dp, dxn = diff[:, :k], diff[:, 2 * k:]
+    m = xn_j + 0.5 * dxn
+    am = np.abs(np.einsum("ij,ij->i", dp, m)) / d
+    adx = -np.einsum("ij,ij->i", dp, dxn) / d
+    return np.maximum(np.minimum(limit + am, np.maximum(dev_i, dev_j) + 0.5 * adx), 0.0)
+
+
+def _join_max(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
+    return np.maximum(a, b)
+
+
+def _tree_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, nominal: np.ndarray | None, idx: np.ndarray,
+                s: np.ndarray, q: np.ndarray, join: Callable[[Any, Any], Any],
+                params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The k-d tree's pairs (P, 2), their differences [dp, dv(, dxn)] (P, 2k or 3k), distances, and
+    the closest distance. s, q : (len(idx),) each vehicle's speed term (a pair closes at most at
+    s_i + s_j) and reach term (a pair's reach is at most join(q_i, q_j))."""
     at = int(TIER * (len(s) - 1))
-    s_cut, L_cut = (float(np.partition(x, at)[at]) if len(x) else 0.0 for x in (s, r_idx))
-    far = (s > s_cut) | (r_idx > L_cut)
-    r_pairs = float(pair_radius(params, 2.0 * s_cut, L_cut))
-    if r_pairs > TIER_GAIN * float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0))):
+    s_cut, q_cut = (float(np.partition(x, at)[at]) if len(x) else 0.0 for x in (s, q))
+    s_max, q_max = s.max(initial=0.0), q.max(initial=0.0)
+    far = (s > s_cut) | (q > q_cut)
+    r_pairs = float(pair_radius(params, 2.0 * s_cut, join(q_cut, q_cut)))
+    if r_pairs > TIER_GAIN * float(pair_radius(params, 2.0 * s_max, join(q_max, q_max))):
         far[:] = False  # the balls would not save their cost: one query at the fleet's radius
-        r_pairs = float(pair_radius(params, 2.0 * s.max(initial=0.0), r_idx.max(initial=0.0)))
+        r_pairs = float(pair_radius(params, 2.0 * s_max, join(q_max, q_max)))
     local = tree.query_pairs(r=r_pairs, output_type="ndarray")
     both = idx.take(local.reshape(-1, 2))
     k = p.shape[1]
-    pv = np.hstack([p, v])  # one gather per end for both differences
+    pv = np.hstack([p, v] if nominal is None else [p, v, nominal])  # one gather per end for all differences
     diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
     d = _row_norm(diff[:, :k])
     closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
     if far.any():
-        radii = pair_radius(params, s[far] + s.max(), r_idx.max())
+        radii = pair_radius(params, s[far] + s_max, join(q[far], q_max))
         extra, d_extra = _ball_pairs(tree, p, idx, np.flatnonzero(far), radii, r_pairs)
         both, d = np.vstack([both, extra]), np.concatenate([d, d_extra])
         diff = np.vstack([diff, pv.take(extra[:, 0], axis=0) - pv.take(extra[:, 1], axis=0)])
-    i, j = both[:, 0], both[:, 1]
-    w = _row_norm(diff[:, k:])
-    uniform = r_idx.min(initial=0.0) == r_idx.max(initial=0.0)  # acceleration mode: all on the limit
-    pair_reach = r_idx.max(initial=0.0) if uniform else np.maximum(reach.take(i), reach.take(j))
-    return both[d < pair_radius(params, w, pair_reach)], closest
+    return both, diff, d, closest
 
 
 def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarray, radii: np.ndarray,

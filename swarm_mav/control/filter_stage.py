@@ -2,11 +2,14 @@
 `filter_fleet`. Pure.
 
 The right-hand rule (a tie-break, as on a road): a vehicle that a pair constraint held in the
-previous tick has its nominal command's horizontal part turned right_hand_deg clockwise seen from
-above (to its right, NED) before the filter. Two vehicles meeting head-on, or a ring crossing its
-centre, then veer the same way and pass instead of pressing against each other in a symmetric
-jam. A vehicle no pair constraint holds gets its nominal unchanged, so a flight in which the
-filter never acts stays bit for bit the unfiltered one.
+previous tick has its nominal command's horizontal part turned clockwise seen from above (to its
+right, NED) before the filter, by right_hand_deg times the share of its nominal's progress the
+filter took then (`progress_cut`: 1 for a vehicle it stopped, 0 for one it let go on). Two
+vehicles meeting head-on, or a ring crossing its centre, slow each other down, then veer the same
+way and pass instead of pressing against each other in a symmetric jam; a vehicle the filter only
+trims (a fast formation flying close, where a full turn would cut into the neighbour on its right)
+is turned as little. A vehicle no pair constraint holds gets its nominal unchanged, so a flight in
+which the filter never acts stays bit for bit the unfiltered one.
 
 A deadlock (for example three vehicles exactly symmetric, or a ring jammed at the centre of an
 antipodal swap) is a vehicle the filter holds while it is nearly stopped. The rule, deterministic
@@ -23,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_mav.control.safety_filter import (
+    DEV_GROW,
     FLAG_DEADLOCK,
     FLAG_YIELD,
     KIND_PAIR,
@@ -31,18 +35,22 @@ from swarm_mav.control.safety_filter import (
     filter_fleet,
 )
 
-__all__ = ["FilterState", "SafetyOutput", "deadlock_update", "filter_step", "perturb_nominal", "safety_step",
-           "turn_right"]
+__all__ = ["FilterState", "SafetyOutput", "deadlock_update", "filter_step", "perturb_nominal", "progress_cut",
+           "safety_step", "turn_right"]
 
 
 @dataclass(frozen=True, eq=False)
 class FilterState:
     """stuck_s : (N,) each vehicle's deadlock clock; t_s : the previous tick's time (None first);
-    held : (N,) a pair constraint bound the vehicle's command in the previous tick (None: none)."""
+    cut : (N,) in [0, 1], the share of the nominal's progress the filter took in the previous tick
+    from the vehicles a pair constraint bound (0 elsewhere; None: none). deviation : (N,) the nominal
+    split's first guess of each vehicle's deviation bound (`filter_fleet`): DEV_GROW times its
+    deviation in the previous tick (None: 0). The answer does not depend on it; the rounds do."""
 
     stuck_s: np.ndarray
     t_s: float | None = None
-    held: np.ndarray | None = None
+    cut: np.ndarray | None = None
+    deviation: np.ndarray | None = None
 
     @staticmethod
     def start(n_vehicles: int) -> FilterState:
@@ -54,7 +62,8 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
     """One tick of the filter with the deadlock rule: (result, next state). result.active also marks
     the vehicles whose nominal the rule turned (kinds has FLAG_DEADLOCK for them)."""
     turned = state.stuck_s >= params.deadlock_s
-    yielding = np.zeros_like(turned) if state.held is None or not params.right_hand_deg else state.held & ~turned
+    angle = np.zeros(len(turned)) if state.cut is None else params.right_hand_deg * state.cut
+    yielding = (angle > 0) & ~turned
     if mask is not None:
         turned &= mask
         yielding &= mask
@@ -62,9 +71,11 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
     if turned.any():
         x = perturb_nominal(x, np.where(turned, state.stuck_s, 0.0), params)
     if yielding.any():
-        x = turn_right(x, yielding, params.right_hand_deg)
-    r = filter_fleet(p, v, x, params, mask)
-    held = (r.kinds & KIND_PAIR) > 0
+        x = turn_right(x, yielding, angle)
+    r = filter_fleet(p, v, x, params, mask, state.deviation)
+    cut = np.where((r.kinds & KIND_PAIR) > 0, progress_cut(x, r.command), 0.0)
+    dx = r.command - x
+    deviation = DEV_GROW * np.sqrt(np.einsum("ij,ij->i", dx, dx)) if params.split == "nominal" else None
     if turned.any() or yielding.any():
         kinds = r.kinds.copy()
         kinds[turned] |= FLAG_DEADLOCK
@@ -73,7 +84,16 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
                          r.min_separation_m)
     dt = 0.0 if state.t_s is None else max(t_s - state.t_s, 0.0)
     stuck = deadlock_update(state.stuck_s, r.active, v, dt, params)
-    return r, FilterState(stuck, t_s, held)
+    return r, FilterState(stuck, t_s, cut, deviation)
+
+
+def progress_cut(x_nominal: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(N,) in [0, 1]: the share of each nominal's progress that the command x takes away,
+    1 - (x . x_nominal) / |x_nominal|^2, clipped (1 for a command that stops, or reverses, 0 for a
+    zero nominal)."""
+    n2 = np.einsum("ij,ij->i", x_nominal, x_nominal)
+    along = np.einsum("ij,ij->i", x, x_nominal) / np.where(n2 > 0, n2, 1.0)
+    return np.where(n2 > 0, np.clip(1.0 - along, 0.0, 1.0), 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,13 +150,14 @@ def perturb_nominal(x_nominal: np.ndarray, stuck_s: np.ndarray, params: FilterPa
     return turn_right(x_nominal, stuck_s >= params.deadlock_s, params.deadlock_angle_deg)
 
 
-def turn_right(x: np.ndarray, hit: np.ndarray, angle_deg: float) -> np.ndarray:
-    """x (N, k) with the horizontal part of the rows `hit` turned angle_deg clockwise seen from
-    above (north to east: to the right, NED). A copy; the other rows bit for bit."""
+def turn_right(x: np.ndarray, hit: np.ndarray, angle_deg: float | np.ndarray) -> np.ndarray:
+    """x (N, k) with the horizontal part of the rows `hit` turned angle_deg (a float, or (N,) one
+    per vehicle) clockwise seen from above (north to east: to the right, NED). A copy; the other
+    rows bit for bit."""
     x = np.array(x, dtype=float, copy=True)
     if not hit.any():
         return x
-    th = np.radians(angle_deg)
+    th = np.radians(angle_deg if np.ndim(angle_deg) == 0 else np.asarray(angle_deg)[hit])
     n, e = x[hit, 0].copy(), x[hit, 1].copy()
     x[hit, 0] = np.cos(th) * n - np.sin(th) * e
     x[hit, 1] = np.sin(th) * n + np.cos(th) * e

@@ -12,14 +12,17 @@ Ds = min_separation_m + margin_m::
     -dp . (u_i - u_j) <= b_ij = gamma h^3 d + |dv|^2 - (dp . dv / d)^2 + A (dp . dv) / sqrt(2 A (d - Ds))
 
 Velocity mode (single integrator, h = d^2 - Ds^2, dh/dt >= -gamma h), with Ds widened by
-lag_s times the closing speed: the autopilot's velocity loop lags the setpoint, so for about lag_s
-the vehicles keep closing at their present speed.
+lag_s times the closing speed w (the autopilot's velocity loop lags the setpoint, so for about lag_s
+the vehicles keep closing at their present speed) and by the braking distance w^2 / (4 alpha) (the
+loop cannot stop the pair faster than both braking at alpha).
 
-Split, not centralised: vehicle i takes half of each pairwise constraint (-dp . u_i <= b_ij / 2,
-the paper's alpha_i / (alpha_i + alpha_j) share with equal limits), so if every vehicle meets its
-own half the pair meets the whole. Each vehicle then has a 2- or 3-variable QP of its own: the
-fleet's N small QPs are solved together here, and `filter_vehicle` is the same QP for one vehicle
-with its neighbours' positions and velocities, which is what an onboard agent runs.
+Split, not centralised: vehicle i takes a share of each pairwise constraint, the two shares summing
+to the whole, so if every vehicle meets its own share the pair meets the whole. split='half': half
+each (-dp . u_i <= b_ij / 2, the paper's alpha_i / (alpha_i + alpha_j) share with equal limits);
+split='nominal': half of the pair's slack at the two nominals each (`_split_rows`), which holds no
+vehicle whose pairs are all safe at the nominals. Each vehicle then has a 2- or 3-variable QP of its
+own: the fleet's N small QPs are solved together here, and `filter_vehicle` is the half split's QP
+for one vehicle with its neighbours' positions and velocities, which is what an onboard agent runs.
 
 The geofence (a cylinder of geofence_radius_m about the mission origin) and the ceiling
 (max_altitude_m) are one-vehicle barriers of the same kind (alpha, not 2 alpha; the radial one
@@ -75,6 +78,9 @@ FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand
 SPEED_GAMMA = 2.0  # 1/s: class-K gain of the speed barrier v_max^2 - |v|^2
 GAP_FLOOR_M = 1e-4  # d - Ds is floored here: inside the barrier the constraint is very demanding, not NaN
 SOLVERS = ("daqp", "osqp")
+SPLITS = ("half", "nominal")
+DEV_GROW = 2.0  # nominal split: a vehicle that deviated past its bound gets this multiple of its deviation
+DEV_ROUNDS = 3  # ... this many times, then the a-priori bound 2 limit
 
 
 @dataclass(frozen=True)
@@ -88,7 +94,9 @@ class FilterParams:
     max_speed_mps : acceleration mode only, a speed barrier (|v| <= max_speed_mps), or None.
     dt_s : the control period (a brake never reverses a velocity within one period).
     right_hand_deg : the right-hand rule's turn (filter_stage; 0: off). closed_form : where two or
-    three rows bind, the closed form (`cbf_closed_form`) before the solver (False: the solver alone)."""
+    three rows bind, the closed form (`cbf_closed_form`) before the solver (False: the solver alone).
+    split : how a pair's constraint is shared (`filter_fleet`): 'half' (b_ij / 2 each, the paper's; what
+    `filter_vehicle` always runs) or 'nominal' (the slack at the two nominals, half each)."""
 
     mode: str
     min_separation_m: float
@@ -108,12 +116,15 @@ class FilterParams:
     right_hand_deg: float = 30.0
     closed_form: bool = True
     brake_weight: float = 0.1
+    split: str = "half"
 
     def __post_init__(self) -> None:
         if self.mode not in ("acceleration", "velocity"):
             raise ValueError(f"mode must be 'acceleration' or 'velocity', got {self.mode!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         for name in ("limit", "alpha_mps2", "gamma", "dt_s"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -171,7 +182,8 @@ def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
     a = -dp / d[:, None]
     pv = np.einsum("ij,ij->i", dp, dv) / d  # range rate: < 0 when closing
     if params.mode == "velocity":
-        Ds = params.separation_m + params.lag_s * np.maximum(-pv, 0.0)
+        w = np.maximum(-pv, 0.0)
+        Ds = params.separation_m + params.lag_s * w + w * w / (4.0 * params.alpha_mps2)
         h = d * d - Ds * Ds
         return a, params.gamma * h / (4.0 * d)
     A = 2.0 * params.alpha_mps2
@@ -243,34 +255,64 @@ def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterPar
 
 def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: np.ndarray,
                       params: FilterParams, symmetric: bool = False,
-                      bound: float | np.ndarray | None = None) -> Constraints:
+                      bound: float | np.ndarray | None = None, nominal: np.ndarray | None = None,
+                      deviation: np.ndarray | None = None) -> Constraints:
     """Every vehicle's rows. p, v : (N, k) mission-frame positions and velocity estimates;
     pairs : (P, 2) directed (owner, other) pairs to constrain; owners : vehicles to fence.
     symmetric : pairs are unordered instead, each pair's row computed once and given to both
     vehicles (b is the same for both, a flips). bound : drop the rows with b >= bound, which no
     command of norm <= bound can break (|a . x| <= |x|; a pair's two rows go together, held to the
-    larger of their vehicles' bounds); a float, or (N,) one per vehicle."""
+    larger of their vehicles' bounds); a float, or (N,) one per vehicle. nominal : (N, k) the nominal
+    split (`_split_rows`: each row's b shifted by the pair's mean nominal), with deviation : (N,) each
+    vehicle's bound on |x - x_nominal| (rows it cannot break within it are dropped too; None: no such bound)."""
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     own, oth = pairs[:, 0], pairs[:, 1]
     a_pair, b_pair = _pair_rows(p, v, own, oth, params)
     per = None if bound is None else np.broadcast_to(np.asarray(bound, dtype=float), (len(p),))
-    if per is not None:
+    if nominal is not None:
+        own, oth, a_pair, b_pair, b_back = _split_rows(own, oth, a_pair, b_pair, nominal, per, deviation)
+    elif per is not None:
         keep = b_pair < np.maximum(per.take(own), per.take(oth))
         own, oth, a_pair, b_pair = own[keep], oth[keep], a_pair[keep], b_pair[keep]
     if symmetric:
         own, oth = np.concatenate([own, oth]), np.concatenate([oth, own])
-        a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.concatenate([b_pair, b_pair])
+        a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.concatenate([b_pair, b_pair if nominal is None else b_back])
     blocks = [(own, oth, np.full(len(own), KIND_PAIR), a_pair, b_pair)]
     owners = np.asarray(owners, dtype=np.intp)
     for i, a, b, bit in _fence_rows(p, v, owners, params, None if per is None else per.take(owners)):
         if per is not None:
             keep = b < per.take(i)
+            if nominal is not None and deviation is not None:  # and only where it can bind within the deviation
+                keep &= b - np.einsum("ij,ij->i", a, nominal.take(i, axis=0)) < deviation.take(i)
             i, a, b = i[keep], a[keep], b[keep]
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
     order = np.argsort(own, kind="stable")
     return Constraints(own[order].astype(np.intp), oth[order].astype(np.intp),
                        kinds[order].astype(np.uint8), a[order], b[order])
+
+
+def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, xn: np.ndarray,
+                per: np.ndarray | None, dev: np.ndarray | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The nominal split of the pair rows (own's row a . x <= b, b the half): own's row becomes
+    a . x_own <= b + a . m and oth's -a . x_oth <= b - a . m, m the two nominals' mean. They sum to the
+    whole pair constraint, and each is a . (x - xn) <= b - a . (xn_own - xn_oth) / 2: half the pair's
+    slack at the nominals. A pair is kept where either row can bind: its b under per (a command no
+    longer than that breaks none) and its half slack under dev (nor one that deviates no more).
+    Returns (own, oth, a, b of own's rows, b of oth's rows)."""
+    x_own, x_oth = xn.take(own, axis=0), xn.take(oth, axis=0)
+    am = 0.5 * np.einsum("ij,ij->i", a, x_own + x_oth)
+    b_own, b_oth = b + am, b - am
+    if per is not None:
+        keep_own, keep_oth = b_own < per.take(own), b_oth < per.take(oth)
+        if dev is not None:
+            half_slack = b - 0.5 * np.einsum("ij,ij->i", a, x_own - x_oth)
+            keep_own &= half_slack < dev.take(own)
+            keep_oth &= half_slack < dev.take(oth)
+        keep = keep_own | keep_oth
+        own, oth, a, b_own, b_oth = own[keep], oth[keep], a[keep], b_own[keep], b_oth[keep]
+    return own, oth, a, b_own, b_oth
 
 
 # ------------------------------------------------------------------ solving
@@ -385,10 +427,10 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
     QP with whole pair constraints (`solve_group`); then each of their neighbours takes what the
     group's fixed commands leave of the whole pair constraint (its row's b less what the group
     member missed its half by) and solves again. braked : the vehicles still infeasible (their
-    least violation is sent, reported). longest : (N,) each vehicle's longest command over the
-    passes (the split pass decides who is jammed: `filter_fleet` checks its reach on both)."""
+    least violation is sent, reported). first : (N, k) the split pass's commands (it decides who is
+    jammed: `filter_fleet` checks its bounds on both)."""
     x, changed, braked = _solve_pass(xn, v, cons, params, brake=False)
-    first = np.sqrt(np.einsum("ij,ij->i", x, x))
+    first = x.copy()
     if not braked.any():
         return x, changed, braked, first
     N = len(xn)
@@ -410,7 +452,7 @@ def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
         sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], b[sel])
         x2, ch2, br2 = _solve_pass(xn, v, sub, params)
         x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
-    return x, changed, braked, np.maximum(first, np.sqrt(np.einsum("ij,ij->i", x, x)))
+    return x, changed, braked, first
 
 
 def _binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
@@ -431,39 +473,82 @@ def _binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
 
 
 def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: FilterParams,
-                 mask: np.ndarray | None = None) -> FilterResult:
+                 mask: np.ndarray | None = None, deviation: np.ndarray | None = None) -> FilterResult:
     """Filter every vehicle's command. p, v : (N, k) mission-frame positions and velocity
     estimates (k = 2 or 3; the ceiling needs k = 3); x_nominal : (N, k) the saturated nominal
     command; mask : (N,) vehicles in the formation (the others are neither filtered nor obstacles).
     Neighbours come from a k-d tree, never all N^2 pairs: each pair within the radius where its rows
-    could bind for commands as long as its vehicles' reach (`cbf_neighbours`). Each vehicle's reach
-    starts at its nominal's norm (the filtered command is no longer while 0 is admissible); a
-    vehicle whose command came out longer at any stage is given the limit and the fleet solved again,
-    so the answer is the one with every row of every pair."""
+    could bind (`cbf_neighbours`), so the answer is the one with every row of every pair.
+    params.split 'half' (`_fleet_half`) or 'nominal' (`_fleet_nominal`; deviation : (N,) its first
+    guess of each vehicle's bound on |x - x_nominal|, None: 0; the answer does not depend on it)."""
     p, v, xn = (np.asarray(a, dtype=float) for a in (p, v, x_nominal))
-    N = len(p)
-    idx = np.arange(N) if mask is None else np.flatnonzero(mask)
+    idx = np.arange(len(p)) if mask is None else np.flatnonzero(mask)
     tree = cKDTree(p[idx]) if idx.size >= 2 else None
-    reach = np.full(N, params.limit)
+    fleet = _fleet_nominal if params.split == "nominal" else _fleet_half
+    x, changed, braked, cons, min_sep = fleet(tree, p, v, xn, idx, params, deviation)
+    n_active, kinds, bind = _binding(x, cons, changed, braked)
+    return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)
+
+
+_Fleet = tuple[np.ndarray, np.ndarray, np.ndarray, Constraints, float]
+
+
+def _pairs(tree: cKDTree | None, p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray,
+           params: FilterParams, xn: np.ndarray | None = None,
+           dev: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    if tree is None:
+        return np.empty((0, 2), dtype=np.intp), float("inf")
+    return candidate_pairs(tree, p, v, idx, reach, params, xn, dev)
+
+
+def _fleet_half(tree: cKDTree | None, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx: np.ndarray,
+                params: FilterParams, _: np.ndarray | None = None) -> _Fleet:
+    """The half split. Each vehicle's reach (a bound of |x|, `cbf_neighbours`) starts at its nominal's
+    norm in velocity mode (the filtered command is no longer while 0 is admissible) and at the limit
+    in acceleration mode; a vehicle whose command came out longer at any stage is given the limit and
+    the fleet solved again."""
+    reach = np.full(len(p), params.limit)
     if params.mode == "velocity":  # acceleration mode: near a conflict the nominal is mostly saturated
         reach = np.minimum(np.sqrt(np.einsum("ij,ij->i", xn, xn)), params.limit)
     while True:
-        pairs, min_sep = (np.empty((0, 2), dtype=np.intp), float("inf")) if tree is None else \
-            candidate_pairs(tree, p, v, idx, reach, params)
+        pairs, min_sep = _pairs(tree, p, v, idx, reach, params)
         cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach)
-        inside = np.zeros(N, dtype=bool)  # 0 breaks a row: no projection bound, the limit's reach
+        inside = np.zeros(len(p), dtype=bool)  # 0 breaks a row: no projection bound, the limit's reach
         inside[cons.owner[cons.b < 0]] = True
         inside &= reach < params.limit
         if inside.any():
             reach[inside] = params.limit
             continue
-        x, changed, braked, longest = _solve(xn, v, cons, params)
+        x, changed, braked, first = _solve(xn, v, cons, params)
+        longest = np.sqrt(np.maximum(np.einsum("ij,ij->i", x, x), np.einsum("ij,ij->i", first, first)))
         over = (longest > reach + FEAS_TOL) & (reach < params.limit)
         if not over.any():
-            break
+            return x, changed, braked, cons, min_sep
         reach[over] = params.limit
-    n_active, kinds, bind = _binding(x, cons, changed, braked)
-    return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)
+
+
+def _fleet_nominal(tree: cKDTree | None, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx: np.ndarray,
+                   params: FilterParams, guess: np.ndarray | None = None) -> _Fleet:
+    """The nominal split. Each vehicle's deviation bound (of |x - x_nominal|) starts at 0: only the
+    pairs whose whole constraint the nominals break, and the one-vehicle rows they break, are in the
+    first pass. A vehicle whose command deviated more at any stage gets DEV_GROW times its deviation
+    (after DEV_ROUNDS rounds, the a-priori 2 limit) and the fleet is solved again, until no vehicle
+    deviates past its bound: then every dropped row holds, and the answer is the one with every row."""
+    full = 2.0 * params.limit
+    dev = np.zeros(len(p)) if guess is None else np.clip(guess, 0.0, full)
+    reach = np.full(len(p), params.limit)
+    rounds = 0
+    while True:
+        pairs, min_sep = _pairs(tree, p, v, idx, reach, params, xn, dev)
+        cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach, nominal=xn, deviation=dev)
+        x, changed, braked, first = _solve(xn, v, cons, params)
+        dx, d1 = x - xn, first - xn
+        moved = np.sqrt(np.maximum(np.einsum("ij,ij->i", dx, dx), np.einsum("ij,ij->i", d1, d1)))
+        over = (moved > dev + FEAS_TOL) & (dev < full)
+        if not over.any():
+            return x, changed, braked, cons, min_sep
+        rounds += 1
+        dev[over] = full if rounds >= DEV_ROUNDS else np.minimum(DEV_GROW * moved[over], full)
 
 
 def filter_vehicle(p_own: np.ndarray, v_own: np.ndarray, x_nominal: np.ndarray,

@@ -386,6 +386,7 @@ def _safety_filter(sf: _Section) -> FilterSpec:
         deadlock_angle_deg=c.number("deadlock_angle_deg", d.deadlock_angle_deg),
         right_hand_deg=c.number("right_hand_deg", d.right_hand_deg, minimum=0.0),
         solver=c.choice("solver", ("daqp", "osqp"), d.solver),  # type: ignore[arg-type]
+        split=c.choice("split", ("auto", "nominal", "half"), d.split),  # type: ignore[arg-type]
     )
     if spec.braking_fraction > 1.0:
         raise c.error(f"must be in (0, 1] (a fraction of setpoint.max_accel_mps2), got {spec.braking_fraction}",
@@ -394,7 +395,7 @@ def _safety_filter(sf: _Section) -> FilterSpec:
         raise c.error(f"must be in [0, 90) degrees (0: no right-hand rule), got {spec.right_hand_deg}",
                       c.field("right_hand_deg"))
     c.finish(("gamma", "margin_m", "braking_fraction", "lag_s", "deadlock_s", "deadlock_angle_deg", "right_hand_deg",
-              "solver"))
+              "solver", "split"))
     return spec
 
 

@@ -196,6 +196,7 @@ class FilterSpec:
     deadlock_angle_deg: float = 90.0
     right_hand_deg: float = 30.0
     solver: Literal["daqp", "osqp"] = "daqp"
+    split: Literal["auto", "nominal", "half"] = "auto"  # auto: nominal in velocity mode, half in acceleration mode
 
 
 @dataclass(frozen=True)

@@ -222,10 +222,10 @@ def test_pairs_beyond_the_neighbour_radius_never_bind(mode):
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(2, 30), seed=st.integers(0, 2**31 - 1),
-       mode=st.sampled_from(["acceleration", "velocity"]))
-def test_random_starts_and_goals_never_violate(n, seed, mode):
+       mode=st.sampled_from(["acceleration", "velocity"]), split=st.sampled_from(["half", "nominal"]))
+def test_random_starts_and_goals_never_violate(n, seed, mode, split):
     rng = np.random.default_rng(seed)
-    prm = _params(mode, geofence_radius_m=40.0, max_speed_mps=3.0)
+    prm = _params(mode, geofence_radius_m=40.0, max_speed_mps=3.0, split=split)
 
     def spread(k):  # points at least 1.2 m apart in a 30 m disc
         pts = []
@@ -401,3 +401,148 @@ def test_the_velocity_neighbour_radius_is_tight():
             cons = build_constraints(p, vel, np.array([[0, 1]]), np.empty(0, int), prm)
             worst = -reach * p[0] / d  # straight at the other vehicle
             assert (cons.a[0] @ worst > cons.b[0]) == breaks
+
+
+# ------------------------------------------------------------------ the nominal split
+
+
+@pytest.mark.parametrize("mode", ["acceleration", "velocity"])
+def test_the_nominal_split_does_not_hold_vehicles_flying_together(mode):
+    """A line of vehicles 1.26 m apart (inside 1.2 m of separation and margin by 6 cm) flying along
+    itself with one nominal: the half split holds every vehicle with a neighbour ahead (its half
+    ignores that the neighbour moves away as fast), the nominal split none (the whole pair constraint
+    holds at the nominals), and gives the nominals back bit for bit."""
+    p = np.column_stack([np.arange(6) * 1.26, np.zeros(6)])
+    v = np.tile([2.0, 0.0], (6, 1))
+    x_nom = np.tile([3.0, 0.0], (6, 1)) if mode == "acceleration" else v.copy()
+    half = filter_fleet(p, v, x_nom, _params(mode))
+    assert half.active[:-1].all() and not half.active[-1]
+    nominal = filter_fleet(p, v, x_nom, _params(mode, split="nominal"))
+    assert not nominal.active.any()
+    assert nominal.command.tobytes() == x_nom.tobytes()
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(2, 40), seed=st.integers(0, 2**31 - 1), mode=st.sampled_from(["acceleration", "velocity"]))
+def test_the_nominal_split_meets_every_whole_pair_constraint(n, seed, mode):
+    """Both vehicles' shares of a pair's constraint sum to the whole one: wherever neither vehicle is
+    braked, a_ij . x_i + a_ji . x_j <= b_ij + b_ji for every pair (recomputed from the half split's
+    rows, all pairs). Crowded random fleets, nominals pointing anywhere."""
+    rng = np.random.default_rng(seed)
+    prm = _params(mode, split="nominal")
+    p = rng.uniform(-3, 3, size=(n, 2)) * np.sqrt(n)
+    v = rng.normal(size=(n, 2)) * 1.5
+    x_nom, _ = saturate_norm(rng.normal(size=(n, 2)) * 3.0, prm.limit)
+    r = filter_fleet(p, v, x_nom, prm)
+    assert np.all(np.linalg.norm(r.command, axis=1) <= prm.limit * (1 + 1e-12))
+    ok = ~r.braked
+    if ok.sum() >= 2:
+        sub = np.flatnonzero(ok)
+        pairs = np.array([(i, j) for i in sub for j in range(n) if i != j])
+        cons = build_constraints(p, v, pairs, np.empty(0, int), prm)  # half rows: b_ij = b_ji, whole = 2 b
+        row = {(int(o), int(t)): k for k, (o, t) in enumerate(zip(cons.owner, cons.other))}
+        for i in sub:
+            for j in sub[sub > i]:
+                whole = cons.a[row[i, j]] @ (r.command[i] - r.command[j]) - 2.0 * cons.b[row[i, j]]
+                assert whole <= 1e-7
+
+
+@pytest.mark.parametrize("mode,scale,seed", [("acceleration", 3.0, 11), ("velocity", 3.0, 11), ("velocity", 0.3, 11),
+                                             ("acceleration", 1.0, 7)])
+def test_the_nominal_split_equals_every_pair_unpruned(mode, scale, seed):
+    """The nominal split's pruning (rows no command within the limit, or within the vehicle's
+    deviation bound, can break; the bound grown and the fleet solved again wherever a command
+    deviated more) changes nothing: the same commands as every directed pair, none dropped."""
+    from swarm_mav.control.safety_filter import _solve
+
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-15, 15, size=(80, 3))
+    p[:6] = [[0, 0, 0], [1.3, 0, 0], [-1.3, 0, 0], [0, 1.3, 0], [0, -1.3, 0], [0, 0, 1.1]]  # a jam
+    v = rng.normal(size=(80, 3)) * 2.0
+    x_nom, _ = saturate_norm(rng.normal(size=(80, 3)) * scale * rng.uniform(0, 2, size=(80, 1)), 4.0)
+    x_nom[:6] = -p[:6]
+    prm = _params(mode, geofence_radius_m=20.0, max_altitude_m=12.0, split="nominal")
+    fleet = filter_fleet(p, v, x_nom, prm)
+    every = np.array([(i, j) for i in range(80) for j in range(80) if i != j])
+    x, changed, braked, _ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm, nominal=x_nom), prm)
+    np.testing.assert_allclose(fleet.command, x, atol=1e-9)
+    assert (fleet.braked == braked).all() and (fleet.active == changed).all() and changed.sum() > 10
+    assert braked.any()
+
+
+def test_the_nominal_split_solves_a_jam_with_whole_pair_constraints():
+    """The squeeze of `test_a_jammed_vehicle_leaves_the_rest_to_its_neighbours` under the nominal
+    split: vehicle 0 is still jammed (reported), and every whole pair constraint holds."""
+    prm = _params(split="nominal")
+    p = np.array([[0.0, 0.0], [-2.2, 0.05], [2.2, -0.05]])
+    v = np.array([[0.0, 0.0], [2.0, 0.0], [-2.0, 0.0]])
+    x_nom = np.array([[0.0, 0.0], [4.0, 0.0], [-4.0, 0.0]])
+    r = filter_fleet(p, v, x_nom, prm)
+    assert r.braked[0]
+    assert _whole_pair_excess(p, v, r.command, prm) <= 1e-9
+
+
+@pytest.mark.parametrize("value, ok", [("auto", True), ("nominal", True), ("half", True), ("both", False)])
+def test_split_is_read_and_checked(value, ok):
+    from swarm_mav.errors import MissionError
+    from swarm_mav.mission import parse_mission_text
+
+    text = ("version: 1\nname: sp\nduration_s: 5\nvehicles: {count: 2, initial_positions: [[0, 0], [5, 0]]}\n"
+            "graph: {topology: complete}\nformation: {type: constant, offsets: [[0, 0], [5, 0]]}\n"
+            "controller: {k: 1.0, gamma: 2.0, c: 0.5}\n"
+            f"safety: {{min_separation_m: 1.0, cbf: {{split: {value}}}}}\n")
+    if ok:
+        assert parse_mission_text(text, path="m.yaml").safety.filter.split == value
+        return
+    with pytest.raises(MissionError, match=r"m\.yaml: safety\.cbf\.split: "):
+        parse_mission_text(text, path="m.yaml")
+
+
+@pytest.mark.parametrize("mode, split, expected", [
+    ("velocity", None, "nominal"), ("acceleration", None, "half"), ("acceleration", "nominal", "nominal"),
+    ("velocity", "half", "half")])
+def test_the_missions_split_reaches_the_filter(mode, split, expected):
+    from swarm_mav.mission import parse_mission_text
+    from swarm_mav.scenario import build_scenario
+
+    cbf = "" if split is None else f", cbf: {{split: {split}}}"
+    text = ("version: 1\nname: sp\nduration_s: 5\nvehicles: {count: 2, initial_positions: [[0, 0], [5, 0]]}\n"
+            "graph: {topology: complete}\nformation: {type: constant, offsets: [[0, 0], [5, 0]]}\n"
+            "controller: {k: 1.0, gamma: 2.0, c: 0.5}\n"
+            f"setpoint: {{mode: {mode}}}\nsafety: {{min_separation_m: 1.0{cbf}}}\n")
+    prm = build_scenario(parse_mission_text(text, path="m.yaml"), check=False).filter_params()
+    assert prm is not None and prm.split == expected
+
+
+def test_the_deviation_kept_between_ticks_changes_nothing(monkeypatch):
+    """The nominal split's deviation bounds carried from tick to tick (FilterState.deviation, a first
+    guess that saves solving rounds) give every tick the answer of a filter started from scratch:
+    60 ticks of a crowded fleet closing on itself, compared tick by tick; and the guess is used
+    (fewer rounds in all)."""
+    import swarm_mav.control.safety_filter as sf
+
+    rounds = {"n": 0}
+    solve = sf._solve
+
+    def counted(*args):
+        rounds["n"] += 1
+        return solve(*args)
+
+    monkeypatch.setattr(sf, "_solve", counted)
+    rng = np.random.default_rng(5)
+    prm = _params("velocity", split="nominal", right_hand_deg=0.0, deadlock_s=1e9)
+    p = rng.uniform(-6, 6, size=(40, 2))
+    v = np.zeros_like(p)
+    goal = -p
+    state, kept, scratch = FilterState.start(40), 0, 0
+    for k in range(60):
+        x_nom, _ = saturate_norm(1.0 * (goal - p), prm.limit)
+        n0 = rounds["n"]
+        r, state = filter_step(state, k * DT, p, v, x_nom, prm)
+        n1 = rounds["n"]
+        fresh = filter_fleet(p, v, x_nom, prm)
+        kept, scratch = kept + n1 - n0, scratch + rounds["n"] - n1
+        np.testing.assert_allclose(r.command, fresh.command, atol=1e-9)
+        assert (r.braked == fresh.braked).all() and (r.active == fresh.active).all()
+        p, v = p + DT * r.command, r.command.copy()
+    assert kept < scratch
