@@ -226,8 +226,7 @@ class FlightCore:
             self.b_d[:, self.n:] = ALTITUDE_KD
         self.t_prev: float | None = None
         self._outputs: Outputs | None = None
-        self._gain_key: tuple[bytes, bytes] | None = None
-        self._gains: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+        self._gains: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
         # anti-windup (swarm_mav.control.antiwindup): the law without the governor, and until when
         # the governed shape trajectory replaces delta(t); it engages only when a command saturates
         self.anti_windup = m.setpoint.anti_windup == "governor"
@@ -331,15 +330,18 @@ class FlightCore:
         return KalmanState(p, v, est.P, t)
 
     def _luenberger_gains(self, idx: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pole-matched gains for each sample's own dt (zero for a repeated timestamp), cached for
-        the common case of every vehicle one control period on."""
+        """Pole-matched gains for each sample's own dt (zero for a repeated timestamp), cached: a
+        fleet one control period on takes a dozen dt values an ulp apart (see controller._WeightCache)."""
         key = (idx.tobytes(), dt.tobytes())
-        if key == self._gain_key:
-            return self._gains
+        gains = self._gains.get(key)
+        if gains is not None:
+            return gains
         xi1, xi2 = self.scenario.xi1[idx], self.scenario.xi2[idx]
         g1, g2 = luenberger_discrete_gains(xi1, xi2, np.where(dt > 0, dt, 1.0))
-        self._gain_key, self._gains = key, (np.where(dt > 0, g1, 0.0), np.where(dt > 0, g2, 0.0))
-        return self._gains
+        if len(self._gains) >= 64:  # bounded (a drifting clock)
+            self._gains.clear()
+        gains = self._gains[key] = (np.where(dt > 0, g1, 0.0), np.where(dt > 0, g2, 0.0))
+        return gains
 
     def mission_time(self, folder: SampleFolder) -> float:
         """The time the next tick runs at: the newest sample of the vehicles in the formation."""

@@ -242,19 +242,26 @@ def _etd_weights(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
 
 
 class _WeightCache:
-    """The loop runs at one fixed dt almost always: remember the last weights per (rate, dt)."""
+    """The loop runs at one nominal dt: remember the weights per (rate, dt). A dict, not the last
+    value: dt = t_k - t_(k-1) of millisecond timestamps takes about a dozen float values one ulp
+    or so apart (0.019999999999999574, 0.020000000000003126, ...), so a one-entry cache missed
+    six ticks in ten. Bounded: cleared when it grows past MAX_ENTRIES (a clock that drifts)."""
+
+    MAX_ENTRIES = 64
 
     def __init__(self) -> None:
-        self._key: tuple[bytes, float] | None = None
-        self._value: np.ndarray | None = None
+        self._values: dict[tuple[bytes, float], np.ndarray] = {}
 
     def __call__(self, rate: np.ndarray, dt: np.ndarray) -> np.ndarray:
         """(3, N, 1): the weights of `_etd_weights`."""
         if dt.ndim == 0:
             key = (rate.tobytes(), float(dt))
-            if key != self._key:
-                self._key, self._value = key, _etd_weights(rate, dt)[:, :, None]
-            return self._value  # type: ignore[return-value]
+            value = self._values.get(key)
+            if value is None:
+                if len(self._values) >= self.MAX_ENTRIES:
+                    self._values.clear()
+                value = self._values[key] = _etd_weights(rate, dt)[:, :, None]
+            return value
         return _etd_weights(rate, dt)[:, :, None]
 
 
