@@ -102,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the grid centre (default CMAC)")
     p.add_argument("--base-port", type=port, default=None, help="PX4 14540 (UDP) / ArduPilot 5760 (TCP)")
     p.add_argument("--gcs-port", type=port, default=None, help="every vehicle sends UDP to this one port")
+    p.add_argument("--router", action="store_true",
+                   help="PX4: every vehicle behind one UDP socket sending to --gcs-port, as a MAVLink router "
+                        "serves a network: frames packed into datagrams of at most 1472 bytes, each frame "
+                        "received routed by its target_system")
     p.add_argument("--out", default=None, help="ArduPilot: also send UDP, udp:127.0.0.1:P (vehicle i to P+i-1)")
     p.add_argument("--bind", default="127.0.0.1", help="address the mock binds (default 127.0.0.1)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate (default 50)")
@@ -259,7 +263,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         prearm_s=args.prearm_s, origin_s=args.origin_s, reject_offboard=args.reject_offboard, params=tuple(params),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
         epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out,
-        reuse_sysids=args.reuse_sysids, **kw)
+        reuse_sysids=args.reuse_sysids, router=args.router, **kw)
     cfg.validate()
     return cfg
 

@@ -44,6 +44,7 @@ from sitl_mock.flavour import Flavour
 from sitl_mock.fleet import ORIGIN_MSGS, FleetCore
 from sitl_mock.ports import UdpClaim
 from sitl_mock.px4 import PX4
+from sitl_mock.router import RouterLink
 from sitl_mock.transport import TcpClient, TcpServer, UdpLink
 
 __all__ = ["MockServer", "Endpoint"]
@@ -56,6 +57,7 @@ _SP_SIZE = _SP_DTYPE.itemsize
 _SP_FRAME_LEN = 12 + _SP_SIZE
 _SP_PREFIX = bytes((0xFD, _SP_SIZE, 0))
 _SP_MSGID = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
+_SP_MSGID_INT = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _SP_CRC_EXTRA = bytes((m.MAVLink_set_position_target_local_ned_message.crc_extra,))
 _SP_FLOATS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
 assert _SP_DTYPE.fields is not None
@@ -134,6 +136,7 @@ class MockServer:
         self.tcp: list[TcpServer | None] = [None] * core.n
         self._tcp_servers: list[TcpServer] = []  # the non-None entries of tcp
         self.endpoints: list[Endpoint] = []
+        self.router: RouterLink | None = None
         self._claim: UdpClaim | None = None
         self._handlers: dict[int, Callable[[int, Frame, Any], None]] = {
             m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint,
@@ -164,9 +167,20 @@ class MockServer:
         base = cfg.resolved_base_port()
         host = cfg.gcs_host
         self._claim = UdpClaim(host, [(port, int(core.sysids[i])) for i, port in enumerate(cfg.udp_ports())])
+        router = None
+        if cfg.router:  # one socket for the whole network (sitl_mock.router)
+            router = RouterLink(cfg.bind_host, (host, cfg.gcs_port), core.sysids.tolist())  # type: ignore[arg-type]
+            self.sel.register(router.sock, selectors.EVENT_READ, ("router", -1, router))
+            self.router = router
         for i in range(core.n):
             sysid = int(core.sysids[i])
             out = None
+            if router is not None:
+                self.udp[i] = router
+                self.links[i].append(router)
+                self.endpoints.append(Endpoint(i + 1, sysid, f"udpin:{host}:{cfg.gcs_port}",
+                                               f"udpin://{host}:{cfg.gcs_port}"))
+                continue
             if cfg.autopilot == "px4":
                 port = cfg.gcs_port if cfg.gcs_port is not None else base + i
                 link = UdpLink(i, cfg.bind_host, (host, port))
@@ -258,6 +272,9 @@ class MockServer:
 
     def _send_each(self, items: Any) -> None:
         """Send (vehicle, bytes) pairs."""
+        if self.router is not None and not self.faults.active:
+            self.router.send_packed(data for _, data in items)
+            return
         if self._plain_udp:  # the same as _send: one UDP link per vehicle, no faults
             udp = self.udp
             for r, data in items:
@@ -279,6 +296,9 @@ class MockServer:
             return
         if len(due) == 1:
             self._send_rows(*due[0])
+            return
+        if self.router is not None and not self.faults.active:  # one socket: frames packed, in stream order
+            self.router.send_packed(itertools.chain.from_iterable(self._encode_rows(*d) for d in due))
             return
         encoded = [(rows.tolist(), self._encode_rows(msgid, rows)) for msgid, rows in due]
         # vehicles in order of first appearance, each with its frames in stream order
@@ -306,6 +326,15 @@ class MockServer:
                 except OSError:  # e.g. ECONNREFUSED from an earlier send: nothing to read
                     continue
                 datagram(i, data, obj, addr)
+        elif kind == "router":
+            for _ in range(self._reads_per_wake * 4):
+                try:
+                    data, addr = obj.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:
+                    continue
+                self._routed(data, obj, addr)
         elif kind == "accept":
             client = obj.accept()
             if client is not None:
@@ -339,6 +368,22 @@ class MockServer:
             self._on_setpoint(i, data[10:-2])
             return
         self._incoming(i, data, link, addr)
+
+    def _routed(self, data: bytes, link: RouterLink, addr: tuple[str, int]) -> None:
+        """One datagram on a --router socket: each frame to the vehicle(s) it is for."""
+        if link.remote != addr:
+            link.remote = addr
+        frames, _, bad = split_frames(data)
+        self.garbage_bytes += bad
+        alive = self.core.alive
+        for fr in frames:
+            if fr.msgid == _SP_MSGID_INT and self._plain and not fr.signed:
+                for i in link.rows_for(fr.msgid, fr.payload):
+                    if alive[i]:
+                        self._on_setpoint(i, fr.payload)
+                continue
+            for i in link.rows_for(fr.msgid, fr.payload):
+                self._incoming(i, fr.raw, link, addr)
 
     def _drop_client(self, i: int, client: TcpClient) -> None:
         try:

@@ -217,6 +217,8 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
             "--rate-hz", f"{mission.link.telemetry_rate_hz:g}", "--no-velocity"]
     if network is not None:
         args += ["--network", str(network)]
+        if mission.vehicles.autopilot == "px4":  # the network behind one port, frames packed (sitl_mock.router)
+            args.append("--router")
     if gcs_port is not None:
         args += ["--gcs-port", str(gcs_port)]
     # The built-in vehicles can do what the mission allows: the paper missions command far more

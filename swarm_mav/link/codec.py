@@ -298,6 +298,7 @@ def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int
 
 # -------------------------------------------------------- LOCAL_POSITION_NED --------------------
 _LP_LEN = 28
+_LPN_FRAME_LEN = 12 + _LP_LEN  # bytes of an unsigned LOCAL_POSITION_NED frame with its whole payload
 _LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z: the fields a PositionBatch carries
 _LP_HEAD_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
 _LP_EXTRA = bytes((CRC_EXTRA_LOCAL_POSITION_NED,))
@@ -436,8 +437,43 @@ def decode_poll(datagrams: list[bytes], t_recv_s: list[float] | None = None, *,
         if (hot | single).all():  # the usual poll: nothing to split, numpy over all of it
             pb, other = _decode_hot(datagrams, joined, hot, t_recv_s, checker, accept_unsigned, st)
             return pb, other, expanded
+    if checker is None and (len(datagrams) >= VECTOR_DECODE_MIN_ROWS
+                            or sum(map(len, datagrams)) >= VECTOR_DECODE_MIN_ROWS * _LPN_FRAME_LEN):
+        pb, other = _decode_split(datagrams, t_recv_s, st, expanded)
+        return pb, other, expanded
     pb, other = _lpn_scan(datagrams, t_recv_s, checker, accept_unsigned, st, True, expanded)
     return pb, other, expanded
+
+
+def _decode_split(datagrams: list[bytes], t_recv_s: list[float] | None, st: DecodeStats,
+                  expanded: dict[int, Split]) -> tuple[PositionBatch, list[int]]:
+    """``_lpn_scan(..., split=True, expanded)`` without signing, for a poll of datagrams that carry
+    several frames each (a router's, a network's mock): the datagrams are cut into frames here, and
+    every LOCAL_POSITION_NED among them, whole datagrams and frames inside others alike, is decoded
+    in one numpy pass, in arrival order."""
+    hot: list[bytes] = []
+    owner: list[int] = []
+    other: list[int] = []
+    lpn = MSG_ID_LOCAL_POSITION_NED
+    for i, fr in enumerate(datagrams):
+        n = len(fr)
+        if (n >= 12 and fr[7] == lpn and fr[0] == STX_V2 and fr[8] == 0 and fr[9] == 0
+                and n == 12 + fr[1] + (SIGNATURE_LEN if fr[2] & IFLAG_SIGNED else 0)):
+            hot.append(fr)
+            owner.append(i)
+            continue
+        other.append(i)
+        if n and not _one_frame(fr, n):
+            expanded[i] = parts = split_datagram(fr)
+            for f in parts[0]:
+                if f[0] == STX_V2 and f[7] == lpn and f[8] == 0 and f[9] == 0:
+                    hot.append(f)
+                    owner.append(i)
+    if not hot:
+        return PositionBatch.empty(), other
+    tr = None if t_recv_s is None else np.asarray(t_recv_s, dtype=np.float64)[np.array(owner, dtype=np.int64)]
+    buf, lens, start = _join_frames(hot)
+    return _decode_lpn_joined(hot, buf, lens, start, tr, stats=st), other
 
 
 def _classify(buf: np.ndarray, lens: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -217,6 +217,16 @@ class Inbound:
             frames, garbage = [data], 0  # one frame: a stream's, or a datagram of one frame
         if garbage:
             self._malformed("bytes outside any MAVLink frame", garbage, t)
+        if len(frames) > 1 and not garbage:
+            # several frames (a router's datagram): one count, one tap of the datagram as it came (the
+            # record's reader cuts it into its frames), and only the cold frames into Python
+            c.frames_in += len(frames)
+            if self._tap is not None:
+                self._tap("in", codec.frame_sysid(data), data, t)
+            for fr in frames:
+                if fr[0] != 0xFD or fr[7] != _HOT or fr[8] or fr[9]:  # a LOCAL_POSITION_NED here is decoded
+                    self._cold(fr, peer, t)
+            return
         for fr in frames:
             c.frames_in += 1
             if self._tap is not None:

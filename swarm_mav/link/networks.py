@@ -218,10 +218,16 @@ def _keyed_tap(tap: FrameTap, base: int) -> FrameTap:
 
 
 def _rekey(events: list[Event], base: int) -> list[Event]:
+    """The poll's events in keys. They are this poll's own, fresh from the sub-link and seen by nobody
+    yet, so each is re-keyed in place (a frozen dataclass's own __init__ sets its fields this way):
+    dataclasses.replace per event cost more than decoding it, at 1,000 vehicles."""
     if base == 0:
         return events
-    return [dataclasses.replace(e, sysid=base + e.sysid) if hasattr(e, "sysid") else e  # type: ignore[arg-type]
-            for e in events]
+    set_field = object.__setattr__
+    for e in events:
+        if hasattr(e, "sysid"):
+            set_field(e, "sysid", base + e.sysid)
+    return events
 
 
 def _merge(results: list[PollResult]) -> PollResult:

@@ -48,6 +48,7 @@ from swarm_mav.link.masks import (
     land_params,
     takeoff_params,
 )
+from swarm_mav.link.packing import pack_frames
 from swarm_mav.link.routes import Routes, Vehicle
 from swarm_mav.link.transports import StreamTransport, TcpServer, Transport, UdpTransport, open_tcp, open_transport
 
@@ -375,13 +376,21 @@ class PymavlinkLink:
         self._seq = (self._seq + n) & 0xFF
         tix = self.routes.batch_index[sid_a]
         frames: list[bytes] | None = None
+        tap_sids = sid_a.tolist()
         if n >= _BATCH_MIN and tix[0] >= 0 and (tix == tix[0]).all():
             fb = codec.encode_setpoint_buffer(batch, **enc)
-            failed, failed_bytes = self.routes.batchers[int(tix[0])].batch.send(fb.buf, fb.start, fb.lens,  # type: ignore[union-attr]
-                                                                          self.routes.sockaddr[sid_a])
+            names = self.routes.sockaddr[sid_a]
+            shared = bool((names == names[0]).all())  # one address (a router): frames packed (link.packing)
+            out, first = pack_frames(fb) if shared else (fb, None)
+            if self.on_frame is not None:  # tapped as sent: a packed datagram under its first vehicle
+                frames = out.frames()
+                if first is not None:
+                    tap_sids = sid_a[first].tolist()
+            failed, failed_bytes = self.routes.batchers[int(tix[0])].batch.send(  # type: ignore[union-attr]
+                out.buf, out.start, out.lens, names[:len(out)] if shared else names)
+            if shared and failed:  # a lost datagram loses the frames in it (by bytes: near enough)
+                failed = int(round(n * failed_bytes / max(int(out.lens.sum()), 1)))
             total = int(fb.lens.sum())
-            if self.on_frame is not None:
-                frames = fb.frames()
         else:
             frames = codec.encode_setpoint_frames(batch, **enc)
             tg = self.routes.targets
@@ -402,6 +411,6 @@ class PymavlinkLink:
         tap = self.on_frame
         if tap is not None:
             t = time.monotonic()
-            for s, fr in zip(sid_a.tolist(), frames):  # type: ignore[arg-type]
+            for s, fr in zip(tap_sids, frames):  # type: ignore[arg-type]
                 tap("out", s, fr, t)
         return sent

@@ -384,12 +384,27 @@ class FlightRecordReader:
         return dict(sorted(out.items()))
 
     def raw_frames(self) -> Iterator[tuple[str, int, int, bytes]]:
-        """(direction, sysid, t_ns, frame bytes) of every recorded MAVLink frame, in log-time order."""
+        """(direction, sysid, t_ns, frame bytes) of every recorded MAVLink frame, in log-time order.
+
+        An entry that holds a datagram of several frames (a router's) gives each of its frames, keyed
+        by the entry's network and the frame's vehicle (its sender's sysid in, its target_system out)."""
         import base64
 
+        from swarm_mav.link.framing import frame_sysid, split_datagram
+        from swarm_mav.link.targets import target_system_of
+
         for r in self.messages([schema.RAW_TOPIC]):
+            direction = r.data["direction"]
             for fr in r.data["frames"]:
-                yield r.data["direction"], int(fr["sysid"]), int(fr["t_ns"]), base64.b64decode(fr["data"])
+                key, t_ns, data = int(fr["sysid"]), int(fr["t_ns"]), base64.b64decode(fr["data"])
+                frames, garbage = split_datagram(data)
+                if len(frames) <= 1 or garbage:  # one frame (or not a frame at all): as it was written
+                    yield direction, key, t_ns, data
+                    continue
+                base = key - key % NETWORK_STRIDE
+                vehicle = frame_sysid if direction == "in" else target_system_of  # out: the vehicle it is for
+                for f in frames:
+                    yield direction, base + vehicle(f), t_ns, f
 
     def topic(self, name: str) -> list[dict[str, Any]]:
         """All decoded messages of one topic, in log-time order."""

@@ -254,7 +254,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                         "network": _NETWORK,
                         "sysid": _SYSID,
                         "t_ns": _T_NS,
-                        "data": {"type": "string", "contentEncoding": "base64"},
+                        "data": {"type": "string", "contentEncoding": "base64",
+                                 "description": "one frame, or a datagram of several back to back (a "
+                                                "router's): sysid is then its first frame's"},
                     },
                     "required": ["sysid", "t_ns", "data"],
                 },

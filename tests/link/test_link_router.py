@@ -1,0 +1,137 @@
+"""The link and a router (every vehicle of a network behind one address, several frames a datagram).
+
+A raw UDP socket plays the router: it sends HEARTBEATs and LOCAL_POSITION_NED of many sysids packed
+into datagrams; the link decodes them exactly as it decodes the same frames one per datagram, sends a
+tick's setpoints to them packed into datagrams of at most an Ethernet MTU (pymavlink parses them back),
+and taps one raw entry per datagram that the record's reader cuts back into the vehicles' frames."""
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import socket
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from swarm_mav.link import SetpointBatch, wait_heartbeats
+from swarm_mav.link.packing import MAX_DATAGRAM
+from swarm_mav.link.pymavlink import PymavlinkLink
+from swarm_mav.link.targets import target_system_of
+from swarm_mav.record.reader import open_record
+from swarm_mav.record.writer import FlightRecorder
+
+N = 60
+
+
+def _mav(sysid):
+    return mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+
+
+def _heartbeat(s):
+    return mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(_mav(s))
+
+
+def _lpn(s, k):
+    return mavlink2.MAVLink_local_position_ned_message(20 * k + s, s + 0.5 * k, -s, -10.0 - k, 0, 0, 0).pack(_mav(s))
+
+
+def _attitude(s, k):
+    return mavlink2.MAVLink_attitude_message(20 * k, 0.1, 0.2, 0.3, 0, 0, 0).pack(_mav(s))
+
+
+def _pack(frames, size=MAX_DATAGRAM):
+    out, cur = [], b""
+    for f in frames:
+        if cur and len(cur) + len(f) > size:
+            out.append(cur)
+            cur = b""
+        cur += f
+    return out + [cur]
+
+
+def _drain(link, want, timeout_s=5.0):
+    pos, events = [], []
+    deadline = time.monotonic() + timeout_s
+    while sum(map(len, pos)) < want:
+        assert time.monotonic() < deadline, "the link did not deliver every sample"
+        r = link.poll(0.05)
+        pos.append(r.positions)
+        events += r.events
+    return pos, events
+
+
+def _positions(frames_by_datagram, router, dest, link):
+    for d in frames_by_datagram:
+        router.sendto(d, dest)
+    want = sum(f[7] == 32 for d in frames_by_datagram for f in _cut(d))
+    pos, _ = _drain(link, want)
+    sid = np.concatenate([p.sysid for p in pos])
+    tb = np.concatenate([p.time_boot_ms for p in pos])
+    xyz = np.concatenate([p.xyz for p in pos])
+    return sid, tb, xyz
+
+
+def _cut(d):
+    from swarm_mav.link.framing import split_datagram
+
+    return split_datagram(d)[0]
+
+
+def test_a_router_network_decodes_sends_packed_and_records_each_vehicle(tmp_path) -> None:
+    taps = []
+    link = PymavlinkLink(["udpin:127.0.0.1:0"]).open()
+    link.on_frame = lambda d, s, data, t: taps.append((d, s, data))
+    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    router.bind(("127.0.0.1", 0))
+    router.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+    try:
+        for d in _pack([_heartbeat(s) for s in range(1, N + 1)]):
+            router.sendto(d, dest)
+        wait_heartbeats(link, list(range(1, N + 1)), 5.0)
+
+        # 8 steps of every vehicle's position and attitude, packed: the same samples, in the same
+        # order, as the same frames one per datagram
+        frames = [f for k in range(8) for s in range(1, N + 1) for f in (_lpn(s, k), _attitude(s, k))]
+        taps.clear()
+        packed = _positions(_pack(frames), router, dest, link)
+        assert len(taps) == len(_pack(frames))  # one raw entry per datagram, not per frame
+        single = _positions(frames, router, dest, link)
+        for a, b in zip(packed, single):
+            np.testing.assert_array_equal(a, b)
+        assert len(packed[0]) == 8 * N
+        np.testing.assert_array_equal(packed[1], [20 * k + s for k in range(8) for s in range(1, N + 1)])
+
+        # a tick's setpoints to the 60 vehicles behind the router: 3 datagrams, every frame for its vehicle
+        taps.clear()
+        vel = np.column_stack([np.arange(N), -np.arange(N), np.ones(N)]).astype(float)
+        sent = link.send_setpoints(SetpointBatch.make(list(range(1, N + 1)), [0b110111000111] * N, velocity=vel))
+        assert sent == N
+        router.settimeout(2.0)
+        datagrams = [router.recv(65535) for _ in range(-(-N // 22))]
+        assert all(len(d) <= MAX_DATAGRAM for d in datagrams)
+        gcs = mavlink2.MAVLink(None)
+        msgs = [m for d in datagrams for m in gcs.parse_buffer(d) or []]
+        assert [m.target_system for m in msgs] == list(range(1, N + 1))
+        np.testing.assert_allclose([[m.vx, m.vy, m.vz] for m in msgs], vel)
+        out = [t for t in taps if t[0] == "out"]
+        assert [data for _, _, data in out] == datagrams
+
+        # the record keeps each datagram as one entry, and its reader gives every vehicle's frame
+        rec = FlightRecorder(tmp_path / "r.mcap", "version: 1\n")
+        rec.raw_batch("out", 0, [s for _, s, _ in out], [d for _, _, d in out])
+        rec.raw_batch("in", 1, [frames[0][5]], [_pack(frames)[0]])
+        rec.close()
+        with open_record(tmp_path / "r.mcap", require_swarm_mav=False) as reader:
+            got = list(reader.raw_frames())
+        outs = [(s, f) for d, s, _, f in got if d == "out"]
+        assert [s for s, _ in outs] == list(range(1, N + 1))
+        assert [target_system_of(f) for _, f in outs] == list(range(1, N + 1))
+        ins = [(s, f) for d, s, _, f in got if d == "in"]
+        first = _cut(_pack(frames)[0])
+        assert [f for _, f in ins] == first and [s for s, _ in ins] == [f[5] for f in first]
+    finally:
+        link.close()
+        router.close()

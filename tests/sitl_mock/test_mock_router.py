@@ -1,0 +1,108 @@
+"""`sitl-mock --router`: a network of vehicles behind one UDP socket, as a MAVLink router serves one.
+
+A ground station (pymavlink's own parser) sees every vehicle from one address, several frames to a
+datagram, none over an Ethernet MTU; a datagram of frames for several vehicles reaches exactly the
+vehicles its frames name (target_system), and a bad --router is a one-line error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sitl_mock import MockConfig, MockFleet, free_udp_ports
+from sitl_mock.router import MAX_DATAGRAM
+from tests.sitl_mock.mock_helpers import RawGCS
+
+N = 40
+ARM = 400  # MAV_CMD_COMPONENT_ARM_DISARM
+
+
+def _collect(gcs: RawGCS, until, timeout_s: float = 10.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not until():
+        assert time.monotonic() < deadline, "the router mock did not send what was expected in time"
+        gcs._recv(5.0)
+
+
+def test_router_packs_a_network_behind_one_socket_and_routes_by_target() -> None:
+    gcs = RawGCS(free_udp_ports(1)[0])
+    port = gcs.sock.getsockname()[1]
+    try:
+        with MockFleet(MockConfig(vehicles=N, gcs_port=port, router=True, prearm_s=0, speedup=2.0)):
+            senders: dict[int, set] = {}
+
+            def heard_all() -> bool:
+                for msg in gcs.pending:
+                    senders.setdefault(msg.get_srcSystem(), set()).add(gcs.addr)
+                gcs.pending.clear()
+                return len(senders) == N
+            _collect(gcs, heard_all)
+            assert sorted(senders) == list(range(1, N + 1))
+            assert len(set().union(*senders.values())) == 1  # one socket for the whole network
+            sizes = [len(d) for d in gcs.datagrams]
+            assert max(sizes) <= MAX_DATAGRAM
+            per_datagram = [len({m.get_srcSystem() for m in gcs.mav.parse_buffer(d) or []}) for d in gcs.datagrams]
+            assert max(per_datagram) > 10  # many vehicles' frames in one datagram, parsed by pymavlink
+
+            # one datagram, two commands for two vehicles: each answers, and only those two
+            mav = gcs.mav
+            blob = b"".join(mav.command_long_encode(s, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav) for s in (3, 17))
+            gcs.sock.sendto(blob, gcs.addr)
+            acks: set[int] = set()
+
+            def acked() -> bool:
+                for msg in gcs.pending:
+                    if msg.get_type() == "COMMAND_ACK" and msg.command == ARM:
+                        acks.add(msg.get_srcSystem())
+                gcs.pending.clear()
+                return len(acks) >= 2
+            _collect(gcs, acked)
+            armed: dict[int, bool] = {}
+
+            def beats() -> bool:
+                for msg in gcs.pending:
+                    if msg.get_type() == "HEARTBEAT":
+                        armed[msg.get_srcSystem()] = bool(msg.base_mode & 0x80)
+                gcs.pending.clear()
+                return len(armed) == N
+            _collect(gcs, beats)
+            assert acks == {3, 17}
+            assert sorted(s for s, a in armed.items() if a) == [3, 17]
+    finally:
+        gcs.close()
+
+
+def test_router_setpoints_for_many_vehicles_in_one_datagram_each_reach_their_vehicle() -> None:
+    gcs = RawGCS(free_udp_ports(1)[0])
+    port = gcs.sock.getsockname()[1]
+    n = 6
+    try:
+        with MockFleet(MockConfig(vehicles=n, gcs_port=port, router=True, lockstep=True)) as fleet:
+            _collect(gcs, lambda: gcs.addr is not None)
+            mav = gcs.mav
+            # a position target per vehicle, all in one datagram: PX4 takes it as the vehicle's target
+            targets = {s: (float(s), -2.0 * s, -5.0) for s in range(1, n + 1)}
+            blob = b"".join(mav.set_position_target_local_ned_encode(
+                0, s, 1, 1, 0b110111111000, *targets[s], 0, 0, 0, 0, 0, 0, 0, 0).pack(mav) for s in targets)
+            assert len(blob) <= MAX_DATAGRAM
+            gcs.sock.sendto(blob, gcs.addr)
+            server = fleet.server
+            assert server is not None
+
+            def stepped() -> bool:  # the setpoints are applied at the next step
+                return server.steps_taken >= 2
+            _collect(gcs, stepped)
+            with server.lock:
+                np.testing.assert_allclose(server.core.sp_pos, np.array([targets[s] for s in range(1, n + 1)]),
+                                           atol=1e-5)
+    finally:
+        gcs.close()
+
+
+def test_router_needs_px4_and_a_gcs_port() -> None:
+    with pytest.raises(ValueError, match="--router .*--gcs-port"):
+        MockConfig(vehicles=3, router=True).validate()
+    with pytest.raises(ValueError, match="--router"):
+        MockConfig(vehicles=3, router=True, gcs_port=14550, autopilot="ardupilot").validate()
