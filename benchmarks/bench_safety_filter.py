@@ -75,7 +75,7 @@ class QPCount:
         return self._solve(problems, params)
 
 
-def run(N: int, window: float, max_ticks: int | None = None, start: float = START) -> dict:
+def run(N: int, window: float, max_ticks: int | None = None, start: float = START, split: str = "half") -> dict:
     """Fly the change from START to `window` of the way (the crossing is at 0.5). The loop is
     entered on the slots (spacing still 2 min_separation_m): one second of exact slot positions
     warms the Kalman filter, then the filtered commands fly the plant."""
@@ -83,7 +83,7 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
     sc = build_scenario(parse_mission(m), check=False)
     core = FlightCore(sc, z_ref_m=-5.0)
     prm = FilterParams("acceleration", MIN_SEP_M, 4.0, 2.0, geofence_radius_m=m["safety"]["geofence_radius_m"],
-                       max_altitude_m=50.0, dt_s=1.0 / RATE_HZ)
+                       max_altitude_m=50.0, dt_s=1.0 / RATE_HZ, split=split)
     ref = dataclasses.replace(prm, closed_form=False)
     dt = 1.0 / RATE_HZ
     t_begin = blend_s * (1.0 + start)
@@ -142,13 +142,15 @@ def main() -> None:
                     help="where in the change the window closes (the crossing is at 0.5; default 0.6)")
     ap.add_argument("--max-ticks", type=int, default=None, help="cap the ticks flown per size (1,000: 1500)")
     ap.add_argument("--start", type=float, default=None, help=f"where the window opens (default {START}; 1,000: 0.30)")
+    ap.add_argument("--split", choices=("half", "nominal"), default="half",
+                    help="how pairs share their constraint (default half: acceleration mode's default, split: auto)")
     args = ap.parse_args()
     print(f"{'N':>5} {'ticks':>6} {'ctl ms':>7} {'stage ms':>8} {'median':>7} {'p95':>7} {'worst':>7} {'cpu ms':>6} "
           f"{'stage/ctl':>9} {'solver-only ms':>14} {'speed-up':>8} {'held %':>6} {'QPs/tick':>8} {'(before)':>8} "
           f"{'brakes':>6} {'closest m':>9}")
     for N in (int(x) for x in args.sizes.split(",")):
         start, window, cap = WINDOWS.get(N, (START, 0.6, None))
-        r = run(N, args.window or window, args.max_ticks or cap, args.start or start)
+        r = run(N, args.window or window, args.max_ticks or cap, args.start or start, args.split)
         ctl, flt, ref = r["ctl"] * 1e3, r["flt"] * 1e3, r["ref"] * 1e3
         n = r["ticks"]
         print(f"{N:5d} {n:6d} {ctl.mean():7.3f} {flt.mean():8.3f} {np.median(flt):7.3f} {np.percentile(flt, 95):7.3f} "

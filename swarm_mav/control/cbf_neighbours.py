@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
-__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "pair_radius", "split_bound"]
+__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "closing_spread", "pair_radius", "split_bound"]
 
 TIER = 0.9  # the quantile of speed and of reach above which a vehicle gets a ball of its own
 TIER_GAIN = 0.8  # ... when the others' radius is under this share of the fleet's
@@ -74,14 +74,14 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
     slowly): the vehicles over the TIER
     quantile of that speed or of their reach term are the few far-reaching ones, each with a ball of
     its own radius; the others' pairs come from one query_pairs at the radius of the quantiles."""
-    vi = v[idx]
-    s = _row_norm(vi - vi.mean(axis=0)) if len(idx) else np.empty(0)
+    pi = p[idx]
+    s = closing_spread(pi, v[idx])
     dev = np.zeros(len(p)) if deviation is None else deviation
     if nominal is None:
         q, join = reach.take(idx), _join_max
     else:
         xi = nominal[idx]
-        q = dev.take(idx) + 0.5 * _row_norm(xi - xi.mean(axis=0))
+        q = dev.take(idx) + 0.5 * closing_spread(pi, xi)
         cap = params.limit + float(_row_norm(xi).max(initial=0.0))
         join = lambda a, b: np.minimum(a + b, cap)  # noqa: E731
     both, diff, d, closest = _tree_pairs(tree, p, v, nominal, idx, s, q, join, params)
@@ -112,6 +112,27 @@ def split_bound(diff: np.ndarray, d: np.ndarray, xn_j: np.ndarray, dev_i: np.nda
     am = np.abs(np.einsum("ij,ij->i", dp, m)) / d
     adx = -np.einsum("ij,ij->i", dp, dxn) / d
     return np.maximum(np.minimum(limit + am, np.maximum(dev_i, dev_j) + 0.5 * adx), 0.0)
+
+
+def closing_spread(p: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(n,) terms e_i with -(p_i - p_j) . (f_i - f_j) / |p_i - p_j| <= e_i + e_j for every pair: how
+    fast a field f (velocities, nominal commands) can close a pair. Any linear map G and offset c give
+    f_i - f_j = G^T (p_i - p_j) + (r_i - r_j) with residuals r = f - (p G + c); where G's symmetric part
+    is positive semi-definite (the field expands, rotates or translates, but nowhere contracts) the
+    first term never closes, so e_i = |r_i| (G: the least-squares fit). Otherwise e_i = |f_i - mean f|
+    (G = 0). An opening fleet (swarm1000's grid to circle at up to 9.5 m/s) then closes no faster than
+    its residuals, where the distance from the mean speed bounds it by twice the top speed."""
+    n, k = p.shape
+    if n == 0:
+        return np.empty(0)
+    centred = f - f.mean(axis=0)
+    if n > 2 * (k + 1):
+        design = np.hstack([p - p.mean(axis=0), np.ones((n, 1))])
+        coef = np.linalg.lstsq(design, centred, rcond=None)[0]
+        G = coef[:k]
+        if np.linalg.eigvalsh(0.5 * (G + G.T)).min() >= 0.0:
+            return _row_norm(centred - design @ coef)
+    return _row_norm(centred)
 
 
 def _join_max(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:

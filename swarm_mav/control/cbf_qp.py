@@ -117,8 +117,10 @@ def velocity_brake(v: np.ndarray, params: FilterParams) -> np.ndarray:
 
 
 def evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.ndarray:
-    """The brake for vehicles whose QP is infeasible, each on its own: `_evade_group` of one."""
-    return np.array([_evade_group(A, b, v[r:r + 1], params)[0] for r, (_, A, b) in enumerate(problems)]
+    """The brake for vehicles whose QP is infeasible, each on its own: `_evade_group` of one (the
+    velocity brakes computed once for all)."""
+    brake = velocity_brake(v, params)
+    return np.array([_evade_qp(A, b, brake[r:r + 1], params)[0] for r, (_, A, b) in enumerate(problems)]
                     ).reshape(v.shape)
 
 
@@ -162,21 +164,20 @@ def _evade_group(G: np.ndarray, h: np.ndarray, v: np.ndarray, params: FilterPara
     and, among those, the nearest to braking against each one's velocity. A QP in (x, s), always
     feasible: min |s|^2 + w |x - x_brake|^2, G x - s <= h, s >= 0, |x_k| <= limit (w =
     brake_weight); then scaled into the norm limit. (If DAQP still fails: the velocity brake.)"""
+    return _evade_qp(G, h, velocity_brake(v, params), params)
+
+
+def _evade_qp(G: np.ndarray, h: np.ndarray, brake: np.ndarray, params: FilterParams) -> np.ndarray:
+    """`_evade_group` with the velocity brakes given (V, k)."""
     import daqp
 
-    brake = velocity_brake(v, params)
     n, m = G.shape[1], len(h)
     w, lim = params.brake_weight, params.limit
-    H = np.eye(n + m)
-    H[np.arange(n), np.arange(n)] = w
-    A = np.zeros((m, n + m))
-    A[:, :n] = G
-    A[np.arange(m), n + np.arange(m)] = -1.0
-    f = np.zeros(n + m)
-    f[:n] = -w * brake.ravel()
-    bu = np.full(n + 2 * m, INF)
-    bl = np.full(n + 2 * m, -INF)
-    bu[:n], bl[:n], bl[n:n + m], bu[n + m:] = lim, -lim, 0.0, h
+    H = np.diag(np.r_[np.full(n, w), np.ones(m)])
+    A = np.hstack([G, -np.eye(m)])
+    f = np.r_[-w * brake.ravel(), np.zeros(m)]
+    bu = np.r_[np.full(n, lim), np.full(m, INF), h]
+    bl = np.r_[np.full(n, -lim), np.zeros(m), np.full(m, -INF)]
     sol, _, flag, _ = daqp.solve(H, f, A, bu, bl, np.zeros(n + 2 * m, dtype=np.int32))
     if flag != 1:
         return brake
@@ -188,34 +189,63 @@ def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
     """The joint QP of a group of V vehicles (a jam): min sum_i |x_i - xn_i|^2 under rows
     a . (x_own - x_oth) <= h (oth = -1: a . x_own <= h, a one-vehicle row or a pair with an
     outsider whose command is fixed), within the limit. xn, v : (V, k); own, oth : (M,) group
-    positions. Separable over the connected components of the pairs, so each component is its own
-    (small, dense) QP. Returns (x (V, k), feasible (V,), big (V,)); an infeasible component gets
-    its evasive brake (`_evade_group`). A component of more than GROUP_MAX vehicles is left out
-    (big; x is xn there, for the caller to brake one vehicle at a time): a dense QP's cost grows
-    with the cube of its size, and a tick must stay bounded."""
-    V, k = xn.shape
-    inside = oth >= 0
-    graph = coo_matrix((np.ones(int(inside.sum())), (own[inside], oth[inside])), shape=(V, V))
-    _, label = connected_components(graph, directed=False)
+    positions. Separable over the connected components of the pairs that bind, so each component is
+    its own (small, dense) QP: the components start from the pairs the nominals break, each is
+    solved, and the components a pair between them breaks are merged and solved again, until no
+    pair is broken (a pair that holds at every answer links nothing, whether it is given or not).
+    Returns (x (V, k), feasible (V,), big (V,)); an infeasible component gets its evasive brake
+    (`_evade_group`). A component of more than GROUP_MAX vehicles is left out (big; x is xn there,
+    for the caller to brake one vehicle at a time): a dense QP's cost grows with the cube of its
+    size, and a tick must stay bounded."""
+    V = len(xn)
+    links = np.flatnonzero(oth >= 0)
     x = xn.copy()
     ok, big = np.zeros(V, dtype=bool), np.zeros(V, dtype=bool)
-    order = np.argsort(label[own], kind="stable")
-    bounds = np.searchsorted(label[own][order], np.arange(label.max() + 2))
-    for c in range(label.max() + 1):
-        members = np.flatnonzero(label == c)
-        if len(members) > GROUP_MAX:
-            big[members] = True
-            continue
-        rows = order[bounds[c]:bounds[c + 1]]
-        pos = np.empty(V, dtype=np.intp)
-        pos[members] = np.arange(len(members))
-        G = np.zeros((len(rows), len(members) * k))
-        cols = np.arange(k)
-        r = np.arange(len(rows))[:, None]
-        G[r, pos[own[rows]][:, None] * k + cols] = a[rows]
-        pi = np.flatnonzero(inside[rows])
-        G[pi[:, None], pos[oth[rows[pi]]][:, None] * k + cols] = -a[rows[pi]]
-        sol = _daqp_box_cuts(xn[members], G, h[rows], params.limit)
-        ok[members] = sol is not None
-        x[members] = sol if sol is not None else _evade_group(G, h[rows], v[members], params)
+    merged = links[_broken(x, own, oth, a, h, links)]
+    stale = np.ones(V, dtype=bool)
+    for _ in range(V):  # each pass merges at least two components
+        label = _components(own[merged], oth[merged], V)
+        for c in np.unique(label[stale]):
+            members = np.flatnonzero(label == c)
+            x[members], ok[members], big[members] = _solve_component(members, xn, v, own, oth, a, h, params)
+        bad = links[_broken(x, own, oth, a, h, links) & (label[own[links]] != label[oth[links]])]
+        if not bad.size:
+            break
+        merged = np.concatenate([merged, bad])
+        stale = np.isin(label, label[np.concatenate([own[bad], oth[bad]])])
     return x, ok, big
+
+
+def _broken(x: np.ndarray, own: np.ndarray, oth: np.ndarray, a: np.ndarray, h: np.ndarray,
+            links: np.ndarray) -> np.ndarray:
+    """(len(links),) the pair rows `links` that the commands x break."""
+    lhs = np.einsum("ij,ij->i", a[links], x[own[links]] - x[oth[links]])
+    return lhs - h[links] > FEAS_TOL
+
+
+def _components(i: np.ndarray, j: np.ndarray, V: int) -> np.ndarray:
+    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(V, V))
+    return connected_components(graph, directed=False)[1]
+
+
+def _solve_component(members: np.ndarray, xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
+                     a: np.ndarray, h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, bool, bool]:
+    """One component's joint QP under its rows (one-vehicle rows, rows to outsiders, and every pair
+    inside it): (x (len(members), k), feasible, big)."""
+    V, k = xn.shape
+    if len(members) > GROUP_MAX:
+        return xn[members], False, True
+    pos = np.full(V, -1)
+    pos[members] = np.arange(len(members))
+    inside = oth >= 0
+    rows = np.flatnonzero((pos[own] >= 0) & (~inside | (pos[np.where(inside, oth, 0)] >= 0)))
+    G = np.zeros((len(rows), len(members) * k))
+    cols = np.arange(k)
+    r = np.arange(len(rows))[:, None]
+    G[r, pos[own[rows]][:, None] * k + cols] = a[rows]
+    pi = np.flatnonzero(inside[rows])
+    G[pi[:, None], pos[oth[rows[pi]]][:, None] * k + cols] = -a[rows[pi]]
+    sol = _daqp_box_cuts(xn[members], G, h[rows], params.limit)
+    if sol is None:
+        return _evade_group(G, h[rows], v[members], params), False, False
+    return sol, True, False

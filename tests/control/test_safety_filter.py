@@ -546,3 +546,48 @@ def test_the_deviation_kept_between_ticks_changes_nothing(monkeypatch):
         assert (r.braked == fresh.braked).all() and (r.active == fresh.active).all()
         p, v = p + DT * r.command, r.command.copy()
     assert kept < scratch
+
+
+@pytest.mark.parametrize("kind", ["expanding", "contracting", "random"])
+def test_the_closing_spread_bounds_every_pairs_closing_speed(kind):
+    """closing_spread's terms bound how fast any pair closes under a field: -(dp . df) / |dp| <=
+    e_i + e_j for every pair, whether the field opens (then from a linear fit's residuals, far
+    tighter than the distance from the mean) or not (the distance from the mean)."""
+    from swarm_mav.control.cbf_neighbours import closing_spread
+
+    rng = np.random.default_rng({"expanding": 1, "contracting": 2, "random": 3}[kind])
+    p = rng.uniform(-100, 100, size=(300, 3))
+    rot = np.array([[0.0, -0.02, 0.0], [0.02, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    G = {"expanding": 0.05 * np.eye(3) + rot, "contracting": -0.05 * np.eye(3) + rot, "random": rng.normal(size=(3, 3))}[kind]
+    f = p @ G + rng.normal(size=(300, 3)) * 0.3 + [1.5, 1.5, 0.0]
+    e = closing_spread(p, f)
+    i, j = np.triu_indices(300, 1)
+    dp, df = p[i] - p[j], f[i] - f[j]
+    closing = -np.einsum("ij,ij->i", dp, df) / np.linalg.norm(dp, axis=1)
+    assert (closing <= e[i] + e[j] + 1e-9).all()
+    mean_spread = np.linalg.norm(f - f.mean(axis=0), axis=1)
+    if kind == "expanding":
+        assert e.max() < 0.2 * mean_spread.max()
+    else:
+        np.testing.assert_allclose(e, mean_spread)
+
+
+def test_an_opening_fleet_equals_every_pair_unpruned():
+    """A fleet opening outwards at up to 9 m/s (the radius comes from the fit's residuals, not from
+    twice the top speed) with a few pairs in conflict: the same commands as every directed pair."""
+    from swarm_mav.control.safety_filter import _solve
+
+    rng = np.random.default_rng(4)
+    p = np.column_stack([rng.uniform(-30, 30, size=(120, 2)), np.zeros(120)])
+    p[:4, :2] = [[0, 0], [1.25, 0], [0, 1.3], [20, 20]]
+    v = 0.3 * p + rng.normal(size=(120, 3)) * [0.2, 0.2, 0.0]
+    x_nom, _ = saturate_norm(v + rng.normal(size=(120, 3)) * [0.5, 0.5, 0.0], 10.0)
+    x_nom[1] = [-3.0, 0.0, 0.0]  # flies at vehicle 0
+    for split in ("half", "nominal"):
+        prm = _params("velocity", limit=10.0, split=split)
+        fleet = filter_fleet(p, v, x_nom, prm)
+        every = np.array([(i, j) for i in range(120) for j in range(120) if i != j])
+        cons = build_constraints(p, v, every, np.arange(120), prm, nominal=x_nom if split == "nominal" else None)
+        x, changed, braked, _ = _solve(x_nom, v, cons, prm)
+        np.testing.assert_allclose(fleet.command, x, atol=1e-9)
+        assert (fleet.active == changed).all() and changed.any()
