@@ -558,7 +558,8 @@ def test_the_closing_spread_bounds_every_pairs_closing_speed(kind):
     rng = np.random.default_rng({"expanding": 1, "contracting": 2, "random": 3}[kind])
     p = rng.uniform(-100, 100, size=(300, 3))
     rot = np.array([[0.0, -0.02, 0.0], [0.02, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    G = {"expanding": 0.05 * np.eye(3) + rot, "contracting": -0.05 * np.eye(3) + rot, "random": rng.normal(size=(3, 3))}[kind]
+    fields = {"expanding": 0.05 * np.eye(3) + rot, "contracting": -0.05 * np.eye(3) + rot}
+    G = fields[kind] if kind in fields else rng.normal(size=(3, 3))
     f = p @ G + rng.normal(size=(300, 3)) * 0.3 + [1.5, 1.5, 0.0]
     e = closing_spread(p, f)
     i, j = np.triu_indices(300, 1)
