@@ -382,7 +382,13 @@ class MockServer:
                     if alive[i]:
                         self._on_setpoint(i, fr.payload)
                 continue
-            for i in link.rows_for(fr.msgid, fr.payload):
+            rows = link.rows_for(fr.msgid, fr.payload)
+            if fr.msgid == m.MAVLINK_MSG_ID_TIMESYNC and len(rows) > 1 and not any(fr.payload[:8]):  # tc1 = 0
+                # a request for the network (this dialect's TIMESYNC has no target): every vehicle's
+                # step is done, and one answers (they share the mock's clock), not N for each of N
+                self.ticked.update(i for i in rows if alive[i])
+                rows = [i for i in rows if alive[i]][:1]
+            for i in rows:
                 self._incoming(i, fr.raw, link, addr)
 
     def _drop_client(self, i: int, client: TcpClient) -> None:

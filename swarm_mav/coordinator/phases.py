@@ -28,7 +28,9 @@ __all__ = ["identify", "listen_for_clashes", "take_off", "enter_offboard", "end_
 
 # MAVLink message ids (common.xml)
 MSG_ID = {"LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 242,
-          "GPS_GLOBAL_ORIGIN": 49, "EXTENDED_SYS_STATE": 245, "AUTOPILOT_VERSION": 148}
+          "GPS_GLOBAL_ORIGIN": 49, "EXTENDED_SYS_STATE": 245, "AUTOPILOT_VERSION": 148,
+          "ATTITUDE": 30, "SYS_STATUS": 1}
+UNREAD_STREAMS = ("ATTITUDE", "SYS_STATUS")  # streamed by default, read by no part of the station
 
 ARRIVED_FRACTION = 0.9  # take-off is done at 90% of the target altitude
 DISARM_REFUSED_S = 3.0  # a vehicle still armed this long after a disarm on the ground is landed instead
@@ -46,12 +48,19 @@ def hold_batch(station: Station, sysids: list[int]) -> SetpointBatch:
     return SetpointBatch.make(sysids, masks, velocity=np.zeros((len(sysids), 3)))
 
 
-def identify(station: Station, *, telemetry_rate_hz: float, timeout_s: float) -> None:
-    """Ask for the streams and for each vehicle's origin, and wait until every origin is known."""
+def identify(station: Station, *, telemetry_rate_hz: float, timeout_s: float, few_streams: bool = False) -> None:
+    """Ask for the streams and for each vehicle's origin, and wait until every origin is known.
+
+    few_streams (a swarm of several networks): also stop the streams the station never reads and
+    slow GLOBAL_POSITION_INT to 1 Hz. At 1,000 vehicles PX4's default ATTITUDE and SYS_STATUS alone
+    are 11,000 frames a second that every vehicle encodes and the station checks and drops."""
     for s in station.sysids:
         station.link.set_message_interval(s, MSG_ID["LOCAL_POSITION_NED"], telemetry_rate_hz)
-        station.link.set_message_interval(s, MSG_ID["GLOBAL_POSITION_INT"], 5.0)
+        station.link.set_message_interval(s, MSG_ID["GLOBAL_POSITION_INT"], 1.0 if few_streams else 5.0)
         station.link.set_message_interval(s, MSG_ID["EXTENDED_SYS_STATE"], 2.0)
+        if few_streams:
+            for name in UNREAD_STREAMS:
+                station.link.set_message_interval(s, MSG_ID[name], 0.0)  # 0: off (interval -1)
         station.link.request_message(s, MSG_ID["HOME_POSITION"])
         station.link.request_message(s, MSG_ID["GPS_GLOBAL_ORIGIN"])
 

@@ -242,6 +242,16 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
     return args + list(options.mock_args)
 
 
+LZ4_ABOVE_VEHICLES = 255  # more than one network's worth
+
+
+def record_compression(mission: Mission) -> str:
+    """zstd, or lz4 for a swarm larger than one network: at 1,000 vehicles the record is about
+    0.7 MB of JSON a tick, and zstd (level 3, the mcap library's) took 11 ms of the writer's CPU a
+    tick for it, lz4 about 3 ms (benchmarks/bench_scale_run.py). Both are Foxglove-readable."""
+    return "lz4" if mission.n_vehicles > LZ4_ABOVE_VEHICLES else "zstd"
+
+
 def _free_udp_base(n: int) -> int:
     """A base port with n consecutive free loopback UDP ports (PX4-style per-vehicle ports)."""
     import socket
@@ -279,7 +289,8 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
                                                say=progress.message, live=options.live,
                                                live_wait_s=options.live_wait_s,
                                                mode="process" if in_child else "thread",
-                                               drop_when_full=not options.lockstep)
+                                               drop_when_full=not options.lockstep,
+                                               compression=record_compression(mission))
     try:
         with _stop_on_signals() as stop:
             summary = _fly(mission, scenario, options, progress, signing_key, recorder, stop)
@@ -363,7 +374,8 @@ def _fly_connected(station: Station, mission: Mission, scenario: Scenario, optio
     station.fleet.fold(events)
     flavours = sorted({station.fleet.get(s).autopilot for s in station.sysids})
     progress.message(f"connected: {len(station.sysids)} vehicles ({', '.join(flavours)}); identifying")
-    identify(station, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s)
+    identify(station, telemetry_rate_hz=mission.link.telemetry_rate_hz, timeout_s=options.connect_timeout_s,
+             few_streams=len(mission.vehicles.networks) > 1)
     listen_for_clashes(station)
     dup = station.duplicated_sysids()
     station.track_addresses = False  # checked; the control loop need not build vehicle tables per poll

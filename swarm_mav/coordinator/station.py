@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
-
-import numpy as np
 
 from swarm_mav.coordinator.fleet import Fleet
+from swarm_mav.coordinator.latest import LatestSamples, Sample
 from swarm_mav.errors import Interrupted, LinkTimeout, VehicleRefused
-from swarm_mav.flight import is_reboot
 from swarm_mav.link.base import Link
 from swarm_mav.link.events import Event, Heartbeat, PollResult, PositionBatch, SetpointBatch
 from swarm_mav.link.masks import MAV_RESULT
@@ -28,13 +25,6 @@ __all__ = ["Station", "Sample"]
 HEARTBEAT_PERIOD_S = 1.0
 STREAM_PERIOD_S = 0.05  # 20 Hz, as MAVSDK re-sends offboard setpoints: PX4 wants > 2 Hz
 WAIT_LINE_S = 5.0  # a patient wait says what each vehicle still waits for this often
-
-
-@dataclass
-class Sample:
-    time_boot_ms: int
-    xyz: np.ndarray  # (3,) the vehicle's own LOCAL_POSITION_NED frame
-    t_recv_s: float
 
 
 class Station:
@@ -57,7 +47,7 @@ class Station:
         # Patient waits (EKF origin, pre-arm): a vehicle that keeps heartbeating may take this long;
         # one silent for silence_s is given up on. notify shows what each vehicle still waits for.
         self.patience_s, self.silence_s, self.notify = patience_s, silence_s, notify
-        self.latest: dict[int, Sample] = {}
+        self.latest = LatestSamples()  # key -> Sample (coordinator/latest.py)
         self.addresses: dict[int, set[str]] = {}  # where each sysid's heartbeats come from
         self.track_addresses = True  # for the pre-flight duplicate check; off once it has run
         self.clocks = BootClocks()  # the same check from the position stream: two boot clocks in one sysid
@@ -154,19 +144,7 @@ class Station:
                 self.addresses.setdefault(ev.sysid, set()).update(info.addresses or (info.address,))
 
     def _note_latest(self, pos: PositionBatch) -> None:
-        sids = pos.sysid.tolist()
-        if len(set(sids)) == len(sids):  # one sample per vehicle (the usual poll): each is its newest
-            rows = sorted(range(len(sids)), key=sids.__getitem__)  # in sysid order, as latest() gives them
-            tbs, trs = pos.time_boot_ms.tolist(), pos.t_recv_s.tolist()
-            newest = [(sids[i], tbs[i], pos.xyz[i], trs[i]) for i in rows]
-        else:
-            batch = pos.latest()
-            newest = list(zip(batch.sysid.tolist(), batch.time_boot_ms.tolist(), batch.xyz,
-                              batch.t_recv_s.tolist()))
-        for sid, tb, xyz, tr in newest:
-            old = self.latest.get(sid)
-            if old is None or tb >= old.time_boot_ms or bool(is_reboot(tb, old.time_boot_ms)):
-                self.latest[sid] = Sample(tb, np.array(xyz), tr)  # newer, or a reboot
+        self.latest.update(pos)
 
     def keep_alive(self, *, new_step: bool = False) -> None:
         now = time.monotonic()
@@ -282,5 +260,4 @@ class Station:
         return out
 
     def altitude_m(self, sysid: int) -> float:
-        s = self.latest.get(sysid)
-        return float("nan") if s is None else float(-s.xyz[2])
+        return self.latest.altitude_m(sysid)

@@ -1,0 +1,126 @@
+"""The 1,000-vehicle `run` on the built-in mock: tick budget, late ticks and CPU per tick of every
+process, recording on and off (and the safety filter on and off), in the same run.
+
+Run: python benchmarks/bench_scale_run.py [--duration 15] [--lockstep] [--filter both|on|off]
+
+Each case flies missions/swarm1000.yaml (4 networks of 250, each its own `sitl-mock --router`) cut to
+--duration seconds of formation control. Printed per case: the summary's tick-budget line (median,
+p99, late periods), and for the formation phase the CPU seconds per control tick of the coordinator,
+the record's writer child and the four mock processes (from /proc, so the other load on the machine
+does not count), with the load average. Ratios: recording on / off for the same filter setting.
+Real-time figures need the cores: run it in a quiet window. --lockstep gives the work per tick
+without a deadline (deterministic, one mock step per tick).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+MISSION = Path(__file__).resolve().parents[1] / "missions" / "swarm1000.yaml"
+START, END = "formation control starts", "ending: every"
+_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _tree(pid: int) -> list[int]:
+    out = [pid]
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            for c in f.read().split():
+                out += _tree(int(c))
+    except OSError:
+        pass
+    return out
+
+
+def _cpu(root: int) -> dict[int, tuple[str, float]]:
+    """pid -> (role, CPU seconds) for the process tree under root."""
+    out = {}
+    for pid in _tree(root):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{pid}/cmdline") as f:
+                cmd = f.read()
+        except OSError:
+            continue
+        role = "mock" if "sitl_mock" in cmd else ("coordinator" if pid == root else "writer")
+        out[pid] = (role, (int(fields[11]) + int(fields[12])) / _TCK)
+    return out
+
+
+def mission_copy(tmp: Path, duration_s: float, safety_filter: str) -> Path:
+    text = MISSION.read_text()
+    text = re.sub(r"^duration_s: .*$", f"duration_s: {duration_s:g}", text, flags=re.M)
+    text = text.replace("end_action: hold}", f"end_action: hold, filter: {safety_filter}}}")
+    path = tmp / f"swarm1000_{safety_filter}.yaml"
+    path.write_text(text)
+    return path
+
+
+def fly(mission: Path, out: Path, record: bool, lockstep: bool) -> dict:
+    cmd = [sys.executable, "-m", "swarm_mav.cli", "run", str(mission), "--out", str(out), "--no-figures"]
+    cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    marks: dict[str, tuple[float, dict]] = {}
+    lines: list[str] = []
+
+    def read() -> None:
+        assert p.stdout is not None
+        for line in p.stdout:
+            lines.append(line.rstrip())
+            for key, pattern in (("start", START), ("end", END)):
+                if pattern in line and key not in marks:
+                    marks[key] = (time.monotonic(), _cpu(p.pid))
+    t = threading.Thread(target=read)
+    t.start()
+    p.wait()
+    t.join()
+    ticks = next((int(m.group(1)) for line in lines if (m := re.match(r"\s+ticks (\d+)", line))), 0)
+    budget = next((line.strip() for line in lines if "tick budget" in line), "no tick budget line")
+    result = next((line for line in lines if line.startswith("mission ")), "no summary")
+    cpu: dict[str, float] = {}
+    if "start" in marks and "end" in marks and ticks:
+        (_, a), (_, b) = marks["start"], marks["end"]
+        for pid, (role, c1) in b.items():
+            cpu[role] = cpu.get(role, 0.0) + (c1 - a.get(pid, (role, 0.0))[1])
+        cpu = {k: 1000.0 * v / ticks for k, v in cpu.items()}  # ms of CPU per control tick
+    return {"ticks": ticks, "budget": budget, "result": result[:120], "cpu_ms": cpu, "load": os.getloadavg()[0]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=15.0)
+    ap.add_argument("--lockstep", action="store_true")
+    ap.add_argument("--filter", choices=("both", "on", "off"), default="both")
+    args = ap.parse_args()
+    filters = ["cbf", "off"] if args.filter == "both" else (["cbf"] if args.filter == "on" else ["off"])
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        for flt in filters:
+            mission = mission_copy(tmp, args.duration, flt)
+            res = {rec: fly(mission, tmp / f"out_{flt}_{rec}", rec, args.lockstep) for rec in (True, False)}
+            for rec, r in res.items():
+                cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["cpu_ms"].items()))
+                print(f"filter {flt:3s} record {'on ' if rec else 'off'}: {r['result']}")
+                print(f"    {r['ticks']} ticks; {r['budget']}")
+                print(f"    CPU ms per tick: {cpu}  (load {r['load']:.2f})")
+            on, off = res[True]["cpu_ms"], res[False]["cpu_ms"]
+            if on.get("coordinator") and off.get("coordinator"):
+                total_on = sum(on.values())
+                total_off = sum(off.values())
+                print(f"  recording on / off: coordinator x{on['coordinator'] / off['coordinator']:.2f}, "
+                      f"all processes x{total_on / total_off:.2f} ({total_on:.1f} / {total_off:.1f} ms per tick, "
+                      f"the 50 Hz period is 20 ms per core)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
