@@ -13,6 +13,9 @@ What it measures (goal, issue 4: >= 20x real time for 6 vehicles, 60 s at 50 Hz)
 - CPU seconds of the coordinator process (time.process_time, all threads) and of its children
   (the mock, and the recorder's writer process when `run` records from one: RUSAGE_CHILDREN
   after they exit, /proc for the control phase), per control tick;
+- per process over the control phase (coordinator, mock, writer child): CPU, sleeps (voluntary
+  context switches: waiting for the other side) and preemptions per tick, from /proc: the lockstep
+  handshake's wake-ups;
 - baselines in the same run: (a) a raw-UDP lockstep ping-pong between this process and a plain
   Python child (6 datagrams each way per step, no MAVLink, no maths): the floor two Python
   processes impose; (b) the coordinator's compute alone (SampleFolder.fold + FlightCore.tick +
@@ -96,24 +99,49 @@ def _live_children_cpu_s() -> float:
     return total
 
 
+def _process_counters() -> dict[str, tuple[float, int, int]]:
+    """{role: (CPU s, voluntary, nonvoluntary context switches)} of this process's main thread and
+    of its children (role "mock" for sitl_mock, "writer" for the recorder's forked child), from /proc.
+    A voluntary switch is a sleep (waiting for the other side), a nonvoluntary one a preemption."""
+    def read(pid: str) -> tuple[float, int, int]:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        status = Path(f"/proc/{pid}/status").read_text()
+        vol = int(status.split("voluntary_ctxt_switches:")[1].split()[0])
+        nonvol = int(status.split("nonvoluntary_ctxt_switches:")[1].split()[0])
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), vol, nonvol
+
+    out = {"coordinator": read("self")}
+    for pid in Path("/proc/self/task/" + str(os.getpid()) + "/children").read_text().split():
+        try:
+            role = "mock" if b"sitl_mock" in Path(f"/proc/{pid}/cmdline").read_bytes() else "writer"
+            out[role] = read(pid)
+        except OSError:
+            continue
+    return out
+
+
 class _ControlPhaseMeter:
     """Wraps ControlLoop.run (in this benchmark only) to take CPU of both sides over the control
-    phase alone."""
+    phase alone, and each process's CPU and context switches (`_process_counters`)."""
 
     def __init__(self) -> None:
         self.coord_cpu = self.mock_cpu = 0.0
+        self.per_process: dict[str, tuple[float, int, int]] = {}
 
     def __enter__(self) -> _ControlPhaseMeter:
         self._orig = ControlLoop.run
         meter = self
 
         def run(loop_self: ControlLoop):  # type: ignore[no-untyped-def]
-            c0, m0 = time.process_time(), _live_children_cpu_s()
+            c0, m0, p0 = time.process_time(), _live_children_cpu_s(), _process_counters()
             try:
                 return meter._orig(loop_self)
             finally:
                 meter.coord_cpu = time.process_time() - c0
                 meter.mock_cpu = _live_children_cpu_s() - m0
+                p1 = _process_counters()
+                meter.per_process = {k: tuple(b - a for a, b in zip(p0[k], p1[k]))  # type: ignore[misc]
+                                     for k in p1 if k in p0}
 
         ControlLoop.run = run  # type: ignore[method-assign]
         return self
@@ -144,7 +172,7 @@ def fly(mission_path: Path, *, record: bool, profile: cProfile.Profile | None = 
     return {"ticks": s.ticks, "mission_s": mission_s, "control_wall": control_wall, "wall": wall,
             "rtf_control": mission_s / control_wall, "rtf_run": mission_s / wall,
             "coord_cpu": cpu, "mock_cpu": ch, "late": s.late_ticks,
-            "ctl_coord_cpu": meter.coord_cpu, "ctl_mock_cpu": meter.mock_cpu,
+            "ctl_coord_cpu": meter.coord_cpu, "ctl_mock_cpu": meter.mock_cpu, "per_process": meter.per_process,
             "err": s.final_formation_error_m or float("nan")}
 
 
@@ -392,6 +420,10 @@ def main() -> int:
               f"{r['ctl_coord_cpu'] / r['ticks'] * 1e6:>11.0f} us {r['ctl_mock_cpu'] / r['ticks'] * 1e6:>10.0f} us "
               f"{r['coord_cpu']:>6.1f}/{r['mock_cpu']:<6.1f} "
               f"{'met' if r['rtf_control'] >= GOAL_X else 'NOT met':>6}")
+        print("  per tick, control phase: " + "; ".join(
+            f"{role} CPU {cpu / r['ticks'] * 1e6:.0f} us, sleeps {vol / r['ticks']:.2f}, "
+            f"preempted {nonvol / r['ticks']:.2f}"
+            for role, (cpu, vol, nonvol) in r["per_process"].items()))
     print(f"goal: control phase >= {GOAL_X:g}x real time. CPU per tick: control phase only; "
           "run CPU s: whole run, coordinator / mock")
     if args.what_if:
