@@ -75,13 +75,16 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
     quantile of that speed or of their reach term are the few far-reaching ones, each with a ball of
     its own radius; the others' pairs come from one query_pairs at the radius of the quantiles."""
     pi = p[idx]
-    s = closing_spread(pi, v[idx])
+    # velocity mode: its radius grows with the square of the closing speed (the braking term), and an
+    # opening fleet is its common case (swarm1000); acceleration mode: the spread from the mean
+    spread = closing_spread if params.mode == "velocity" else _mean_spread
+    s = spread(pi, v[idx])
     dev = np.zeros(len(p)) if deviation is None else deviation
     if nominal is None:
         q, join = reach.take(idx), _join_max
     else:
         xi = nominal[idx]
-        q = dev.take(idx) + 0.5 * closing_spread(pi, xi)
+        q = dev.take(idx) + 0.5 * spread(pi, xi)
         cap = params.limit + float(_row_norm(xi).max(initial=0.0))
         join = lambda a, b: np.minimum(a + b, cap)  # noqa: E731
     both, diff, d, closest = _tree_pairs(tree, p, v, nominal, idx, s, q, join, params)
@@ -127,12 +130,16 @@ def closing_spread(p: np.ndarray, f: np.ndarray) -> np.ndarray:
         return np.empty(0)
     centred = f - f.mean(axis=0)
     if n > 2 * (k + 1):
-        design = np.hstack([p - p.mean(axis=0), np.ones((n, 1))])
-        coef = np.linalg.lstsq(design, centred, rcond=None)[0]
-        G = coef[:k]
+        pc = p - p.mean(axis=0)
+        G = np.linalg.pinv(pc.T @ pc) @ (pc.T @ centred)  # the normal equations (k x k; pinv: a flat fleet)
         if np.linalg.eigvalsh(0.5 * (G + G.T)).min() >= 0.0:
-            return _row_norm(centred - design @ coef)
+            return _row_norm(centred - pc @ G)
     return _row_norm(centred)
+
+
+def _mean_spread(p: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """closing_spread's fallback alone: |f_i - mean f| (cheaper where the fit rarely helps)."""
+    return _row_norm(f - f.mean(axis=0)) if len(f) else np.empty(0)
 
 
 def _join_max(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
