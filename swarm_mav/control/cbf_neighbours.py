@@ -71,9 +71,9 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
     Nominal split (nominal given, with deviation (N,), None: 0; `split_bound`): only if b < min(L +
     |a.m|, max(dev_i, dev_j) + a.(xn_i - xn_j) / 2), a = (p_j - p_i) / d. A pair closes at most at
     |v_i - c| + |v_j - c| for any c (the fleet's mean velocity: vehicles flying together close
-    slowly): the vehicles over the TIER
-    quantile of that speed or of their reach term are the few far-reaching ones, each with a ball of
-    its own radius; the others' pairs come from one query_pairs at the radius of the quantiles."""
+    slowly; velocity mode: `closing_spread`): the vehicles over the TIER quantile of that speed or of
+    their reach term are the few far-reaching ones, each with a ball of its own radius; the others'
+    pairs come from one query_pairs at the radius of the quantiles."""
     pi = p[idx]
     # velocity mode: its radius grows with the square of the closing speed (the braking term), and an
     # opening fleet is its common case (swarm1000); acceleration mode: the spread from the mean
