@@ -62,11 +62,13 @@ def timed(fn) -> tuple[float, object]:
     return time.perf_counter() - t0, out
 
 
-def _per_mode_loop(lams, k, gamma, c, xi1, xi2, model, mode, delay_s):  # type: ignore[no-untyped-def]
-    """The autopilot certificate's route before the batching: one build and one eigvals per λ."""
+def _per_mode_loop(lams, k, gamma, c, xi1, xi2, model, mode, delay_s, mirror=False, xi3=None):  # type: ignore[no-untyped-def]
+    """The autopilot certificate's route before the batching: one build and one eigvals per λ
+    (every λ solved, so ``mirror`` changes nothing)."""
     one = np.ones(1)
     return np.stack([np.linalg.eigvals(ac._mode_matrix(np.array([[lam]]), one * k, one * gamma, c, one * xi1,
-                                                       one * xi2, model, mode, delay_s)) for lam in lams])
+                                                       one * xi2, model, mode, delay_s,
+                                                       None if xi3 is None else one * xi3)) for lam in lams])
 
 
 def bench_autopilot(scenario, slow: bool) -> tuple[float, float | None]:  # type: ignore[no-untyped-def]

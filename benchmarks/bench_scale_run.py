@@ -85,7 +85,8 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool) -> dict:
     t.join()
     ticks = next((int(m.group(1)) for line in lines if (m := re.match(r"\s+ticks (\d+)", line))), 0)
     budget = next((line.strip() for line in lines if "tick budget" in line), "no tick budget line")
-    result = next((line for line in lines if line.startswith("mission ")), "no summary")
+    result = next((line for line in lines if line.startswith("mission ")),
+                  next((line for line in reversed(lines) if "error" in line), "no summary"))
     cpu: dict[str, float] = {}
     if "start" in marks and "end" in marks and ticks:
         (_, a), (_, b) = marks["start"], marks["end"]

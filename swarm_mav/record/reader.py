@@ -349,15 +349,22 @@ class FlightRecordReader:
             if not columns:
                 yield kind, r.data
                 continue
-            d = r.data
-            cols = {k: v for k, v in d.items() if isinstance(v, list)}
-            t_col = cols.pop("sample_t_ns", None)
-            names = list(cols)
-            for i in range(len(d["sysid"])):
-                row = {"t_ns": t_col[i] if t_col is not None else d["t_ns"], "tick": d.get("tick")}
-                for k in names:
-                    row[k] = cols[k][i]
+            for row in self.column_rows(r.data):
                 yield kind, row
+
+    @staticmethod
+    def column_rows(d: dict[str, Any]) -> list[dict[str, Any]]:
+        """The per-vehicle rows of one column-form /swarm/<kind> message."""
+        cols = {k: v for k, v in d.items() if isinstance(v, list)}
+        t_col = cols.pop("sample_t_ns", None)
+        names = list(cols)
+        out = []
+        for i in range(len(d["sysid"])):
+            row = {"t_ns": t_col[i] if t_col is not None else d["t_ns"], "tick": d.get("tick")}
+            for k in names:
+                row[k] = cols[k][i]
+            out.append(row)
+        return out
 
     def telemetry_in_arrival_order(self) -> list[dict[str, Any]]:
         """Every telemetry sample in the order it arrived (by `seq`), for replay."""

@@ -77,14 +77,56 @@ def nan_for_null(v: Any) -> Any:
 
 
 def _stack_rows(rows: list[dict[str, Any]], names: Sequence[str]) -> dict[str, np.ndarray]:
+    return _stack({name: [r.get(name) for r in rows] for name in names})
+
+
+@dataclass(eq=False)
+class _Table:
+    """One tick's rows of one kind: per-vehicle row dicts, or the fields of a column-form message
+    (one list per field, vehicle by vehicle), which are stacked without a dict per vehicle."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    columns: list[dict[str, Any]] = field(default_factory=list)
+
+    def _expanded(self) -> list[dict[str, Any]]:
+        out = list(self.rows)
+        for d in self.columns:
+            out += [{k: v[i] for k, v in d.items() if isinstance(v, list)} for i in range(len(d["sysid"]))]
+        return out
+
+    def sysids(self) -> list[int]:
+        if not self.rows and len(self.columns) == 1:
+            return [int(s) for s in self.columns[0]["sysid"]]
+        return [int(r["sysid"]) for r in self._expanded()]
+
+    def stacked(self, names: Sequence[str]) -> dict[str, np.ndarray]:
+        if not self.rows and len(self.columns) == 1:
+            d = self.columns[0]
+            n = len(d["sysid"])
+            return _stack({name: d.get(name, [None] * n) for name in names})
+        return _stack_rows(self._expanded(), names)
+
+    def first(self, name: str) -> dict[int, int]:
+        """sysid -> an integer field of each vehicle."""
+        if not self.rows and len(self.columns) == 1:
+            d = self.columns[0]
+            return {int(s): int(x) for s, x in zip(d["sysid"], d[name])}
+        return {int(r["sysid"]): int(r[name]) for r in self._expanded()}
+
+
+def _stack(values: dict[str, list[Any]]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
-    for name in names:
-        vals = [r.get(name) for r in rows]
+    for name, vals in values.items():
         if name in INT_FIELDS:
             out[name] = np.array(vals, dtype=np.int64)
         elif all(v is None for v in vals):
             continue
         else:
+            try:  # the usual column: numbers or equal-length lists, null (None) read as NaN by numpy
+                out[name] = np.array(vals, dtype=float)
+                continue
+            except (ValueError, TypeError):  # ragged: a vehicle's whole vector is null
+                pass
             width = max(len(v) for v in vals if isinstance(v, list)) if any(isinstance(v, list) for v in vals) else 0
             if width:
                 out[name] = np.array([nan_for_null(v) if isinstance(v, list) else [np.nan] * width for v in vals],
@@ -164,6 +206,31 @@ def _flavours(rec: Any, start: ControlStart, first_mask: dict[int, int], mode: s
     return out, "recorded type_mask" if by_mask else "mission vehicles.autopilot"
 
 
+def _read_ticks(rec: Any, kinds: Sequence[str]) -> tuple[list[dict[str, Any]], dict[str, dict[int, _Table]]]:
+    """(telemetry rows, {kind: {tick: _Table}}) in one pass over the chunks. Telemetry comes as rows
+    (replay's own record needs them); a tick's setpoints, estimates and controller outputs in column
+    form stay columns (at 1,000 vehicles a dict per vehicle per kind was most of the load)."""
+    telemetry: list[dict[str, Any]] = []
+    by_kind: dict[str, dict[int, _Table]] = {k: defaultdict(_Table) for k in ("setpoint", "estimate", "controller")}
+    topic_kind: dict[str, tuple[str, bool]] = {}
+    for t in rec.topics:
+        pk = schema.parse_vehicle_topic(t)
+        if pk is not None and pk[1] in kinds:
+            topic_kind[t] = (pk[1], False)
+    for k in kinds:
+        if schema.swarm_topic(k) in rec.topics:
+            topic_kind[schema.swarm_topic(k)] = (k, True)
+    for r in rec.messages(list(topic_kind), order="file"):
+        kind, columns = topic_kind[r.topic]
+        d = r.data
+        if kind == "telemetry":
+            telemetry.extend(rec.column_rows(d) if columns else [d])
+        elif d.get("tick") is not None:
+            table = by_kind[kind][int(d["tick"])]
+            (table.columns if columns else table.rows).append(d)
+    return telemetry, by_kind
+
+
 def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: bool = True) -> ReplayInput:
     """Read what replay needs. RecordError (one line) when the record cannot be replayed."""
     from swarm_mav.mission import parse_mission_text
@@ -194,17 +261,9 @@ def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: boo
                             "that were written completely; the recorder's drop count is unknown")
 
         index_of = {int(s): i for i, s in enumerate(start.sysids)}
-        telemetry: list[dict[str, Any]] = []
-        sp_rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        est_rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        ctl_rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
-        by_kind = {"setpoint": sp_rows, "estimate": est_rows, "controller": ctl_rows}
         kinds = ("telemetry", "setpoint") + (("estimate", "controller") if estimates else ())
-        for kind, r in rec.rows_of(kinds, order="file"):  # one pass over the chunks
-            if kind == "telemetry":
-                telemetry.append(r)
-            elif r.get("tick") is not None:
-                by_kind[kind][int(r["tick"])].append(r)
+        telemetry, by_kind = _read_ticks(rec, kinds)
+        sp_rows, est_rows, ctl_rows = (by_kind[k] for k in ("setpoint", "estimate", "controller"))
         telemetry.sort(key=lambda row: row["seq"])  # arrival order (as telemetry_in_arrival_order)
         text = rec.mission_text
         try:
@@ -213,7 +272,7 @@ def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: boo
             raise RecordError(f"{rec.path}: the recorded mission cannot be read by this swarm-mav ({exc})") from None
         first_mask = {}
         for k in sorted(sp_rows)[:1]:
-            first_mask = {int(r["sysid"]): int(r["type_mask"]) for r in sp_rows[k]}
+            first_mask = sp_rows[k].first("type_mask")
         flavours, flavour_source = _flavours(rec, start, first_mask, mission.setpoint.mode,
                                              mission.vehicles.autopilot)
         complete, source = rec.complete, rec.source
@@ -246,13 +305,13 @@ def load_replay(path: str | Path, *, allow_dropped: bool = False, estimates: boo
         tb = np.array([int(r["time_boot_ms"]) for r in rows], dtype=np.int64)
         p = np.array([nan_for_null(r["position_mission"]) for r in rows], dtype=float).reshape(len(rows), 3)
         sp = sp_rows[k]
-        active = np.array([int(r["sysid"]) for r in sp], dtype=np.int64)
-        est = _stack_rows(est_rows.get(k, []), ESTIMATE_FIELDS) if k in est_rows else {}
-        ctl = _stack_rows(ctl_rows.get(k, []), CONTROLLER_FIELDS) if k in ctl_rows else {}
-        if est and [int(r["sysid"]) for r in est_rows[k]] != active.tolist():
+        active = np.array(sp.sysids(), dtype=np.int64)
+        est = est_rows[k].stacked(ESTIMATE_FIELDS) if k in est_rows else {}
+        ctl = ctl_rows[k].stacked(CONTROLLER_FIELDS) if k in ctl_rows else {}
+        if est and est_rows[k].sysids() != active.tolist():
             est = {}
-        if ctl and [int(r["sysid"]) for r in ctl_rows[k]] != active.tolist():
+        if ctl and ctl_rows[k].sysids() != active.tolist():
             ctl = {}
-        ticks.append(RecordedTick(k, idx, tb, p, active, _stack_rows(sp, SETPOINT_FIELDS), est, ctl))
+        ticks.append(RecordedTick(k, idx, tb, p, active, sp.stacked(SETPOINT_FIELDS), est, ctl))
     return ReplayInput(Path(path), source, complete, text, start, flavours, flavour_source, ticks,
                        telemetry, events, dropped, warnings)
