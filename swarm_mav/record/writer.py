@@ -41,6 +41,7 @@ import signal
 import socket
 import threading
 import time
+import traceback
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -121,6 +122,13 @@ def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
     if a.shape == (n,):  # already a column: a plain copy (broadcast_to costs more than all the rest)
         return a.copy()
     return np.array(np.broadcast_to(a, (n,)), copy=True)
+
+
+def _exit_text(status: int) -> str:
+    """A waitpid status in words."""
+    if os.WIFSIGNALED(status):
+        return f"was killed by signal {os.WTERMSIG(status)}"
+    return f"exited with code {os.WEXITSTATUS(status)}"
 
 
 class FlightRecorder:
@@ -360,6 +368,8 @@ class FlightRecorder:
                 parent_end.close()
                 self._child_main(child_end, parent_ppid)
                 code = 0
+            except BaseException:  # the parent only sees the socket close: say why here
+                traceback.print_exc()
             finally:
                 os._exit(code)
         child_end.close()
@@ -445,11 +455,12 @@ class FlightRecorder:
         sink = self._sink
         next_flush = time.monotonic() + sink.flush_interval_s
         parts: list[bytes] = []
+        poller = select.poll()  # not select.select: a 1,000-vehicle coordinator holds fds past 1,024
+        poller.register(sock, select.POLLIN)
         try:
             while not stopping[0]:
-                timeout = max(0.0, next_flush - time.monotonic())
-                ready, _, _ = select.select([sock], [], [], timeout)
-                if ready:
+                timeout_ms = max(0.0, next_flush - time.monotonic()) * 1000.0
+                if poller.poll(timeout_ms):
                     frag = sock.recv(_FRAG + 1)
                     if not frag:  # the parent exited without close(): keep what is written
                         break
@@ -506,7 +517,10 @@ class FlightRecorder:
             written, log_start, log_end, err = {}, None, None, f"writer process failed: {exc}"
         finally:
             sock.close()
-            os.waitpid(self._pid, 0)
+            _, status = os.waitpid(self._pid, 0)
+        if err is not None and err.startswith("writer process failed") and status:
+            err += f" (the writer process {_exit_text(status)}; its traceback, if any, is on stderr)"
+
         self._sink.written = Counter(written)
         self._sink.log_start, self._sink.log_end = log_start, log_end
         return dropped, log_start, log_end, err

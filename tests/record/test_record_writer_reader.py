@@ -8,6 +8,7 @@ import json
 import multiprocessing
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -425,3 +426,38 @@ def test_public_api_is_pinned() -> None:
     assert writer.__all__ == ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
     assert reader.__all__ == ["open_record", "FlightRecordReader", "Record"]
     assert textwrap.dedent(FlightRecorder.tick.__doc__ or "").strip()
+
+
+def test_process_mode_writes_with_fds_past_1024(tmp_path: Path) -> None:
+    """A coordinator of 1,000 vehicles on their own ports holds more than 1,024 descriptors: the
+    writer child must not wait on select.select (which refuses them) and die with the record."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = 1200
+    if hard != resource.RLIM_INFINITY and hard < want:
+        pytest.skip(f"RLIMIT_NOFILE hard limit {hard} < {want}: cannot hold descriptors past 1,024")
+    if soft != resource.RLIM_INFINITY and soft < want:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+    held = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(1100)]
+    try:
+        assert max(s.fileno() for s in held) > 1024
+        rec = FlightRecorder(tmp_path / "run.mcap", MISSION, mode="process")
+        for k in range(50):
+            rec.tick(k * 20_000_000, k, [1], p_hat=np.full((1, 2), float(k)), v_hat=np.zeros((1, 2)))
+        stats = rec.close()
+    finally:
+        for s in held:
+            s.close()
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    assert stats.by_kind["estimate"] == 50
+    with open_record(tmp_path / "run.mcap") as r:
+        assert sorted(row["tick"] for row in r.rows("estimate")) == list(range(50))
+
+
+def test_process_mode_dead_writer_error_names_how_it_died(tmp_path: Path) -> None:
+    rec = FlightRecorder(tmp_path / "run.mcap", MISSION, mode="process")
+    rec.event("phase", "one")
+    os.kill(rec._pid, signal.SIGKILL)
+    with pytest.raises(RecordError, match="killed by signal 9"):
+        rec.close()
