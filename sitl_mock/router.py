@@ -16,11 +16,10 @@ import socket
 from collections.abc import Iterable
 
 from sitl_mock.transport import UdpLink
+from swarm_mav.link.packing import MAX_DATAGRAM
 from swarm_mav.link.targets import target_offset
 
 __all__ = ["MAX_DATAGRAM", "RouterLink"]
-
-MAX_DATAGRAM = 1472  # the UDP payload of one Ethernet frame (MTU 1500): what a router on a LAN sends
 
 
 class RouterLink(UdpLink):
