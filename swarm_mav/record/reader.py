@@ -332,9 +332,9 @@ class FlightRecordReader:
         for _, row in self.rows_of((kind,), order=order):
             yield row
 
-    def rows_of(self, kinds: Iterable[str], *, order: str = "file") -> Iterator[tuple[str, dict[str, Any]]]:
-        """(kind, row) for several kinds in one pass over the chunks (as `rows`, which reads the
-        file once per call): replay reads telemetry, setpoints, estimates and controller at once."""
+    def topic_kinds(self, kinds: Iterable[str]) -> dict[str, tuple[str, bool]]:
+        """{topic: (kind, is the swarm's column topic)} of the record's topics holding these kinds,
+        per vehicle or in column form."""
         kinds = set(kinds)
         topic_kind: dict[str, tuple[str, bool]] = {}
         for t in self.topics:
@@ -344,6 +344,12 @@ class FlightRecordReader:
         for k in kinds:
             if schema.swarm_topic(k) in self.topics:
                 topic_kind[schema.swarm_topic(k)] = (k, True)
+        return topic_kind
+
+    def rows_of(self, kinds: Iterable[str], *, order: str = "file") -> Iterator[tuple[str, dict[str, Any]]]:
+        """(kind, row) for several kinds in one pass over the chunks (as `rows`, which reads the
+        file once per call): replay reads telemetry, setpoints, estimates and controller at once."""
+        topic_kind = self.topic_kinds(kinds)
         for r in self.messages(list(topic_kind), order=order):
             kind, columns = topic_kind[r.topic]
             if not columns:

@@ -212,14 +212,7 @@ def _read_ticks(rec: Any, kinds: Sequence[str]) -> tuple[list[dict[str, Any]], d
     form stay columns (at 1,000 vehicles a dict per vehicle per kind was most of the load)."""
     telemetry: list[dict[str, Any]] = []
     by_kind: dict[str, dict[int, _Table]] = {k: defaultdict(_Table) for k in ("setpoint", "estimate", "controller")}
-    topic_kind: dict[str, tuple[str, bool]] = {}
-    for t in rec.topics:
-        pk = schema.parse_vehicle_topic(t)
-        if pk is not None and pk[1] in kinds:
-            topic_kind[t] = (pk[1], False)
-    for k in kinds:
-        if schema.swarm_topic(k) in rec.topics:
-            topic_kind[schema.swarm_topic(k)] = (k, True)
+    topic_kind = rec.topic_kinds(kinds)
     for r in rec.messages(list(topic_kind), order="file"):
         kind, columns = topic_kind[r.topic]
         d = r.data
