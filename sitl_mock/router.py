@@ -17,7 +17,7 @@ from collections.abc import Iterable
 
 from sitl_mock.transport import UdpLink
 from swarm_mav.link.packing import MAX_DATAGRAM
-from swarm_mav.link.targets import target_offset
+from swarm_mav.link.targets import target_in_payload
 
 __all__ = ["MAX_DATAGRAM", "RouterLink"]
 
@@ -50,8 +50,7 @@ class RouterLink(UdpLink):
 
     def rows_for(self, msgid: int, payload: bytes) -> list[int]:
         """The vehicle rows a frame is for: its target_system's, or every vehicle's (0, none, truncated)."""
-        off = target_offset(msgid)
-        target = payload[off] if off is not None and off < len(payload) else 0
+        target = target_in_payload(msgid, payload)
         if target == 0:
             return self.all_rows
         row = self.rows.get(target)

@@ -57,7 +57,6 @@ _SP_SIZE = _SP_DTYPE.itemsize
 _SP_FRAME_LEN = 12 + _SP_SIZE
 _SP_PREFIX = bytes((0xFD, _SP_SIZE, 0))
 _SP_MSGID = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED.to_bytes(3, "little")
-_SP_MSGID_INT = m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _SP_CRC_EXTRA = bytes((m.MAVLink_set_position_target_local_ned_message.crc_extra,))
 _SP_FLOATS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
 assert _SP_DTYPE.fields is not None
@@ -377,7 +376,7 @@ class MockServer:
         self.garbage_bytes += bad
         alive = self.core.alive
         for fr in frames:
-            if fr.msgid == _SP_MSGID_INT and self._plain and not fr.signed:
+            if fr.msgid == m.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED and self._plain and not fr.signed:
                 for i in link.rows_for(fr.msgid, fr.payload):
                     if alive[i]:
                         self._on_setpoint(i, fr.payload)

@@ -16,7 +16,7 @@ import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["target_offset", "target_system_of"]
+__all__ = ["target_in_payload", "target_system_of"]
 
 
 def _offsets() -> dict[int, int]:
@@ -37,9 +37,11 @@ def _offsets() -> dict[int, int]:
 _TARGET_OFFSET = _offsets()
 
 
-def target_offset(msgid: int) -> int | None:
-    """Where a message's target_system sits in its payload (None: it has none, it is for everyone)."""
-    return _TARGET_OFFSET.get(msgid)
+def target_in_payload(msgid: int, payload: bytes) -> int:
+    """A payload's target_system; 0 when the message has none or the payload was cut before it (a
+    truncated MAVLink 2 payload is zero-extended: the target is then 0). 0 is for every system."""
+    off = _TARGET_OFFSET.get(msgid)
+    return payload[off] if off is not None and off < len(payload) else 0
 
 
 def target_system_of(frame: bytes) -> int:
@@ -49,5 +51,4 @@ def target_system_of(frame: bytes) -> int:
         hl, plen, mid = 10, frame[1], frame[7] | frame[8] << 8 | frame[9] << 16
     else:
         hl, plen, mid = 6, frame[1], frame[5]
-    off = _TARGET_OFFSET.get(mid)
-    return frame[hl + off] if off is not None and off < plen else 0
+    return target_in_payload(mid, frame[hl:hl + plen])
