@@ -317,7 +317,7 @@ class ControlLoop:
         wall0 = next_wall
         self._rate_mark = (0, wall0)
         next_sample_t = 0.0
-        res.budget, tick_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0
+        res.budget, tick_t0, cpu_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0, 0.0
         while True:
             if self.station.stop():
                 res.reason = "interrupted"
@@ -331,13 +331,13 @@ class ControlLoop:
                     if time.monotonic() < next_wall:
                         continue
                 self.station.pump(0.0)
-                tick_t0 = time.monotonic()
+                tick_t0, cpu_t0 = time.monotonic(), time.thread_time()
                 if tick_t0 - next_wall > self.period_s:
-                    res.late_ticks += 1
+                    self._late(res, 1, t_prev)
                 next_wall += self.period_s
                 behind = time.monotonic() - next_wall
                 if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
-                    res.late_ticks += int(behind / self.period_s)
+                    self._late(res, int(behind / self.period_s), t_prev)
                     next_wall = time.monotonic()
             active = self.core.keep
             if not self.lockstep:
@@ -387,7 +387,7 @@ class ControlLoop:
             self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
             if res.budget is not None:
-                res.budget.add(time.monotonic() - tick_t0)
+                res.budget.add(time.monotonic() - tick_t0, time.thread_time() - cpu_t0, t_s)
             if fault:
                 res.reason, res.fault = "fault", fault
                 break
@@ -399,6 +399,13 @@ class ControlLoop:
         res.periods = 0 if self.lockstep else max(int(wall / self.period_s), res.ticks)
         self.progress.close()
         return res
+
+    @staticmethod
+    def _late(res: LoopResult, periods: int, t_s: float) -> None:
+        """Count late periods, and note when they fell (the last tick's mission time) for the summary."""
+        res.late_ticks += periods
+        if res.budget is not None:
+            res.budget.late(t_s, periods)
 
     def _resend(self, res: LoopResult) -> None:
         sp = self._last_sp

@@ -109,6 +109,9 @@ class RunSummary:
         lines.append(f"  ticks {self.ticks}{of}, late {self.late_ticks}, loop {self.achieved_rate_hz:.1f} Hz")
         if self.tick_budget is not None:
             lines.append(f"  {self.tick_budget.line()}")
+            bursts = self.tick_budget.burst_line()
+            if bursts:
+                lines.append(f"  {bursts}")
         if self.final_formation_error_m is not None:
             lines.append(f"  final formation error {self.final_formation_error_m:.3g} m")
         if self.lost:

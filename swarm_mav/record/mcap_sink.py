@@ -209,6 +209,7 @@ class McapSink:
                             "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
         elif op == "event":
             _, kind, sysid, t_ns, text = item
+            text = text if isinstance(text, str) else text.text()  # writer.EventText
             self._write_event(self.last_t_ns if t_ns is None else t_ns, kind, sysid, text)
 
     def _write_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> None:

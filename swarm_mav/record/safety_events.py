@@ -6,18 +6,24 @@ that bind (pair 1, geofence 2, ceiling 4, speed 32, braked 8, deadlock rule 16),
 the smallest separation the filter measured that tick. Ticks where it did nothing write nothing,
 so a conflict-free flight's record is unchanged. The assignment is one `assignment` event at
 control start: for each formation key, the slot (1-based) each sysid takes.
+
+The control path only takes the rows (`safety_event_rows`, a few array selections); their JSON
+(up to 2.4 ms on a 1,000-vehicle tick where the filter changes hundreds of commands) is written
+by the recorder's writer, off the control path (`SafetyEventRows.text`).
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from swarm_mav.control.filter_stage import SafetyOutput
 
-__all__ = ["SAFETY_EVENT", "ASSIGNMENT_EVENT", "safety_event_text", "assignment_event_text", "parse_safety_event"]
+__all__ = ["SAFETY_EVENT", "ASSIGNMENT_EVENT", "SafetyEventRows", "safety_event_rows", "safety_event_text",
+           "assignment_event_text", "parse_safety_event"]
 
 SAFETY_EVENT = "safety"
 ASSIGNMENT_EVENT = "assignment"
@@ -27,20 +33,45 @@ def _rows(a: np.ndarray) -> list[list[float]]:
     return np.round(np.asarray(a, dtype=float), 6).tolist()
 
 
-def safety_event_text(tick: int, t_s: float, sysids: np.ndarray, safety: SafetyOutput | None) -> str | None:
-    """The `safety` event of one tick, or None when the filter changed nothing."""
+@dataclass(frozen=True, eq=False)
+class SafetyEventRows:
+    """The vehicles whose command the filter changed on one tick, as arrays; `text()` is the event."""
+
+    tick: int
+    t_s: float
+    sysids: np.ndarray
+    nominal: np.ndarray
+    filtered: np.ndarray
+    kinds: np.ndarray
+    n_active: np.ndarray
+    braked: np.ndarray
+    min_separation_m: float
+
+    def text(self) -> str:
+        sep = self.min_separation_m
+        return json.dumps({
+            "tick": self.tick, "t_s": self.t_s, "sysids": self.sysids.tolist(),
+            "nominal": _rows(self.nominal), "filtered": _rows(self.filtered),
+            "kinds": self.kinds.astype(int).tolist(), "n_active": self.n_active.astype(int).tolist(),
+            "braked": self.braked.tolist(), "min_separation_m": float(sep) if np.isfinite(sep) else None})
+
+
+def safety_event_rows(tick: int, t_s: float, sysids: np.ndarray, safety: SafetyOutput | None) -> SafetyEventRows | None:
+    """The `safety` event of one tick as rows, or None when the filter changed nothing."""
     if safety is None:
         return None
     r = safety.result
     hit = np.flatnonzero(r.active)
     if hit.size == 0:
         return None
-    sep = r.min_separation_m
-    return json.dumps({
-        "tick": int(tick), "t_s": float(t_s), "sysids": np.asarray(sysids)[hit].tolist(),
-        "nominal": _rows(safety.nominal[hit]), "filtered": _rows(r.command[hit]),
-        "kinds": r.kinds[hit].astype(int).tolist(), "n_active": r.n_active[hit].astype(int).tolist(),
-        "braked": r.braked[hit].tolist(), "min_separation_m": float(sep) if np.isfinite(sep) else None})
+    return SafetyEventRows(int(tick), float(t_s), np.asarray(sysids)[hit], safety.nominal[hit], r.command[hit],
+                           r.kinds[hit], r.n_active[hit], r.braked[hit], float(r.min_separation_m))
+
+
+def safety_event_text(tick: int, t_s: float, sysids: np.ndarray, safety: SafetyOutput | None) -> str | None:
+    """The `safety` event of one tick, or None when the filter changed nothing."""
+    rows = safety_event_rows(tick, t_s, sysids, safety)
+    return None if rows is None else rows.text()
 
 
 def assignment_event_text(assignment: np.ndarray | None, sysids: np.ndarray) -> str | None:

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm_mav.record.safety_events import SAFETY_EVENT, safety_event_text
+from swarm_mav.record.safety_events import SAFETY_EVENT, safety_event_rows
 
 if TYPE_CHECKING:
     from swarm_mav.flight import Tick
@@ -27,7 +27,12 @@ def active_pairs(tick: Tick, sysids: np.ndarray) -> np.ndarray | None:
     safety = tick.command.safety
     if safety is None or len(safety.result.pairs) == 0:
         return None
-    return np.asarray(sysids)[np.unique(np.sort(safety.result.pairs, axis=1), axis=0)]
+    pairs = np.sort(np.asarray(safety.result.pairs, dtype=np.int64), axis=1)
+    # np.unique(pairs, axis=0) by one key per pair (lower * n + upper: the same lexicographic order,
+    # as indices are >= 0): a 1-D unique costs a tenth of the row-wise one at thousands of pairs
+    n = int(pairs.max()) + 1
+    key = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    return np.asarray(sysids)[np.stack([key // n, key % n], axis=1)]
 
 
 def record_tick(rec: FlightRecorder, t_ns: int, tick: Tick, sysids: np.ndarray, *, events: bool = True) -> None:
@@ -39,6 +44,6 @@ def record_tick(rec: FlightRecorder, t_ns: int, tick: Tick, sysids: np.ndarray, 
              theta=cmd.theta[a], theta_dot=cmd.theta_dot[a], u=cmd.u[a], vd_hat=cmd.vd_hat[a],
              setpoint=tick.setpoints, position=tick.samples.p[a], t_s=tick.t_s,
              active_pairs=active_pairs(tick, sysids))
-    safety = safety_event_text(tick.k, tick.t_s, sysids, cmd.safety) if events else None
-    if safety is not None:
+    safety = safety_event_rows(tick.k, tick.t_s, sysids, cmd.safety) if events else None
+    if safety is not None:  # (its JSON is written by the recorder's writer: SafetyEventRows.text)
         rec.event(SAFETY_EVENT, safety, t_ns=t_ns)

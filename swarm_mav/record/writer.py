@@ -38,7 +38,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -78,6 +78,12 @@ def _t(t_ns: Any) -> int:
     if t < 0:
         raise RecordError(f"record log time must be >= 0 ns, got {t}")
     return t
+
+
+class EventText(Protocol):
+    """An event's text made by the writer, off the control path (e.g. `SafetyEventRows`)."""
+
+    def text(self) -> str: ...
 
 
 def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
@@ -256,10 +262,11 @@ class FlightRecorder:
         self._put(("raw", direction, t, [(int(s), ti, bytes(d)) for s, ti, d in zip(sysids, ts, frames)]),
                   "raw", len(frames))
 
-    def event(self, kind: str, text: str, sysid: int | None = None, t_ns: int | None = None) -> None:
-        """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time."""
+    def event(self, kind: str, text: str | EventText, sysid: int | None = None, t_ns: int | None = None) -> None:
+        """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time.
+        text: a string, or an EventText whose text() the writer calls."""
         self._put(("event", str(kind), None if sysid is None else int(sysid),
-                   None if t_ns is None else _t(t_ns), str(text)), "event", 1)
+                   None if t_ns is None else _t(t_ns), text if hasattr(text, "text") else str(text)), "event", 1)
 
     def tick(self, t_ns: int, tick: int, sysids: Sequence[int] | np.ndarray, *,
              p_hat: Any = None, v_hat: Any = None, covariance: Any = None,

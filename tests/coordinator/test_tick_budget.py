@@ -46,6 +46,7 @@ def test_a_real_time_run_reports_its_tick_budget_and_lockstep_does_not(fly, miss
     b = summary.tick_budget
     assert b is not None and b.ticks == summary.ticks > 50 and b.late_ticks == summary.late_ticks
     assert 0.0 < b.median_pct <= b.p99_pct <= b.max_pct
+    assert b.cpu_median_pct is not None and b.cpu_median_pct > 0.0  # the loop thread's own CPU per tick
     assert "tick budget (20 ms period): median" in summary.text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["tick_budget"]["ticks"] == b.ticks and metrics["tick_budget"]["p99_pct"] == b.p99_pct
@@ -70,3 +71,29 @@ def test_run_without_a_record_writes_metrics_only(mission_file, tmp_path) -> Non
     r = subprocess.run([sys.executable, "-m", "swarm_mav.cli", "run", str(path), "--no-record", "--live", "127.0.0.1:0",
                         "--out", str(tmp_path / "p")], capture_output=True, text=True, timeout=300, check=False)
     assert r.returncode != 0 and "needs the record" in r.stderr
+
+
+def test_late_periods_are_placed_in_mission_time_and_the_worst_second_named() -> None:
+    """A burst of late periods: the summary names the seconds they fell in, the worst one, and the
+    ticks' own CPU there against their wall time (here half: the ticks waited for a core)."""
+    b = TickBudget(0.02)
+    for k in range(500):  # 10 s at 50 Hz
+        t_s = 0.02 * k
+        slow = 6.0 <= t_s < 7.0
+        b.add(0.030 if slow else 0.005, 0.015 if slow else 0.005, t_s)
+        if 6.0 <= t_s < 7.0 and k % 2 == 0:
+            b.late(t_s)
+    b.late(8.5, 3)  # three periods jumped over at once
+    s = b.summary(late_ticks=28, periods=500)
+    assert s.late_by_second == ((6, 25), (8, 3)) and s.worst_second == (6, 25)
+    assert s.worst_second_wall_pct == pytest.approx(150.0) and s.worst_second_cpu_pct == pytest.approx(75.0)
+    assert s.cpu_median_pct == pytest.approx(25.0)
+    line = s.burst_line()
+    assert line is not None and "28 in 2 second(s) of mission time, t = 6-9 s" in line
+    assert "the worst, t = 6-7 s, had 25 of its 50 periods late" in line and "150% of the period wall, 75% CPU" in line
+    d = s.to_dict()
+    assert d["late_by_second"] == {"6": 25, "8": 3} and d["worst_second_s"] == 6
+    json.dumps(d)  # metrics.json takes it as it is
+    quiet = TickBudget(0.02)
+    quiet.add(0.005)
+    assert quiet.summary().burst_line() is None and quiet.summary().cpu_median_pct is None
