@@ -29,8 +29,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import swarm_mav.control.cbf_solve as cbf_solve
 import swarm_mav.control.filter_stage as filter_stage
-import swarm_mav.control.safety_filter as safety_filter
 from swarm_mav.control.filter_stage import FilterState, filter_step
 from swarm_mav.control.formation import shape_offsets
 from swarm_mav.control.safety_filter import KIND_PAIR, FilterParams
@@ -68,11 +68,11 @@ def mission(N: int) -> tuple[dict, float]:
 
 
 class QPCount:
-    """Counts the vehicle QPs handed to the solver (wraps safety_filter.solve_qps)."""
+    """Counts the vehicle QPs handed to the solver (wraps cbf_solve.solve_qps)."""
 
     def __init__(self) -> None:
         self.n = 0
-        self._solve = safety_filter.solve_qps
+        self._solve = cbf_solve.solve_qps
 
     def __call__(self, problems: list, params: FilterParams) -> list:
         self.n += len(problems)
@@ -116,7 +116,7 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
                  "closest": np.inf,
                  "qp": 0, "qp_ref": 0}
     count = QPCount()
-    safety_filter.solve_qps = count
+    cbf_solve.solve_qps = count
     n_ticks = int((window - start) * blend_s * RATE_HZ)
     try:
         for k in range(n_ticks if max_ticks is None else min(n_ticks, max_ticks)):
@@ -146,7 +146,7 @@ def run(N: int, window: float, max_ticks: int | None = None, start: float = STAR
             core.u_applied = r.command.copy()
             p, v = p + dt * v + 0.5 * dt * dt * r.command, v + dt * r.command
     finally:
-        safety_filter.solve_qps = count._solve
+        cbf_solve.solve_qps = count._solve
     out["ticks"] = len(out["ctl"])
     return {key: np.array(val) if isinstance(val, list) else val for key, val in out.items()}
 

@@ -14,8 +14,6 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
@@ -150,16 +148,18 @@ def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
 
 def _daqp_box_cuts(xn: np.ndarray, G: np.ndarray, h: np.ndarray, limit: float) -> np.ndarray | None:
     """min |x - xn|^2, G x <= h, each vehicle's |x_i| <= limit (xn : (V, k), x stacked): the box,
-    then up to three rounds of norm cuts. None if infeasible."""
+    then up to three rounds of norm cuts. None if infeasible. The arrays are filled in place (np.r_
+    costs more than DAQP on a one-vehicle component, the common one in a jam)."""
     import daqp
 
     V, k = xn.shape
-    n = V * k
-    f = -xn.ravel()
+    n, m = V * k, len(h)
+    H, f = np.eye(n), -xn.ravel()
+    A = np.ascontiguousarray(G)
+    bu, bl = np.empty(n + m), np.empty(n + m)
+    bu[:n], bu[n:], bl[:n], bl[n:] = limit, h, -limit, -INF
     for _ in range(4):
-        m = len(h)
-        sol, _, flag, _ = daqp.solve(np.eye(n), f, np.ascontiguousarray(G), np.r_[np.full(n, limit), h],
-                                     np.r_[np.full(n, -limit), np.full(m, -INF)], np.zeros(n + m, dtype=np.int32))
+        sol, _, flag, _ = daqp.solve(H, f, A, bu, bl, np.zeros(len(bu), dtype=np.int32))
         if flag != 1:
             return None
         xs = np.asarray(sol, dtype=float).reshape(V, k)
@@ -169,9 +169,10 @@ def _daqp_box_cuts(xn: np.ndarray, G: np.ndarray, h: np.ndarray, limit: float) -
             return saturate_rows(xs, limit)
         cut = np.zeros((len(over), n))
         cut[np.arange(len(over))[:, None], over[:, None] * k + np.arange(k)] = xs[over] / norm[over, None]
-        G, h = np.vstack([G, cut]), np.r_[h, np.full(len(over), limit)]
+        A, bu = np.vstack([A, cut]), np.append(bu, np.full(len(over), limit))
+        bl = np.append(bl, np.full(len(over), -INF))
     xs = saturate_rows(xs, limit)
-    return xs if np.all(G @ xs.ravel() <= h + FEAS_TOL) else None
+    return xs if np.all(A @ xs.ravel() <= bu[n:] + FEAS_TOL) else None
 
 
 def _evade_group(G: np.ndarray, h: np.ndarray, v: np.ndarray, params: FilterParams) -> np.ndarray:
@@ -249,7 +250,10 @@ def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
     stale = np.ones(V, dtype=bool)
     for _ in range(V):  # each pass merges at least two components
         label = _components(own[merged], oth[merged], V)
-        for c in np.unique(label[stale]):
+        alone = np.bincount(label, minlength=V).take(label) == 1
+        single = np.flatnonzero(stale & alone)  # components of one vehicle, solved together
+        x[single], ok[single] = _solve_singles(single, xn, v, own, oth, a, h, params)
+        for c in np.unique(label[stale & ~alone]):
             members = np.flatnonzero(label == c)
             x[members], ok[members], big[members] = _solve_component(members, xn, v, own, oth, a, h, params)
         bad = links[_broken(x, own, oth, a, h, links) & (label[own[links]] != label[oth[links]])]
@@ -268,8 +272,71 @@ def _broken(x: np.ndarray, own: np.ndarray, oth: np.ndarray, a: np.ndarray, h: n
 
 
 def _components(i: np.ndarray, j: np.ndarray, V: int) -> np.ndarray:
-    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(V, V))
-    return connected_components(graph, directed=False)[1]
+    """(V,) a label per vehicle, alike within each connected component of the links (i, j): each
+    label falls to the least of its links' ends' until none moves (the partition is what counts;
+    scipy's sparse graph costs more than these few links to build)."""
+    label = np.arange(V)
+    while True:
+        low = np.minimum(label.take(i), label.take(j))
+        before = label.copy()
+        np.minimum.at(label, i, low)
+        np.minimum.at(label, j, low)
+        label = label.take(label)
+        if np.array_equal(label, before):
+            return label
+
+
+def _solve_singles(single: np.ndarray, xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
+                   a: np.ndarray, h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
+    """The components of one vehicle each (`single`, sorted group positions), as `_solve_component`
+    solves each (no pair inside one: its rows are its own), bit for bit, their rows gathered once and
+    their QPs through `_box_cuts_each`: (x (S, k), feasible (S,)). A jam is mostly these."""
+    rows = np.flatnonzero((oth < 0) & np.isin(own, single))
+    rows = rows[np.argsort(own[rows], kind="stable")]
+    start, stop = np.searchsorted(own[rows], single, "left"), np.searchsorted(own[rows], single, "right")
+    G, g = a[rows], h[rows]
+    problems = [(xn[i], G[s:e], g[s:e]) for i, s, e in zip(single, start, stop, strict=True)]
+    sols = _box_cuts_each(problems, params.limit)
+    feasible = np.array([sol is not None for sol in sols], dtype=bool)
+    x = np.empty((len(single), xn.shape[1]))
+    if feasible.any():
+        x[feasible] = saturate_rows(np.array([sol for sol in sols if sol is not None]), params.limit)
+    if not feasible.all():
+        out = np.flatnonzero(~feasible)
+        x[out] = evade([problems[r] for r in out], v[single[out]], params)
+    return x, feasible
+
+
+def _box_cuts_each(problems: list[Problem], limit: float) -> list[np.ndarray | None]:
+    """`_daqp_box_cuts` of each one-vehicle problem before its last scaling (the caller scales them
+    together), bit for bit: the same arrays go to DAQP (`_solve_daqp`), and a round's norms and cuts
+    are taken for all the problems at once."""
+    out: list[np.ndarray | None] = [None] * len(problems)
+    work, pending = list(problems), list(range(len(problems)))
+    for _ in range(4):
+        xs = _solve_daqp([work[i] for i in pending], limit)
+        done = []
+        for i, x in zip(pending, xs, strict=True):
+            out[i] = x  # None: infeasible, with or without its cuts
+            if x is not None:
+                done.append((i, x))
+        if not done:
+            return out
+        sol = np.array([x for _, x in done])
+        norm = np.linalg.norm(sol, axis=1)
+        over = norm > limit * (1.0 + 1e-9)
+        pending = []
+        for (i, _), cut, row in zip(done, over, sol / norm[:, None], strict=True):
+            if cut:
+                work[i] = _with_cut(work[i], row, limit)
+                pending.append(i)
+        if not pending:
+            return out
+    for i in pending:  # still over after the cuts: scaled in, kept only if that meets every row
+        _, A, b = work[i]
+        x = saturate_rows(out[i][None], limit)[0]  # type: ignore[index]
+        out[i] = x if np.all(A @ x <= b + FEAS_TOL) else None
+    return out
 
 
 def _solve_component(members: np.ndarray, xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
@@ -279,6 +346,13 @@ def _solve_component(members: np.ndarray, xn: np.ndarray, v: np.ndarray, own: np
     V, k = xn.shape
     if len(members) > GROUP_MAX:
         return xn[members], False, True
+    if len(members) == 1:  # the common one: no pair inside it, so its rows are its own as they are
+        rows = np.flatnonzero((own == members[0]) & (oth < 0))
+        G = a.take(rows, axis=0)
+        sol = _daqp_box_cuts(xn[members], G, h.take(rows), params.limit)
+        if sol is None:
+            return _evade_group(G, h.take(rows), v[members], params), False, False
+        return sol, True, False
     pos = np.full(V, -1)
     pos[members] = np.arange(len(members))
     inside = oth >= 0

@@ -37,7 +37,7 @@ most violated row, kept when it meets every other row and the norm), then where 
 docs/theory.md, "Safety filter", for the measurements; the QPs live in `cbf_qp`).
 Where a vehicle's own QP is infeasible (a jam), the split form's trust that each neighbour meets
 its half fails: the fleet filter solves those vehicles together, one QP under the whole pair
-constraints, and has their neighbours take what is left (`_solve`). Where that is infeasible too,
+constraints, and has their neighbours take what is left (`cbf_solve.solve_rows`). Where that is infeasible too,
 the vehicles take the least violation, leaning to braking (velocity mode: towards a zero velocity
 setpoint), and `FilterResult.braked` reports it: never an unsafe or unsaturated setpoint.
 
@@ -53,9 +53,21 @@ from typing import TypeAlias
 import numpy as np
 from scipy.spatial import cKDTree
 
-from swarm_mav.control.cbf_closed_form import few_active
 from swarm_mav.control.cbf_neighbours import Spreads, candidate_pairs, grown_pairs, pair_radius, vehicle_spreads
-from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.cbf_qp import FEAS_TOL
+from swarm_mav.control.cbf_solve import (
+    FLAG_BRAKED,
+    FLAG_DEADLOCK,
+    FLAG_YIELD,
+    KIND_CEILING,
+    KIND_FENCE,
+    KIND_PAIR,
+    KIND_SPEED,
+    Constraints,
+    binding,
+    solve_pass,
+    solve_rows,
+)
 
 __all__ = [
     "FLAG_BRAKED",
@@ -74,8 +86,6 @@ __all__ = [
     "neighbour_radius",
 ]
 
-KIND_PAIR, KIND_FENCE, KIND_CEILING, KIND_SPEED = 1, 2, 4, 32  # bits of FilterResult.kinds
-FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand rule turned the nominal
 SPEED_GAMMA = 2.0  # 1/s: class-K gain of the speed barrier v_max^2 - |v|^2
 GAP_FLOOR_M = 1e-4  # d - Ds is floored here: inside the barrier the constraint is very demanding, not NaN
 SOLVERS = ("daqp", "osqp")
@@ -134,21 +144,6 @@ class FilterParams:
     @property
     def separation_m(self) -> float:
         return self.min_separation_m + self.margin_m
-
-
-@dataclass(frozen=True, eq=False)
-class Constraints:
-    """Rows a . x_owner <= b, each row's a of unit norm. owner, other : (M,) vehicle indices
-    (other = -1 for the fence and ceiling); kind : (M,) KIND_*."""
-
-    owner: np.ndarray
-    other: np.ndarray
-    kind: np.ndarray
-    a: np.ndarray
-    b: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.b)
 
 
 @dataclass(frozen=True, eq=False)
@@ -317,159 +312,6 @@ def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, 
     return own, oth, a, b_own, b_oth
 
 
-# ------------------------------------------------------------------ solving
-
-def _row_max(owner: np.ndarray, value: np.ndarray) -> np.ndarray:
-    """For each owner of the owner-sorted rows, the index of its row of largest value (the first
-    such row on a tie)."""
-    if not len(owner):
-        return np.empty(0, dtype=np.intp)
-    start = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
-    peak = np.maximum.reduceat(value, start)
-    is_peak = value == np.repeat(peak, np.diff(np.append(start, len(owner))))
-    return np.minimum.reduceat(np.where(is_peak, np.arange(len(owner)), len(owner)), start)
-
-
-def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
-                limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The closed form where one constraint is active at the solution: project the nominal onto
-    the vehicle's most violated row. The projection is the nearest point of that half-space, which
-    holds the whole feasible set, so if it also meets every other row and the norm it is the QP's
-    answer. Returns (rows broken per vehicle (N,), candidate x (N, k), ok (N,))."""
-    N = len(xn)
-    viol = slack > 0
-    n_viol = np.bincount(cons.owner[viol], minlength=N)
-    top = _row_max(cons.owner, slack)  # each owner's most violated row
-    top = top[slack[top] > 0]
-    cand = xn.copy()
-    cand[cons.owner.take(top)] -= slack.take(top)[:, None] * cons.a.take(top, axis=0)
-    hit = n_viol > 0
-    miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
-    bad = np.bincount(cons.owner[miss], minlength=N) > 0
-    ok = hit & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
-    return n_viol, cand, ok
-
-
-def _problems(xn: np.ndarray, cons: Constraints, idx: np.ndarray) -> list[Problem]:
-    """The vehicles idx's own QPs: (nominal, rows a, b) each (cons is owner-sorted)."""
-    start = np.searchsorted(cons.owner, idx, side="left")
-    stop = np.searchsorted(cons.owner, idx, side="right")
-    a_rows = np.ascontiguousarray(cons.a)
-    return [(xn[i], a_rows[s:e], cons.b[s:e]) for i, s, e in zip(idx, start, stop, strict=True)]
-
-
-def _solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
-                brake: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows;
-    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill)."""
-    slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
-    n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
-    x = xn.copy()
-    x[ok] = cand[ok]
-    changed = n_viol > 0
-    if params.closed_form:  # two or three binding rows, in closed form for all vehicles at once
-        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit)
-        x[ok2] = x2[ok2]
-        ok |= ok2
-    need = np.flatnonzero(changed & ~ok)
-    braked = np.zeros(len(xn), dtype=bool)
-    if need.size:
-        problems = _problems(xn, cons, need)
-        failed = []
-        for r, (i, sol) in enumerate(zip(need, solve_qps(problems, params), strict=True)):
-            if sol is None:
-                braked[i] = True
-                failed.append(r)
-            else:
-                x[i] = sol
-        if failed and brake:
-            x[need[failed]] = evade([problems[r] for r in failed], v[need[failed]], params)
-    if changed.any():  # never over the limit, not even by rounding
-        x[changed] = saturate_rows(x[changed], params.limit)
-    return x, changed, braked
-
-
-def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
-                rev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The group's rows for `solve_group` (own, oth, a, h over group positions): the whole pair
-    constraint a . (x_i - x_j) <= b_ij + b_ji once per pair inside the group; for a pair with an
-    outsider j (command fixed) a . x_i <= b_ij + (b_ji - a_ji . x_j), what j's half leaves;
-    one-vehicle rows as they are."""
-    pos = np.full(len(x), -1)
-    pos[group] = np.arange(len(group))
-    rows = np.flatnonzero(pos[cons.owner] >= 0)
-    pair = cons.kind[rows] == KIND_PAIR
-    other = np.where(pair, cons.other[rows], cons.owner[rows])
-    inside = pair & (pos[other] >= 0)
-    keep = ~inside | (cons.owner[rows] < other)
-    rows, pair, inside, other = rows[keep], pair[keep], inside[keep], other[keep]
-    h = cons.b[rows].copy()
-    h[pair] += cons.b[rev[rows[pair]]]
-    out = pair & ~inside
-    h[out] -= np.einsum("ij,ij->i", cons.a[rev[rows[out]]], x[other[out]])
-    return pos[cons.owner[rows]], np.where(inside, pos[other], -1), cons.a[rows], h
-
-
-def _reverse_rows(cons: Constraints, n: int) -> np.ndarray:
-    """(M,) for each pair row (i, j) the index of the row (j, i) of the same pair (others: itself)."""
-    rev = np.arange(len(cons))
-    rows = np.flatnonzero(cons.kind == KIND_PAIR)
-    key = cons.owner[rows] * n + cons.other[rows]
-    order = np.argsort(key)
-    at = np.searchsorted(key[order], cons.other[rows] * n + cons.owner[rows])
-    rev[rows] = rows[order[np.minimum(at, len(rows) - 1)]]
-    return rev
-
-
-def _solve(xn: np.ndarray, v: np.ndarray, cons: Constraints,
-           params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The split QPs (`_solve_pass`). The split form trusts each neighbour to meet its half; a
-    vehicle pressed from several sides (a jam) cannot, and its neighbours, keeping to their halves,
-    would close in on it. So the vehicles whose split QPs are infeasible are solved together, one
-    QP with whole pair constraints (`solve_group`); then each of their neighbours takes what the
-    group's fixed commands leave of the whole pair constraint (its row's b less what the group
-    member missed its half by) and solves again. braked : the vehicles still infeasible (their
-    least violation is sent, reported). first : (N, k) the split pass's commands (it decides who is
-    jammed: `filter_fleet` checks its bounds on both)."""
-    x, changed, braked = _solve_pass(xn, v, cons, params, brake=False)
-    first = x.copy()
-    if not braked.any():
-        return x, changed, braked, first
-    N = len(xn)
-    rev = _reverse_rows(cons, N)
-    group = np.flatnonzero(braked)
-    xg, ok, big = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
-    x[group], braked[group] = saturate_rows(xg, params.limit), ~ok  # never over, not even by rounding
-    if big.any():  # components too large for one QP: each vehicle its own evasive brake
-        x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
-    fixed = np.zeros(N, dtype=bool)
-    fixed[group] = True
-    miss = np.einsum("ij,ij->i", cons.a.take(rev, axis=0), x.take(cons.owner.take(rev), axis=0)) - cons.b.take(rev)
-    take = (cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner] & (miss > FEAS_TOL)
-    if take.any():
-        b = np.where(take, cons.b - miss, cons.b)
-        redo = np.zeros(N, dtype=bool)
-        redo[cons.owner[take]] = True
-        sel = redo[cons.owner]
-        sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], b[sel])
-        x2, ch2, br2 = _solve_pass(xn, v, sub, params)
-        x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
-    return x, changed, braked, first
-
-
-def _binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
-             braked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(n_active (N,), kinds (N,) uint8, pairs (M, 2)) of the rows that bind at x."""
-    N = len(x)
-    tight = np.einsum("ij,ij->i", cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
-    tight &= changed.take(cons.owner)
-    n_active = np.bincount(cons.owner[tight], minlength=N)
-    kinds = np.zeros(N, dtype=np.uint8)
-    np.bitwise_or.at(kinds, cons.owner[tight], cons.kind[tight])
-    kinds[braked] |= FLAG_BRAKED
-    pair_rows = tight & (cons.kind == KIND_PAIR)
-    return n_active, kinds, np.column_stack([cons.owner[pair_rows], cons.other[pair_rows]])
-
 
 # ------------------------------------------------------------------ entry points
 
@@ -494,7 +336,7 @@ def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: Fi
     tree = cKDTree(p[idx]) if idx.size >= 2 and found is None else None
     fleet = _fleet_nominal if params.split == "nominal" else _fleet_half
     x, changed, braked, cons, min_sep = fleet(found or tree, p, v, xn, idx, params, deviation)
-    n_active, kinds, bind = _binding(x, cons, changed, braked)
+    n_active, kinds, bind = binding(x, cons, changed, braked)
     return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)
 
 
@@ -521,6 +363,7 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
     reach = np.full(len(p), params.limit)
     if params.mode == "velocity":  # acceleration mode: near a conflict the nominal is mostly saturated
         reach = np.minimum(np.sqrt(np.einsum("ij,ij->i", xn, xn)), params.limit)
+    kept = None  # the last round's split pass (`cbf_solve.split_pass`)
     while True:
         pairs, min_sep = _pairs(tree, p, v, idx, reach, params)
         cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach)
@@ -530,7 +373,7 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
         if inside.any():
             reach[inside] = params.limit
             continue
-        x, changed, braked, first = _solve(xn, v, cons, params)
+        x, changed, braked, first, kept = solve_rows(xn, v, cons, params, kept)
         longest = np.sqrt(np.maximum(np.einsum("ij,ij->i", x, x), np.einsum("ij,ij->i", first, first)))
         over = (longest > reach + FEAS_TOL) & (reach < params.limit)
         if not over.any():
@@ -551,13 +394,14 @@ def _fleet_nominal(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, 
     reach = np.full(len(p), params.limit)
     rounds, grown, pairs = 0, np.empty(0, dtype=np.intp), np.empty((0, 2), dtype=np.intp)
     spreads = vehicle_spreads(p, v, idx, params, xn) if isinstance(tree, cKDTree) else None  # alike every round
+    kept = None  # the last round's split pass (`cbf_solve.split_pass`)
     while True:
         if isinstance(tree, cKDTree) and 0 < len(grown) <= GROWN_BALLS * len(idx):  # balls about the grown ones
             pairs = grown_pairs(tree, p, v, idx, reach, params, xn, dev, grown, pairs, spreads)
         else:
             pairs, min_sep = _pairs(tree, p, v, idx, reach, params, xn, dev, spreads)
         cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach, nominal=xn, deviation=dev)
-        x, changed, braked, first = _solve(xn, v, cons, params)
+        x, changed, braked, first, kept = solve_rows(xn, v, cons, params, kept)
         dx, d1 = x - xn, first - xn
         moved = np.sqrt(np.maximum(np.einsum("ij,ij->i", dx, dx), np.einsum("ij,ij->i", d1, d1)))
         over = (moved > dev + FEAS_TOL) & (dev < full)
@@ -574,7 +418,7 @@ def filter_vehicle(p_own: np.ndarray, v_own: np.ndarray, x_nominal: np.ndarray,
     nominal command (k,), and its neighbours' positions and velocities (K, k) (the ones it hears;
     give every vehicle within `neighbour_radius`). Returns a one-row FilterResult: command[0] is
     the filtered command; pairs' "other" indexes the neighbour arrays. The split form alone: an
-    agent does not know its neighbours' commands, so there is no joint QP of a jam (`_solve`);
+    agent does not know its neighbours' commands, so there is no joint QP of a jam (`cbf_solve.solve_rows`);
     where its own QP is infeasible it brakes."""
     p = np.vstack([np.asarray(p_own, dtype=float)[None], np.asarray(p_neighbours, dtype=float)])
     v = np.vstack([np.asarray(v_own, dtype=float)[None], np.asarray(v_neighbours, dtype=float)])
@@ -582,8 +426,8 @@ def filter_vehicle(p_own: np.ndarray, v_own: np.ndarray, x_nominal: np.ndarray,
     pairs = np.column_stack([np.zeros(K, dtype=np.intp), np.arange(1, K + 1)])
     cons = build_constraints(p, v, pairs, np.array([0]), params)
     xn = np.asarray(x_nominal, dtype=float)[None]
-    x, changed, braked = _solve_pass(xn, v[:1], cons, params)  # the split form alone: no neighbour's command
-    n_active, kinds, bind = _binding(x, cons, changed, braked)
+    x, changed, braked = solve_pass(xn, v[:1], cons, params)  # the split form alone: no neighbour's command
+    n_active, kinds, bind = binding(x, cons, changed, braked)
     bind[:, 1] -= 1
     d = np.linalg.norm(p[1:] - p[0], axis=1)
     return FilterResult(x, changed, braked, n_active, kinds, bind, float(d.min(initial=np.inf)))

@@ -383,7 +383,7 @@ def test_the_fleet_filter_equals_every_pair_unpruned(mode, scale):
     nothing: the same commands as every directed pair of the fleet, each row computed on its own,
     none dropped. Nominals of every length (scale: short ones), some vehicles inside a barrier,
     some jammed."""
-    from swarm_mav.control.safety_filter import _solve
+    from swarm_mav.control.cbf_solve import solve_rows as _solve
 
     rng = np.random.default_rng(11)
     p = rng.uniform(-15, 15, size=(80, 3))
@@ -394,7 +394,7 @@ def test_the_fleet_filter_equals_every_pair_unpruned(mode, scale):
     prm = _params(mode, geofence_radius_m=20.0, max_altitude_m=12.0)
     fleet = filter_fleet(p, v, x_nom, prm)
     every = np.array([(i, j) for i in range(80) for j in range(80) if i != j])
-    x, changed, braked, _ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm), prm)
+    x, changed, braked, *_ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm), prm)
     np.testing.assert_allclose(fleet.command, x, atol=1e-9)
     assert (fleet.braked == braked).all() and (fleet.active == changed).all() and changed.sum() > 10
     assert braked.any()
@@ -465,7 +465,7 @@ def test_the_nominal_split_equals_every_pair_unpruned(mode, scale, seed):
     """The nominal split's pruning (rows no command within the limit, or within the vehicle's
     deviation bound, can break; the bound grown and the fleet solved again wherever a command
     deviated more) changes nothing: the same commands as every directed pair, none dropped."""
-    from swarm_mav.control.safety_filter import _solve
+    from swarm_mav.control.cbf_solve import solve_rows as _solve
 
     rng = np.random.default_rng(seed)
     p = rng.uniform(-15, 15, size=(80, 3))
@@ -476,7 +476,7 @@ def test_the_nominal_split_equals_every_pair_unpruned(mode, scale, seed):
     prm = _params(mode, geofence_radius_m=20.0, max_altitude_m=12.0, split="nominal")
     fleet = filter_fleet(p, v, x_nom, prm)
     every = np.array([(i, j) for i in range(80) for j in range(80) if i != j])
-    x, changed, braked, _ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm, nominal=x_nom), prm)
+    x, changed, braked, *_ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(80), prm, nominal=x_nom), prm)
     np.testing.assert_allclose(fleet.command, x, atol=1e-9)
     assert (fleet.braked == braked).all() and (fleet.active == changed).all() and changed.sum() > 10
     assert braked.any()
@@ -533,7 +533,7 @@ def test_the_deviation_kept_between_ticks_changes_nothing(monkeypatch):
     (fewer rounds in all)."""
     import swarm_mav.control.safety_filter as sf
 
-    rounds = _count_calls(monkeypatch, sf, "_solve")
+    rounds = _count_calls(monkeypatch, sf, "solve_rows")
     rng = np.random.default_rng(5)
     prm = _params("velocity", split="nominal", right_hand_deg=0.0, deadlock_s=1e9)
     p = rng.uniform(-6, 6, size=(40, 2))
@@ -581,7 +581,7 @@ def test_the_closing_spread_bounds_every_pairs_closing_speed(kind):
 def test_an_opening_fleet_equals_every_pair_unpruned():
     """A fleet opening outwards at up to 9 m/s (the radius comes from the fit's residuals, not from
     twice the top speed) with a few pairs in conflict: the same commands as every directed pair."""
-    from swarm_mav.control.safety_filter import _solve
+    from swarm_mav.control.cbf_solve import solve_rows as _solve
 
     rng = np.random.default_rng(4)
     p = np.column_stack([rng.uniform(-30, 30, size=(120, 2)), np.zeros(120)])
@@ -594,7 +594,7 @@ def test_an_opening_fleet_equals_every_pair_unpruned():
         fleet = filter_fleet(p, v, x_nom, prm)
         every = np.array([(i, j) for i in range(120) for j in range(120) if i != j])
         cons = build_constraints(p, v, every, np.arange(120), prm, nominal=x_nom if split == "nominal" else None)
-        x, changed, braked, _ = _solve(x_nom, v, cons, prm)
+        x, changed, braked, *_ = _solve(x_nom, v, cons, prm)
         np.testing.assert_allclose(fleet.command, x, atol=1e-9)
         assert (fleet.active == changed).all() and changed.any()
 
@@ -636,7 +636,7 @@ def test_a_contracting_ring_equals_every_pair_unpruned():
     """A ring closing on its centre at 4 m/s, its neighbours inside their barriers and a jam where a
     vehicle is pushed in: the fit's radius (a few metres, not twice the top speed's 20) gives the same
     commands, flags and bits of every row as every directed pair of the fleet."""
-    from swarm_mav.control.safety_filter import _solve
+    from swarm_mav.control.cbf_solve import solve_rows as _solve
 
     n = 90
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
@@ -648,7 +648,7 @@ def test_a_contracting_ring_equals_every_pair_unpruned():
     prm = _params(geofence_radius_m=40.0, max_altitude_m=12.0)
     fleet = filter_fleet(p, v, x_nom, prm)
     every = np.array([(i, j) for i in range(n) for j in range(n) if i != j])
-    x, changed, braked, _ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(n), prm), prm)
+    x, changed, braked, *_ = _solve(x_nom, v, build_constraints(p, v, every, np.arange(n), prm), prm)
     np.testing.assert_allclose(fleet.command, x, atol=1e-9)
     assert (fleet.braked == braked).all() and (fleet.active == changed).all() and changed.sum() > 30
 

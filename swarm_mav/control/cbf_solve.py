@@ -1,0 +1,247 @@
+"""The safety filter's solving of its rows, for the whole fleet at once. Pure numpy (and the solvers).
+
+`safety_filter.build_constraints` gives every vehicle its rows a . x <= b (`Constraints`). Here each
+vehicle's own QP (the split form) is solved: in closed form where one row binds (`_one_active`), or two
+or three (`cbf_closed_form`), else by DAQP (`cbf_qp.solve_qps`); then the vehicles whose own QPs are
+infeasible (a jam) are solved together under the whole pair constraints (`cbf_qp.solve_group`), and
+their neighbours take what is left (`solve_rows`). A tick of the nominal split solves its rows in
+rounds that add a few rows each (`safety_filter._fleet_nominal`): each vehicle's split QP is its own,
+so a round re-solves only the vehicles whose rows changed (`split_pass`), bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from swarm_mav.control.cbf_closed_form import few_active
+from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
+
+if TYPE_CHECKING:
+    from swarm_mav.control.safety_filter import FilterParams
+
+__all__ = ["FLAG_BRAKED", "FLAG_DEADLOCK", "FLAG_YIELD", "KIND_CEILING", "KIND_FENCE", "KIND_PAIR", "KIND_SPEED",
+           "Constraints", "Kept", "Pass", "binding", "kept_pass", "solve_pass", "solve_rows"]
+
+KIND_PAIR, KIND_FENCE, KIND_CEILING, KIND_SPEED = 1, 2, 4, 32  # bits of FilterResult.kinds
+FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand rule turned the nominal
+
+
+@dataclass(frozen=True, eq=False)
+class Constraints:
+    """Rows a . x_owner <= b, each row's a of unit norm. owner, other : (M,) vehicle indices
+    (other = -1 for the fence and ceiling); kind : (M,) KIND_*."""
+
+    owner: np.ndarray
+    other: np.ndarray
+    kind: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.b)
+
+
+
+def _row_max(owner: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """For each owner of the owner-sorted rows, the index of its row of largest value (the first
+    such row on a tie)."""
+    if not len(owner):
+        return np.empty(0, dtype=np.intp)
+    start = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+    peak = np.maximum.reduceat(value, start)
+    is_peak = value == np.repeat(peak, np.diff(np.append(start, len(owner))))
+    return np.minimum.reduceat(np.where(is_peak, np.arange(len(owner)), len(owner)), start)
+
+
+def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
+                limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closed form where one constraint is active at the solution: project the nominal onto
+    the vehicle's most violated row. The projection is the nearest point of that half-space, which
+    holds the whole feasible set, so if it also meets every other row and the norm it is the QP's
+    answer. Returns (rows broken per vehicle (N,), candidate x (N, k), ok (N,))."""
+    N = len(xn)
+    viol = slack > 0
+    n_viol = np.bincount(cons.owner[viol], minlength=N)
+    top = _row_max(cons.owner, slack)  # each owner's most violated row
+    top = top[slack[top] > 0]
+    cand = xn.copy()
+    cand[cons.owner.take(top)] -= slack.take(top)[:, None] * cons.a.take(top, axis=0)
+    hit = n_viol > 0
+    miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
+    bad = np.bincount(cons.owner[miss], minlength=N) > 0
+    ok = hit & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
+    return n_viol, cand, ok
+
+
+def _problems(xn: np.ndarray, cons: Constraints, idx: np.ndarray) -> list[Problem]:
+    """The vehicles idx's own QPs: (nominal, rows a, b) each (cons is owner-sorted)."""
+    start = np.searchsorted(cons.owner, idx, side="left")
+    stop = np.searchsorted(cons.owner, idx, side="right")
+    a_rows = np.ascontiguousarray(cons.a)
+    return [(xn[i], a_rows[s:e], cons.b[s:e]) for i, s, e in zip(idx, start, stop, strict=True)]
+
+
+def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
+                brake: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows;
+    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill)."""
+    slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
+    n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
+    x = xn.copy()
+    x[ok] = cand[ok]
+    changed = n_viol > 0
+    if params.closed_form:  # two or three binding rows, in closed form for all vehicles at once
+        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit)
+        x[ok2] = x2[ok2]
+        ok |= ok2
+    need = np.flatnonzero(changed & ~ok)
+    braked = np.zeros(len(xn), dtype=bool)
+    if need.size:
+        problems = _problems(xn, cons, need)
+        failed = []
+        for r, (i, sol) in enumerate(zip(need, solve_qps(problems, params), strict=True)):
+            if sol is None:
+                braked[i] = True
+                failed.append(r)
+            else:
+                x[i] = sol
+        if failed and brake:
+            x[need[failed]] = evade([problems[r] for r in failed], v[need[failed]], params)
+    if changed.any():  # never over the limit, not even by rounding
+        x[changed] = saturate_rows(x[changed], params.limit)
+    return x, changed, braked
+
+
+def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
+                rev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The group's rows for `solve_group` (own, oth, a, h over group positions): the whole pair
+    constraint a . (x_i - x_j) <= b_ij + b_ji once per pair inside the group; for a pair with an
+    outsider j (command fixed) a . x_i <= b_ij + (b_ji - a_ji . x_j), what j's half leaves;
+    one-vehicle rows as they are."""
+    pos = np.full(len(x), -1)
+    pos[group] = np.arange(len(group))
+    rows = np.flatnonzero(pos[cons.owner] >= 0)
+    pair = cons.kind[rows] == KIND_PAIR
+    other = np.where(pair, cons.other[rows], cons.owner[rows])
+    inside = pair & (pos[other] >= 0)
+    keep = ~inside | (cons.owner[rows] < other)
+    rows, pair, inside, other = rows[keep], pair[keep], inside[keep], other[keep]
+    h = cons.b[rows].copy()
+    h[pair] += cons.b[rev[rows[pair]]]
+    out = pair & ~inside
+    h[out] -= np.einsum("ij,ij->i", cons.a[rev[rows[out]]], x[other[out]])
+    return pos[cons.owner[rows]], np.where(inside, pos[other], -1), cons.a[rows], h
+
+
+def _reverse_rows(cons: Constraints, n: int) -> np.ndarray:
+    """(M,) for each pair row (i, j) the index of the row (j, i) of the same pair (others: itself)."""
+    rev = np.arange(len(cons))
+    rows = np.flatnonzero(cons.kind == KIND_PAIR)
+    key = cons.owner[rows] * n + cons.other[rows]
+    order = np.argsort(key)
+    at = np.searchsorted(key[order], cons.other[rows] * n + cons.owner[rows])
+    rev[rows] = rows[order[np.minimum(at, len(rows) - 1)]]
+    return rev
+
+
+def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
+               before: Kept | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Kept]:
+    """The split QPs (`solve_pass`). The split form trusts each neighbour to meet its half; a
+    vehicle pressed from several sides (a jam) cannot, and its neighbours, keeping to their halves,
+    would close in on it. So the vehicles whose split QPs are infeasible are solved together, one
+    QP with whole pair constraints (`solve_group`); then each of their neighbours takes what the
+    group's fixed commands leave of the whole pair constraint (its row's b less what the group
+    member missed its half by) and solves again. braked : the vehicles still infeasible (their
+    least violation is sent, reported). first : (N, k) the split pass's commands (it decides who is
+    jammed: `filter_fleet` checks its bounds on both). before : the passes of an earlier round of
+    the tick (the same nominals), whose answers are kept where a vehicle's rows are the same
+    (`kept_pass`); this round's are returned for the next."""
+    split = kept_pass(xn, v, cons, params, None if before is None else before[0], brake=False)
+    x, changed, braked, first = split.x.copy(), split.changed.copy(), split.braked.copy(), split.x.copy()
+    if not braked.any():
+        return x, changed, braked, first, (split, None if before is None else before[1])
+    N = len(xn)
+    rev = _reverse_rows(cons, N)
+    group = np.flatnonzero(braked)
+    xg, ok, big = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
+    x[group], braked[group] = saturate_rows(xg, params.limit), ~ok  # never over, not even by rounding
+    if big.any():  # components too large for one QP: each vehicle its own evasive brake
+        x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
+    fixed = np.zeros(N, dtype=bool)
+    fixed[group] = True
+    miss = np.einsum("ij,ij->i", cons.a.take(rev, axis=0), x.take(cons.owner.take(rev), axis=0)) - cons.b.take(rev)
+    take = (cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner] & (miss > FEAS_TOL)
+    if take.any():
+        b = np.where(take, cons.b - miss, cons.b)
+        redo = np.zeros(N, dtype=bool)
+        redo[cons.owner[take]] = True
+        sel = redo[cons.owner]
+        sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], b[sel])
+        around = kept_pass(xn, v, sub, params, None if before is None else before[1])
+        x2, ch2, br2 = around.x, around.changed, around.braked
+        x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
+        return x, changed, braked, first, (split, around)
+    return x, changed, braked, first, (split, None if before is None else before[1])
+
+
+@dataclass(frozen=True, eq=False)
+class Pass:
+    """A pass of `solve_pass`: its rows, whether it braked, and x (N, k), changed (N,), braked (N,)."""
+
+    cons: Constraints
+    brake: bool
+    x: np.ndarray
+    changed: np.ndarray
+    braked: np.ndarray
+
+
+Kept = tuple[Pass, "Pass | None"]  # a round's split pass, and its jam's neighbours' pass (None: none yet)
+
+
+def kept_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams, before: Pass | None = None,
+              brake: bool = True) -> Pass:
+    """`solve_pass`, re-solving only the vehicles whose rows differ from before's (a pass of the same
+    nominals xn and velocities v): each vehicle's split QP (and brake) is its own, from its rows, its
+    nominal and its velocity, so the others' answers are before's, bit for bit. A round of the nominal
+    split adds rows about a few vehicles only."""
+    if before is None or before.brake != brake or len(before.x) != len(xn):
+        return Pass(cons, brake, *solve_pass(xn, v, cons, params, brake))
+    redo = _rows_differ(before.cons, cons, len(xn))
+    x, changed, braked = before.x.copy(), before.changed.copy(), before.braked.copy()
+    if redo.any():
+        sel = redo.take(cons.owner)
+        sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], cons.b[sel])
+        x2, ch2, br2 = solve_pass(xn, v, sub, params, brake)
+        x[redo], changed[redo], braked[redo] = x2[redo], ch2[redo], br2[redo]
+    return Pass(cons, brake, x, changed, braked)
+
+
+def _rows_differ(old: Constraints, new: Constraints, n: int) -> np.ndarray:
+    """(n,) the vehicles whose rows (owner-sorted: their count, and each row's other, kind, a and b in
+    order) are not the same in new as in old."""
+    count_old, count_new = np.bincount(old.owner, minlength=n), np.bincount(new.owner, minlength=n)
+    differ = count_old != count_new
+    rows = np.flatnonzero(~differ.take(new.owner))
+    own = new.owner.take(rows)
+    at = (np.cumsum(count_old) - count_old).take(own) + rows - (np.cumsum(count_new) - count_new).take(own)
+    bad = (new.other.take(rows) != old.other.take(at)) | (new.kind.take(rows) != old.kind.take(at))
+    bad |= (new.b.take(rows) != old.b.take(at)) | (new.a.take(rows, axis=0) != old.a.take(at, axis=0)).any(axis=1)
+    differ[own[bad]] = True
+    return differ
+
+
+def binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
+             braked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n_active (N,), kinds (N,) uint8, pairs (M, 2)) of the rows that bind at x."""
+    N = len(x)
+    tight = np.einsum("ij,ij->i", cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
+    tight &= changed.take(cons.owner)
+    n_active = np.bincount(cons.owner[tight], minlength=N)
+    kinds = np.zeros(N, dtype=np.uint8)
+    np.bitwise_or.at(kinds, cons.owner[tight], cons.kind[tight])
+    kinds[braked] |= FLAG_BRAKED
+    pair_rows = tight & (cons.kind == KIND_PAIR)
+    return n_active, kinds, np.column_stack([cons.owner[pair_rows], cons.other[pair_rows]])

@@ -1,0 +1,164 @@
+"""The safety filter's solving of its rows (`cbf_solve`, `cbf_qp`): the passes a round keeps for the
+next, the one-vehicle components of a jam solved together, the components' labels. Each is a way of
+doing the same arithmetic for less: every answer is checked bit for bit against the plain one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+import swarm_mav.control.cbf_qp as cbf_qp
+import swarm_mav.control.cbf_solve as cbf_solve
+import swarm_mav.control.safety_filter as safety_filter
+from swarm_mav.control.filter_stage import FilterState, filter_step
+from swarm_mav.control.safety_filter import FilterParams, build_constraints
+from swarm_mav.safety import saturate_norm
+
+DT = 0.02
+
+
+def _crowd(n: int, seed: int, mode: str = "velocity") -> tuple[np.ndarray, ...]:
+    """A crowded fleet flying through its centre (pairs inside their barriers, some jammed)."""
+    rng = np.random.default_rng(seed)
+    p = np.column_stack([rng.uniform(-5, 5, size=(n, 2)), np.zeros(n)])
+    v = -0.8 * p + rng.normal(size=(n, 3)) * [0.3, 0.3, 0.0]
+    limit = 5.0 if mode == "velocity" else 4.0
+    x_nom, _ = saturate_norm(-2.0 * p + rng.normal(size=(n, 3)) * [1.0, 1.0, 0.0], limit)
+    return p, v, x_nom
+
+
+def _same(a: cbf_solve.Pass, b: tuple[np.ndarray, np.ndarray, np.ndarray]) -> bool:
+    return all(np.array_equal(u, w) for u, w in zip((a.x, a.changed, a.braked), b, strict=True))
+
+
+@pytest.mark.parametrize("brake", [False, True])
+def test_a_round_re_solves_only_the_vehicles_whose_rows_changed(monkeypatch, brake):
+    """The nominal split's second round adds rows about the vehicles whose deviation bound grew:
+    kept_pass re-solves those vehicles alone (the spy sees their rows only), and its answers are
+    bit for bit a pass of every vehicle's rows from scratch (solve_pass)."""
+    n = 120
+    p, v, x_nom = _crowd(n, 3)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal")
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    dev = np.zeros(n)
+    kw = dict(symmetric=True, bound=np.full(n, prm.limit), nominal=x_nom)
+    first = build_constraints(p, v, every, np.arange(n), prm, deviation=dev, **kw)
+    dev[:10] = 3.0  # ten vehicles' bounds grew
+    second = build_constraints(p, v, every, np.arange(n), prm, deviation=dev, **kw)
+    before = cbf_solve.kept_pass(x_nom, v, first, prm, brake=brake)
+    seen = []
+    solve_pass = cbf_solve.solve_pass
+
+    def spy(xn, vel, cons, params, brk=True):
+        seen.append(np.unique(cons.owner))
+        return solve_pass(xn, vel, cons, params, brk)
+
+    monkeypatch.setattr(cbf_solve, "solve_pass", spy)
+    kept = cbf_solve.kept_pass(x_nom, v, second, prm, before, brake=brake)
+    monkeypatch.setattr(cbf_solve, "solve_pass", solve_pass)
+    assert _same(kept, solve_pass(x_nom, v, second, prm, brake))
+    changed = np.flatnonzero(cbf_solve._rows_differ(first, second, n))
+    assert len(seen) == 1 and np.isin(seen[0], changed).all()
+    assert 0 < len(changed) < len(np.unique(second.owner)) // 2  # the others were kept
+    assert kept.changed.sum() > 20 and before.changed.sum() > 10
+
+
+def test_the_rounds_kept_passes_change_no_bit_of_a_flight(monkeypatch):
+    """60 ticks of a crowded fleet through its centre under the nominal split (jams, several rounds a
+    tick): every tick's result is bit for bit the one of a filter whose rounds each solve every
+    vehicle afresh (kept_pass told of no earlier pass), and the kept passes did save QPs."""
+    n = 60
+    p, v, _ = _crowd(n, 11)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal")
+    solved = {"n": 0}
+    solve_pass = cbf_solve.solve_pass
+
+    def counted(xn, vel, cons, params, brake=True):
+        solved["n"] += len(np.unique(cons.owner))
+        return solve_pass(xn, vel, cons, params, brake)
+
+    monkeypatch.setattr(cbf_solve, "solve_pass", counted)
+    kept_pass = cbf_solve.kept_pass
+    state = fresh_state = FilterState.start(n)
+    kept, fresh, rounds = 0, 0, 0
+    for k in range(60):
+        x_nom, _ = saturate_norm(-1.5 * p, prm.limit)
+        n0 = solved["n"]
+        r, state = filter_step(state, k * DT, p, v, x_nom, prm)
+        n1 = solved["n"]
+        monkeypatch.setattr(cbf_solve, "kept_pass", lambda xn, vel, cons, params, before=None, brake=True:
+                            kept_pass(xn, vel, cons, params, None, brake))
+        f, fresh_state = filter_step(fresh_state, k * DT, p, v, x_nom, prm)
+        monkeypatch.setattr(cbf_solve, "kept_pass", kept_pass)
+        kept, fresh = kept + n1 - n0, fresh + solved["n"] - n1
+        assert np.array_equal(r.command, f.command) and np.array_equal(r.kinds, f.kinds)
+        assert np.array_equal(r.braked, f.braked) and np.array_equal(r.pairs, f.pairs)
+        rounds += int(r.active.any())
+        p, v = p + DT * r.command, r.command.copy()
+    assert rounds > 30 and kept < fresh
+
+
+def _jam_rows(seed: int, V: int, k: int = 3) -> tuple[np.ndarray, ...]:
+    """A group's rows for solve_group: one-vehicle rows (some pressing from all sides: infeasible),
+    rows to outsiders, and pairs inside the group."""
+    rng = np.random.default_rng(seed)
+    xn = rng.normal(size=(V, k)) * 3.0
+    rows: list[tuple[int, int, np.ndarray, float]] = []  # (own, oth, a, h)
+    for i in range(V):
+        for _ in range(rng.integers(1, 6)):
+            d = rng.normal(size=k)
+            rows.append((i, -1, d / np.linalg.norm(d), rng.normal() - 0.5))
+        if i % 7 == 3:  # pressed from both sides along one axis: no command meets both
+            rows += [(i, -1, np.eye(k)[0], -0.5), (i, -1, -np.eye(k)[0], -0.5)]
+    for _ in range(V // 3):
+        i, j = rng.choice(V, 2, replace=False)
+        d = rng.normal(size=k)
+        rows.append((int(i), int(j), d / np.linalg.norm(d), rng.normal() + 1.0))
+    rows.sort(key=lambda r: r[0])  # owner-sorted, stable
+    own, oth = (np.array([r[c] for r in rows]) for c in (0, 1))
+    return xn, rng.normal(size=(V, k)), own, oth, np.array([r[2] for r in rows]), np.array([r[3] for r in rows])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_vehicle_components_are_solved_together_bit_for_bit(monkeypatch, seed):
+    """The jam's components of one vehicle (most of a jam) go through `_solve_singles` together, not
+    `_solve_component` one at a time; each answer (solved, cut to the norm limit, or an evasive brake)
+    is bit for bit `_solve_component`'s, and solve_group calls `_solve_component` for none of them."""
+    V = 40
+    xn, v, own, oth, a, h = _jam_rows(seed, V)
+    prm = FilterParams("acceleration", 1.0, 4.0, 2.0, dt_s=DT)
+    single = np.setdiff1d(np.arange(V), np.concatenate([own[oth >= 0], oth[oth >= 0]]))
+    x, ok = cbf_qp._solve_singles(single, xn, v, own, oth, a, h, prm)
+    for r, i in enumerate(single):
+        xi, oki, big = cbf_qp._solve_component(np.array([i]), xn, v, own, oth, a, h, prm)
+        assert np.array_equal(cbf_qp.saturate_rows(xi, prm.limit)[0], x[r]) and oki == ok[r] and not big
+    assert ok.sum() >= 5 and (~ok).sum() >= 3  # both kinds
+    assert (np.linalg.norm(xn[single], axis=1) > prm.limit).sum() >= 5  # and some that need the norm cut
+    sizes = []
+    component = cbf_qp._solve_component
+    monkeypatch.setattr(cbf_qp, "_solve_component", lambda m, *args: sizes.append(len(m)) or component(m, *args))
+    cbf_qp.solve_group(xn, v, own, oth, a, h, prm)
+    assert sizes and min(sizes) >= 2
+
+
+def test_the_components_labels_are_the_connected_parts():
+    """`_components` (labels falling to the least end of their links) gives the partition of scipy's
+    connected_components, on random sparse graphs, a chain (the longest way for a label to fall) and
+    none."""
+    rng = np.random.default_rng(7)
+    graphs = [(rng.integers(0, 200, 120), rng.integers(0, 200, 120), 200) for _ in range(20)]
+    graphs += [(np.arange(99)[::-1], np.arange(1, 100)[::-1], 100), (np.empty(0, int), np.empty(0, int), 5)]
+    for i, j, V in graphs:
+        label = cbf_qp._components(i, j, V)
+        ref = connected_components(coo_matrix((np.ones(len(i)), (i, j)), shape=(V, V)), directed=False)[1]
+        assert len(np.unique(label)) == len(np.unique(ref))
+        assert all(len(np.unique(ref[label == c])) == 1 for c in np.unique(label))
+
+
+def test_the_solver_modules_names_stay_where_the_filter_gives_them():
+    """The rows' kinds and flags, and Constraints, are the filter's public names (filter_stage, the
+    report and the tests read them from safety_filter) though they now live beside the solving."""
+    for name in ("KIND_PAIR", "KIND_FENCE", "KIND_CEILING", "KIND_SPEED", "FLAG_BRAKED", "Constraints"):
+        assert getattr(safety_filter, name) is getattr(cbf_solve, name) and name in safety_filter.__all__
