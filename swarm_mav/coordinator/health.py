@@ -3,6 +3,11 @@
 A vehicle is lost when the fleet's telemetry clock has moved on by more than the timeout since
 that vehicle's newest sample. A wall-clock check on top catches the case where every vehicle
 (or the link itself) goes silent, when there is no telemetry clock left to read.
+
+The wall clock is the caller's: in real time the monotonic clock; in lockstep only the time the
+loop spent waiting for telemetry (`ControlLoop`), so a loop held up elsewhere (a busy recorder, a
+starved core) is not taken for a silent link, while a link that stays silent still is: every
+lockstep wait for a step that does not come counts in full.
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ class LinkHealth:
         self.lost = np.zeros(self.n_vehicles, dtype=bool)
 
     def saw(self, mask: np.ndarray, t_s: np.ndarray, wall_s: float) -> None:
-        """Vehicles in `mask` delivered samples stamped `t_s` (mission time, per vehicle)."""
+        """Vehicles in `mask` delivered samples stamped `t_s` (mission time, per vehicle), at `wall_s`
+        on the caller's wall clock (see the module docstring)."""
         if mask.any():
             self.last_sample_t_s[mask] = np.fmax(self.last_sample_t_s[mask], t_s[mask])
             self.last_wall_s = wall_s
@@ -39,7 +45,7 @@ class LinkHealth:
         return stale | (np.isnan(self.last_sample_t_s) & np.isfinite(fleet_t) & (fleet_t > self.timeout_s))
 
     def check(self, wall_s: float) -> np.ndarray:
-        """Update and return the vehicles newly lost (N,) bool."""
+        """Update and return the vehicles newly lost (N,) bool; `wall_s` on the clock `saw` got."""
         stale = self.silent()
         if wall_s - self.last_wall_s > self.timeout_s and np.isfinite(self.last_wall_s):
             stale[:] = True  # nothing from anyone: the link is down

@@ -112,6 +112,7 @@ class ControlLoop:
                                     telemetry_hz=core.scenario.mission.link.telemetry_rate_hz)
         self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
         self._rate_mark = (0, time.monotonic())  # (ticks, wall time) when the rate was last shown
+        self._waited_s = 0.0  # lockstep: wall seconds spent waiting for telemetry (the link health's clock)
 
     def _folder(self) -> SampleFolder:
         assert self.folder is not None, "the control loop has not started"
@@ -202,7 +203,7 @@ class ControlLoop:
 
     def _watch(self, t_s: float, breach_since: list[float | None]) -> str | None:
         """Link loss, autopilot mode changes, geofence, separation. Returns a fault or None."""
-        newly = self.health.check(time.monotonic())
+        newly = self.health.check(self._waited_s if self.lockstep else time.monotonic())
         changed = self.station.fleet.take_mode_changes()
         if not self.dry_run:
             for sid in changed:  # only vehicles whose heartbeat showed a new mode
@@ -273,8 +274,10 @@ class ControlLoop:
 
         The mock sends a step's telemetry for all vehicles at once, so once the first of them is
         in, the rest follow within a moment; a vehicle still missing after STRAGGLER_S is dead or
-        its packet was lost, and the tick goes on without it (link health takes it from there)."""
-        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        its packet was lost, and the tick goes on without it (link health takes it from there).
+        Link health's clock is the time spent here: a loop held up elsewhere is not a silent link."""
+        start = time.monotonic()
+        deadline = start + LOCKSTEP_WAIT_S
         first_seen: float | None = None
         folder = self._folder()
         while True:
@@ -287,7 +290,8 @@ class ControlLoop:
                 first_seen = now
             if newer.all() or now > deadline or self.station.stop() or \
                     (first_seen is not None and now - first_seen > STRAGGLER_S):
-                self._take_samples(now)
+                self._waited_s += now - start
+                self._take_samples(self._waited_s)
                 return
             self.station.pump(0.002 if first_seen is not None else 0.01)
 
