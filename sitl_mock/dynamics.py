@@ -65,7 +65,7 @@ class PlantState:
 def _clip_norm_xy(x: np.ndarray, limit: float) -> np.ndarray:
     norm = np.hypot(x[:, 0], x[:, 1])
     over = norm > limit
-    if not over.any():  # nothing to scale (a scale of exactly 1.0 would leave every value as it is)
+    if not np.count_nonzero(over):  # nothing to scale (a scale of exactly 1.0 would leave every value as it is)
         return x.copy()
     scale = np.where(over, limit / np.maximum(norm, 1e-12), 1.0)
     out = x.copy()
@@ -79,12 +79,23 @@ def track_acceleration(state: PlantState, pos_sp: np.ndarray, vel_sp: np.ndarray
     """The commanded acceleration (N, 3) from NaN-masked targets (see module docstring)."""
     # targets are NaN or finite (Inf setpoints are refused), so "NaN -> 0" is all nan_to_num would do;
     # a NaN position target gives a NaN candidate below, which the np.where discards
+    # (the shortcuts take the same values as the general np.where: no position target anywhere, the
+    # usual velocity or acceleration stream; no velocity either, acceleration alone)
     p, v = state.p, state.v
-    v_cmd = np.where(np.isnan(pos_sp), vel_sp, params.kp_pos * (pos_sp - p) + _nan_to_zero(vel_sp))
+    no_pos = np.isnan(pos_sp)
+    if np.count_nonzero(no_pos) == no_pos.size:
+        v_cmd = vel_sp
+    else:
+        v_cmd = np.where(no_pos, vel_sp, params.kp_pos * (pos_sp - p) + _nan_to_zero(vel_sp))
     defined = ~np.isnan(v_cmd)
-    vc = _clip_norm_xy(np.where(defined, v_cmd, 0.0), params.max_speed_mps)
-    vc[:, 2] = np.minimum(np.maximum(vc[:, 2], -params.max_climb_mps), params.max_descent_mps)  # np.clip
+    n_defined = np.count_nonzero(defined)
     acc_ff = _nan_to_zero(acc_sp)
+    if not n_defined:
+        return acc_ff
+    vc = _clip_norm_xy(v_cmd if n_defined == defined.size else np.where(defined, v_cmd, 0.0), params.max_speed_mps)
+    vc[:, 2] = np.minimum(np.maximum(vc[:, 2], -params.max_climb_mps), params.max_descent_mps)  # np.clip
+    if n_defined == defined.size:
+        return params.kv_vel * (vc - v) + acc_ff
     return np.where(defined, params.kv_vel * (vc - v) + acc_ff, acc_ff)
 
 
@@ -111,16 +122,19 @@ def step(state: PlantState, a_cmd: np.ndarray, grounded: np.ndarray, dt_s: float
     tilt_limit = _tilt_accel_limit(params.max_tilt_deg)
     a = _clip_norm_xy(a, min(params.max_accel_mps2, tilt_limit))
     a[:, 2] = np.minimum(np.maximum(a[:, 2], -params.max_accel_z_mps2), params.max_accel_z_mps2)  # np.clip
-    if free_fall is not None and free_fall.any():
+    if free_fall is not None and np.count_nonzero(free_fall):
         a[free_fall] = (0.0, 0.0, GRAVITY_MPS2)
-    a[grounded] = 0.0
+    on_ground = np.count_nonzero(grounded)  # (a count costs a fraction of .any() at small N)
+    if on_ground:
+        a[grounded] = 0.0
     p = state.p + state.v * dt_s + 0.5 * a * dt_s * dt_s
     v = state.v + a * dt_s
     v = _clip_norm_xy(v, params.max_speed_mps)
-    v[grounded] = 0.0
+    if on_ground:
+        v[grounded] = 0.0
     # the ground: z = 0 is each vehicle's home altitude (NED, down positive)
     below = p[:, 2] > 0.0
-    if below.any():
+    if np.count_nonzero(below):
         p[below, 2] = 0.0
         v[below] = 0.0
     return PlantState(p, v, a)

@@ -216,7 +216,7 @@ class Flavour:
     def _auto_disarm(self, core: FleetCore) -> None:
 
         idle = core.armed & (core.behaviour == _IDLE) & core.alive
-        if not idle.any():
+        if not np.count_nonzero(idle):
             return
         prflt, after_land = self.auto_disarm_delays(core)
         since_arm = (core.t_us - core.armed_us) * 1e-6

@@ -263,7 +263,7 @@ class FleetCore:
                 vel_sp[track] = self.sp_vel[track]
                 acc_sp[track] = self.sp_acc[track]
                 none = track[:, None] & np.isnan(self.sp_pos) & np.isnan(self.sp_vel) & np.isnan(self.sp_acc)
-        if none is not None and none.any():
+        if none is not None and np.count_nonzero(none):
             pos_sp[none] = self.hold_pos[none]  # an axis with no target holds (PX4 per-axis masks)
         if count[_HOLD]:
             hold = b == _HOLD
@@ -303,9 +303,10 @@ class FleetCore:
         # yaw: towards the yaw target at up to 90°/s, or at the commanded rate
         no_yaw_sp = np.isnan(self.yaw_sp)
         no_rate_sp = np.isnan(self.yaw_rate_sp)
-        if no_yaw_sp.all() and no_rate_sp.all():  # no yaw commanded (the swarm's masks ignore yaw): rate 0
+        # no yaw commanded (the swarm's masks ignore yaw): rate 0
+        if np.count_nonzero(no_yaw_sp) == n and np.count_nonzero(no_rate_sp) == n:
             self.yaw_rate = np.zeros(n)
-            if self.yaw.any():
+            if np.count_nonzero(self.yaw):
                 self.yaw = np.angle(np.exp(1j * (self.yaw + self.yaw_rate * self.dt_s)))
             else:
                 self.yaw = np.zeros(n)  # what the wrap of 0 + 0 gives
@@ -383,14 +384,14 @@ class FleetCore:
                 rows = self._rows[(-k) % iv::iv]
                 if len(rows):
                     if all_alive is None:
-                        all_alive = bool(rows_alive.all())
+                        all_alive = np.count_nonzero(rows_alive) == len(rows_alive)
                     if not all_alive:
                         rows = rows[rows_alive[rows]]
             elif k % iv == 0:
                 rows = np.nonzero(rows_alive)[0]
             else:
                 rows = self._rows[:0]
-            if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self.heartbeat_now.any():
+            if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and np.count_nonzero(self.heartbeat_now):
                 due = rows_alive & self.heartbeat_now
                 due[rows] = True
                 rows = np.nonzero(due)[0]

@@ -198,7 +198,7 @@ class PX4(Flavour):
     def handle_setpoints(self, core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
         frame = rec["coordinate_frame"]
         ok = (frame == m.MAV_FRAME_LOCAL_NED) | (frame == m.MAV_FRAME_BODY_NED)
-        if not ok.all():
+        if np.count_nonzero(ok) < len(ok):
             rows, rec, frame = rows[ok], rec[ok], frame[ok]
             if not len(rows):
                 return
@@ -209,7 +209,7 @@ class PX4(Flavour):
         target = np.where(use, f, np.nan)  # float32, as the fields
         pos, vel, acc = target[:, 0:3], target[:, 3:6], target[:, 6:9]
         body = frame == m.MAV_FRAME_BODY_NED
-        if body.any():
+        if np.count_nonzero(body):
             yaw = core.yaw[rows[body]]
             for arr in (vel, acc, pos):
                 arr[body] = rotate_xy(arr[body], yaw)
@@ -218,7 +218,7 @@ class PX4(Flavour):
         core.sp_time_us[rows] = core.t_us  # every accepted message keeps offboard alive
         b = core.behaviour[rows]
         waiting = b != _TRACK  # in the control phase every vehicle already tracks: nothing to start
-        if waiting.any():
+        if np.count_nonzero(waiting):
             start = waiting & (core.custom_mode[rows] == _OFFBOARD) & core.armed[rows] & (b != _FALL)
             for i in rows[start]:
                 core.set_behaviour(int(i), Behaviour.TRACK)
@@ -226,7 +226,7 @@ class PX4(Flavour):
     def step_checks(self, core: FleetCore) -> None:
         super().step_checks(core)
         offboard = (core.custom_mode == PX4_MODE["OFFBOARD"]) & core.armed & core.alive
-        if not offboard.any() and not core.fs_stage.any():  # type: ignore[attr-defined]
+        if not np.count_nonzero(offboard) and not np.count_nonzero(core.fs_stage):  # type: ignore[attr-defined]
             return
         age_s = (core.t_us - core.sp_time_us) * 1e-6
         age_s[core.sp_time_us == NEVER_US] = np.inf

@@ -49,17 +49,18 @@ def setpoint_frames(data: bytes) -> np.ndarray | None:
     n = len(data)
     if n == 0 or n % _SP_FRAME:
         return None
+    end = _SP_FRAME - 2
+    if n // _SP_FRAME <= SMALL_BATCH_MAX_ROWS:  # a few: header and the C CRC per frame, on the bytes
+        for o in range(0, n, _SP_FRAME):
+            if (data[o:o + 3] != _SP_PREFIX or data[o + 7:o + 10] != _SP_ID
+                    or crc16(data[o + 1:o + end] + _SP_EXTRA) != data[o + end] | data[o + end + 1] << 8):
+                return None
+        return np.frombuffer(data, dtype=np.uint8).reshape(-1, _SP_FRAME)
     a = np.frombuffer(data, dtype=np.uint8).reshape(-1, _SP_FRAME)
     if not ((a[:, :3] == _SP_HEAD).all() and (a[:, 7:10] == _SP_MSGID).all()):
         return None
-    end = _SP_FRAME - 2
     crc = a[:, end].astype(np.uint16) | (a[:, end + 1].astype(np.uint16) << 8)
-    if len(a) > SMALL_BATCH_MAX_ROWS:  # the CRC of every frame in one numpy pass (its tables)
-        return a if bool((batch_crc(a[:, 1:end], _SP_EXTRA[0]) == crc).all()) else None
-    for o, c in zip(range(0, n, _SP_FRAME), crc.tolist()):  # the C CRC per frame (cheaper for a few)
-        if crc16(data[o + 1:o + end] + _SP_EXTRA) != c:
-            return None
-    return a
+    return a if bool((batch_crc(a[:, 1:end], _SP_EXTRA[0]) == crc).all()) else None  # every CRC in one pass
 
 
 class RouterLink(UdpLink):
@@ -86,7 +87,7 @@ class RouterLink(UdpLink):
         """(k,) the vehicle row each `setpoint_frames` row is for, or None when one targets system 0
         (every vehicle) or a system not behind this socket (the general path handles those)."""
         rows = self.row_of[frames[:, _SP_TARGET]]
-        return None if (rows < 0).any() else rows
+        return None if np.count_nonzero(rows < 0) else rows
 
     def rows_for(self, msgid: int, payload: bytes) -> list[int]:
         """The vehicle rows a frame is for: its target_system's, or every vehicle's (0, none, truncated)."""

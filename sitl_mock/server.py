@@ -413,9 +413,9 @@ class MockServer:
                 self._routed(data, link, link.remote)
             return
         alive = self.core.alive[rows]
-        if alive.all():
+        if np.count_nonzero(alive) == len(alive):
             self._on_setpoints(rows, block[:, 10:-2])
-        elif alive.any():
+        elif np.count_nonzero(alive):
             self._on_setpoints(rows[alive], block[alive, 10:-2])
 
     def _drop_client(self, i: int, client: TcpClient) -> None:
@@ -523,10 +523,12 @@ class MockServer:
         # Inf targets are refused (NaN means "not set"): the 11 float32 fields x .. yaw_rate are contiguous
         floats = np.ndarray((k, len(_SP_FLOATS)), dtype="<f4", buffer=blob, offset=_SP_FLOAT_OFFSET,
                             strides=(_SP_SIZE, 4))
-        keep &= ~np.isinf(floats).any(axis=1)
-        if keep.all():
+        inf = np.isinf(floats)
+        if np.count_nonzero(inf):
+            keep &= ~inf.any(axis=1)
+        if np.count_nonzero(keep) == k:
             core.flavour.handle_setpoints(core, rows, rec)
-        elif keep.any():
+        elif np.count_nonzero(keep):
             core.flavour.handle_setpoints(core, rows[keep], rec[keep])
 
     def _on_timesync(self, i: int, frame: Frame, sysid: int) -> None:

@@ -103,11 +103,12 @@ class SampleFolder:
         index = np.asarray(index, dtype=np.int64)
         tb = np.asarray(time_boot_ms, dtype=np.int64)
         p = np.asarray(p, dtype=float)
-        finite = np.isfinite(p).all(axis=1)  # a corrupt sample is no sample
-        if not finite.all():
+        finite = np.isfinite(p)
+        if np.count_nonzero(finite) < finite.size:  # a corrupt sample is no sample
+            finite = finite.all(axis=1)
             index, tb, p = index[finite], tb[finite], p[finite]
         back = is_reboot(tb, self.last_ms[index])
-        if back.any():
+        if np.count_nonzero(back):  # (counts cost a fraction of .any() / .all() at a few rows)
             hit = np.unique(index[back])
             newly[hit] = ~self.rebooted[hit]
             self.rebooted[hit] = True
@@ -118,7 +119,7 @@ class SampleFolder:
             rows = order[np.append(ordered[1:] != ordered[:-1], True)]  # (np.r_ costs several times more)
             index, tb, p = index[rows], tb[rows], p[rows]
         newer = (tb > self.last_ms[index]) & ~self.rebooted[index]
-        if not newer.all():
+        if np.count_nonzero(newer) < len(newer):
             index, tb, p = index[newer], tb[newer], p[newer]
         self.last_ms[index] = tb
         self.t_s[index] = (tb - self.boot0_ms[index]) / 1000.0
@@ -214,6 +215,7 @@ class FlightCore:
         self.observer = scenario.observer if scenario.observer != "none" else "kalman"
         self.law: ControlLaw = scenario.law
         self.keep = np.arange(self.N)  # vehicles in the formation (indices into the full fleet)
+        self._all_rows = np.arange(self.N)
         self.state: ControllerState = scenario.initial_controller_state()
         self.estimate: KalmanState | None = None  # p, v (N, 3) at each vehicle's last sample
         self.u_applied = np.zeros((self.N, 3))  # the acceleration held since each last sample
@@ -291,9 +293,10 @@ class FlightCore:
         u = self._u_predicted(est)
         innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), u)
         rows = jumped(est.p, est.v, samples.p, dt, u, mask, self.innovation, innovation=innov)
-        self.innovation = np.where(mask & ~rows, innov, np.where(rows, 0.0, self.innovation))
-        if not rows.any():
+        if not np.count_nonzero(rows):  # (the usual tick: the same values as the general np.where below)
+            self.innovation = np.where(mask, innov, self.innovation)
             return est
+        self.innovation = np.where(mask & ~rows, innov, np.where(rows, 0.0, self.innovation))
         t_s = float(samples.t_s[rows].max())
         self.jump_log += [(t_s, int(i), float(innov[i])) for i in np.flatnonzero(rows)]
         r_var = self.scenario.mission.observer.position_noise_std_m ** 2
@@ -314,14 +317,16 @@ class FlightCore:
                                         o.disturbance_walk_std**2)
             return kalman_step(est, samples.p, samples.t_s, mask, self.u_applied,
                                o.accel_noise_std_mps2**2, o.position_noise_std_m**2)
-        idx = np.flatnonzero(mask)
-        if idx.size == 0:
+        sampled = np.count_nonzero(mask)
+        if sampled == 0:
             return est
-        if idx.size == self.N:  # every vehicle sampled (the usual tick): the same rows, without copies
+        if sampled == self.N:  # every vehicle sampled (the usual tick): the same rows, without copies
+            idx = self._all_rows
             dt = samples.t_s - est.t_s
             g1, g2 = self._luenberger_gains(idx, dt)
             p_new, v_new = luenberger_step(est.p, est.v, samples.p, self.u_applied, dt, g1, g2)
             return KalmanState(p_new, v_new, est.P, samples.t_s.copy())
+        idx = np.flatnonzero(mask)
         dt = samples.t_s[idx] - est.t_s[idx]
         g1, g2 = self._luenberger_gains(idx, dt)
         p_new, v_new = luenberger_step(est.p[idx], est.v[idx], samples.p[idx], self.u_applied[idx], dt, g1, g2)
@@ -345,7 +350,7 @@ class FlightCore:
 
     def mission_time(self, folder: SampleFolder) -> float:
         """The time the next tick runs at: the newest sample of the vehicles in the formation."""
-        return float(folder.t_s[self.keep].max())
+        return float(folder.t_s.max() if self.keep.size == self.N else folder.t_s[self.keep].max())
 
     def step(self, folder: SampleFolder) -> Tick:
         """The one tick every driver runs: take the folder's samples, tick at `mission_time`, and
@@ -371,8 +376,9 @@ class FlightCore:
 
         A non-finite sample is no sample: the observer skips it and the controller uses the
         vehicle's estimate instead, so one corrupt packet never reaches phi or a neighbour."""
-        bad = ~np.isfinite(samples.p).all(axis=1)
-        if bad.any():
+        finite = np.isfinite(samples.p)
+        if np.count_nonzero(finite) < finite.size:
+            bad = ~finite.all(axis=1)
             fallback = self.estimate.p if self.estimate is not None else np.zeros_like(samples.p)
             samples = Samples(samples.mask & ~bad, samples.t_s,
                               np.where(bad[:, None], fallback, samples.p))
@@ -479,12 +485,13 @@ def setpoint_batch(cmd: Command, sysids: np.ndarray, type_mask: np.ndarray) -> S
     """The SET_POSITION_TARGET_LOCAL_NED batch for a command: the vehicles still in the formation,
     velocity and acceleration (the same in every parallel local NED frame, so no frame offset),
     LOCAL_NED, time_boot_ms = mission time in ms. `run` sends it; `replay` compares with it."""
-    if cmd.active.all():  # the whole fleet (the usual tick): the same rows, without masked copies
-        sid, mask = np.array(sysids), np.array(type_mask)
-        vel, acc = cmd.velocity.copy(), cmd.acceleration.copy()
-    else:
-        active = cmd.active
-        sid, mask = np.asarray(sysids)[active], np.asarray(type_mask)[active]
-        vel, acc = cmd.velocity[active], cmd.acceleration[active]
+    n = len(cmd.active)
+    if np.count_nonzero(cmd.active) == n:  # the whole fleet (the usual tick): what make() builds, without its checks
+        return SetpointBatch(np.array(sysids, dtype=np.int64), np.full(n, int(round(cmd.t_s * 1000)), dtype=np.int64),
+                             np.full(n, MAV_FRAME_LOCAL_NED, dtype=np.int64), np.array(type_mask, dtype=np.int64),
+                             np.zeros((n, 3)), cmd.velocity.copy(), cmd.acceleration.copy(), np.zeros(n), np.zeros(n))
+    active = cmd.active
+    sid, mask = np.asarray(sysids)[active], np.asarray(type_mask)[active]
+    vel, acc = cmd.velocity[active], cmd.acceleration[active]
     return SetpointBatch.make(sid, mask, velocity=vel, acceleration=acc,
                               coordinate_frame=MAV_FRAME_LOCAL_NED, time_boot_ms=int(round(cmd.t_s * 1000)))

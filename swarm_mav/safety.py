@@ -37,12 +37,15 @@ def saturate_norm(vectors: np.ndarray, limit: float) -> tuple[np.ndarray, np.nda
     if not (limit > 0 and math.isfinite(limit)):
         raise ValueError(f"saturation limit must be a positive finite number, got {limit}")
     out = np.array(vectors, dtype=float, copy=True)
-    bad = ~finite_rows(out)
-    if bad.any():  # (the masked writes cost more than the rest at a few vehicles: only when needed)
+    finite = np.isfinite(out)
+    if np.count_nonzero(finite) == finite.size:  # (a count costs a fraction of .all() / .any() at a few rows)
+        bad = np.zeros(len(out), dtype=bool)
+    else:  # (the masked writes cost more than the rest at a few vehicles: only when needed)
+        bad = ~finite.all(axis=1)
         out[bad] = 0.0
     norms = np.sqrt(np.add.reduce(out * out, axis=1))  # np.linalg.norm(axis=1)'s own sum, without its checks
     over = norms > limit
-    if over.any():
+    if np.count_nonzero(over):
         out[over] *= (limit * _UNDER_LIMIT / norms[over])[:, None]
     return out, over | bad
 

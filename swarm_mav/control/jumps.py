@@ -26,7 +26,8 @@ JUMP_SUDDEN = 10.0
 def innovations(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, u: np.ndarray) -> np.ndarray:
     """(N,) |z - prediction over dt|. p_hat, v_hat, z, u : (N, n); dt : (N,)."""
     d = np.maximum(dt, 0.0)[:, None]
-    return np.linalg.norm(z - (p_hat + d * v_hat + 0.5 * d * d * u), axis=1)
+    r = z - (p_hat + d * v_hat + 0.5 * d * d * u)
+    return np.sqrt(np.add.reduce(r * r, axis=1))  # np.linalg.norm(axis=1)'s own sum, without its dispatch
 
 
 def jumped(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, u: np.ndarray,
