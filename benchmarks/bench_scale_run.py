@@ -2,6 +2,8 @@
 process, recording on and off (and the safety filter on and off), in the same run.
 
 Run: python benchmarks/bench_scale_run.py [--duration 15] [--lockstep] [--filter both|on|off]
+     python benchmarks/bench_scale_run.py --variants "default;mock=5;mock=5,writer=2" [--repeat 2]
+         [--baseline-tree DIR] [--duration 62]
 
 Each case flies missions/swarm1000.yaml (4 networks of 250, each its own `sitl-mock --router`) cut to
 --duration seconds of formation control. Printed per case: the summary's tick-budget line (median,
@@ -10,6 +12,15 @@ the record's writer child and the four mock processes (from /proc, so the other 
 does not count), with the load average. Ratios: recording on / off for the same filter setting.
 Real-time figures need the cores: run it in a quiet window. --lockstep gives the work per tick
 without a deadline (deterministic, one mock step per tick).
+
+--variants: process priorities A/B, recording and the filter on, each variant in turn (--repeat
+times, the order reversed every other round so that drift in the machine's load falls on both).
+A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or writer; NICE an
+integer, negative needs the privilege, or `fifo`: SCHED_FIFO 1 for the coordinator's threads),
+applied to every thread of each process of that role as soon as it appears (polled every 0.1 s).
+`base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
+PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line and
+the records dropped (a priority that starves the writer is no answer).
 """
 
 from __future__ import annotations
@@ -65,10 +76,44 @@ def mission_copy(tmp: Path, duration_s: float, safety_filter: str) -> Path:
     return path
 
 
-def fly(mission: Path, out: Path, record: bool, lockstep: bool) -> dict:
+def _apply(pid: int, nice: str) -> None:
+    """Set one process's priority on all of its threads."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return
+    for tid in tids:
+        try:
+            if nice == "fifo":
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(1))
+            else:
+                os.setpriority(os.PRIO_PROCESS, tid, int(nice))
+        except OSError as exc:
+            print(f"    (could not set {nice} on {tid}: {exc})")
+
+
+def _renicer(root: int, nice: dict[str, str], stop: threading.Event) -> None:
+    """Give each process of the run its role's priority as soon as it appears."""
+    done: set[int] = set()
+    while not stop.is_set():
+        for pid, (role, _) in _cpu(root).items():
+            if pid not in done and role in nice:
+                _apply(pid, nice[role])
+                done.add(pid)
+        stop.wait(0.1)
+
+
+def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, str] | None = None,
+        tree: Path | None = None) -> dict:
     cmd = [sys.executable, "-m", "swarm_mav.cli", "run", str(mission), "--out", str(out), "--no-figures"]
     cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, env=env)
+    stop = threading.Event()
+    if nice:
+        threading.Thread(target=_renicer, args=(p.pid, nice, stop), daemon=True).start()
     marks: dict[str, tuple[float, dict]] = {}
     lines: list[str] = []
 
@@ -82,9 +127,12 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool) -> dict:
     t = threading.Thread(target=read)
     t.start()
     p.wait()
+    stop.set()
     t.join()
     ticks = next((int(m.group(1)) for line in lines if (m := re.match(r"\s+ticks (\d+)", line))), 0)
     budget = next((line.strip() for line in lines if "tick budget" in line), "no tick budget line")
+    bursts = next((line.strip() for line in lines if line.strip().startswith("late periods:")), "")
+    dropped = next((line.strip() for line in lines if "the flight record dropped" in line), "dropped 0 records")
     result = next((line for line in lines if line.startswith("mission ")),
                   next((line for line in reversed(lines) if "error" in line), "no summary"))
     cpu: dict[str, float] = {}
@@ -93,7 +141,43 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool) -> dict:
         for pid, (role, c1) in b.items():
             cpu[role] = cpu.get(role, 0.0) + (c1 - a.get(pid, (role, 0.0))[1])
         cpu = {k: 1000.0 * v / ticks for k, v in cpu.items()}  # ms of CPU per control tick
-    return {"ticks": ticks, "budget": budget, "result": result[:120], "cpu_ms": cpu, "load": os.getloadavg()[0]}
+    return {"ticks": ticks, "budget": budget, "result": result[:120], "cpu_ms": cpu, "load": os.getloadavg()[0],
+            "bursts": bursts, "dropped": dropped}
+
+
+def _variant(text: str) -> tuple[bool, dict[str, str]]:
+    """'base:mock=5,writer=2' -> (on the baseline tree, {'mock': '5', 'writer': '2'})."""
+    base = text.startswith("base:")
+    body = text[5:] if base else text
+    nice: dict[str, str] = {}
+    for part in filter(None, body.split(",")):
+        if part == "default":
+            continue
+        role, _, value = part.partition("=")
+        if role not in ("coordinator", "mock", "writer") or not (value == "fifo" or value.lstrip("-").isdigit()):
+            raise SystemExit(f"bad variant part {part!r}: ROLE=NICE with ROLE coordinator, mock or writer")
+        nice[role] = value
+    return base, nice
+
+
+def run_variants(args: argparse.Namespace, tmp: Path) -> None:
+    variants = [v.strip() for v in args.variants.split(";") if v.strip()]
+    parsed = [_variant(v) for v in variants]
+    if any(base for base, _ in parsed) and args.baseline_tree is None:
+        raise SystemExit("a base: variant needs --baseline-tree")
+    mission = mission_copy(tmp, args.duration, "cbf")
+    for r in range(args.repeat):
+        order = list(range(len(variants)))[::(-1 if r % 2 else 1)]
+        for i in order:
+            base, nice = parsed[i]
+            res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
+                      args.baseline_tree if base else None)
+            cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(res["cpu_ms"].items()))
+            print(f"[{variants[i]}] round {r + 1}: {res['result']}  (load {res['load']:.2f})")
+            print(f"    {res['ticks']} ticks; {res['budget']}")
+            if res["bursts"]:
+                print(f"    {res['bursts']}")
+            print(f"    CPU ms per tick: {cpu}; {res['dropped']}", flush=True)
 
 
 def main() -> int:
@@ -101,7 +185,14 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=15.0)
     ap.add_argument("--lockstep", action="store_true")
     ap.add_argument("--filter", choices=("both", "on", "off"), default="both")
+    ap.add_argument("--variants", help="priority variants, ';'-separated (see the module's doc)")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--baseline-tree", type=Path, help="a checkout run by the base: variants")
     args = ap.parse_args()
+    if args.variants:
+        with tempfile.TemporaryDirectory() as tmp_s:
+            run_variants(args, Path(tmp_s))
+        return 0
     filters = ["cbf", "off"] if args.filter == "both" else (["cbf"] if args.filter == "on" else ["off"])
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)

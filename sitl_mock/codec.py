@@ -22,11 +22,12 @@ import hashlib
 import re
 import struct
 from collections.abc import Callable
-from functools import cache
 from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from swarm_mav.link.framing import x25_crc_affine
 
 _mcrf4xx: Callable[..., int]
 try:  # pymavlink itself prefers fastcrc; fall back to its pure Python x25crc
@@ -209,26 +210,10 @@ def payload_dtype(msg_cls: Any) -> np.dtype:
     return np.dtype(fields)
 
 
-@cache
-def _crc_tables(length: int, crc_extra: int) -> tuple[int, np.ndarray]:
-    """crc(0...0 ++ extra) and T[j, v] = crc(e_j(v)) XOR crc(0) for a message of ``length`` bytes."""
-    zeros = bytearray(length)
-    c0 = crc16(bytes(zeros) + bytes((crc_extra,)))
-    table = np.empty((length, 256), dtype=np.uint16)
-    for j in range(length):
-        row = bytearray(zeros)
-        for v in range(256):
-            row[j] = v
-            table[j, v] = crc16(bytes(row) + bytes((crc_extra,))) ^ c0
-    return c0, table
-
-
 def batch_crc(body: np.ndarray, crc_extra: int) -> np.ndarray:
-    """X.25 CRC of each row of ``body`` (M, L) uint8 (bytes after the magic) with CRC_EXTRA appended."""
-    m, length = body.shape
-    c0, table = _crc_tables(length, crc_extra)
-    contrib = table[np.arange(length), body]  # (M, L)
-    return np.bitwise_xor.reduce(contrib, axis=1) ^ np.uint16(c0)
+    """X.25 CRC of each row of ``body`` (M, L) uint8 (bytes after the magic) with CRC_EXTRA appended
+    (the link's per-position tables: one numpy pass, the same rule on both sides of the wire)."""
+    return x25_crc_affine(body, crc_extra)
 
 
 # Up to this many rows a per-frame loop (struct + the C CRC) beats the numpy batch, whose fixed cost is

@@ -91,12 +91,31 @@ def _affine_tables(length: int, extra: int | None) -> tuple[int, np.ndarray]:
     return c0, table
 
 
+@cache
+def _flat_tables(length: int, extra: int | None) -> tuple[int, np.ndarray, np.ndarray, int]:
+    """_affine_tables flattened for np.take: (c0, table (L * 256,), row offsets j * 256, L rounded up to 4)."""
+    c0, table = _affine_tables(length, extra)
+    return c0, table.reshape(-1), np.arange(length, dtype=np.intp) * 256, -(-length // 4) * 4
+
+
+AFFINE_WIDE_MIN_ROWS = 64  # from here one flat take and a 64-bit XOR beat the 2-D gather (~30% at 250 rows)
+
+
 def x25_crc_affine(rows: np.ndarray, extra: int | None = None) -> np.ndarray:
     """``x25_crc_rows`` by per-position tables: one gather and one XOR reduction, (M, L) uint8 -> (M,);
-    ``extra``: a byte that follows every row (a message's CRC_EXTRA)."""
+    ``extra``: a byte that follows every row (a message's CRC_EXTRA). CRC is linear over XOR, so the
+    contributions may be XOR-ed four at a time as 64-bit words and folded at the end."""
     m, n = rows.shape
-    c0, table = _affine_tables(n, extra)
-    return np.bitwise_xor.reduce(table[np.arange(n), rows], axis=1) ^ np.uint16(c0)
+    if m < AFFINE_WIDE_MIN_ROWS:
+        c0, table = _affine_tables(n, extra)
+        return np.bitwise_xor.reduce(table[np.arange(n), rows], axis=1) ^ np.uint16(c0)
+    c0, flat, offsets, width = _flat_tables(n, extra)
+    parts = np.zeros((m, width), dtype=np.uint16)  # (zero padding: XOR-neutral)
+    np.take(flat, rows + offsets, out=parts[:, :n])
+    x = np.bitwise_xor.reduce(parts.view(np.uint64), axis=1)
+    x ^= x >> np.uint64(32)
+    x ^= x >> np.uint64(16)
+    return x.astype(np.uint16) ^ np.uint16(c0)
 
 
 
