@@ -16,7 +16,7 @@ without a deadline (deterministic, one mock step per tick).
 --variants: process priorities A/B, recording and the filter on, each variant in turn (--repeat
 times, the order reversed every other round so that drift in the machine's load falls on both).
 A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or writer; NICE an
-integer, negative needs the privilege, or `fifo`: SCHED_FIFO 1 for the coordinator's threads),
+integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `cpuK`: pinned to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s).
 `base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
 PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line and
@@ -86,7 +86,10 @@ def _apply(pid: int, nice: str) -> None:
         try:
             if nice == "fifo":
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(1))
-            else:
+            elif nice.startswith("cpu"):
+                os.sched_setaffinity(tid, {int(nice[3:])})
+            else:  # (back to the normal policy first: a child of a SCHED_FIFO process inherits it)
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
                 os.setpriority(os.PRIO_PROCESS, tid, int(nice))
         except OSError as exc:
             print(f"    (could not set {nice} on {tid}: {exc})")
@@ -154,7 +157,8 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if part == "default":
             continue
         role, _, value = part.partition("=")
-        if role not in ("coordinator", "mock", "writer") or not (value == "fifo" or value.lstrip("-").isdigit()):
+        ok = value == "fifo" or value.lstrip("-").isdigit() or (value.startswith("cpu") and value[3:].isdigit())
+        if role not in ("coordinator", "mock", "writer") or not ok:
             raise SystemExit(f"bad variant part {part!r}: ROLE=NICE with ROLE coordinator, mock or writer")
         nice[role] = value
     return base, nice
