@@ -111,9 +111,10 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
     cmd = [sys.executable, "-m", "swarm_mav.cli", "run", str(mission), "--out", str(out), "--no-figures"]
     cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
     env = dict(os.environ)
-    if tree is not None:
+    if tree is not None:  # (and run there: `python -m` puts the working directory first on sys.path)
         env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, env=env)
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, env=env,
+                         cwd=tree if tree is not None else MISSION.parents[1])
     stop = threading.Event()
     if nice:
         threading.Thread(target=_renicer, args=(p.pid, nice, stop), daemon=True).start()

@@ -47,7 +47,7 @@ from swarm_mav.link.masks import (
     decode_mode,
     flavour_of,
 )
-from swarm_mav.link.packing import decode_packed_positions
+from swarm_mav.link.packing import decode_packed_positions, is_packed_positions
 from swarm_mav.link.routes import Routes
 from swarm_mav.link.transports import StreamTransport, Transport
 
@@ -99,6 +99,32 @@ class PollState:
 
 
 Handler = Callable[[Any, int, int, float, Any, bytes], "Event | None"]
+
+
+def _packed_among_cold(datas: list[bytes], times: list[float], stats: codec.DecodeStats
+                       ) -> tuple[PositionBatch, int, list[int], dict[int, codec.Split]] | None:
+    """A poll of packed steps with other datagrams among them (in real time a tick's wait gathers a
+    step's positions and its cold frames; whole, the poll would go frame by frame through the split
+    path, ~2 ms a network at 250 vehicles): the packed datagrams in one numpy pass, the rest as
+    decode_poll takes them. Same positions in the same (arrival) order, same counts; None (decode
+    the whole poll) unless the rest hold no LOCAL_POSITION_NED."""
+    hot = [i for i, d in enumerate(datas) if is_packed_positions(d)]
+    if not hot or len(hot) == len(datas):
+        return None
+    hot_stats, rest_stats = codec.DecodeStats(), codec.DecodeStats()
+    packed = decode_packed_positions([datas[i] for i in hot], [times[i] for i in hot], hot_stats)
+    if packed is None:
+        return None
+    rest = [i for i in range(len(datas)) if not is_packed_positions(datas[i])]
+    pb_rest, other, split = codec.decode_poll([datas[i] for i in rest], [times[i] for i in rest], stats=rest_stats)
+    if len(pb_rest):
+        return None
+    for st in (hot_stats, rest_stats):
+        stats.crc_errors += st.crc_errors
+        stats.length_errors += st.length_errors
+        stats.signature_failures += st.signature_failures
+        stats.unsigned += st.unsigned
+    return packed[0], packed[1] - len(hot), [rest[j] for j in other], {rest[j]: v for j, v in split.items()}
 
 
 class Inbound:
@@ -155,15 +181,8 @@ class Inbound:
         m = len(datas)
         c.bytes_in += sum(map(len, datas))
         stats = codec.DecodeStats()
-        packed = decode_packed_positions(datas, times, stats) if self._check_hot is None else None
-        if packed is not None:  # a network's step: LOCAL_POSITION_NED frames only, packed (link.packing)
-            pb, frames = packed
-            cold: list[int] = []
-            split: dict[int, codec.Split] = {}
-            c.frames_in += frames - m  # (each datagram is counted once below)
-        else:
-            pb, cold, split = codec.decode_poll(datas, times, checker=self._check_hot,
-                                                accept_unsigned=self._accept_unsigned, stats=stats)
+        pb, packed_frames, cold, split = self._decode(datas, times, stats)
+        c.frames_in += packed_frames  # (each datagram is counted once below)
         c.frames_in += m - len(cold)
         tap = self._tap
         if tap is not None:
@@ -204,6 +223,20 @@ class Inbound:
                                   a[:, 5].copy())
             pb = PositionBatch.concat([pb, extra])
         return pb
+
+    def _decode(self, datas: list[bytes], times: list[float], stats: codec.DecodeStats
+                ) -> tuple[PositionBatch, int, list[int], dict[int, codec.Split]]:
+        """(positions, frames beyond one per packed datagram, indices of the cold datagrams, their splits)."""
+        if self._check_hot is None:
+            packed = decode_packed_positions(datas, times, stats)
+            if packed is not None:  # a network's step: LOCAL_POSITION_NED frames only, packed (link.packing)
+                return packed[0], packed[1] - len(datas), [], {}
+            mixed = _packed_among_cold(datas, times, stats)
+            if mixed is not None:
+                return mixed
+        pb, cold, split = codec.decode_poll(datas, times, checker=self._check_hot,
+                                            accept_unsigned=self._accept_unsigned, stats=stats)
+        return pb, 0, cold, split
 
     def _malformed(self, reason: str, nbytes: int, t: float) -> None:
         self.counters.malformed += 1

@@ -24,7 +24,8 @@ from swarm_mav.link.codec import (
 from swarm_mav.link.events import PositionBatch
 from swarm_mav.link.framing import STX_V2, x25_crc_affine
 
-__all__ = ["MAX_DATAGRAM", "PACKED_DECODE_MIN_FRAMES", "decode_packed_positions", "pack_datagrams", "pack_frames"]
+__all__ = ["MAX_DATAGRAM", "PACKED_DECODE_MIN_FRAMES", "decode_packed_positions", "is_packed_positions",
+           "pack_datagrams", "pack_frames"]
 
 PACKED_DECODE_MIN_FRAMES = 32  # fewer: the per-frame scan of the poll is cheaper (~45 us fixed cost here)
 
@@ -87,6 +88,14 @@ def pack_datagrams(frames: list[bytes], max_bytes: int = MAX_DATAGRAM) -> tuple[
     return out, first
 
 
+def is_packed_positions(d: bytes) -> bool:
+    """The datagram looks like whole LOCAL_POSITION_NED frames of full length back to back (by its
+    first header and its length; decode_packed_positions checks every frame)."""
+    n = len(d)
+    return (bool(n) and not n % _LPN_FRAME_LEN and d[0] == STX_V2 and d[1] == _LP_LEN
+            and d[7] == MSG_ID_LOCAL_POSITION_NED)
+
+
 def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None,
                             stats: DecodeStats) -> tuple[PositionBatch, int] | None:
     """(positions, frames) when every datagram of the poll is whole unsigned LOCAL_POSITION_NED frames
@@ -96,10 +105,9 @@ def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None
     size = _LPN_FRAME_LEN
     counts: list[int] = []
     for d in datagrams:
-        n = len(d)
-        if not n or n % size or d[0] != STX_V2 or d[1] != _LP_LEN or d[7] != MSG_ID_LOCAL_POSITION_NED:
+        if not is_packed_positions(d):
             return None
-        counts.append(n // size)
+        counts.append(len(d) // size)
     m = sum(counts)
     if m < PACKED_DECODE_MIN_FRAMES:
         return None

@@ -240,3 +240,79 @@ def test_packing_frames_of_one_length_back_to_back_cuts_as_the_general_rule() ->
         assert all(len(d) <= MAX_DATAGRAM for d in fast.frames())
         frames = [buf[i * size:(i + 1) * size].tobytes() for i in range(n)]
         assert pack_datagrams(frames) == (fast.frames(), first.tolist())
+
+
+def _lpn_full(s, k):
+    """A LOCAL_POSITION_NED of full length (no trailing zero bytes to trim): the packed fast path's frame."""
+    return mavlink2.MAVLink_local_position_ned_message(20 * k + 1, s + 0.5 * k, -s, -10.0 - k, 0.25, -0.5, 0.125
+                                                       ).pack(_mav(s))
+
+
+def _mixed_poll():
+    """Two packed steps of 120 vehicles with a router's datagram of cold frames between them and after
+    them, one step frame with a bad CRC: what a real-time tick's wait gathers."""
+    step0, step1 = _pack([_lpn_full(s, 0) for s in range(1, 121)]), _pack([_lpn_full(s, 1) for s in range(1, 121)])
+    bad = bytearray(step1[1])
+    bad[-1] ^= 0xFF  # the last frame's CRC
+    step1[1] = bytes(bad)
+    cold = _pack([_heartbeat(s) for s in range(1, 9)] + [_attitude(s, 0) for s in range(1, 9)])
+    return step0 + cold + step1 + cold
+
+
+def test_packed_steps_among_cold_datagrams_decode_as_the_whole_poll_does() -> None:
+    from swarm_mav.link import codec
+    from swarm_mav.link.inbound import _packed_among_cold
+
+    datas = _mixed_poll()
+    times = [1.0 + 0.001 * i for i in range(len(datas))]
+    ref_stats, stats = codec.DecodeStats(), codec.DecodeStats()
+    ref_pb, ref_cold, ref_split = codec.decode_poll(datas, times, stats=ref_stats)
+    got = _packed_among_cold(datas, times, stats)
+    assert got is not None
+    pb, extra_frames, cold, split = got
+    assert len(pb) == 239 and len(ref_pb) == 239  # the bad CRC dropped and counted either way
+    for f in ("sysid", "time_boot_ms", "xyz", "t_recv_s"):
+        assert np.array_equal(getattr(pb, f), getattr(ref_pb, f)), f
+    assert stats == ref_stats and stats.crc_errors == 1
+    cold_idx = [i for i, d in enumerate(datas) if d[7] != 32]
+    assert cold == cold_idx and set(split) == set(cold_idx) <= set(ref_cold)
+    assert extra_frames == 240 - (len(datas) - len(cold_idx))
+    only_cold = [datas[i] for i in cold_idx]  # no packed step: the whole poll's path
+    assert _packed_among_cold(only_cold, [1.0] * len(only_cold), codec.DecodeStats()) is None
+    one_lpn = datas + [_lpn(3, 2)]  # a position outside the packed datagrams: the whole poll's path keeps the order
+    assert _packed_among_cold(one_lpn, [1.0] * len(one_lpn), codec.DecodeStats()) is None
+
+
+def test_a_mixed_poll_gives_the_same_samples_events_and_counts_as_one_datagram_at_a_time() -> None:
+    """The link reads the mixed poll in one poll, and the same datagrams one poll each: same samples
+    in the same order, the same heartbeats, frame counts and the bad CRC counted once."""
+    results = []
+    for one_poll in (True, False):
+        router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        router.bind(("127.0.0.1", 0))
+        link = PymavlinkLink([f"udpout:127.0.0.1:{router.getsockname()[1]}"])
+        tapped = []
+        link.on_frame = lambda d, s, fr, t: tapped.append(fr)
+        with link:
+            link.send_heartbeat()
+            _, dest = router.recvfrom(4096)
+            pos, events = [], []
+            for d in _mixed_poll():
+                router.sendto(d, dest)
+                if not one_poll:
+                    r = link.poll(1.0)
+                    pos.append(r.positions)
+                    events += r.events
+            if one_poll:  # loopback delivers on sendto: every datagram is queued by now
+                r = link.poll(1.0)
+                pos.append(r.positions)
+                events += r.events
+            sid = np.concatenate([p.sysid for p in pos])
+            tb = np.concatenate([p.time_boot_ms for p in pos])
+            beats = sorted(e.sysid for e in events if type(e).__name__ == "Heartbeat")
+            c = link.counters
+            results.append((sid, tb, beats, c.frames_in, c.malformed, len(tapped)))
+        router.close()
+    (sid1, tb1, *rest1), (sid2, tb2, *rest2) = results
+    assert np.array_equal(sid1, sid2) and np.array_equal(tb1, tb2) and len(sid1) == 239
+    assert rest1 == rest2 and rest1[0] == sorted(list(range(1, 9)) * 2) and rest1[2] == 1
