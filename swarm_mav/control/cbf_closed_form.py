@@ -17,10 +17,11 @@ from itertools import combinations
 
 import numpy as np
 
-__all__ = ["few_active"]
+__all__ = ["few_active", "no_command"]
 
 FEAS_TOL = 1e-7  # the same tolerance as the solvers' check (cbf_qp.FEAS_TOL)
 GRAM_MIN = 1e-9  # below this determinant the rows are (nearly) parallel: no closed form
+PROOF_MARGIN = 1e-4  # a proof that no command exists holds by this much more than DAQP's 1e-6 and FEAS_TOL
 
 
 def _ranked_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
@@ -81,6 +82,30 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     x[veh[found]] = best_x[found]
     ok[veh[found]] = True
     return x, ok
+
+
+def no_command(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
+               limit: float, top: int = 4) -> np.ndarray:
+    """(N,) the vehicles in `todo` (N,) bool (each with a row xn breaks) that no command within the
+    limit can serve, proved from their `top` most violated rows: a row with b < -limit (|a . x| <=
+    |x|), or two rows a1 . x <= b1, a2 . x <= b2, whose sum (a1 + a2) . x <= b1 + b2 no x with |x| <=
+    limit meets where b1 + b2 < -|a1 + a2| limit (Farkas, with the norm ball): a vehicle pressed from
+    both sides in a jam. Each holds by PROOF_MARGIN, so the solver, within its tolerances, finds
+    these QPs infeasible too: its answer, known without asking it."""
+    out = np.zeros(len(xn), dtype=bool)
+    if not todo.any():
+        return out
+    veh, R, _, _ = _ranked_rows(xn, owner, a, b, todo, top)
+    has = R >= 0
+    rows = np.where(has, R, 0)
+    bound = limit + PROOF_MARGIN
+    hit = (has & (b.take(rows) < -bound)).any(axis=1)
+    for i, j in combinations(range(top), 2):
+        s = a.take(rows[:, i], axis=0) + a.take(rows[:, j], axis=0)
+        both = b.take(rows[:, i]) + b.take(rows[:, j])
+        hit |= has[:, j] & (both < -np.sqrt(np.einsum("ij,ij->i", s, s)) * limit - PROOF_MARGIN)
+    out[veh[hit]] = True
+    return out
 
 
 def _project2(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

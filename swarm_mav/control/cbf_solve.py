@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm_mav.control.cbf_closed_form import few_active
+from swarm_mav.control.cbf_closed_form import few_active, no_command
 from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
 
 if TYPE_CHECKING:
@@ -101,14 +101,17 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     braked = np.zeros(len(xn), dtype=bool)
     if need.size:
         problems = _problems(xn, cons, need)
-        failed = []
-        for r, (i, sol) in enumerate(zip(need, solve_qps(problems, params), strict=True)):
-            if sol is None:
-                braked[i] = True
-                failed.append(r)
-            else:
-                x[i] = sol
-        if failed and brake:
+        hopeless = np.zeros(len(need), dtype=bool)  # infeasible in closed form (`no_command`): no QP to solve
+        if params.closed_form:
+            hopeless = no_command(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit).take(need)
+        tried = np.flatnonzero(~hopeless)
+        for r, sol in zip(tried, solve_qps([problems[r] for r in tried], params), strict=True):
+            hopeless[r] = sol is None
+            if sol is not None:
+                x[need[r]] = sol
+        failed = np.flatnonzero(hopeless)
+        braked[need[failed]] = True
+        if failed.size and brake:
             x[need[failed]] = evade([problems[r] for r in failed], v[need[failed]], params)
     if changed.any():  # never over the limit, not even by rounding
         x[changed] = saturate_rows(x[changed], params.limit)

@@ -9,6 +9,7 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+import swarm_mav.control.cbf_closed_form as cbf_closed_form
 import swarm_mav.control.cbf_qp as cbf_qp
 import swarm_mav.control.cbf_solve as cbf_solve
 import swarm_mav.control.safety_filter as safety_filter
@@ -162,3 +163,60 @@ def test_the_solver_modules_names_stay_where_the_filter_gives_them():
     report and the tests read them from safety_filter) though they now live beside the solving."""
     for name in ("KIND_PAIR", "KIND_FENCE", "KIND_CEILING", "KIND_SPEED", "FLAG_BRAKED", "Constraints"):
         assert getattr(safety_filter, name) is getattr(cbf_solve, name) and name in safety_filter.__all__
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_a_vehicle_proved_to_have_no_command_has_an_infeasible_qp(solver):
+    """`no_command`'s proofs (one row under -limit, or two rows whose sum no command within the limit
+    meets): each such vehicle's QP is infeasible for the solver too, on problems at the proof's edge
+    (pressed from both sides, a little askew, with a third row that does not matter)."""
+    rng = np.random.default_rng(3)
+    prm = FilterParams("acceleration", 1.0, 4.0, 2.0, dt_s=DT, solver=solver)
+    n = 400
+    xn = rng.normal(size=(n, 3)) * 3.0
+    e = rng.normal(size=(n, 3))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    tilt = rng.normal(size=(n, 3)) * 0.2
+    a2 = -e + tilt
+    a2 /= np.linalg.norm(a2, axis=1, keepdims=True)
+    third = rng.normal(size=(n, 3))
+    a = np.stack([e, a2, third / np.linalg.norm(third, axis=1, keepdims=True)], axis=1).reshape(-1, 3)
+    gap = np.linalg.norm(e + a2, axis=1) * prm.limit
+    b1 = rng.uniform(-3, 1, size=n)
+    b = np.column_stack([b1, -gap - b1 + rng.uniform(-0.05, 0.05, size=n), np.full(n, 5.0)]).ravel()
+    b[::3][:10] = -prm.limit - 0.01  # ten with one row no command meets
+    owner = np.repeat(np.arange(n), 3)
+    todo = np.ones(n, dtype=bool)
+    proved = cbf_closed_form.no_command(xn, owner, a, b, todo, prm.limit)
+    sols = cbf_qp.solve_qps([(xn[i], a[owner == i], b[owner == i]) for i in range(n)], prm)
+    assert proved[:10].all() and 100 < proved.sum() < n - 50  # both sides of the edge
+    assert all(sols[i] is None for i in np.flatnonzero(proved))
+    assert sum(s is None for s in sols) >= proved.sum()
+
+
+def test_a_ring_pressed_from_both_sides_asks_the_solver_nothing(monkeypatch):
+    """A whole-ring jam (every vehicle's neighbours closing on it from both sides, as the antipodal
+    swap's ring meets at its centre): no split QP reaches the solver (each is proved to have no
+    command), and the tick is bit for bit the one that asks the solver every QP."""
+    n = 60
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.column_stack([np.cos(th), np.sin(th), np.zeros(n)])
+    p = 1.4 * n / (2 * np.pi) * ring
+    tangent = np.column_stack([-np.sin(th), np.cos(th), np.zeros(n)])
+    v = 2.0 * tangent * np.where(np.arange(n) % 2, 1.0, -1.0)[:, None]  # neighbours fly at each other
+    x_nom = 3.0 * tangent * np.where(np.arange(n) % 2, 1.0, -1.0)[:, None]
+    prm = FilterParams("acceleration", 1.0, 4.0, 2.0, dt_s=DT)
+    asked = {"n": 0}
+    solve_qps = cbf_solve.solve_qps
+
+    def counted(problems, params):
+        asked["n"] += len(problems)
+        return solve_qps(problems, params)
+
+    monkeypatch.setattr(cbf_solve, "solve_qps", counted)
+    r = safety_filter.filter_fleet(p, v, x_nom, prm)
+    proved = asked["n"]
+    monkeypatch.setattr(cbf_solve, "no_command", lambda xn, *args, **kw: np.zeros(len(xn), dtype=bool))
+    f = safety_filter.filter_fleet(p, v, x_nom, prm)
+    assert r.braked.all() and proved == 0 and asked["n"] >= n
+    assert np.array_equal(r.command, f.command) and np.array_equal(r.kinds, f.kinds)
