@@ -112,6 +112,7 @@ class ControlLoop:
                                     telemetry_hz=core.scenario.mission.link.telemetry_rate_hz)
         self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
         self._rate_mark = (0, time.monotonic())  # (ticks, wall time) when the rate was last shown
+        self._waited_s = 0.0  # lockstep: wall seconds spent waiting for telemetry (the link health's clock)
 
     def _folder(self) -> SampleFolder:
         assert self.folder is not None, "the control loop has not started"
@@ -202,7 +203,7 @@ class ControlLoop:
 
     def _watch(self, t_s: float, breach_since: list[float | None]) -> str | None:
         """Link loss, autopilot mode changes, geofence, separation. Returns a fault or None."""
-        newly = self.health.check(time.monotonic())
+        newly = self.health.check(self._waited_s if self.lockstep else time.monotonic())
         changed = self.station.fleet.take_mode_changes()
         if not self.dry_run:
             for sid in changed:  # only vehicles whose heartbeat showed a new mode
@@ -273,8 +274,10 @@ class ControlLoop:
 
         The mock sends a step's telemetry for all vehicles at once, so once the first of them is
         in, the rest follow within a moment; a vehicle still missing after STRAGGLER_S is dead or
-        its packet was lost, and the tick goes on without it (link health takes it from there)."""
-        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        its packet was lost, and the tick goes on without it (link health takes it from there).
+        Link health's clock is the time spent here: a loop held up elsewhere is not a silent link."""
+        start = time.monotonic()
+        deadline = start + LOCKSTEP_WAIT_S
         first_seen: float | None = None
         folder = self._folder()
         while True:
@@ -287,7 +290,8 @@ class ControlLoop:
                 first_seen = now
             if newer.all() or now > deadline or self.station.stop() or \
                     (first_seen is not None and now - first_seen > STRAGGLER_S):
-                self._take_samples(now)
+                self._waited_s += now - start
+                self._take_samples(self._waited_s)
                 return
             self.station.pump(0.002 if first_seen is not None else 0.01)
 
@@ -317,7 +321,7 @@ class ControlLoop:
         wall0 = next_wall
         self._rate_mark = (0, wall0)
         next_sample_t = 0.0
-        res.budget, tick_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0
+        res.budget, tick_t0, cpu_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0, 0.0
         while True:
             if self.station.stop():
                 res.reason = "interrupted"
@@ -331,13 +335,13 @@ class ControlLoop:
                     if time.monotonic() < next_wall:
                         continue
                 self.station.pump(0.0)
-                tick_t0 = time.monotonic()
+                tick_t0, cpu_t0 = time.monotonic(), time.thread_time()
                 if tick_t0 - next_wall > self.period_s:
-                    res.late_ticks += 1
+                    self._late(res, 1, t_prev)
                 next_wall += self.period_s
                 behind = time.monotonic() - next_wall
                 if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
-                    res.late_ticks += int(behind / self.period_s)
+                    self._late(res, int(behind / self.period_s), t_prev)
                     next_wall = time.monotonic()
             active = self.core.keep
             if not self.lockstep:
@@ -387,7 +391,7 @@ class ControlLoop:
             self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
             if res.budget is not None:
-                res.budget.add(time.monotonic() - tick_t0)
+                res.budget.add(time.monotonic() - tick_t0, time.thread_time() - cpu_t0, t_s)
             if fault:
                 res.reason, res.fault = "fault", fault
                 break
@@ -399,6 +403,13 @@ class ControlLoop:
         res.periods = 0 if self.lockstep else max(int(wall / self.period_s), res.ticks)
         self.progress.close()
         return res
+
+    @staticmethod
+    def _late(res: LoopResult, periods: int, t_s: float) -> None:
+        """Count late periods, and note when they fell (the last tick's mission time) for the summary."""
+        res.late_ticks += periods
+        if res.budget is not None:
+            res.budget.late(t_s, periods)
 
     def _resend(self, res: LoopResult) -> None:
         sp = self._last_sp
