@@ -62,8 +62,14 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     alive = np.arange(T)
     pos_of = np.full(T, -1)
     combos = [c for m in ((2, 3) if k == 3 else (2,)) for c in combinations(range(top), m)]
+    flat = np.zeros(T, dtype=bool)  # 3D, top rows all level (a_z = 0): three of them never meet in a point
+    if k == 3:
+        flat = ((a.take(np.where(R >= 0, R, 0), axis=0)[:, :, 2] == 0.0) | (R < 0)).all(axis=1)
     for ranks in combos:
-        use = alive[R.take(alive, axis=0)[:, max(ranks)] >= 0]  # the vehicles with that many rows
+        can = R.take(alive, axis=0)[:, max(ranks)] >= 0  # the vehicles with that many rows
+        if len(ranks) == 3:  # (their determinant is exactly 0: the closed form would refuse them)
+            can &= ~flat.take(alive)
+        use = alive[can]
         if not use.size:
             continue
         S = R.take(use, axis=0)[:, ranks]

@@ -40,6 +40,7 @@ dropped with their rows, and the pairs come out sorted (`_canonical`), so the ro
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import chain
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -109,8 +110,7 @@ def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, re
     is_centre[centres] = True
     radii = radius(s[centres] + s.max(initial=0.0), join(q[centres], q.max(initial=0.0)))
     near = tree.query_ball_point(p[idx[centres]], radii, return_sorted=False)
-    counts = np.fromiter((len(n) for n in near), dtype=np.intp, count=len(near))
-    other = np.concatenate([np.asarray(n, dtype=np.intp) for n in near]) if counts.sum() else np.empty(0, np.intp)
+    counts, other = _flat(near)
     own = np.repeat(centres, counts)
     once = (own != other) & (~is_centre.take(other) | (own < other))  # a pair of two grown ones once
     both = np.column_stack([idx.take(own[once]), idx.take(other[once])])
@@ -326,10 +326,9 @@ def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarr
     centres from the one with the larger radius; among=False: none, only pairs with the others), and
     their distances."""
     near = tree.query_ball_point(p[idx[centres]], radii, return_sorted=False)
-    counts = np.fromiter((len(n) for n in near), dtype=np.intp, count=len(near))
+    counts, other = _flat(near)
     if not counts.sum():
         return np.empty((0, 2), dtype=np.intp), np.empty(0)
-    other = np.concatenate([np.asarray(n, dtype=np.intp) for n in near])
     own = np.repeat(centres, counts)
     r_own = np.repeat(radii, counts)
     r_of = np.full(len(idx), -np.inf)  # not a centre: -inf
@@ -340,6 +339,13 @@ def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarr
     d = _row_norm(p.take(own, axis=0) - p.take(other, axis=0))
     new = d >= r_pairs
     return np.column_stack([own[new], other[new]]), d[new]
+
+
+def _flat(near: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """query_ball_point's lists as (counts, their indices one after another): one pass over the ints
+    (an array per list costs twice as much at a fleet's 100-200 balls)."""
+    counts = np.fromiter(map(len, near), dtype=np.intp, count=len(near))
+    return counts, np.fromiter(chain.from_iterable(near), dtype=np.intp, count=int(counts.sum()))
 
 
 def _finding(p: np.ndarray, r: float) -> float:

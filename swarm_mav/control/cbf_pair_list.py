@@ -84,18 +84,19 @@ def kept_pairs(kept: PairList | None, p: np.ndarray, v: np.ndarray, idx: np.ndar
 def _holds(kept: PairList, p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams) -> bool:
     if kept.params != params or len(kept.idx) != len(idx) or not np.array_equal(kept.idx, idx):
         return False
-    h, rho = _drift(kept, p[idx] - kept.p)
+    h, rho = _drift(kept.centred, kept.proj, p[idx] - kept.p)
     if not (h <= ETA / (1.0 + ETA) and rho <= SKIN_P_M):  # (a NaN never passes)
         return False
-    k, kappa = _drift(kept, v[idx] - kept.v)
+    k, kappa = _drift(kept.centred, kept.proj, v[idx] - kept.v)
     return bool(k <= K_MAX and kappa <= SKIN_V_MPS)
 
 
-def _drift(kept: PairList, dx: np.ndarray) -> tuple[float, float]:
-    """(||H|| (Frobenius: at least the spectral norm), max_i |r_i|) of the fit dx = centred H + c + r."""
+def _drift(centred: np.ndarray, proj: np.ndarray, dx: np.ndarray) -> tuple[float, float]:
+    """(||H|| (Frobenius: at least the spectral norm), max_i |r_i|) of the fit dx = centred H + c + r
+    (proj: the fit's map, `PairList`)."""
     dc = dx - np.add.reduce(dx, axis=0) / len(dx)
-    H = kept.proj @ dc
-    r = dc - kept.centred @ H
+    H = proj @ dc
+    r = dc - centred @ H
     return float(np.sqrt(np.einsum("ij,ij->", H, H))), float(np.sqrt(np.einsum("ij,ij->i", r, r).max()))
 
 

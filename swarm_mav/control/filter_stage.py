@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_mav.control.cbf_pair_list import PairList, kept_pairs
+from swarm_mav.control.cbf_split_list import SplitList
 from swarm_mav.control.safety_filter import (
     DEV_GROW,
     FLAG_DEADLOCK,
@@ -48,13 +49,14 @@ class FilterState:
     split's first guess of each vehicle's deviation bound (`filter_fleet`): DEV_GROW times its
     deviation in the previous tick (None: 0). The answer does not depend on it; the rounds do. pairs :
     acceleration mode's half split, the neighbour list kept from tick to tick (`cbf_pair_list`; None:
-    none yet). Nor on that."""
+    none yet); listed : velocity mode's nominal split's (`cbf_split_list`). Nor on those."""
 
     stuck_s: np.ndarray
     t_s: float | None = None
     cut: np.ndarray | None = None
     deviation: np.ndarray | None = None
     pairs: PairList | None = None
+    listed: SplitList | None = None
 
     @staticmethod
     def start(n_vehicles: int) -> FilterState:
@@ -80,7 +82,8 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
     if (params.mode, params.split) == ("acceleration", "half"):
         idx = np.arange(len(p)) if mask is None else np.flatnonzero(mask)
         kept = kept_pairs(state.pairs, np.asarray(p, dtype=float), np.asarray(v, dtype=float), idx, params)
-    r = filter_fleet(p, v, x, params, mask, state.deviation, None if kept is None else kept[:2])
+    r = filter_fleet(p, v, x, params, mask, state.deviation, None if kept is None else kept[:2], state.listed,
+                     keep=params.split == "nominal")
     cut = np.where((r.kinds & KIND_PAIR) > 0, progress_cut(x, r.command), 0.0)
     dx = r.command - x
     deviation = DEV_GROW * np.sqrt(np.einsum("ij,ij->i", dx, dx)) if params.split == "nominal" else None
@@ -89,10 +92,10 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
         kinds[turned] |= FLAG_DEADLOCK
         kinds[yielding] |= FLAG_YIELD
         r = FilterResult(r.command, r.active | turned | yielding, r.braked, r.n_active, kinds, r.pairs,
-                         r.min_separation_m)
+                         r.min_separation_m, r.listed)
     dt = 0.0 if state.t_s is None else max(t_s - state.t_s, 0.0)
     stuck = deadlock_update(state.stuck_s, r.active, v, dt, params)
-    return r, FilterState(stuck, t_s, cut, deviation, None if kept is None else kept[2])
+    return r, FilterState(stuck, t_s, cut, deviation, None if kept is None else kept[2], r.listed)
 
 
 def progress_cut(x_nominal: np.ndarray, x: np.ndarray) -> np.ndarray:

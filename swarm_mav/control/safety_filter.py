@@ -47,6 +47,7 @@ back unchanged, bit for bit.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeAlias
 
@@ -68,6 +69,7 @@ from swarm_mav.control.cbf_solve import (
     solve_pass,
     solve_rows,
 )
+from swarm_mav.control.cbf_split_list import SplitList, split_pairs
 
 __all__ = [
     "FLAG_BRAKED",
@@ -159,6 +161,7 @@ class FilterResult:
     kinds: np.ndarray
     pairs: np.ndarray
     min_separation_m: float
+    listed: SplitList | None = None  # the neighbour list for the next tick (`filter_fleet`'s keep)
 
 
 # ------------------------------------------------------------------ constraints
@@ -318,7 +321,8 @@ def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, 
 
 def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: FilterParams,
                  mask: np.ndarray | None = None, deviation: np.ndarray | None = None,
-                 found: tuple[np.ndarray, float] | None = None) -> FilterResult:
+                 found: tuple[np.ndarray, float] | None = None, kept: SplitList | None = None,
+                 keep: bool = False) -> FilterResult:
     """Filter every vehicle's command. p, v : (N, k) mission-frame positions and velocity
     estimates (k = 2 or 3; the ceiling needs k = 3); x_nominal : (N, k) the saturated nominal
     command; mask : (N,) vehicles in the formation (the others are neither filtered nor obstacles).
@@ -327,17 +331,36 @@ def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: Fi
     params.split 'half' (`_fleet_half`) or 'nominal' (`_fleet_nominal`; deviation : (N,) its first
     guess of each vehicle's bound on |x - x_nominal|, None: 0; the answer does not depend on it).
     found : the pairs and closest distance of a kept neighbour list (`cbf_pair_list`, acceleration mode
-    under the half split, where every reach is the limit) instead of the k-d tree's."""
+    under the half split, where every reach is the limit) instead of the k-d tree's. keep : velocity
+    mode's nominal split keeps its neighbour list from tick to tick (`cbf_split_list`): kept, the last
+    tick's (None: a new one), and the result's `listed` the next's. Neither changes the answer."""
     p, v, xn = (np.asarray(a, dtype=float) for a in (p, v, x_nominal))
     idx = np.arange(len(p)) if mask is None else np.flatnonzero(mask)
     if found is not None and (params.mode, params.split) != ("acceleration", "half"):
         raise ValueError(f"a kept neighbour list is for acceleration mode's half split, not {params.mode}, "
                          f"{params.split}")
-    tree = cKDTree(p[idx]) if idx.size >= 2 and found is None else None
-    fleet = _fleet_nominal if params.split == "nominal" else _fleet_half
-    x, changed, braked, cons, min_sep = fleet(found or tree, p, v, xn, idx, params, deviation)
+    if params.split == "nominal":
+        tree_of = _lazy_tree(p[idx]) if idx.size >= 2 else None
+        listing = keep and params.mode == "velocity"
+        x, changed, braked, cons, min_sep, listed = _fleet_nominal(tree_of, p, v, xn, idx, params, deviation,
+                                                                   listing, kept)
+    else:
+        tree = cKDTree(p[idx]) if idx.size >= 2 and found is None else None
+        (x, changed, braked, cons, min_sep), listed = _fleet_half(found or tree, p, v, xn, idx, params), None
     n_active, kinds, bind = binding(x, cons, changed, braked)
-    return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep)
+    return FilterResult(x, changed, braked, n_active, kinds, bind, min_sep, listed)
+
+
+def _lazy_tree(points: np.ndarray) -> Callable[[], cKDTree]:
+    """The k-d tree of the points, built the first time it is asked for (a kept list may need none)."""
+    built: list[cKDTree] = []
+
+    def tree() -> cKDTree:
+        if not built:
+            built.append(cKDTree(points))
+        return built[0]
+
+    return tree
 
 
 _Fleet = tuple[np.ndarray, np.ndarray, np.ndarray, Constraints, float]
@@ -363,7 +386,7 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
     reach = np.full(len(p), params.limit)
     if params.mode == "velocity":  # acceleration mode: near a conflict the nominal is mostly saturated
         reach = np.minimum(np.sqrt(np.einsum("ij,ij->i", xn, xn)), params.limit)
-    kept = None  # the last round's split pass (`cbf_solve.split_pass`)
+    solved = None  # the last round's passes (`cbf_solve.kept_pass`)
     while True:
         pairs, min_sep = _pairs(tree, p, v, idx, reach, params)
         cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach)
@@ -373,7 +396,7 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
         if inside.any():
             reach[inside] = params.limit
             continue
-        x, changed, braked, first, kept = solve_rows(xn, v, cons, params, kept)
+        x, changed, braked, first, solved = solve_rows(xn, v, cons, params, solved)
         longest = np.sqrt(np.maximum(np.einsum("ij,ij->i", x, x), np.einsum("ij,ij->i", first, first)))
         over = (longest > reach + FEAS_TOL) & (reach < params.limit)
         if not over.any():
@@ -381,32 +404,38 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
         reach[over] = params.limit
 
 
-def _fleet_nominal(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx: np.ndarray,
-                   params: FilterParams, guess: np.ndarray | None = None) -> _Fleet:
+def _fleet_nominal(tree_of: Callable[[], cKDTree] | None, p: np.ndarray, v: np.ndarray, xn: np.ndarray,
+                   idx: np.ndarray, params: FilterParams, guess: np.ndarray | None = None, listing: bool = False,
+                   kept: SplitList | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, Constraints, float,
+                                                           SplitList | None]:
     """The nominal split. Each vehicle's deviation bound (of |x - x_nominal|) starts at 0: only the
     pairs whose whole constraint the nominals break, and the one-vehicle rows they break, are in the
     first pass. A vehicle whose command deviated more at any stage gets DEV_GROW times its deviation
     (after DEV_ROUNDS rounds, the a-priori 2 limit) and the fleet is solved again, until no vehicle
     deviates past its bound: then every dropped row holds, and the answer is the one with every row.
-    A round after the first searches only about the vehicles whose bound grew (`grown_pairs`)."""
+    A round after the first searches only about the vehicles whose bound grew (`grown_pairs`); with
+    listing, the first from the neighbour list kept (`cbf_split_list`), returned for the next tick."""
     full = 2.0 * params.limit
     dev = np.zeros(len(p)) if guess is None else np.clip(guess, 0.0, full)
     reach = np.full(len(p), params.limit)
     rounds, grown, pairs = 0, np.empty(0, dtype=np.intp), np.empty((0, 2), dtype=np.intp)
-    spreads = vehicle_spreads(p, v, idx, params, xn) if isinstance(tree, cKDTree) else None  # alike every round
-    kept = None  # the last round's split pass (`cbf_solve.split_pass`)
+    spreads = vehicle_spreads(p, v, idx, params, xn) if tree_of is not None else None  # alike every round
+    solved = None  # the last round's passes (`cbf_solve.kept_pass`)
+    listed = None
     while True:
-        if isinstance(tree, cKDTree) and 0 < len(grown) <= GROWN_BALLS * len(idx):  # balls about the grown ones
-            pairs = grown_pairs(tree, p, v, idx, reach, params, xn, dev, grown, pairs, spreads)
+        if tree_of is not None and 0 < len(grown) <= GROWN_BALLS * len(idx):  # balls about the grown ones
+            pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, grown, pairs, spreads)
+        elif tree_of is not None and listing and spreads is not None and not rounds:
+            pairs, min_sep, listed = split_pairs(kept, tree_of, p, v, xn, idx, reach, params, dev, spreads)
         else:
-            pairs, min_sep = _pairs(tree, p, v, idx, reach, params, xn, dev, spreads)
+            pairs, min_sep = _pairs(None if tree_of is None else tree_of(), p, v, idx, reach, params, xn, dev, spreads)
         cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach, nominal=xn, deviation=dev)
-        x, changed, braked, first, kept = solve_rows(xn, v, cons, params, kept)
+        x, changed, braked, first, solved = solve_rows(xn, v, cons, params, solved)
         dx, d1 = x - xn, first - xn
         moved = np.sqrt(np.maximum(np.einsum("ij,ij->i", dx, dx), np.einsum("ij,ij->i", d1, d1)))
         over = (moved > dev + FEAS_TOL) & (dev < full)
         if not over.any():
-            return x, changed, braked, cons, min_sep
+            return x, changed, braked, cons, min_sep, listed
         rounds, grown = rounds + 1, np.flatnonzero(over)
         dev[over] = full if rounds >= DEV_ROUNDS else np.minimum(DEV_GROW * moved[over], full)
 

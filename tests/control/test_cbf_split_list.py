@@ -1,0 +1,109 @@
+"""The nominal split's neighbour list kept from tick to tick (velocity mode, `cbf_split_list`): while
+it holds it has every pair the search must find, and a flight with it is bit for bit a flight that
+searches from scratch every tick."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import swarm_mav.control.cbf_split_list as cbf_split_list
+import swarm_mav.control.filter_stage as filter_stage
+from swarm_mav.control.cbf_neighbours import _terms, vehicle_spreads
+from swarm_mav.control.filter_stage import FilterState, filter_step
+from swarm_mav.control.safety_filter import FilterParams, _lazy_tree
+from swarm_mav.safety import saturate_norm
+
+DT = 0.02
+PRM = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal", right_hand_deg=10.0)
+
+
+def _ring(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A ring closing in on itself (the swarm1000 circle's kind of motion) with a jitter, in 3D."""
+    rng = np.random.default_rng(seed)
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.column_stack([np.cos(th), np.sin(th), np.zeros(n)])
+    p = 1.6 * n / (2 * np.pi) * ring + rng.normal(size=(n, 3)) * [0.2, 0.2, 0.0]
+    return p, ring
+
+
+def test_a_flight_with_the_kept_list_is_the_flight_that_searches_every_tick(monkeypatch):
+    """120 ticks of a ring closing to inside its barriers (jams, deviation rounds, vehicles leaving
+    their terms): every tick's filter (as filter_step calls it, with the list kept) is bit for bit the
+    filter searching its neighbours from scratch on the same inputs, while the list was kept across
+    most ticks and had vehicles over their terms searched with balls."""
+    n = 90
+    p, ring = _ring(n, 1)
+    v = np.zeros_like(p)
+    count = {"build": 0, "outgrown": 0, "ticks": 0, "held": 0}
+    build, out, fleet = cbf_split_list._build, cbf_split_list._outgrown, filter_stage.filter_fleet
+
+    def counted_build(*args):
+        count["build"] += 1
+        return build(*args)
+
+    def counted_out(*args):
+        r = out(*args)
+        count["outgrown"] += 0 if r is None else int(r.any())
+        return r
+
+    def both(p, v, x, params, mask, deviation, found, kept, keep):
+        r = fleet(p, v, x, params, mask, deviation, found, kept, keep=keep)
+        scratch = fleet(p, v, x, params, mask, deviation, found)
+        assert keep and r.listed is not None and scratch.listed is None
+        assert np.array_equal(r.command, scratch.command) and np.array_equal(r.braked, scratch.braked)
+        assert np.array_equal(r.kinds, scratch.kinds) and np.array_equal(r.pairs, scratch.pairs)
+        assert r.min_separation_m == scratch.min_separation_m
+        count["ticks"] += 1
+        count["held"] += int(r.active.sum())
+        return r
+
+    monkeypatch.setattr(cbf_split_list, "_build", counted_build)
+    monkeypatch.setattr(cbf_split_list, "_outgrown", counted_out)
+    monkeypatch.setattr(filter_stage, "filter_fleet", both)
+    state = FilterState.start(n)
+    for k in range(120):
+        x_nom, _ = saturate_norm(-1.2 * ring + 0.8 * np.roll(ring, 3, axis=0) * (k % 40 < 5), PRM.limit)
+        r, state = filter_step(state, k * DT, p, v, x_nom, PRM)
+        p, v = p + DT * r.command, r.command.copy()
+    assert count["ticks"] == 120 and count["held"] > 1000
+    assert count["build"] < 40 and count["outgrown"] > 0
+
+
+def test_while_the_list_holds_it_has_every_pair_within_the_terms_radius(monkeypatch):
+    """Built on one fleet, then the fleet moved (an affine map and residuals up to the skin), its
+    velocities and nominals changed and its deviation bounds grown: where `_outgrown` says the list
+    holds, every pair of two vehicles within their terms that is closer than radius(s_i + s_j,
+    join(q_i, q_j)) (the search's criterion, checked on all pairs) is in the list, where a list built
+    without skins misses some."""
+    rng = np.random.default_rng(2)
+    n = 150
+    p0 = np.column_stack([rng.uniform(-12, 12, size=(n, 2)), np.zeros(n)])
+    v0 = 0.2 * p0 + rng.normal(size=(n, 3)) * [0.5, 0.5, 0.0]
+    xn0, _ = saturate_norm(v0 + rng.normal(size=(n, 3)) * [0.3, 0.3, 0.0], PRM.limit)
+    idx, reach = np.arange(n), np.full(n, PRM.limit)
+    dev0 = np.abs(rng.normal(size=n)) * 0.3
+    s0, q0, *_ = _terms(p0, v0, idx, reach, PRM, xn0, dev0, vehicle_spreads(p0, v0, idx, PRM, xn0))
+    kept = cbf_split_list._build(_lazy_tree(p0)(), p0, v0, xn0, idx, PRM, s0, q0)
+    listed = {tuple(pair) for pair in kept.pairs}
+    for name in ("SKIN_P_M", "SKIN_S_MPS", "SKIN_Q_MPS"):
+        monkeypatch.setattr(cbf_split_list, name, 0.0)
+    bare = {tuple(pair) for pair in cbf_split_list._build(_lazy_tree(p0)(), p0, v0, xn0, idx, PRM, s0, q0).pairs}
+    monkeypatch.undo()
+    checked = missed = 0
+    for _ in range(8):
+        H = np.eye(3) + rng.normal(size=(3, 3)) * 0.01 * [[1, 1, 0], [1, 1, 0], [0, 0, 0]]
+        p = p0 @ H + rng.normal(size=3) * [3, 3, 0] + rng.uniform(-1, 1, size=(n, 3)) * [0.35, 0.35, 0.0]
+        v = v0 + rng.normal(size=(n, 3)) * [0.1, 0.1, 0.0]
+        xn, _ = saturate_norm(xn0 + rng.normal(size=(n, 3)) * [0.1, 0.1, 0.0], PRM.limit)
+        dev = dev0 + np.abs(rng.normal(size=n)) * 0.1
+        s, q, join, radius, _ = _terms(p, v, idx, reach, PRM, xn, dev, vehicle_spreads(p, v, idx, PRM, xn))
+        over = cbf_split_list._outgrown(kept, p, xn, idx, PRM, s, q)
+        if over is None:
+            continue
+        i, j = np.triu_indices(n, 1)
+        d = np.linalg.norm(p[i] - p[j], axis=1)
+        need = (d < radius(s[i] + s[j], join(q[i], q[j]))) & ~over[i] & ~over[j]
+        assert {(a, b) for a, b in zip(i[need], j[need], strict=True)} <= listed
+        checked += int(need.sum())
+        missed += len({(a, b) for a, b in zip(i[need], j[need], strict=True)} - bare)
+    assert checked > 500 and missed > 0  # (a list built with no skins misses some)
