@@ -21,6 +21,12 @@ What it measures (goal, issue 4: >= 20x real time for 6 vehicles, 60 s at 50 Hz)
   processes impose; (b) the coordinator's compute alone (SampleFolder.fold + FlightCore.tick +
   setpoint encode, no sockets). Ratios are printed against both.
 
+--against PYTHON (A/B, the figures that count on a shared machine): each configuration runs in a child
+process, alternating between this tree and the interpreter PYTHON (a venv with the baseline commit
+installed, not editable, e.g. `python -m venv /tmp/base && /tmp/base/bin/pip install ./<export of the
+commit>`), ``--repeats`` rounds; each row gives the control phase's factor and each process's CPU per
+tick with the load average, then the medians and the ratios tree / baseline.
+
 --profile DIR writes cProfile stats of both sides (coordinator: this process; mock: through a
 sitecustomize.py put on the child's PYTHONPATH, dumped at its clean SIGTERM exit) and prints the
 top functions by own time and by cumulative time.
@@ -52,7 +58,8 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+if not os.environ.get("BENCH_LOCKSTEP_INSTALLED"):  # an A/B child of another tree imports its own install
+    sys.path.insert(0, str(REPO))
 
 from swarm_mav.coordinator.loop import ControlLoop  # noqa: E402
 from swarm_mav.coordinator.progress import Progress  # noqa: E402
@@ -377,6 +384,47 @@ WHAT_IFS = {
 }
 
 
+def _child(mission: Path, record: bool) -> None:
+    """One run, as one JSON line (an A/B child)."""
+    import json
+
+    r = fly(mission, record=record)
+    t = r["ticks"]
+    cpu = {role: c / t * 1e6 for role, (c, _, _) in r["per_process"].items()}
+    print(json.dumps({"x": r["rtf_control"], "hz": t / r["control_wall"], "cpu_us": cpu}))
+
+
+def ab(mission: Path, against: str, repeats: int) -> None:
+    """Alternate child runs of this tree and of `against` (record on, then off), print rows and medians."""
+    import json
+    import statistics
+
+    sides = {"tree": (sys.executable, {}, str(REPO)),
+             "base": (against, {"BENCH_LOCKSTEP_INSTALLED": "1"}, tempfile.gettempdir())}
+    got: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    print(f"A/B: tree {REPO} ({sys.executable}) against {against}; {repeats} rounds, alternating")
+    print(f"{'round':>5} {'side':<5} {'config':<7} {'x real time':>11} {'loop Hz':>8}  CPU us/tick per process   load")
+    for k in range(repeats):
+        for config in ("record", "bare"):
+            for side in (("tree", "base") if k % 2 == 0 else ("base", "tree")):
+                exe, env, cwd = sides[side]
+                out = subprocess.run([exe, str(Path(__file__).resolve()), "--mission", str(mission.resolve()),
+                                      "--child", config], capture_output=True, text=True, cwd=cwd,
+                                     env={**os.environ, **env}, timeout=600, check=True).stdout
+                r = json.loads(out.strip().splitlines()[-1])
+                got.setdefault((side, config), []).append(r)
+                cpu = ", ".join(f"{role} {v:.0f}" for role, v in sorted(r["cpu_us"].items()))
+                print(f"{k:>5} {side:<5} {config:<7} {r['x']:>10.1f}x {r['hz']:>8.0f}  {cpu:<40} "
+                      f"{os.getloadavg()[0]:.2f}", flush=True)
+    for config in ("record", "bare"):
+        med = {side: {"x": statistics.median(r["x"] for r in got[side, config]),
+                      **{role: statistics.median(r["cpu_us"].get(role, 0.0) for r in got[side, config])
+                         for role in got[side, config][0]["cpu_us"]}} for side in ("tree", "base")}
+        parts = [f"{key} {med['tree'][key]:.1f} vs {med['base'][key]:.1f} ({med['tree'][key] / med['base'][key]:.2f})"
+                 for key in med["tree"] if med["base"].get(key)]
+        print(f"median {config}: tree vs base (ratio): " + "; ".join(parts))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", type=Path, default=REPO / "missions" / "paper_flocking.yaml")
@@ -386,7 +434,16 @@ def main() -> int:
     ap.add_argument("--skip-baselines", action="store_true")
     ap.add_argument("--what-if", action="store_true",
                     help="also try proposed changes from the outside (switch interval, recorder layout, progress)")
+    ap.add_argument("--against", metavar="PYTHON", help="A/B: alternate with this interpreter's installed tree")
+    ap.add_argument("--child", choices=("record", "bare"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        _child(args.mission, args.child == "record")
+        return 0
+    if args.against:
+        print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+        ab(args.mission, args.against, max(1, args.repeats))
+        return 0
     mission = load_mission(args.mission)
     N = mission.n_vehicles
     print(f"mission {mission.name}: {N} vehicles, {mission.duration_s:g} s at {mission.control_rate_hz:g} Hz; "

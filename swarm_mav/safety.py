@@ -63,7 +63,7 @@ class FenceReport:
 
     @property
     def any(self) -> bool:
-        return bool(self.outside.any())
+        return bool(np.count_nonzero(self.outside))
 
 
 def geofence(positions_ned: np.ndarray, radius_m: float, max_altitude_m: float) -> FenceReport:

@@ -34,13 +34,15 @@ class LinkHealth:
     def saw(self, mask: np.ndarray, t_s: np.ndarray, wall_s: float) -> None:
         """Vehicles in `mask` delivered samples stamped `t_s` (mission time, per vehicle), at `wall_s`
         on the caller's wall clock (see the module docstring)."""
-        if mask.any():
+        if np.count_nonzero(mask):
             self.last_sample_t_s[mask] = np.fmax(self.last_sample_t_s[mask], t_s[mask])
             self.last_wall_s = wall_s
 
     def silent(self) -> np.ndarray:
         """(N,) bool: vehicles whose newest sample is older than the timeout on the fleet's clock."""
-        fleet_t = np.nanmax(self.last_sample_t_s) if np.isfinite(self.last_sample_t_s).any() else np.nan
+        # fmax skips NaN (never heard): nanmax's value, without its Python-level dispatch
+        t = self.last_sample_t_s
+        fleet_t = np.fmax.reduce(t) if np.count_nonzero(np.isfinite(t)) else np.nan
         stale = (fleet_t - self.last_sample_t_s) > self.timeout_s
         return stale | (np.isnan(self.last_sample_t_s) & np.isfinite(fleet_t) & (fleet_t > self.timeout_s))
 

@@ -53,7 +53,8 @@ class LatestSamples(Mapping[int, Sample]):
 
     def _fold(self, pos: PositionBatch) -> None:
         sid = pos.sysid
-        b = pos if len(np.unique(sid)) == len(sid) else pos.latest()  # the poll's newest per vehicle
+        ids = sid.tolist()
+        b = pos if len(set(ids)) == len(ids) else pos.latest()  # the poll's newest per vehicle
         sid, tb = b.sysid, b.time_boot_ms
         old = self._tb[sid]
         take = ~self._known[sid] | (tb >= old) | is_reboot(tb, old)  # newer, or a reboot

@@ -161,9 +161,16 @@ class ControlLoop:
     def _heard(self, batch: PositionBatch) -> None:
         """The station's position listener: when each vehicle was last heard, and its newest sample."""
         idx = self._index_of[batch.sysid]
-        mine = idx >= 0
-        np.maximum.at(self._newest_ms, idx[mine], batch.time_boot_ms[mine])
-        self._heard_at[idx[mine]] = self._ticks
+        tb = batch.time_boot_ms
+        if np.count_nonzero(idx < 0):
+            mine = idx >= 0
+            idx, tb = idx[mine], tb[mine]
+        ids = idx.tolist()
+        if len(set(ids)) == len(ids):  # each vehicle once (the usual poll): np.maximum.at's values, without it
+            self._newest_ms[idx] = np.maximum(self._newest_ms[idx], tb)
+        else:
+            np.maximum.at(self._newest_ms, idx, tb)
+        self._heard_at[idx] = self._ticks
 
     # ------------------------------------------------------------------ watch
 
@@ -188,12 +195,12 @@ class ControlLoop:
             batch = self.station.take_samples()
             idx = self._index_of[batch.sysid]
             mine = idx >= 0
-            if mine.all():  # (the usual batch: no masked copies)
+            if np.count_nonzero(mine) == len(mine):  # (the usual batch: no masked copies)
                 rebooted = self._folder().fold(idx, batch.time_boot_ms, self.frame.to_mission(batch.sysid, batch.xyz))
             else:
                 p = self.frame.to_mission(batch.sysid[mine], batch.xyz[mine])
                 rebooted = self._folder().fold(idx[mine], batch.time_boot_ms[mine], p)
-            for i in np.flatnonzero(rebooted):
+            for i in np.flatnonzero(rebooted) if np.count_nonzero(rebooted) else ():
                 sid = int(self.sysids[i])
                 self.health.lost[i] = True
                 self._event("reboot", f"vehicle {describe_vehicle(sid)} rebooted (time_boot_ms went back); "
@@ -214,10 +221,10 @@ class ControlLoop:
                 self._event("mode", f"vehicle {describe_vehicle(sid)} left {self.offboard_mode[i]} for {v.mode} "
                             "(autopilot failsafe?); taken out of the formation", sid)
                 self.health.lost[i] = True
-        for sid in self.sysids[newly].tolist() if newly.any() else ():
+        for sid in self.sysids[newly].tolist() if np.count_nonzero(newly) else ():
             self._event("link", f"vehicle {describe_vehicle(sid)} lost: no telemetry for more than "
                         f"{self.health.timeout_s:g} s", sid)
-        if self.health.lost[self.core.keep].any():
+        if np.count_nonzero(self.health.lost[self.core.keep]):
             in_formation = np.zeros(self.N, dtype=bool)
             in_formation[self.core.keep] = True
             lost = self.health.lost & in_formation
@@ -240,7 +247,7 @@ class ControlLoop:
                     f"ceiling {self.fence[1]:g} m)")
         near = (fence.distance_m > FENCE_WARN_FRACTION * self.fence[0]) | \
             (fence.altitude_m > FENCE_WARN_FRACTION * self.fence[1])
-        for sid in self.sysids[active][near].tolist() if near.any() else ():
+        for sid in self.sysids[active][near].tolist() if np.count_nonzero(near) else ():
             if sid not in self._fence_warned:
                 self._fence_warned.add(sid)
                 self._event("geofence", f"vehicle {describe_vehicle(sid)} is within "
@@ -286,9 +293,10 @@ class ControlLoop:
             newer = (self._newest_ms[active] > folder.last_ms[active]) | \
                 (folder.fresh[active] & (folder.t_s[active] > t_prev))
             now = time.monotonic()
-            if newer.any() and first_seen is None:
+            heard = np.count_nonzero(newer)  # (a count costs a fraction of .any() / .all() at a few vehicles)
+            if heard and first_seen is None:
                 first_seen = now
-            if newer.all() or now > deadline or self.station.stop() or \
+            if heard == len(newer) or now > deadline or self.station.stop() or \
                     (first_seen is not None and now - first_seen > STRAGGLER_S):
                 self._waited_s += now - start
                 self._take_samples(self._waited_s)
@@ -367,7 +375,7 @@ class ControlLoop:
                 # TIMESYNC marks the step done where no setpoint does: every vehicle in a dry run,
                 # and vehicles out of the formation that still report (rebooted, failsafe).
                 ticked = np.zeros(self.N, dtype=bool) if self.dry_run else cmd.active
-                if not ticked.all():
+                if np.count_nonzero(ticked) < self.N:
                     self.station.link.send_timesyncs(self.sysids[~ticked & ~self._dead()].tolist())
             self._last_sp = sp
             self._say_jumps()

@@ -86,7 +86,7 @@ class RunRecorder:
         # vehicle heard later -- another network's process, a later boot -- joins the timeline where
         # it is, not at its start); so does its first sample after a reboot (its own clock went back)
         restart = (self._first_ms[sid] < 0) | is_reboot(tb, self._last_ms[sid])
-        if restart.any():
+        if np.count_nonzero(restart):
             new, at = np.unique(sid[restart], return_index=True)
             seen = self._first_ms[new] >= 0  # restarted after a reboot: after its own last sample
             own = np.maximum((self._last_ms[new] - self._first_ms[new]) * 1_000_000, 0) + self._joined_ns[new]

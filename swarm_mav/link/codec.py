@@ -114,7 +114,7 @@ def check_setpoints(batch: SetpointBatch) -> np.ndarray:
     f = _floats(batch)
     # |NaN| <= max and |Inf| <= max are both False: one comparison finds every unsendable value.
     unsendable = ~(np.abs(f) <= _F32_MAX)
-    if not unsendable.any():
+    if not np.count_nonzero(unsendable):
         return f
     bad = field_used(batch.type_mask) & unsendable
     if not bad.any():

@@ -9,9 +9,12 @@ and 50 Hz, 12 system calls and datagrams a tick rather than 250 on each side.
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 
 from swarm_mav.link.codec import (
+    _LP_EXTRA,
     _LP_HEAD_DTYPE,
     _LP_LEN,
     _LPN_FRAME_LEN,
@@ -22,11 +25,12 @@ from swarm_mav.link.codec import (
     _ro,
 )
 from swarm_mav.link.events import PositionBatch
-from swarm_mav.link.framing import STX_V2, x25_crc_affine
+from swarm_mav.link.framing import STX_V2, _mcrf4xx, x25_crc_affine
 
 __all__ = ["MAX_DATAGRAM", "PACKED_DECODE_MIN_FRAMES", "decode_packed_positions", "pack_datagrams", "pack_frames"]
 
-PACKED_DECODE_MIN_FRAMES = 32  # fewer: the per-frame scan of the poll is cheaper (~45 us fixed cost here)
+PACKED_DECODE_MIN_FRAMES = 32  # fewer: frame by frame in Python (the numpy pass's fixed cost is ~45 us here)
+_LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z
 
 MAX_DATAGRAM = 1472  # the UDP payload of one Ethernet frame (MTU 1500)
 
@@ -92,7 +96,8 @@ def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None
     """(positions, frames) when every datagram of the poll is whole unsigned LOCAL_POSITION_NED frames
     of full length back to back (a network's step, packed by its router or mock), at least
     PACKED_DECODE_MIN_FRAMES in all: every frame's CRC checked and its fields decoded in a few numpy
-    calls, in arrival order, a bad one counted in ``stats`` and dropped. None for any other poll."""
+    calls, in arrival order, a bad one counted in ``stats`` and dropped (fewer frames, a small fleet's
+    step: the same checks and values frame by frame, with the C CRC). None for any other poll."""
     size = _LPN_FRAME_LEN
     counts: list[int] = []
     for d in datagrams:
@@ -102,7 +107,7 @@ def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None
         counts.append(n // size)
     m = sum(counts)
     if m < PACKED_DECODE_MIN_FRAMES:
-        return None
+        return None if _mcrf4xx is None else _decode_packed_few(datagrams, counts, t_recv_s, stats)
     a = np.frombuffer(b"".join(datagrams), dtype=np.uint8).reshape(m, size)
     if not ((a[:, 0] == STX_V2) & (a[:, 1] == _LP_LEN) & (a[:, 2] == 0) & (a[:, 7] == MSG_ID_LOCAL_POSITION_NED)
             & (a[:, 8] == 0) & (a[:, 9] == 0)).all():
@@ -119,3 +124,35 @@ def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None
     xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec["x"], rec["y"], rec["z"]
     return PositionBatch(_ro(a[:, 5].astype(np.int64)), _ro(rec["time_boot_ms"].astype(np.int64)), _ro(xyz),
                          _ro(tr)), m
+
+
+def _decode_packed_few(datagrams: list[bytes], counts: list[int], t_recv_s: list[float] | None,
+                       stats: DecodeStats) -> tuple[PositionBatch, int] | None:
+    """`decode_packed_positions` frame by frame: the same header checks (None if one fails), CRCs
+    (a bad frame counted and dropped) and values (float32 fields widened exactly)."""
+    size, end = _LPN_FRAME_LEN, _LPN_FRAME_LEN - 2
+    crc, unpack, extra = _mcrf4xx, _LP_HEAD.unpack_from, _LP_EXTRA
+    assert crc is not None
+    sids: list[int] = []
+    tbs: list[int] = []
+    xyz: list[float] = []
+    tr: list[float] = []
+    bad = 0
+    for j, (d, k) in enumerate(zip(datagrams, counts)):
+        t = 0.0 if t_recv_s is None else t_recv_s[j]
+        for o in range(0, k * size, size):
+            if (d[o] != STX_V2 or d[o + 1] != _LP_LEN or d[o + 2] or d[o + 7] != MSG_ID_LOCAL_POSITION_NED
+                    or d[o + 8] or d[o + 9]):
+                return None
+            if crc(d[o + 1:o + end] + extra) != d[o + end] | d[o + end + 1] << 8:
+                bad += 1
+                continue
+            tb, x, y, z = unpack(d, o + 10)
+            sids.append(d[o + 5])
+            tbs.append(tb)
+            xyz += (x, y, z)
+            tr.append(t)
+    stats.crc_errors += bad
+    return PositionBatch(_ro(np.array(sids, dtype=np.int64)), _ro(np.array(tbs, dtype=np.int64)),
+                         _ro(np.array(xyz, dtype=np.float64).reshape(-1, 3)), _ro(np.array(tr, dtype=np.float64))), \
+        sum(counts)

@@ -410,7 +410,7 @@ class PymavlinkLink:
             return 0
         checked = codec.check_setpoints(batch)  # also: every sysid is within 1..255
         sid_a = np.asarray(batch.sysid)
-        if not self.routes.known[sid_a].all():
+        if np.count_nonzero(self.routes.known[sid_a]) < n:
             missing = sorted({int(s) for s in sid_a[~self.routes.known[sid_a]]})
             raise LinkError(f"vehicle sysid {missing} has not been discovered; no setpoint sent")
         enc: dict[str, Any] = dict(seq0=self._seq, src_system=self._src_system, src_component=self._src_component,

@@ -34,7 +34,8 @@ def record_tick(rec: FlightRecorder, t_ns: int, tick: Tick, sysids: np.ndarray, 
     """Record `tick` at log time `t_ns`; sysids : (N,) the fleet, in the core's order. events=False:
     no `safety` event (replay copies the recorded ones)."""
     cmd = tick.command
-    a = slice(None) if cmd.active.all() else cmd.active  # (the whole fleet: rows without masked copies)
+    # (the whole fleet: rows without masked copies)
+    a = slice(None) if np.count_nonzero(cmd.active) == len(cmd.active) else cmd.active
     rec.tick(t_ns, tick.k, sysids[a], p_hat=cmd.p_hat[a], v_hat=cmd.v_hat[a], phi=cmd.phi[a],
              theta=cmd.theta[a], theta_dot=cmd.theta_dot[a], u=cmd.u[a], vd_hat=cmd.vd_hat[a],
              setpoint=tick.setpoints, position=tick.samples.p[a], t_s=tick.t_s,

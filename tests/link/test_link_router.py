@@ -13,6 +13,7 @@ import socket
 import time
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.link import SetpointBatch, wait_heartbeats
@@ -178,15 +179,16 @@ def _lpn_whole(s, k):  # position-only, as the mock sends it: NaN velocities, so
     return msg.pack(_mav(s))
 
 
-def test_a_network_step_of_whole_positions_decodes_in_one_pass_as_frame_by_frame() -> None:
+@pytest.mark.parametrize("n", [100, 6])
+def test_a_network_step_of_whole_positions_decodes_in_one_pass_as_frame_by_frame(n: int) -> None:
     """A poll of datagrams that are only whole LOCAL_POSITION_NED frames (a 100-vehicle network's
-    steps, packed) takes the one-pass decode (link.packing.decode_packed_positions): the samples,
-    order, counters and taps are those of the same frames one per datagram, and a frame with a bad
-    CRC is dropped and reported, its neighbours kept."""
-    from swarm_mav.link.packing import PACKED_DECODE_MIN_FRAMES
+    steps, packed; or the 6 of a small fleet's, decoded frame by frame below PACKED_DECODE_MIN_FRAMES)
+    takes the packed decode (link.packing.decode_packed_positions): the samples, order, counters and
+    taps are those of the same frames one per datagram, and a frame with a bad CRC is dropped and
+    reported, its neighbours kept."""
+    from swarm_mav.link.codec import DecodeStats
+    from swarm_mav.link.packing import decode_packed_positions
 
-    n = 100
-    assert n > PACKED_DECODE_MIN_FRAMES
     taps = []
     link = PymavlinkLink(["udpin:127.0.0.1:0"]).open()
     link.on_frame = lambda d, s, data, t: taps.append((d, s, data))
@@ -198,6 +200,7 @@ def test_a_network_step_of_whole_positions_decodes_in_one_pass_as_frame_by_frame
             router.sendto(d, dest)
         wait_heartbeats(link, list(range(1, n + 1)), 5.0)
         frames = [_lpn_whole(s, k) for k in range(3) for s in range(1, n + 1)]
+        assert decode_packed_positions(_pack(frames), None, DecodeStats()) is not None  # the path under test
         taps.clear()
         frames_in = link.counters.frames_in
         packed = _positions(_pack(frames), router, dest, link)
@@ -209,12 +212,13 @@ def test_a_network_step_of_whole_positions_decodes_in_one_pass_as_frame_by_frame
         np.testing.assert_array_equal(packed[1], [20 * k + s for k in range(3) for s in range(1, n + 1)])
 
         broken = [bytearray(f) for f in frames[:n]]
-        broken[7][-1] ^= 0xFF  # vehicle 8's CRC
+        bad = 8 if n >= 8 else 4
+        broken[bad - 1][-1] ^= 0xFF  # that vehicle's CRC
         for d in _pack([bytes(f) for f in broken]):
             router.sendto(d, dest)
         pos, events = _drain(link, n - 1)
         sid = np.concatenate([p.sysid for p in pos])
-        assert 8 not in sid and len(sid) == n - 1
+        assert bad not in sid and len(sid) == n - 1
         assert any("CRC" in getattr(ev, "reason", "") for ev in events)
     finally:
         link.close()
