@@ -428,7 +428,10 @@ ORIGIN_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_M
 # ---- stream builders (shared by both flavours) --------------------------------------------------
 
 def build_local_position_ned(core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
-    p = core.plant.p[rows] + core.noise[rows] + core.estimate_offset[rows]
+    if len(rows) == core.n:  # every vehicle (rows are ascending): the same values without three gathers
+        p = core.plant.p + core.noise + core.estimate_offset
+    else:
+        p = core.plant.p[rows] + core.noise[rows] + core.estimate_offset[rows]
     rec["time_boot_ms"] = core.time_boot_ms(rows)
     rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
     if core.cfg.no_velocity:

@@ -629,12 +629,12 @@ class MockServer:
         while self._jumps and self._jumps[0][0] <= t:
             _, i, d = self._jumps.pop(0)
             core.estimate_offset[i] += d
-        for i, resume in list(self._resume.items()):
+        for i, resume in list(self._resume.items()) if self._resume else ():
             if resume <= t:
                 del self._resume[i]
                 core.reset_vehicle(i)
                 core.alive[i] = True
-        self._n_alive = int(core.alive.sum())
+        self._n_alive = int(np.count_nonzero(core.alive))
 
     def _log_truth(self) -> None:
         core = self.core
