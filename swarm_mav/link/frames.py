@@ -216,7 +216,7 @@ class MissionFrame:
         """(N, 3) mission-frame position of each vehicle's origin; raises if one is unknown."""
         s = np.asarray(sysids, dtype=np.int64)
         off = self._offset[s]
-        if np.isnan(off[:, 0]).any():
+        if np.count_nonzero(np.isnan(off[:, 0])):
             missing = sorted(set(s[np.isnan(off[:, 0])].tolist()))
             raise LinkError(f"no EKF origin yet for vehicle sysid {missing} (need GPS_GLOBAL_ORIGIN, "
                             f"HOME_POSITION or GLOBAL_POSITION_INT)")
