@@ -126,14 +126,23 @@ def evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.nd
     """The brake for vehicles whose QP is infeasible, each on its own: `_evade_group` of one (the
     velocity brakes computed once for all, the answers scaled into the limit together: a jam of a
     whole ring is a thousand of these in one tick)."""
+    import daqp
+
     brake = velocity_brake(v, params)
     out = brake.copy()
     solved = np.zeros(len(problems), dtype=bool)
+    f_brake = brake * -params.brake_weight  # f's x part, as `_evade_solve` makes it, for all at once
     kept: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
-    for r, (_, A, b) in enumerate(problems):
-        sol = _evade_solve(A, b, brake[r:r + 1], params, kept)
-        if sol is not None:
-            out[r], solved[r] = sol, True
+    for r, (_, G, h) in enumerate(problems):  # `_evade_solve`'s arrays, kept per size, filled in the loop
+        n, m = G.shape[1], len(h)
+        arrays = kept.get((n, m))
+        if arrays is None:
+            arrays = kept[(n, m)] = _evade_arrays(n, m, params)
+        H, A, f, bu, bl, sense = arrays
+        A[:, :n], f[:n], bu[n + m:] = G, f_brake[r], h
+        sol, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
+        if flag == 1:
+            out[r], solved[r] = sol[:n], True
     out[solved] = saturate_rows(out[solved], params.limit)
     return out
 
@@ -190,21 +199,15 @@ def _evade_qp(G: np.ndarray, h: np.ndarray, brake: np.ndarray, params: FilterPar
     return brake if sol is None else saturate_rows(sol.reshape(brake.shape), params.limit)
 
 
-def _evade_solve(G: np.ndarray, h: np.ndarray, brake: np.ndarray, params: FilterParams,
-                 kept: dict[tuple[int, int], tuple[np.ndarray, ...]] | None = None) -> np.ndarray | None:
+def _evade_solve(G: np.ndarray, h: np.ndarray, brake: np.ndarray, params: FilterParams) -> np.ndarray | None:
     """The evasive QP's x (n,) before scaling into the limit, None where DAQP fails. Its arrays are
-    filled in place (np.r_ and np.diag cost ten times DAQP's own 6 us on these small problems), and
-    with kept (a dict) kept for the next problem of the same size: only G, the brake and h change
-    (DAQP reads its arguments and writes none of them)."""
+    filled in place (np.r_ and np.diag cost ten times DAQP's own 6 us on these small problems; `evade`
+    keeps them from one vehicle to the next of the same size: only G, the brake and h change, and DAQP
+    reads its arguments and writes none of them)."""
     import daqp
 
     n, m = G.shape[1], len(h)
-    arrays = None if kept is None else kept.get((n, m))
-    if arrays is None:
-        arrays = _evade_arrays(n, m, params)
-        if kept is not None:
-            kept[(n, m)] = arrays
-    H, A, f, bu, bl, sense = arrays
+    H, A, f, bu, bl, sense = _evade_arrays(n, m, params)
     A[:, :n] = G
     f[:n] = brake.ravel()
     f[:n] *= -params.brake_weight

@@ -21,7 +21,7 @@ to the whole, so if every vehicle meets its own share the pair meets the whole. 
 each (-dp . u_i <= b_ij / 2, the paper's alpha_i / (alpha_i + alpha_j) share with equal limits);
 split='nominal': half of the pair's slack at the two nominals each (`_split_rows`), which holds no
 vehicle whose pairs are all safe at the nominals. Each vehicle then has a 2- or 3-variable QP of its
-own: the fleet's N small QPs are solved together here, and `filter_vehicle` is the half split's QP
+own: the fleet's N small QPs are solved together (`cbf_solve`), and `filter_vehicle` is the half split's QP
 for one vehicle with its neighbours' positions and velocities, which is what an onboard agent runs.
 
 The geofence (a cylinder of geofence_radius_m about the mission origin) and the ceiling
@@ -30,16 +30,17 @@ carries the centripetal term |v_t|^2 / r). Saturation stays a hard limit: the QP
 by the limit and, if the solution's norm is still over it, adds the linearised bound
 (x* / |x*|) . x <= limit and solves again.
 
-Solving: the closed form where one constraint is active at the solution (the projection onto the
-most violated row, kept when it meets every other row and the norm), then where two or three are
-(`cbf_closed_form`, checked by the KKT conditions), all vehicles at once; otherwise its QP goes to DAQP
-(dual active set, exact on these small dense problems) or OSQP, selected by ``solver`` (see
-docs/theory.md, "Safety filter", for the measurements; the QPs live in `cbf_qp`).
-Where a vehicle's own QP is infeasible (a jam), the split form's trust that each neighbour meets
-its half fails: the fleet filter solves those vehicles together, one QP under the whole pair
-constraints, and has their neighbours take what is left (`cbf_solve.solve_rows`). Where that is infeasible too,
-the vehicles take the least violation, leaning to braking (velocity mode: towards a zero velocity
-setpoint), and `FilterResult.braked` reports it: never an unsafe or unsaturated setpoint.
+Solving (`cbf_solve`): the closed form where one constraint is active at the solution (the
+projection onto the most violated row, kept when it meets every other row and the norm), then where
+two or three are (`cbf_closed_form`, checked by the KKT conditions), all vehicles at once; a vehicle
+whose rows no command within the limit can meet is proved so (`cbf_closed_form.no_command`);
+otherwise its QP goes to DAQP (dual active set, exact on these small dense problems) or OSQP,
+selected by ``solver`` (see docs/theory.md, "Safety filter", for the measurements; the QPs live in
+`cbf_qp`). Where a vehicle's own QP is infeasible (a jam), the split form's trust that each neighbour
+meets its half fails: the fleet filter solves those vehicles together, one QP under the whole pair
+constraints, and has their neighbours take what is left (`cbf_solve.solve_rows`). Where that is
+infeasible too, the vehicles take the least violation, leaning to braking (velocity mode: towards a
+zero velocity setpoint), and `FilterResult.braked` reports it: never an unsafe or unsaturated setpoint.
 
 The filter is inactive when safe: a vehicle whose nominal command meets every constraint gets it
 back unchanged, bit for bit.
