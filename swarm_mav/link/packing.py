@@ -94,10 +94,10 @@ def pack_datagrams(frames: list[bytes], max_bytes: int = MAX_DATAGRAM) -> tuple[
 def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None,
                             stats: DecodeStats) -> tuple[PositionBatch, int] | None:
     """(positions, frames) when every datagram of the poll is whole unsigned LOCAL_POSITION_NED frames
-    of full length back to back (a network's step, packed by its router or mock), at least
-    PACKED_DECODE_MIN_FRAMES in all: every frame's CRC checked and its fields decoded in a few numpy
-    calls, in arrival order, a bad one counted in ``stats`` and dropped (fewer frames, a small fleet's
-    step: the same checks and values frame by frame, with the C CRC). None for any other poll."""
+    of full length back to back (a network's step, packed by its router or mock): every frame's CRC
+    checked and its fields decoded, in arrival order, a bad one counted in ``stats`` and dropped. From
+    PACKED_DECODE_MIN_FRAMES frames in a few numpy calls; below, a small fleet's step, frame by frame
+    with the C CRC (the same checks and values). None for any other poll."""
     size = _LPN_FRAME_LEN
     counts: list[int] = []
     for d in datagrams:
