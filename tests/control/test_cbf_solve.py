@@ -220,3 +220,33 @@ def test_a_ring_pressed_from_both_sides_asks_the_solver_nothing(monkeypatch):
     f = safety_filter.filter_fleet(p, v, x_nom, prm)
     assert r.braked.all() and proved == 0 and asked["n"] >= n
     assert np.array_equal(r.command, f.command) and np.array_equal(r.kinds, f.kinds)
+
+
+
+def test_three_level_rows_are_not_tried_as_a_corner(monkeypatch):
+    """In 3D a vehicle whose top rows are all level (a_z = 0: pairs at one altitude) has no point where
+    three of them meet (their determinant is exactly 0), so few_active tries no triple for it; a vehicle
+    with the ceiling among its rows still gets its triples. The answers found are the QP's (DAQP's)."""
+    rng = np.random.default_rng(9)
+    n = 50
+    xn = rng.normal(size=(n, 3)) * 2.0
+    a = rng.normal(size=(4 * n, 3))
+    a[:, 2] = 0.0
+    a[4 * (n - 1)] = [0.0, 0.0, -1.0]  # the last vehicle's first row: the ceiling
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    owner = np.repeat(np.arange(n), 4)
+    b = np.einsum("ij,ij->i", a, xn[owner]) - rng.uniform(0.1, 1.0, size=4 * n)  # all four broken
+    tried: list[int] = []
+    project3 = cbf_closed_form._project3
+
+    def spy(x0, A, bb):
+        tried.append(len(x0))
+        return project3(x0, A, bb)
+
+    monkeypatch.setattr(cbf_closed_form, "_project3", spy)
+    x, ok = cbf_closed_form.few_active(xn, owner, a, b, np.ones(n, dtype=bool), 10.0)
+    assert tried and max(tried) == 1  # only the ceiling's vehicle tries triples
+    prm = FilterParams("acceleration", 1.0, 10.0, 2.0, dt_s=DT)
+    found = np.flatnonzero(ok)
+    sols = cbf_qp.solve_qps([(xn[i], a[owner == i], b[owner == i]) for i in found], prm)
+    assert len(found) >= 10 and all(np.allclose(x[i], sol, atol=1e-9) for i, sol in zip(found, sols, strict=True))
