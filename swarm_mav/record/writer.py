@@ -86,6 +86,12 @@ class EventText(Protocol):
     def text(self) -> str: ...
 
 
+def _event_text(text: Any) -> str | EventText:
+    """The event's text as the writer takes it: an EventText as it is (its text() is called there),
+    anything else as str (an object whose `text` is a plain attribute, such as a StatusText, too)."""
+    return text if not isinstance(text, str) and callable(getattr(text, "text", None)) else str(text)
+
+
 def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
     """Broadcast a scalar or (N,) value to an (N,) array copy."""
     a = np.asarray(x, dtype=dtype)
@@ -266,7 +272,7 @@ class FlightRecorder:
         """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time.
         text: a string, or an EventText whose text() the writer calls."""
         self._put(("event", str(kind), None if sysid is None else int(sysid),
-                   None if t_ns is None else _t(t_ns), text if hasattr(text, "text") else str(text)), "event", 1)
+                   None if t_ns is None else _t(t_ns), _event_text(text)), "event", 1)
 
     def tick(self, t_ns: int, tick: int, sysids: Sequence[int] | np.ndarray, *,
              p_hat: Any = None, v_hat: Any = None, covariance: Any = None,

@@ -86,3 +86,15 @@ def test_active_pairs_once_each_lower_first_in_order() -> None:
     assert got is not None and got.tolist() == [[int(sysids[a]), int(sysids[b])] for a, b in expected]
     empty = SimpleNamespace(command=SimpleNamespace(safety=SimpleNamespace(result=SimpleNamespace(pairs=pairs[:0]))))
     assert active_pairs(empty, sysids) is None  # type: ignore[arg-type]
+
+
+def test_an_event_whose_text_is_a_plain_attribute_is_written_as_its_string(tmp_path: Any) -> None:
+    """Only an EventText (a text() method) is formatted by the writer; anything else is str()-ed here."""
+    note = SimpleNamespace(text="a plain attribute")
+    path = tmp_path / "run.mcap"
+    with FlightRecorder(path, MISSION, mode="process") as rec:
+        rec.event("note", note, t_ns=5)  # type: ignore[arg-type]
+        rec.event("note", "plain", t_ns=6)
+    with open_record(path) as r:
+        texts = [e["text"] for e in r.topic(S.EVENTS_TOPIC) if e["kind"] == "note"]
+    assert texts == [str(note), "plain"]
