@@ -68,8 +68,8 @@ class BudgetSummary:
         first, last = self.late_by_second[0][0], self.late_by_second[-1][0]
         per_s = round(1.0 / self.period_s)
         text = (f"late periods: {self.late_ticks} in {len(self.late_by_second)} second(s) of mission time, "
-                f"t = {first}-{last + 1} s; the worst, t = {worst[0]}-{worst[0] + 1} s, had {worst[1]} of its "
-                f"{per_s} periods late")
+                f"t = {first}-{last + 1} s; the worst, t = {worst[0]}-{worst[0] + 1} s, had {worst[1]} late "
+                f"(of {per_s} periods a second; more: the loop fell behind by seconds there)")
         if self.worst_second_cpu_pct is not None and self.worst_second_wall_pct is not None:
             text += (f" (its ticks' work: {self.worst_second_wall_pct:.0f}% of the period wall, "
                      f"{self.worst_second_cpu_pct:.0f}% CPU)")

@@ -90,7 +90,8 @@ def test_late_periods_are_placed_in_mission_time_and_the_worst_second_named() ->
     assert s.cpu_median_pct == pytest.approx(25.0)
     line = s.burst_line()
     assert line is not None and "28 in 2 second(s) of mission time, t = 6-9 s" in line
-    assert "the worst, t = 6-7 s, had 25 of its 50 periods late" in line and "150% of the period wall, 75% CPU" in line
+    assert "the worst, t = 6-7 s, had 25 late (of 50 periods a second" in line
+    assert "150% of the period wall, 75% CPU" in line
     d = s.to_dict()
     assert d["late_by_second"] == {"6": 25, "8": 3} and d["worst_second_s"] == 6
     json.dumps(d)  # metrics.json takes it as it is
