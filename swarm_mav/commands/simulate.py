@@ -69,13 +69,14 @@ def _check_result_size(scenario: object, dt: float, path: str) -> None:
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from swarm_mav.commands.check import load_scenario
+    from swarm_mav.commands.check import load_scenario, require_certified
     from swarm_mav.simulate import resolve_loop, simulate
 
     if not (args.dt > 0 and math.isfinite(args.dt)):
         raise MissionError(f"--dt must be a number of seconds > 0, got {args.dt}")
-    scenario = load_scenario(args.mission, check=True)
-    _check_result_size(scenario, args.dt, args.mission)
+    scenario = load_scenario(args.mission, check=False)
+    _check_result_size(scenario, args.dt, args.mission)  # (the check's fence sampling grows with duration_s)
+    require_certified(scenario, args.mission)
     if scenario.observer == "kalman" and args.loop == "continuous":
         raise MissionError("the Kalman observer is a discrete filter: use --loop sampled (or auto)",
                            path=args.mission, field="observer.type")
