@@ -15,7 +15,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import collections
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -108,22 +108,20 @@ def _packed_among_cold(datas: list[bytes], times: list[float], stats: codec.Deco
     path, ~2 ms a network at 250 vehicles): the packed datagrams in one numpy pass, the rest as
     decode_poll takes them. Same positions in the same (arrival) order, same counts; None (decode
     the whole poll) unless the rest hold no LOCAL_POSITION_NED."""
-    hot = [i for i, d in enumerate(datas) if is_packed_positions(d)]
+    is_hot = [is_packed_positions(d) for d in datas]
+    hot = [i for i, h in enumerate(is_hot) if h]
     if not hot or len(hot) == len(datas):
         return None
-    hot_stats, rest_stats = codec.DecodeStats(), codec.DecodeStats()
-    packed = decode_packed_positions([datas[i] for i in hot], [times[i] for i in hot], hot_stats)
+    mine = codec.DecodeStats()  # (added to `stats` only when this answer stands: no count twice)
+    packed = decode_packed_positions([datas[i] for i in hot], [times[i] for i in hot], mine)
     if packed is None:
         return None
-    rest = [i for i in range(len(datas)) if not is_packed_positions(datas[i])]
-    pb_rest, other, split = codec.decode_poll([datas[i] for i in rest], [times[i] for i in rest], stats=rest_stats)
+    rest = [i for i, h in enumerate(is_hot) if not h]
+    pb_rest, other, split = codec.decode_poll([datas[i] for i in rest], [times[i] for i in rest], stats=mine)
     if len(pb_rest):
         return None
-    for st in (hot_stats, rest_stats):
-        stats.crc_errors += st.crc_errors
-        stats.length_errors += st.length_errors
-        stats.signature_failures += st.signature_failures
-        stats.unsigned += st.unsigned
+    for f in fields(codec.DecodeStats):
+        setattr(stats, f.name, getattr(stats, f.name) + getattr(mine, f.name))
     return packed[0], packed[1] - len(hot), [rest[j] for j in other], {rest[j]: v for j, v in split.items()}
 
 
