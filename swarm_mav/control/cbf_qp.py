@@ -126,23 +126,19 @@ def evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.nd
     """The brake for vehicles whose QP is infeasible, each on its own: `_evade_group` of one (the
     velocity brakes computed once for all, the answers scaled into the limit together: a jam of a
     whole ring is a thousand of these in one tick)."""
-    import daqp
-
     brake = velocity_brake(v, params)
     out = brake.copy()
     solved = np.zeros(len(problems), dtype=bool)
     f_brake = brake * -params.brake_weight  # f's x part, as `_evade_solve` makes it, for all at once
     kept: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
-    for r, (_, G, h) in enumerate(problems):  # `_evade_solve`'s arrays, kept per size, filled in the loop
+    for r, (_, G, h) in enumerate(problems):  # `_evade_solve`'s arrays kept per size
         n, m = G.shape[1], len(h)
         arrays = kept.get((n, m))
         if arrays is None:
             arrays = kept[(n, m)] = _evade_arrays(n, m, params)
-        H, A, f, bu, bl, sense = arrays
-        A[:, :n], f[:n], bu[n + m:] = G, f_brake[r], h
-        sol, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
-        if flag == 1:
-            out[r], solved[r] = sol[:n], True
+        sol = _evade_solve(G, h, f_brake[r], arrays)
+        if sol is not None:
+            out[r], solved[r] = sol, True
     out[solved] = saturate_rows(out[solved], params.limit)
     return out
 
@@ -195,23 +191,20 @@ def _evade_group(G: np.ndarray, h: np.ndarray, v: np.ndarray, params: FilterPara
 
 def _evade_qp(G: np.ndarray, h: np.ndarray, brake: np.ndarray, params: FilterParams) -> np.ndarray:
     """`_evade_group` with the velocity brakes given (V, k)."""
-    sol = _evade_solve(G, h, brake, params)
+    sol = _evade_solve(G, h, brake.ravel() * -params.brake_weight, _evade_arrays(G.shape[1], len(h), params))
     return brake if sol is None else saturate_rows(sol.reshape(brake.shape), params.limit)
 
 
-def _evade_solve(G: np.ndarray, h: np.ndarray, brake: np.ndarray, params: FilterParams) -> np.ndarray | None:
-    """The evasive QP's x (n,) before scaling into the limit, None where DAQP fails. Its arrays are
-    filled in place (np.r_ and np.diag cost ten times DAQP's own 6 us on these small problems; `evade`
-    keeps them from one vehicle to the next of the same size: only G, the brake and h change, and DAQP
-    reads its arguments and writes none of them)."""
+def _evade_solve(G: np.ndarray, h: np.ndarray, f_x: np.ndarray, arrays: tuple[np.ndarray, ...]) -> np.ndarray | None:
+    """The evasive QP's x (n,) before scaling into the limit, None where DAQP fails; f_x : (n,) f's x
+    part (-brake_weight x the brake). `arrays` (`_evade_arrays`) are filled in place: np.r_ and
+    np.diag cost ten times DAQP's own 6 us on these small problems, and `evade` keeps them from one
+    vehicle to the next of the same size (only G, f_x and h change; DAQP writes none of its arguments)."""
     import daqp
 
     n, m = G.shape[1], len(h)
-    H, A, f, bu, bl, sense = _evade_arrays(n, m, params)
-    A[:, :n] = G
-    f[:n] = brake.ravel()
-    f[:n] *= -params.brake_weight
-    bu[n + m:] = h
+    H, A, f, bu, bl, sense = arrays
+    A[:, :n], f[:n], bu[n + m:] = G, f_x, h
     sol, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
     return np.asarray(sol[:n], dtype=float) if flag == 1 else None
 
