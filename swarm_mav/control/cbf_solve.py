@@ -43,6 +43,11 @@ class Constraints:
     def __len__(self) -> int:
         return len(self.b)
 
+    def select(self, rows: np.ndarray, b: np.ndarray | None = None) -> Constraints:
+        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given."""
+        return Constraints(self.owner[rows], self.other[rows], self.kind[rows], self.a[rows],
+                           (self.b if b is None else b)[rows])
+
 
 
 def _row_max(owner: np.ndarray, value: np.ndarray) -> np.ndarray:
@@ -182,7 +187,7 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         redo = np.zeros(N, dtype=bool)
         redo[cons.owner[take]] = True
         sel = redo[cons.owner]
-        sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], b[sel])
+        sub = cons.select(sel, b)
         around = kept_pass(xn, v, sub, params, None if before is None else before[1])
         x2, ch2, br2 = around.x, around.changed, around.braked
         x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
@@ -216,7 +221,7 @@ def kept_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterPa
     x, changed, braked = before.x.copy(), before.changed.copy(), before.braked.copy()
     if redo.any():
         sel = redo.take(cons.owner)
-        sub = Constraints(cons.owner[sel], cons.other[sel], cons.kind[sel], cons.a[sel], cons.b[sel])
+        sub = cons.select(sel)
         x2, ch2, br2 = solve_pass(xn, v, sub, params, brake)
         x[redo], changed[redo], braked[redo] = x2[redo], ch2[redo], br2[redo]
     return Pass(cons, brake, x, changed, braked)
