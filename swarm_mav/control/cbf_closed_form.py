@@ -17,25 +17,33 @@ from itertools import combinations
 
 import numpy as np
 
-__all__ = ["few_active", "no_command"]
+__all__ = ["Ranked", "few_active", "no_command", "rank_rows"]
 
 FEAS_TOL = 1e-7  # the same tolerance as the solvers' check (cbf_qp.FEAS_TOL)
 GRAM_MIN = 1e-9  # below this determinant the rows are (nearly) parallel: no closed form
 PROOF_MARGIN = 1e-4  # a proof that no command exists holds by this much more than DAQP's 1e-6 and FEAS_TOL
 
 
-def _ranked_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
-                 todo: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+Ranked = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # `rank_rows`' answer
+
+
+def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
+              todo: np.ndarray, top: int = 4) -> Ranked:
     """(veh (T,), R (T, top) row indices by violation, -1 padded; rows (M,), their vehicle
-    positions (M,)) for the vehicles `todo` (N,) bool."""
+    positions (M,)) for the vehicles `todo` (N,) bool. A vehicle's ranks are its own: those of the
+    vehicles of a subset of todo are the same (`no_command` takes the ranking of a superset)."""
     rows = np.flatnonzero(todo[owner])
     own = owner.take(rows)
     slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
     order = np.lexsort((-slack, own))
     r_sorted, o_sorted = rows[order], own[order]
-    veh, first = np.unique(o_sorted, return_index=True)
-    pos = np.searchsorted(veh, o_sorted)
-    rank = np.arange(len(o_sorted)) - first[pos]
+    start = np.empty(len(o_sorted), dtype=bool)  # np.unique's answer for sorted owners, without its cost
+    start[:1] = True
+    np.not_equal(o_sorted[1:], o_sorted[:-1], out=start[1:])
+    first = np.flatnonzero(start)
+    veh = o_sorted.take(first)
+    pos = np.cumsum(start) - 1
+    rank = np.arange(len(o_sorted)) - first.take(pos)
     R = np.full((len(veh), top), -1, dtype=np.intp)
     keep = rank < top
     R[pos[keep], rank[keep]] = r_sorted[keep]
@@ -43,73 +51,99 @@ def _ranked_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray
 
 
 def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
-               limit: float, top: int = 4) -> tuple[np.ndarray, np.ndarray]:
+               limit: float, top: int = 4, ranked: Ranked | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The QP's answer for each vehicle in `todo` (N,) bool where two or three of its `top` most
     violated rows bind (three only in 3D). xn : (N, k); owner, a, b : the rows (owner-sorted or
     not). Returns (x (N, k), ok (N,)): ok marks the vehicles whose answer was found (the others'
     rows of x are xn's). The QP is strictly convex, so a candidate that meets the KKT conditions is
-    its answer: each vehicle leaves the search at its first (the combinations in order of rank)."""
+    its answer: each vehicle takes its first (the combinations in order of rank). Every pair of
+    ranks is tried at once (`_stages`: the top two rows, then the others), then every triple: three
+    numpy passes, not one per combination (numpy's cost per call was most of a tick's closed forms).
+    ranked : `rank_rows` of these vehicles, where the caller has it."""
     N, k = xn.shape
     x, ok = xn.copy(), np.zeros(N, dtype=bool)
     if not todo.any():
         return x, ok
-    veh, R, rows, row_pos = _ranked_rows(xn, owner, a, b, todo, top)
+    veh, R, rows, row_pos = rank_rows(xn, owner, a, b, todo, top) if ranked is None else ranked
     T = len(veh)
     x0 = xn.take(veh, axis=0)
+    order = np.argsort(row_pos, kind="stable")  # each vehicle's rows together, for the KKT checks
+    rows, row_pos = rows.take(order), row_pos.take(order)
     a_rows, b_rows = a.take(rows, axis=0), b.take(rows)
-    best_x = np.zeros((T, k))
     found = np.zeros(T, dtype=bool)
-    alive = np.arange(T)
-    pos_of = np.full(T, -1)
-    combos = [c for m in ((2, 3) if k == 3 else (2,)) for c in combinations(range(top), m)]
     flat = np.zeros(T, dtype=bool)  # 3D, top rows all level (a_z = 0): three of them never meet in a point
     if k == 3:
         flat = ((a.take(np.where(R >= 0, R, 0), axis=0)[:, :, 2] == 0.0) | (R < 0)).all(axis=1)
-    for ranks in combos:
-        can = R.take(alive, axis=0)[:, max(ranks)] >= 0  # the vehicles with that many rows
-        if len(ranks) == 3:  # (their determinant is exactly 0: the closed form would refuse them)
-            can &= ~flat.take(alive)
-        use = alive[can]
+    for combos in _STAGES[top] if k == 3 else _STAGES[top][:2]:
+        can = R[:, combos[:, -1]] >= 0  # (T, C): the vehicles with that many rows
+        can &= ~(found if combos.shape[1] == 2 else found | flat)[:, None]
+        use, c = np.nonzero(can)  # vehicle by vehicle, each one's combinations in order of rank
         if not use.size:
             continue
-        S = R.take(use, axis=0)[:, ranks]
-        cand, valid = (_project2 if len(ranks) == 2 else _project3)(x0.take(use, axis=0), a.take(S, axis=0), b.take(S))
+        S = R[use[:, None], combos[c]]
+        project = _project2 if combos.shape[1] == 2 else _project3
+        cand, valid = project(x0.take(use, axis=0), a.take(S, axis=0), b.take(S))
         valid &= np.einsum("ij,ij->i", cand, cand) <= limit * limit
-        pos_of[use] = np.arange(len(use))
-        rp = pos_of.take(row_pos)
-        sel = np.flatnonzero(rp >= 0)
-        rp = rp.take(sel)
-        miss = np.einsum("ij,ij->i", a_rows.take(sel, axis=0), cand.take(rp, axis=0)) - b_rows.take(sel) > FEAS_TOL
-        valid &= np.bincount(rp[miss], minlength=len(use)) == 0
-        pos_of[use] = -1
-        best_x[use[valid]] = cand[valid]
-        found[use[valid]] = True
-        alive = alive[~found[alive]]
-    x[veh[found]] = best_x[found]
+        valid &= ~_misses(a_rows, b_rows, row_pos, use, cand, T)
+        at = np.flatnonzero(valid)
+        served, first = np.unique(use.take(at), return_index=True)  # each vehicle's first valid candidate
+        x[veh.take(served)] = cand.take(at.take(first), axis=0)
+        found[served] = True
     ok[veh[found]] = True
     return x, ok
 
 
+def _stages(top: int) -> tuple[np.ndarray, ...]:
+    """few_active's rank combinations (C, m) in order, in three passes: the top two rows (the usual
+    answer, tried by every vehicle), the other pairs, the triples (each by the vehicles still unserved)."""
+    pairs = np.array(list(combinations(range(top), 2)), dtype=np.intp).reshape(-1, 2)
+    return pairs[:1], pairs[1:], np.array(list(combinations(range(top), 3)), dtype=np.intp).reshape(-1, 3)
+
+
+_STAGES = {top: _stages(top) for top in range(2, 7)}
+
+
+def _misses(a_rows: np.ndarray, b_rows: np.ndarray, row_pos: np.ndarray, use: np.ndarray, cand: np.ndarray,
+            T: int) -> np.ndarray:
+    """(P,) the candidates cand (P, k) of vehicles use (P,) (sorted, < T) that break one of their
+    vehicle's rows (a_rows, b_rows of vehicles row_pos, sorted) by more than FEAS_TOL: each row
+    against each candidate of its vehicle."""
+    per = np.bincount(use, minlength=T)  # candidates per vehicle
+    reps = per.take(row_pos)
+    row = np.repeat(np.arange(len(row_pos)), reps)
+    skip = np.repeat(np.cumsum(reps) - reps, reps)  # where each row's run of candidates starts
+    which = (np.cumsum(per) - per).take(row_pos.take(row)) + np.arange(len(row)) - skip
+    miss = np.einsum("ij,ij->i", a_rows.take(row, axis=0), cand.take(which, axis=0)) - b_rows.take(row) > FEAS_TOL
+    return np.bincount(which[miss], minlength=len(use)) > 0
+
+
 def no_command(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
-               limit: float, top: int = 4) -> np.ndarray:
+               limit: float, top: int = 4, ranked: Ranked | None = None) -> np.ndarray:
     """(N,) the vehicles in `todo` (N,) bool (each with a row xn breaks) that no command within the
     limit can serve, proved from their `top` most violated rows: a row with b < -limit (|a . x| <=
     |x|), or two rows a1 . x <= b1, a2 . x <= b2, whose sum (a1 + a2) . x <= b1 + b2 no x with |x| <=
     limit meets where b1 + b2 < -|a1 + a2| limit (Farkas, with the norm ball): a vehicle pressed from
     both sides in a jam. Each holds by PROOF_MARGIN, so the solver, within its tolerances, finds
-    these QPs infeasible too: its answer, known without asking it."""
+    these QPs infeasible too: its answer, known without asking it. ranked : `rank_rows` of these
+    vehicles or more (with the same top), where the caller has it."""
     out = np.zeros(len(xn), dtype=bool)
     if not todo.any():
         return out
-    veh, R, _, _ = _ranked_rows(xn, owner, a, b, todo, top)
+    if ranked is None:
+        veh, R = rank_rows(xn, owner, a, b, todo, top)[:2]
+    else:
+        mine = todo.take(ranked[0])
+        veh, R = ranked[0][mine], ranked[1][mine]
     has = R >= 0
     rows = np.where(has, R, 0)
     bound = limit + PROOF_MARGIN
     hit = (has & (b.take(rows) < -bound)).any(axis=1)
-    for i, j in combinations(range(top), 2):
-        s = a.take(rows[:, i], axis=0) + a.take(rows[:, j], axis=0)
-        both = b.take(rows[:, i]) + b.take(rows[:, j])
-        hit |= has[:, j] & (both < -np.sqrt(np.einsum("ij,ij->i", s, s)) * limit - PROOF_MARGIN)
+    pairs = _STAGES[top][0].tolist() + _STAGES[top][1].tolist()  # every pair of ranks, for all vehicles at once
+    i, j = rows[:, [c[0] for c in pairs]].ravel(), rows[:, [c[1] for c in pairs]].ravel()
+    s = a.take(i, axis=0) + a.take(j, axis=0)
+    both = b.take(i) + b.take(j)
+    proved = both < -np.sqrt(np.einsum("ij,ij->i", s, s)) * limit - PROOF_MARGIN
+    hit |= (has[:, [c[1] for c in pairs]] & proved.reshape(len(veh), len(pairs))).any(axis=1)
     out[veh[hit]] = True
     return out
 

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm_mav.control.cbf_closed_form import few_active, no_command
+from swarm_mav.control.cbf_closed_form import few_active, no_command, rank_rows
 from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
 
 if TYPE_CHECKING:
@@ -98,8 +98,10 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     x = xn.copy()
     x[ok] = cand[ok]
     changed = n_viol > 0
-    if params.closed_form:  # two or three binding rows, in closed form for all vehicles at once
-        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit)
+    ranked = None  # the closed forms' ranking of each vehicle's rows, shared by `few_active` and `no_command`
+    if params.closed_form and (changed & ~ok).any():  # two or three binding rows, in closed form for all at once
+        ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok)
+        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked)
         x[ok2] = x2[ok2]
         ok |= ok2
     need = np.flatnonzero(changed & ~ok)
@@ -108,7 +110,7 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         problems = _problems(xn, cons, need)
         hopeless = np.zeros(len(need), dtype=bool)  # infeasible in closed form (`no_command`): no QP to solve
         if params.closed_form:
-            hopeless = no_command(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit).take(need)
+            hopeless = no_command(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked).take(need)
         tried = np.flatnonzero(~hopeless)
         for r, sol in zip(tried, solve_qps([problems[r] for r in tried], params), strict=True):
             hopeless[r] = sol is None

@@ -218,8 +218,11 @@ def _fence_floor(gap: np.ndarray, r: np.ndarray, s: np.ndarray, params: FilterPa
     return np.where(root >= s, floor, -np.inf)
 
 
+_Block: TypeAlias = "tuple[np.ndarray, np.ndarray, np.ndarray, int]"  # one-vehicle rows: (owners, a, b, kind)
+
+
 def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams,
-                bound: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+                bound: np.ndarray | None = None) -> list[_Block]:
     """(owners, a, b, kind) blocks for the geofence cylinder, the ceiling and the speed limit.
     bound : (len(idx),) the rows are only needed where b < bound (None: everywhere)."""
     out = []
@@ -257,7 +260,7 @@ def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterPar
 def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: np.ndarray,
                       params: FilterParams, symmetric: bool = False,
                       bound: float | np.ndarray | None = None, nominal: np.ndarray | None = None,
-                      deviation: np.ndarray | None = None) -> Constraints:
+                      deviation: np.ndarray | None = None, fences: list[_Block] | None = None) -> Constraints:
     """Every vehicle's rows. p, v : (N, k) mission-frame positions and velocity estimates;
     pairs : (P, 2) directed (owner, other) pairs to constrain; owners : vehicles to fence.
     symmetric : pairs are unordered instead, each pair's row computed once and given to both
@@ -265,7 +268,8 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
     command of norm <= bound can break (|a . x| <= |x|; a pair's two rows go together, held to the
     larger of their vehicles' bounds); a float, or (N,) one per vehicle. nominal : (N, k) the nominal
     split (`_split_rows`: each row's b shifted by the pair's mean nominal), with deviation : (N,) each
-    vehicle's bound on |x - x_nominal| (rows it cannot break within it are dropped too; None: no such bound)."""
+    vehicle's bound on |x - x_nominal| (rows it cannot break within it are dropped too; None: no such bound).
+    fences : `_fence_rows` of (p, v, owners, params, bound), where the caller has them (the rounds of a tick)."""
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     own, oth = pairs[:, 0], pairs[:, 1]
     a_pair, b_pair = _pair_rows(p, v, own, oth, params)
@@ -280,7 +284,9 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
         a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.concatenate([b_pair, b_pair if nominal is None else b_back])
     blocks = [(own, oth, np.full(len(own), KIND_PAIR), a_pair, b_pair)]
     owners = np.asarray(owners, dtype=np.intp)
-    for i, a, b, bit in _fence_rows(p, v, owners, params, None if per is None else per.take(owners)):
+    if fences is None:
+        fences = _fence_rows(p, v, owners, params, None if per is None else per.take(owners))
+    for i, a, b, bit in fences:
         if per is not None:
             keep = b < per.take(i)
             if nominal is not None and deviation is not None:  # and only where it can bind within the deviation
@@ -423,6 +429,7 @@ def _fleet_nominal(tree_of: Callable[[], cKDTree] | None, p: np.ndarray, v: np.n
     spreads = vehicle_spreads(p, v, idx, params, xn) if tree_of is not None else None  # alike every round
     solved = None  # the last round's passes (`cbf_solve.kept_pass`)
     listed = None
+    fences = _fence_rows(p, v, idx, params, reach.take(idx))  # alike every round (reach stays the limit)
     while True:
         if tree_of is not None and 0 < len(grown) <= GROWN_BALLS * len(idx):  # balls about the grown ones
             pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, grown, pairs, spreads)
@@ -430,7 +437,8 @@ def _fleet_nominal(tree_of: Callable[[], cKDTree] | None, p: np.ndarray, v: np.n
             pairs, min_sep, listed = split_pairs(kept, tree_of, p, v, xn, idx, reach, params, dev, spreads)
         else:
             pairs, min_sep = _pairs(None if tree_of is None else tree_of(), p, v, idx, reach, params, xn, dev, spreads)
-        cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach, nominal=xn, deviation=dev)
+        cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach, nominal=xn, deviation=dev,
+                                 fences=fences)
         x, changed, braked, first, solved = solve_rows(xn, v, cons, params, solved)
         dx, d1 = x - xn, first - xn
         moved = np.sqrt(np.maximum(np.einsum("ij,ij->i", dx, dx), np.einsum("ij,ij->i", d1, d1)))

@@ -236,17 +236,126 @@ def test_three_level_rows_are_not_tried_as_a_corner(monkeypatch):
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     owner = np.repeat(np.arange(n), 4)
     b = np.einsum("ij,ij->i", a, xn[owner]) - rng.uniform(0.1, 1.0, size=4 * n)  # all four broken
-    tried: list[int] = []
+    tried: list[np.ndarray] = []
     project3 = cbf_closed_form._project3
 
     def spy(x0, A, bb):
-        tried.append(len(x0))
+        tried.append(x0.copy())
         return project3(x0, A, bb)
 
     monkeypatch.setattr(cbf_closed_form, "_project3", spy)
     x, ok = cbf_closed_form.few_active(xn, owner, a, b, np.ones(n, dtype=bool), 10.0)
-    assert tried and max(tried) == 1  # only the ceiling's vehicle tries triples
+    assert tried and all((x0 == xn[n - 1]).all() for x0 in tried)  # only the ceiling's vehicle tries triples
     prm = FilterParams("acceleration", 1.0, 10.0, 2.0, dt_s=DT)
     found = np.flatnonzero(ok)
     sols = cbf_qp.solve_qps([(xn[i], a[owner == i], b[owner == i]) for i in found], prm)
     assert len(found) >= 10 and all(np.allclose(x[i], sol, atol=1e-9) for i, sol in zip(found, sols, strict=True))
+
+
+def _one_at_a_time(xn, owner, a, b, limit, top=4):
+    """few_active's answer the plain way: each vehicle alone, its rank combinations one by one in
+    order (pairs, then triples in 3D), the first whose projection meets the KKT conditions."""
+    from itertools import combinations
+
+    N, k = xn.shape
+    x, ok = xn.copy(), np.zeros(N, dtype=bool)
+    for i in range(N):
+        rows = np.flatnonzero(owner == i)
+        if not len(rows):
+            continue
+        slack = a[rows] @ xn[i] - b[rows]
+        ranked = rows[np.argsort(-slack, kind="stable")][:top]
+        level = k == 3 and bool((a[ranked, 2] == 0.0).all())
+        for m in (2, 3) if k == 3 else (2,):
+            for combo in combinations(range(len(ranked)), m):
+                if m == 3 and level:
+                    continue
+                S = ranked[list(combo)]
+                project = cbf_closed_form._project2 if m == 2 else cbf_closed_form._project3
+                cand, valid = project(xn[i][None], a[S][None], b[S][None])
+                if valid[0] and cand[0] @ cand[0] <= limit * limit and not (a[rows] @ cand[0] - b[rows] > 1e-7).any():
+                    x[i], ok[i] = cand[0], True
+                    break
+            if ok[i]:
+                break
+    return x, ok
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_few_active_is_each_vehicles_first_combination_that_holds(dim):
+    """few_active tries every pair of ranks for all vehicles in one pass (then the triples) where it
+    used to loop over the combinations: its answers are bit for bit those of each vehicle taking its
+    combinations one at a time in rank order (the first that meets the KKT conditions), on fleets
+    of 1-8 rows a vehicle, shuffled rows, level rows, most vehicles served."""
+    rng = np.random.default_rng(20 + dim)
+    served = 0
+    for trial in range(12):
+        n = int(rng.integers(5, 40))
+        m = rng.integers(1, 9, size=n)
+        owner = np.repeat(np.arange(n), m)
+        a = rng.normal(size=(len(owner), dim))
+        if trial % 3 == 0:
+            a[: len(owner) // 2, -1] = 0.0
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        xn = rng.normal(size=(n, dim)) * 2.0
+        b = np.einsum("ij,ij->i", a, xn[owner]) - rng.uniform(-1.0, 1.5, size=len(owner))
+        if trial % 4 == 1:
+            shuffle = rng.permutation(len(owner))
+            owner, a, b = owner[shuffle], a[shuffle], b[shuffle]
+        x, ok = cbf_closed_form.few_active(xn, owner, a, b, np.ones(n, dtype=bool), 6.0)
+        x_ref, ok_ref = _one_at_a_time(xn, owner, a, b, 6.0)
+        assert np.array_equal(ok, ok_ref) and np.array_equal(x, x_ref)
+        served += int(ok.sum())
+    assert served >= 40
+
+
+def test_no_command_takes_the_ranking_of_more_vehicles():
+    """solve_pass ranks the rows once (`rank_rows`, for the vehicles the closed forms try) and gives
+    that ranking to no_command for the fewer vehicles left: the same proofs as ranking them anew."""
+    rng = np.random.default_rng(4)
+    n = 300
+    m = rng.integers(1, 6, size=n)
+    owner = np.repeat(np.arange(n), m)
+    a = rng.normal(size=(len(owner), 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    xn = rng.normal(size=(n, 3)) * 3.0
+    b = np.einsum("ij,ij->i", a, xn[owner]) - rng.uniform(0.0, 9.0, size=len(owner))
+    more, fewer = rng.random(n) < 0.9, np.zeros(n, dtype=bool)
+    fewer[::2] = True
+    fewer &= more
+    ranked = cbf_closed_form.rank_rows(xn, owner, a, b, more)
+    proved = cbf_closed_form.no_command(xn, owner, a, b, fewer, 4.0, ranked=ranked)
+    assert np.array_equal(proved, cbf_closed_form.no_command(xn, owner, a, b, fewer, 4.0))
+    assert 20 < proved.sum() < fewer.sum() and not proved[~fewer].any()
+
+
+def test_the_rounds_of_a_tick_share_one_set_of_fence_rows(monkeypatch):
+    """The nominal split's rounds keep the limit as every vehicle's reach, so their geofence, ceiling
+    and speed rows are alike: built once a tick (`_fence_rows`), and the constraints built from them
+    are every bit those built anew."""
+    p, v, x_nom = _crowd(60, 3)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal", geofence_radius_m=6.0,
+                       max_altitude_m=20.0)
+    calls = {"fence": 0, "rounds": 0}
+    fence_rows, solve_rows = safety_filter._fence_rows, safety_filter.solve_rows
+
+    def fences(*args, **kw):
+        calls["fence"] += 1
+        return fence_rows(*args, **kw)
+
+    def rounds(*args, **kw):
+        calls["rounds"] += 1
+        return solve_rows(*args, **kw)
+
+    monkeypatch.setattr(safety_filter, "_fence_rows", fences)
+    monkeypatch.setattr(safety_filter, "solve_rows", rounds)
+    safety_filter.filter_fleet(p, v, x_nom, prm)
+    assert calls["rounds"] >= 2 and calls["fence"] == 1
+    idx, reach = np.arange(60), np.full(60, prm.limit)
+    pairs = np.array([(i, j) for i in range(60) for j in range(i + 1, 60)])
+    dev = np.linspace(0.0, 2.0 * prm.limit, 60)
+    kw = dict(symmetric=True, bound=reach, nominal=x_nom, deviation=dev)
+    shared = build_constraints(p, v, pairs, idx, prm, fences=fence_rows(p, v, idx, prm, reach), **kw)
+    anew = build_constraints(p, v, pairs, idx, prm, **kw)
+    assert all(np.array_equal(getattr(shared, f), getattr(anew, f)) for f in ("owner", "other", "kind", "a", "b"))
+    assert (anew.kind == cbf_solve.KIND_FENCE).sum() > 5
