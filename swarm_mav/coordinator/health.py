@@ -34,8 +34,12 @@ class LinkHealth:
     def saw(self, mask: np.ndarray, t_s: np.ndarray, wall_s: float) -> None:
         """Vehicles in `mask` delivered samples stamped `t_s` (mission time, per vehicle), at `wall_s`
         on the caller's wall clock (see the module docstring)."""
-        if np.count_nonzero(mask):
+        sampled = np.count_nonzero(mask)
+        if sampled == len(mask):  # every vehicle (the usual lockstep tick): the same values, without gathers
+            np.fmax(self.last_sample_t_s, t_s, out=self.last_sample_t_s)
+        elif sampled:
             self.last_sample_t_s[mask] = np.fmax(self.last_sample_t_s[mask], t_s[mask])
+        if sampled:
             self.last_wall_s = wall_s
 
     def silent(self) -> np.ndarray:
@@ -46,11 +50,22 @@ class LinkHealth:
         stale = (fleet_t - self.last_sample_t_s) > self.timeout_s
         return stale | (np.isnan(self.last_sample_t_s) & np.isfinite(fleet_t) & (fleet_t > self.timeout_s))
 
+    def _none_silent(self) -> bool:
+        """True when `silent()` is certainly all False, in two reductions (the usual tick): the oldest
+        newest sample is within the timeout of the fleet's clock (x - a <= x - b for a >= b in floating
+        point, so the oldest is the only one to test). A vehicle never heard (NaN) or a non-finite
+        time makes the difference NaN or Inf, so False: `silent()` decides."""
+        t = self.last_sample_t_s
+        return bool(np.maximum.reduce(t) - np.minimum.reduce(t) <= self.timeout_s)
+
     def check(self, wall_s: float) -> np.ndarray:
         """Update and return the vehicles newly lost (N,) bool; `wall_s` on the clock `saw` got."""
-        stale = self.silent()
         if wall_s - self.last_wall_s > self.timeout_s and np.isfinite(self.last_wall_s):
-            stale[:] = True  # nothing from anyone: the link is down
+            stale = np.ones(self.n_vehicles, dtype=bool)  # nothing from anyone: the link is down
+        elif self._none_silent():
+            return np.zeros(self.n_vehicles, dtype=bool)
+        else:
+            stale = self.silent()
         newly = stale & ~self.lost
         self.lost |= stale
         return newly

@@ -57,8 +57,13 @@ class LatestSamples(Mapping[int, Sample]):
         b = pos if len(set(ids)) == len(ids) else pos.latest()  # the poll's newest per vehicle
         sid, tb = b.sysid, b.time_boot_ms
         old = self._tb[sid]
-        take = ~self._known[sid] | (tb >= old) | is_reboot(tb, old)  # newer, or a reboot
-        s = sid[take]
+        newer = tb >= old
+        take: np.ndarray | slice
+        if np.count_nonzero(newer) == len(sid):  # every sample newer (the usual poll): all rows, no gathers
+            s, take = sid, slice(None)
+        else:
+            take = newer | ~self._known[sid] | is_reboot(tb, old)  # newer, first, or a reboot
+            s = sid[take]
         self._known[s] = True
         self._tb[s] = tb[take]
         self._xyz[s] = b.xyz[take]

@@ -73,6 +73,18 @@ class LoopResult:
     budget: TickBudget | None = None  # real time: the work of each tick, as a share of the period
 
 
+def fence_clear(p: np.ndarray, radius_m: float, altitude_m: float) -> bool:
+    """True when every row of p (M, 3) is finite, within radius_m of the origin horizontally and
+    at most altitude_m up (the usual tick), in a few calls: then `geofence` with limits no smaller finds
+    no vehicle outside, nor near the edge at bounds no smaller (test_loop_fence). NaN propagates
+    through the reductions, and hypot is Inf for an infinite x or y, so either makes it False."""
+    if not len(p):
+        return True
+    z = p[:, 2]
+    return bool(np.maximum.reduce(np.hypot(p[:, 0], p[:, 1])) <= radius_m and -np.minimum.reduce(z) <= altitude_m
+                and np.maximum.reduce(z) < np.inf)
+
+
 class ControlLoop:
     """The formation phase of `run`. on_start: called once mission time 0 is fixed; on_tick: with
     every tick; on_event: (kind, text, sysid) of what the watch saw."""
@@ -93,6 +105,9 @@ class ControlLoop:
         self.progress = progress
         self.health = LinkHealth(self.N, link_timeout_s)
         self.fence = (geofence_radius_m, max_altitude_m)
+        # inside both: neither the geofence's fault nor its warning (min: a bound of 0 or less too)
+        self._fence_clear_bounds = (min(FENCE_WARN_FRACTION * geofence_radius_m, geofence_radius_m),
+                                    min(FENCE_WARN_FRACTION * max_altitude_m, max_altitude_m))
         self.min_separation_m = min_separation_m
         self.on_start, self.on_tick, self.on_event = on_start, on_tick, on_event
         self.flavours = [station.fleet.get(int(s)).autopilot for s in station.sysids]
@@ -162,10 +177,11 @@ class ControlLoop:
         """The station's position listener: when each vehicle was last heard, and its newest sample."""
         idx = self._index_of[batch.sysid]
         tb = batch.time_boot_ms
-        if np.count_nonzero(idx < 0):
+        ids = idx.tolist()
+        if min(ids) < 0:  # (the station calls with a non-empty batch)
             mine = idx >= 0
             idx, tb = idx[mine], tb[mine]
-        ids = idx.tolist()
+            ids = idx.tolist()
         if len(set(ids)) == len(ids):  # each vehicle once (the usual poll): np.maximum.at's values, without it
             self._newest_ms[idx] = np.maximum(self._newest_ms[idx], tb)
         else:
@@ -240,19 +256,10 @@ class ControlLoop:
                 return "fewer than two vehicles left in the formation"
         active = self.core.keep
         p_active = self.p if active.size == self.N else self.p[active]  # (keep is sorted: all of them is every row)
-        fence = geofence(p_active, *self.fence)
-        if fence.any:
-            bad = self.sysids[active][fence.outside].tolist()
-            return (f"geofence breached by vehicle {describe_vehicles(bad)} (radius {self.fence[0]:g} m, "
-                    f"ceiling {self.fence[1]:g} m)")
-        near = (fence.distance_m > FENCE_WARN_FRACTION * self.fence[0]) | \
-            (fence.altitude_m > FENCE_WARN_FRACTION * self.fence[1])
-        for sid in self.sysids[active][near].tolist() if np.count_nonzero(near) else ():
-            if sid not in self._fence_warned:
-                self._fence_warned.add(sid)
-                self._event("geofence", f"vehicle {describe_vehicle(sid)} is within "
-                            f"{100 * (1 - FENCE_WARN_FRACTION):.0f}% of the geofence; it holds the fleet if it "
-                            "crosses", sid)
+        if not fence_clear(p_active, *self._fence_clear_bounds):
+            fault = self._fence(p_active, active)
+            if fault:
+                return fault
         pairs = close_pairs(p_active, self.min_separation_m)
         if len(pairs):
             if breach_since[0] is None:
@@ -267,6 +274,23 @@ class ControlLoop:
                 return f"minimum separation {self.min_separation_m:g} m violated for {SEPARATION_HOLD_S:g} s"
         else:
             breach_since[0] = None
+        return None
+
+    def _fence(self, p_active: np.ndarray, active: np.ndarray) -> str | None:
+        """The geofence: a fault for a vehicle outside it, a warning (once) for one near its edge."""
+        fence = geofence(p_active, *self.fence)
+        if fence.any:
+            bad = self.sysids[active][fence.outside].tolist()
+            return (f"geofence breached by vehicle {describe_vehicles(bad)} (radius {self.fence[0]:g} m, "
+                    f"ceiling {self.fence[1]:g} m)")
+        near = (fence.distance_m > FENCE_WARN_FRACTION * self.fence[0]) | \
+            (fence.altitude_m > FENCE_WARN_FRACTION * self.fence[1])
+        for sid in self.sysids[active][near].tolist() if np.count_nonzero(near) else ():
+            if sid not in self._fence_warned:
+                self._fence_warned.add(sid)
+                self._event("geofence", f"vehicle {describe_vehicle(sid)} is within "
+                            f"{100 * (1 - FENCE_WARN_FRACTION):.0f}% of the geofence; it holds the fleet if it "
+                            "crosses", sid)
         return None
 
     # ------------------------------------------------------------------ the loop
@@ -289,9 +313,9 @@ class ControlLoop:
         folder = self._folder()
         while True:
             active = self.core.keep
+            rows = slice(None) if active.size == self.N else active  # (the whole fleet: views, not gathers)
             # what has been collected but not yet folded tells whether the step is complete
-            newer = (self._newest_ms[active] > folder.last_ms[active]) | \
-                (folder.fresh[active] & (folder.t_s[active] > t_prev))
+            newer = (self._newest_ms[rows] > folder.last_ms[rows]) | (folder.fresh[rows] & (folder.t_s[rows] > t_prev))
             now = time.monotonic()
             heard = np.count_nonzero(newer)  # (a count costs a fraction of .any() / .all() at a few vehicles)
             if heard and first_seen is None:

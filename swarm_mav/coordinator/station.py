@@ -128,7 +128,7 @@ class Station:
                 self._queue.append(pos)
             for on_positions in self._position_listeners:
                 on_positions(pos)
-            newest = int(pos.time_boot_ms.max())  # a lockstep step is new once the fleet's newest timestamp moves on
+            newest = max(pos.time_boot_ms.tolist())  # a lockstep step is new once the fleet's newest timestamp moves on
             new_step, self._step_ms = newest > self._step_ms, max(newest, self._step_ms)
         self.keep_alive(new_step=new_step)
         for after_pump in self._pump_listeners:

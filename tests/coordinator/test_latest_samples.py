@@ -34,3 +34,12 @@ def test_queued_polls_fold_in_order_as_each_poll_at_once() -> None:
     late = LatestSamples()
     late.update(polls[0])
     assert 3 not in late and late.altitude_m(1) == 1.0 and len(late) == 2
+
+
+def test_a_poll_with_one_stale_sample_takes_only_the_newer_ones() -> None:
+    latest = LatestSamples()
+    latest.update(_batch([1, 2, 3], [100, 100, 100], [1.0, 2.0, 3.0]))
+    latest.update(_batch([1, 2, 3], [120, 90, 100], [1.1, 2.1, 3.1]))  # 2 stale, 3 the same time (taken)
+    assert [latest[k].time_boot_ms for k in (1, 2, 3)] == [120, 100, 100]
+    assert [float(latest[k].xyz[0]) for k in (1, 2, 3)] == [1.1, 2.0, 3.1]
+    assert latest[2].t_recv_s == 0.1
