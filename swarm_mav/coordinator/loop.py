@@ -329,7 +329,7 @@ class ControlLoop:
         wall0 = next_wall
         self._rate_mark = (0, wall0)
         next_sample_t = 0.0
-        res.budget, tick_t0, cpu_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0, 0.0
+        res.budget, wake_t0, cpu_t0 = (None if self.lockstep else TickBudget(self.period_s)), wall0, 0.0
         while True:
             if self.station.stop():
                 res.reason = "interrupted"
@@ -339,11 +339,12 @@ class ControlLoop:
             else:
                 now = time.monotonic()
                 if now < next_wall:
-                    self.station.pump(next_wall - now)
-                    if time.monotonic() < next_wall:
-                        continue
+                    # sleep, then drain every network once: a pump per datagram (4 mocks' bursts, ~5
+                    # wake-ups a period at 1,000 vehicles) cost more CPU than the tick's own receive
+                    time.sleep(next_wall - now)
+                wake_t0, cpu_t0 = time.monotonic(), time.thread_time()
                 self.station.pump(0.0)
-                tick_t0, cpu_t0 = time.monotonic(), time.thread_time()
+                tick_t0 = time.monotonic()
                 if tick_t0 - next_wall > self.period_s:
                     self._late(res, 1, t_prev)
                 next_wall += self.period_s
@@ -399,7 +400,7 @@ class ControlLoop:
             self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
             if res.budget is not None:
-                res.budget.add(time.monotonic() - tick_t0, time.thread_time() - cpu_t0, t_s)
+                res.budget.add(time.monotonic() - wake_t0, time.thread_time() - cpu_t0, t_s)  # (with the drain)
             if fault:
                 res.reason, res.fault = "fault", fault
                 break

@@ -37,12 +37,48 @@ def test_more_than_one_percent_late_is_said() -> None:
         TickBudget(0.0)
 
 
-def test_a_real_time_run_reports_its_tick_budget_and_lockstep_does_not(fly, mission_file) -> None:
+def _spy_on_the_loop_pumps(monkeypatch) -> tuple[list[float], list[int]]:
+    """(the timeout of every Station.pump during formation control, [passes of the control loop])."""
+    from swarm_mav.coordinator import loop as loop_mod
+    from swarm_mav.coordinator.station import Station
+
+    in_loop, timeouts, passes = [False], [], [0]
+    pump, run_loop, stop = Station.pump, loop_mod.ControlLoop._run, Station.stop
+
+    def spy_pump(self, timeout_s: float = 0.0):
+        if in_loop[0]:
+            timeouts.append(timeout_s)
+        return pump(self, timeout_s)
+
+    def spy_stop(self) -> bool:  # asked once at the top of every pass of the loop
+        passes[0] += in_loop[0]
+        return stop(self)
+
+    def spy_run(self, res, breach_since):
+        in_loop[0] = True
+        try:
+            return run_loop(self, res, breach_since)
+        finally:
+            in_loop[0] = False
+
+    monkeypatch.setattr(Station, "pump", spy_pump)
+    monkeypatch.setattr(Station, "stop", spy_stop)
+    monkeypatch.setattr(loop_mod.ControlLoop, "_run", spy_run)
+    return timeouts, passes
+
+
+def test_a_real_time_run_reports_its_tick_budget_and_lockstep_does_not(fly, mission_file, monkeypatch) -> None:
     """The run summary and metrics.json carry the budget of every tick the core ran (values depend
-    on the machine: only their consistency is checked)."""
+    on the machine: only their consistency is checked). Between ticks the real-time loop sleeps and
+    then drains the link once, instead of waking for each datagram (at 1,000 vehicles the four
+    mocks' bursts woke it ~5 times a period): every pump of formation control is a drain (no
+    timeout), at most one a pass of the loop."""
     path = mission_file("paper_formation", {"duration_s": 2.0})
+    timeouts, passes = _spy_on_the_loop_pumps(monkeypatch)
     summary, _, out = fly(path, lockstep=False)
     assert summary.reason == "completed", summary.text()
+    assert len(timeouts) >= summary.ticks and set(timeouts) == {0.0}  # never a wait on the link
+    assert len(timeouts) <= passes[0]
     b = summary.tick_budget
     assert b is not None and b.ticks == summary.ticks > 50 and b.late_ticks == summary.late_ticks
     assert 0.0 < b.median_pct <= b.p99_pct <= b.max_pct
@@ -98,3 +134,4 @@ def test_late_periods_are_placed_in_mission_time_and_the_worst_second_named() ->
     quiet = TickBudget(0.02)
     quiet.add(0.005)
     assert quiet.summary().burst_line() is None and quiet.summary().cpu_median_pct is None
+
