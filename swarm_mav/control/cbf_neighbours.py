@@ -120,7 +120,16 @@ def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, re
     hit = np.zeros(len(p), dtype=bool)
     hit[grown] = True
     kept = before[~(hit.take(before[:, 0]) | hit.take(before[:, 1]))]
-    return _canonical(np.vstack([kept, both[_within(both, diff, d, reach, idx, params, nominal, dev)]]), len(p))
+    return _merged(kept, _canonical(both[_within(both, diff, d, reach, idx, params, nominal, dev)], len(p)), len(p))
+
+
+def _merged(kept: np.ndarray, new: np.ndarray, n: int) -> np.ndarray:
+    """`_canonical` of the pairs kept and new, each canonical already and none in both (every new pair
+    has a grown vehicle, no kept one has): the new ones put in their places, not all sorted again."""
+    key = kept[:, 0] * n + kept[:, 1]
+    if len(key) > 1 and not (key[1:] > key[:-1]).all():  # (a list of before's not sorted: sort them all)
+        return _canonical(np.vstack([kept, new]), n)
+    return np.insert(kept, np.searchsorted(key, new[:, 0] * n + new[:, 1]), new, axis=0)
 
 
 def vehicle_spreads(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams,
@@ -129,7 +138,9 @@ def vehicle_spreads(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: Filte
     idx, which every deviation round of a tick uses alike (two fits); None elsewhere."""
     if params.mode != "velocity" or nominal is None:
         return None
-    return closing_spread(p[idx], v[idx]), closing_spread(p[idx], nominal[idx])
+    pi = p.take(idx, axis=0)
+    basis = _fit_basis(pi) if len(pi) else None  # the positions' part of both fits
+    return closing_spread(pi, v.take(idx, axis=0), basis), closing_spread(pi, nominal.take(idx, axis=0), basis)
 
 
 def _terms(p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray, params: FilterParams,
@@ -137,13 +148,13 @@ def _terms(p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray, par
            ) -> tuple[np.ndarray, np.ndarray, Callable[[Any, Any], Any], Radius, np.ndarray]:
     """candidate_pairs' per-vehicle terms of the vehicles idx: speed s and reach q (a pair's reach is at
     most join(q_i, q_j)), the radius function, and the deviation bounds (N,); spreads: `vehicle_spreads`."""
-    pi = p[idx]
+    pi = p.take(idx, axis=0)  # (take: fancy indexing costs several times as much)
     spread = closing_spread if params.mode == "velocity" else _mean_spread
     dev = np.zeros(len(p)) if deviation is None else deviation
     if nominal is None:
         q, join = reach.take(idx), _join_max
     else:
-        xi = nominal[idx]
+        xi = nominal.take(idx, axis=0)
         q = dev.take(idx) + 0.5 * (spread(pi, xi) if spreads is None else spreads[1])
         cap = params.limit + float(_row_norm(xi).max(initial=0.0))
         join = lambda a, b: np.minimum(a + b, cap)  # noqa: E731
@@ -212,33 +223,45 @@ def split_bound(diff: np.ndarray, d: np.ndarray, xn_j: np.ndarray, dev_i: np.nda
     return np.maximum(np.minimum(limit + am, np.maximum(dev_i, dev_j) + 0.5 * adx), 0.0)
 
 
-def closing_spread(p: np.ndarray, f: np.ndarray) -> np.ndarray:
+def closing_spread(p: np.ndarray, f: np.ndarray, basis: Basis | None = None) -> np.ndarray:
     """(n,) terms e_i with -(p_i - p_j) . (f_i - f_j) / |p_i - p_j| <= e_i + e_j for every pair: how
     fast a field f (velocities, nominal commands) can close a pair. Any linear map G and offset c give
     f_i - f_j = G^T (p_i - p_j) + (r_i - r_j) with residuals r = f - (p G + c); where G's symmetric part
     is positive semi-definite (the field expands, rotates or translates, but nowhere contracts) the
     first term never closes, so e_i = |r_i| (G: the least-squares fit). Otherwise e_i = |f_i - mean f|
     (G = 0). An opening fleet (swarm1000's grid to circle at up to 9.5 m/s) then closes no faster than
-    its residuals, where the distance from the mean speed bounds it by twice the top speed."""
+    its residuals, where the distance from the mean speed bounds it by twice the top speed. basis :
+    `_fit_basis(p)`, where the caller has it."""
     if not len(p):
         return np.empty(0)
-    fit = _linear_fit(p, f)
+    fit = _linear_fit(p, f, basis)
     if fit is not None and np.linalg.eigvalsh(0.5 * (fit[0] + fit[0].T))[0] >= 0.0:
         return _row_norm(fit[1])
     return _row_norm(f - f.mean(axis=0))
 
 
-def _linear_fit(p: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+Basis = tuple[np.ndarray, np.ndarray, np.ndarray]  # `_fit_basis`: (p - mean p, V / w, V)
+
+
+def _fit_basis(p: np.ndarray) -> Basis:
+    """The positions' part of `_linear_fit`, alike for every field fitted over them: p - mean p and
+    the normal equations' eigenvectors V, over their eigenvalues (a flat fleet: a zero axis, left out)."""
+    pc = p - np.add.reduce(p, axis=0) / len(p)
+    w, V = np.linalg.eigh(pc.T @ pc)
+    return pc, V / np.where(w > 1e-12 * w[-1], w, np.inf), V
+
+
+def _linear_fit(p: np.ndarray, f: np.ndarray,
+                basis: Basis | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """(G (k, k), residuals r (n, k), p - mean p) of the least-squares fit f = (p - mean p) G + mean f + r,
     so that f_i - f_j = (p_i - p_j) G + r_i - r_j (for any G: the fit only makes r small); None for a
-    fleet too small for the fit to say anything."""
+    fleet too small for the fit to say anything. basis : `_fit_basis(p)`, where the caller has it."""
     n, k = p.shape
     if n <= 2 * (k + 1):
         return None
     centred = f - np.add.reduce(f, axis=0) / n
-    pc = p - np.add.reduce(p, axis=0) / n
-    w, V = np.linalg.eigh(pc.T @ pc)  # the normal equations' pseudo-inverse (a flat fleet: a zero axis)
-    G = (V / np.where(w > 1e-12 * w[-1], w, np.inf)) @ (V.T @ (pc.T @ centred))
+    pc, scaled, V = _fit_basis(p) if basis is None else basis
+    G = scaled @ (V.T @ (pc.T @ centred))
     return G, centred - pc @ G, pc
 
 

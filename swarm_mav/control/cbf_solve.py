@@ -77,7 +77,7 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     hit = n_viol > 0
     miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
     bad = np.bincount(cons.owner[miss], minlength=N) > 0
-    ok = hit & ~bad & (np.linalg.norm(cand, axis=1) <= limit)
+    ok = hit & ~bad & (np.sqrt(np.add.reduce(cand * cand, axis=1)) <= limit)  # np.linalg.norm's arithmetic
     return n_viol, cand, ok
 
 

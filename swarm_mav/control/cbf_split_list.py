@@ -92,9 +92,9 @@ def split_pairs(kept: SplitList | None, tree_of: Callable[[], cKDTree], p: np.nd
     pv = np.hstack([p, v, xn])
     diff = pv.take(pairs[:, 0], axis=0) - pv.take(pairs[:, 1], axis=0)
     pairs = pairs[_within(pairs, diff, d, reach, idx, params, xn, dev)]
-    if over.any():
+    if over.any():  # (the list's pairs are canonical, and so are a subset of them and grown_pairs')
         pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, idx[over], pairs, spreads)
-    return _canonical(pairs, len(p)), closest, kept
+    return pairs, closest, kept
 
 
 def _outgrown(kept: SplitList, p: np.ndarray, xn: np.ndarray, idx: np.ndarray, params: FilterParams,
@@ -103,9 +103,9 @@ def _outgrown(kept: SplitList, p: np.ndarray, xn: np.ndarray, idx: np.ndarray, p
     (another fleet or filter, the positions' drift past the skins, or a nominal over the limit)."""
     if kept.params != params or len(kept.idx) != len(idx) or not np.array_equal(kept.idx, idx):
         return None
-    if float(_row_norm(xn[idx]).max(initial=0.0)) > params.limit:
+    if float(_row_norm(xn.take(idx, axis=0)).max(initial=0.0)) > params.limit:
         return None
-    h, rho = _drift(kept.centred, kept.proj, p[idx] - kept.p)
+    h, rho = _drift(kept.centred, kept.proj, p.take(idx, axis=0) - kept.p)
     if not (h <= ETA / (1.0 + ETA) and rho <= SKIN_P_M):  # (a NaN never passes)
         return None
     return ~((s <= kept.s) & (q <= kept.q))

@@ -347,7 +347,7 @@ def filter_fleet(p: np.ndarray, v: np.ndarray, x_nominal: np.ndarray, params: Fi
         raise ValueError(f"a kept neighbour list is for acceleration mode's half split, not {params.mode}, "
                          f"{params.split}")
     if params.split == "nominal":
-        tree_of = _lazy_tree(p[idx]) if idx.size >= 2 else None
+        tree_of = _lazy_tree(p.take(idx, axis=0)) if idx.size >= 2 else None
         listing = keep and params.mode == "velocity"
         x, changed, braked, cons, min_sep, listed = _fleet_nominal(tree_of, p, v, xn, idx, params, deviation,
                                                                    listing, kept)

@@ -107,3 +107,43 @@ def test_while_the_list_holds_it_has_every_pair_within_the_terms_radius(monkeypa
         checked += int(need.sum())
         missed += len({(a, b) for a, b in zip(i[need], j[need], strict=True)} - bare)
     assert checked > 500 and missed > 0  # (a list built with no skins misses some)
+
+
+def test_a_rounds_pairs_are_the_kept_ones_with_the_new_put_in_their_places():
+    """grown_pairs puts the grown vehicles' new pairs into the sorted kept ones (`_merged`) instead of
+    sorting them all again: the same array as `_canonical` of both, for kept lists of any size, new
+    pairs before, between and after the kept ones; a kept list out of order is sorted whole."""
+    from swarm_mav.control.cbf_neighbours import _canonical, _merged
+
+    rng = np.random.default_rng(8)
+    n = 400
+    for size in (0, 1, 7, 300):
+        every = _canonical(rng.integers(0, n, size=(3 * size + 40, 2)), n)
+        every = every[every[:, 0] < every[:, 1]]
+        key = every[:, 0] * n + every[:, 1]
+        every = every[np.flatnonzero(np.r_[True, key[1:] != key[:-1]])]  # unique pairs
+        new = rng.random(len(every)) < 0.3
+        kept, fresh = every[~new][:size], every[new]
+        flipped = fresh[:, ::-1]  # as a search finds them, then made canonical
+        merged = _merged(kept, _canonical(flipped, n), n)
+        assert np.array_equal(merged, _canonical(np.vstack([kept, fresh]), n))
+    shuffled = kept[rng.permutation(len(kept))]
+    assert np.array_equal(_merged(shuffled, fresh, n), _canonical(np.vstack([kept, fresh]), n))
+
+
+def test_the_two_spreads_share_the_positions_fit():
+    """vehicle_spreads fits the velocities and the nominals over the same positions: one fit basis
+    (`_fit_basis`) for both gives every bit of two fits made apart; and the list's pairs stay canonical."""
+    from swarm_mav.control.cbf_neighbours import _canonical, closing_spread
+
+    p, ring = _ring(70, 3)
+    rng = np.random.default_rng(3)
+    v = -0.5 * ring + rng.normal(size=p.shape) * 0.1
+    x_nom, _ = saturate_norm(1.5 * ring + rng.normal(size=p.shape) * 0.2, PRM.limit)  # opening: residuals
+    idx = np.arange(2, 70)
+    s_v, s_x = vehicle_spreads(p, v, idx, PRM, x_nom)
+    assert np.array_equal(s_v, closing_spread(p[idx], v[idx]))
+    assert np.array_equal(s_x, closing_spread(p[idx], x_nom[idx]))
+    reach, dev = np.full(70, PRM.limit), np.zeros(70)
+    pairs, _, kept = cbf_split_list.split_pairs(None, _lazy_tree(p[idx]), p, v, x_nom, idx, reach, PRM, dev, (s_v, s_x))
+    assert len(pairs) and np.array_equal(pairs, _canonical(pairs, 70))
