@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="every vehicle behind one UDP socket sending to --gcs-port, as a MAVLink router "
                         "serves a network: frames packed into datagrams of at most 1472 bytes, each frame "
                         "received routed by its target_system (ArduPilot: no TCP ports then)")
+    p.add_argument("--max-datagram", type=int, default=None, metavar="BYTES",
+                   help="with --router: the longest datagram of packed frames (default 1472, an Ethernet MTU's "
+                        "UDP payload; on loopback up to 65507: a step of the whole network in one datagram)")
     p.add_argument("--out", default=None, help="ArduPilot: also send UDP, udp:127.0.0.1:P (vehicle i to P+i-1)")
     p.add_argument("--bind", default="127.0.0.1", help="address the mock binds (default 127.0.0.1)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate (default 50)")
@@ -253,6 +256,8 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     model = _vehicle_model(args, kw.pop("model", None))
     if not args.lockstep and args.latency_ms == 0 and args.jitter_ms == 0:
         args.latency_ms, args.jitter_ms = model.telemetry_latency_ms, model.telemetry_jitter_ms
+    if args.max_datagram is not None:
+        kw["max_datagram"] = args.max_datagram
     cfg = MockConfig(
         vehicle_model=model, base_port=args.base_port, gcs_port=args.gcs_port, bind_host=args.bind,
         rate_hz=args.rate_hz,

@@ -10,6 +10,7 @@ import numpy as np
 
 from sitl_mock.dynamics import DynamicsParams
 from sitl_mock.vehicle_model import VehicleModel
+from swarm_mav.link.packing import MAX_DATAGRAM, MAX_UDP_PAYLOAD
 
 __all__ = ["MockConfig", "CMAC_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "grid_positions",
            "MAX_VEHICLES_PER_NETWORK", "network_problem"]
@@ -99,6 +100,7 @@ class MockConfig:
     truth_path: str | None = None  # write the true state (every step) to this .npz at exit
     reuse_sysids: bool = False  # allow > 255 vehicles, sysids repeating (load tests only)
     router: bool = False  # with gcs_port: every vehicle behind one socket, frames packed (sitl_mock.router)
+    max_datagram: int = MAX_DATAGRAM  # router: the longest datagram of packed frames (loopback: up to 65,507)
     # the autopilot's setpoint response and estimate errors (sitl_mock.vehicle_model); ideal: dynamics
     vehicle_model: VehicleModel = field(default_factory=VehicleModel)
 
@@ -180,6 +182,11 @@ class MockConfig:
             raise ValueError(f"sysids must be {self.vehicles} unique ids in 1..255, got {sysids}")
         if self.router and self.gcs_port is None:
             raise ValueError("--router puts every vehicle behind one socket sending to --gcs-port: give --gcs-port")
+        if not 64 <= self.max_datagram <= MAX_UDP_PAYLOAD:
+            raise ValueError(f"--max-datagram must be 64..{MAX_UDP_PAYLOAD} bytes (a UDP payload), "
+                             f"got {self.max_datagram}")
+        if self.max_datagram != MAX_DATAGRAM and not self.router:
+            raise ValueError("--max-datagram sizes --router's packed datagrams: give --router")
         if self.initial_positions is not None and len(self.initial_positions) != self.vehicles:
             raise ValueError(f"initial positions: expected {self.vehicles} rows, got {len(self.initial_positions)}")
         for what, items in (("kill", self.kill), ("reboot", self.reboot),

@@ -7,7 +7,8 @@ each datagram frame by frame. With ``--router`` the mock's vehicles share one so
 telemetry of every vehicle goes out in datagrams of at most ``MAX_DATAGRAM`` bytes (whole frames,
 never split), and each frame that arrives goes to the vehicle its target_system names (0, or a
 message without a target, such as a GCS HEARTBEAT or TIMESYNC: every vehicle), as a router forwards.
-At 250 vehicles and 50 Hz that is about 10 datagrams a step instead of 250 each way.
+At 250 vehicles and 50 Hz that is about 10 datagrams a step instead of 250 each way; on loopback
+(``--max-datagram 65000``, what `swarm-mav run` asks of its embedded mock) one.
 """
 
 from __future__ import annotations
@@ -68,8 +69,10 @@ class RouterLink(UdpLink):
 
     kind = "udp"
 
-    def __init__(self, bind_host: str, remote: tuple[str, int], sysids: Iterable[int]) -> None:
+    def __init__(self, bind_host: str, remote: tuple[str, int], sysids: Iterable[int],
+                 max_datagram: int = MAX_DATAGRAM) -> None:
         super().__init__(-1, bind_host, remote)
+        self.max_datagram = max_datagram
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.rows = {int(s): i for i, s in enumerate(sysids)}
@@ -79,8 +82,8 @@ class RouterLink(UdpLink):
 
     def send_packed(self, chunks: Iterable[bytes]) -> None:
         """Send the chunks (each one vehicle's frames of this step) back to back, at most
-        MAX_DATAGRAM bytes a datagram (a chunk larger than that goes alone): link.packing's rule."""
-        for datagram in pack_datagrams(list(chunks))[0]:
+        max_datagram bytes a datagram (a chunk larger than that goes alone): link.packing's rule."""
+        for datagram in pack_datagrams(list(chunks), self.max_datagram)[0]:
             self.send(datagram)
 
     def setpoint_rows(self, frames: np.ndarray) -> np.ndarray | None:

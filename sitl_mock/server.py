@@ -169,7 +169,8 @@ class MockServer:
         self._claim = UdpClaim(host, [(port, int(core.sysids[i])) for i, port in enumerate(cfg.udp_ports())])
         router = None
         if cfg.router:  # one socket for the whole network (sitl_mock.router)
-            router = RouterLink(cfg.bind_host, (host, cfg.gcs_port), core.sysids.tolist())  # type: ignore[arg-type]
+            router = RouterLink(cfg.bind_host, (host, cfg.gcs_port), core.sysids.tolist(),  # type: ignore[arg-type]
+                                cfg.max_datagram)
             self.sel.register(router.sock, selectors.EVENT_READ, ("router", -1, router))
             self.router = router
         for i in range(core.n):

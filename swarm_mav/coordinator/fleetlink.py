@@ -16,6 +16,7 @@ from swarm_mav.errors import PreflightError
 from swarm_mav.link import Link, open_link
 from swarm_mav.link.base import FrameTap
 from swarm_mav.link.networks import NetworkLink
+from swarm_mav.link.packing import LOOPBACK_DATAGRAM
 from swarm_mav.mission import Mission
 
 __all__ = ["MOCK_TRUTH", "mock_arg_lists", "open_fleet_link", "truth_files"]
@@ -42,6 +43,7 @@ def open_fleet_link(mission: Mission, backend: str, connect: bool, signing_key: 
             conns = [str(n.connection) for n in nets]
         else:
             conns = ["udpin:127.0.0.1:0"] * len(nets)  # each network's mock sends to its own port
+            kw["max_datagram_bytes"] = LOOPBACK_DATAGRAM  # (its mock packs the same: run._mock_args)
         link = NetworkLink([open_link("pymavlink", [c], **kw) for c in conns])
         link.on_frame = on_frame
         return cast(Link, link), []  # a Link (its counters are a read-only sum)
@@ -59,6 +61,8 @@ def open_fleet_link(mission: Mission, backend: str, connect: bool, signing_key: 
         mock_ports = ["--base-port", str(base)]
     else:
         conns_one = ["udpin:127.0.0.1:0"]  # every mock vehicle sends here; the OS picks the port
+        if backend == "pymavlink":
+            kw["max_datagram_bytes"] = LOOPBACK_DATAGRAM  # the embedded mock on loopback (run._mock_args)
     return open_link(backend, conns_one, on_frame=on_frame, **kw), mock_ports
 
 

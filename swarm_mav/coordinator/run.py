@@ -42,6 +42,7 @@ from swarm_mav.link.budget import link_budget
 from swarm_mav.link.events import StatusText
 from swarm_mav.link.frames import Geodetic, MissionFrame
 from swarm_mav.link.masks import type_mask_for
+from swarm_mav.link.packing import LOOPBACK_DATAGRAM
 from swarm_mav.link.ports import free_port_block
 from swarm_mav.mission import Mission
 from swarm_mav.report.run_outputs import run_outputs
@@ -223,7 +224,7 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
     if gcs_port is not None:
         # the network behind one port, frames packed (sitl_mock.router): a step's telemetry in one
         # datagram and its setpoints in one, so a lockstep step wakes the mock once, not once per vehicle
-        args += ["--gcs-port", str(gcs_port), "--router"]
+        args += ["--gcs-port", str(gcs_port), "--router", "--max-datagram", str(LOOPBACK_DATAGRAM)]
     # The built-in vehicles can do what the mission allows: the paper missions command far more
     # than a real multirotor's 5 m/s^2 (and their tilt), and fidelity to `simulate` needs that.
     sp = mission.setpoint

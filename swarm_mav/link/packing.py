@@ -27,13 +27,18 @@ from swarm_mav.link.codec import (
 from swarm_mav.link.events import PositionBatch
 from swarm_mav.link.framing import STX_V2, _mcrf4xx, x25_crc_affine
 
-__all__ = ["MAX_DATAGRAM", "PACKED_DECODE_MIN_FRAMES", "decode_packed_positions", "is_packed_positions",
-           "pack_datagrams", "pack_frames"]
+__all__ = ["LOOPBACK_DATAGRAM", "MAX_DATAGRAM", "MAX_UDP_PAYLOAD", "PACKED_DECODE_MIN_FRAMES",
+           "decode_packed_positions", "is_packed_positions", "pack_datagrams", "pack_frames"]
 
 PACKED_DECODE_MIN_FRAMES = 32  # fewer: frame by frame in Python (the numpy pass's fixed cost is ~45 us here)
 _LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z
 
 MAX_DATAGRAM = 1472  # the UDP payload of one Ethernet frame (MTU 1500)
+MAX_UDP_PAYLOAD = 65_507  # the largest UDP payload over IPv4
+# The embedded mock's network on loopback (MTU 65,536): a step of 250 vehicles in one datagram each
+# way instead of ~10. Each datagram costs the kernel ~6 us whatever its size, so at 1,000 vehicles
+# the sender and receiver spent ~0.3 ms a tick on datagram count alone (benchmarks/bench_scale_run.py).
+LOOPBACK_DATAGRAM = 65_000
 
 
 def pack_frames(fb: FrameBuffer, max_bytes: int = MAX_DATAGRAM) -> tuple[FrameBuffer, np.ndarray]:

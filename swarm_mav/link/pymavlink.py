@@ -48,7 +48,7 @@ from swarm_mav.link.masks import (
     land_params,
     takeoff_params,
 )
-from swarm_mav.link.packing import pack_datagrams, pack_frames
+from swarm_mav.link.packing import MAX_DATAGRAM, MAX_UDP_PAYLOAD, pack_datagrams, pack_frames
 from swarm_mav.link.routes import Routes, Vehicle
 from swarm_mav.link.transports import StreamTransport, TcpServer, Transport, UdpTransport, open_tcp, open_transport
 
@@ -82,18 +82,25 @@ class PymavlinkLink:
     on_frame : optional tap ``(direction, sysid, data, t_s)`` for every frame in and out.
     batch_receive : read IPv4 UDP sockets with recvmmsg where available (``mmsg``); False keeps
         one recvfrom per datagram (each with its own receive time).
+    max_datagram_bytes : the longest datagram of packed frames (vehicles behind one address): an
+        Ethernet MTU's 1,472 by default, ``packing.LOOPBACK_DATAGRAM`` for the embedded mock on loopback.
     """
 
     def __init__(self, connections: Sequence[str | Endpoint] | str, *, signing_key: bytes | None = None,
                  link_id: int = 0, accept_unsigned: bool = True, src_system: int = 255,
                  src_component: int = MAV_COMP_ID_MISSIONPLANNER, on_frame: FrameTap | None = None,
                  connect_timeout_s: float = 5.0, socket_buffer_bytes: int = 4 << 20,
-                 max_malformed_events: int = 16, batch_receive: bool = True) -> None:
+                 max_malformed_events: int = 16, batch_receive: bool = True,
+                 max_datagram_bytes: int = MAX_DATAGRAM) -> None:
         if isinstance(connections, (str, Endpoint)):
             connections = [connections]
         eps = [c if isinstance(c, Endpoint) else parse_endpoint(c) for c in connections]
         if not eps:
             raise LinkError("no connection strings given")
+        if not 1 <= max_datagram_bytes <= MAX_UDP_PAYLOAD:
+            raise LinkError(f"max_datagram_bytes must be 1..{MAX_UDP_PAYLOAD} (a UDP payload), "
+                            f"got {max_datagram_bytes}")
+        self._max_datagram = int(max_datagram_bytes)
         # The same string for several vehicles means one shared socket.
         self._endpoints: list[Endpoint] = list(dict.fromkeys(eps))
         self.counters = LinkCounters()
@@ -384,7 +391,7 @@ class PymavlinkLink:
         routes = [tg[s] for s in sids]
         counts: list[int] | None = None
         if len(routes) > 1 and routes.count(routes[0]) == len(routes):
-            frames, first = pack_datagrams(frames)
+            frames, first = pack_datagrams(frames, self._max_datagram)
             counts = [b - a for a, b in zip(first, first[1:] + [len(sids)])]
             sids = [sids[f] for f in first]
             routes = routes[:len(frames)]
@@ -423,7 +430,7 @@ class PymavlinkLink:
             fb = codec.encode_setpoint_buffer(batch, **enc)
             names = self.routes.sockaddr[sid_a]
             shared = bool((names == names[0]).all())  # one address (a router): frames packed (link.packing)
-            out, first = pack_frames(fb) if shared else (fb, None)
+            out, first = pack_frames(fb, self._max_datagram) if shared else (fb, None)
             if self.on_frame is not None:  # tapped as sent: a packed datagram under its first vehicle
                 frames = out.frames()
                 if first is not None:

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from swarm_mav.errors import LinkError
 from swarm_mav.link import SetpointBatch, wait_heartbeats
 from swarm_mav.link.packing import MAX_DATAGRAM
 from swarm_mav.link.pymavlink import PymavlinkLink
@@ -171,6 +172,36 @@ def test_a_small_fleet_behind_one_address_gets_its_tick_in_one_datagram() -> Non
     finally:
         link.close()
         router.close()
+
+
+def test_a_network_on_loopback_gets_its_tick_in_one_datagram_of_up_to_max_datagram_bytes() -> None:
+    """max_datagram_bytes (the embedded mock's loopback): 250 setpoints (16 KB) in one datagram rather
+    than 12 of at most an MTU; every frame parsed back in order. A size beyond a UDP payload is refused."""
+    n = 250
+    link = PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65000).open()
+    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    router.bind(("127.0.0.1", 0))
+    router.settimeout(2.0)
+    dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+    try:
+        for d in _pack([_heartbeat(s) for s in range(1, n + 1)]):
+            router.sendto(d, dest)
+        wait_heartbeats(link, list(range(1, n + 1)), 5.0)
+        vel = np.column_stack([np.arange(n), -np.ones(n), np.zeros(n)])
+        assert link.send_setpoints(SetpointBatch.make(list(range(1, n + 1)), [0b110111000111] * n,
+                                                      velocity=vel)) == n
+        datagram = router.recv(65535)
+        router.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            router.recv(65535)  # nothing more: the whole tick was one datagram
+        msgs = mavlink2.MAVLink(None).parse_buffer(datagram) or []
+        assert [m.target_system for m in msgs] == list(range(1, n + 1)) and len(datagram) > 10 * MAX_DATAGRAM
+        np.testing.assert_allclose([[m.vx, m.vy, m.vz] for m in msgs], vel)
+    finally:
+        link.close()
+        router.close()
+    with pytest.raises(LinkError, match="max_datagram_bytes must be 1..65507"):
+        PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65508)
 
 
 def _lpn_whole(s, k):  # position-only, as the mock sends it: NaN velocities, so no payload truncation

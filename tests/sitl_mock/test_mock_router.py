@@ -103,6 +103,26 @@ def test_router_setpoints_for_many_vehicles_in_one_datagram_each_reach_their_veh
         gcs.close()
 
 
+def test_router_on_loopback_sends_a_step_of_the_whole_network_in_one_datagram() -> None:
+    """--max-datagram 65000 (what `run` asks of its embedded mock): a step's LOCAL_POSITION_NED of all
+    40 vehicles (1,600 bytes, two MTU datagrams by default) arrive in one datagram, pymavlink-parsed;
+    a --max-datagram without --router, or beyond a UDP payload, is a one-line error."""
+    gcs = RawGCS(free_udp_ports(1)[0])
+    port = gcs.sock.getsockname()[1]
+    try:
+        with MockFleet(MockConfig(vehicles=N, gcs_port=port, router=True, lockstep=True, max_datagram=65000)):
+            _collect(gcs, lambda: len(gcs.datagrams) >= 1)
+            msgs = gcs.mav.parse_buffer(gcs.datagrams[0]) or []
+            positions = {m.get_srcSystem() for m in msgs if m.get_type() == "LOCAL_POSITION_NED"}
+            assert positions == set(range(1, N + 1)) and len(gcs.datagrams[0]) > MAX_DATAGRAM
+    finally:
+        gcs.close()
+    with pytest.raises(ValueError, match="--max-datagram sizes --router's"):
+        MockConfig(vehicles=3, gcs_port=port, max_datagram=65000).validate()
+    with pytest.raises(ValueError, match="--max-datagram must be 64..65507"):
+        MockConfig(vehicles=3, gcs_port=port, router=True, max_datagram=70000).validate()
+
+
 def test_router_needs_a_gcs_port() -> None:
     for autopilot in ("px4", "ardupilot"):
         with pytest.raises(ValueError, match="--router .*--gcs-port"):
