@@ -33,7 +33,7 @@ from foxglove.messages import Log, LogLevel, Timestamp
 
 from swarm_mav.control.formation import Formation
 from swarm_mav.control.reference import Reference
-from swarm_mav.live.scene import SCENE_TOPIC, SceneState, heading, scene_update
+from swarm_mav.live.scene import SCENE_TOPIC, SceneState, heading, scene_update, trail_lines, vehicle_colors
 from swarm_mav.live.status import (
     STATUS_TOPIC,
     VEHICLES_TOPIC,
@@ -123,6 +123,8 @@ class LivePainter:
         self._next_status_ns: int | None = None
         self._index = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key (network, sysid)
         self._index[setup.sysids] = np.arange(N)
+        self._order = np.arange(N)
+        self._delta_at: tuple[float, np.ndarray] | None = None  # (t_s, delta(t_s)) of the latest tick
         self.p = np.full((N, 3), np.nan)
         self.v = np.zeros((N, 3))
         self.yaw = np.zeros(N)  # arrow headings (ENU rad), held while a vehicle hovers
@@ -137,16 +139,24 @@ class LivePainter:
         self._trail_head = 0
         self._trail_count = 0
         self._next_trail_ns: int | None = None
+        self._trail_version = 0  # counts the ring's samples; with the colours, the key of _lines
+        self._lines: tuple[tuple[int, bytes], Any] | None = None  # the latest scene's trail lines
 
     # ------------------------------------------------------------------ inputs
 
     def on_telemetry(self, t_ns: Any, sysids: Any) -> None:
         """Samples arrived (record log times (M,), sysids (M,)): link health."""
         i = self._index[np.asarray(sysids, dtype=np.int64)]
-        t = np.broadcast_to(np.asarray(t_ns, dtype=np.int64), i.shape)
-        ok = i >= 0
-        np.maximum.at(self.last_sample_ns, i[ok], t[ok])
-        self._fresh[i[ok]] = True
+        t = t_ns if isinstance(t_ns, np.ndarray) and t_ns.shape == i.shape and t_ns.dtype == np.int64 \
+            else np.broadcast_to(np.asarray(t_ns, dtype=np.int64), i.shape)
+        if np.count_nonzero(i < 0):  # not in the mission
+            ok = i >= 0
+            i, t = i[ok], t[ok]
+        if len(set(i.tolist())) == len(i):  # each vehicle once: maximum.at's result, without its cost
+            self.last_sample_ns[i] = np.maximum(self.last_sample_ns[i], t)
+        else:
+            np.maximum.at(self.last_sample_ns, i, t)
+        self._fresh[i] = True
 
     def on_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> list[LiveMessage]:
         """An /events record: its /log line. Mode events ("sysid 3: POSCTL -> OFFBOARD") also
@@ -162,13 +172,18 @@ class LivePainter:
         (M, n); mission time t_s; active_pairs (K, 2) sysids or None. Returns the messages."""
         ids = np.asarray(sysids, dtype=np.int64)
         rows = self._index[ids]
-        ok = rows >= 0
-        rows = rows[ok]
-        active = np.zeros(len(self.setup.sysids), dtype=bool)
+        N = len(self.setup.sysids)
+        whole = len(rows) == N and np.array_equal(rows, self._order)  # the fleet, in mission order
+        ok = None if whole else rows >= 0
+        if ok is not None:
+            rows = rows[ok]
+        active = np.zeros(N, dtype=bool)
         active[rows] = True
-        self.p[rows] = np.asarray(position, dtype=float).reshape(-1, 3)[ok]
+        pos = np.asarray(position, dtype=float).reshape(-1, 3)
+        self.p[rows] = pos if ok is None else pos[ok]
         if v_hat is not None:
-            self.v[rows] = np.asarray(v_hat, dtype=float).reshape(len(ids), -1)[ok, :3]
+            v = np.asarray(v_hat, dtype=float).reshape(len(ids), -1)
+            self.v[rows] = v[:, :3] if ok is None else v[ok, :3]
             moving = np.hypot(self.v[:, 0], self.v[:, 1]) > HOVER_SPEED_MPS  # at rest: keep the heading
             self.yaw = np.where(moving, heading(self.v), self.yaw)
         self._sample_trail(t_ns)
@@ -177,7 +192,8 @@ class LivePainter:
         out = []
         if self._next_status_ns is None or t_ns >= self._next_status_ns:
             self._next_status_ns = t_ns + self._status_period_ns
-            out.append((STATUS_TOPIC, "status", _json(self._status(t_ns, t_s, tick, rows, active, vd_hat, ok))))
+            out.append((STATUS_TOPIC, "status", _json(self._status(t_ns, t_s, tick, rows, active, vd_hat,
+                                                                     len(ids), ok))))
             self._fresh[:] = False
         if self._next_scene_ns is None or t_ns >= self._next_scene_ns:
             self._next_scene_ns = t_ns + self._scene_period_ns
@@ -193,7 +209,7 @@ class LivePainter:
     def slots(self, t_s: float, active: np.ndarray) -> np.ndarray:
         """(N, 3) NED: the formation's position (the mean of p_i - delta_i over the formation)
         plus each delta_i(t) on the formation axes; off them, the vehicle's own coordinate."""
-        delta = np.asarray(self.setup.formation.delta(t_s), dtype=float)
+        delta = self._delta(t_s)
         n = delta.shape[1]
         slot = self.p.copy()
         live = active & np.isfinite(self.p).all(axis=1)
@@ -207,16 +223,24 @@ class LivePainter:
         return np.where(seen, (t_ns - self.last_sample_ns) / 1e9, np.nan)
 
     def _status(self, t_ns: int, t_s: float, tick: int, rows: np.ndarray, active: np.ndarray,
-                vd_hat: Any, ok: np.ndarray) -> dict[str, Any]:
-        delta = np.asarray(self.setup.formation.delta(t_s), dtype=float)
+                vd_hat: Any, m: int, ok: np.ndarray | None) -> dict[str, Any]:
+        """ok : (m,) which of the tick's m rows are the mission's vehicles, None for all of them."""
+        delta = self._delta(t_s)
         vd_full = v_d = None
         if self.setup.partial and vd_hat is not None:
-            vd = np.asarray(vd_hat, dtype=float).reshape(len(ok), -1)[ok]
+            vd = np.asarray(vd_hat, dtype=float).reshape(m, -1)
+            vd = vd if ok is None else vd[ok]
             vd_full = np.zeros((len(self.setup.sysids), vd.shape[1]))
             vd_full[rows] = vd
             v_d = np.asarray(self.setup.reference.v_d(t_s), dtype=float)
         return swarm_status(t_ns, tick, self.setup.sysids, self.p, delta, active, self._age_s(t_ns),
                             self._fresh, vd_full, v_d)
+
+    def _delta(self, t_s: float) -> np.ndarray:
+        """The formation's delta(t_s), kept for the tick's scene (the status computes it first)."""
+        if self._delta_at is None or self._delta_at[0] != t_s:
+            self._delta_at = (t_s, np.asarray(self.setup.formation.delta(t_s), dtype=float))
+        return self._delta_at[1]
 
     def _sample_trail(self, t_ns: int) -> None:
         if self._next_trail_ns is not None and t_ns < self._next_trail_ns:
@@ -224,6 +248,7 @@ class LivePainter:
         self._next_trail_ns = t_ns + self._trail_period_ns
         slot = (self._trail_head + self._trail_count) % self._trail_len
         self._trail[slot] = self.p
+        self._trail_version += 1
         if self._trail_count < self._trail_len:
             self._trail_count += 1
         else:
@@ -240,7 +265,11 @@ class LivePainter:
         if active_pairs is not None:
             pr = self._index[np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2)]
             pairs = pr[(pr >= 0).all(axis=1)]
+        trails = self.trails()
+        key = (self._trail_version, np.asarray(active, dtype=bool).tobytes())
+        if self._lines is None or self._lines[0] != key:  # the trails move at trail_hz, scenes come faster
+            self._lines = (key, trail_lines(trails, vehicle_colors(active)))
         return scene_update(SceneState(
             t_ns=t_ns, sysids=self.setup.sysids, p=self.p, v=self.v, slot=self.slots(t_s, active),
-            active=active, trails=self.trails(), edges=self.setup.edges, fence=self.setup.fence,
-            active_pairs=pairs, yaw=self.yaw))
+            active=active, trails=trails, edges=self.setup.edges, fence=self.setup.fence,
+            active_pairs=pairs, yaw=self.yaw, trail_lines=self._lines[1]))

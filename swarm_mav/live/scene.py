@@ -41,7 +41,8 @@ from foxglove.messages import (
 
 from swarm_mav.record.schema import POSES_FRAME_ID, SCENE_TOPIC
 
-__all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "heading", "ned_to_enu", "scene_update"]
+__all__ = ["FENCE_SEGMENTS", "SCENE_TOPIC", "TAB10", "SceneState", "heading", "ned_to_enu", "scene_update",
+           "trail_lines", "vehicle_colors"]
 
 # matplotlib's tab10, the default colour cycle of the figures
 TAB10 = np.array([
@@ -79,6 +80,9 @@ class SceneState:
     active_pairs: np.ndarray | None = None
     arrow_length_m: float = 0.6
     yaw: np.ndarray | None = None  # (N,) ENU headings (rad); None: from v
+    # trail_lines(trails, vehicle_colors(active)) made beforehand, or None: made here (the painter
+    # keeps them from scene to scene while the trails and colours stay the same)
+    trail_lines: list[list[LinePrimitive]] | None = None
 
 
 def ned_to_enu(p_ned: np.ndarray) -> np.ndarray:
@@ -91,8 +95,12 @@ def ned_to_enu(p_ned: np.ndarray) -> np.ndarray:
 
 def heading(v_ned: np.ndarray) -> np.ndarray:
     """(N,) ENU yaw (rad, from east, counter-clockwise) of horizontal NED velocities."""
-    v = ned_to_enu(v_ned)
-    return np.arctan2(v[:, 1], v[:, 0])
+    v = np.asarray(v_ned, dtype=float)
+    north, east = v[:, 0], v[:, 1]
+    if np.count_nonzero(np.isfinite(v[:, :2])) == 2 * len(v):  # ned_to_enu would change nothing
+        return np.arctan2(north, east)
+    enu = ned_to_enu(v)
+    return np.arctan2(enu[:, 1], enu[:, 0])
 
 
 def _color(rgb: tuple[float, float, float] | np.ndarray, a: float = 1.0) -> Color:
@@ -113,9 +121,11 @@ def _entity(ts: Timestamp, eid: str, **primitives: object) -> SceneEntity:
                        frame_locked=False, **primitives)  # type: ignore[arg-type]
 
 
-def _vehicle_colors(s: SceneState) -> np.ndarray:
-    rgb = TAB10[np.arange(len(s.sysids)) % len(TAB10)].copy()
-    rgb[~np.asarray(s.active, dtype=bool)] = _GREY
+def vehicle_colors(active: np.ndarray) -> np.ndarray:
+    """(N, 3) RGB of each vehicle: tab10 by index, grey out of the formation."""
+    act = np.asarray(active, dtype=bool)
+    rgb = TAB10[np.arange(len(act)) % len(TAB10)].copy()
+    rgb[~act] = _GREY
     return rgb
 
 
@@ -153,19 +163,24 @@ def _line(kind: LinePrimitiveLineType, enu: np.ndarray, rgb: tuple[float, float,
                          color=_color(rgb, a))
 
 
-def _trails(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
-    lengths = [len(tr) for tr in s.trails]
-    flat = np.concatenate([np.asarray(tr, dtype=float).reshape(-1, 3) for tr in s.trails]) if sum(lengths) else \
+def trail_lines(trails: list[np.ndarray], rgb: np.ndarray) -> list[list[LinePrimitive]]:
+    """Each trail ((M_i, 3) NED, oldest first) as its entity's lines: one strip, none under two points."""
+    lengths = [len(tr) for tr in trails]
+    flat = np.concatenate([np.asarray(tr, dtype=float).reshape(-1, 3) for tr in trails]) if sum(lengths) else \
         np.empty((0, 3))
     enu = ned_to_enu(flat).tolist()  # one conversion for every trail
     out, at = [], 0
-    for i, sid in enumerate(s.sysids.tolist()):
+    for i in range(len(trails)):
         pts, at = enu[at:at + lengths[i]], at + lengths[i]
-        lines = [LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_ORIGIN, thickness=1.5,
-                               scale_invariant=True, points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
-                               color=_color(rgb[i], 0.8))] if len(pts) >= 2 else []
-        out.append(_entity(ts, f"trail/{sid}", lines=lines))
+        out.append([LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_ORIGIN, thickness=1.5,
+                                  scale_invariant=True, points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
+                                  color=_color(rgb[i], 0.8))] if len(pts) >= 2 else [])
     return out
+
+
+def _trails(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity]:
+    lines = s.trail_lines if s.trail_lines is not None else trail_lines(s.trails, rgb)
+    return [_entity(ts, f"trail/{sid}", lines=lines[i]) for i, sid in enumerate(s.sysids.tolist())]
 
 
 def _pairs(ts: Timestamp, eid: str, p_enu: np.ndarray, pairs: np.ndarray | None,
@@ -197,7 +212,7 @@ def scene_update(s: SceneState) -> SceneUpdate:
     replaces the previous one in the 3D panel (lifetime 0: shown until replaced)."""
     sec, nsec = divmod(int(s.t_ns), 1_000_000_000)
     ts = Timestamp(sec, nsec)
-    rgb = _vehicle_colors(s)
+    rgb = vehicle_colors(s.active)
     p_enu = ned_to_enu(s.p)
     entities = _vehicles(s, ts, rgb) + _slots(s, ts, rgb) + _trails(s, ts, rgb)
     entities.append(_pairs(ts, "graph", p_enu, s.edges, (0.8, 0.8, 0.8), 0.5, 1.0))

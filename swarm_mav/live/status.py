@@ -21,6 +21,7 @@ Vehicles are named by (network, sysid) as in the rest of the record: `link[:]{ne
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any
 
@@ -91,7 +92,7 @@ def closest_approach(p: np.ndarray) -> tuple[float, int, int] | None:
 
 
 def _finite(x: float | None) -> float | None:
-    return None if x is None or not np.isfinite(x) else float(x)
+    return None if x is None or not math.isfinite(x) else float(x)
 
 
 def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta: np.ndarray,
@@ -101,14 +102,20 @@ def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta:
     formation axes (the first n of p's); active : (N,) bool; sample_age_s, fresh : (N,)."""
     sysids = np.asarray(sysids, dtype=np.int64)
     act = np.asarray(active, dtype=bool)
+    count = np.count_nonzero(act)
+    whole = count == len(act)  # the whole fleet (most ticks): no masked copies
     n = np.asarray(delta).shape[1]
-    pa = np.asarray(p, dtype=float)[act]
-    ferr = formation_error_now(pa[:, :n], np.asarray(delta, dtype=float)[act])
+    pa = np.asarray(p, dtype=float)
+    da = np.asarray(delta, dtype=float)
+    if not whole:
+        pa, da = pa[act], da[act]
+    ferr = formation_error_now(pa[:, :n], da)
     close = closest_approach(pa)
     ref_err = None
-    if vd_hat is not None and v_d is not None and act.any():
-        ref_err = float(np.linalg.norm(np.asarray(vd_hat, dtype=float)[act] - np.asarray(v_d), axis=1).max())
-    ids = sysids[act]
+    if vd_hat is not None and v_d is not None and count:
+        vd = np.asarray(vd_hat, dtype=float)
+        ref_err = float(np.linalg.norm((vd if whole else vd[act]) - np.asarray(v_d), axis=1).max())
+    ids = sysids if whole else sysids[act]
     age = np.asarray(sample_age_s, dtype=float)
     return {
         "t_ns": int(t_ns),
@@ -120,7 +127,7 @@ def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta:
         "closest_pair_network": None if close is None else [int(ids[close[1]]) // NETWORK_STRIDE,
                                                             int(ids[close[2]]) // NETWORK_STRIDE],
         "reference_estimate_error_mps": _finite(ref_err),
-        "vehicles_in_formation": int(act.sum()),
+        "vehicles_in_formation": int(count),
         # NaN ages (never heard) are written as null by the recorder's JSON (orjson)
         "link": [{"network": s // NETWORK_STRIDE, "sysid": s % NETWORK_STRIDE, "age_s": a, "fresh": f}
                  for s, a, f in zip(sysids.tolist(), age.tolist(), np.asarray(fresh, dtype=bool).tolist(),

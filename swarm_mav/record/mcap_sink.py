@@ -41,6 +41,7 @@ COMPRESSION = ("zstd", "lz4", "none")
 _MCAP_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 FLUSH = object()  # thread mode: "close the current chunk" on the queue
 P_FLUSH = "__flush__"  # process mode: the same, pickled (a tag rather than a sentinel object)
+_FLEETS_KEPT = 256  # (kind, vehicles) row layouts kept by McapSink._fleet_rows
 
 
 def software_versions() -> dict[str, str]:
@@ -101,7 +102,7 @@ class McapSink:
                 _, schema_encoding, schema_data, encoding = self._schemas[name]
                 live.channel(schema.LIVE_TOPIC_BY_KIND[kind], name, schema_encoding, schema_data, encoding)
         self._channels: dict[str, int] = {}
-        self._topics: dict[tuple[int, str], str] = {}  # (vehicle key, kind) -> its topic
+        self._fleets: dict[tuple[str, bytes], list[Any]] = {}  # _fleet_rows
         self.flush_interval_s = float(flush_interval_s)
         self.written: Counter[str] = Counter()
         self._telemetry_seq = 0
@@ -161,19 +162,50 @@ class McapSink:
                 cols = {"sample_t_ns": sample_t_ns, **cols}
             self._write(schema.swarm_topic(kind), f"swarm_{kind}", t_ns, columns.encode(kind, t_ns, tick, sysids, cols))
             return
-        net_a, sid_a = split_keys(sysids)
-        keys, net_l, sid_l = sysids.tolist(), net_a.tolist(), sid_a.tolist()
+        fleet = self._fleet_rows(kind, sysids)
+        net_l, sid_l = fleet[0], fleet[1]
         t_l = sample_t_ns.tolist() if sample_t_ns is not None else [t_ns] * n
-        lists = {k: (v.tolist() if isinstance(v, np.ndarray) else [None] * n if v is None else v)
-                 for k, v in cols.items()}
+        lists = [v.tolist() if isinstance(v, np.ndarray) else [None] * n if v is None else v for v in cols.values()]
+        names = list(cols)
+        datas = []
         for i in range(n):
             row: dict[str, Any] = {"t_ns": t_l[i], "network": net_l[i], "sysid": sid_l[i], "tick": tick}
-            for k, v in lists.items():
+            for k, v in zip(names, lists):
                 row[k] = v[i]
-            topic = self._topics.get((keys[i], kind))
-            if topic is None:
-                topic = self._topics[(keys[i], kind)] = schema.vehicle_topic(keys[i], kind)
-            self._write(topic, kind, t_l[i], _dumps(row))
+            datas.append(_dumps(row))
+        self._write_rows(fleet, kind, t_l, datas)
+
+    def _fleet_rows(self, kind: str, sysids: np.ndarray) -> list[Any]:
+        """[networks, sysids, topics, channel ids or None] of these vehicles' `kind` rows: most often
+        the same fleet tick after tick, so kept by the keys' bytes (a bounded number of them)."""
+        key = (kind, sysids.tobytes())
+        got = self._fleets.get(key)
+        if got is None:
+            if len(self._fleets) >= _FLEETS_KEPT:  # (arrival orders of a real-time telemetry batch vary)
+                self._fleets.clear()
+            net_a, sid_a = split_keys(sysids)
+            got = self._fleets[key] = [net_a.tolist(), sid_a.tolist(),
+                                       [schema.vehicle_topic(k, kind) for k in sysids.tolist()], None]
+        return got
+
+    def _write_rows(self, fleet: list[Any], kind: str, t_l: list[int], datas: list[bytes]) -> None:
+        """`_write` of a fleet's messages of one kind (at t_l[i], bytes datas[i]), the bookkeeping once."""
+        cids = fleet[3]
+        if cids is None or self._live is not None or not t_l:  # first time: channels registered as written
+            for topic, t, data in zip(fleet[2], t_l, datas):
+                self._write(topic, kind, t, data)
+            if self._live is None:
+                fleet[3] = [self._channels[topic] for topic in fleet[2]]
+            return
+        self.writer.add_messages(cids, t_l, datas)
+        self.written[kind] += len(t_l)
+        lo, hi = min(t_l), max(t_l)
+        if self.log_start is None or lo < self.log_start:
+            self.log_start = lo
+        if self.log_end is None or hi > self.log_end:
+            self.log_end = hi
+        if hi > self.last_t_ns:
+            self.last_t_ns = hi
 
     def handle(self, item: tuple[Any, ...]) -> None:
         """Write the messages of one producer item (a tick, a telemetry batch, a record, frames, an event)."""

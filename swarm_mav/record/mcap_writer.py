@@ -102,6 +102,12 @@ class RustMcapWriter:
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         self._log[channel_id](data, log_time)
 
+    def add_messages(self, channel_ids: list[int], log_times: list[int], datas: list[bytes]) -> None:
+        """add_message of each (channel, log time, bytes), in order."""
+        log = self._log
+        for cid, t, data in zip(channel_ids, log_times, datas):
+            log[cid](data, t)
+
     def flush(self) -> None:
         """Close the current chunk and write it out."""
         self._writer.flush()

@@ -1,0 +1,68 @@
+"""The painter's shortcuts for a whole fleet in mission order (no masked copies, trail lines kept
+from scene to scene, maximum.at skipped when each vehicle is in a batch once) give the messages of
+the general path: the same ticks fed in another row order, and scenes built from scratch."""
+
+from __future__ import annotations
+
+import numpy as np
+import orjson
+from test_live_scene import _painter
+
+from swarm_mav.live.scene import SceneState, heading, ned_to_enu, scene_update
+
+
+def _fly(order: list[int], lose_at: int | None = None) -> list[list[tuple[str, str, bytes]]]:
+    """60 ticks of three vehicles (sysids 3, 5, 9), each tick's rows in `order` (indices of the
+    fleet); from tick lose_at on, the last of `order` is out of the formation."""
+    pt = _painter(scene_rate_hz=10.0, trail_hz=4.0)
+    rng = np.random.default_rng(3)
+    sysids = np.array([3, 5, 9])
+    out = []
+    for k in range(60):
+        t_ns = 1_000_000_000 + 20_000_000 * k
+        p, v, vd = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
+        rows = order if lose_at is None or k < lose_at else order[:-1]
+        pt.on_telemetry(np.full(len(rows), t_ns), sysids[rows])
+        out.append(pt.on_tick(t_ns, 0.02 * k, k, sysids[rows], p[rows], v_hat=v[rows], vd_hat=vd[rows]))
+    return out
+
+
+def test_whole_fleet_in_order_writes_what_any_row_order_writes() -> None:
+    assert _fly([0, 1, 2]) == _fly([2, 0, 1])
+    assert _fly([0, 1, 2], lose_at=30) == _fly([1, 0, 2], lose_at=30)  # (slot 2 lost: grey trail)
+
+
+def test_kept_trail_lines_are_the_scene_built_from_scratch() -> None:
+    pt = _painter(scene_rate_hz=50.0, trail_hz=4.0)  # a scene every tick, a trail sample every 12.5
+    rng = np.random.default_rng(5)
+    scenes = 0
+    for k in range(40):
+        t_ns = 20_000_000 * k
+        rows = [0, 1, 2] if k < 20 else [0, 2]  # sysid 5 leaves the formation: its trail turns grey
+        p = rng.normal(size=(3, 3))
+        msgs = {topic: data for topic, _, data in pt.on_tick(t_ns, 0.02 * k, k, np.array([3, 5, 9])[rows], p[rows])}
+        active = np.array([True, k < 20, True])
+        fresh = scene_update(SceneState(t_ns=t_ns, sysids=pt.setup.sysids, p=pt.p, v=pt.v,
+                                        slot=pt.slots(0.02 * k, active), active=active, trails=pt.trails(),
+                                        edges=pt.setup.edges, fence=pt.setup.fence, yaw=pt.yaw))
+        assert msgs["/swarm/scene"] == fresh.encode()
+        scenes += 1
+    assert scenes == 40
+
+
+def test_link_age_keeps_the_newest_sample_with_repeats_and_late_arrivals() -> None:
+    pt = _painter()
+    pt.on_telemetry(np.array([50, 90, 70]), np.array([3, 3, 3]))  # one vehicle thrice: np.maximum.at
+    pt.on_telemetry(np.array([60, 40]), np.array([3, 5]))  # each once: an older sample of 3 changes nothing
+    pt.on_telemetry(30, [9, 7])  # a scalar time; sysid 7 is not in the mission
+    assert pt.last_sample_ns.tolist() == [90, 40, 30]
+    status = orjson.loads(pt.on_tick(100, 0.0, 0, [3, 5, 9], np.zeros((3, 3)))[0][2])
+    assert [r["age_s"] for r in status["link"]] == [10e-9, 60e-9, 70e-9]
+
+
+def test_heading_of_finite_and_unknown_velocities() -> None:
+    v = np.array([[1.0, 0.0, 0.0], [0.0, -2.0, 0.0], [-0.0, -0.0, 0.0], [np.nan, 1.0, 0.0]])
+    enu = ned_to_enu(v)  # the definition: ENU yaw of the cleaned-up velocity
+    assert np.array_equal(heading(v), np.arctan2(enu[:, 1], enu[:, 0]))
+    assert np.array_equal(heading(v[:3]), np.arctan2(enu[:3, 1], enu[:3, 0]))  # all finite: the short path
+    assert heading(v[:2]).tolist() == [np.pi / 2, np.pi]
