@@ -214,8 +214,10 @@ class Flavour:
         raise NotImplementedError
 
     def _auto_disarm(self, core: FleetCore) -> None:
-
-        idle = core.armed & (core.behaviour == _IDLE) & core.alive
+        on_ground = core.behaviour == _IDLE
+        if not np.count_nonzero(on_ground):  # (the usual step in the air: one test)
+            return
+        idle = core.armed & on_ground & core.alive
         if not np.count_nonzero(idle):
             return
         prflt, after_land = self.auto_disarm_delays(core)

@@ -108,6 +108,8 @@ class FleetCore:
         self.sp_target_us = np.full(n, NEVER_US, dtype=np.int64)  # last applied vel/acc target (GUID_TIMEOUT)
         self.alive = np.ones(n, dtype=bool)
         self.boot_us = np.zeros(n, dtype=np.int64)
+        self._boot_ms_k = -1  # the step whose time_boot_ms _boot_ms holds (-1: none)
+        self._boot_ms = np.zeros(n, dtype=np.uint32)
         self.armed_us = np.zeros(n, dtype=np.int64)
         self.landed_us = np.zeros(n, dtype=np.int64)
         self.seq = np.zeros(n, dtype=np.uint8)
@@ -170,7 +172,12 @@ class FleetCore:
         self._uniform.pop(msgid, None)
 
     def time_boot_ms(self, rows: np.ndarray) -> np.ndarray:
-        return ((self.t_us - self.boot_us[rows]) // 1000).astype(np.uint32)
+        """(len(rows),) uint32 each vehicle's boot clock in ms, the whole fleet's worked out once a step
+        (several streams and the truth log read it; reset_vehicle, the only writer of boot_us, clears it)."""
+        if self._boot_ms_k != self.k:
+            self._boot_ms = ((self.t_us - self.boot_us) // 1000).astype(np.uint32)
+            self._boot_ms_k = self.k
+        return self._boot_ms[rows]
 
     def statustext(self, i: int, severity: int, text: str) -> None:
         """Vehicle i says `text`. Longer than STATUSTEXT's 50 bytes, it goes out in chunks that
@@ -229,6 +236,7 @@ class FleetCore:
         self.sp_pos[i] = self.sp_vel[i] = self.sp_acc[i] = np.nan
         self.sp_time_us[i] = self.sp_target_us[i] = NEVER_US
         self.boot_us[i] = self.t_us
+        self._boot_ms_k = -1
         if self.model_state is not None:
             ms = self.model_state
             for x in (ms.integral, ms.v_ref, ms.a_shaped, ms.a_ach):
@@ -251,7 +259,8 @@ class FleetCore:
         if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
             sp = self.setpoint[:, :9].copy()
             pos_sp, vel_sp, acc_sp = sp[:, 0:3], sp[:, 3:6], sp[:, 6:9]
-            none = np.isnan(sp).reshape(n, 3, 3).all(axis=1)  # per axis: no position, velocity or acceleration
+            # per axis: no position, velocity or acceleration (logical_and.reduce: .all's values, without its dispatch)
+            none = np.logical_and.reduce(np.isnan(sp).reshape(n, 3, 3), axis=1)
         else:
             pos_sp = np.full((n, 3), np.nan)
             vel_sp = np.full((n, 3), np.nan)
@@ -292,7 +301,7 @@ class FleetCore:
             vel_sp[rtl, :2] = d * (speed / np.maximum(dist, 1e-9))[:, None]
             pos_sp[rtl, 2] = self.hold_pos[rtl, 2]
         fall = (b == _FALL) if count[_FALL] else None
-        grounded = (b == _IDLE) | ~self.alive
+        grounded = ((b == _IDLE) | ~self.alive) if count[_IDLE] else ~self.alive
         if spooling is not None:
             grounded |= spooling
         if self.model_state is None:
@@ -301,16 +310,15 @@ class FleetCore:
             a_cmd = self._model_acceleration(pos_sp, vel_sp, acc_sp, grounded)
         self.plant = step(self.plant, a_cmd, grounded, self.dt_s, self.cfg.dynamics, free_fall=fall)
         # yaw: towards the yaw target at up to 90°/s, or at the commanded rate
-        no_yaw_sp = np.isnan(self.yaw_sp)
-        no_rate_sp = np.isnan(self.yaw_rate_sp)
-        # no yaw commanded (the swarm's masks ignore yaw): rate 0
-        if np.count_nonzero(no_yaw_sp) == n and np.count_nonzero(no_rate_sp) == n:
+        # no yaw commanded (the swarm's masks ignore yaw): rate 0 (yaw_sp, yaw_rate_sp: setpoint columns 9, 10)
+        if np.count_nonzero(np.isnan(self.setpoint[:, 9:11])) == 2 * n:
             self.yaw_rate = np.zeros(n)
             if np.count_nonzero(self.yaw):
                 self.yaw = np.angle(np.exp(1j * (self.yaw + self.yaw_rate * self.dt_s)))
             else:
                 self.yaw = np.zeros(n)  # what the wrap of 0 + 0 gives
         else:
+            no_yaw_sp, no_rate_sp = np.isnan(self.yaw_sp), np.isnan(self.yaw_rate_sp)
             yaw_sp = np.where(no_yaw_sp, 0.0, self.yaw_sp)  # (NaN or finite: Inf targets are refused)
             dyaw = np.where(no_yaw_sp, 0.0, np.angle(np.exp(1j * (yaw_sp - self.yaw))))
             rate = np.clip(dyaw / self.dt_s, -np.pi / 2, np.pi / 2)
@@ -369,17 +377,20 @@ class FleetCore:
         out = []
         k = self.k
         all_alive = None
+        alive_rows = None  # np.nonzero(rows_alive)[0], worked out once (the aligned streams share it)
+        none = self._rows[:0]
+        uniform = self._uniform
         for msgid, interval in self.interval_steps.items():
-            if msgid in self._uniform:
-                iv = self._uniform[msgid]
+            if msgid in uniform:
+                iv = uniform[msgid]
             else:
-                iv = self._uniform[msgid] = int(interval[0]) if (interval == interval[0]).all() else None
+                iv = uniform[msgid] = int(interval[0]) if (interval == interval[0]).all() else None
             if iv is None:  # vehicles differ (SET_MESSAGE_INTERVAL per vehicle): the general rule
                 phase = (k + self._rows) if self._staggered else k
                 due = rows_alive & (interval > 0) & ((phase % np.maximum(interval, 1)) == 0)
                 rows = np.nonzero(due)[0]
             elif iv <= 0:
-                rows = self._rows[:0]
+                rows = none
             elif self._staggered:
                 rows = self._rows[(-k) % iv::iv]
                 if len(rows):
@@ -388,9 +399,11 @@ class FleetCore:
                     if not all_alive:
                         rows = rows[rows_alive[rows]]
             elif k % iv == 0:
-                rows = np.nonzero(rows_alive)[0]
+                if alive_rows is None:
+                    alive_rows = np.nonzero(rows_alive)[0]
+                rows = alive_rows
             else:
-                rows = self._rows[:0]
+                rows = none
             if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT and np.count_nonzero(self.heartbeat_now):
                 due = rows_alive & self.heartbeat_now
                 due[rows] = True

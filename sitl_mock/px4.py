@@ -197,19 +197,22 @@ class PX4(Flavour):
     # ---- offboard setpoints ------------------------------------------------------------------------
     def handle_setpoints(self, core: FleetCore, rows: np.ndarray, rec: np.ndarray) -> None:
         frame = rec["coordinate_frame"]
-        ok = (frame == m.MAV_FRAME_LOCAL_NED) | (frame == m.MAV_FRAME_BODY_NED)
-        if np.count_nonzero(ok) < len(ok):
-            rows, rec, frame = rows[ok], rec[ok], frame[ok]
-            if not len(rows):
-                return
+        local = frame == m.MAV_FRAME_LOCAL_NED
+        any_body = np.count_nonzero(local) < len(local)  # (every frame LOCAL_NED, the usual batch: no body rows)
+        if any_body:
+            ok = local | (frame == m.MAV_FRAME_BODY_NED)
+            if np.count_nonzero(ok) < len(ok):
+                rows, rec, frame = rows[ok], rec[ok], frame[ok]
+                if not len(rows):
+                    return
         # bits 0-8 ignore x y z vx vy vz afx afy afz, 10 yaw, 11 yaw rate: a clear bit means "use";
         # the float32 fields x .. yaw_rate are contiguous in the payload (one (k, 11) view)
         use = (rec["type_mask"][:, None] & _IGNORE_BITS) == 0
         f = np.ascontiguousarray(rec).view(np.uint8).reshape(len(rec), -1)[:, _F0:_F0 + 44].view("<f4")
         target = np.where(use, f, np.nan)  # float32, as the fields
         pos, vel, acc = target[:, 0:3], target[:, 3:6], target[:, 6:9]
-        body = frame == m.MAV_FRAME_BODY_NED
-        if np.count_nonzero(body):
+        body = (frame == m.MAV_FRAME_BODY_NED) if any_body else None
+        if body is not None and np.count_nonzero(body):
             yaw = core.yaw[rows[body]]
             for arr in (vel, acc, pos):
                 arr[body] = rotate_xy(arr[body], yaw)
@@ -225,12 +228,18 @@ class PX4(Flavour):
 
     def step_checks(self, core: FleetCore) -> None:
         super().step_checks(core)
+        loss_t = core.params["COM_OF_LOSS_T"]
+        oldest = int(np.minimum.reduce(core.sp_time_us))
+        if oldest != NEVER_US and \
+                (core.t_us - oldest) * 1e-6 <= float(np.minimum.reduce(loss_t)) + FAILSAFE_TEXT_DELAY_S - 1e-9:
+            # every stream's age is at most the oldest's, every threshold at least the smallest (both
+            # sides monotone, the same float operations as below): nothing can be due (the usual step)
+            return
         offboard = (core.custom_mode == PX4_MODE["OFFBOARD"]) & core.armed & core.alive
         if not np.count_nonzero(offboard) and not np.count_nonzero(core.fs_stage):  # type: ignore[attr-defined]
             return
         age_s = (core.t_us - core.sp_time_us) * 1e-6
         age_s[core.sp_time_us == NEVER_US] = np.inf
-        loss_t = core.params["COM_OF_LOSS_T"]
         if not (age_s > loss_t + FAILSAFE_TEXT_DELAY_S - 1e-9).any():
             return  # no setpoint stream is late (the action, at a longer age, cannot be due either)
         stage = core.fs_stage  # type: ignore[attr-defined]
