@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
 __all__ = ["FLAG_BRAKED", "FLAG_DEADLOCK", "FLAG_YIELD", "KIND_CEILING", "KIND_FENCE", "KIND_PAIR", "KIND_SPEED",
-           "Constraints", "Kept", "Pass", "binding", "kept_pass", "solve_pass", "solve_rows"]
+           "Constraints", "Jam", "Kept", "Pass", "binding", "kept_pass", "solve_pass", "solve_rows"]
 
 KIND_PAIR, KIND_FENCE, KIND_CEILING, KIND_SPEED = 1, 2, 4, 32  # bits of FilterResult.kinds
 FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand rule turned the nominal
@@ -168,15 +168,19 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     least violation is sent, reported). first : (N, k) the split pass's commands (it decides who is
     jammed: `filter_fleet` checks its bounds on both). before : the passes of an earlier round of
     the tick (the same nominals), whose answers are kept where a vehicle's rows are the same
-    (`kept_pass`); this round's are returned for the next."""
+    (`kept_pass`), and its jam's answer where its arguments are the same (`_solved_group`); this
+    round's are returned for the next."""
     split = kept_pass(xn, v, cons, params, None if before is None else before[0], brake=False)
     x, changed, braked, first = split.x.copy(), split.changed.copy(), split.braked.copy(), split.x.copy()
     if not braked.any():
-        return x, changed, braked, first, (split, None if before is None else before[1])
+        return x, changed, braked, first, (split, None if before is None else before[1],
+                                           None if before is None else before[2])
     N = len(xn)
     rev = _reverse_rows(cons, N)
     group = np.flatnonzero(braked)
-    xg, ok, big = solve_group(xn[group], v[group], *_group_rows(x, cons, group, rev), params)
+    jam = _solved_group((xn[group], v[group], *_group_rows(x, cons, group, rev)), params,
+                        None if before is None else before[2])
+    xg, ok, big = jam.out
     x[group], braked[group] = saturate_rows(xg, params.limit), ~ok  # never over, not even by rounding
     if big.any():  # components too large for one QP: each vehicle its own evasive brake
         x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
@@ -193,8 +197,27 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         around = kept_pass(xn, v, sub, params, None if before is None else before[1])
         x2, ch2, br2 = around.x, around.changed, around.braked
         x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
-        return x, changed, braked, first, (split, around)
-    return x, changed, braked, first, (split, None if before is None else before[1])
+        return x, changed, braked, first, (split, around, jam)
+    return x, changed, braked, first, (split, None if before is None else before[1], jam)
+
+
+JamArgs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # solve_group's (xn ... h)
+
+
+@dataclass(frozen=True, eq=False)
+class Jam:
+    """A jam's joint QP (`cbf_qp.solve_group`): its arguments (less the params) and its answer."""
+
+    args: JamArgs
+    out: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _solved_group(args: JamArgs, params: FilterParams, before: Jam | None) -> Jam:
+    """solve_group(*args, params), or before's answer where before's arguments are these, every bit
+    (a later round of a tick often leaves the jam's rows as they were: its answer is the same)."""
+    if before is not None and all(np.array_equal(u, w) for u, w in zip(before.args, args, strict=True)):
+        return before
+    return Jam(args, solve_group(*args, params))
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,7 +231,7 @@ class Pass:
     braked: np.ndarray
 
 
-Kept = tuple[Pass, "Pass | None"]  # a round's split pass, and its jam's neighbours' pass (None: none yet)
+Kept = tuple[Pass, "Pass | None", "Jam | None"]  # a round's split pass, its jam's neighbours' pass, its jam's QP
 
 
 def kept_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams, before: Pass | None = None,

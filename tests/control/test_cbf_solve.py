@@ -359,3 +359,57 @@ def test_the_rounds_of_a_tick_share_one_set_of_fence_rows(monkeypatch):
     anew = build_constraints(p, v, pairs, idx, prm, **kw)
     assert all(np.array_equal(getattr(shared, f), getattr(anew, f)) for f in ("owner", "other", "kind", "a", "b"))
     assert (anew.kind == cbf_solve.KIND_FENCE).sum() > 5
+
+
+def test_a_round_keeps_the_jams_answer_only_where_the_jam_is_as_it_was():
+    """solve_rows keeps the last round's joint answer of the jam (`_solved_group`) where its arguments
+    are the same, every bit, and solves it again where they are not (another round's rows for the
+    jammed vehicles): both answers bit for bit those of solve_rows told of no earlier round."""
+    n = 120
+    p, v, x_nom = _crowd(n, 3)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal")
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    kw = dict(symmetric=True, bound=np.full(n, prm.limit), nominal=x_nom)
+    first = build_constraints(p, v, every, np.arange(n), prm, deviation=np.zeros(n), **kw)
+    *_, before = cbf_solve.solve_rows(x_nom, v, first, prm)
+    assert before[2] is not None and len(before[2].args[0]) >= 2  # a jam
+    same = cbf_solve.solve_rows(x_nom, v, first, prm, before)
+    assert same[4][2] is before[2]
+    dev = np.zeros(n)
+    dev[np.unique(first.owner[first.b < 0])] = 2.0 * prm.limit  # the jammed vehicles' bounds among them
+    second = build_constraints(p, v, every, np.arange(n), prm, deviation=dev, **kw)
+    again = cbf_solve.solve_rows(x_nom, v, second, prm, before)
+    assert again[4][2] is not before[2]
+    for cons, got in ((first, same), (second, again)):
+        fresh = cbf_solve.solve_rows(x_nom, v, cons, prm)
+        assert all(np.array_equal(u, w) for u, w in zip(got[:4], fresh[:4], strict=True))
+    assert not np.array_equal(same[0], again[0])
+
+
+def test_a_round_that_leaves_the_jam_as_it_was_keeps_its_answer(monkeypatch):
+    """A later round of a tick often leaves the jam (the vehicles whose split QPs are infeasible, and
+    their rows) as it was: solve_rows then keeps the last round's joint answer (`_solved_group`)
+    instead of solving it again. 60 ticks of a crowded fleet: bit for bit the filter that solves every
+    round's jam afresh, and some rounds did keep it."""
+    n = 60
+    p, v, _ = _crowd(n, 11)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal")
+    solved_group, calls = cbf_solve._solved_group, {"asked": 0, "kept": 0}
+
+    def counted(args, params, before):
+        jam = solved_group(args, params, before)
+        calls["asked"] += 1
+        calls["kept"] += jam is before
+        return jam
+
+    state = fresh_state = FilterState.start(n)
+    for k in range(60):
+        x_nom, _ = saturate_norm(-1.5 * p, prm.limit)
+        monkeypatch.setattr(cbf_solve, "_solved_group", counted)
+        r, state = filter_step(state, k * DT, p, v, x_nom, prm)
+        monkeypatch.setattr(cbf_solve, "_solved_group", lambda args, params, before: solved_group(args, params, None))
+        f, fresh_state = filter_step(fresh_state, k * DT, p, v, x_nom, prm)
+        assert np.array_equal(r.command, f.command) and np.array_equal(r.kinds, f.kinds)
+        assert np.array_equal(r.braked, f.braked) and np.array_equal(r.pairs, f.pairs)
+        p, v = p + DT * r.command, r.command.copy()
+    assert calls["asked"] > 20 and 0 < calls["kept"] < calls["asked"]
