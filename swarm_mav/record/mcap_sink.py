@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from swarm_mav import __version__
 from swarm_mav.errors import RecordError
 from swarm_mav.record import columns, schema
+from swarm_mav.record.items import unpack_telemetry, unpack_tick
 from swarm_mav.record.mcap_writer import RustMcapWriter
 from swarm_mav.vehicle_key import NETWORK_STRIDE, split_keys
 
@@ -211,9 +212,9 @@ class McapSink:
         """Write the messages of one producer item (a tick, a telemetry batch, a record, frames, an event)."""
         op = item[0]
         if op == "tick":
-            self._write_tick(*item[1:])
+            self._write_tick(*unpack_tick(item))
         elif op == "telemetry_batch":
-            _, t_a, sys_a, tb_a, pv, pm, rx, tick = item
+            t_a, sys_a, tb_a, pv, pm, rx, tick = unpack_telemetry(item)
             m = sys_a.size
             seq = np.arange(self._telemetry_seq, self._telemetry_seq + m, dtype=np.int64)
             self._telemetry_seq += m

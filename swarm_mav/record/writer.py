@@ -45,6 +45,7 @@ import numpy as np
 from swarm_mav.errors import RecordError
 from swarm_mav.link.events import SetpointBatch  # the wire batch: a tick's setpoints are recorded as sent
 from swarm_mav.record.child import WriterProcess
+from swarm_mav.record.items import pack_telemetry, pack_tick
 from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink, software_versions
 
 __all__ = ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
@@ -90,14 +91,6 @@ def _event_text(text: Any) -> str | EventText:
     """The event's text as the writer takes it: an EventText as it is (its text() is called there),
     anything else as str (an object whose `text` is a plain attribute, such as a StatusText, too)."""
     return text if not isinstance(text, str) and callable(getattr(text, "text", None)) else str(text)
-
-
-def _col(x: Any, n: int, dtype: Any) -> np.ndarray:
-    """Broadcast a scalar or (N,) value to an (N,) array copy."""
-    a = np.asarray(x, dtype=dtype)
-    if a.shape == (n,):  # already a column: a plain copy (broadcast_to costs more than all the rest)
-        return a.copy()
-    return np.array(np.broadcast_to(a, (n,)), copy=True)
 
 
 class FlightRecorder:
@@ -204,15 +197,11 @@ class FlightRecorder:
                         position_mission: Any, receive_ns: Any = None, tick: int | None = None) -> None:
         """Several samples at once, rows in arrival order. t_ns: scalar or (M,) per sample."""
         sys_a = np.array(sysids, dtype=np.int64).ravel()
-        m = sys_a.size
-        t_a = _col(t_ns, m, np.int64)
-        if m and t_a.min() < 0:
+        item = pack_telemetry(t_ns, sys_a, time_boot_ms, position_vehicle, position_mission, receive_ns,
+                              None if tick is None else int(tick))
+        if sys_a.size and item[1][0].min() < 0:
             raise RecordError("record log time must be >= 0 ns")
-        rx = None if receive_ns is None else _col(receive_ns, m, np.int64)
-        self._put(("telemetry_batch", t_a, sys_a, _col(time_boot_ms, m, np.int64),
-                   np.array(position_vehicle, dtype=float).reshape(m, -1),
-                   np.array(position_mission, dtype=float).reshape(m, -1), rx, None if tick is None else int(tick)),
-                  "telemetry", m)
+        self._put(item, "telemetry", sys_a.size)
 
     def estimate(self, sysid: int, t_ns: int, *, p_hat: Any, v_hat: Any, covariance: Any = None,
                  tick: int | None = None) -> None:
@@ -290,22 +279,11 @@ class FlightRecorder:
         """
         sys_a = np.array(sysids, dtype=np.int64).ravel()
         n = sys_a.size
-
-        def cp(a: Any) -> np.ndarray | None:
-            return None if a is None else np.array(a, dtype=float).reshape(n, -1)
-
-        sp = None
         if n == 0:
             return
-        if setpoint is not None:
-            sp = (_col(setpoint.time_boot_ms, n, np.int64), _col(setpoint.type_mask, n, np.int64),
-                  _col(setpoint.coordinate_frame, n, np.int64), cp(setpoint.position),
-                  cp(setpoint.velocity), cp(setpoint.acceleration), _col(setpoint.yaw, n, float),
-                  _col(setpoint.yaw_rate, n, float))
-        item = ("tick", _t(t_ns), int(tick), sys_a, cp(p_hat), cp(v_hat),
-                None if covariance is None else np.array(covariance, dtype=float).reshape(n, -1),
-                cp(phi), cp(theta), cp(theta_dot), cp(u), cp(vd_hat), sp, cp(position), t_s,
-                None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2))
+        item = pack_tick(_t(t_ns), int(tick), sys_a, [p_hat, v_hat, covariance, phi, theta, theta_dot, u, vd_hat,
+                                                      position], setpoint, t_s,
+                         None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2))
         count = n * ((p_hat is not None) + (phi is not None) + (setpoint is not None))
         self._put(item, "tick", count)
 

@@ -1,0 +1,100 @@
+"""A tick's and a telemetry batch's arrays as the recorder's producer hands them to its writer.
+
+The producer copies what the loop gives it into one float64 block and one int64 block per item
+(`pack_tick`, `pack_telemetry`), rather than into a copy per field: in process mode each array
+costs its own pickling and unpickling (~2 us each), and a tick of 14 float fields and 3 int
+ones was some 21 arrays. The writer takes the fields back as views of the blocks
+(`unpack_tick`, `unpack_telemetry`), with the values, shapes and dtypes the per-field copies had,
+so the messages written are the same bytes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["pack_telemetry", "pack_tick", "unpack_telemetry", "unpack_tick"]
+
+# a tick's float fields, in block order: the (N, dim) ones, then the setpoint's
+TICK_FIELDS = ("p_hat", "v_hat", "covariance", "phi", "theta", "theta_dot", "u", "vd_hat", "position")
+SETPOINT_FLOATS = ("position", "velocity", "acceleration")  # (N, 3) each; then yaw, yaw_rate: (N,)
+
+
+def _block(n: int, rows: list[Any], columns: list[Any]) -> tuple[tuple[int, ...], np.ndarray]:
+    """One (n, W) float64 copy of `rows` ((n, ...) arrays reshaped to (n, -1), or None) followed by
+    `columns` (scalars or (n,), broadcast): each field's width (-1 for None) and the block."""
+    two_d = [None if x is None else np.asarray(x, dtype=float).reshape(n, -1) for x in rows]
+    widths = tuple(-1 if a is None else a.shape[1] for a in two_d) + (1,) * len(columns)
+    parts = [a for a in two_d if a is not None]
+    for x in columns:
+        c = np.asarray(x, dtype=float)
+        parts.append(c.reshape(n, 1) if c.shape == (n,) else np.full((n, 1), c))
+    block = np.concatenate(parts, axis=1) if parts else np.empty((n, 0))  # (one copy, not one per field)
+    return widths, block
+
+
+def _fields(widths: tuple[int, ...], block: np.ndarray) -> list[np.ndarray | None]:
+    out: list[np.ndarray | None] = []
+    at = 0
+    for w in widths:
+        if w < 0:
+            out.append(None)
+        else:
+            out.append(block[:, at:at + w])
+            at += w
+    return out
+
+
+def pack_tick(t_ns: int, tick: int, sysids: np.ndarray, fields: list[Any], setpoint: Any, t_s: float | None,
+              active_pairs: np.ndarray | None) -> tuple[Any, ...]:
+    """The item of one tick: fields are TICK_FIELDS' values ((N, ...) arrays or None); setpoint a
+    SetpointBatch or None."""
+    n = sysids.size
+    columns: list[Any] = []
+    ints = None
+    if setpoint is not None:
+        fields = [*fields, setpoint.position, setpoint.velocity, setpoint.acceleration]
+        columns = [setpoint.yaw, setpoint.yaw_rate]
+        ints = np.empty((n, 3), dtype=np.int64)
+        ints[:, 0] = setpoint.time_boot_ms
+        ints[:, 1] = setpoint.type_mask
+        ints[:, 2] = setpoint.coordinate_frame
+    widths, block = _block(n, fields, columns)
+    return ("tick", t_ns, tick, sysids, widths, block, ints, t_s, active_pairs)
+
+
+def unpack_tick(item: tuple[Any, ...]) -> tuple[Any, ...]:
+    """(t_ns, tick, sysids, p_hat, v_hat, covariance, phi, theta, theta_dot, u, vd_hat, setpoint,
+    position, t_s, active_pairs) of a `pack_tick` item; setpoint is (time_boot_ms, type_mask,
+    coordinate_frame, position, velocity, acceleration, yaw, yaw_rate) or None."""
+    _, t_ns, tick, sysids, widths, block, ints, t_s, active_pairs = item
+    f = _fields(widths, block)
+    sp = None
+    if ints is not None:
+        yaw, yaw_rate = f[12], f[13]
+        assert yaw is not None and yaw_rate is not None
+        sp = (ints[:, 0], ints[:, 1], ints[:, 2], f[9], f[10], f[11], yaw[:, 0], yaw_rate[:, 0])
+    return (t_ns, tick, sysids, *f[:8], sp, f[8], t_s, active_pairs)
+
+
+def pack_telemetry(t_ns: Any, sysids: np.ndarray, time_boot_ms: Any, position_vehicle: Any, position_mission: Any,
+                   receive_ns: Any, tick: int | None) -> tuple[Any, ...]:
+    """The item of M samples: log times, sysids, boot times (and receive times) as the rows of one
+    int64 block; both positions as one float block."""
+    m = sysids.size
+    ints = np.empty((3 if receive_ns is None else 4, m), dtype=np.int64)
+    ints[0] = t_ns
+    ints[1] = sysids
+    ints[2] = time_boot_ms
+    if receive_ns is not None:
+        ints[3] = receive_ns
+    widths, block = _block(m, [position_vehicle, position_mission], [])
+    return ("telemetry_batch", ints, widths, block, tick)
+
+
+def unpack_telemetry(item: tuple[Any, ...]) -> tuple[Any, ...]:
+    """(t_ns, sysids, time_boot_ms, position_vehicle, position_mission, receive_ns or None, tick)."""
+    _, ints, widths, block, tick = item
+    pv, pm = _fields(widths, block)
+    return ints[0], ints[1], ints[2], pv, pm, ints[3] if len(ints) == 4 else None, tick
