@@ -38,6 +38,9 @@ def jumped(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, 
     innovation : `innovations(p_hat, v_hat, z, where(mask, dt, 0), u)` if the caller has it."""
     if innovation is None:
         innovation = innovations(p_hat, v_hat, z, np.where(mask, dt, 0.0), u)
+    if len(innovation) and np.maximum.reduce(innovation) < JUMP_MIN_M:
+        # every innovation below the smallest limit (the usual tick; a NaN makes this False): no jump
+        return np.zeros(len(innovation), dtype=bool)
     limit = np.maximum(JUMP_MIN_M, JUMP_SPEED_MPS * np.where(mask, np.maximum(dt, 0.0), 0.0))
     out = mask & np.isfinite(innovation) & (innovation >= limit)
     if previous is not None:

@@ -156,13 +156,16 @@ def split_datagram(data: bytes) -> tuple[list[bytes], int]:
     i = 0
     while i < n:
         b = data[i]
-        if b != STX_V2 and b != STX_V1:
+        if b == STX_V2 and n - i >= 3:  # _frame_len's answer, inline (a router's datagram: a frame each time)
+            L = 12 + data[i + 1] + (SIGNATURE_LEN if data[i + 2] & IFLAG_SIGNED else 0)
+        elif b != STX_V2 and b != STX_V1:
             j1, j2 = data.find(b"\xfd", i), data.find(b"\xfe", i)
             j = min(x for x in (j1, j2, n) if x >= 0)
             garbage += j - i
             i = j
             continue
-        L = _frame_len(data, i)
+        else:
+            L = _frame_len(data, i)
         if L == 0 or i + L > n:
             garbage += n - i
             break

@@ -224,6 +224,8 @@ def test_split_datagram_and_stream_splitter():
     hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav)
     fr, g = codec.split_datagram(b"\x00\x01" + frames[0] + hb + frames[1][:5])
     assert fr == [frames[0], hb] and g == 2 + 5
+    for tail in (b"\xfd", b"\xfd\x05", b"\xfe"):  # a marker with too little header left: garbage
+        assert codec.split_datagram(frames[0] + hb + tail) == ([frames[0], hb], len(tail))
     extra = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
     sp = codec.StreamSplitter(extra)
     stream = b"junk" + frames[0] + b"\xfd\x05" + hb + frames[1] + frames[2]
