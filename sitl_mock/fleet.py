@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sitl_mock.codec import BatchEncoder, mavlink
+from sitl_mock.codec import BatchEncoder, mavlink, payload_dtype
 from sitl_mock.config import EARTH_RADIUS_M, MockConfig, ned_to_geodetic
 from sitl_mock.dynamics import PlantState, attitude_from_acceleration, step, track_acceleration
 from sitl_mock.vehicle_model import ModelState, advance_errors, init_errors, model_acceleration
@@ -446,12 +446,24 @@ def build_local_position_ned(core: FleetCore, rows: np.ndarray, rec: np.ndarray)
     else:
         p = core.plant.p[rows] + core.noise[rows] + core.estimate_offset[rows]
     rec["time_boot_ms"] = core.time_boot_ms(rows)
-    rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
+    xyz_v = _lpn_floats(rec)  # x y z vx vy vz as one (m, 6) float32 view: two casts, not six field writes
+    xyz_v[:, 0:3] = p
     if core.cfg.no_velocity:
-        rec["vx"] = rec["vy"] = rec["vz"] = np.nan
+        xyz_v[:, 3:6] = np.nan
     else:  # the autopilot's own velocity estimate (with a vehicle model, truth + its error)
         v = core.plant.v[rows] if core.model_state is None else core.plant.v[rows] + core.model_state.e_v[rows]
-        rec["vx"], rec["vy"], rec["vz"] = v[:, 0], v[:, 1], v[:, 2]
+        xyz_v[:, 3:6] = v
+
+
+_LPN_DTYPE = payload_dtype(mavlink.MAVLink_local_position_ned_message)
+assert [_LPN_DTYPE.fields[f][1] for f in ("x", "y", "z", "vx", "vy", "vz")] == [4, 8, 12, 16, 20, 24]  # type: ignore[index]
+assert _LPN_DTYPE.itemsize == 28 and all(_LPN_DTYPE.fields[f][0] == np.dtype("<f4")  # type: ignore[index]
+                                         for f in ("x", "y", "z", "vx", "vy", "vz"))
+
+
+def _lpn_floats(rec: np.ndarray) -> np.ndarray:
+    """(m, 6) float32 view of LOCAL_POSITION_NED payload records' x .. vz (contiguous after time_boot_ms)."""
+    return rec.view(np.uint8).reshape(len(rec), 28)[:, 4:].view("<f4")
 
 
 def _lat_lon_alt(core: FleetCore, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

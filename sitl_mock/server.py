@@ -263,6 +263,10 @@ class MockServer:
         core = self.core
         rec = core.build_payloads(msgid, rows)
         signers = [self.signers[r] for r in rows] if self.cfg.signing_key is not None else None
+        if len(rows) == core.n:  # every vehicle (rows ascend, each once): the arrays themselves, no gathers
+            frames = core.encoders[msgid].encode(rec, core.sysids, 1, core.seq, signers)
+            core.seq += 1
+            return frames
         frames = core.encoders[msgid].encode(rec, core.sysids[rows], 1, core.seq[rows], signers)
         core.seq[rows] += 1
         return frames
