@@ -17,7 +17,8 @@ without a deadline (deterministic, one mock step per tick).
 times, the order reversed every other round so that drift in the machine's load falls on both).
 A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or writer; NICE an
 integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `cpuK`: pinned to CPU K),
-applied to every thread of each process of that role as soon as it appears (polled every 0.1 s).
+applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
+and `placement=off|auto`: run's own --cpu-placement (auto, run's default, pins a multi-network run).
 `base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
 PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line and
 the records dropped (a priority that starves the writer is no answer).
@@ -110,6 +111,9 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
         tree: Path | None = None) -> dict:
     cmd = [sys.executable, "-m", "swarm_mav.cli", "run", str(mission), "--out", str(out), "--no-figures"]
     cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
+    nice = dict(nice or {})
+    if "placement" in nice:
+        cmd += ["--cpu-placement", nice.pop("placement")]
     env = dict(os.environ)
     if tree is not None:  # (and run there: `python -m` puts the working directory first on sys.path)
         env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
@@ -158,6 +162,9 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if part == "default":
             continue
         role, _, value = part.partition("=")
+        if role == "placement" and value in ("auto", "off"):  # run's own --cpu-placement
+            nice[role] = value
+            continue
         ok = value == "fifo" or value.lstrip("-").isdigit() or (value.startswith("cpu") and value[3:].isdigit())
         if role not in ("coordinator", "mock", "writer") or not ok:
             raise SystemExit(f"bad variant part {part!r}: ROLE=NICE with ROLE coordinator, mock or writer")

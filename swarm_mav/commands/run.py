@@ -47,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
     parser.add_argument("--no-record", action="store_true",
                         help="write no run.mcap (metrics.json and figures still): to measure the recorder's cost")
+    parser.add_argument("--cpu-placement", choices=("auto", "off"), default="auto",
+                        help="auto (default): a real-time run on the built-in mock over several networks puts "
+                             "the control loop on a CPU of its own, the mocks and the record's writer on the "
+                             "others (Linux); off: the scheduler decides")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
                              "Zenoh router (built-in mock only)")
@@ -96,7 +100,8 @@ def main(args: argparse.Namespace) -> int:
                          link=args.link, dry_run=args.dry_run, signing_key_file=args.signing_key,
                          yes=args.yes, mock_args=tuple(args.mock_arg), figures=not args.no_figures,
                          connect_timeout_s=args.connect_timeout, wait_max_s=args.wait_max,
-                         live=args.live, live_wait_s=args.live_wait, record=not args.no_record)
+                         live=args.live, live_wait_s=args.live_wait, record=not args.no_record,
+                         cpu_placement=args.cpu_placement)
     progress = Progress()
     for line in mission_rate_warnings(mission):  # as `check` says them, before anything connects
         progress.warn("warning: " + line)

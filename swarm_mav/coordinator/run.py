@@ -32,6 +32,7 @@ from swarm_mav.coordinator.phases import (
     listen_for_clashes,
     take_off,
 )
+from swarm_mav.coordinator.placement import Placement
 from swarm_mav.coordinator.progress import PrearmNotice, Progress
 from swarm_mav.coordinator.recording import RunRecorder
 from swarm_mav.coordinator.station import Station
@@ -77,6 +78,7 @@ class RunOptions:
     live: str | None = None  # --live HOST:PORT: serve the record's channels over Foxglove WebSocket
     live_wait_s: float = 0.0  # --live-wait: hold the start until a viewer subscribes (at most this long)
     confirm: Callable[[str], bool] | None = None  # asks the operator; default reads stdin
+    cpu_placement: str = "auto"  # 'auto': see coordinator/placement.py; 'off': the scheduler decides
 
 
 @dataclass
@@ -249,6 +251,20 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
 LZ4_ABOVE_VEHICLES = 255  # more than one network's worth
 
 
+def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], recorder: Any,
+               progress: Progress) -> Placement | None:
+    """A real-time run on the built-in mock over several networks: the control loop on a CPU of its
+    own, the mocks and the record's writer on the others (coordinator/placement.py)."""
+    if (options.cpu_placement == "off" or options.lockstep or options.connect or not mocks
+            or len(mission.vehicles.networks) < 2):
+        return None
+    writer = getattr(recorder, "child_pid", None)
+    pids = [p for p in [*(m.pid for m in mocks), writer] if p is not None]
+    placement = Placement(pids)
+    progress.message(placement.describe())
+    return placement
+
+
 def record_compression(mission: Mission) -> str:
     """zstd, or lz4 for a swarm larger than one network: at 1,000 vehicles the record is about
     0.7 MB of JSON a tick, and zstd (level 3, the mcap library's) took 11 ms of the writer's CPU a
@@ -351,8 +367,13 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
                               silence_s=options.connect_timeout_s, notify=progress.message)
             if run_rec is not None:
                 station.listen(positions=run_rec.on_positions, after_pump=run_rec.flush_raw)
-            _fly_connected(station, mission, scenario, options, progress, summary, names, stop,
-                           run_rec, record_event)
+            placement = _placement(mission, options, mocks, recorder, progress)
+            try:
+                _fly_connected(station, mission, scenario, options, progress, summary, names, stop,
+                               run_rec, record_event)
+            finally:
+                if placement is not None:
+                    placement.restore()
         finally:
             for mock in mocks:
                 mock.stop()  # it writes its truth file as it exits

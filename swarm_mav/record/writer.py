@@ -319,6 +319,11 @@ class FlightRecorder:
             return sum(self._dropped.values())
 
     # ------------------------------------------------------------------ process mode
+    @property
+    def child_pid(self) -> int | None:
+        """The writer process's pid (mode "process"), or None (thread mode)."""
+        return getattr(self, "_pid", None)
+
     def _start_child(self, buffer_bytes: int) -> None:
         def drop(kind: str, n: int) -> None:
             with self._drop_lock:

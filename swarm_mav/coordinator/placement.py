@@ -1,0 +1,80 @@
+"""Where a real-time run's processes sit on the CPUs: the control loop on a CPU of its own.
+
+A 1,000-vehicle run on the built-in mock is six busy processes on what may be a two-core machine:
+the coordinator, four mock networks and the record's writer. Left to the scheduler, the mocks
+(woken by every step's timer and every setpoint datagram) and the writer (a scene of 1,000
+vehicles is ~70 ms of work) keep landing on the control loop's core and preempting its tick.
+So a real-time multi-network run on the built-in mock pins the control loop's thread to one CPU
+and the mocks and the writer to the others (Linux sched_setaffinity; elsewhere nothing happens).
+Measured in docs/performance.md ("swarm1000 in real time"). `run --cpu-placement off` leaves it
+all to the scheduler.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+
+__all__ = ["Placement", "pin_process", "split_cpus"]
+
+
+def split_cpus(cpus: Iterable[int]) -> tuple[set[int], set[int]] | None:
+    """(the control loop's CPU, the CPUs of everything else) out of the CPUs this process may use
+    (the highest one for the loop); None with fewer than two (nothing to split)."""
+    ordered = sorted(set(cpus))
+    if len(ordered) < 2:
+        return None
+    return {ordered[-1]}, set(ordered[:-1])
+
+
+def pin_process(pid: int, cpus: set[int]) -> bool:
+    """Every thread of process `pid` onto `cpus`. False if the system refused any (gone, not allowed)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    ok = True
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:
+            ok = False
+    return ok
+
+
+class Placement:
+    """The control loop's thread (the caller's) on a CPU of its own, the given processes on the
+    others; `restore()` gives the caller's thread back the CPUs it had. `active` is False (and
+    nothing was changed) where affinity cannot be set or there are fewer than two CPUs."""
+
+    def __init__(self, others: Iterable[int]) -> None:
+        self.active = False
+        self.loop_cpus: set[int] = set()
+        self.other_cpus: set[int] = set()
+        getaffinity = getattr(os, "sched_getaffinity", None)
+        self._before: set[int] | None = set(getaffinity(0)) if getaffinity is not None else None
+        split = split_cpus(self._before) if self._before is not None else None
+        if split is None:
+            return
+        self.loop_cpus, self.other_cpus = split
+        try:
+            os.sched_setaffinity(0, self.loop_cpus)  # 0: the calling thread
+        except OSError:
+            return
+        self.active = True
+        for pid in others:
+            pin_process(pid, self.other_cpus)
+
+    def describe(self) -> str:
+        if not self.active:
+            return "CPU placement: left to the scheduler"
+        return (f"CPU placement: the control loop on CPU {min(self.loop_cpus)}, the mocks and the record's "
+                f"writer on CPU {', '.join(map(str, sorted(self.other_cpus)))}")
+
+    def restore(self) -> None:
+        if self.active and self._before is not None:
+            try:
+                os.sched_setaffinity(0, self._before)
+            except OSError:
+                pass
+            self.active = False

@@ -1,0 +1,73 @@
+"""CPU placement of a real-time run on the built-in mock (coordinator/placement.py): the control
+loop's thread on a CPU of its own, the other processes on the rest, the caller's CPUs given back;
+and when `run` does it (several networks, real time, the built-in mock, not --cpu-placement off)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from swarm_mav.coordinator.placement import Placement, split_cpus
+from swarm_mav.coordinator.progress import KeptProgress
+from swarm_mav.coordinator.run import RunOptions, _placement
+from swarm_mav.mission import load_mission
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+two_cpus = pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                              reason="needs sched_setaffinity and at least two CPUs")
+
+
+def test_the_loop_gets_the_highest_cpu_and_the_rest_go_to_the_others() -> None:
+    assert split_cpus([0, 1]) == ({1}, {0})
+    assert split_cpus({3, 0, 2, 1}) == ({3}, {0, 1, 2})
+    assert split_cpus([5]) is None and split_cpus([]) is None
+
+
+@two_cpus
+def test_placement_pins_the_loop_and_the_other_processes_and_gives_the_cpus_back() -> None:
+    before = os.sched_getaffinity(0)
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        placed = Placement([child.pid])
+        try:
+            assert placed.active
+            assert os.sched_getaffinity(0) == placed.loop_cpus and len(placed.loop_cpus) == 1
+            assert os.sched_getaffinity(child.pid) == placed.other_cpus == before - placed.loop_cpus
+            assert "control loop on CPU" in placed.describe()
+        finally:
+            placed.restore()
+        assert os.sched_getaffinity(0) == before
+    finally:
+        child.kill()
+        child.wait()
+
+
+@two_cpus
+def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock() -> None:
+    before = os.sched_getaffinity(0)
+    big, small = load_mission(MISSIONS / "swarm256_3d.yaml"), load_mission(MISSIONS / "paper_flocking.yaml")
+    assert len(big.vehicles.networks) >= 2
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    mocks = [SimpleNamespace(pid=child.pid)]
+    progress = KeptProgress()
+    try:
+        for mission, options in ((big, RunOptions(lockstep=True)), (big, RunOptions(cpu_placement="off")),
+                                 (big, RunOptions(connect=True)), (small, RunOptions())):
+            assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
+        assert os.sched_getaffinity(child.pid) == before
+        placed = _placement(big, RunOptions(), mocks, None, progress)  # type: ignore[arg-type]
+        assert placed is not None and placed.active
+        assert progress.lines[-1].startswith("CPU placement: the control loop on CPU")
+        try:
+            assert os.sched_getaffinity(child.pid) == placed.other_cpus
+        finally:
+            placed.restore()
+        assert os.sched_getaffinity(0) == before
+    finally:
+        child.kill()
+        child.wait()
