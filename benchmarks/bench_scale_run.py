@@ -18,7 +18,7 @@ times, the order reversed every other round so that drift in the machine's load 
 A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or writer; NICE an
 integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `cpuK`: pinned to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
-and `placement=off|auto`: run's own --cpu-placement (auto, run's default, pins a multi-network run).
+and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py).
 `base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
 PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line and
 the records dropped (a priority that starves the writer is no answer).
@@ -162,7 +162,7 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if part == "default":
             continue
         role, _, value = part.partition("=")
-        if role == "placement" and value in ("auto", "off"):  # run's own --cpu-placement
+        if role == "placement" and value in ("pin", "off"):  # run's own --cpu-placement
             nice[role] = value
             continue
         ok = value == "fifo" or value.lstrip("-").isdigit() or (value.startswith("cpu") and value[3:].isdigit())

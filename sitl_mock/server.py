@@ -44,7 +44,7 @@ from sitl_mock.flavour import Flavour
 from sitl_mock.fleet import ORIGIN_MSGS, FleetCore
 from sitl_mock.ports import UdpClaim
 from sitl_mock.px4 import PX4
-from sitl_mock.router import RouterLink, looks_like_setpoints, setpoint_frames
+from sitl_mock.router import MAX_DATAGRAM, RouterLink, looks_like_setpoints, setpoint_frames
 from sitl_mock.transport import TcpClient, TcpServer, UdpLink
 
 __all__ = ["MockServer", "Endpoint"]
@@ -299,6 +299,10 @@ class MockServer:
             self._send_rows(*due[0])
             return
         if self.router is not None and not self.faults.active:  # one socket: frames packed, in stream order
+            if self.router.max_datagram > MAX_DATAGRAM:  # loopback: a datagram per stream, so that the
+                for d in due:  # positions stay whole-LOCAL_POSITION_NED datagrams (the GCS's one-pass decode)
+                    self.router.send_packed(self._encode_rows(*d))
+                return
             self.router.send_packed(itertools.chain.from_iterable(self._encode_rows(*d) for d in due))
             return
         encoded = [(rows.tolist(), self._encode_rows(msgid, rows)) for msgid, rows in due]

@@ -47,10 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
     parser.add_argument("--no-record", action="store_true",
                         help="write no run.mcap (metrics.json and figures still): to measure the recorder's cost")
-    parser.add_argument("--cpu-placement", choices=("auto", "off"), default="auto",
-                        help="auto (default): a real-time run on the built-in mock over several networks puts "
-                             "the control loop on a CPU of its own, the mocks and the record's writer on the "
-                             "others (Linux); off: the scheduler decides")
+    parser.add_argument("--cpu-placement", choices=("off", "pin"), default="off",
+                        help="off (default): the scheduler decides; pin: a real-time run on the built-in mock "
+                             "over several networks puts the control loop on a CPU of its own, the mocks and "
+                             "the record's writer on the others (Linux; see docs/performance.md)")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
                              "Zenoh router (built-in mock only)")

@@ -4,10 +4,11 @@ A 1,000-vehicle run on the built-in mock is six busy processes on what may be a 
 the coordinator, four mock networks and the record's writer. Left to the scheduler, the mocks
 (woken by every step's timer and every setpoint datagram) and the writer (a scene of 1,000
 vehicles is ~70 ms of work) keep landing on the control loop's core and preempting its tick.
-So a real-time multi-network run on the built-in mock pins the control loop's thread to one CPU
-and the mocks and the writer to the others (Linux sched_setaffinity; elsewhere nothing happens).
-Measured in docs/performance.md ("swarm1000 in real time"). `run --cpu-placement off` leaves it
-all to the scheduler.
+`run --cpu-placement pin` (a real-time multi-network run on the built-in mock) pins the control
+loop's thread to one CPU and the mocks and the writer to the others (Linux sched_setaffinity;
+elsewhere nothing happens). It is not the default: on a machine shared with other work the loop's
+CPU can be the busy one, and the writer then shares a CPU with four mocks (it dropped records in
+one such run). Measured in docs/performance.md (the seventh session's swarm1000 section).
 """
 
 from __future__ import annotations

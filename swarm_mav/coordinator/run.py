@@ -78,7 +78,7 @@ class RunOptions:
     live: str | None = None  # --live HOST:PORT: serve the record's channels over Foxglove WebSocket
     live_wait_s: float = 0.0  # --live-wait: hold the start until a viewer subscribes (at most this long)
     confirm: Callable[[str], bool] | None = None  # asks the operator; default reads stdin
-    cpu_placement: str = "auto"  # 'auto': see coordinator/placement.py; 'off': the scheduler decides
+    cpu_placement: str = "off"  # 'off': the scheduler decides; 'pin': coordinator/placement.py
 
 
 @dataclass
@@ -255,7 +255,7 @@ def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], 
                progress: Progress) -> Placement | None:
     """A real-time run on the built-in mock over several networks: the control loop on a CPU of its
     own, the mocks and the record's writer on the others (coordinator/placement.py)."""
-    if (options.cpu_placement == "off" or options.lockstep or options.connect or not mocks
+    if (options.cpu_placement != "pin" or options.lockstep or options.connect or not mocks
             or len(mission.vehicles.networks) < 2):
         return None
     writer = getattr(recorder, "child_pid", None)

@@ -1,6 +1,6 @@
 """CPU placement of a real-time run on the built-in mock (coordinator/placement.py): the control
 loop's thread on a CPU of its own, the other processes on the rest, the caller's CPUs given back;
-and when `run` does it (several networks, real time, the built-in mock, not --cpu-placement off)."""
+and when `run` does it (--cpu-placement pin: several networks, real time, the built-in mock)."""
 
 from __future__ import annotations
 
@@ -56,11 +56,13 @@ def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock()
     mocks = [SimpleNamespace(pid=child.pid)]
     progress = KeptProgress()
     try:
-        for mission, options in ((big, RunOptions(lockstep=True)), (big, RunOptions(cpu_placement="off")),
-                                 (big, RunOptions(connect=True)), (small, RunOptions())):
+        pin = "pin"
+        for mission, options in ((big, RunOptions(lockstep=True, cpu_placement=pin)), (big, RunOptions()),
+                                 (big, RunOptions(connect=True, cpu_placement=pin)),
+                                 (small, RunOptions(cpu_placement=pin))):
             assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
         assert os.sched_getaffinity(child.pid) == before
-        placed = _placement(big, RunOptions(), mocks, None, progress)  # type: ignore[arg-type]
+        placed = _placement(big, RunOptions(cpu_placement=pin), mocks, None, progress)  # type: ignore[arg-type]
         assert placed is not None and placed.active
         assert progress.lines[-1].startswith("CPU placement: the control loop on CPU")
         try:

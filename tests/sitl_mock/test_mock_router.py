@@ -105,16 +105,23 @@ def test_router_setpoints_for_many_vehicles_in_one_datagram_each_reach_their_veh
 
 def test_router_on_loopback_sends_a_step_of_the_whole_network_in_one_datagram() -> None:
     """--max-datagram 65000 (what `run` asks of its embedded mock): a step's LOCAL_POSITION_NED of all
-    40 vehicles (1,600 bytes, two MTU datagrams by default) arrive in one datagram, pymavlink-parsed;
-    a --max-datagram without --router, or beyond a UDP payload, is a one-line error."""
+    200 vehicles (over an MTU even in step 0's shortest frames) arrive in one datagram of those frames only
+    (a stream a datagram: the ground station decodes whole-position datagrams in one pass), parsed by
+    pymavlink; a --max-datagram without --router, or beyond a UDP payload, is a one-line error."""
     gcs = RawGCS(free_udp_ports(1)[0])
     port = gcs.sock.getsockname()[1]
+
+    def types(d: bytes) -> list[str]:
+        return [m.get_type() for m in gcs.mav.parse_buffer(d) or []]
     try:
-        with MockFleet(MockConfig(vehicles=N, gcs_port=port, router=True, lockstep=True, max_datagram=65000)):
-            _collect(gcs, lambda: len(gcs.datagrams) >= 1)
-            msgs = gcs.mav.parse_buffer(gcs.datagrams[0]) or []
-            positions = {m.get_srcSystem() for m in msgs if m.get_type() == "LOCAL_POSITION_NED"}
-            assert positions == set(range(1, N + 1)) and len(gcs.datagrams[0]) > MAX_DATAGRAM
+        n = 200
+        with MockFleet(MockConfig(vehicles=n, gcs_port=port, router=True, lockstep=True, max_datagram=65000)):
+            _collect(gcs, lambda: any("LOCAL_POSITION_NED" in types(d) for d in gcs.datagrams))
+            first = next(d for d in gcs.datagrams if "LOCAL_POSITION_NED" in types(d))
+            msgs = gcs.mav.parse_buffer(first) or []
+            assert [m.get_srcSystem() for m in msgs] == list(range(1, n + 1)) and len(first) > MAX_DATAGRAM
+            assert set(types(first)) == {"LOCAL_POSITION_NED"}
+            assert all(len(set(types(d))) == 1 for d in gcs.datagrams)  # one stream a datagram
     finally:
         gcs.close()
     with pytest.raises(ValueError, match="--max-datagram sizes --router's"):
