@@ -295,9 +295,13 @@ def _encode_rows(batch: SetpointBatch, f: np.ndarray, seq0: int, src_system: int
     parts: list[bytes] = []
     for i in range(n):
         pay = _SP_STRUCT.pack(tb[i], *rows[i], tm[i], sid[i], target_component, fr[i])
-        L = len(pay.rstrip(b"\x00")) or 1
+        if fr[i]:  # coordinate_frame, the payload's last byte, is set: nothing to truncate (the usual row)
+            L = _SP_LEN
+        else:
+            L = len(pay.rstrip(b"\x00")) or 1
+            pay = pay[:L]
         body = _HDR.pack(STX_V2, L, flag, 0, (seq0 + i) & 0xFF, src_system, src_component,
-                         MSG_ID_SET_POSITION_TARGET_LOCAL_NED, 0) + pay[:L]
+                         MSG_ID_SET_POSITION_TARGET_LOCAL_NED, 0) + pay
         body += crc16(body[1:] + _SP_EXTRA).to_bytes(2, "little")
         if signer is not None:
             body = signer.sign(body, ts0 + i)
