@@ -93,6 +93,7 @@ class SampleFolder:
         self.t_s = (self.last_ms - self.boot0_ms) / 1000.0
         self.fresh = np.ones(len(self.boot0_ms), dtype=bool)  # the starting samples are the first
         self.rebooted = np.zeros(len(self.boot0_ms), dtype=bool)
+        self._every = list(range(len(self.boot0_ms)))  # the vehicle indices in order, as a list to compare
 
     def fold(self, index: np.ndarray, time_boot_ms: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Take rows (vehicle index (M,), time_boot_ms (M,), mission-frame p (M, 3)), in arrival
@@ -107,24 +108,28 @@ class SampleFolder:
         if np.count_nonzero(finite) < finite.size:  # a corrupt sample is no sample
             finite = finite.all(axis=1)
             index, tb, p = index[finite], tb[finite], p[finite]
-        back = is_reboot(tb, self.last_ms[index])
+        ids = index.tolist()
+        # every vehicle once, in order (a lockstep step): the same rows as views, not gathers and scatters
+        at: np.ndarray | slice = slice(None) if ids == self._every else index
+        back = is_reboot(tb, self.last_ms[at])
         if np.count_nonzero(back):  # (counts cost a fraction of .any() / .all() at a few rows)
             hit = np.unique(index[back])
             newly[hit] = ~self.rebooted[hit]
             self.rebooted[hit] = True
-        ids = index.tolist()
         if len(set(ids)) < len(ids):  # a vehicle twice: its newest sample (ties: the later arrival)
             order = np.lexsort((np.arange(len(index)), tb, index))
             ordered = index[order]
             rows = order[np.append(ordered[1:] != ordered[:-1], True)]  # (np.r_ costs several times more)
             index, tb, p = index[rows], tb[rows], p[rows]
-        newer = (tb > self.last_ms[index]) & ~self.rebooted[index]
+            at = index
+        newer = (tb > self.last_ms[at]) & ~self.rebooted[at]
         if np.count_nonzero(newer) < len(newer):
             index, tb, p = index[newer], tb[newer], p[newer]
-        self.last_ms[index] = tb
-        self.t_s[index] = (tb - self.boot0_ms[index]) / 1000.0
-        self.p[index] = p
-        self.fresh[index] = True
+            at = index
+        self.last_ms[at] = tb
+        self.t_s[at] = (tb - self.boot0_ms[at]) / 1000.0
+        self.p[at] = p
+        self.fresh[at] = True
         return newly
 
     def take(self) -> Samples:
