@@ -37,9 +37,7 @@ def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
     slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
     order = np.lexsort((-slack, own))
     r_sorted, o_sorted = rows[order], own[order]
-    start = np.empty(len(o_sorted), dtype=bool)  # np.unique's answer for sorted owners, without its cost
-    start[:1] = True
-    np.not_equal(o_sorted[1:], o_sorted[:-1], out=start[1:])
+    start = _run_starts(o_sorted)
     first = np.flatnonzero(start)
     veh = o_sorted.take(first)
     pos = np.cumsum(start) - 1
@@ -48,6 +46,15 @@ def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
     keep = rank < top
     R[pos[keep], rank[keep]] = r_sorted[keep]
     return veh, R, rows, np.searchsorted(veh, own)
+
+
+def _run_starts(sorted_ids: np.ndarray) -> np.ndarray:
+    """(n,) bool: where each run of equal values of a sorted array starts (np.unique's return_index, as a
+    mask, without np.unique's cost)."""
+    start = np.empty(len(sorted_ids), dtype=bool)
+    start[:1] = True
+    np.not_equal(sorted_ids[1:], sorted_ids[:-1], out=start[1:])
+    return start
 
 
 def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
@@ -86,8 +93,9 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         valid &= np.einsum("ij,ij->i", cand, cand) <= limit * limit
         valid &= ~_misses(a_rows, b_rows, row_pos, use, cand, T)
         at = np.flatnonzero(valid)
-        served, first = np.unique(use.take(at), return_index=True)  # each vehicle's first valid candidate
-        x[veh.take(served)] = cand.take(at.take(first), axis=0)
+        first = at.take(np.flatnonzero(_run_starts(use.take(at))))  # each vehicle's first valid candidate
+        served = use.take(first)
+        x[veh.take(served)] = cand.take(first, axis=0)
         found[served] = True
     ok[veh[found]] = True
     return x, ok
