@@ -13,6 +13,7 @@ one such run). Measured in docs/performance.md (the seventh session's swarm1000 
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterable
 
@@ -74,8 +75,8 @@ class Placement:
 
     def restore(self) -> None:
         if self.active and self._before is not None:
-            try:
+            # the CPUs this thread had a moment ago: a refusal now (a cgroup shrunk meanwhile) leaves
+            # it on the loop's CPU, which is still a CPU it may use
+            with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, self._before)
-            except OSError:
-                pass
             self.active = False

@@ -36,8 +36,8 @@ _LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z
 MAX_DATAGRAM = 1472  # the UDP payload of one Ethernet frame (MTU 1500)
 MAX_UDP_PAYLOAD = 65_507  # the largest UDP payload over IPv4
 # The embedded mock's network on loopback (MTU 65,536): a step of 250 vehicles in one datagram each
-# way instead of ~10. Each datagram costs the kernel ~6 us whatever its size, so at 1,000 vehicles
-# the sender and receiver spent ~0.3 ms a tick on datagram count alone (benchmarks/bench_scale_run.py).
+# way instead of ~10. A loopback datagram costs the kernel some 6 us whatever its size: 16 KB as 12
+# MTU datagrams took 83 us to send and receive, as one 10 us (docs/performance.md, seventh session).
 LOOPBACK_DATAGRAM = 65_000
 
 
