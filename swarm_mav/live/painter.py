@@ -219,8 +219,9 @@ class LivePainter:
         return slot
 
     def _age_s(self, t_ns: int) -> np.ndarray:
+        age = (t_ns - self.last_sample_ns) / 1e9
         seen = self.last_sample_ns >= 0
-        return np.where(seen, (t_ns - self.last_sample_ns) / 1e9, np.nan)
+        return age if np.count_nonzero(seen) == len(seen) else np.where(seen, age, np.nan)
 
     def _status(self, t_ns: int, t_s: float, tick: int, rows: np.ndarray, active: np.ndarray,
                 vd_hat: Any, m: int, ok: np.ndarray | None) -> dict[str, Any]:

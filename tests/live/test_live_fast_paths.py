@@ -66,3 +66,13 @@ def test_heading_of_finite_and_unknown_velocities() -> None:
     assert np.array_equal(heading(v), np.arctan2(enu[:, 1], enu[:, 0]))
     assert np.array_equal(heading(v[:3]), np.arctan2(enu[:3, 1], enu[:3, 0]))  # all finite: the short path
     assert heading(v[:2]).tolist() == [np.pi / 2, np.pi]
+
+
+def test_a_vehicle_never_heard_has_no_link_age() -> None:
+    pt = _painter()
+    pt.on_telemetry(np.array([40, 60]), np.array([3, 5]))
+    status = orjson.loads(pt.on_tick(100, 0.0, 0, [3, 5, 9], np.zeros((3, 3)))[0][2])
+    assert [r["age_s"] for r in status["link"]] == [60e-9, 40e-9, None]
+    pt.on_telemetry(np.array([80]), np.array([9]))  # now every vehicle is heard: every age a number
+    status = orjson.loads(pt.on_tick(100, 0.0, 1, [3, 5, 9], np.zeros((3, 3)))[0][2])
+    assert [r["age_s"] for r in status["link"]] == [60e-9, 40e-9, 20e-9]
