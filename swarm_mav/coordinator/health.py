@@ -56,7 +56,7 @@ class LinkHealth:
         point, so the oldest is the only one to test). A vehicle never heard (NaN) or a non-finite
         time makes the difference NaN or Inf, so False: `silent()` decides."""
         t = self.last_sample_t_s
-        return bool(np.maximum.reduce(t) - np.minimum.reduce(t) <= self.timeout_s)
+        return not len(t) or bool(np.maximum.reduce(t) - np.minimum.reduce(t) <= self.timeout_s)
 
     def check(self, wall_s: float) -> np.ndarray:
         """Update and return the vehicles newly lost (N,) bool; `wall_s` on the clock `saw` got."""

@@ -74,3 +74,9 @@ def test_a_vehicle_at_exactly_the_timeout_is_kept_and_one_beyond_is_lost() -> No
     assert not h.check(0.0).any()
     h.saw(np.array([True, False, True]), np.array([5.0 + 2**-40, 0.0, 5.0]), 0.0)
     assert h.check(0.0).tolist() == [False, True, False]
+
+
+def test_a_health_of_no_vehicles_loses_nobody() -> None:
+    h = LinkHealth(0, 1.0)
+    h.saw(np.zeros(0, dtype=bool), np.zeros(0), 0.0)
+    assert h.check(5.0).shape == (0,)
