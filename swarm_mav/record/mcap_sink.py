@@ -146,12 +146,7 @@ class McapSink:
             _, schema_encoding, schema_data, encoding = self._schema(name)
             self._live.publish(topic, name, schema_encoding, schema_data, encoding, data, t_ns)
         self.written[kind] += 1
-        if self.log_start is None or t_ns < self.log_start:
-            self.log_start = t_ns
-        if self.log_end is None or t_ns > self.log_end:
-            self.log_end = t_ns
-        if t_ns > self.last_t_ns:
-            self.last_t_ns = t_ns
+        self._span(t_ns, t_ns)
 
     def _rows(self, kind: str, t_ns: int, tick: int | None, sysids: np.ndarray,
               cols: dict[str, Any], sample_t_ns: np.ndarray | None = None) -> None:
@@ -200,7 +195,10 @@ class McapSink:
             return
         self.writer.add_messages(cids, t_l, datas)
         self.written[kind] += len(t_l)
-        lo, hi = min(t_l), max(t_l)
+        self._span(min(t_l), max(t_l))
+
+    def _span(self, lo: int, hi: int) -> None:
+        """Widen the log's time span (and the latest time written) to messages at lo..hi ns."""
         if self.log_start is None or lo < self.log_start:
             self.log_start = lo
         if self.log_end is None or hi > self.log_end:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -22,6 +23,17 @@ two_cpus = pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sch
                               reason="needs sched_setaffinity and at least two CPUs")
 
 
+@pytest.fixture
+def other_pid() -> Iterator[int]:
+    """A process to place (it sleeps until killed)."""
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        yield child.pid
+    finally:
+        child.kill()
+        child.wait()
+
+
 def test_the_loop_gets_the_highest_cpu_and_the_rest_go_to_the_others() -> None:
     assert split_cpus([0, 1]) == ({1}, {0})
     assert split_cpus({3, 0, 2, 1}) == ({3}, {0, 1, 2})
@@ -29,47 +41,37 @@ def test_the_loop_gets_the_highest_cpu_and_the_rest_go_to_the_others() -> None:
 
 
 @two_cpus
-def test_placement_pins_the_loop_and_the_other_processes_and_gives_the_cpus_back() -> None:
+def test_placement_pins_the_loop_and_the_other_processes_and_gives_the_cpus_back(other_pid: int) -> None:
     before = os.sched_getaffinity(0)
-    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    placed = Placement([other_pid])
     try:
-        placed = Placement([child.pid])
-        try:
-            assert placed.active
-            assert os.sched_getaffinity(0) == placed.loop_cpus and len(placed.loop_cpus) == 1
-            assert os.sched_getaffinity(child.pid) == placed.other_cpus == before - placed.loop_cpus
-            assert "control loop on CPU" in placed.describe()
-        finally:
-            placed.restore()
-        assert os.sched_getaffinity(0) == before
+        assert placed.active
+        assert os.sched_getaffinity(0) == placed.loop_cpus and len(placed.loop_cpus) == 1
+        assert os.sched_getaffinity(other_pid) == placed.other_cpus == before - placed.loop_cpus
+        assert "control loop on CPU" in placed.describe()
     finally:
-        child.kill()
-        child.wait()
+        placed.restore()
+    assert os.sched_getaffinity(0) == before
 
 
 @two_cpus
-def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock() -> None:
+def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(other_pid: int) -> None:
     before = os.sched_getaffinity(0)
     big, small = load_mission(MISSIONS / "swarm256_3d.yaml"), load_mission(MISSIONS / "paper_flocking.yaml")
     assert len(big.vehicles.networks) >= 2
-    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-    mocks = [SimpleNamespace(pid=child.pid)]
+    mocks = [SimpleNamespace(pid=other_pid)]
     progress = KeptProgress()
+    pin = "pin"
+    for mission, options in ((big, RunOptions(lockstep=True, cpu_placement=pin)), (big, RunOptions()),
+                             (big, RunOptions(connect=True, cpu_placement=pin)),
+                             (small, RunOptions(cpu_placement=pin))):
+        assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
+    assert os.sched_getaffinity(other_pid) == before
+    placed = _placement(big, RunOptions(cpu_placement=pin), mocks, None, progress)  # type: ignore[arg-type]
+    assert placed is not None and placed.active
+    assert progress.lines[-1].startswith("CPU placement: the control loop on CPU")
     try:
-        pin = "pin"
-        for mission, options in ((big, RunOptions(lockstep=True, cpu_placement=pin)), (big, RunOptions()),
-                                 (big, RunOptions(connect=True, cpu_placement=pin)),
-                                 (small, RunOptions(cpu_placement=pin))):
-            assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
-        assert os.sched_getaffinity(child.pid) == before
-        placed = _placement(big, RunOptions(cpu_placement=pin), mocks, None, progress)  # type: ignore[arg-type]
-        assert placed is not None and placed.active
-        assert progress.lines[-1].startswith("CPU placement: the control loop on CPU")
-        try:
-            assert os.sched_getaffinity(child.pid) == placed.other_cpus
-        finally:
-            placed.restore()
-        assert os.sched_getaffinity(0) == before
+        assert os.sched_getaffinity(other_pid) == placed.other_cpus
     finally:
-        child.kill()
-        child.wait()
+        placed.restore()
+    assert os.sched_getaffinity(0) == before
