@@ -49,8 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write no run.mcap (metrics.json and figures still): to measure the recorder's cost")
     parser.add_argument("--cpu-placement", choices=("off", "pin"), default="off",
                         help="off (default): the scheduler decides; pin: a real-time run on the built-in mock "
-                             "over several networks puts the control loop on a CPU of its own, the mocks and "
-                             "the record's writer on the others (Linux; see docs/performance.md)")
+                             "over several networks puts the control loop on a CPU of its own, the mocks on the "
+                             "others and the record's writer at idle priority (Linux; see docs/performance.md)")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
                              "Zenoh router (built-in mock only)")

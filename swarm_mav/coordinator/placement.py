@@ -5,10 +5,13 @@ the coordinator, four mock networks and the record's writer. Left to the schedul
 (woken by every step's timer and every setpoint datagram) and the writer (a scene of 1,000
 vehicles is ~70 ms of work) keep landing on the control loop's core and preempting its tick.
 `run --cpu-placement pin` (a real-time multi-network run on the built-in mock) pins the control
-loop's thread to one CPU and the mocks and the writer to the others (Linux sched_setaffinity;
-elsewhere nothing happens). It is not the default: on a machine shared with other work the loop's
-CPU can be the busy one, and the writer then shares a CPU with four mocks (it dropped records in
-one such run). Measured in docs/performance.md (the seventh session's swarm1000 section).
+loop's thread to one CPU and the mocks to the others (Linux sched_setaffinity). The record's
+writer keeps every CPU but runs at SCHED_IDLE: it takes what the loop and the mocks leave idle,
+the loop's CPU included, and never preempts them. Pinned beside four mocks instead, it fell
+behind and dropped records. Elsewhere nothing happens. It is not the default: on a machine shared
+with other work the loop's CPU can be the busy one, and an idle-priority writer may then starve
+(its drops are counted and warned). Measured in docs/performance.md (the seventh session's
+swarm1000 section).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import contextlib
 import os
 from collections.abc import Iterable
 
-__all__ = ["Placement", "pin_process", "split_cpus"]
+__all__ = ["Placement", "idle_process", "pin_process", "split_cpus"]
 
 
 def split_cpus(cpus: Iterable[int]) -> tuple[set[int], set[int]] | None:
@@ -29,14 +32,17 @@ def split_cpus(cpus: Iterable[int]) -> tuple[set[int], set[int]] | None:
     return {ordered[-1]}, set(ordered[:-1])
 
 
+def _threads(pid: int) -> list[int]:
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return [pid]
+
+
 def pin_process(pid: int, cpus: set[int]) -> bool:
     """Every thread of process `pid` onto `cpus`. False if the system refused any (gone, not allowed)."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        tids = [pid]
     ok = True
-    for tid in tids:
+    for tid in _threads(pid):
         try:
             os.sched_setaffinity(tid, cpus)
         except OSError:
@@ -44,13 +50,30 @@ def pin_process(pid: int, cpus: set[int]) -> bool:
     return ok
 
 
-class Placement:
-    """The control loop's thread (the caller's) on a CPU of its own, the given processes on the
-    others; `restore()` gives the caller's thread back the CPUs it had. `active` is False (and
-    nothing was changed) where affinity cannot be set or there are fewer than two CPUs."""
+def idle_process(pid: int) -> bool:
+    """Every thread of process `pid` to SCHED_IDLE: it runs only on a CPU nothing else wants. False
+    if the system refused any, or has no SCHED_IDLE."""
+    policy = getattr(os, "SCHED_IDLE", None)
+    if policy is None:
+        return False
+    ok = True
+    for tid in _threads(pid):
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(0))
+        except OSError:
+            ok = False
+    return ok
 
-    def __init__(self, others: Iterable[int]) -> None:
+
+class Placement:
+    """The control loop's thread (the caller's) on a CPU of its own, the `others` processes on the
+    other CPUs, the `idle` ones on every CPU at SCHED_IDLE; `restore()` gives the caller's thread
+    back the CPUs it had. `active` is False (and nothing was changed) where affinity cannot be set
+    or there are fewer than two CPUs."""
+
+    def __init__(self, others: Iterable[int], idle: Iterable[int] = ()) -> None:
         self.active = False
+        self.idle = False
         self.loop_cpus: set[int] = set()
         self.other_cpus: set[int] = set()
         getaffinity = getattr(os, "sched_getaffinity", None)
@@ -66,12 +89,15 @@ class Placement:
         self.active = True
         for pid in others:
             pin_process(pid, self.other_cpus)
+        idle = list(idle)
+        self.idle = bool(idle) and all([idle_process(pid) for pid in idle])
 
     def describe(self) -> str:
         if not self.active:
             return "CPU placement: left to the scheduler"
-        return (f"CPU placement: the control loop on CPU {min(self.loop_cpus)}, the mocks and the record's "
-                f"writer on CPU {', '.join(map(str, sorted(self.other_cpus)))}")
+        writer = "; the record's writer on any CPU at idle priority" if self.idle else ""
+        return (f"CPU placement: the control loop on CPU {min(self.loop_cpus)}, the mocks on CPU "
+                f"{', '.join(map(str, sorted(self.other_cpus)))}{writer}")
 
     def restore(self) -> None:
         if self.active and self._before is not None:

@@ -254,13 +254,12 @@ LZ4_ABOVE_VEHICLES = 255  # more than one network's worth
 def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], recorder: Any,
                progress: Progress) -> Placement | None:
     """A real-time run on the built-in mock over several networks: the control loop on a CPU of its
-    own, the mocks and the record's writer on the others (coordinator/placement.py)."""
+    own, the mocks on the others, the record's writer at idle priority (coordinator/placement.py)."""
     if (options.cpu_placement != "pin" or options.lockstep or options.connect or not mocks
             or len(mission.vehicles.networks) < 2):
         return None
     writer = getattr(recorder, "child_pid", None)
-    pids = [p for p in [*(m.pid for m in mocks), writer] if p is not None]
-    placement = Placement(pids)
+    placement = Placement([m.pid for m in mocks if m.pid is not None], [] if writer is None else [writer])
     progress.message(placement.describe())
     return placement
 

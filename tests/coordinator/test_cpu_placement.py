@@ -1,5 +1,6 @@
 """CPU placement of a real-time run on the built-in mock (coordinator/placement.py): the control
-loop's thread on a CPU of its own, the other processes on the rest, the caller's CPUs given back;
+loop's thread on a CPU of its own, the other processes on the rest, the writer on every CPU at
+SCHED_IDLE, the caller's CPUs given back;
 and when `run` does it (--cpu-placement pin: several networks, real time, the built-in mock)."""
 
 from __future__ import annotations
@@ -23,8 +24,7 @@ two_cpus = pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sch
                               reason="needs sched_setaffinity and at least two CPUs")
 
 
-@pytest.fixture
-def other_pid() -> Iterator[int]:
+def _sleeper() -> Iterator[int]:
     """A process to place (it sleeps until killed)."""
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
@@ -34,6 +34,10 @@ def other_pid() -> Iterator[int]:
         child.wait()
 
 
+other_pid = pytest.fixture(_sleeper, name="other_pid")
+idle_pid = pytest.fixture(_sleeper, name="idle_pid")
+
+
 def test_the_loop_gets_the_highest_cpu_and_the_rest_go_to_the_others() -> None:
     assert split_cpus([0, 1]) == ({1}, {0})
     assert split_cpus({3, 0, 2, 1}) == ({3}, {0, 1, 2})
@@ -41,21 +45,27 @@ def test_the_loop_gets_the_highest_cpu_and_the_rest_go_to_the_others() -> None:
 
 
 @two_cpus
-def test_placement_pins_the_loop_and_the_other_processes_and_gives_the_cpus_back(other_pid: int) -> None:
+def test_placement_pins_the_loop_and_the_other_processes_and_gives_the_cpus_back(other_pid: int,
+                                                                                 idle_pid: int) -> None:
     before = os.sched_getaffinity(0)
-    placed = Placement([other_pid])
+    assert os.sched_getscheduler(idle_pid) != os.SCHED_IDLE
+    placed = Placement([other_pid], [idle_pid])
     try:
-        assert placed.active
+        assert placed.active and placed.idle
         assert os.sched_getaffinity(0) == placed.loop_cpus and len(placed.loop_cpus) == 1
         assert os.sched_getaffinity(other_pid) == placed.other_cpus == before - placed.loop_cpus
-        assert "control loop on CPU" in placed.describe()
+        assert os.sched_getscheduler(other_pid) != os.SCHED_IDLE
+        # the writer: every CPU (the loop's idle time too), at idle priority
+        assert os.sched_getaffinity(idle_pid) == before and os.sched_getscheduler(idle_pid) == os.SCHED_IDLE
+        assert "control loop on CPU" in placed.describe() and "writer on any CPU at idle priority" in placed.describe()
     finally:
         placed.restore()
     assert os.sched_getaffinity(0) == before
 
 
 @two_cpus
-def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(other_pid: int) -> None:
+def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(other_pid: int,
+                                                                             idle_pid: int) -> None:
     before = os.sched_getaffinity(0)
     big, small = load_mission(MISSIONS / "swarm256_3d.yaml"), load_mission(MISSIONS / "paper_flocking.yaml")
     assert len(big.vehicles.networks) >= 2
@@ -67,11 +77,13 @@ def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(o
                              (small, RunOptions(cpu_placement=pin))):
         assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
     assert os.sched_getaffinity(other_pid) == before
-    placed = _placement(big, RunOptions(cpu_placement=pin), mocks, None, progress)  # type: ignore[arg-type]
+    recorder = SimpleNamespace(child_pid=idle_pid)
+    placed = _placement(big, RunOptions(cpu_placement=pin), mocks, recorder, progress)  # type: ignore[arg-type]
     assert placed is not None and placed.active
     assert progress.lines[-1].startswith("CPU placement: the control loop on CPU")
     try:
         assert os.sched_getaffinity(other_pid) == placed.other_cpus
+        assert os.sched_getaffinity(idle_pid) == before and os.sched_getscheduler(idle_pid) == os.SCHED_IDLE
     finally:
         placed.restore()
     assert os.sched_getaffinity(0) == before
