@@ -17,6 +17,7 @@ __all__ = [
     "finite_rows",
     "FenceReport",
     "geofence",
+    "fence_clear",
     "min_separation",
     "close_pairs",
 ]
@@ -72,6 +73,18 @@ def geofence(positions_ned: np.ndarray, radius_m: float, max_altitude_m: float) 
     altitude = -positions_ned[:, 2]
     outside = (distance > radius_m) | (altitude > max_altitude_m) | ~finite_rows(positions_ned)
     return FenceReport(outside, distance, altitude)
+
+
+def fence_clear(p: np.ndarray, radius_m: float, altitude_m: float) -> bool:
+    """True when every row of p (M, 3) is finite, within radius_m of the origin horizontally and
+    at most altitude_m up (the usual tick), in a few calls: then `geofence` with limits no smaller finds
+    no vehicle outside, nor near the edge at bounds no smaller (tests/coordinator/test_loop_fence.py). NaN propagates
+    through the reductions, and hypot is Inf for an infinite x or y, so either makes it False."""
+    if not len(p):
+        return True
+    z = p[:, 2]
+    return bool(np.maximum.reduce(np.hypot(p[:, 0], p[:, 1])) <= radius_m and -np.minimum.reduce(z) <= altitude_m
+                and np.maximum.reduce(z) < np.inf)
 
 
 def close_pairs(positions: np.ndarray, min_distance_m: float) -> np.ndarray:

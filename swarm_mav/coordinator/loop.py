@@ -30,7 +30,7 @@ from swarm_mav.link.frames import MissionFrame
 from swarm_mav.link.masks import role_mode
 from swarm_mav.report.metrics import formation_error
 from swarm_mav.report.tick_budget import TickBudget
-from swarm_mav.safety import close_pairs, geofence
+from swarm_mav.safety import close_pairs, fence_clear, geofence
 from swarm_mav.vehicle_key import KEY_SPACE, describe_vehicle, describe_vehicles
 
 __all__ = ["ControlLoop", "LoopResult", "ClockStart"]
@@ -71,18 +71,6 @@ class LoopResult:
     achieved_rate_hz: float = 0.0
     boot0_ms: np.ndarray | None = None  # (N,) each vehicle's time_boot_ms at mission time 0
     budget: TickBudget | None = None  # real time: the work of each tick, as a share of the period
-
-
-def fence_clear(p: np.ndarray, radius_m: float, altitude_m: float) -> bool:
-    """True when every row of p (M, 3) is finite, within radius_m of the origin horizontally and
-    at most altitude_m up (the usual tick), in a few calls: then `geofence` with limits no smaller finds
-    no vehicle outside, nor near the edge at bounds no smaller (test_loop_fence). NaN propagates
-    through the reductions, and hypot is Inf for an infinite x or y, so either makes it False."""
-    if not len(p):
-        return True
-    z = p[:, 2]
-    return bool(np.maximum.reduce(np.hypot(p[:, 0], p[:, 1])) <= radius_m and -np.minimum.reduce(z) <= altitude_m
-                and np.maximum.reduce(z) < np.inf)
 
 
 class ControlLoop:

@@ -5,8 +5,8 @@ any positions (NaN, Inf, exactly on a bound) and any limits; and it does say cle
 import numpy as np
 import pytest
 
-from swarm_mav.coordinator.loop import FENCE_WARN_FRACTION, fence_clear
-from swarm_mav.safety import geofence
+from swarm_mav.coordinator.loop import FENCE_WARN_FRACTION
+from swarm_mav.safety import fence_clear, geofence
 
 
 def _general_clear(p, radius_m, altitude_m) -> bool:
