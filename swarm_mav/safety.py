@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm_mav.control.norms import row_norms
+
 __all__ = [
     "saturate_norm",
     "finite_rows",
@@ -44,7 +46,7 @@ def saturate_norm(vectors: np.ndarray, limit: float) -> tuple[np.ndarray, np.nda
     else:  # (the masked writes cost more than the rest at a few vehicles: only when needed)
         bad = ~finite.all(axis=1)
         out[bad] = 0.0
-    norms = np.sqrt(np.add.reduce(out * out, axis=1))  # np.linalg.norm(axis=1)'s own sum, without its checks
+    norms = row_norms(out)
     over = norms > limit
     if np.count_nonzero(over):
         out[over] *= (limit * _UNDER_LIMIT / norms[over])[:, None]

@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from swarm_mav.control.norms import row_norms
+
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
@@ -146,7 +148,7 @@ def evade(problems: list[Problem], v: np.ndarray, params: FilterParams) -> np.nd
 def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
     """Each row scaled into the norm limit (direction kept; a hair under it where it scales, so
     that rounding never leaves a norm above the limit)."""
-    norm = np.sqrt(np.add.reduce(x * x, axis=1, keepdims=True))  # np.linalg.norm's arithmetic, less its cost
+    norm = row_norms(x, keepdims=True)
     scale = limit * (1.0 - 4 * np.finfo(float).eps) / np.where(norm > 0, norm, 1.0)
     return np.where(norm > limit, x * scale, x)
 

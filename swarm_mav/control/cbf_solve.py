@@ -18,6 +18,7 @@ import numpy as np
 
 from swarm_mav.control.cbf_closed_form import few_active, no_command, rank_rows
 from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.norms import row_norms
 
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
@@ -77,7 +78,7 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     hit = n_viol > 0
     miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
     bad = np.bincount(cons.owner[miss], minlength=N) > 0
-    ok = hit & ~bad & (np.sqrt(np.add.reduce(cand * cand, axis=1)) <= limit)  # np.linalg.norm's arithmetic
+    ok = hit & ~bad & (row_norms(cand) <= limit)
     return n_viol, cand, ok
 
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm_mav.control.norms import row_norms
+
 __all__ = ["JUMP_MIN_M", "JUMP_SPEED_MPS", "JUMP_SUDDEN", "innovations", "jumped", "reset_positions"]
 
 JUMP_MIN_M = 5.0
@@ -27,7 +29,7 @@ def innovations(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndar
     """(N,) |z - prediction over dt|. p_hat, v_hat, z, u : (N, n); dt : (N,)."""
     d = np.maximum(dt, 0.0)[:, None]
     r = z - (p_hat + d * v_hat + 0.5 * d * d * u)
-    return np.sqrt(np.add.reduce(r * r, axis=1))  # np.linalg.norm(axis=1)'s own sum, without its dispatch
+    return row_norms(r)
 
 
 def jumped(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, u: np.ndarray,
