@@ -22,15 +22,27 @@ from numpy.typing import ArrayLike
 
 from swarm_mav.control.antiwindup import Limits, engage
 from swarm_mav.control.certificate import certify
-from swarm_mav.control.controller import ControlLaw, ControllerState, Outputs, advance, control_outputs
+from swarm_mav.control.controller import (
+    ControlLaw,
+    ControllerState,
+    Outputs,
+    OutputTerms,
+    advance,
+    control_outputs,
+    output_terms,
+    outputs_from,
+)
 from swarm_mav.control.disturbance import disturbance_init, disturbance_step
 from swarm_mav.control.filter_stage import FilterState, SafetyOutput, safety_step
-from swarm_mav.control.jumps import innovations, jumped, reset_positions
+from swarm_mav.control.jumps import innovations, jumped, predicted, reset_positions
+from swarm_mav.control.norms import row_norms
 from swarm_mav.control.observers import (
     KalmanState,
     kalman_init,
     kalman_step,
+    luenberger_correct,
     luenberger_discrete_gains,
+    luenberger_predict,
     luenberger_step,
 )
 from swarm_mav.control.safety_filter import FilterResult
@@ -199,6 +211,22 @@ class Tick:
     setpoints: SetpointBatch
 
 
+@dataclass(frozen=True, eq=False)
+class _Ahead:
+    """The next tick's work that does not depend on its samples, done while the vehicles step
+    (`FlightCore.prepare`). Valid only for the samples it assumed (every vehicle, at sample_t_s)
+    and the objects it started from (basis, by identity; the core never changes them in place)."""
+
+    t_s: float
+    sample_t_s: np.ndarray
+    basis: tuple[object, ...]
+    dt: np.ndarray  # sample_t_s - estimate.t_s
+    jump_base: np.ndarray  # jumps.predicted(...): what `innovations` measures the samples against
+    state: ControllerState  # advance_to(t_s)'s state
+    terms: OutputTerms  # control_outputs' terms at t_s
+    luenberger: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None  # p_pred, v_pred, g1, g2
+
+
 class FlightCore:
     """The deterministic heart of `run`, `simulate` and `replay`.
 
@@ -251,6 +279,7 @@ class FlightCore:
         # position jumps (control/jumps.py): each vehicle's last innovation, and where the observer was reset
         self.innovation = np.full(self.N, np.inf)
         self.jump_log: list[tuple[float, int, float]] = []  # (t_s, vehicle index, step m)
+        self._ahead: _Ahead | None = None  # the next tick's sample-free work (prepare)
 
     # ------------------------------------------------------------------ vehicles lost
 
@@ -290,16 +319,19 @@ class FlightCore:
         """The acceleration the observer predicts with: the held u, plus b d̂ with the disturbance state."""
         return self.u_applied if est.d is None else self.u_applied + self.b_d * est.d
 
-    def _reset_jumps(self, est: KalmanState, samples: Samples) -> KalmanState:
+    def _reset_jumps(self, est: KalmanState, samples: Samples, ahead: _Ahead | None) -> KalmanState:
         """Move the observer of a vehicle whose position jumped to the new position, keeping its
         velocity, so the jump never becomes a velocity (docs/autopilots.md, real flight logs)."""
-        dt = samples.t_s - est.t_s
+        dt = samples.t_s - est.t_s if ahead is None else ahead.dt
         mask = samples.mask
         u = self._u_predicted(est)
-        innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), u)
+        if ahead is None:
+            innov = innovations(est.p, est.v, samples.p, np.where(mask, dt, 0.0), u)
+        else:  # (every vehicle sampled: where(mask, dt, 0) is dt) innovations' own arithmetic
+            innov = row_norms(samples.p - ahead.jump_base)
         rows = jumped(est.p, est.v, samples.p, dt, u, mask, self.innovation, innovation=innov)
         if not np.count_nonzero(rows):  # (the usual tick: the same values as the general np.where below)
-            self.innovation = np.where(mask, innov, self.innovation)
+            self.innovation = innov if ahead is not None else np.where(mask, innov, self.innovation)  # (ahead: all)
             return est
         self.innovation = np.where(mask & ~rows, innov, np.where(rows, 0.0, self.innovation))
         t_s = float(samples.t_s[rows].max())
@@ -308,11 +340,14 @@ class FlightCore:
         p, P = reset_positions(est.p, est.P, samples.p, rows, r_var, est.v, dt, u)
         return KalmanState(p, est.v, est.P if P is None else P, est.t_s, est.d)
 
-    def _observe(self, samples: Samples) -> KalmanState:
+    def _observe(self, samples: Samples, ahead: _Ahead | None = None) -> KalmanState:
         est = self.estimate
         if est is None:
             return self._init_estimate(samples)
-        est = self._reset_jumps(est, samples)
+        reset = self._reset_jumps(est, samples, ahead)
+        if reset is not est:  # a vehicle's observer was moved: the prediction made ahead is not its
+            ahead = None
+        est = reset
         mask = samples.mask
         if self.observer == "kalman":
             o = self.scenario.mission.observer
@@ -325,6 +360,9 @@ class FlightCore:
         sampled = np.count_nonzero(mask)
         if sampled == 0:
             return est
+        if ahead is not None and ahead.luenberger is not None:  # (sampled == N) predicted while the vehicles stepped
+            p_new, v_new = luenberger_correct(*ahead.luenberger[:2], samples.p, *ahead.luenberger[2:])
+            return KalmanState(p_new, v_new, est.P, samples.t_s.copy())
         if sampled == self.N:  # every vehicle sampled (the usual tick): the same rows, without copies
             idx = self._all_rows
             dt = samples.t_s - est.t_s
@@ -376,6 +414,45 @@ class FlightCore:
             self.t_prev = t_s
         return self.state
 
+    def prepare(self, folder: SampleFolder, step_ms: np.ndarray) -> None:
+        """Do ahead what the next tick needs but its samples do not feed, assuming every vehicle's
+        next sample comes step_ms (N,) after its last one in `folder` (lockstep: one mock step): the
+        controller's integration to that time, the law's terms of time and state, the observers'
+        predictions. The loop calls it while the vehicles step. The tick uses it only if its samples
+        are exactly those and nothing it started from has changed, else it computes everything
+        itself; either way the same operations on the same values: the same setpoints, bit for bit."""
+        self._ahead = None
+        est = self.estimate
+        if est is None or self.t_prev is None or self._outputs is None:
+            return
+        sample_t_s = (folder.last_ms + step_ms - folder.boot0_ms) / 1000.0  # SampleFolder.fold's t_s
+        t_s = float(sample_t_s.max() if self.keep.size == self.N else sample_t_s[self.keep].max())  # mission_time
+        if not t_s > self.t_prev:
+            return
+        state = advance(self.state, self._outputs, t_s - self.t_prev, self.law)  # advance_to(t_s)
+        dt = sample_t_s - est.t_s
+        luenberger = None
+        if self.observer == "luenberger":
+            p_pred, v_pred = luenberger_predict(est.p, est.v, self.u_applied, dt)
+            luenberger = (p_pred, v_pred, *self._luenberger_gains(self._all_rows, dt))
+        self._ahead = _Ahead(t_s, sample_t_s, self._basis(), dt, predicted(est.p, est.v, dt, self._u_predicted(est)),
+                             state, output_terms(state, t_s, self.law), luenberger)
+
+    def _basis(self) -> tuple[object, ...]:
+        return (self.estimate, self.u_applied, self.state, self._outputs, self.law, self.keep, self.t_prev)
+
+    def _take_ahead(self, t_s: float, samples: Samples) -> _Ahead | None:
+        """The work `prepare` did, if it is this tick's: the same time, every vehicle sampled at the
+        times it assumed, and the same estimate, input, controller state, outputs, law and fleet."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None or ahead.t_s != t_s or np.count_nonzero(samples.mask) < self.N:
+            return None
+        est, u, state, outputs, law, keep, t_prev = ahead.basis
+        if not (est is self.estimate and u is self.u_applied and state is self.state and outputs is self._outputs
+                and law is self.law and keep is self.keep and t_prev is self.t_prev):
+            return None
+        return ahead if samples.t_s.tobytes() == ahead.sample_t_s.tobytes() else None
+
     def tick(self, t_s: float, samples: Samples) -> Command:
         """Advance to mission time `t_s` with this tick's samples and return the setpoints.
 
@@ -387,15 +464,20 @@ class FlightCore:
             fallback = self.estimate.p if self.estimate is not None else np.zeros_like(samples.p)
             samples = Samples(samples.mask & ~bad, samples.t_s,
                               np.where(bad[:, None], fallback, samples.p))
-        self.estimate = self._observe(samples)
+        ahead = self._take_ahead(t_s, samples)
+        self.estimate = self._observe(samples, ahead)
         est = self.estimate
         n = self.n
         whole = self.keep.size == self.N  # the whole fleet flies: rows as slices (same values, no copies)
         keep: slice | np.ndarray = slice(None) if whole else self.keep
-        self.advance_to(t_s)
+        if ahead is None:
+            self.advance_to(t_s)
+        else:
+            self.state, self.t_prev = ahead.state, t_s
         p = samples.p[keep, :n]
         v_hat = est.v[keep, :n]
-        out = control_outputs(self.state, t_s, p, v_hat, self.law)
+        out = (control_outputs(self.state, t_s, p, v_hat, self.law) if ahead is None
+               else outputs_from(ahead.terms, p, v_hat))
         self._outputs, self.t_prev = out, t_s
 
         N = self.N

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,8 @@ from swarm_mav.control.graph import Graph
 from swarm_mav.control.reference import Reference
 from swarm_mav.errors import GraphError, StabilityError
 
-__all__ = ["ControlLaw", "ControllerState", "Outputs", "control_outputs", "advance"]
+__all__ = ["ControlLaw", "ControllerState", "Outputs", "control_outputs", "advance", "OutputTerms", "output_terms",
+           "outputs_from"]
 
 
 DENSE_MAX_VEHICLES = 64  # below this a dense L @ x is cheaper than a sparse one
@@ -202,10 +204,31 @@ def control_outputs(state: ControllerState, t: float, p: np.ndarray, v_hat: np.n
     p : (N, n) positions (mission frame); v_hat : (N, n) own velocity estimate (or the true
     velocity for law (8)). `law` may also be any object with a ``.law`` attribute (a Scenario).
     """
+    return outputs_from(output_terms(state, t, law), p, v_hat)
+
+
+@dataclass(frozen=True, eq=False)
+class OutputTerms:
+    """The terms of `control_outputs` that need only the state and the time, not p or v_hat: the
+    coordinator computes them for its next tick while the vehicles step (FlightCore.prepare).
+    `outputs_from` finishes them with the same floating-point operations in the same order."""
+
+    law: Any  # the ControlLaw (or an object with its attributes: control/modal.py)
+    delta: np.ndarray  # formation.delta(t)
+    neg_k_phi: np.ndarray  # -k phi, the first term of (8b)
+    theta: np.ndarray  # (8a)
+    vd_dot_ddot: np.ndarray  # vd_dot + delta_ddot(t), theta_dot's terms before -k phi_dot
+    vd_hat_dot: np.ndarray
+    vd: np.ndarray
+    phi: np.ndarray
+
+
+def output_terms(state: ControllerState, t: float, law: ControlLaw) -> OutputTerms:
+    """`control_outputs`' sample-independent terms at time t (see OutputTerms)."""
     law = getattr(law, "law", law)
     L = law._lap
     k = law.k[:, None]
-    N, n = p.shape
+    N, n = state.phi.shape
     v_d = law.reference.v_d(t)
     if law.pins is None:
         vd = np.broadcast_to(v_d, (N, n))
@@ -218,11 +241,18 @@ def control_outputs(state: ControllerState, t: float, p: np.ndarray, v_hat: np.n
         vd_hat_dot = -float(law.mu) * (L @ vd + np.where(d, vd - v_d, 0.0))  # type: ignore[arg-type]
         vd_dot = vd_hat_dot
     phi = state.phi
-    phi_dot = -k * phi + law.c * (L @ (p - law.formation.delta(t) - phi))  # (8b)
     theta = vd + law.formation.delta_dot(t) - k * phi  # (8a)
-    theta_dot = vd_dot + law.formation.delta_ddot(t) - k * phi_dot
-    u = theta_dot - law.gamma[:, None] * (v_hat - theta)  # (8c) / (19c)
-    return Outputs(u, theta, theta_dot, phi_dot, vd_hat_dot, np.array(vd))
+    return OutputTerms(law, law.formation.delta(t), -k * phi, theta, vd_dot + law.formation.delta_ddot(t),
+                       vd_hat_dot, vd, phi)
+
+
+def outputs_from(terms: OutputTerms, p: np.ndarray, v_hat: np.ndarray) -> Outputs:
+    """`control_outputs` from its sample-independent terms and this tick's p, v_hat (N, n)."""
+    law = terms.law
+    phi_dot = terms.neg_k_phi + law.c * (law._lap @ (p - terms.delta - terms.phi))  # (8b)
+    theta_dot = terms.vd_dot_ddot - law.k[:, None] * phi_dot
+    u = theta_dot - law.gamma[:, None] * (v_hat - terms.theta)  # (8c) / (19c)
+    return Outputs(u, terms.theta, theta_dot, phi_dot, terms.vd_hat_dot, np.array(terms.vd))
 
 
 def _etd_weights(rate: np.ndarray, dt: float | np.ndarray) -> np.ndarray:

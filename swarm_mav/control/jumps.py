@@ -18,7 +18,7 @@ import numpy as np
 
 from swarm_mav.control.norms import row_norms
 
-__all__ = ["JUMP_MIN_M", "JUMP_SPEED_MPS", "JUMP_SUDDEN", "innovations", "jumped", "reset_positions"]
+__all__ = ["JUMP_MIN_M", "JUMP_SPEED_MPS", "JUMP_SUDDEN", "innovations", "jumped", "predicted", "reset_positions"]
 
 JUMP_MIN_M = 5.0
 JUMP_SPEED_MPS = 50.0
@@ -27,9 +27,14 @@ JUMP_SUDDEN = 10.0
 
 def innovations(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, u: np.ndarray) -> np.ndarray:
     """(N,) |z - prediction over dt|. p_hat, v_hat, z, u : (N, n); dt : (N,)."""
+    return row_norms(z - predicted(p_hat, v_hat, dt, u))
+
+
+def predicted(p_hat: np.ndarray, v_hat: np.ndarray, dt: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(N, n) where the observer predicts each vehicle over dt (N,) (0 for a negative dt), u held:
+    what `innovations` measures a sample against."""
     d = np.maximum(dt, 0.0)[:, None]
-    r = z - (p_hat + d * v_hat + 0.5 * d * d * u)
-    return row_norms(r)
+    return p_hat + d * v_hat + 0.5 * d * d * u
 
 
 def jumped(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, dt: np.ndarray, u: np.ndarray,

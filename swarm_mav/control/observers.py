@@ -26,6 +26,8 @@ import scipy.sparse as sp
 __all__ = [
     "luenberger_rhs",
     "luenberger_discrete_gains",
+    "luenberger_correct",
+    "luenberger_predict",
     "luenberger_step",
     "predict",
     "update",
@@ -80,10 +82,20 @@ def luenberger_step(p_hat: np.ndarray, v_hat: np.ndarray, z: np.ndarray, u: np.n
                     ) -> tuple[np.ndarray, np.ndarray]:
     """One sampled Luenberger step. z : (N, n) position measured dt after the estimate's time;
     u : (N, n) acceleration held over that interval; g1, g2 from `luenberger_discrete_gains`."""
+    return luenberger_correct(*luenberger_predict(p_hat, v_hat, u, dt), z, g1, g2)
+
+
+def luenberger_predict(p_hat: np.ndarray, v_hat: np.ndarray, u: np.ndarray, dt: float | np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """`luenberger_step`'s prediction over dt, u held: (p_pred, v_pred), x- = F x + B u."""
     dt_c = np.asarray(dt, dtype=float)
     dt_c = dt_c[:, None] if dt_c.ndim == 1 else dt_c
-    p_pred = p_hat + dt_c * v_hat + (0.5 * dt_c * dt_c) * u  # x- = F x + B u
-    v_pred = v_hat + dt_c * u
+    return p_hat + dt_c * v_hat + (0.5 * dt_c * dt_c) * u, v_hat + dt_c * u
+
+
+def luenberger_correct(p_pred: np.ndarray, v_pred: np.ndarray, z: np.ndarray, g1: np.ndarray, g2: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """`luenberger_step`'s correction of a prediction by the sample z."""
     y = z - p_pred
     return p_pred + g1[:, None] * y, v_pred + g2[:, None] * y
 

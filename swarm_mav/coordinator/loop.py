@@ -116,6 +116,7 @@ class ControlLoop:
         self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
         self._rate_mark = (0, time.monotonic())  # (ticks, wall time) when the rate was last shown
         self._waited_s = 0.0  # lockstep: wall seconds spent waiting for telemetry (the link health's clock)
+        self._last_ms_before = np.zeros(self.N, dtype=np.int64)  # each vehicle's newest time_boot_ms a tick ago
 
     def _folder(self) -> SampleFolder:
         assert self.folder is not None, "the control loop has not started"
@@ -158,6 +159,7 @@ class ControlLoop:
                 offset, self.clock_source = by_utc, "SYSTEM_TIME"
         p0 = self.frame.to_mission(self.sysids, np.stack([s.xyz for s in latest]))
         self.folder = SampleFolder(mission_clock_origin(start_ms, offset), start_ms, p0)
+        self._last_ms_before = self.folder.last_ms.copy()
         if self.on_start is not None:
             self.on_start(ClockStart(self.folder.boot0_ms.copy(), start_ms, p0, self.clock_source, self.flavours))
 
@@ -411,6 +413,8 @@ class ControlLoop:
                 next_sample_t += 0.1
             self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
+            if self.lockstep:
+                self._prepare_next()
             if res.budget is not None:
                 res.budget.add(time.monotonic() - wake_t0, time.thread_time() - cpu_t0, t_s)  # (with the drain)
             if fault:
@@ -424,6 +428,14 @@ class ControlLoop:
         res.periods = 0 if self.lockstep else max(int(wall / self.period_s), res.ticks)
         self.progress.close()
         return res
+
+    def _prepare_next(self) -> None:
+        """Lockstep: while the mock steps, the next tick's work that its samples do not feed
+        (FlightCore.prepare), expecting each vehicle one step (its last step's length) on."""
+        folder = self._folder()
+        step_ms = folder.last_ms - self._last_ms_before
+        self._last_ms_before = folder.last_ms.copy()
+        self.core.prepare(folder, step_ms)
 
     @staticmethod
     def _late(res: LoopResult, periods: int, t_s: float) -> None:
