@@ -351,21 +351,7 @@ class ControlLoop:
             if self.lockstep:
                 self._wait_for_step(t_prev)
             else:
-                now = time.monotonic()
-                if now < next_wall:
-                    # sleep, then drain every network once: a pump per datagram (4 mocks' bursts, ~5
-                    # wake-ups a period at 1,000 vehicles) cost more CPU than the tick's own receive
-                    time.sleep(next_wall - now)
-                wake_t0, cpu_t0 = time.monotonic(), time.thread_time()
-                self.station.pump(0.0)
-                tick_t0 = time.monotonic()
-                if tick_t0 - next_wall > self.period_s:
-                    self._late(res, 1, t_prev)
-                next_wall += self.period_s
-                behind = time.monotonic() - next_wall
-                if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
-                    self._late(res, int(behind / self.period_s), t_prev)
-                    next_wall = time.monotonic()
+                next_wall, wake_t0, cpu_t0 = self._pace(res, next_wall, t_prev)
             active = self.core.keep
             if not self.lockstep:
                 # fold exactly once per tick (replay folds each tick's rows in one call), and only
@@ -383,35 +369,9 @@ class ControlLoop:
                     break
                 continue
             tick = self.core.step(self._folder())
-            cmd, sp = tick.command, tick.setpoints
-            if not self.dry_run:
-                self.station.link.send_setpoints(sp)
-            if self.lockstep:
-                # TIMESYNC marks the step done where no setpoint does: every vehicle in a dry run,
-                # and vehicles out of the formation that still report (rebooted, failsafe).
-                ticked = np.zeros(self.N, dtype=bool) if self.dry_run else cmd.active
-                if np.count_nonzero(ticked) < self.N:
-                    self.station.link.send_timesyncs(self.sysids[~ticked & ~self._dead()].tolist())
-            self._last_sp = sp
-            self._say_jumps()
-            if self.on_tick is not None:
-                self.on_tick(tick)
-            self.station.latest.settle()  # the newest samples, folded after the send
-            res.ticks += 1
-            self._ticks = res.ticks
+            self._send(tick)
+            next_sample_t = self._after_send(tick, res, next_sample_t)
             t_prev = t_s
-            if not self.lockstep:
-                said = self.rate_watch.tick(t_s, time.monotonic(), res.ticks)
-                if said:
-                    self._event("rate", said)
-            self.station.keep_alive()
-            if t_s >= next_sample_t - 1e-9:
-                res.t.append(t_s)
-                res.p.append(self.p.copy())
-                res.v_hat.append(cmd.v_hat.copy())
-                res.vd_hat.append(cmd.vd_hat.copy())
-                next_sample_t += 0.1
-            self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
             if self.lockstep:
                 self._prepare_next()
@@ -428,6 +388,63 @@ class ControlLoop:
         res.periods = 0 if self.lockstep else max(int(wall / self.period_s), res.ticks)
         self.progress.close()
         return res
+
+    def _pace(self, res: LoopResult, next_wall: float, t_prev: float) -> tuple[float, float, float]:
+        """Real time: wait for the period's start, drain the link once, count late periods.
+        Returns the next period's start, and the wall and CPU clocks at the wake-up."""
+        now = time.monotonic()
+        if now < next_wall:
+            # sleep, then drain every network once: a pump per datagram (4 mocks' bursts, ~5
+            # wake-ups a period at 1,000 vehicles) cost more CPU than the tick's own receive
+            time.sleep(next_wall - now)
+        wake_t0, cpu_t0 = time.monotonic(), time.thread_time()
+        self.station.pump(0.0)
+        tick_t0 = time.monotonic()
+        if tick_t0 - next_wall > self.period_s:
+            self._late(res, 1, t_prev)
+        next_wall += self.period_s
+        behind = time.monotonic() - next_wall
+        if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
+            self._late(res, int(behind / self.period_s), t_prev)
+            next_wall = time.monotonic()
+        return next_wall, wake_t0, cpu_t0
+
+    def _send(self, tick: Tick) -> None:
+        """The tick's setpoints; in lockstep a TIMESYNC marks the step done where no setpoint does:
+        every vehicle in a dry run, and vehicles out of the formation that still report (rebooted,
+        failsafe)."""
+        if not self.dry_run:
+            self.station.link.send_setpoints(tick.setpoints)
+        if self.lockstep:
+            ticked = np.zeros(self.N, dtype=bool) if self.dry_run else tick.command.active
+            if np.count_nonzero(ticked) < self.N:
+                self.station.link.send_timesyncs(self.sysids[~ticked & ~self._dead()].tolist())
+
+    def _after_send(self, tick: Tick, res: LoopResult, next_sample_t: float) -> float:
+        """What a tick does once its setpoints are out (in lockstep, while the mock steps): its
+        events and record, the station's upkeep, the 10 Hz samples of the result, the progress
+        line. Returns the next sample's mission time."""
+        t_s, cmd = tick.t_s, tick.command
+        self._last_sp = tick.setpoints
+        self._say_jumps()
+        if self.on_tick is not None:
+            self.on_tick(tick)
+        self.station.latest.settle()  # the newest samples, folded after the send
+        res.ticks += 1
+        self._ticks = res.ticks
+        if not self.lockstep:
+            said = self.rate_watch.tick(t_s, time.monotonic(), res.ticks)
+            if said:
+                self._event("rate", said)
+        self.station.keep_alive()
+        if t_s >= next_sample_t - 1e-9:
+            res.t.append(t_s)
+            res.p.append(self.p.copy())
+            res.v_hat.append(cmd.v_hat.copy())
+            res.vd_hat.append(cmd.vd_hat.copy())
+            next_sample_t += 0.1
+        self._progress(t_s, res)
+        return next_sample_t
 
     def _prepare_next(self) -> None:
         """Lockstep: while the mock steps, the next tick's work that its samples do not feed
