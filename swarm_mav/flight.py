@@ -470,16 +470,9 @@ class FlightCore:
         n = self.n
         whole = self.keep.size == self.N  # the whole fleet flies: rows as slices (same values, no copies)
         keep: slice | np.ndarray = slice(None) if whole else self.keep
-        if ahead is None:
-            self.advance_to(t_s)
-        else:
-            self.state, self.t_prev = ahead.state, t_s
         p = samples.p[keep, :n]
         v_hat = est.v[keep, :n]
-        out = (control_outputs(self.state, t_s, p, v_hat, self.law) if ahead is None
-               else outputs_from(ahead.terms, p, v_hat))
-        self._outputs, self.t_prev = out, t_s
-
+        out = self._control(t_s, p, v_hat, ahead)
         N = self.N
         acc = np.zeros((N, 3))
         vel = np.zeros((N, 3))
@@ -516,6 +509,18 @@ class FlightCore:
         return Command(t_s, active, full(out.u, keep), full(out.theta, keep), full(out.theta_dot, keep),
                        full(self.state.phi, keep), full(self.state.vd_hat, keep), est.p.copy(), est.v.copy(),
                        acc, vel, saturated & active, safety)
+
+    def _control(self, t_s: float, p: np.ndarray, v_hat: np.ndarray, ahead: _Ahead | None) -> Outputs:
+        """`advance_to(t_s)`, then the law at t_s on the formation's rows p, v_hat (N_keep, n):
+        from what `prepare` did ahead, if this tick has it."""
+        if ahead is None:
+            self.advance_to(t_s)
+            out = control_outputs(self.state, t_s, p, v_hat, self.law)
+        else:
+            self.state = ahead.state
+            out = outputs_from(ahead.terms, p, v_hat)
+        self._outputs, self.t_prev = out, t_s
+        return out
 
     def _fleet_rows(self, a: np.ndarray, keep: slice | np.ndarray) -> np.ndarray:
         """(N, n) for the fleet from the formation's rows `a` (zeros for vehicles out of it)."""

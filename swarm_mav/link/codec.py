@@ -241,13 +241,29 @@ def _encode(batch: SetpointBatch, seq0: int, src_system: int, src_component: int
     rows[:, 6] = src_component
     rows[:, 7] = MSG_ID_SET_POSITION_TARGET_LOCAL_NED
     rows[:, HEADER_LEN_V2:HEADER_LEN_V2 + _SP_LEN] = pay
+    _put_crcs(rows, plen, whole, crc)
+    if not signed:
+        return rows, plen + (HEADER_LEN_V2 + 2)
+    assert signer is not None  # signed is True only with a signer
+    flat, w, ts0 = rows.tobytes(), rows.shape[1], signer.take(n)
+    key, lid = signer.key, bytes((signer.link_id,))
+    sha = hashlib.sha256
+    parts = []
+    for i, L in enumerate(plen.tolist()):
+        body = flat[i * w:i * w + HEADER_LEN_V2 + 2 + L] + lid + (ts0 + i).to_bytes(6, "little")
+        parts.append(body + sha(key + body).digest()[:6])
+    return parts
+
+
+def _put_crcs(rows: np.ndarray, plen: np.ndarray, whole: bool, crc: str) -> None:
+    """Write each row's CRC_EXTRA and then its X.25 CRC right after its payload (`_encode`'s rows)."""
+    n = rows.shape[0]
     ar = slice(None) if whole else np.arange(n)  # (with one length, columns are plain slices)
     at = HEADER_LEN_V2 + (_SP_LEN if whole else plen)
     # CRC_EXTRA sits right after each row's payload, so one CRC call covers header + payload + extra.
     rows[ar, at] = CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED
     w = rows.shape[1]
     use_vec = crc == "vector" or (crc == "auto" and (n >= VECTOR_CRC_MIN_ROWS or _mcrf4xx is None))
-    plen_l = plen.tolist()
     if whole and crc == "auto":  # one length: per-position CRC tables, one gather (framing.x25_crc_affine)
         crcs = x25_crc_affine(rows[:, 1:HEADER_LEN_V2 + _SP_LEN + 1])
     elif use_vec:
@@ -258,22 +274,10 @@ def _encode(batch: SetpointBatch, seq0: int, src_system: int, src_component: int
     else:
         flat = rows.tobytes()
         one = _mcrf4xx if _mcrf4xx is not None else x25_crc
-        crcs = np.array([one(flat[i * w + 1:i * w + HEADER_LEN_V2 + 1 + L]) for i, L in enumerate(plen_l)],
+        crcs = np.array([one(flat[i * w + 1:i * w + HEADER_LEN_V2 + 1 + L]) for i, L in enumerate(plen.tolist())],
                         dtype=np.uint16)
     rows[ar, at] = crcs & 0xFF
     rows[ar, at + 1] = crcs >> 8
-    if not signed:
-        return rows, plen + (HEADER_LEN_V2 + 2)
-    assert signer is not None  # signed is True only with a signer
-    flat = rows.tobytes()
-    ts0 = signer.take(n)
-    key, lid = signer.key, bytes((signer.link_id,))
-    sha = hashlib.sha256
-    parts = []
-    for i, L in enumerate(plen_l):
-        body = flat[i * w:i * w + HEADER_LEN_V2 + 2 + L] + lid + (ts0 + i).to_bytes(6, "little")
-        parts.append(body + sha(key + body).digest()[:6])
-    return parts
 
 
 _SP_STRUCT = struct.Struct("<I11fHBBB")
