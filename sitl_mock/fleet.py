@@ -250,12 +250,29 @@ class FleetCore:
     # ---- one physics step ------------------------------------------------------------------------
     def advance(self) -> None:
         """Integrate from t_k to t_{k+1}, then run the autopilots' checks at t_{k+1}."""
-        fl = self.flavour
-        n = self.n
-        t_us = self.t_us
         b = self.behaviour
-        p, _v = self.plant.p, self.plant.v
         count = np.bincount(b, minlength=_N_BEHAVIOURS).tolist()  # vehicles per behaviour: skip empty branches
+        pos_sp, vel_sp, acc_sp, masks = self._targets(b, count)
+        to, rtl, spooling = masks
+        fall = (b == _FALL) if count[_FALL] else None
+        grounded = ((b == _IDLE) | ~self.alive) if count[_IDLE] else ~self.alive
+        if spooling is not None:
+            grounded |= spooling
+        if self.model_state is None:
+            a_cmd = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, self.cfg.dynamics)
+        else:
+            a_cmd = self._model_acceleration(pos_sp, vel_sp, acc_sp, grounded)
+        self.plant = step(self.plant, a_cmd, grounded, self.dt_s, self.cfg.dynamics, free_fall=fall)
+        self._turn(grounded)
+        self.k += 1
+        self._arrived(b, count, to, rtl)
+
+    def _targets(self, b: np.ndarray, count: list[int]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[Any, Any, Any]]:
+        """Each vehicle's position, velocity and acceleration targets (NaN: none) for its behaviour,
+        and the take-off, RTL and spooling-up masks (None where no vehicle has that behaviour)."""
+        fl, n, t_us = self.flavour, self.n, self.t_us
+        p = self.plant.p
         if count[_TRACK] == n:  # the usual control phase: every vehicle follows its setpoint
             sp = self.setpoint[:, :9].copy()
             pos_sp, vel_sp, acc_sp = sp[:, 0:3], sp[:, 3:6], sp[:, 6:9]
@@ -278,7 +295,7 @@ class FleetCore:
             hold = b == _HOLD
             pos_sp[hold] = self.hold_pos[hold]
         # take-off: spool-up, then a climb rate ramped over ramp_s up to climb_mps, slowing near the target
-        spooling = None
+        to = spooling = rtl = None
         if count[_TAKEOFF]:
             to = b == _TAKEOFF
             since_s = (t_us - self.takeoff_start_us) * 1e-6 - fl.takeoff_spool_s
@@ -300,34 +317,32 @@ class FleetCore:
             speed = np.minimum(fl.rtl_speed_mps, self.cfg.dynamics.kp_pos * dist)
             vel_sp[rtl, :2] = d * (speed / np.maximum(dist, 1e-9))[:, None]
             pos_sp[rtl, 2] = self.hold_pos[rtl, 2]
-        fall = (b == _FALL) if count[_FALL] else None
-        grounded = ((b == _IDLE) | ~self.alive) if count[_IDLE] else ~self.alive
-        if spooling is not None:
-            grounded |= spooling
-        if self.model_state is None:
-            a_cmd = track_acceleration(self.plant, pos_sp, vel_sp, acc_sp, self.cfg.dynamics)
-        else:
-            a_cmd = self._model_acceleration(pos_sp, vel_sp, acc_sp, grounded)
-        self.plant = step(self.plant, a_cmd, grounded, self.dt_s, self.cfg.dynamics, free_fall=fall)
-        # yaw: towards the yaw target at up to 90°/s, or at the commanded rate
-        # no yaw commanded (the swarm's masks ignore yaw): rate 0 (yaw_sp, yaw_rate_sp: setpoint columns 9, 10)
+        return pos_sp, vel_sp, acc_sp, (to, rtl, spooling)
+
+    def _turn(self, grounded: np.ndarray) -> None:
+        """Yaw: towards the yaw target at up to 90°/s, or at the commanded rate. No yaw commanded (the
+        swarm's masks ignore yaw): rate 0 (yaw_sp, yaw_rate_sp: setpoint columns 9, 10)."""
+        n = self.n
         if np.count_nonzero(np.isnan(self.setpoint[:, 9:11])) == 2 * n:
             self.yaw_rate = np.zeros(n)
             if np.count_nonzero(self.yaw):
                 self.yaw = np.angle(np.exp(1j * (self.yaw + self.yaw_rate * self.dt_s)))
             else:
                 self.yaw = np.zeros(n)  # what the wrap of 0 + 0 gives
-        else:
-            no_yaw_sp, no_rate_sp = np.isnan(self.yaw_sp), np.isnan(self.yaw_rate_sp)
-            yaw_sp = np.where(no_yaw_sp, 0.0, self.yaw_sp)  # (NaN or finite: Inf targets are refused)
-            dyaw = np.where(no_yaw_sp, 0.0, np.angle(np.exp(1j * (yaw_sp - self.yaw))))
-            rate = np.clip(dyaw / self.dt_s, -np.pi / 2, np.pi / 2)
-            rate = np.where(no_rate_sp | ~no_yaw_sp, rate, np.where(no_rate_sp, 0.0, self.yaw_rate_sp))
-            rate[grounded] = 0.0
-            self.yaw_rate = rate
-            self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
-        self.k += 1
-        # events at t_{k+1}
+            return
+        no_yaw_sp, no_rate_sp = np.isnan(self.yaw_sp), np.isnan(self.yaw_rate_sp)
+        yaw_sp = np.where(no_yaw_sp, 0.0, self.yaw_sp)  # (NaN or finite: Inf targets are refused)
+        dyaw = np.where(no_yaw_sp, 0.0, np.angle(np.exp(1j * (yaw_sp - self.yaw))))
+        rate = np.clip(dyaw / self.dt_s, -np.pi / 2, np.pi / 2)
+        rate = np.where(no_rate_sp | ~no_yaw_sp, rate, np.where(no_rate_sp, 0.0, self.yaw_rate_sp))
+        rate[grounded] = 0.0
+        self.yaw_rate = rate
+        self.yaw = np.angle(np.exp(1j * (self.yaw + rate * self.dt_s)))
+
+    def _arrived(self, b: np.ndarray, count: list[int], to: Any, rtl: Any) -> None:
+        """Events at t_{k+1} (landed, home reached, take-off done: behaviours the step's start
+        decided, in `count`, `to`, `rtl`), the position noise of the next reports, the autopilots' checks."""
+        fl, n = self.flavour, self.n
         self.announce_origin()
         p = self.plant.p
         if count[_LAND] or count[_FALL]:
