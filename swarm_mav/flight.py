@@ -435,8 +435,12 @@ class FlightCore:
         if self.observer == "luenberger":
             p_pred, v_pred = luenberger_predict(est.p, est.v, self.u_applied, dt)
             luenberger = (p_pred, v_pred, *self._luenberger_gains(self._all_rows, dt))
-        self._ahead = _Ahead(t_s, sample_t_s, self._basis(), dt, predicted(est.p, est.v, dt, self._u_predicted(est)),
-                             state, output_terms(state, t_s, self.law), luenberger)
+        if luenberger is not None and est.d is None and np.count_nonzero(dt > 0.0) == self.N:
+            jump_base = luenberger[0]  # (u held, every dt > 0: jumps.predicted's very arithmetic)
+        else:
+            jump_base = predicted(est.p, est.v, dt, self._u_predicted(est))
+        self._ahead = _Ahead(t_s, sample_t_s, self._basis(), dt, jump_base, state, output_terms(state, t_s, self.law),
+                             luenberger)
 
     def _basis(self) -> tuple[object, ...]:
         return (self.estimate, self.u_applied, self.state, self._outputs, self.law, self.keep, self.t_prev)

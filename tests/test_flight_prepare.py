@@ -72,6 +72,7 @@ def test_prepared_ticks_are_the_computed_ticks_bit_for_bit(name: str, monkeypatc
         computed += calls["n"] - before - 1  # the plain core's call, and the other's if it computed
         ticks += 1
         assert _bits(a) == _bits(b), f"{name}: tick {k}"
+        assert plain.innovation.tobytes() == ahead.innovation.tobytes(), f"{name}: tick {k}'s innovations"
         if k == 260:
             lost = np.zeros(N, dtype=bool)
             lost[N - 1] = True
