@@ -28,13 +28,17 @@ Ranked = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # `rank_rows`' a
 
 
 def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
-              todo: np.ndarray, top: int = 4) -> Ranked:
+              todo: np.ndarray, top: int = 4, slack: np.ndarray | None = None) -> Ranked:
     """(veh (T,), R (T, top) row indices by violation, -1 padded; rows (M,), their vehicle
     positions (M,)) for the vehicles `todo` (N,) bool. A vehicle's ranks are its own: those of the
-    vehicles of a subset of todo are the same (`no_command` takes the ranking of a superset)."""
+    vehicles of a subset of todo are the same (`no_command` takes the ranking of a superset).
+    slack : (len(owner),) every row's a . xn - b, where the caller has it (the same bits, row by row)."""
     rows = np.flatnonzero(todo[owner])
     own = owner.take(rows)
-    slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
+    if slack is None:
+        slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
+    else:
+        slack = slack.take(rows)
     order = np.lexsort((-slack, own))
     r_sorted, o_sorted = rows[order], own[order]
     start = _run_starts(o_sorted)

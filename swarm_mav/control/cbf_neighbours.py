@@ -41,7 +41,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from itertools import chain
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -50,10 +50,9 @@ if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
 Radius = Callable[[Any, Any], Any]  # (closing speed term, reach) -> a radius beyond which no row binds
-Spreads = tuple[np.ndarray, np.ndarray]  # `vehicle_spreads`
 
-__all__ = ["TIER", "TIER_GAIN", "candidate_pairs", "closing_spread", "grown_pairs", "pair_radius", "split_bound",
-           "vehicle_spreads"]
+__all__ = ["TIER", "TIER_GAIN", "Alike", "alike", "candidate_pairs", "closing_spread", "grown_pairs", "pair_radius",
+           "split_bound", "vehicle_spreads"]
 
 TIER = 0.9  # the quantile of speed and of reach above which a vehicle gets a ball of its own
 TIER_GAIN = 0.8  # ... when the others' radius is under this share of the fleet's
@@ -96,12 +95,14 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
 
 def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray,
                 params: FilterParams, nominal: np.ndarray, deviation: np.ndarray, grown: np.ndarray,
-                before: np.ndarray, spreads: Spreads | None = None) -> np.ndarray:
+                before: np.ndarray, spreads: Spreads | None = None, tick: Alike | None = None) -> np.ndarray:
     """candidate_pairs' pairs for the nominal split after the deviation bounds of the vehicles `grown`
     (fleet indices) grew, from its pairs `before` them: a pair of two other vehicles has the bounds it
     had (kept or not as before), and the pairs of a grown one come from a ball about it. The rows
-    that can bind are the same as from a new search (the pairs sorted: `_canonical`)."""
-    s, q, join, radius, dev = _terms(p, v, idx, reach, params, nominal, deviation, spreads)
+    that can bind are the same as from a new search (the pairs sorted: `_canonical`). tick : `alike`
+    of these p, v, nominal and idx, where the caller has it."""
+    s, q, join, radius, dev = _terms(p, v, idx, reach, params, nominal, deviation, spreads,
+                                     None if tick is None else tick.cap)
     pos = np.full(len(p), -1)
     pos[idx] = np.arange(len(idx))
     centres = pos.take(grown)
@@ -114,7 +115,7 @@ def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, re
     own = np.repeat(centres, counts)
     once = (own != other) & (~is_centre.take(other) | (own < other))  # a pair of two grown ones once
     both = np.column_stack([idx.take(own[once]), idx.take(other[once])])
-    pv = np.hstack([p, v, nominal])
+    pv = np.hstack([p, v, nominal]) if tick is None else tick.pv
     diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
     d = _row_norm(diff[:, :p.shape[1]])
     hit = np.zeros(len(p), dtype=bool)
@@ -129,7 +130,29 @@ def _merged(kept: np.ndarray, new: np.ndarray, n: int) -> np.ndarray:
     key = kept[:, 0] * n + kept[:, 1]
     if len(key) > 1 and not (key[1:] > key[:-1]).all():  # (a list of before's not sorted: sort them all)
         return _canonical(np.vstack([kept, new]), n)
-    return np.insert(kept, np.searchsorted(key, new[:, 0] * n + new[:, 1]), new, axis=0)
+    at = np.searchsorted(key, new[:, 0] * n + new[:, 1]) + np.arange(len(new))  # np.insert's places, without its cost
+    out = np.empty((len(kept) + len(new), 2), dtype=np.result_type(kept, new))
+    old = np.ones(len(out), dtype=bool)
+    old[at] = False
+    out[at], out[old] = new, kept
+    return out
+
+
+Spreads = tuple[np.ndarray, np.ndarray]  # `vehicle_spreads`
+
+
+class Alike(NamedTuple):
+    """What every deviation round of a tick's neighbour search (velocity mode's nominal split) uses
+    alike, computed once (`alike`): pv : (N, 3k) the rows [p, v, nominal] (one gather per end of a pair
+    for all its differences); cap : the limit plus the longest nominal of the vehicles idx (`_terms`)."""
+
+    pv: np.ndarray
+    cap: float
+
+
+def alike(p: np.ndarray, v: np.ndarray, nominal: np.ndarray, idx: np.ndarray, params: FilterParams) -> Alike:
+    cap = params.limit + float(_row_norm(nominal.take(idx, axis=0)).max(initial=0.0))
+    return Alike(np.hstack([p, v, nominal]), cap)
 
 
 def vehicle_spreads(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams,
@@ -144,20 +167,25 @@ def vehicle_spreads(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: Filte
 
 
 def _terms(p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray, params: FilterParams,
-           nominal: np.ndarray | None, deviation: np.ndarray | None, spreads: Spreads | None = None
-           ) -> tuple[np.ndarray, np.ndarray, Callable[[Any, Any], Any], Radius, np.ndarray]:
+           nominal: np.ndarray | None, deviation: np.ndarray | None, spreads: Spreads | None = None,
+           cap: float | None = None) -> tuple[np.ndarray, np.ndarray, Callable[[Any, Any], Any], Radius, np.ndarray]:
     """candidate_pairs' per-vehicle terms of the vehicles idx: speed s and reach q (a pair's reach is at
-    most join(q_i, q_j)), the radius function, and the deviation bounds (N,); spreads: `vehicle_spreads`."""
+    most join(q_i, q_j)), the radius function, and the deviation bounds (N,); spreads: `vehicle_spreads`,
+    cap: `Alike.cap`, where the caller has them."""
+    dev = np.zeros(len(p)) if deviation is None else deviation
+    if spreads is not None and nominal is not None and cap is not None:  # all of it computed once a tick
+        top = cap
+        return (spreads[0], dev.take(idx) + 0.5 * spreads[1], lambda a, b: np.minimum(a + b, top),
+                lambda w, r: pair_radius(params, w, r), dev)
     pi = p.take(idx, axis=0)  # (take: fancy indexing costs several times as much)
     spread = closing_spread if params.mode == "velocity" else _mean_spread
-    dev = np.zeros(len(p)) if deviation is None else deviation
     if nominal is None:
         q, join = reach.take(idx), _join_max
     else:
         xi = nominal.take(idx, axis=0)
         q = dev.take(idx) + 0.5 * (spread(pi, xi) if spreads is None else spreads[1])
-        cap = params.limit + float(_row_norm(xi).max(initial=0.0))
-        join = lambda a, b: np.minimum(a + b, cap)  # noqa: E731
+        cap_ = params.limit + float(_row_norm(xi).max(initial=0.0))
+        join = lambda a, b: np.minimum(a + b, cap_)  # noqa: E731
     if spreads is not None:  # velocity mode: `_speed_terms`' closing_spread, computed once
         return spreads[0], q, join, lambda w, r: pair_radius(params, w, r), dev
     s, radius = _speed_terms(params, pi, v[idx], float(join(q.max(initial=0.0), q.max(initial=0.0))))

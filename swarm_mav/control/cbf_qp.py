@@ -20,7 +20,7 @@ from swarm_mav.control.norms import row_norms
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
-__all__ = ["FEAS_TOL", "Problem", "evade", "saturate_rows", "solve_group", "solve_qps", "velocity_brake"]
+__all__ = ["FEAS_TOL", "Memo", "Problem", "evade", "saturate_rows", "solve_group", "solve_qps", "velocity_brake"]
 
 FEAS_TOL = 1e-7  # a solution may miss a constraint's b by this much (normalised rows: m/s^2 or m/s)
 INF = 1e30  # DAQP's "no bound"
@@ -228,7 +228,8 @@ def _evade_arrays(n: int, m: int, params: FilterParams) -> tuple[np.ndarray, ...
 
 
 def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray, a: np.ndarray,
-                h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                h: np.ndarray, params: FilterParams,
+                memo: Memo | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The joint QP of a group of V vehicles (a jam): min sum_i |x_i - xn_i|^2 under rows
     a . (x_own - x_oth) <= h (oth = -1: a . x_own <= h, a one-vehicle row or a pair with an
     outsider whose command is fixed), within the limit. xn, v : (V, k); own, oth : (M,) group
@@ -239,7 +240,8 @@ def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
     Returns (x (V, k), feasible (V,), big (V,)); an infeasible component gets its evasive brake
     (`_evade_group`). A component of more than GROUP_MAX vehicles is left out (big; x is xn there,
     for the caller to brake one vehicle at a time): a dense QP's cost grows with the cube of its
-    size, and a tick must stay bounded."""
+    size, and a tick must stay bounded. memo : the answers of components solved before (`Memo`), kept
+    where a component's arguments are the same, every bit, and added to (None: none kept)."""
     V = len(xn)
     links = np.flatnonzero(oth >= 0)
     x = xn.copy()
@@ -250,10 +252,10 @@ def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
         label = _components(own[merged], oth[merged], V)
         alone = np.bincount(label, minlength=V).take(label) == 1
         single = np.flatnonzero(stale & alone)  # components of one vehicle, solved together
-        x[single], ok[single] = _solve_singles(single, xn, v, own, oth, a, h, params)
+        x[single], ok[single] = _solve_singles(single, xn, v, own, oth, a, h, params, memo)
         for c in np.unique(label[stale & ~alone]):
             members = np.flatnonzero(label == c)
-            x[members], ok[members], big[members] = _solve_component(members, xn, v, own, oth, a, h, params)
+            x[members], ok[members], big[members] = _solve_component(members, xn, v, own, oth, a, h, params, memo)
         bad = links[_broken(x, own, oth, a, h, links) & (label[own[links]] != label[oth[links]])]
         if not bad.size:
             break
@@ -284,24 +286,53 @@ def _components(i: np.ndarray, j: np.ndarray, V: int) -> np.ndarray:
             return label
 
 
+Memo = dict  # component key (`_key`) -> its answer (x, feasible[, big]); a jam's, across the rounds of a tick
+
+
+def _key(tag: bytes, xn: np.ndarray, v: np.ndarray, G: np.ndarray, h: np.ndarray) -> bytes:
+    """Every bit of a component's arguments (its nominals, velocities, rows and right-hand sides), with
+    their shapes and a tag of the solving path: its answer is a function of these alone (and of the
+    tick's params, alike in a memo)."""
+    head = np.array([len(xn), len(h)], dtype=np.int64).tobytes()
+    return b"".join((tag, head, xn.tobytes(), v.tobytes(), np.ascontiguousarray(G).tobytes(), h.tobytes()))
+
+
 def _solve_singles(single: np.ndarray, xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
-                   a: np.ndarray, h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
+                   a: np.ndarray, h: np.ndarray, params: FilterParams,
+                   memo: Memo | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The components of one vehicle each (`single`, sorted group positions), as `_solve_component`
     solves each (no pair inside one: its rows are its own), bit for bit, their rows gathered once and
-    their QPs through `_box_cuts_each`: (x (S, k), feasible (S,)). A jam is mostly these."""
-    rows = np.flatnonzero((oth < 0) & np.isin(own, single))
+    their QPs through `_box_cuts_each`: (x (S, k), feasible (S,)). A jam is mostly these. Each answer is
+    its vehicle's own (the QPs, cuts, brakes and scalings go row by row), so a memo's are kept."""
+    is_single = np.zeros(len(xn), dtype=bool)
+    is_single[single] = True
+    rows = np.flatnonzero((oth < 0) & is_single.take(own))
     rows = rows[np.argsort(own[rows], kind="stable")]
     start, stop = np.searchsorted(own[rows], single, "left"), np.searchsorted(own[rows], single, "right")
     G, g = a[rows], h[rows]
     problems = [(xn[i], G[s:e], g[s:e]) for i, s, e in zip(single, start, stop, strict=True)]
-    sols = _box_cuts_each(problems, params.limit)
-    feasible = np.array([sol is not None for sol in sols], dtype=bool)
     x = np.empty((len(single), xn.shape[1]))
-    if feasible.any():
-        x[feasible] = saturate_rows(np.array([sol for sol in sols if sol is not None]), params.limit)
-    if not feasible.all():
-        out = np.flatnonzero(~feasible)
+    feasible = np.zeros(len(single), dtype=bool)
+    keys = [b""] * len(single) if memo is None else [
+        _key(b"1", xn[i:i + 1], v[i:i + 1], A, b) for i, (_, A, b) in zip(single, problems, strict=True)]
+    todo = []
+    for r, key in enumerate(keys):
+        if memo is not None and key in memo:
+            x[r], feasible[r] = memo[key]
+        else:
+            todo.append(r)
+    at = np.array(todo, dtype=np.intp)
+    sols = _box_cuts_each([problems[r] for r in todo], params.limit)
+    solved = np.array([sol is not None for sol in sols], dtype=bool)
+    if solved.any():
+        x[at[solved]] = saturate_rows(np.array([sol for sol in sols if sol is not None]), params.limit)
+    if not solved.all():
+        out = at[~solved]
         x[out] = evade([problems[r] for r in out], v[single[out]], params)
+    feasible[at] = solved
+    if memo is not None:
+        for r in todo:
+            memo[keys[r]] = (x[r].copy(), bool(feasible[r]))
     return x, feasible
 
 
@@ -338,30 +369,33 @@ def _box_cuts_each(problems: list[Problem], limit: float) -> list[np.ndarray | N
 
 
 def _solve_component(members: np.ndarray, xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
-                     a: np.ndarray, h: np.ndarray, params: FilterParams) -> tuple[np.ndarray, bool, bool]:
+                     a: np.ndarray, h: np.ndarray, params: FilterParams,
+                     memo: Memo | None = None) -> tuple[np.ndarray, bool, bool]:
     """One component's joint QP under its rows (one-vehicle rows, rows to outsiders, and every pair
-    inside it): (x (len(members), k), feasible, big)."""
+    inside it): (x (len(members), k), feasible, big); a memo's answer where its arguments are the same."""
     V, k = xn.shape
     if len(members) > GROUP_MAX:
         return xn[members], False, True
     if len(members) == 1:  # the common one: no pair inside it, so its rows are its own as they are
         rows = np.flatnonzero((own == members[0]) & (oth < 0))
         G = a.take(rows, axis=0)
-        sol = _daqp_box_cuts(xn[members], G, h.take(rows), params.limit)
-        if sol is None:
-            return _evade_group(G, h.take(rows), v[members], params), False, False
-        return sol, True, False
-    pos = np.full(V, -1)
-    pos[members] = np.arange(len(members))
-    inside = oth >= 0
-    rows = np.flatnonzero((pos[own] >= 0) & (~inside | (pos[np.where(inside, oth, 0)] >= 0)))
-    G = np.zeros((len(rows), len(members) * k))
-    cols = np.arange(k)
-    r = np.arange(len(rows))[:, None]
-    G[r, pos[own[rows]][:, None] * k + cols] = a[rows]
-    pi = np.flatnonzero(inside[rows])
-    G[pi[:, None], pos[oth[rows[pi]]][:, None] * k + cols] = -a[rows[pi]]
-    sol = _daqp_box_cuts(xn[members], G, h[rows], params.limit)
-    if sol is None:
-        return _evade_group(G, h[rows], v[members], params), False, False
-    return sol, True, False
+    else:
+        pos = np.full(V, -1)
+        pos[members] = np.arange(len(members))
+        inside = oth >= 0
+        rows = np.flatnonzero((pos[own] >= 0) & (~inside | (pos[np.where(inside, oth, 0)] >= 0)))
+        G = np.zeros((len(rows), len(members) * k))
+        cols = np.arange(k)
+        r = np.arange(len(rows))[:, None]
+        G[r, pos[own[rows]][:, None] * k + cols] = a[rows]
+        pi = np.flatnonzero(inside[rows])
+        G[pi[:, None], pos[oth[rows[pi]]][:, None] * k + cols] = -a[rows[pi]]
+    g = h.take(rows)
+    key = None if memo is None else _key(b"c", xn[members], v[members], G, g)
+    if key is not None and memo is not None and key in memo:
+        return memo[key]
+    sol = _daqp_box_cuts(xn[members], G, g, params.limit)
+    out = (sol, True, False) if sol is not None else (_evade_group(G, g, v[members], params), False, False)
+    if key is not None and memo is not None:
+        memo[key] = out
+    return out

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from swarm_mav.control.cbf_closed_form import few_active, no_command, rank_rows
-from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.cbf_qp import FEAS_TOL, Memo, Problem, evade, saturate_rows, solve_group, solve_qps
 from swarm_mav.control.norms import row_norms
 
 if TYPE_CHECKING:
@@ -93,7 +93,29 @@ def _problems(xn: np.ndarray, cons: Constraints, idx: np.ndarray) -> list[Proble
 def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
                 brake: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows;
-    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill)."""
+    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill).
+    Where the rows are of a few vehicles (a later round's, a jam's neighbours'), those are solved as a
+    fleet of their own (`_held_pass`): each one's answer is a function of its rows, nominal and
+    velocity only, and they keep their order (so do the QPs handed to the solver), so every bit is
+    the same, without a small pass's many whole-fleet (N,) arrays."""
+    N = len(xn)
+    held = np.zeros(N, dtype=bool)
+    held[cons.owner] = True
+    at = np.flatnonzero(held)
+    if 2 * len(at) > N:  # (most of the fleet: the pass as it is)
+        return _held_pass(xn, v, cons, params, brake)
+    pos = np.full(N, -1, dtype=np.intp)
+    pos[at] = np.arange(len(at))
+    mine = Constraints(pos.take(cons.owner), cons.other, cons.kind, cons.a, cons.b)
+    x_at, changed_at, braked_at = _held_pass(xn.take(at, axis=0), v.take(at, axis=0), mine, params, brake)
+    x, changed, braked = xn.copy(), np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
+    x[at], changed[at], braked[at] = x_at, changed_at, braked_at
+    return x, changed, braked
+
+
+def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
+               brake: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`solve_pass` of the vehicles xn (N, k), v (N, k) under their rows cons (owner-sorted)."""
     slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
     n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
     x = xn.copy()
@@ -101,7 +123,7 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     changed = n_viol > 0
     ranked = None  # the closed forms' ranking of each vehicle's rows, shared by `few_active` and `no_command`
     if params.closed_form and (changed & ~ok).any():  # two or three binding rows, in closed form for all at once
-        ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok)
+        ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok, slack=slack)
         x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked)
         x[ok2] = x2[ok2]
         ok |= ok2
@@ -207,18 +229,22 @@ JamArgs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.n
 
 @dataclass(frozen=True, eq=False)
 class Jam:
-    """A jam's joint QP (`cbf_qp.solve_group`): its arguments (less the params) and its answer."""
+    """A jam's joint QP (`cbf_qp.solve_group`): its arguments (less the params), its answer, and the
+    answers of its components so far this tick (`cbf_qp.Memo`, shared by the rounds' jams)."""
 
     args: JamArgs
     out: tuple[np.ndarray, np.ndarray, np.ndarray]
+    memo: Memo
 
 
 def _solved_group(args: JamArgs, params: FilterParams, before: Jam | None) -> Jam:
     """solve_group(*args, params), or before's answer where before's arguments are these, every bit
-    (a later round of a tick often leaves the jam's rows as they were: its answer is the same)."""
+    (a later round of a tick often leaves the jam's rows as they were: its answer is the same); else
+    its components' answers where before's jams had them, every bit (`cbf_qp.solve_group`'s memo)."""
     if before is not None and all(np.array_equal(u, w) for u, w in zip(before.args, args, strict=True)):
         return before
-    return Jam(args, solve_group(*args, params))
+    memo: Memo = {} if before is None else before.memo
+    return Jam(args, solve_group(*args, params, memo=memo), memo)
 
 
 @dataclass(frozen=True, eq=False)

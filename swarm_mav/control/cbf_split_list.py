@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from swarm_mav.control.cbf_neighbours import (
+    Alike,
     Spreads,
     _canonical,
     _row_norm,
@@ -74,12 +75,12 @@ class SplitList:
 
 def split_pairs(kept: SplitList | None, tree_of: Callable[[], cKDTree], p: np.ndarray, v: np.ndarray,
                 xn: np.ndarray, idx: np.ndarray, reach: np.ndarray, params: FilterParams, dev: np.ndarray,
-                spreads: Spreads) -> tuple[np.ndarray, float, SplitList]:
+                spreads: Spreads, tick: Alike | None = None) -> tuple[np.ndarray, float, SplitList]:
     """(the pairs that may have a row that binds, sorted; the closest distance of the vehicles idx; the
     list for the next tick): `candidate_pairs`' for the nominal split in velocity mode, from the list kept
     where it holds (module docstring), else from a new one. tree_of : the k-d tree of p[idx] (built
     when asked: a kept list needs none unless some vehicle outgrew its terms)."""
-    s, q, join, radius, dev = _terms(p, v, idx, reach, params, xn, dev, spreads)
+    s, q, join, radius, dev = _terms(p, v, idx, reach, params, xn, dev, spreads, None if tick is None else tick.cap)
     over = None if kept is None else _outgrown(kept, p, xn, idx, params, s, q)
     if kept is None or over is None or over.sum() > GROWN_SHARE * len(idx):
         kept, over = _build(tree_of(), p, v, xn, idx, params, s, q), np.zeros(len(idx), dtype=bool)
@@ -89,11 +90,11 @@ def split_pairs(kept: SplitList | None, tree_of: Callable[[], cKDTree], p: np.nd
     a, b = kept.pos.take(i), kept.pos.take(j)  # first the radius of the pair's terms (the search's), then its own
     near = np.flatnonzero(d < radius(s.take(a) + s.take(b), join(q.take(a), q.take(b))))
     pairs, d = kept.pairs.take(near, axis=0), d.take(near)
-    pv = np.hstack([p, v, xn])
+    pv = np.hstack([p, v, xn]) if tick is None else tick.pv
     diff = pv.take(pairs[:, 0], axis=0) - pv.take(pairs[:, 1], axis=0)
     pairs = pairs[_within(pairs, diff, d, reach, idx, params, xn, dev)]
     if over.any():  # (the list's pairs are canonical, and so are a subset of them and grown_pairs')
-        pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, idx[over], pairs, spreads)
+        pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, idx[over], pairs, spreads, tick)
     return pairs, closest, kept
 
 

@@ -55,7 +55,7 @@ from typing import TypeAlias
 import numpy as np
 from scipy.spatial import cKDTree
 
-from swarm_mav.control.cbf_neighbours import Spreads, candidate_pairs, grown_pairs, pair_radius, vehicle_spreads
+from swarm_mav.control.cbf_neighbours import Spreads, alike, candidate_pairs, grown_pairs, pair_radius, vehicle_spreads
 from swarm_mav.control.cbf_qp import FEAS_TOL
 from swarm_mav.control.cbf_solve import (
     FLAG_BRAKED,
@@ -427,14 +427,15 @@ def _fleet_nominal(tree_of: Callable[[], cKDTree] | None, p: np.ndarray, v: np.n
     reach = np.full(len(p), params.limit)
     rounds, grown, pairs = 0, np.empty(0, dtype=np.intp), np.empty((0, 2), dtype=np.intp)
     spreads = vehicle_spreads(p, v, idx, params, xn) if tree_of is not None else None  # alike every round
+    tick = alike(p, v, xn, idx, params) if spreads is not None else None  # and these
     solved = None  # the last round's passes (`cbf_solve.kept_pass`)
     listed = None
     fences = _fence_rows(p, v, idx, params, reach.take(idx))  # alike every round (reach stays the limit)
     while True:
         if tree_of is not None and 0 < len(grown) <= GROWN_BALLS * len(idx):  # balls about the grown ones
-            pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, grown, pairs, spreads)
+            pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, grown, pairs, spreads, tick)
         elif tree_of is not None and listing and spreads is not None and not rounds:
-            pairs, min_sep, listed = split_pairs(kept, tree_of, p, v, xn, idx, reach, params, dev, spreads)
+            pairs, min_sep, listed = split_pairs(kept, tree_of, p, v, xn, idx, reach, params, dev, spreads, tick)
         else:
             pairs, min_sep = _pairs(None if tree_of is None else tree_of(), p, v, idx, reach, params, xn, dev, spreads)
         cons = build_constraints(p, v, pairs, idx, params, symmetric=True, bound=reach, nominal=xn, deviation=dev,

@@ -413,3 +413,88 @@ def test_a_round_that_leaves_the_jam_as_it_was_keeps_its_answer(monkeypatch):
         assert np.array_equal(r.braked, f.braked) and np.array_equal(r.pairs, f.pairs)
         p, v = p + DT * r.command, r.command.copy()
     assert calls["asked"] > 20 and 0 < calls["kept"] < calls["asked"]
+
+
+@pytest.mark.parametrize("brake", [False, True])
+def test_a_pass_of_a_few_vehicles_is_solved_as_a_fleet_of_their_own(monkeypatch, brake):
+    """solve_pass of the rows of a few vehicles (a later round's, a jam's neighbours') solves them as a
+    fleet of those vehicles alone (`_held_pass` sees their nominals only), and every bit of x, changed
+    and braked is the pass over the whole fleet's arrays: answers, closed forms, QPs and brakes alike."""
+    n = 120
+    p, v, x_nom = _crowd(n, 5)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal")
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    cons = build_constraints(p, v, every, np.arange(n), prm, symmetric=True, bound=np.full(n, prm.limit),
+                             nominal=x_nom, deviation=np.full(n, 2.0 * prm.limit))
+    held_pass, sizes = cbf_solve._held_pass, []
+    monkeypatch.setattr(cbf_solve, "_held_pass", lambda xn, *args: sizes.append(len(xn)) or held_pass(xn, *args))
+    owners = np.unique(cons.owner)
+    for few in (owners[::9], owners[3::4], owners[:1]):
+        sub = cons.select(np.isin(cons.owner, few))
+        got = cbf_solve.solve_pass(x_nom, v, sub, prm, brake)
+        assert sizes[-1] == len(few) < n // 2
+        whole = held_pass(x_nom, v, sub, prm, brake)
+        assert all(np.array_equal(u, w) for u, w in zip(got, whole, strict=True))
+    sub = cons.select(np.isin(cons.owner, owners[::9]))
+    x, changed, braked = cbf_solve.solve_pass(x_nom, v, sub, prm, brake)
+    assert changed.sum() >= 5 and braked.sum() >= 1  # some that the closed forms, the solver and the brake served
+    assert not changed[~np.isin(np.arange(n), owners[::9])].any()
+
+
+def test_rank_rows_with_the_passs_slack_ranks_as_it_does_alone():
+    """solve_pass gives rank_rows the slack of every row it has computed: the same ranking, bit for bit."""
+    rng = np.random.default_rng(6)
+    n = 200
+    owner = np.repeat(np.arange(n), rng.integers(1, 7, size=n))
+    a = rng.normal(size=(len(owner), 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    xn = rng.normal(size=(n, 3)) * 3.0
+    b = rng.normal(size=len(owner)) * 2.0
+    b[::17] = np.einsum("ij,ij->i", a[::17], xn[owner[::17]])  # ties at zero slack
+    todo = rng.random(n) < 0.7
+    slack = np.einsum("ij,ij->i", a, xn.take(owner, axis=0)) - b
+    given = cbf_closed_form.rank_rows(xn, owner, a, b, todo, slack=slack)
+    alone = cbf_closed_form.rank_rows(xn, owner, a, b, todo)
+    assert all(np.array_equal(u, w) for u, w in zip(given, alone, strict=True))
+    assert (given[1] >= 0).sum() > 300
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_jams_components_are_kept_only_where_every_bit_of_them_is_the_same(monkeypatch, seed):
+    """solve_group with a memo (`cbf_qp.Memo`, the rounds' jams of a tick) keeps a component's answer
+    where its nominals, velocities, rows and right-hand sides are the same, every bit, and solves it
+    again where one is not: each answer bit for bit solve_group's without a memo."""
+    V = 40
+    xn, v, own, oth, a, h = _jam_rows(seed, V)
+    prm = FilterParams("acceleration", 1.0, 4.0, 2.0, dt_s=DT)
+    solved = {"singles": 0, "components": 0}
+    each, one = cbf_qp._box_cuts_each, cbf_qp._daqp_box_cuts
+
+    def singles(problems, limit):
+        solved["singles"] += len(problems)
+        return each(problems, limit)
+
+    def component(*args):
+        solved["components"] += 1
+        return one(*args)
+
+    monkeypatch.setattr(cbf_qp, "_box_cuts_each", singles)
+    monkeypatch.setattr(cbf_qp, "_daqp_box_cuts", component)
+    memo: cbf_qp.Memo = {}
+    plain = cbf_qp.solve_group(xn, v, own, oth, a, h, prm)
+    first = cbf_qp.solve_group(xn, v, own, oth, a, h, prm, memo=memo)
+    assert all(np.array_equal(u, w) for u, w in zip(first, plain, strict=True))
+    before = dict(solved)
+    again = cbf_qp.solve_group(xn, v, own, oth, a, h, prm, memo=memo)
+    assert all(np.array_equal(u, w) for u, w in zip(again, plain, strict=True))
+    assert solved == before  # every component kept
+    moved = h.copy()
+    lone = np.flatnonzero(oth < 0)
+    moved[lone[::5]] = np.nextafter(moved[lone[::5]], np.inf)  # one bit of a few vehicles' rows
+    xv = xn.copy()
+    xv[3] = np.nextafter(xv[3], -np.inf)  # and of one nominal
+    for args in ((xn, v, own, oth, a, moved), (xv, v, own, oth, a, h)):
+        got = cbf_qp.solve_group(*args, prm, memo=memo)
+        fresh = cbf_qp.solve_group(*args, prm)
+        assert all(np.array_equal(u, w) for u, w in zip(got, fresh, strict=True))
+    assert solved["singles"] > before["singles"] and len(memo) > V // 2

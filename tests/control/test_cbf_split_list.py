@@ -147,3 +147,32 @@ def test_the_two_spreads_share_the_positions_fit():
     reach, dev = np.full(70, PRM.limit), np.zeros(70)
     pairs, _, kept = cbf_split_list.split_pairs(None, _lazy_tree(p[idx]), p, v, x_nom, idx, reach, PRM, dev, (s_v, s_x))
     assert len(pairs) and np.array_equal(pairs, _canonical(pairs, 70))
+
+
+def test_a_rounds_search_with_the_ticks_rows_computed_once_finds_what_it_finds_alone():
+    """The rounds of a tick share `alike` (the [p, v, nominal] rows and join's cap) instead of computing
+    them in each search: `_terms`, grown_pairs and split_pairs give every bit they give without it."""
+    from swarm_mav.control.cbf_neighbours import alike, grown_pairs
+
+    p, ring = _ring(90, 5)
+    rng = np.random.default_rng(5)
+    v = -0.5 * ring + rng.normal(size=p.shape) * 0.1
+    x_nom, _ = saturate_norm(1.5 * ring + rng.normal(size=p.shape) * 0.4, PRM.limit)
+    idx = np.arange(3, 90)
+    reach, dev = np.full(90, PRM.limit), rng.uniform(0.0, 1.0, size=90)
+    spreads, tick = vehicle_spreads(p, v, idx, PRM, x_nom), alike(p, v, x_nom, idx, PRM)
+    with_cap = _terms(p, v, idx, reach, PRM, x_nom, dev, spreads, tick.cap)
+    alone = _terms(p, v, idx, reach, PRM, x_nom, dev, spreads)
+    assert all(np.array_equal(u, w) for u, w in zip(with_cap[:2], alone[:2], strict=True))
+    for top in (float(alone[1].max()), 2.0 * PRM.limit):
+        assert with_cap[2](top, top) == alone[2](top, top)
+    assert with_cap[2](top, top) < 2 * top  # (where the cap binds too)
+    tree = _lazy_tree(p[idx])
+    listed, _, kept = cbf_split_list.split_pairs(None, tree, p, v, x_nom, idx, reach, PRM, dev, spreads, tick)
+    bare, _, _ = cbf_split_list.split_pairs(None, tree, p, v, x_nom, idx, reach, PRM, dev, spreads)
+    assert np.array_equal(listed, bare) and len(listed) > 20
+    grown, dev2 = idx[::7], dev.copy()
+    dev2[grown] = 2.0 * PRM.limit
+    got = grown_pairs(tree(), p, v, idx, reach, PRM, x_nom, dev2, grown, listed, spreads, tick)
+    assert np.array_equal(got, grown_pairs(tree(), p, v, idx, reach, PRM, x_nom, dev2, grown, listed, spreads))
+    assert len(got) > len(listed)
