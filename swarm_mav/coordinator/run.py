@@ -316,12 +316,22 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
     finally:
         if recorder is not None:
             stats = close_record_with_view(recorder, live)
-            if stats.dropped:
-                progress.warn(f"warning: the flight record dropped {stats.dropped} records "
-                              f"({stats.dropped_by_kind})")
+            _say_record_backlog(stats, progress)
     if recorder is not None:
         summary.record = str(out_dir / "run.mcap")  # type: ignore[operator]
     return summary
+
+
+def _say_record_backlog(stats: Any, progress: Progress) -> None:
+    """How far the record's writer fell behind (its spool, record/child.py), and what it dropped."""
+    if stats.spooled_batches:
+        progress.message(f"the record's writer fell behind: {stats.spooled_batches} batches, at most "
+                         f"{stats.spool_peak_bytes / 1e6:.1f} MB, waited in memory; it finished the record "
+                         f"{stats.close_s:.1f} s after the flight")
+    if stats.dropped:
+        progress.warn(f"warning: the flight record dropped {stats.dropped} records "
+                      f"({stats.dropped_by_kind}): its writer fell behind by more than the backlog "
+                      f"kept in memory for it")
 
 
 def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Progress,

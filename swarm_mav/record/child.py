@@ -1,12 +1,16 @@
 """The recorder's writer process (`FlightRecorder(mode="process")`): the socket to it, the
-producer's batching and fragments, the child's loop, and closing it.
+producer's batching, spool and fragments, the child's loop, and closing it.
 
 The producer pickles batches of items (ndarrays as their bytes) and sends each batch on a
 non-blocking AF_UNIX SOCK_SEQPACKET socket, in fragments of at most `_FRAG` bytes (the first byte
-of each says whether more follow). When the socket would block, the batch is dropped and counted;
-an item whose first fragment went out is owed in full: its other fragments wait in `pending` and
-go out before anything else, the stop message at close included. The child dies with its parent
-(PR_SET_PDEATHSIG), closing its current chunk first.
+of each says whether more follow). When the socket would block (the writer fell behind: a busy
+machine, a starved idle-priority writer, a stopped one), the batch's fragments wait in a FIFO
+spool in this process's memory and go out, in order, as the socket drains: every later send
+first drains the spool, never blocking. Only a batch that would take the spool past its cap
+(`spool_bytes`, default `SPOOL_BYTES` = 1 GiB, ~45 s of a 1,000-vehicle flight's record) is
+dropped, counted per kind and reported at close. close() sends the rest of the spool blocking
+(the writer catches up after the flight), then the stop message with the drop count. The child
+dies with its parent (PR_SET_PDEATHSIG), closing its current chunk first.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import signal
 import socket
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -29,7 +34,7 @@ import numpy as np
 from swarm_mav.errors import RecordError
 from swarm_mav.record.mcap_sink import P_FLUSH, McapSink
 
-__all__ = ["WriterProcess"]
+__all__ = ["SPOOL_BYTES", "SpoolStats", "WriterProcess"]
 
 _P_STOP = "__stop__"  # control message (pickled, so a tag rather than a sentinel object)
 _FRAG = 1 << 16  # bytes per SEQPACKET message; a longer batch is sent as several fragments
@@ -38,6 +43,7 @@ _CLOSE_TIMEOUT_S = 120.0  # close() waits this long for the child to drain and f
 # items go in batches: one syscall and one wake-up of the child per batch
 _BATCH_ITEMS = 64
 _BATCH_S = 0.02  # wall time an item may wait in the producer's batch (while calls keep coming)
+SPOOL_BYTES = 1 << 30  # the producer keeps at most this many unsent bytes before it drops a batch
 
 
 def _nd(data: bytes, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -67,14 +73,29 @@ def _exit_text(status: int) -> str:
 
 
 Consume = Callable[[tuple[Any, ...], float], float]  # (item, next flush time) -> next flush time
+Counts = list[tuple[str, int]]  # a batch's records per kind (what is lost if it never arrives)
+
+
+class SpoolStats:
+    """What the spool held: batches that waited, its peak in bytes, batches dropped past its cap,
+    and the seconds close() took to send the rest and have the file finished."""
+
+    def __init__(self, cap_bytes: int) -> None:
+        self.cap_bytes = cap_bytes
+        self.spooled = 0
+        self.peak_bytes = 0
+        self.dropped_batches = 0
+        self.close_s = 0.0
 
 
 class WriterProcess:
     """A forked child that writes `sink`'s file with `consume`; the parent's end of its socket.
-    drop : called with (kind, n) for every record dropped because the socket was full."""
+    drop : called with (kind, n) for every record lost (past the spool's cap, or the child died).
+    drop_when_full : True (real time): never block; a batch the socket will not take waits in the
+        spool, up to `spool_bytes`. False: every send blocks until the child takes it."""
 
     def __init__(self, sink: McapSink, consume: Consume, *, buffer_bytes: int, drop_when_full: bool,
-                 drop: Callable[[str, int], None]) -> None:
+                 drop: Callable[[str, int], None], spool_bytes: int = SPOOL_BYTES) -> None:
         self._drop = drop
         sink.file.flush()  # nothing buffered here may be written twice (by us and by the child)
         parent_end, child_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
@@ -98,9 +119,13 @@ class WriterProcess:
         self.sock = parent_end
         self.sock.setblocking(not drop_when_full)
         self.pid = pid
-        self.pending: list[bytes] = []  # fragments of a partly sent batch (sent before any new one)
+        # unsent fragments in order, (first byte, the rest); a batch's counts ride on its last
+        # fragment (those records are lost if it never goes out)
+        self.spool: deque[tuple[bytes, memoryview, Counts | None]] = deque()
+        self.spool_stats = SpoolStats(int(spool_bytes))
+        self._spool_bytes = 0
         self.batch: list[Any] = []
-        self._batch_counts: list[tuple[str, int]] = []
+        self._batch_counts: Counts = []
         self._batch_deadline = 0.0
         self._send_error: BaseException | None = None
 
@@ -114,55 +139,88 @@ class WriterProcess:
             self.send_batch()
 
     def send_batch(self) -> None:
-        """Send the batched items as one message; if it would block, drop and count them all."""
-        if self.batch and not self._send(_pickle_items(self.batch)):
-            for kind, n in self._batch_counts:
-                self._drop(kind, n)
-        self.batch = []
-        self._batch_counts = []
+        """Send the batched items as one message, after whatever the spool holds; what the socket
+        will not take now waits in the spool. Past the spool's cap the batch is dropped and counted."""
+        if not self.batch:
+            return
+        data, counts = _pickle_items(self.batch), self._batch_counts
+        self.batch, self._batch_counts = [], []
+        if self._send_error is None and (not self.spool or self._drain()) and self._send_now(data, counts):
+            return
+        stats = self.spool_stats
+        if self._send_error is not None or self._spool_bytes + len(data) > stats.cap_bytes:
+            stats.dropped_batches += self._send_error is None
+            for kind, n in counts:
+                if n:  # (a flush request carries no records)
+                    self._drop(kind, n)
+            return
+        self._spool_frags(memoryview(data), counts)
 
-    def _send(self, data: bytes) -> bool:
-        """Send one pickled batch; False if it was dropped (socket full). Never blocks when dropping."""
-        if self._send_error is not None:
-            return False
+    def _send_now(self, data: bytes, counts: Counts) -> bool:
+        """Send a batch straight away (the spool is empty); False if the socket took none of it.
+        A batch cut by a full socket spools its other fragments (it is owed in full)."""
         try:
-            try:
-                self._drain_pending()
-                if len(data) <= _FRAG:
-                    self.sock.sendmsg([_LAST, data])
-                    return True
-                view = memoryview(data)
-                frags = [(_LAST if i + _FRAG >= len(data) else _MORE) + view[i:i + _FRAG]
-                         for i in range(0, len(data), _FRAG)]
-                self.sock.send(frags[0])
-            except BlockingIOError:
-                return False
-            self.pending = frags[1:]
-            with contextlib.suppress(BlockingIOError):
-                self._drain_pending()
-            return True
-        except OSError as exc:  # the child died: count what is lost, report at close
-            self._send_error = exc
-            self.pending = []
+            if len(data) <= _FRAG:
+                self.sock.sendmsg([_LAST, data])
+                return True
+            view = memoryview(data)
+            self.sock.sendmsg([_MORE, view[:_FRAG]])
+        except BlockingIOError:
             return False
+        except OSError as exc:  # the child died: count what is lost, report at close
+            self._lost(exc)
+            return False
+        self._spool_frags(view[_FRAG:], counts)
+        self._drain()
+        return True
 
-    def _drain_pending(self) -> None:
-        while self.pending:
-            self.sock.send(self.pending[0])
-            self.pending.pop(0)
+    def _spool_frags(self, view: memoryview, counts: Counts | None) -> None:
+        """Append a batch's (remaining) fragments to the spool."""
+        n = len(view)
+        for i in range(0, n, _FRAG):
+            last = i + _FRAG >= n
+            self.spool.append((_LAST if last else _MORE, view[i:i + _FRAG], counts if last else None))
+        self._spool_bytes += n
+        stats = self.spool_stats
+        stats.spooled += 1
+        stats.peak_bytes = max(stats.peak_bytes, self._spool_bytes)
+
+    def _drain(self) -> bool:
+        """Send spooled fragments until the socket would block; True once the spool is empty."""
+        spool = self.spool
+        try:
+            while spool:
+                tag, frag, _ = spool[0]
+                self.sock.sendmsg([tag, frag])
+                spool.popleft()
+                self._spool_bytes -= len(frag)
+        except BlockingIOError:
+            return False
+        except OSError as exc:
+            self._lost(exc)
+            return False
+        return True
+
+    def _lost(self, exc: BaseException) -> None:
+        """The child is gone: every spooled batch is lost; count it, report at close."""
+        self._send_error = self._send_error or exc
+        for _, _, counts in self.spool:
+            for kind, n in counts or ():
+                self._drop(kind, n)
+        self.spool.clear()
+        self._spool_bytes = 0
 
     def close(self, dropped_so_far: Callable[[], dict[str, int]]
               ) -> tuple[dict[str, int], dict[str, int], int | None, int | None, str | None]:
-        """Send what is left and the stop message with the drop count; wait for the child to finish
-        the file. Returns (dropped per kind, written per kind, log start, log end, error text or None)."""
+        """Send the spool, the last batch and the stop message with the drop count (blocking: the
+        writer catches up now); wait for the child to finish the file. Returns (dropped per kind,
+        written per kind, log start, log end, error text or None)."""
+        t0 = time.monotonic()
         sock = self.sock
         sock.setblocking(True)
-        sock.settimeout(_CLOSE_TIMEOUT_S)
-        try:
-            self._drain_pending()  # the rest of a batch cut by a full socket, before anything else
-            self.send_batch()  # blocking now: close is not on the control path
-        except OSError as exc:
-            self._send_error = self._send_error or exc
+        sock.settimeout(_CLOSE_TIMEOUT_S)  # per send: a writer that takes nothing this long is stuck
+        self.send_batch()  # behind the spool; blocking now: close is not on the control path
+        self._drain()
         dropped = dropped_so_far()
         try:
             if self._send_error is not None:
@@ -181,6 +239,7 @@ class WriterProcess:
             _, status = os.waitpid(self.pid, 0)
         if err is not None and err.startswith("writer process failed") and status:
             err += f" (the writer process {_exit_text(status)}; its traceback, if any, is on stderr)"
+        self.spool_stats.close_s = time.monotonic() - t0
         return dropped, written, log_start, log_end, err
 
 

@@ -8,8 +8,10 @@ and written to `/events` at the end, so a slow disk never loses data silently.
 `mode="process"` runs the writer in a forked child process instead, so its JSON and MCAP work
 does not take the GIL from the control loop (on 2 cores in lockstep it runs on the idle core).
 The producer pickles batches of items and sends them on a non-blocking AF_UNIX SOCK_SEQPACKET
-socket (`record.child`); when the socket would block the items are dropped and counted as above,
-and `close()` sends the drop count to the child, which writes it to `/events` and finishes the
+socket (`record.child`); what the socket will not take waits in a spool in the producer's memory
+(at most `spool_bytes`, 1 GiB by default) and goes out as the socket drains, so a writer that falls
+behind loses nothing and catches up at close; only past that cap are batches dropped and counted as
+above. `close()` sends the drop count to the child, which writes it to `/events` and finishes the
 file. The child dies with its parent (PR_SET_PDEATHSIG), flushing its current chunk first.
 
 Chunks are zstd-compressed (lz4 or none on request), indexed, and also flushed every
@@ -44,7 +46,7 @@ import numpy as np
 
 from swarm_mav.errors import RecordError
 from swarm_mav.link.events import SetpointBatch  # the wire batch: a tick's setpoints are recorded as sent
-from swarm_mav.record.child import WriterProcess
+from swarm_mav.record.child import SPOOL_BYTES, WriterProcess
 from swarm_mav.record.items import pack_telemetry, pack_tick
 from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink, software_versions
 
@@ -64,6 +66,9 @@ class RecordStats:
     bytes: int = 0
     log_start_ns: int | None = None
     log_end_ns: int | None = None
+    spooled_batches: int = 0  # process mode: batches that waited in the producer's spool
+    spool_peak_bytes: int = 0  # the most the spool held
+    close_s: float = 0.0  # process mode: wall time close() took (the writer catching up, the footer)
 
     def summary(self) -> str:
         span = ""
@@ -114,6 +119,8 @@ class FlightRecorder:
         process (Linux), which keeps the writer's work off this process's GIL. In process mode the
         bound is `buffer_bytes` of socket buffer rather than `queue_size` items.
     buffer_bytes : process mode: SO_SNDBUF of the item socket.
+    spool_bytes : process mode, drop_when_full: batches the socket will not take wait in memory up
+        to this many bytes (record/child.py); past it they are dropped and counted.
     painter, live : the live view's LivePainter and LiveServer (swarm_mav.live, McapSink; thread mode).
     """
 
@@ -134,6 +141,7 @@ class FlightRecorder:
         poses_rate_hz: float = 10.0,
         mode: str = "thread",
         buffer_bytes: int = 4 << 20,
+        spool_bytes: int = SPOOL_BYTES,
         painter: Any = None, live: Any = None,
     ) -> None:
         if mode not in ("thread", "process") or (live is not None and mode != "thread"):  # a live server: this process
@@ -142,6 +150,8 @@ class FlightRecorder:
             raise RecordError(f"compression must be zstd, lz4 or none, got {compression!r}")
         if queue_size < 1:
             raise RecordError(f"queue_size must be >= 1, got {queue_size}")
+        if spool_bytes < 0:
+            raise RecordError(f"spool_bytes must be >= 0, got {spool_bytes}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._drop_when_full = drop_when_full
@@ -166,7 +176,7 @@ class FlightRecorder:
             self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
             self._thread.start()
         else:
-            self._start_child(int(buffer_bytes))
+            self._start_child(int(buffer_bytes), int(spool_bytes))
 
     # ------------------------------------------------------------------ producer side (cheap)
     def _put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
@@ -302,13 +312,13 @@ class FlightRecorder:
         """The writer process's pid (mode "process"), or None (thread mode)."""
         return getattr(self, "_pid", None)
 
-    def _start_child(self, buffer_bytes: int) -> None:
+    def _start_child(self, buffer_bytes: int, spool_bytes: int) -> None:
         def drop(kind: str, n: int) -> None:
             with self._drop_lock:
                 self._dropped[kind] += n
 
         self._child = WriterProcess(self._sink, self._consume, buffer_bytes=buffer_bytes,
-                                    drop_when_full=self._drop_when_full, drop=drop)
+                                    drop_when_full=self._drop_when_full, drop=drop, spool_bytes=spool_bytes)
         self._pid = self._child.pid
 
     def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:
@@ -383,6 +393,10 @@ class FlightRecorder:
             log_start_ns=self._sink.log_start,
             log_end_ns=self._sink.log_end,
         )
+        if self._mode == "process":
+            spool = self._child.spool_stats
+            self.stats.spooled_batches, self.stats.spool_peak_bytes = spool.spooled, spool.peak_bytes
+            self.stats.close_s = spool.close_s
         return self.stats
 
     def __enter__(self) -> FlightRecorder:

@@ -228,9 +228,11 @@ class _GatedProcessRecorder(FlightRecorder):
         super()._handle(item)
 
 
-def test_process_mode_drops_when_the_socket_is_full_and_reports_the_count(tmp_path: Path) -> None:
+def test_process_mode_drops_past_the_spool_cap_and_reports_the_count(tmp_path: Path) -> None:
+    """With no spool (spool_bytes=0) every batch a full socket refuses is dropped and counted (the
+    spool itself: tests/record/test_record_spool.py)."""
     path = tmp_path / "run.mcap"
-    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000)
+    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000, spool_bytes=0)
     rec.event("phase", "first", t_ns=0)
     rec.flush()  # process mode batches items; flush() sends the batch now
     assert rec.entered.wait(timeout=10)
@@ -267,7 +269,7 @@ def test_process_mode_close_finishes_an_item_cut_by_a_full_socket(tmp_path: Path
     owed in full: close() must send its other fragments before the stop message (it used to send
     the stop right behind them, and the child, unpickling the mix, died: "writer process exited")."""
     path = tmp_path / "run.mcap"
-    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000)
+    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000, spool_bytes=0)
     rec.event("phase", "first", t_ns=0)
     rec.flush()
     assert rec.entered.wait(timeout=10)
@@ -276,9 +278,9 @@ def test_process_mode_close_finishes_an_item_cut_by_a_full_socket(tmp_path: Path
         rec.tick(k * 1_000_000, k, np.arange(1, n + 1), p_hat=np.full((n, 3), float(k)), v_hat=np.zeros((n, 3)),
                  covariance=np.full((n, 36), float(k)))
         rec.flush()  # each tick its own message: the batch is empty afterwards
-        if rec._child.pending:
+        if rec._child.spool:  # (no spool otherwise: only the rest of a cut item waits there)
             break
-    assert rec._child.pending and not rec._child.batch, "the socket never filled in the middle of an item"
+    assert rec._child.spool and not rec._child.batch, "the socket never filled in the middle of an item"
     rec.release.set()
     stats = rec.close()
     with open_record(path) as r:
