@@ -18,7 +18,11 @@ times, the order reversed every other round so that drift in the machine's load 
 A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or writer; NICE an
 integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `cpuK`: pinned to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
-and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py).
+and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
+and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
+(placement.WRITER_POLICY, set in the run's process). --whole flies the shipped mission unchanged
+(its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
+killed by pid after it.
 `base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
 PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line and
 the records dropped (a priority that starves the writer is no answer).
@@ -34,6 +38,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 MISSION = Path(__file__).resolve().parents[1] / "missions" / "swarm1000.yaml"
@@ -109,9 +115,13 @@ def _renicer(root: int, nice: dict[str, str], stop: threading.Event) -> None:
 
 def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, str] | None = None,
         tree: Path | None = None) -> dict:
-    cmd = [sys.executable, "-m", "swarm_mav.cli", "run", str(mission), "--out", str(out), "--no-figures"]
-    cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
     nice = dict(nice or {})
+    policy = nice.pop("writer_policy", None)
+    entry = ["-m", "swarm_mav.cli"] if policy is None else [  # the writer's policy under pin, in the run's process
+        "-c", f"import sys, swarm_mav.coordinator.placement as p; p.WRITER_POLICY = {policy!r}; "
+              "from swarm_mav.cli import main; sys.exit(main(sys.argv[1:]))"]
+    cmd = [sys.executable, *entry, "run", str(mission), "--out", str(out), "--no-figures"]
+    cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
     if "placement" in nice:
         cmd += ["--cpu-placement", nice.pop("placement")]
     env = dict(os.environ)
@@ -123,6 +133,7 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
     if nice:
         threading.Thread(target=_renicer, args=(p.pid, nice, stop), daemon=True).start()
     marks: dict[str, tuple[float, dict]] = {}
+    t_start = time.monotonic()
     lines: list[str] = []
 
     def read() -> None:
@@ -141,6 +152,7 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
     budget = next((line.strip() for line in lines if "tick budget" in line), "no tick budget line")
     bursts = next((line.strip() for line in lines if line.strip().startswith("late periods:")), "")
     dropped = next((line.strip() for line in lines if "the flight record dropped" in line), "dropped 0 records")
+    spool = next((line.strip() for line in lines if "the record's writer fell behind" in line), "no spool")
     result = next((line for line in lines if line.startswith("mission ")),
                   next((line for line in reversed(lines) if "error" in line), "no summary"))
     cpu: dict[str, float] = {}
@@ -150,7 +162,20 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
             cpu[role] = cpu.get(role, 0.0) + (c1 - a.get(pid, (role, 0.0))[1])
         cpu = {k: 1000.0 * v / ticks for k, v in cpu.items()}  # ms of CPU per control tick
     return {"ticks": ticks, "budget": budget, "result": result[:120], "cpu_ms": cpu, "load": os.getloadavg()[0],
-            "bursts": bursts, "dropped": dropped}
+            "bursts": bursts, "dropped": dropped, "spool": spool, "wall_s": time.monotonic() - t_start,
+            "after_s": time.monotonic() - marks["end"][0] if "end" in marks else float("nan")}
+
+
+@contextmanager
+def busy(k: int) -> Iterator[None]:
+    """k busy processes (`yes > /dev/null`) for the block's length, killed by pid after it."""
+    procs = [subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) for _ in range(k)]
+    try:
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
 
 
 def _variant(text: str) -> tuple[bool, dict[str, str]]:
@@ -165,6 +190,9 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if role == "placement" and value in ("pin", "off"):  # run's own --cpu-placement
             nice[role] = value
             continue
+        if role == "writer" and (value.startswith("idle") or value.startswith("nice")):  # the policy under pin
+            nice["writer_policy"] = value
+            continue
         ok = value == "fifo" or value.lstrip("-").isdigit() or (value.startswith("cpu") and value[3:].isdigit())
         if role not in ("coordinator", "mock", "writer") or not ok:
             raise SystemExit(f"bad variant part {part!r}: ROLE=NICE with ROLE coordinator, mock or writer")
@@ -177,19 +205,22 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
     parsed = [_variant(v) for v in variants]
     if any(base for base, _ in parsed) and args.baseline_tree is None:
         raise SystemExit("a base: variant needs --baseline-tree")
-    mission = mission_copy(tmp, args.duration, "cbf")
+    mission = MISSION if args.whole else mission_copy(tmp, args.duration, "cbf")
     for r in range(args.repeat):
         order = list(range(len(variants)))[::(-1 if r % 2 else 1)]
         for i in order:
             base, nice = parsed[i]
-            res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
-                      args.baseline_tree if base else None)
+            with busy(args.busy):
+                res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
+                          args.baseline_tree if base else None)
             cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(res["cpu_ms"].items()))
             print(f"[{variants[i]}] round {r + 1}: {res['result']}  (load {res['load']:.2f})")
             print(f"    {res['ticks']} ticks; {res['budget']}")
             if res["bursts"]:
                 print(f"    {res['bursts']}")
-            print(f"    CPU ms per tick: {cpu}; {res['dropped']}", flush=True)
+            print(f"    CPU ms per tick: {cpu}; {res['dropped']}")
+            print(f"    {res['spool']}; exit {res['after_s']:.1f} s after the flight's end, "
+                  f"{res['wall_s']:.0f} s in all (busy {args.busy})", flush=True)
 
 
 def main() -> int:
@@ -200,6 +231,8 @@ def main() -> int:
     ap.add_argument("--variants", help="priority variants, ';'-separated (see the module's doc)")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--baseline-tree", type=Path, help="a checkout run by the base: variants")
+    ap.add_argument("--whole", action="store_true", help="variants: the shipped mission, unchanged (100 s)")
+    ap.add_argument("--busy", type=int, default=0, help="variants: K `yes > /dev/null` processes beside each run")
     args = ap.parse_args()
     if args.variants:
         with tempfile.TemporaryDirectory() as tmp_s:

@@ -20,7 +20,13 @@ import contextlib
 import os
 from collections.abc import Iterable
 
-__all__ = ["Placement", "idle_process", "pin_process", "split_cpus"]
+from swarm_mav.errors import PreflightError
+
+__all__ = ["WRITER_POLICY", "Placement", "idle_process", "nice_process", "pin_process", "split_cpus"]
+
+# How `pin` runs the record's writer: "idle" (SCHED_IDLE) or "niceN" (SCHED_OTHER at nice N), on
+# every CPU, or with "@others" on the mocks' CPUs only (benchmarks/bench_scale_run.py A/Bs them).
+WRITER_POLICY = "idle"
 
 
 def split_cpus(cpus: Iterable[int]) -> tuple[set[int], set[int]] | None:
@@ -65,13 +71,36 @@ def idle_process(pid: int) -> bool:
     return ok
 
 
+def nice_process(pid: int, nice: int) -> bool:
+    """Every thread of process `pid` to SCHED_OTHER at `nice`. False if the system refused any."""
+    ok = True
+    for tid in _threads(pid):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            os.setpriority(os.PRIO_PROCESS, tid, nice)  # a thread id: Linux sets that thread's nice
+        except OSError:
+            ok = False
+    return ok
+
+
+def _writer_policy(policy: str) -> tuple[int | None, bool]:
+    """"idle" | "niceN", optionally "@others" -> (nice or None for SCHED_IDLE, on the mocks' CPUs)."""
+    prio, at, where = policy.partition("@")
+    nice_ok = prio.startswith("nice") and prio[4:].lstrip("-").isdigit()
+    if (prio != "idle" and not nice_ok) or (at and where != "others"):
+        raise PreflightError(f"the writer's CPU policy must be idle or niceN, optionally @others, got {policy!r}")
+    return (None if prio == "idle" else int(prio[4:])), where == "others"
+
+
 class Placement:
     """The control loop's thread (the caller's) on a CPU of its own, the `others` processes on the
-    other CPUs, the `idle` ones on every CPU at SCHED_IDLE; `restore()` gives the caller's thread
-    back the CPUs it had. `active` is False (and nothing was changed) where affinity cannot be set
-    or there are fewer than two CPUs."""
+    other CPUs, the `idle` ones (the record's writer) as `writer_policy` says (WRITER_POLICY by
+    default: every CPU at SCHED_IDLE); `restore()` gives the caller's thread back the CPUs it had.
+    `active` is False (and nothing was changed) where affinity cannot be set or there are fewer
+    than two CPUs; `idle` says whether every `idle` process took its policy."""
 
-    def __init__(self, others: Iterable[int], idle: Iterable[int] = ()) -> None:
+    def __init__(self, others: Iterable[int], idle: Iterable[int] = (), writer_policy: str | None = None) -> None:
+        self.writer_nice, self.writer_beside_mocks = _writer_policy(writer_policy or WRITER_POLICY)
         self.active = False
         self.idle = False
         self.loop_cpus: set[int] = set()
@@ -89,13 +118,18 @@ class Placement:
         self.active = True
         for pid in others:
             pin_process(pid, self.other_cpus)
-        idle = list(idle)
-        self.idle = bool(idle) and all([idle_process(pid) for pid in idle])
+        self.idle = bool(idle := list(idle)) and all([self._place_writer(pid) for pid in idle])
+
+    def _place_writer(self, pid: int) -> bool:
+        pinned = pin_process(pid, self.other_cpus) if self.writer_beside_mocks else True
+        return (idle_process(pid) if self.writer_nice is None else nice_process(pid, self.writer_nice)) and pinned
 
     def describe(self) -> str:
         if not self.active:
             return "CPU placement: left to the scheduler"
-        writer = "; the record's writer on any CPU at idle priority" if self.idle else ""
+        where = "beside the mocks" if self.writer_beside_mocks else "on any CPU"
+        prio = "idle priority" if self.writer_nice is None else f"nice {self.writer_nice}"
+        writer = f"; the record's writer {where} at {prio}" if self.idle else ""
         return (f"CPU placement: the control loop on CPU {min(self.loop_cpus)}, the mocks on CPU "
                 f"{', '.join(map(str, sorted(self.other_cpus)))}{writer}")
 

@@ -17,9 +17,11 @@ import pytest
 from swarm_mav.coordinator.placement import Placement, split_cpus
 from swarm_mav.coordinator.progress import KeptProgress
 from swarm_mav.coordinator.run import RunOptions, _placement
+from swarm_mav.errors import PreflightError
 from swarm_mav.mission import load_mission
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+SCHED_IDLE = getattr(os, "SCHED_IDLE", -1)
 two_cpus = pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
                               reason="needs sched_setaffinity and at least two CPUs")
 
@@ -61,6 +63,32 @@ def test_placement_pins_the_loop_and_the_other_processes_and_gives_the_cpus_back
     finally:
         placed.restore()
     assert os.sched_getaffinity(0) == before
+
+
+@two_cpus
+@pytest.mark.parametrize("policy,nice,beside", [("nice10", 10, False), ("nice19@others", 19, True),
+                                                ("idle@others", None, True)])
+def test_the_writer_policy_sets_its_nice_value_and_cpus(idle_pid: int, policy: str, nice: int | None,
+                                                        beside: bool) -> None:
+    before = os.sched_getaffinity(0)
+    placed = Placement([], [idle_pid], writer_policy=policy)
+    try:
+        assert placed.active and placed.idle
+        want = SCHED_IDLE if nice is None else os.SCHED_OTHER
+        assert os.sched_getscheduler(idle_pid) == want
+        if nice is not None:
+            assert os.getpriority(os.PRIO_PROCESS, idle_pid) == nice
+        assert os.sched_getaffinity(idle_pid) == (placed.other_cpus if beside else before)
+        where = "beside the mocks" if beside else "on any CPU"
+        assert f"writer {where} at {'idle priority' if nice is None else f'nice {nice}'}" in placed.describe()
+    finally:
+        placed.restore()
+
+
+@pytest.mark.parametrize("policy", ["nice", "low", "nice10@loop", "idle@"])
+def test_a_bad_writer_policy_is_refused_clearly(policy: str) -> None:
+    with pytest.raises(PreflightError, match="writer's CPU policy must be idle or niceN"):
+        Placement([], [], writer_policy=policy)
 
 
 @two_cpus
