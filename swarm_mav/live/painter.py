@@ -24,7 +24,7 @@ each scene draws the pairs active at any tick since the previous scene.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -33,7 +33,16 @@ from foxglove.messages import Log, LogLevel, Timestamp
 
 from swarm_mav.control.formation import Formation
 from swarm_mav.control.reference import Reference
-from swarm_mav.live.scene import SCENE_TOPIC, SceneState, heading, scene_update, trail_lines, vehicle_colors
+from swarm_mav.live.scene import (
+    SCENE_TOPIC,
+    SceneState,
+    heading,
+    ned_to_enu,
+    scene_update,
+    trail_lines,
+    vehicle_colors,
+)
+from swarm_mav.live.scene_bytes import scene_bytes, trail_rows
 from swarm_mav.live.status import (
     STATUS_TOPIC,
     VEHICLES_TOPIC,
@@ -51,6 +60,8 @@ _ERROR_KINDS = {"fault", "error"}
 MAX_SCENE_RATE_HZ = 10.0
 SCENE_VEHICLES_PER_S = 500.0  # scene rate = min(10 Hz, this / N): 10 Hz up to 50 vehicles, 5 Hz at 100
 HOVER_SPEED_MPS = 0.05  # below this horizontal speed an arrow keeps its last heading
+SCENE_BYTES_FROM = 100  # vehicles: from here on the scene's bytes are written with numpy (live.scene_bytes:
+# 3x less CPU at N = 1,000), below with foxglove-sdk's objects (numpy's per-call cost is more at N = 6)
 STATUS_EVERY_TICK_MAX = 200  # vehicles: up to this many, a status every tick
 STATUS_VEHICLES_PER_S = 10_000.0  # above, the status rate is this / N Hz (10 Hz at 1,000)
 
@@ -139,8 +150,9 @@ class LivePainter:
         self._trail_head = 0
         self._trail_count = 0
         self._next_trail_ns: int | None = None
-        self._trail_version = 0  # counts the ring's samples; with the colours, the key of _lines
-        self._lines: tuple[tuple[int, bytes], Any] | None = None  # the latest scene's trail lines
+        self._trail_version = 0  # counts the ring's samples; with the colours, the key of _trail_rows
+        self._lines: tuple[tuple[int, bytes], Any] | None = None  # the latest scene's trail lines (scene)
+        self._trail_rows: tuple[tuple[int, bytes], Any] | None = None  # the same as scene_bytes' rows
 
     # ------------------------------------------------------------------ inputs
 
@@ -199,7 +211,9 @@ class LivePainter:
             self._next_scene_ns = t_ns + self._scene_period_ns
             pairs = np.unique(np.concatenate(self._pairs), axis=0) if self._pairs else None
             self._pairs = []
-            out.append((SCENE_TOPIC, "scene", self.scene(t_ns, t_s, active, pairs).encode()))
+            data = (self.scene_bytes(t_ns, t_s, active, pairs) if N >= SCENE_BYTES_FROM
+                    else self.scene(t_ns, t_s, active, pairs).encode())
+            out.append((SCENE_TOPIC, "scene", data))
             out.append((VEHICLES_TOPIC, "vehicles", _json(vehicles_table(
                 t_ns, self.setup.sysids, self.modes, self.p, self.v, active, self._age_s(t_ns)))))
         return out
@@ -261,16 +275,31 @@ class LivePainter:
         ring = self._trail[order]  # (L, N, 3)
         return [ring[np.isfinite(ring[:, i]).all(axis=1), i] for i in range(ring.shape[1])]
 
-    def scene(self, t_ns: int, t_s: float, active: np.ndarray, active_pairs: Any = None) -> Any:
+    def _state(self, t_ns: int, t_s: float, active: np.ndarray, active_pairs: Any,
+               trails: list[np.ndarray]) -> SceneState:
         pairs = None
         if active_pairs is not None:
             pr = self._index[np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2)]
             pairs = pr[(pr >= 0).all(axis=1)]
+        return SceneState(t_ns=t_ns, sysids=self.setup.sysids, p=self.p, v=self.v, slot=self.slots(t_s, active),
+                          active=active, trails=trails, edges=self.setup.edges, fence=self.setup.fence,
+                          active_pairs=pairs, yaw=self.yaw)
+
+    def scene(self, t_ns: int, t_s: float, active: np.ndarray, active_pairs: Any = None) -> Any:
+        """The scene as foxglove-sdk's SceneUpdate (its objects; what `scene_bytes` encodes)."""
         trails = self.trails()
         key = (self._trail_version, np.asarray(active, dtype=bool).tobytes())
         if self._lines is None or self._lines[0] != key:  # the trails move at trail_hz, scenes come faster
             self._lines = (key, trail_lines(trails, vehicle_colors(active)))
-        return scene_update(SceneState(
-            t_ns=t_ns, sysids=self.setup.sysids, p=self.p, v=self.v, slot=self.slots(t_s, active),
-            active=active, trails=trails, edges=self.setup.edges, fence=self.setup.fence,
-            active_pairs=pairs, yaw=self.yaw, trail_lines=self._lines[1]))
+        return scene_update(replace(self._state(t_ns, t_s, active, active_pairs, trails), trail_lines=self._lines[1]))
+
+    def scene_bytes(self, t_ns: int, t_s: float, active: np.ndarray, active_pairs: Any = None) -> bytes:
+        """`scene(...).encode()`, written with numpy (live.scene_bytes): what on_tick writes."""
+        key = (self._trail_version, np.asarray(active, dtype=bool).tobytes())
+        if self._trail_rows is None or self._trail_rows[0] != key:  # the trails move at trail_hz, scenes faster
+            order = (self._trail_head + np.arange(self._trail_count)) % self._trail_len
+            ring = self._trail[order].transpose(1, 0, 2)  # (N, L, 3), oldest first
+            self._trail_rows = (key, trail_rows(ned_to_enu(ring), np.isfinite(ring).all(axis=2),
+                                                vehicle_colors(active)))
+        # (the trails are given as their rows: the state's list stays empty)
+        return scene_bytes(self._state(t_ns, t_s, active, active_pairs, []), trails=self._trail_rows[1])

@@ -111,9 +111,11 @@ def _points(enu: np.ndarray) -> list[Point3]:
     return [Point3(x=x, y=y, z=z) for x, y, z in enu.tolist()]
 
 
-def _yaw_quaternion(yaw: float) -> Quaternion:
-    """Rotation about z (ENU) by yaw radians: the arrow's +x turned to the heading."""
-    return Quaternion(x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2)))
+def _yaw_quaternions(yaw: np.ndarray) -> list[Quaternion]:
+    """Rotations about z (ENU) by the (N,) yaws (rad): each arrow's +x turned to its heading (the
+    sines and cosines over the array, as scene_bytes takes them)."""
+    qz, qw = np.sin(yaw / 2).tolist(), np.cos(yaw / 2).tolist()
+    return [Quaternion(x=0.0, y=0.0, z=z, w=w) for z, w in zip(qz, qw, strict=True)]
 
 
 def _entity(ts: Timestamp, eid: str, **primitives: object) -> SceneEntity:
@@ -134,9 +136,10 @@ def _vehicles(s: SceneState, ts: Timestamp, rgb: np.ndarray) -> list[SceneEntity
     yaw = heading(s.v) if s.yaw is None else np.asarray(s.yaw, dtype=float)
     L = float(s.arrow_length_m)
     out = []
+    quats = _yaw_quaternions(yaw)
     for i, sid in enumerate(s.sysids.tolist()):
         pos = Vector3(x=p[i, 0], y=p[i, 1], z=p[i, 2])
-        arrow = ArrowPrimitive(pose=Pose(position=pos, orientation=_yaw_quaternion(float(yaw[i]))),
+        arrow = ArrowPrimitive(pose=Pose(position=pos, orientation=quats[i]),
                                shaft_length=0.65 * L, shaft_diameter=0.12 * L, head_length=0.35 * L,
                                head_diameter=0.3 * L, color=_color(rgb[i]))
         label = TextPrimitive(pose=Pose(position=Vector3(x=p[i, 0], y=p[i, 1], z=p[i, 2] + 0.5 * L),
