@@ -17,7 +17,7 @@ from itertools import combinations
 
 import numpy as np
 
-__all__ = ["Ranked", "few_active", "no_command", "rank_rows"]
+__all__ = ["Ranked", "few_active", "no_command", "one_active", "rank_rows"]
 
 FEAS_TOL = 1e-7  # the same tolerance as the solvers' check (cbf_qp.FEAS_TOL)
 GRAM_MIN = 1e-9  # below this determinant the rows are (nearly) parallel: no closed form
@@ -61,8 +61,24 @@ def _run_starts(sorted_ids: np.ndarray) -> np.ndarray:
     return start
 
 
+def one_active(xn: np.ndarray, a: np.ndarray, b: np.ndarray, slack: np.ndarray, ranked: Ranked,
+               limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """The closed form where one row binds, for the vehicles `ranked` (`rank_rows`, each with a row xn
+    breaks): the projection of the nominal onto its most violated row (rank 0: the first of the largest
+    slack), the nearest point of that half-space, which holds the whole feasible set; so where it meets
+    every other row and the norm it is the QP's answer. slack : every row's a . xn - b. Returns (x (T,
+    k) the projections, ok (T,))."""
+    veh, R, rows, row_pos = ranked
+    top = R[:, 0]
+    cand = xn.take(veh, axis=0) - slack.take(top)[:, None] * a.take(top, axis=0)
+    miss = np.einsum("ij,ij->i", a.take(rows, axis=0), cand.take(row_pos, axis=0)) - b.take(rows) > FEAS_TOL
+    bad = np.bincount(row_pos[miss], minlength=len(veh)) > 0
+    return cand, ~bad & (np.sqrt(np.einsum("ij,ij->i", cand, cand)) <= limit)
+
+
 def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
-               limit: float, top: int = 4, ranked: Ranked | None = None) -> tuple[np.ndarray, np.ndarray]:
+               limit: float, top: int = 4, ranked: Ranked | None = None,
+               skip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The QP's answer for each vehicle in `todo` (N,) bool where two or three of its `top` most
     violated rows bind (three only in 3D). xn : (N, k); owner, a, b : the rows (owner-sorted or
     not). Returns (x (N, k), ok (N,)): ok marks the vehicles whose answer was found (the others'
@@ -70,18 +86,21 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     its answer: each vehicle takes its first (the combinations in order of rank). Every pair of
     ranks is tried at once (`_stages`: the top two rows, then the others), then every triple: three
     numpy passes, not one per combination (numpy's cost per call was most of a tick's closed forms).
-    ranked : `rank_rows` of these vehicles, where the caller has it."""
+    ranked : `rank_rows` of these vehicles, where the caller has it; with skip : (T,) bool, the ones of
+    its vehicles not to try (`one_active` served them: todo is the others)."""
     N, k = xn.shape
     x, ok = xn.copy(), np.zeros(N, dtype=bool)
     if not todo.any():
         return x, ok
     veh, R, rows, row_pos = rank_rows(xn, owner, a, b, todo, top) if ranked is None else ranked
     T = len(veh)
+    done = np.zeros(T, dtype=bool) if skip is None else skip
     x0 = xn.take(veh, axis=0)
-    order = np.argsort(row_pos, kind="stable")  # each vehicle's rows together, for the KKT checks
-    rows, row_pos = rows.take(order), row_pos.take(order)
+    if len(row_pos) > 1 and not (row_pos[1:] >= row_pos[:-1]).all():  # (owner-sorted rows are so already)
+        order = np.argsort(row_pos, kind="stable")  # each vehicle's rows together, for the KKT checks
+        rows, row_pos = rows.take(order), row_pos.take(order)
     a_rows, b_rows = a.take(rows, axis=0), b.take(rows)
-    found = np.zeros(T, dtype=bool)
+    found = done.copy()
     flat = np.zeros(T, dtype=bool)  # 3D, top rows all level (a_z = 0): three of them never meet in a point
     if k == 3:
         flat = ((a.take(np.where(R >= 0, R, 0), axis=0)[:, :, 2] == 0.0) | (R < 0)).all(axis=1)
@@ -101,7 +120,7 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         served = use.take(first)
         x[veh.take(served)] = cand.take(first, axis=0)
         found[served] = True
-    ok[veh[found]] = True
+    ok[veh[found & ~done]] = True
     return x, ok
 
 

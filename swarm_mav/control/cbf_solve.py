@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm_mav.control.cbf_closed_form import few_active, no_command, rank_rows
+from swarm_mav.control.cbf_closed_form import few_active, no_command, one_active, rank_rows
 from swarm_mav.control.cbf_qp import FEAS_TOL, Memo, Problem, evade, saturate_rows, solve_group, solve_qps
 from swarm_mav.control.norms import row_norms
 
@@ -33,19 +33,21 @@ FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand
 @dataclass(frozen=True, eq=False)
 class Constraints:
     """Rows a . x_owner <= b, each row's a of unit norm. owner, other : (M,) vehicle indices
-    (other = -1 for the fence and ceiling); kind : (M,) KIND_*."""
+    (other = -1 for the fence and ceiling); kind : (M,) KIND_*. rev : (M,) where known, for each pair
+    row (i, j) the index of the row (j, i) (the others: their own; `_reverse_rows`)."""
 
     owner: np.ndarray
     other: np.ndarray
     kind: np.ndarray
     a: np.ndarray
     b: np.ndarray
+    rev: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.b)
 
     def select(self, rows: np.ndarray, b: np.ndarray | None = None) -> Constraints:
-        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given."""
+        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given (rev not kept)."""
         return Constraints(self.owner[rows], self.other[rows], self.kind[rows], self.a[rows],
                            (self.b if b is None else b)[rows])
 
@@ -115,18 +117,28 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
 
 def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
                brake: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`solve_pass` of the vehicles xn (N, k), v (N, k) under their rows cons (owner-sorted)."""
+    """`solve_pass` of the vehicles xn (N, k), v (N, k) under their rows cons (owner-sorted). With the
+    closed forms, the rows of the vehicles that break one are ranked once (`rank_rows`) for all of them:
+    one binding row (`one_active`, rank 0), two or three (`few_active`), none within the limit (`no_command`)."""
     slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
-    n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
     x = xn.copy()
-    x[ok] = cand[ok]
-    changed = n_viol > 0
-    ranked = None  # the closed forms' ranking of each vehicle's rows, shared by `few_active` and `no_command`
-    if params.closed_form and (changed & ~ok).any():  # two or three binding rows, in closed form for all at once
-        ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok, slack=slack)
-        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked)
-        x[ok2] = x2[ok2]
-        ok |= ok2
+    ranked = None  # the closed forms' ranking of each vehicle's rows
+    if params.closed_form:
+        changed = np.bincount(cons.owner[slack > 0], minlength=len(xn)) > 0
+        ok = np.zeros(len(xn), dtype=bool)
+        if changed.any():
+            ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed, slack=slack)
+            cand, ok_one = one_active(xn, cons.a, cons.b, slack, ranked, params.limit)
+            x[ranked[0][ok_one]], ok[ranked[0][ok_one]] = cand[ok_one], True
+            if not ok_one.all():  # two or three binding rows, in closed form for all at once
+                x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked,
+                                     skip=ok_one)
+                x[ok2] = x2[ok2]
+                ok |= ok2
+    else:
+        n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
+        x[ok] = cand[ok]
+        changed = n_viol > 0
     need = np.flatnonzero(changed & ~ok)
     braked = np.zeros(len(xn), dtype=bool)
     if need.size:
@@ -199,7 +211,7 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         return x, changed, braked, first, (split, None if before is None else before[1],
                                            None if before is None else before[2])
     N = len(xn)
-    rev = _reverse_rows(cons, N)
+    rev = _reverse_rows(cons, N) if cons.rev is None else cons.rev
     group = np.flatnonzero(braked)
     jam = _solved_group((xn[group], v[group], *_group_rows(x, cons, group, rev)), params,
                         None if before is None else before[2])
@@ -209,10 +221,15 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
     fixed = np.zeros(N, dtype=bool)
     fixed[group] = True
-    miss = np.einsum("ij,ij->i", cons.a.take(rev, axis=0), x.take(cons.owner.take(rev), axis=0)) - cons.b.take(rev)
-    take = (cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner] & (miss > FEAS_TOL)
+    facing = np.flatnonzero((cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner])  # rows to the group
+    back = rev.take(facing)  # the group members' rows of those pairs: what each missed its half by
+    miss = np.einsum("ij,ij->i", cons.a.take(back, axis=0), x.take(cons.owner.take(back), axis=0)) - cons.b.take(back)
+    over = miss > FEAS_TOL
+    take = np.zeros(len(cons), dtype=bool)
+    take[facing[over]] = True
     if take.any():
-        b = np.where(take, cons.b - miss, cons.b)
+        b = cons.b.copy()
+        b[facing[over]] = cons.b.take(facing[over]) - miss[over]
         redo = np.zeros(N, dtype=bool)
         redo[cons.owner[take]] = True
         sel = redo[cons.owner]

@@ -273,7 +273,8 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     own, oth = pairs[:, 0], pairs[:, 1]
     a_pair, b_pair = _pair_rows(p, v, own, oth, params)
-    per = None if bound is None else np.broadcast_to(np.asarray(bound, dtype=float), (len(p),))
+    per = bound if isinstance(bound, np.ndarray) and bound.shape == (len(p),) and bound.dtype == float else (
+        None if bound is None else np.broadcast_to(np.asarray(bound, dtype=float), (len(p),)))  # (a reach: as it is)
     if nominal is not None:
         own, oth, a_pair, b_pair, b_back = _split_rows(own, oth, a_pair, b_pair, nominal, per, deviation)
     elif per is not None:
@@ -295,8 +296,15 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
     order = np.argsort(own, kind="stable")  # take: fancy indexing of rows costs several times as much
+    rev = None
+    if symmetric:  # the row (j, i) of each pair row (i, j): its half before the sort (others: itself)
+        half, at = len(blocks[0][0]) // 2, np.empty(len(order), dtype=np.intp)
+        at[order] = np.arange(len(order))
+        partner = np.arange(len(order))
+        partner[:half], partner[half:2 * half] = partner[half:2 * half].copy(), partner[:half].copy()
+        rev = at.take(partner.take(order))
     return Constraints(own.take(order).astype(np.intp, copy=False), oth.take(order).astype(np.intp, copy=False),
-                       kinds.take(order).astype(np.uint8), a.take(order, axis=0), b.take(order))
+                       kinds.take(order).astype(np.uint8), a.take(order, axis=0), b.take(order), rev)
 
 
 def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, xn: np.ndarray,

@@ -498,3 +498,44 @@ def test_a_jams_components_are_kept_only_where_every_bit_of_them_is_the_same(mon
         fresh = cbf_qp.solve_group(*args, prm)
         assert all(np.array_equal(u, w) for u, w in zip(got, fresh, strict=True))
     assert solved["singles"] > before["singles"] and len(memo) > V // 2
+
+
+@pytest.mark.parametrize("split", ["half", "nominal"])
+def test_the_rows_reverse_from_the_build_is_the_one_looked_up(split):
+    """build_constraints gives each pair row (i, j) the index of its row (j, i) from the order it sorts
+    the rows in (`Constraints.rev`): the same as looking every pair up (`_reverse_rows`), fence rows
+    their own; a selection keeps none (its indices would be stale)."""
+    n = 90
+    p, v, x_nom = _crowd(n, 8)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split=split, geofence_radius_m=4.0)
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    extra = dict(nominal=x_nom, deviation=np.full(n, 3.0)) if split == "nominal" else {}
+    cons = build_constraints(p, v, every, np.arange(n), prm, symmetric=True, bound=np.full(n, prm.limit), **extra)
+    assert cons.rev is not None and np.array_equal(cons.rev, cbf_solve._reverse_rows(cons, n))
+    pair = cons.kind == cbf_solve.KIND_PAIR
+    assert pair.sum() > 50 and (~pair).sum() >= 1
+    assert np.array_equal(cons.owner[cons.rev[pair]], cons.other[pair])
+    assert cons.select(cons.b < 1.0).rev is None
+
+
+def test_one_active_from_the_ranking_is_the_projection_on_each_vehicles_most_violated_row():
+    """solve_pass ranks the rows of every vehicle that breaks one once, and takes the one-row closed form
+    from rank 0 (`one_active`): the same candidates and verdicts, bit for bit, as `_one_active`'s own
+    search of each vehicle's largest slack (the first such row on a tie)."""
+    rng = np.random.default_rng(9)
+    n = 300
+    owner = np.repeat(np.arange(n), rng.integers(1, 6, size=n))
+    a = rng.normal(size=(len(owner), 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    xn = rng.normal(size=(n, 3)) * 3.0
+    b = np.einsum("ij,ij->i", a, xn[owner]) - rng.normal(size=len(owner)) * 2.0
+    b[1::9] = b[::9][:len(b[1::9])]  # some tied rows
+    a[1::9] = a[::9][:len(a[1::9])]
+    cons = cbf_solve.Constraints(owner, np.full(len(owner), -1), np.full(len(owner), cbf_solve.KIND_FENCE, np.uint8), a, b)
+    slack = np.einsum("ij,ij->i", a, xn.take(owner, axis=0)) - b
+    n_viol, cand, ok = cbf_solve._one_active(xn, cons, slack, 4.0)
+    ranked = cbf_closed_form.rank_rows(xn, owner, a, b, n_viol > 0, slack=slack)
+    got, ok_one = cbf_closed_form.one_active(xn, a, b, slack, ranked, 4.0)
+    assert np.array_equal(ranked[0], np.flatnonzero(n_viol > 0))
+    assert np.array_equal(got, cand[ranked[0]]) and np.array_equal(ok_one, ok[ranked[0]])
+    assert 10 < ok_one.sum() < len(ok_one) - 10
