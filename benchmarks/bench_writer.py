@@ -63,6 +63,7 @@ def capture(mission_path: Path, out: Path, duration_s: float | None) -> None:
         return data
 
     spent, depth = [0.0], [0]
+    by_call: dict[str, float] = {}
 
     def timed(fn: Any) -> Any:  # the formation phase only (control started), outermost calls only
         def wrapper(self: Any, *a: Any, **k: Any) -> Any:
@@ -73,7 +74,9 @@ def capture(mission_path: Path, out: Path, duration_s: float | None) -> None:
             try:
                 return fn(self, *a, **k)
             finally:
-                spent[0] += time.thread_time() - t0
+                dt = time.thread_time() - t0
+                spent[0] += dt
+                by_call[fn.__name__] = by_call.get(fn.__name__, 0.0) + dt
                 depth[0] -= 1
         return wrapper
 
@@ -94,7 +97,9 @@ def capture(mission_path: Path, out: Path, duration_s: float | None) -> None:
         pickle.dump({"mission_text": mission.text, "batches": batches, "ticks": s.ticks}, f, protocol=5)
     print(f"captured {len(batches)} batches, {sum(map(len, batches)) / 1e6:.1f} MB, {s.ticks} ticks "
           f"({s.reason}); producer (RunRecorder calls, loop thread CPU, formation phase) "
-          f"{1e6 * spent[0] / max(s.ticks, 1):.0f} us per control tick; load {os.getloadavg()[0]:.2f}")
+          f"{1e6 * spent[0] / max(s.ticks, 1):.0f} us per control tick ("
+          + ", ".join(f"{name} {1e6 * v / max(s.ticks, 1):.0f}" for name, v in by_call.items())
+          + f"); load {os.getloadavg()[0]:.2f}")
 
 
 class _Unpickler(pickle.Unpickler):

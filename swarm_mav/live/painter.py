@@ -42,7 +42,7 @@ from swarm_mav.live.scene import (
     trail_lines,
     vehicle_colors,
 )
-from swarm_mav.live.scene_bytes import scene_bytes, trail_rows
+from swarm_mav.live.scene_bytes import scene_bytes
 from swarm_mav.live.status import (
     STATUS_TOPIC,
     VEHICLES_TOPIC,
@@ -60,8 +60,6 @@ _ERROR_KINDS = {"fault", "error"}
 MAX_SCENE_RATE_HZ = 10.0
 SCENE_VEHICLES_PER_S = 500.0  # scene rate = min(10 Hz, this / N): 10 Hz up to 50 vehicles, 5 Hz at 100
 HOVER_SPEED_MPS = 0.05  # below this horizontal speed an arrow keeps its last heading
-SCENE_BYTES_FROM = 100  # vehicles: from here on the scene's bytes are written with numpy (live.scene_bytes:
-# 3x less CPU at N = 1,000), below with foxglove-sdk's objects (numpy's per-call cost is more at N = 6)
 STATUS_EVERY_TICK_MAX = 200  # vehicles: up to this many, a status every tick
 STATUS_VEHICLES_PER_S = 10_000.0  # above, the status rate is this / N Hz (10 Hz at 1,000)
 
@@ -150,9 +148,9 @@ class LivePainter:
         self._trail_head = 0
         self._trail_count = 0
         self._next_trail_ns: int | None = None
-        self._trail_version = 0  # counts the ring's samples; with the colours, the key of _trail_rows
+        self._trail_version = 0  # counts the ring's samples: with the colours, the key of _lines
         self._lines: tuple[tuple[int, bytes], Any] | None = None  # the latest scene's trail lines (scene)
-        self._trail_rows: tuple[tuple[int, bytes], Any] | None = None  # the same as scene_bytes' rows
+        self._ring: tuple[int, tuple[np.ndarray, np.ndarray]] | None = None  # the same for scene_bytes
 
     # ------------------------------------------------------------------ inputs
 
@@ -211,9 +209,7 @@ class LivePainter:
             self._next_scene_ns = t_ns + self._scene_period_ns
             pairs = np.unique(np.concatenate(self._pairs), axis=0) if self._pairs else None
             self._pairs = []
-            data = (self.scene_bytes(t_ns, t_s, active, pairs) if N >= SCENE_BYTES_FROM
-                    else self.scene(t_ns, t_s, active, pairs).encode())
-            out.append((SCENE_TOPIC, "scene", data))
+            out.append((SCENE_TOPIC, "scene", self.scene_bytes(t_ns, t_s, active, pairs)))
             out.append((VEHICLES_TOPIC, "vehicles", _json(vehicles_table(
                 t_ns, self.setup.sysids, self.modes, self.p, self.v, active, self._age_s(t_ns)))))
         return out
@@ -227,7 +223,10 @@ class LivePainter:
         n = delta.shape[1]
         slot = self.p.copy()
         live = active & np.isfinite(self.p).all(axis=1)
-        if live.any():
+        if np.count_nonzero(live) == len(live):  # the whole fleet: the same mean without the masked copies
+            centre = (self.p[:, :n] - delta).mean(axis=0)
+            slot[:, :n] = centre + delta
+        elif live.any():
             centre = (self.p[live, :n] - delta[live]).mean(axis=0)
             slot[:, :n] = centre + delta
         return slot
@@ -295,11 +294,9 @@ class LivePainter:
 
     def scene_bytes(self, t_ns: int, t_s: float, active: np.ndarray, active_pairs: Any = None) -> bytes:
         """`scene(...).encode()`, written with numpy (live.scene_bytes): what on_tick writes."""
-        key = (self._trail_version, np.asarray(active, dtype=bool).tobytes())
-        if self._trail_rows is None or self._trail_rows[0] != key:  # the trails move at trail_hz, scenes faster
+        if self._ring is None or self._ring[0] != self._trail_version:  # the trails move at trail_hz
             order = (self._trail_head + np.arange(self._trail_count)) % self._trail_len
             ring = self._trail[order].transpose(1, 0, 2)  # (N, L, 3), oldest first
-            self._trail_rows = (key, trail_rows(ned_to_enu(ring), np.isfinite(ring).all(axis=2),
-                                                vehicle_colors(active)))
-        # (the trails are given as their rows: the state's list stays empty)
-        return scene_bytes(self._state(t_ns, t_s, active, active_pairs, []), trails=self._trail_rows[1])
+            self._ring = (self._trail_version, (ned_to_enu(ring), np.isfinite(ring).all(axis=2)))
+        # (the trails are given as the ring: the state's list stays empty)
+        return scene_bytes(self._state(t_ns, t_s, active, active_pairs, []), trails=self._ring[1])

@@ -5,19 +5,22 @@ fifteen per vehicle (poses, vectors, quaternions, colours, arrow, text, sphere, 
 `Point3` per trail point. At 1,000 vehicles that is ~35,000 objects a scene (~70 ms of the
 writer's CPU in one burst every 2 s); at 6 vehicles ~0.4 ms a scene, 10 times a second. Here
 the vehicles' entities are rows of a uint8 array, field after field as protobuf lays them out
-(`_Rows`), and the message is the kept bytes of those rows in order (one boolean-mask copy): a
-few numpy calls per field, whatever N is.
+(`_Rows`), and the message is the kept bytes of those rows in order (one boolean-mask copy).
+Each kind of entity's layout is built once and kept (`_kept_entities`): while the same fields
+are left out (the same values are 0, the same trail points shown) the lengths are the same, so
+a scene only writes its values' bytes into the kept rows: a dozen numpy calls per kind of
+entity, whatever N is (~0.15 ms a scene at N = 6, ~3 ms at 1,000; a new layout ~15 ms there).
 
 The bytes are those foxglove-sdk writes for the same scene (tests/live/test_scene_bytes.py
 checks them against `scene_update(...).encode()`): fields in number order, a submessage always
 written (even when empty), a scalar left out when it is its default (0, -0.0, false), lengths as
-varints. Field numbers are those of foxglove's .proto files (the schemas in record.schema);
-constant parts (timestamps, frame id, poses at the origin, the geofence) are encoded by
-foxglove-sdk itself.
+varints. Field numbers are those of foxglove's .proto files (the schemas in record.schema); the
+geofence and the lines' fixed fields are encoded by foxglove-sdk itself.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 from typing import Any
 
@@ -27,7 +30,7 @@ from foxglove.messages import LinePrimitive, LinePrimitiveLineType, SceneEntity
 from swarm_mav.live.scene import _ORIGIN, SceneState, _fence_lines, heading, ned_to_enu, vehicle_colors
 from swarm_mav.record.schema import POSES_FRAME_ID
 
-__all__ = ["scene_bytes", "trail_rows"]
+__all__ = ["scene_bytes"]
 
 _U8 = np.uint8
 _LEN, _F64 = 2, 1  # wire types: length-delimited, 64-bit
@@ -36,22 +39,30 @@ _ARROWS, _SPHERES, _LINES, _TEXTS = 7, 9, 11, 13  # SceneEntity's primitive list
 _TRUE = b"\x01"
 
 
+# data (R, w) uint8, keep (R, w) bool, and the doubles it holds: values (R, k), their bytes' columns (8k,) in the part
+_Part = tuple[np.ndarray, np.ndarray, "tuple[np.ndarray, np.ndarray] | None"]
+_VALUE_COLS = np.arange(1, 9)  # a double field's value bytes (after its tag)
+
+
 class _Rows:
     """R rows of protobuf fragments, kept as their leaf parts in order (concatenated once, in
-    `bytes`): each part is data (R, w) uint8 and keep (R, w) bool, the bytes written; n (R,) is
-    how many bytes each row writes."""
+    `bytes`): each part is data (R, w) uint8, keep (R, w) bool (the bytes written) and, for
+    double fields, the values it holds and where (else None); n (R,) is how many bytes each row writes."""
 
     __slots__ = ("n", "parts")
 
-    def __init__(self, parts: list[tuple[np.ndarray, np.ndarray]], n: np.ndarray) -> None:
+    def __init__(self, parts: list[_Part], n: np.ndarray) -> None:
         self.parts, self.n = parts, n
 
-    def bytes(self) -> bytes:
+    def padded(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R, W) data and keep of the whole rows."""
         if len(self.parts) == 1:
-            data, keep = self.parts[0]
-        else:
-            data = np.concatenate([d for d, _ in self.parts], axis=1)
-            keep = np.concatenate([k for _, k in self.parts], axis=1)
+            return self.parts[0][0], self.parts[0][1]
+        return (np.concatenate([d for d, _, _ in self.parts], axis=1),
+                np.concatenate([k for _, k, _ in self.parts], axis=1))
+
+    def bytes(self) -> bytes:
+        data, keep = self.padded()
         return data[keep].tobytes()  # row after row, each row's kept bytes in order
 
 
@@ -79,9 +90,13 @@ def _timestamp(t_ns: int) -> bytes:
     return (bytes([_tag(1, 0)]) + _varint(sec) if sec else b"") + (bytes([_tag(2, 0)]) + _varint(nsec) if nsec else b"")
 
 
+_FRAME = _field(2, POSES_FRAME_ID.encode())  # SceneEntity.frame_id
+_LIFETIME = _field(4, b"")  # SceneEntity.lifetime: Duration 0 (shown until replaced)
+
+
 def _const(r: int, b: bytes) -> _Rows:
     data = np.frombuffer(b, dtype=_U8).reshape(1, -1).repeat(r, axis=0)
-    return _Rows([(data, np.ones(data.shape, dtype=bool))], np.full(r, len(b), dtype=np.int64))
+    return _Rows([(data, np.ones(data.shape, dtype=bool), None)], np.full(r, len(b), dtype=np.int64))
 
 
 def _double(field: int, x: Any, r: int) -> _Rows:
@@ -93,7 +108,7 @@ def _double(field: int, x: Any, r: int) -> _Rows:
     data[:, 0] = _tag(field, _F64)
     data[:, 1:] = np.ascontiguousarray(x).view(_U8).reshape(r, 8)
     nz = x != 0
-    return _Rows([(data, np.repeat(nz[:, None], 9, axis=1))], 9 * nz.astype(np.int64))
+    return _Rows([(data, np.repeat(nz[:, None], 9, axis=1), (x[:, None], _VALUE_COLS))], 9 * nz.astype(np.int64))
 
 
 def _cat(*parts: _Rows) -> _Rows:
@@ -122,9 +137,9 @@ def _message(field: int, body: _Rows, present: np.ndarray | None = None) -> _Row
             if k:
                 hkeep[:, 1 + k] = n >= 1 << (7 * k)
         size = n + np.count_nonzero(hkeep, axis=1)
-    parts = [(head, hkeep), *body.parts]
+    parts: list[_Part] = [(head, hkeep, None), *body.parts]
     if present is not None:
-        parts = [(d, k & present[:, None]) for d, k in parts]
+        parts = [(d, k & present[:, None], src) for d, k, src in parts]
         size = np.where(present, size, 0)
     return _Rows(parts, size)
 
@@ -135,10 +150,11 @@ def _vec3(field: int, xyz: np.ndarray) -> _Rows:
     return _message(field, _cat(_double(1, xyz[:, 0], r), _double(2, xyz[:, 1], r), _double(3, xyz[:, 2], r)))
 
 
-def _color(field: int, rgb: np.ndarray, a: float) -> _Rows:
-    r = len(rgb)
-    return _message(field, _cat(_double(1, rgb[:, 0], r), _double(2, rgb[:, 1], r), _double(3, rgb[:, 2], r),
-                                _double(4, a, r)))
+def _color(field: int, rgb: Any, a: float, r: int) -> _Rows:
+    """Color on each of r rows: rgb (r, 3), or one (3,) colour for every row."""
+    rgb = np.asarray(rgb, dtype=float)
+    c = [rgb[..., k] for k in range(3)]  # (r,) columns, or scalars
+    return _message(field, _cat(_double(1, c[0], r), _double(2, c[1], r), _double(3, c[2], r), _double(4, a, r)))
 
 
 def _pose(field: int, xyz: np.ndarray, qz: Any, qw: Any) -> _Rows:
@@ -153,7 +169,7 @@ def _chunks(chunks: list[bytes]) -> _Rows:
     keep = np.arange(int(lens.max()) if len(chunks) else 0)[None, :] < lens[:, None]
     data = np.zeros(keep.shape, dtype=_U8)
     data[keep] = np.frombuffer(b"".join(chunks), dtype=_U8)
-    return _Rows([(data, keep)], lens)
+    return _Rows([(data, keep, None)], lens)
 
 
 @lru_cache(maxsize=32)
@@ -179,7 +195,8 @@ def _points(field: int, pts: np.ndarray, present: np.ndarray) -> _Rows:
     keep[:, :2] = present.reshape(r * L, 1)
     keep[:, 2:] = (nz & present.reshape(r * L, 1)).repeat(9, axis=1)
     n = np.where(present, (size + 2).reshape(r, L), 0).sum(axis=1)
-    return _Rows([(data.reshape(r, L * 29), keep.reshape(r, L * 29))], n)
+    cols = (np.arange(L)[:, None, None] * 29 + 2 + np.arange(3)[None, :, None] * 9 + _VALUE_COLS).ravel()
+    return _Rows([(data.reshape(r, L * 29), keep.reshape(r, L * 29), (xyz.reshape(r, L * 3), cols))], n)
 
 
 @lru_cache(maxsize=8)
@@ -189,19 +206,13 @@ def _line_head(line_list: bool, thickness: float) -> bytes:
     return LinePrimitive(type=kind, pose=_ORIGIN, thickness=thickness, scale_invariant=True).encode()
 
 
-def _lines(line_list: bool, pts: np.ndarray, present: np.ndarray, rgb: np.ndarray, a: float,
+def _lines(line_list: bool, pts: np.ndarray, present: np.ndarray, rgb: Any, a: float,
            thickness: float, drawn: np.ndarray) -> _Rows:
-    """SceneEntity.lines with one line of the present points on each row where `drawn`, else none."""
+    """SceneEntity.lines with one line of the present points on each row where `drawn`, else none;
+    rgb (R, 3) or one colour."""
     r = len(present)
-    body = _cat(_const(r, _line_head(line_list, thickness)), _points(5, pts, present), _color(6, rgb, a))
+    body = _cat(_const(r, _line_head(line_list, thickness)), _points(5, pts, present), _color(6, rgb, a, r))
     return _message(_LINES, body, present=drawn)
-
-
-def trail_rows(points_enu: np.ndarray, present: np.ndarray, rgb: np.ndarray) -> _Rows:
-    """The trails' `lines` field, one row per vehicle: points_enu (N, L, 3) ENU, oldest first, of
-    which present (N, L) are shown; one strip, none under two points (as scene.trail_lines)."""
-    return _lines(False, points_enu, present, rgb, 0.8, 1.5,
-                  np.count_nonzero(present, axis=1) >= 2)
 
 
 def _padded(trails: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -226,47 +237,115 @@ def _fence_rest(fence: tuple[float, float]) -> bytes:
 def _entities(ts: bytes, ids: _Rows, *primitives: _Rows) -> bytes:
     """One SceneUpdate.entities field per row: timestamp, frame id, id, lifetime 0, primitives."""
     r = len(ids.n)
-    lifetime = _field(4, b"")
-    head = _const(r, ts + _field(2, POSES_FRAME_ID.encode()))
-    return _message(_ENTITIES, _cat(head, ids, _const(r, lifetime), *primitives)).bytes()
+    return _message(_ENTITIES, _cat(_const(r, ts + _FRAME), ids, _const(r, _LIFETIME), *primitives)).bytes()
 
 
 def _pair_entity(ts: bytes, eid: str, p_enu: np.ndarray, pairs: np.ndarray | None, rgb: tuple[float, float, float],
                  a: float, thickness: float) -> bytes:
+    """One entity of line segments between the pairs' vehicles (none without pairs)."""
     pr = np.asarray(pairs if pairs is not None else np.empty((0, 2)), dtype=np.int64).reshape(-1, 2)
-    ids = _chunks([_field(3, eid.encode())])
-    if len(pr) == 0:
-        return _entities(ts, ids)
-    seg = p_enu[pr.ravel()][None]  # LINE_LIST: consecutive points are one segment
-    lines = _lines(True, seg, np.ones(seg.shape[:2], dtype=bool),
-                   np.array([rgb], dtype=float), a, thickness, np.ones(1, dtype=bool))
-    return _entities(ts, ids, lines)
+    seg = p_enu[pr.ravel()].reshape(1, -1)  # LINE_LIST: consecutive points are one segment
+
+    def body(v: np.ndarray) -> _Rows:
+        pts = v.reshape(1, -1, 3)
+        head = _cat(_const(1, _FRAME + _field(3, eid.encode()) + _LIFETIME))
+        if pts.shape[1] == 0:
+            return head
+        return _cat(head, _lines(True, pts, np.ones(pts.shape[:2], dtype=bool), rgb, a,
+                                 thickness, np.ones(1, dtype=bool)))
+
+    return _kept_entities(ts, seg, ("pairs", eid, rgb, a, thickness), body)
 
 
-def scene_bytes(s: SceneState, trails: _Rows | None = None) -> bytes:
-    """`scene_update(s).encode()`. trails : `trail_rows(...)` of s's trails made beforehand (the
-    painter keeps them while the trails and colours stay the same), or None: made here."""
+_KEPT_MAX = 16  # layouts kept (a 1,000-vehicle one holds ~2 MB)
+_kept: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray, slice]] = {}
+
+
+def _kept_entities(ts: bytes, values: np.ndarray, key: tuple[Any, ...], body: Callable[[np.ndarray], _Rows]) -> bytes:
+    """The entities (one a row) whose body (after the timestamp) `body(values)` builds from the
+    (R, D) values, its double fields in column order. Built once for each layout (`key`, the
+    timestamp's length and which values are 0: the same fields left out, so the same lengths),
+    then the values' and the timestamp's bytes are written into the kept rows."""
+    v = np.ascontiguousarray(values, dtype="<f8")
+    r = len(v)
+    full = (key, len(ts), v.shape, (v != 0).tobytes())
+    got = _kept.pop(full, None)
+    if got is None:
+        rows = _message(_ENTITIES, _cat(_const(r, ts), body(v)))
+        offsets = np.cumsum([0] + [d.shape[1] for d, _, _ in rows.parts])
+        srcs = [(int(o), src) for o, (_, _, src) in zip(offsets, rows.parts, strict=False) if src is not None]
+        held = np.concatenate([x for _, (x, _) in srcs], axis=1) if srcs else np.empty((r, 0))
+        if not np.array_equal(held, v):
+            raise AssertionError("a kept scene layout's double fields are not its values' columns, in order")
+        cols = np.concatenate([o + c for o, (_, c) in srcs]) if srcs else np.empty(0, dtype=np.int64)
+        head = rows.parts[0][0].shape[1]
+        data, keep = rows.padded()
+        if len(_kept) >= _KEPT_MAX:  # the least recently used goes
+            _kept.pop(next(iter(_kept)))
+        got = (np.array(data), np.array(keep), cols, slice(head, head + len(ts)))
+    _kept[full] = got  # (last: the most recently used)
+    data, keep, cols, ts_at = got
+    data = data.copy()
+    data[:, cols] = v.view(_U8).reshape(r, -1)
+    data[:, ts_at] = np.frombuffer(ts, dtype=_U8)
+    return data[keep].tobytes()
+
+
+def _vehicle_body(keys: bytes, L: float) -> Callable[[np.ndarray], _Rows]:
+    """vehicle/<key>: arrow and label; values (N, 11): ENU position, quaternion z and w, RGB, label position."""
+    def body(v: np.ndarray) -> _Rows:
+        n = len(v)
+        arrow = _cat(_pose(1, v[:, 0:3], v[:, 3], v[:, 4]), _double(2, 0.65 * L, n), _double(3, 0.12 * L, n),
+                     _double(4, 0.35 * L, n), _double(5, 0.3 * L, n), _color(6, v[:, 5:8], 1.0, n))
+        label = _cat(_pose(1, v[:, 8:11], 0.0, 1.0), _const(n, bytes([_tag(2, 0)]) + _TRUE), _double(3, 14.0, n),
+                     _const(n, bytes([_tag(4, 0)]) + _TRUE), _color(5, (1.0, 1.0, 1.0), 1.0, n),
+                     _strings(6, "{}", keys))
+        return _cat(_const(n, _FRAME), _strings(3, "vehicle/{}", keys), _const(n, _LIFETIME),
+                    _message(_ARROWS, arrow), _message(_TEXTS, label))
+    return body
+
+
+def _slot_body(keys: bytes, L: float) -> Callable[[np.ndarray], _Rows]:
+    """slot/<key>: a sphere; values (N, 6): ENU position, RGB."""
+    def body(v: np.ndarray) -> _Rows:
+        n, d = len(v), 0.5 * L
+        size = _message(2, _cat(_double(1, d, n), _double(2, d, n), _double(3, d, n)))
+        sphere = _cat(_pose(1, v[:, 0:3], 0.0, 1.0), size, _color(3, v[:, 3:6], 0.3, n))
+        return _cat(_const(n, _FRAME), _strings(3, "slot/{}", keys), _const(n, _LIFETIME), _message(_SPHERES, sphere))
+    return body
+
+
+def _trail_body(keys: bytes, present: np.ndarray) -> Callable[[np.ndarray], _Rows]:
+    """trail/<key>: one strip of the present points, none under two; values (N, 3 L + 3): the
+    points (ENU, oldest first), RGB."""
+    def body(v: np.ndarray) -> _Rows:
+        n, L = present.shape
+        lines = _lines(False, v[:, :3 * L].reshape(n, L, 3), present, v[:, 3 * L:], 0.8, 1.5,
+                       np.count_nonzero(present, axis=1) >= 2)
+        return _cat(_const(n, _FRAME), _strings(3, "trail/{}", keys), _const(n, _LIFETIME), lines)
+    return body
+
+
+def scene_bytes(s: SceneState, trails: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+    """`scene_update(s).encode()`. trails : s's trails as (N, L, 3) ENU points, oldest first, and
+    (N, L) which of them are shown (the painter's ring), or None: from s.trails."""
     ts = _field(1, _timestamp(int(s.t_ns)))
-    n = len(s.sysids)
     keys = np.asarray(s.sysids, dtype=np.int64).tobytes()
     rgb = vehicle_colors(s.active)
     p = ned_to_enu(s.p)
     yaw = heading(s.v) if s.yaw is None else np.asarray(s.yaw, dtype=float)
     L = float(s.arrow_length_m)
-    arrow = _cat(_pose(1, p, np.sin(yaw / 2), np.cos(yaw / 2)), _double(2, 0.65 * L, n), _double(3, 0.12 * L, n),
-                 _double(4, 0.35 * L, n), _double(5, 0.3 * L, n), _color(6, rgb, 1.0))
-    label_at = np.stack([p[:, 0], p[:, 1], p[:, 2] + 0.5 * L], axis=1)
-    white = np.ones((n, 3))
-    label = _cat(_pose(1, label_at, 0.0, 1.0), _const(n, bytes([_tag(2, 0)]) + _TRUE), _double(3, 14.0, n),
-                 _const(n, bytes([_tag(4, 0)]) + _TRUE), _color(5, white, 1.0), _strings(6, "{}", keys))
-    d = 0.5 * L
-    sphere = _cat(_pose(1, ned_to_enu(s.slot), 0.0, 1.0), _vec3(2, np.full((n, 3), d)), _color(3, rgb, 0.3))
+    half = yaw / 2
+    vehicles = np.column_stack([p, np.sin(half), np.cos(half), rgb, p[:, 0], p[:, 1], p[:, 2] + 0.5 * L])
     if trails is None:
-        pts, present = _padded(s.trails)
-        trails = trail_rows(ned_to_enu(pts), present, rgb)
-    out = [_entities(ts, _strings(3, "vehicle/{}", keys), _message(_ARROWS, arrow), _message(_TEXTS, label)),
-           _entities(ts, _strings(3, "slot/{}", keys), _message(_SPHERES, sphere)),
-           _entities(ts, _strings(3, "trail/{}", keys), trails),
+        ned, present = _padded(s.trails)
+        trails = (ned_to_enu(ned), present)
+    pts, present = trails
+    n, m = present.shape
+    out = [_kept_entities(ts, vehicles, ("vehicle", keys, L), _vehicle_body(keys, L)),
+           _kept_entities(ts, np.column_stack([ned_to_enu(s.slot), rgb]), ("slot", keys, L), _slot_body(keys, L)),
+           _kept_entities(ts, np.concatenate([pts.reshape(n, 3 * m), rgb], axis=1),
+                          ("trail", keys, present.tobytes()), _trail_body(keys, present)),
            _pair_entity(ts, "graph", p, s.edges, (0.8, 0.8, 0.8), 0.5, 1.0),
            _pair_entity(ts, "safety/active", p, s.active_pairs, (1.0, 0.1, 0.1), 1.0, 4.0)]
     if s.fence is not None:

@@ -76,3 +76,16 @@ def test_a_vehicle_never_heard_has_no_link_age() -> None:
     pt.on_telemetry(np.array([80]), np.array([9]))  # now every vehicle is heard: every age a number
     status = orjson.loads(pt.on_tick(100, 0.0, 1, [3, 5, 9], np.zeros((3, 3)))[0][2])
     assert [r["age_s"] for r in status["link"]] == [60e-9, 40e-9, 20e-9]
+
+
+def test_slots_of_the_whole_fleet_are_the_masked_mean() -> None:
+    pt = _painter()
+    rng = np.random.default_rng(8)
+    for k in range(20):
+        pt.p[:] = rng.normal(size=(3, 3)) * 10.0 ** rng.integers(-3, 4)
+        t_s = 0.05 * k
+        delta = pt._delta(t_s)
+        live = np.ones(3, bool)
+        want = pt.p.copy()
+        want[:, :2] = (pt.p[live, :2] - delta[live]).mean(axis=0) + delta  # the general path's arithmetic
+        assert np.array_equal(pt.slots(t_s, live), want)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from test_live_scene import _state
 
-from swarm_mav.live.scene import ned_to_enu, scene_update, vehicle_colors
-from swarm_mav.live.scene_bytes import _padded, scene_bytes, trail_rows
+from swarm_mav.live.scene import ned_to_enu, scene_update
+from swarm_mav.live.scene_bytes import _padded, scene_bytes
 
 
 def _same(s) -> bytes:
@@ -52,25 +52,29 @@ def test_network_keys_and_many_vehicles_long_lengths() -> None:
     assert len(got) > 1 << 16
 
 
-def test_kept_trail_rows_are_the_rows_made_from_the_trails() -> None:
+def test_trails_given_as_a_ring_are_the_trails_of_the_state() -> None:
+    """The painter hands its ring ((N, L, 3) ENU and which points are shown) instead of s.trails;
+    a kept layout is reused while the timestamp's length, the shown points and the zeros stay."""
     rng = np.random.default_rng(2)
     s = _state(5, trails=[rng.normal(size=(k, 3)) for k in (0, 1, 2, 7, 20)])
     pts, present = _padded(s.trails)
     assert present.sum(axis=1).tolist() == [0, 1, 2, 7, 20]
-    rows = trail_rows(ned_to_enu(pts), present, vehicle_colors(s.active))
-    assert scene_bytes(s, trails=rows) == scene_update(s).encode()
-    other = trail_rows(ned_to_enu(pts), present, vehicle_colors(np.zeros(5, bool)))  # grey trails
-    assert scene_bytes(s, trails=other) != scene_update(s).encode()
+    for t_ns in (0, 5, 1_000_000_000, 1_500_000_123, 2_500_000_000):  # timestamps of 0 to 11 bytes
+        moved = _state(5, trails=[t + 1.0 for t in s.trails], t_ns=t_ns, p=s.p + t_ns / 1e9)
+        assert scene_bytes(moved, trails=(ned_to_enu(pts + 1.0), present)) == scene_update(moved).encode()
+    grey = _state(5, trails=s.trails, active=np.zeros(5, bool))
+    assert scene_bytes(grey, trails=(ned_to_enu(pts), present)) == scene_update(grey).encode()
+    assert scene_bytes(grey) != scene_bytes(s)
 
 
-def test_a_large_painter_writes_the_scene_its_objects_encode() -> None:
-    """From SCENE_BYTES_FROM vehicles on, on_tick writes scene_bytes' bytes: those of the scene
-    built as objects from scratch, with kept trail rows, while vehicles leave and the ring wraps."""
+def test_a_painter_of_100_writes_the_scene_its_objects_encode() -> None:
+    """on_tick writes scene_bytes' bytes: those of the scene built as objects from scratch, with the
+    kept ring and layouts, while vehicles leave and the ring wraps."""
     from swarm_mav.control.formation import ConstantFormation
     from swarm_mav.control.reference import ConstantReference
-    from swarm_mav.live.painter import SCENE_BYTES_FROM, LivePainter, PainterSetup
+    from swarm_mav.live.painter import LivePainter, PainterSetup
 
-    N = SCENE_BYTES_FROM
+    N = 100
     rng = np.random.default_rng(4)
     setup = PainterSetup(np.arange(N) + 257, ConstantFormation(rng.normal(size=(N, 2))),
                          ConstantReference(np.array([1.0, 0.0])), False,
