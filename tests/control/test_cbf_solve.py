@@ -531,7 +531,8 @@ def test_one_active_from_the_ranking_is_the_projection_on_each_vehicles_most_vio
     b = np.einsum("ij,ij->i", a, xn[owner]) - rng.normal(size=len(owner)) * 2.0
     b[1::9] = b[::9][:len(b[1::9])]  # some tied rows
     a[1::9] = a[::9][:len(a[1::9])]
-    cons = cbf_solve.Constraints(owner, np.full(len(owner), -1), np.full(len(owner), cbf_solve.KIND_FENCE, np.uint8), a, b)
+    kind = np.full(len(owner), cbf_solve.KIND_FENCE, np.uint8)
+    cons = cbf_solve.Constraints(owner, np.full(len(owner), -1), kind, a, b)
     slack = np.einsum("ij,ij->i", a, xn.take(owner, axis=0)) - b
     n_viol, cand, ok = cbf_solve._one_active(xn, cons, slack, 4.0)
     ranked = cbf_closed_form.rank_rows(xn, owner, a, b, n_viol > 0, slack=slack)
