@@ -17,6 +17,8 @@ from itertools import combinations
 
 import numpy as np
 
+from swarm_mav.control.cbf_rows import dot_rows
+
 __all__ = ["Ranked", "few_active", "no_command", "one_active", "rank_rows"]
 
 FEAS_TOL = 1e-7  # the same tolerance as the solvers' check (cbf_qp.FEAS_TOL)
@@ -36,7 +38,7 @@ def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
     rows = np.flatnonzero(todo[owner])
     own = owner.take(rows)
     if slack is None:
-        slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
+        slack = dot_rows(a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
     else:
         slack = slack.take(rows)
     order = np.lexsort((-slack, own))
@@ -71,9 +73,9 @@ def one_active(xn: np.ndarray, a: np.ndarray, b: np.ndarray, slack: np.ndarray, 
     veh, R, rows, row_pos = ranked
     top = R[:, 0]
     cand = xn.take(veh, axis=0) - slack.take(top)[:, None] * a.take(top, axis=0)
-    miss = np.einsum("ij,ij->i", a.take(rows, axis=0), cand.take(row_pos, axis=0)) - b.take(rows) > FEAS_TOL
+    miss = dot_rows(a.take(rows, axis=0), cand.take(row_pos, axis=0)) - b.take(rows) > FEAS_TOL
     bad = np.bincount(row_pos[miss], minlength=len(veh)) > 0
-    return cand, ~bad & (np.sqrt(np.einsum("ij,ij->i", cand, cand)) <= limit)
+    return cand, ~bad & (np.sqrt(dot_rows(cand, cand)) <= limit)
 
 
 def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
@@ -113,7 +115,7 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         S = R[use[:, None], combos[c]]
         project = _project2 if combos.shape[1] == 2 else _project3
         cand, valid = project(x0.take(use, axis=0), a.take(S, axis=0), b.take(S))
-        valid &= np.einsum("ij,ij->i", cand, cand) <= limit * limit
+        valid &= dot_rows(cand, cand) <= limit * limit
         valid &= ~_misses(a_rows, b_rows, row_pos, use, cand, T)
         at = np.flatnonzero(valid)
         first = at.take(np.flatnonzero(_run_starts(use.take(at))))  # each vehicle's first valid candidate
@@ -144,7 +146,7 @@ def _misses(a_rows: np.ndarray, b_rows: np.ndarray, row_pos: np.ndarray, use: np
     row = np.repeat(np.arange(len(row_pos)), reps)
     skip = np.repeat(np.cumsum(reps) - reps, reps)  # where each row's run of candidates starts
     which = (np.cumsum(per) - per).take(row_pos.take(row)) + np.arange(len(row)) - skip
-    miss = np.einsum("ij,ij->i", a_rows.take(row, axis=0), cand.take(which, axis=0)) - b_rows.take(row) > FEAS_TOL
+    miss = dot_rows(a_rows.take(row, axis=0), cand.take(which, axis=0)) - b_rows.take(row) > FEAS_TOL
     return np.bincount(which[miss], minlength=len(use)) > 0
 
 
@@ -173,7 +175,7 @@ def no_command(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     i, j = rows[:, [c[0] for c in pairs]].ravel(), rows[:, [c[1] for c in pairs]].ravel()
     s = a.take(i, axis=0) + a.take(j, axis=0)
     both = b.take(i) + b.take(j)
-    proved = both < -np.sqrt(np.einsum("ij,ij->i", s, s)) * limit - PROOF_MARGIN
+    proved = both < -np.sqrt(dot_rows(s, s)) * limit - PROOF_MARGIN
     hit |= (has[:, [c[1] for c in pairs]] & proved.reshape(len(veh), len(pairs))).any(axis=1)
     out[veh[hit]] = True
     return out
@@ -184,12 +186,12 @@ def _project2(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
     the 2 x 2 Gram system [[1, c], [c, 1]] lam = A x0 - b in closed form. (x, lam >= 0 and the
     rows not parallel)."""
     a1, a2 = A[:, 0], A[:, 1]
-    c = np.einsum("ij,ij->i", a1, a2)
+    c = dot_rows(a1, a2)
     det = 1.0 - c * c
     good = det > GRAM_MIN
     det = np.where(good, det, 1.0)
-    s1 = np.einsum("ij,ij->i", a1, x0) - b[:, 0]
-    s2 = np.einsum("ij,ij->i", a2, x0) - b[:, 1]
+    s1 = dot_rows(a1, x0) - b[:, 0]
+    s2 = dot_rows(a2, x0) - b[:, 1]
     l1, l2 = (s1 - c * s2) / det, (s2 - c * s1) / det
     return x0 - l1[:, None] * a1 - l2[:, None] * a2, good & (l1 >= -1e-12) & (l2 >= -1e-12)
 
@@ -200,13 +202,13 @@ def _project3(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
     rows of A^-T are the cross products over det). (x, lam >= 0 and det not ~0)."""
     a1, a2, a3 = A[:, 0], A[:, 1], A[:, 2]
     c23, c31, c12 = _cross(a2, a3), _cross(a3, a1), _cross(a1, a2)
-    det = np.einsum("ij,ij->i", a1, c23)
+    det = dot_rows(a1, c23)
     good = np.abs(det) > GRAM_MIN
     det = np.where(good, det, 1.0)[:, None]
     x = (b[:, 0, None] * c23 + b[:, 1, None] * c31 + b[:, 2, None] * c12) / det
     y = (x0 - x) / det
-    lam = np.column_stack([np.einsum("ij,ij->i", y, c23), np.einsum("ij,ij->i", y, c31),
-                           np.einsum("ij,ij->i", y, c12)])
+    lam = np.column_stack([dot_rows(y, c23), dot_rows(y, c31),
+                           dot_rows(y, c12)])
     return x, good & (lam >= -1e-12).all(axis=1)
 
 

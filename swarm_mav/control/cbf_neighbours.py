@@ -46,6 +46,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm_mav.control.cbf_rows import dot_rows
+
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
 
@@ -246,8 +248,8 @@ def split_bound(diff: np.ndarray, d: np.ndarray, xn_j: np.ndarray, dev_i: np.nda
     k = xn_j.shape[1]
     dp, dxn = diff[:, :k], diff[:, 2 * k:]
     m = xn_j + 0.5 * dxn
-    am = np.abs(np.einsum("ij,ij->i", dp, m)) / d
-    adx = -np.einsum("ij,ij->i", dp, dxn) / d
+    am = np.abs(dot_rows(dp, m)) / d
+    adx = -dot_rows(dp, dxn) / d
     return np.maximum(np.minimum(limit + am, np.maximum(dev_i, dev_j) + 0.5 * adx), 0.0)
 
 
@@ -305,7 +307,7 @@ def _contracting_bound(params: FilterParams, p: np.ndarray, v: np.ndarray) -> tu
         return None
     G, res, pc = fit
     lam = max(0.0, -float(np.linalg.eigvalsh(0.5 * (G + G.T))[0]))
-    extent = 2.0 * float(np.sqrt(np.einsum("ij,ij->i", pc, pc).max()))
+    extent = 2.0 * float(np.sqrt(dot_rows(pc, pc).max()))
     return _row_norm(res), lambda w, reach: _contracting_radius(params, w, reach, lam, extent)
 
 
@@ -406,7 +408,7 @@ def _finding(p: np.ndarray, r: float) -> float:
     if len(p) < 2:
         return r
     step = p[1:] - p[:-1]
-    r_pair = float(np.sqrt(np.einsum("ij,ij->i", step, step).min())) * (1.0 + 1e-9)
+    r_pair = float(np.sqrt(dot_rows(step, step).min())) * (1.0 + 1e-9)
     return r_pair if r < r_pair <= 2.0 * r else r
 
 
@@ -422,4 +424,4 @@ def _nearest(tree: cKDTree, p: np.ndarray) -> float:
 
 
 def _row_norm(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", x, x))
+    return np.sqrt(dot_rows(x, x))

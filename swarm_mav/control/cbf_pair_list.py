@@ -40,6 +40,7 @@ from swarm_mav.control.cbf_neighbours import (
     _tree_pairs,
     pair_radius,
 )
+from swarm_mav.control.cbf_rows import dot_rows
 
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
@@ -97,7 +98,7 @@ def _drift(centred: np.ndarray, proj: np.ndarray, dx: np.ndarray) -> tuple[float
     dc = dx - np.add.reduce(dx, axis=0) / len(dx)
     H = proj @ dc
     r = dc - centred @ H
-    return float(np.sqrt(np.einsum("ij,ij->", H, H))), float(np.sqrt(np.einsum("ij,ij->i", r, r).max()))
+    return float(np.sqrt(np.einsum("ij,ij->", H, H))), float(np.sqrt(dot_rows(r, r).max()))
 
 
 def _build(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams) -> PairList | None:
@@ -110,8 +111,8 @@ def _build(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams) 
         return None
     G, res, pc = fit
     g = float(np.linalg.norm(G, 2)) + K_MAX
-    extent = 2.0 * float(np.sqrt(np.einsum("ij,ij->i", pc, pc).max()))
-    s = np.sqrt(np.einsum("ij,ij->i", res, res)) + SKIN_V_MPS
+    extent = 2.0 * float(np.sqrt(dot_rows(pc, pc).max()))
+    s = np.sqrt(dot_rows(res, res)) + SKIN_V_MPS
     pad, stretch = 2.0 * SKIN_P_M, 1.0 + ETA
 
     def radius(c: np.ndarray | float, reach: np.ndarray | float) -> np.ndarray:
@@ -120,12 +121,12 @@ def _build(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams) 
     if not np.isfinite(radius(2.0 * s.max(), params.limit)):
         return None
     step = pi[1:] - pi[:-1]
-    d_up = float(np.sqrt(np.einsum("ij,ij->i", step, step).min()))
+    d_up = float(np.sqrt(dot_rows(step, step).min()))
     floor = stretch * (stretch * d_up + 4.0 * SKIN_P_M) * (1.0 + 1e-9)
     reach = np.full(len(idx), params.limit)
     both, diff, d, closest = _tree_pairs(cKDTree(pi), p, v, None, idx, s, reach, _join_max, radius, floor)
     k = p.shape[1]
-    w = np.sqrt(np.einsum("ij,ij->i", diff[:, k:2 * k], diff[:, k:2 * k]))
+    w = np.sqrt(dot_rows(diff[:, k:2 * k], diff[:, k:2 * k]))
     near = d < stretch * (pair_radius(params, w + K_MAX * d + 2.0 * SKIN_V_MPS, params.limit) + pad) * (1.0 + 1e-9)
     near |= d <= stretch * (stretch * closest + 4.0 * SKIN_P_M) * (1.0 + 1e-9)
     w_, V = np.linalg.eigh(pc.T @ pc)
@@ -139,7 +140,7 @@ def _in_radius(pairs: np.ndarray, p: np.ndarray, v: np.ndarray, params: FilterPa
     k = p.shape[1]
     pv = np.hstack([p, v])
     diff = pv.take(pairs[:, 0], axis=0) - pv.take(pairs[:, 1], axis=0)
-    d = np.sqrt(np.einsum("ij,ij->i", diff[:, :k], diff[:, :k]))
-    w = np.sqrt(np.einsum("ij,ij->i", diff[:, k:], diff[:, k:]))
+    d = np.sqrt(dot_rows(diff[:, :k], diff[:, :k]))
+    w = np.sqrt(dot_rows(diff[:, k:], diff[:, k:]))
     closest = float(d.min()) if len(d) else float("inf")
     return pairs[d < pair_radius(params, w, params.limit)], closest

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from swarm_mav.control.cbf_rows import dot_rows
 from swarm_mav.control.norms import row_norms
 
 if TYPE_CHECKING:
@@ -267,7 +268,7 @@ def solve_group(xn: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
 def _broken(x: np.ndarray, own: np.ndarray, oth: np.ndarray, a: np.ndarray, h: np.ndarray,
             links: np.ndarray) -> np.ndarray:
     """(len(links),) the pair rows `links` that the commands x break."""
-    lhs = np.einsum("ij,ij->i", a[links], x[own[links]] - x[oth[links]])
+    lhs = dot_rows(a[links], x[own[links]] - x[oth[links]])
     return lhs - h[links] > FEAS_TOL
 
 

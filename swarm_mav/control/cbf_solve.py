@@ -18,6 +18,7 @@ import numpy as np
 
 from swarm_mav.control.cbf_closed_form import few_active, no_command, one_active, rank_rows
 from swarm_mav.control.cbf_qp import FEAS_TOL, Memo, Problem, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.cbf_rows import dot_rows
 from swarm_mav.control.norms import row_norms
 
 if TYPE_CHECKING:
@@ -78,7 +79,7 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     cand = xn.copy()
     cand[cons.owner.take(top)] -= slack.take(top)[:, None] * cons.a.take(top, axis=0)
     hit = n_viol > 0
-    miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
+    miss = (dot_rows(cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
     bad = np.bincount(cons.owner[miss], minlength=N) > 0
     ok = hit & ~bad & (row_norms(cand) <= limit)
     return n_viol, cand, ok
@@ -120,7 +121,7 @@ def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     """`solve_pass` of the vehicles xn (N, k), v (N, k) under their rows cons (owner-sorted). With the
     closed forms, the rows of the vehicles that break one are ranked once (`rank_rows`) for all of them:
     one binding row (`one_active`, rank 0), two or three (`few_active`), none within the limit (`no_command`)."""
-    slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
+    slack = dot_rows(cons.a, xn.take(cons.owner, axis=0)) - cons.b
     x = xn.copy()
     ranked = None  # the closed forms' ranking of each vehicle's rows
     if params.closed_form:
@@ -177,7 +178,7 @@ def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
     h = cons.b[rows].copy()
     h[pair] += cons.b[rev[rows[pair]]]
     out = pair & ~inside
-    h[out] -= np.einsum("ij,ij->i", cons.a[rev[rows[out]]], x[other[out]])
+    h[out] -= dot_rows(cons.a[rev[rows[out]]], x[other[out]])
     return pos[cons.owner[rows]], np.where(inside, pos[other], -1), cons.a[rows], h
 
 
@@ -223,7 +224,7 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     fixed[group] = True
     facing = np.flatnonzero((cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner])  # rows to the group
     back = rev.take(facing)  # the group members' rows of those pairs: what each missed its half by
-    miss = np.einsum("ij,ij->i", cons.a.take(back, axis=0), x.take(cons.owner.take(back), axis=0)) - cons.b.take(back)
+    miss = dot_rows(cons.a.take(back, axis=0), x.take(cons.owner.take(back), axis=0)) - cons.b.take(back)
     over = miss > FEAS_TOL
     take = np.zeros(len(cons), dtype=bool)
     take[facing[over]] = True
@@ -314,7 +315,7 @@ def binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
              braked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n_active (N,), kinds (N,) uint8, pairs (M, 2)) of the rows that bind at x."""
     N = len(x)
-    tight = np.einsum("ij,ij->i", cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
+    tight = dot_rows(cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
     tight &= changed.take(cons.owner)
     n_active = np.bincount(cons.owner[tight], minlength=N)
     kinds = np.zeros(N, dtype=np.uint8)

@@ -43,6 +43,7 @@ from swarm_mav.control.cbf_neighbours import (
     pair_radius,
 )
 from swarm_mav.control.cbf_pair_list import ETA, _drift
+from swarm_mav.control.cbf_rows import dot_rows
 
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
@@ -128,7 +129,7 @@ def _build(tree: cKDTree, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx: np.
         return stretch * (pair_radius(params, w, reach) + pad) * (1.0 + 1e-9)
 
     step = pi[1:] - pi[:-1]
-    d_up = float(np.sqrt(np.einsum("ij,ij->i", step, step).min())) if len(pi) > 1 else 0.0
+    d_up = float(np.sqrt(dot_rows(step, step).min())) if len(pi) > 1 else 0.0
     floor = stretch * (stretch * d_up + 4.0 * SKIN_P_M) * (1.0 + 1e-9)
     both, _, d, closest = _tree_pairs(tree, p, v, xn, idx, s_top, q_top, join, radius, floor)
     pos = np.full(len(p), -1)

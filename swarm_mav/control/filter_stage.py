@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_mav.control.cbf_pair_list import PairList, kept_pairs
+from swarm_mav.control.cbf_rows import dot_rows
 from swarm_mav.control.cbf_split_list import SplitList
 from swarm_mav.control.safety_filter import (
     DEV_GROW,
@@ -86,7 +87,7 @@ def filter_step(state: FilterState, t_s: float, p: np.ndarray, v: np.ndarray, x_
                      keep=params.split == "nominal")
     cut = np.where((r.kinds & KIND_PAIR) > 0, progress_cut(x, r.command), 0.0)
     dx = r.command - x
-    deviation = DEV_GROW * np.sqrt(np.einsum("ij,ij->i", dx, dx)) if params.split == "nominal" else None
+    deviation = DEV_GROW * np.sqrt(dot_rows(dx, dx)) if params.split == "nominal" else None
     if turned.any() or yielding.any():
         kinds = r.kinds.copy()
         kinds[turned] |= FLAG_DEADLOCK
@@ -102,8 +103,8 @@ def progress_cut(x_nominal: np.ndarray, x: np.ndarray) -> np.ndarray:
     """(N,) in [0, 1]: the share of each nominal's progress that the command x takes away,
     1 - (x . x_nominal) / |x_nominal|^2, clipped (1 for a command that stops, or reverses, 0 for a
     zero nominal)."""
-    n2 = np.einsum("ij,ij->i", x_nominal, x_nominal)
-    along = np.einsum("ij,ij->i", x, x_nominal) / np.where(n2 > 0, n2, 1.0)
+    n2 = dot_rows(x_nominal, x_nominal)
+    along = dot_rows(x, x_nominal) / np.where(n2 > 0, n2, 1.0)
     return np.where(n2 > 0, np.clip(1.0 - along, 0.0, 1.0), 0.0)
 
 

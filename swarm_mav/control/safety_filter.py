@@ -57,6 +57,7 @@ from scipy.spatial import cKDTree
 
 from swarm_mav.control.cbf_neighbours import Spreads, alike, candidate_pairs, grown_pairs, pair_radius, vehicle_spreads
 from swarm_mav.control.cbf_qp import FEAS_TOL
+from swarm_mav.control.cbf_rows import dot_rows
 from swarm_mav.control.cbf_solve import (
     FLAG_BRAKED,
     FLAG_DEADLOCK,
@@ -181,7 +182,7 @@ def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
     dv = v.take(own, axis=0) - v.take(oth, axis=0)
     d = np.maximum(np.linalg.norm(dp, axis=1), GAP_FLOOR_M)
     a = -dp / d[:, None]
-    pv = np.einsum("ij,ij->i", dp, dv) / d  # range rate: < 0 when closing
+    pv = dot_rows(dp, dv) / d  # range rate: < 0 when closing
     if params.mode == "velocity":
         w = np.maximum(-pv, 0.0)
         Ds = params.separation_m + params.lag_s * w + w * w / (4.0 * params.alpha_mps2)
@@ -192,7 +193,7 @@ def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
     Ds = params.separation_m + params.dt_s * np.maximum(-pv, 0.0)
     root = np.sqrt(2.0 * A * np.maximum(d - Ds, GAP_FLOOR_M))
     h = root + pv
-    b = params.gamma * h**3 * d + np.einsum("ij,ij->i", dv, dv) - pv * pv + A * pv * d / root
+    b = params.gamma * h**3 * d + dot_rows(dv, dv) - pv * pv + A * pv * d / root
     return a, b / (2.0 * d)
 
 
@@ -230,15 +231,15 @@ def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterPar
     R = params.geofence_radius_m
     if R is not None and idx.size:
         xy, vxy = p[idx, :2], v[idx, :2]
-        r = np.sqrt(np.einsum("ij,ij->i", xy, xy))
+        r = np.sqrt(dot_rows(xy, xy))
         far = r > 1e-6  # at the centre there is no outward direction (and no fence nearby)
         if bound is not None:  # and only where b can be under the bound (`_fence_floor`)
-            far &= _fence_floor(R - params.margin_m - r, r, np.sqrt(np.einsum("ij,ij->i", vxy, vxy)), params) < bound
+            far &= _fence_floor(R - params.margin_m - r, r, np.sqrt(dot_rows(vxy, vxy)), params) < bound
         i, xy, vxy, r = idx[far], xy[far], vxy[far], r[far]
         n = np.zeros((len(i), k))
         n[:, :2] = xy / r[:, None]
-        w = np.einsum("ij,ij->i", n[:, :2], vxy)
-        vt2 = np.maximum(np.einsum("ij,ij->i", vxy, vxy) - w * w, 0.0)
+        w = dot_rows(n[:, :2], vxy)
+        vt2 = np.maximum(dot_rows(vxy, vxy) - w * w, 0.0)
         out.append((i, n, _wall_rows(n, R - params.margin_m - r, w, params, vt2 / r), KIND_FENCE))
     H = params.max_altitude_m
     if H is not None and k == 3 and idx.size:
@@ -291,7 +292,7 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
         if per is not None:
             keep = b < per.take(i)
             if nominal is not None and deviation is not None:  # and only where it can bind within the deviation
-                keep &= b - np.einsum("ij,ij->i", a, nominal.take(i, axis=0)) < deviation.take(i)
+                keep &= b - dot_rows(a, nominal.take(i, axis=0)) < deviation.take(i)
             i, a, b = i[keep], a[keep], b[keep]
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
@@ -317,12 +318,12 @@ def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, 
     longer than that breaks none) and its half slack under dev (nor one that deviates no more).
     Returns (own, oth, a, b of own's rows, b of oth's rows)."""
     x_own, x_oth = xn.take(own, axis=0), xn.take(oth, axis=0)
-    am = 0.5 * np.einsum("ij,ij->i", a, x_own + x_oth)
+    am = 0.5 * dot_rows(a, x_own + x_oth)
     b_own, b_oth = b + am, b - am
     if per is not None:
         keep_own, keep_oth = b_own < per.take(own), b_oth < per.take(oth)
         if dev is not None:
-            half_slack = b - 0.5 * np.einsum("ij,ij->i", a, x_own - x_oth)
+            half_slack = b - 0.5 * dot_rows(a, x_own - x_oth)
             keep_own &= half_slack < dev.take(own)
             keep_oth &= half_slack < dev.take(oth)
         keep = keep_own | keep_oth
@@ -400,7 +401,7 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
     the fleet solved again."""
     reach = np.full(len(p), params.limit)
     if params.mode == "velocity":  # acceleration mode: near a conflict the nominal is mostly saturated
-        reach = np.minimum(np.sqrt(np.einsum("ij,ij->i", xn, xn)), params.limit)
+        reach = np.minimum(np.sqrt(dot_rows(xn, xn)), params.limit)
     solved = None  # the last round's passes (`cbf_solve.kept_pass`)
     while True:
         pairs, min_sep = _pairs(tree, p, v, idx, reach, params)
@@ -412,7 +413,7 @@ def _fleet_half(tree: _Search, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx
             reach[inside] = params.limit
             continue
         x, changed, braked, first, solved = solve_rows(xn, v, cons, params, solved)
-        longest = np.sqrt(np.maximum(np.einsum("ij,ij->i", x, x), np.einsum("ij,ij->i", first, first)))
+        longest = np.sqrt(np.maximum(dot_rows(x, x), dot_rows(first, first)))
         over = (longest > reach + FEAS_TOL) & (reach < params.limit)
         if not over.any():
             return x, changed, braked, cons, min_sep
@@ -450,7 +451,7 @@ def _fleet_nominal(tree_of: Callable[[], cKDTree] | None, p: np.ndarray, v: np.n
                                  fences=fences)
         x, changed, braked, first, solved = solve_rows(xn, v, cons, params, solved)
         dx, d1 = x - xn, first - xn
-        moved = np.sqrt(np.maximum(np.einsum("ij,ij->i", dx, dx), np.einsum("ij,ij->i", d1, d1)))
+        moved = np.sqrt(np.maximum(dot_rows(dx, dx), dot_rows(d1, d1)))
         over = (moved > dev + FEAS_TOL) & (dev < full)
         if not over.any():
             return x, changed, braked, cons, min_sep, listed
