@@ -128,6 +128,7 @@ def write_capture(cap: dict[str, Any], compression: str, path: Path, *, per_vehi
     mission = {"t_ns": 0, "mission_yaml": text, "source": "run", "versions": software_versions(), "extra": {}}
     sink = McapSink(path, mission, compression=compression, chunk_size=1 << 20, flush_interval_s=1.0,
                     per_vehicle_max=per_vehicle_max, poses_rate_hz=10.0, painter=painter)
+    sink.defer_statuses()
     items = 0
     c0 = None  # the clock starts at the first tick: the formation phase's items only
     for data in cap["batches"]:
@@ -142,6 +143,7 @@ def write_capture(cap: dict[str, Any], compression: str, path: Path, *, per_vehi
                 sink.writer.flush()
             else:
                 sink.handle(item)
+        sink.end_batch()  # (as the writer process does after each batch)
     sink.finish({})
     if prof is not None:
         prof.disable()

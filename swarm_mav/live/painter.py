@@ -12,7 +12,9 @@ positions (the trails). Given the mission's formation and reference, it turns ea
   STATUS_VEHICLES_PER_S / N Hz of log time (10 Hz at 1,000 vehicles: a status there costs the
   writer ~2.5 ms, its k-d tree, hull and link table): formation error, closest approach,
   reference estimate error, link health per vehicle (see `status`; `fresh`: a sample since the
-  previous status);
+  previous status). In the writer process (`defer_statuses`) the whole fleet's statuses of a
+  batch of items are computed at once when it ends (`take_statuses`): the same bytes, each at
+  its tick's log time;
 - /swarm/scene    (foxglove.SceneUpdate, protobuf) at `scene_rate_hz` of log time (by default
   10 Hz up to 50 vehicles, then 500 / N Hz, so a large swarm's scenes cost the writer no more);
 - /swarm/vehicles (JSON) with each scene: the vehicles table;
@@ -25,6 +27,7 @@ each scene draws the pairs active at any tick since the previous scene.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from itertools import groupby
 from typing import Any
 
 import numpy as np
@@ -44,9 +47,11 @@ from swarm_mav.live.scene import (
 )
 from swarm_mav.live.scene_bytes import scene_bytes
 from swarm_mav.live.status import (
+    SMALL_FLEET,
     STATUS_TOPIC,
     VEHICLES_TOPIC,
     swarm_status,
+    swarm_statuses,
     vehicles_table,
 )
 from swarm_mav.record.schema import LOG_TOPIC
@@ -130,6 +135,11 @@ class LivePainter:
         self.status_rate_hz = None if N <= STATUS_EVERY_TICK_MAX else STATUS_VEHICLES_PER_S / N  # None: every tick
         self._status_period_ns = 0 if self.status_rate_hz is None else int(1e9 / self.status_rate_hz)
         self._next_status_ns: int | None = None
+        # defer_statuses: a tick's status is only noted, and computed with the others noted when
+        # `take_statuses` is called (the writer process: at the end of each batch it receives)
+        self.defer_statuses = False
+        self._deferred: list[tuple[Any, ...]] = []
+        self._done: list[tuple[int, LiveMessage]] = []
         self._index = np.full(KEY_SPACE, -1, dtype=np.int64)  # by vehicle key (network, sysid)
         self._index[setup.sysids] = np.arange(N)
         self._order = np.arange(N)
@@ -202,8 +212,9 @@ class LivePainter:
         out = []
         if self._next_status_ns is None or t_ns >= self._next_status_ns:
             self._next_status_ns = t_ns + self._status_period_ns
-            out.append((STATUS_TOPIC, "status", _json(self._status(t_ns, t_s, tick, rows, active, vd_hat,
-                                                                     len(ids), ok))))
+            status = self._status(t_ns, t_s, tick, rows, active, vd_hat, len(ids), ok)
+            if status is not None:
+                out.append((STATUS_TOPIC, "status", _json(status)))
             self._fresh[:] = False
         if self._next_scene_ns is None or t_ns >= self._next_scene_ns:
             self._next_scene_ns = t_ns + self._scene_period_ns
@@ -237,8 +248,9 @@ class LivePainter:
         return age if np.count_nonzero(seen) == len(seen) else np.where(seen, age, np.nan)
 
     def _status(self, t_ns: int, t_s: float, tick: int, rows: np.ndarray, active: np.ndarray,
-                vd_hat: Any, m: int, ok: np.ndarray | None) -> dict[str, Any]:
-        """ok : (m,) which of the tick's m rows are the mission's vehicles, None for all of them."""
+                vd_hat: Any, m: int, ok: np.ndarray | None) -> dict[str, Any] | None:
+        """ok : (m,) which of the tick's m rows are the mission's vehicles, None for all of them.
+        None: kept for `take_statuses` (defer_statuses, the whole fleet)."""
         delta = self._delta(t_s)
         vd_full = v_d = None
         if self.setup.partial and vd_hat is not None:
@@ -247,8 +259,29 @@ class LivePainter:
             vd_full = np.zeros((len(self.setup.sysids), vd.shape[1]))
             vd_full[rows] = vd
             v_d = np.asarray(self.setup.reference.v_d(t_s), dtype=float)
+        if self.defer_statuses and ok is None and 2 <= len(rows) < SMALL_FLEET:
+            self._deferred.append((t_ns, tick, self.p.copy(), delta, self._age_s(t_ns), self._fresh.copy(),
+                                   vd_full, v_d))
+            return None
         return swarm_status(t_ns, tick, self.setup.sysids, self.p, delta, active, self._age_s(t_ns),
                             self._fresh, vd_full, v_d)
+
+    def take_statuses(self) -> list[tuple[int, LiveMessage]]:
+        """The statuses kept by defer_statuses since the last call, as (log time, message), in tick order."""
+        self._take_deferred()
+        done, self._done = self._done, []
+        return done
+
+    def _take_deferred(self) -> None:
+        """Compute the kept statuses: at once for each run of ticks that all have a reference
+        estimate or all have none."""
+        kept, self._deferred = self._deferred, []
+        for with_vd, run in groupby(kept, key=lambda k: k[6] is not None):
+            t_ns, ticks, p, delta, age, fresh, vd, v_d = zip(*run, strict=True)
+            msgs = swarm_statuses(list(t_ns), list(ticks), self.setup.sysids, np.stack(p), np.stack(delta),
+                                  np.stack(age), np.stack(fresh), np.stack(vd) if with_vd else None,
+                                  np.stack(v_d) if with_vd else None)
+            self._done.extend((t, (STATUS_TOPIC, "status", _json(msg))) for t, msg in zip(t_ns, msgs, strict=True))
 
     def _delta(self, t_s: float) -> np.ndarray:
         """The formation's delta(t_s), kept for the tick's scene (the status computes it first)."""

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
+from swarm_mav.control.norms import row_norms
 from swarm_mav.record.schema import STATUS_TOPIC, VEHICLES_TOPIC
 from swarm_mav.vehicle_key import NETWORK_STRIDE
 
@@ -42,6 +43,7 @@ __all__ = [
     "closest_approach",
     "formation_error_now",
     "swarm_status",
+    "swarm_statuses",
     "vehicles_table",
 ]
 
@@ -114,8 +116,15 @@ def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta:
     ref_err = None
     if vd_hat is not None and v_d is not None and count:
         vd = np.asarray(vd_hat, dtype=float)
-        ref_err = float(np.linalg.norm((vd if whole else vd[act]) - np.asarray(v_d), axis=1).max())
-    ids = sysids if whole else sysids[act]
+        ref_err = float(row_norms((vd if whole else vd[act]) - np.asarray(v_d)).max())
+    return _status(t_ns, tick, sysids, sysids if whole else sysids[act], int(count), ferr, close, ref_err,
+                   sample_age_s, fresh)
+
+
+def _status(t_ns: int, tick: int, sysids: np.ndarray, ids: np.ndarray, count: int, ferr: float,
+            close: tuple[float, int, int] | None, ref_err: float | None, sample_age_s: Any, fresh: Any
+            ) -> dict[str, Any]:
+    """The message from its numbers; ids : the vehicles in the formation (close's indices are theirs)."""
     age = np.asarray(sample_age_s, dtype=float)
     return {
         "t_ns": int(t_ns),
@@ -127,12 +136,40 @@ def swarm_status(t_ns: int, tick: int, sysids: np.ndarray, p: np.ndarray, delta:
         "closest_pair_network": None if close is None else [int(ids[close[1]]) // NETWORK_STRIDE,
                                                             int(ids[close[2]]) // NETWORK_STRIDE],
         "reference_estimate_error_mps": _finite(ref_err),
-        "vehicles_in_formation": int(count),
+        "vehicles_in_formation": count,
         # NaN ages (never heard) are written as null by the recorder's JSON (orjson)
         "link": [{"network": s // NETWORK_STRIDE, "sysid": s % NETWORK_STRIDE, "age_s": a, "fresh": f}
                  for s, a, f in zip(sysids.tolist(), age.tolist(), np.asarray(fresh, dtype=bool).tolist(),
                                     strict=True)],
     }
+
+
+def swarm_statuses(t_ns: list[int], ticks: list[int], sysids: np.ndarray, p: np.ndarray, delta: np.ndarray,
+                   sample_age_s: np.ndarray, fresh: np.ndarray, vd_hat: np.ndarray | None = None,
+                   v_d: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """`swarm_status` of K ticks of the whole fleet at once (every vehicle in the formation,
+    2 <= N < SMALL_FLEET): p (K, N, 3), delta (K, N, n), sample_age_s and fresh (K, N), vd_hat
+    (K, N, m) and v_d (K, m) or None. The same messages bit for bit, with one numpy call per
+    step for all K ticks instead of one per tick."""
+    K, N, _ = p.shape
+    if not 2 <= N < SMALL_FLEET:
+        raise ValueError(f"swarm_statuses is for 2 to {SMALL_FLEET - 1} vehicles, got {N}")
+    sysids = np.asarray(sysids, dtype=np.int64)
+    n = delta.shape[2]
+    i, j = _pairs(N)
+    e = p[:, :, :n] - delta
+    de = e[:, i] - e[:, j]
+    ferr = np.sqrt(np.einsum("kpi,kpi->kp", de, de)).max(axis=1).tolist()
+    dp = p[:, i] - p[:, j]
+    dist = np.sqrt(np.einsum("kpi,kpi->kp", dp, dp))
+    k_min = np.argmin(dist, axis=1)
+    d_min = dist[np.arange(K), k_min].tolist()
+    ref = [None] * K
+    if vd_hat is not None and v_d is not None:
+        m = vd_hat.shape[2]
+        ref = row_norms((vd_hat - v_d[:, None, :]).reshape(K * N, m)).reshape(K, N).max(axis=1).tolist()
+    return [_status(t_ns[k], ticks[k], sysids, sysids, N, ferr[k], (d_min[k], int(i[c]), int(j[c])), ref[k],
+                    sample_age_s[k], fresh[k]) for k, c in enumerate(k_min.tolist())]
 
 
 def vehicles_table(t_ns: int, sysids: np.ndarray, modes: dict[int, str], p: np.ndarray, v: np.ndarray,

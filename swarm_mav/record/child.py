@@ -270,6 +270,7 @@ def _child_setup(sink: McapSink, sock: socket.socket, parent_pid: int) -> list[b
 def _child_main(sink: McapSink, consume: Consume, sock: socket.socket, parent_pid: int) -> None:
     """The writer process: receive batches, write them, finish the file on the stop message."""
     stopping = _child_setup(sink, sock, parent_pid)
+    sink.defer_statuses()  # a batch's /swarm/status computed at once, at its end (McapSink.end_batch)
     next_flush = time.monotonic() + sink.flush_interval_s
     parts: list[bytes] = []
     poller = select.poll()  # not select.select: a 1,000-vehicle coordinator holds fds past 1,024
@@ -297,6 +298,7 @@ def _child_main(sink: McapSink, consume: Consume, sock: socket.socket, parent_pi
                 if sink.error is None:
                     for item in batch:
                         next_flush = consume(item, next_flush)
+                    sink.end_batch()
             except InterruptedError:
                 raise
             except BaseException as exc:  # keep draining so the producer never blocks
@@ -306,5 +308,6 @@ def _child_main(sink: McapSink, consume: Consume, sock: socket.socket, parent_pi
     # killed parent (SIGTERM from PDEATHSIG) or parent gone: close the current chunk, no footer
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     with contextlib.suppress(OSError, ValueError):  # a full disk: keep what is already written
+        sink.end_batch()
         sink.writer.flush()
         sink.file.flush()

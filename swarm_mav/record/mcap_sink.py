@@ -274,12 +274,25 @@ class McapSink:
         if self._painter is not None and t_s is not None and pts is not None:
             self._write_live(t_ns, self._painter.on_tick(t_ns, t_s, tick, sys_a, pts, v_hat, vd_hat, active_pairs))
 
+    def defer_statuses(self) -> None:
+        """From now on the painter's /swarm/status of the whole fleet are noted and written at once
+        by `end_batch` (the writer process calls it after each batch of items it receives)."""
+        if self._painter is not None:
+            self._painter.defer_statuses = True
+
+    def end_batch(self) -> None:
+        """Write the statuses the painter noted since the last batch, each at its tick's log time."""
+        if self._painter is not None:
+            for t_ns, (topic, kind, data) in self._painter.take_statuses():
+                self._write(topic, kind, t_ns, data)
+
     def finish(self, dropped: dict[str, int]) -> tuple[dict[str, int], int | None, int | None, str | None]:
         """Close the file: the drop count to /events, the summary and footer. Returns (written per kind,
         log start, log end, error text or None)."""
         total = sum(dropped.values())
         try:
             if self.error is None:
+                self.end_batch()
                 text = (f"recorder dropped {total} records (queue full): {dropped}" if total
                         else "recorder dropped 0 records")
                 self._write_event(self.last_t_ns, "recorder", None, text)

@@ -89,3 +89,37 @@ def test_slots_of_the_whole_fleet_are_the_masked_mean() -> None:
         want = pt.p.copy()
         want[:, :2] = (pt.p[live, :2] - delta[live]).mean(axis=0) + delta  # the general path's arithmetic
         assert np.array_equal(pt.slots(t_s, live), want)
+
+
+def _statuses(defer: bool, batch_ends: set[int]) -> list[tuple[int, bytes]]:
+    """60 ticks of three vehicles, the middle one out of the formation at ticks 20-24; statuses as
+    (log time, bytes) in the order the painter hands them out (a kept one may come after a later
+    tick's: each has its own log time)."""
+    pt = _painter()
+    pt.defer_statuses = defer
+    rng = np.random.default_rng(9)
+    sysids = np.array([3, 5, 9])
+    out = []
+    for k in range(60):
+        t_ns = 1_000_000_000 + 20_000_000 * k
+        rows = [0, 2] if 20 <= k < 25 else [0, 1, 2]
+        heard = rows[k % 2:]  # not every vehicle heard every tick: `fresh` and the ages vary
+        pt.on_telemetry(np.full(len(heard), t_ns - 5_000_000 * (k % 3)), sysids[heard])
+        msgs = pt.on_tick(t_ns, 0.02 * k, k, sysids[rows], rng.normal(size=(len(rows), 3)),
+                          v_hat=rng.normal(size=(len(rows), 3)),
+                          vd_hat=None if k % 7 == 3 else rng.normal(size=(len(rows), 2)))  # (some ticks without)
+        out += [(t_ns, data) for topic, _, data in msgs if topic == "/swarm/status"]
+        if k in batch_ends:
+            out += [(t, data) for t, (_, _, data) in pt.take_statuses()]
+    return out + [(t, data) for t, (_, _, data) in pt.take_statuses()]
+
+
+def test_statuses_computed_at_once_are_those_of_each_tick() -> None:
+    """defer_statuses (the writer process): a batch's statuses computed together, bit for bit the
+    messages of one tick at a time, each with its tick's log time, whatever the batches."""
+    want = _statuses(False, set())
+    assert len(want) == 60 and [t for t, _ in want] == sorted(t for t, _ in want)
+    for ends in ({5, 6, 30}, set(range(60)), set()):
+        got = _statuses(True, ends)
+        assert sorted(got) == sorted(want)
+    assert orjson.loads(want[22][1])["vehicles_in_formation"] == 2
