@@ -413,3 +413,130 @@ def test_a_round_that_leaves_the_jam_as_it_was_keeps_its_answer(monkeypatch):
         assert np.array_equal(r.braked, f.braked) and np.array_equal(r.pairs, f.pairs)
         p, v = p + DT * r.command, r.command.copy()
     assert calls["asked"] > 20 and 0 < calls["kept"] < calls["asked"]
+
+
+@pytest.mark.parametrize("brake", [False, True])
+def test_a_pass_of_a_few_vehicles_is_solved_as_a_fleet_of_their_own(monkeypatch, brake):
+    """solve_pass of the rows of a few vehicles (a later round's, a jam's neighbours') solves them as a
+    fleet of those vehicles alone (`_held_pass` sees their nominals only), and every bit of x, changed
+    and braked is the pass over the whole fleet's arrays: answers, closed forms, QPs and brakes alike."""
+    n = 120
+    p, v, x_nom = _crowd(n, 5)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split="nominal")
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    cons = build_constraints(p, v, every, np.arange(n), prm, symmetric=True, bound=np.full(n, prm.limit),
+                             nominal=x_nom, deviation=np.full(n, 2.0 * prm.limit))
+    held_pass, sizes = cbf_solve._held_pass, []
+    monkeypatch.setattr(cbf_solve, "_held_pass", lambda xn, *args: sizes.append(len(xn)) or held_pass(xn, *args))
+    owners = np.unique(cons.owner)
+    for few in (owners[::9], owners[3::4], owners[:1]):
+        sub = cons.select(np.isin(cons.owner, few))
+        got = cbf_solve.solve_pass(x_nom, v, sub, prm, brake)
+        assert sizes[-1] == len(few) < n // 2
+        whole = held_pass(x_nom, v, sub, prm, brake)
+        assert all(np.array_equal(u, w) for u, w in zip(got, whole, strict=True))
+    sub = cons.select(np.isin(cons.owner, owners[::9]))
+    x, changed, braked = cbf_solve.solve_pass(x_nom, v, sub, prm, brake)
+    assert changed.sum() >= 5 and braked.sum() >= 1  # some that the closed forms, the solver and the brake served
+    assert not changed[~np.isin(np.arange(n), owners[::9])].any()
+
+
+def test_rank_rows_with_the_passs_slack_ranks_as_it_does_alone():
+    """solve_pass gives rank_rows the slack of every row it has computed: the same ranking, bit for bit."""
+    rng = np.random.default_rng(6)
+    n = 200
+    owner = np.repeat(np.arange(n), rng.integers(1, 7, size=n))
+    a = rng.normal(size=(len(owner), 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    xn = rng.normal(size=(n, 3)) * 3.0
+    b = rng.normal(size=len(owner)) * 2.0
+    b[::17] = np.einsum("ij,ij->i", a[::17], xn[owner[::17]])  # ties at zero slack
+    todo = rng.random(n) < 0.7
+    slack = np.einsum("ij,ij->i", a, xn.take(owner, axis=0)) - b
+    given = cbf_closed_form.rank_rows(xn, owner, a, b, todo, slack=slack)
+    alone = cbf_closed_form.rank_rows(xn, owner, a, b, todo)
+    assert all(np.array_equal(u, w) for u, w in zip(given, alone, strict=True))
+    assert (given[1] >= 0).sum() > 300
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_jams_components_are_kept_only_where_every_bit_of_them_is_the_same(monkeypatch, seed):
+    """solve_group with a memo (`cbf_qp.Memo`, the rounds' jams of a tick) keeps a component's answer
+    where its nominals, velocities, rows and right-hand sides are the same, every bit, and solves it
+    again where one is not: each answer bit for bit solve_group's without a memo."""
+    V = 40
+    xn, v, own, oth, a, h = _jam_rows(seed, V)
+    prm = FilterParams("acceleration", 1.0, 4.0, 2.0, dt_s=DT)
+    solved = {"singles": 0, "components": 0}
+    each, one = cbf_qp._box_cuts_each, cbf_qp._daqp_box_cuts
+
+    def singles(problems, limit):
+        solved["singles"] += len(problems)
+        return each(problems, limit)
+
+    def component(*args):
+        solved["components"] += 1
+        return one(*args)
+
+    monkeypatch.setattr(cbf_qp, "_box_cuts_each", singles)
+    monkeypatch.setattr(cbf_qp, "_daqp_box_cuts", component)
+    memo: cbf_qp.Memo = {}
+    plain = cbf_qp.solve_group(xn, v, own, oth, a, h, prm)
+    first = cbf_qp.solve_group(xn, v, own, oth, a, h, prm, memo=memo)
+    assert all(np.array_equal(u, w) for u, w in zip(first, plain, strict=True))
+    before = dict(solved)
+    again = cbf_qp.solve_group(xn, v, own, oth, a, h, prm, memo=memo)
+    assert all(np.array_equal(u, w) for u, w in zip(again, plain, strict=True))
+    assert solved == before  # every component kept
+    moved = h.copy()
+    lone = np.flatnonzero(oth < 0)
+    moved[lone[::5]] = np.nextafter(moved[lone[::5]], np.inf)  # one bit of a few vehicles' rows
+    xv = xn.copy()
+    xv[3] = np.nextafter(xv[3], -np.inf)  # and of one nominal
+    for args in ((xn, v, own, oth, a, moved), (xv, v, own, oth, a, h)):
+        got = cbf_qp.solve_group(*args, prm, memo=memo)
+        fresh = cbf_qp.solve_group(*args, prm)
+        assert all(np.array_equal(u, w) for u, w in zip(got, fresh, strict=True))
+    assert solved["singles"] > before["singles"] and len(memo) > V // 2
+
+
+@pytest.mark.parametrize("split", ["half", "nominal"])
+def test_the_rows_reverse_from_the_build_is_the_one_looked_up(split):
+    """build_constraints gives each pair row (i, j) the index of its row (j, i) from the order it sorts
+    the rows in (`Constraints.rev`): the same as looking every pair up (`_reverse_rows`), fence rows
+    their own; a selection keeps none (its indices would be stale)."""
+    n = 90
+    p, v, x_nom = _crowd(n, 8)
+    prm = FilterParams("velocity", 1.0, 5.0, 2.0, dt_s=DT, split=split, geofence_radius_m=4.0)
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    extra = dict(nominal=x_nom, deviation=np.full(n, 3.0)) if split == "nominal" else {}
+    cons = build_constraints(p, v, every, np.arange(n), prm, symmetric=True, bound=np.full(n, prm.limit), **extra)
+    assert cons.rev is not None and np.array_equal(cons.rev, cbf_solve._reverse_rows(cons, n))
+    pair = cons.kind == cbf_solve.KIND_PAIR
+    assert pair.sum() > 50 and (~pair).sum() >= 1
+    assert np.array_equal(cons.owner[cons.rev[pair]], cons.other[pair])
+    assert cons.select(cons.b < 1.0).rev is None
+
+
+def test_one_active_from_the_ranking_is_the_projection_on_each_vehicles_most_violated_row():
+    """solve_pass ranks the rows of every vehicle that breaks one once, and takes the one-row closed form
+    from rank 0 (`one_active`): the same candidates and verdicts, bit for bit, as `_one_active`'s own
+    search of each vehicle's largest slack (the first such row on a tie)."""
+    rng = np.random.default_rng(9)
+    n = 300
+    owner = np.repeat(np.arange(n), rng.integers(1, 6, size=n))
+    a = rng.normal(size=(len(owner), 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    xn = rng.normal(size=(n, 3)) * 3.0
+    b = np.einsum("ij,ij->i", a, xn[owner]) - rng.normal(size=len(owner)) * 2.0
+    b[1::9] = b[::9][:len(b[1::9])]  # some tied rows
+    a[1::9] = a[::9][:len(a[1::9])]
+    kind = np.full(len(owner), cbf_solve.KIND_FENCE, np.uint8)
+    cons = cbf_solve.Constraints(owner, np.full(len(owner), -1), kind, a, b)
+    slack = np.einsum("ij,ij->i", a, xn.take(owner, axis=0)) - b
+    n_viol, cand, ok = cbf_solve._one_active(xn, cons, slack, 4.0)
+    ranked = cbf_closed_form.rank_rows(xn, owner, a, b, n_viol > 0, slack=slack)
+    got, ok_one = cbf_closed_form.one_active(xn, a, b, slack, ranked, 4.0)
+    assert np.array_equal(ranked[0], np.flatnonzero(n_viol > 0))
+    assert np.array_equal(got, cand[ranked[0]]) and np.array_equal(ok_one, ok[ranked[0]])
+    assert 10 < ok_one.sum() < len(ok_one) - 10
