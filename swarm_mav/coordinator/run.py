@@ -315,6 +315,8 @@ def run_mission(mission: Mission, options: RunOptions, progress: Progress | None
             summary = _fly(mission, scenario, options, progress, signing_key, recorder, stop)
     finally:
         if recorder is not None:
+            if backlog := getattr(recorder, "backlog_bytes", 0):
+                progress.message(f"finishing the record: its writer has {backlog / 1e6:.1f} MB to catch up on")
             stats = close_record_with_view(recorder, live)
             _say_record_backlog(stats, progress)
     if recorder is not None:

@@ -129,6 +129,11 @@ class WriterProcess:
         self._batch_deadline = 0.0
         self._send_error: BaseException | None = None
 
+    @property
+    def backlog_bytes(self) -> int:
+        """Bytes of batches waiting in the spool (the writer is that far behind)."""
+        return self._spool_bytes
+
     def put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
         """Queue one item; the batch goes out when full, on a flush, or when it is _BATCH_S old."""
         if not self.batch:

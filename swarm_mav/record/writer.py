@@ -312,6 +312,11 @@ class FlightRecorder:
         """The writer process's pid (mode "process"), or None (thread mode)."""
         return getattr(self, "_pid", None)
 
+    @property
+    def backlog_bytes(self) -> int:
+        """Process mode: bytes waiting in the producer's spool for the writer (0: it keeps up)."""
+        return self._child.backlog_bytes if self._mode == "process" else 0
+
     def _start_child(self, buffer_bytes: int, spool_bytes: int) -> None:
         def drop(kind: str, n: int) -> None:
             with self._drop_lock:

@@ -132,6 +132,7 @@ def test_a_real_time_run_whose_writer_is_stopped_all_flight_replays_bit_for_bit(
 
     def cont_and_close(recorder: Any, live: Any) -> Any:
         held["spooled"] = recorder._child.spool_stats.spooled  # counted while the writer was stopped
+        assert recorder.backlog_bytes > 0
         held["stop"].__exit__(None, None, None)
         held["stats"] = closed(recorder, live)
         return held["stats"]
@@ -148,6 +149,7 @@ def test_a_real_time_run_whose_writer_is_stopped_all_flight_replays_bit_for_bit(
     assert summary.reason == "completed", summary.text()
     stats = held["stats"]
     assert held["spooled"] > 0 and stats.spooled_batches >= held["spooled"] and stats.dropped == 0
+    assert any(line.startswith("finishing the record: its writer has") for line in progress.lines)
     assert any("the record's writer fell behind" in line for line in progress.lines)
     inp = load_replay(tmp_path / "out" / "run.mcap")
     assert inp.dropped == 0 and len(inp.ticks) == summary.ticks > 40
