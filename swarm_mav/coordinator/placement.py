@@ -118,7 +118,22 @@ class Placement:
         self.active = True
         for pid in others:
             pin_process(pid, self.other_cpus)
-        self.idle = bool(idle := list(idle)) and all([self._place_writer(pid) for pid in idle])
+        self._idle_pids = list(idle)
+        self.idle = bool(self._idle_pids) and all([self._place_writer(pid) for pid in self._idle_pids])
+        self.raised = 0  # times raise_writer(True) gave the writer a normal priority
+
+    def raise_writer(self, behind: bool) -> None:
+        """The record's writer fell far behind (True: its spool is large, record/child.py): normal
+        priority (SCHED_OTHER, nice 0) until it has caught up (False: back to its policy). An
+        idle-priority writer on a machine busy with other work would otherwise starve all flight."""
+        if not self.active:
+            return
+        self.raised += behind
+        for pid in self._idle_pids:
+            if behind:
+                nice_process(pid, 0)
+            else:
+                self._place_writer(pid)
 
     def _place_writer(self, pid: int) -> bool:
         pinned = pin_process(pid, self.other_cpus) if self.writer_beside_mocks else True
@@ -134,6 +149,10 @@ class Placement:
                 f"{', '.join(map(str, sorted(self.other_cpus)))}{writer}")
 
     def restore(self) -> None:
+        """The caller's CPUs back; the writer at normal priority (the flight is over: let it catch up)."""
+        if self.active:
+            for pid in self._idle_pids:
+                nice_process(pid, 0)
         if self.active and self._before is not None:
             # the CPUs this thread had a moment ago: a refusal now (a cgroup shrunk meanwhile) leaves
             # it on the loop's CPU, which is still a CPU it may use

@@ -261,6 +261,9 @@ def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], 
     writer = getattr(recorder, "child_pid", None)
     placement = Placement([m.pid for m in mocks if m.pid is not None], [] if writer is None else [writer])
     progress.message(placement.describe())
+    on_backlog = getattr(recorder, "on_backlog", None)
+    if placement.idle and on_backlog is not None:  # a writer far behind: normal priority until it caught up
+        on_backlog(placement.raise_writer)
     return placement
 
 
@@ -328,8 +331,9 @@ def _say_record_backlog(stats: Any, progress: Progress) -> None:
     """How far the record's writer fell behind (its spool, record/child.py), and what it dropped."""
     if stats.spooled_batches:
         progress.message(f"the record's writer fell behind: {stats.spooled_batches} batches, at most "
-                         f"{stats.spool_peak_bytes / 1e6:.1f} MB, waited in memory; it finished the record "
-                         f"{stats.close_s:.1f} s after the flight")
+                         f"{stats.spool_peak_bytes / 1e6:.1f} MB, waited in memory"
+                         + (f" (it ran at normal priority {stats.writer_behind} times)" if stats.writer_behind else "")
+                         + f"; it finished the record {stats.close_s:.1f} s after the flight")
     if stats.dropped:
         progress.warn(f"warning: the flight record dropped {stats.dropped} records "
                       f"({stats.dropped_by_kind}): its writer fell behind by more than the backlog "

@@ -44,6 +44,9 @@ _CLOSE_TIMEOUT_S = 120.0  # close() waits this long for the child to drain and f
 _BATCH_ITEMS = 64
 _BATCH_S = 0.02  # wall time an item may wait in the producer's batch (while calls keep coming)
 SPOOL_BYTES = 1 << 30  # the producer keeps at most this many unsent bytes before it drops a batch
+# backlog_hook(True) once the spool passes BEHIND_BYTES, backlog_hook(False) once it is back under
+# CAUGHT_UP_BYTES (run raises an idle-priority writer's priority in between: coordinator/placement.py)
+BEHIND_BYTES, CAUGHT_UP_BYTES = 128 << 20, 16 << 20
 
 
 def _nd(data: bytes, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -86,6 +89,7 @@ class SpoolStats:
         self.peak_bytes = 0
         self.dropped_batches = 0
         self.close_s = 0.0
+        self.behind = 0  # times the spool passed BEHIND_BYTES (backlog_hook(True) calls)
 
 
 class WriterProcess:
@@ -128,6 +132,8 @@ class WriterProcess:
         self._batch_counts: Counts = []
         self._batch_deadline = 0.0
         self._send_error: BaseException | None = None
+        self.backlog_hook: Callable[[bool], None] | None = None
+        self._behind = False
 
     @property
     def backlog_bytes(self) -> int:
@@ -150,8 +156,21 @@ class WriterProcess:
             return
         data, counts = _pickle_items(self.batch), self._batch_counts
         self.batch, self._batch_counts = [], []
-        if self._send_error is None and (not self.spool or self._drain()) and self._send_now(data, counts):
+        if not (self._send_error is None and (not self.spool or self._drain()) and self._send_now(data, counts)):
+            self._spool_or_drop(data, counts)
+        self._watch_backlog()
+
+    def _watch_backlog(self) -> None:
+        """Tell backlog_hook when the spool passes BEHIND_BYTES and when it is back under CAUGHT_UP_BYTES."""
+        behind = self._spool_bytes > (CAUGHT_UP_BYTES if self._behind else BEHIND_BYTES)
+        if self.backlog_hook is None or behind == self._behind:
             return
+        self._behind = behind
+        self.spool_stats.behind += self._behind
+        self.backlog_hook(self._behind)
+
+    def _spool_or_drop(self, data: bytes, counts: Counts) -> None:
+        """Spool a batch the socket would not take, or past the cap drop it and count its records."""
         stats = self.spool_stats
         if self._send_error is not None or self._spool_bytes + len(data) > stats.cap_bytes:
             stats.dropped_batches += self._send_error is None

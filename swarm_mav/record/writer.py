@@ -69,6 +69,7 @@ class RecordStats:
     spooled_batches: int = 0  # process mode: batches that waited in the producer's spool
     spool_peak_bytes: int = 0  # the most the spool held
     close_s: float = 0.0  # process mode: wall time close() took (the writer catching up, the footer)
+    writer_behind: int = 0  # times the spool passed record.child.BEHIND_BYTES
 
     def summary(self) -> str:
         span = ""
@@ -312,6 +313,12 @@ class FlightRecorder:
         """The writer process's pid (mode "process"), or None (thread mode)."""
         return getattr(self, "_pid", None)
 
+    def on_backlog(self, hook: Any) -> None:
+        """Process mode: hook(True) when the writer falls far behind (its spool passes
+        record.child.BEHIND_BYTES), hook(False) when it has caught up again; called on the producer's thread."""
+        if self._mode == "process":
+            self._child.backlog_hook = hook
+
     @property
     def backlog_bytes(self) -> int:
         """Process mode: bytes waiting in the producer's spool for the writer (0: it keeps up)."""
@@ -401,7 +408,7 @@ class FlightRecorder:
         if self._mode == "process":
             spool = self._child.spool_stats
             self.stats.spooled_batches, self.stats.spool_peak_bytes = spool.spooled, spool.peak_bytes
-            self.stats.close_s = spool.close_s
+            self.stats.close_s, self.stats.writer_behind = spool.close_s, spool.behind
         return self.stats
 
     def __enter__(self) -> FlightRecorder:

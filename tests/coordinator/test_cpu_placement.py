@@ -85,6 +85,21 @@ def test_the_writer_policy_sets_its_nice_value_and_cpus(idle_pid: int, policy: s
         placed.restore()
 
 
+@two_cpus
+def test_a_writer_far_behind_runs_at_normal_priority_until_it_has_caught_up(idle_pid: int) -> None:
+    placed = Placement([], [idle_pid])
+    try:
+        assert os.sched_getscheduler(idle_pid) == SCHED_IDLE
+        placed.raise_writer(True)
+        assert os.sched_getscheduler(idle_pid) == os.SCHED_OTHER and os.getpriority(os.PRIO_PROCESS, idle_pid) == 0
+        placed.raise_writer(False)
+        assert os.sched_getscheduler(idle_pid) == SCHED_IDLE and placed.raised == 1
+    finally:
+        placed.restore()
+    # after the flight the writer catches up at normal priority
+    assert os.sched_getscheduler(idle_pid) == os.SCHED_OTHER
+
+
 @pytest.mark.parametrize("policy", ["nice", "low", "nice10@loop", "idle@"])
 def test_a_bad_writer_policy_is_refused_clearly(policy: str) -> None:
     with pytest.raises(PreflightError, match="writer's CPU policy must be idle or niceN"):
@@ -105,9 +120,11 @@ def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(o
                              (small, RunOptions(cpu_placement=pin))):
         assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
     assert os.sched_getaffinity(other_pid) == before
-    recorder = SimpleNamespace(child_pid=idle_pid)
+    hooks: list[object] = []
+    recorder = SimpleNamespace(child_pid=idle_pid, on_backlog=hooks.append)
     placed = _placement(big, RunOptions(cpu_placement=pin), mocks, recorder, progress)  # type: ignore[arg-type]
     assert placed is not None and placed.active
+    assert hooks == [placed.raise_writer]  # the record tells placement when its writer falls far behind
     assert progress.lines[-1].startswith("CPU placement: the control loop on CPU")
     try:
         assert os.sched_getaffinity(other_pid) == placed.other_cpus

@@ -108,6 +108,31 @@ def test_past_the_spool_cap_batches_are_dropped_counted_and_reported(tmp_path: P
     assert last["kind"] == "recorder" and f"dropped {dropped} records" in last["text"]
 
 
+def test_the_backlog_hook_says_when_the_writer_falls_far_behind_and_when_it_caught_up(tmp_path: Path,
+                                                                                     monkeypatch) -> None:
+    import select
+
+    import swarm_mav.record.child as child
+
+    monkeypatch.setattr(child, "BEHIND_BYTES", 400_000)
+    monkeypatch.setattr(child, "CAUGHT_UP_BYTES", 100_000)
+    rec = FlightRecorder(tmp_path / "run.mcap", MISSION, mode="process", buffer_bytes=SMALL_SOCKET)
+    calls: list[bool] = []
+    rec.on_backlog(calls.append)
+    assert rec.child_pid is not None
+    with _stopped(rec.child_pid):
+        _produce(rec, 3000, 20)
+        assert calls == [True] and rec.backlog_bytes > 400_000
+    for _ in range(10_000):  # the writer runs again: each time the socket has room, send what waits
+        if calls[-1] is False:
+            break
+        assert select.select([], [rec._child.sock], [], 10)[1], "the writer took nothing for 10 s"
+        rec.flush()
+    assert calls == [True, False] and rec.backlog_bytes <= 100_000
+    stats = rec.close()
+    assert stats.writer_behind == 1 and stats.dropped == 0 and stats.by_kind["estimate"] == 3000 * 20
+
+
 def test_bad_spool_cap_is_a_record_error(tmp_path: Path) -> None:
     from swarm_mav.errors import RecordError
 
