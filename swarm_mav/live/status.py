@@ -172,16 +172,22 @@ def swarm_statuses(t_ns: list[int], ticks: list[int], sysids: np.ndarray, p: np.
                     sample_age_s[k], fresh[k]) for k, c in enumerate(k_min.tolist())]
 
 
+def _column(a: np.ndarray) -> list[float | None]:
+    """The (N,) numbers as floats, None where not finite (as `_finite`)."""
+    if np.count_nonzero(np.isfinite(a)) == a.size:
+        return a.tolist()  # type: ignore[no-any-return]
+    return [x if math.isfinite(x) else None for x in a.tolist()]
+
+
 def vehicles_table(t_ns: int, sysids: np.ndarray, modes: dict[int, str], p: np.ndarray, v: np.ndarray,
                    active: np.ndarray, sample_age_s: np.ndarray) -> dict[str, Any]:
     """The /swarm/vehicles message: one row per vehicle, in sysid order of the mission."""
-    speed = np.linalg.norm(np.asarray(v, dtype=float), axis=1)
-    rows = []
-    for i, sid in enumerate(np.asarray(sysids, dtype=np.int64).tolist()):
-        x, y, z = (float(c) for c in np.asarray(p[i], dtype=float))
-        rows.append({"network": sid // NETWORK_STRIDE, "sysid": sid % NETWORK_STRIDE,
-                     "mode": modes.get(sid, "unknown"), "in_formation": bool(active[i]),
-                     "link_age_s": _finite(float(sample_age_s[i])),
-                     "north_m": _finite(x), "east_m": _finite(y), "down_m": _finite(z),
-                     "speed_mps": _finite(float(speed[i]))})
+    keys = np.asarray(sysids, dtype=np.int64).tolist()
+    pa = np.asarray(p, dtype=float)
+    speed = row_norms(np.asarray(v, dtype=float))
+    cols = zip(keys, np.asarray(active, dtype=bool).tolist(), _column(np.asarray(sample_age_s, dtype=float)),
+               _column(pa[:, 0]), _column(pa[:, 1]), _column(pa[:, 2]), _column(speed), strict=True)
+    rows = [{"network": sid // NETWORK_STRIDE, "sysid": sid % NETWORK_STRIDE, "mode": modes.get(sid, "unknown"),
+             "in_formation": act, "link_age_s": age, "north_m": x, "east_m": y, "down_m": z, "speed_mps": sp}
+            for sid, act, age, x, y, z, sp in cols]
     return {"t_ns": int(t_ns), "vehicles": rows}

@@ -123,3 +123,28 @@ def test_statuses_computed_at_once_are_those_of_each_tick() -> None:
         got = _statuses(True, ends)
         assert sorted(got) == sorted(want)
     assert orjson.loads(want[22][1])["vehicles_in_formation"] == 2
+
+
+def test_vehicles_table_is_the_row_by_row_table() -> None:
+    """The column-wise table against the definition row by row: floats, None where not finite."""
+    from swarm_mav.live.status import vehicles_table
+
+    def finite(x: float) -> float | None:
+        return float(x) if np.isfinite(x) else None
+
+    rng = np.random.default_rng(12)
+    for bad in (False, True):
+        N = 40
+        p, v, age = rng.normal(size=(N, 3)), rng.normal(size=(N, 3)), rng.random(N)
+        if bad:
+            p[3, 1], v[5, 0], age[7], p[9, 2] = np.nan, np.inf, np.nan, -np.inf
+        keys = np.arange(N) + 2 * 256
+        active = rng.random(N) < 0.8
+        modes = {int(keys[1]): "OFFBOARD"}
+        got = vehicles_table(7, keys, modes, p, v, active, age)
+        want = [{"network": 2, "sysid": i, "mode": "OFFBOARD" if i == 1 else "unknown",
+                 "in_formation": bool(active[i]), "link_age_s": finite(age[i]), "north_m": finite(p[i, 0]),
+                 "east_m": finite(p[i, 1]), "down_m": finite(p[i, 2]), "speed_mps": finite(np.linalg.norm(v[i]))}
+                for i in range(N)]
+        assert got == {"t_ns": 7, "vehicles": want}
+        assert orjson.dumps(got) == orjson.dumps({"t_ns": 7, "vehicles": want})
