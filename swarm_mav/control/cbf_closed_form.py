@@ -17,7 +17,9 @@ from itertools import combinations
 
 import numpy as np
 
-__all__ = ["Ranked", "few_active", "no_command", "rank_rows"]
+from swarm_mav.control.cbf_rows import dot_rows
+
+__all__ = ["Ranked", "few_active", "no_command", "one_active", "rank_rows"]
 
 FEAS_TOL = 1e-7  # the same tolerance as the solvers' check (cbf_qp.FEAS_TOL)
 GRAM_MIN = 1e-9  # below this determinant the rows are (nearly) parallel: no closed form
@@ -28,13 +30,17 @@ Ranked = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # `rank_rows`' a
 
 
 def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
-              todo: np.ndarray, top: int = 4) -> Ranked:
+              todo: np.ndarray, top: int = 4, slack: np.ndarray | None = None) -> Ranked:
     """(veh (T,), R (T, top) row indices by violation, -1 padded; rows (M,), their vehicle
     positions (M,)) for the vehicles `todo` (N,) bool. A vehicle's ranks are its own: those of the
-    vehicles of a subset of todo are the same (`no_command` takes the ranking of a superset)."""
+    vehicles of a subset of todo are the same (`no_command` takes the ranking of a superset).
+    slack : (len(owner),) every row's a . xn - b, where the caller has it (the same bits, row by row)."""
     rows = np.flatnonzero(todo[owner])
     own = owner.take(rows)
-    slack = np.einsum("ij,ij->i", a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
+    if slack is None:
+        slack = dot_rows(a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
+    else:
+        slack = slack.take(rows)
     order = np.lexsort((-slack, own))
     r_sorted, o_sorted = rows[order], own[order]
     start = _run_starts(o_sorted)
@@ -57,8 +63,24 @@ def _run_starts(sorted_ids: np.ndarray) -> np.ndarray:
     return start
 
 
+def one_active(xn: np.ndarray, a: np.ndarray, b: np.ndarray, slack: np.ndarray, ranked: Ranked,
+               limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """The closed form where one row binds, for the vehicles `ranked` (`rank_rows`, each with a row xn
+    breaks): the projection of the nominal onto its most violated row (rank 0: the first of the largest
+    slack), the nearest point of that half-space, which holds the whole feasible set; so where it meets
+    every other row and the norm it is the QP's answer. slack : every row's a . xn - b. Returns (x (T,
+    k) the projections, ok (T,))."""
+    veh, R, rows, row_pos = ranked
+    top = R[:, 0]
+    cand = xn.take(veh, axis=0) - slack.take(top)[:, None] * a.take(top, axis=0)
+    miss = dot_rows(a.take(rows, axis=0), cand.take(row_pos, axis=0)) - b.take(rows) > FEAS_TOL
+    bad = np.bincount(row_pos[miss], minlength=len(veh)) > 0
+    return cand, ~bad & (np.sqrt(dot_rows(cand, cand)) <= limit)
+
+
 def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, todo: np.ndarray,
-               limit: float, top: int = 4, ranked: Ranked | None = None) -> tuple[np.ndarray, np.ndarray]:
+               limit: float, top: int = 4, ranked: Ranked | None = None,
+               skip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The QP's answer for each vehicle in `todo` (N,) bool where two or three of its `top` most
     violated rows bind (three only in 3D). xn : (N, k); owner, a, b : the rows (owner-sorted or
     not). Returns (x (N, k), ok (N,)): ok marks the vehicles whose answer was found (the others'
@@ -66,18 +88,21 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     its answer: each vehicle takes its first (the combinations in order of rank). Every pair of
     ranks is tried at once (`_stages`: the top two rows, then the others), then every triple: three
     numpy passes, not one per combination (numpy's cost per call was most of a tick's closed forms).
-    ranked : `rank_rows` of these vehicles, where the caller has it."""
+    ranked : `rank_rows` of these vehicles, where the caller has it; with skip : (T,) bool, the ones of
+    its vehicles not to try (`one_active` served them: todo is the others)."""
     N, k = xn.shape
     x, ok = xn.copy(), np.zeros(N, dtype=bool)
     if not todo.any():
         return x, ok
     veh, R, rows, row_pos = rank_rows(xn, owner, a, b, todo, top) if ranked is None else ranked
     T = len(veh)
+    done = np.zeros(T, dtype=bool) if skip is None else skip
     x0 = xn.take(veh, axis=0)
-    order = np.argsort(row_pos, kind="stable")  # each vehicle's rows together, for the KKT checks
-    rows, row_pos = rows.take(order), row_pos.take(order)
+    if len(row_pos) > 1 and not (row_pos[1:] >= row_pos[:-1]).all():  # (owner-sorted rows are so already)
+        order = np.argsort(row_pos, kind="stable")  # each vehicle's rows together, for the KKT checks
+        rows, row_pos = rows.take(order), row_pos.take(order)
     a_rows, b_rows = a.take(rows, axis=0), b.take(rows)
-    found = np.zeros(T, dtype=bool)
+    found = done.copy()
     flat = np.zeros(T, dtype=bool)  # 3D, top rows all level (a_z = 0): three of them never meet in a point
     if k == 3:
         flat = ((a.take(np.where(R >= 0, R, 0), axis=0)[:, :, 2] == 0.0) | (R < 0)).all(axis=1)
@@ -90,14 +115,14 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         S = R[use[:, None], combos[c]]
         project = _project2 if combos.shape[1] == 2 else _project3
         cand, valid = project(x0.take(use, axis=0), a.take(S, axis=0), b.take(S))
-        valid &= np.einsum("ij,ij->i", cand, cand) <= limit * limit
+        valid &= dot_rows(cand, cand) <= limit * limit
         valid &= ~_misses(a_rows, b_rows, row_pos, use, cand, T)
         at = np.flatnonzero(valid)
         first = at.take(np.flatnonzero(_run_starts(use.take(at))))  # each vehicle's first valid candidate
         served = use.take(first)
         x[veh.take(served)] = cand.take(first, axis=0)
         found[served] = True
-    ok[veh[found]] = True
+    ok[veh[found & ~done]] = True
     return x, ok
 
 
@@ -121,7 +146,7 @@ def _misses(a_rows: np.ndarray, b_rows: np.ndarray, row_pos: np.ndarray, use: np
     row = np.repeat(np.arange(len(row_pos)), reps)
     skip = np.repeat(np.cumsum(reps) - reps, reps)  # where each row's run of candidates starts
     which = (np.cumsum(per) - per).take(row_pos.take(row)) + np.arange(len(row)) - skip
-    miss = np.einsum("ij,ij->i", a_rows.take(row, axis=0), cand.take(which, axis=0)) - b_rows.take(row) > FEAS_TOL
+    miss = dot_rows(a_rows.take(row, axis=0), cand.take(which, axis=0)) - b_rows.take(row) > FEAS_TOL
     return np.bincount(which[miss], minlength=len(use)) > 0
 
 
@@ -150,7 +175,7 @@ def no_command(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
     i, j = rows[:, [c[0] for c in pairs]].ravel(), rows[:, [c[1] for c in pairs]].ravel()
     s = a.take(i, axis=0) + a.take(j, axis=0)
     both = b.take(i) + b.take(j)
-    proved = both < -np.sqrt(np.einsum("ij,ij->i", s, s)) * limit - PROOF_MARGIN
+    proved = both < -np.sqrt(dot_rows(s, s)) * limit - PROOF_MARGIN
     hit |= (has[:, [c[1] for c in pairs]] & proved.reshape(len(veh), len(pairs))).any(axis=1)
     out[veh[hit]] = True
     return out
@@ -161,12 +186,12 @@ def _project2(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
     the 2 x 2 Gram system [[1, c], [c, 1]] lam = A x0 - b in closed form. (x, lam >= 0 and the
     rows not parallel)."""
     a1, a2 = A[:, 0], A[:, 1]
-    c = np.einsum("ij,ij->i", a1, a2)
+    c = dot_rows(a1, a2)
     det = 1.0 - c * c
     good = det > GRAM_MIN
     det = np.where(good, det, 1.0)
-    s1 = np.einsum("ij,ij->i", a1, x0) - b[:, 0]
-    s2 = np.einsum("ij,ij->i", a2, x0) - b[:, 1]
+    s1 = dot_rows(a1, x0) - b[:, 0]
+    s2 = dot_rows(a2, x0) - b[:, 1]
     l1, l2 = (s1 - c * s2) / det, (s2 - c * s1) / det
     return x0 - l1[:, None] * a1 - l2[:, None] * a2, good & (l1 >= -1e-12) & (l2 >= -1e-12)
 
@@ -177,13 +202,13 @@ def _project3(x0: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
     rows of A^-T are the cross products over det). (x, lam >= 0 and det not ~0)."""
     a1, a2, a3 = A[:, 0], A[:, 1], A[:, 2]
     c23, c31, c12 = _cross(a2, a3), _cross(a3, a1), _cross(a1, a2)
-    det = np.einsum("ij,ij->i", a1, c23)
+    det = dot_rows(a1, c23)
     good = np.abs(det) > GRAM_MIN
     det = np.where(good, det, 1.0)[:, None]
     x = (b[:, 0, None] * c23 + b[:, 1, None] * c31 + b[:, 2, None] * c12) / det
     y = (x0 - x) / det
-    lam = np.column_stack([np.einsum("ij,ij->i", y, c23), np.einsum("ij,ij->i", y, c31),
-                           np.einsum("ij,ij->i", y, c12)])
+    lam = np.column_stack([dot_rows(y, c23), dot_rows(y, c31),
+                           dot_rows(y, c12)])
     return x, good & (lam >= -1e-12).all(axis=1)
 
 

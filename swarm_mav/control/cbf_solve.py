@@ -16,8 +16,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm_mav.control.cbf_closed_form import few_active, no_command, rank_rows
-from swarm_mav.control.cbf_qp import FEAS_TOL, Problem, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.cbf_closed_form import few_active, no_command, one_active, rank_rows
+from swarm_mav.control.cbf_qp import FEAS_TOL, Memo, Problem, evade, saturate_rows, solve_group, solve_qps
+from swarm_mav.control.cbf_rows import dot_rows
 from swarm_mav.control.norms import row_norms
 
 if TYPE_CHECKING:
@@ -33,19 +34,21 @@ FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand
 @dataclass(frozen=True, eq=False)
 class Constraints:
     """Rows a . x_owner <= b, each row's a of unit norm. owner, other : (M,) vehicle indices
-    (other = -1 for the fence and ceiling); kind : (M,) KIND_*."""
+    (other = -1 for the fence and ceiling); kind : (M,) KIND_*. rev : (M,) where known, for each pair
+    row (i, j) the index of the row (j, i) (the others: their own; `_reverse_rows`)."""
 
     owner: np.ndarray
     other: np.ndarray
     kind: np.ndarray
     a: np.ndarray
     b: np.ndarray
+    rev: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.b)
 
     def select(self, rows: np.ndarray, b: np.ndarray | None = None) -> Constraints:
-        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given."""
+        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given (rev not kept)."""
         return Constraints(self.owner[rows], self.other[rows], self.kind[rows], self.a[rows],
                            (self.b if b is None else b)[rows])
 
@@ -76,7 +79,7 @@ def _one_active(xn: np.ndarray, cons: Constraints, slack: np.ndarray,
     cand = xn.copy()
     cand[cons.owner.take(top)] -= slack.take(top)[:, None] * cons.a.take(top, axis=0)
     hit = n_viol > 0
-    miss = (np.einsum("ij,ij->i", cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
+    miss = (dot_rows(cons.a, cand.take(cons.owner, axis=0)) - cons.b > FEAS_TOL) & hit.take(cons.owner)
     bad = np.bincount(cons.owner[miss], minlength=N) > 0
     ok = hit & ~bad & (row_norms(cand) <= limit)
     return n_viol, cand, ok
@@ -93,18 +96,50 @@ def _problems(xn: np.ndarray, cons: Constraints, idx: np.ndarray) -> list[Proble
 def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
                 brake: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x (N, k), changed (N,), braked (N,)). Rows of vehicles that break nothing are xn's rows;
-    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill)."""
-    slack = np.einsum("ij,ij->i", cons.a, xn.take(cons.owner, axis=0)) - cons.b
-    n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
+    braked vehicles get their evasive brake (with brake=False: xn's rows, for the caller to fill).
+    Where the rows are of a few vehicles (a later round's, a jam's neighbours'), those are solved as a
+    fleet of their own (`_held_pass`): each one's answer is a function of its rows, nominal and
+    velocity only, and they keep their order (so do the QPs handed to the solver), so every bit is
+    the same, without a small pass's many whole-fleet (N,) arrays."""
+    N = len(xn)
+    held = np.zeros(N, dtype=bool)
+    held[cons.owner] = True
+    at = np.flatnonzero(held)
+    if 2 * len(at) > N:  # (most of the fleet: the pass as it is)
+        return _held_pass(xn, v, cons, params, brake)
+    pos = np.full(N, -1, dtype=np.intp)
+    pos[at] = np.arange(len(at))
+    mine = Constraints(pos.take(cons.owner), cons.other, cons.kind, cons.a, cons.b)
+    x_at, changed_at, braked_at = _held_pass(xn.take(at, axis=0), v.take(at, axis=0), mine, params, brake)
+    x, changed, braked = xn.copy(), np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
+    x[at], changed[at], braked[at] = x_at, changed_at, braked_at
+    return x, changed, braked
+
+
+def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
+               brake: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`solve_pass` of the vehicles xn (N, k), v (N, k) under their rows cons (owner-sorted). With the
+    closed forms, the rows of the vehicles that break one are ranked once (`rank_rows`) for all of them:
+    one binding row (`one_active`, rank 0), two or three (`few_active`), none within the limit (`no_command`)."""
+    slack = dot_rows(cons.a, xn.take(cons.owner, axis=0)) - cons.b
     x = xn.copy()
-    x[ok] = cand[ok]
-    changed = n_viol > 0
-    ranked = None  # the closed forms' ranking of each vehicle's rows, shared by `few_active` and `no_command`
-    if params.closed_form and (changed & ~ok).any():  # two or three binding rows, in closed form for all at once
-        ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok)
-        x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked)
-        x[ok2] = x2[ok2]
-        ok |= ok2
+    ranked = None  # the closed forms' ranking of each vehicle's rows
+    if params.closed_form:
+        changed = np.bincount(cons.owner[slack > 0], minlength=len(xn)) > 0
+        ok = np.zeros(len(xn), dtype=bool)
+        if changed.any():
+            ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed, slack=slack)
+            cand, ok_one = one_active(xn, cons.a, cons.b, slack, ranked, params.limit)
+            x[ranked[0][ok_one]], ok[ranked[0][ok_one]] = cand[ok_one], True
+            if not ok_one.all():  # two or three binding rows, in closed form for all at once
+                x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked,
+                                     skip=ok_one)
+                x[ok2] = x2[ok2]
+                ok |= ok2
+    else:
+        n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
+        x[ok] = cand[ok]
+        changed = n_viol > 0
     need = np.flatnonzero(changed & ~ok)
     braked = np.zeros(len(xn), dtype=bool)
     if need.size:
@@ -143,7 +178,7 @@ def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
     h = cons.b[rows].copy()
     h[pair] += cons.b[rev[rows[pair]]]
     out = pair & ~inside
-    h[out] -= np.einsum("ij,ij->i", cons.a[rev[rows[out]]], x[other[out]])
+    h[out] -= dot_rows(cons.a[rev[rows[out]]], x[other[out]])
     return pos[cons.owner[rows]], np.where(inside, pos[other], -1), cons.a[rows], h
 
 
@@ -177,7 +212,7 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         return x, changed, braked, first, (split, None if before is None else before[1],
                                            None if before is None else before[2])
     N = len(xn)
-    rev = _reverse_rows(cons, N)
+    rev = _reverse_rows(cons, N) if cons.rev is None else cons.rev
     group = np.flatnonzero(braked)
     jam = _solved_group((xn[group], v[group], *_group_rows(x, cons, group, rev)), params,
                         None if before is None else before[2])
@@ -187,10 +222,15 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
     fixed = np.zeros(N, dtype=bool)
     fixed[group] = True
-    miss = np.einsum("ij,ij->i", cons.a.take(rev, axis=0), x.take(cons.owner.take(rev), axis=0)) - cons.b.take(rev)
-    take = (cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner] & (miss > FEAS_TOL)
+    facing = np.flatnonzero((cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner])  # rows to the group
+    back = rev.take(facing)  # the group members' rows of those pairs: what each missed its half by
+    miss = dot_rows(cons.a.take(back, axis=0), x.take(cons.owner.take(back), axis=0)) - cons.b.take(back)
+    over = miss > FEAS_TOL
+    take = np.zeros(len(cons), dtype=bool)
+    take[facing[over]] = True
     if take.any():
-        b = np.where(take, cons.b - miss, cons.b)
+        b = cons.b.copy()
+        b[facing[over]] = cons.b.take(facing[over]) - miss[over]
         redo = np.zeros(N, dtype=bool)
         redo[cons.owner[take]] = True
         sel = redo[cons.owner]
@@ -207,18 +247,22 @@ JamArgs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.n
 
 @dataclass(frozen=True, eq=False)
 class Jam:
-    """A jam's joint QP (`cbf_qp.solve_group`): its arguments (less the params) and its answer."""
+    """A jam's joint QP (`cbf_qp.solve_group`): its arguments (less the params), its answer, and the
+    answers of its components so far this tick (`cbf_qp.Memo`, shared by the rounds' jams)."""
 
     args: JamArgs
     out: tuple[np.ndarray, np.ndarray, np.ndarray]
+    memo: Memo
 
 
 def _solved_group(args: JamArgs, params: FilterParams, before: Jam | None) -> Jam:
     """solve_group(*args, params), or before's answer where before's arguments are these, every bit
-    (a later round of a tick often leaves the jam's rows as they were: its answer is the same)."""
+    (a later round of a tick often leaves the jam's rows as they were: its answer is the same); else
+    its components' answers where before's jams had them, every bit (`cbf_qp.solve_group`'s memo)."""
     if before is not None and all(np.array_equal(u, w) for u, w in zip(before.args, args, strict=True)):
         return before
-    return Jam(args, solve_group(*args, params))
+    memo: Memo = {} if before is None else before.memo
+    return Jam(args, solve_group(*args, params, memo=memo), memo)
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,7 +315,7 @@ def binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
              braked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n_active (N,), kinds (N,) uint8, pairs (M, 2)) of the rows that bind at x."""
     N = len(x)
-    tight = np.einsum("ij,ij->i", cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
+    tight = dot_rows(cons.a, x.take(cons.owner, axis=0)) - cons.b >= -1e-6
     tight &= changed.take(cons.owner)
     n_active = np.bincount(cons.owner[tight], minlength=N)
     kinds = np.zeros(N, dtype=np.uint8)
