@@ -108,6 +108,31 @@ def test_past_the_spool_cap_batches_are_dropped_counted_and_reported(tmp_path: P
     assert last["kind"] == "recorder" and f"dropped {dropped} records" in last["text"]
 
 
+def test_the_backlog_hook_says_when_the_writer_falls_far_behind_and_when_it_caught_up(tmp_path: Path,
+                                                                                     monkeypatch) -> None:
+    import select
+
+    import swarm_mav.record.child as child
+
+    monkeypatch.setattr(child, "BEHIND_BYTES", 400_000)
+    monkeypatch.setattr(child, "CAUGHT_UP_BYTES", 100_000)
+    rec = FlightRecorder(tmp_path / "run.mcap", MISSION, mode="process", buffer_bytes=SMALL_SOCKET)
+    calls: list[bool] = []
+    rec.on_backlog(calls.append)
+    assert rec.child_pid is not None
+    with _stopped(rec.child_pid):
+        _produce(rec, 3000, 20)
+        assert calls == [True] and rec.backlog_bytes > 400_000
+    for _ in range(10_000):  # the writer runs again: each time the socket has room, send what waits
+        if calls[-1] is False:
+            break
+        assert select.select([], [rec._child.sock], [], 10)[1], "the writer took nothing for 10 s"
+        rec.flush()
+    assert calls == [True, False] and rec.backlog_bytes <= 100_000
+    stats = rec.close()
+    assert stats.writer_behind == 1 and stats.dropped == 0 and stats.by_kind["estimate"] == 3000 * 20
+
+
 def test_bad_spool_cap_is_a_record_error(tmp_path: Path) -> None:
     from swarm_mav.errors import RecordError
 
@@ -132,6 +157,7 @@ def test_a_real_time_run_whose_writer_is_stopped_all_flight_replays_bit_for_bit(
 
     def cont_and_close(recorder: Any, live: Any) -> Any:
         held["spooled"] = recorder._child.spool_stats.spooled  # counted while the writer was stopped
+        assert recorder.backlog_bytes > 0
         held["stop"].__exit__(None, None, None)
         held["stats"] = closed(recorder, live)
         return held["stats"]
@@ -148,6 +174,7 @@ def test_a_real_time_run_whose_writer_is_stopped_all_flight_replays_bit_for_bit(
     assert summary.reason == "completed", summary.text()
     stats = held["stats"]
     assert held["spooled"] > 0 and stats.spooled_batches >= held["spooled"] and stats.dropped == 0
+    assert any(line.startswith("finishing the record: its writer has") for line in progress.lines)
     assert any("the record's writer fell behind" in line for line in progress.lines)
     inp = load_replay(tmp_path / "out" / "run.mcap")
     assert inp.dropped == 0 and len(inp.ticks) == summary.ticks > 40
