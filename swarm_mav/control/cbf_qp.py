@@ -121,7 +121,7 @@ def velocity_brake(v: np.ndarray, params: FilterParams) -> np.ndarray:
     (velocity mode: a zero velocity setpoint)."""
     if params.mode == "velocity":
         return np.zeros_like(v)
-    speed = np.linalg.norm(v, axis=1, keepdims=True)
+    speed = row_norms(v, keepdims=True)
     return -v * (np.minimum(params.limit, speed / params.dt_s) / np.where(speed > 0, speed, 1.0))
 
 
@@ -171,7 +171,7 @@ def _daqp_box_cuts(xn: np.ndarray, G: np.ndarray, h: np.ndarray, limit: float) -
         if flag != 1:
             return None
         xs = np.asarray(sol, dtype=float).reshape(V, k)
-        norm = np.linalg.norm(xs, axis=1)
+        norm = row_norms(xs)
         over = np.flatnonzero(norm > limit * (1.0 + 1e-9))
         if not over.size:
             return saturate_rows(xs, limit)
@@ -294,7 +294,7 @@ def _key(tag: bytes, xn: np.ndarray, v: np.ndarray, G: np.ndarray, h: np.ndarray
     """Every bit of a component's arguments (its nominals, velocities, rows and right-hand sides), with
     their shapes and a tag of the solving path: its answer is a function of these alone (and of the
     tick's params, alike in a memo)."""
-    head = np.array([len(xn), len(h)], dtype=np.int64).tobytes()
+    head = b"%d,%d;" % (len(xn), len(h))
     return b"".join((tag, head, xn.tobytes(), v.tobytes(), np.ascontiguousarray(G).tobytes(), h.tobytes()))
 
 
@@ -353,7 +353,7 @@ def _box_cuts_each(problems: list[Problem], limit: float) -> list[np.ndarray | N
         if not done:
             return out
         sol = np.array([x for _, x in done])
-        norm = np.linalg.norm(sol, axis=1)
+        norm = row_norms(sol)
         over = norm > limit * (1.0 + 1e-9)
         pending = []
         for (i, _), cut, row in zip(done, over, sol / norm[:, None], strict=True):

@@ -72,6 +72,7 @@ from swarm_mav.control.cbf_solve import (
     solve_rows,
 )
 from swarm_mav.control.cbf_split_list import SplitList, split_pairs
+from swarm_mav.control.norms import row_norms
 
 __all__ = [
     "FLAG_BRAKED",
@@ -180,7 +181,7 @@ def _pair_rows(p: np.ndarray, v: np.ndarray, own: np.ndarray, oth: np.ndarray,
                params: FilterParams) -> tuple[np.ndarray, np.ndarray]:
     dp = p.take(own, axis=0) - p.take(oth, axis=0)
     dv = v.take(own, axis=0) - v.take(oth, axis=0)
-    d = np.maximum(np.linalg.norm(dp, axis=1), GAP_FLOOR_M)
+    d = np.maximum(row_norms(dp), GAP_FLOOR_M)  # (np.linalg.norm's arithmetic)
     a = -dp / d[:, None]
     pv = dot_rows(dp, dv) / d  # range rate: < 0 when closing
     if params.mode == "velocity":
@@ -250,7 +251,7 @@ def _fence_rows(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterPar
     vmax = params.max_speed_mps
     if vmax is not None and params.mode == "acceleration" and idx.size:
         # h = vmax^2 - |v|^2, dh/dt = -2 v . u >= -SPEED_GAMMA h; only rows that could bind
-        speed = np.linalg.norm(v[idx], axis=1)
+        speed = row_norms(v[idx])
         b = SPEED_GAMMA * (vmax * vmax - speed * speed) / (2.0 * np.maximum(speed, 1e-9))
         near = b < params.limit
         i = idx[near]
