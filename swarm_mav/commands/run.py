@@ -50,7 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cpu-placement", choices=("off", "pin"), default="off",
                         help="off (default): the scheduler decides; pin: a real-time run on the built-in mock "
                              "over several networks puts the control loop on a CPU of its own, the mocks on the "
-                             "others and the record's writer at idle priority (Linux; see docs/performance.md)")
+                             "others and the record's writer at idle priority, raised to normal while it is far "
+                             "behind (Linux; see docs/performance.md). Either way a writer that falls behind "
+                             "loses nothing: up to 1 GiB waits in memory and is written after the flight")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
                              "Zenoh router (built-in mock only)")

@@ -7,11 +7,12 @@ vehicles is ~70 ms of work) keep landing on the control loop's core and preempti
 `run --cpu-placement pin` (a real-time multi-network run on the built-in mock) pins the control
 loop's thread to one CPU and the mocks to the others (Linux sched_setaffinity). The record's
 writer keeps every CPU but runs at SCHED_IDLE: it takes what the loop and the mocks leave idle,
-the loop's CPU included, and never preempts them. Pinned beside four mocks instead, it fell
-behind and dropped records. Elsewhere nothing happens. It is not the default: on a machine shared
-with other work the loop's CPU can be the busy one, and an idle-priority writer may then starve
-(its drops are counted and warned). Measured in docs/performance.md (the seventh session's
-swarm1000 section).
+the loop's CPU included, and never preempts them. On a machine busy with other work it may then
+starve: what it cannot take waits in the producer's spool (record/child.py), and once that passes
+128 MB the writer runs at normal priority until it has caught up (`raise_writer`), and again after
+the flight. Elsewhere nothing happens. It is not the default: it has not been shown to win beside
+other work with this writer policy. Measured in docs/performance.md (the seventh and eighth
+sessions' swarm1000 sections).
 """
 
 from __future__ import annotations
