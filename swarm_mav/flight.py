@@ -423,7 +423,7 @@ class FlightCore:
         itself; either way the same operations on the same values: the same setpoints, bit for bit."""
         self._ahead = None
         est = self.estimate
-        if est is None or self.t_prev is None or self._outputs is None:
+        if est is None or self.t_prev is None or self._outputs is None or self.keep.size == 0:
             return
         sample_t_s = (folder.last_ms + step_ms - folder.boot0_ms) / 1000.0  # SampleFolder.fold's t_s
         t_s = float(sample_t_s.max() if self.keep.size == self.N else sample_t_s[self.keep].max())  # mission_time

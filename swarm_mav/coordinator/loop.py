@@ -373,7 +373,7 @@ class ControlLoop:
             next_sample_t = self._after_send(tick, res, next_sample_t)
             t_prev = t_s
             fault = self._watch(t_s, breach_since)
-            if self.lockstep:
+            if self.lockstep and not fault:
                 self._prepare_next()
             if res.budget is not None:
                 res.budget.add(time.monotonic() - wake_t0, time.thread_time() - cpu_t0, t_s)  # (with the drain)
