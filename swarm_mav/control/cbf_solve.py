@@ -34,21 +34,34 @@ FLAG_BRAKED, FLAG_DEADLOCK, FLAG_YIELD = 8, 16, 64  # FLAG_YIELD: the right-hand
 @dataclass(frozen=True, eq=False)
 class Constraints:
     """Rows a . x_owner <= b, each row's a of unit norm. owner, other : (M,) vehicle indices
-    (other = -1 for the fence and ceiling); kind : (M,) KIND_*. rev : (M,) where known, for each pair
-    row (i, j) the index of the row (j, i) (the others: their own; `_reverse_rows`)."""
+    (other = -1 for the fence and ceiling); kind : (M,) KIND_*. sort : where the rows were built
+    symmetric (`safety_filter.build_constraints`), (the order they were sorted in, the pair rows'
+    count P): before the sort, pair row t < P and row P + t are the two rows of one pair (`rev`)."""
 
     owner: np.ndarray
     other: np.ndarray
     kind: np.ndarray
     a: np.ndarray
     b: np.ndarray
-    rev: np.ndarray | None = None
+    sort: tuple[np.ndarray, int] | None = None
+
+    def rev(self) -> np.ndarray | None:
+        """(M,) for each pair row (i, j) the index of the row (j, i) (the others': their own), from the
+        build's sort where it is known (a jam's tick asks; None: look it up, `_reverse_rows`)."""
+        if self.sort is None:
+            return None
+        order, half = self.sort
+        at = np.empty(len(order), dtype=np.intp)
+        at[order] = np.arange(len(order))
+        partner = np.arange(len(order))
+        partner[:half], partner[half:2 * half] = partner[half:2 * half].copy(), partner[:half].copy()
+        return at.take(partner.take(order))
 
     def __len__(self) -> int:
         return len(self.b)
 
     def select(self, rows: np.ndarray, b: np.ndarray | None = None) -> Constraints:
-        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given (rev not kept)."""
+        """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given (sort not kept)."""
         return Constraints(self.owner[rows], self.other[rows], self.kind[rows], self.a[rows],
                            (self.b if b is None else b)[rows])
 
@@ -116,15 +129,24 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     return x, changed, braked
 
 
+def _rank_first(params: FilterParams) -> bool:
+    """Rank every violating vehicle's rows before the one-row closed form (velocity mode: the closing
+    circle's passes leave 59 % of them to the two- and three-row forms, so the ranking is needed anyway),
+    or only the ones `_one_active` leaves (acceleration mode: it serves most, and the ranking of the
+    rest is smaller). Either gives every bit of the other; only the cost differs."""
+    return params.mode == "velocity"
+
+
 def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterParams,
                brake: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`solve_pass` of the vehicles xn (N, k), v (N, k) under their rows cons (owner-sorted). With the
-    closed forms, the rows of the vehicles that break one are ranked once (`rank_rows`) for all of them:
-    one binding row (`one_active`, rank 0), two or three (`few_active`), none within the limit (`no_command`)."""
+    closed forms, the rows of the vehicles that break one are ranked (`rank_rows`) for one binding row
+    (`one_active`: rank 0), two or three (`few_active`) and none within the limit (`no_command`): where
+    `_rank_first`, once for all of them, else after `_one_active` for the vehicles it left (the same bits)."""
     slack = dot_rows(cons.a, xn.take(cons.owner, axis=0)) - cons.b
     x = xn.copy()
     ranked = None  # the closed forms' ranking of each vehicle's rows
-    if params.closed_form:
+    if params.closed_form and _rank_first(params):
         changed = np.bincount(cons.owner[slack > 0], minlength=len(xn)) > 0
         ok = np.zeros(len(xn), dtype=bool)
         if changed.any():
@@ -140,6 +162,11 @@ def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
         x[ok] = cand[ok]
         changed = n_viol > 0
+        if params.closed_form and (changed & ~ok).any():
+            ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok, slack=slack)
+            x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked)
+            x[ok2] = x2[ok2]
+            ok |= ok2
     need = np.flatnonzero(changed & ~ok)
     braked = np.zeros(len(xn), dtype=bool)
     if need.size:
@@ -212,7 +239,8 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         return x, changed, braked, first, (split, None if before is None else before[1],
                                            None if before is None else before[2])
     N = len(xn)
-    rev = _reverse_rows(cons, N) if cons.rev is None else cons.rev
+    built = cons.rev()
+    rev = _reverse_rows(cons, N) if built is None else built
     group = np.flatnonzero(braked)
     jam = _solved_group((xn[group], v[group], *_group_rows(x, cons, group, rev)), params,
                         None if before is None else before[2])

@@ -298,15 +298,9 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
     order = np.argsort(own, kind="stable")  # take: fancy indexing of rows costs several times as much
-    rev = None
-    if symmetric:  # the row (j, i) of each pair row (i, j): its half before the sort (others: itself)
-        half, at = len(blocks[0][0]) // 2, np.empty(len(order), dtype=np.intp)
-        at[order] = np.arange(len(order))
-        partner = np.arange(len(order))
-        partner[:half], partner[half:2 * half] = partner[half:2 * half].copy(), partner[:half].copy()
-        rev = at.take(partner.take(order))
     return Constraints(own.take(order).astype(np.intp, copy=False), oth.take(order).astype(np.intp, copy=False),
-                       kinds.take(order).astype(np.uint8), a.take(order, axis=0), b.take(order), rev)
+                       kinds.take(order).astype(np.uint8), a.take(order, axis=0), b.take(order),
+                       (order, len(blocks[0][0]) // 2) if symmetric else None)
 
 
 def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, xn: np.ndarray,

@@ -511,11 +511,12 @@ def test_the_rows_reverse_from_the_build_is_the_one_looked_up(split):
     every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
     extra = dict(nominal=x_nom, deviation=np.full(n, 3.0)) if split == "nominal" else {}
     cons = build_constraints(p, v, every, np.arange(n), prm, symmetric=True, bound=np.full(n, prm.limit), **extra)
-    assert cons.rev is not None and np.array_equal(cons.rev, cbf_solve._reverse_rows(cons, n))
+    rev = cons.rev()
+    assert rev is not None and np.array_equal(rev, cbf_solve._reverse_rows(cons, n))
     pair = cons.kind == cbf_solve.KIND_PAIR
     assert pair.sum() > 50 and (~pair).sum() >= 1
-    assert np.array_equal(cons.owner[cons.rev[pair]], cons.other[pair])
-    assert cons.select(cons.b < 1.0).rev is None
+    assert np.array_equal(cons.owner[rev[pair]], cons.other[pair])
+    assert cons.select(cons.b < 1.0).rev() is None
 
 
 def test_one_active_from_the_ranking_is_the_projection_on_each_vehicles_most_violated_row():
@@ -540,3 +541,21 @@ def test_one_active_from_the_ranking_is_the_projection_on_each_vehicles_most_vio
     assert np.array_equal(ranked[0], np.flatnonzero(n_viol > 0))
     assert np.array_equal(got, cand[ranked[0]]) and np.array_equal(ok_one, ok[ranked[0]])
     assert 10 < ok_one.sum() < len(ok_one) - 10
+
+
+@pytest.mark.parametrize("mode", ["velocity", "acceleration"])
+def test_ranking_before_or_after_the_one_row_form_gives_the_same_bits(monkeypatch, mode):
+    """solve_pass ranks every violating vehicle's rows first (velocity mode) or only those the one-row
+    closed form leaves (acceleration mode, `_rank_first`): x, changed and braked alike, bit for bit,
+    either way, with vehicles of each closed form, the solver's and braked ones."""
+    n = 120
+    p, v, x_nom = _crowd(n, 12, mode)
+    prm = FilterParams(mode, 1.0, 5.0 if mode == "velocity" else 4.0, 2.0, dt_s=DT)
+    every = np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+    cons = build_constraints(p, v, every, np.arange(n), prm, symmetric=True, bound=np.full(n, prm.limit))
+    got = {}
+    for first in (True, False):
+        monkeypatch.setattr(cbf_solve, "_rank_first", lambda params, first=first: first)
+        got[first] = cbf_solve.solve_pass(x_nom, v, cons, prm)
+    assert all(np.array_equal(u, w) for u, w in zip(got[True], got[False], strict=True))
+    assert got[True][1].sum() > 30 and got[True][2].sum() >= 1
