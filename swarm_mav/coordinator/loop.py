@@ -116,6 +116,7 @@ class ControlLoop:
         self._last_sp: SetpointBatch | None = None  # re-sent when a tick has nothing new
         self._rate_mark = (0, time.monotonic())  # (ticks, wall time) when the rate was last shown
         self._waited_s = 0.0  # lockstep: wall seconds spent waiting for telemetry (the link health's clock)
+        self._last_ms_before = np.zeros(self.N, dtype=np.int64)  # each vehicle's newest time_boot_ms a tick ago
 
     def _folder(self) -> SampleFolder:
         assert self.folder is not None, "the control loop has not started"
@@ -158,6 +159,7 @@ class ControlLoop:
                 offset, self.clock_source = by_utc, "SYSTEM_TIME"
         p0 = self.frame.to_mission(self.sysids, np.stack([s.xyz for s in latest]))
         self.folder = SampleFolder(mission_clock_origin(start_ms, offset), start_ms, p0)
+        self._last_ms_before = self.folder.last_ms.copy()
         if self.on_start is not None:
             self.on_start(ClockStart(self.folder.boot0_ms.copy(), start_ms, p0, self.clock_source, self.flavours))
 
@@ -349,21 +351,7 @@ class ControlLoop:
             if self.lockstep:
                 self._wait_for_step(t_prev)
             else:
-                now = time.monotonic()
-                if now < next_wall:
-                    # sleep, then drain every network once: a pump per datagram (4 mocks' bursts, ~5
-                    # wake-ups a period at 1,000 vehicles) cost more CPU than the tick's own receive
-                    time.sleep(next_wall - now)
-                wake_t0, cpu_t0 = time.monotonic(), time.thread_time()
-                self.station.pump(0.0)
-                tick_t0 = time.monotonic()
-                if tick_t0 - next_wall > self.period_s:
-                    self._late(res, 1, t_prev)
-                next_wall += self.period_s
-                behind = time.monotonic() - next_wall
-                if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
-                    self._late(res, int(behind / self.period_s), t_prev)
-                    next_wall = time.monotonic()
+                next_wall, wake_t0, cpu_t0 = self._pace(res, next_wall, t_prev)
             active = self.core.keep
             if not self.lockstep:
                 # fold exactly once per tick (replay folds each tick's rows in one call), and only
@@ -381,36 +369,12 @@ class ControlLoop:
                     break
                 continue
             tick = self.core.step(self._folder())
-            cmd, sp = tick.command, tick.setpoints
-            if not self.dry_run:
-                self.station.link.send_setpoints(sp)
-            if self.lockstep:
-                # TIMESYNC marks the step done where no setpoint does: every vehicle in a dry run,
-                # and vehicles out of the formation that still report (rebooted, failsafe).
-                ticked = np.zeros(self.N, dtype=bool) if self.dry_run else cmd.active
-                if np.count_nonzero(ticked) < self.N:
-                    self.station.link.send_timesyncs(self.sysids[~ticked & ~self._dead()].tolist())
-            self._last_sp = sp
-            self._say_jumps()
-            if self.on_tick is not None:
-                self.on_tick(tick)
-            self.station.latest.settle()  # the newest samples, folded after the send
-            res.ticks += 1
-            self._ticks = res.ticks
+            self._send(tick)
+            next_sample_t = self._after_send(tick, res, next_sample_t)
             t_prev = t_s
-            if not self.lockstep:
-                said = self.rate_watch.tick(t_s, time.monotonic(), res.ticks)
-                if said:
-                    self._event("rate", said)
-            self.station.keep_alive()
-            if t_s >= next_sample_t - 1e-9:
-                res.t.append(t_s)
-                res.p.append(self.p.copy())
-                res.v_hat.append(cmd.v_hat.copy())
-                res.vd_hat.append(cmd.vd_hat.copy())
-                next_sample_t += 0.1
-            self._progress(t_s, res)
             fault = self._watch(t_s, breach_since)
+            if self.lockstep:
+                self._prepare_next()
             if res.budget is not None:
                 res.budget.add(time.monotonic() - wake_t0, time.thread_time() - cpu_t0, t_s)  # (with the drain)
             if fault:
@@ -424,6 +388,71 @@ class ControlLoop:
         res.periods = 0 if self.lockstep else max(int(wall / self.period_s), res.ticks)
         self.progress.close()
         return res
+
+    def _pace(self, res: LoopResult, next_wall: float, t_prev: float) -> tuple[float, float, float]:
+        """Real time: wait for the period's start, drain the link once, count late periods.
+        Returns the next period's start, and the wall and CPU clocks at the wake-up."""
+        now = time.monotonic()
+        if now < next_wall:
+            # sleep, then drain every network once: a pump per datagram (4 mocks' bursts, ~5
+            # wake-ups a period at 1,000 vehicles) cost more CPU than the tick's own receive
+            time.sleep(next_wall - now)
+        wake_t0, cpu_t0 = time.monotonic(), time.thread_time()
+        self.station.pump(0.0)
+        tick_t0 = time.monotonic()
+        if tick_t0 - next_wall > self.period_s:
+            self._late(res, 1, t_prev)
+        next_wall += self.period_s
+        behind = time.monotonic() - next_wall
+        if behind > self.period_s:  # far behind: do not burst, and count the periods jumped over
+            self._late(res, int(behind / self.period_s), t_prev)
+            next_wall = time.monotonic()
+        return next_wall, wake_t0, cpu_t0
+
+    def _send(self, tick: Tick) -> None:
+        """The tick's setpoints; in lockstep a TIMESYNC marks the step done where no setpoint does:
+        every vehicle in a dry run, and vehicles out of the formation that still report (rebooted,
+        failsafe)."""
+        if not self.dry_run:
+            self.station.link.send_setpoints(tick.setpoints)
+        if self.lockstep:
+            ticked = np.zeros(self.N, dtype=bool) if self.dry_run else tick.command.active
+            if np.count_nonzero(ticked) < self.N:
+                self.station.link.send_timesyncs(self.sysids[~ticked & ~self._dead()].tolist())
+
+    def _after_send(self, tick: Tick, res: LoopResult, next_sample_t: float) -> float:
+        """What a tick does once its setpoints are out (in lockstep, while the mock steps): its
+        events and record, the station's upkeep, the 10 Hz samples of the result, the progress
+        line. Returns the next sample's mission time."""
+        t_s, cmd = tick.t_s, tick.command
+        self._last_sp = tick.setpoints
+        self._say_jumps()
+        if self.on_tick is not None:
+            self.on_tick(tick)
+        self.station.latest.settle()  # the newest samples, folded after the send
+        res.ticks += 1
+        self._ticks = res.ticks
+        if not self.lockstep:
+            said = self.rate_watch.tick(t_s, time.monotonic(), res.ticks)
+            if said:
+                self._event("rate", said)
+        self.station.keep_alive()
+        if t_s >= next_sample_t - 1e-9:
+            res.t.append(t_s)
+            res.p.append(self.p.copy())
+            res.v_hat.append(cmd.v_hat.copy())
+            res.vd_hat.append(cmd.vd_hat.copy())
+            next_sample_t += 0.1
+        self._progress(t_s, res)
+        return next_sample_t
+
+    def _prepare_next(self) -> None:
+        """Lockstep: while the mock steps, the next tick's work that its samples do not feed
+        (FlightCore.prepare), expecting each vehicle one step (its last step's length) on."""
+        folder = self._folder()
+        step_ms = folder.last_ms - self._last_ms_before
+        self._last_ms_before = folder.last_ms.copy()
+        self.core.prepare(folder, step_ms)
 
     @staticmethod
     def _late(res: LoopResult, periods: int, t_s: float) -> None:
