@@ -234,14 +234,25 @@ class McapSink:
             self._write(schema.vehicle_topic(sysid, kind), kind, t_ns, _dumps(msg))
         elif op == "raw":
             _, direction, t_ns, frames = item
-            self._write(schema.RAW_TOPIC, "raw", t_ns, _dumps({
-                "t_ns": t_ns, "direction": direction,
-                "frames": [{"network": s // NETWORK_STRIDE, "sysid": s % NETWORK_STRIDE, "t_ns": t,
-                            "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
+            self._write_raw(direction, t_ns, frames)
+        elif op == "raw_batch":  # FlightRecorder.raw_batch: sysids, times or None, lengths, the frames' bytes
+            _, direction, t_ns, sys_a, times, lens, blob = item
+            ends = np.cumsum(lens).tolist()
+            starts = [0, *ends[:-1]] if ends else []
+            t_l = [t_ns] * len(ends) if times is None else times.tolist()
+            self._write_raw(direction, t_ns, [(s, t, blob[a:b]) for s, t, a, b in
+                                              zip(sys_a.tolist(), t_l, starts, ends, strict=True)])
         elif op == "event":
             _, kind, sysid, t_ns, text = item
             text = text if isinstance(text, str) else text.text()  # writer.EventText
             self._write_event(self.last_t_ns if t_ns is None else t_ns, kind, sysid, text)
+
+    def _write_raw(self, direction: str, t_ns: int, frames: list[tuple[int, int, bytes]]) -> None:
+        """One /mavlink/raw message of (vehicle key, log time, bytes) frames."""
+        self._write(schema.RAW_TOPIC, "raw", t_ns, _dumps({
+            "t_ns": t_ns, "direction": direction,
+            "frames": [{"network": s // NETWORK_STRIDE, "sysid": s % NETWORK_STRIDE, "t_ns": t,
+                        "data": base64.b64encode(d).decode()} for s, t, d in frames]}))
 
     def _write_event(self, t_ns: int, kind: str, sysid: int | None, text: str) -> None:
         net, sid = (None, None) if sysid is None else divmod(sysid, NETWORK_STRIDE)

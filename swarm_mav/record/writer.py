@@ -263,9 +263,15 @@ class FlightRecorder:
         if direction not in ("in", "out"):
             raise RecordError(f"raw frame direction must be 'in' or 'out', got {direction!r}")
         t = _t(t_ns)
-        ts = [t] * len(frames) if frame_t_ns is None else [int(x) for x in frame_t_ns]
-        self._put(("raw", direction, t, [(int(s), ti, bytes(d)) for s, ti, d in zip(sysids, ts, frames)]),
-                  "raw", len(frames))
+        # one item of three arrays and one bytes (not a tuple per frame: at 1,000 vehicles 2,000 frames
+        # a tick, whose objects cost more to build and pickle than the frames' bytes to copy)
+        sys_a = np.array(sysids, dtype=np.int64).ravel()
+        lens = np.fromiter(map(len, frames), dtype=np.int32, count=len(frames))
+        times = None if frame_t_ns is None else np.array(frame_t_ns, dtype=np.int64).ravel()
+        if sys_a.size != lens.size or (times is not None and times.size != lens.size):
+            raise RecordError(f"raw_batch: {lens.size} frames but {sys_a.size} sysids"
+                              + ("" if times is None else f" and {times.size} times"))
+        self._put(("raw_batch", direction, t, sys_a, times, lens, b"".join(frames)), "raw", lens.size)
 
     def event(self, kind: str, text: str | EventText, sysid: int | None = None, t_ns: int | None = None) -> None:
         """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time.
