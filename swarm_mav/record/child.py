@@ -80,8 +80,8 @@ Counts = list[tuple[str, int]]  # a batch's records per kind (what is lost if it
 
 
 class SpoolStats:
-    """What the spool held: batches that waited, its peak in bytes, batches dropped past its cap,
-    and the seconds close() took to send the rest and have the file finished."""
+    """What the spool held: batches left waiting by a send, its peak in bytes after a send, batches
+    dropped past its cap, and the seconds close() took to send the rest and have the file finished."""
 
     def __init__(self, cap_bytes: int) -> None:
         self.cap_bytes = cap_bytes
@@ -158,6 +158,10 @@ class WriterProcess:
         self.batch, self._batch_counts = [], []
         if not (self._send_error is None and (not self.spool or self._drain()) and self._send_now(data, counts)):
             self._spool_or_drop(data, counts)
+        if self.spool and self.spool[-1][2] is counts:  # (some of) this batch waits
+            stats = self.spool_stats
+            stats.spooled += 1
+            stats.peak_bytes = max(stats.peak_bytes, self._spool_bytes)
         self._watch_backlog()
 
     def _watch_backlog(self) -> None:
@@ -205,9 +209,6 @@ class WriterProcess:
             last = i + _FRAG >= n
             self.spool.append((_LAST if last else _MORE, view[i:i + _FRAG], counts if last else None))
         self._spool_bytes += n
-        stats = self.spool_stats
-        stats.spooled += 1
-        stats.peak_bytes = max(stats.peak_bytes, self._spool_bytes)
 
     def _drain(self) -> bool:
         """Send spooled fragments until the socket would block; True once the spool is empty."""
@@ -230,7 +231,8 @@ class WriterProcess:
         self._send_error = self._send_error or exc
         for _, _, counts in self.spool:
             for kind, n in counts or ():
-                self._drop(kind, n)
+                if n:
+                    self._drop(kind, n)
         self.spool.clear()
         self._spool_bytes = 0
 
