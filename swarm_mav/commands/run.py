@@ -47,12 +47,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json and run.mcap only")
     parser.add_argument("--no-record", action="store_true",
                         help="write no run.mcap (metrics.json and figures still): to measure the recorder's cost")
-    parser.add_argument("--cpu-placement", choices=("off", "pin"), default="off",
-                        help="off (default): the scheduler decides; pin: a real-time run on the built-in mock "
-                             "over several networks puts the control loop on a CPU of its own, the mocks on the "
-                             "others and the record's writer at idle priority, raised to normal while it is far "
-                             "behind (Linux; see docs/performance.md). Either way a writer that falls behind "
-                             "loses nothing: up to 1 GiB waits in memory and is written after the flight")
+    parser.add_argument("--cpu-placement", choices=("auto", "off", "pin"), default="auto",
+                        help="where a run on the built-in mock puts its processes (Linux, two CPUs or more; see "
+                             "docs/performance.md). auto (default): a lockstep run on one network puts the "
+                             "control loop on a CPU of its own and the mock and the record's writer on the others; "
+                             "anything else is left to the scheduler. off: always left to the scheduler. pin: "
+                             "that in lockstep on any number of networks too, and a real-time run over several "
+                             "networks puts the loop on a CPU of its own, the mocks on the others and the writer "
+                             "at idle priority, raised to normal while it is far behind. Either way a writer that "
+                             "falls behind loses nothing: up to 1 GiB waits in memory and is written after the flight")
     parser.add_argument("--agents", action="store_true",
                         help="decentralised: one `swarm-mav agent` process per vehicle, talking over a local "
                              "Zenoh router (built-in mock only)")

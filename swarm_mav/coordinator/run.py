@@ -78,7 +78,7 @@ class RunOptions:
     live: str | None = None  # --live HOST:PORT: serve the record's channels over Foxglove WebSocket
     live_wait_s: float = 0.0  # --live-wait: hold the start until a viewer subscribes (at most this long)
     confirm: Callable[[str], bool] | None = None  # asks the operator; default reads stdin
-    cpu_placement: str = "off"  # 'off': the scheduler decides; 'pin': coordinator/placement.py
+    cpu_placement: str = "auto"  # 'auto' | 'off' (the scheduler decides) | 'pin': _placement, coordinator/placement.py
 
 
 @dataclass
@@ -249,17 +249,26 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
 
 
 LZ4_ABOVE_VEHICLES = 255  # more than one network's worth
+# lockstep: the writer beside the mock at normal priority (CLI A/B, docs/performance.md, eighth session)
+LOCKSTEP_WRITER_POLICY = "nice0@others"
 
 
 def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], recorder: Any,
                progress: Progress) -> Placement | None:
-    """A real-time run on the built-in mock over several networks: the control loop on a CPU of its
-    own, the mocks on the others, the record's writer at idle priority (coordinator/placement.py)."""
-    if (options.cpu_placement != "pin" or options.lockstep or options.connect or not mocks
-            or len(mission.vehicles.networks) < 2):
+    """Where the processes of a run on the built-in mock sit on the CPUs (coordinator/placement.py).
+    Lockstep on one network (`auto`, the default, or `pin`; `pin` on several too): the control loop
+    on a CPU of its own, the mock and the record's writer at normal priority on the others. The loop
+    and the mock take turns, so the writer fills the mock's CPU between steps instead of preempting
+    the loop. Real time over several networks, `pin` only: the mocks on the other CPUs, the writer
+    at idle priority, raised while it is far behind."""
+    lockstep_auto = options.cpu_placement == "auto" and len(mission.vehicles.networks) <= 1  # () is one network
+    if (options.connect or not mocks or options.cpu_placement == "off"
+            or (options.lockstep and not (lockstep_auto or options.cpu_placement == "pin"))
+            or (not options.lockstep and (options.cpu_placement != "pin" or len(mission.vehicles.networks) < 2))):
         return None
     writer = getattr(recorder, "child_pid", None)
-    placement = Placement([m.pid for m in mocks if m.pid is not None], [] if writer is None else [writer])
+    placement = Placement([m.pid for m in mocks if m.pid is not None], [] if writer is None else [writer],
+                          writer_policy=LOCKSTEP_WRITER_POLICY if options.lockstep else None)
     progress.message(placement.describe())
     on_backlog = getattr(recorder, "on_backlog", None)
     if placement.idle and on_backlog is not None:  # a writer far behind: normal priority until it caught up

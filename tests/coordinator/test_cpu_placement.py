@@ -1,7 +1,8 @@
 """CPU placement of a real-time run on the built-in mock (coordinator/placement.py): the control
 loop's thread on a CPU of its own, the other processes on the rest, the writer on every CPU at
 SCHED_IDLE, the caller's CPUs given back;
-and when `run` does it (--cpu-placement pin: several networks, real time, the built-in mock)."""
+and when `run` does it (the built-in mock: lockstep on one network by default, --cpu-placement pin in
+real time over several networks)."""
 
 from __future__ import annotations
 
@@ -115,9 +116,10 @@ def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(o
     mocks = [SimpleNamespace(pid=other_pid)]
     progress = KeptProgress()
     pin = "pin"
-    for mission, options in ((big, RunOptions(lockstep=True, cpu_placement=pin)), (big, RunOptions()),
+    for mission, options in ((big, RunOptions(lockstep=True)), (big, RunOptions()),
                              (big, RunOptions(connect=True, cpu_placement=pin)),
-                             (small, RunOptions(cpu_placement=pin))):
+                             (small, RunOptions(cpu_placement=pin)),
+                             (small, RunOptions(lockstep=True, cpu_placement="off"))):
         assert _placement(mission, options, mocks, None, progress) is None  # type: ignore[arg-type]
     assert os.sched_getaffinity(other_pid) == before
     hooks: list[object] = []
@@ -129,6 +131,29 @@ def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(o
     try:
         assert os.sched_getaffinity(other_pid) == placed.other_cpus
         assert os.sched_getaffinity(idle_pid) == before and os.sched_getscheduler(idle_pid) == os.SCHED_IDLE
+    finally:
+        placed.restore()
+    assert os.sched_getaffinity(0) == before
+
+
+@two_cpus
+@pytest.mark.parametrize("mission_name, placement", [("paper_flocking.yaml", "auto"), ("swarm256_3d.yaml", "pin")])
+def test_a_lockstep_run_puts_the_loop_alone_and_the_writer_beside_the_mock(other_pid: int, idle_pid: int,
+                                                                           mission_name: str, placement: str) -> None:
+    """Lockstep (by default on one network, with pin on several): the loop on a CPU of its own, the
+    mock and the writer on the others, the writer at normal priority (it must keep up: the loop waits for it)."""
+    before = os.sched_getaffinity(0)
+    recorder = SimpleNamespace(child_pid=idle_pid, on_backlog=lambda hook: None)
+    progress = KeptProgress()
+    placed = _placement(load_mission(MISSIONS / mission_name), RunOptions(lockstep=True, cpu_placement=placement),
+                        [SimpleNamespace(pid=other_pid)], recorder, progress)  # type: ignore[list-item]
+    assert placed is not None and placed.active and placed.idle
+    try:
+        assert os.sched_getaffinity(0) == placed.loop_cpus and len(placed.loop_cpus) == 1
+        assert os.sched_getaffinity(other_pid) == os.sched_getaffinity(idle_pid) == placed.other_cpus
+        assert placed.loop_cpus.isdisjoint(placed.other_cpus)
+        assert os.sched_getscheduler(idle_pid) == os.SCHED_OTHER and os.getpriority(os.PRIO_PROCESS, idle_pid) == 0
+        assert "the record's writer beside the mocks at nice 0" in progress.lines[-1]
     finally:
         placed.restore()
     assert os.sched_getaffinity(0) == before
