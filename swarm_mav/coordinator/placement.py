@@ -1,18 +1,21 @@
-"""Where a real-time run's processes sit on the CPUs: the control loop on a CPU of its own.
+"""Where a run's processes sit on the CPUs: the control loop on a CPU of its own.
 
-A 1,000-vehicle run on the built-in mock is six busy processes on what may be a two-core machine:
-the coordinator, four mock networks and the record's writer. Left to the scheduler, the mocks
-(woken by every step's timer and every setpoint datagram) and the writer (a scene of 1,000
-vehicles is ~70 ms of work) keep landing on the control loop's core and preempting its tick.
-`run --cpu-placement pin` (a real-time multi-network run on the built-in mock) pins the control
-loop's thread to one CPU and the mocks to the others (Linux sched_setaffinity). The record's
-writer keeps every CPU but runs at SCHED_IDLE: it takes what the loop and the mocks leave idle,
-the loop's CPU included, and never preempts them. On a machine busy with other work it may then
-starve: what it cannot take waits in the producer's spool (record/child.py), and once that passes
-128 MB the writer runs at normal priority until it has caught up (`raise_writer`), and again after
-the flight. Elsewhere nothing happens. It is not the default: it has not been shown to win beside
-other work with this writer policy. Measured in docs/performance.md (the seventh and eighth
-sessions' swarm1000 sections).
+Lockstep (`run --cpu-placement auto`, the default, on one network; `pin` on several): the loop and
+the mock take turns, and the record's writer, left to the scheduler, is woken on the loop's CPU
+and preempts it (0.72 times a tick). The loop's thread gets a CPU of its own, and the mock and
+the writer, at normal priority, share the others: the writer fills the mock's CPU between steps.
+
+Real time over several networks (`pin` only): a 1,000-vehicle run on the built-in mock is six
+busy processes on what may be a two-core machine: the coordinator, four mock networks and the
+record's writer. Left to the scheduler, the mocks (woken by every step's timer and every setpoint
+datagram) and the writer keep landing on the control loop's core and preempting its tick. `pin`
+pins the control loop's thread to one CPU and the mocks to the others (Linux sched_setaffinity).
+The record's writer keeps every CPU but runs at SCHED_IDLE: it takes what the loop and the mocks
+leave idle, the loop's CPU included, and never preempts them. On a machine busy with other work
+it may then starve: what it cannot take waits in the producer's spool (record/child.py), and once
+that passes 128 MB the writer runs at normal priority until it has caught up (`raise_writer`),
+and again after the flight. It is not the default in real time: it has not been shown to win.
+Elsewhere nothing happens. Measured in docs/performance.md (the seventh and eighth sessions).
 """
 
 from __future__ import annotations

@@ -249,15 +249,15 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
 
 
 LZ4_ABOVE_VEHICLES = 255  # more than one network's worth
-# lockstep: the writer beside the mock at normal priority (CLI A/B, docs/performance.md, eighth session)
-LOCKSTEP_WRITER_POLICY = "nice0@others"
+# lockstep: the writer beside the mock at nice 10, so the mock preempts it (docs/performance.md, 8th session)
+LOCKSTEP_WRITER_POLICY = "nice10@others"
 
 
 def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], recorder: Any,
                progress: Progress) -> Placement | None:
     """Where the processes of a run on the built-in mock sit on the CPUs (coordinator/placement.py).
     Lockstep on one network (`auto`, the default, or `pin`; `pin` on several too): the control loop
-    on a CPU of its own, the mock and the record's writer at normal priority on the others. The loop
+    on a CPU of its own, the mock and the record's writer (nice 10) on the others. The loop
     and the mock take turns, so the writer fills the mock's CPU between steps instead of preempting
     the loop. Real time over several networks, `pin` only: the mocks on the other CPUs, the writer
     at idle priority, raised while it is far behind."""

@@ -141,7 +141,7 @@ def test_run_places_only_a_real_time_multi_network_flight_on_the_built_in_mock(o
 def test_a_lockstep_run_puts_the_loop_alone_and_the_writer_beside_the_mock(other_pid: int, idle_pid: int,
                                                                            mission_name: str, placement: str) -> None:
     """Lockstep (by default on one network, with pin on several): the loop on a CPU of its own, the
-    mock and the writer on the others, the writer at normal priority (it must keep up: the loop waits for it)."""
+    mock and the writer on the others, the writer at nice 10 (the mock preempts it between its steps)."""
     before = os.sched_getaffinity(0)
     recorder = SimpleNamespace(child_pid=idle_pid, on_backlog=lambda hook: None)
     progress = KeptProgress()
@@ -152,8 +152,8 @@ def test_a_lockstep_run_puts_the_loop_alone_and_the_writer_beside_the_mock(other
         assert os.sched_getaffinity(0) == placed.loop_cpus and len(placed.loop_cpus) == 1
         assert os.sched_getaffinity(other_pid) == os.sched_getaffinity(idle_pid) == placed.other_cpus
         assert placed.loop_cpus.isdisjoint(placed.other_cpus)
-        assert os.sched_getscheduler(idle_pid) == os.SCHED_OTHER and os.getpriority(os.PRIO_PROCESS, idle_pid) == 0
-        assert "the record's writer beside the mocks at nice 0" in progress.lines[-1]
+        assert os.sched_getscheduler(idle_pid) == os.SCHED_OTHER and os.getpriority(os.PRIO_PROCESS, idle_pid) == 10
+        assert "the record's writer beside the mocks at nice 10" in progress.lines[-1]
     finally:
         placed.restore()
     assert os.sched_getaffinity(0) == before
