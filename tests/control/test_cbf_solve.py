@@ -441,14 +441,19 @@ def test_a_pass_of_a_few_vehicles_is_solved_as_a_fleet_of_their_own(monkeypatch,
     assert not changed[~np.isin(np.arange(n), owners[::9])].any()
 
 
+def _random_rows(rng: np.random.Generator, n: int, max_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n vehicles owning 1..max_rows-1 unit rows each: (owner, a, nominal positions xn), drawn in this order."""
+    owner = np.repeat(np.arange(n), rng.integers(1, max_rows, size=n))
+    a = rng.normal(size=(len(owner), 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    return owner, a, rng.normal(size=(n, 3)) * 3.0
+
+
 def test_rank_rows_with_the_passs_slack_ranks_as_it_does_alone():
     """solve_pass gives rank_rows the slack of every row it has computed: the same ranking, bit for bit."""
     rng = np.random.default_rng(6)
     n = 200
-    owner = np.repeat(np.arange(n), rng.integers(1, 7, size=n))
-    a = rng.normal(size=(len(owner), 3))
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    xn = rng.normal(size=(n, 3)) * 3.0
+    owner, a, xn = _random_rows(rng, n, 7)
     b = rng.normal(size=len(owner)) * 2.0
     b[::17] = np.einsum("ij,ij->i", a[::17], xn[owner[::17]])  # ties at zero slack
     todo = rng.random(n) < 0.7
@@ -525,10 +530,7 @@ def test_one_active_from_the_ranking_is_the_projection_on_each_vehicles_most_vio
     search of each vehicle's largest slack (the first such row on a tie)."""
     rng = np.random.default_rng(9)
     n = 300
-    owner = np.repeat(np.arange(n), rng.integers(1, 6, size=n))
-    a = rng.normal(size=(len(owner), 3))
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    xn = rng.normal(size=(n, 3)) * 3.0
+    owner, a, xn = _random_rows(rng, n, 6)
     b = np.einsum("ij,ij->i", a, xn[owner]) - rng.normal(size=len(owner)) * 2.0
     b[1::9] = b[::9][:len(b[1::9])]  # some tied rows
     a[1::9] = a[::9][:len(a[1::9])]
