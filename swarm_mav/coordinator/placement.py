@@ -3,7 +3,8 @@
 Lockstep (`run --cpu-placement auto`, the default, on one network; `pin` on several): the loop and
 the mock take turns, and the record's writer, left to the scheduler, is woken on the loop's CPU
 and preempts it (0.72 times a tick). The loop's thread gets a CPU of its own, and the mock and
-the writer, at normal priority, share the others: the writer fills the mock's CPU between steps.
+the writer share the others, the writer at nice 10 so that the mock, woken by the setpoints,
+preempts it: the writer fills the mock's CPU between steps.
 
 Real time over several networks (`pin` only): a 1,000-vehicle run on the built-in mock is six
 busy processes on what may be a two-core machine: the coordinator, four mock networks and the
