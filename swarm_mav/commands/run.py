@@ -50,7 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cpu-placement", choices=("auto", "off", "pin"), default="auto",
                         help="where a run on the built-in mock puts its processes (Linux, two CPUs or more; see "
                              "docs/performance.md). auto (default): a lockstep run on one network puts the "
-                             "control loop on a CPU of its own and the mock and the record's writer (nice 10) on the others; "
+                             "control loop on a CPU of its own and the mock and the record's writer (nice 10) "
+                             "on the others; "
                              "anything else is left to the scheduler. off: always left to the scheduler. pin: "
                              "that in lockstep on any number of networks too, and a real-time run over several "
                              "networks puts the loop on a CPU of its own, the mocks on the others and the writer "
