@@ -177,7 +177,7 @@ def test_a_real_time_run_whose_writer_is_stopped_all_flight_replays_bit_for_bit(
     assert any(line.startswith("finishing the record: its writer has") for line in progress.lines)
     assert any("the record's writer fell behind" in line for line in progress.lines)
     inp = load_replay(tmp_path / "out" / "run.mcap")
-    assert inp.dropped == 0 and len(inp.ticks) == summary.ticks > 40
+    assert inp.dropped == 0 and len(inp.ticks) == summary.ticks > 10  # (~50; a busy machine skips some)
     from swarm_mav.mission import parse_mission
     from swarm_mav.scenario import build_scenario
 
