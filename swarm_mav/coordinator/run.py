@@ -261,10 +261,12 @@ def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], 
     and the mock take turns, so the writer fills the mock's CPU between steps instead of preempting
     the loop. Real time over several networks, `pin` only: the mocks on the other CPUs, the writer
     at idle priority, raised while it is far behind."""
-    lockstep_auto = options.cpu_placement == "auto" and len(mission.vehicles.networks) <= 1  # () is one network
-    if (options.connect or not mocks or options.cpu_placement == "off"
-            or (options.lockstep and not (lockstep_auto or options.cpu_placement == "pin"))
-            or (not options.lockstep and (options.cpu_placement != "pin" or len(mission.vehicles.networks) < 2))):
+    several = len(mission.vehicles.networks) >= 2  # (a one-network mission has networks == ())
+    if options.lockstep:
+        wanted = options.cpu_placement == "pin" or (options.cpu_placement == "auto" and not several)
+    else:
+        wanted = options.cpu_placement == "pin" and several
+    if not wanted or options.connect or not mocks:
         return None
     writer = getattr(recorder, "child_pid", None)
     placement = Placement([m.pid for m in mocks if m.pid is not None], [] if writer is None else [writer],
