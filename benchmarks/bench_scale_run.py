@@ -19,6 +19,7 @@ A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or w
 integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `cpuK`: pinned to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
 and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
+`record=off` (`run --no-record`: the recorder's cost, against a variant with it on),
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
 (placement.WRITER_POLICY, set in the run's process). --whole flies the shipped mission unchanged
 (its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
@@ -187,6 +188,9 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if part == "default":
             continue
         role, _, value = part.partition("=")
+        if role == "record" and value in ("on", "off"):  # record=off: `run --no-record`, the recorder's cost
+            nice[role] = value
+            continue
         if role == "placement" and value in ("pin", "off"):  # run's own --cpu-placement
             nice[role] = value
             continue
@@ -211,7 +215,9 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
         for i in order:
             base, nice = parsed[i]
             with busy(args.busy):
-                res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
+                nice = dict(nice)
+                record = nice.pop("record", "on") == "on"
+                res = fly(mission, tmp / f"out_{r}_{i}", record, args.lockstep, nice,
                           args.baseline_tree if base else None)
             cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(res["cpu_ms"].items()))
             print(f"[{variants[i]}] round {r + 1}: {res['result']}  (load {res['load']:.2f})")

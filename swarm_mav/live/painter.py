@@ -208,7 +208,8 @@ class LivePainter:
             self.yaw = np.where(moving, heading(self.v), self.yaw)
         self._sample_trail(t_ns)
         if active_pairs is not None:  # a pair active for one tick between two scenes still shows
-            self._pairs.append(np.asarray(active_pairs, dtype=np.int64).reshape(-1, 2))
+            # (a copy: in the writer process the tick's arrays are the shared ring's, reused after the batch)
+            self._pairs.append(np.array(active_pairs, dtype=np.int64).reshape(-1, 2))
         out = []
         if self._next_status_ns is None or t_ns >= self._next_status_ns:
             self._next_status_ns = t_ns + self._status_period_ns

@@ -11,6 +11,14 @@ first drains the spool, never blocking. Only a batch that would take the spool p
 dropped, counted per kind and reported at close. close() sends the rest of the spool blocking
 (the writer catches up after the flight), then the stop message with the drop count. The child
 dies with its parent (PR_SET_PDEATHSIG), closing its current chunk first.
+
+The items' large arrays (a 1,000-vehicle tick's blocks, a telemetry batch's, a raw batch's bytes)
+do not go through the socket: the pickler copies each into `_Ring`, memory shared with the child
+(an anonymous MAP_SHARED mapping made before the fork), and pickles only where it is; the child
+unpickles a view of it and, once it has written the batch, gives the space back. So a batch costs
+the producer one copy of its arrays and one small send, instead of a copy into bytes, one into the
+pickle, and the kernel's, over a send per 64 kB. A full ring (a writer far behind) only means the
+next arrays are pickled inline as before, behind the ring's in the same order.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import io
+import mmap
 import os
 import pickle
 import select
@@ -34,7 +43,7 @@ import numpy as np
 from swarm_mav.errors import RecordError
 from swarm_mav.record.mcap_sink import P_FLUSH, McapSink
 
-__all__ = ["SPOOL_BYTES", "SpoolStats", "WriterProcess"]
+__all__ = ["RING_BYTES", "SPOOL_BYTES", "SpoolStats", "WriterProcess"]
 
 _P_STOP = "__stop__"  # control message (pickled, so a tag rather than a sentinel object)
 _FRAG = 1 << 16  # bytes per SEQPACKET message; a longer batch is sent as several fragments
@@ -47,6 +56,9 @@ SPOOL_BYTES = 1 << 30  # the producer keeps at most this many unsent bytes befor
 # backlog_hook(True) once the spool passes BEHIND_BYTES, backlog_hook(False) once it is back under
 # CAUGHT_UP_BYTES (run raises an idle-priority writer's priority in between: coordinator/placement.py)
 BEHIND_BYTES, CAUGHT_UP_BYTES = 128 << 20, 16 << 20
+RING_BYTES = 64 << 20  # the shared ring of the items' arrays (~2.5 s of a 1,000-vehicle flight); 0: none
+_RING_MIN = 4096  # an array of fewer bytes is pickled inline (a small fleet's never touch the ring)
+_RING_ALIGN = 64
 
 
 def _nd(data: bytes, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -66,6 +78,80 @@ def _pickle_items(items: list[Any]) -> bytes:
     buf = io.BytesIO()
     _ItemPickler(buf, protocol=5).dump(items)
     return buf.getvalue()
+
+
+class _Ring:
+    """Bytes shared by the producer and the forked child, used as a FIFO of the items' arrays.
+
+    Positions are absolute byte counts (offset = position % size). The producer allocates at
+    `head`; the child writes into the header how far it has written (`released`: the end of the
+    last array of the last batch it finished), which is all the producer may reuse. Arrays are
+    allocated in the order they are sent, so the child's last one covers every earlier one."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.mm = mmap.mmap(-1, _RING_ALIGN + size)  # anonymous and MAP_SHARED: the child sees it
+        self.data = np.frombuffer(self.mm, dtype=np.uint8, count=size, offset=_RING_ALIGN)
+        self._released = np.frombuffer(self.mm, dtype=np.int64, count=1)
+        self.head = 0  # producer: the next free position
+        self.seen = 0  # child: the end of the last array it unpickled
+
+    @property
+    def in_use(self) -> int:
+        """Bytes the child has not given back yet."""
+        return self.head - int(self._released[0])
+
+    def put(self, a: np.ndarray) -> int | None:
+        """Copy `a` in; its position, or None if the ring has no room (the child is behind)."""
+        n = a.nbytes
+        pos = self.head
+        off = pos % self.size
+        if off + n > self.size:  # never across the end: skip to the start
+            pos += self.size - off
+            off = 0
+        end = pos + n
+        if end - int(self._released[0]) > self.size:
+            return None
+        np.copyto(self.data[off:off + n].view(a.dtype).reshape(a.shape), a)
+        self.head = end + (-end) % _RING_ALIGN
+        return pos
+
+    def view(self, pos: int, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
+        """Child: the array at `pos` (a view: valid until `release`)."""
+        dt = np.dtype(dtype)
+        n = dt.itemsize * int(np.prod(shape, dtype=np.int64))
+        off = pos % self.size
+        self.seen = max(self.seen, pos + n)
+        return self.data[off:off + n].view(dt).reshape(shape)
+
+    def release(self) -> None:
+        """Child: every array unpickled so far is written; the producer may reuse its space."""
+        self._released[0] = self.seen
+
+
+_CHILD_RING: _Ring | None = None  # the child's ring (set in _child_main), for _ring_nd
+
+
+def _ring_nd(pos: int, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
+    assert _CHILD_RING is not None, "a ring array outside the writer process"
+    return _CHILD_RING.view(pos, dtype, shape)
+
+
+class _RingPickler(pickle.Pickler):
+    """Pickles a large ndarray as its place in the ring (copied there), others as _ItemPickler does."""
+
+    def __init__(self, file: io.BytesIO, ring: _Ring) -> None:
+        super().__init__(file, protocol=5)
+        self.ring = ring
+
+    def reducer_override(self, obj: Any) -> Any:
+        if type(obj) is np.ndarray:
+            if obj.nbytes >= _RING_MIN and not obj.dtype.hasobject:
+                pos = self.ring.put(obj)
+                if pos is not None:
+                    return _ring_nd, (pos, obj.dtype.str, obj.shape)
+            return _nd, (obj.tobytes(), obj.dtype.str, obj.shape)
+        return NotImplemented
 
 
 def _exit_text(status: int) -> str:
@@ -99,8 +185,11 @@ class WriterProcess:
         spool, up to `spool_bytes`. False: every send blocks until the child takes it."""
 
     def __init__(self, sink: McapSink, consume: Consume, *, buffer_bytes: int, drop_when_full: bool,
-                 drop: Callable[[str, int], None], spool_bytes: int = SPOOL_BYTES) -> None:
+                 drop: Callable[[str, int], None], spool_bytes: int = SPOOL_BYTES,
+                 ring_bytes: int | None = None) -> None:
         self._drop = drop
+        ring_bytes = RING_BYTES if ring_bytes is None else ring_bytes
+        self.ring = _Ring(ring_bytes) if ring_bytes > 0 else None
         sink.file.flush()  # nothing buffered here may be written twice (by us and by the child)
         parent_end, child_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         parent_end.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, max(buffer_bytes, 2 * _FRAG))
@@ -110,7 +199,7 @@ class WriterProcess:
             code = 1
             try:
                 parent_end.close()
-                _child_main(sink, consume, child_end, parent_pid)
+                _child_main(sink, consume, child_end, parent_pid, self.ring)
                 code = 0
             except BaseException:  # the parent only sees the socket close: say why here
                 traceback.print_exc()
@@ -140,6 +229,13 @@ class WriterProcess:
         """Bytes of batches waiting in the spool (the writer is that far behind)."""
         return self._spool_bytes
 
+    def _pickle(self, items: list[Any]) -> bytes:
+        if self.ring is None:
+            return _pickle_items(items)
+        buf = io.BytesIO()
+        _RingPickler(buf, self.ring).dump(items)
+        return buf.getvalue()
+
     def put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
         """Queue one item; the batch goes out when full, on a flush, or when it is _BATCH_S old."""
         if not self.batch:
@@ -154,7 +250,7 @@ class WriterProcess:
         will not take now waits in the spool. Past the spool's cap the batch is dropped and counted."""
         if not self.batch:
             return
-        data, counts = _pickle_items(self.batch), self._batch_counts
+        data, counts = self._pickle(self.batch), self._batch_counts
         self.batch, self._batch_counts = [], []
         if not (self._send_error is None and (not self.spool or self._drain()) and self._send_now(data, counts)):
             self._spool_or_drop(data, counts)
@@ -293,8 +389,11 @@ def _child_setup(sink: McapSink, sock: socket.socket, parent_pid: int) -> list[b
     return stopping
 
 
-def _child_main(sink: McapSink, consume: Consume, sock: socket.socket, parent_pid: int) -> None:
+def _child_main(sink: McapSink, consume: Consume, sock: socket.socket, parent_pid: int,
+                ring: _Ring | None) -> None:
     """The writer process: receive batches, write them, finish the file on the stop message."""
+    global _CHILD_RING
+    _CHILD_RING = ring
     stopping = _child_setup(sink, sock, parent_pid)
     sink.defer_statuses()  # a batch's /swarm/status computed at once, at its end (McapSink.end_batch)
     next_flush = time.monotonic() + sink.flush_interval_s
@@ -329,6 +428,8 @@ def _child_main(sink: McapSink, consume: Consume, sock: socket.socket, parent_pi
                 raise
             except BaseException as exc:  # keep draining so the producer never blocks
                 sink.error = exc
+            if ring is not None:  # (after end_batch: nothing written refers to the batch's arrays now)
+                ring.release()
     except InterruptedError:
         pass
     # killed parent (SIGTERM from PDEATHSIG) or parent gone: close the current chunk, no footer

@@ -237,6 +237,7 @@ class McapSink:
             self._write_raw(direction, t_ns, frames)
         elif op == "raw_batch":  # FlightRecorder.raw_batch: sysids, times or None, lengths, the frames' bytes
             _, direction, t_ns, sys_a, times, lens, blob = item
+            blob = memoryview(blob)  # bytes or a uint8 array (the child's shared ring): slices without copies
             ends = np.cumsum(lens).tolist()
             starts = [0, *ends[:-1]] if ends else []
             t_l = [t_ns] * len(ends) if times is None else times.tolist()
@@ -247,7 +248,7 @@ class McapSink:
             text = text if isinstance(text, str) else text.text()  # writer.EventText
             self._write_event(self.last_t_ns if t_ns is None else t_ns, kind, sysid, text)
 
-    def _write_raw(self, direction: str, t_ns: int, frames: list[tuple[int, int, bytes]]) -> None:
+    def _write_raw(self, direction: str, t_ns: int, frames: list[tuple[int, int, bytes | memoryview]]) -> None:
         """One /mavlink/raw message of (vehicle key, log time, bytes) frames."""
         self._write(schema.RAW_TOPIC, "raw", t_ns, _dumps({
             "t_ns": t_ns, "direction": direction,

@@ -122,6 +122,8 @@ class FlightRecorder:
     buffer_bytes : process mode: SO_SNDBUF of the item socket.
     spool_bytes : process mode, drop_when_full: batches the socket will not take wait in memory up
         to this many bytes (record/child.py); past it they are dropped and counted.
+    ring_bytes : process mode: the memory shared with the child for the items' large arrays
+        (record/child.py; default `child.RING_BYTES`; 0: every array goes through the socket).
     painter, live : the live view's LivePainter and LiveServer (swarm_mav.live, McapSink; thread mode).
     """
 
@@ -143,6 +145,7 @@ class FlightRecorder:
         mode: str = "thread",
         buffer_bytes: int = 4 << 20,
         spool_bytes: int = SPOOL_BYTES,
+        ring_bytes: int | None = None,
         painter: Any = None, live: Any = None,
     ) -> None:
         if mode not in ("thread", "process") or (live is not None and mode != "thread"):  # a live server: this process
@@ -177,7 +180,7 @@ class FlightRecorder:
             self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
             self._thread.start()
         else:
-            self._start_child(int(buffer_bytes), int(spool_bytes))
+            self._start_child(int(buffer_bytes), int(spool_bytes), ring_bytes)
 
     # ------------------------------------------------------------------ producer side (cheap)
     def _put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
@@ -272,7 +275,8 @@ class FlightRecorder:
         if sys_a.size != lens.size or (times is not None and times.size != lens.size):
             raise RecordError(f"raw_batch: {lens.size} frames but {sys_a.size} sysids"
                               + ("" if times is None else f" and {times.size} times"))
-        self._put(("raw_batch", direction, t, sys_a, times, lens, b"".join(frames)), "raw", lens.size)
+        blob = np.frombuffer(b"".join(frames), dtype=np.uint8)  # (an array: process mode shares it, record.child)
+        self._put(("raw_batch", direction, t, sys_a, times, lens, blob), "raw", lens.size)
 
     def event(self, kind: str, text: str | EventText, sysid: int | None = None, t_ns: int | None = None) -> None:
         """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time.
@@ -330,13 +334,14 @@ class FlightRecorder:
         """Process mode: bytes waiting in the producer's spool for the writer (0: it keeps up)."""
         return self._child.backlog_bytes if self._mode == "process" else 0
 
-    def _start_child(self, buffer_bytes: int, spool_bytes: int) -> None:
+    def _start_child(self, buffer_bytes: int, spool_bytes: int, ring_bytes: int | None) -> None:
         def drop(kind: str, n: int) -> None:
             with self._drop_lock:
                 self._dropped[kind] += n
 
         self._child = WriterProcess(self._sink, self._consume, buffer_bytes=buffer_bytes,
-                                    drop_when_full=self._drop_when_full, drop=drop, spool_bytes=spool_bytes)
+                                    drop_when_full=self._drop_when_full, drop=drop, spool_bytes=spool_bytes,
+                                    ring_bytes=ring_bytes)
         self._pid = self._child.pid
 
     def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:

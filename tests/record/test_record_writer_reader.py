@@ -269,7 +269,8 @@ def test_process_mode_close_finishes_an_item_cut_by_a_full_socket(tmp_path: Path
     owed in full: close() must send its other fragments before the stop message (it used to send
     the stop right behind them, and the child, unpickling the mix, died: "writer process exited")."""
     path = tmp_path / "run.mcap"
-    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000, spool_bytes=0)
+    # (ring_bytes=0: the arrays through the socket; with the shared ring an item is a few bytes there)
+    rec = _GatedProcessRecorder(path, MISSION, buffer_bytes=200_000, spool_bytes=0, ring_bytes=0)
     rec.event("phase", "first", t_ns=0)
     rec.flush()
     assert rec.entered.wait(timeout=10)
