@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_mav.errors import LinkError
 from swarm_mav.flight import Tick, is_reboot
 from swarm_mav.link.events import PositionBatch
 from swarm_mav.record.control_start import CONTROL_START_EVENT, ControlStart
@@ -65,6 +66,8 @@ class RunRecorder:
         self._deferred = None  # record them now, in order, as the pumps would have
         tapped_since = self._raw  # frames tapped after the last pump (a tick's setpoints): the next pump's
         try:
+            if self._record_pumps(deferred):
+                return
             for item in deferred:
                 if item[0] == "positions":
                     self.on_positions(item[1])
@@ -74,6 +77,56 @@ class RunRecorder:
         finally:
             self._raw = tapped_since
             self._deferred = []
+
+    def _record_pumps(self, deferred: list[tuple[Any, ...]]) -> bool:
+        """Record the noted pumps as one item (FlightRecorder.pumps), in one pass over all their
+        samples: the same records as `on_positions` and `flush_raw` pump by pump, whose clock
+        arithmetic it is when no sample starts a vehicle's clock (a first sample, a reboot) and no
+        vehicle is twice in one pump. False (nothing recorded): not so, record them one by one."""
+        batches = [item[1] for item in deferred if item[0] == "positions"]
+        sizes = [len(b) for b in batches]
+        if not all(sizes):
+            return False
+        sid = np.concatenate([b.sysid for b in batches]) if batches else np.empty(0, dtype=np.int64)
+        tb = np.concatenate([b.time_boot_ms for b in batches]) if batches else np.empty(0, dtype=np.int64)
+        first = self._first_ms[sid]
+        order = np.argsort(sid, kind="stable")  # each vehicle's samples in arrival order
+        s_o, tb_o = sid[order], tb[order]
+        again = s_o[1:] == s_o[:-1]  # a vehicle's later sample: its previous one is the one before
+        pump = np.repeat(np.arange(len(sizes)), sizes)[order]
+        prev = self._last_ms[s_o]
+        prev[1:][again] = tb_o[:-1][again]
+        if (np.count_nonzero(first < 0) or np.count_nonzero(again & (pump[1:] == pump[:-1]))
+                or np.count_nonzero(is_reboot(tb_o, prev))):
+            return False
+        xyz = np.concatenate([b.xyz for b in batches]) if batches else np.empty((0, 3))
+        try:
+            mission = np.full_like(xyz, np.nan) if self.frame is None else self.frame.to_mission(sid, xyz)
+        except LinkError:  # (a vehicle without an origin: raised where the pump-by-pump path raises it)
+            return False
+        t_ns = np.maximum((tb - first) * 1_000_000, 0) + self._joined_ns[sid]
+        last = np.ones(len(s_o), dtype=bool)
+        last[:-1] = ~again
+        self._last_ms[s_o[last]] = tb_o[last]
+        ends = np.cumsum(sizes).tolist()
+        tops = np.maximum.reduceat(t_ns, [0, *ends[:-1]]).tolist() if batches else []
+        kinds, raw, clock, tops_it = [], [], self.clock_ns, iter(tops)
+        for item in deferred:  # the clock as each pump left it, for the frames tapped in it
+            if item[0] == "positions":
+                clock = max(clock, int(next(tops_it)))
+                kinds.append("t")
+                continue
+            for direction, (sysids, frames) in item[1].items():
+                if frames:
+                    raw.append((direction, clock, sysids, frames))
+                    kinds.append("r")
+        self.clock_ns = clock
+        telemetry = None if not batches else {
+            "t_ns": t_ns, "sysids": sid, "time_boot_ms": tb, "position_vehicle": xyz, "position_mission": mission,
+            "receive_ns": (np.concatenate([b.t_recv_s for b in batches]) * 1e9).astype(np.int64),
+            "tick": self.next_tick if self.control_start_ns is not None else -1}
+        self.rec.pumps("".join(kinds), telemetry, ends, raw)
+        return True
 
     def on_positions(self, batch: PositionBatch) -> None:
         """Advance the clock from the samples and record them in arrival order (tick = the next

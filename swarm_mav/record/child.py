@@ -236,12 +236,15 @@ class WriterProcess:
         _RingPickler(buf, self.ring).dump(items)
         return buf.getvalue()
 
-    def put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
-        """Queue one item; the batch goes out when full, on a flush, or when it is _BATCH_S old."""
+    def put(self, item: tuple[Any, ...], kind: str, n: int, also: tuple[str, int] | None = None) -> None:
+        """Queue one item (n records of `kind`, and also[1] of also[0]); the batch goes out when
+        full, on a flush, or when it is _BATCH_S old."""
         if not self.batch:
             self._batch_deadline = time.monotonic() + _BATCH_S
         self.batch.append(item)
         self._batch_counts.append((kind, n))
+        if also is not None:
+            self._batch_counts.append(also)
         if len(self.batch) >= _BATCH_ITEMS or item[0] == P_FLUSH or time.monotonic() >= self._batch_deadline:
             self.send_batch()
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["pack_telemetry", "pack_tick", "unpack_telemetry", "unpack_tick"]
+__all__ = ["pack_pumps", "pack_telemetry", "pack_tick", "unpack_pumps", "unpack_telemetry", "unpack_tick"]
 
 # a tick's float fields, in block order: the (N, dim) ones, then the setpoint's
 TICK_FIELDS = ("p_hat", "v_hat", "covariance", "phi", "theta", "theta_dot", "u", "vd_hat", "position")
@@ -98,3 +98,40 @@ def unpack_telemetry(item: tuple[Any, ...]) -> tuple[Any, ...]:
     _, ints, widths, block, tick = item
     pv, pm = _fields(widths, block)
     return ints[0], ints[1], ints[2], pv, pm, ints[3] if len(ints) == 4 else None, tick
+
+
+def pack_pumps(order: str, telemetry: tuple[Any, ...] | None, ends: list[int],
+               raw: list[tuple[str, int, list[int], list[bytes]]]) -> tuple[Any, ...]:
+    """The item of several pumps' telemetry batches and raw-frame batches, in their order (order[i]:
+    "t" the next telemetry batch, "r" the next raw batch): the samples as one `pack_telemetry`
+    item (telemetry: its arguments) cut at `ends`, the frames (raw: (direction, log time,
+    sysids, frames) each) as one array of sysids, one of lengths and one of bytes."""
+    tel = None if telemetry is None else pack_telemetry(*telemetry)
+    sysids = [s for _, _, sids, _ in raw for s in sids]
+    frames = [f for _, _, _, frs in raw for f in frs]
+    heads = [(direction, t_ns, len(sids)) for direction, t_ns, sids, _ in raw]
+    return ("pumps", order, tel, ends, heads, np.array(sysids, dtype=np.int64),
+            np.fromiter(map(len, frames), dtype=np.int32, count=len(frames)),
+            np.frombuffer(b"".join(frames), dtype=np.uint8))
+
+
+def unpack_pumps(item: tuple[Any, ...]) -> list[tuple[Any, ...]]:
+    """The `telemetry_batch` and `raw_batch` items of a `pack_pumps` item, in their order: the
+    same values, shapes and dtypes as each pump's own (as views)."""
+    _, order, tel, ends, heads, sysids, lens, blob = item
+    out: list[tuple[Any, ...]] = []
+    at = frame = byte = 0
+    tels, raws = iter(ends), iter(heads)
+    for kind in order:
+        if kind == "t":
+            end = next(tels)
+            _, ints, widths, block, tick = tel
+            out.append(("telemetry_batch", ints[:, at:end], widths, block[at:end], tick))
+            at = end
+        else:
+            direction, t_ns, n = next(raws)
+            size = int(lens[frame:frame + n].sum())
+            out.append(("raw_batch", direction, t_ns, sysids[frame:frame + n], None, lens[frame:frame + n],
+                        blob[byte:byte + size]))
+            frame, byte = frame + n, byte + size
+    return out

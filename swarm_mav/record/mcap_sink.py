@@ -31,7 +31,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from swarm_mav import __version__
 from swarm_mav.errors import RecordError
 from swarm_mav.record import columns, schema
-from swarm_mav.record.items import unpack_telemetry, unpack_tick
+from swarm_mav.record.items import unpack_pumps, unpack_telemetry, unpack_tick
 from swarm_mav.record.mcap_writer import RustMcapWriter
 from swarm_mav.vehicle_key import NETWORK_STRIDE, split_keys
 
@@ -221,6 +221,9 @@ class McapSink:
             self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
             if self._painter is not None:
                 self._painter.on_telemetry(t_a, sys_a)
+        elif op == "pumps":  # FlightRecorder.pumps: each pump's items, as if put one by one
+            for one in unpack_pumps(item):
+                self.handle(one)
         elif op == "one":
             _, kind, sysid, t_ns, fields = item
             net, sid = divmod(sysid, NETWORK_STRIDE)

@@ -47,7 +47,7 @@ import numpy as np
 from swarm_mav.errors import RecordError
 from swarm_mav.link.events import SetpointBatch  # the wire batch: a tick's setpoints are recorded as sent
 from swarm_mav.record.child import SPOOL_BYTES, WriterProcess
-from swarm_mav.record.items import pack_telemetry, pack_tick
+from swarm_mav.record.items import pack_pumps, pack_telemetry, pack_tick
 from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink, software_versions
 
 __all__ = ["FlightRecorder", "RecordStats", "SetpointBatch", "software_versions"]
@@ -183,11 +183,12 @@ class FlightRecorder:
             self._start_child(int(buffer_bytes), int(spool_bytes), ring_bytes)
 
     # ------------------------------------------------------------------ producer side (cheap)
-    def _put(self, item: tuple[Any, ...], kind: str, n: int) -> None:
+    def _put(self, item: tuple[Any, ...], kind: str, n: int, also: tuple[str, int] | None = None) -> None:
+        """Queue one item of n records of `kind` (and also[1] of kind also[0]): what a drop counts."""
         if self._closed:
             raise RecordError(f"the record {self.path} is closed")
         if self._mode == "process":
-            self._child.put((P_FLUSH,) if item[0] is FLUSH else item, kind, n)
+            self._child.put((P_FLUSH,) if item[0] is FLUSH else item, kind, n, also)
             return
         if not self._drop_when_full:
             self._queue.put(item)
@@ -197,6 +198,8 @@ class FlightRecorder:
         except queue.Full:
             with self._drop_lock:
                 self._dropped[kind] += n
+                if also is not None and also[1]:
+                    self._dropped[also[0]] += also[1]
 
     def telemetry(self, sysid: int, t_ns: int, *, time_boot_ms: int, position_vehicle: Any,
                   position_mission: Any, receive_ns: int | None = None, tick: int | None = None) -> None:
@@ -277,6 +280,29 @@ class FlightRecorder:
                               + ("" if times is None else f" and {times.size} times"))
         blob = np.frombuffer(b"".join(frames), dtype=np.uint8)  # (an array: process mode shares it, record.child)
         self._put(("raw_batch", direction, t, sys_a, times, lens, blob), "raw", lens.size)
+
+    def pumps(self, order: str, telemetry: dict[str, Any] | None, ends: list[int],
+              raw: list[tuple[str, int, list[int], list[bytes]]]) -> None:
+        """Several pumps' `telemetry_batch` and `raw_batch` calls as one item, written as those calls
+        would be, in `order` ("t": the next telemetry batch, rows telemetry[...][prev end:ends[i]];
+        "r": the next of raw, (direction, log time, sysids, frames)). telemetry: telemetry_batch's
+        arguments (t_ns (M,), sysids, time_boot_ms, position_vehicle, position_mission, receive_ns, tick)."""
+        if any(direction not in ("in", "out") for direction, _, _, _ in raw):
+            raise RecordError("raw frame direction must be 'in' or 'out'")
+        if any(len(sids) != len(frs) for _, _, sids, frs in raw):
+            raise RecordError("pumps: a raw batch with more or fewer sysids than frames")
+        raw = [(direction, _t(t), sids, frs) for direction, t, sids, frs in raw]
+        args = None
+        if telemetry is not None:
+            tel = telemetry
+            tick = tel["tick"]
+            args = (tel["t_ns"], np.array(tel["sysids"], dtype=np.int64).ravel(), tel["time_boot_ms"],
+                    tel["position_vehicle"], tel["position_mission"], tel["receive_ns"],
+                    None if tick is None else int(tick))
+        item = pack_pumps(order, args, ends, raw)
+        if item[2] is not None and item[2][1].shape[1] and item[2][1][0].min() < 0:
+            raise RecordError("record log time must be >= 0 ns")
+        self._put(item, "telemetry", ends[-1] if ends else 0, ("raw", sum(len(frs) for _, _, _, frs in raw)))
 
     def event(self, kind: str, text: str | EventText, sysid: int | None = None, t_ns: int | None = None) -> None:
         """Mode change, ack, failsafe, link loss, warning... t_ns defaults to the latest log time.
