@@ -56,7 +56,7 @@ SPOOL_BYTES = 1 << 30  # the producer keeps at most this many unsent bytes befor
 # backlog_hook(True) once the spool passes BEHIND_BYTES, backlog_hook(False) once it is back under
 # CAUGHT_UP_BYTES (run raises an idle-priority writer's priority in between: coordinator/placement.py)
 BEHIND_BYTES, CAUGHT_UP_BYTES = 128 << 20, 16 << 20
-RING_BYTES = 64 << 20  # the shared ring of the items' arrays (~2.5 s of a 1,000-vehicle flight); 0: none
+RING_BYTES = 32 << 20  # the shared ring of the items' arrays (~1.4 s of a 1,000-vehicle flight); 0: none
 _RING_MIN = 4096  # an array of fewer bytes is pickled inline (a small fleet's never touch the ring)
 _RING_ALIGN = 64
 
@@ -94,23 +94,30 @@ class _Ring:
         self.data = np.frombuffer(self.mm, dtype=np.uint8, count=size, offset=_RING_ALIGN)
         self._released = np.frombuffer(self.mm, dtype=np.int64, count=1)
         self.head = 0  # producer: the next free position
+        self._floor = 0  # producer: every position before it is free (the start of its lap, once empty)
         self.seen = 0  # child: the end of the last array it unpickled
 
     @property
     def in_use(self) -> int:
         """Bytes the child has not given back yet."""
-        return self.head - int(self._released[0])
+        return self.head - max(int(self._released[0]), self._floor)
 
     def put(self, a: np.ndarray) -> int | None:
         """Copy `a` in; its position, or None if the ring has no room (the child is behind)."""
         n = a.nbytes
         pos = self.head
         off = pos % self.size
-        if off + n > self.size:  # never across the end: skip to the start
+        released = max(int(self._released[0]), self._floor)
+        # never across the end; and when the child has given everything back, from the start again
+        # (the same few MB over and over stay in the caches; a lap of the whole ring would not)
+        if off and (off + n > self.size or released == pos):
+            empty = released == pos
             pos += self.size - off
             off = 0
+            if empty:  # (the skipped end is free too: nothing of it will be read)
+                released = self._floor = pos
         end = pos + n
-        if end - int(self._released[0]) > self.size:
+        if end - released > self.size:
             return None
         np.copyto(self.data[off:off + n].view(a.dtype).reshape(a.shape), a)
         self.head = end + (-end) % _RING_ALIGN
@@ -121,11 +128,13 @@ class _Ring:
         dt = np.dtype(dtype)
         n = dt.itemsize * int(np.prod(shape, dtype=np.int64))
         off = pos % self.size
-        self.seen = max(self.seen, pos + n)
+        end = pos + n
+        self.seen = max(self.seen, end + (-end) % _RING_ALIGN)  # (as the producer's head moved)
         return self.data[off:off + n].view(dt).reshape(shape)
 
     def release(self) -> None:
-        """Child: every array unpickled so far is written; the producer may reuse its space."""
+        """Child: every array unpickled so far is written; the producer may reuse its space (all
+        of it, when `released` reaches its head)."""
         self._released[0] = self.seen
 
 

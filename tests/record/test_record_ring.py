@@ -91,3 +91,22 @@ def test_a_stopped_writer_fills_the_ring_then_the_spool_and_loses_nothing(tmp_pa
     assert [row["tick"] for row in rows] == [k for k in range(ticks) for _ in range(N)]
     p = np.arange(3 * N, dtype=float).reshape(N, 3)
     assert all(row["position"] == (p[row["sysid"] - 1] + row["tick"]).tolist() for row in rows[::997])
+
+
+def test_the_ring_starts_again_at_its_start_once_the_child_gave_everything_back() -> None:
+    from swarm_mav.record.child import _Ring
+
+    ring = _Ring(1 << 20)
+    a = np.arange(30_000, dtype=float)  # 240 kB: four fit
+    laps = []
+    for _ in range(20):
+        got = [ring.put(a) for _ in range(3)]
+        assert None not in got, "a ring the child has emptied refused an array"
+        laps.append([p % ring.size for p in got])  # type: ignore[operator]
+        views = [ring.view(p, a.dtype.str, a.shape) for p in got]  # type: ignore[arg-type]
+        assert all(np.array_equal(v, a) for v in views)
+        ring.release()  # (the child's side, here in one process)
+        assert ring.in_use == 0
+    assert all(lap == laps[0] for lap in laps) and laps[0][0] == 0  # the same bytes, over and over
+    assert ring.put(a) is not None and ring.put(a) is not None  # not released: the ring fills ...
+    assert ring.put(a) is not None and ring.put(a) is not None and ring.put(a) is None  # ... and says so
