@@ -6,7 +6,8 @@
 
 --capture flies the mission through `run_mission(..., RunOptions(lockstep=True))` (the path of
 `swarm-mav run --lockstep`, embedded mock, real UDP) and keeps every batch the recorder's producer
-pickled for its writer child, in order, with the mission text. It also prints the producer's cost:
+pickled for its writer child, in order, with the mission text (the shared ring off, so that each
+batch holds its arrays). It also prints the producer's cost:
 the control loop's thread CPU inside the recorder's calls (RunRecorder: samples, raw frames, ticks,
 events) per control tick.
 
@@ -83,6 +84,7 @@ def capture(mission_path: Path, out: Path, duration_s: float | None) -> None:
     names = ("on_frame", "on_positions", "flush_raw", "event", "tick")
     saved = {n: getattr(recording.RunRecorder, n) for n in names}
     writer_module._pickle_items = keep  # type: ignore[assignment]
+    ring, writer_module.RING_BYTES = writer_module.RING_BYTES, 0  # every array through the socket: kept whole
     for n in names:
         setattr(recording.RunRecorder, n, timed(saved[n]))
     try:
@@ -91,6 +93,7 @@ def capture(mission_path: Path, out: Path, duration_s: float | None) -> None:
                                                 figures=False), progress=Progress(io.StringIO()))
     finally:
         writer_module._pickle_items = orig_pickle  # type: ignore[assignment]
+        writer_module.RING_BYTES = ring
         for n in names:
             setattr(recording.RunRecorder, n, saved[n])
     with open(out, "wb") as f:
