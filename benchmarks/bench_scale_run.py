@@ -16,7 +16,8 @@ without a deadline (deterministic, one mock step per tick).
 --variants: process priorities A/B, recording and the filter on, each variant in turn (--repeat
 times, the order reversed every other round so that drift in the machine's load falls on both).
 A variant is `default` or comma-separated ROLE=NICE (ROLE coordinator, mock or writer; NICE an
-integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `cpuK`: pinned to CPU K),
+integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `batch`: SCHED_BATCH; `cpuK`: pinned
+to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
 and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
@@ -24,8 +25,10 @@ and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under p
 (its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
 killed by pid after it.
 `base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
-PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line and
-the records dropped (a priority that starves the writer is no answer).
+PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's burst line,
+the records dropped (a priority that starves the writer is no answer), and how often the control
+loop's thread (the coordinator's main thread) was preempted and how long it waited for a CPU, per
+tick (/proc/PID/task/PID/status nonvoluntary_ctxt_switches and schedstat's run-queue wait).
 """
 
 from __future__ import annotations
@@ -74,6 +77,19 @@ def _cpu(root: int) -> dict[int, tuple[str, float]]:
     return out
 
 
+def loop_thread_sched(pid: int) -> tuple[int, float]:
+    """(involuntary context switches, seconds waited on a run queue) of the coordinator's main
+    thread, the control loop's: how often and how long something else held its CPU."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/status") as f:
+            preempted = next(int(line.split()[1]) for line in f if line.startswith("nonvoluntary_ctxt_switches"))
+        with open(f"/proc/{pid}/task/{pid}/schedstat") as f:
+            waited_s = int(f.read().split()[1]) / 1e9
+    except (OSError, StopIteration, IndexError, ValueError):
+        return 0, 0.0
+    return preempted, waited_s
+
+
 def mission_copy(tmp: Path, duration_s: float, safety_filter: str) -> Path:
     text = MISSION.read_text()
     text = re.sub(r"^duration_s: .*$", f"duration_s: {duration_s:g}", text, flags=re.M)
@@ -93,6 +109,8 @@ def _apply(pid: int, nice: str) -> None:
         try:
             if nice == "fifo":
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(1))
+            elif nice == "batch":  # no wake-up preemption: it waits for the running task's slice
+                os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
             elif nice.startswith("cpu"):
                 os.sched_setaffinity(tid, {int(nice[3:])})
             else:  # (back to the normal policy first: a child of a SCHED_FIFO process inherits it)
@@ -133,6 +151,7 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
     if nice:
         threading.Thread(target=_renicer, args=(p.pid, nice, stop), daemon=True).start()
     marks: dict[str, tuple[float, dict]] = {}
+    sched: dict[str, tuple[int, float]] = {}
     t_start = time.monotonic()
     lines: list[str] = []
 
@@ -143,6 +162,7 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
             for key, pattern in (("start", START), ("end", END)):
                 if pattern in line and key not in marks:
                     marks[key] = (time.monotonic(), _cpu(p.pid))
+                    sched[key] = loop_thread_sched(p.pid)
     t = threading.Thread(target=read)
     t.start()
     p.wait()
@@ -161,7 +181,12 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
         for pid, (role, c1) in b.items():
             cpu[role] = cpu.get(role, 0.0) + (c1 - a.get(pid, (role, 0.0))[1])
         cpu = {k: 1000.0 * v / ticks for k, v in cpu.items()}  # ms of CPU per control tick
-    return {"ticks": ticks, "budget": budget, "result": result[:120], "cpu_ms": cpu, "load": os.getloadavg()[0],
+    preempt = (float("nan"), float("nan"))
+    if "start" in sched and "end" in sched and ticks:
+        (n0, w0), (n1, w1) = sched["start"], sched["end"]
+        preempt = ((n1 - n0) / ticks, 1000.0 * (w1 - w0) / ticks)
+    return {"ticks": ticks, "preempt": preempt, "budget": budget, "result": result[:120], "cpu_ms": cpu,
+            "load": os.getloadavg()[0],
             "bursts": bursts, "dropped": dropped, "spool": spool, "wall_s": time.monotonic() - t_start,
             "after_s": time.monotonic() - marks["end"][0] if "end" in marks else float("nan")}
 
@@ -193,7 +218,8 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if role == "writer" and (value.startswith("idle") or value.startswith("nice")):  # the policy under pin
             nice["writer_policy"] = value
             continue
-        ok = value == "fifo" or value.lstrip("-").isdigit() or (value.startswith("cpu") and value[3:].isdigit())
+        ok = (value in ("fifo", "batch") or value.lstrip("-").isdigit()
+              or (value.startswith("cpu") and value[3:].isdigit()))
         if role not in ("coordinator", "mock", "writer") or not ok:
             raise SystemExit(f"bad variant part {part!r}: ROLE=NICE with ROLE coordinator, mock or writer")
         nice[role] = value
@@ -219,6 +245,8 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
             if res["bursts"]:
                 print(f"    {res['bursts']}")
             print(f"    CPU ms per tick: {cpu}; {res['dropped']}")
+            print(f"    the loop's thread: preempted {res['preempt'][0]:.3f} times a tick, "
+                  f"{res['preempt'][1]:.3f} ms a tick waiting for a CPU")
             print(f"    {res['spool']}; exit {res['after_s']:.1f} s after the flight's end, "
                   f"{res['wall_s']:.0f} s in all (busy {args.busy})", flush=True)
 
