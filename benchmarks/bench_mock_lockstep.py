@@ -19,7 +19,13 @@ With ``--router`` the mock runs as `swarm-mav run` starts it (``--router``: ever
 socket, a step's telemetry packed into datagrams of at most 1,472 bytes), and the ground station sends
 each step's setpoints packed the same way (one datagram for up to 22 vehicles).
 
-Usage: ``python benchmarks/bench_mock_lockstep.py [--sizes 6,100] [--steps 2000] [--router] [--profile FILE]``
+``--max-datagram B`` (with ``--router``): the mock's datagrams of at most B bytes, as `swarm-mav run`
+asks of its embedded mock on loopback (65000: a step's positions in one datagram); the setpoints are
+then packed the same way. ``--baseline-tree DIR`` (a checkout of another commit) runs the same mock
+from DIR too, alternating with this tree for ``--rounds`` rounds, and prints the CPU ratio.
+
+Usage: ``python benchmarks/bench_mock_lockstep.py [--sizes 6,100] [--steps 2000] [--router] [--profile FILE]
+[--max-datagram B] [--baseline-tree DIR --rounds R]``
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -67,8 +74,8 @@ def _msgids(data: bytes) -> list[tuple[int, int]]:
 
 
 class Gcs:
-    def __init__(self, n: int, router: bool = False) -> None:
-        self.n, self.router = n, router
+    def __init__(self, n: int, router: bool = False, max_datagram: int | None = None) -> None:
+        self.n, self.router, self.max_datagram = n, router, max_datagram
         self.port = free_udp_ports(1)[0]
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
@@ -100,7 +107,8 @@ class Gcs:
     def send_all(self, frames: dict[int, bytes]) -> None:
         if self.router:  # one address: frames back to back, whole frames, <= MAX_DATAGRAM a datagram
             addr = next(iter(self.addr.values()))
-            for datagram in pack_datagrams(list(frames.values()))[0]:
+            packed = pack_datagrams(list(frames.values()), *([self.max_datagram] if self.max_datagram else []))
+            for datagram in packed[0]:
                 self.sock.sendto(datagram, addr)
             return
         for sysid, frame in frames.items():
@@ -115,15 +123,21 @@ def _sysids(n: int) -> list[int]:
     return [k % 255 + 1 for k in range(n)]
 
 
-def run_mock(n: int, steps: int, profile: str | None, router: bool = False) -> dict[str, float]:
-    gcs = Gcs(n, router)
+def run_mock(n: int, steps: int, profile: str | None, router: bool = False, max_datagram: int | None = None,
+             tree: str | None = None) -> dict[str, float]:
+    gcs = Gcs(n, router, max_datagram)
     cmd = [sys.executable, "-m", "sitl_mock", "--lockstep", "--vehicles", str(n), "--gcs-port", str(gcs.port),
            "--reuse-sysids", "--no-velocity", "--prearm-s", "0", "--lockstep-timeout-s", "5"]
     if router:
         cmd.append("--router")
+        if max_datagram:
+            cmd += ["--max-datagram", str(max_datagram)]
     if profile:
         cmd[1:3] = ["-m", "cProfile", "-o", profile, "-m", "sitl_mock"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = dict(os.environ)
+    if tree is not None:  # (first on the path, and the working directory: `python -m` puts it first)
+        env["PYTHONPATH"] = tree + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tree)
     try:
         for line in proc.stdout:  # type: ignore[union-attr]
             if line.strip() == "READY":
@@ -241,7 +255,13 @@ def main() -> None:
     ap.add_argument("--profile", default=None, metavar="FILE", help="cProfile the mock of the first size into FILE")
     ap.add_argument("--router", action="store_true", help="the mock behind one socket (sitl-mock --router), "
                     "setpoints packed, as `swarm-mav run` flies it")
+    ap.add_argument("--max-datagram", type=int, default=None, help="with --router: datagrams of at most B bytes")
+    ap.add_argument("--baseline-tree", default=None, metavar="DIR", help="A/B: the same mock from DIR, alternating")
+    ap.add_argument("--rounds", type=int, default=3, help="with --baseline-tree: rounds of (this tree, baseline)")
     args = ap.parse_args()
+    if args.baseline_tree:
+        against_baseline(args)
+        return
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; {args.steps} measured steps")
     print(f"{'N':>5} {'mock CPU us/step':>17} {'of it sys':>10} {'wall us/step':>13} {'x real time':>12} "
           f"{'echo CPU us':>12} "
@@ -251,6 +271,23 @@ def main() -> None:
         r = run_mock(n, args.steps, args.profile if k == 0 else None, args.router)
         print(f"{n:>5} {r['cpu_us']:>17.0f} {r['sys_us']:>10.0f} {r['wall_us']:>13.0f} {20_000 / r['wall_us']:>11.1f}x "
               f"{base['cpu_us']:>12.0f} {base['wall_us']:>13.0f} {r['cpu_us'] / base['cpu_us']:>13.1f}x")
+
+
+def against_baseline(args: argparse.Namespace) -> None:
+    """This tree's mock and the baseline tree's, alternating (the order reversed every other round),
+    the same sizes and flags: CPU per step of each and their ratio, per round."""
+    base = str(Path(args.baseline_tree).resolve())
+    for n in (int(x) for x in args.sizes.split(",")):
+        ratios = []
+        for r in range(args.rounds):
+            got = {}
+            for name in (("this", "base") if r % 2 == 0 else ("base", "this")):
+                got[name] = run_mock(n, args.steps, None, args.router, args.max_datagram,
+                                     base if name == "base" else None)
+            ratios.append(got["this"]["cpu_us"] / got["base"]["cpu_us"])
+            print(f"N {n} round {r + 1}: this {got['this']['cpu_us']:.0f} us/step, base {got['base']['cpu_us']:.0f} "
+                  f"us/step: x{ratios[-1]:.3f}  (load {os.getloadavg()[0]:.2f})", flush=True)
+        print(f"N {n}: this / base CPU per step, median of {len(ratios)}: x{sorted(ratios)[len(ratios) // 2]:.3f}")
 
 
 if __name__ == "__main__":

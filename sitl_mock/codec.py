@@ -247,33 +247,12 @@ class BatchEncoder:
             return []
         if m <= SMALL_BATCH_MAX_ROWS:
             return self._encode_small(payloads, sysids, compid, seqs, signers)
-        raw = payloads.view(np.uint8).reshape(m, self.size)
-        # MAVLink 2 payload truncation: strip trailing zeros, keep at least one byte
-        nz = raw != 0
-        last = self.size - np.argmax(nz[:, ::-1], axis=1)
-        lengths = np.where(nz.any(axis=1), last, 1)
+        raw, lengths = self._raw_lengths(payloads)
         out: list[bytes | None] = [None] * m
         for plen in np.unique(lengths):
             rows = np.nonzero(lengths == plen)[0]
-            k = len(rows)
-            plen = int(plen)
-            frame = np.empty((k, 10 + plen + 2), dtype=np.uint8)
-            frame[:, 0] = MAGIC_V2
-            frame[:, 1] = plen
-            frame[:, 2] = 0
-            frame[:, 3] = 0
-            frame[:, 4] = seqs[rows]
-            frame[:, 5] = sysids[rows]
-            frame[:, 6] = compid
-            frame[:, 7] = self.msgid & 0xFF
-            frame[:, 8] = (self.msgid >> 8) & 0xFF
-            frame[:, 9] = (self.msgid >> 16) & 0xFF
-            frame[:, 10:10 + plen] = raw[rows, :plen]
-            if signers is not None:
-                frame[:, 2] = [SIGNED if signers[r] is not None else 0 for r in rows]
-            crc = batch_crc(frame[:, 1:10 + plen], self.crc_extra)
-            frame[:, 10 + plen] = crc & 0xFF
-            frame[:, 11 + plen] = crc >> 8
+            flags = [SIGNED if signers[r] is not None else 0 for r in rows] if signers is not None else 0
+            frame = self._frames(raw[rows], int(plen), sysids[rows], compid, seqs[rows], flags)
             blob = frame.tobytes()
             width = frame.shape[1]
             for n_row, r in enumerate(rows):
@@ -285,6 +264,50 @@ class BatchEncoder:
                     b = bytes(ba)
                 out[r] = b
         return out  # type: ignore[return-value]
+
+    def encode_joined(self, payloads: np.ndarray, sysids: np.ndarray, compid: int,
+                      seqs: np.ndarray) -> tuple[bytes, int] | None:
+        """(``b"".join(encode(...))``, the frames' common length) for an unsigned batch of more than
+        SMALL_BATCH_MAX_ROWS rows whose payloads all truncate to one length (a stream of the whole
+        fleet, e.g. LOCAL_POSITION_NED with NaN velocities): the frames as one buffer, without the
+        per-row bytes objects a router would join again. None otherwise (use `encode`)."""
+        m = len(payloads)
+        if m <= SMALL_BATCH_MAX_ROWS:
+            return None
+        raw, lengths = self._raw_lengths(payloads)
+        plen = int(lengths[0])
+        if np.count_nonzero(lengths != plen):
+            return None
+        frame = self._frames(raw, plen, sysids, compid, seqs, 0)
+        return frame.tobytes(), frame.shape[1]
+
+    def _raw_lengths(self, payloads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the payloads as (M, size) uint8, each one's MAVLink 2 length: trailing zeros stripped, at least 1)."""
+        m = len(payloads)
+        raw = payloads.view(np.uint8).reshape(m, self.size)
+        nz = raw != 0
+        last = self.size - np.argmax(nz[:, ::-1], axis=1)
+        return raw, np.where(nz.any(axis=1), last, 1)
+
+    def _frames(self, raw: np.ndarray, plen: int, sysids: np.ndarray, compid: int, seqs: np.ndarray,
+                flags: Any) -> np.ndarray:
+        """(k, 12 + plen) uint8: the unsigned-length frames of k payloads (their signature, if any, comes after)."""
+        frame = np.empty((len(raw), 10 + plen + 2), dtype=np.uint8)
+        frame[:, 0] = MAGIC_V2
+        frame[:, 1] = plen
+        frame[:, 2] = flags
+        frame[:, 3] = 0
+        frame[:, 4] = seqs
+        frame[:, 5] = sysids
+        frame[:, 6] = compid
+        frame[:, 7] = self.msgid & 0xFF
+        frame[:, 8] = (self.msgid >> 8) & 0xFF
+        frame[:, 9] = (self.msgid >> 16) & 0xFF
+        frame[:, 10:10 + plen] = raw[:, :plen]
+        crc = batch_crc(frame[:, 1:10 + plen], self.crc_extra)
+        frame[:, 10 + plen] = crc & 0xFF
+        frame[:, 11 + plen] = crc >> 8
+        return frame
 
     def _encode_small(self, payloads: np.ndarray, sysids: np.ndarray, compid: int, seqs: np.ndarray,
                       signers: list[Signer | None] | None) -> list[bytes]:

@@ -260,19 +260,32 @@ class MockServer:
                 if core.alive[i]:
                     self._send_message(i, msg)
 
-    def _encode_rows(self, msgid: int, rows: np.ndarray) -> list[bytes]:
+    def _encode_rows(self, msgid: int, rows: np.ndarray, datagram: int = 0) -> list[bytes]:
+        """The rows' frames of one message, in row order. `datagram` > 0 (a --router link's largest
+        datagram): when they fit in one datagram they may come joined as a single chunk, which a
+        router sends as the same one datagram (codec.BatchEncoder.encode_joined)."""
         core = self.core
         rec = core.build_payloads(msgid, rows)
         signers = [self.signers[r] for r in rows] if self.cfg.signing_key is not None else None
-        if len(rows) == core.n:  # every vehicle (rows ascend, each once): the arrays themselves, no gathers
-            frames = core.encoders[msgid].encode(rec, core.sysids, 1, core.seq, signers)
+        everyone = len(rows) == core.n  # every vehicle (rows ascend, each once): the arrays themselves, no gathers
+        sysids, seqs = (core.sysids, core.seq) if everyone else (core.sysids[rows], core.seq[rows])
+        joined = core.encoders[msgid].encode_joined(rec, sysids, 1, seqs) if datagram and signers is None else None
+        if joined is not None:
+            blob, width = joined
+            frames = [blob] if len(blob) <= datagram else [blob[o:o + width] for o in range(0, len(blob), width)]
+        else:
+            frames = core.encoders[msgid].encode(rec, sysids, 1, seqs, signers)
+        if everyone:
             core.seq += 1
-            return frames
-        frames = core.encoders[msgid].encode(rec, core.sysids[rows], 1, core.seq[rows], signers)
-        core.seq[rows] += 1
+        else:
+            core.seq[rows] += 1
         return frames
 
     def _send_rows(self, msgid: int, rows: np.ndarray) -> None:
+        router = self.router
+        if router is not None and not self.faults.active:  # (what _send_each does with them)
+            router.send_packed(self._encode_rows(msgid, rows, router.max_datagram))
+            return
         self._send_each(zip(rows.tolist(), self._encode_rows(msgid, rows)))
 
     def _send_each(self, items: Any) -> None:
@@ -305,7 +318,7 @@ class MockServer:
         if self.router is not None and not self.faults.active:  # one socket: frames packed, in stream order
             if self.router.max_datagram > MAX_DATAGRAM:  # loopback: a datagram per stream, so that the
                 for d in due:  # positions stay whole-LOCAL_POSITION_NED datagrams (the GCS's one-pass decode)
-                    self.router.send_packed(self._encode_rows(*d))
+                    self.router.send_packed(self._encode_rows(*d, self.router.max_datagram))
                 return
             self.router.send_packed(itertools.chain.from_iterable(self._encode_rows(*d) for d in due))
             return

@@ -119,3 +119,23 @@ def test_one_frame_datagram_shortcut_matches_the_general_splitter():
         broken = d[:-1] + bytes([d[-1] ^ 0xFF]) if d[2] == 0 else d[:-14] + bytes([d[-14] ^ 0xFF]) + d[-13:]
         frames, _, bad = split_frames(broken)
         assert frames == [] and bad > 0  # a wrong CRC is refused on the shortcut too
+
+
+@pytest.mark.parametrize("n", [SMALL_BATCH_MAX_ROWS + 1, 250])
+def test_batch_encoder_joined_is_the_frames_back_to_back_or_none(n):
+    """encode_joined: the same bytes as `encode`'s frames joined when every payload truncates to one
+    length (LOCAL_POSITION_NED with NaN velocities), with that frame length; None when the lengths
+    differ or the batch is small (the caller then takes `encode`)."""
+    cls = m.MAVLink_local_position_ned_message
+    enc = BatchEncoder(cls)
+    rec = enc.empty(n)
+    rec["x"] = np.random.default_rng(5).normal(0, 50, n)
+    rec["vz"] = np.nan  # a nonzero last field: every payload whole
+    sysids = (np.arange(n) % 250 + 1).astype(np.uint8)
+    seqs = (np.arange(n) * 7 % 256).astype(np.uint8)
+    frames = enc.encode(rec, sysids, 1, seqs)
+    assert enc.encode_joined(rec, sysids, 1, seqs) == (b"".join(frames), len(frames[0]))
+    rec["vz"][3] = 0.0  # one frame truncated: two lengths
+    assert enc.encode_joined(rec, sysids, 1, seqs) is None
+    assert enc.encode_joined(rec[:SMALL_BATCH_MAX_ROWS], sysids[:SMALL_BATCH_MAX_ROWS], 1,
+                             seqs[:SMALL_BATCH_MAX_ROWS]) is None

@@ -169,3 +169,36 @@ def test_router_setpoint_datagrams_with_a_bad_frame_or_a_foreign_target_take_the
                 np.testing.assert_allclose(server.core.sp_pos, [[7.0, -7.0, -5.0]] * n, atol=1e-5)
     finally:
         gcs.close()
+
+
+@pytest.mark.parametrize("max_datagram", [65000, 6000, MAX_DATAGRAM])
+def test_router_sends_the_same_datagrams_with_joined_frames_as_frame_by_frame(max_datagram: int,
+                                                                              monkeypatch) -> None:
+    """A step's stream of the whole network is encoded as one buffer when it fits in a datagram
+    (codec.BatchEncoder.encode_joined): the datagrams a router mock sends over steps 0-59 (heartbeats,
+    positions, the slower streams) are byte for byte those of the frame-by-frame path, whether a
+    stream fits one datagram (65000), is split at frame boundaries (6000) or shares them (1472)."""
+    from sitl_mock.codec import BatchEncoder
+    from sitl_mock.server import MockServer
+
+    def sent(joined: bool) -> list[bytes]:
+        cfg = MockConfig(vehicles=250, gcs_port=free_udp_ports(1)[0], router=True, lockstep=True,
+                         max_datagram=max_datagram, reuse_sysids=True, no_velocity=True)
+        cfg.validate()
+        with monkeypatch.context() as patch:
+            if not joined:
+                patch.setattr(BatchEncoder, "encode_joined", lambda *a, **k: None)
+            server = MockServer(cfg)
+            try:
+                out: list[bytes] = []
+                assert server.router is not None
+                server.router.send = out.append  # type: ignore[method-assign]
+                server.send_telemetry()
+                for _ in range(59):
+                    server.do_step()
+                return out
+            finally:
+                server.close()
+
+    frame_by_frame, joined = sent(False), sent(True)
+    assert len(frame_by_frame) > 60 and joined == frame_by_frame
