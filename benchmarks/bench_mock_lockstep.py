@@ -268,7 +268,7 @@ def main() -> None:
           f"{'echo wall us':>13} {'mock/echo CPU':>14}")
     for k, n in enumerate(int(x) for x in args.sizes.split(",")):
         base = pingpong(n, args.steps)
-        r = run_mock(n, args.steps, args.profile if k == 0 else None, args.router)
+        r = run_mock(n, args.steps, args.profile if k == 0 else None, args.router, args.max_datagram)
         print(f"{n:>5} {r['cpu_us']:>17.0f} {r['sys_us']:>10.0f} {r['wall_us']:>13.0f} {20_000 / r['wall_us']:>11.1f}x "
               f"{base['cpu_us']:>12.0f} {base['wall_us']:>13.0f} {r['cpu_us'] / base['cpu_us']:>13.1f}x")
 

@@ -21,7 +21,9 @@ to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
 and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
-(placement.WRITER_POLICY, set in the run's process). --whole flies the shipped mission unchanged
+(placement.WRITER_POLICY, set in the run's process), and `mockpolicy=batch|niceN[+...]`: how `run`
+starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run).
+--whole flies the shipped mission unchanged
 (its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
 killed by pid after it.
 `base:` before a variant runs it on --baseline-tree (a checkout of another commit, first on
@@ -135,9 +137,12 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
         tree: Path | None = None) -> dict:
     nice = dict(nice or {})
     policy = nice.pop("writer_policy", None)
-    entry = ["-m", "swarm_mav.cli"] if policy is None else [  # the writer's policy under pin, in the run's process
-        "-c", f"import sys, swarm_mav.coordinator.placement as p; p.WRITER_POLICY = {policy!r}; "
-              "from swarm_mav.cli import main; sys.exit(main(sys.argv[1:]))"]
+    mock_policy = nice.pop("mock_policy", None)
+    entry = ["-m", "swarm_mav.cli"] if policy is None and mock_policy is None else [  # set in the run's process
+        "-c", "import sys, swarm_mav.coordinator.placement as p, swarm_mav.coordinator.mockproc as mp; "
+              + (f"p.WRITER_POLICY = {policy!r}; " if policy is not None else "")
+              + (f"mp.REALTIME_POLICY = {mock_policy!r}; " if mock_policy is not None else "")
+              + "from swarm_mav.cli import main; sys.exit(main(sys.argv[1:]))"]
     cmd = [sys.executable, *entry, "run", str(mission), "--out", str(out), "--no-figures"]
     cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
     if "placement" in nice:
@@ -217,6 +222,9 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
             continue
         if role == "writer" and (value.startswith("idle") or value.startswith("nice")):  # the policy under pin
             nice["writer_policy"] = value
+            continue
+        if role == "mockpolicy":  # run's own: the mocks started at mockproc.REALTIME_POLICY
+            nice["mock_policy"] = value
             continue
         ok = (value in ("fifo", "batch") or value.lstrip("-").isdigit()
               or (value.startswith("cpu") and value[3:].isdigit()))

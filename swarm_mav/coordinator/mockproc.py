@@ -7,6 +7,7 @@ SITL or hardware.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import signal
@@ -20,7 +21,48 @@ from pathlib import Path
 
 from swarm_mav.errors import LinkError, LinkTimeout
 
-__all__ = ["MockProcess", "MockEndpoint"]
+__all__ = ["REALTIME_POLICY", "MockProcess", "MockEndpoint", "apply_policy", "policy_parts"]
+
+# How `run` starts the built-in mock's processes for a real-time flight over several networks (None:
+# as a user would, the scheduler's defaults), see `apply_policy`; bench_scale_run.py A/Bs the values.
+REALTIME_POLICY: str | None = None
+
+
+def apply_policy(pid: int, policy: str) -> bool:
+    """Process `pid` (0: this one) at `policy`: "+"-joined parts, each "batch" (SCHED_BATCH: a woken
+    mock does not preempt the running control loop, it waits for its slice to end) or "niceN" (nice
+    N, and, when the kernel groups each session for the scheduler (autogroup; a mock has a session
+    of its own), that group's nice too: else nice ranks it only within its own group). False if
+    the system refused a part (the rest is still applied)."""
+    ok = True
+    for part in policy_parts(policy):
+        try:
+            if part == "batch":
+                os.sched_setscheduler(pid, os.SCHED_BATCH, os.sched_param(0))
+                continue
+            os.setpriority(os.PRIO_PROCESS, pid, int(part[4:]))
+            autogroup = f"/proc/{pid or 'self'}/autogroup"
+            if os.path.exists(autogroup):
+                with open(autogroup, "w") as f:
+                    f.write(part[4:])
+        except OSError:
+            ok = False
+    return ok
+
+
+def policy_parts(policy: str) -> list[str]:
+    """The parts of an `apply_policy` policy; ValueError for anything else."""
+    parts = policy.split("+")
+    if not all(p == "batch" or (p.startswith("nice") and p[4:].isdigit()) for p in parts):
+        raise ValueError(f"a mock's CPU policy is batch or niceN, '+'-joined, got {policy!r}")
+    return parts
+
+
+def _in_child(policy: str | None) -> None:  # pragma: no cover - runs in the child between fork and exec
+    _die_with_parent()
+    if policy:
+        apply_policy(0, policy)
+
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     """Linux: the mock gets SIGTERM when the coordinator dies, even by SIGKILL, so no simulated
@@ -45,9 +87,11 @@ class MockEndpoint:
 
 @dataclass
 class MockProcess:
-    """`with MockProcess(args) as mock:` starts `sitl-mock ARGS`, waits for READY, stops it on exit."""
+    """`with MockProcess(args) as mock:` starts `sitl-mock ARGS`, waits for READY, stops it on exit.
+    `policy` (`apply_policy`): the mock's scheduling, set in the child before it runs Python."""
 
     args: Sequence[str]
+    policy: str | None = None
     ready_timeout_s: float = 30.0
     endpoints: list[MockEndpoint] = field(default_factory=list)
     output: list[str] = field(default_factory=list)
@@ -55,12 +99,14 @@ class MockProcess:
     _reader: threading.Thread | None = None
 
     def __enter__(self) -> MockProcess:
+        if self.policy:
+            policy_parts(self.policy)  # (a bad one fails here, not in the child)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         cmd = [sys.executable, "-m", "sitl_mock", *self.args]
         self._proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             text=True, env=env, cwd=Path.cwd(), start_new_session=True,
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            preexec_fn=functools.partial(_in_child, self.policy) if sys.platform.startswith("linux") else None,
         )
         ready = threading.Event()
         self._reader = threading.Thread(target=self._read, args=(ready,), daemon=True)

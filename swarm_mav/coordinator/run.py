@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_mav.coordinator import mockproc
 from swarm_mav.coordinator.fleet import Fleet, VehicleState
 from swarm_mav.coordinator.fleetlink import mock_arg_lists, open_fleet_link, truth_files
 from swarm_mav.coordinator.loop import ClockStart, ControlLoop, LoopResult
@@ -253,6 +254,13 @@ LZ4_ABOVE_VEHICLES = 255  # more than one network's worth
 LOCKSTEP_WRITER_POLICY = "nice10@others"
 
 
+def _mock_policy(mission: Mission, options: RunOptions) -> str | None:
+    """How the built-in mock's processes are scheduled (coordinator/mockproc.py): real time over
+    several networks, mockproc.REALTIME_POLICY; otherwise the scheduler's defaults (lockstep: _placement)."""
+    several = len(mission.vehicles.networks) >= 2
+    return mockproc.REALTIME_POLICY if several and not options.lockstep else None
+
+
 def _placement(mission: Mission, options: RunOptions, mocks: list[MockProcess], recorder: Any,
                progress: Progress) -> Placement | None:
     """Where the processes of a run on the built-in mock sit on the CPUs (coordinator/placement.py).
@@ -386,7 +394,7 @@ def _fly(mission: Mission, scenario: Scenario, options: RunOptions, progress: Pr
             if not options.connect:  # one mock process per network, each on its network's port
                 for args in mock_arg_lists(link, mock_ports,
                                            lambda port, net: _mock_args(mission, options, port, net)):
-                    mocks.append(MockProcess(args))
+                    mocks.append(MockProcess(args, policy=_mock_policy(mission, options)))
                     mocks[-1].__enter__()
             station = Station(link, fleet, sysids, lockstep=options.lockstep, dry_run=options.dry_run,
                               stop=stop.is_set, patience_s=options.wait_max_s,
