@@ -153,12 +153,10 @@ class NetworkLink:
         if len(keys) == 0 or nets.max() == 0:
             return self._links[0].send_setpoints(batch)
         sent = 0
-        for j in np.unique(nets):
-            sel = np.flatnonzero(nets == j)
+        for j, sel in _by_network(nets):
             sub = SetpointBatch(keys[sel] - j * NETWORK_STRIDE, *(np.asarray(getattr(batch, f))[sel] for f in
-                                ("time_boot_ms", "coordinate_frame", "type_mask", "position", "velocity",
-                                 "acceleration", "yaw", "yaw_rate")))
-            sent += self._links[int(j)].send_setpoints(sub)
+                                _FIELDS))
+            sent += self._links[j].send_setpoints(sub)
         return sent
 
     def send_heartbeat(self) -> None:
@@ -219,6 +217,21 @@ class NetworkLink:
             link, sid = self._route(sysid)
             return getattr(link, name)(sid, *args, **kwargs)
         return routed
+
+
+_FIELDS = ("time_boot_ms", "coordinate_frame", "type_mask", "position", "velocity", "acceleration", "yaw",
+           "yaw_rate")
+
+
+def _by_network(nets: np.ndarray) -> list[tuple[int, slice | np.ndarray]]:
+    """(network, its rows) for each network in the batch, in network order. The coordinator's batch
+    holds each network's vehicles together (keys in order): then the rows are slices, and the
+    sub-batches views, not copies (a copy of every field for every network cost ~0.1 ms a tick)."""
+    if len(nets) < 2 or np.all(nets[1:] >= nets[:-1]):
+        cuts = np.flatnonzero(nets[1:] != nets[:-1]) + 1
+        bounds = [0, *cuts.tolist(), len(nets)]
+        return [(int(nets[a]), slice(a, b)) for a, b in zip(bounds, bounds[1:])]
+    return [(int(j), np.flatnonzero(nets == j)) for j in np.unique(nets)]
 
 
 def _keyed_tap(tap: FrameTap, base: int) -> FrameTap:

@@ -75,3 +75,34 @@ def test_unknown_network_is_refused_before_anything_is_sent(two_networks):
         link.arm(vehicle_key(2, 1))
     with pytest.raises(Exception, match="only 2 networks"):
         link.send_setpoints(SetpointBatch.make(np.array([1, vehicle_key(5, 1)]), 0b110111000111))
+
+
+class _Recorder:
+    """A network's link that keeps the sub-batches it is given (no sockets)."""
+
+    def __init__(self) -> None:
+        self.batches: list[SetpointBatch] = []
+
+    def send_setpoints(self, batch: SetpointBatch) -> int:
+        self.batches.append(batch)
+        return len(batch)
+
+
+@pytest.mark.parametrize("order", ["by network", "interleaved"])
+def test_each_network_gets_its_rows_in_batch_order(order):
+    keys = [vehicle_key(net, sid) for net in (0, 2, 3) for sid in (4, 1, 7)]
+    if order == "interleaved":
+        keys = keys[::3] + keys[1::3] + keys[2::3]
+    n = len(keys)
+    vel = np.arange(3 * n, dtype=float).reshape(n, 3)
+    batch = SetpointBatch.make(np.array(keys), np.arange(n) + 100, velocity=vel, time_boot_ms=5)
+    subs = [_Recorder() for _ in range(4)]
+    assert NetworkLink(subs).send_setpoints(batch) == n
+    assert [len(s.batches) for s in subs] == [1, 0, 1, 1]
+    for net in (0, 2, 3):
+        rows = [i for i, k in enumerate(keys) if k // 256 == net]
+        got = subs[net].batches[0]
+        assert got.sysid.tolist() == [keys[i] % 256 for i in rows]
+        assert got.type_mask.tolist() == [100 + i for i in rows]
+        assert got.velocity.tolist() == vel[rows].tolist()
+        assert got.time_boot_ms.tolist() == [5] * len(rows)
