@@ -5,7 +5,7 @@
 sends, per tick, the step's 250 LOCAL_POSITION_NED frames packed in one datagram (as ``sitl-mock
 --router`` does) and takes the 250 setpoints. Per tick: ``poll(0)`` (receive + decode), then
 ``send_setpoints`` of a 1,000-vehicle batch as ``flight.setpoint_batch`` builds it. CPU time by
-``time.thread_time`` around each call.
+``time.thread_time`` around each call; a frame tap on, as the run's recorder has.
 
 The base tree (a checkout of the base commit, e.g. ``git worktree add /tmp/base-perf 5a099f4``) and
 this tree run alternately, one child process per round, the same ticks, and the parent prints
@@ -46,6 +46,8 @@ def _child(ticks: int) -> dict:
 
     subs = [PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=LOOPBACK_DATAGRAM) for _ in range(NETWORKS)]
     link = NetworkLink(subs).open()
+    tapped: list[tuple[str, int, bytes]] = []  # the run's recorder taps every frame in and out (RunRecorder.on_frame)
+    link.on_frame = lambda direction, key, data, t: tapped.append((direction, key, data))
     vehicles = []
     for sub in subs:
         port = int(sub.local_addresses()[0].rsplit(":", 1)[1])
@@ -94,6 +96,9 @@ def _child(ticks: int) -> dict:
         for s, _ in vehicles:
             for d in _drain(s):
                 wire.update(d)
+        for direction, key, data in tapped:
+            wire.update(f"{direction}{key}".encode() + data)
+        tapped.clear()
     link.close()
     return {"tree": str(Path(swarm_mav.__file__).parent.parent), "send_us": 1e6 * statistics.median(send_s),
             "poll_us": 1e6 * statistics.median(poll_s), "wire": wire.hexdigest(), "positions": seen.hexdigest()}

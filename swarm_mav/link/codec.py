@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import struct
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
@@ -49,15 +50,12 @@ from swarm_mav.link.signing import (
 )
 
 __all__ = [
-    "STX_V1", "STX_V2", "IFLAG_SIGNED", "SIGNATURE_LEN", "HEADER_LEN_V2",
-    "MSG_ID_SET_POSITION_TARGET_LOCAL_NED", "MSG_ID_LOCAL_POSITION_NED",
-    "CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED", "CRC_EXTRA_LOCAL_POSITION_NED",
+    "STX_V1", "STX_V2", "IFLAG_SIGNED", "SIGNATURE_LEN", "HEADER_LEN_V2", "MSG_ID_SET_POSITION_TARGET_LOCAL_NED",
+    "MSG_ID_LOCAL_POSITION_NED", "CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED", "CRC_EXTRA_LOCAL_POSITION_NED",
     "x25_crc", "x25_crc_rows", "Signer", "signing_timestamp_now", "load_signing_key", "key_from_text",
     "verify_signature", "check_setpoints", "encode_setpoints", "encode_setpoint_frames", "encode_setpoint_buffer",
-    "EncodedFrames", "FrameBuffer",
-    "decode_local_position_ned", "decode_lpn_datagrams", "decode_poll", "split_datagram", "StreamSplitter",
-    "frame_msgid", "frame_sysid",
-    "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
+    "EncodedFrames", "FrameBuffer", "decode_local_position_ned", "decode_lpn_datagrams", "decode_poll",
+    "split_datagram", "StreamSplitter", "frame_msgid", "frame_sysid", "VECTOR_CRC_MIN_ROWS", "VECTOR_DECODE_MIN_ROWS",
 ]
 
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
@@ -70,10 +68,11 @@ SMALL_BATCH_ROWS = 40  # below this, per-row struct packing beats numpy's fixed 
 
 
 # --------------------------------------------------------- setpoints ------------------------
-_SP_DTYPE = np.dtype([("time_boot_ms", "<u4"), ("f", "<f4", (11,)), ("type_mask", "<u2"),
-                      ("target_system", "u1"), ("target_component", "u1"), ("coordinate_frame", "u1")])
-assert _SP_DTYPE.itemsize == 53
 _SP_LEN = 53
+_ROW_DTYPE = np.dtype([("head", "u1", (10,)), ("time_boot_ms", "<u4"), ("f", "<f4", (11,)), ("type_mask", "<u2"),
+                       ("target_system", "u1"), ("target_component", "u1"), ("coordinate_frame", "u1"), ("crc", "<u2")])
+_ROW_W = _ROW_DTYPE.itemsize  # a frame's row in the encoder: header, payload, CRC (65 bytes)
+_SEQ = (np.arange(512) & 0xFF).astype(np.uint8)  # seq0 .. seq0 + n - 1 (mod 256) as one slice, n <= 256
 _FIELD_NAMES = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
 _F32_MAX = float(np.finfo(np.float32).max)
 
@@ -214,33 +213,27 @@ def _encode(batch: SetpointBatch, seq0: int, src_system: int, src_component: int
         return []
     if crc == "rows" or (crc == "auto" and n < SMALL_BATCH_ROWS and _mcrf4xx is not None):
         return _encode_rows(batch, f, seq0, src_system, src_component, signer, target_component)
-    rec = np.zeros(n, dtype=_SP_DTYPE)
-    rec["time_boot_ms"] = batch.time_boot_ms
-    rec["f"] = f  # float64 -> float32 rounding, as struct.pack("<f") does
-    rec["type_mask"] = batch.type_mask
-    rec["target_system"] = batch.sysid
-    rec["target_component"] = target_component
-    rec["coordinate_frame"] = batch.coordinate_frame
-    pay = rec.view(np.uint8).reshape(n, _SP_LEN)
-    # MAVLink 2 truncation: drop trailing zero bytes, keep at least one. (A coordinate_frame, the last
-    # byte, set in every row: nothing to drop, and every frame the same length, the usual tick.)
-    whole = bool(pay[:, -1].all())
-    if whole:
-        plen = np.full(n, _SP_LEN, dtype=np.int64)
-    else:
-        nz = pay != 0
-        plen = np.where(nz.any(axis=1), _SP_LEN - np.argmax(nz[:, ::-1], axis=1), 1).astype(np.int64)
     signed = signer is not None
     # Row layout: header(10) | payload(53) | crc_extra(1) -- crc input is row[1 : 10 + plen] + extra.
-    rows = np.zeros((n, HEADER_LEN_V2 + _SP_LEN + 2), dtype=np.uint8)
-    rows[:, 0] = STX_V2
-    rows[:, 1] = plen
-    rows[:, 2] = IFLAG_SIGNED if signed else 0
-    rows[:, 4] = (seq0 + np.arange(n)) & 0xFF
-    rows[:, 5] = src_system
-    rows[:, 6] = src_component
-    rows[:, 7] = MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-    rows[:, HEADER_LEN_V2:HEADER_LEN_V2 + _SP_LEN] = pay
+    # The fields go straight into their place in the rows (a structured view of them).
+    rows = np.zeros((n, _ROW_W), dtype=np.uint8)
+    r = rows.view(_ROW_DTYPE)[:, 0]
+    r["head"] = _header(signed, src_system, src_component)
+    r["time_boot_ms"] = batch.time_boot_ms
+    r["f"] = f  # float64 -> float32 rounding, as struct.pack("<f") does
+    r["type_mask"] = batch.type_mask
+    r["target_system"] = batch.sysid
+    r["target_component"] = target_component
+    r["coordinate_frame"] = batch.coordinate_frame
+    rows[:, 4] = _SEQ[seq0 & 0xFF:(seq0 & 0xFF) + n] if n <= 256 else (seq0 + np.arange(n)) & 0xFF
+    # MAVLink 2 truncation: drop trailing zero bytes, keep at least one. (A coordinate_frame, the last
+    # byte, set in every row: nothing to drop, and every frame the same length, the usual tick.)
+    whole = bool(rows[:, HEADER_LEN_V2 + _SP_LEN - 1].all())
+    plen = np.full(n, _SP_LEN, dtype=np.int64)
+    if not whole:
+        nz = rows[:, HEADER_LEN_V2:HEADER_LEN_V2 + _SP_LEN] != 0
+        plen = np.where(nz.any(axis=1), _SP_LEN - np.argmax(nz[:, ::-1], axis=1), 1).astype(np.int64)
+        rows[:, 1] = plen
     _put_crcs(rows, plen, whole, crc)
     if not signed:
         return rows, plen + (HEADER_LEN_V2 + 2)
@@ -253,6 +246,13 @@ def _encode(batch: SetpointBatch, seq0: int, src_system: int, src_component: int
         body = flat[i * w:i * w + HEADER_LEN_V2 + 2 + L] + lid + (ts0 + i).to_bytes(6, "little")
         parts.append(body + sha(key + body).digest()[:6])
     return parts
+
+
+@cache
+def _header(signed: bool, src_system: int, src_component: int) -> np.ndarray:
+    """A SET_POSITION_TARGET_LOCAL_NED header of a whole payload (seq 0); shared: never written to."""
+    return np.array([STX_V2, _SP_LEN, IFLAG_SIGNED if signed else 0, 0, 0, src_system, src_component,
+                     MSG_ID_SET_POSITION_TARGET_LOCAL_NED, 0, 0], dtype=np.uint8)
 
 
 def _put_crcs(rows: np.ndarray, plen: np.ndarray, whole: bool, crc: str) -> None:

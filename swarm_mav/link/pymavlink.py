@@ -424,26 +424,14 @@ class PymavlinkLink:
                                    signer=self._signer, checked=checked)
         self._seq = (self._seq + n) & 0xFF
         tix = self.routes.batch_index[sid_a]
-        frames: list[bytes] | None = None
-        tap_sids = sid_a.tolist()
         if n >= _BATCH_MIN and tix[0] >= 0 and (tix == tix[0]).all():
             fb = codec.encode_setpoint_buffer(batch, **enc)
-            names = self.routes.sockaddr[sid_a]
-            shared = bool((names == names[0]).all())  # one address (a router): frames packed (link.packing)
-            out, first = pack_frames(fb, self._max_datagram) if shared else (fb, None)
-            if self.on_frame is not None:  # tapped as sent: a packed datagram under its first vehicle
-                frames = out.frames()
-                if first is not None:
-                    tap_sids = sid_a[first].tolist()
-            failed, failed_bytes = self.routes.batchers[int(tix[0])].batch.send(  # type: ignore[union-attr]
-                out.buf, out.start, out.lens, names[:len(out)] if shared else names)
-            if shared and failed:  # a lost datagram loses the frames in it (by bytes: near enough)
-                failed = int(round(n * failed_bytes / max(int(out.lens.sum()), 1)))
             total = int(fb.lens.sum())
+            frames, tap_sids, failed, failed_bytes = self._send_batched(fb, total, sid_a, int(tix[0]))
         else:
             frames = codec.encode_setpoint_frames(batch, **enc)
             total = sum(map(len, frames))
-            frames, tap_sids, failed, failed_bytes = self._send_each(frames, tap_sids)
+            frames, tap_sids, failed, failed_bytes = self._send_each(frames, sid_a.tolist())
         c = self.counters
         sent = n - failed
         c.bytes_out += total - failed_bytes
@@ -455,3 +443,31 @@ class PymavlinkLink:
             for s, fr in zip(tap_sids, frames):  # type: ignore[arg-type]
                 tap("out", s, fr, t)
         return sent
+
+    def _send_batched(self, fb: codec.FrameBuffer, total: int, sid_a: np.ndarray, batcher: int
+                      ) -> tuple[list[bytes] | None, list[int] | None, int, int]:
+        """The batch on the one socket all its vehicles sit behind: `_send_each`'s answer (the frames
+        and sysids only when tapped). Behind one address too (a router, the mock's network), packed
+        into datagrams (link.packing); a tick that fits one (frames back to back, the buffer no
+        longer than a datagram: the embedded mock's on loopback) goes in one sendto, else sendmmsg."""
+        n, tap = len(fb), self.on_frame is not None
+        addr = self.routes.address[sid_a]
+        shared = bool((addr == addr[0]).all())  # one address: frames packed (link.packing)
+        if shared and fb.buf.shape[0] == total <= self._max_datagram:  # (all back to back from 0)
+            sendto, peer = self.routes.targets[int(sid_a[0])]
+            try:
+                sendto(fb.buf.data, peer)  # type: ignore[arg-type]  # (any buffer: the socket's sendto)
+                failed = failed_bytes = 0
+            except OSError:  # full buffer, ICMP unreachable: counted, never raised
+                failed, failed_bytes = n, total
+            return ([fb.buf.tobytes()], [int(sid_a[0])], failed, failed_bytes) if tap else (None, None, failed,
+                                                                                         failed_bytes)
+        names = self.routes.sockaddr[sid_a]
+        out, first = pack_frames(fb, self._max_datagram) if shared else (fb, None)
+        failed, failed_bytes = self.routes.batchers[batcher].batch.send(  # type: ignore[union-attr]
+            out.buf, out.start, out.lens, names[:len(out)] if shared else names)
+        if shared and failed:  # a lost datagram loses the frames in it (by bytes: near enough)
+            failed = int(round(n * failed_bytes / max(int(out.lens.sum()), 1)))
+        if not tap:
+            return None, None, failed, failed_bytes
+        return out.frames(), (sid_a[first] if first is not None else sid_a).tolist(), failed, failed_bytes

@@ -50,7 +50,8 @@ class Routes:
 
     targets : sysid -> (sendto, peer); known : (256,) discovered; batch_index : (256,) index into
     ``batchers`` of the socket that can send a tick in one sendmmsg, -1 for one send per datagram;
-    sockaddr : (256, 16) each peer as a struct sockaddr_in for sendmmsg."""
+    sockaddr : (256, 16) each peer as a struct sockaddr_in for sendmmsg; address : (256,) the same as
+    one number (equal numbers, equal sockaddrs) to tell cheaply whether a batch goes to one address."""
 
     def __init__(self) -> None:
         self.vehicles: dict[int, Vehicle] = {}
@@ -58,6 +59,8 @@ class Routes:
         self.known = np.zeros(256, dtype=bool)
         self.batch_index = np.full(256, -1, dtype=np.int64)
         self.sockaddr = np.zeros((256, 16), dtype=np.uint8)
+        self.address = np.full(256, -1, dtype=np.int64)  # sockaddr as a number: one per distinct peer
+        self._address_ids: dict[bytes, int] = {}
         self.batchers: list[UdpTransport] = []
 
     def use_batchers(self, transports: list[Transport]) -> None:
@@ -93,7 +96,9 @@ class Routes:
         self.known[v.sysid] = True
         tr = v.transport
         if isinstance(tr, UdpTransport) and tr.batch is not None and tr.batch_index >= 0 and isinstance(v.peer, tuple):
-            self.sockaddr[v.sysid] = np.frombuffer(mmsg.sockaddr_in(v.peer), dtype=np.uint8)
+            name = mmsg.sockaddr_in(v.peer)
+            self.sockaddr[v.sysid] = np.frombuffer(name, dtype=np.uint8)
+            self.address[v.sysid] = self._address_ids.setdefault(name, len(self._address_ids))
             self.batch_index[v.sysid] = tr.batch_index
         else:
             self.batch_index[v.sysid] = -1

@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.errors import LinkError
-from swarm_mav.link import SetpointBatch, wait_heartbeats
+from swarm_mav.link import SetpointBatch, codec, mmsg, wait_heartbeats
 from swarm_mav.link.packing import MAX_DATAGRAM
 from swarm_mav.link.pymavlink import PymavlinkLink
 from swarm_mav.link.targets import target_system_of
@@ -202,6 +202,44 @@ def test_a_network_on_loopback_gets_its_tick_in_one_datagram_of_up_to_max_datagr
         router.close()
     with pytest.raises(LinkError, match="max_datagram_bytes must be 1..65507"):
         PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65508)
+
+
+@pytest.mark.parametrize("frame", [1, 0], ids=["whole frames: one sendto", "truncated frames: packed"])
+def test_a_tick_for_one_address_is_the_encoders_frames_back_to_back_and_a_failure_is_counted(frame, monkeypatch):
+    """Behind one address with room for the tick in one datagram: the datagram (and the tap) is the
+    encoder's frames back to back, whether the frames are whole rows (sent as the buffer, one sendto)
+    or some truncated (coordinate_frame 0: packed first); a send that fails counts every frame lost."""
+    n = 60
+    link = PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65000).open()
+    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    router.bind(("127.0.0.1", 0))
+    router.settimeout(2.0)
+    dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+    tapped = []
+    link.on_frame = lambda d, sid, data, t: tapped.append((sid, data)) if d == "out" else None
+    try:
+        router.sendto(b"".join(_heartbeat(s) for s in range(1, n + 1)), dest)
+        wait_heartbeats(link, list(range(1, n + 1)), 5.0)
+        sids = list(range(n, 0, -1))
+        vel = np.column_stack([np.arange(n) % 3, -np.ones(n), np.zeros(n)])
+        batch = SetpointBatch.make(sids, [0b110111000111] * n, velocity=vel, coordinate_frame=frame)
+        want = b"".join(codec.encode_setpoint_frames(batch, seq0=link._seq, src_system=255, src_component=190))
+        assert (len(want) == 65 * n) == (frame == 1)
+        assert link.send_setpoints(batch) == n
+        assert router.recv(65535) == want and tapped == [(n, want)]
+        assert link.counters.bytes_out >= len(want) and link.counters.send_errors == 0
+
+        def refused(*args):
+            raise OSError(111, "refused")
+        for s in sids:  # (the routes' bound sendto: the socket's own)
+            monkeypatch.setitem(link.routes.targets, s, (refused, link.routes.targets[s][1]))
+        monkeypatch.setattr(mmsg, "_sendmmsg", lambda fd, addr, count, flags: -1)
+        out_before = link.counters.bytes_out
+        assert link.send_setpoints(batch) == 0
+        assert link.counters.send_errors == n and link.counters.bytes_out == out_before
+    finally:
+        link.close()
+        router.close()
 
 
 def _lpn_whole(s, k):  # position-only, as the mock sends it: NaN velocities, so no payload truncation
