@@ -98,6 +98,11 @@ def _flat_tables(length: int, extra: int | None) -> tuple[int, np.ndarray, np.nd
     return c0, table.reshape(-1), np.arange(length, dtype=np.intp) * 256, -(-length // 4) * 4
 
 
+@cache
+def _offsets16(length: int, extra: int | None) -> np.ndarray:
+    return _flat_tables(length, extra)[2].astype(np.uint16)
+
+
 AFFINE_WIDE_MIN_ROWS = 64  # from here one flat take and a 64-bit XOR beat the 2-D gather (~30% at 250 rows)
 
 
@@ -111,7 +116,13 @@ def x25_crc_affine(rows: np.ndarray, extra: int | None = None) -> np.ndarray:
         return np.bitwise_xor.reduce(table[np.arange(n), rows], axis=1) ^ np.uint16(c0)
     c0, flat, offsets, width = _flat_tables(n, extra)
     parts = np.zeros((m, width), dtype=np.uint16)  # (zero padding: XOR-neutral)
-    np.take(flat, rows + offsets, out=parts[:, :n])
+    if n <= 255:  # the table index fits 16 bits: widen and offset in place (a uint8 + intp add costs twice)
+        index = np.empty((m, n), dtype=np.uint16)
+        np.copyto(index, rows)
+        index += _offsets16(n, extra)
+    else:
+        index = rows + offsets
+    np.take(flat, index, out=parts[:, :n])
     x = np.bitwise_xor.reduce(parts.view(np.uint64), axis=1)
     x ^= x >> np.uint64(32)
     x ^= x >> np.uint64(16)

@@ -15,7 +15,6 @@ import numpy as np
 
 from swarm_mav.link.codec import (
     _LP_EXTRA,
-    _LP_HEAD_DTYPE,
     _LP_LEN,
     _LPN_FRAME_LEN,
     CRC_EXTRA_LOCAL_POSITION_NED,
@@ -32,6 +31,10 @@ __all__ = ["LOOPBACK_DATAGRAM", "MAX_DATAGRAM", "MAX_UDP_PAYLOAD", "PACKED_DECOD
 
 PACKED_DECODE_MIN_FRAMES = 32  # fewer: frame by frame in Python (the numpy pass's fixed cost is ~45 us here)
 _LP_HEAD = struct.Struct("<Ifff")  # time_boot_ms, x, y, z
+# the packed decode's header test: bytes 0, 1, 2 and 7 of a frame (a little-endian word), 8 and 9
+_HEAD_MASK = np.uint64(0xFF00_0000_00FF_FFFF)
+_HEAD_WANT = np.uint64(MSG_ID_LOCAL_POSITION_NED << 56 | _LP_LEN << 8 | STX_V2)
+_MSGID_HIGH_MASK = np.uint64(0xFFFF)
 
 MAX_DATAGRAM = 1472  # the UDP payload of one Ethernet frame (MTU 1500)
 MAX_UDP_PAYLOAD = 65_507  # the largest UDP payload over IPv4
@@ -121,22 +124,23 @@ def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None
     m = sum(counts)
     if m < PACKED_DECODE_MIN_FRAMES:
         return None if _mcrf4xx is None else _decode_packed_few(datagrams, counts, t_recv_s, stats)
-    a = np.frombuffer(b"".join(datagrams), dtype=np.uint8).reshape(m, size)
-    if not ((a[:, 0] == STX_V2) & (a[:, 1] == _LP_LEN) & (a[:, 2] == 0) & (a[:, 7] == MSG_ID_LOCAL_POSITION_NED)
-            & (a[:, 8] == 0) & (a[:, 9] == 0)).all():
+    a = np.frombuffer(datagrams[0] if len(datagrams) == 1 else b"".join(datagrams), dtype=np.uint8).reshape(m, size)
+    # header bytes 0, 1, 2, 7 (STX, length, incompat flags, msgid low) and 8, 9 (msgid high) by two
+    # masked 64-bit words; CRC, time_boot_ms, x, y, z by little-endian word views of the rows
+    w = a.view("<u8")
+    if not (((w[:, 0] & _HEAD_MASK) == _HEAD_WANT) & ((w[:, 1] & _MSGID_HIGH_MASK) == 0)).all():
         return None
     end = size - 2
     crc = x25_crc_affine(a[:, 1:end], CRC_EXTRA_LOCAL_POSITION_NED)
-    ok = crc == (a[:, end].astype(np.uint16) | (a[:, end + 1].astype(np.uint16) << 8))
-    tr = np.zeros(m) if t_recv_s is None else np.repeat(np.asarray(t_recv_s, dtype=np.float64), counts)
+    ok = crc == a.view("<u2")[:, end // 2]
+    tr = np.full(m, t_recv_s[0]) if t_recv_s is not None and len(counts) == 1 else (
+        np.zeros(m) if t_recv_s is None else np.repeat(np.asarray(t_recv_s, dtype=np.float64), counts))
     if not ok.all():
         stats.crc_errors += int(m - np.count_nonzero(ok))
         a, tr = a[ok], tr[ok]
-    rec = np.ascontiguousarray(a[:, 10:26]).view(_LP_HEAD_DTYPE)[:, 0]
-    xyz = np.empty((len(rec), 3))
-    xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec["x"], rec["y"], rec["z"]
-    return PositionBatch(_ro(a[:, 5].astype(np.int64)), _ro(rec["time_boot_ms"].astype(np.int64)), _ro(xyz),
-                         _ro(tr)), m
+    body = a[:, 2:end]  # from byte 2: time_boot_ms, x, y, z are its 4-byte words 2, 3, 4, 5
+    return PositionBatch(_ro(a[:, 5].astype(np.int64)), _ro(body.view("<u4")[:, 2].astype(np.int64)),
+                         _ro(body.view("<f4")[:, 3:6].astype(np.float64)), _ro(tr)), m
 
 
 def _decode_packed_few(datagrams: list[bytes], counts: list[int], t_recv_s: list[float] | None,

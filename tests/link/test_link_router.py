@@ -249,6 +249,32 @@ def _lpn_whole(s, k):  # position-only, as the mock sends it: NaN velocities, so
 
 
 @pytest.mark.parametrize("n", [100, 6])
+@pytest.mark.parametrize("byte", [0, 1, 2, 3, 4, 6, 7, 8, 9])
+def test_the_packed_decode_takes_only_whole_unsigned_position_frames_by_their_header(n: int, byte: int) -> None:
+    """One frame's header byte changed (its CRC made good again): a marker, length, flags or message id
+    byte (0, 1, 2, 7, 8, 9) that is not a LOCAL_POSITION_NED's turns the poll away from the packed decode
+    (None: the general path takes it); compat flags, seq and component (3, 4, 6) are not its to check,
+    and the frame decodes with the rest. Frame by frame (6) and in one numpy pass (100) alike."""
+    from swarm_mav.link.codec import CRC_EXTRA_LOCAL_POSITION_NED, DecodeStats, x25_crc
+    from swarm_mav.link.packing import decode_packed_positions
+
+    frames = [bytearray(_lpn_whole(s, 1)) for s in range(1, n + 1)]
+    f = frames[n // 2]
+    f[byte] ^= 0x01 if byte != 1 else 0x04
+    f[-2:] = x25_crc(bytes(f[1:-2]) + bytes((CRC_EXTRA_LOCAL_POSITION_NED,))).to_bytes(2, "little")
+    stats = DecodeStats()
+    got = decode_packed_positions([b"".join(bytes(f) for f in frames)], [2.5], stats)
+    if byte in (3, 4, 6):
+        assert got is not None and got[1] == n and stats.crc_errors == 0
+        pb = got[0]
+        assert pb.sysid.tolist() == list(range(1, n + 1)) and pb.t_recv_s.tolist() == [2.5] * n
+        assert pb.time_boot_ms.tolist() == [20 + s for s in range(1, n + 1)]
+        np.testing.assert_array_equal(pb.xyz, [[s + 0.5, -s, -11.0] for s in range(1, n + 1)])
+    else:
+        assert got is None
+
+
+@pytest.mark.parametrize("n", [100, 6])
 def test_a_network_step_of_whole_positions_decodes_in_one_pass_as_frame_by_frame(n: int) -> None:
     """A poll of datagrams that are only whole LOCAL_POSITION_NED frames (a 100-vehicle network's
     steps, packed; or the 6 of a small fleet's, decoded frame by frame below PACKED_DECODE_MIN_FRAMES)
