@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import LinkError
+from swarm_mav.link import codec
 from swarm_mav.link.base import Direction, FrameTap, Link, VehicleInfo
 from swarm_mav.link.events import (
     Event,
@@ -145,18 +146,29 @@ class NetworkLink:
 
     # ------------------------------------------------------------------ send
     def send_setpoints(self, batch: SetpointBatch) -> int:
+        """Each network its own vehicles' rows (plain sysids). The batch is checked once, whole
+        (``codec.check_setpoints``): a refused field refuses the tick before any network's is sent."""
         keys = np.asarray(batch.sysid, dtype=np.int64)
+        if len(keys) == 0:
+            return self._links[0].send_setpoints(batch)
         nets = keys // NETWORK_STRIDE
-        if len(keys) and (nets.min() < 0 or nets.max() >= len(self._links)):
+        in_order = bool((nets[1:] >= nets[:-1]).all())  # the coordinator's batch: each network's rows together
+        lo, hi = (int(nets[0]), int(nets[-1])) if in_order else (int(nets.min()), int(nets.max()))
+        if lo < 0 or hi >= len(self._links):
             bad = int(keys[(nets < 0) | (nets >= len(self._links))][0])
             raise LinkError(f"setpoint for {describe_vehicle(bad)}: there are only {len(self._links)} networks")
-        if len(keys) == 0 or nets.max() == 0:
+        if hi == 0:
             return self._links[0].send_setpoints(batch)
+        fields = [np.asarray(getattr(batch, f)) for f in _FIELDS]
+        plain = keys - nets * NETWORK_STRIDE
+        checked = None
+        if all(hasattr(link, "send_checked") for link in self._links):
+            checked = codec.check_setpoints(SetpointBatch(plain, *fields))
         sent = 0
-        for j, sel in _by_network(nets):
-            sub = SetpointBatch(keys[sel] - j * NETWORK_STRIDE, *(np.asarray(getattr(batch, f))[sel] for f in
-                                _FIELDS))
-            sent += self._links[j].send_setpoints(sub)
+        for j, sel in _by_network(nets, in_order, lo, hi):
+            sub = SetpointBatch(plain[sel], *(f[sel] for f in fields))
+            link = self._links[j]
+            sent += link.send_setpoints(sub) if checked is None else link.send_checked(sub, checked[sel])  # type: ignore[attr-defined]
         return sent
 
     def send_heartbeat(self) -> None:
@@ -223,14 +235,13 @@ _FIELDS = ("time_boot_ms", "coordinate_frame", "type_mask", "position", "velocit
            "yaw_rate")
 
 
-def _by_network(nets: np.ndarray) -> list[tuple[int, slice | np.ndarray]]:
-    """(network, its rows) for each network in the batch, in network order. The coordinator's batch
-    holds each network's vehicles together (keys in order): then the rows are slices, and the
+def _by_network(nets: np.ndarray, in_order: bool, lo: int, hi: int) -> list[tuple[int, slice | np.ndarray]]:
+    """(network, its rows) for each network lo..hi in the batch, in network order. The coordinator's
+    batch holds each network's vehicles together (in_order): then the rows are slices, and the
     sub-batches views, not copies (a copy of every field for every network cost ~0.1 ms a tick)."""
-    if len(nets) < 2 or np.all(nets[1:] >= nets[:-1]):
-        cuts = np.flatnonzero(nets[1:] != nets[:-1]) + 1
-        bounds = [0, *cuts.tolist(), len(nets)]
-        return [(int(nets[a]), slice(a, b)) for a, b in zip(bounds, bounds[1:])]
+    if in_order:
+        bounds = np.searchsorted(nets, np.arange(lo, hi + 2)).tolist()
+        return [(lo + k, slice(a, b)) for k, (a, b) in enumerate(zip(bounds, bounds[1:])) if b > a]
     return [(int(j), np.flatnonzero(nets == j)) for j in np.unique(nets)]
 
 

@@ -412,10 +412,16 @@ class PymavlinkLink:
         (``mmsg.BatchSender``); otherwise one send per vehicle through its bound target."""
         if self._sel is None:
             raise LinkError("link is not open")
+        return self.send_checked(batch, codec.check_setpoints(batch))  # (also: every sysid is within 1..255)
+
+    def send_checked(self, batch: SetpointBatch, checked: np.ndarray) -> int:
+        """`send_setpoints` of a batch already checked: ``checked`` is ``codec.check_setpoints(batch)``
+        (a multi-network link checks its whole tick at once, then sends each network its rows)."""
+        if self._sel is None:
+            raise LinkError("link is not open")
         n = len(batch)
         if n == 0:
             return 0
-        checked = codec.check_setpoints(batch)  # also: every sysid is within 1..255
         sid_a = np.asarray(batch.sysid)
         if np.count_nonzero(self.routes.known[sid_a]) < n:
             missing = sorted({int(s) for s in sid_a[~self.routes.known[sid_a]]})

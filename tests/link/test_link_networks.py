@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from swarm_mav.coordinator.mockproc import MockProcess
+from swarm_mav.errors import LinkError
 from swarm_mav.link import (
     CommandAck,
     Heartbeat,
     SetpointBatch,
+    codec,
     open_link,
     wait_heartbeats,
 )
@@ -88,15 +90,28 @@ class _Recorder:
         return len(batch)
 
 
+class _CheckedRecorder(_Recorder):
+    """One that takes the batch checked by the multi-network link (as PymavlinkLink does)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.checked: list[np.ndarray] = []
+
+    def send_checked(self, batch: SetpointBatch, checked: np.ndarray) -> int:
+        self.checked.append(checked)
+        return self.send_setpoints(batch)
+
+
+@pytest.mark.parametrize("checked", [False, True], ids=["sub-links check", "checked once"])
 @pytest.mark.parametrize("order", ["by network", "interleaved"])
-def test_each_network_gets_its_rows_in_batch_order(order):
+def test_each_network_gets_its_rows_in_batch_order(order, checked):
     keys = [vehicle_key(net, sid) for net in (0, 2, 3) for sid in (4, 1, 7)]
     if order == "interleaved":
         keys = keys[::3] + keys[1::3] + keys[2::3]
     n = len(keys)
     vel = np.arange(3 * n, dtype=float).reshape(n, 3)
     batch = SetpointBatch.make(np.array(keys), np.arange(n) + 100, velocity=vel, time_boot_ms=5)
-    subs = [_Recorder() for _ in range(4)]
+    subs = [_CheckedRecorder() if checked else _Recorder() for _ in range(4)]
     assert NetworkLink(subs).send_setpoints(batch) == n
     assert [len(s.batches) for s in subs] == [1, 0, 1, 1]
     for net in (0, 2, 3):
@@ -106,3 +121,15 @@ def test_each_network_gets_its_rows_in_batch_order(order):
         assert got.type_mask.tolist() == [100 + i for i in rows]
         assert got.velocity.tolist() == vel[rows].tolist()
         assert got.time_boot_ms.tolist() == [5] * len(rows)
+        if checked:  # each network's rows of the whole batch's check: what its own check gives
+            np.testing.assert_array_equal(subs[net].checked[0], codec.check_setpoints(got))
+
+
+def test_a_refused_field_on_one_network_refuses_the_whole_tick_before_any_is_sent():
+    keys = [vehicle_key(net, sid) for net in (0, 1, 2) for sid in (1, 2)]
+    vel = np.ones((6, 3))
+    vel[5, 1] = np.nan  # network 2's second vehicle: vy is used by this mask
+    subs = [_CheckedRecorder() for _ in range(3)]
+    with pytest.raises(LinkError, match="non-finite"):
+        NetworkLink(subs).send_setpoints(SetpointBatch.make(np.array(keys), 0b110111000111, velocity=vel))
+    assert [s.batches for s in subs] == [[], [], []]
