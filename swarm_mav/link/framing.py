@@ -99,8 +99,12 @@ def _flat_tables(length: int, extra: int | None) -> tuple[int, np.ndarray, np.nd
 
 
 @cache
-def _offsets16(length: int, extra: int | None) -> np.ndarray:
-    return _flat_tables(length, extra)[2].astype(np.uint16)
+def _narrow_tables(length: int, extra: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """For lengths up to 255, where a table index fits 16 bits: (the flat table and one zero entry after
+    it, each position's offset into it with the padding up to a multiple of 4 pointing at that zero)."""
+    c0, flat, offsets, width = _flat_tables(length, extra)
+    pad = np.full(width - length, flat.shape[0], dtype=np.intp)
+    return np.append(flat, np.uint16(0)), np.concatenate([offsets, pad]).astype(np.uint16)
 
 
 AFFINE_WIDE_MIN_ROWS = 64  # from here one flat take and a 64-bit XOR beat the 2-D gather (~30% at 250 rows)
@@ -115,14 +119,15 @@ def x25_crc_affine(rows: np.ndarray, extra: int | None = None) -> np.ndarray:
         c0, table = _affine_tables(n, extra)
         return np.bitwise_xor.reduce(table[np.arange(n), rows], axis=1) ^ np.uint16(c0)
     c0, flat, offsets, width = _flat_tables(n, extra)
-    parts = np.zeros((m, width), dtype=np.uint16)  # (zero padding: XOR-neutral)
-    if n <= 255:  # the table index fits 16 bits: widen and offset in place (a uint8 + intp add costs twice)
-        index = np.empty((m, n), dtype=np.uint16)
-        np.copyto(index, rows)
-        index += _offsets16(n, extra)
+    if n <= 255:  # 16-bit indices, widened and offset in place, the padding's at a zero entry: a third
+        flat, offsets16 = _narrow_tables(n, extra)  # cheaper than a uint8 + intp add and a strided take
+        index = np.zeros((m, width), dtype=np.uint16)
+        np.copyto(index[:, :n], rows)
+        index += offsets16
+        parts = np.take(flat, index)
     else:
-        index = rows + offsets
-    np.take(flat, index, out=parts[:, :n])
+        parts = np.zeros((m, width), dtype=np.uint16)  # (zero padding: XOR-neutral)
+        np.take(flat, rows + offsets, out=parts[:, :n])
     x = np.bitwise_xor.reduce(parts.view(np.uint64), axis=1)
     x ^= x >> np.uint64(32)
     x ^= x >> np.uint64(16)

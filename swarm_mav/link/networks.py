@@ -29,6 +29,7 @@ from swarm_mav.link.events import (
     PollResult,
     PositionBatch,
     SetpointBatch,
+    _ro,
 )
 from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
 
@@ -140,9 +141,8 @@ class NetworkLink:
         ready = {key.data for key, _ in self._outer.select(0.0)}
         if not ready and timeout_s > 0:
             ready = {key.data for key, _ in self._outer.select(timeout_s)}
-        idle = PollResult([], PositionBatch.empty())
-        return _merge([link.poll(0.0) if j in ready or getattr(link, "redialling", False) else idle
-                       for j, link in enumerate(self._links)])
+        return _merge([(j, link.poll(0.0)) for j, link in enumerate(self._links)
+                       if j in ready or getattr(link, "redialling", False)])
 
     # ------------------------------------------------------------------ send
     def send_setpoints(self, batch: SetpointBatch) -> int:
@@ -264,17 +264,24 @@ def _rekey(events: list[Event], base: int) -> list[Event]:
     return events
 
 
-def _merge(results: list[PollResult]) -> PollResult:
-    """One PollResult in keys: each network's events and positions, network by network."""
-    if len(results) == 1:
-        return results[0]
+def _merge(results: list[tuple[int, PollResult]]) -> PollResult:
+    """One PollResult in keys: each polled network's events and positions, network by network
+    (the positions' sysids re-keyed once, after one concatenation)."""
+    if not results:
+        return PollResult([], PositionBatch.empty())
+    if len(results) == 1 and results[0][0] == 0:
+        return results[0][1]
     events: list[Event] = []
-    batches: list[PositionBatch] = []
-    for j, r in enumerate(results):
-        base = j * NETWORK_STRIDE
-        events.extend(_rekey(r.events, base))
-        pos = r.positions
-        if len(pos) and base:
-            pos = PositionBatch(pos.sysid + base, pos.time_boot_ms, pos.xyz, pos.t_recv_s)
-        batches.append(pos)
-    return PollResult(events, PositionBatch.concat(batches))
+    for j, r in results:
+        events.extend(_rekey(r.events, j * NETWORK_STRIDE))
+    got = [(j, r.positions) for j, r in results if len(r.positions)]
+    if not got:
+        return PollResult(events, PositionBatch.empty())
+    pos = [p for _, p in got]
+    sysid = pos[0].sysid + got[0][0] * NETWORK_STRIDE if len(got) == 1 else np.concatenate([p.sysid for p in pos])
+    if len(got) > 1 and any(j for j, _ in got):
+        sysid += np.repeat(np.array([j * NETWORK_STRIDE for j, _ in got]), [len(p) for p in pos])
+    if len(got) == 1:
+        return PollResult(events, PositionBatch(_ro(sysid), pos[0].time_boot_ms, pos[0].xyz, pos[0].t_recv_s))
+    return PollResult(events, PositionBatch(_ro(sysid), *(_ro(np.concatenate([getattr(p, f) for p in pos]))
+                                                          for f in ("time_boot_ms", "xyz", "t_recv_s"))))

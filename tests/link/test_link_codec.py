@@ -71,8 +71,10 @@ def test_x25_crc_by_position_tables_equals_scalar_with_and_without_a_crc_extra()
 
     assert x25_crc_affine(np.frombuffer(b"123456789", np.uint8)[None]).tolist() == [0x6F91]
     rng = np.random.default_rng(2)
-    for L, m in ((1, 30), (9, 30), (37, 30), (62, 30), (1, 300), (37, 300), (62, 300), (63, 64)):  # both paths
-        rows = rng.integers(0, 256, (m, L), dtype=np.uint8)
+    # both paths, and wide: 16-bit table indices up to 255 bytes (padding to 4 or none), 256 and more not
+    for L, m in ((1, 30), (9, 30), (37, 30), (62, 30), (1, 300), (37, 300), (62, 300), (63, 64), (64, 70),
+                 (255, 65), (256, 65), (300, 65)):
+        rows = rng.integers(0, 256, (m, L + 3), dtype=np.uint8)[:, 1:L + 1]  # (a strided view, as the codec's)
         assert x25_crc_affine(rows).tolist() == [codec.x25_crc(r.tobytes()) for r in rows]
         assert x25_crc_affine(rows, 185).tolist() == [codec.x25_crc(r.tobytes() + bytes((185,))) for r in rows]
 

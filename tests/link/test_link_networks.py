@@ -11,7 +11,10 @@ from swarm_mav.errors import LinkError
 from swarm_mav.link import (
     CommandAck,
     Heartbeat,
+    PollResult,
+    PositionBatch,
     SetpointBatch,
+    Timesync,
     codec,
     open_link,
     wait_heartbeats,
@@ -133,3 +136,27 @@ def test_a_refused_field_on_one_network_refuses_the_whole_tick_before_any_is_sen
     with pytest.raises(LinkError, match="non-finite"):
         NetworkLink(subs).send_setpoints(SetpointBatch.make(np.array(keys), 0b110111000111, velocity=vel))
     assert [s.batches for s in subs] == [[], [], []]
+
+
+def _positions(sysids, t0):
+    n = len(sysids)
+    return PositionBatch(np.array(sysids, dtype=np.int64), np.arange(n, dtype=np.int64) + t0,
+                         np.arange(3 * n, dtype=float).reshape(n, 3) + t0, np.full(n, t0 / 10))
+
+
+def test_a_poll_of_some_networks_merges_into_keys_network_by_network():
+    from swarm_mav.link.networks import _merge
+
+    results = [(1, PollResult([Timesync(4, 0, 7, 0.5)], _positions([4, 2], 100))),
+               (2, PollResult([], PositionBatch.empty())),
+               (3, PollResult([], _positions([9], 300)))]
+    got = _merge(results)
+    assert [(type(e), e.sysid) for e in got.events] == [(Timesync, vehicle_key(1, 4))]
+    assert got.positions.sysid.tolist() == [vehicle_key(1, 4), vehicle_key(1, 2), vehicle_key(3, 9)]
+    assert got.positions.time_boot_ms.tolist() == [100, 101, 300]
+    np.testing.assert_array_equal(got.positions.xyz, [[100, 101, 102], [103, 104, 105], [300, 301, 302]])
+    assert got.positions.t_recv_s.tolist() == [10.0, 10.0, 30.0]
+    one = _merge([(2, PollResult([], _positions([5, 6], 0)))]).positions
+    assert one.sysid.tolist() == [vehicle_key(2, 5), vehicle_key(2, 6)] and not one.sysid.flags.writeable
+    mine = PollResult([], _positions([1], 0))
+    assert _merge([(0, mine)]) is mine and len(_merge([]).positions) == 0
