@@ -168,10 +168,17 @@ class Inbound:
         poll, self._poll = self._poll, None
         return poll.events if poll is not None else []
 
+    @property
+    def checks_signatures(self) -> bool:
+        return self._check_hot is not None
+
     def handle(self, datas: list[bytes], peers: list[Any], times: list[float],
-               segments: list[tuple[Transport, int, int]], tap: FrameTap | None) -> PositionBatch:
+               segments: list[tuple[Transport, int, int]], tap: FrameTap | None,
+               decoded: int | None = None) -> PositionBatch:
         """Decode the poll's whole MAVLink 2 LOCAL_POSITION_NED datagrams in one batch, hand every
-        other datagram to the cold path in arrival order, tap every frame in arrival order."""
+        other datagram to the cold path in arrival order, tap every frame in arrival order.
+        decoded: the datagrams are packed positions only, this many frames, all good, decoded by the
+        caller (``PymavlinkLink.finish_poll``): counted and tapped, not decoded (the answer: empty)."""
         poll = self._poll
         assert poll is not None, "handle() outside begin() / end()"
         self._tap = tap
@@ -179,7 +186,8 @@ class Inbound:
         m = len(datas)
         c.bytes_in += sum(map(len, datas))
         stats = codec.DecodeStats()
-        pb, packed_frames, cold, split = self._decode(datas, times, stats)
+        pb, packed_frames, cold, split = (self._decode(datas, times, stats) if decoded is None
+                                          else (PositionBatch.empty(), decoded - m, [], {}))
         c.frames_in += packed_frames  # (each datagram is counted once below)
         c.frames_in += m - len(cold)
         tap = self._tap
@@ -203,8 +211,9 @@ class Inbound:
                     i = cold[k]
                     self._on_datagram(datas[i], peers[i], times[i], split.get(i))
                     k += 1
-        if len(pb):
-            c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + len(pb)
+        n_pos = len(pb) if decoded is None else decoded
+        if n_pos:
+            c.per_msg_in["LOCAL_POSITION_NED"] = c.per_msg_in.get("LOCAL_POSITION_NED", 0) + n_pos
         if stats.signature_failures or stats.unsigned or stats.crc_errors or stats.length_errors:
             c.signature_failures += stats.signature_failures
             c.unsigned_in += stats.unsigned

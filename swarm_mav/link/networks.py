@@ -23,6 +23,7 @@ import numpy as np
 from swarm_mav.errors import LinkError
 from swarm_mav.link import codec
 from swarm_mav.link.base import Direction, FrameTap, Link, VehicleInfo
+from swarm_mav.link.codec import _LPN_FRAME_LEN, DecodeStats
 from swarm_mav.link.events import (
     Event,
     LinkCounters,
@@ -31,6 +32,7 @@ from swarm_mav.link.events import (
     SetpointBatch,
     _ro,
 )
+from swarm_mav.link.packing import decode_packed_positions, is_packed_positions
 from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
 
 __all__ = ["NetworkLink"]
@@ -141,8 +143,10 @@ class NetworkLink:
         ready = {key.data for key, _ in self._outer.select(0.0)}
         if not ready and timeout_s > 0:
             ready = {key.data for key, _ in self._outer.select(timeout_s)}
-        return _merge([(j, link.poll(0.0)) for j, link in enumerate(self._links)
-                       if j in ready or getattr(link, "redialling", False)])
+        polled = [(j, link) for j, link in enumerate(self._links) if j in ready or getattr(link, "redialling", False)]
+        if len(polled) > 1 and all(hasattr(link, "gather") for _, link in polled):
+            return _poll_joint(polled)
+        return _merge([(j, link.poll(0.0)) for j, link in polled])
 
     # ------------------------------------------------------------------ send
     def send_setpoints(self, batch: SetpointBatch) -> int:
@@ -243,6 +247,29 @@ def _by_network(nets: np.ndarray, in_order: bool, lo: int, hi: int) -> list[tupl
         bounds = np.searchsorted(nets, np.arange(lo, hi + 2)).tolist()
         return [(lo + k, slice(a, b)) for k, (a, b) in enumerate(zip(bounds, bounds[1:])) if b > a]
     return [(int(j), np.flatnonzero(nets == j)) for j in np.unique(nets)]
+
+
+def _poll_joint(polled: list[tuple[int, Any]]) -> PollResult:
+    """Several networks polled at once: each one's datagrams gathered and, when every datagram of them
+    all is packed LOCAL_POSITION_NED (the networks' steps) unsigned, the positions decoded in one numpy
+    pass for all the networks (a pass per network cost ~50 us each at 250 vehicles), each network
+    counting and tapping its own; any other poll, or one with a bad frame (its network reports it),
+    is handled network by network as `poll` does. The same samples in the same order either way."""
+    got = [(j, link, link.gather(0.0)) for j, link in polled]
+    datas = [d for _, _, g in got for d in g.datas]
+    joint = None
+    if datas and not any(link.inbound.checks_signatures for _, link, _ in got) and all(map(is_packed_positions, datas)):
+        stats = DecodeStats()
+        joint = decode_packed_positions(datas, [t for _, _, g in got for t in g.times], stats)
+        if stats.crc_errors:
+            joint = None
+    if joint is None:
+        return _merge([(j, link.finish_poll(g)) for j, link, g in got])
+    counts = [sum(map(len, g.datas)) // _LPN_FRAME_LEN for _, _, g in got]
+    events = _merge([(j, link.finish_poll(g, k)) for (j, link, g), k in zip(got, counts)]).events
+    pb = joint[0]
+    sysid = pb.sysid + np.repeat(np.array([j * NETWORK_STRIDE for j, _, _ in got]), counts)
+    return PollResult(events, PositionBatch(_ro(sysid), pb.time_boot_ms, pb.xyz, pb.t_recv_s))
 
 
 def _keyed_tap(tap: FrameTap, base: int) -> FrameTap:

@@ -24,7 +24,7 @@ import socket
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -52,7 +52,7 @@ from swarm_mav.link.packing import MAX_DATAGRAM, MAX_UDP_PAYLOAD, pack_datagrams
 from swarm_mav.link.routes import Routes, Vehicle
 from swarm_mav.link.transports import StreamTransport, TcpServer, Transport, UdpTransport, open_tcp, open_transport
 
-__all__ = ["PymavlinkLink", "lite_decoder"]
+__all__ = ["Gathered", "PymavlinkLink", "lite_decoder"]
 
 _MAX_DATAGRAMS_PER_POLL = 200_000
 _BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each (measured crossover)
@@ -64,6 +64,14 @@ _BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each
 REDIAL_FIRST_S = 0.5
 REDIAL_MAX_S = 8.0
 REDIAL_CONNECT_TIMEOUT_S = 0.2
+
+
+class Gathered(NamedTuple):
+    """A poll's datagrams as read, before they are handled (`PymavlinkLink.gather`)."""
+    datas: list[bytes]
+    peers: list[Any]
+    times: list[float]
+    segments: list[tuple[Transport, int, int]]  # (transport, first, end) into datas
 
 
 @dataclass
@@ -187,18 +195,19 @@ class PymavlinkLink:
         return bool(self._redial)
 
     def poll(self, timeout_s: float = 0.0) -> PollResult:
+        return self.finish_poll(self.gather(timeout_s))
+
+    def gather(self, timeout_s: float = 0.0) -> Gathered:
+        """`poll`'s first half: every datagram readable now (with a timeout: once one is), not yet
+        handled. `finish_poll` must follow (a multi-network link gathers every network first)."""
         if self._sel is None:
             raise LinkError("link is not open")
-        inbound = self.inbound
-        inbound.begin()
+        self.inbound.begin()
         if self._redial:
             self._redial_due()
         ready = self._sel.select(max(0.0, timeout_s))
         budget = _MAX_DATAGRAMS_PER_POLL
-        datas: list[bytes] = []
-        peers: list[Any] = []
-        times: list[float] = []
-        segments: list[tuple[Transport, int, int]] = []  # (transport, first, end) into datas
+        g = Gathered([], [], [], [])
         for key, _ in ready:
             t = key.data
             if isinstance(t, TcpServer):
@@ -206,12 +215,21 @@ class PymavlinkLink:
                     self._transports.append(c)
                     self._sel.register(c.fileobj, selectors.EVENT_READ, c)
                 continue
-            i0 = len(datas)
-            budget -= t.collect(datas, peers, times, budget)
-            segments.append((t, i0, len(datas)))
+            i0 = len(g.datas)
+            budget -= t.collect(g.datas, g.peers, g.times, budget)
+            g.segments.append((t, i0, len(g.datas)))
+        return g
+
+    def finish_poll(self, g: Gathered, decoded: int | None = None) -> PollResult:
+        """`poll`'s second half: handle what `gather` read. decoded: every datagram is whole unsigned
+        LOCAL_POSITION_NED frames back to back (``packing.is_packed_positions``), this many, and the
+        caller has decoded them all, every CRC good (a multi-network link, every network's in one
+        pass): they are counted and tapped here, not decoded again, and the positions left empty."""
+        inbound = self.inbound
         try:
-            positions = inbound.handle(datas, peers, times, segments, self.on_frame) if datas else PositionBatch.empty()
-            for t, _, _ in segments:
+            positions = (inbound.handle(g.datas, g.peers, g.times, g.segments, self.on_frame, decoded)
+                         if g.datas else PositionBatch.empty())
+            for t, _, _ in g.segments:
                 if isinstance(t, StreamTransport) and t.closed:
                     self._drop_stream(t)
         finally:

@@ -1,6 +1,7 @@
 """NetworkLink: two mock processes, each a MAVLink network with sysids 1-3, behind one link keyed
 by (network, sysid). Real UDP on loopback, the mock started as a ground station starts a SITL."""
 
+import socket
 import time
 
 import numpy as np
@@ -160,3 +161,85 @@ def test_a_poll_of_some_networks_merges_into_keys_network_by_network():
     assert one.sysid.tolist() == [vehicle_key(2, 5), vehicle_key(2, 6)] and not one.sysid.flags.writeable
     mine = PollResult([], _positions([1], 0))
     assert _merge([(0, mine)]) is mine and len(_merge([]).positions) == 0
+
+
+def _router_networks(k: int, n: int):
+    """k PymavlinkLinks behind one NetworkLink, each network's n vehicles behind one raw socket of
+    ours (a router): (link, [(socket, the link's address)])."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    link = NetworkLink([open_link("pymavlink", ["udpin:127.0.0.1:0"]) for _ in range(k)]).open()
+    routers = []
+    for a in link.local_addresses():
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        dest = ("127.0.0.1", int(a.rsplit(":", 1)[1]))
+        s.sendto(b"".join(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(
+            mavlink2.MAVLink(None, srcSystem=sid, srcComponent=1)) for sid in range(1, n + 1)), dest)
+        routers.append((s, dest))
+    wait_heartbeats(link, [vehicle_key(j, sid) for j in range(k) for sid in range(1, n + 1)], 5.0)
+    return link, routers
+
+
+def _step(j: int, n: int, k: int, bad: int | None = None) -> bytes:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    frames = [bytearray(mavlink2.MAVLink_local_position_ned_message(20 * k, j + 0.25 * sid, -sid, -5.0 - k, 0.5, 0.5,
+                                                                    0.5).pack(mavlink2.MAVLink(None, srcSystem=sid)))
+              for sid in range(1, n + 1)]
+    if bad is not None:
+        frames[bad - 1][-1] ^= 0xFF  # that vehicle's CRC
+    return b"".join(map(bytes, frames))
+
+
+def _poll_all(link, want: int):
+    got = []
+    deadline = time.monotonic() + 5.0
+    while sum(len(r.positions) for r in got) < want:
+        assert time.monotonic() < deadline, "the link did not deliver every sample"
+        got.append(link.poll(0.05))
+    return got
+
+
+@pytest.mark.parametrize("case", ["packed steps", "a bad frame", "a heartbeat among them"])
+def test_several_networks_polled_at_once_give_what_each_network_gives_alone(case):
+    """Packed steps of three networks in one poll decode in one pass (networks._poll_joint): the
+    samples, their order and keys, the counters and the taps are those of the same steps polled one
+    network at a time; a bad frame or a cold frame among them is handled network by network (the
+    bad one counted and reported by its own network, its neighbours kept)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    n, k = 40, 3
+    link, routers = _router_networks(k, n)
+    taps = []
+    link.on_frame = lambda d, key, data, t: taps.append((d, key, data)) if d == "in" else None
+    try:
+        bad = (1, 7) if case == "a bad frame" else (None, None)
+        want = k * n - (1 if bad[0] is not None else 0)
+        singles = []
+        for j, (s, dest) in enumerate(routers):  # one network at a time
+            s.sendto(_step(j, n, 1, bad[1] if j == bad[0] else None), dest)
+            singles += _poll_all(link, n - (1 if j == bad[0] else 0))
+        one_taps, taps[:] = list(taps), []
+        before = link.counters
+        for j, (s, dest) in enumerate(routers):  # all at once
+            if case == "a heartbeat among them" and j == 2:
+                s.sendto(mavlink2.MAVLink_heartbeat_message(2, 12, 0x1D, 6 << 16, 4, 3).pack(
+                    mavlink2.MAVLink(None, srcSystem=3, srcComponent=1)), dest)
+            s.sendto(_step(j, n, 1, bad[1] if j == bad[0] else None), dest)
+        joint = _poll_all(link, want)
+        assert len(joint) == 1  # (loopback delivers at once: one poll sees every network's datagram)
+        after = link.counters
+        for f in ("sysid", "time_boot_ms", "xyz"):
+            np.testing.assert_array_equal(np.concatenate([getattr(r.positions, f) for r in joint]),
+                                          np.concatenate([getattr(r.positions, f) for r in singles]))
+        assert [t for t in taps if t[2][7] == 32] == one_taps
+        assert after.frames_in - before.frames_in == k * n + (case == "a heartbeat among them")
+        assert after.per_msg_in["LOCAL_POSITION_NED"] - before.per_msg_in["LOCAL_POSITION_NED"] == want
+        assert after.malformed - before.malformed == (case == "a bad frame")
+        if case == "a bad frame":
+            assert vehicle_key(1, 7) not in np.concatenate([r.positions.sysid for r in joint])
+    finally:
+        link.close()
+        for s, _ in routers:
+            s.close()
