@@ -22,7 +22,9 @@ applied to every thread of each process of that role as soon as it appears (poll
 and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
 (placement.WRITER_POLICY, set in the run's process), and `mockpolicy=batch|niceN[+...]`: how `run`
-starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run).
+starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run),
+and `mockargs=ARG[ ARG...]`: sitl-mock arguments `run` adds then (mockproc.REALTIME_ARGS, e.g.
+`mockargs=--read-at-steps`).
 --whole flies the shipped mission unchanged
 (its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
 killed by pid after it.
@@ -138,10 +140,12 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
     nice = dict(nice or {})
     policy = nice.pop("writer_policy", None)
     mock_policy = nice.pop("mock_policy", None)
-    entry = ["-m", "swarm_mav.cli"] if policy is None and mock_policy is None else [  # set in the run's process
+    mock_args = nice.pop("mock_args", None)
+    entry = ["-m", "swarm_mav.cli"] if policy is None and mock_policy is mock_args is None else [  # in the run
         "-c", "import sys, swarm_mav.coordinator.placement as p, swarm_mav.coordinator.mockproc as mp; "
               + (f"p.WRITER_POLICY = {policy!r}; " if policy is not None else "")
               + (f"mp.REALTIME_POLICY = {mock_policy!r}; " if mock_policy is not None else "")
+              + (f"mp.REALTIME_ARGS = {tuple(mock_args.split())!r}; " if mock_args is not None else "")
               + "from swarm_mav.cli import main; sys.exit(main(sys.argv[1:]))"]
     cmd = [sys.executable, *entry, "run", str(mission), "--out", str(out), "--no-figures"]
     cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
@@ -223,8 +227,8 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if role == "writer" and (value.startswith("idle") or value.startswith("nice")):  # the policy under pin
             nice["writer_policy"] = value
             continue
-        if role == "mockpolicy":  # run's own: the mocks started at mockproc.REALTIME_POLICY
-            nice["mock_policy"] = value
+        if role in ("mockpolicy", "mockargs"):  # run's own: mockproc.REALTIME_POLICY / REALTIME_ARGS
+            nice["mock_policy" if role == "mockpolicy" else "mock_args"] = value
             continue
         ok = (value in ("fifo", "batch") or value.lstrip("-").isdigit()
               or (value.startswith("cpu") and value[3:].isdigit()))

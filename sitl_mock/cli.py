@@ -110,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-datagram", type=int, default=None, metavar="BYTES",
                    help="with --router: the longest datagram of packed frames (default 1472, an Ethernet MTU's "
                         "UDP payload; on loopback up to 65507: a step of the whole network in one datagram)")
+    p.add_argument("--read-at-steps", action="store_true",
+                   help="real time: wake only at each step's time and read what arrived then (setpoints take "
+                        "effect at the same step; commands are answered up to a step later): one wake-up a step, "
+                        "not one per datagram, beside a ground station on the same CPUs")
     p.add_argument("--out", default=None, help="ArduPilot: also send UDP, udp:127.0.0.1:P (vehicle i to P+i-1)")
     p.add_argument("--bind", default="127.0.0.1", help="address the mock binds (default 127.0.0.1)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="physics and LOCAL_POSITION_NED rate (default 50)")
@@ -269,7 +273,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         prearm_s=args.prearm_s, origin_s=args.origin_s, reject_offboard=args.reject_offboard, params=tuple(params),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
         epoch_unix_s=args.epoch_unix_s, dynamics=dyn, truth_path=args.truth_out,
-        reuse_sysids=args.reuse_sysids, router=args.router, **kw)
+        reuse_sysids=args.reuse_sysids, router=args.router, read_at_steps=args.read_at_steps, **kw)
     cfg.validate()
     return cfg
 

@@ -101,6 +101,7 @@ class MockConfig:
     reuse_sysids: bool = False  # allow > 255 vehicles, sysids repeating (load tests only)
     router: bool = False  # with gcs_port: every vehicle behind one socket, frames packed (sitl_mock.router)
     max_datagram: int = MAX_DATAGRAM  # router: the longest datagram of packed frames (loopback: up to 65,507)
+    read_at_steps: bool = False  # real time: read what arrived only at each step's time, not as it arrives
     # the autopilot's setpoint response and estimate errors (sitl_mock.vehicle_model); ideal: dynamics
     vehicle_model: VehicleModel = field(default_factory=VehicleModel)
 
@@ -187,6 +188,8 @@ class MockConfig:
                              f"got {self.max_datagram}")
         if self.max_datagram != MAX_DATAGRAM and not self.router:
             raise ValueError("--max-datagram sizes --router's packed datagrams: give --router")
+        if self.read_at_steps and self.lockstep:
+            raise ValueError("--read-at-steps is for real time: a lockstep mock reads what arrives as it arrives")
         if self.initial_positions is not None and len(self.initial_positions) != self.vehicles:
             raise ValueError(f"initial positions: expected {self.vehicles} rows, got {len(self.initial_positions)}")
         for what, items in (("kill", self.kill), ("reboot", self.reboot),

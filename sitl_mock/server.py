@@ -100,6 +100,7 @@ class MockServer:
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self.sel.register(self._wake_r, selectors.EVENT_READ, ("wake", -1, None))
+        self._sleep_sel: selectors.BaseSelector | None = None  # --read-at-steps (below)
         self.packer = MessagePacker()
         self.faults = FaultPlan(cfg.loss, cfg.latency_ms, cfg.jitter_ms, cfg.duplicate, cfg.reorder, cfg.seed)
         self._delayed: list[tuple[float, int, Callable[[], None]]] = []
@@ -158,7 +159,10 @@ class MockServer:
         # PX4 vehicles (one UDP link each) can send without the per-link loop
         self._plain = not self.faults.active and cfg.signing_key is None
         self._plain_udp = not self.faults.active and cfg.autopilot == "px4"
-        self._reads_per_wake = 64 if cfg.lockstep else 4
+        self._reads_per_wake = 64 if cfg.lockstep or cfg.read_at_steps else 4
+        if cfg.read_at_steps:  # the loop sleeps on the wake-up socket alone, then reads every socket once
+            self._sleep_sel = selectors.DefaultSelector()
+            self._sleep_sel.register(self._wake_r, selectors.EVENT_READ, ("wake", -1, None))
 
     # ---- sockets ---------------------------------------------------------------------------------
     def _bind_all(self) -> None:
@@ -214,6 +218,8 @@ class MockServer:
             if server is not None:
                 server.close()
         self.sel.close()
+        if self._sleep_sel is not None:
+            self._sleep_sel.close()
         self._wake_r.close()
         self._wake_w.close()
 
@@ -709,7 +715,11 @@ class MockServer:
             timeout = deadline - now
             if self._delayed:
                 timeout = min(timeout, self._delayed[0][0] - now)
-            events = self.sel.select(max(0.0, timeout))
+            if self._sleep_sel is not None:  # (woken early only by stop() or a delayed send)
+                self._sleep_sel.select(max(0.0, timeout))
+                events = self.sel.select(0)
+            else:
+                events = self.sel.select(max(0.0, timeout))
             with self.lock:
                 for key, _ in events:
                     kind, i, obj = key.data

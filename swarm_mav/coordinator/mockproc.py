@@ -21,11 +21,13 @@ from pathlib import Path
 
 from swarm_mav.errors import LinkError, LinkTimeout
 
-__all__ = ["REALTIME_POLICY", "MockProcess", "MockEndpoint", "apply_policy", "policy_parts"]
+__all__ = ["REALTIME_ARGS", "REALTIME_POLICY", "MockProcess", "MockEndpoint", "apply_policy", "policy_parts"]
 
 # How `run` starts the built-in mock's processes for a real-time flight over several networks (None:
 # as a user would, the scheduler's defaults), see `apply_policy`; bench_scale_run.py A/Bs the values.
 REALTIME_POLICY: str | None = None
+# ... and the sitl-mock arguments it adds for such a flight (e.g. "--read-at-steps": one wake-up a step)
+REALTIME_ARGS: tuple[str, ...] = ()
 
 
 def apply_policy(pid: int, policy: str) -> bool:

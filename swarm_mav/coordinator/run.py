@@ -240,6 +240,8 @@ def _mock_args(mission: Mission, options: RunOptions, gcs_port: int | None,
     truth = truth_files(mission, options.out_dir)
     if truth:
         args += ["--truth-out", str(truth[network or 0])]
+    if not options.lockstep and len(mission.vehicles.networks) >= 2:  # (as _mock_policy)
+        args += list(mockproc.REALTIME_ARGS)
     if options.lockstep:
         args.append("--lockstep")
     elif options.speedup:

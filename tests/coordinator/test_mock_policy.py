@@ -61,3 +61,16 @@ def test_run_sets_the_real_time_policy_only_on_a_real_time_flight_over_several_n
     assert _mock_policy(big, RunOptions()) == "batch"
     assert _mock_policy(big, RunOptions(lockstep=True)) is None
     assert _mock_policy(small, RunOptions()) is None
+
+
+def test_run_adds_the_real_time_mock_arguments_only_on_a_real_time_flight_over_several_networks(
+        monkeypatch) -> None:
+    from swarm_mav.coordinator.run import _mock_args
+
+    big, small = load_mission(MISSIONS / "swarm256_3d.yaml"), load_mission(MISSIONS / "paper_flocking.yaml")
+    monkeypatch.setattr(mockproc, "REALTIME_ARGS", ("--read-at-steps",))
+    assert "--read-at-steps" in _mock_args(big, RunOptions(), 14550, 0)
+    assert "--read-at-steps" not in _mock_args(big, RunOptions(lockstep=True), 14550, 0)
+    assert "--read-at-steps" not in _mock_args(small, RunOptions(), 14550)
+    monkeypatch.setattr(mockproc, "REALTIME_ARGS", ())
+    assert "--read-at-steps" not in _mock_args(big, RunOptions(), 14550, 0)

@@ -202,3 +202,40 @@ def test_router_sends_the_same_datagrams_with_joined_frames_as_frame_by_frame(ma
 
     frame_by_frame, joined = sent(False), sent(True)
     assert len(frame_by_frame) > 60 and joined == frame_by_frame
+
+
+def test_read_at_steps_sleeps_on_its_wake_up_socket_alone_and_still_applies_the_setpoints() -> None:
+    """--read-at-steps (real time): the loop sleeps until the step's time on the wake-up socket only
+    (a datagram does not wake it), then reads every socket: setpoints sent meanwhile reach their
+    vehicles, and a TIMESYNC is answered. A lockstep mock cannot have it."""
+    gcs = RawGCS(free_udp_ports(1)[0])
+    port = gcs.sock.getsockname()[1]
+    n = 6
+    try:
+        with MockFleet(MockConfig(vehicles=n, gcs_port=port, router=True, read_at_steps=True, speedup=4.0)) as fleet:
+            server = fleet.server
+            assert server is not None and server._sleep_sel is not None
+            assert [key.fileobj for key in server._sleep_sel.get_map().values()] == [server._wake_r]
+            watched = {key.fileobj for key in server.sel.get_map().values()}
+            assert server.router is not None and server.router.sock in watched
+            _collect(gcs, lambda: gcs.addr is not None)
+            mav = gcs.mav
+            targets = {s: (float(s), -2.0 * s, -5.0) for s in range(1, n + 1)}
+            blob = b"".join(mav.set_position_target_local_ned_encode(
+                0, s, 1, 1, 0b110111111000, *targets[s], 0, 0, 0, 0, 0, 0, 0, 0).pack(mav) for s in targets)
+            blob += mav.timesync_encode(0, 77).pack(mav)
+            gcs.sock.sendto(blob, gcs.addr)
+            steps = server.steps_taken
+
+            def answered() -> bool:
+                return server.steps_taken >= steps + 2 and any(
+                    msg.get_type() == "TIMESYNC" and msg.ts1 == 77 for d in gcs.datagrams
+                    for msg in gcs.mav.parse_buffer(d) or [])
+            _collect(gcs, answered)
+            with server.lock:
+                np.testing.assert_allclose(server.core.sp_pos, np.array([targets[s] for s in range(1, n + 1)]),
+                                           atol=1e-5)
+    finally:
+        gcs.close()
+    with pytest.raises(ValueError, match="--read-at-steps is for real time"):
+        MockConfig(vehicles=3, gcs_port=port, router=True, lockstep=True, read_at_steps=True).validate()
