@@ -35,7 +35,7 @@ def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
     positions (M,)) for the vehicles `todo` (N,) bool. A vehicle's ranks are its own: those of the
     vehicles of a subset of todo are the same (`no_command` takes the ranking of a superset).
     slack : (len(owner),) every row's a . xn - b, where the caller has it (the same bits, row by row)."""
-    rows = np.flatnonzero(todo[owner])
+    rows = (todo[owner]).nonzero()[0]
     own = owner.take(rows)
     if slack is None:
         slack = dot_rows(a.take(rows, axis=0), xn.take(own, axis=0)) - b.take(rows)
@@ -44,7 +44,7 @@ def rank_rows(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray,
     order = np.lexsort((-slack, own))
     r_sorted, o_sorted = rows[order], own[order]
     start = _run_starts(o_sorted)
-    first = np.flatnonzero(start)
+    first = start.nonzero()[0]
     veh = o_sorted.take(first)
     pos = np.cumsum(start) - 1
     rank = np.arange(len(o_sorted)) - first.take(pos)
@@ -117,8 +117,8 @@ def few_active(xn: np.ndarray, owner: np.ndarray, a: np.ndarray, b: np.ndarray, 
         cand, valid = project(x0.take(use, axis=0), a.take(S, axis=0), b.take(S))
         valid &= dot_rows(cand, cand) <= limit * limit
         valid &= ~_misses(a_rows, b_rows, row_pos, use, cand, T)
-        at = np.flatnonzero(valid)
-        first = at.take(np.flatnonzero(_run_starts(use.take(at))))  # each vehicle's first valid candidate
+        at = valid.nonzero()[0]
+        first = at.take((_run_starts(use.take(at))).nonzero()[0])  # each vehicle's first valid candidate
         served = use.take(first)
         x[veh.take(served)] = cand.take(first, axis=0)
         found[served] = True

@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from swarm_mav.control.cbf_rows import dot_rows
+from swarm_mav.control.cbf_rows import dot_rows, pair_columns
 
 if TYPE_CHECKING:
     from swarm_mav.control.safety_filter import FilterParams
@@ -92,7 +92,8 @@ def candidate_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray
     whatever the search (`_canonical`). spreads : `vehicle_spreads`, where the caller has them."""
     s, q, join, radius, dev = _terms(p, v, idx, reach, params, nominal, deviation, spreads)
     both, diff, d, closest = _tree_pairs(tree, p, v, nominal, idx, s, q, join, radius)
-    return _canonical(both[_within(both, diff, d, reach, idx, params, nominal, dev)], len(p)), closest
+    assert diff is not None
+    return _canonical(_rows(both, _within(both, diff, d, reach, idx, params, nominal, dev)), len(p)), closest
 
 
 def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, reach: np.ndarray,
@@ -116,14 +117,20 @@ def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, re
     counts, other = _flat(near)
     own = np.repeat(centres, counts)
     once = (own != other) & (~is_centre.take(other) | (own < other))  # a pair of two grown ones once
-    both = np.column_stack([idx.take(own[once]), idx.take(other[once])])
+    both = pair_columns(idx.take(own[once]), idx.take(other[once]))
     pv = np.hstack([p, v, nominal]) if tick is None else tick.pv
     diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
     d = _row_norm(diff[:, :p.shape[1]])
     hit = np.zeros(len(p), dtype=bool)
     hit[grown] = True
-    kept = before[~(hit.take(before[:, 0]) | hit.take(before[:, 1]))]
-    return _merged(kept, _canonical(both[_within(both, diff, d, reach, idx, params, nominal, dev)], len(p)), len(p))
+    kept = _rows(before, ~(hit.take(before[:, 0]) | hit.take(before[:, 1])))
+    return _merged(kept, _canonical(_rows(both, _within(both, diff, d, reach, idx, params, nominal, dev)), len(p)),
+                   len(p))
+
+
+def _rows(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """x[mask] (bool (M,) over x's rows), through its indices: the same array (a mask's rows cost 2-5x as much)."""
+    return x.take(mask.nonzero()[0], axis=0)
 
 
 def _merged(kept: np.ndarray, new: np.ndarray, n: int) -> np.ndarray:
@@ -136,7 +143,7 @@ def _merged(kept: np.ndarray, new: np.ndarray, n: int) -> np.ndarray:
     out = np.empty((len(kept) + len(new), 2), dtype=np.result_type(kept, new))
     old = np.ones(len(out), dtype=bool)
     old[at] = False
-    out[at], out[old] = new, kept
+    out[at], out[old.nonzero()[0]] = new, kept  # (a mask's rows cost 2-5x as much)
     return out
 
 
@@ -233,7 +240,7 @@ def _canonical(pairs: np.ndarray, n: int) -> np.ndarray:
     (its radius, its tiers, the order query_pairs walks the tree in)."""
     lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
     order = np.argsort(lo * n + hi)
-    return np.column_stack([lo.take(order), hi.take(order)])
+    return pair_columns(lo.take(order), hi.take(order))
 
 
 def split_bound(diff: np.ndarray, d: np.ndarray, xn_j: np.ndarray, dev_i: np.ndarray, dev_j: np.ndarray,
@@ -340,11 +347,13 @@ def _join_max(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
 
 def _tree_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, nominal: np.ndarray | None, idx: np.ndarray,
                 s: np.ndarray, q: np.ndarray, join: Callable[[Any, Any], Any],
-                radius: Radius, floor: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+                radius: Radius, floor: float = 0.0,
+                differences: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, float]:
     """The k-d tree's pairs (P, 2), their differences [dp, dv(, dxn)] (P, 2k or 3k), distances, and
     the closest distance. s, q : (len(idx),) each vehicle's speed term (a pair closes at most at
     s_i + s_j) and reach term (a pair's reach is at most join(q_i, q_j)). floor : every pair at most
-    this far apart is among them too."""
+    this far apart is among them too. differences=False: no differences (None), the distances from
+    the positions alone (a list's build, which uses no more: its tens of thousands of pairs)."""
     at = int(TIER * (len(s) - 1))
     s_cut, q_cut = (float(np.partition(x, at)[at]) if len(x) else 0.0 for x in (s, q))
     s_max, q_max = s.max(initial=0.0), q.max(initial=0.0)
@@ -357,18 +366,23 @@ def _tree_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, nominal: np.ndarray
     local = tree.query_pairs(r=r_pairs, output_type="ndarray")
     both = idx.take(local.reshape(-1, 2))
     k = p.shape[1]
-    pv = np.hstack([p, v] if nominal is None else [p, v, nominal])  # one gather per end for all differences
-    diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
-    d = _row_norm(diff[:, :k])
+    if not differences:
+        d = _row_norm(p.take(both[:, 0], axis=0) - p.take(both[:, 1], axis=0))
+        diff, pv = None, p
+    else:
+        pv = np.hstack([p, v] if nominal is None else [p, v, nominal])  # one gather per end for all differences
+        diff = pv.take(both[:, 0], axis=0) - pv.take(both[:, 1], axis=0)
+        d = _row_norm(diff[:, :k])
     closest = float(d.min()) if len(d) else _nearest(tree, p[idx])
     if far.any():  # balls: to the others (s_j <= s_cut, q_j <= q_cut), and among the few on a tree of their own
-        centres = np.flatnonzero(far)
+        centres = far.nonzero()[0]
         rest = _ball_pairs(tree, p, idx, centres, radius(s[far] + s_cut, join(q[far], q_cut)), r_pairs, False)
         few = _ball_pairs(cKDTree(p[idx[centres]]), p, idx[centres], np.arange(len(centres)),
                           radius(s[far] + s_max, join(q[far], q_max)), r_pairs)
         both, d = np.vstack([both, rest[0], few[0]]), np.concatenate([d, rest[1], few[1]])
-        extra = np.vstack([rest[0], few[0]])
-        diff = np.vstack([diff, pv.take(extra[:, 0], axis=0) - pv.take(extra[:, 1], axis=0)])
+        if diff is not None:
+            extra = np.vstack([rest[0], few[0]])
+            diff = np.vstack([diff, pv.take(extra[:, 0], axis=0) - pv.take(extra[:, 1], axis=0)])
     return both, diff, d, closest
 
 
@@ -391,7 +405,7 @@ def _ball_pairs(tree: cKDTree, p: np.ndarray, idx: np.ndarray, centres: np.ndarr
     own, other = idx.take(own[once]), idx.take(other[once])
     d = _row_norm(p.take(own, axis=0) - p.take(other, axis=0))
     new = d >= r_pairs
-    return np.column_stack([own[new], other[new]]), d[new]
+    return pair_columns(own[new], other[new]), d[new]
 
 
 def _flat(near: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:

@@ -37,6 +37,7 @@ from swarm_mav.control.cbf_neighbours import (
     _contracting_radius,
     _join_max,
     _linear_fit,
+    _rows,
     _tree_pairs,
     pair_radius,
 )
@@ -125,13 +126,14 @@ def _build(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams) 
     floor = stretch * (stretch * d_up + 4.0 * SKIN_P_M) * (1.0 + 1e-9)
     reach = np.full(len(idx), params.limit)
     both, diff, d, closest = _tree_pairs(cKDTree(pi), p, v, None, idx, s, reach, _join_max, radius, floor)
+    assert diff is not None
     k = p.shape[1]
     w = np.sqrt(dot_rows(diff[:, k:2 * k], diff[:, k:2 * k]))
     near = d < stretch * (pair_radius(params, w + K_MAX * d + 2.0 * SKIN_V_MPS, params.limit) + pad) * (1.0 + 1e-9)
     near |= d <= stretch * (stretch * closest + 4.0 * SKIN_P_M) * (1.0 + 1e-9)
     w_, V = np.linalg.eigh(pc.T @ pc)
     proj = (V / np.where(w_ > 1e-12 * w_[-1], w_, np.inf)) @ V.T @ pc.T
-    return PairList(idx.copy(), params, pi, vi, pc, proj, _canonical(both[near], len(p)))
+    return PairList(idx.copy(), params, pi, vi, pc, proj, _canonical(_rows(both, near), len(p)))
 
 
 def _in_radius(pairs: np.ndarray, p: np.ndarray, v: np.ndarray, params: FilterParams) -> tuple[np.ndarray, float]:
@@ -143,4 +145,4 @@ def _in_radius(pairs: np.ndarray, p: np.ndarray, v: np.ndarray, params: FilterPa
     d = np.sqrt(dot_rows(diff[:, :k], diff[:, :k]))
     w = np.sqrt(dot_rows(diff[:, k:], diff[:, k:]))
     closest = float(d.min()) if len(d) else float("inf")
-    return pairs[d < pair_radius(params, w, params.limit)], closest
+    return _rows(pairs, d < pair_radius(params, w, params.limit)), closest

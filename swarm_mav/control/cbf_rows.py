@@ -17,9 +17,17 @@ try:
 except ImportError:  # (another numpy's layout: its public einsum, the same arithmetic)
     _c_einsum = np.einsum
 
-__all__ = ["dot_rows"]
+__all__ = ["dot_rows", "pair_columns"]
 
 
 def dot_rows(a: Any, b: Any) -> np.ndarray:
     """(M,) each row of a (M, k) dotted with the same row of b (M, k): np.einsum("ij,ij->i", a, b)."""
     return _c_einsum("ij,ij->i", a, b)  # type: ignore[no-any-return]
+
+
+def pair_columns(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(M, 2) of two (M,) columns: np.column_stack([first, second]), the same array (dtype, order), without
+    its Python-level stacking, which costs several times the copy on the filter's few thousand pairs."""
+    out = np.empty((len(first), 2), dtype=np.result_type(first, second))
+    out[:, 0], out[:, 1] = first, second
+    return out

@@ -18,7 +18,7 @@ import numpy as np
 
 from swarm_mav.control.cbf_closed_form import few_active, no_command, one_active, rank_rows
 from swarm_mav.control.cbf_qp import FEAS_TOL, Memo, Problem, evade, saturate_rows, solve_group, solve_qps
-from swarm_mav.control.cbf_rows import dot_rows
+from swarm_mav.control.cbf_rows import dot_rows, pair_columns
 from swarm_mav.control.norms import row_norms
 
 if TYPE_CHECKING:
@@ -62,8 +62,9 @@ class Constraints:
 
     def select(self, rows: np.ndarray, b: np.ndarray | None = None) -> Constraints:
         """The rows `rows` (bool (M,)), with b (M,) in place of self.b where given (sort not kept)."""
-        return Constraints(self.owner[rows], self.other[rows], self.kind[rows], self.a[rows],
-                           (self.b if b is None else b)[rows])
+        at = rows.nonzero()[0]  # (take: a mask's rows cost 2-5x as much)
+        return Constraints(self.owner.take(at), self.other.take(at), self.kind.take(at), self.a.take(at, axis=0),
+                           (self.b if b is None else b).take(at))
 
 
 
@@ -72,7 +73,7 @@ def _row_max(owner: np.ndarray, value: np.ndarray) -> np.ndarray:
     such row on a tie)."""
     if not len(owner):
         return np.empty(0, dtype=np.intp)
-    start = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+    start = np.concatenate([[True], owner[1:] != owner[:-1]]).nonzero()[0]
     peak = np.maximum.reduceat(value, start)
     is_peak = value == np.repeat(peak, np.diff(np.append(start, len(owner))))
     return np.minimum.reduceat(np.where(is_peak, np.arange(len(owner)), len(owner)), start)
@@ -117,7 +118,7 @@ def solve_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     N = len(xn)
     held = np.zeros(N, dtype=bool)
     held[cons.owner] = True
-    at = np.flatnonzero(held)
+    at = held.nonzero()[0]
     if 2 * len(at) > N:  # (most of the fleet: the pass as it is)
         return _held_pass(xn, v, cons, params, brake)
     pos = np.full(N, -1, dtype=np.intp)
@@ -156,36 +157,43 @@ def _held_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
             if not ok_one.all():  # two or three binding rows, in closed form for all at once
                 x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked,
                                      skip=ok_one)
-                x[ok2] = x2[ok2]
+                _put_rows(x, x2, ok2)
                 ok |= ok2
     else:
         n_viol, cand, ok = _one_active(xn, cons, slack, params.limit)
-        x[ok] = cand[ok]
+        _put_rows(x, cand, ok)
         changed = n_viol > 0
         if params.closed_form and (changed & ~ok).any():
             ranked = rank_rows(xn, cons.owner, cons.a, cons.b, changed & ~ok, slack=slack)
             x2, ok2 = few_active(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked)
-            x[ok2] = x2[ok2]
+            _put_rows(x, x2, ok2)
             ok |= ok2
-    need = np.flatnonzero(changed & ~ok)
+    need = (changed & ~ok).nonzero()[0]
     braked = np.zeros(len(xn), dtype=bool)
     if need.size:
         problems = _problems(xn, cons, need)
         hopeless = np.zeros(len(need), dtype=bool)  # infeasible in closed form (`no_command`): no QP to solve
         if params.closed_form:
             hopeless = no_command(xn, cons.owner, cons.a, cons.b, changed & ~ok, params.limit, ranked=ranked).take(need)
-        tried = np.flatnonzero(~hopeless)
+        tried = (~hopeless).nonzero()[0]
         for r, sol in zip(tried, solve_qps([problems[r] for r in tried], params), strict=True):
             hopeless[r] = sol is None
             if sol is not None:
                 x[need[r]] = sol
-        failed = np.flatnonzero(hopeless)
+        failed = hopeless.nonzero()[0]
         braked[need[failed]] = True
         if failed.size and brake:
             x[need[failed]] = evade([problems[r] for r in failed], v[need[failed]], params)
-    if changed.any():  # never over the limit, not even by rounding
-        x[changed] = saturate_rows(x[changed], params.limit)
+    at = changed.nonzero()[0]
+    if at.size:  # never over the limit, not even by rounding
+        x[at] = saturate_rows(x.take(at, axis=0), params.limit)
     return x, changed, braked
+
+
+def _put_rows(x: np.ndarray, y: np.ndarray, rows: np.ndarray) -> None:
+    """x[rows] = y[rows] for a bool (N,) mask, through its indices (a mask's rows cost 2-5x as much)."""
+    at = rows.nonzero()[0]
+    x[at] = y.take(at, axis=0)
 
 
 def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
@@ -196,7 +204,7 @@ def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
     one-vehicle rows as they are."""
     pos = np.full(len(x), -1)
     pos[group] = np.arange(len(group))
-    rows = np.flatnonzero(pos[cons.owner] >= 0)
+    rows = (pos[cons.owner] >= 0).nonzero()[0]
     pair = cons.kind[rows] == KIND_PAIR
     other = np.where(pair, cons.other[rows], cons.owner[rows])
     inside = pair & (pos[other] >= 0)
@@ -212,7 +220,7 @@ def _group_rows(x: np.ndarray, cons: Constraints, group: np.ndarray,
 def _reverse_rows(cons: Constraints, n: int) -> np.ndarray:
     """(M,) for each pair row (i, j) the index of the row (j, i) of the same pair (others: itself)."""
     rev = np.arange(len(cons))
-    rows = np.flatnonzero(cons.kind == KIND_PAIR)
+    rows = (cons.kind == KIND_PAIR).nonzero()[0]
     key = cons.owner[rows] * n + cons.other[rows]
     order = np.argsort(key)
     at = np.searchsorted(key[order], cons.other[rows] * n + cons.owner[rows])
@@ -241,7 +249,7 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
     N = len(xn)
     built = cons.rev()
     rev = _reverse_rows(cons, N) if built is None else built
-    group = np.flatnonzero(braked)
+    group = braked.nonzero()[0]
     jam = _solved_group((xn[group], v[group], *_group_rows(x, cons, group, rev)), params,
                         None if before is None else before[2])
     xg, ok, big = jam.out
@@ -250,7 +258,7 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         x[group[big]] = evade(_problems(xn, cons, group[big]), v[group[big]], params)
     fixed = np.zeros(N, dtype=bool)
     fixed[group] = True
-    facing = np.flatnonzero((cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner])  # rows to the group
+    facing = ((cons.kind == KIND_PAIR) & fixed[cons.other] & ~fixed[cons.owner]).nonzero()[0]  # rows to the group
     back = rev.take(facing)  # the group members' rows of those pairs: what each missed its half by
     miss = dot_rows(cons.a.take(back, axis=0), x.take(cons.owner.take(back), axis=0)) - cons.b.take(back)
     over = miss > FEAS_TOL
@@ -265,7 +273,8 @@ def solve_rows(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterP
         sub = cons.select(sel, b)
         around = kept_pass(xn, v, sub, params, None if before is None else before[1])
         x2, ch2, br2 = around.x, around.changed, around.braked
-        x[redo], changed[redo], braked[redo] = x2[redo], changed[redo] | ch2[redo], br2[redo]
+        at = redo.nonzero()[0]
+        x[at], changed[at], braked[at] = x2.take(at, axis=0), changed.take(at) | ch2.take(at), br2.take(at)
         return x, changed, braked, first, (split, around, jam)
     return x, changed, braked, first, (split, None if before is None else before[1], jam)
 
@@ -321,7 +330,8 @@ def kept_pass(xn: np.ndarray, v: np.ndarray, cons: Constraints, params: FilterPa
         sel = redo.take(cons.owner)
         sub = cons.select(sel)
         x2, ch2, br2 = solve_pass(xn, v, sub, params, brake)
-        x[redo], changed[redo], braked[redo] = x2[redo], ch2[redo], br2[redo]
+        at = redo.nonzero()[0]
+        x[at], changed[at], braked[at] = x2.take(at, axis=0), ch2.take(at), br2.take(at)
     return Pass(cons, brake, x, changed, braked)
 
 
@@ -330,7 +340,7 @@ def _rows_differ(old: Constraints, new: Constraints, n: int) -> np.ndarray:
     order) are not the same in new as in old."""
     count_old, count_new = np.bincount(old.owner, minlength=n), np.bincount(new.owner, minlength=n)
     differ = count_old != count_new
-    rows = np.flatnonzero(~differ.take(new.owner))
+    rows = (~differ.take(new.owner)).nonzero()[0]
     own = new.owner.take(rows)
     at = (np.cumsum(count_old) - count_old).take(own) + rows - (np.cumsum(count_new) - count_new).take(own)
     bad = (new.other.take(rows) != old.other.take(at)) | (new.kind.take(rows) != old.kind.take(at))
@@ -350,4 +360,4 @@ def binding(x: np.ndarray, cons: Constraints, changed: np.ndarray,
     np.bitwise_or.at(kinds, cons.owner[tight], cons.kind[tight])
     kinds[braked] |= FLAG_BRAKED
     pair_rows = tight & (cons.kind == KIND_PAIR)
-    return n_active, kinds, np.column_stack([cons.owner[pair_rows], cons.other[pair_rows]])
+    return n_active, kinds, pair_columns(cons.owner[pair_rows], cons.other[pair_rows])

@@ -36,6 +36,7 @@ from swarm_mav.control.cbf_neighbours import (
     Spreads,
     _canonical,
     _row_norm,
+    _rows,
     _terms,
     _tree_pairs,
     _within,
@@ -61,7 +62,7 @@ class SplitList:
     """A neighbour list of the nominal split: idx, the vehicles it is for; params, the filter's; p : (n,
     k) their positions at the build; centred, proj : the drift fit's (`cbf_pair_list.PairList`); s, q :
     (n,) the terms it holds for (the build's plus the skins); pairs : (P, 2) fleet indices, sorted; pos :
-    (N,) each fleet index's position in idx (-1: none)."""
+    (N,) each fleet index's position in idx (-1: none); ends : (2, P) the pairs' two positions in idx."""
 
     idx: np.ndarray
     params: FilterParams
@@ -72,6 +73,7 @@ class SplitList:
     q: np.ndarray
     pairs: np.ndarray
     pos: np.ndarray
+    ends: np.ndarray
 
 
 def split_pairs(kept: SplitList | None, tree_of: Callable[[], cKDTree], p: np.ndarray, v: np.ndarray,
@@ -85,18 +87,33 @@ def split_pairs(kept: SplitList | None, tree_of: Callable[[], cKDTree], p: np.nd
     over = None if kept is None else _outgrown(kept, p, xn, idx, params, s, q)
     if kept is None or over is None or over.sum() > GROWN_SHARE * len(idx):
         kept, over = _build(tree_of(), p, v, xn, idx, params, s, q), np.zeros(len(idx), dtype=bool)
-    i, j = kept.pairs[:, 0], kept.pairs[:, 1]
-    d = _row_norm(p.take(i, axis=0) - p.take(j, axis=0))
+    d = _row_norm(p.take(kept.pairs[:, 0], axis=0) - p.take(kept.pairs[:, 1], axis=0))
     closest = float(d.min()) if len(d) else float("inf")
-    a, b = kept.pos.take(i), kept.pos.take(j)  # first the radius of the pair's terms (the search's), then its own
-    near = np.flatnonzero(d < radius(s.take(a) + s.take(b), join(q.take(a), q.take(b))))
+    near = _in_search(kept.ends, d, s, q, join, radius)  # the radius of the pair's terms (the search's), then its own
     pairs, d = kept.pairs.take(near, axis=0), d.take(near)
     pv = np.hstack([p, v, xn]) if tick is None else tick.pv
     diff = pv.take(pairs[:, 0], axis=0) - pv.take(pairs[:, 1], axis=0)
-    pairs = pairs[_within(pairs, diff, d, reach, idx, params, xn, dev)]
+    pairs = _rows(pairs, _within(pairs, diff, d, reach, idx, params, xn, dev))
     if over.any():  # (the list's pairs are canonical, and so are a subset of them and grown_pairs')
         pairs = grown_pairs(tree_of(), p, v, idx, reach, params, xn, dev, idx[over], pairs, spreads, tick)
     return pairs, closest, kept
+
+
+def _in_search(ends: np.ndarray, d: np.ndarray, s: np.ndarray, q: np.ndarray, join: Callable[[Any, Any], Any],
+               radius: Callable[[Any, Any], Any]) -> np.ndarray:
+    """The pairs (ends (2, P) positions, d (P,) apart) within the search's radius of their terms, d <
+    radius(s_a + s_b, join(q_a, q_b)), in order: first against each vehicle's radius with the fleet's
+    largest terms, radius(s_a + max s, join(q_a, max q)), on the vehicles, then the pair's own on the few
+    left. Every step of radius and join (+, *, /, sqrt, min, max of terms >= 0) rounds monotonely, so the
+    vehicle's radius is no smaller than any of its pairs', bit for bit: the same pairs, at a few whole-list
+    operations instead of some twenty."""
+    if not len(d):
+        return np.empty(0, dtype=np.intp)
+    top = radius(s + s.max(), join(q, q.max()))
+    a, b = ends
+    near = (d < np.minimum(top.take(a), top.take(b))).nonzero()[0]
+    a, b = a.take(near), b.take(near)
+    return near.take((d.take(near) < radius(s.take(a) + s.take(b), join(q.take(a), q.take(b)))).nonzero()[0])
 
 
 def _outgrown(kept: SplitList, p: np.ndarray, xn: np.ndarray, idx: np.ndarray, params: FilterParams,
@@ -131,7 +148,7 @@ def _build(tree: cKDTree, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx: np.
     step = pi[1:] - pi[:-1]
     d_up = float(np.sqrt(dot_rows(step, step).min())) if len(pi) > 1 else 0.0
     floor = stretch * (stretch * d_up + 4.0 * SKIN_P_M) * (1.0 + 1e-9)
-    both, _, d, closest = _tree_pairs(tree, p, v, xn, idx, s_top, q_top, join, radius, floor)
+    both, _, d, closest = _tree_pairs(tree, p, v, xn, idx, s_top, q_top, join, radius, floor, differences=False)
     pos = np.full(len(p), -1)
     pos[idx] = np.arange(len(idx))
     i, j = pos.take(both[:, 0]), pos.take(both[:, 1])
@@ -140,4 +157,5 @@ def _build(tree: cKDTree, p: np.ndarray, v: np.ndarray, xn: np.ndarray, idx: np.
     pc = pi - np.add.reduce(pi, axis=0) / len(pi)
     w_, V = np.linalg.eigh(pc.T @ pc)
     proj = (V / np.where(w_ > 1e-12 * w_[-1], w_, np.inf)) @ V.T @ pc.T
-    return SplitList(idx.copy(), params, pi, pc, proj, s_top, q_top, _canonical(both[near], len(p)), pos)
+    pairs = _canonical(_rows(both, near), len(p))
+    return SplitList(idx.copy(), params, pi, pc, proj, s_top, q_top, pairs, pos, pos.take(pairs.T))

@@ -280,8 +280,8 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
     if nominal is not None:
         own, oth, a_pair, b_pair, b_back = _split_rows(own, oth, a_pair, b_pair, nominal, per, deviation)
     elif per is not None:
-        keep = b_pair < np.maximum(per.take(own), per.take(oth))
-        own, oth, a_pair, b_pair = own[keep], oth[keep], a_pair[keep], b_pair[keep]
+        keep = (b_pair < np.maximum(per.take(own), per.take(oth))).nonzero()[0]  # (take: a mask's rows cost 2-5x)
+        own, oth, a_pair, b_pair = own.take(keep), oth.take(keep), a_pair.take(keep, axis=0), b_pair.take(keep)
     if symmetric:
         own, oth = np.concatenate([own, oth]), np.concatenate([oth, own])
         a_pair, b_pair = np.vstack([a_pair, -a_pair]), np.concatenate([b_pair, b_pair if nominal is None else b_back])
@@ -294,7 +294,8 @@ def build_constraints(p: np.ndarray, v: np.ndarray, pairs: np.ndarray, owners: n
             keep = b < per.take(i)
             if nominal is not None and deviation is not None:  # and only where it can bind within the deviation
                 keep &= b - dot_rows(a, nominal.take(i, axis=0)) < deviation.take(i)
-            i, a, b = i[keep], a[keep], b[keep]
+            at = keep.nonzero()[0]
+            i, a, b = i.take(at), a.take(at, axis=0), b.take(at)
         blocks.append((i, np.full(len(i), -1), np.full(len(i), bit), a, b))
     own, oth, kinds, a, b = (np.concatenate([blk[c] for blk in blocks]) for c in range(5))
     order = np.argsort(own, kind="stable")  # take: fancy indexing of rows costs several times as much
@@ -321,8 +322,9 @@ def _split_rows(own: np.ndarray, oth: np.ndarray, a: np.ndarray, b: np.ndarray, 
             half_slack = b - 0.5 * dot_rows(a, x_own - x_oth)
             keep_own &= half_slack < dev.take(own)
             keep_oth &= half_slack < dev.take(oth)
-        keep = keep_own | keep_oth
-        own, oth, a, b_own, b_oth = own[keep], oth[keep], a[keep], b_own[keep], b_oth[keep]
+        keep = (keep_own | keep_oth).nonzero()[0]  # (take: a mask's rows cost 2-5x as much)
+        own, oth, a = own.take(keep), oth.take(keep), a.take(keep, axis=0)
+        b_own, b_oth = b_own.take(keep), b_oth.take(keep)
     return own, oth, a, b_own, b_oth
 
 
@@ -450,7 +452,7 @@ def _fleet_nominal(tree_of: Callable[[], cKDTree] | None, p: np.ndarray, v: np.n
         over = (moved > dev + FEAS_TOL) & (dev < full)
         if not over.any():
             return x, changed, braked, cons, min_sep, listed
-        rounds, grown = rounds + 1, np.flatnonzero(over)
+        rounds, grown = rounds + 1, over.nonzero()[0]
         dev[over] = full if rounds >= DEV_ROUNDS else np.minimum(DEV_GROW * moved[over], full)
 
 

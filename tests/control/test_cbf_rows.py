@@ -21,3 +21,17 @@ def test_dot_rows_is_einsum_bit_for_bit_on_any_layout():
         assert got.shape == want.shape and got.dtype == want.dtype
         assert np.array_equal(got.view(np.int64), want.view(np.int64))
     assert np.isnan(dot_rows(wide[:, 3:6], wide[:, 3:6])).sum() > 10
+
+
+def test_pair_columns_is_column_stack_every_element_and_dtype():
+    """pair_columns(a, b) is np.column_stack([a, b]): the same values, shape, dtype (promoted where the
+    columns differ) and C order, also for no rows."""
+    from swarm_mav.control.cbf_rows import pair_columns
+
+    rng = np.random.default_rng(2)
+    a, b = rng.integers(-5, 10**12, size=300), rng.integers(0, 99, size=300).astype(np.int32)
+    for u, w in ((a, a[::-1]), (a, b), (b, b), (a[:0], b[:0]), (a.astype(float), b)):
+        got, want = pair_columns(u, w), np.column_stack([u, w])
+        assert got.shape == want.shape and got.dtype == want.dtype and got.flags.c_contiguous
+        assert np.array_equal(got, want)
+    assert pair_columns(a, b).dtype == np.int64 and pair_columns(b, b).dtype == np.int32

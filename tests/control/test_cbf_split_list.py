@@ -176,3 +176,58 @@ def test_a_rounds_search_with_the_ticks_rows_computed_once_finds_what_it_finds_a
     got = grown_pairs(tree(), p, v, idx, reach, PRM, x_nom, dev2, grown, listed, spreads, tick)
     assert np.array_equal(got, grown_pairs(tree(), p, v, idx, reach, PRM, x_nom, dev2, grown, listed, spreads))
     assert len(got) > len(listed)
+
+
+def test_the_lists_search_radius_test_is_the_one_step_test_bit_for_bit():
+    """split_pairs keeps a list's pairs within the search's radius of their terms (`_in_search`) by a
+    first test against each vehicle's radius with the fleet's largest terms, then the pair's own: the
+    same pairs, in the same order, as the one test d < radius(s_a + s_b, join(q_a, q_b)) on every pair,
+    for terms with outliers (the first test then drops little) and without (it drops most), pairs at
+    exactly their radius, and no pairs."""
+    rng = np.random.default_rng(11)
+    p, ring = _ring(200, 11)
+    v = -0.5 * ring + rng.normal(size=p.shape) * 0.1
+    x_nom, _ = saturate_norm(1.5 * ring + rng.normal(size=p.shape) * 0.3, PRM.limit)
+    idx = np.arange(200)
+    reach = np.full(200, PRM.limit)
+    dropped = kept_total = 0
+    for outliers in (0, 3):
+        dev = rng.uniform(0.0, 0.3, size=200)
+        dev[rng.choice(200, outliers, replace=False)] = 2.0 * PRM.limit
+        s, q, join, radius, _ = _terms(p, v, idx, reach, PRM, x_nom, dev, vehicle_spreads(p, v, idx, PRM, x_nom))
+        ends = np.array(np.triu_indices(200, 1))
+        d = rng.uniform(0.0, 2.0 * float(radius(2 * s.max(), join(q.max(), q.max()))), size=ends.shape[1])
+        one = radius(s.take(ends[0]) + s.take(ends[1]), join(q.take(ends[0]), q.take(ends[1])))
+        d[::97] = one[::97]  # at exactly the radius: out (d < radius)
+        want = (d < one).nonzero()[0]
+        got = cbf_split_list._in_search(ends, d, s, q, join, radius)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+        top = radius(s + s.max(), join(q, q.max()))
+        first = d < np.minimum(top.take(ends[0]), top.take(ends[1]))
+        dropped, kept_total = dropped + int((~first).sum()), kept_total + len(want)
+        assert first[want].all() and 0 < len(want) < first.sum()
+    assert dropped > 1000 and kept_total > 1000
+    assert len(cbf_split_list._in_search(np.empty((2, 0), dtype=np.intp), np.empty(0), s, q, join, radius)) == 0
+
+
+def test_a_lists_build_without_the_differences_finds_the_same_pairs():
+    """A list's build asks the search for its pairs and distances only (`_tree_pairs(differences=False)`:
+    the distances from the positions, not from the [p, v, nominal] differences): the same pairs, the
+    same distances and the same closest one as with the differences."""
+    from swarm_mav.control.cbf_neighbours import _tree_pairs
+
+    p, ring = _ring(150, 4)
+    rng = np.random.default_rng(4)
+    v = -0.5 * ring + rng.normal(size=p.shape) * 0.1
+    x_nom, _ = saturate_norm(1.5 * ring + rng.normal(size=p.shape) * 0.3, PRM.limit)
+    idx = np.arange(5, 150)
+    dev = rng.uniform(0.0, 0.3, size=150)
+    dev[[9, 40]] = 2.0 * PRM.limit  # two far-reaching vehicles: balls of their own
+    s, q, join, radius, _ = _terms(p, v, idx, np.full(150, PRM.limit), PRM, x_nom, dev,
+                                   vehicle_spreads(p, v, idx, PRM, x_nom))
+    tree = _lazy_tree(p[idx])()
+    with_diff = _tree_pairs(tree, p, v, x_nom, idx, s, q, join, radius)
+    bare = _tree_pairs(tree, p, v, x_nom, idx, s, q, join, radius, differences=False)
+    assert with_diff[1] is not None and bare[1] is None and len(with_diff[0]) > 100
+    assert np.array_equal(bare[0], with_diff[0]) and np.array_equal(bare[2], with_diff[2])
+    assert bare[3] == with_diff[3]
