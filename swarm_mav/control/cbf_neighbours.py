@@ -106,15 +106,17 @@ def grown_pairs(tree: cKDTree, p: np.ndarray, v: np.ndarray, idx: np.ndarray, re
     of these p, v, nominal and idx, where the caller has it."""
     s, q, join, radius, dev = _terms(p, v, idx, reach, params, nominal, deviation, spreads,
                                      None if tick is None else tick.cap)
-    pos = np.full(len(p), -1)
-    pos[idx] = np.arange(len(idx))
+    if tick is None:
+        pos = np.full(len(p), -1)
+        pos[idx] = np.arange(len(idx))
+    else:
+        pos = tick.pos
     centres = pos.take(grown)
     centres = centres[centres >= 0]
     is_centre = np.zeros(len(idx), dtype=bool)
     is_centre[centres] = True
     radii = radius(s[centres] + s.max(initial=0.0), join(q[centres], q.max(initial=0.0)))
-    near = tree.query_ball_point(p[idx[centres]], radii, return_sorted=False)
-    counts, other = _flat(near)
+    counts, other = _flat(tree.query_ball_point(p[idx[centres]], radii, return_sorted=False))
     own = np.repeat(centres, counts)
     once = (own != other) & (~is_centre.take(other) | (own < other))  # a pair of two grown ones once
     both = pair_columns(idx.take(own[once]), idx.take(other[once]))
@@ -153,15 +155,20 @@ Spreads = tuple[np.ndarray, np.ndarray]  # `vehicle_spreads`
 class Alike(NamedTuple):
     """What every deviation round of a tick's neighbour search (velocity mode's nominal split) uses
     alike, computed once (`alike`): pv : (N, 3k) the rows [p, v, nominal] (one gather per end of a pair
-    for all its differences); cap : the limit plus the longest nominal of the vehicles idx (`_terms`)."""
+    for all its differences); cap : the limit plus the longest nominal of the vehicles idx (`_terms`);
+    longest : that nominal's norm; pos : (N,) each fleet index's position in idx (-1: none)."""
 
     pv: np.ndarray
     cap: float
+    longest: float
+    pos: np.ndarray
 
 
 def alike(p: np.ndarray, v: np.ndarray, nominal: np.ndarray, idx: np.ndarray, params: FilterParams) -> Alike:
-    cap = params.limit + float(_row_norm(nominal.take(idx, axis=0)).max(initial=0.0))
-    return Alike(np.hstack([p, v, nominal]), cap)
+    longest = float(_row_norm(nominal.take(idx, axis=0)).max(initial=0.0))
+    pos = np.full(len(p), -1)
+    pos[idx] = np.arange(len(idx))
+    return Alike(np.hstack([p, v, nominal]), params.limit + longest, longest, pos)
 
 
 def vehicle_spreads(p: np.ndarray, v: np.ndarray, idx: np.ndarray, params: FilterParams,

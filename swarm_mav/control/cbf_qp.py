@@ -25,6 +25,7 @@ __all__ = ["FEAS_TOL", "Memo", "Problem", "evade", "saturate_rows", "solve_group
 
 FEAS_TOL = 1e-7  # a solution may miss a constraint's b by this much (normalised rows: m/s^2 or m/s)
 INF = 1e30  # DAQP's "no bound"
+_UNDER = 1.0 - 4 * float(np.finfo(float).eps)  # saturate_rows' hair under the limit (np.finfo: ~4 us a call)
 GROUP_MAX = 16  # vehicles in one joint QP (48 variables in 3D): above it, each keeps its own brake
 
 Problem = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x_nominal (k,), A (m, k), b (m,))
@@ -150,7 +151,7 @@ def saturate_rows(x: np.ndarray, limit: float) -> np.ndarray:
     """Each row scaled into the norm limit (direction kept; a hair under it where it scales, so
     that rounding never leaves a norm above the limit)."""
     norm = row_norms(x, keepdims=True)
-    scale = limit * (1.0 - 4 * np.finfo(float).eps) / np.where(norm > 0, norm, 1.0)
+    scale = limit * _UNDER / np.where(norm > 0, norm, 1.0)
     return np.where(norm > limit, x * scale, x)
 
 

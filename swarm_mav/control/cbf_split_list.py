@@ -84,7 +84,7 @@ def split_pairs(kept: SplitList | None, tree_of: Callable[[], cKDTree], p: np.nd
     where it holds (module docstring), else from a new one. tree_of : the k-d tree of p[idx] (built
     when asked: a kept list needs none unless some vehicle outgrew its terms)."""
     s, q, join, radius, dev = _terms(p, v, idx, reach, params, xn, dev, spreads, None if tick is None else tick.cap)
-    over = None if kept is None else _outgrown(kept, p, xn, idx, params, s, q)
+    over = None if kept is None else _outgrown(kept, p, xn, idx, params, s, q, None if tick is None else tick.longest)
     if kept is None or over is None or over.sum() > GROWN_SHARE * len(idx):
         kept, over = _build(tree_of(), p, v, xn, idx, params, s, q), np.zeros(len(idx), dtype=bool)
     d = _row_norm(p.take(kept.pairs[:, 0], axis=0) - p.take(kept.pairs[:, 1], axis=0))
@@ -117,12 +117,15 @@ def _in_search(ends: np.ndarray, d: np.ndarray, s: np.ndarray, q: np.ndarray, jo
 
 
 def _outgrown(kept: SplitList, p: np.ndarray, xn: np.ndarray, idx: np.ndarray, params: FilterParams,
-              s: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+              s: np.ndarray, q: np.ndarray, longest: float | None = None) -> np.ndarray | None:
     """(n,) the vehicles over the terms the list holds for, or None where the list no longer holds at all
-    (another fleet or filter, the positions' drift past the skins, or a nominal over the limit)."""
+    (another fleet or filter, the positions' drift past the skins, or a nominal over the limit; longest :
+    the longest nominal's norm of the vehicles idx, `Alike.longest`, where the caller has it)."""
     if kept.params != params or len(kept.idx) != len(idx) or not np.array_equal(kept.idx, idx):
         return None
-    if float(_row_norm(xn.take(idx, axis=0)).max(initial=0.0)) > params.limit:
+    if longest is None:
+        longest = float(_row_norm(xn.take(idx, axis=0)).max(initial=0.0))
+    if longest > params.limit:
         return None
     h, rho = _drift(kept.centred, kept.proj, p.take(idx, axis=0) - kept.p)
     if not (h <= ETA / (1.0 + ETA) and rho <= SKIN_P_M):  # (a NaN never passes)
