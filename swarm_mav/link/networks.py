@@ -21,14 +21,18 @@ from typing import Any
 import numpy as np
 
 from swarm_mav.errors import LinkError
+from swarm_mav.link import codec
 from swarm_mav.link.base import Direction, FrameTap, Link, VehicleInfo
+from swarm_mav.link.codec import _LPN_FRAME_LEN, DecodeStats
 from swarm_mav.link.events import (
     Event,
     LinkCounters,
     PollResult,
     PositionBatch,
     SetpointBatch,
+    _ro,
 )
+from swarm_mav.link.packing import decode_packed_positions, is_packed_positions
 from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
 
 __all__ = ["NetworkLink"]
@@ -139,26 +143,36 @@ class NetworkLink:
         ready = {key.data for key, _ in self._outer.select(0.0)}
         if not ready and timeout_s > 0:
             ready = {key.data for key, _ in self._outer.select(timeout_s)}
-        idle = PollResult([], PositionBatch.empty())
-        return _merge([link.poll(0.0) if j in ready or getattr(link, "redialling", False) else idle
-                       for j, link in enumerate(self._links)])
+        polled = [(j, link) for j, link in enumerate(self._links) if j in ready or getattr(link, "redialling", False)]
+        if len(polled) > 1 and all(hasattr(link, "gather") for _, link in polled):
+            return _poll_joint(polled)
+        return _merge([(j, link.poll(0.0)) for j, link in polled])
 
     # ------------------------------------------------------------------ send
     def send_setpoints(self, batch: SetpointBatch) -> int:
+        """Each network its own vehicles' rows (plain sysids). The batch is checked once, whole
+        (``codec.check_setpoints``): a refused field refuses the tick before any network's is sent."""
         keys = np.asarray(batch.sysid, dtype=np.int64)
+        if len(keys) == 0:
+            return self._links[0].send_setpoints(batch)
         nets = keys // NETWORK_STRIDE
-        if len(keys) and (nets.min() < 0 or nets.max() >= len(self._links)):
+        in_order = bool((nets[1:] >= nets[:-1]).all())  # the coordinator's batch: each network's rows together
+        lo, hi = (int(nets[0]), int(nets[-1])) if in_order else (int(nets.min()), int(nets.max()))
+        if lo < 0 or hi >= len(self._links):
             bad = int(keys[(nets < 0) | (nets >= len(self._links))][0])
             raise LinkError(f"setpoint for {describe_vehicle(bad)}: there are only {len(self._links)} networks")
-        if len(keys) == 0 or nets.max() == 0:
+        if hi == 0:
             return self._links[0].send_setpoints(batch)
+        fields = [np.asarray(getattr(batch, f)) for f in _FIELDS]
+        plain = keys - nets * NETWORK_STRIDE
+        checked = None
+        if all(hasattr(link, "send_checked") for link in self._links):
+            checked = codec.check_setpoints(SetpointBatch(plain, *fields))
         sent = 0
-        for j in np.unique(nets):
-            sel = np.flatnonzero(nets == j)
-            sub = SetpointBatch(keys[sel] - j * NETWORK_STRIDE, *(np.asarray(getattr(batch, f))[sel] for f in
-                                ("time_boot_ms", "coordinate_frame", "type_mask", "position", "velocity",
-                                 "acceleration", "yaw", "yaw_rate")))
-            sent += self._links[int(j)].send_setpoints(sub)
+        for j, sel in _by_network(nets, in_order, lo, hi):
+            sub = SetpointBatch(plain[sel], *(f[sel] for f in fields))
+            link = self._links[j]
+            sent += link.send_setpoints(sub) if checked is None else link.send_checked(sub, checked[sel])  # type: ignore[attr-defined]
         return sent
 
     def send_heartbeat(self) -> None:
@@ -221,6 +235,43 @@ class NetworkLink:
         return routed
 
 
+_FIELDS = ("time_boot_ms", "coordinate_frame", "type_mask", "position", "velocity", "acceleration", "yaw",
+           "yaw_rate")
+
+
+def _by_network(nets: np.ndarray, in_order: bool, lo: int, hi: int) -> list[tuple[int, slice | np.ndarray]]:
+    """(network, its rows) for each network lo..hi in the batch, in network order. The coordinator's
+    batch holds each network's vehicles together (in_order): then the rows are slices, and the
+    sub-batches views, not copies (a copy of every field for every network cost ~0.1 ms a tick)."""
+    if in_order:
+        bounds = np.searchsorted(nets, np.arange(lo, hi + 2)).tolist()
+        return [(lo + k, slice(a, b)) for k, (a, b) in enumerate(zip(bounds, bounds[1:])) if b > a]
+    return [(int(j), np.flatnonzero(nets == j)) for j in np.unique(nets)]
+
+
+def _poll_joint(polled: list[tuple[int, Any]]) -> PollResult:
+    """Several networks polled at once: each one's datagrams gathered and, when every datagram of them
+    all is packed LOCAL_POSITION_NED (the networks' steps) unsigned, the positions decoded in one numpy
+    pass for all the networks (a pass per network cost ~50 us each at 250 vehicles), each network
+    counting and tapping its own; any other poll, or one with a bad frame (its network reports it),
+    is handled network by network as `poll` does. The same samples in the same order either way."""
+    got = [(j, link, link.gather(0.0)) for j, link in polled]
+    datas = [d for _, _, g in got for d in g.datas]
+    joint = None
+    if datas and not any(link.inbound.checks_signatures for _, link, _ in got) and all(map(is_packed_positions, datas)):
+        stats = DecodeStats()
+        joint = decode_packed_positions(datas, [t for _, _, g in got for t in g.times], stats)
+        if stats.crc_errors:
+            joint = None
+    if joint is None:
+        return _merge([(j, link.finish_poll(g)) for j, link, g in got])
+    counts = [sum(map(len, g.datas)) // _LPN_FRAME_LEN for _, _, g in got]
+    events = _merge([(j, link.finish_poll(g, k)) for (j, link, g), k in zip(got, counts)]).events
+    pb = joint[0]
+    sysid = pb.sysid + np.repeat(np.array([j * NETWORK_STRIDE for j, _, _ in got]), counts)
+    return PollResult(events, PositionBatch(_ro(sysid), pb.time_boot_ms, pb.xyz, pb.t_recv_s))
+
+
 def _keyed_tap(tap: FrameTap, base: int) -> FrameTap:
     def keyed(direction: Direction, sysid: int, data: bytes, t_s: float) -> None:
         tap(direction, base + sysid, data, t_s)
@@ -240,17 +291,24 @@ def _rekey(events: list[Event], base: int) -> list[Event]:
     return events
 
 
-def _merge(results: list[PollResult]) -> PollResult:
-    """One PollResult in keys: each network's events and positions, network by network."""
-    if len(results) == 1:
-        return results[0]
+def _merge(results: list[tuple[int, PollResult]]) -> PollResult:
+    """One PollResult in keys: each polled network's events and positions, network by network
+    (the positions' sysids re-keyed once, after one concatenation)."""
+    if not results:
+        return PollResult([], PositionBatch.empty())
+    if len(results) == 1 and results[0][0] == 0:
+        return results[0][1]
     events: list[Event] = []
-    batches: list[PositionBatch] = []
-    for j, r in enumerate(results):
-        base = j * NETWORK_STRIDE
-        events.extend(_rekey(r.events, base))
-        pos = r.positions
-        if len(pos) and base:
-            pos = PositionBatch(pos.sysid + base, pos.time_boot_ms, pos.xyz, pos.t_recv_s)
-        batches.append(pos)
-    return PollResult(events, PositionBatch.concat(batches))
+    for j, r in results:
+        events.extend(_rekey(r.events, j * NETWORK_STRIDE))
+    got = [(j, r.positions) for j, r in results if len(r.positions)]
+    if not got:
+        return PollResult(events, PositionBatch.empty())
+    pos = [p for _, p in got]
+    sysid = pos[0].sysid + got[0][0] * NETWORK_STRIDE if len(got) == 1 else np.concatenate([p.sysid for p in pos])
+    if len(got) > 1 and any(j for j, _ in got):
+        sysid += np.repeat(np.array([j * NETWORK_STRIDE for j, _ in got]), [len(p) for p in pos])
+    if len(got) == 1:
+        return PollResult(events, PositionBatch(_ro(sysid), pos[0].time_boot_ms, pos[0].xyz, pos[0].t_recv_s))
+    return PollResult(events, PositionBatch(_ro(sysid), *(_ro(np.concatenate([getattr(p, f) for p in pos]))
+                                                          for f in ("time_boot_ms", "xyz", "t_recv_s"))))

@@ -24,7 +24,7 @@ import socket
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -52,7 +52,7 @@ from swarm_mav.link.packing import MAX_DATAGRAM, MAX_UDP_PAYLOAD, pack_datagrams
 from swarm_mav.link.routes import Routes, Vehicle
 from swarm_mav.link.transports import StreamTransport, TcpServer, Transport, UdpTransport, open_tcp, open_transport
 
-__all__ = ["PymavlinkLink", "lite_decoder"]
+__all__ = ["Gathered", "PymavlinkLink", "lite_decoder"]
 
 _MAX_DATAGRAMS_PER_POLL = 200_000
 _BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each (measured crossover)
@@ -64,6 +64,14 @@ _BATCH_MIN = 40  # setpoints for fewer vehicles than this go out one sendto each
 REDIAL_FIRST_S = 0.5
 REDIAL_MAX_S = 8.0
 REDIAL_CONNECT_TIMEOUT_S = 0.2
+
+
+class Gathered(NamedTuple):
+    """A poll's datagrams as read, before they are handled (`PymavlinkLink.gather`)."""
+    datas: list[bytes]
+    peers: list[Any]
+    times: list[float]
+    segments: list[tuple[Transport, int, int]]  # (transport, first, end) into datas
 
 
 @dataclass
@@ -187,18 +195,19 @@ class PymavlinkLink:
         return bool(self._redial)
 
     def poll(self, timeout_s: float = 0.0) -> PollResult:
+        return self.finish_poll(self.gather(timeout_s))
+
+    def gather(self, timeout_s: float = 0.0) -> Gathered:
+        """`poll`'s first half: every datagram readable now (with a timeout: once one is), not yet
+        handled. `finish_poll` must follow (a multi-network link gathers every network first)."""
         if self._sel is None:
             raise LinkError("link is not open")
-        inbound = self.inbound
-        inbound.begin()
+        self.inbound.begin()
         if self._redial:
             self._redial_due()
         ready = self._sel.select(max(0.0, timeout_s))
         budget = _MAX_DATAGRAMS_PER_POLL
-        datas: list[bytes] = []
-        peers: list[Any] = []
-        times: list[float] = []
-        segments: list[tuple[Transport, int, int]] = []  # (transport, first, end) into datas
+        g = Gathered([], [], [], [])
         for key, _ in ready:
             t = key.data
             if isinstance(t, TcpServer):
@@ -206,12 +215,21 @@ class PymavlinkLink:
                     self._transports.append(c)
                     self._sel.register(c.fileobj, selectors.EVENT_READ, c)
                 continue
-            i0 = len(datas)
-            budget -= t.collect(datas, peers, times, budget)
-            segments.append((t, i0, len(datas)))
+            i0 = len(g.datas)
+            budget -= t.collect(g.datas, g.peers, g.times, budget)
+            g.segments.append((t, i0, len(g.datas)))
+        return g
+
+    def finish_poll(self, g: Gathered, decoded: int | None = None) -> PollResult:
+        """`poll`'s second half: handle what `gather` read. decoded: every datagram is whole unsigned
+        LOCAL_POSITION_NED frames back to back (``packing.is_packed_positions``), this many, and the
+        caller has decoded them all, every CRC good (a multi-network link, every network's in one
+        pass): they are counted and tapped here, not decoded again, and the positions left empty."""
+        inbound = self.inbound
         try:
-            positions = inbound.handle(datas, peers, times, segments, self.on_frame) if datas else PositionBatch.empty()
-            for t, _, _ in segments:
+            positions = (inbound.handle(g.datas, g.peers, g.times, g.segments, self.on_frame, decoded)
+                         if g.datas else PositionBatch.empty())
+            for t, _, _ in g.segments:
                 if isinstance(t, StreamTransport) and t.closed:
                     self._drop_stream(t)
         finally:
@@ -412,10 +430,16 @@ class PymavlinkLink:
         (``mmsg.BatchSender``); otherwise one send per vehicle through its bound target."""
         if self._sel is None:
             raise LinkError("link is not open")
+        return self.send_checked(batch, codec.check_setpoints(batch))  # (also: every sysid is within 1..255)
+
+    def send_checked(self, batch: SetpointBatch, checked: np.ndarray) -> int:
+        """`send_setpoints` of a batch already checked: ``checked`` is ``codec.check_setpoints(batch)``
+        (a multi-network link checks its whole tick at once, then sends each network its rows)."""
+        if self._sel is None:
+            raise LinkError("link is not open")
         n = len(batch)
         if n == 0:
             return 0
-        checked = codec.check_setpoints(batch)  # also: every sysid is within 1..255
         sid_a = np.asarray(batch.sysid)
         if np.count_nonzero(self.routes.known[sid_a]) < n:
             missing = sorted({int(s) for s in sid_a[~self.routes.known[sid_a]]})
@@ -424,26 +448,14 @@ class PymavlinkLink:
                                    signer=self._signer, checked=checked)
         self._seq = (self._seq + n) & 0xFF
         tix = self.routes.batch_index[sid_a]
-        frames: list[bytes] | None = None
-        tap_sids = sid_a.tolist()
         if n >= _BATCH_MIN and tix[0] >= 0 and (tix == tix[0]).all():
             fb = codec.encode_setpoint_buffer(batch, **enc)
-            names = self.routes.sockaddr[sid_a]
-            shared = bool((names == names[0]).all())  # one address (a router): frames packed (link.packing)
-            out, first = pack_frames(fb, self._max_datagram) if shared else (fb, None)
-            if self.on_frame is not None:  # tapped as sent: a packed datagram under its first vehicle
-                frames = out.frames()
-                if first is not None:
-                    tap_sids = sid_a[first].tolist()
-            failed, failed_bytes = self.routes.batchers[int(tix[0])].batch.send(  # type: ignore[union-attr]
-                out.buf, out.start, out.lens, names[:len(out)] if shared else names)
-            if shared and failed:  # a lost datagram loses the frames in it (by bytes: near enough)
-                failed = int(round(n * failed_bytes / max(int(out.lens.sum()), 1)))
             total = int(fb.lens.sum())
+            frames, tap_sids, failed, failed_bytes = self._send_batched(fb, total, sid_a, int(tix[0]))
         else:
             frames = codec.encode_setpoint_frames(batch, **enc)
             total = sum(map(len, frames))
-            frames, tap_sids, failed, failed_bytes = self._send_each(frames, tap_sids)
+            frames, tap_sids, failed, failed_bytes = self._send_each(frames, sid_a.tolist())
         c = self.counters
         sent = n - failed
         c.bytes_out += total - failed_bytes
@@ -455,3 +467,31 @@ class PymavlinkLink:
             for s, fr in zip(tap_sids, frames):  # type: ignore[arg-type]
                 tap("out", s, fr, t)
         return sent
+
+    def _send_batched(self, fb: codec.FrameBuffer, total: int, sid_a: np.ndarray, batcher: int
+                      ) -> tuple[list[bytes] | None, list[int] | None, int, int]:
+        """The batch on the one socket all its vehicles sit behind: `_send_each`'s answer (the frames
+        and sysids only when tapped). Behind one address too (a router, the mock's network), packed
+        into datagrams (link.packing); a tick that fits one (frames back to back, the buffer no
+        longer than a datagram: the embedded mock's on loopback) goes in one sendto, else sendmmsg."""
+        n, tap = len(fb), self.on_frame is not None
+        addr = self.routes.address[sid_a]
+        shared = bool((addr == addr[0]).all())  # one address: frames packed (link.packing)
+        if shared and fb.buf.shape[0] == total <= self._max_datagram:  # (all back to back from 0)
+            sendto, peer = self.routes.targets[int(sid_a[0])]
+            try:
+                sendto(fb.buf.data, peer)  # type: ignore[arg-type]  # (any buffer: the socket's sendto)
+                failed = failed_bytes = 0
+            except OSError:  # full buffer, ICMP unreachable: counted, never raised
+                failed, failed_bytes = n, total
+            return ([fb.buf.tobytes()], [int(sid_a[0])], failed, failed_bytes) if tap else (None, None, failed,
+                                                                                         failed_bytes)
+        names = self.routes.sockaddr[sid_a]
+        out, first = pack_frames(fb, self._max_datagram) if shared else (fb, None)
+        failed, failed_bytes = self.routes.batchers[batcher].batch.send(  # type: ignore[union-attr]
+            out.buf, out.start, out.lens, names[:len(out)] if shared else names)
+        if shared and failed:  # a lost datagram loses the frames in it (by bytes: near enough)
+            failed = int(round(n * failed_bytes / max(int(out.lens.sum()), 1)))
+        if not tap:
+            return None, None, failed, failed_bytes
+        return out.frames(), (sid_a[first] if first is not None else sid_a).tolist(), failed, failed_bytes

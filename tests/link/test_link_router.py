@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_mav.errors import LinkError
-from swarm_mav.link import SetpointBatch, wait_heartbeats
+from swarm_mav.link import SetpointBatch, codec, mmsg, wait_heartbeats
 from swarm_mav.link.packing import MAX_DATAGRAM
 from swarm_mav.link.pymavlink import PymavlinkLink
 from swarm_mav.link.targets import target_system_of
@@ -204,10 +204,74 @@ def test_a_network_on_loopback_gets_its_tick_in_one_datagram_of_up_to_max_datagr
         PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65508)
 
 
+@pytest.mark.parametrize("frame", [1, 0], ids=["whole frames: one sendto", "truncated frames: packed"])
+def test_a_tick_for_one_address_is_the_encoders_frames_back_to_back_and_a_failure_is_counted(frame, monkeypatch):
+    """Behind one address with room for the tick in one datagram: the datagram (and the tap) is the
+    encoder's frames back to back, whether the frames are whole rows (sent as the buffer, one sendto)
+    or some truncated (coordinate_frame 0: packed first); a send that fails counts every frame lost."""
+    n = 60
+    link = PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65000).open()
+    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    router.bind(("127.0.0.1", 0))
+    router.settimeout(2.0)
+    dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+    tapped = []
+    link.on_frame = lambda d, sid, data, t: tapped.append((sid, data)) if d == "out" else None
+    try:
+        router.sendto(b"".join(_heartbeat(s) for s in range(1, n + 1)), dest)
+        wait_heartbeats(link, list(range(1, n + 1)), 5.0)
+        sids = list(range(n, 0, -1))
+        vel = np.column_stack([np.arange(n) % 3, -np.ones(n), np.zeros(n)])
+        batch = SetpointBatch.make(sids, [0b110111000111] * n, velocity=vel, coordinate_frame=frame)
+        want = b"".join(codec.encode_setpoint_frames(batch, seq0=link._seq, src_system=255, src_component=190))
+        assert (len(want) == 65 * n) == (frame == 1)
+        assert link.send_setpoints(batch) == n
+        assert router.recv(65535) == want and tapped == [(n, want)]
+        assert link.counters.bytes_out >= len(want) and link.counters.send_errors == 0
+
+        def refused(*args):
+            raise OSError(111, "refused")
+        for s in sids:  # (the routes' bound sendto: the socket's own)
+            monkeypatch.setitem(link.routes.targets, s, (refused, link.routes.targets[s][1]))
+        monkeypatch.setattr(mmsg, "_sendmmsg", lambda fd, addr, count, flags: -1)
+        out_before = link.counters.bytes_out
+        assert link.send_setpoints(batch) == 0
+        assert link.counters.send_errors == n and link.counters.bytes_out == out_before
+    finally:
+        link.close()
+        router.close()
+
+
 def _lpn_whole(s, k):  # position-only, as the mock sends it: NaN velocities, so no payload truncation
     nan = float("nan")
     msg = mavlink2.MAVLink_local_position_ned_message(20 * k + s, s + 0.5 * k, -s, -10.0 - k, nan, nan, nan)
     return msg.pack(_mav(s))
+
+
+@pytest.mark.parametrize("n", [100, 6])
+@pytest.mark.parametrize("byte", [0, 1, 2, 3, 4, 6, 7, 8, 9])
+def test_the_packed_decode_takes_only_whole_unsigned_position_frames_by_their_header(n: int, byte: int) -> None:
+    """One frame's header byte changed (its CRC made good again): a marker, length, flags or message id
+    byte (0, 1, 2, 7, 8, 9) that is not a LOCAL_POSITION_NED's turns the poll away from the packed decode
+    (None: the general path takes it); compat flags, seq and component (3, 4, 6) are not its to check,
+    and the frame decodes with the rest. Frame by frame (6) and in one numpy pass (100) alike."""
+    from swarm_mav.link.codec import CRC_EXTRA_LOCAL_POSITION_NED, DecodeStats, x25_crc
+    from swarm_mav.link.packing import decode_packed_positions
+
+    frames = [bytearray(_lpn_whole(s, 1)) for s in range(1, n + 1)]
+    f = frames[n // 2]
+    f[byte] ^= 0x01 if byte != 1 else 0x04
+    f[-2:] = x25_crc(bytes(f[1:-2]) + bytes((CRC_EXTRA_LOCAL_POSITION_NED,))).to_bytes(2, "little")
+    stats = DecodeStats()
+    got = decode_packed_positions([b"".join(bytes(f) for f in frames)], [2.5], stats)
+    if byte in (3, 4, 6):
+        assert got is not None and got[1] == n and stats.crc_errors == 0
+        pb = got[0]
+        assert pb.sysid.tolist() == list(range(1, n + 1)) and pb.t_recv_s.tolist() == [2.5] * n
+        assert pb.time_boot_ms.tolist() == [20 + s for s in range(1, n + 1)]
+        np.testing.assert_array_equal(pb.xyz, [[s + 0.5, -s, -11.0] for s in range(1, n + 1)])
+    else:
+        assert got is None
 
 
 @pytest.mark.parametrize("n", [100, 6])
