@@ -95,6 +95,7 @@ class _Ring:
         self._released = np.frombuffer(self.mm, dtype=np.int64, count=1)
         self.head = 0  # producer: the next free position
         self._floor = 0  # producer: every position before it is free (the start of its lap, once empty)
+        self.placed: dict[int, tuple[int, np.ndarray]] = {}  # producer: id -> (position, array) of `place`
         self.seen = 0  # child: the end of the last array it unpickled
 
     @property
@@ -104,6 +105,9 @@ class _Ring:
 
     def put(self, a: np.ndarray) -> int | None:
         """Copy `a` in; its position, or None if the ring has no room (the child is behind)."""
+        placed = self.placed.get(id(a))
+        if placed is not None and placed[1] is a:  # copied in by `place`
+            return placed[0]
         n = a.nbytes
         pos = self.head
         off = pos % self.size
@@ -122,6 +126,21 @@ class _Ring:
         np.copyto(self.data[off:off + n].view(a.dtype).reshape(a.shape), a)
         self.head = end + (-end) % _RING_ALIGN
         return pos
+
+    def place(self, a: np.ndarray) -> np.ndarray | None:
+        """Producer: a copy of `a` in the ring (not copied again when pickled: `put` knows it), or
+        None if there is no room. Noted until the next `forget`."""
+        pos = self.put(a)
+        if pos is None:
+            return None
+        off = pos % self.size
+        v = self.data[off:off + a.nbytes].view(a.dtype).reshape(a.shape)
+        self.placed[id(v)] = (pos, v)
+        return v
+
+    def forget(self) -> None:
+        """The placed arrays are pickled (or were never put in an item): stop noting them."""
+        self.placed.clear()
 
     def view(self, pos: int, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
         """Child: the array at `pos` (a view: valid until `release`)."""
@@ -242,8 +261,20 @@ class WriterProcess:
         if self.ring is None:
             return _pickle_items(items)
         buf = io.BytesIO()
-        _RingPickler(buf, self.ring).dump(items)
+        try:
+            _RingPickler(buf, self.ring).dump(items)
+        finally:
+            self.ring.forget()
         return buf.getvalue()
+
+    def place(self, a: np.ndarray) -> np.ndarray:
+        """A copy of `a` for an item: in the ring when it is large and there is room (then the
+        pickler does not copy it again), else a plain one."""
+        if self.ring is not None and a.nbytes >= _RING_MIN and not a.dtype.hasobject:
+            v = self.ring.place(a)
+            if v is not None:
+                return v
+        return np.array(a)
 
     def put(self, item: tuple[Any, ...], kind: str, n: int, also: tuple[str, int] | None = None) -> None:
         """Queue one item (n records of `kind`, and also[1] of also[0]); the batch goes out when

@@ -5,11 +5,16 @@ The producer copies what the loop gives it into one float64 block and one int64 
 costs its own pickling and unpickling (~2 us each), and a tick of 14 float fields and 3 int
 ones was some 21 arrays. The writer takes the fields back as views of the blocks
 (`unpack_tick`, `unpack_telemetry`), with the values, shapes and dtypes the per-field copies had,
-so the messages written are the same bytes.
+so the messages written are the same bytes. In process mode with the writer's shared ring
+(record.child) a tick's float fields are instead each copied once into the ring (`pack_tick`'s
+`place`): one copy a field, where the block would be one copy into it and one into the ring.
+A tick's pumps (`pack_pumps`) are one telemetry item's blocks and all their frames' bytes, which
+the writer cuts back into each pump's telemetry and raw-frame items (`unpack_pumps`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -34,7 +39,10 @@ def _block(n: int, rows: list[Any], columns: list[Any]) -> tuple[tuple[int, ...]
     return widths, block
 
 
-def _fields(widths: tuple[int, ...], block: np.ndarray) -> list[np.ndarray | None]:
+def _fields(widths: tuple[int, ...], block: np.ndarray | list[np.ndarray]) -> list[np.ndarray | None]:
+    if isinstance(block, list):  # (pack_tick's `place`: the fields' own copies)
+        given = iter(block)
+        return [None if w < 0 else next(given) for w in widths]
     out: list[np.ndarray | None] = []
     at = 0
     for w in widths:
@@ -47,9 +55,12 @@ def _fields(widths: tuple[int, ...], block: np.ndarray) -> list[np.ndarray | Non
 
 
 def pack_tick(t_ns: int, tick: int, sysids: np.ndarray, fields: list[Any], setpoint: Any, t_s: float | None,
-              active_pairs: np.ndarray | None) -> tuple[Any, ...]:
+              active_pairs: np.ndarray | None, place: Callable[[np.ndarray], np.ndarray] | None = None
+              ) -> tuple[Any, ...]:
     """The item of one tick: fields are TICK_FIELDS' values ((N, ...) arrays or None); setpoint a
-    SetpointBatch or None."""
+    SetpointBatch or None. place: copy each float field on its own with it ((n, w) each; the
+    writer process's shared ring, where one copy a field is cheaper than the block and its copy
+    into the ring) instead of into one block."""
     n = sysids.size
     columns: list[Any] = []
     ints = None
@@ -60,8 +71,15 @@ def pack_tick(t_ns: int, tick: int, sysids: np.ndarray, fields: list[Any], setpo
         ints[:, 0] = setpoint.time_boot_ms
         ints[:, 1] = setpoint.type_mask
         ints[:, 2] = setpoint.coordinate_frame
-    widths, block = _block(n, fields, columns)
-    return ("tick", t_ns, tick, sysids, widths, block, ints, t_s, active_pairs)
+    if place is None:
+        widths, block = _block(n, fields, columns)
+        return ("tick", t_ns, tick, sysids, widths, block, ints, t_s, active_pairs)
+    two_d = [None if x is None else np.asarray(x, dtype=float).reshape(n, -1) for x in fields]
+    cols = [np.asarray(x, dtype=float) for x in columns]
+    cols = [c.reshape(n, 1) if c.shape == (n,) else np.full((n, 1), c) for c in cols]
+    widths = tuple(-1 if a is None else a.shape[1] for a in two_d) + (1,) * len(cols)
+    own = [place(a) for a in [*two_d, *cols] if a is not None]
+    return ("tick", t_ns, tick, sysids, widths, own, ints, t_s, active_pairs)
 
 
 def unpack_tick(item: tuple[Any, ...]) -> tuple[Any, ...]:

@@ -176,6 +176,7 @@ class FlightRecorder:
                               flush_interval_s=flush_interval_s, per_vehicle_max=per_vehicle_max,
                               poses_rate_hz=poses_rate_hz, painter=painter, live=live)
         self._mode = mode
+        self._place: Any = None  # process mode with its shared ring: a tick's fields copied there one by one
         if mode == "thread":
             self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
             self._thread.start()
@@ -330,7 +331,8 @@ class FlightRecorder:
             return
         item = pack_tick(_t(t_ns), int(tick), sys_a, [p_hat, v_hat, covariance, phi, theta, theta_dot, u, vd_hat,
                                                       position], setpoint, t_s,
-                         None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2))
+                         None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2),
+                         self._place)
         count = n * ((p_hat is not None) + (phi is not None) + (setpoint is not None))
         self._put(item, "tick", count)
 
@@ -369,6 +371,7 @@ class FlightRecorder:
                                     drop_when_full=self._drop_when_full, drop=drop, spool_bytes=spool_bytes,
                                     ring_bytes=ring_bytes)
         self._pid = self._child.pid
+        self._place = None if self._child.ring is None else self._child.place
 
     def _close_process(self) -> tuple[dict[str, int], int | None, int | None, str | None]:
         def dropped() -> dict[str, int]:

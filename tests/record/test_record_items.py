@@ -1,12 +1,13 @@
 """The producer's packed items (record.items): the writer gets back, as views of one float and
-one int block, exactly the per-field copies the producer used to make (values bit for bit, shapes,
-dtypes), and the blocks are copies of what the loop handed over."""
+one int block (or, placed, each field's own copy), exactly the per-field copies the producer used
+to make (values bit for bit, shapes, dtypes), and the blocks are copies of what the loop handed over."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from swarm_mav.record.items import pack_telemetry, pack_tick, unpack_telemetry, unpack_tick
 
@@ -28,7 +29,9 @@ def _same(a, b) -> None:
     assert np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes()  # bit for bit (NaN, -0.0)
 
 
-def test_a_tick_unpacks_to_the_per_field_copies() -> None:
+@pytest.mark.parametrize("place", [None, np.array], ids=["block", "placed"])
+def test_a_tick_unpacks_to_the_per_field_copies(place) -> None:
+    """(place: each field copied on its own, as process mode does into its shared ring)"""
     rng = np.random.default_rng(2)
     n = 4
     f = {"p_hat": rng.normal(size=(n, 2)), "v_hat": rng.normal(size=(n, 2)), "covariance": rng.normal(size=(n, 4, 4)),
@@ -40,7 +43,7 @@ def test_a_tick_unpacks_to_the_per_field_copies() -> None:
                          acceleration=rng.normal(size=(n, 3)), yaw=0.25, yaw_rate=rng.normal(size=n))
     sysids = np.array([3, 6, 9, 12])
     pairs = np.array([[3, 6]])
-    item = pack_tick(7, 2, sysids, list(f.values()), sp, 0.04, pairs)
+    item = pack_tick(7, 2, sysids, list(f.values()), sp, 0.04, pairs, place)
     for x in f.values():  # the loop may reuse its arrays after the call
         if x is not None:
             x[...] = 99.0
@@ -68,8 +71,9 @@ def test_a_tick_unpacks_to_the_per_field_copies() -> None:
     assert t_s == 0.04 and ap is pairs
 
 
-def test_a_tick_without_setpoints_or_estimates() -> None:
-    item = pack_tick(0, 0, np.array([1, 2]), [None] * 8 + [np.ones((2, 3))], None, None, None)
+@pytest.mark.parametrize("place", [None, np.array], ids=["block", "placed"])
+def test_a_tick_without_setpoints_or_estimates(place) -> None:
+    item = pack_tick(0, 0, np.array([1, 2]), [None] * 8 + [np.ones((2, 3))], None, None, None, place)
     out = unpack_tick(item)
     assert out[3:11] == (None,) * 8 and out[11] is None
     _same(out[12], np.ones((2, 3)))
