@@ -43,7 +43,7 @@ import numpy as np
 from swarm_mav.errors import RecordError
 from swarm_mav.record.mcap_sink import P_FLUSH, McapSink
 
-__all__ = ["RING_BYTES", "SPOOL_BYTES", "SpoolStats", "WriterProcess"]
+__all__ = ["RING_BYTES", "RING_MIN", "SPOOL_BYTES", "SpoolStats", "WriterProcess"]
 
 _P_STOP = "__stop__"  # control message (pickled, so a tag rather than a sentinel object)
 _FRAG = 1 << 16  # bytes per SEQPACKET message; a longer batch is sent as several fragments
@@ -57,7 +57,7 @@ SPOOL_BYTES = 1 << 30  # the producer keeps at most this many unsent bytes befor
 # CAUGHT_UP_BYTES (run raises an idle-priority writer's priority in between: coordinator/placement.py)
 BEHIND_BYTES, CAUGHT_UP_BYTES = 128 << 20, 16 << 20
 RING_BYTES = 32 << 20  # the shared ring of the items' arrays (~1.4 s of a 1,000-vehicle flight); 0: none
-_RING_MIN = 4096  # an array of fewer bytes is pickled inline (a small fleet's never touch the ring)
+RING_MIN = 4096  # an array of fewer bytes is pickled inline (a small fleet's never touch the ring)
 _RING_ALIGN = 64
 
 
@@ -174,7 +174,7 @@ class _RingPickler(pickle.Pickler):
 
     def reducer_override(self, obj: Any) -> Any:
         if type(obj) is np.ndarray:
-            if obj.nbytes >= _RING_MIN and not obj.dtype.hasobject:
+            if obj.nbytes >= RING_MIN and not obj.dtype.hasobject:
                 pos = self.ring.put(obj)
                 if pos is not None:
                     return _ring_nd, (pos, obj.dtype.str, obj.shape)
@@ -270,7 +270,7 @@ class WriterProcess:
     def place(self, a: np.ndarray) -> np.ndarray:
         """A copy of `a` for an item: in the ring when it is large and there is room (then the
         pickler does not copy it again), else a plain one."""
-        if self.ring is not None and a.nbytes >= _RING_MIN and not a.dtype.hasobject:
+        if self.ring is not None and a.nbytes >= RING_MIN and not a.dtype.hasobject:
             v = self.ring.place(a)
             if v is not None:
                 return v

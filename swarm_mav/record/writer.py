@@ -46,7 +46,7 @@ import numpy as np
 
 from swarm_mav.errors import RecordError
 from swarm_mav.link.events import SetpointBatch  # the wire batch: a tick's setpoints are recorded as sent
-from swarm_mav.record.child import SPOOL_BYTES, WriterProcess
+from swarm_mav.record.child import RING_MIN, SPOOL_BYTES, WriterProcess
 from swarm_mav.record.items import pack_pumps, pack_telemetry, pack_tick
 from swarm_mav.record.mcap_sink import COMPRESSION, FLUSH, P_FLUSH, McapSink, software_versions
 
@@ -332,7 +332,7 @@ class FlightRecorder:
         item = pack_tick(_t(t_ns), int(tick), sys_a, [p_hat, v_hat, covariance, phi, theta, theta_dot, u, vd_hat,
                                                       position], setpoint, t_s,
                          None if active_pairs is None else np.array(active_pairs, dtype=np.int64).reshape(-1, 2),
-                         self._place)
+                         self._place if n * 16 >= RING_MIN else None)  # (N, 2) fields in the ring: placed
         count = n * ((p_hat is not None) + (phi is not None) + (setpoint is not None))
         self._put(item, "tick", count)
 

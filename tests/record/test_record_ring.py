@@ -110,3 +110,24 @@ def test_the_ring_starts_again_at_its_start_once_the_child_gave_everything_back(
     assert all(lap == laps[0] for lap in laps) and laps[0][0] == 0  # the same bytes, over and over
     assert ring.put(a) is not None and ring.put(a) is not None  # not released: the ring fills ...
     assert ring.put(a) is not None and ring.put(a) is not None and ring.put(a) is None  # ... and says so
+
+
+def test_a_small_fleets_tick_stays_one_block_a_large_ones_fields_go_to_the_ring(tmp_path: Path, monkeypatch) -> None:
+    import swarm_mav.record.child as child
+
+    blocks: dict[int, object] = {}
+    put = child.WriterProcess.put
+
+    def noted(self: child.WriterProcess, item: tuple[object, ...], *a: object) -> None:
+        if item[0] == "tick":
+            blocks[len(item[3])] = item[5]  # type: ignore[arg-type]
+        put(self, item, *a)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(child.WriterProcess, "put", noted)
+    rec = FlightRecorder(tmp_path / "run.mcap", MISSION, mode="process")
+    for n in (6, N):
+        p = np.ones((n, 2))
+        rec.tick(0, 0, np.arange(1, n + 1), p_hat=p, v_hat=p, phi=p, theta=p, theta_dot=p, u=p, vd_hat=p)
+    assert rec.close().dropped == 0
+    assert isinstance(blocks[6], np.ndarray)  # (each field would be pickled on its own: dearer at small N)
+    assert isinstance(blocks[N], list) and len(blocks[N]) == 7
