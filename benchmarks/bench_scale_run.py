@@ -33,6 +33,10 @@ PYTHONPATH) instead of this tree. Printed per run beside the CPU: the summary's 
 the records dropped (a priority that starves the writer is no answer), and how often the control
 loop's thread (the coordinator's main thread) was preempted and how long it waited for a CPU, per
 tick (/proc/PID/task/PID/status nonvoluntary_ctxt_switches and schedstat's run-queue wait).
+--trace (variants): `perf record -e sched:sched_switch -a` over the formation phase, and per run who
+preempted the loop's thread (a thread of the coordinator, a mock, the writer, or other: anything
+outside the run) and how long it then waited to run again, per tick: other work on the machine is
+then told apart from the run's own processes.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -94,6 +99,59 @@ def loop_thread_sched(pid: int) -> tuple[int, float]:
     return preempted, waited_s
 
 
+_SWITCH = re.compile(r"\s(\d+\.\d+):.*prev_pid=(\d+) prev_prio=\S+ prev_state=(\S+) ==> .*next_pid=(\d+)")
+
+
+class SwitchTrace:
+    """`perf record -e sched:sched_switch -a` between start() and stop(): who preempted the control
+    loop's thread and how long it then waited to run again, by role (needs perf and tracepoints)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(["perf", "record", "-q", "-e", "sched:sched_switch", "-a", "-o", str(self.path)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            self.proc.wait(30)
+
+    def preemptions(self, loop_tid: int, roles: dict[int, str]) -> dict[str, list[float]]:
+        """role -> [preemptions of loop_tid by a task of that role, seconds it then waited]."""
+        out = subprocess.run(["perf", "script", "-i", str(self.path), "-F", "time,trace"], capture_output=True,
+                             text=True, check=False).stdout
+        got: dict[str, list[float]] = {}
+        since: tuple[float, str] | None = None
+        for line in out.splitlines():
+            m = _SWITCH.search(" " + line)
+            if m is None:
+                continue
+            t, prev, state, nxt = float(m[1]), int(m[2]), m[3], int(m[4])
+            if prev == loop_tid and state.startswith("R"):  # switched out while runnable: preempted
+                since = (t, roles.get(nxt, "other"))
+                got.setdefault(since[1], [0, 0.0])[0] += 1
+            elif nxt == loop_tid and since is not None:
+                got[since[1]][1] += t - since[0]
+                since = None
+        self.path.unlink(missing_ok=True)
+        return got
+
+
+def _roles(root: int) -> dict[int, str]:
+    """thread id -> role for every thread of the run's process tree."""
+    roles = {}
+    for pid, (role, _) in _cpu(root).items():
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            tids = [pid]
+        roles.update(dict.fromkeys(tids, role))
+    return roles
+
+
 def mission_copy(tmp: Path, duration_s: float, safety_filter: str) -> Path:
     text = MISSION.read_text()
     text = re.sub(r"^duration_s: .*$", f"duration_s: {duration_s:g}", text, flags=re.M)
@@ -136,7 +194,7 @@ def _renicer(root: int, nice: dict[str, str], stop: threading.Event) -> None:
 
 
 def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, str] | None = None,
-        tree: Path | None = None) -> dict:
+        tree: Path | None = None, trace: SwitchTrace | None = None) -> dict:
     nice = dict(nice or {})
     policy = nice.pop("writer_policy", None)
     mock_policy = nice.pop("mock_policy", None)
@@ -161,6 +219,7 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
         threading.Thread(target=_renicer, args=(p.pid, nice, stop), daemon=True).start()
     marks: dict[str, tuple[float, dict]] = {}
     sched: dict[str, tuple[int, float]] = {}
+    roles: dict[int, str] = {}
     t_start = time.monotonic()
     lines: list[str] = []
 
@@ -172,6 +231,11 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
                 if pattern in line and key not in marks:
                     marks[key] = (time.monotonic(), _cpu(p.pid))
                     sched[key] = loop_thread_sched(p.pid)
+                    if trace is not None and key == "start":
+                        trace.start()
+                    elif trace is not None:
+                        trace.stop()
+                        roles.update(_roles(p.pid))
     t = threading.Thread(target=read)
     t.start()
     p.wait()
@@ -190,12 +254,16 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
         for pid, (role, c1) in b.items():
             cpu[role] = cpu.get(role, 0.0) + (c1 - a.get(pid, (role, 0.0))[1])
         cpu = {k: 1000.0 * v / ticks for k, v in cpu.items()}  # ms of CPU per control tick
+    if trace is not None:
+        trace.stop()
+    by = trace.preemptions(p.pid, roles) if trace is not None and roles and ticks else {}
+    preempt_by = {role: (n / ticks, 1000.0 * w / ticks) for role, (n, w) in by.items()}
     preempt = (float("nan"), float("nan"))
     if "start" in sched and "end" in sched and ticks:
         (n0, w0), (n1, w1) = sched["start"], sched["end"]
         preempt = ((n1 - n0) / ticks, 1000.0 * (w1 - w0) / ticks)
-    return {"ticks": ticks, "preempt": preempt, "budget": budget, "result": result[:120], "cpu_ms": cpu,
-            "load": os.getloadavg()[0],
+    return {"ticks": ticks, "preempt": preempt, "preempt_by": preempt_by, "budget": budget, "result": result[:120],
+            "cpu_ms": cpu, "load": os.getloadavg()[0],
             "bursts": bursts, "dropped": dropped, "spool": spool, "wall_s": time.monotonic() - t_start,
             "after_s": time.monotonic() - marks["end"][0] if "end" in marks else float("nan")}
 
@@ -250,7 +318,8 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
             base, nice = parsed[i]
             with busy(args.busy):
                 res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
-                          args.baseline_tree if base else None)
+                          args.baseline_tree if base else None,
+                          SwitchTrace(tmp / f"switch_{r}_{i}.data") if args.trace else None)
             cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(res["cpu_ms"].items()))
             print(f"[{variants[i]}] round {r + 1}: {res['result']}  (load {res['load']:.2f})")
             print(f"    {res['ticks']} ticks; {res['budget']}")
@@ -259,6 +328,9 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
             print(f"    CPU ms per tick: {cpu}; {res['dropped']}")
             print(f"    the loop's thread: preempted {res['preempt'][0]:.3f} times a tick, "
                   f"{res['preempt'][1]:.3f} ms a tick waiting for a CPU")
+            if res["preempt_by"]:
+                print("    preempted by (a tick: times, ms until it ran again): " + ", ".join(
+                    f"{role} {n:.3f}, {w:.2f} ms" for role, (n, w) in sorted(res["preempt_by"].items())))
             print(f"    {res['spool']}; exit {res['after_s']:.1f} s after the flight's end, "
                   f"{res['wall_s']:.0f} s in all (busy {args.busy})", flush=True)
 
@@ -273,6 +345,8 @@ def main() -> int:
     ap.add_argument("--baseline-tree", type=Path, help="a checkout run by the base: variants")
     ap.add_argument("--whole", action="store_true", help="variants: the shipped mission, unchanged (100 s)")
     ap.add_argument("--busy", type=int, default=0, help="variants: K `yes > /dev/null` processes beside each run")
+    ap.add_argument("--trace", action="store_true", help="variants: perf sched_switch over the formation phase: "
+                    "who preempted the loop's thread (coordinator, mock, writer or other), how long it waited")
     args = ap.parse_args()
     if args.variants:
         with tempfile.TemporaryDirectory() as tmp_s:
