@@ -23,8 +23,8 @@ and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordin
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
 (placement.WRITER_POLICY, set in the run's process), and `mockpolicy=batch|niceN[+...]`: how `run`
 starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run),
-and `mockargs=ARG[ ARG...]`: sitl-mock arguments `run` adds then (mockproc.REALTIME_ARGS, e.g.
-`mockargs=--read-at-steps`).
+and `mockargs=ARG[ ARG...]`: sitl-mock arguments `run` adds then (mockproc.REALTIME_ARGS, shipped
+as `--read-at-steps`; `mockargs=` with nothing: none, as before the ninth session).
 --whole flies the shipped mission unchanged
 (its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
 killed by pid after it.

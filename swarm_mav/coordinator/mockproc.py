@@ -26,8 +26,10 @@ __all__ = ["REALTIME_ARGS", "REALTIME_POLICY", "MockProcess", "MockEndpoint", "a
 # How `run` starts the built-in mock's processes for a real-time flight over several networks (None:
 # as a user would, the scheduler's defaults), see `apply_policy`; bench_scale_run.py A/Bs the values.
 REALTIME_POLICY: str | None = None
-# ... and the sitl-mock arguments it adds for such a flight (e.g. "--read-at-steps": one wake-up a step)
-REALTIME_ARGS: tuple[str, ...] = ()
+# ... and the sitl-mock arguments it adds for such a flight. --read-at-steps: each mock wakes once a
+# step, on its own timer, not also when the coordinator's setpoints arrive (then four mocks woke at
+# once and preempted the control loop: 1.4-2.3 times a tick against 0.3-0.6, docs/performance.md).
+REALTIME_ARGS: tuple[str, ...] = ("--read-at-steps",)
 
 
 def apply_policy(pid: int, policy: str) -> bool:

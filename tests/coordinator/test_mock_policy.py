@@ -68,7 +68,7 @@ def test_run_adds_the_real_time_mock_arguments_only_on_a_real_time_flight_over_s
     from swarm_mav.coordinator.run import _mock_args
 
     big, small = load_mission(MISSIONS / "swarm256_3d.yaml"), load_mission(MISSIONS / "paper_flocking.yaml")
-    monkeypatch.setattr(mockproc, "REALTIME_ARGS", ("--read-at-steps",))
+    assert mockproc.REALTIME_ARGS == ("--read-at-steps",)  # the shipped choice (docs/performance.md)
     assert "--read-at-steps" in _mock_args(big, RunOptions(), 14550, 0)
     assert "--read-at-steps" not in _mock_args(big, RunOptions(lockstep=True), 14550, 0)
     assert "--read-at-steps" not in _mock_args(small, RunOptions(), 14550)
