@@ -20,6 +20,7 @@ integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `batch`: SCHED_BATC
 to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
 and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
+`record=off` (`run --no-record`: the recorder's cost, against a variant with it on),
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
 (placement.WRITER_POLICY, set in the run's process), and `mockpolicy=batch|niceN[+...]`: how `run`
 starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run),
@@ -289,6 +290,9 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if part == "default":
             continue
         role, _, value = part.partition("=")
+        if role == "record" and value in ("on", "off"):  # record=off: `run --no-record`, the recorder's cost
+            nice[role] = value
+            continue
         if role == "placement" and value in ("pin", "off"):  # run's own --cpu-placement
             nice[role] = value
             continue
@@ -317,7 +321,9 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
         for i in order:
             base, nice = parsed[i]
             with busy(args.busy):
-                res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
+                nice = dict(nice)
+                record = nice.pop("record", "on") == "on"
+                res = fly(mission, tmp / f"out_{r}_{i}", record, args.lockstep, nice,
                           args.baseline_tree if base else None,
                           SwitchTrace(tmp / f"switch_{r}_{i}.data") if args.trace else None)
             cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(res["cpu_ms"].items()))

@@ -23,13 +23,16 @@ import numpy as np
 from swarm_mav.errors import LinkError
 from swarm_mav.link import codec
 from swarm_mav.link.base import Direction, FrameTap, Link, VehicleInfo
+from swarm_mav.link.codec import _LPN_FRAME_LEN, DecodeStats
 from swarm_mav.link.events import (
     Event,
     LinkCounters,
     PollResult,
     PositionBatch,
     SetpointBatch,
+    _ro,
 )
+from swarm_mav.link.packing import decode_packed_positions, is_packed_positions
 from swarm_mav.vehicle_key import NETWORK_STRIDE, describe_vehicle
 
 __all__ = ["NetworkLink"]
@@ -140,9 +143,10 @@ class NetworkLink:
         ready = {key.data for key, _ in self._outer.select(0.0)}
         if not ready and timeout_s > 0:
             ready = {key.data for key, _ in self._outer.select(timeout_s)}
-        idle = PollResult([], PositionBatch.empty())
-        return _merge([link.poll(0.0) if j in ready or getattr(link, "redialling", False) else idle
-                       for j, link in enumerate(self._links)])
+        polled = [(j, link) for j, link in enumerate(self._links) if j in ready or getattr(link, "redialling", False)]
+        if len(polled) > 1 and all(hasattr(link, "gather") for _, link in polled):
+            return _poll_joint(polled)
+        return _merge([(j, link.poll(0.0)) for j, link in polled])
 
     # ------------------------------------------------------------------ send
     def send_setpoints(self, batch: SetpointBatch) -> int:
@@ -245,6 +249,29 @@ def _by_network(nets: np.ndarray, in_order: bool, lo: int, hi: int) -> list[tupl
     return [(int(j), np.flatnonzero(nets == j)) for j in np.unique(nets)]
 
 
+def _poll_joint(polled: list[tuple[int, Any]]) -> PollResult:
+    """Several networks polled at once: each one's datagrams gathered and, when every datagram of them
+    all is packed LOCAL_POSITION_NED (the networks' steps) unsigned, the positions decoded in one numpy
+    pass for all the networks (a pass per network cost ~50 us each at 250 vehicles), each network
+    counting and tapping its own; any other poll, or one with a bad frame (its network reports it),
+    is handled network by network as `poll` does. The same samples in the same order either way."""
+    got = [(j, link, link.gather(0.0)) for j, link in polled]
+    datas = [d for _, _, g in got for d in g.datas]
+    joint = None
+    if datas and not any(link.inbound.checks_signatures for _, link, _ in got) and all(map(is_packed_positions, datas)):
+        stats = DecodeStats()
+        joint = decode_packed_positions(datas, [t for _, _, g in got for t in g.times], stats)
+        if stats.crc_errors:
+            joint = None
+    if joint is None:
+        return _merge([(j, link.finish_poll(g)) for j, link, g in got])
+    counts = [sum(map(len, g.datas)) // _LPN_FRAME_LEN for _, _, g in got]
+    events = _merge([(j, link.finish_poll(g, k)) for (j, link, g), k in zip(got, counts)]).events
+    pb = joint[0]
+    sysid = pb.sysid + np.repeat(np.array([j * NETWORK_STRIDE for j, _, _ in got]), counts)
+    return PollResult(events, PositionBatch(_ro(sysid), pb.time_boot_ms, pb.xyz, pb.t_recv_s))
+
+
 def _keyed_tap(tap: FrameTap, base: int) -> FrameTap:
     def keyed(direction: Direction, sysid: int, data: bytes, t_s: float) -> None:
         tap(direction, base + sysid, data, t_s)
@@ -264,17 +291,24 @@ def _rekey(events: list[Event], base: int) -> list[Event]:
     return events
 
 
-def _merge(results: list[PollResult]) -> PollResult:
-    """One PollResult in keys: each network's events and positions, network by network."""
-    if len(results) == 1:
-        return results[0]
+def _merge(results: list[tuple[int, PollResult]]) -> PollResult:
+    """One PollResult in keys: each polled network's events and positions, network by network
+    (the positions' sysids re-keyed once, after one concatenation)."""
+    if not results:
+        return PollResult([], PositionBatch.empty())
+    if len(results) == 1 and results[0][0] == 0:
+        return results[0][1]
     events: list[Event] = []
-    batches: list[PositionBatch] = []
-    for j, r in enumerate(results):
-        base = j * NETWORK_STRIDE
-        events.extend(_rekey(r.events, base))
-        pos = r.positions
-        if len(pos) and base:
-            pos = PositionBatch(pos.sysid + base, pos.time_boot_ms, pos.xyz, pos.t_recv_s)
-        batches.append(pos)
-    return PollResult(events, PositionBatch.concat(batches))
+    for j, r in results:
+        events.extend(_rekey(r.events, j * NETWORK_STRIDE))
+    got = [(j, r.positions) for j, r in results if len(r.positions)]
+    if not got:
+        return PollResult(events, PositionBatch.empty())
+    pos = [p for _, p in got]
+    sysid = pos[0].sysid + got[0][0] * NETWORK_STRIDE if len(got) == 1 else np.concatenate([p.sysid for p in pos])
+    if len(got) > 1 and any(j for j, _ in got):
+        sysid += np.repeat(np.array([j * NETWORK_STRIDE for j, _ in got]), [len(p) for p in pos])
+    if len(got) == 1:
+        return PollResult(events, PositionBatch(_ro(sysid), pos[0].time_boot_ms, pos[0].xyz, pos[0].t_recv_s))
+    return PollResult(events, PositionBatch(_ro(sysid), *(_ro(np.concatenate([getattr(p, f) for p in pos]))
+                                                          for f in ("time_boot_ms", "xyz", "t_recv_s"))))
