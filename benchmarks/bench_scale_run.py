@@ -20,9 +20,12 @@ integer, negative needs the privilege; `fifo`: SCHED_FIFO 1; `batch`: SCHED_BATC
 to CPU K),
 applied to every thread of each process of that role as soon as it appears (polled every 0.1 s),
 and `placement=pin|off`: run's own --cpu-placement (off by default; pin: coordinator/placement.py),
+`record=off` (`run --no-record`: the recorder's cost, against a variant with it on),
 and `writer=idle|niceN[@others]` with placement=pin: the writer's policy under pin
 (placement.WRITER_POLICY, set in the run's process), and `mockpolicy=batch|niceN[+...]`: how `run`
-starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run).
+starts its mocks (mockproc.REALTIME_POLICY, set in the run's process, applied before they run),
+and `mockargs=ARG[ ARG...]`: sitl-mock arguments `run` adds then (mockproc.REALTIME_ARGS, e.g.
+`mockargs=--read-at-steps`).
 --whole flies the shipped mission unchanged
 (its 100 s); --busy K runs K `yes > /dev/null` processes beside every run (a loaded machine),
 killed by pid after it.
@@ -138,10 +141,12 @@ def fly(mission: Path, out: Path, record: bool, lockstep: bool, nice: dict[str, 
     nice = dict(nice or {})
     policy = nice.pop("writer_policy", None)
     mock_policy = nice.pop("mock_policy", None)
-    entry = ["-m", "swarm_mav.cli"] if policy is None and mock_policy is None else [  # set in the run's process
+    mock_args = nice.pop("mock_args", None)
+    entry = ["-m", "swarm_mav.cli"] if policy is None and mock_policy is mock_args is None else [  # in the run
         "-c", "import sys, swarm_mav.coordinator.placement as p, swarm_mav.coordinator.mockproc as mp; "
               + (f"p.WRITER_POLICY = {policy!r}; " if policy is not None else "")
               + (f"mp.REALTIME_POLICY = {mock_policy!r}; " if mock_policy is not None else "")
+              + (f"mp.REALTIME_ARGS = {tuple(mock_args.split())!r}; " if mock_args is not None else "")
               + "from swarm_mav.cli import main; sys.exit(main(sys.argv[1:]))"]
     cmd = [sys.executable, *entry, "run", str(mission), "--out", str(out), "--no-figures"]
     cmd += ([] if record else ["--no-record"]) + (["--lockstep"] if lockstep else [])
@@ -217,14 +222,17 @@ def _variant(text: str) -> tuple[bool, dict[str, str]]:
         if part == "default":
             continue
         role, _, value = part.partition("=")
+        if role == "record" and value in ("on", "off"):  # record=off: `run --no-record`, the recorder's cost
+            nice[role] = value
+            continue
         if role == "placement" and value in ("pin", "off"):  # run's own --cpu-placement
             nice[role] = value
             continue
         if role == "writer" and (value.startswith("idle") or value.startswith("nice")):  # the policy under pin
             nice["writer_policy"] = value
             continue
-        if role == "mockpolicy":  # run's own: the mocks started at mockproc.REALTIME_POLICY
-            nice["mock_policy"] = value
+        if role in ("mockpolicy", "mockargs"):  # run's own: mockproc.REALTIME_POLICY / REALTIME_ARGS
+            nice["mock_policy" if role == "mockpolicy" else "mock_args"] = value
             continue
         ok = (value in ("fifo", "batch") or value.lstrip("-").isdigit()
               or (value.startswith("cpu") and value[3:].isdigit()))
@@ -245,7 +253,9 @@ def run_variants(args: argparse.Namespace, tmp: Path) -> None:
         for i in order:
             base, nice = parsed[i]
             with busy(args.busy):
-                res = fly(mission, tmp / f"out_{r}_{i}", True, args.lockstep, nice,
+                nice = dict(nice)
+                record = nice.pop("record", "on") == "on"
+                res = fly(mission, tmp / f"out_{r}_{i}", record, args.lockstep, nice,
                           args.baseline_tree if base else None)
             cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(res["cpu_ms"].items()))
             print(f"[{variants[i]}] round {r + 1}: {res['result']}  (load {res['load']:.2f})")

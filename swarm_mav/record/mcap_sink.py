@@ -31,7 +31,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from swarm_mav import __version__
 from swarm_mav.errors import RecordError
 from swarm_mav.record import columns, schema
-from swarm_mav.record.items import unpack_telemetry, unpack_tick
+from swarm_mav.record.items import unpack_pumps, unpack_telemetry, unpack_tick
 from swarm_mav.record.mcap_writer import RustMcapWriter
 from swarm_mav.vehicle_key import NETWORK_STRIDE, split_keys
 
@@ -221,6 +221,9 @@ class McapSink:
             self._rows("telemetry", t_msg, tick, sys_a, cols, sample_t_ns=t_a)
             if self._painter is not None:
                 self._painter.on_telemetry(t_a, sys_a)
+        elif op == "pumps":  # FlightRecorder.pumps: each pump's items, as if put one by one
+            for one in unpack_pumps(item):
+                self.handle(one)
         elif op == "one":
             _, kind, sysid, t_ns, fields = item
             net, sid = divmod(sysid, NETWORK_STRIDE)
@@ -237,6 +240,7 @@ class McapSink:
             self._write_raw(direction, t_ns, frames)
         elif op == "raw_batch":  # FlightRecorder.raw_batch: sysids, times or None, lengths, the frames' bytes
             _, direction, t_ns, sys_a, times, lens, blob = item
+            blob = memoryview(blob)  # bytes or a uint8 array (the child's shared ring): slices without copies
             ends = np.cumsum(lens).tolist()
             starts = [0, *ends[:-1]] if ends else []
             t_l = [t_ns] * len(ends) if times is None else times.tolist()
@@ -247,7 +251,7 @@ class McapSink:
             text = text if isinstance(text, str) else text.text()  # writer.EventText
             self._write_event(self.last_t_ns if t_ns is None else t_ns, kind, sysid, text)
 
-    def _write_raw(self, direction: str, t_ns: int, frames: list[tuple[int, int, bytes]]) -> None:
+    def _write_raw(self, direction: str, t_ns: int, frames: list[tuple[int, int, bytes | memoryview]]) -> None:
         """One /mavlink/raw message of (vehicle key, log time, bytes) frames."""
         self._write(schema.RAW_TOPIC, "raw", t_ns, _dumps({
             "t_ns": t_ns, "direction": direction,
