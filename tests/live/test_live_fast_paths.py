@@ -142,9 +142,12 @@ def test_vehicles_table_is_the_row_by_row_table() -> None:
         active = rng.random(N) < 0.8
         modes = {int(keys[1]): "OFFBOARD"}
         got = vehicles_table(7, keys, modes, p, v, active, age)
+        # the speed is np.linalg.norm(axis=1)'s: from numpy 2.4 the norm of one row alone (a dot)
+        # can differ from it in the last bit
+        speed = np.linalg.norm(v, axis=1)
         want = [{"network": 2, "sysid": i, "mode": "OFFBOARD" if i == 1 else "unknown",
                  "in_formation": bool(active[i]), "link_age_s": finite(age[i]), "north_m": finite(p[i, 0]),
-                 "east_m": finite(p[i, 1]), "down_m": finite(p[i, 2]), "speed_mps": finite(np.linalg.norm(v[i]))}
+                 "east_m": finite(p[i, 1]), "down_m": finite(p[i, 2]), "speed_mps": finite(speed[i])}
                 for i in range(N)]
         assert got == {"t_ns": 7, "vehicles": want}
         assert orjson.dumps(got) == orjson.dumps({"t_ns": 7, "vehicles": want})
