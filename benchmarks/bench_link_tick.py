@@ -13,7 +13,10 @@ the ratios (this / base) of the per-round medians. Every child also hashes the d
 vehicles received (every byte of every setpoint datagram) and the positions it decoded: the
 parent asserts both trees give the same digests, i.e. the same bytes on the wire.
 
-Run: python benchmarks/bench_link_tick.py --base /tmp/base-perf [--rounds 6 --ticks 300]
+--staggered: each network's datagram is sent and polled on its own, as in real time, where the four
+mocks' steps arrive apart (without it the four are in before one poll, as a lockstep step's are).
+
+Run: python benchmarks/bench_link_tick.py --base /tmp/base-perf [--rounds 6 --ticks 300] [--staggered]
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ HERE = Path(__file__).resolve().parent.parent
 NETWORKS, PER_NETWORK = 4, 250
 
 
-def _child(ticks: int) -> dict:
+def _child(ticks: int, staggered: bool) -> dict:
     os.environ.setdefault("MAVLINK20", "1")
     import numpy as np
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -73,18 +76,19 @@ def _child(ticks: int) -> dict:
     poll_s: list[float] = []
     for k in range(ticks):
         t_ms = 20 * k
-        for (s, addr), ms in zip(vehicles, mavs):
+        got, cpu = 0, 0.0
+        for j, ((s, addr), ms) in enumerate(zip(vehicles, mavs)):
             pv = rng.normal(0.0, 30.0, (PER_NETWORK, 6)).astype(np.float32).tolist()  # (whole payloads)
             s.sendto(b"".join(mavlink2.MAVLink_local_position_ned_message(t_ms, *p).pack(m)
                               for m, p in zip(ms, pv)), addr)
-        got, cpu = 0, 0.0
-        while got < NETWORKS * PER_NETWORK:  # (on a busy machine a step may take two polls)
-            t0 = time.thread_time()
-            r = link.poll(0.0 if got else 0.05)
-            cpu += time.thread_time() - t0
-            got += len(r.positions)
-            pos = r.positions
-            seen.update(np.ascontiguousarray(pos.sysid).tobytes() + np.ascontiguousarray(pos.xyz).tobytes())
+            want = (j + 1) * PER_NETWORK if staggered else (NETWORKS * PER_NETWORK if j == NETWORKS - 1 else 0)
+            while got < want:  # (on a busy machine a step may take two polls)
+                t0 = time.thread_time()
+                r = link.poll(0.05)
+                cpu += time.thread_time() - t0
+                got += len(r.positions)
+                pos = r.positions
+                seen.update(np.ascontiguousarray(pos.sysid).tobytes() + np.ascontiguousarray(pos.xyz).tobytes())
         poll_s.append(cpu)
         batch = SetpointBatch(sid.copy(), np.full(n, t_ms, dtype=np.int64), np.full(n, 1, dtype=np.int64),
                               np.full(n, 0x0DC7, dtype=np.int64), np.zeros((n, 3)), rng.normal(0, 2, (n, 3)),
@@ -113,9 +117,10 @@ def _drain(s: socket.socket) -> list[bytes]:
             return out
 
 
-def _run(tree: str, ticks: int) -> dict:
+def _run(tree: str, ticks: int, staggered: bool) -> dict:
     env = dict(os.environ, PYTHONPATH=tree)
-    out = subprocess.run([sys.executable, __file__, "--child", "--ticks", str(ticks)], env=env, check=True,
+    out = subprocess.run([sys.executable, __file__, "--child", "--ticks", str(ticks)]
+                         + (["--staggered"] if staggered else []), env=env, check=True,
                          capture_output=True, text=True, cwd="/")
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert Path(r["tree"]).resolve() == Path(tree).resolve(), (r["tree"], tree)
@@ -127,20 +132,23 @@ def main() -> None:
     ap.add_argument("--base", required=False, default="/tmp/base-perf", help="the base tree's checkout")
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--ticks", type=int, default=300)
+    ap.add_argument("--staggered", action="store_true",
+                    help="each network's step polled on its own (as in real time, where the steps arrive apart)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
-        print(json.dumps(_child(a.ticks)))
+        print(json.dumps(_child(a.ticks, a.staggered)))
         return
     trees = {"base": a.base, "this": str(HERE)}
     res: dict[str, list[dict]] = {"base": [], "this": []}
     for i in range(a.rounds):
         for name in (("base", "this") if i % 2 == 0 else ("this", "base")):
-            res[name].append(_run(trees[name], a.ticks))
+            res[name].append(_run(trees[name], a.ticks, a.staggered))
     for key in ("wire", "positions"):
         digests = {r[key] for rs in res.values() for r in rs}
         assert len(digests) == 1, f"{key} differ between the trees: {digests}"
-    print(f"{NETWORKS} networks x {PER_NETWORK} vehicles, {a.rounds} rounds x {a.ticks} ticks; CPU us per tick "
+    print(f"{NETWORKS} networks x {PER_NETWORK} vehicles{', steps polled apart' if a.staggered else ''}, "
+          f"{a.rounds} rounds x {a.ticks} ticks; CPU us per tick "
           f"(median of ticks, median of rounds); same wire bytes and positions in every run")
     for what in ("send_us", "poll_us"):
         b = statistics.median(r[what] for r in res["base"])
