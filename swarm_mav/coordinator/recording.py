@@ -31,6 +31,11 @@ from swarm_mav.vehicle_key import KEY_SPACE
 
 __all__ = ["CONTROL_START_EVENT", "RunRecorder"]
 
+# noted pumps with samples from which `_record_pumps` records them as one item: below it, pump by
+# pump is as cheap (N = 1,000, 2 pumps a tick: 0.84 ms either way) or cheaper (N = 8, 1 pump a
+# tick: 0.45 against 0.57 ms of the producer's CPU a tick); 12 pumps a tick (real time) is the case
+PUMPS_AT_ONCE = 3
+
 
 class RunRecorder:
     def __init__(self, recorder: FlightRecorder, sysids: list[int]) -> None:
@@ -85,7 +90,7 @@ class RunRecorder:
         vehicle is twice in one pump. False (nothing recorded): not so, record them one by one."""
         batches = [item[1] for item in deferred if item[0] == "positions"]
         sizes = [len(b) for b in batches]
-        if not all(sizes):
+        if len(batches) < PUMPS_AT_ONCE or not all(sizes):
             return False
         sid = np.concatenate([b.sysid for b in batches]) if batches else np.empty(0, dtype=np.int64)
         tb = np.concatenate([b.time_boot_ms for b in batches]) if batches else np.empty(0, dtype=np.int64)

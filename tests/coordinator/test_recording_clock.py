@@ -114,6 +114,7 @@ def test_deferred_recording_writes_the_same_messages_in_the_same_order(monkeypat
 
     monkeypatch.setattr(recording, "record_tick",
                         lambda rec, t_ns, tick, sysids: rec.event("tick", str(tick.k), t_ns=t_ns))
+    monkeypatch.setattr(recording, "PUMPS_AT_ONCE", 1)  # (every tick's pumps at once when they can be)
     pumped = []
     real = RunRecorder._record_pumps
     monkeypatch.setattr(RunRecorder, "_record_pumps", lambda self, d: pumped.append(real(self, d)) or pumped[-1])
