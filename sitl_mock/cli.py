@@ -30,8 +30,9 @@ Contracts other code relies on
    mock sends every stream due at sim time t_k = k·dt (LOCAL_POSITION_NED every step by default,
    HEARTBEAT every 1 s of sim time, ...; every vehicle also heartbeats at step 0). A stream of
    interval I steps is due when k % I == 0, for every vehicle at once (in real time the phases are
-   staggered by vehicle index instead, to spread a large fleet's work). It then waits until, for
-   every live (not killed) vehicle, it has received from the ground station at least one
+   staggered by vehicle index instead, to spread a large fleet's work; behind ``--router`` the vehicles
+   come in ten phase groups). It then waits until, for every live (not killed) vehicle, it has
+   received from the ground station at least one
    SET_POSITION_TARGET_LOCAL_NED, or one TIMESYNC request (tc1 = 0), since that vehicle's step-k
    telemetry -- that is "step done" -- or until ``--lockstep-timeout-s`` (default 0.5 s wall)
    passes; then it applies the setpoints and advances one step. A ground station therefore sends

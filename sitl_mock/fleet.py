@@ -35,9 +35,12 @@ from sitl_mock.vehicle_model import ModelState, advance_errors, init_errors, mod
 if TYPE_CHECKING:
     from sitl_mock.flavour import Flavour
 
-__all__ = ["NEVER_US", "ORIGIN_MSGS", "Behaviour", "FleetCore", "LandedState", "Stream"]
+__all__ = ["NEVER_US", "ORIGIN_MSGS", "PHASE_GROUPS", "Behaviour", "FleetCore", "LandedState", "Stream"]
 
 NEVER_US = -(1 << 62)
+# behind --router in real time: a stream's vehicles come in this many phases (a 1 Hz type of 250
+# vehicles: 25 a step on 10 steps a second, not 250 on one)
+PHASE_GROUPS = 10
 
 
 class Behaviour(IntEnum):
@@ -144,9 +147,13 @@ class FleetCore:
         self._rows = np.arange(n)
         self._uniform: dict[int, int | None] = {}  # msgid -> the interval all vehicles share, None if they differ
         # staggered phases spread a fleet's per-vehicle datagrams over the steps; behind one socket
-        # (--router) the frames are packed anyway, and one aligned batch per message type costs less
-        # than a few rows of every type at every step (7 encodes a step at 250 vehicles)
+        # (--router) the frames are packed anyway, and one batch per message type costs less than a
+        # few rows of every type at every step (7 encodes a step at 250 vehicles). But all 250 of a
+        # 1 Hz type in one step made the ground station decode ~1,250 frames in one tick (4-17 ms at
+        # swarm1000): in real time the router's vehicles come in PHASE_GROUPS phases instead
         self._staggered = not cfg.lockstep and not cfg.router
+        self._groups = PHASE_GROUPS if cfg.router and not cfg.lockstep else 0
+        self._grouped: dict[tuple[int, int], np.ndarray] = {}  # (interval, k % interval) -> rows due
         self.encoders = {msgid: BatchEncoder(st.msg_cls) for msgid, st in self.streams.items()}
         flavour.init(self)
 
@@ -384,10 +391,12 @@ class FleetCore:
 
         A stream of interval I steps is due at steps k with (k + i) % I == 0 for vehicle index i in
         real time: the phases are staggered by index, which spreads a large fleet's work evenly over
-        the steps. In lockstep, and behind one socket (--router), they are aligned (k % I == 0 for every
-        vehicle): there is no wall-clock budget to spread, or the frames are packed anyway, and each due
-        message type is then built and encoded once for the whole fleet (at N = 6 staggered phases meant
-        ~3 message types with one row each every step; at 250 behind a router, 7 encodes a step).
+        the steps. In lockstep they are aligned (k % I == 0 for every vehicle): there is no wall-clock
+        budget to spread, and each due message type is built and encoded once for the whole fleet (at
+        N = 6 staggered phases meant ~3 message types with one row each every step). Behind one socket
+        (--router) in real time, vehicle i's phase is its group's, (i mod G) * I // G for
+        G = PHASE_GROUPS: a type is encoded once per group (not 7 encodes a step at 250), and the
+        ground station gets a 1 Hz type's frames a group at a time, not the whole fleet's in one tick.
         """
         out = []
         k = self.k
@@ -401,13 +410,20 @@ class FleetCore:
             else:
                 iv = uniform[msgid] = int(interval[0]) if (interval == interval[0]).all() else None
             if iv is None:  # vehicles differ (SET_MESSAGE_INTERVAL per vehicle): the general rule
-                phase = (k + self._rows) if self._staggered else k
+                phase = (k + self._rows) if self._staggered else (k + self._offsets(interval))
                 due = rows_alive & (interval > 0) & ((phase % np.maximum(interval, 1)) == 0)
                 rows = np.nonzero(due)[0]
             elif iv <= 0:
                 rows = none
             elif self._staggered:
                 rows = self._rows[(-k) % iv::iv]
+                if len(rows):
+                    if all_alive is None:
+                        all_alive = np.count_nonzero(rows_alive) == len(rows_alive)
+                    if not all_alive:
+                        rows = rows[rows_alive[rows]]
+            elif self._groups and iv > 1:
+                rows = self._grouped_rows(iv, k)
                 if len(rows):
                     if all_alive is None:
                         all_alive = np.count_nonzero(rows_alive) == len(rows_alive)
@@ -429,6 +445,21 @@ class FleetCore:
                 out.append((msgid, rows))
         self.heartbeat_now[:] = False
         return out
+
+    def _offsets(self, interval: np.ndarray | int) -> np.ndarray:
+        """(n,) each vehicle's phase offset for streams of these intervals: 0 (aligned), or behind a
+        router in real time its group's share of the interval, (i mod G) * interval // G."""
+        if not self._groups:
+            return np.zeros(self.n, dtype=np.int64)
+        return ((self._rows % self._groups) * interval) // self._groups
+
+    def _grouped_rows(self, iv: int, k: int) -> np.ndarray:
+        """Rows (ascending) of a stream every vehicle sends every iv steps, due at step k, grouped."""
+        key = (iv, k % iv)
+        rows = self._grouped.get(key)
+        if rows is None:
+            rows = self._grouped[key] = np.nonzero((k + self._offsets(iv)) % iv == 0)[0]
+        return rows
 
     def origin_known(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows),) bool: the vehicle's EKF has its origin (cfg.origin_s after boot)."""

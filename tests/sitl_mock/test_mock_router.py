@@ -239,3 +239,32 @@ def test_read_at_steps_sleeps_on_its_wake_up_socket_alone_and_still_applies_the_
         gcs.close()
     with pytest.raises(ValueError, match="--read-at-steps is for real time"):
         MockConfig(vehicles=3, gcs_port=port, router=True, lockstep=True, read_at_steps=True).validate()
+
+
+def test_router_in_real_time_sends_a_1hz_stream_a_phase_group_at_a_time() -> None:
+    """Behind --router in real time a 1 Hz stream comes PHASE_GROUPS groups at a time: each step's
+    HEARTBEAT datagram holds at most n / PHASE_GROUPS vehicles, on PHASE_GROUPS steps a second, and
+    every vehicle still heartbeats once a second (all n in one step made a ground station decode a
+    whole network's slow frames in one tick). Lockstep stays aligned (test_mock_lockstep)."""
+    from sitl_mock.fleet import PHASE_GROUPS
+
+    gcs = RawGCS(free_udp_ports(1)[0])
+    port = gcs.sock.getsockname()[1]
+    n = 50
+    try:
+        with MockFleet(MockConfig(vehicles=n, gcs_port=port, router=True, prearm_s=0, max_datagram=65000)):
+            _collect(gcs, lambda: gcs.last_lpn_ms >= 3100)
+    finally:
+        gcs.close()
+    per_datagram: list[list[int]] = []
+    last_ms = -1
+    for d in gcs.datagrams:
+        msgs = gcs.mav.parse_buffer(d) or []
+        last_ms = next((m.time_boot_ms for m in reversed(msgs) if m.get_type() == "LOCAL_POSITION_NED"), last_ms)
+        beats = [m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT"]
+        if beats and 1000 <= last_ms < 3000:
+            per_datagram.append(beats)
+    assert max(map(len, per_datagram)) <= n // PHASE_GROUPS
+    assert len(per_datagram) >= 2 * PHASE_GROUPS - 1  # two seconds, a group a datagram
+    counts = np.bincount(np.concatenate(per_datagram), minlength=n + 1)[1:]
+    assert counts.min() >= 1 and counts.max() <= 3  # once a second each (the window's edges: 1-3)
