@@ -53,6 +53,16 @@ def _pack(frames, size=MAX_DATAGRAM):
     return out + [cur]
 
 
+def _loopback_router_link() -> tuple[PymavlinkLink, socket.socket, tuple[str, int]]:
+    """A link with room for a whole tick in one datagram (the embedded mock's loopback), a socket
+    playing the router, and the link's address for it."""
+    link = PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65000).open()
+    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    router.bind(("127.0.0.1", 0))
+    router.settimeout(2.0)
+    return link, router, ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+
+
 def _drain(link, want, timeout_s=5.0):
     pos, events = [], []
     deadline = time.monotonic() + timeout_s
@@ -178,11 +188,7 @@ def test_a_network_on_loopback_gets_its_tick_in_one_datagram_of_up_to_max_datagr
     """max_datagram_bytes (the embedded mock's loopback): 250 setpoints (16 KB) in one datagram rather
     than 12 of at most an MTU; every frame parsed back in order. A size beyond a UDP payload is refused."""
     n = 250
-    link = PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65000).open()
-    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    router.bind(("127.0.0.1", 0))
-    router.settimeout(2.0)
-    dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+    link, router, dest = _loopback_router_link()
     try:
         for d in _pack([_heartbeat(s) for s in range(1, n + 1)]):
             router.sendto(d, dest)
@@ -210,11 +216,7 @@ def test_a_tick_for_one_address_is_the_encoders_frames_back_to_back_and_a_failur
     encoder's frames back to back, whether the frames are whole rows (sent as the buffer, one sendto)
     or some truncated (coordinate_frame 0: packed first); a send that fails counts every frame lost."""
     n = 60
-    link = PymavlinkLink(["udpin:127.0.0.1:0"], max_datagram_bytes=65000).open()
-    router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    router.bind(("127.0.0.1", 0))
-    router.settimeout(2.0)
-    dest = ("127.0.0.1", int(link.local_addresses()[0].rsplit(":", 1)[1]))
+    link, router, dest = _loopback_router_link()
     tapped = []
     link.on_frame = lambda d, sid, data, t: tapped.append((sid, data)) if d == "out" else None
     try:
