@@ -90,10 +90,10 @@ class RunRecorder:
         vehicle is twice in one pump. False (nothing recorded): not so, record them one by one."""
         batches = [item[1] for item in deferred if item[0] == "positions"]
         sizes = [len(b) for b in batches]
-        if len(batches) < PUMPS_AT_ONCE or not all(sizes):
+        if not batches or len(batches) < PUMPS_AT_ONCE or not all(sizes):
             return False
-        sid = np.concatenate([b.sysid for b in batches]) if batches else np.empty(0, dtype=np.int64)
-        tb = np.concatenate([b.time_boot_ms for b in batches]) if batches else np.empty(0, dtype=np.int64)
+        sid = np.concatenate([b.sysid for b in batches])
+        tb = np.concatenate([b.time_boot_ms for b in batches])
         first = self._first_ms[sid]
         order = np.argsort(sid, kind="stable")  # each vehicle's samples in arrival order
         s_o, tb_o = sid[order], tb[order]
@@ -104,7 +104,7 @@ class RunRecorder:
         if (np.count_nonzero(first < 0) or np.count_nonzero(again & (pump[1:] == pump[:-1]))
                 or np.count_nonzero(is_reboot(tb_o, prev))):
             return False
-        xyz = np.concatenate([b.xyz for b in batches]) if batches else np.empty((0, 3))
+        xyz = np.concatenate([b.xyz for b in batches])
         try:
             mission = np.full_like(xyz, np.nan) if self.frame is None else self.frame.to_mission(sid, xyz)
         except LinkError:  # (a vehicle without an origin: raised where the pump-by-pump path raises it)
@@ -114,7 +114,7 @@ class RunRecorder:
         last[:-1] = ~again
         self._last_ms[s_o[last]] = tb_o[last]
         ends = np.cumsum(sizes).tolist()
-        tops = np.maximum.reduceat(t_ns, [0, *ends[:-1]]).tolist() if batches else []
+        tops = np.maximum.reduceat(t_ns, [0, *ends[:-1]]).tolist()
         kinds, raw, clock, tops_it = [], [], self.clock_ns, iter(tops)
         for item in deferred:  # the clock as each pump left it, for the frames tapped in it
             if item[0] == "positions":
@@ -126,7 +126,7 @@ class RunRecorder:
                     raw.append((direction, clock, sysids, frames))
                     kinds.append("r")
         self.clock_ns = clock
-        telemetry = None if not batches else {
+        telemetry = {
             "t_ns": t_ns, "sysids": sid, "time_boot_ms": tb, "position_vehicle": xyz, "position_mission": mission,
             "receive_ns": (np.concatenate([b.t_recv_s for b in batches]) * 1e9).astype(np.int64),
             "tick": self.next_tick if self.control_start_ns is not None else -1}

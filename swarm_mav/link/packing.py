@@ -133,8 +133,12 @@ def decode_packed_positions(datagrams: list[bytes], t_recv_s: list[float] | None
     end = size - 2
     crc = x25_crc_affine(a[:, 1:end], CRC_EXTRA_LOCAL_POSITION_NED)
     ok = crc == a.view("<u2")[:, end // 2]
-    tr = np.full(m, t_recv_s[0]) if t_recv_s is not None and len(counts) == 1 else (
-        np.zeros(m) if t_recv_s is None else np.repeat(np.asarray(t_recv_s, dtype=np.float64), counts))
+    if t_recv_s is None:
+        tr = np.zeros(m)
+    elif len(counts) == 1:
+        tr = np.full(m, t_recv_s[0])
+    else:
+        tr = np.repeat(np.asarray(t_recv_s, dtype=np.float64), counts)
     if not ok.all():
         stats.crc_errors += int(m - np.count_nonzero(ok))
         a, tr = a[ok], tr[ok]
