@@ -415,15 +415,8 @@ class FleetCore:
                 rows = np.nonzero(due)[0]
             elif iv <= 0:
                 rows = none
-            elif self._staggered:
-                rows = self._rows[(-k) % iv::iv]
-                if len(rows):
-                    if all_alive is None:
-                        all_alive = np.count_nonzero(rows_alive) == len(rows_alive)
-                    if not all_alive:
-                        rows = rows[rows_alive[rows]]
-            elif self._groups and iv > 1:
-                rows = self._grouped_rows(iv, k)
+            elif self._staggered or (self._groups and iv > 1):
+                rows = self._rows[(-k) % iv::iv] if self._staggered else self._grouped_rows(iv, k)
                 if len(rows):
                     if all_alive is None:
                         all_alive = np.count_nonzero(rows_alive) == len(rows_alive)
